@@ -1,0 +1,62 @@
+"""fnp: Find n' Propagate, open-vocabulary 3D boxes from 2D detections and LiDAR.
+
+Conventions (the same everywhere in fnp):
+
+* points: (N, 3+C) float, LiDAR frame, metres; extra channels are carried along.
+* boxes: (M, 7) ``[x, y, z, dx, dy, dz, heading]`` in the LiDAR frame
+  (OpenPCDet): (x, y, z) is the box centre, dx the length along the heading,
+  dy the width, dz the height; heading about +z from +x, counter-clockwise.
+* corners: (M, 8, 3), OpenPCDet's order::
+
+        7 -------- 4
+       /|         /|
+      6 -------- 5 .
+      | |        | |
+      . 3 -------- 0
+      |/         |/
+      2 -------- 1
+
+  0-3 is the bottom face, 4-7 the top; 0 = (+dx/2, +dy/2, -dz/2) in the box
+  frame, 1 = (+, -, -), 2 = (-, -, -), 3 = (-, +, -).
+* 2D boxes: (K, 4) ``[x1, y1, x2, y2]`` pixels.
+* float32 and float64 inputs are both accepted; float32 is the zero-copy path.
+  Counts and indices are int64.
+
+``import fnp`` never imports torch.
+"""
+
+from fnp._core import (
+    __version__,
+    box_corners,
+    iou_2d,
+    iou_3d,
+    iou_bev,
+    nms_2d,
+    nms_bev,
+    num_threads,
+    points_in_boxes,
+    points_in_boxes_indices,
+    set_num_threads,
+    simd_isa,
+)
+from fnp.calib import Calib
+from fnp.geometry import crop_frustum, project_boxes, project_points
+
+__all__ = [
+    "Calib",
+    "__version__",
+    "box_corners",
+    "crop_frustum",
+    "iou_2d",
+    "iou_3d",
+    "iou_bev",
+    "nms_2d",
+    "nms_bev",
+    "num_threads",
+    "points_in_boxes",
+    "points_in_boxes_indices",
+    "project_boxes",
+    "project_points",
+    "set_num_threads",
+    "simd_isa",
+]

@@ -1,0 +1,76 @@
+"""Type stubs for the Rust extension `fnp._core` (see rust/py.rs).
+
+All array arguments accept any real array-like; float32 is the zero-copy path.
+Bad shapes, non-finite values and out-of-range arguments raise ValueError.
+"""
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__version__: str
+
+def points_in_boxes(points: ArrayLike, boxes: ArrayLike, margin: float = 0.0) -> NDArray[np.int64]:
+    """(N, 3+C), (M, 7) -> (M,) int64: number of points inside each box.
+
+    OpenPCDet's rule: |z - cz| <= dz/2, |x'| < dx/2 + margin, |y'| < dy/2 + margin.
+    """
+
+def points_in_boxes_indices(
+    points: ArrayLike, boxes: ArrayLike, margin: float = 0.0
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(N, 3+C), (M, 7) -> offsets (M+1,), indices: the points inside each box (CSR)."""
+
+def box_corners(boxes: ArrayLike) -> NDArray[np.float32]:
+    """(M, 7) -> (M, 8, 3) float32 corners in OpenPCDet's order."""
+
+def project_points(points: ArrayLike, lidar_to_image: ArrayLike) -> NDArray[np.float32]:
+    """(N, 3+C), (3, 4) -> (N, 3) float32 (u, v, camera depth); u = v = NaN where depth <= 0."""
+
+def project_boxes(
+    boxes: ArrayLike,
+    lidar_to_image: ArrayLike,
+    width: float,
+    height: float,
+    mode: str = "clip",
+    near: float = 0.1,
+) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """(M, 7), (3, 4) -> rects (M, 4) float32, visible (M,) bool.
+
+    mode "clip": clip each box at the plane depth = near, project, clip the
+    rectangle to the image. mode "clamp": the authors' variant.
+    """
+
+def crop_frustum(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    lidar_to_image: ArrayLike,
+    width: float,
+    height: float,
+    near: float = 1e-5,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(N, 3+C), (K, 4), (3, 4) -> offsets (K+1,), indices: each 2D box's frustum points (CSR)."""
+
+def iou_2d(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
+    """(Ka, 4), (Kb, 4) -> (Ka, Kb) float32 IoU of image rectangles."""
+
+def iou_bev(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
+    """(Ma, 7), (Mb, 7) -> (Ma, Mb) float32 rotated bird's-eye-view IoU (exact)."""
+
+def iou_3d(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
+    """(Ma, 7), (Mb, 7) -> (Ma, Mb) float32 3D IoU (boxes rotated about z)."""
+
+def nms_bev(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np.int64]:
+    """(M, 7), (M,) -> kept indices (int64), by descending score; a box is
+    suppressed when its BEV IoU with a kept box is > threshold."""
+
+def nms_2d(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np.int64]:
+    """(K, 4), (K,) -> kept indices (int64): greedy 2D NMS (suppress IoU > threshold)."""
+
+def num_threads() -> int:
+    """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""
+
+def set_num_threads(n: int) -> None:
+    """Use n threads from now on (0 restores the default)."""
+
+def simd_isa() -> str:
+    """The instruction set the point-in-box kernel dispatched to ("avx512", "avx2", "baseline")."""

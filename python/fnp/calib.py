@@ -1,0 +1,147 @@
+"""Camera calibration: a pinhole camera looking at the LiDAR frame.
+
+A `Calib` is the intrinsics ``K`` (3, 3), the rigid ``lidar_to_cam`` (4, 4)
+transform and the image size. Everything fnp projects goes through the
+derived ``lidar_to_image`` (3, 4) ``= K @ lidar_to_cam[:3]``:
+``[u*w, v*w, w] = lidar_to_image @ [x, y, z, 1]`` with ``w`` the camera depth.
+A multi-camera rig is a list of `Calib`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["Calib", "read_kitti_calib"]
+
+
+def _matrix(name: str, value: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]:
+    a = np.array(value, dtype=np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: expected finite values, got {a.tolist()}")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Calib:
+    """One pinhole camera.
+
+    Attributes:
+        K: (3, 3) intrinsics, pixels.
+        lidar_to_cam: (4, 4) rigid transform, LiDAR frame -> camera frame
+            (x right, y down, z forward), metres.
+        width, height: image size in pixels.
+        name: optional camera name (e.g. ``"CAM_FRONT"``).
+    """
+
+    K: NDArray[np.float64]
+    lidar_to_cam: NDArray[np.float64]
+    width: int
+    height: int
+    name: str = ""
+    lidar_to_image: NDArray[np.float64] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        K = _matrix("K", self.K, (3, 3))
+        T = _matrix("lidar_to_cam", self.lidar_to_cam, (4, 4))
+        if abs(np.linalg.det(K)) < 1e-9 or K[2, 2] == 0:
+            raise ValueError(f"K: expected invertible intrinsics, got {K.tolist()}")
+        if not np.allclose(T[3], [0, 0, 0, 1]):
+            raise ValueError(f"lidar_to_cam: expected last row [0, 0, 0, 1], got {T[3].tolist()}")
+        if abs(np.linalg.det(T[:3, :3])) < 1e-9:
+            raise ValueError("lidar_to_cam: expected an invertible rotation block, got a singular one")
+        for dim in ("width", "height"):
+            v = getattr(self, dim)
+            if not (isinstance(v, int | np.integer) and v > 0):
+                raise ValueError(f"{dim}: expected a positive integer pixel count, got {v!r}")
+        P = K @ T[:3]
+        P.setflags(write=False)
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "lidar_to_cam", T)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+        object.__setattr__(self, "lidar_to_image", P)
+
+    @classmethod
+    def from_matrices(
+        cls, cam2img: ArrayLike, lidar2cam: ArrayLike, width: int, height: int, name: str = ""
+    ) -> Calib:
+        """From mmdetection3d-style matrices: ``cam2img`` (3, 3) or (3, 4) / (4, 4)
+        (only the 3x3 block is used, as for nuScenes) and ``lidar2cam`` (4, 4)."""
+        K = np.asarray(cam2img, dtype=np.float64)
+        if K.ndim != 2 or K.shape[0] < 3 or K.shape[1] < 3:
+            raise ValueError(f"cam2img: expected shape (3, 3), (3, 4) or (4, 4), got {K.shape}")
+        if K.shape[1] == 4 and np.abs(K[:3, 3]).max() > 1e-9:
+            raise ValueError(
+                "cam2img: a non-zero 4th column (stereo baseline) is not a pinhole K; "
+                "use Calib.from_projection"
+            )
+        return cls(K[:3, :3], np.asarray(lidar2cam, dtype=np.float64), width, height, name)
+
+    @classmethod
+    def from_projection(
+        cls, P: ArrayLike, lidar_to_rect: ArrayLike, width: int, height: int, name: str = ""
+    ) -> Calib:
+        """From a rectified 3x4 camera matrix ``P = K [I | t]`` (KITTI's ``P2``, whose
+        4th column is the stereo baseline offset) and the (4, 4) LiDAR -> rectified
+        reference camera transform. Projects exactly like ``P @ lidar_to_rect``."""
+        P = _matrix("P", P, (3, 4))
+        T = _matrix("lidar_to_rect", lidar_to_rect, (4, 4))
+        K = P[:, :3]
+        # P = K [I | t]  =>  t = K^-1 P[:, 3]; fold t into the rigid transform
+        offset = np.eye(4)
+        offset[:3, 3] = np.linalg.solve(K, P[:, 3])
+        return cls(K, offset @ T, width, height, name)
+
+    @classmethod
+    def from_kitti(cls, path: str | PathLike[str], width: int, height: int) -> Calib:
+        """Read a KITTI object calib file; projects like ``P2 @ R0_rect @ Tr_velo_to_cam``."""
+        c = read_kitti_calib(path)
+        return cls.from_projection(c["P2"], c["R0_rect"] @ c["Tr_velo_to_cam"], width, height, "image_2")
+
+    @property
+    def cam_to_lidar(self) -> NDArray[np.float64]:
+        """(4, 4) inverse of ``lidar_to_cam``."""
+        return np.linalg.inv(self.lidar_to_cam)
+
+    def unproject(self, u: ArrayLike, v: ArrayLike, depth: ArrayLike) -> NDArray[np.float64]:
+        """Pixels (u, v) at camera depth ``depth`` (m) -> LiDAR xyz, shape (..., 3)."""
+        u, v, d = np.broadcast_arrays(*(np.asarray(x, np.float64) for x in (u, v, depth)))
+        cam = np.stack([u * d, v * d, d], axis=-1) @ np.linalg.inv(self.K).T
+        T = self.cam_to_lidar
+        return cam @ T[:3, :3].T + T[:3, 3]
+
+
+def read_kitti_calib(path: str | PathLike[str]) -> dict[str, NDArray[np.float64]]:
+    """Parse a KITTI calib file into P0..P3 (3, 4), R0_rect (4, 4, padded) and
+    Tr_velo_to_cam / Tr_imu_to_velo (4, 4, padded)."""
+    raw: dict[str, NDArray[np.float64]] = {}
+    for line in Path(path).read_text().splitlines():
+        if ":" not in line:
+            continue
+        key, vals = line.split(":", 1)
+        raw[key.strip()] = np.array(vals.split(), dtype=np.float64)
+    need = {"P2": 12, "R0_rect": 9, "Tr_velo_to_cam": 12}
+    for key, n in need.items():
+        if key not in raw or raw[key].size != n:
+            got = raw[key].size if key in raw else "nothing"
+            raise ValueError(f"{path}: expected {key} with {n} numbers, got {got}")
+    out: dict[str, NDArray[np.float64]] = {}
+    for key, v in raw.items():
+        if v.size == 12:
+            m = v.reshape(3, 4)
+            if key.startswith("Tr"):
+                m = np.vstack([m, [0, 0, 0, 1]])
+            out[key] = m
+        elif v.size == 9:
+            m = np.eye(4)
+            m[:3, :3] = v.reshape(3, 3)
+            out[key] = m
+    return out

@@ -1,0 +1,339 @@
+//! Box corners and points in rotated boxes.
+//!
+//! The inside rule is OpenPCDet's (`roiaware_pool3d`): a point p is inside box
+//! b when `|p.z - b.z| <= dz/2` and, in the box frame,
+//! `|x'| < dx/2 + margin` and `|y'| < dy/2 + margin` with
+//! `x' = dx_w cos(h) + dy_w sin(h)`, `y' = -dx_w sin(h) + dy_w cos(h)`
+//! (dx_w, dy_w the world offsets from the centre). OpenPCDet's CPU op uses
+//! margin 0.01, its GPU op (which the authors' seeker calls) 1e-5. The test
+//! runs in f32 with the same operation order, so counts match bit for bit.
+//! A point inside two boxes counts for both; no M x N mask is ever built.
+
+use ndarray::ArrayView2;
+use rayon::prelude::*;
+
+/// Corner sign template, OpenPCDet's order (see the diagram in lib.rs).
+pub const CORNER_SIGNS: [[f64; 3]; 8] = [
+    [1., 1., -1.],
+    [1., -1., -1.],
+    [-1., -1., -1.],
+    [-1., 1., -1.],
+    [1., 1., 1.],
+    [1., -1., 1.],
+    [-1., -1., 1.],
+    [-1., 1., 1.],
+];
+
+/// The 12 edges of a box as pairs of corner indices.
+pub const EDGES: [[usize; 2]; 12] = [
+    [0, 1],
+    [1, 2],
+    [2, 3],
+    [3, 0],
+    [4, 5],
+    [5, 6],
+    [6, 7],
+    [7, 4],
+    [0, 4],
+    [1, 5],
+    [2, 6],
+    [3, 7],
+];
+
+/// Read box row `m` of an `(M, 7)` view as f64.
+#[inline]
+pub fn row7(boxes: &ArrayView2<f32>, m: usize) -> [f64; 7] {
+    let r = boxes.row(m);
+    std::array::from_fn(|k| r[k] as f64)
+}
+
+/// The 8 corners of one box `[x, y, z, dx, dy, dz, heading]`.
+pub fn corners(b: &[f64; 7]) -> [[f64; 3]; 8] {
+    let (s, c) = b[6].sin_cos();
+    CORNER_SIGNS.map(|[sx, sy, sz]| {
+        let lx = sx * b[3] * 0.5;
+        let ly = sy * b[4] * 0.5;
+        [
+            b[0] + lx * c - ly * s,
+            b[1] + lx * s + ly * c,
+            b[2] + sz * b[5] * 0.5,
+        ]
+    })
+}
+
+/// `(M, 7) -> (M * 8 * 3)` corners, row-major `(M, 8, 3)`.
+pub fn box_corners(boxes: ArrayView2<f32>) -> Vec<f32> {
+    let m = boxes.nrows();
+    let mut out = vec![0f32; m * 24];
+    out.par_chunks_mut(24).enumerate().for_each(|(i, o)| {
+        for (k, p) in corners(&row7(&boxes, i)).iter().enumerate() {
+            o[3 * k] = p[0] as f32;
+            o[3 * k + 1] = p[1] as f32;
+            o[3 * k + 2] = p[2] as f32;
+        }
+    });
+    out
+}
+
+/// Per-box constants of the inside test, all f32 as in OpenPCDet's kernel.
+#[derive(Clone, Copy, Debug)]
+pub struct BoxConst {
+    pub cx: f32,
+    pub cy: f32,
+    pub cz: f32,
+    pub cos: f32,
+    pub sin: f32,
+    /// dx/2 + margin
+    pub hx: f32,
+    /// dy/2 + margin
+    pub hy: f32,
+    /// dz/2 (no margin on z)
+    pub hz: f32,
+}
+
+impl BoxConst {
+    pub fn new(b: [f32; 7], margin: f32) -> Self {
+        let h = b[6] as f64;
+        BoxConst {
+            cx: b[0],
+            cy: b[1],
+            cz: b[2],
+            cos: h.cos() as f32,
+            sin: h.sin() as f32,
+            hx: b[3] / 2.0 + margin,
+            hy: b[4] / 2.0 + margin,
+            hz: b[5] / 2.0,
+        }
+    }
+
+    #[inline(always)]
+    pub fn contains(&self, x: f32, y: f32, z: f32) -> bool {
+        let dx = x - self.cx;
+        let dy = y - self.cy;
+        let lx = dx * self.cos + dy * self.sin;
+        let ly = dy * self.cos - dx * self.sin;
+        (lx.abs() < self.hx) & (ly.abs() < self.hy) & ((z - self.cz).abs() <= self.hz)
+    }
+}
+
+fn consts(boxes: &ArrayView2<f32>, margin: f32) -> Vec<BoxConst> {
+    (0..boxes.nrows())
+        .map(|m| {
+            let r = boxes.row(m);
+            BoxConst::new(std::array::from_fn(|k| r[k]), margin)
+        })
+        .collect()
+}
+
+/// Points per tile: 3 x 4 B x 2048 = 24 KiB of SoA coordinates stay in L1
+/// while every box sweeps over them, so DRAM traffic is per point, not per test.
+pub const TILE: usize = 2048;
+
+/// The inner loop, written so that LLVM vectorises it across points; `simd.rs`
+/// compiles it for AVX-512 / AVX2 / baseline.
+#[inline(always)]
+pub fn count_tile_generic(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
+    for (b, o) in boxes.iter().zip(out.iter_mut()) {
+        let mut n = 0u32;
+        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
+            n += b.contains(x, y, z) as u32;
+        }
+        *o += n;
+    }
+}
+
+/// Structure-of-arrays copy of the xyz columns of `points`.
+pub struct Soa {
+    pub x: Vec<f32>,
+    pub y: Vec<f32>,
+    pub z: Vec<f32>,
+}
+
+impl Soa {
+    pub fn new(points: &ArrayView2<f32>) -> Self {
+        Soa {
+            x: points.column(0).to_vec(),
+            y: points.column(1).to_vec(),
+            z: points.column(2).to_vec(),
+        }
+    }
+
+    /// The subset `idx` of `points` (used for frustum points).
+    pub fn gather(points: &ArrayView2<f32>, idx: &[i64]) -> Self {
+        let g = |c: usize| idx.iter().map(|&i| points[[i as usize, c]]).collect();
+        Soa {
+            x: g(0),
+            y: g(1),
+            z: g(2),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+}
+
+/// Counts of `pts` inside each of `boxes`, serially (one tile sweep).
+pub fn count_soa(pts: &Soa, boxes: &[BoxConst]) -> Vec<u32> {
+    let mut out = vec![0u32; boxes.len()];
+    for start in (0..pts.len()).step_by(TILE) {
+        let end = (start + TILE).min(pts.len());
+        crate::simd::count_tile(
+            &pts.x[start..end],
+            &pts.y[start..end],
+            &pts.z[start..end],
+            boxes,
+            &mut out,
+        );
+    }
+    out
+}
+
+/// `(N, 3+C), (M, 7) -> (M,)`: number of points inside each box.
+///
+/// Parallel over box chunks when there are many boxes, otherwise over point
+/// tiles (per-thread counts are summed), so both "many candidates, few
+/// points" and "few boxes, a whole sweep" use every core.
+pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: f32) -> Vec<i64> {
+    let m = boxes.nrows();
+    if m == 0 || points.nrows() == 0 {
+        return vec![0; m];
+    }
+    let pts = Soa::new(&points);
+    let bc = consts(&boxes, margin);
+    let threads = crate::par::num_threads();
+    let counts: Vec<u32> = if m >= 8 * threads {
+        // chunks of boxes, each sweeping all point tiles
+        let chunk = m.div_ceil(4 * threads).max(8);
+        bc.par_chunks(chunk)
+            .flat_map_iter(|bs| count_soa(&pts, bs))
+            .collect()
+    } else {
+        let n = pts.len();
+        (0..n.div_ceil(TILE))
+            .into_par_iter()
+            .fold(
+                || vec![0u32; m],
+                |mut acc, t| {
+                    let (s, e) = (t * TILE, ((t + 1) * TILE).min(n));
+                    crate::simd::count_tile(
+                        &pts.x[s..e],
+                        &pts.y[s..e],
+                        &pts.z[s..e],
+                        &bc,
+                        &mut acc,
+                    );
+                    acc
+                },
+            )
+            .reduce(
+                || vec![0u32; m],
+                |mut a, b| {
+                    a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            )
+    };
+    counts.into_iter().map(i64::from).collect()
+}
+
+/// `(N, 3+C), (M, 7) -> offsets (M+1,), indices`: the points inside each box,
+/// CSR style (box m owns `indices[offsets[m]..offsets[m+1]]`, ascending).
+pub fn points_in_boxes_indices(
+    points: ArrayView2<f32>,
+    boxes: ArrayView2<f32>,
+    margin: f32,
+) -> (Vec<i64>, Vec<i64>) {
+    let pts = Soa::new(&points);
+    let bc = consts(&boxes, margin);
+    let per_box: Vec<Vec<i64>> = bc
+        .par_iter()
+        .map(|b| {
+            (0..pts.len())
+                .filter(|&i| b.contains(pts.x[i], pts.y[i], pts.z[i]))
+                .map(|i| i as i64)
+                .collect()
+        })
+        .collect();
+    csr(per_box)
+}
+
+/// Flatten per-item index lists into (offsets, indices).
+pub fn csr(lists: Vec<Vec<i64>>) -> (Vec<i64>, Vec<i64>) {
+    let mut offsets = Vec::with_capacity(lists.len() + 1);
+    offsets.push(0i64);
+    let total: usize = lists.iter().map(Vec::len).sum();
+    let mut flat = Vec::with_capacity(total);
+    for l in lists {
+        flat.extend_from_slice(&l);
+        offsets.push(flat.len() as i64);
+    }
+    (offsets, flat)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::array;
+
+    #[test]
+    fn corners_of_unit_box_rotated_90() {
+        let c = corners(&[1.0, 2.0, 3.0, 4.0, 2.0, 2.0, std::f64::consts::FRAC_PI_2]);
+        // corner 0 = centre + R(90)(2, 1, -1) = (1 - 1, 2 + 2, 2)
+        assert!((c[0][0] - 0.0).abs() < 1e-12);
+        assert!((c[0][1] - 4.0).abs() < 1e-12);
+        assert!((c[0][2] - 2.0).abs() < 1e-12);
+        assert!((c[6][2] - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn inside_rule_faces() {
+        let boxes = array![[0.0f32, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]];
+        // on the z face: inside (<=); on the x face: outside (<) with margin 0
+        let pts = array![
+            [0.0f32, 0.0, 1.0],
+            [1.0, 0.0, 0.0],
+            [0.5, 0.5, 0.5],
+            [0.0, 0.0, 1.01]
+        ];
+        assert_eq!(points_in_boxes(pts.view(), boxes.view(), 0.0), vec![2]);
+        // the x face counts with a margin
+        assert_eq!(points_in_boxes(pts.view(), boxes.view(), 0.01), vec![3]);
+        let (o, i) = points_in_boxes_indices(pts.view(), boxes.view(), 0.0);
+        assert_eq!((o, i), (vec![0, 2], vec![0, 2]));
+    }
+
+    #[test]
+    fn rotated_box_and_overlap_counts_twice() {
+        // a 4 x 1 box rotated by 90 degrees spans y in (-2, 2), x in (-0.5, 0.5)
+        let boxes = array![
+            [0.0f32, 0.0, 0.0, 4.0, 1.0, 1.0, std::f32::consts::FRAC_PI_2],
+            [0.0f32, 0.0, 0.0, 4.0, 1.0, 1.0, 0.0]
+        ];
+        let pts = array![[0.0f32, 1.5, 0.0], [1.5, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        assert_eq!(points_in_boxes(pts.view(), boxes.view(), 0.0), vec![2, 2]);
+    }
+
+    #[test]
+    fn tiles_and_parallel_paths_agree() {
+        let n = 3 * TILE + 17;
+        let pts = ndarray::Array2::from_shape_fn((n, 4), |(i, c)| {
+            ((i * 7919 + c * 104729) % 1000) as f32 / 100.0 - 5.0
+        });
+        let boxes = ndarray::Array2::from_shape_fn((50, 7), |(m, c)| match c {
+            0..=2 => (m % 7) as f32 - 3.0,
+            3..=5 => 1.0 + (m % 3) as f32,
+            _ => m as f32 * 0.3,
+        });
+        let all = points_in_boxes(pts.view(), boxes.view(), 0.01);
+        let few = points_in_boxes(pts.view(), boxes.slice(ndarray::s![..2, ..]), 0.01);
+        assert_eq!(&all[..2], &few[..]);
+        let (o, _) = points_in_boxes_indices(pts.view(), boxes.view(), 0.01);
+        let from_csr: Vec<i64> = o.windows(2).map(|w| w[1] - w[0]).collect();
+        assert_eq!(all, from_csr);
+    }
+}

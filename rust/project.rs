@@ -1,0 +1,200 @@
+//! Projection of points and boxes into a pinhole camera.
+//!
+//! `P` is the 3x4 lidar -> image matrix; a point X projects to
+//! `(u, v) = (p0 X / p2 X, p1 X / p2 X)` and its camera depth is `w = p2 X`.
+
+use crate::Proj;
+use crate::boxes::{EDGES, corners, row7};
+use ndarray::ArrayView2;
+use rayon::prelude::*;
+
+/// How a 3D box becomes an image rectangle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Projection {
+    /// Clip the box against the plane `w = near` first, project the clipped
+    /// solid's vertices, then clip the rectangle to the image. A box partly
+    /// behind the camera is not inflated.
+    Clip { near: f64 },
+    /// The authors' variant (FnP `calc_iou`): clamp each corner's depth to
+    /// >= 1e-5, project, clamp u, v to the image, take min/max.
+    Clamp,
+}
+
+/// Homogeneous projection of one point: (u*w, v*w, w).
+#[inline]
+pub fn apply(p: &Proj, x: f64, y: f64, z: f64) -> [f64; 3] {
+    let r = |i: usize| p[(i, 0)] * x + p[(i, 1)] * y + p[(i, 2)] * z + p[(i, 3)];
+    [r(0), r(1), r(2)]
+}
+
+/// `(N, 3+C) -> (N * 3)` row-major `(u, v, depth)`; u = v = NaN where depth <= 0.
+pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Vec<f32> {
+    let n = points.nrows();
+    let mut out = vec![0f32; n * 3];
+    out.par_chunks_mut(3 * 1024).enumerate().for_each(|(c, o)| {
+        for (k, uvd) in o.chunks_mut(3).enumerate() {
+            let i = c * 1024 + k;
+            let [a, b, w] = apply(
+                p,
+                points[[i, 0]] as f64,
+                points[[i, 1]] as f64,
+                points[[i, 2]] as f64,
+            );
+            let (u, v) = if w > 0.0 {
+                (a / w, b / w)
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            uvd.copy_from_slice(&[u as f32, v as f32, w as f32]);
+        }
+    });
+    out
+}
+
+/// The image rectangle `[x1, y1, x2, y2]` of a box's corners, clipped to the
+/// `width x height` image, or None if nothing of it is visible.
+pub fn rect_of_corners(
+    c: &[[f64; 3]; 8],
+    p: &Proj,
+    width: f64,
+    height: f64,
+    mode: Projection,
+) -> Option<[f64; 4]> {
+    let h: [[f64; 3]; 8] = c.map(|q| apply(p, q[0], q[1], q[2]));
+    let (mut x1, mut y1, mut x2, mut y2) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
+    let mut add = |u: f64, v: f64| {
+        x1 = x1.min(u);
+        y1 = y1.min(v);
+        x2 = x2.max(u);
+        y2 = y2.max(v);
+    };
+    match mode {
+        Projection::Clamp => {
+            if h.iter().all(|q| q[2] <= 0.0) {
+                return None;
+            }
+            for q in &h {
+                let w = q[2].clamp(1e-5, 1e5);
+                add((q[0] / w).clamp(0.0, width), (q[1] / w).clamp(0.0, height));
+            }
+        }
+        Projection::Clip { near } => {
+            // Vertices of (box ∩ {w >= near}): the corners in front plus the
+            // points where edges cross the plane. w is affine in X, so the
+            // crossing is a linear interpolation of the homogeneous coordinates.
+            for q in &h {
+                if q[2] >= near {
+                    add(q[0] / q[2], q[1] / q[2]);
+                }
+            }
+            for [a, b] in EDGES {
+                let (qa, qb) = (h[a], h[b]);
+                if (qa[2] - near) * (qb[2] - near) < 0.0 {
+                    let t = (near - qa[2]) / (qb[2] - qa[2]);
+                    let u = qa[0] + t * (qb[0] - qa[0]);
+                    let v = qa[1] + t * (qb[1] - qa[1]);
+                    add(u / near, v / near);
+                }
+            }
+            if x1 > x2 {
+                return None; // entirely behind the near plane
+            }
+            x1 = x1.clamp(0.0, width);
+            x2 = x2.clamp(0.0, width);
+            y1 = y1.clamp(0.0, height);
+            y2 = y2.clamp(0.0, height);
+        }
+    }
+    (x2 > x1 && y2 > y1).then_some([x1, y1, x2, y2])
+}
+
+/// `(M, 7) -> rects (M * 4), visible (M,)`. Invisible boxes get a zero rect.
+pub fn project_boxes(
+    boxes: ArrayView2<f32>,
+    p: &Proj,
+    width: f64,
+    height: f64,
+    mode: Projection,
+) -> (Vec<f32>, Vec<bool>) {
+    let m = boxes.nrows();
+    let res: Vec<Option<[f64; 4]>> = (0..m)
+        .into_par_iter()
+        .with_min_len(256)
+        .map(|i| rect_of_corners(&corners(&row7(&boxes, i)), p, width, height, mode))
+        .collect();
+    let mut rects = Vec::with_capacity(4 * m);
+    let mut vis = Vec::with_capacity(m);
+    for r in res {
+        rects.extend(r.unwrap_or([0.0; 4]).map(|x| x as f32));
+        vis.push(r.is_some());
+    }
+    (rects, vis)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Camera at the origin looking along +x (lidar), image 100 x 100, f = 50.
+    fn cam() -> Proj {
+        // camera axes: x_c = -y, y_c = -z, z_c = x
+        Proj::new(
+            50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        )
+    }
+
+    #[test]
+    fn centred_box_projects_symmetrically() {
+        let c = corners(&[10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+        let r = rect_of_corners(&c, &cam(), 100.0, 100.0, Projection::Clip { near: 0.1 }).unwrap();
+        // nearest face at depth 9: +-1 m -> 50 -+ 50/9
+        let e = 50.0 / 9.0;
+        for (a, b) in r.iter().zip([50.0 - e, 50.0 - e, 50.0 + e, 50.0 + e]) {
+            assert!((a - b).abs() < 1e-9, "{r:?}");
+        }
+    }
+
+    #[test]
+    fn box_behind_camera_is_invisible_and_straddling_box_is_not_inflated() {
+        let behind = corners(&[-10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
+        assert!(
+            rect_of_corners(
+                &behind,
+                &cam(),
+                100.0,
+                100.0,
+                Projection::Clip { near: 0.1 }
+            )
+            .is_none()
+        );
+        assert!(rect_of_corners(&behind, &cam(), 100.0, 100.0, Projection::Clamp).is_none());
+        // a box around the camera's near plane covers the whole image when
+        // clipped; the clamp variant squeezes its behind-camera corners to 0
+        let around = corners(&[0.5, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0]);
+        let clip = rect_of_corners(
+            &around,
+            &cam(),
+            100.0,
+            100.0,
+            Projection::Clip { near: 0.1 },
+        );
+        assert_eq!(clip, Some([0.0, 0.0, 100.0, 100.0]));
+        let clamp = rect_of_corners(&around, &cam(), 100.0, 100.0, Projection::Clamp).unwrap();
+        for (a, b) in clamp.iter().zip([0.0, 0.0, 70.0, 70.0]) {
+            assert!((a - b).abs() < 1e-9, "{clamp:?}");
+        }
+    }
+
+    #[test]
+    fn project_points_depth_and_nan_behind() {
+        let pts = ndarray::array![[10.0f32, 0.0, 0.0], [-1.0, 0.0, 0.0]];
+        let out = project_points(pts.view(), &cam());
+        assert_eq!(&out[..3], &[50.0, 50.0, 10.0]);
+        assert!(out[3].is_nan() && out[5] == -1.0);
+    }
+}

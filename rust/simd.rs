@@ -1,0 +1,57 @@
+//! Runtime CPU-feature dispatch for the point-in-box inner loop.
+//!
+//! The kernel is written once (`boxes::count_tile_generic`, plain Rust that
+//! LLVM auto-vectorises) and compiled three times: for AVX-512, for AVX2 and
+//! for the baseline target. A wheel is built for baseline x86-64 (SSE2), which
+//! alone reaches only about a third of the AVX-512 speed (PERFORMANCE.md 4.1).
+//! This is the one module that needs `unsafe`: calling a `#[target_feature]`
+//! function is only sound after checking that the CPU has the feature, which
+//! `is_x86_feature_detected!` does right before each call.
+#![allow(unsafe_code)]
+
+use crate::boxes::{BoxConst, count_tile_generic};
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn tile_avx512(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
+    count_tile_generic(xs, ys, zs, boxes, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn tile_avx2(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
+    count_tile_generic(xs, ys, zs, boxes, out)
+}
+
+/// Which instruction set the point-in-box kernel runs with on this CPU.
+pub fn isa() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vl")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512dq")
+        {
+            return "avx512";
+        }
+        if std::is_x86_feature_detected!("avx2") {
+            return "avx2";
+        }
+    }
+    "baseline"
+}
+
+/// `out[j] += #points of this tile inside boxes[j]`, on the best ISA available.
+pub fn count_tile(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() just checked that the CPU supports these features.
+            "avx512" => return unsafe { tile_avx512(xs, ys, zs, boxes, out) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { tile_avx2(xs, ys, zs, boxes, out) },
+            _ => {}
+        }
+    }
+    count_tile_generic(xs, ys, zs, boxes, out)
+}
