@@ -171,6 +171,16 @@ pub fn iou_2d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
     matrix(&rects(&a), &rects(&b), rect_iou)
 }
 
+/// `(K, 4), (K, 4) -> (K,)` IoU of `a[i]` with `b[i]`.
+pub fn iou_2d_pairs(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
+    let (ra, rb) = (rects(&a), rects(&b));
+    ra.par_iter()
+        .with_min_len(4096)
+        .zip(rb.par_iter())
+        .map(|(x, y)| rect_iou(x, y) as f32)
+        .collect()
+}
+
 /// Greedy NMS: visit items by descending score (ties: lower index first),
 /// keep one unless its IoU with an already kept item is > `threshold`.
 /// Returns the kept indices in visiting order.

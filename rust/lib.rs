@@ -40,6 +40,7 @@ pub mod frustum;
 pub mod iou;
 pub mod par;
 pub mod project;
+pub mod seek;
 mod simd;
 
 #[cfg(feature = "python")]

@@ -7,11 +7,13 @@
 //! float32 arrays are used without a copy (C order or strided alike).
 
 use crate::project::Projection;
+use crate::seek::{Camera, HeightMode, Params};
 use crate::{Error, Proj, boxes, frustum, iou, par, project};
 use ndarray::{Array2, Array3, ArrayView2, Ix2};
 use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 type Floats<'py> = PyArrayLikeDyn<'py, f32, AllowTypeChange>;
 type Doubles<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
@@ -345,6 +347,28 @@ fn iou_2d<'py>(
     Ok(mat(py, out, nb))
 }
 
+/// (K, 4), (K, 4) -> (K,) float32 IoU of a[i] with b[i].
+#[pyfunction]
+fn iou_2d_pairs<'py>(
+    py: Python<'py>,
+    a: Floats<'py>,
+    b: Floats<'py>,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
+    if a.nrows() != b.nrows() {
+        return Err(err(
+            "b",
+            format!(
+                "expected shape ({}, 4) like a, got ({}, 4)",
+                a.nrows(),
+                b.nrows()
+            ),
+        ));
+    }
+    let out = py.detach(|| par::install(|| iou::iou_2d_pairs(a, b)));
+    Ok(out.into_pyarray(py))
+}
+
 /// (Ma, 7), (Mb, 7) -> (Ma, Mb) float32 rotated bird's-eye-view IoU (exact).
 #[pyfunction]
 fn iou_bev<'py>(
@@ -402,6 +426,205 @@ fn nms_2d<'py>(
     Ok(out.into_pyarray(py))
 }
 
+fn in_range(name: &str, x: f64, lo: f64, hi: f64) -> PyResult<f64> {
+    if x.is_finite() && (lo..=hi).contains(&x) {
+        Ok(x)
+    } else {
+        Err(err(
+            name,
+            format!("expected a value in [{lo}, {hi}], got {x}"),
+        ))
+    }
+}
+
+fn positive(name: &str, x: f64) -> PyResult<f64> {
+    if x.is_finite() && x > 0.0 {
+        Ok(x)
+    } else {
+        Err(err(name, format!("expected a finite value > 0, got {x}")))
+    }
+}
+
+/// The greedy box seeker over a whole frame (see rust/seek.rs).
+///
+/// (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
+/// (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height) -> dict of
+/// arrays: boxes (K, 7), score, density, iou (K,) float32, n_points, n_inside,
+/// n_candidates (K,) int64, reason (K,) uint8 (0 ok, 1 no points,
+/// 2 nothing in range, 3 IoU gate).
+#[pyfunction]
+#[pyo3(signature = (
+    points, boxes2d, cameras, anchors, lidar_to_image, image_sizes, *,
+    depth_steps, scales, headings, depth_quantiles, depth_range, max_range, min_iou,
+    density_weight, iou_weight, clamp_to_points, inside_margin, front_temperature,
+    projection = "clamp", near = 0.1, height_mode = "frustum", crop_near = 1e-5
+))]
+#[allow(clippy::too_many_arguments)]
+fn seek<'py>(
+    py: Python<'py>,
+    points: Floats<'py>,
+    boxes2d: Floats<'py>,
+    cameras: PyArrayLikeDyn<'py, i64, AllowTypeChange>,
+    anchors: Floats<'py>,
+    lidar_to_image: Doubles<'py>,
+    image_sizes: Doubles<'py>,
+    depth_steps: usize,
+    scales: Vec<f64>,
+    headings: Vec<f64>,
+    depth_quantiles: (f64, f64),
+    depth_range: (f64, f64),
+    max_range: f64,
+    min_iou: f64,
+    density_weight: f64,
+    iou_weight: f64,
+    clamp_to_points: bool,
+    inside_margin: f64,
+    front_temperature: f64,
+    projection: &str,
+    near: f64,
+    height_mode: &str,
+    crop_near: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let pts = points3(&points)?;
+    let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
+    let k = b2.nrows();
+    let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
+    if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
+        return Err(err(
+            "anchors",
+            format!(
+                "expected ({k}, 3) positive sizes, got shape {}",
+                shape_str(an.shape())
+            ),
+        ));
+    }
+    let p = lidar_to_image.as_array();
+    if p.ndim() != 3 || p.shape()[1..] != [3, 4] {
+        return Err(err(
+            "lidar_to_image",
+            format!("expected shape (C, 3, 4), got {}", shape_str(p.shape())),
+        ));
+    }
+    let c = p.shape()[0];
+    let sz = image_sizes.as_array();
+    if sz.shape() != [c, 2] {
+        return Err(err(
+            "image_sizes",
+            format!("expected shape ({c}, 2), got {}", shape_str(sz.shape())),
+        ));
+    }
+    let mut cams = Vec::with_capacity(c);
+    for i in 0..c {
+        let m = Proj::from_fn(|r, q| p[[i, r, q]]);
+        check_projection(&m)?;
+        let (w, h) = (sz[[i, 0]], sz[[i, 1]]);
+        image_size(w, h)?;
+        cams.push(Camera {
+            p: m,
+            width: w,
+            height: h,
+        });
+    }
+    let cam_arr = cameras.as_array();
+    if cam_arr.ndim() != 1 || cam_arr.len() != k {
+        return Err(err(
+            "cameras",
+            format!("expected shape ({k},), got {}", shape_str(cam_arr.shape())),
+        ));
+    }
+    let mut cam_of = Vec::with_capacity(k);
+    for &ci in cam_arr.iter() {
+        if ci < 0 || ci as usize >= c {
+            return Err(err(
+                "cameras",
+                format!("expected camera indices in [0, {c}), got {ci}"),
+            ));
+        }
+        cam_of.push(ci as usize);
+    }
+    if depth_steps == 0 {
+        return Err(err("depth_steps", "expected >= 1, got 0"));
+    }
+    if scales.is_empty() || scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(err(
+            "scales",
+            format!("expected a non-empty list of positive scales, got {scales:?}"),
+        ));
+    }
+    if headings.is_empty() || headings.iter().any(|h| !h.is_finite()) {
+        return Err(err(
+            "headings",
+            format!("expected a non-empty list of finite angles, got {headings:?}"),
+        ));
+    }
+    let (qlo, qhi) = depth_quantiles;
+    in_range("depth_quantiles", qlo, 0.0, 1.0)?;
+    in_range("depth_quantiles", qhi, 0.0, 1.0)?;
+    if qlo > qhi {
+        return Err(err(
+            "depth_quantiles",
+            format!("expected lo <= hi, got ({qlo}, {qhi})"),
+        ));
+    }
+    let (dmin, dmax) = depth_range;
+    if !(dmin.is_finite() && dmax.is_finite() && 0.0 <= dmin && dmin < dmax) {
+        return Err(err(
+            "depth_range",
+            format!("expected 0 <= min < max (m), got ({dmin}, {dmax})"),
+        ));
+    }
+    let prm = Params {
+        depth_steps,
+        scales,
+        headings,
+        depth_quantiles,
+        depth_range,
+        max_range: positive("max_range", max_range)?,
+        min_iou: in_range("min_iou", min_iou, 0.0, 1.0)?,
+        density_weight: nonneg("density_weight", density_weight)?,
+        iou_weight: nonneg("iou_weight", iou_weight)?,
+        clamp_to_points,
+        inside_margin: nonneg("inside_margin", inside_margin)? as f32,
+        front_temperature: positive("front_temperature", front_temperature)?,
+        projection: projection_mode(projection, near)?,
+        height_mode: match height_mode {
+            "frustum" => HeightMode::Frustum,
+            "ground" => HeightMode::Ground,
+            _ => {
+                return Err(err(
+                    "height_mode",
+                    format!("expected 'frustum' or 'ground', got {height_mode:?}"),
+                ));
+            }
+        },
+        crop_near: nonneg("crop_near", crop_near)?,
+    };
+    let found =
+        py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
+    let d = PyDict::new(py);
+    let col = |f: &dyn Fn(&crate::seek::Found) -> f32| found.iter().map(f).collect::<Vec<f32>>();
+    let icol = |f: &dyn Fn(&crate::seek::Found) -> i64| found.iter().map(f).collect::<Vec<i64>>();
+    d.set_item(
+        "boxes",
+        mat(py, found.iter().flat_map(|f| f.bbox).collect(), 7),
+    )?;
+    d.set_item("score", col(&|f| f.score).into_pyarray(py))?;
+    d.set_item("density", col(&|f| f.density).into_pyarray(py))?;
+    d.set_item("iou", col(&|f| f.iou).into_pyarray(py))?;
+    d.set_item("n_points", icol(&|f| f.n_points).into_pyarray(py))?;
+    d.set_item("n_inside", icol(&|f| f.n_inside).into_pyarray(py))?;
+    d.set_item("n_candidates", icol(&|f| f.n_candidates).into_pyarray(py))?;
+    d.set_item(
+        "reason",
+        found
+            .iter()
+            .map(|f| f.reason as u8)
+            .collect::<Vec<u8>>()
+            .into_pyarray(py),
+    )?;
+    Ok(d)
+}
+
 /// Threads the kernels use (RAYON_NUM_THREADS, else all cores).
 #[pyfunction]
 fn num_threads() -> usize {
@@ -430,10 +653,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(project_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(crop_frustum, m)?)?;
     m.add_function(wrap_pyfunction!(iou_2d, m)?)?;
+    m.add_function(wrap_pyfunction!(iou_2d_pairs, m)?)?;
     m.add_function(wrap_pyfunction!(iou_bev, m)?)?;
     m.add_function(wrap_pyfunction!(iou_3d, m)?)?;
     m.add_function(wrap_pyfunction!(nms_bev, m)?)?;
     m.add_function(wrap_pyfunction!(nms_2d, m)?)?;
+    m.add_function(wrap_pyfunction!(seek, m)?)?;
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(simd_isa, m)?)?;

@@ -53,6 +53,9 @@ def crop_frustum(
 def iou_2d(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
     """(Ka, 4), (Kb, 4) -> (Ka, Kb) float32 IoU of image rectangles."""
 
+def iou_2d_pairs(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
+    """(K, 4), (K, 4) -> (K,) float32 IoU of a[i] with b[i]."""
+
 def iou_bev(a: ArrayLike, b: ArrayLike) -> NDArray[np.float32]:
     """(Ma, 7), (Mb, 7) -> (Ma, Mb) float32 rotated bird's-eye-view IoU (exact)."""
 
@@ -65,6 +68,40 @@ def nms_bev(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np
 
 def nms_2d(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np.int64]:
     """(K, 4), (K,) -> kept indices (int64): greedy 2D NMS (suppress IoU > threshold)."""
+
+def seek(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    cameras: ArrayLike,
+    anchors: ArrayLike,
+    lidar_to_image: ArrayLike,
+    image_sizes: ArrayLike,
+    *,
+    depth_steps: int,
+    scales: list[float],
+    headings: list[float],
+    depth_quantiles: tuple[float, float],
+    depth_range: tuple[float, float],
+    max_range: float,
+    min_iou: float,
+    density_weight: float,
+    iou_weight: float,
+    clamp_to_points: bool,
+    inside_margin: float,
+    front_temperature: float,
+    projection: str = "clamp",
+    near: float = 0.1,
+    height_mode: str = "frustum",
+    crop_near: float = 1e-5,
+) -> dict[str, NDArray[np.generic]]:
+    """The greedy box seeker over a whole frame (see rust/seek.rs).
+
+    (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
+    (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height) -> dict of
+    arrays: boxes (K, 7), score, density, iou (K,) float32, n_points, n_inside,
+    n_candidates (K,) int64, reason (K,) uint8 (0 ok, 1 no points,
+    2 nothing in range, 3 IoU gate).
+    """
 
 def num_threads() -> int:
     """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""

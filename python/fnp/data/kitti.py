@@ -1,0 +1,500 @@
+"""KITTI 3D-object files: point clouds, calibration, labels and result files.
+
+Layout (``<root>/training`` or ``<root>`` itself)::
+
+    calib/NNNNNN.txt  image_2/NNNNNN.png  label_2/NNNNNN.txt
+    velodyne/NNNNNN.bin  (or velodyne_in_image/, velodyne_reduced/)
+
+Frames: LiDAR (Velodyne) x forward, y left, z up; label boxes live in the
+*rectified* camera-0 frame (x right, y down, z forward) with the location at the
+**bottom centre**. fnp boxes are OpenPCDet's ``[x, y, z, dx, dy, dz, heading]``
+in the LiDAR frame with z at the gravity centre. The conversion is
+CONVENTIONS.md 1.5 (OpenPCDet ``boxes3d_kitti_camera_to_lidar``)::
+
+    p_L = inv(R0_rect @ Tr_velo_to_cam) @ [x, y, z, 1]
+    box = [p_L.x, p_L.y, p_L.z + h/2, l, w, h, -(ry + pi/2)]
+
+Camera-box arrays in this module use the label's column order
+``[h, w, l, x, y, z, ry]`` (metres, radians), called "kitti7" below.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fnp.calib import Calib, read_kitti_calib
+
+__all__ = [
+    "KITTI_CLASSES",
+    "KittiCalib",
+    "KittiFrame",
+    "KittiLabels",
+    "boxes_to_kitti_camera",
+    "fov_mask",
+    "format_label_lines",
+    "image_size",
+    "kitti_camera_to_boxes",
+    "kitti_difficulty",
+    "list_frames",
+    "load_frame",
+    "parse_label_lines",
+    "read_calib",
+    "read_labels",
+    "read_velodyne",
+    "write_label_file",
+]
+
+StrPath = str | PathLike[str]
+
+KITTI_CLASSES = (
+    "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare",
+)  # fmt: skip
+VELODYNE_DIRS = ("velodyne", "velodyne_in_image", "velodyne_reduced")
+
+
+# ---------------------------------------------------------------------------------------------
+# point clouds and images
+
+
+def read_velodyne(path: StrPath, num_features: int = 4) -> NDArray[np.float32]:
+    """Read a KITTI ``.bin`` point cloud -> (N, num_features) float32.
+
+    Records are little-endian float32 ``(x, y, z, reflectance)`` (16 bytes), LiDAR
+    frame, metres; reflectance 0..1. Raises FileNotFoundError naming the path, and
+    ValueError when the size is not a multiple of the record size.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"KITTI point cloud not found: {p}")
+    raw = np.fromfile(p, dtype="<f4")
+    if raw.size % num_features:
+        raise ValueError(
+            f"{p}: {raw.size * 4} bytes is not a whole number of {num_features * 4}-byte points"
+        )
+    return raw.reshape(-1, num_features).astype(np.float32, copy=False)
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def image_size(png_path: StrPath) -> tuple[int, int]:
+    """``(width, height)`` in pixels from a PNG's IHDR chunk (reads 24 bytes, no decode)."""
+    p = Path(png_path)
+    if not p.is_file():
+        raise FileNotFoundError(f"image not found: {p}")
+    with p.open("rb") as f:
+        head = f.read(24)
+    if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise ValueError(f"{p}: not a PNG file (no IHDR header)")
+    width, height = struct.unpack(">II", head[16:24])
+    return int(width), int(height)
+
+
+# ---------------------------------------------------------------------------------------------
+# calibration
+
+
+@dataclass(frozen=True, eq=False)
+class KittiCalib:
+    """The raw KITTI calib matrices the label conversion needs.
+
+    Attributes:
+        P2: (3, 4) rectified projection of image_2 (pixels).
+        R0_rect: (3, 3) rectifying rotation of camera 0.
+        Tr_velo_to_cam: (3, 4) ``[R | t]`` Velodyne -> unrectified camera 0 (metres).
+    """
+
+    P2: NDArray[np.float64]
+    R0_rect: NDArray[np.float64]
+    Tr_velo_to_cam: NDArray[np.float64]
+
+    @classmethod
+    def from_file(cls, path: StrPath) -> KittiCalib:
+        """Parse ``calib/NNNNNN.txt`` (see `fnp.calib.read_kitti_calib`)."""
+        c = read_kitti_calib(path)
+        return cls(c["P2"], c["R0_rect"][:3, :3], c["Tr_velo_to_cam"][:3])
+
+    @property
+    def lidar_to_rect(self) -> NDArray[np.float64]:
+        """(4, 4) ``R0_rect(4x4) @ Tr_velo_to_cam(4x4)``: LiDAR -> rectified camera 0."""
+        r0 = np.eye(4)
+        r0[:3, :3] = self.R0_rect
+        v2c = np.eye(4)
+        v2c[:3] = self.Tr_velo_to_cam
+        return r0 @ v2c
+
+    @property
+    def rect_to_lidar(self) -> NDArray[np.float64]:
+        """(4, 4) ``inv(lidar_to_rect)`` (OpenPCDet ``rect_to_lidar``)."""
+        return np.linalg.inv(self.lidar_to_rect)
+
+    def to_calib(self, width: int, height: int) -> Calib:
+        """The image_2 camera as an `fnp.Calib`; projects like ``P2 @ lidar_to_rect``."""
+        return Calib.from_projection(self.P2, self.lidar_to_rect, width, height, "image_2")
+
+
+def read_calib(path: StrPath) -> KittiCalib:
+    """Read a KITTI calib file into a `KittiCalib` (FileNotFoundError if missing)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"KITTI calib file not found: {p}")
+    return KittiCalib.from_file(p)
+
+
+def _as_kitti_calib(calib: KittiCalib | StrPath) -> KittiCalib:
+    return calib if isinstance(calib, KittiCalib) else read_calib(calib)
+
+
+# ---------------------------------------------------------------------------------------------
+# box conversion
+
+
+def _wrap_angle(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Wrap to [-pi, pi)."""
+    return np.asarray((a + np.pi) % (2 * np.pi) - np.pi, dtype=np.float64)
+
+
+def kitti_camera_to_boxes(kitti7: ArrayLike, calib: KittiCalib | StrPath) -> NDArray[np.float64]:
+    """(K, 7) camera boxes ``[h, w, l, x, y, z_bottom, ry]`` -> (K, 7) float64 LiDAR boxes.
+
+    Output is OpenPCDet's ``[x, y, z_centre, dx=l, dy=w, dz=h, heading]`` with
+    ``heading = -(ry + pi/2)`` (not wrapped, as OpenPCDet). Metres and radians.
+    """
+    c = _as_kitti_calib(calib)
+    k = np.asarray(kitti7, dtype=np.float64).reshape(-1, 7)
+    h, w, length = k[:, 0], k[:, 1], k[:, 2]
+    loc = np.concatenate([k[:, 3:6], np.ones((len(k), 1))], axis=1)
+    p = loc @ c.rect_to_lidar.T
+    return np.stack(
+        [p[:, 0], p[:, 1], p[:, 2] + h / 2, length, w, h, -(k[:, 6] + np.pi / 2)], axis=1
+    )
+
+
+def boxes_to_kitti_camera(boxes: ArrayLike, calib: KittiCalib | StrPath) -> NDArray[np.float64]:
+    """(M, 7) LiDAR boxes -> (M, 7) float64 KITTI camera boxes ``[h, w, l, x, y, z, ry]``.
+
+    The inverse of `kitti_camera_to_boxes`: location is the bottom centre in the
+    rectified camera-0 frame (m), ``ry = -heading - pi/2`` wrapped to [-pi, pi).
+    """
+    c = _as_kitti_calib(calib)
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    bottom = np.stack([b[:, 0], b[:, 1], b[:, 2] - b[:, 5] / 2, np.ones(len(b))], axis=1)
+    p = bottom @ c.lidar_to_rect.T
+    ry = _wrap_angle(-b[:, 6] - np.pi / 2)
+    return np.stack([b[:, 5], b[:, 4], b[:, 3], p[:, 0], p[:, 1], p[:, 2], ry], axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# labels
+
+
+@dataclass(frozen=True, eq=False)
+class KittiLabels:
+    """The objects of one ``label_2`` (or result) file, K rows in file order.
+
+    Every row keeps its 2D fields; rows without a 3D box (DontCare, or placeholder
+    dimensions) have ``has_3d`` False and NaN in ``boxes``. Use ``boxes[has_3d]``
+    (OpenPCDet's ``gt_boxes_lidar``) before calling a kernel.
+
+    Attributes:
+        names: K class names as written (``"Car"``, ``"DontCare"``, ...).
+        truncated: (K,) float64, 0..1 (-1 for DontCare / results).
+        occluded: (K,) int64, 0..3 (-1 for DontCare / results).
+        alpha: (K,) float64 observation angle, radians.
+        boxes2d: (K, 4) float64 ``[x1, y1, x2, y2]`` image_2 pixels.
+        kitti7: (K, 7) float64 raw camera box ``[h, w, l, x, y, z_bottom, ry]``.
+        boxes: (K, 7) float64 LiDAR boxes (OpenPCDet layout), NaN where not ``has_3d``.
+        has_3d: (K,) bool.
+        difficulty: (K,) int64 Easy/Moderate/Hard = 0/1/2, -1 unknown, by OpenPCDet's
+            ``get_kitti_obj_level`` (height = y2 - y1 + 1). It is applied to every row,
+            DontCare included, exactly as OpenPCDet's info files do.
+        scores: (K,) float64 from a 16th column, or None when the file has 15.
+    """
+
+    names: list[str]
+    truncated: NDArray[np.float64]
+    occluded: NDArray[np.int64]
+    alpha: NDArray[np.float64]
+    boxes2d: NDArray[np.float64]
+    kitti7: NDArray[np.float64]
+    boxes: NDArray[np.float64]
+    has_3d: NDArray[np.bool_]
+    difficulty: NDArray[np.int64]
+    scores: NDArray[np.float64] | None = None
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def boxes_3d(self) -> NDArray[np.float64]:
+        """(M, 7) the valid LiDAR boxes, ``boxes[has_3d]``."""
+        return self.boxes[self.has_3d]
+
+    @property
+    def names_3d(self) -> list[str]:
+        """M names of the rows with a 3D box, aligned with `boxes_3d`."""
+        return [n for n, ok in zip(self.names, self.has_3d, strict=True) if ok]
+
+
+# (min 2D height px, max truncation, max occlusion) for Easy, Moderate, Hard (OpenPCDet)
+_LEVELS = ((40, 0.15, 0), (25, 0.3, 1), (25, 0.5, 2))
+
+
+def kitti_difficulty(
+    boxes2d: ArrayLike, truncated: ArrayLike, occluded: ArrayLike
+) -> NDArray[np.int64]:
+    """(K, 4), (K,), (K,) -> (K,) int64 level, OpenPCDet ``get_kitti_obj_level``.
+
+    Easy (0): height >= 40, truncated <= 0.15, occluded <= 0; Moderate (1): 25, 0.3, 1;
+    Hard (2): 25, 0.5, 2; else -1. height = y2 - y1 + 1 pixels.
+    """
+    b = np.asarray(boxes2d, dtype=np.float64).reshape(-1, 4)
+    t = np.asarray(truncated, dtype=np.float64)
+    o = np.asarray(occluded, dtype=np.float64)
+    height = b[:, 3] - b[:, 1] + 1
+    level = np.full(len(b), -1, dtype=np.int64)
+    # walk Hard -> Easy so the easiest matching level wins, like OpenPCDet's if-chain
+    for lvl in (2, 1, 0):
+        min_h, max_t, max_o = _LEVELS[lvl]
+        level[(height >= min_h) & (t <= max_t) & (o <= max_o)] = lvl
+    return level
+
+
+def parse_label_lines(
+    lines: Sequence[str], calib: KittiCalib | StrPath | None, source: str = "<labels>"
+) -> KittiLabels:
+    """Parse KITTI label/result lines (15 or 16 columns; blank lines skipped).
+
+    ``calib`` (a `KittiCalib` or a calib file path) is needed for ``boxes``; with
+    None every ``has_3d`` is False. Raises ValueError naming ``source`` and the
+    1-based line number for a wrong column count, a non-number, or a mix of 15-
+    and 16-column lines.
+    """
+    names: list[str] = []
+    rows: list[list[float]] = []
+    ncols: int | None = None
+    for lineno, line in enumerate(lines, start=1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) not in (15, 16):
+            raise ValueError(
+                f"{source}:{lineno}: expected 15 or 16 columns (16 with a score), "
+                f"got {len(parts)}: {line.strip()!r}"
+            )
+        if ncols is not None and len(parts) != ncols:
+            raise ValueError(
+                f"{source}:{lineno}: {len(parts)} columns after {ncols}-column lines "
+                "(a score column must be on every line or none)"
+            )
+        ncols = len(parts)
+        try:
+            vals = [float(v) for v in parts[1:]]
+        except ValueError as e:
+            raise ValueError(f"{source}:{lineno}: {e}: {line.strip()!r}") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"{source}:{lineno}: non-finite number in {line.strip()!r}")
+        names.append(parts[0])
+        rows.append(vals)
+
+    a = np.array(rows, dtype=np.float64).reshape(-1, 15 if ncols is None else ncols - 1)
+    truncated, occluded, alpha = a[:, 0], a[:, 1].astype(np.int64), a[:, 2]
+    boxes2d, kitti7 = a[:, 3:7], a[:, 7:14]
+    dont_care = np.array([n == "DontCare" for n in names], dtype=bool)
+    has_3d = ~dont_care & (kitti7[:, :3] > 0).all(axis=1)
+    boxes = np.full((len(names), 7), np.nan)
+    if calib is None:
+        has_3d[:] = False
+    elif has_3d.any():
+        boxes[has_3d] = kitti_camera_to_boxes(kitti7[has_3d], calib)
+    return KittiLabels(
+        names=names,
+        truncated=truncated,
+        occluded=occluded,
+        alpha=alpha,
+        boxes2d=boxes2d,
+        kitti7=kitti7,
+        boxes=boxes,
+        has_3d=has_3d,
+        difficulty=kitti_difficulty(boxes2d, truncated, occluded),
+        scores=a[:, 14].copy() if ncols == 16 else None,
+    )
+
+
+def read_labels(path: StrPath, calib: KittiCalib | StrPath | None) -> KittiLabels:
+    """Read ``label_2/NNNNNN.txt`` (or a result file) -> `KittiLabels`.
+
+    ``calib`` is a `KittiCalib` or a path to the frame's calib file. Raises
+    FileNotFoundError naming a missing file and ValueError ``"<path>:<line>: ..."``
+    for a malformed line.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"KITTI label file not found: {p}")
+    return parse_label_lines(p.read_text().splitlines(), calib, source=str(p))
+
+
+def format_label_lines(
+    names: Sequence[str],
+    boxes2d: ArrayLike,
+    boxes_lidar: ArrayLike,
+    scores: ArrayLike | None,
+    kitti_calib: KittiCalib | StrPath,
+    precision: int = 4,
+) -> list[str]:
+    """KITTI result lines for M detections, as OpenPCDet writes them.
+
+    Args:
+        names: M class names.
+        boxes2d: (M, 4) ``[x1, y1, x2, y2]`` image_2 pixels.
+        boxes_lidar: (M, 7) LiDAR boxes (OpenPCDet layout).
+        scores: (M,) confidences -> a 16th column; None writes 15-column label lines.
+        kitti_calib: the frame's `KittiCalib` or calib path.
+        precision: decimals (OpenPCDet writes 4).
+
+    Columns: ``name -1 -1 alpha x1 y1 x2 y2 h w l x y z ry [score]``; truncated and
+    occluded are -1, ``alpha = -atan2(-y_lidar, x_lidar) + ry`` (OpenPCDet
+    ``generate_prediction_dicts``), ry in [-pi, pi).
+    """
+    b2 = np.asarray(boxes2d, dtype=np.float64).reshape(-1, 4)
+    b3 = np.asarray(boxes_lidar, dtype=np.float64).reshape(-1, 7)
+    m = len(names)
+    if len(b2) != m or len(b3) != m:
+        raise ValueError(
+            f"format_label_lines: expected {m} rows (one per name), got boxes2d {b2.shape}, "
+            f"boxes_lidar {b3.shape}"
+        )
+    s = None if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
+    if s is not None and len(s) != m:
+        raise ValueError(f"format_label_lines: expected {m} scores, got {len(s)}")
+    cam = boxes_to_kitti_camera(b3, kitti_calib)
+    alpha = -np.arctan2(-b3[:, 1], b3[:, 0]) + cam[:, 6]
+    out = []
+    for i, name in enumerate(names):
+        if not name or any(ch.isspace() for ch in name):
+            raise ValueError(f"format_label_lines: class name {name!r} is empty or has spaces")
+        vals = [alpha[i], *b2[i], *cam[i]] + ([] if s is None else [s[i]])
+        out.append(" ".join([name, "-1", "-1"] + [f"{v:.{precision}f}" for v in vals]))
+    return out
+
+
+def write_label_file(path: StrPath, lines: Sequence[str]) -> None:
+    """Write lines from `format_label_lines` to ``path`` (one per line; parent created)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("".join(line + "\n" for line in lines))
+
+
+def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:
+    """(N, 3+C) LiDAR points -> (N,) bool: inside image_2, OpenPCDet ``get_fov_flag``.
+
+    ``0 <= u < width``, ``0 <= v < height`` and rectified depth ``z_rect >= 0``.
+    This is the point set OpenPCDet counts ``num_points_in_gt`` on.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    rect = pts[:, :3] @ calib.lidar_to_rect[:3, :3].T + calib.lidar_to_rect[:3, 3]
+    img = rect @ calib.P2[:, :3].T + calib.P2[:, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = img[:, 0] / img[:, 2], img[:, 1] / img[:, 2]
+    depth = img[:, 2] - calib.P2[2, 3]
+    return np.asarray(
+        (u >= 0) & (u < width) & (v >= 0) & (v < height) & (depth >= 0), dtype=np.bool_
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# frames
+
+
+@dataclass(frozen=True, eq=False)
+class KittiFrame:
+    """One KITTI frame.
+
+    Attributes:
+        frame_id: six-digit id, e.g. ``"000008"``.
+        points: (N, 4) float32 ``(x, y, z, reflectance)``, LiDAR frame, metres.
+        calib: the image_2 camera (`fnp.Calib`, from ``Calib.from_kitti``).
+        kitti_calib: raw P2 / R0_rect / Tr_velo_to_cam.
+        labels: the frame's `KittiLabels`, None when it has no label file (test split).
+        image_path: the image_2 PNG (may not exist when an image size was given).
+        velodyne_path: the point cloud file that was read.
+    """
+
+    frame_id: str
+    points: NDArray[np.float32]
+    calib: Calib
+    kitti_calib: KittiCalib
+    labels: KittiLabels | None
+    image_path: Path
+    velodyne_path: Path
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """``(width, height)`` pixels."""
+        return self.calib.width, self.calib.height
+
+
+def _split_dir(root: StrPath) -> Path:
+    r = Path(root)
+    return r / "training" if (r / "training").is_dir() and not (r / "calib").is_dir() else r
+
+
+def _frame_id(frame_id: str | int) -> str:
+    return f"{frame_id:06d}" if isinstance(frame_id, int) else str(frame_id)
+
+
+def list_frames(root: StrPath) -> list[str]:
+    """Sorted frame ids under ``root`` (or ``root/training``) that have a calib file."""
+    calib_dir = _split_dir(root) / "calib"
+    if not calib_dir.is_dir():
+        raise FileNotFoundError(f"no KITTI calib folder at {calib_dir}")
+    return sorted(p.stem for p in calib_dir.glob("*.txt"))
+
+
+def load_frame(
+    root: StrPath,
+    frame_id: str | int,
+    velodyne_dirs: Sequence[str] = VELODYNE_DIRS,
+    image_wh: tuple[int, int] | None = None,
+) -> KittiFrame:
+    """Load points, calibration and labels of one frame.
+
+    Args:
+        root: a KITTI object folder holding ``calib/`` etc., or its parent with ``training/``.
+        frame_id: ``"000008"`` or 8.
+        velodyne_dirs: point-cloud folders tried in order (first existing file wins).
+        image_wh: ``(width, height)``; by default read from ``image_2/<id>.png``.
+
+    Raises FileNotFoundError naming the missing calib, image or every point-cloud
+    path tried.
+    """
+    split = _split_dir(root)
+    fid = _frame_id(frame_id)
+    tried = [split / d / f"{fid}.bin" for d in velodyne_dirs]
+    velo = next((p for p in tried if p.is_file()), None)
+    if velo is None:
+        raise FileNotFoundError(
+            f"KITTI point cloud for frame {fid} not found; tried " + ", ".join(map(str, tried))
+        )
+    kc = read_calib(split / "calib" / f"{fid}.txt")
+    image_path = split / "image_2" / f"{fid}.png"
+    width, height = image_wh if image_wh is not None else image_size(image_path)
+    label_path = split / "label_2" / f"{fid}.txt"
+    labels = read_labels(label_path, kc) if label_path.is_file() else None
+    return KittiFrame(
+        frame_id=fid,
+        points=read_velodyne(velo),
+        calib=Calib.from_kitti(split / "calib" / f"{fid}.txt", width, height),
+        kitti_calib=kc,
+        labels=labels,
+        image_path=image_path,
+        velodyne_path=velo,
+    )

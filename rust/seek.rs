@@ -1,0 +1,623 @@
+//! Greedy Box Seeker and Greedy Box Oracle (FnP paper section 3.2).
+//!
+//! For every 2D box: crop its frustum points, take a depth window from the
+//! quantiles of their camera depth, build the frustum solid between the two
+//! depths, place `k_d` sample points from its near to its far face, and at
+//! each put the class anchor at every heading and scale. Each candidate is
+//! moved so that its soft-nearest corner (softmin of corner range from the
+//! LiDAR origin) sits on the sample point: the sample is the visible *front*
+//! of the object, the box extends away from the sensor. Candidates beyond the
+//! range gate or whose projection overlaps the 2D box by IoU <= `min_iou` are
+//! dropped; the rest are scored
+//!
+//! ```text
+//! score_i = density_weight * n_i / max_j n_j + iou_weight * IoU_i
+//! ```
+//!
+//! with `n_i` the frustum points inside candidate i, and the first maximum
+//! wins. `../shared/docs/REFERENCE.md` sections 1-2 describe the authors' code
+//! that the `reference` parameters reproduce.
+//!
+//! Speed: the camera projection is done once per camera; the density count
+//! sorts the frustum points by camera depth and tests each depth step's
+//! candidates only against the points within their depth extent (a box's
+//! depth range is that of its corners, since depth is affine), with the SIMD
+//! tile kernel of `boxes.rs`; frustums run in parallel, and so do the depth
+//! steps of large frustums.
+
+use crate::boxes::{BoxConst, CORNER_SIGNS, Soa, count_soa};
+use crate::frustum::{OnImage, on_image};
+use crate::iou::rect_iou;
+use crate::project::{Projection, apply, rect_of_corners};
+use crate::{Error, Proj};
+use nalgebra::{Matrix3, Vector3};
+use ndarray::ArrayView2;
+use rayon::prelude::*;
+
+/// One camera of the rig.
+#[derive(Clone, Copy, Debug)]
+pub struct Camera {
+    pub p: Proj,
+    pub width: f64,
+    pub height: f64,
+}
+
+/// Where the candidates' height comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum HeightMode {
+    /// The authors': z of the sample point on the (clamped) frustum axis.
+    Frustum,
+    /// Box bottom on the local ground under the sample point (a low quantile
+    /// of the per-cell lowest LiDAR return around it), frustum z where no
+    /// ground is seen.
+    Ground,
+}
+
+/// Every knob of the search (see `fnp.SeekerConfig` for the defaults).
+#[derive(Clone, Debug)]
+pub struct Params {
+    pub depth_steps: usize,
+    pub scales: Vec<f64>,
+    pub headings: Vec<f64>,
+    pub depth_quantiles: (f64, f64),
+    pub depth_range: (f64, f64),
+    pub max_range: f64,
+    pub min_iou: f64,
+    pub density_weight: f64,
+    pub iou_weight: f64,
+    pub clamp_to_points: bool,
+    pub inside_margin: f32,
+    pub front_temperature: f64,
+    pub projection: Projection,
+    pub height_mode: HeightMode,
+    /// minimum camera depth of a frustum point
+    pub crop_near: f64,
+}
+
+/// Why a 2D box produced no 3D box.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Reason {
+    Ok = 0,
+    NoPoints = 1,
+    OutOfRange = 2,
+    IouGate = 3,
+}
+
+/// The seeker's answer for one 2D box.
+#[derive(Clone, Copy, Debug)]
+pub struct Found {
+    pub bbox: [f32; 7],
+    /// oracle score of the chosen candidate
+    pub score: f32,
+    /// its normalised density n / max n
+    pub density: f32,
+    /// IoU of its projection with the 2D box
+    pub iou: f32,
+    /// frustum points
+    pub n_points: i64,
+    /// frustum points inside the chosen box
+    pub n_inside: i64,
+    /// candidates that passed both gates
+    pub n_candidates: i64,
+    pub reason: Reason,
+}
+
+impl Found {
+    fn none(reason: Reason, n_points: usize) -> Self {
+        Found {
+            bbox: [0.0; 7],
+            score: 0.0,
+            density: 0.0,
+            iou: 0.0,
+            n_points: n_points as i64,
+            n_inside: 0,
+            n_candidates: 0,
+            reason,
+        }
+    }
+}
+
+/// numpy's default ("linear") quantile of `v` (reordered in place).
+pub fn quantile(v: &mut [f64], q: f64) -> f64 {
+    let n = v.len();
+    let h = (n - 1) as f64 * q;
+    let lo = h.floor() as usize;
+    let (_, &mut a, rest) = v.select_nth_unstable_by(lo, f64::total_cmp);
+    if lo + 1 >= n || h == lo as f64 {
+        return a;
+    }
+    let b = rest.iter().copied().fold(f64::INFINITY, f64::min);
+    a + (h - lo as f64) * (b - a)
+}
+
+/// Lowest LiDAR return per BEV cell, to read the local ground height from.
+pub struct GroundGrid {
+    x0: f64,
+    y0: f64,
+    nx: usize,
+    ny: usize,
+    zmin: Vec<f32>,
+}
+
+impl GroundGrid {
+    pub const CELL: f64 = 0.5;
+
+    pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
+        let n = (2.0 * half_extent / Self::CELL).ceil() as usize;
+        let mut g = GroundGrid {
+            x0: -half_extent,
+            y0: -half_extent,
+            nx: n,
+            ny: n,
+            zmin: vec![f32::INFINITY; n * n],
+        };
+        for r in points.outer_iter() {
+            if let Some(k) = g.cell(r[0] as f64, r[1] as f64) {
+                g.zmin[k] = g.zmin[k].min(r[2]);
+            }
+        }
+        g
+    }
+
+    fn cell(&self, x: f64, y: f64) -> Option<usize> {
+        let i = ((x - self.x0) / Self::CELL).floor();
+        let j = ((y - self.y0) / Self::CELL).floor();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+
+    /// Ground height near (x, y): the 20 % quantile of the lowest return of
+    /// the cells within `radius`. Cells under an object hold its lowest
+    /// visible point, cells around it the road, so a low quantile finds the
+    /// road without trusting a single noisy return. None with < 4 cells seen.
+    pub fn ground_at(&self, x: f64, y: f64, radius: f64) -> Option<f64> {
+        let r = (radius / Self::CELL).ceil() as i64;
+        let (ci, cj) = (
+            ((x - self.x0) / Self::CELL).floor() as i64,
+            ((y - self.y0) / Self::CELL).floor() as i64,
+        );
+        let mut z: Vec<f64> = Vec::new();
+        for j in (cj - r).max(0)..=(cj + r).min(self.ny as i64 - 1) {
+            for i in (ci - r).max(0)..=(ci + r).min(self.nx as i64 - 1) {
+                let (dx, dy) = ((i - ci) as f64, (j - cj) as f64);
+                if dx * dx + dy * dy > (r * r) as f64 {
+                    continue;
+                }
+                let v = self.zmin[j as usize * self.nx + i as usize];
+                if v.is_finite() {
+                    z.push(v as f64);
+                }
+            }
+        }
+        (z.len() >= 4).then(|| quantile(&mut z, 0.2))
+    }
+}
+
+/// Precomputed per-camera data.
+struct CamData<'a> {
+    cam: &'a Camera,
+    /// inverse of the left 3x3 block, to unproject
+    minv: Matrix3<f64>,
+    img: OnImage,
+}
+
+impl CamData<'_> {
+    fn unproject(&self, u: f64, v: f64, d: f64) -> [f64; 3] {
+        let p = &self.cam.p;
+        let h = Vector3::new(u * d - p[(0, 3)], v * d - p[(1, 3)], d - p[(2, 3)]);
+        let x = self.minv * h;
+        [x[0], x[1], x[2]]
+    }
+
+    fn depth(&self, q: &[f64; 3]) -> f64 {
+        apply(&self.cam.p, q[0], q[1], q[2])[2]
+    }
+}
+
+/// A candidate that passed the range and IoU gates.
+struct Cand {
+    bbox: [f64; 7],
+    iou: f64,
+    step: usize,
+    dmin: f64,
+    dmax: f64,
+}
+
+/// Seek one 3D box per 2D box.
+///
+/// `boxes2d` (K, 4) px, `cams[k]` the camera of box k, `anchors` (K, 3) the
+/// class anchor (l, w, h) of box k, `points` (N, 3+C).
+pub fn seek(
+    points: ArrayView2<f32>,
+    boxes2d: ArrayView2<f32>,
+    cam_of: &[usize],
+    anchors: ArrayView2<f32>,
+    cameras: &[Camera],
+    prm: &Params,
+) -> Result<Vec<Found>, Error> {
+    let mut data = Vec::with_capacity(cameras.len());
+    for (c, cam) in cameras.iter().enumerate() {
+        let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();
+        let minv = m
+            .try_inverse()
+            .ok_or_else(|| Error::BadCalibration(format!("camera {c}: singular lidar_to_image")))?;
+        // project only for cameras that have boxes
+        let used = cam_of.contains(&c);
+        let img = if used {
+            on_image(&points, &cam.p, cam.width, cam.height, prm.crop_near)
+        } else {
+            on_image(
+                &points.slice(ndarray::s![0..0, ..]),
+                &cam.p,
+                cam.width,
+                cam.height,
+                prm.crop_near,
+            )
+        };
+        data.push(CamData { cam, minv, img });
+    }
+    let ground = (prm.height_mode == HeightMode::Ground)
+        .then(|| GroundGrid::new(&points, prm.max_range + 20.0));
+    Ok((0..boxes2d.nrows())
+        .into_par_iter()
+        .map(|k| {
+            let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
+            let anchor: [f64; 3] = std::array::from_fn(|j| anchors[[k, j]] as f64);
+            seek_one(
+                &points,
+                &data[cam_of[k]],
+                rect,
+                anchor,
+                ground.as_ref(),
+                prm,
+            )
+        })
+        .collect())
+}
+
+fn seek_one(
+    points: &ArrayView2<f32>,
+    cd: &CamData,
+    rect: [f64; 4],
+    anchor: [f64; 3],
+    ground: Option<&GroundGrid>,
+    prm: &Params,
+) -> Found {
+    let members = cd.img.inside(rect);
+    let n = members.len();
+    if n == 0 {
+        return Found::none(Reason::NoPoints, 0);
+    }
+    // depth window from the frustum points' camera depth
+    let mut depth: Vec<f64> = members.iter().map(|&q| cd.img.depth[q]).collect();
+    let d_lo = quantile(&mut depth, prm.depth_quantiles.0).max(prm.depth_range.0);
+    let d_hi = quantile(&mut depth, prm.depth_quantiles.1).min(prm.depth_range.1);
+
+    // frustum solid: corners (right,bottom) (right,top) (left,top) (left,bottom), near then far
+    let [x1, y1, x2, y2] = rect;
+    let uv = [[x2, y2], [x2, y1], [x1, y1], [x1, y2]];
+    let mut fr: [[f64; 3]; 8] = std::array::from_fn(|i| {
+        let d = if i < 4 { d_lo } else { d_hi };
+        cd.unproject(uv[i % 4][0], uv[i % 4][1], d)
+    });
+    let rows: Vec<usize> = members.iter().map(|&q| cd.img.idx[q] as usize).collect();
+    if prm.clamp_to_points {
+        // axis by axis in the LiDAR frame, as the authors (clamp_bottom = 1):
+        // bounds = intersection of the points' and the corners' extents
+        for a in 0..3 {
+            let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
+            for &r in &rows {
+                let v = points[[r, a]] as f64;
+                pmin = pmin.min(v);
+                pmax = pmax.max(v);
+            }
+            let cmin = fr.iter().map(|c| c[a]).fold(f64::INFINITY, f64::min);
+            let cmax = fr.iter().map(|c| c[a]).fold(f64::NEG_INFINITY, f64::max);
+            let (lo, hi) = (pmin.max(cmin), pmax.min(cmax));
+            for c in fr.iter_mut() {
+                c[a] = c[a].max(lo).min(hi); // lo > hi gives hi, like torch.clamp
+            }
+        }
+    }
+    let mean = |cs: &[[f64; 3]]| -> [f64; 3] {
+        std::array::from_fn(|a| cs.iter().map(|c| c[a]).sum::<f64>() / 4.0)
+    };
+    let (near, far) = (mean(&fr[..4]), mean(&fr[4..]));
+
+    // candidate corner offsets per (heading, scale), relative to the centre
+    let (ko, ks, kd) = (prm.headings.len(), prm.scales.len(), prm.depth_steps);
+    let shapes: Vec<([f64; 3], f64, [[f64; 3]; 8])> = prm
+        .headings
+        .iter()
+        .flat_map(|&h| prm.scales.iter().map(move |&s| (h, s)))
+        .map(|(h, s)| {
+            let dims = [anchor[0] * s, anchor[1] * s, anchor[2] * s];
+            let (sn, cs) = h.sin_cos();
+            let off = CORNER_SIGNS.map(|[sx, sy, sz]| {
+                let (lx, ly) = (sx * dims[0] * 0.5, sy * dims[1] * 0.5);
+                [lx * cs - ly * sn, lx * sn + ly * cs, sz * dims[2] * 0.5]
+            });
+            (dims, h, off)
+        })
+        .collect();
+    let reach = shapes
+        .iter()
+        .map(|(d, _, _)| 0.5 * d[0].hypot(d[1]))
+        .fold(0.0, f64::max);
+
+    let mut cands: Vec<Cand> = Vec::with_capacity(kd * ko * ks);
+    let mut any_in_range = false;
+    for step in 0..kd {
+        let t = if kd > 1 {
+            step as f64 / (kd - 1) as f64
+        } else {
+            0.0
+        };
+        let c: [f64; 3] = std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t);
+        let ground_z = ground.and_then(|g| g.ground_at(c[0], c[1], reach + 1.0));
+        for (dims, h, off) in &shapes {
+            let mut cen = c;
+            if let Some(g) = ground_z {
+                cen[2] = g + 0.5 * dims[2]; // bottom on the ground
+            }
+            let corners: [[f64; 3]; 8] = off.map(|o| [cen[0] + o[0], cen[1] + o[1], cen[2] + o[2]]);
+            // soft-nearest corner: weights softmax(-|corner| / T)
+            let nrm = corners.map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt());
+            let nmin = nrm.iter().copied().fold(f64::INFINITY, f64::min);
+            let w = nrm.map(|r| (-(r - nmin) / prm.front_temperature).exp());
+            let wsum: f64 = w.iter().sum();
+            let front: [f64; 3] =
+                std::array::from_fn(|a| (0..8).map(|i| w[i] * corners[i][a]).sum::<f64>() / wsum);
+            if (front[0] * front[0] + front[1] * front[1] + front[2] * front[2]).sqrt()
+                >= prm.max_range
+            {
+                continue;
+            }
+            any_in_range = true;
+            let mut shift: [f64; 3] = std::array::from_fn(|a| cen[a] - front[a]);
+            if ground_z.is_some() {
+                shift[2] = 0.0; // the ground fixed z; move in the ground plane only
+            }
+            let moved = corners.map(|q| [q[0] + shift[0], q[1] + shift[1], q[2] + shift[2]]);
+            let iou = rect_of_corners(
+                &moved,
+                &cd.cam.p,
+                cd.cam.width,
+                cd.cam.height,
+                prm.projection,
+            )
+            .map_or(0.0, |r| rect_iou(&r, &rect));
+            if iou <= prm.min_iou {
+                continue;
+            }
+            let ds = moved.map(|q| cd.depth(&q));
+            cands.push(Cand {
+                bbox: [
+                    cen[0] + shift[0],
+                    cen[1] + shift[1],
+                    cen[2] + shift[2],
+                    dims[0],
+                    dims[1],
+                    dims[2],
+                    *h,
+                ],
+                iou,
+                step,
+                dmin: ds.iter().copied().fold(f64::INFINITY, f64::min),
+                dmax: ds.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            });
+        }
+    }
+    if cands.is_empty() {
+        let r = if any_in_range {
+            Reason::IouGate
+        } else {
+            Reason::OutOfRange
+        };
+        return Found::none(r, n);
+    }
+
+    let counts = density_counts(points, &rows, &members, cd, &cands, prm.inside_margin);
+    let cmax = counts.iter().copied().max().unwrap_or(0) as f64;
+    let mut best = (0usize, f64::NEG_INFINITY);
+    for (i, (c, &cnt)) in cands.iter().zip(&counts).enumerate() {
+        let s = prm.density_weight * cnt as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou;
+        if s > best.1 {
+            best = (i, s);
+        }
+    }
+    let (i, score) = best;
+    Found {
+        bbox: cands[i].bbox.map(|v| v as f32),
+        score: score as f32,
+        density: (counts[i] as f64 / (cmax + 1e-8)) as f32,
+        iou: cands[i].iou as f32,
+        n_points: n as i64,
+        n_inside: counts[i] as i64,
+        n_candidates: cands.len() as i64,
+        reason: Reason::Ok,
+    }
+}
+
+/// Frustum points inside each candidate. Points are sorted by camera depth
+/// once; a depth step's candidates only see the points between their nearest
+/// and farthest corner depth.
+fn density_counts(
+    points: &ArrayView2<f32>,
+    rows: &[usize],
+    members: &[usize],
+    cd: &CamData,
+    cands: &[Cand],
+    margin: f32,
+) -> Vec<u32> {
+    let mut order: Vec<usize> = (0..rows.len()).collect();
+    order.sort_unstable_by(|&a, &b| cd.img.depth[members[a]].total_cmp(&cd.img.depth[members[b]]));
+    let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]]).collect();
+    let pts = Soa {
+        x: order.iter().map(|&o| points[[rows[o], 0]]).collect(),
+        y: order.iter().map(|&o| points[[rows[o], 1]]).collect(),
+        z: order.iter().map(|&o| points[[rows[o], 2]]).collect(),
+    };
+    // group candidates by depth step (they are pushed in step order)
+    let mut groups: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    for i in 1..=cands.len() {
+        if i == cands.len() || cands[i].step != cands[start].step {
+            groups.push((start, i));
+            start = i;
+        }
+    }
+    let count_group = |&(a, b): &(usize, usize)| -> Vec<u32> {
+        let g = &cands[a..b];
+        // widen by a millimetre so float rounding of the depth never prunes an inside point
+        let lo = g.iter().map(|c| c.dmin).fold(f64::INFINITY, f64::min) - 1e-3;
+        let hi = g.iter().map(|c| c.dmax).fold(f64::NEG_INFINITY, f64::max) + 1e-3;
+        let s = sorted_depth.partition_point(|&d| d < lo);
+        let e = sorted_depth.partition_point(|&d| d <= hi);
+        let bc: Vec<BoxConst> = g
+            .iter()
+            .map(|c| BoxConst::new(c.bbox.map(|v| v as f32), margin))
+            .collect();
+        let slice = Soa {
+            x: pts.x[s..e].to_vec(),
+            y: pts.y[s..e].to_vec(),
+            z: pts.z[s..e].to_vec(),
+        };
+        count_soa(&slice, &bc)
+    };
+    let work = rows.len() * cands.len();
+    if work > 1 << 20 {
+        groups.par_iter().flat_map_iter(count_group).collect()
+    } else {
+        groups.iter().flat_map(count_group).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantile_matches_numpy_linear() {
+        let mut v = vec![4.0, 1.0, 3.0, 2.0];
+        assert_eq!(quantile(&mut v, 0.0), 1.0);
+        assert_eq!(quantile(&mut v, 1.0), 4.0);
+        assert!((quantile(&mut v, 0.25) - 1.75).abs() < 1e-12);
+        assert!((quantile(&mut v, 0.5) - 2.5).abs() < 1e-12);
+        let mut one = vec![7.0];
+        assert_eq!(quantile(&mut one, 0.25), 7.0);
+    }
+
+    fn camera() -> Camera {
+        // looking along +x from the origin, f = 500, 1000 x 500 image
+        Camera {
+            p: Proj::new(500., -500., 0., 0., 250., 0., -500., 0., 1., 0., 0., 0.),
+            width: 1000.0,
+            height: 500.0,
+        }
+    }
+
+    fn params() -> Params {
+        Params {
+            depth_steps: 10,
+            scales: vec![1.0],
+            headings: (0..12)
+                .map(|i| i as f64 * std::f64::consts::PI / 12.0)
+                .collect(),
+            depth_quantiles: (0.0, 0.25),
+            depth_range: (2.0, 50.0),
+            max_range: 50.0,
+            min_iou: 0.3,
+            density_weight: 1.0,
+            iou_weight: 1.0,
+            clamp_to_points: true,
+            inside_margin: 0.01,
+            front_temperature: 1.0,
+            projection: Projection::Clamp,
+            height_mode: HeightMode::Frustum,
+            crop_near: 1e-5,
+        }
+    }
+
+    /// Points on the visible faces of a 4 x 2 x 1.5 box at x = 20 plus a flat ground.
+    fn scene() -> (ndarray::Array2<f32>, [f64; 7]) {
+        let gt = [21.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0];
+        let mut pts = Vec::new();
+        for i in 0..40 {
+            for j in 0..15 {
+                // front face x = 19, y in (-1, 1), z in (-1.75, -0.25)
+                pts.push([19.0, -0.95 + i as f32 * 0.0475, -1.7 + j as f32 * 0.1]);
+            }
+        }
+        for i in 0..60 {
+            for j in 0..40 {
+                pts.push([5.0 + i as f32 * 0.5, -10.0 + j as f32 * 0.5, -1.75]);
+            }
+        }
+        (ndarray::Array2::from(pts), gt)
+    }
+
+    #[test]
+    fn finds_the_box_behind_its_front_face() {
+        let (pts, gt) = scene();
+        let cam = camera();
+        let corners = crate::boxes::corners(&gt);
+        let r =
+            rect_of_corners(&corners, &cam.p, cam.width, cam.height, Projection::Clamp).unwrap();
+        let b2 = ndarray::Array2::from_shape_vec((1, 4), r.map(|v| v as f32).to_vec()).unwrap();
+        let anchors = ndarray::array![[4.0f32, 2.0, 1.5]];
+        for mode in [HeightMode::Frustum, HeightMode::Ground] {
+            let prm = Params {
+                height_mode: mode,
+                ..params()
+            };
+            let out = seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &prm).unwrap();
+            let f = out[0];
+            assert_eq!(f.reason, Reason::Ok);
+            assert!(f.n_inside > 300, "{f:?}");
+            let centre_err =
+                ((f.bbox[0] as f64 - gt[0]).powi(2) + (f.bbox[1] as f64 - gt[1]).powi(2)).sqrt();
+            assert!(centre_err < 1.0, "{mode:?}: {f:?}");
+            if mode == HeightMode::Ground {
+                assert!((f.bbox[2] as f64 - gt[2]).abs() < 0.05, "{f:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn empty_frustum_and_gates_give_reasons() {
+        let (pts, _) = scene();
+        let cam = camera();
+        let anchors = ndarray::array![[4.0f32, 2.0, 1.5], [4.0, 2.0, 1.5]];
+        // a box in the sky sees no point; a tiny box around the ground point
+        // (10, 0, -1.75) at pixel (500, 337.5) fails the IoU gate
+        let b2 = ndarray::array![[0.0f32, 0.0, 10.0, 10.0], [499.0, 337.0, 502.0, 338.0]];
+        let out = seek(
+            pts.view(),
+            b2.view(),
+            &[0, 0],
+            anchors.view(),
+            &[cam],
+            &params(),
+        )
+        .unwrap();
+        assert_eq!(out[0].reason, Reason::NoPoints);
+        assert_eq!(out[1].reason, Reason::IouGate);
+        let far = Params {
+            max_range: 1.0,
+            ..params()
+        };
+        let b3 = ndarray::array![[499.0f32, 337.0, 502.0, 338.0]];
+        let out = seek(
+            pts.view(),
+            b3.view(),
+            &[0],
+            anchors.slice(ndarray::s![..1, ..]),
+            &[cam],
+            &far,
+        )
+        .unwrap();
+        assert_eq!(out[0].reason, Reason::OutOfRange);
+    }
+}
