@@ -179,16 +179,15 @@ impl Soa {
 
 /// Counts of `pts` inside each of `boxes`, serially (one tile sweep).
 pub fn count_soa(pts: &Soa, boxes: &[BoxConst]) -> Vec<u32> {
+    count_slices(&pts.x, &pts.y, &pts.z, boxes)
+}
+
+/// Counts of the points `(x[i], y[i], z[i])` inside each of `boxes`, serially.
+pub fn count_slices(x: &[f32], y: &[f32], z: &[f32], boxes: &[BoxConst]) -> Vec<u32> {
     let mut out = vec![0u32; boxes.len()];
-    for start in (0..pts.len()).step_by(TILE) {
-        let end = (start + TILE).min(pts.len());
-        crate::simd::count_tile(
-            &pts.x[start..end],
-            &pts.y[start..end],
-            &pts.z[start..end],
-            boxes,
-            &mut out,
-        );
+    for start in (0..x.len()).step_by(TILE) {
+        let end = (start + TILE).min(x.len());
+        crate::simd::count_tile(&x[start..end], &y[start..end], &z[start..end], boxes, &mut out);
     }
     out
 }
@@ -203,7 +202,7 @@ pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: 
     if m == 0 || points.nrows() == 0 {
         return vec![0; m];
     }
-    let pts = Soa::new(&points);
+    let pts = crate::frustum::soa(&points);
     let bc = consts(&boxes, margin);
     let threads = crate::par::num_threads();
     let counts: Vec<u32> = if m >= 8 * threads {
@@ -220,13 +219,7 @@ pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: 
                 || vec![0u32; m],
                 |mut acc, t| {
                     let (s, e) = (t * TILE, ((t + 1) * TILE).min(n));
-                    crate::simd::count_tile(
-                        &pts.x[s..e],
-                        &pts.y[s..e],
-                        &pts.z[s..e],
-                        &bc,
-                        &mut acc,
-                    );
+                    crate::simd::count_tile(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc, &mut acc);
                     acc
                 },
             )
@@ -248,7 +241,7 @@ pub fn points_in_boxes_indices(
     boxes: ArrayView2<f32>,
     margin: f32,
 ) -> (Vec<i64>, Vec<i64>) {
-    let pts = Soa::new(&points);
+    let pts = crate::frustum::soa(&points);
     let bc = consts(&boxes, margin);
     let per_box: Vec<Vec<i64>> = bc
         .par_iter()

@@ -6,65 +6,172 @@
 //! All depths are kept: ground, occluders and background are in the frustum.
 
 use crate::Proj;
-use crate::project::apply;
+use crate::boxes::Soa;
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
-/// The points of a sweep that project onto one camera's image.
+/// The points of a sweep that project onto one camera's image, bucketed by
+/// image column so that a 2D box only scans the points under its columns.
 pub struct OnImage {
     /// row index into the original points
     pub idx: Vec<u32>,
-    pub u: Vec<f64>,
-    pub v: Vec<f64>,
+    pub u: Vec<f32>,
+    pub v: Vec<f32>,
     /// camera depth (m)
-    pub depth: Vec<f64>,
+    pub depth: Vec<f32>,
+    /// points of column bucket b are `bucket[b]..bucket[b + 1]`
+    bucket: Vec<u32>,
+}
+
+/// Width of a column bucket, pixels.
+const BUCKET: f32 = 8.0;
+
+/// Copy rows `start..end` of the xyz columns into `x, y, z` (fast path for
+/// C-contiguous input, where the rows are one slice).
+pub fn xyz_rows(
+    points: &ArrayView2<f32>,
+    start: usize,
+    end: usize,
+    x: &mut [f32],
+    y: &mut [f32],
+    z: &mut [f32],
+) {
+    if let Some(flat) = points.as_slice() {
+        let c = points.ncols();
+        let rows = flat[start * c..end * c].chunks_exact(c);
+        for (((r, xi), yi), zi) in rows.zip(x.iter_mut()).zip(y.iter_mut()).zip(z.iter_mut()) {
+            (*xi, *yi, *zi) = (r[0], r[1], r[2]);
+        }
+    } else {
+        for k in 0..end - start {
+            (x[k], y[k], z[k]) = (
+                points[[start + k, 0]],
+                points[[start + k, 1]],
+                points[[start + k, 2]],
+            );
+        }
+    }
+}
+
+/// Structure-of-arrays xyz of a whole sweep, copied once per call.
+pub fn soa(points: &ArrayView2<f32>) -> Soa {
+    const CHUNK: usize = 16384;
+    let n = points.nrows();
+    let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+    x.par_chunks_mut(CHUNK)
+        .zip(y.par_chunks_mut(CHUNK))
+        .zip(z.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, ((x, y), z))| xyz_rows(points, c * CHUNK, c * CHUNK + x.len(), x, y, z));
+    Soa { x, y, z }
+}
+
+/// `p` as f32, row-major: the per-point projection runs in f32 like the
+/// numpy and torch references (1e-4 px at 1600 px, 1e-5 relative in depth).
+pub fn proj_f32(p: &Proj) -> [f32; 12] {
+    std::array::from_fn(|k| p[(k / 4, k % 4)] as f32)
+}
+
+/// Homogeneous projection of a chunk of points: `a = u*w, b = v*w, w`.
+/// Written for auto-vectorisation; `simd.rs` dispatches it per ISA.
+#[inline(always)]
+pub fn project_chunk_generic(
+    p: &[f32; 12],
+    x: &[f32],
+    y: &[f32],
+    z: &[f32],
+    a: &mut [f32],
+    b: &mut [f32],
+    w: &mut [f32],
+) {
+    for i in 0..x
+        .len()
+        .min(a.len())
+        .min(b.len())
+        .min(w.len())
+        .min(y.len())
+        .min(z.len())
+    {
+        let (xi, yi, zi) = (x[i], y[i], z[i]);
+        a[i] = p[0] * xi + p[1] * yi + p[2] * zi + p[3];
+        b[i] = p[4] * xi + p[5] * yi + p[6] * zi + p[7];
+        w[i] = p[8] * xi + p[9] * yi + p[10] * zi + p[11];
+    }
 }
 
 /// Project every point once and keep those in front of the camera and on the image.
-pub fn on_image(points: &ArrayView2<f32>, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
+pub fn on_image(pts: &Soa, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
     const CHUNK: usize = 8192;
-    let n = points.nrows();
-    let parts: Vec<Vec<(u32, f64, f64, f64)>> = (0..n.div_ceil(CHUNK))
+    let n = pts.len();
+    let pf = proj_f32(p);
+    let (wd, ht, nr) = (width as f32, height as f32, near as f32);
+    type Part = Vec<(u32, f32, f32, f32)>;
+    let parts: Vec<Part> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map(|c| {
-            (c * CHUNK..((c + 1) * CHUNK).min(n))
-                .filter_map(|i| {
-                    let [a, b, w] = apply(
-                        p,
-                        points[[i, 0]] as f64,
-                        points[[i, 1]] as f64,
-                        points[[i, 2]] as f64,
-                    );
-                    if w <= near {
-                        return None;
+            let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+            let (mut a, mut b, mut w) = (vec![0f32; e - s], vec![0f32; e - s], vec![0f32; e - s]);
+            crate::simd::project_chunk(
+                &pf,
+                &pts.x[s..e],
+                &pts.y[s..e],
+                &pts.z[s..e],
+                &mut a,
+                &mut b,
+                &mut w,
+            );
+            let mut out = Part::new();
+            for i in 0..e - s {
+                // on the image without dividing: 0 <= a < W w and 0 <= b < H w
+                // (w > near >= 0); only the few accepted points pay a division
+                let (ai, bi, wi) = (a[i], b[i], w[i]);
+                if (wi > nr) & (ai >= 0.0) & (ai < wd * wi) & (bi >= 0.0) & (bi < ht * wi) {
+                    let (u, v) = (ai / wi, bi / wi);
+                    if u < wd && v < ht {
+                        out.push(((s + i) as u32, u, v, wi));
                     }
-                    let (u, v) = (a / w, b / w);
-                    (u >= 0.0 && u < width && v >= 0.0 && v < height).then_some((i as u32, u, v, w))
-                })
-                .collect()
+                }
+            }
+            out
         })
         .collect();
-    let total = parts.iter().map(Vec::len).sum();
+    // counting sort by column bucket (stable: ascending row index within a bucket)
+    let nb = (wd / BUCKET).ceil() as usize + 1;
+    let col = |u: f32| ((u / BUCKET) as usize).min(nb - 1);
+    let mut bucket = vec![0u32; nb + 1];
+    for &(_, u, _, _) in parts.iter().flatten() {
+        bucket[col(u) + 1] += 1;
+    }
+    for b in 0..nb {
+        bucket[b + 1] += bucket[b];
+    }
+    let total = bucket[nb] as usize;
+    let mut fill = bucket.clone();
     let mut out = OnImage {
-        idx: Vec::with_capacity(total),
-        u: Vec::with_capacity(total),
-        v: Vec::with_capacity(total),
-        depth: Vec::with_capacity(total),
+        idx: vec![0; total],
+        u: vec![0.0; total],
+        v: vec![0.0; total],
+        depth: vec![0.0; total],
+        bucket,
     };
-    for (i, u, v, w) in parts.into_iter().flatten() {
-        out.idx.push(i);
-        out.u.push(u);
-        out.v.push(v);
-        out.depth.push(w);
+    for &(i, u, v, w) in parts.iter().flatten() {
+        let k = &mut fill[col(u)];
+        let q = *k as usize;
+        *k += 1;
+        (out.idx[q], out.u[q], out.v[q], out.depth[q]) = (i, u, v, w);
     }
     out
 }
 
 impl OnImage {
-    /// Positions (into this struct's arrays) of the points inside `rect`, ascending.
+    /// Positions (into this struct's arrays) of the points inside `rect`.
     pub fn inside(&self, rect: [f64; 4]) -> Vec<usize> {
-        let [x1, y1, x2, y2] = rect;
-        (0..self.idx.len())
+        let [x1, y1, x2, y2] = rect.map(|v| v as f32);
+        let nb = self.bucket.len() - 1;
+        let b0 = ((x1.max(0.0) / BUCKET) as usize).min(nb);
+        let b1 = ((x2.max(0.0) / BUCKET) as usize + 1).min(nb);
+        let (s, e) = (self.bucket[b0] as usize, self.bucket[b1] as usize);
+        (s..e)
             .filter(|&k| self.u[k] >= x1 && self.u[k] < x2 && self.v[k] >= y1 && self.v[k] < y2)
             .collect()
     }
@@ -80,15 +187,15 @@ pub fn crop_frustum(
     height: f64,
     near: f64,
 ) -> (Vec<i64>, Vec<i64>) {
-    let img = on_image(&points, p, width, height, near);
+    let img = on_image(&soa(&points), p, width, height, near);
     let lists: Vec<Vec<i64>> = (0..boxes2d.nrows())
         .into_par_iter()
         .map(|k| {
             let r = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
-            img.inside(r)
-                .into_iter()
-                .map(|q| img.idx[q] as i64)
-                .collect()
+            // buckets order the points by column; the contract is ascending rows
+            let mut rows: Vec<i64> = img.inside(r).into_iter().map(|q| img.idx[q] as i64).collect();
+            rows.sort_unstable();
+            rows
         })
         .collect();
     crate::boxes::csr(lists)
@@ -101,9 +208,7 @@ mod tests {
     #[test]
     fn crop_keeps_front_points_in_half_open_box() {
         // camera at the origin looking along +x, f = 50, 100 x 100 image
-        let p = Proj::new(
-            50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-        );
+        let p = Proj::new(50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0);
         let pts = ndarray::array![
             [10.0f32, 0.0, 0.0], // (50, 50)
             [-10.0, 0.0, 0.0],   // behind

@@ -184,14 +184,10 @@ pub fn iou_2d_pairs(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
 /// Greedy NMS: visit items by descending score (ties: lower index first),
 /// keep one unless its IoU with an already kept item is > `threshold`.
 /// Returns the kept indices in visiting order.
-pub fn nms<T>(
-    items: &[T],
-    scores: &[f32],
-    threshold: f64,
-    iou: impl Fn(&T, &T) -> f64,
-) -> Vec<i64> {
+pub fn nms<T>(items: &[T], scores: &[f32], threshold: f64, iou: impl Fn(&T, &T) -> f64) -> Vec<i64> {
     let mut order: Vec<usize> = (0..items.len()).collect();
-    order.sort_by(|&i, &j| scores[j].total_cmp(&scores[i]));
+    // stable sort, and -0.0 == 0.0 (scores are finite, checked at the boundary)
+    order.sort_by(|&i, &j| scores[j].partial_cmp(&scores[i]).unwrap_or(std::cmp::Ordering::Equal));
     let mut kept: Vec<usize> = Vec::new();
     for i in order {
         if kept.iter().all(|&k| iou(&items[k], &items[i]) <= threshold) {
@@ -227,10 +223,7 @@ mod tests {
         assert!((bev_iou_pair(&a, &a) - 1.0).abs() < 1e-12);
         assert!((iou3d_pair(&a, &a) - 1.0).abs() < 1e-12);
         assert_eq!(bev_iou_pair(&a, &fp([10., 0., 0., 2., 2., 2., 0.])), 0.0);
-        let (l, r) = (
-            fp([0., 0., 0., 2., 2., 2., 0.]),
-            fp([2., 0., 0., 2., 2., 2., 0.]),
-        );
+        let (l, r) = (fp([0., 0., 0., 2., 2., 2., 0.]), fp([2., 0., 0., 2., 2., 2., 0.]));
         assert!(bev_iou_pair(&l, &r).abs() < 1e-12);
         let inner = fp([0., 0., 0., 1., 1., 1., 0.]);
         assert!((bev_iou_pair(&l, &inner) - 0.25).abs() < 1e-12);

@@ -29,17 +29,15 @@ pub fn apply(p: &Proj, x: f64, y: f64, z: f64) -> [f64; 3] {
 
 /// `(N, 3+C) -> (N * 3)` row-major `(u, v, depth)`; u = v = NaN where depth <= 0.
 pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Vec<f32> {
+    const CHUNK: usize = 4096;
     let n = points.nrows();
     let mut out = vec![0f32; n * 3];
-    out.par_chunks_mut(3 * 1024).enumerate().for_each(|(c, o)| {
+    out.par_chunks_mut(3 * CHUNK).enumerate().for_each(|(c, o)| {
+        let (s, e) = (c * CHUNK, (c * CHUNK + o.len() / 3).min(n));
+        let (mut x, mut y, mut z) = (vec![0f32; e - s], vec![0f32; e - s], vec![0f32; e - s]);
+        crate::frustum::xyz_rows(&points, s, e, &mut x, &mut y, &mut z);
         for (k, uvd) in o.chunks_mut(3).enumerate() {
-            let i = c * 1024 + k;
-            let [a, b, w] = apply(
-                p,
-                points[[i, 0]] as f64,
-                points[[i, 1]] as f64,
-                points[[i, 2]] as f64,
-            );
+            let [a, b, w] = apply(p, x[k] as f64, y[k] as f64, z[k] as f64);
             let (u, v) = if w > 0.0 {
                 (a / w, b / w)
             } else {
@@ -60,13 +58,24 @@ pub fn rect_of_corners(
     height: f64,
     mode: Projection,
 ) -> Option<[f64; 4]> {
+    rect_and_depths(c, p, width, height, mode).0
+}
+
+/// `rect_of_corners` plus the camera depth of each corner.
+pub fn rect_and_depths(
+    c: &[[f64; 3]; 8],
+    p: &Proj,
+    width: f64,
+    height: f64,
+    mode: Projection,
+) -> (Option<[f64; 4]>, [f64; 8]) {
     let h: [[f64; 3]; 8] = c.map(|q| apply(p, q[0], q[1], q[2]));
-    let (mut x1, mut y1, mut x2, mut y2) = (
-        f64::INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-    );
+    (rect_h(&h, width, height, mode), h.map(|q| q[2]))
+}
+
+fn rect_h(h: &[[f64; 3]; 8], width: f64, height: f64, mode: Projection) -> Option<[f64; 4]> {
+    let (mut x1, mut y1, mut x2, mut y2) =
+        (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
     let mut add = |u: f64, v: f64| {
         x1 = x1.min(u);
         y1 = y1.min(v);
@@ -78,7 +87,7 @@ pub fn rect_of_corners(
             if h.iter().all(|q| q[2] <= 0.0) {
                 return None;
             }
-            for q in &h {
+            for q in h {
                 let w = q[2].clamp(1e-5, 1e5);
                 add((q[0] / w).clamp(0.0, width), (q[1] / w).clamp(0.0, height));
             }
@@ -87,7 +96,7 @@ pub fn rect_of_corners(
             // Vertices of (box ∩ {w >= near}): the corners in front plus the
             // points where edges cross the plane. w is affine in X, so the
             // crossing is a linear interpolation of the homogeneous coordinates.
-            for q in &h {
+            for q in h {
                 if q[2] >= near {
                     add(q[0] / q[2], q[1] / q[2]);
                 }
@@ -143,9 +152,7 @@ mod tests {
     /// Camera at the origin looking along +x (lidar), image 100 x 100, f = 50.
     fn cam() -> Proj {
         // camera axes: x_c = -y, y_c = -z, z_c = x
-        Proj::new(
-            50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0,
-        )
+        Proj::new(50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     }
 
     #[test]
@@ -162,27 +169,12 @@ mod tests {
     #[test]
     fn box_behind_camera_is_invisible_and_straddling_box_is_not_inflated() {
         let behind = corners(&[-10.0, 0.0, 0.0, 2.0, 2.0, 2.0, 0.0]);
-        assert!(
-            rect_of_corners(
-                &behind,
-                &cam(),
-                100.0,
-                100.0,
-                Projection::Clip { near: 0.1 }
-            )
-            .is_none()
-        );
+        assert!(rect_of_corners(&behind, &cam(), 100.0, 100.0, Projection::Clip { near: 0.1 }).is_none());
         assert!(rect_of_corners(&behind, &cam(), 100.0, 100.0, Projection::Clamp).is_none());
         // a box around the camera's near plane covers the whole image when
         // clipped; the clamp variant squeezes its behind-camera corners to 0
         let around = corners(&[0.5, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0]);
-        let clip = rect_of_corners(
-            &around,
-            &cam(),
-            100.0,
-            100.0,
-            Projection::Clip { near: 0.1 },
-        );
+        let clip = rect_of_corners(&around, &cam(), 100.0, 100.0, Projection::Clip { near: 0.1 });
         assert_eq!(clip, Some([0.0, 0.0, 100.0, 100.0]));
         let clamp = rect_of_corners(&around, &cam(), 100.0, 100.0, Projection::Clamp).unwrap();
         for (a, b) in clamp.iter().zip([0.0, 0.0, 70.0, 70.0]) {

@@ -21,9 +21,7 @@ type Doubles<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
 impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
         match e {
-            Error::BadCalibration(_) | Error::Invalid { .. } => {
-                PyValueError::new_err(e.to_string())
-            }
+            Error::BadCalibration(_) | Error::Invalid { .. } => PyValueError::new_err(e.to_string()),
         }
     }
 }
@@ -37,10 +35,7 @@ fn shape_str(s: &[usize]) -> String {
         [a] => format!("({a},)"),
         _ => format!(
             "({})",
-            s.iter()
-                .map(|d| d.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
+            s.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")
         ),
     }
 }
@@ -53,12 +48,7 @@ enum Cols {
 }
 
 /// The one shape checker: a 2-D view with the right columns and finite values.
-fn matrix<'a>(
-    a: &'a Floats<'_>,
-    name: &str,
-    rows: &str,
-    cols: Cols,
-) -> PyResult<ArrayView2<'a, f32>> {
+fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult<ArrayView2<'a, f32>> {
     let v = a.as_array();
     let ok = v.ndim() == 2
         && match cols {
@@ -79,12 +69,18 @@ fn matrix<'a>(
     let ncheck = match cols {
         Cols::Exactly(c) | Cols::AtLeast(c) => c,
     };
-    for (i, row) in v.outer_iter().enumerate() {
-        if let Some(x) = row.iter().take(ncheck).find(|x| !x.is_finite()) {
-            return Err(err(
-                name,
-                format!("expected finite values, got {x} in row {i}"),
-            ));
+    // fast path: one branch-free pass over the rows (C order is one slice)
+    let bad = match v.as_slice() {
+        Some(flat) if v.ncols() > 0 => flat.chunks_exact(v.ncols()).fold(false, |acc, r| {
+            acc | r[..ncheck].iter().fold(false, |a, x| a | !x.is_finite())
+        }),
+        _ => v.iter().any(|x| !x.is_finite()),
+    };
+    if bad {
+        for (i, row) in v.outer_iter().enumerate() {
+            if let Some(x) = row.iter().take(ncheck).find(|x| !x.is_finite()) {
+                return Err(err(name, format!("expected finite values, got {x} in row {i}")));
+            }
         }
     }
     Ok(v)
@@ -198,15 +194,16 @@ fn threshold(x: f64) -> PyResult<f64> {
     if (0.0..=1.0).contains(&x) {
         Ok(x)
     } else {
-        Err(err(
-            "threshold",
-            format!("expected a value in [0, 1], got {x}"),
-        ))
+        Err(err("threshold", format!("expected a value in [0, 1], got {x}")))
     }
 }
 
-fn mat<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>, cols: usize) -> Bound<'py, PyArray2<T>> {
-    let rows = if cols == 0 { 0 } else { v.len() / cols };
+fn mat<'py, T: numpy::Element>(
+    py: Python<'py>,
+    v: Vec<T>,
+    rows: usize,
+    cols: usize,
+) -> Bound<'py, PyArray2<T>> {
     Array2::from_shape_vec((rows, cols), v)
         .expect("kernel output length is rows * cols")
         .into_pyarray(py)
@@ -265,9 +262,10 @@ fn project_points<'py>(
     lidar_to_image: Doubles<'py>,
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let pts = points3(&points)?;
+    let n = pts.nrows();
     let p = projection(&lidar_to_image)?;
     let out = py.detach(|| par::install(|| project::project_points(pts, &p)));
-    Ok(mat(py, out, 3))
+    Ok(mat(py, out, n, 3))
 }
 
 /// (M, 7), (3, 4) -> rects (M, 4) float32, visible (M,) bool.
@@ -286,11 +284,12 @@ fn project_boxes<'py>(
     near: f64,
 ) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>)> {
     let bx = boxes3d(&boxes, "boxes")?;
+    let m = bx.nrows();
     let p = projection(&lidar_to_image)?;
     image_size(width, height)?;
     let mode = projection_mode(mode, near)?;
     let (r, v) = py.detach(|| par::install(|| project::project_boxes(bx, &p, width, height, mode)));
-    Ok((mat(py, r, 4), v.into_pyarray(py)))
+    Ok((mat(py, r, m, 4), v.into_pyarray(py)))
 }
 
 fn projection_mode(mode: &str, near: f64) -> PyResult<Projection> {
@@ -305,10 +304,7 @@ fn projection_mode(mode: &str, near: f64) -> PyResult<Projection> {
             Ok(Projection::Clip { near })
         }
         "clamp" => Ok(Projection::Clamp),
-        _ => Err(err(
-            "mode",
-            format!("expected 'clip' or 'clamp', got {mode:?}"),
-        )),
+        _ => Err(err("mode", format!("expected 'clip' or 'clamp', got {mode:?}"))),
     }
 }
 
@@ -329,40 +325,27 @@ fn crop_frustum<'py>(
     let p = projection(&lidar_to_image)?;
     image_size(width, height)?;
     let near = nonneg("near", near)?;
-    let (o, i) =
-        py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)));
+    let (o, i) = py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)));
     Ok((o.into_pyarray(py), i.into_pyarray(py)))
 }
 
 /// (Ka, 4), (Kb, 4) -> (Ka, Kb) float32 IoU of image rectangles.
 #[pyfunction]
-fn iou_2d<'py>(
-    py: Python<'py>,
-    a: Floats<'py>,
-    b: Floats<'py>,
-) -> PyResult<Bound<'py, PyArray2<f32>>> {
+fn iou_2d<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
-    let nb = b.nrows();
+    let (na, nb) = (a.nrows(), b.nrows());
     let out = py.detach(|| par::install(|| iou::iou_2d(a, b)));
-    Ok(mat(py, out, nb))
+    Ok(mat(py, out, na, nb))
 }
 
 /// (K, 4), (K, 4) -> (K,) float32 IoU of a[i] with b[i].
 #[pyfunction]
-fn iou_2d_pairs<'py>(
-    py: Python<'py>,
-    a: Floats<'py>,
-    b: Floats<'py>,
-) -> PyResult<Bound<'py, PyArray1<f32>>> {
+fn iou_2d_pairs<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
     if a.nrows() != b.nrows() {
         return Err(err(
             "b",
-            format!(
-                "expected shape ({}, 4) like a, got ({}, 4)",
-                a.nrows(),
-                b.nrows()
-            ),
+            format!("expected shape ({}, 4) like a, got ({}, 4)", a.nrows(), b.nrows()),
         ));
     }
     let out = py.detach(|| par::install(|| iou::iou_2d_pairs(a, b)));
@@ -371,28 +354,20 @@ fn iou_2d_pairs<'py>(
 
 /// (Ma, 7), (Mb, 7) -> (Ma, Mb) float32 rotated bird's-eye-view IoU (exact).
 #[pyfunction]
-fn iou_bev<'py>(
-    py: Python<'py>,
-    a: Floats<'py>,
-    b: Floats<'py>,
-) -> PyResult<Bound<'py, PyArray2<f32>>> {
+fn iou_bev<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
-    let nb = b.nrows();
+    let (na, nb) = (a.nrows(), b.nrows());
     let out = py.detach(|| par::install(|| iou::iou_bev(a, b)));
-    Ok(mat(py, out, nb))
+    Ok(mat(py, out, na, nb))
 }
 
 /// (Ma, 7), (Mb, 7) -> (Ma, Mb) float32 3D IoU (boxes rotated about z).
 #[pyfunction]
-fn iou_3d<'py>(
-    py: Python<'py>,
-    a: Floats<'py>,
-    b: Floats<'py>,
-) -> PyResult<Bound<'py, PyArray2<f32>>> {
+fn iou_3d<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
-    let nb = b.nrows();
+    let (na, nb) = (a.nrows(), b.nrows());
     let out = py.detach(|| par::install(|| iou::iou_3d(a, b)));
-    Ok(mat(py, out, nb))
+    Ok(mat(py, out, na, nb))
 }
 
 /// (M, 7), (M,) -> kept indices (int64), by descending score; a box is
@@ -430,10 +405,7 @@ fn in_range(name: &str, x: f64, lo: f64, hi: f64) -> PyResult<f64> {
     if x.is_finite() && (lo..=hi).contains(&x) {
         Ok(x)
     } else {
-        Err(err(
-            name,
-            format!("expected a value in [{lo}, {hi}], got {x}"),
-        ))
+        Err(err(name, format!("expected a value in [{lo}, {hi}], got {x}")))
     }
 }
 
@@ -599,14 +571,13 @@ fn seek<'py>(
         },
         crop_near: nonneg("crop_near", crop_near)?,
     };
-    let found =
-        py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
+    let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
     let d = PyDict::new(py);
     let col = |f: &dyn Fn(&crate::seek::Found) -> f32| found.iter().map(f).collect::<Vec<f32>>();
     let icol = |f: &dyn Fn(&crate::seek::Found) -> i64| found.iter().map(f).collect::<Vec<i64>>();
     d.set_item(
         "boxes",
-        mat(py, found.iter().flat_map(|f| f.bbox).collect(), 7),
+        mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7),
     )?;
     d.set_item("score", col(&|f| f.score).into_pyarray(py))?;
     d.set_item("density", col(&|f| f.density).into_pyarray(py))?;
@@ -633,8 +604,12 @@ fn num_threads() -> usize {
 
 /// Use n threads from now on (0 restores the default).
 #[pyfunction]
-fn set_num_threads(n: usize) {
-    par::set_num_threads(n)
+fn set_num_threads(n: i64) -> PyResult<()> {
+    if !(0..=4096).contains(&n) {
+        return Err(err("n", format!("expected a thread count in [0, 4096] (0 = default), got {n}")));
+    }
+    par::set_num_threads(n as usize);
+    Ok(())
 }
 
 /// The instruction set the point-in-box kernel dispatched to ("avx512", "avx2", "baseline").

@@ -25,10 +25,10 @@
 //! tile kernel of `boxes.rs`; frustums run in parallel, and so do the depth
 //! steps of large frustums.
 
-use crate::boxes::{BoxConst, CORNER_SIGNS, Soa, count_soa};
-use crate::frustum::{OnImage, on_image};
+use crate::boxes::{BoxConst, CORNER_SIGNS, Soa, count_slices};
+use crate::frustum::{OnImage, on_image, soa};
 use crate::iou::rect_iou;
-use crate::project::{Projection, apply, rect_of_corners};
+use crate::project::{Projection, rect_and_depths};
 use crate::{Error, Proj};
 use nalgebra::{Matrix3, Vector3};
 use ndarray::ArrayView2;
@@ -143,7 +143,7 @@ pub struct GroundGrid {
 impl GroundGrid {
     pub const CELL: f64 = 0.5;
 
-    pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
+    pub fn new(points: &Soa, half_extent: f64) -> Self {
         let n = (2.0 * half_extent / Self::CELL).ceil() as usize;
         let mut g = GroundGrid {
             x0: -half_extent,
@@ -152,9 +152,9 @@ impl GroundGrid {
             ny: n,
             zmin: vec![f32::INFINITY; n * n],
         };
-        for r in points.outer_iter() {
-            if let Some(k) = g.cell(r[0] as f64, r[1] as f64) {
-                g.zmin[k] = g.zmin[k].min(r[2]);
+        for i in 0..points.len() {
+            if let Some(k) = g.cell(points.x[i] as f64, points.y[i] as f64) {
+                g.zmin[k] = g.zmin[k].min(points.z[i]);
             }
         }
         g
@@ -209,10 +209,6 @@ impl CamData<'_> {
         let x = self.minv * h;
         [x[0], x[1], x[2]]
     }
-
-    fn depth(&self, q: &[f64; 3]) -> f64 {
-        apply(&self.cam.p, q[0], q[1], q[2])[2]
-    }
 }
 
 /// A candidate that passed the range and IoU gates.
@@ -236,48 +232,36 @@ pub fn seek(
     cameras: &[Camera],
     prm: &Params,
 ) -> Result<Vec<Found>, Error> {
+    let all = soa(&points);
+    let empty = Soa {
+        x: vec![],
+        y: vec![],
+        z: vec![],
+    };
     let mut data = Vec::with_capacity(cameras.len());
     for (c, cam) in cameras.iter().enumerate() {
         let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();
         let minv = m
             .try_inverse()
             .ok_or_else(|| Error::BadCalibration(format!("camera {c}: singular lidar_to_image")))?;
-        // project only for cameras that have boxes
-        let used = cam_of.contains(&c);
-        let img = if used {
-            on_image(&points, &cam.p, cam.width, cam.height, prm.crop_near)
-        } else {
-            on_image(
-                &points.slice(ndarray::s![0..0, ..]),
-                &cam.p,
-                cam.width,
-                cam.height,
-                prm.crop_near,
-            )
-        };
+        // project only into cameras that have boxes
+        let pts = if cam_of.contains(&c) { &all } else { &empty };
+        let img = on_image(pts, &cam.p, cam.width, cam.height, prm.crop_near);
         data.push(CamData { cam, minv, img });
     }
-    let ground = (prm.height_mode == HeightMode::Ground)
-        .then(|| GroundGrid::new(&points, prm.max_range + 20.0));
+    let ground = (prm.height_mode == HeightMode::Ground).then(|| GroundGrid::new(&all, prm.max_range + 20.0));
     Ok((0..boxes2d.nrows())
         .into_par_iter()
         .map(|k| {
             let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
             let anchor: [f64; 3] = std::array::from_fn(|j| anchors[[k, j]] as f64);
-            seek_one(
-                &points,
-                &data[cam_of[k]],
-                rect,
-                anchor,
-                ground.as_ref(),
-                prm,
-            )
+            seek_one(&all, &data[cam_of[k]], rect, anchor, ground.as_ref(), prm)
         })
         .collect())
 }
 
 fn seek_one(
-    points: &ArrayView2<f32>,
+    points: &Soa,
     cd: &CamData,
     rect: [f64; 4],
     anchor: [f64; 3],
@@ -290,7 +274,7 @@ fn seek_one(
         return Found::none(Reason::NoPoints, 0);
     }
     // depth window from the frustum points' camera depth
-    let mut depth: Vec<f64> = members.iter().map(|&q| cd.img.depth[q]).collect();
+    let mut depth: Vec<f64> = members.iter().map(|&q| cd.img.depth[q] as f64).collect();
     let d_lo = quantile(&mut depth, prm.depth_quantiles.0).max(prm.depth_range.0);
     let d_hi = quantile(&mut depth, prm.depth_quantiles.1).min(prm.depth_range.1);
 
@@ -307,8 +291,9 @@ fn seek_one(
         // bounds = intersection of the points' and the corners' extents
         for a in 0..3 {
             let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
+            let col = [&points.x, &points.y, &points.z][a];
             for &r in &rows {
-                let v = points[[r, a]] as f64;
+                let v = col[r] as f64;
                 pmin = pmin.min(v);
                 pmax = pmax.max(v);
             }
@@ -320,9 +305,8 @@ fn seek_one(
             }
         }
     }
-    let mean = |cs: &[[f64; 3]]| -> [f64; 3] {
-        std::array::from_fn(|a| cs.iter().map(|c| c[a]).sum::<f64>() / 4.0)
-    };
+    let mean =
+        |cs: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|a| cs.iter().map(|c| c[a]).sum::<f64>() / 4.0) };
     let (near, far) = (mean(&fr[..4]), mean(&fr[4..]));
 
     // candidate corner offsets per (heading, scale), relative to the centre
@@ -369,9 +353,7 @@ fn seek_one(
             let wsum: f64 = w.iter().sum();
             let front: [f64; 3] =
                 std::array::from_fn(|a| (0..8).map(|i| w[i] * corners[i][a]).sum::<f64>() / wsum);
-            if (front[0] * front[0] + front[1] * front[1] + front[2] * front[2]).sqrt()
-                >= prm.max_range
-            {
+            if (front[0] * front[0] + front[1] * front[1] + front[2] * front[2]).sqrt() >= prm.max_range {
                 continue;
             }
             any_in_range = true;
@@ -380,18 +362,11 @@ fn seek_one(
                 shift[2] = 0.0; // the ground fixed z; move in the ground plane only
             }
             let moved = corners.map(|q| [q[0] + shift[0], q[1] + shift[1], q[2] + shift[2]]);
-            let iou = rect_of_corners(
-                &moved,
-                &cd.cam.p,
-                cd.cam.width,
-                cd.cam.height,
-                prm.projection,
-            )
-            .map_or(0.0, |r| rect_iou(&r, &rect));
+            let (r, ds) = rect_and_depths(&moved, &cd.cam.p, cd.cam.width, cd.cam.height, prm.projection);
+            let iou = r.map_or(0.0, |r| rect_iou(&r, &rect));
             if iou <= prm.min_iou {
                 continue;
             }
-            let ds = moved.map(|q| cd.depth(&q));
             cands.push(Cand {
                 bbox: [
                     cen[0] + shift[0],
@@ -420,13 +395,17 @@ fn seek_one(
 
     let counts = density_counts(points, &rows, &members, cd, &cands, prm.inside_margin);
     let cmax = counts.iter().copied().max().unwrap_or(0) as f64;
-    let mut best = (0usize, f64::NEG_INFINITY);
-    for (i, (c, &cnt)) in cands.iter().zip(&counts).enumerate() {
-        let s = prm.density_weight * cnt as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou;
-        if s > best.1 {
-            best = (i, s);
-        }
-    }
+    let scores: Vec<f64> = cands
+        .iter()
+        .zip(&counts)
+        .map(|(c, &cnt)| prm.density_weight * cnt as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou)
+        .collect();
+    // First maximum wins; scores within 1e-6 of the best count as ties, so that
+    // boxes that are the same shape (a square footprint turned by 90 degrees, or
+    // headings 0 and pi) do not flip on float rounding.
+    let top = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let i = scores.iter().position(|&s| s >= top - 1e-6).unwrap_or(0);
+    let best = (i, scores[i]);
     let (i, score) = best;
     Found {
         bbox: cands[i].bbox.map(|v| v as f32),
@@ -444,7 +423,7 @@ fn seek_one(
 /// once; a depth step's candidates only see the points between their nearest
 /// and farthest corner depth.
 fn density_counts(
-    points: &ArrayView2<f32>,
+    points: &Soa,
     rows: &[usize],
     members: &[usize],
     cd: &CamData,
@@ -452,12 +431,13 @@ fn density_counts(
     margin: f32,
 ) -> Vec<u32> {
     let mut order: Vec<usize> = (0..rows.len()).collect();
-    order.sort_unstable_by(|&a, &b| cd.img.depth[members[a]].total_cmp(&cd.img.depth[members[b]]));
-    let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]]).collect();
+    // depths are > 0, where the f32 bit pattern orders like the value
+    order.sort_unstable_by_key(|&a| cd.img.depth[members[a]].to_bits());
+    let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]] as f64).collect();
     let pts = Soa {
-        x: order.iter().map(|&o| points[[rows[o], 0]]).collect(),
-        y: order.iter().map(|&o| points[[rows[o], 1]]).collect(),
-        z: order.iter().map(|&o| points[[rows[o], 2]]).collect(),
+        x: order.iter().map(|&o| points.x[rows[o]]).collect(),
+        y: order.iter().map(|&o| points.y[rows[o]]).collect(),
+        z: order.iter().map(|&o| points.z[rows[o]]).collect(),
     };
     // group candidates by depth step (they are pushed in step order)
     let mut groups: Vec<(usize, usize)> = Vec::new();
@@ -479,12 +459,7 @@ fn density_counts(
             .iter()
             .map(|c| BoxConst::new(c.bbox.map(|v| v as f32), margin))
             .collect();
-        let slice = Soa {
-            x: pts.x[s..e].to_vec(),
-            y: pts.y[s..e].to_vec(),
-            z: pts.z[s..e].to_vec(),
-        };
-        count_soa(&slice, &bc)
+        count_slices(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc)
     };
     let work = rows.len() * cands.len();
     if work > 1 << 20 {
@@ -522,9 +497,7 @@ mod tests {
         Params {
             depth_steps: 10,
             scales: vec![1.0],
-            headings: (0..12)
-                .map(|i| i as f64 * std::f64::consts::PI / 12.0)
-                .collect(),
+            headings: (0..12).map(|i| i as f64 * std::f64::consts::PI / 12.0).collect(),
             depth_quantiles: (0.0, 0.25),
             depth_range: (2.0, 50.0),
             max_range: 50.0,
@@ -563,8 +536,7 @@ mod tests {
         let (pts, gt) = scene();
         let cam = camera();
         let corners = crate::boxes::corners(&gt);
-        let r =
-            rect_of_corners(&corners, &cam.p, cam.width, cam.height, Projection::Clamp).unwrap();
+        let r = rect_of_corners(&corners, &cam.p, cam.width, cam.height, Projection::Clamp).unwrap();
         let b2 = ndarray::Array2::from_shape_vec((1, 4), r.map(|v| v as f32).to_vec()).unwrap();
         let anchors = ndarray::array![[4.0f32, 2.0, 1.5]];
         for mode in [HeightMode::Frustum, HeightMode::Ground] {
@@ -576,8 +548,7 @@ mod tests {
             let f = out[0];
             assert_eq!(f.reason, Reason::Ok);
             assert!(f.n_inside > 300, "{f:?}");
-            let centre_err =
-                ((f.bbox[0] as f64 - gt[0]).powi(2) + (f.bbox[1] as f64 - gt[1]).powi(2)).sqrt();
+            let centre_err = ((f.bbox[0] as f64 - gt[0]).powi(2) + (f.bbox[1] as f64 - gt[1]).powi(2)).sqrt();
             assert!(centre_err < 1.0, "{mode:?}: {f:?}");
             if mode == HeightMode::Ground {
                 assert!((f.bbox[2] as f64 - gt[2]).abs() < 0.05, "{f:?}");
@@ -593,15 +564,7 @@ mod tests {
         // a box in the sky sees no point; a tiny box around the ground point
         // (10, 0, -1.75) at pixel (500, 337.5) fails the IoU gate
         let b2 = ndarray::array![[0.0f32, 0.0, 10.0, 10.0], [499.0, 337.0, 502.0, 338.0]];
-        let out = seek(
-            pts.view(),
-            b2.view(),
-            &[0, 0],
-            anchors.view(),
-            &[cam],
-            &params(),
-        )
-        .unwrap();
+        let out = seek(pts.view(), b2.view(), &[0, 0], anchors.view(), &[cam], &params()).unwrap();
         assert_eq!(out[0].reason, Reason::NoPoints);
         assert_eq!(out[1].reason, Reason::IouGate);
         let far = Params {

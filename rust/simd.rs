@@ -10,6 +10,8 @@
 #![allow(unsafe_code)]
 
 use crate::boxes::{BoxConst, count_tile_generic};
+use crate::frustum::project_chunk_generic;
+use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
@@ -23,8 +25,56 @@ fn tile_avx2(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [
     count_tile_generic(xs, ys, zs, boxes, out)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn project_avx512(
+    p: &[f32; 12],
+    x: &[f32],
+    y: &[f32],
+    z: &[f32],
+    a: &mut [f32],
+    b: &mut [f32],
+    w: &mut [f32],
+) {
+    project_chunk_generic(p, x, y, z, a, b, w)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn project_avx2(p: &[f32; 12], x: &[f32], y: &[f32], z: &[f32], a: &mut [f32], b: &mut [f32], w: &mut [f32]) {
+    project_chunk_generic(p, x, y, z, a, b, w)
+}
+
+/// Homogeneous projection of a chunk of points, on the best ISA available.
+pub fn project_chunk(
+    p: &[f32; 12],
+    x: &[f32],
+    y: &[f32],
+    z: &[f32],
+    a: &mut [f32],
+    b: &mut [f32],
+    w: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { project_avx512(p, x, y, z, a, b, w) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { project_avx2(p, x, y, z, a, b, w) },
+            _ => {}
+        }
+    }
+    project_chunk_generic(p, x, y, z, a, b, w)
+}
+
 /// Which instruction set the point-in-box kernel runs with on this CPU.
 pub fn isa() -> &'static str {
+    static ISA: OnceLock<&'static str> = OnceLock::new();
+    ISA.get_or_init(detect)
+}
+
+fn detect() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
         if std::is_x86_feature_detected!("avx512f")

@@ -5,11 +5,10 @@ Everything is seeded (np.random.default_rng(seed)); nothing here skips.
 
 from __future__ import annotations
 
+import fnp
 import numpy as np
 import pytest
 from hypothesis import strategies as st
-
-import fnp
 
 SEEDS = [0, 1, 2, 3, 4]
 
@@ -54,6 +53,14 @@ def make_calib(
     T[:3, :3] = R
     T[:3, 3] = t
     return fnp.Calib(K, T, width, height)
+
+
+def simple_calib(f: float = 50.0, size: int = 100) -> fnp.Calib:
+    """Camera at the LiDAR origin looking along +x, f px, size x size image, centre (50, 50)."""
+    K = np.array([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]
+    return fnp.Calib(K, T, size, size)
 
 
 @pytest.fixture
@@ -126,9 +133,7 @@ def camera_boxes(rng: np.random.Generator, m: int) -> np.ndarray:
 
 def camera_points(rng: np.random.Generator, n: int, channels: int = 1) -> np.ndarray:
     """(n, 3 + channels) float32 points all around a +x camera (front, behind, sides)."""
-    xyz = np.column_stack(
-        [rng.uniform(-10, 70, n), rng.uniform(-40, 40, n), rng.uniform(-3, 3, n)]
-    )
+    xyz = np.column_stack([rng.uniform(-10, 70, n), rng.uniform(-40, 40, n), rng.uniform(-3, 3, n)])
     return np.concatenate([xyz, rng.uniform(0, 1, (n, channels))], 1).astype(np.float32)
 
 
@@ -143,8 +148,14 @@ def random_rects(rng: np.random.Generator, k: int, w: float = 1242, h: float = 3
 
 # ---- hypothesis strategies --------------------------------------------------------------
 
+
 def _f(lo: float, hi: float):
-    return st.floats(lo, hi, allow_nan=False, allow_infinity=False, width=32)
+    lo32, hi32 = float(np.float32(lo)), float(np.float32(hi))
+    if lo32 < lo:
+        lo32 = float(np.nextafter(np.float32(lo), np.float32(np.inf)))
+    if hi32 > hi:
+        hi32 = float(np.nextafter(np.float32(hi), np.float32(-np.inf)))
+    return st.floats(lo32, hi32, allow_nan=False, allow_infinity=False, width=32)
 
 
 @st.composite

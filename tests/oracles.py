@@ -231,3 +231,27 @@ def nms(iou_matrix: np.ndarray, scores, threshold: float) -> np.ndarray:
         if all(iou_matrix[k, i] <= threshold for k in kept):
             kept.append(int(i))
     return np.array(kept, dtype=np.int64)
+
+
+def crop_frustum_ambiguous(points, boxes2d, P, width, height, near=1e-5, tol_px=1e-3):
+    """(K, N) bool: points whose in/out decision for box k is within rounding of a boundary
+    (u or v within tol_px of a box or image edge, depth within 1e-6 relative of near), where
+    a float32 and a float64 implementation may legitimately disagree."""
+    h = homogeneous(f32(points)[:, :3], P)
+    w = h[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = h[:, 0] / w, h[:, 1] / w
+    tol_u = tol_px + 1e-6 * np.abs(u)
+    tol_v = tol_px + 1e-6 * np.abs(v)
+    front = w > 0
+    near_band = np.abs(w - near) <= 1e-6 * np.maximum(1.0, np.abs(w))
+
+    def close(x, edge, tol):
+        return front & (np.abs(x - edge) <= tol)
+
+    img = close(u, 0, tol_u) | close(u, width, tol_u) | close(v, 0, tol_v) | close(v, height, tol_v)
+    out = []
+    for x1, y1, x2, y2 in f32(boxes2d).reshape(-1, 4):
+        box = close(u, x1, tol_u) | close(u, x2, tol_u) | close(v, y1, tol_v) | close(v, y2, tol_v)
+        out.append(near_band | img | box)
+    return np.array(out, dtype=bool).reshape(len(out), len(w))

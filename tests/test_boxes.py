@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import numpy as np
-import pytest
-
 import fnp
-
-from . import oracles
-from .conftest import SEEDS, points_near_boxes, random_boxes, scene
+import numpy as np
+import oracles
+import pytest
+from conftest import SEEDS, points_near_boxes, random_boxes, scene
 
 
 def assert_csr_equal(got, want):
@@ -191,9 +189,7 @@ def _views(points: np.ndarray):
 def test_point_layouts_accepted(kind):
     points, boxes = scene(5, n=2500)
     view, ref = next((v, r) for n, v, r in _views(points) if n == kind)
-    np.testing.assert_array_equal(
-        fnp.points_in_boxes(view, boxes), fnp.points_in_boxes(ref, boxes)
-    )
+    np.testing.assert_array_equal(fnp.points_in_boxes(view, boxes), fnp.points_in_boxes(ref, boxes))
     assert_csr_equal(
         fnp.points_in_boxes_indices(view, boxes), fnp.points_in_boxes_indices(ref, boxes)
     )
@@ -203,13 +199,16 @@ def test_point_layouts_accepted(kind):
     )
 
 
-@pytest.mark.parametrize("kind", [n for n, _, _ in _views(np.zeros((4, 7), np.float32))])
+BOX_LAYOUTS = [n for n, _, _ in _views(np.zeros((4, 7), np.float32)) if n != "xyz_only_view"]
+
+
+@pytest.mark.parametrize("kind", BOX_LAYOUTS)
 def test_box_layouts_accepted(kind):
     points, boxes = scene(6, m=30)
     view, ref = next((v, r) for n, v, r in _views(boxes) if n == kind)
-    if kind == "xyz_only_view":
-        return  # boxes need all 7 columns; the 3-column view is an error case (test_errors)
-    np.testing.assert_array_equal(fnp.points_in_boxes(points, view), fnp.points_in_boxes(points, ref))
+    np.testing.assert_array_equal(
+        fnp.points_in_boxes(points, view), fnp.points_in_boxes(points, ref)
+    )
     np.testing.assert_array_equal(fnp.box_corners(view), fnp.box_corners(ref))
 
 
@@ -219,7 +218,9 @@ def test_float64_input_equals_float32_rounding():
     pts64 = points_near_boxes(rng, boxes64.astype(np.float32), 3000).astype(np.float64)
     pts64 += rng.normal(0, 1e-9, pts64.shape)
     b32, p32 = boxes64.astype(np.float32), pts64.astype(np.float32)
-    np.testing.assert_array_equal(fnp.points_in_boxes(pts64, boxes64), fnp.points_in_boxes(p32, b32))
+    np.testing.assert_array_equal(
+        fnp.points_in_boxes(pts64, boxes64), fnp.points_in_boxes(p32, b32)
+    )
     assert_csr_equal(
         fnp.points_in_boxes_indices(pts64, boxes64), fnp.points_in_boxes_indices(p32, b32)
     )
@@ -256,3 +257,37 @@ def test_empty_inputs():
 
     corners = fnp.box_corners(no_boxes)
     assert corners.shape == (0, 8, 3) and corners.dtype == np.float32
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_counts_bit_exact_on_faces(seed):
+    # points placed on the faces, edges and corners of rotated boxes, where float32 rounding
+    # decides in or out: the kernel must reproduce OpenPCDet's float32 arithmetic exactly
+    rng = np.random.default_rng(seed)
+    boxes = random_boxes(rng, 64, xy=30)
+    b = boxes.astype(np.float64)
+    k = 4000
+    which = rng.integers(0, len(b), k)
+    local = rng.uniform(-0.5, 0.5, (k, 3))
+    # snap one or two coordinates onto a face (+-1/2) or just beside it
+    for axis in range(3):
+        snap = rng.uniform(size=k) < 0.5
+        side = rng.choice([-0.5, 0.5], k)
+        local[snap, axis] = side[snap] * (1 + rng.choice([0.0, 1e-7, -1e-7], snap.sum()))
+    local *= b[which, 3:6]
+    c, s = np.cos(b[which, 6]), np.sin(b[which, 6])
+    pts = np.column_stack(
+        [
+            b[which, 0] + local[:, 0] * c - local[:, 1] * s,
+            b[which, 1] + local[:, 0] * s + local[:, 1] * c,
+            b[which, 2] + local[:, 2],
+        ]
+    ).astype(np.float32)
+    for margin in (0.0, 1e-5, 0.01):
+        np.testing.assert_array_equal(
+            fnp.points_in_boxes(pts, boxes, margin), oracles.points_in_boxes(pts, boxes, margin)
+        )
+        assert_csr_equal(
+            fnp.points_in_boxes_indices(pts, boxes, margin),
+            oracles.points_in_boxes_indices(pts, boxes, margin),
+        )

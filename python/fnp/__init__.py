@@ -42,9 +42,12 @@ from fnp._core import (
 )
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes, project_points
+from fnp.seeker import SeekerConfig, SeekResult, seek, seek_frames
 
 __all__ = [
     "Calib",
+    "SeekResult",
+    "SeekerConfig",
     "__version__",
     "box_corners",
     "crop_frustum",
@@ -59,6 +62,8 @@ __all__ = [
     "points_in_boxes_indices",
     "project_boxes",
     "project_points",
+    "seek",
+    "seek_frames",
     "set_num_threads",
     "simd_isa",
 ]

@@ -47,7 +47,7 @@ import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from pathlib import Path
@@ -526,7 +526,12 @@ class MemoryBank:
         config = BankConfig.from_json(header["config"])
         k = int(header["n_objects"])
         labels, boxes, scores = a["labels"], a["boxes"], a["scores"]
-        sources, frame_ids, offsets, points = a["sources"], a["frame_ids"], a["offsets"], a["points"]
+        sources, frame_ids, offsets, points = (
+            a["sources"],
+            a["frame_ids"],
+            a["offsets"],
+            a["points"],
+        )
         expect = {
             "labels": (labels, (k,), np.int64),
             "boxes": (boxes, (k, 7), np.float64),
@@ -536,17 +541,23 @@ class MemoryBank:
         }
         for name, (arr, shape, dt) in expect.items():
             if arr.shape != shape or arr.dtype != dt:
-                raise ValueError(f"{name}: expected {shape} {np.dtype(dt)}, got {arr.shape} {arr.dtype}")
+                raise ValueError(
+                    f"{name}: expected {shape} {np.dtype(dt)}, got {arr.shape} {arr.dtype}"
+                )
         if frame_ids.shape != (k,) or frame_ids.dtype.kind != "U":
-            raise ValueError(f"frame_ids: expected ({k},) str, got {frame_ids.shape} {frame_ids.dtype}")
+            raise ValueError(
+                f"frame_ids: expected ({k},) str, got {frame_ids.shape} {frame_ids.dtype}"
+            )
         dim = header["point_dim"]
         if points.ndim != 2 or points.dtype.str != header["point_dtype"]:
-            raise ValueError(f"points: dtype {points.dtype.str} / ndim {points.ndim} mismatch header")
+            raise ValueError(
+                f"points: dtype {points.dtype.str} / ndim {points.ndim} mismatch header"
+            )
         if k and (dim is None or points.shape[1] != dim or dim < 3):
             raise ValueError(f"points: expected (P, {dim}), got {points.shape}")
         if points.shape[0] != int(header["n_points"]):
             raise ValueError("points: row count does not match header n_points")
-        if (offsets[0] != 0 or offsets[-1] != points.shape[0] or np.any(np.diff(offsets) < 0)):
+        if offsets[0] != 0 or offsets[-1] != points.shape[0] or np.any(np.diff(offsets) < 0):
             raise ValueError("offsets: not a valid CSR index into points")
         if not np.isin(sources, [int(s) for s in Source]).all():
             raise ValueError("sources: unknown Source value")
@@ -614,7 +625,9 @@ class MergedLabels:
     def select(self, source: Source) -> MergedLabels:
         """The rows of one source."""
         m = self.sources == int(source)
-        return MergedLabels(self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m])
+        return MergedLabels(
+            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m]
+        )
 
 
 def _as_boxes(x: ArrayLike | None) -> NDArray[np.float64]:
@@ -699,7 +712,10 @@ def merge_pseudo_labels(
     scores = np.concatenate([ss, ds])
     labels = np.concatenate([sl, dl])
     sources = np.concatenate(
-        [np.full(sb.shape[0], Source.SEEKER, np.int8), np.full(db.shape[0], Source.DETECTOR, np.int8)]
+        [
+            np.full(sb.shape[0], Source.SEEKER, np.int8),
+            np.full(db.shape[0], Source.DETECTOR, np.int8),
+        ]
     )
     index = np.concatenate([np.arange(sb.shape[0]), np.arange(db.shape[0])]).astype(np.int64)
     alive = np.concatenate([np.ones(sb.shape[0], np.bool_), det_keep])

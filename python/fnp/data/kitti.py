@@ -134,7 +134,7 @@ class KittiCalib:
     @property
     def rect_to_lidar(self) -> NDArray[np.float64]:
         """(4, 4) ``inv(lidar_to_rect)`` (OpenPCDet ``rect_to_lidar``)."""
-        return np.linalg.inv(self.lidar_to_rect)
+        return np.asarray(np.linalg.inv(self.lidar_to_rect), dtype=np.float64)
 
     def to_calib(self, width: int, height: int) -> Calib:
         """The image_2 camera as an `fnp.Calib`; projects like ``P2 @ lidar_to_rect``."""

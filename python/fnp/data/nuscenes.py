@@ -282,7 +282,9 @@ def _image_size(path: Path) -> tuple[int, int]:
         return DEFAULT_IMAGE_SIZE
 
 
-def load_info_frame(info_path: StrPath, index: int = 0, data_root: StrPath | None = None) -> NuScenesFrame:
+def load_info_frame(
+    info_path: StrPath, index: int = 0, data_root: StrPath | None = None
+) -> NuScenesFrame:
     """Load keyframe ``index`` of an mmdetection3d v1.x nuScenes info file (.pkl or .json).
 
     Paths are resolved as ``<data_root>/samples/<SENSOR>/<file>`` with ``data_root``
@@ -298,7 +300,7 @@ def load_info_frame(info_path: StrPath, index: int = 0, data_root: StrPath | Non
         raise IndexError(f"{ip}: index {index} out of range for {len(data_list)} samples")
     d = data_list[index]
     cats: Mapping[str, int] = info.get("metainfo", {}).get("categories", {})
-    if cats and any(CLASSES[v] != k for k, v in cats.items()):
+    if cats and tuple(sorted(cats, key=lambda k: cats[k])) != CLASSES:
         raise ValueError(f"{ip}: metainfo.categories {dict(cats)} differ from fnp's {CLASSES}")
 
     lidar = d["lidar_points"]
@@ -318,9 +320,9 @@ def load_info_frame(info_path: StrPath, index: int = 0, data_root: StrPath | Non
     labels = np.array([i["bbox_label_3d"] for i in inst], dtype=np.int64)
     n_lidar = np.array([i.get("num_lidar_pts", -1) for i in inst], dtype=np.int64)
     n_radar = np.array([i.get("num_radar_pts", -1) for i in inst], dtype=np.int64)
-    vel = np.array(
-        [i.get("velocity", [np.nan, np.nan]) for i in inst], dtype=np.float64
-    ).reshape(-1, 2)
+    vel = np.array([i.get("velocity", [np.nan, np.nan]) for i in inst], dtype=np.float64).reshape(
+        -1, 2
+    )
 
     rows: list[tuple[int, dict[str, Any]]] = [
         (c, ci) for c, cam in enumerate(CAMERAS) for ci in d.get("cam_instances", {}).get(cam, [])
@@ -379,8 +381,11 @@ def _pose(translation: Sequence[float], rotation: Sequence[float]) -> NDArray[np
     return T
 
 
-def load_devkit_frame(nusc: Any, sample_token: str) -> NuScenesFrame:
-    """Load a keyframe through ``nuscenes-devkit`` (a ``nuscenes.NuScenes`` instance).
+def load_devkit_frame(nusc: Any, sample_token: str, version: str = "v1.0-mini") -> NuScenesFrame:
+    """Load a keyframe of a full nuScenes dataroot through ``nuscenes-devkit``.
+
+    ``nusc`` is a ``nuscenes.NuScenes`` instance, or a dataroot path, opened as
+    ``NuScenes(version, dataroot, verbose=False)``.
 
     Same result as `load_info_frame`, built the way mmdet3d's converter does:
     ``lidar2cam = inv(cam2ego) @ inv(ego2global(t_cam)) @ ego2global(t_lidar) @ lidar2ego``;
@@ -390,12 +395,14 @@ def load_devkit_frame(nusc: Any, sample_token: str) -> NuScenesFrame:
     Raises ImportError naming ``nuscenes-devkit`` when it is not installed.
     """
     try:
-        import nuscenes  # noqa: F401
+        from nuscenes import NuScenes
     except ImportError as e:
         raise ImportError(
             "load_devkit_frame needs the 'nuscenes-devkit' package (pip install nuscenes-devkit); "
             "load_info_frame reads mmdetection3d info files without it"
         ) from e
+    if isinstance(nusc, str | PathLike):
+        nusc = NuScenes(version=version, dataroot=str(nusc), verbose=False)
     sample = nusc.get("sample", sample_token)
     root = Path(nusc.dataroot)
 

@@ -1,0 +1,422 @@
+"""Greedy Box Seeker + Greedy Box Oracle: 2D boxes and LiDAR in, 3D boxes out.
+
+`seek` lifts every 2D box into its camera frustum, enumerates anchor boxes over
+depth, heading and scale and keeps, per 2D box, the one with the best oracle
+score ``density_weight * n / max n + iou_weight * IoU`` (the search itself is
+`fnp._core.seek`, in Rust; see rust/seek.rs). This module adds the class
+anchors, the 2D pre-filters (score threshold, per-camera class-aware NMS), an
+optional cross-camera BEV NMS and the result container.
+
+Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
+
+* `SeekerConfig.reference()` reproduces the authors' nuScenes configuration,
+  quirks included: 6 depths x 10 headings over [0, pi] *inclusive* (0 and pi
+  are the same box) x one scale 0.957, depth window from the 0 % and 25 %
+  depth quantiles clamped to [2, 50] m, range gate 50 m, IoU gate 0.3,
+  alpha = 1, inside margin 1e-5 (their GPU op), 2D NMS 0.4, 2D score >= 0.45,
+  the clamped projection and the mid-frustum height.
+* `SeekerConfig.fixed()` (the default) repairs what section 8 lists: 12
+  headings over [0, pi) without the duplicate, the paper's 4 scales over
+  [0.957, 1.2], 10 depth steps, near-plane clipping in the projection, and a
+  ground-aware height (box bottom on the local ground instead of
+  mid-frustum).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fnp import _core
+from fnp.calib import Calib
+
+__all__ = [
+    "KITTI_ANCHORS",
+    "NUSCENES_ANCHORS",
+    "REASONS",
+    "SeekResult",
+    "SeekerConfig",
+    "seek",
+    "seek_frames",
+]
+
+#: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
+#: authors' class order (cbgs_pp_multihead.yaml; REFERENCE.md 1.3).
+NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
+    "car": (4.63, 1.97, 1.74),
+    "truck": (6.93, 2.51, 2.84),
+    "construction_vehicle": (6.37, 2.85, 3.19),
+    "bus": (10.5, 2.94, 3.47),
+    "trailer": (12.29, 2.90, 3.87),
+    "barrier": (0.50, 2.53, 0.98),
+    "motorcycle": (2.11, 0.77, 1.47),
+    "bicycle": (1.70, 0.60, 1.28),
+    "pedestrian": (0.73, 0.67, 1.77),
+    "traffic_cone": (0.41, 0.41, 1.07),
+}
+
+#: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
+#: Cyclist; the authors' KITTI port (REFERENCE.md 1.3) for the other classes.
+KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
+    "Car": (3.9, 1.6, 1.56),
+    "Pedestrian": (0.8, 0.6, 1.73),
+    "Cyclist": (1.76, 0.6, 1.73),
+    "Van": (6.93, 2.51, 2.84),
+    "Truck": (6.93, 2.51, 2.84),
+    "Tram": (6.37, 2.85, 3.19),
+    "Person_sitting": (0.8, 0.6, 1.73),
+}
+
+#: Why a 2D box got no 3D box (`SeekResult.reason`); "ok" for valid boxes.
+REASONS = ("ok", "no points", "nothing in range", "IoU gate", "removed by NMS", "score")
+
+
+def _default_anchors() -> dict[str, tuple[float, float, float]]:
+    return {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
+
+
+@dataclass(frozen=True)
+class SeekerConfig:
+    """Every knob of the seeker. Use `dataclasses.replace` to change one.
+
+    Attributes:
+        depth_steps: candidate positions from the near to the far frustum face.
+        scales: anchor scale factors (applied to l, w, h alike).
+        headings: candidate headings, radians, absolute in the LiDAR frame.
+        depth_quantiles: (lo, hi) quantiles of the frustum points' camera depth
+            that bound the depth window.
+        depth_range: (min, max) clamp of that window, metres.
+        max_range: candidates whose front point is this far from the LiDAR or
+            farther are dropped, metres.
+        min_iou: candidates whose projected box has IoU <= this with the 2D box
+            are dropped.
+        density_weight: weight of the normalised point count in the score.
+        iou_weight: alpha_IoU, weight of the projected IoU in the score.
+        clamp_to_points: clamp the frustum corners, axis by axis in the LiDAR
+            frame, to the bounding box of the frustum points (authors'
+            ``clamp_bottom``).
+        inside_margin: x/y margin of the point-in-box test, metres.
+        front_temperature: softmin temperature (m) of the front-corner placement.
+        nms_2d: per-camera class-aware 2D NMS IoU on the input boxes, None = off.
+        min_score: 2D score threshold; boxes given without scores count as 1.
+        cross_camera_nms: class-aware BEV NMS IoU between boxes found from
+            different cameras (the same object seen twice), None = off.
+        projection: "clamp" (the authors') or "clip" (clip at the near plane).
+        near_plane: near-plane depth of the "clip" projection, metres.
+        height_mode: "frustum" (the authors') or "ground".
+        anchors: class name -> (l, w, h) metres; the class order is the order
+            of this mapping (label indices refer to it).
+    """
+
+    depth_steps: int = 10
+    scales: tuple[float, ...] = tuple(np.linspace(0.957, 1.2, 4).tolist())
+    headings: tuple[float, ...] = tuple(np.linspace(0.0, math.pi, 12, endpoint=False).tolist())
+    depth_quantiles: tuple[float, float] = (0.0, 0.25)
+    depth_range: tuple[float, float] = (2.0, 50.0)
+    max_range: float = 50.0
+    min_iou: float = 0.3
+    density_weight: float = 1.0
+    iou_weight: float = 1.0
+    clamp_to_points: bool = True
+    inside_margin: float = 1e-5
+    front_temperature: float = 1.0
+    nms_2d: float | None = 0.4
+    min_score: float = 0.45
+    cross_camera_nms: float | None = None
+    projection: Literal["clamp", "clip"] = "clip"
+    near_plane: float = 0.1
+    height_mode: Literal["frustum", "ground"] = "ground"
+    anchors: dict[str, tuple[float, float, float]] = field(default_factory=_default_anchors)
+
+    def __post_init__(self) -> None:
+        # lists are accepted for convenience and stored as tuples (hashable, frozen)
+        object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
+        object.__setattr__(self, "headings", tuple(float(h) for h in self.headings))
+        if self.projection not in ("clamp", "clip"):
+            raise ValueError(f"projection: expected 'clamp' or 'clip', got {self.projection!r}")
+        if self.height_mode not in ("frustum", "ground"):
+            raise ValueError(f"height_mode: expected 'frustum' or 'ground', got {self.height_mode!r}")
+        for name in ("nms_2d", "cross_camera_nms"):
+            v = getattr(self, name)
+            if v is not None and not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name}: expected None or an IoU in [0, 1], got {v}")
+        if not self.anchors:
+            raise ValueError("anchors: expected at least one class, got none")
+        for name, size in self.anchors.items():
+            if len(size) != 3 or not all(math.isfinite(s) and s > 0 for s in size):
+                raise ValueError(f"anchors[{name!r}]: expected (l, w, h) > 0 in metres, got {size}")
+
+    @classmethod
+    def reference(cls) -> SeekerConfig:
+        """The authors' nuScenes seeker configuration, exactly (REFERENCE.md 0-2)."""
+        return cls(
+            depth_steps=6,
+            scales=(0.957,),
+            headings=tuple(np.linspace(0.0, math.pi, 10).tolist()),
+            inside_margin=1e-5,
+            nms_2d=0.4,
+            min_score=0.45,
+            projection="clamp",
+            height_mode="frustum",
+        )
+
+    @classmethod
+    def fixed(cls) -> SeekerConfig:
+        """The repaired seeker (the default); see the module docstring."""
+        return cls()
+
+    @property
+    def classes(self) -> list[str]:
+        return list(self.anchors)
+
+
+@dataclass
+class SeekResult:
+    """The seeker's answer, one row per input 2D box, in input order.
+
+    Attributes:
+        boxes: (K, 7) float32 LiDAR boxes; zeros where not valid.
+        valid: (K,) bool.
+        score: (K,) oracle score of the chosen candidate.
+        density: (K,) its normalised point count n / max n.
+        iou: (K,) IoU of its projection with the 2D box.
+        n_points: (K,) int64 frustum points.
+        n_inside: (K,) int64 frustum points inside the chosen box.
+        labels: (K,) class names.
+        scores2d: (K,) the 2D detector's scores (1 where none were given).
+        cameras: (K,) int64 camera index of each box.
+        reason: (K,) why a box is not valid (one of `REASONS`), "ok" otherwise.
+        boxes2d: (K, 4) the input 2D boxes.
+    """
+
+    boxes: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    score: NDArray[np.float32]
+    density: NDArray[np.float32]
+    iou: NDArray[np.float32]
+    n_points: NDArray[np.int64]
+    n_inside: NDArray[np.int64]
+    labels: list[str]
+    scores2d: NDArray[np.float32]
+    cameras: NDArray[np.int64]
+    reason: list[str]
+    boxes2d: NDArray[np.float32]
+
+    def __len__(self) -> int:
+        return len(self.valid)
+
+    def to_dict(self) -> dict[str, NDArray[Any]]:
+        """All fields as numpy arrays (labels and reasons as unicode arrays)."""
+        out: dict[str, NDArray[Any]] = {}
+        for k, v in self.__dict__.items():
+            out[k] = np.asarray(v) if not isinstance(v, list) else np.array(v, dtype=np.str_)
+        return out
+
+
+def _labels(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: SeekerConfig) -> list[str]:
+    classes = cfg.classes
+    if labels is None:
+        if len(classes) == 1:
+            return classes * k
+        raise ValueError(
+            "labels: expected one class name (or index) per 2D box to choose its anchor, got None; "
+            f"known classes: {classes}"
+        )
+    labels = list(labels)
+    if len(labels) != k:
+        raise ValueError(f"labels: expected {k} labels (one per 2D box), got {len(labels)}")
+    out = []
+    for lab in labels:
+        if isinstance(lab, int | np.integer):
+            if not 0 <= int(lab) < len(classes):
+                raise ValueError(f"labels: index {lab} out of range for {len(classes)} classes {classes}")
+            out.append(classes[int(lab)])
+        elif str(lab) in cfg.anchors:
+            out.append(str(lab))
+        else:
+            raise ValueError(f"labels: unknown class {lab!r}; known classes: {classes}")
+    return out
+
+
+def _vector(name: str, value: ArrayLike | None, k: int, default: float, dtype: type) -> NDArray[Any]:
+    if value is None:
+        return np.full(k, default, dtype=dtype)
+    a = np.asarray(value)
+    if a.shape != (k,):
+        raise ValueError(f"{name}: expected shape ({k},), got {a.shape}")
+    if a.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected numbers, got dtype {a.dtype}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: expected finite values, got {a[~np.isfinite(a)][:3].tolist()}")
+    return a.astype(dtype)
+
+
+def seek(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    calib: Calib | Sequence[Calib],
+    labels: Sequence[str | int] | NDArray[Any] | None = None,
+    scores: ArrayLike | None = None,
+    cameras: ArrayLike | None = None,
+    config: SeekerConfig | None = None,
+) -> SeekResult:
+    """Find one 3D box per 2D box.
+
+    Args:
+        points: (N, 3+C) LiDAR points, metres.
+        boxes2d: (K, 4) ``[x1, y1, x2, y2]`` pixels.
+        calib: one `Calib`, or a list of them (a multi-camera rig).
+        labels: (K,) class names, or indices into ``config.classes``.
+        scores: (K,) 2D detector scores; None counts as 1.
+        cameras: (K,) index into ``calib`` of each box's camera (required for
+            a rig of more than one camera).
+        config: `SeekerConfig`; default `SeekerConfig.fixed()`.
+
+    Returns:
+        A `SeekResult` with one row per input box, in input order. A box whose
+        frustum is empty, whose candidates all fail a gate, or that the 2D
+        filters removed is returned with ``valid = False`` and its reason.
+    """
+    cfg = config if config is not None else SeekerConfig.fixed()
+    rig = [calib] if isinstance(calib, Calib) else list(calib)
+    if not rig or not all(isinstance(c, Calib) for c in rig):
+        raise ValueError(f"calib: expected an fnp.Calib or a non-empty list of them, got {calib!r}")
+    b2 = np.asarray(boxes2d, dtype=np.float32)
+    if b2.ndim != 2 or b2.shape[1] != 4:
+        raise ValueError(f"boxes2d: expected shape (K, 4), got {b2.shape}")
+    k = len(b2)
+    names = _labels(labels, k, cfg)
+    s2d = _vector("scores", scores, k, 1.0, np.float32)
+    if cameras is None and len(rig) > 1:
+        raise ValueError(f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None")
+    cams = _vector("cameras", cameras, k, 0, np.int64)
+    if k and (cams.min() < 0 or cams.max() >= len(rig)):
+        raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
+
+    reason = np.zeros(k, np.uint8)
+    reason[s2d < cfg.min_score] = 5
+    if cfg.nms_2d is not None and k:
+        # per camera and class: offset the boxes so that groups never overlap
+        # (torchvision's batched_nms trick), then one greedy NMS
+        cls_id = np.array([cfg.classes.index(n) for n in names], np.int64)
+        group = cams * len(cfg.classes) + cls_id
+        shift = (group * (float(b2.max()) + 1.0))[:, None].astype(np.float64)
+        alive = np.nonzero(reason == 0)[0]
+        if len(alive):
+            kept = _core.nms_2d(b2[alive] + shift[alive], s2d[alive], cfg.nms_2d)
+            removed = np.setdiff1d(alive, alive[kept])
+            reason[removed] = 4
+    run = np.nonzero(reason == 0)[0]
+    out = {
+        "boxes": np.zeros((k, 7), np.float32),
+        "score": np.zeros(k, np.float32),
+        "density": np.zeros(k, np.float32),
+        "iou": np.zeros(k, np.float32),
+        "n_points": np.zeros(k, np.int64),
+        "n_inside": np.zeros(k, np.int64),
+    }
+    if len(run):
+        anchors = np.array([cfg.anchors[names[i]] for i in run], np.float32)
+        res = _core.seek(
+            points,
+            b2[run],
+            cams[run],
+            anchors,
+            np.stack([c.lidar_to_image for c in rig]),
+            np.array([[c.width, c.height] for c in rig], np.float64),
+            depth_steps=cfg.depth_steps,
+            scales=list(cfg.scales),
+            headings=list(cfg.headings),
+            depth_quantiles=cfg.depth_quantiles,
+            depth_range=cfg.depth_range,
+            max_range=cfg.max_range,
+            min_iou=cfg.min_iou,
+            density_weight=cfg.density_weight,
+            iou_weight=cfg.iou_weight,
+            clamp_to_points=cfg.clamp_to_points,
+            inside_margin=cfg.inside_margin,
+            front_temperature=cfg.front_temperature,
+            projection=cfg.projection,
+            near=cfg.near_plane,
+            height_mode=cfg.height_mode,
+        )
+        for key in out:
+            out[key][run] = res[key]
+        reason[run] = res["reason"]
+    else:
+        _core.points_in_boxes(points, np.zeros((0, 7), np.float32))  # validates points
+    if cfg.cross_camera_nms is not None:
+        _cross_camera_nms(out["boxes"], out["score"], cams, names, reason, cfg.cross_camera_nms)
+    valid = reason == 0
+    return SeekResult(
+        boxes=out["boxes"],
+        valid=valid,
+        score=out["score"],
+        density=out["density"],
+        iou=out["iou"],
+        n_points=out["n_points"],
+        n_inside=out["n_inside"],
+        labels=names,
+        scores2d=s2d,
+        cameras=cams,
+        reason=[REASONS[r] for r in reason],
+        boxes2d=b2,
+    )
+
+
+def _cross_camera_nms(
+    boxes: NDArray[np.float32],
+    score: NDArray[np.float32],
+    cams: NDArray[np.int64],
+    names: list[str],
+    reason: NDArray[np.uint8],
+    threshold: float,
+) -> None:
+    """Suppress, in place, a box that overlaps a better-scored box of the same
+    class found from another camera (BEV IoU > threshold)."""
+    idx = np.nonzero(reason == 0)[0]
+    if len(idx) < 2:
+        return
+    iou = _core.iou_bev(boxes[idx], boxes[idx])
+    order = idx[np.argsort(-score[idx], kind="stable")]
+    pos = {int(j): p for p, j in enumerate(idx)}
+    kept: list[int] = []
+    for i in order:
+        dup = any(
+            cams[j] != cams[i] and names[j] == names[i] and iou[pos[int(i)], pos[j]] > threshold
+            for j in kept
+        )
+        if dup:
+            reason[i] = 4
+        else:
+            kept.append(int(i))
+
+
+def seek_frames(
+    frames: Iterable[dict[str, Any]],
+    config: SeekerConfig | None = None,
+    workers: int = 2,
+) -> list[SeekResult]:
+    """`seek` over many frames; each frame is a dict of `seek`'s keyword
+    arguments (``points``, ``boxes2d``, ``calib``, optional ``labels``,
+    ``scores``, ``cameras``). Frames run concurrently on ``workers`` Python
+    threads (the Rust search releases the GIL and shares one thread pool), and
+    results come back in input order."""
+    cfg = config if config is not None else SeekerConfig.fixed()
+    frames = list(frames)
+    if workers <= 1 or len(frames) <= 1:
+        return [seek(config=cfg, **f) for f in frames]
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        return list(ex.map(lambda f: seek(config=cfg, **f), frames))
+
+
+def with_gt2d(config: SeekerConfig) -> SeekerConfig:
+    """The paper's GT2D protocol: label 2D boxes are the input, so the 2D
+    detector's filters (score threshold, duplicate NMS) are turned off."""
+    return replace(config, nms_2d=None, min_score=0.0)

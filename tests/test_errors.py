@@ -1,0 +1,435 @@
+"""Every documented bad input raises ValueError naming the argument, what was expected and
+what was got; no input, however odd, lets a Rust panic reach Python."""
+
+from __future__ import annotations
+
+import fnp
+import numpy as np
+import pytest
+from conftest import make_calib
+from fnp import _core
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+CALIB = make_calib()
+P = CALIB.lidar_to_image
+PTS = np.zeros((5, 4), np.float32)
+BOX = np.array([[10.0, 0, 0, 2, 2, 2, 0]] * 3, np.float32)
+R2 = np.array([[0, 0, 10, 10]] * 3, np.float32)
+S3 = np.ones(3, np.float32)
+
+
+def nan_at(a, row, col, value=np.nan):
+    a = np.array(a, np.float64)
+    a[row, col] = value
+    return a
+
+
+# (id, thunk, regex) ---------------------------------------------------------------------
+POINTS_KERNELS = {
+    "points_in_boxes": lambda p: fnp.points_in_boxes(p, BOX),
+    "points_in_boxes_indices": lambda p: fnp.points_in_boxes_indices(p, BOX),
+    "project_points": lambda p: fnp.project_points(p, CALIB),
+    "crop_frustum": lambda p: fnp.crop_frustum(p, R2, CALIB),
+}
+BOXES3D_KERNELS = {
+    "points_in_boxes": ("boxes", lambda b: fnp.points_in_boxes(PTS, b)),
+    "points_in_boxes_indices": ("boxes", lambda b: fnp.points_in_boxes_indices(PTS, b)),
+    "box_corners": ("boxes", lambda b: fnp.box_corners(b)),
+    "project_boxes": ("boxes", lambda b: fnp.project_boxes(b, CALIB)),
+    "project_boxes_clamp": ("boxes", lambda b: fnp.project_boxes(b, CALIB, "clamp")),
+    "iou_bev_a": ("a", lambda b: fnp.iou_bev(b, BOX)),
+    "iou_bev_b": ("b", lambda b: fnp.iou_bev(BOX, b)),
+    "iou_3d_a": ("a", lambda b: fnp.iou_3d(b, BOX)),
+    "iou_3d_b": ("b", lambda b: fnp.iou_3d(BOX, b)),
+    "nms_bev": ("boxes", lambda b: fnp.nms_bev(b, np.ones(len(np.atleast_2d(b))), 0.5)),
+}
+BOXES2D_KERNELS = {
+    "crop_frustum": ("boxes2d", lambda r: fnp.crop_frustum(PTS, r, CALIB)),
+    "iou_2d_a": ("a", lambda r: fnp.iou_2d(r, R2)),
+    "iou_2d_b": ("b", lambda r: fnp.iou_2d(R2, r)),
+    "nms_2d": ("boxes", lambda r: fnp.nms_2d(r, np.ones(len(np.atleast_2d(r))), 0.5)),
+}
+
+
+# ---- points ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kernel", list(POINTS_KERNELS))
+@pytest.mark.parametrize(
+    ("bad", "got"),
+    [
+        (np.zeros((5, 2)), r"\(5, 2\)"),
+        (np.zeros((5, 0)), r"\(5, 0\)"),
+        (np.zeros(3), r"\(3,\)"),
+        (np.zeros((0,)), r"\(0,\)"),
+        (np.zeros((2, 3, 4)), r"\(2, 3, 4\)"),
+        (np.float32(1.0), r"\(\)"),
+    ],
+)
+def test_points_bad_shape(kernel, bad, got):
+    with pytest.raises(ValueError, match=r"^points: expected shape \(N, 3\+C\), got " + got):
+        POINTS_KERNELS[kernel](bad)
+
+
+@pytest.mark.parametrize("kernel", list(POINTS_KERNELS))
+@pytest.mark.parametrize(("value", "text"), [(np.nan, "NaN"), (np.inf, "inf"), (-np.inf, "-inf")])
+@pytest.mark.parametrize("col", [0, 1, 2])
+def test_points_non_finite(kernel, value, text, col):
+    bad = nan_at(np.zeros((5, 4)), 3, col, value)
+    with pytest.raises(ValueError, match=rf"^points: expected finite values, got {text} in row 3"):
+        POINTS_KERNELS[kernel](bad)
+
+
+# ---- 3D boxes ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kernel", list(BOXES3D_KERNELS))
+@pytest.mark.parametrize(
+    ("bad", "got"),
+    [
+        (np.ones((3, 6)), r"\(3, 6\)"),
+        (np.ones((3, 8)), r"\(3, 8\)"),
+        (np.ones(7), r"\(7,\)"),
+        (np.ones((1, 3, 7)), r"\(1, 3, 7\)"),
+    ],
+)
+def test_boxes_bad_shape(kernel, bad, got):
+    name, f = BOXES3D_KERNELS[kernel]
+    with pytest.raises(ValueError, match=rf"^{name}: expected shape \(M, 7\), got {got}"):
+        f(bad)
+
+
+@pytest.mark.parametrize("kernel", list(BOXES3D_KERNELS))
+@pytest.mark.parametrize("col", range(7))
+def test_boxes_non_finite(kernel, col):
+    name, f = BOXES3D_KERNELS[kernel]
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite values, got NaN in row 2"):
+        f(nan_at(BOX, 2, col))
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite values, got inf in row 1"):
+        f(nan_at(BOX, 1, col, np.inf))
+
+
+@pytest.mark.parametrize("kernel", list(BOXES3D_KERNELS))
+@pytest.mark.parametrize(
+    ("sizes", "text"),
+    [
+        ((0.0, 1.0, 1.0), r"\(0, 1, 1\)"),
+        ((1.0, -1.0, 1.0), r"\(1, -1, 1\)"),
+        ((1.0, 1.0, 0.0), r"\(1, 1, 0\)"),
+        ((-0.5, -2.0, -3.0), r"\(-0.5, -2, -3\)"),
+        ((1e-50, 1.0, 1.0), r"\(0, 1, 1\)"),  # underflows to 0 in float32
+    ],
+)
+def test_boxes_non_positive_sizes(kernel, sizes, text):
+    name, f = BOXES3D_KERNELS[kernel]
+    bad = np.array(BOX, np.float64)
+    bad[1, 3:6] = sizes
+    with pytest.raises(
+        ValueError, match=rf"^{name}: expected sizes dx, dy, dz > 0, got {text} in row 1"
+    ):
+        f(bad)
+
+
+# ---- 2D boxes ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kernel", list(BOXES2D_KERNELS))
+@pytest.mark.parametrize(
+    ("bad", "got"),
+    [(np.ones((2, 5)), r"\(2, 5\)"), (np.ones(4), r"\(4,\)"), (np.ones((2, 3)), r"\(2, 3\)")],
+)
+def test_boxes2d_bad_shape(kernel, bad, got):
+    name, f = BOXES2D_KERNELS[kernel]
+    with pytest.raises(ValueError, match=rf"^{name}: expected shape \(K, 4\), got {got}"):
+        f(bad)
+
+
+@pytest.mark.parametrize("kernel", list(BOXES2D_KERNELS))
+@pytest.mark.parametrize(
+    ("row", "text"),
+    [
+        ([5, 0, 5, 1], r"\[5, 0, 5, 1\]"),  # x2 == x1
+        ([6, 0, 5, 1], r"\[6, 0, 5, 1\]"),  # x2 < x1
+        ([0, 2, 1, 2], r"\[0, 2, 1, 2\]"),  # y2 == y1
+        ([0, 3.5, 1, 2], r"\[0, 3.5, 1, 2\]"),  # y2 < y1
+    ],
+)
+def test_boxes2d_inverted(kernel, row, text):
+    name, f = BOXES2D_KERNELS[kernel]
+    bad = np.array(R2, np.float64)
+    bad[2] = row
+    with pytest.raises(
+        ValueError, match=rf"^{name}: expected x2 > x1 and y2 > y1, got {text} in row 2"
+    ):
+        f(bad)
+
+
+@pytest.mark.parametrize("kernel", list(BOXES2D_KERNELS))
+def test_boxes2d_non_finite(kernel):
+    name, f = BOXES2D_KERNELS[kernel]
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite values, got NaN in row 0"):
+        f(nan_at(R2, 0, 2))
+    with pytest.raises(ValueError, match=rf"^{name}: expected finite values, got inf in row 1"):
+        f(nan_at(R2, 1, 3, np.inf))
+
+
+# ---- scalar options ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("f", [fnp.points_in_boxes, fnp.points_in_boxes_indices])
+@pytest.mark.parametrize(
+    ("margin", "text"), [(-0.1, "-0.1"), (np.nan, "NaN"), (np.inf, "inf"), (-np.inf, "-inf")]
+)
+def test_bad_margin(f, margin, text):
+    with pytest.raises(ValueError, match=rf"^margin: expected a finite value >= 0, got {text}"):
+        f(PTS, BOX, margin=margin)
+
+
+@pytest.mark.parametrize("mode", ["CLIP", "clip ", "", "nearest"])
+def test_bad_mode(mode):
+    with pytest.raises(ValueError, match=rf"^mode: expected 'clip' or 'clamp', got \"{mode}\""):
+        fnp.project_boxes(BOX, CALIB, mode=mode)
+
+
+@pytest.mark.parametrize(
+    ("near", "text"), [(0.0, "0"), (-1.0, "-1"), (np.nan, "NaN"), (np.inf, "inf")]
+)
+def test_bad_clip_near(near, text):
+    with pytest.raises(
+        ValueError, match=rf"^near: expected a positive near-plane depth, got {text}"
+    ):
+        fnp.project_boxes(BOX, CALIB, "clip", near=near)
+
+
+@pytest.mark.parametrize(("near", "text"), [(-1e-3, "-0.001"), (np.nan, "NaN"), (np.inf, "inf")])
+def test_bad_frustum_near(near, text):
+    with pytest.raises(ValueError, match=rf"^near: expected a finite value >= 0, got {text}"):
+        fnp.crop_frustum(PTS, R2, CALIB, near=near)
+
+
+@pytest.mark.parametrize(
+    "f,boxes", [(fnp.nms_bev, BOX), (fnp.nms_2d, R2)], ids=["nms_bev", "nms_2d"]
+)
+@pytest.mark.parametrize(("thr", "text"), [(-0.1, "-0.1"), (1.5, "1.5"), (np.nan, "NaN")])
+def test_bad_threshold(f, boxes, thr, text):
+    with pytest.raises(ValueError, match=rf"^threshold: expected a value in \[0, 1\], got {text}"):
+        f(boxes, S3, thr)
+
+
+@pytest.mark.parametrize(
+    "f,boxes", [(fnp.nms_bev, BOX), (fnp.nms_2d, R2)], ids=["nms_bev", "nms_2d"]
+)
+def test_bad_scores(f, boxes):
+    with pytest.raises(ValueError, match=r"^scores: expected shape \(3,\), got \(2,\)"):
+        f(boxes, np.ones(2), 0.5)
+    with pytest.raises(ValueError, match=r"^scores: expected shape \(3,\), got \(3, 1\)"):
+        f(boxes, np.ones((3, 1)), 0.5)
+    with pytest.raises(ValueError, match=r"^scores: expected shape \(3,\), got \(\)"):
+        f(boxes, 0.5, 0.5)
+    with pytest.raises(ValueError, match=r"^scores: expected finite values, got NaN"):
+        f(boxes, [1.0, np.nan, 0.0], 0.5)
+    with pytest.raises(ValueError, match=r"^scores: expected finite values, got -inf"):
+        f(boxes, [1.0, -np.inf, 0.0], 0.5)
+
+
+# ---- calibration -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda c: fnp.project_points(PTS, c),
+        lambda c: fnp.project_boxes(BOX, c),
+        lambda c: fnp.crop_frustum(PTS, R2, c),
+    ],
+    ids=["project_points", "project_boxes", "crop_frustum"],
+)
+@pytest.mark.parametrize(
+    ("calib", "tname"), [(P, "ndarray"), (None, "NoneType"), ({"K": 1}, "dict")]
+)
+def test_not_a_calib(call, calib, tname):
+    with pytest.raises(ValueError, match=rf"^calib: expected an fnp.Calib, got {tname}"):
+        call(calib)
+
+
+CORE_CAMERA_KERNELS = {
+    "project_points": lambda p: _core.project_points(PTS, p),
+    "project_boxes": lambda p: _core.project_boxes(BOX, p, 100.0, 100.0),
+    "crop_frustum": lambda p: _core.crop_frustum(PTS, R2, p, 100.0, 100.0),
+}
+
+
+@pytest.mark.parametrize("kernel", list(CORE_CAMERA_KERNELS))
+def test_core_projection_matrix_errors(kernel):
+    f = CORE_CAMERA_KERNELS[kernel]
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected shape \(3, 4\), got \(4, 4\)"):
+        f(np.eye(4))
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected shape \(3, 4\), got \(12,\)"):
+        f(np.ravel(P))
+    with pytest.raises(ValueError, match=r"^calib: expected a finite \(3, 4\) lidar_to_image"):
+        f(nan_at(P, 1, 3))
+    with pytest.raises(ValueError, match=r"^calib: expected a finite \(3, 4\) lidar_to_image"):
+        f(nan_at(P, 0, 0, np.inf))
+    singular = np.array(P)
+    singular[2, :3] = singular[0, :3]
+    with pytest.raises(ValueError, match=r"^calib: expected an invertible left 3x3 block"):
+        f(singular)
+    with pytest.raises(ValueError, match=r"^calib: expected an invertible left 3x3 block"):
+        f(np.zeros((3, 4)))
+
+
+@pytest.mark.parametrize("kernel", ["project_boxes", "crop_frustum"])
+@pytest.mark.parametrize(
+    ("w", "h", "match"),
+    [
+        (0.0, 10.0, r"^width: expected a positive image width, got 0"),
+        (-3.0, 10.0, r"^width: expected a positive image width, got -3"),
+        (np.nan, 10.0, r"^width: expected a positive image width, got NaN"),
+        (10.0, 0.0, r"^height: expected a positive image height, got 0"),
+        (10.0, np.inf, r"^height: expected a positive image height, got inf"),
+    ],
+)
+def test_core_image_size_errors(kernel, w, h, match):
+    with pytest.raises(ValueError, match=match):
+        if kernel == "project_boxes":
+            _core.project_boxes(BOX, P, w, h)
+        else:
+            _core.crop_frustum(PTS, R2, P, w, h)
+
+
+def test_set_num_threads_negative_is_a_value_error():
+    with pytest.raises(ValueError, match=r"n"):
+        fnp.set_num_threads(-1)
+    assert fnp.num_threads() >= 1
+
+
+# ---- fuzz: only ValueError (or success) may come out -------------------------------------
+
+ODD = [
+    0.0,
+    -0.0,
+    1.0,
+    -1.0,
+    0.5,
+    2.0,
+    1e-45,
+    -1e-30,
+    1e6,
+    -1e6,
+    1e30,
+    3e38,
+    -3e38,
+    1e39,
+    np.nan,
+    np.inf,
+    -np.inf,
+]
+
+
+@st.composite
+def odd_arrays(draw, cols: int | None = None):
+    ndim = draw(st.sampled_from([0, 1, 2, 2, 2, 2, 3]))
+    if ndim == 2:
+        rows = draw(st.integers(0, 5))
+        c = cols if (cols is not None and draw(st.booleans())) else draw(st.integers(0, 9))
+        shape = (rows, c)
+    else:
+        shape = tuple(draw(st.integers(0, 4)) for _ in range(ndim))
+    n = int(np.prod(shape))
+    vals = draw(
+        st.lists(st.one_of(st.sampled_from(ODD), st.floats(-50, 50)), min_size=n, max_size=n)
+    )
+    a = np.array(vals, np.float64).reshape(shape)
+    kind = draw(st.sampled_from(["f32", "f64", "i64", "f64F", "f32rev"]))
+    if kind == "f32":
+        with np.errstate(over="ignore"):
+            a = a.astype(np.float32)
+    elif kind == "i64":
+        a = np.nan_to_num(a, posinf=0, neginf=0).clip(-1e9, 1e9).astype(np.int64)
+    elif kind == "f64F":
+        a = np.asfortranarray(a)
+    elif kind == "f32rev" and a.ndim >= 1:
+        with np.errstate(over="ignore"):
+            a = a.astype(np.float32)[::-1]
+    return a
+
+
+def _only_value_error(thunk):
+    try:
+        return thunk()
+    except ValueError:
+        return None
+    except BaseException as e:  # a pyo3 PanicException derives from BaseException
+        pytest.fail(f"{type(e).__module__}.{type(e).__name__} escaped: {e}")
+
+
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+ODD_SCALARS = st.sampled_from(
+    [0.0, -0.0, 1e-30, 0.1, 0.5, 1.0, 1.5, -1.0, 1e300, np.nan, np.inf, -np.inf]
+)
+
+
+@FUZZ
+@given(odd_arrays(3), odd_arrays(7), ODD_SCALARS)
+def test_fuzz_points_and_boxes(points, boxes, scalar):
+    with np.errstate(all="ignore"):
+        for out in (
+            _only_value_error(lambda: fnp.points_in_boxes(points, boxes, margin=scalar)),
+            _only_value_error(lambda: fnp.points_in_boxes_indices(points, boxes, margin=scalar)),
+        ):
+            if out is not None:
+                m = boxes.shape[0]
+                counts = out if isinstance(out, np.ndarray) else np.diff(out[0])
+                assert counts.shape == (m,) and np.all(counts >= 0)
+                assert np.all(counts <= points.shape[0])
+        c = _only_value_error(lambda: fnp.box_corners(boxes))
+        if c is not None:
+            assert c.shape == (boxes.shape[0], 8, 3)
+        _only_value_error(lambda: fnp.project_points(points, CALIB))
+        for mode in ("clip", "clamp"):
+            r = _only_value_error(lambda m=mode: fnp.project_boxes(boxes, CALIB, m, near=scalar))
+            if r is not None:
+                assert r[0].shape == (boxes.shape[0], 4)
+        _only_value_error(lambda: fnp.nms_bev(boxes, np.ones(len(np.atleast_1d(boxes))), scalar))
+
+
+@FUZZ
+@given(odd_arrays(7), odd_arrays(7))
+def test_fuzz_iou3d(a, b):
+    with np.errstate(all="ignore"):
+        for f in (fnp.iou_bev, fnp.iou_3d):
+            out = _only_value_error(lambda f=f: f(a, b))
+            if out is not None:
+                assert out.shape == (a.shape[0], b.shape[0])
+                fin = out[np.isfinite(out)]
+                assert np.all((fin >= 0) & (fin <= 1))
+
+
+@FUZZ
+@given(odd_arrays(3), odd_arrays(4), odd_arrays(4), ODD_SCALARS)
+def test_fuzz_2d(points, r1, r2, scalar):
+    with np.errstate(all="ignore"):
+        out = _only_value_error(lambda: fnp.crop_frustum(points, r1, CALIB, near=scalar))
+        if out is not None:
+            assert out[0].shape == (r1.shape[0] + 1,)
+        out = _only_value_error(lambda: fnp.iou_2d(r1, r2))
+        if out is not None:
+            assert out.shape == (r1.shape[0], r2.shape[0])
+        _only_value_error(lambda: fnp.nms_2d(r1, np.ones(len(np.atleast_1d(r1))), scalar))
+
+
+@FUZZ
+@given(
+    st.lists(st.one_of(st.sampled_from(ODD), st.floats(-1e3, 1e3)), min_size=12, max_size=12),
+    st.sampled_from([None, 0, 1, 2]),
+)
+def test_fuzz_projection_matrix(vals, copy_row):
+    p = np.array(vals, np.float64).reshape(3, 4)
+    if copy_row is not None:  # make the left block (nearly) singular
+        p[copy_row, :3] = p[(copy_row + 1) % 3, :3] * 2
+    with np.errstate(all="ignore"):
+        for mode in ("clip", "clamp"):
+            _only_value_error(lambda m=mode: _core.project_boxes(BOX, p, 100.0, 50.0, m))
+        _only_value_error(lambda: _core.project_points(PTS, p))
+        _only_value_error(lambda: _core.crop_frustum(PTS, R2, p, 100.0, 50.0))
