@@ -55,8 +55,20 @@ F32 = np.float32
 # ---------------------------------------------------------------------------
 
 
+_P1 = np.zeros((1, 3), F32)
+_B1 = np.array([[0, 0, 0, 1, 1, 1, 0]], F32)
+
+
 def fnp_threads(n):
-    return lambda: fnp.set_num_threads(n)
+    """Setup (untimed): switch fnp to n threads and build its pool with a tiny
+    call, so that thread start-up is not inside the timed call."""
+
+    def setup():
+        if fnp.num_threads() != n:
+            fnp.set_num_threads(n)
+            fnp.points_in_boxes(_P1, _B1)
+
+    return setup
 
 
 def interleaved(impls: dict, repeat: int, warmup: int = 1) -> dict:
@@ -75,17 +87,26 @@ def _interleaved(impls, repeat, warmup):
                 setup()
             fn()
     ts = {k: [] for k in impls}
+    cpu = dict.fromkeys(impls, 0.0)
     for _ in range(repeat):
         for k, (setup, fn) in impls.items():
             if setup:
                 setup()
+            c0 = time.process_time()
             t0 = time.perf_counter()
             fn()
             ts[k].append(time.perf_counter() - t0)
+            cpu[k] += time.process_time() - c0
     out = {}
     for k, v in ts.items():
         v = np.array(v)
-        out[k] = dict(med=float(np.median(v)), min=float(v.min()), max=float(v.max()), n=len(v))
+        out[k] = dict(
+            med=float(np.median(v)),
+            min=float(v.min()),
+            max=float(v.max()),
+            n=len(v),
+            cores=cpu[k] / float(v.sum()),  # CPU seconds per wall second in the call
+        )
     return out
 
 
@@ -147,6 +168,7 @@ def add_row(section, workload, st, check=""):
     row["x1"] = ref["med"] / r1["med"] if ref and r1 else None
     row["x2"] = ref["med"] / r2["med"] if ref and r2 else None
     row["s12"] = r1["med"] / r2["med"] if r1 and r2 else None
+    row["cores2"] = r2["cores"] if r2 else None
     row["xsh"] = (
         st["shapely-strtree"]["med"] / r1["med"] if "shapely-strtree" in st and r1 else None
     )
@@ -188,14 +210,15 @@ def table_md() -> str:
     lines = [
         "| section | workload | numpy ms | shapely STRtree ms | fnp 1t ms | fnp 2t ms "
         "| numpy / fnp 1t | numpy / fnp 2t | fnp 1t / 2t | shapely / fnp 1t "
-        "| other procs (cores) | check |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| fnp 2t cores used | other procs (cores) | check |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
     ]
     for r in ROWS:
         lines.append(
             f"| {r['section']} | {r['workload']} | {ms(r['numpy'])} | {ms(r['shapely'])} "
             f"| {ms(r['f1'])} | {ms(r['f2'])} | {fx(r['x1'])} | {fx(r['x2'])} "
             f"| {fx(r['s12'], 2)} | {fx(r['xsh'])} "
+            f"| {'-' if r['cores2'] is None else format(r['cores2'], '.2f')} "
             f"| {'-' if r['other'] is None else format(r['other'], '.2f')} | {r['check']} |"
         )
     return "\n".join(lines)

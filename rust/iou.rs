@@ -187,7 +187,11 @@ pub fn iou_2d_pairs(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
 pub fn nms<T>(items: &[T], scores: &[f32], threshold: f64, iou: impl Fn(&T, &T) -> f64) -> Vec<i64> {
     let mut order: Vec<usize> = (0..items.len()).collect();
     // stable sort, and -0.0 == 0.0 (scores are finite, checked at the boundary)
-    order.sort_by(|&i, &j| scores[j].partial_cmp(&scores[i]).unwrap_or(std::cmp::Ordering::Equal));
+    order.sort_by(|&i, &j| {
+        scores[j]
+            .partial_cmp(&scores[i])
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
     let mut kept: Vec<usize> = Vec::new();
     for i in order {
         if kept.iter().all(|&k| iou(&items[k], &items[i]) <= threshold) {

@@ -429,7 +429,8 @@ fn positive(name: &str, x: f64) -> PyResult<f64> {
     points, boxes2d, cameras, anchors, lidar_to_image, image_sizes, *,
     depth_steps, scales, headings, depth_quantiles, depth_range, max_range, min_iou,
     density_weight, iou_weight, clamp_to_points, inside_margin, front_temperature,
-    projection = "clamp", near = 0.1, height_mode = "frustum", crop_near = 1e-5
+    projection = "clamp", near = 0.1, height_mode = "frustum", crop_near = 1e-5,
+    ground_clearance = 0.2, refine = false
 ))]
 #[allow(clippy::too_many_arguments)]
 fn seek<'py>(
@@ -456,6 +457,8 @@ fn seek<'py>(
     near: f64,
     height_mode: &str,
     crop_near: f64,
+    ground_clearance: f64,
+    refine: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let pts = points3(&points)?;
     let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
@@ -570,6 +573,8 @@ fn seek<'py>(
             }
         },
         crop_near: nonneg("crop_near", crop_near)?,
+        ground_clearance: nonneg("ground_clearance", ground_clearance)?,
+        refine,
     };
     let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
     let d = PyDict::new(py);
@@ -606,7 +611,10 @@ fn num_threads() -> usize {
 #[pyfunction]
 fn set_num_threads(n: i64) -> PyResult<()> {
     if !(0..=4096).contains(&n) {
-        return Err(err("n", format!("expected a thread count in [0, 4096] (0 = default), got {n}")));
+        return Err(err(
+            "n",
+            format!("expected a thread count in [0, 4096] (0 = default), got {n}"),
+        ));
     }
     par::set_num_threads(n as usize);
     Ok(())

@@ -298,10 +298,12 @@ def test_core_image_size_errors(kernel, w, h, match):
             _core.crop_frustum(PTS, R2, P, w, h)
 
 
-def test_set_num_threads_negative_is_a_value_error():
-    with pytest.raises(ValueError, match=r"n"):
-        fnp.set_num_threads(-1)
-    assert fnp.num_threads() >= 1
+@pytest.mark.parametrize("n", [-1, -(2**40), 10**6])
+def test_set_num_threads_out_of_range_is_a_value_error(n):
+    before = fnp.num_threads()
+    with pytest.raises(ValueError, match=r"^n: expected a thread count"):
+        fnp.set_num_threads(n)
+    assert fnp.num_threads() == before
 
 
 # ---- fuzz: only ValueError (or success) may come out -------------------------------------

@@ -93,6 +93,8 @@ def seek(
     near: float = 0.1,
     height_mode: str = "frustum",
     crop_near: float = 1e-5,
+    ground_clearance: float = 0.2,
+    refine: bool = False,
 ) -> dict[str, NDArray[np.generic]]:
     """The greedy box seeker over a whole frame (see rust/seek.rs).
 

@@ -17,9 +17,15 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   the clamped projection and the mid-frustum height.
 * `SeekerConfig.fixed()` (the default) repairs what section 8 lists: 12
   headings over [0, pi) without the duplicate, the paper's 4 scales over
-  [0.957, 1.2], 10 depth steps, near-plane clipping in the projection, and a
-  ground-aware height (box bottom on the local ground instead of
-  mid-frustum).
+  [0.957, 1.2], near-plane clipping in the projection, and a ground-aware
+  height (box bottom on the local ground instead of mid-frustum, road returns
+  left out of the depth window and the density). It also widens the search
+  in depth: the window runs from the 0 % to the 50 % depth quantile with 20
+  steps, since an occluder in front of the object pulls the 25 % quantile
+  short of it and the projected-IoU term already pins the depth (the
+  projected size scales with 1 / depth); and the range gate is 70 m instead
+  of 50 m (KITTI labels objects to 80 m). Last, the chosen box is fitted to
+  its object points (``refine``). The README measures each difference.
 """
 
 from __future__ import annotations
@@ -109,17 +115,24 @@ class SeekerConfig:
             different cameras (the same object seen twice), None = off.
         projection: "clamp" (the authors') or "clip" (clip at the near plane).
         near_plane: near-plane depth of the "clip" projection, metres.
-        height_mode: "frustum" (the authors') or "ground".
+        height_mode: "frustum" (the authors') or "ground": the box bottom on
+            the local ground, and the frustum points less than
+            ``ground_clearance`` (m) above it (road returns) left out of the
+            depth window and the density.
+        ground_clearance: see ``height_mode``, metres.
+        refine: fit the chosen box to its object points (L-shape heading,
+            sensor-facing sides on the points, height from the points); see
+            ``refine`` in rust/seek.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
     """
 
-    depth_steps: int = 10
+    depth_steps: int = 20
     scales: tuple[float, ...] = tuple(np.linspace(0.957, 1.2, 4).tolist())
     headings: tuple[float, ...] = tuple(np.linspace(0.0, math.pi, 12, endpoint=False).tolist())
-    depth_quantiles: tuple[float, float] = (0.0, 0.25)
-    depth_range: tuple[float, float] = (2.0, 50.0)
-    max_range: float = 50.0
+    depth_quantiles: tuple[float, float] = (0.0, 0.5)
+    depth_range: tuple[float, float] = (2.0, 70.0)
+    max_range: float = 70.0
     min_iou: float = 0.3
     density_weight: float = 1.0
     iou_weight: float = 1.0
@@ -132,6 +145,8 @@ class SeekerConfig:
     projection: Literal["clamp", "clip"] = "clip"
     near_plane: float = 0.1
     height_mode: Literal["frustum", "ground"] = "ground"
+    ground_clearance: float = 0.2
+    refine: bool = True
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=_default_anchors)
 
     def __post_init__(self) -> None:
@@ -159,11 +174,15 @@ class SeekerConfig:
             depth_steps=6,
             scales=(0.957,),
             headings=tuple(np.linspace(0.0, math.pi, 10).tolist()),
+            depth_quantiles=(0.0, 0.25),
+            depth_range=(2.0, 50.0),
+            max_range=50.0,
             inside_margin=1e-5,
             nms_2d=0.4,
             min_score=0.45,
             projection="clamp",
             height_mode="frustum",
+            refine=False,
         )
 
     @classmethod
@@ -345,6 +364,8 @@ def seek(
             projection=cfg.projection,
             near=cfg.near_plane,
             height_mode=cfg.height_mode,
+            ground_clearance=cfg.ground_clearance,
+            refine=cfg.refine,
         )
         for key in out:
             out[key][run] = res[key]
