@@ -24,8 +24,9 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   steps, since an occluder in front of the object pulls the 25 % quantile
   short of it and the projected-IoU term already pins the depth (the
   projected size scales with 1 / depth); and the range gate is 70 m instead
-  of 50 m (KITTI labels objects to 80 m). Last, the chosen box is fitted to
-  its object points (``refine``). The README measures each difference.
+  of 50 m (KITTI labels objects to 80 m). An L-shape fit of the chosen box
+  to its object points (``refine=True``) is available but off: it did not
+  help on the real frames (README). The README measures each difference.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ class SeekerConfig:
     near_plane: float = 0.1
     height_mode: Literal["frustum", "ground"] = "ground"
     ground_clearance: float = 0.2
-    refine: bool = True
+    refine: bool = False
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=_default_anchors)
 
     def __post_init__(self) -> None:

@@ -1,0 +1,126 @@
+"""fnp.seek against the plain numpy seeker of shared/bench/perf_reference.py.
+
+With a `SeekerConfig` equal to perf_reference's ``SeekParams()`` (its candidate
+grid, gates and weights; no 2D filters; the clamped projection and the
+mid-frustum height of the authors' code; no refinement), `fnp.seek` must choose
+the same box as ``seek_frame_numpy`` for every frustum of the nusc1, nusc10 and
+kitti frames. "Same box" is 3D IoU >= 0.999 (so headings h and h + pi/2 of a
+square footprint, and 0 vs pi, count as the same box) and the same validity.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import sys
+from pathlib import Path
+
+import fnp
+import numpy as np
+import pytest
+from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, SeekerConfig
+
+BENCH = Path(__file__).resolve().parents[1].parent / "shared" / "bench"
+if not (BENCH / "perf_reference.py").is_file():
+    pytest.skip(
+        f"perf_reference.py not found at {BENCH} (the shared/ folder next to the repo is absent)",
+        allow_module_level=True,
+    )
+sys.path.insert(0, str(BENCH))
+pr = importlib.import_module("perf_reference")
+
+EXPECTED = {"nusc1": 40, "nusc10": 40, "kitti": 15}
+
+
+def calibs(fr) -> list[fnp.Calib]:
+    out = []
+    for cam in fr.cams:
+        T = np.eye(4)
+        T[:3, :3] = cam.R
+        T[:3, 3] = -cam.R @ cam.c
+        out.append(fnp.Calib(cam.K, T, cam.width, cam.height, cam.name))
+    return out
+
+
+def config_for(fr, sp) -> SeekerConfig:
+    if fr.spec.cams == "kitti1":
+        table = {k.lower(): v for k, v in KITTI_ANCHORS.items()}
+        classes = pr.KITTI_CLASSES
+    else:
+        table = dict(NUSCENES_ANCHORS)
+        classes = pr.NUSC_CLASSES
+    anchors = {name: table[name] for name in classes}
+    # the anchors are the same numbers in both tables
+    np.testing.assert_allclose(np.array(list(anchors.values())), fr.anchors, rtol=0, atol=1e-6)
+    extra = {}
+    if "refine" in {f.name for f in dataclasses.fields(SeekerConfig)}:
+        extra["refine"] = False  # perf_reference has no refinement step
+    return SeekerConfig(
+        depth_steps=sp.k_d,
+        scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
+        headings=tuple(np.linspace(0.0, np.pi, sp.k_o, endpoint=False)),
+        depth_quantiles=(sp.lq, sp.uq),
+        depth_range=(sp.min_depth, sp.max_dist),
+        max_range=sp.max_dist,
+        min_iou=sp.min_cam_iou,
+        density_weight=sp.dns_w,
+        iou_weight=sp.iou_w,
+        clamp_to_points=sp.clamp_to_points,
+        inside_margin=sp.margin,
+        nms_2d=None,
+        min_score=0.0,
+        projection="clamp",
+        height_mode="frustum",
+        anchors=anchors,
+        **extra,
+    )
+
+
+@pytest.fixture(scope="module", params=list(EXPECTED))
+def case(request):
+    fr = pr.make_frame(request.param)
+    sp = pr.SeekParams()
+    return request.param, fr, sp, pr.seek_frame_numpy(fr, sp)
+
+
+def test_same_box_every_frustum(case):
+    name, fr, sp, ref = case
+    cfg = config_for(fr, sp)
+    res = fnp.seek(
+        fr.points,
+        fr.boxes2d,
+        calibs(fr),
+        labels=[cfg.classes[int(c)] for c in fr.box_cls],
+        cameras=fr.box_cam,
+        config=cfg,
+    )
+    assert len(res) == len(ref) == EXPECTED[name]
+    bad = []
+    for i, (box, score) in enumerate(ref):
+        if box is None:
+            same = not res.valid[i]
+            iou = float("nan")
+        else:
+            iou = float(fnp.iou_3d(np.asarray(box, np.float32)[None], res.boxes[i : i + 1])[0, 0])
+            same = bool(res.valid[i]) and iou >= 0.999
+        if not same:
+            bad.append(
+                f"frustum {i}: reference box {None if box is None else np.round(box, 4).tolist()} "
+                f"score {score:.6f}; fnp box {np.round(res.boxes[i], 4).tolist()} score "
+                f"{res.score[i]:.6f} valid {bool(res.valid[i])} reason {res.reason[i]!r} "
+                f"3D IoU {iou:.5f}"
+            )
+    matched = len(ref) - len(bad)
+    assert not bad, f"{name}: {matched}/{len(ref)} frustums match\n" + "\n".join(bad)
+
+
+def test_scores_agree(case):
+    """The oracle score of the chosen box is the reference's (float32 vs float64)."""
+    name, fr, sp, ref = case
+    cfg = config_for(fr, sp)
+    res = fnp.seek(
+        fr.points, fr.boxes2d, calibs(fr), labels=fr.box_cls.tolist(), cameras=fr.box_cam, config=cfg
+    )
+    want = np.array([s if b is not None else np.nan for b, s in ref])
+    ok = np.isfinite(want)
+    np.testing.assert_allclose(res.score[ok], want[ok], atol=2e-5, err_msg=name)
