@@ -42,8 +42,9 @@ if not (REF_DIR / "perf_reference.py").is_file():
         "the shared perf_reference.py (workloads and numpy references) next to the repo."
     )
 sys.path.insert(0, str(REF_DIR))
-import fnp  # noqa: E402
 import perf_reference as pr  # noqa: E402
+
+import fnp  # noqa: E402
 from fnp import _core  # noqa: E402
 
 SECTIONS = ("pib", "bev", "iou3d", "proj", "crop", "seek")
@@ -60,13 +61,17 @@ _B1 = np.array([[0, 0, 0, 1, 1, 1, 0]], F32)
 
 
 def fnp_threads(n):
-    """Setup (untimed): switch fnp to n threads and build its pool with a tiny
-    call, so that thread start-up is not inside the timed call."""
+    """Setup (untimed): switch fnp to n threads. Returns True when it changed
+    the setting; the harness then makes one untimed warm call, because the
+    first calls after fnp.set_num_threads (which rebuilds the pool) are not
+    representative (thread start-up, the old pool's threads winding down)."""
 
     def setup():
         if fnp.num_threads() != n:
             fnp.set_num_threads(n)
             fnp.points_in_boxes(_P1, _B1)
+            return True
+        return False
 
     return setup
 
@@ -90,8 +95,8 @@ def _interleaved(impls, repeat, warmup):
     cpu = dict.fromkeys(impls, 0.0)
     for _ in range(repeat):
         for k, (setup, fn) in impls.items():
-            if setup:
-                setup()
+            if setup and setup():
+                fn()  # untimed warm call after a thread-count switch
             c0 = time.process_time()
             t0 = time.perf_counter()
             fn()
@@ -115,7 +120,7 @@ def _cpu_ticks():
     try:
         f = open("/proc/stat").readline().split()[1:]
         v = [int(x) for x in f]
-        busy = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)  # minus idle, iowait
+        busy = v[0] + v[1] + v[2] + sum(v[5:8])  # user nice system irq softirq steal
         st = open("/proc/self/stat").read().rsplit(")", 1)[1].split()
         return busy, int(st[11]) + int(st[12])  # utime + stime
     except (OSError, ValueError, IndexError):
@@ -169,9 +174,7 @@ def add_row(section, workload, st, check=""):
     row["x2"] = ref["med"] / r2["med"] if ref and r2 else None
     row["s12"] = r1["med"] / r2["med"] if r1 and r2 else None
     row["cores2"] = r2["cores"] if r2 else None
-    row["xsh"] = (
-        st["shapely-strtree"]["med"] / r1["med"] if "shapely-strtree" in st and r1 else None
-    )
+    row["xsh"] = st["shapely-strtree"]["med"] / r1["med"] if "shapely-strtree" in st and r1 else None
     ROWS.append(row)
     print(
         f"  {section:5s} {workload:16s} numpy {ms(ref):>8s} ms"
@@ -332,9 +335,7 @@ def sec_proj(R):
     # y2 < y1); fnp.iou_2d_pairs rejects those, so both sides get the same
     # re-ordered targets
     n_inv = int(((tgt[:, 2] <= tgt[:, 0]) | (tgt[:, 3] <= tgt[:, 1])).sum())
-    tgt = np.concatenate(
-        [np.minimum(tgt[:, :2], tgt[:, 2:]), np.maximum(tgt[:, :2], tgt[:, 2:])], 1
-    )
+    tgt = np.concatenate([np.minimum(tgt[:, :2], tgt[:, 2:]), np.maximum(tgt[:, :2], tgt[:, 2:])], 1)
     tgt = np.ascontiguousarray(tgt, F32)
     print(f"  ({n_inv} inverted target rectangles re-ordered for both sides)")
 
@@ -484,9 +485,7 @@ def numpy_internals(fr, bi, sp, crop, box):
     keep = valid & (iou > sp.min_cam_iou)
     counts = np.zeros(len(boxes))
     counts[keep] = pr.points_in_boxes_count_numpy(pts, boxes[keep])
-    score = np.where(
-        keep, sp.dns_w * counts / (counts[keep].max() + 1e-8) + sp.iou_w * iou, -np.inf
-    )
+    score = np.where(keep, sp.dns_w * counts / (counts[keep].max() + 1e-8) + sp.iou_w * iou, -np.inf)
     kbest = int(np.argmax(score))
     out = dict(
         n_points=len(pts),
@@ -572,9 +571,7 @@ def sec_seek(R):
         target(f"seek {name}: >= {need}x numpy seek, 1t", r["x1"] >= need, f"{r['x1']:.1f}x")
         sneed = 1.5 if name == "kitti" else 1.7
         scaling_target(f"seek {name}: >= {sneed}x from 1 to 2 threads", r, sneed)
-        target(
-            f"seek {name}: agreement {K}/{K}", agree == K, f"{agree}/{K} (same solid: {solid}/{K})"
-        )
+        target(f"seek {name}: agreement {K}/{K}", agree == K, f"{agree}/{K} (same solid: {solid}/{K})")
     if mismatch_report:
         np.set_printoptions(precision=4, suppress=True, linewidth=140)
         print("\n  seek mismatches (first 3 per frame):")
@@ -588,8 +585,7 @@ def sec_seek(R):
             print(f"      numpy {rb} score {rs:.6f}")
             if ni:
                 print(
-                    f"      numpy internals: n_points {ni['n_points']} kept {ni['n_kept']} "
-                    f"best {ni['best']}"
+                    f"      numpy internals: n_points {ni['n_points']} kept {ni['n_kept']} best {ni['best']}"
                 )
                 if "nearest_to_fnp" in ni:
                     print(f"      numpy candidate nearest fnp's box: {ni['nearest_to_fnp']}")
@@ -599,13 +595,9 @@ def sec_seek(R):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="3 repeats instead of 7")
-    ap.add_argument(
-        "--repeat", type=int, default=None, help="repeats per implementation (default 7)"
-    )
+    ap.add_argument("--repeat", type=int, default=None, help="repeats per implementation (default 7)")
     ap.add_argument(
         "--only",
         choices=SECTIONS,
@@ -618,11 +610,7 @@ def main(argv=None):
     secs = args.only or list(SECTIONS)
     try:
         cpu = next(
-            (
-                ln.split(":", 1)[1].strip()
-                for ln in open("/proc/cpuinfo")
-                if ln.startswith("model name")
-            ),
+            (ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
             platform.processor(),
         )
     except OSError:

@@ -72,6 +72,28 @@ pub fn proj_f32(p: &Proj) -> [f32; 12] {
     std::array::from_fn(|k| p[(k / 4, k % 4)] as f32)
 }
 
+/// `project_chunk_generic` plus `keep[i] = 1` where the point is in front
+/// (w > near) and on the `width x height` image, tested without a division:
+/// `0 <= a < W w` and `0 <= b < H w`. Branch-free, so it vectorises.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub fn project_mask_generic(
+    p: &[f32; 12],
+    (x, y, z): (&[f32], &[f32], &[f32]),
+    (wd, ht, nr): (f32, f32, f32),
+    a: &mut [f32],
+    b: &mut [f32],
+    w: &mut [f32],
+    keep: &mut [u8],
+) {
+    project_chunk_generic(p, x, y, z, a, b, w);
+    let n = keep.len().min(a.len()).min(b.len()).min(w.len());
+    for i in 0..n {
+        let (ai, bi, wi) = (a[i], b[i], w[i]);
+        keep[i] = ((wi > nr) & (ai >= 0.0) & (ai < wd * wi) & (bi >= 0.0) & (bi < ht * wi)) as u8;
+    }
+}
+
 /// Homogeneous projection of a chunk of points: `a = u*w, b = v*w, w`.
 /// Written for auto-vectorisation; `simd.rs` dispatches it per ISA.
 #[inline(always)]
@@ -100,46 +122,82 @@ pub fn project_chunk_generic(
 }
 
 /// Project every point once and keep those in front of the camera and on the image.
-pub fn on_image(pts: &Soa, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
-    const CHUNK: usize = 8192;
-    let n = pts.len();
-    let pf = proj_f32(p);
-    let (wd, ht, nr) = (width as f32, height as f32, near as f32);
+pub fn on_image(points: &ArrayView2<f32>, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
+    on_images(points, &[(*p, width, height)], near)
+        .pop()
+        .unwrap_or_else(OnImage::empty)
+}
+
+/// `on_image` for several cameras in one pass over the sweep: each chunk of
+/// rows is de-interleaved once (into L1-sized buffers) and projected into
+/// every camera with the SIMD kernel; only the few accepted points are
+/// divided and stored.
+pub fn on_images(points: &ArrayView2<f32>, cams: &[(Proj, f64, f64)], near: f64) -> Vec<OnImage> {
+    const CHUNK: usize = 4096;
     type Part = Vec<(u32, f32, f32, f32)>;
-    let parts: Vec<Part> = (0..n.div_ceil(CHUNK))
+    let n = points.nrows();
+    let pfs: Vec<[f32; 12]> = cams.iter().map(|c| proj_f32(&c.0)).collect();
+    let parts: Vec<Vec<Part>> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
-        .map(|c| {
-            let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
-            let (mut a, mut b, mut w) = (vec![0f32; e - s], vec![0f32; e - s], vec![0f32; e - s]);
-            crate::simd::project_chunk(
-                &pf,
-                &pts.x[s..e],
-                &pts.y[s..e],
-                &pts.z[s..e],
-                &mut a,
-                &mut b,
-                &mut w,
-            );
-            let mut out = Part::new();
-            for i in 0..e - s {
-                // on the image without dividing: 0 <= a < W w and 0 <= b < H w
-                // (w > near >= 0); only the few accepted points pay a division
-                let (ai, bi, wi) = (a[i], b[i], w[i]);
-                if (wi > nr) & (ai >= 0.0) & (ai < wd * wi) & (bi >= 0.0) & (bi < ht * wi) {
-                    let (u, v) = (ai / wi, bi / wi);
-                    if u < wd && v < ht {
-                        out.push(((s + i) as u32, u, v, wi));
-                    }
-                }
-            }
-            out
-        })
+        .map_init(
+            || (vec![vec![0f32; CHUNK]; 6], vec![0u8; CHUNK]),
+            |(buf, keep), c| {
+                let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(n));
+                let m = e - s;
+                let [x, y, z, a, b, w] = buf.as_mut_slice() else {
+                    unreachable!("six buffers")
+                };
+                xyz_rows(points, s, e, &mut x[..m], &mut y[..m], &mut z[..m]);
+                cams.iter()
+                    .zip(&pfs)
+                    .map(|(cam, pf)| {
+                        let lim = (cam.1 as f32, cam.2 as f32, near as f32);
+                        crate::simd::project_mask(
+                            pf,
+                            (&x[..m], &y[..m], &z[..m]),
+                            lim,
+                            (&mut a[..m], &mut b[..m], &mut w[..m]),
+                            &mut keep[..m],
+                        );
+                        let mut out = Part::new();
+                        // most points miss a camera: skip 8 at a time
+                        for (g, k8) in keep[..m].chunks(8).enumerate() {
+                            if k8.iter().all(|&k| k == 0) {
+                                continue;
+                            }
+                            for (j, &k) in k8.iter().enumerate() {
+                                let i = 8 * g + j;
+                                if k != 0 {
+                                    let (u, v) = (a[i] / w[i], b[i] / w[i]);
+                                    if u < lim.0 && v < lim.1 {
+                                        out.push(((s + i) as u32, u, v, w[i]));
+                                    }
+                                }
+                            }
+                        }
+                        out
+                    })
+                    .collect()
+            },
+        )
         .collect();
-    // counting sort by column bucket (stable: ascending row index within a bucket)
-    let nb = (wd / BUCKET).ceil() as usize + 1;
+    (0..cams.len())
+        .map(|ci| {
+            bucketed(
+                parts.iter().flat_map(|p| p[ci].iter().copied()),
+                cams[ci].1 as f32,
+            )
+        })
+        .collect()
+}
+
+/// Counting sort of the accepted points by column bucket (stable: ascending
+/// row index within a bucket).
+fn bucketed(pts: impl Iterator<Item = (u32, f32, f32, f32)> + Clone, width: f32) -> OnImage {
+    let nb = (width / BUCKET).ceil() as usize + 1;
     let col = |u: f32| ((u / BUCKET) as usize).min(nb - 1);
     let mut bucket = vec![0u32; nb + 1];
-    for &(_, u, _, _) in parts.iter().flatten() {
+    for (_, u, _, _) in pts.clone() {
         bucket[col(u) + 1] += 1;
     }
     for b in 0..nb {
@@ -154,7 +212,7 @@ pub fn on_image(pts: &Soa, p: &Proj, width: f64, height: f64, near: f64) -> OnIm
         depth: vec![0.0; total],
         bucket,
     };
-    for &(i, u, v, w) in parts.iter().flatten() {
+    for (i, u, v, w) in pts {
         let k = &mut fill[col(u)];
         let q = *k as usize;
         *k += 1;
@@ -164,6 +222,17 @@ pub fn on_image(pts: &Soa, p: &Proj, width: f64, height: f64, near: f64) -> OnIm
 }
 
 impl OnImage {
+    /// No points.
+    pub fn empty() -> Self {
+        OnImage {
+            idx: vec![],
+            u: vec![],
+            v: vec![],
+            depth: vec![],
+            bucket: vec![0, 0],
+        }
+    }
+
     /// Positions (into this struct's arrays) of the points inside `rect`.
     pub fn inside(&self, rect: [f64; 4]) -> Vec<usize> {
         let [x1, y1, x2, y2] = rect.map(|v| v as f32);
@@ -187,7 +256,7 @@ pub fn crop_frustum(
     height: f64,
     near: f64,
 ) -> (Vec<i64>, Vec<i64>) {
-    let img = on_image(&soa(&points), p, width, height, near);
+    let img = on_image(&points, p, width, height, near);
     let lists: Vec<Vec<i64>> = (0..boxes2d.nrows())
         .into_par_iter()
         .map(|k| {
@@ -220,5 +289,49 @@ mod tests {
         let (o, i) = crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5);
         assert_eq!(o, vec![0, 2, 2]);
         assert_eq!(i, vec![0, 3]);
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    #[test]
+    #[ignore]
+    fn time_on_image() {
+        let n = 300_000;
+        let mut s = 1u64;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f32) / (1u64 << 31) as f32
+        };
+        let pts = ndarray::Array2::from_shape_fn((n, 4), |_| rnd() * 100.0 - 50.0);
+        let p = Proj::new(
+            800.0, -1266.0, 0.0, 0.0, 450.0, 0.0, -1266.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        );
+        let _ = soa(&pts.view());
+        let t = std::time::Instant::now();
+        let a = soa(&pts.view());
+        let t_soa = t.elapsed();
+        let pf = proj_f32(&p);
+        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        let t = std::time::Instant::now();
+        for _ in 0..10 {
+            crate::simd::project_chunk(&pf, &a.x, &a.y, &a.z, &mut x, &mut y, &mut z);
+        }
+        eprintln!("project only {:?} per call", t.elapsed() / 10);
+        let t = std::time::Instant::now();
+        let mut k = 0;
+        for _ in 0..10 {
+            k += on_image(&pts.view(), &p, 1600.0, 900.0, 1e-5).idx.len();
+        }
+        eprintln!(
+            "soa {:?}, on_image {:?} per call, {} kept",
+            t_soa,
+            t.elapsed() / 10,
+            k / 10
+        );
     }
 }

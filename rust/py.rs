@@ -209,6 +209,9 @@ fn mat<'py, T: numpy::Element>(
         .into_pyarray(py)
 }
 
+/// (M, 4) rectangles and an (M,) visibility mask.
+type Rects<'py> = (Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>);
+
 type Csr<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>);
 
 /// (N, 3+C), (M, 7) -> (M,) int64: number of points inside each box.
@@ -282,7 +285,7 @@ fn project_boxes<'py>(
     height: f64,
     mode: &str,
     near: f64,
-) -> PyResult<(Bound<'py, PyArray2<f32>>, Bound<'py, PyArray1<bool>>)> {
+) -> PyResult<Rects<'py>> {
     let bx = boxes3d(&boxes, "boxes")?;
     let m = bx.nrows();
     let p = projection(&lidar_to_image)?;

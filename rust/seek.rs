@@ -26,7 +26,7 @@
 //! steps of large frustums.
 
 use crate::boxes::{BoxConst, CORNER_SIGNS, Soa, count_slices};
-use crate::frustum::{OnImage, on_image, soa};
+use crate::frustum::{OnImage, on_images};
 use crate::iou::rect_iou;
 use crate::project::{Projection, rect_and_depths};
 use crate::{Error, Proj};
@@ -148,7 +148,7 @@ pub struct GroundGrid {
 impl GroundGrid {
     pub const CELL: f64 = 0.5;
 
-    pub fn new(points: &Soa, half_extent: f64) -> Self {
+    pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
         let n = (2.0 * half_extent / Self::CELL).ceil() as usize;
         let mut g = GroundGrid {
             x0: -half_extent,
@@ -157,9 +157,9 @@ impl GroundGrid {
             ny: n,
             zmin: vec![f32::INFINITY; n * n],
         };
-        for i in 0..points.len() {
-            if let Some(k) = g.cell(points.x[i] as f64, points.y[i] as f64) {
-                g.zmin[k] = g.zmin[k].min(points.z[i]);
+        for r in points.outer_iter() {
+            if let Some(k) = g.cell(r[0] as f64, r[1] as f64) {
+                g.zmin[k] = g.zmin[k].min(r[2]);
             }
         }
         g
@@ -253,37 +253,40 @@ pub fn seek(
     cameras: &[Camera],
     prm: &Params,
 ) -> Result<Vec<Found>, Error> {
-    let all = soa(&points);
-    let empty = Soa {
-        x: vec![],
-        y: vec![],
-        z: vec![],
-    };
+    // project once per camera that has boxes (one pass over the sweep)
+    let used: Vec<usize> = (0..cameras.len()).filter(|c| cam_of.contains(c)).collect();
+    let views: Vec<(Proj, f64, f64)> = used
+        .iter()
+        .map(|&c| (cameras[c].p, cameras[c].width, cameras[c].height))
+        .collect();
+    let mut imgs = on_images(&points, &views, prm.crop_near).into_iter();
     let mut data = Vec::with_capacity(cameras.len());
     for (c, cam) in cameras.iter().enumerate() {
         let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();
         let minv = m
             .try_inverse()
             .ok_or_else(|| Error::BadCalibration(format!("camera {c}: singular lidar_to_image")))?;
-        // project only into cameras that have boxes
-        let pts = if cam_of.contains(&c) { &all } else { &empty };
-        let img = on_image(pts, &cam.p, cam.width, cam.height, prm.crop_near);
+        let img = if used.contains(&c) {
+            imgs.next().unwrap_or_else(OnImage::empty)
+        } else {
+            OnImage::empty()
+        };
         data.push(CamData { cam, minv, img });
     }
     let ground = (prm.height_mode == HeightMode::Ground || prm.refine)
-        .then(|| GroundGrid::new(&all, prm.max_range + 20.0));
+        .then(|| GroundGrid::new(&points, prm.max_range + 20.0));
     Ok((0..boxes2d.nrows())
         .into_par_iter()
         .map(|k| {
             let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
             let anchor: [f64; 3] = std::array::from_fn(|j| anchors[[k, j]] as f64);
-            seek_one(&all, &data[cam_of[k]], rect, anchor, ground.as_ref(), prm)
+            seek_one(&points, &data[cam_of[k]], rect, anchor, ground.as_ref(), prm)
         })
         .collect())
 }
 
 fn seek_one(
-    points: &Soa,
+    points: &ArrayView2<f32>,
     cd: &CamData,
     rect: [f64; 4],
     anchor: [f64; 3],
@@ -309,7 +312,11 @@ fn seek_one(
         let above: Vec<usize> = (0..n)
             .filter(|&k| {
                 let r = cd.img.idx[members[k]] as usize;
-                let (x, y, z) = (points.x[r] as f64, points.y[r] as f64, points.z[r] as f64);
+                let (x, y, z) = (
+                    points[[r, 0]] as f64,
+                    points[[r, 1]] as f64,
+                    points[[r, 2]] as f64,
+                );
                 match g.ground_cached(x, y, &mut cache) {
                     Some(gz) => z > gz + prm.ground_clearance,
                     None => true,
@@ -339,9 +346,8 @@ fn seek_one(
         // bounds = intersection of the points' and the corners' extents
         for a in 0..3 {
             let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
-            let col = [&points.x, &points.y, &points.z][a];
             for &r in &rows {
-                let v = col[r] as f64;
+                let v = points[[r, a]] as f64;
                 pmin = pmin.min(v);
                 pmax = pmax.max(v);
             }
@@ -462,7 +468,13 @@ fn seek_one(
     {
         let pts: Vec<[f64; 3]> = rows
             .iter()
-            .map(|&r| [points.x[r] as f64, points.y[r] as f64, points.z[r] as f64])
+            .map(|&r| {
+                [
+                    points[[r, 0]] as f64,
+                    points[[r, 1]] as f64,
+                    points[[r, 2]] as f64,
+                ]
+            })
             .collect();
         let base = [anchor[0], anchor[1], anchor[2]].map(|a| a * bbox[3] / anchor[0]);
         if let Some(b) = refine(&pts, &bbox, base, g) {
@@ -678,7 +690,7 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
 /// once; a depth step's candidates only see the points between their nearest
 /// and farthest corner depth.
 fn density_counts(
-    points: &Soa,
+    points: &ArrayView2<f32>,
     rows: &[usize],
     members: &[usize],
     cd: &CamData,
@@ -690,9 +702,9 @@ fn density_counts(
     order.sort_unstable_by_key(|&a| cd.img.depth[members[a]].to_bits());
     let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]] as f64).collect();
     let pts = Soa {
-        x: order.iter().map(|&o| points.x[rows[o]]).collect(),
-        y: order.iter().map(|&o| points.y[rows[o]]).collect(),
-        z: order.iter().map(|&o| points.z[rows[o]]).collect(),
+        x: order.iter().map(|&o| points[[rows[o], 0]]).collect(),
+        y: order.iter().map(|&o| points[[rows[o], 1]]).collect(),
+        z: order.iter().map(|&o| points[[rows[o], 2]]).collect(),
     };
     // group candidates by depth step (they are pushed in step order)
     let mut groups: Vec<(usize, usize)> = Vec::new();
@@ -727,6 +739,7 @@ fn density_counts(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::project::rect_of_corners;
 
     #[test]
     fn quantile_matches_numpy_linear() {

@@ -1,7 +1,8 @@
 //! Runtime CPU-feature dispatch for the point-in-box inner loop.
 //!
-//! The kernel is written once (`boxes::count_tile_generic`, plain Rust that
-//! LLVM auto-vectorises) and compiled three times: for AVX-512, for AVX2 and
+//! Each kernel is written once (`boxes::count_tile_generic`,
+//! `frustum::project_mask_generic`: plain Rust that LLVM auto-vectorises) and
+//! compiled three times: for AVX-512, for AVX2 and
 //! for the baseline target. A wheel is built for baseline x86-64 (SSE2), which
 //! alone reaches only about a third of the AVX-512 speed (PERFORMANCE.md 4.1).
 //! This is the one module that needs `unsafe`: calling a `#[target_feature]`
@@ -10,7 +11,7 @@
 #![allow(unsafe_code)]
 
 use crate::boxes::{BoxConst, count_tile_generic};
-use crate::frustum::project_chunk_generic;
+use crate::frustum::project_mask_generic;
 use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
@@ -25,47 +26,35 @@ fn tile_avx2(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [
     count_tile_generic(xs, ys, zs, boxes, out)
 }
 
+type Xyz<'a> = (&'a [f32], &'a [f32], &'a [f32]);
+type AbwMut<'a> = (&'a mut [f32], &'a mut [f32], &'a mut [f32]);
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
-fn project_avx512(
-    p: &[f32; 12],
-    x: &[f32],
-    y: &[f32],
-    z: &[f32],
-    a: &mut [f32],
-    b: &mut [f32],
-    w: &mut [f32],
-) {
-    project_chunk_generic(p, x, y, z, a, b, w)
+fn mask_avx512(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), (a, b, w): AbwMut, keep: &mut [u8]) {
+    project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn project_avx2(p: &[f32; 12], x: &[f32], y: &[f32], z: &[f32], a: &mut [f32], b: &mut [f32], w: &mut [f32]) {
-    project_chunk_generic(p, x, y, z, a, b, w)
+fn mask_avx2(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), (a, b, w): AbwMut, keep: &mut [u8]) {
+    project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
-/// Homogeneous projection of a chunk of points, on the best ISA available.
-pub fn project_chunk(
-    p: &[f32; 12],
-    x: &[f32],
-    y: &[f32],
-    z: &[f32],
-    a: &mut [f32],
-    b: &mut [f32],
-    w: &mut [f32],
-) {
+/// Projection plus the in-front-and-on-image mask (`frustum::project_mask_generic`).
+pub fn project_mask(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), abw: AbwMut, keep: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     {
         match isa() {
             // SAFETY: isa() checked that the CPU supports these features.
-            "avx512" => return unsafe { project_avx512(p, x, y, z, a, b, w) },
+            "avx512" => return unsafe { mask_avx512(p, xyz, lim, abw, keep) },
             // SAFETY: as above, for AVX2.
-            "avx2" => return unsafe { project_avx2(p, x, y, z, a, b, w) },
+            "avx2" => return unsafe { mask_avx2(p, xyz, lim, abw, keep) },
             _ => {}
         }
     }
-    project_chunk_generic(p, x, y, z, a, b, w)
+    let (a, b, w) = abw;
+    project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
 /// Which instruction set the point-in-box kernel runs with on this CPU.

@@ -15,9 +15,10 @@ import importlib
 import sys
 from pathlib import Path
 
-import fnp
 import numpy as np
 import pytest
+
+import fnp
 from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, SeekerConfig
 
 BENCH = Path(__file__).resolve().parents[1].parent / "shared" / "bench"

@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes
-from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, _vector
+from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, _vector, prefilter_2d
 
 __all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
 
@@ -172,9 +172,9 @@ def ground_plane_ransac(
     inl = np.abs(p @ normal[best] + offset[best]) <= threshold
     if inl.sum() >= 3:  # least-squares refit z = a x + b y + c on the inliers
         q = p[inl]
-        a, b, c = np.linalg.lstsq(
-            np.column_stack([q[:, 0], q[:, 1], np.ones(len(q))]), q[:, 2], rcond=None
-        )[0]
+        a, b, c = np.linalg.lstsq(np.column_stack([q[:, 0], q[:, 1], np.ones(len(q))]), q[:, 2], rcond=None)[
+            0
+        ]
         nrm = np.array([-a, -b, 1.0]) / math.sqrt(a * a + b * b + 1.0)
         inl = np.abs(p @ nrm - c * nrm[2]) <= threshold
     return np.asarray(inl, dtype=np.bool_)
@@ -238,9 +238,7 @@ def fit_box(
 # the baseline
 
 
-def _names(
-    labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: ClusterConfig
-) -> list[str]:
+def _names(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: ClusterConfig) -> list[str]:
     if labels is None:
         return ["object"] * k
     labels = list(labels)
@@ -251,8 +249,7 @@ def _names(
         if isinstance(lab, int | np.integer):
             if not 0 <= int(lab) < len(cfg.classes):
                 raise ValueError(
-                    f"labels: index {lab} out of range for {len(cfg.classes)} classes "
-                    f"{list(cfg.classes)}"
+                    f"labels: index {lab} out of range for {len(cfg.classes)} classes {list(cfg.classes)}"
                 )
             out.append(cfg.classes[int(lab)])
         else:
@@ -315,28 +312,15 @@ def cluster_seek(
     names = _names(labels, k, cfg)
     s2d = _vector("scores", scores, k, 1.0, np.float32)
     if cameras is None and len(rig) > 1:
-        raise ValueError(
-            f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None"
-        )
+        raise ValueError(f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None")
     cams = _vector("cameras", cameras, k, 0, np.int64)
     if k and (cams.min() < 0 or cams.max() >= len(rig)):
-        raise ValueError(
-            f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}"
-        )
+        raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
 
-    reason = np.zeros(k, np.uint8)
-    reason[s2d < cfg.min_score] = _R["score"]
-    if cfg.nms_2d is not None and k:
-        # per camera and class: shift each group so that groups never overlap
-        groups: dict[tuple[int, str], int] = {}
-        gid = np.array(
-            [groups.setdefault((int(c), n), len(groups)) for c, n in zip(cams, names, strict=True)]
-        )
-        shift = (gid * (float(np.abs(b2).max()) * 2 + 1.0))[:, None].astype(np.float64)
-        alive = np.nonzero(reason == 0)[0]
-        if len(alive):
-            kept = _core.nms_2d(b2[alive] + shift[alive], s2d[alive], cfg.nms_2d)
-            reason[np.setdiff1d(alive, alive[kept])] = _R["removed by NMS"]
+    # the same 2D filters as the seeker; class ids only need to tell classes apart
+    ids: dict[str, int] = {}
+    class_ids = [ids.setdefault(n, len(ids)) for n in names]
+    reason = prefilter_2d(b2, s2d, cams, class_ids, cfg.min_score, cfg.nms_2d)
 
     boxes = np.zeros((k, 7), np.float32)
     score = np.zeros(k, np.float32)

@@ -49,8 +49,10 @@ __all__ = [
     "REASONS",
     "SeekResult",
     "SeekerConfig",
+    "prefilter_2d",
     "seek",
     "seek_frames",
+    "with_gt2d",
 ]
 
 #: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
@@ -242,8 +244,8 @@ class SeekResult:
 def _labels(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: SeekerConfig) -> list[str]:
     classes = cfg.classes
     if labels is None:
-        if len(classes) == 1:
-            return classes * k
+        if len(classes) == 1 or k == 0:
+            return classes[:1] * k
         raise ValueError(
             "labels: expected one class name (or index) per 2D box to choose its anchor, got None; "
             f"known classes: {classes}"
@@ -275,6 +277,37 @@ def _vector(name: str, value: ArrayLike | None, k: int, default: float, dtype: t
     if not np.isfinite(a).all():
         raise ValueError(f"{name}: expected finite values, got {a[~np.isfinite(a)][:3].tolist()}")
     return a.astype(dtype)
+
+
+def prefilter_2d(
+    boxes2d: NDArray[np.float32],
+    scores: NDArray[np.float32],
+    cameras: NDArray[np.int64],
+    class_ids: Sequence[int],
+    min_score: float,
+    nms_iou: float | None,
+) -> NDArray[np.uint8]:
+    """The 2D detector's filters: (K,) reason codes, 0 = keep, 5 = below
+    ``min_score``, 4 = removed by per-camera class-aware NMS at ``nms_iou``
+    (None = no NMS). The threshold and the NMS commute for greedy NMS, so
+    their order (the authors apply the threshold after NMS) does not matter."""
+    k = len(boxes2d)
+    reason = np.zeros(k, np.uint8)
+    reason[scores < min_score] = 5
+    alive = np.nonzero(reason == 0)[0]
+    if nms_iou is None or len(alive) == 0:
+        return reason
+    # torchvision's batched_nms trick: move each (camera, class) group to its
+    # own region of the plane so that groups never overlap, then one NMS
+    n_cls = max(class_ids) + 1 if len(class_ids) else 1
+    group = cameras.astype(np.float64) * n_cls + np.asarray(class_ids, np.float64)
+    b = boxes2d.astype(np.float64)
+    lo = float(b.min())
+    span = float(b.max()) - lo + 1.0
+    moved = b - lo + (group * span)[:, None]
+    kept = _core.nms_2d(moved[alive], scores[alive], nms_iou)
+    reason[np.setdiff1d(alive, alive[kept])] = 4
+    return reason
 
 
 def seek(
@@ -319,19 +352,7 @@ def seek(
     if k and (cams.min() < 0 or cams.max() >= len(rig)):
         raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
 
-    reason = np.zeros(k, np.uint8)
-    reason[s2d < cfg.min_score] = 5
-    if cfg.nms_2d is not None and k:
-        # per camera and class: offset the boxes so that groups never overlap
-        # (torchvision's batched_nms trick), then one greedy NMS
-        cls_id = np.array([cfg.classes.index(n) for n in names], np.int64)
-        group = cams * len(cfg.classes) + cls_id
-        shift = (group * (float(b2.max()) + 1.0))[:, None].astype(np.float64)
-        alive = np.nonzero(reason == 0)[0]
-        if len(alive):
-            kept = _core.nms_2d(b2[alive] + shift[alive], s2d[alive], cfg.nms_2d)
-            removed = np.setdiff1d(alive, alive[kept])
-            reason[removed] = 4
+    reason = prefilter_2d(b2, s2d, cams, [cfg.classes.index(n) for n in names], cfg.min_score, cfg.nms_2d)
     run = np.nonzero(reason == 0)[0]
     out = {
         "boxes": np.zeros((k, 7), np.float32),

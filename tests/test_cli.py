@@ -1,0 +1,223 @@
+"""The ``fnp`` command line: the subcommand registry and ``fnp seek`` on the real
+KITTI frames and the nuScenes sample of shared/data."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fnp
+from fnp import cli
+from fnp.data import kitti
+from fnp.seeker import SeekerConfig, with_gt2d
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+AVOD = DATA / "kitti" / "avod"
+INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
+needs_data = pytest.mark.skipif(
+    not DATA.is_dir(), reason=f"real data not found at {DATA} (shared/data is absent)"
+)
+
+SUMMARY = re.compile(
+    r"^fnp seek: (\d+) frames, (\d+) 2D boxes, (\d+) skipped.*, (\d+) valid 3D boxes, "
+    r"invalid: (.*), ([\d.]+) s$"
+)
+
+
+def run_seek(capsys, *argv: str) -> tuple[int, re.Match[str], str]:
+    rc = cli.main(["seek", *argv])
+    out, err = capsys.readouterr()
+    lines = out.strip().splitlines()
+    assert rc == 0, err
+    assert len(lines) == 1, out  # one summary line on stdout, progress on stderr
+    m = SUMMARY.match(lines[0])
+    assert m, lines[0]
+    return rc, m, err
+
+
+# ---- registry -------------------------------------------------------------------------------
+
+
+def test_registry_has_seek():
+    assert "seek" in cli.SUBCOMMANDS
+    cmd = cli.SUBCOMMANDS["seek"]
+    assert isinstance(cmd, cli.Subcommand) and callable(cmd.run) and callable(cmd.add_arguments)
+    with pytest.raises(ValueError, match="already registered"):
+        cli.register(cli.Subcommand("seek", "x", lambda p: None, lambda a: 0))
+
+
+def test_register_another_subcommand(capsys):
+    seen: list[argparse.Namespace] = []
+
+    def add(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--n", type=int, default=1)
+
+    def run(args: argparse.Namespace) -> int:
+        seen.append(args)
+        print("hello", args.n)
+        return 3
+
+    cmd = cli.register(cli.Subcommand("hello_test", "say hello", add, run))
+    try:
+        assert cli.main(["hello_test", "--n", "5"]) == 3
+        assert seen[0].n == 5
+        assert capsys.readouterr().out == "hello 5\n"
+        help_text = cli.build_parser().format_help()
+        assert "hello_test" in help_text and "seek" in help_text
+    finally:
+        del cli.SUBCOMMANDS[cmd.name]
+
+
+def test_no_command_prints_help(capsys):
+    assert cli.main([]) == 2
+    assert "seek" in capsys.readouterr().err
+
+
+def test_python_dash_m():
+    r = subprocess.run(
+        [sys.executable, "-m", "fnp", "seek", "--help"], capture_output=True, text=True, timeout=60
+    )
+    assert r.returncode == 0, r.stderr
+    assert "--nuscenes" in r.stdout and "--gt2d" in r.stdout and "--preset" in r.stdout
+
+
+def test_argument_errors(capsys, tmp_path):
+    assert cli.main(["seek", "--out", str(tmp_path)]) == 2  # neither input
+    assert "exactly one" in capsys.readouterr().err
+    assert cli.main(["seek", str(tmp_path), "--nuscenes", "x.pkl", "--out", str(tmp_path)]) == 2
+    capsys.readouterr()
+    assert cli.main(["seek", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")]) == 1
+    assert "calib" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["seek", str(tmp_path), "--out", str(tmp_path), "--preset", "bogus"])
+
+
+# ---- fnp seek KITTI_DIR ---------------------------------------------------------------------
+
+
+@needs_data
+def test_seek_kitti_all_frames(capsys, tmp_path):
+    out = tmp_path / "out"
+    _, m, _ = run_seek(capsys, str(AVOD), "--out", str(out), "--gt2d")
+    frames = [f for f in kitti.list_frames(AVOD) if (AVOD / "training" / "label_2" / f"{f}.txt").is_file()]
+    assert sorted(p.stem for p in out.glob("*.txt")) == frames
+    n_frames, n_boxes, n_skipped, n_valid = (int(m.group(i)) for i in range(1, 5))
+    assert n_frames == len(frames) == 13
+    # avod: 57 objects with an anchor class, DontCare 26 and Misc 1 skipped
+    assert (n_boxes, n_skipped) == (57, 27)
+    assert "DontCare 26" in m.group(0) and "Misc 1" in m.group(0)
+    lines = [ln for f in frames for ln in (out / f"{f}.txt").read_text().splitlines()]
+    assert len(lines) == n_valid > 40
+    for ln in lines:
+        cols = ln.split()
+        assert len(cols) == 16, ln
+        assert cols[0] in {"Car", "Pedestrian", "Cyclist", "Van", "Truck"}
+        assert cols[1:3] == ["-1", "-1"]
+        vals = [float(v) for v in cols[3:]]
+        assert all(np.isfinite(vals))
+        assert vals[-1] == 1.0  # the 2D score of a label box
+        x1, y1, x2, y2 = vals[1:5]
+        assert x2 > x1 and y2 > y1
+        h, w, length = vals[5:8]
+        assert min(h, w, length) > 0
+    # invalid reasons add up
+    inv = m.group(5)
+    n_inv = 0 if inv == "none" else sum(int(p.rsplit(" ", 1)[1]) for p in inv.split(", "))
+    assert n_valid + n_inv == n_boxes
+
+
+@needs_data
+def test_seek_kitti_matches_the_api(capsys, tmp_path):
+    """The written boxes are fnp.seek's (reference preset, GT2D protocol), to 4 decimals."""
+    out = tmp_path / "out"
+    run_seek(capsys, str(AVOD), "--out", str(out), "--frames", "8", "000002",
+             "--preset", "reference", "--gt2d")  # fmt: skip
+    assert sorted(p.name for p in out.iterdir()) == ["000002.txt", "000008.txt"]
+    fr = kitti.load_frame(AVOD, "000008")
+    lab = fr.labels
+    assert lab is not None
+    keep = [i for i, n in enumerate(lab.names) if n != "DontCare"]
+    res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep],
+                   config=with_gt2d(SeekerConfig.reference()))  # fmt: skip
+    back = kitti.read_labels(out / "000008.txt", fr.kitti_calib)
+    assert back.scores is not None
+    assert back.names == [res.labels[i] for i in np.nonzero(res.valid)[0]]
+    np.testing.assert_allclose(back.boxes2d, res.boxes2d[res.valid], atol=1e-3)
+    got, want = back.boxes.astype(np.float32), res.boxes[res.valid]
+    assert (np.diag(fnp.iou_3d(got, want)) > 0.99).all()
+
+
+@needs_data
+def test_seek_kitti_filters_and_methods(capsys, tmp_path):
+    # without --gt2d the preset's 2D filters apply (label boxes score 1: only NMS can act)
+    _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "a"), "--frames", "76")
+    assert int(m.group(2)) == 9
+    _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "b"), "--frames", "76",
+                       "--method", "cluster", "--gt2d")  # fmt: skip
+    assert int(m.group(2)) == 9
+    lines = (tmp_path / "b" / "000076.txt").read_text().splitlines()
+    assert len(lines) == int(m.group(4)) and all(len(ln.split()) == 16 for ln in lines)
+
+
+@needs_data
+def test_seek_kitti_missing_frame(capsys, tmp_path):
+    assert cli.main(["seek", str(AVOD), "--out", str(tmp_path), "--frames", "999999"]) == 1
+    assert "999999" in capsys.readouterr().err
+
+
+@needs_data
+def test_seek_kitti_velodyne_in_image_and_scores(capsys, tmp_path):
+    """A folder with velodyne_in_image/ and a label file with a 16th score column."""
+    src = DATA / "kitti" / "Kazuki-Hara_kitti" / "training"
+    root = tmp_path / "kitti"
+    for sub in ("calib", "image_2", "velodyne_in_image"):
+        (root / sub).mkdir(parents=True)
+        for f in (src / sub).iterdir():
+            (root / sub / f.name).symlink_to(f)
+    (root / "label_2").mkdir()
+    rows = [ln for ln in (src / "label_2" / "007347.txt").read_text().splitlines() if ln.strip()]
+    scored = [f"{ln} {0.2 if i == 0 else 0.9}" for i, ln in enumerate(rows)]
+    (root / "label_2" / "007347.txt").write_text("\n".join(scored) + "\n")
+    out = tmp_path / "out"
+    _, m, _ = run_seek(capsys, str(root), "--out", str(out))
+    assert int(m.group(1)) == 1
+    lines = (out / "007347.txt").read_text().splitlines()
+    assert all(len(ln.split()) == 16 for ln in lines)
+    assert {float(ln.split()[-1]) for ln in lines} <= {0.9}  # the 0.2 box is under min_score
+    assert "score 1" in m.group(5)
+
+
+@needs_data
+def test_progress_without_tqdm(capsys, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm -> ImportError
+    _, _, err = run_seek(capsys, str(AVOD), "--out", str(tmp_path), "--frames", "0", "1")
+    assert "fnp seek: 2/2" in err
+
+
+# ---- fnp seek --nuscenes --------------------------------------------------------------------
+
+
+@needs_data
+def test_seek_nuscenes(capsys, tmp_path):
+    out = tmp_path / "nus"
+    _, m, _ = run_seek(capsys, "--nuscenes", str(INFO), "--out", str(out), "--gt2d")
+    files = list(out.glob("*.json"))
+    assert [f.stem for f in files] == ["ca9a282c9e77460f8360f564131a8af5"]
+    doc = json.loads(files[0].read_text())
+    k = len(doc["labels"])
+    assert int(m.group(1)) == 1 and int(m.group(2)) == k > 50
+    for key in ("boxes", "scores", "oracle_scores", "valid", "reason", "cameras", "boxes2d"):
+        assert len(doc[key]) == k, key
+    assert all(len(b) == 7 for b in doc["boxes"]) and all(len(b) == 4 for b in doc["boxes2d"])
+    assert set(doc["cameras"]) <= {"CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
+                                   "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}  # fmt: skip
+    assert sum(doc["valid"]) == int(m.group(4)) > k // 2
+    assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
+    assert "LIDAR_TOP" in doc["box_layout"]
