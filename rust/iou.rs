@@ -68,18 +68,22 @@ pub fn bev_intersection(a: &Footprint, b: &Footprint) -> f64 {
     for e in 0..4 {
         let (p, q) = (b.poly[e], b.poly[(e + 1) % 4]);
         let mut m = 0;
-        for i in 0..n {
-            let (s, t) = (cur[i], cur[(i + 1) % n]);
-            let (ds, dt) = (cross(p, q, s), cross(p, q, t));
-            if ds >= 0.0 {
-                nxt[m] = s;
-                m += 1;
-            }
+        // walk the edges (s -> t) of the current polygon, carrying the side
+        // test of s from the previous step (no modulo, one cross per vertex)
+        let mut s = cur[n - 1];
+        let mut ds = cross(p, q, s);
+        for &t in &cur[..n] {
+            let dt = cross(p, q, t);
             if (ds >= 0.0) != (dt >= 0.0) {
                 let k = ds / (ds - dt);
                 nxt[m] = [s[0] + k * (t[0] - s[0]), s[1] + k * (t[1] - s[1])];
                 m += 1;
             }
+            if dt >= 0.0 {
+                nxt[m] = t;
+                m += 1;
+            }
+            (s, ds) = (t, dt);
         }
         std::mem::swap(&mut cur, &mut nxt);
         n = m;
@@ -140,14 +144,42 @@ fn matrix<T: Sync>(a: &[T], b: &[T], f: impl Fn(&T, &T) -> f64 + Sync) -> Vec<f3
     out
 }
 
+/// All pairs of footprints: the circle reject runs first over a compact
+/// (x, y, radius) copy of `b` that stays in L1, and only overlapping
+/// candidates touch the full footprints.
+fn footprint_matrix(
+    a: &[Footprint],
+    b: &[Footprint],
+    f: impl Fn(&Footprint, &Footprint) -> f64 + Sync,
+) -> Vec<f32> {
+    let nb = b.len();
+    let mut out = vec![0f32; a.len() * nb];
+    if nb == 0 {
+        return out;
+    }
+    let disc: Vec<[f64; 3]> = b.iter().map(|q| [q.cx, q.cy, q.radius]).collect();
+    out.par_chunks_mut(nb)
+        .with_min_len((4096 / nb).max(1))
+        .zip(a.par_iter())
+        .for_each(|(row, x)| {
+            for (j, (o, d)) in row.iter_mut().zip(&disc).enumerate() {
+                let (dx, dy, r) = (x.cx - d[0], x.cy - d[1], x.radius + d[2]);
+                if dx * dx + dy * dy < r * r {
+                    *o = f(x, &b[j]) as f32;
+                }
+            }
+        });
+    out
+}
+
 /// `(Ma, 7), (Mb, 7) -> (Ma * Mb)` rotated BEV IoU.
 pub fn iou_bev(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    matrix(&footprints(&a), &footprints(&b), bev_iou_pair)
+    footprint_matrix(&footprints(&a), &footprints(&b), bev_iou_pair)
 }
 
 /// `(Ma, 7), (Mb, 7) -> (Ma * Mb)` 3D IoU.
 pub fn iou_3d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    matrix(&footprints(&a), &footprints(&b), iou3d_pair)
+    footprint_matrix(&footprints(&a), &footprints(&b), iou3d_pair)
 }
 
 /// IoU of two image rectangles `[x1, y1, x2, y2]` (pixel areas, no "+1").

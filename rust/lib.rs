@@ -36,6 +36,7 @@
 //!   same arithmetic as OpenPCDet's op so that counts match bit for bit.
 
 pub mod boxes;
+pub mod candidates;
 pub mod frustum;
 pub mod iou;
 pub mod par;

@@ -25,8 +25,9 @@
 //! tile kernel of `boxes.rs`; frustums run in parallel, and so do the depth
 //! steps of large frustums.
 
-use crate::boxes::{BoxConst, CORNER_SIGNS, Soa, count_slices};
-use crate::frustum::{OnImage, on_images};
+use crate::boxes::{BoxConst, Soa, count_slices};
+use crate::candidates::{ShapeSet, StepIn, StepOut};
+use crate::frustum::{OnImage, on_images, proj_f32};
 use crate::iou::rect_iou;
 use crate::project::{Projection, rect_and_depths};
 use crate::{Error, Proj};
@@ -363,28 +364,18 @@ fn seek_one(
         |cs: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|a| cs.iter().map(|c| c[a]).sum::<f64>() / 4.0) };
     let (near, far) = (mean(&fr[..4]), mean(&fr[4..]));
 
-    // candidate corner offsets per (heading, scale), relative to the centre
-    let (ko, ks, kd) = (prm.headings.len(), prm.scales.len(), prm.depth_steps);
-    let shapes: Vec<([f64; 3], f64, [[f64; 3]; 8])> = prm
-        .headings
+    // every (heading, scale) shape, placed at each depth step at once
+    let kd = prm.depth_steps;
+    let set = ShapeSet::new(anchor, &prm.headings, &prm.scales);
+    let reach = set
+        .dims
         .iter()
-        .flat_map(|&h| prm.scales.iter().map(move |&s| (h, s)))
-        .map(|(h, s)| {
-            let dims = [anchor[0] * s, anchor[1] * s, anchor[2] * s];
-            let (sn, cs) = h.sin_cos();
-            let off = CORNER_SIGNS.map(|[sx, sy, sz]| {
-                let (lx, ly) = (sx * dims[0] * 0.5, sy * dims[1] * 0.5);
-                [lx * cs - ly * sn, lx * sn + ly * cs, sz * dims[2] * 0.5]
-            });
-            (dims, h, off)
-        })
-        .collect();
-    let reach = shapes
-        .iter()
-        .map(|(d, _, _)| 0.5 * d[0].hypot(d[1]))
+        .map(|d| 0.5 * d[0].hypot(d[1]))
         .fold(0.0, f64::max);
-
-    let mut cands: Vec<Cand> = Vec::with_capacity(kd * ko * ks);
+    let pf = proj_f32(&cd.cam.p);
+    let mut out = StepOut::default();
+    let mut cz = vec![0f32; set.n];
+    let mut cands: Vec<Cand> = Vec::with_capacity(kd * set.n);
     let mut any_in_range = false;
     for step in 0..kd {
         let t = if kd > 1 {
@@ -394,47 +385,58 @@ fn seek_one(
         };
         let c: [f64; 3] = std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t);
         let ground_z = hground.and_then(|g| g.ground_at(c[0], c[1], reach + 1.0));
-        for (dims, h, off) in &shapes {
-            let mut cen = c;
-            if let Some(g) = ground_z {
-                cen[2] = g + 0.5 * dims[2]; // bottom on the ground
-            }
-            let corners: [[f64; 3]; 8] = off.map(|o| [cen[0] + o[0], cen[1] + o[1], cen[2] + o[2]]);
-            // soft-nearest corner: weights softmax(-|corner| / T)
-            let nrm = corners.map(|q| (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt());
-            let nmin = nrm.iter().copied().fold(f64::INFINITY, f64::min);
-            let w = nrm.map(|r| (-(r - nmin) / prm.front_temperature).exp());
-            let wsum: f64 = w.iter().sum();
-            let front: [f64; 3] =
-                std::array::from_fn(|a| (0..8).map(|i| w[i] * corners[i][a]).sum::<f64>() / wsum);
-            if (front[0] * front[0] + front[1] * front[1] + front[2] * front[2]).sqrt() >= prm.max_range {
+        for (z, d) in cz.iter_mut().zip(&set.dims) {
+            // bottom on the ground, or the sample's z
+            *z = ground_z.map_or(c[2], |g| g + 0.5 * d[2]) as f32;
+        }
+        let inp = StepIn {
+            cx: c[0] as f32,
+            cy: c[1] as f32,
+            cz: &cz,
+            move_z: ground_z.is_none(), // the ground fixed z: move in the ground plane only
+            inv_temperature: (1.0 / prm.front_temperature) as f32,
+            max_range: prm.max_range as f32,
+            p: &pf,
+            width: cd.cam.width as f32,
+            height: cd.cam.height as f32,
+        };
+        crate::simd::seek_step(&set, inp, &mut out);
+        for j in 0..set.n {
+            if !out.in_range[j] {
                 continue;
             }
             any_in_range = true;
-            let mut shift: [f64; 3] = std::array::from_fn(|a| cen[a] - front[a]);
-            if ground_z.is_some() {
-                shift[2] = 0.0; // the ground fixed z; move in the ground plane only
-            }
-            let moved = corners.map(|q| [q[0] + shift[0], q[1] + shift[1], q[2] + shift[2]]);
-            let (r, ds) = rect_and_depths(&moved, &cd.cam.p, cd.cam.width, cd.cam.height, prm.projection);
-            let iou = r.map_or(0.0, |r| rect_iou(&r, &rect));
+            let centre = [
+                out.centre[0][j] as f64,
+                out.centre[1][j] as f64,
+                out.centre[2][j] as f64,
+            ];
+            let (iou, dmin, dmax) = match prm.projection {
+                Projection::Clamp => {
+                    let r = [out.rect[0][j], out.rect[1][j], out.rect[2][j], out.rect[3][j]].map(f64::from);
+                    let visible = out.dmax[j] > 0.0 && r[2] > r[0] && r[3] > r[1];
+                    let iou = if visible { rect_iou(&r, &rect) } else { 0.0 };
+                    (iou, out.dmin[j] as f64, out.dmax[j] as f64)
+                }
+                Projection::Clip { .. } => {
+                    let corners = set.corners(j, centre);
+                    let (r, ds) =
+                        rect_and_depths(&corners, &cd.cam.p, cd.cam.width, cd.cam.height, prm.projection);
+                    let lo = ds.iter().copied().fold(f64::INFINITY, f64::min);
+                    let hi = ds.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                    (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi)
+                }
+            };
             if iou <= prm.min_iou {
                 continue;
             }
+            let d = set.dims[j];
             cands.push(Cand {
-                bbox: [
-                    cen[0] + shift[0],
-                    cen[1] + shift[1],
-                    cen[2] + shift[2],
-                    dims[0],
-                    dims[1],
-                    dims[2],
-                    *h,
-                ],
+                bbox: [centre[0], centre[1], centre[2], d[0], d[1], d[2], set.heading[j]],
                 iou,
                 step,
-                dmin: ds.iter().copied().fold(f64::INFINITY, f64::min),
-                dmax: ds.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+                dmin,
+                dmax,
             });
         }
     }
@@ -715,18 +717,39 @@ fn density_counts(
             start = i;
         }
     }
+    // The inside test reaches `margin` beyond the box in x and y, so a box's
+    // depth extent is widened by that much (times the depth gradient |p2|),
+    // plus a millimetre so that float rounding never prunes an inside point.
+    let p = &cd.cam.p;
+    let grad = (p[(2, 0)].powi(2) + p[(2, 1)].powi(2) + p[(2, 2)].powi(2)).sqrt();
+    let pad = grad * (margin as f64 * std::f64::consts::SQRT_2) + 1e-3;
     let count_group = |&(a, b): &(usize, usize)| -> Vec<u32> {
-        let g = &cands[a..b];
-        // widen by a millimetre so float rounding of the depth never prunes an inside point
-        let lo = g.iter().map(|c| c.dmin).fold(f64::INFINITY, f64::min) - 1e-3;
-        let hi = g.iter().map(|c| c.dmax).fold(f64::NEG_INFINITY, f64::max) + 1e-3;
-        let s = sorted_depth.partition_point(|&d| d < lo);
-        let e = sorted_depth.partition_point(|&d| d <= hi);
-        let bc: Vec<BoxConst> = g
-            .iter()
-            .map(|c| BoxConst::new(c.bbox.map(|v| v as f32), margin))
-            .collect();
-        count_slices(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc)
+        // Candidates with similar depth extents share a pass over the points
+        // between them (the tile kernel amortises its loads over the boxes).
+        let mut order: Vec<usize> = (a..b).collect();
+        order.sort_unstable_by(|&i, &j| cands[i].dmin.total_cmp(&cands[j].dmin));
+        let mut out = vec![0u32; b - a];
+        for chunk in order.chunks(8) {
+            let lo = chunk.iter().map(|&i| cands[i].dmin).fold(f64::INFINITY, f64::min) - pad;
+            let hi = chunk
+                .iter()
+                .map(|&i| cands[i].dmax)
+                .fold(f64::NEG_INFINITY, f64::max)
+                + pad;
+            let s = sorted_depth.partition_point(|&d| d < lo);
+            let e = sorted_depth.partition_point(|&d| d <= hi);
+            let bc: Vec<BoxConst> = chunk
+                .iter()
+                .map(|&i| BoxConst::new(cands[i].bbox.map(|v| v as f32), margin))
+                .collect();
+            for (&i, n) in chunk
+                .iter()
+                .zip(count_slices(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc))
+            {
+                out[i - a] = n;
+            }
+        }
+        out
     };
     let work = rows.len() * cands.len();
     if work > 1 << 20 {

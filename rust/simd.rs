@@ -11,6 +11,7 @@
 #![allow(unsafe_code)]
 
 use crate::boxes::{BoxConst, count_tile_generic};
+use crate::candidates::{ShapeSet, StepIn, StepOut, step_generic};
 use crate::frustum::project_mask_generic;
 use std::sync::OnceLock;
 
@@ -57,6 +58,33 @@ pub fn project_mask(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), abw: AbwMut, 
     project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn step_avx512(s: &ShapeSet, inp: StepIn, out: &mut StepOut) {
+    step_generic(s, inp, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn step_avx2(s: &ShapeSet, inp: StepIn, out: &mut StepOut) {
+    step_generic(s, inp, out)
+}
+
+/// One depth step of the seeker's candidates (`candidates::step_generic`).
+pub fn seek_step(s: &ShapeSet, inp: StepIn, out: &mut StepOut) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { step_avx512(s, inp, out) },
+            // SAFETY: as above, for AVX2 (every AVX2 CPU has FMA, which detect() checks).
+            "avx2" => return unsafe { step_avx2(s, inp, out) },
+            _ => {}
+        }
+    }
+    step_generic(s, inp, out)
+}
+
 /// Which instruction set the point-in-box kernel runs with on this CPU.
 pub fn isa() -> &'static str {
     static ISA: OnceLock<&'static str> = OnceLock::new();
@@ -73,7 +101,7 @@ fn detect() -> &'static str {
         {
             return "avx512";
         }
-        if std::is_x86_feature_detected!("avx2") {
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             return "avx2";
         }
     }

@@ -550,3 +550,86 @@ def test_nuscenes_eval_matches_devkit_pipeline():
     assert 0.0 < ours.mean_ap < 1.0
     tp_scores = [max(0.0, 1 - ours.mean_tp_errors[m]) for m in fe.NUSC_TP_METRICS]
     assert ours.nds_no_vel_attr == pytest.approx((5 * ours.mean_ap + sum(tp_scores)) / 8)
+
+
+# ------------------------------------------------------------------------------------------
+# KITTI: vectorised matching vs a scalar, line-by-line reading of compute_statistics_jit
+# ------------------------------------------------------------------------------------------
+
+
+def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp):
+    """One frame, one threshold, loops only (ov: (N_det, M_gt); dc_hit: (N_det,) or None)."""
+    n = len(scores)
+    assigned = [False] * n
+    ign_thr = [compute_fp and scores[j] < thresh for j in range(n)]
+    tp = fp = fn = 0
+    tps = []
+    for i in range(len(ig_gt)):
+        if ig_gt[i] == -1:
+            continue
+        det_idx, valid, max_ov, assigned_ignored = -1, -1e7, 0.0, False
+        for j in range(n):
+            if ig_det[j] == -1 or assigned[j] or ign_thr[j]:
+                continue
+            o = ov[j, i]
+            if not compute_fp and o > min_ov and scores[j] > valid:
+                det_idx, valid = j, scores[j]
+            elif compute_fp and o > min_ov and (o > max_ov or assigned_ignored) and ig_det[j] == 0:
+                max_ov, det_idx, valid, assigned_ignored = o, j, 1, False
+            elif compute_fp and o > min_ov and valid == -1e7 and ig_det[j] == 1:
+                det_idx, valid, assigned_ignored = j, 1, True
+        if valid == -1e7 and ig_gt[i] == 0:
+            fn += 1
+        elif valid != -1e7 and (ig_gt[i] == 1 or ig_det[det_idx] == 1):
+            assigned[det_idx] = True
+        elif valid != -1e7:
+            tp += 1
+            tps.append(scores[det_idx])
+            assigned[det_idx] = True
+    if compute_fp:
+        for j in range(n):
+            if not (assigned[j] or ig_det[j] != 0 or ign_thr[j]):
+                if dc_hit is not None and dc_hit[j]:
+                    continue
+                fp += 1
+    return tp, fp, fn, tps
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kitti_vectorised_matches_scalar(seed):
+    from fnp.eval import _counts, _dc_overlap, _kitti_clean, _kitti_overlaps, _tp_scores
+
+    rng = np.random.default_rng(seed)
+    names = np.array(["Car", "Van", "Pedestrian", "DontCare"])
+    seen = np.zeros(3, dtype=np.int64)
+    for _ in range(15):
+        m, n = int(rng.integers(0, 7)), int(rng.integers(0, 9))
+        gb = np.column_stack([rng.uniform(0, 12, (m, 2)), np.zeros(m), rng.uniform(1, 4, (m, 3)),
+                              rng.uniform(-3, 3, m)])
+        g2 = np.column_stack([rng.uniform(0, 300, (m, 2)), np.zeros((m, 2))])
+        g2[:, 2:] = g2[:, :2] + rng.uniform(10, 80, (m, 2))
+        gt = fe.KittiGT(rng.choice(names, m, p=[0.6, 0.15, 0.1, 0.15]), g2, gb,
+                        rng.choice([0.0, 0.2, 0.4, 0.6], m), rng.integers(0, 4, m))
+        src = rng.integers(0, max(m, 1), n)
+        db = gb[src] + rng.normal(0, 0.3, (n, 7)) if m else rng.uniform(1, 3, (n, 7))
+        db[:, 3:6] = np.abs(db[:, 3:6]) + 0.5
+        d2 = (g2[src] if m else np.tile([0.0, 0, 50, 50], (n, 1))) + rng.normal(0, 4, (n, 4))
+        det = fe.KittiDet(rng.choice(["Car", "Pedestrian"], n, p=[0.8, 0.2]), d2, db,
+                          np.round(rng.random(n), 1))
+        for met in ("bbox", "bev"):
+            ov_all = _kitti_overlaps(gt, det, met)
+            dco = _dc_overlap(det.boxes2d, gt.boxes2d[gt.names == "DontCare"])
+            for diff in (0, 1, 2):
+                ig_gt, ig_det, _ = _kitti_clean(gt, det, "Car", diff)
+                keep = np.flatnonzero(ig_det != -1)
+                in_dc = (dco[keep] > 0.5).any(axis=1) if met == "bbox" else None
+                args = (ov_all[keep], ig_gt, ig_det[keep], det.scores[keep])
+                ref = _scalar_stats(*args, in_dc, 0.5, 0.0, False)[3]
+                assert _tp_scores(*args, 0.5) == ref
+                thr = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+                got = _counts(*args, in_dc, 0.5, thr)
+                for k, t in enumerate(thr):
+                    tp, fp, fn, _ = _scalar_stats(*args, in_dc, 0.5, t, True)
+                    assert got[k].tolist() == [tp, fp, fn]
+                seen += got.sum(axis=0)
+    assert (seen > 0).all()  # TPs, FPs and FNs all occurred

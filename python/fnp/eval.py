@@ -23,7 +23,11 @@ KITTI (:func:`kitti_eval`) follows OpenPCDet's ``kitti_object_eval_python/eval.p
   to BEV/3D too, as the C++ devkit does).
 * ``get_thresholds`` with 41 samples; precision/recall at each threshold, then
   ``prec[i] = max(prec[i:])``; R11 = ``mean(prec[0::4])`` (11 values), R40 =
-  ``sum(prec[1:]) / 40``.
+  ``sum(prec[1:]) / 40``. As in the original, a class with fewer than ~80 valid GT gets fewer
+  than 41 thresholds (one per TP while a TP moves recall by more than 1/40) and the missing
+  positions count as precision 0: 4 perfectly detected GT give R40 = 3/40.
+* Where a threshold has no counted detection (every active one absorbed by ignored GT) its
+  precision is taken as 0 (the original divides 0 / 0).
 
 nuScenes (:func:`nuscenes_eval`) follows nuscenes-devkit ``detection_cvpr_2019``
 (``algo.accumulate``, ``calc_ap``, ``calc_tp``, ``filter_eval_boxes``) minus the bike-rack
@@ -271,6 +275,8 @@ def kitti_thresholds(scores: ArrayLike, num_gt: int, num_sample_pts: int = 41) -
     """
     s = np.sort(np.asarray(scores, dtype=np.float64).reshape(-1))[::-1]
     out: list[float] = []
+    if num_gt <= 0:
+        return np.zeros(0)
     current = 0.0
     n = len(s)
     for i in range(n):

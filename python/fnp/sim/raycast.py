@@ -165,10 +165,10 @@ def _hit_cylinder(o: F64, d: F64, p: F64) -> F64:
     r, hz, rin = p[:, 0], p[:, 1], p[:, 2]
     ox, oy, oz = o[:, 0], o[:, 1], o[:, 2]
     dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
-    a = dx * dx + dy * dy
-    b = ox * dx + oy * dy
-    c = ox * ox + oy * oy - r * r
-    disc = b * b - a * c
+    a = np.asarray(dx * dx + dy * dy, np.float64)
+    b = np.asarray(ox * dx + oy * dy, np.float64)
+    c = np.asarray(ox * ox + oy * oy - r * r, np.float64)
+    disc = np.asarray(b * b - a * c, np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
         ts = (-b - np.sqrt(disc)) / a
         ok = (disc >= 0) & (a > 1e-12) & (ts > _EPS) & (np.abs(oz + ts * dz) <= hz)

@@ -1,0 +1,267 @@
+//! The candidates of one depth step, computed for all shapes at once.
+//!
+//! At a depth step every (heading, scale) shape is put at the same sample
+//! point, moved so that its soft-nearest corner sits there, range-gated and
+//! projected. Laid out shape-minor (structure of arrays over the shapes) in
+//! f32, these loops vectorise; `simd.rs` compiles [`step_generic`] per ISA.
+//! f32 is what the numpy reference computes in, too.
+
+/// Corner offsets of every shape, relative to its centre: `off[3 k + a][j]`
+/// is axis `a` of corner `k` of shape `j` (see `boxes::CORNER_SIGNS`).
+pub struct ShapeSet {
+    pub n: usize,
+    pub dims: Vec<[f64; 3]>,
+    pub heading: Vec<f64>,
+    off: Vec<Vec<f32>>,
+}
+
+impl ShapeSet {
+    /// Shapes in heading-major order: index `o * scales.len() + s`.
+    pub fn new(anchor: [f64; 3], headings: &[f64], scales: &[f64]) -> Self {
+        let mut dims = Vec::new();
+        let mut heading = Vec::new();
+        let mut off = vec![Vec::new(); 24];
+        for &h in headings {
+            let (sn, cs) = h.sin_cos();
+            for &s in scales {
+                let d = [anchor[0] * s, anchor[1] * s, anchor[2] * s];
+                for (k, [sx, sy, sz]) in crate::boxes::CORNER_SIGNS.iter().enumerate() {
+                    let (lx, ly) = (sx * d[0] * 0.5, sy * d[1] * 0.5);
+                    off[3 * k].push((lx * cs - ly * sn) as f32);
+                    off[3 * k + 1].push((lx * sn + ly * cs) as f32);
+                    off[3 * k + 2].push((sz * d[2] * 0.5) as f32);
+                }
+                dims.push(d);
+                heading.push(h);
+            }
+        }
+        ShapeSet {
+            n: dims.len(),
+            dims,
+            heading,
+            off,
+        }
+    }
+
+    /// The 8 corners of shape `j` centred at `c`, in f64.
+    pub fn corners(&self, j: usize, c: [f64; 3]) -> [[f64; 3]; 8] {
+        std::array::from_fn(|k| std::array::from_fn(|a| c[a] + self.off[3 * k + a][j] as f64))
+    }
+}
+
+/// Per-shape results of one step (length `ShapeSet::n` each), plus scratch.
+#[derive(Default)]
+pub struct StepOut {
+    /// box centre after the front-corner move
+    pub centre: [Vec<f32>; 3],
+    /// front point within the range gate
+    pub in_range: Vec<bool>,
+    /// clamp-mode projected rectangle `[x1, y1, x2, y2]`
+    pub rect: [Vec<f32>; 4],
+    /// camera depth extent of the moved box
+    pub dmin: Vec<f32>,
+    pub dmax: Vec<f32>,
+    // corner-major scratch, 8 n each: corner coordinates and ranges
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+    zs: Vec<f32>,
+    rr: Vec<f32>,
+    // per shape: min range, weight sum, weighted front / then the shift
+    rmin: Vec<f32>,
+    wsum: Vec<f32>,
+    fx: Vec<f32>,
+    fy: Vec<f32>,
+    fz: Vec<f32>,
+}
+
+impl StepOut {
+    fn size(&mut self, n: usize) {
+        for v in [&mut self.xs, &mut self.ys, &mut self.zs, &mut self.rr] {
+            v.resize(8 * n, 0.0);
+        }
+        for v in [
+            &mut self.rmin,
+            &mut self.wsum,
+            &mut self.fx,
+            &mut self.fy,
+            &mut self.fz,
+            &mut self.dmin,
+            &mut self.dmax,
+        ] {
+            v.resize(n, 0.0);
+        }
+        self.centre
+            .iter_mut()
+            .chain(self.rect.iter_mut())
+            .for_each(|v| v.resize(n, 0.0));
+        self.in_range.resize(n, false);
+    }
+}
+
+/// exp(x) for x <= 0 to ~2e-7 relative (Cephes' expf polynomial with
+/// branch-free range reduction), so that it vectorises; `f32::exp` is a libm
+/// call per element.
+#[inline(always)]
+pub fn exp_neg(x: f32) -> f32 {
+    let x = x.max(-87.0);
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // round to nearest by the 1.5 * 2^23 trick
+    let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
+    let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
+    let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5e-1;
+    let e = p * r * r + r + 1.0;
+    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// Inputs of one step that do not depend on the shape.
+#[derive(Clone, Copy)]
+pub struct StepIn<'a> {
+    /// sample point x, y
+    pub cx: f32,
+    pub cy: f32,
+    /// per-shape centre z (the sample z, or ground + dz / 2)
+    pub cz: &'a [f32],
+    /// move z with the front point (false when the ground fixed it)
+    pub move_z: bool,
+    pub inv_temperature: f32,
+    pub max_range: f32,
+    /// lidar -> image, row-major 3 x 4
+    pub p: &'a [f32; 12],
+    pub width: f32,
+    pub height: f32,
+}
+
+/// Place, range-gate and (clamp-)project every shape of a step into `out`.
+#[inline(always)]
+pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
+    let n = s.n;
+    o.size(n);
+    // Every loop below works on local slices borrowed from distinct fields:
+    // that tells LLVM they do not alias, and so lets it vectorise across shapes.
+    let StepOut {
+        centre,
+        in_range,
+        rect,
+        dmin,
+        dmax,
+        xs,
+        ys,
+        zs,
+        rr,
+        rmin,
+        wsum,
+        fx,
+        fy,
+        fz,
+    } = o;
+    let (cz, inv_t) = (&inp.cz[..n], inp.inv_temperature);
+    // corners and their range from the LiDAR origin
+    for k in 0..8 {
+        let (ox, oy, oz) = (&s.off[3 * k][..n], &s.off[3 * k + 1][..n], &s.off[3 * k + 2][..n]);
+        let (x, y, z, r) = (
+            &mut xs[k * n..][..n],
+            &mut ys[k * n..][..n],
+            &mut zs[k * n..][..n],
+            &mut rr[k * n..][..n],
+        );
+        for j in 0..n {
+            let (a, b, c) = (inp.cx + ox[j], inp.cy + oy[j], cz[j] + oz[j]);
+            (x[j], y[j], z[j]) = (a, b, c);
+            r[j] = (a * a + b * b + c * c).sqrt();
+        }
+    }
+    // softmin weights exp(-(r - r_min) / T) and the front point
+    let rmin = &mut rmin[..n];
+    rmin.copy_from_slice(&rr[..n]);
+    for k in 1..8 {
+        let r = &rr[k * n..][..n];
+        for j in 0..n {
+            rmin[j] = rmin[j].min(r[j]);
+        }
+    }
+    let (wsum, fx, fy, fz) = (&mut wsum[..n], &mut fx[..n], &mut fy[..n], &mut fz[..n]);
+    wsum.fill(0.0);
+    fx.fill(0.0);
+    fy.fill(0.0);
+    fz.fill(0.0);
+    for k in 0..8 {
+        let (x, y, z, r) = (
+            &xs[k * n..][..n],
+            &ys[k * n..][..n],
+            &zs[k * n..][..n],
+            &rr[k * n..][..n],
+        );
+        for j in 0..n {
+            let w = exp_neg((rmin[j] - r[j]) * inv_t);
+            wsum[j] += w;
+            fx[j] += w * x[j];
+            fy[j] += w * y[j];
+            fz[j] += w * z[j];
+        }
+    }
+    let (mr2, zm) = (
+        inp.max_range * inp.max_range,
+        if inp.move_z { 1.0f32 } else { 0.0 },
+    );
+    let [c0, c1, c2] = centre;
+    let (c0, c1, c2, ok) = (&mut c0[..n], &mut c1[..n], &mut c2[..n], &mut in_range[..n]);
+    for j in 0..n {
+        let (x, y, z) = (fx[j] / wsum[j], fy[j] / wsum[j], fz[j] / wsum[j]);
+        ok[j] = x * x + y * y + z * z < mr2;
+        // centre = sample + (sample - front): the front corner lands on the sample;
+        // fx, fy, fz now hold that shift
+        fx[j] = inp.cx - x;
+        fy[j] = inp.cy - y;
+        fz[j] = (cz[j] - z) * zm;
+        c0[j] = inp.cx + fx[j];
+        c1[j] = inp.cy + fy[j];
+        c2[j] = cz[j] + fz[j];
+    }
+    // project the moved corners (the authors' clamp variant) and their depths
+    let p = inp.p;
+    let [r0, r1, r2, r3] = rect;
+    let (r0, r1, r2, r3) = (&mut r0[..n], &mut r1[..n], &mut r2[..n], &mut r3[..n]);
+    let (dlo, dhi) = (&mut dmin[..n], &mut dmax[..n]);
+    r0.fill(f32::INFINITY);
+    r1.fill(f32::INFINITY);
+    r2.fill(f32::NEG_INFINITY);
+    r3.fill(f32::NEG_INFINITY);
+    dlo.fill(f32::INFINITY);
+    dhi.fill(f32::NEG_INFINITY);
+    for k in 0..8 {
+        let (xk, yk, zk) = (&xs[k * n..][..n], &ys[k * n..][..n], &zs[k * n..][..n]);
+        for j in 0..n {
+            let (x, y, z) = (xk[j] + fx[j], yk[j] + fy[j], zk[j] + fz[j]);
+            let a = p[0] * x + p[1] * y + p[2] * z + p[3];
+            let b = p[4] * x + p[5] * y + p[6] * z + p[7];
+            let w = p[8] * x + p[9] * y + p[10] * z + p[11];
+            let wc = w.clamp(1e-5, 1e5);
+            let u = (a / wc).clamp(0.0, inp.width);
+            let v = (b / wc).clamp(0.0, inp.height);
+            r0[j] = r0[j].min(u);
+            r1[j] = r1[j].min(v);
+            r2[j] = r2[j].max(u);
+            r3[j] = r3[j].max(v);
+            dlo[j] = dlo[j].min(w);
+            dhi[j] = dhi[j].max(w);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_neg_is_accurate() {
+        for i in 0..2000 {
+            let x = -(i as f32) * 0.01;
+            let (a, b) = (exp_neg(x), x.exp());
+            assert!((a - b).abs() <= 3e-7 * b.max(1e-30), "{x}: {a} vs {b}");
+        }
+        assert_eq!(exp_neg(-200.0), exp_neg(-87.0));
+    }
+}
