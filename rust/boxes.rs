@@ -75,6 +75,12 @@ pub fn box_corners(boxes: ArrayView2<f32>) -> Vec<f32> {
     out
 }
 
+/// (sin, cos) of an f32 heading, computed in f64 and rounded.
+pub fn trig(h: f32) -> (f32, f32) {
+    let (s, c) = (h as f64).sin_cos();
+    (s as f32, c as f32)
+}
+
 /// Per-box constants of the inside test, all f32 as in OpenPCDet's kernel.
 #[derive(Clone, Copy, Debug)]
 pub struct BoxConst {
@@ -93,13 +99,18 @@ pub struct BoxConst {
 
 impl BoxConst {
     pub fn new(b: [f32; 7], margin: f32) -> Self {
-        let h = b[6] as f64;
+        let (sin, cos) = trig(b[6]);
+        Self::with_trig(b, cos, sin, margin)
+    }
+
+    /// `new` with the heading's cos and sin already known (from [`trig`]).
+    pub fn with_trig(b: [f32; 7], cos: f32, sin: f32, margin: f32) -> Self {
         BoxConst {
             cx: b[0],
             cy: b[1],
             cz: b[2],
-            cos: h.cos() as f32,
-            sin: h.sin() as f32,
+            cos,
+            sin,
             hx: b[3] / 2.0 + margin,
             hy: b[4] / 2.0 + margin,
             hz: b[5] / 2.0,

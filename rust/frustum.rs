@@ -36,11 +36,35 @@ pub fn xyz_rows(
     y: &mut [f32],
     z: &mut [f32],
 ) {
+    // With the row length known at compile time LLVM de-interleaves with
+    // vector shuffles; 3, 4 (KITTI) and 5 (nuScenes) columns are the common cases.
+    fn rows<const C: usize>(flat: &[f32], x: &mut [f32], y: &mut [f32], z: &mut [f32]) {
+        for (((r, xi), yi), zi) in flat
+            .chunks_exact(C)
+            .zip(x.iter_mut())
+            .zip(y.iter_mut())
+            .zip(z.iter_mut())
+        {
+            (*xi, *yi, *zi) = (r[0], r[1], r[2]);
+        }
+    }
     if let Some(flat) = points.as_slice() {
         let c = points.ncols();
-        let rows = flat[start * c..end * c].chunks_exact(c);
-        for (((r, xi), yi), zi) in rows.zip(x.iter_mut()).zip(y.iter_mut()).zip(z.iter_mut()) {
-            (*xi, *yi, *zi) = (r[0], r[1], r[2]);
+        let flat = &flat[start * c..end * c];
+        match c {
+            3 => rows::<3>(flat, x, y, z),
+            4 => rows::<4>(flat, x, y, z),
+            5 => rows::<5>(flat, x, y, z),
+            _ => {
+                for (((r, xi), yi), zi) in flat
+                    .chunks_exact(c)
+                    .zip(x.iter_mut())
+                    .zip(y.iter_mut())
+                    .zip(z.iter_mut())
+                {
+                    (*xi, *yi, *zi) = (r[0], r[1], r[2]);
+                }
+            }
         }
     } else {
         for k in 0..end - start {

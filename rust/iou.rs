@@ -205,12 +205,17 @@ pub fn iou_2d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
 
 /// `(K, 4), (K, 4) -> (K,)` IoU of `a[i]` with `b[i]`.
 pub fn iou_2d_pairs(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    let (ra, rb) = (rects(&a), rects(&b));
-    ra.par_iter()
-        .with_min_len(4096)
-        .zip(rb.par_iter())
-        .map(|(x, y)| rect_iou(x, y) as f32)
-        .collect()
+    const CHUNK: usize = 4096;
+    let mut out = vec![0f32; a.nrows()];
+    out.par_chunks_mut(CHUNK).enumerate().for_each(|(c, o)| {
+        for (k, v) in o.iter_mut().enumerate() {
+            let i = c * CHUNK + k;
+            let x: [f64; 4] = std::array::from_fn(|j| a[[i, j]] as f64);
+            let y: [f64; 4] = std::array::from_fn(|j| b[[i, j]] as f64);
+            *v = rect_iou(&x, &y) as f32;
+        }
+    });
+    out
 }
 
 /// Greedy NMS: visit items by descending score (ties: lower index first),

@@ -12,7 +12,10 @@ use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-static POOL: Mutex<Option<(u32, Arc<ThreadPool>)>> = Mutex::new(None);
+/// This process's pools, one per thread count used so far (benchmarks switch
+/// between 1 and 2 threads; rebuilding a pool each time costs milliseconds
+/// and leaves the old threads spinning).
+static POOL: Mutex<Option<(u32, Vec<(usize, Arc<ThreadPool>)>)>> = Mutex::new(None);
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
 fn default_threads() -> usize {
@@ -32,30 +35,23 @@ pub fn num_threads() -> usize {
     }
 }
 
-/// Use `n` threads from now on (0 = back to the default). Rebuilds the pool.
+/// Use `n` threads from now on (0 = back to the default).
 pub fn set_num_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
-    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(old) = guard.take() {
-        // Same process: the old pool's threads exit once its last Arc drops.
-        if old.0 != std::process::id() {
-            std::mem::forget(old);
-        }
-    }
 }
 
 fn pool() -> Arc<ThreadPool> {
     let pid = std::process::id();
-    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some((owner, pool)) = guard.as_ref()
-        && *owner == pid
-    {
-        return pool.clone();
-    }
-    if let Some(stale) = guard.take() {
-        std::mem::forget(stale); // inherited through fork: its threads are gone
-    }
     let n = num_threads();
+    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    if guard.as_ref().is_some_and(|(owner, _)| *owner != pid) {
+        // inherited through fork: the pools' threads do not exist here
+        std::mem::forget(guard.take());
+    }
+    let (_, pools) = guard.get_or_insert_with(|| (pid, Vec::new()));
+    if let Some((_, p)) = pools.iter().find(|(k, _)| *k == n) {
+        return p.clone();
+    }
     let pool = ThreadPoolBuilder::new()
         .num_threads(n)
         .thread_name(|i| format!("fnp-{i}"))
@@ -69,7 +65,7 @@ fn pool() -> Arc<ThreadPool> {
                     .expect("a one-thread rayon pool cannot fail to build"),
             )
         });
-    *guard = Some((pid, pool.clone()));
+    pools.push((n, pool.clone()));
     pool
 }
 

@@ -4,7 +4,7 @@
 //! `(u, v) = (p0 X / p2 X, p1 X / p2 X)` and its camera depth is `w = p2 X`.
 
 use crate::Proj;
-use crate::boxes::{EDGES, corners, row7};
+use crate::boxes::{EDGES, row7};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
@@ -88,8 +88,8 @@ fn rect_h(h: &[[f64; 3]; 8], width: f64, height: f64, mode: Projection) -> Optio
                 return None;
             }
             for q in h {
-                let w = q[2].clamp(1e-5, 1e5);
-                add((q[0] / w).clamp(0.0, width), (q[1] / w).clamp(0.0, height));
+                let r = 1.0 / q[2].clamp(1e-5, 1e5);
+                add((q[0] * r).clamp(0.0, width), (q[1] * r).clamp(0.0, height));
             }
         }
         Projection::Clip { near } => {
@@ -98,7 +98,8 @@ fn rect_h(h: &[[f64; 3]; 8], width: f64, height: f64, mode: Projection) -> Optio
             // crossing is a linear interpolation of the homogeneous coordinates.
             for q in h {
                 if q[2] >= near {
-                    add(q[0] / q[2], q[1] / q[2]);
+                    let r = 1.0 / q[2];
+                    add(q[0] * r, q[1] * r);
                 }
             }
             for [a, b] in EDGES {
@@ -122,6 +123,24 @@ fn rect_h(h: &[[f64; 3]; 8], width: f64, height: f64, mode: Projection) -> Optio
     (x2 > x1 && y2 > y1).then_some([x1, y1, x2, y2])
 }
 
+/// Homogeneous projections of the 8 corners of box `b` (CORNER_SIGNS order).
+///
+/// Projection is linear, so `P [c + R s . d / 2; 1] = P [c; 1] + sum_k s_k
+/// (d_k / 2) P R e_k`: three projected half-axes and the projected centre,
+/// then additions only.
+pub fn homog_corners(b: &[f64; 7], p: &Proj) -> [[f64; 3]; 8] {
+    let (sn, cs) = b[6].sin_cos();
+    let col = |v: [f64; 3], s: f64| -> [f64; 3] {
+        std::array::from_fn(|i| s * (p[(i, 0)] * v[0] + p[(i, 1)] * v[1] + p[(i, 2)] * v[2]))
+    };
+    let h0 = apply(p, b[0], b[1], b[2]);
+    let hx = col([cs, sn, 0.0], 0.5 * b[3]);
+    let hy = col([-sn, cs, 0.0], 0.5 * b[4]);
+    let hz = col([0.0, 0.0, 1.0], 0.5 * b[5]);
+    crate::boxes::CORNER_SIGNS
+        .map(|[sx, sy, sz]| std::array::from_fn(|i| h0[i] + sx * hx[i] + sy * hy[i] + sz * hz[i]))
+}
+
 /// `(M, 7) -> rects (M * 4), visible (M,)`. Invisible boxes get a zero rect.
 pub fn project_boxes(
     boxes: ArrayView2<f32>,
@@ -130,24 +149,30 @@ pub fn project_boxes(
     height: f64,
     mode: Projection,
 ) -> (Vec<f32>, Vec<bool>) {
+    const CHUNK: usize = 1024;
     let m = boxes.nrows();
-    let res: Vec<Option<[f64; 4]>> = (0..m)
-        .into_par_iter()
-        .with_min_len(256)
-        .map(|i| rect_of_corners(&corners(&row7(&boxes, i)), p, width, height, mode))
-        .collect();
-    let mut rects = Vec::with_capacity(4 * m);
-    let mut vis = Vec::with_capacity(m);
-    for r in res {
-        rects.extend(r.unwrap_or([0.0; 4]).map(|x| x as f32));
-        vis.push(r.is_some());
-    }
+    let mut rects = vec![0f32; 4 * m];
+    let mut vis = vec![false; m];
+    rects
+        .par_chunks_mut(4 * CHUNK)
+        .zip(vis.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, (r, v))| {
+            for (k, (rk, vk)) in r.chunks_mut(4).zip(v.iter_mut()).enumerate() {
+                let h = homog_corners(&row7(&boxes, c * CHUNK + k), p);
+                if let Some(q) = rect_h(&h, width, height, mode) {
+                    rk.copy_from_slice(&q.map(|x| x as f32));
+                    *vk = true;
+                }
+            }
+        });
     (rects, vis)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::boxes::corners;
 
     /// Camera at the origin looking along +x (lidar), image 100 x 100, f = 50.
     fn cam() -> Proj {
@@ -179,6 +204,18 @@ mod tests {
         let clamp = rect_of_corners(&around, &cam(), 100.0, 100.0, Projection::Clamp).unwrap();
         for (a, b) in clamp.iter().zip([0.0, 0.0, 70.0, 70.0]) {
             assert!((a - b).abs() < 1e-9, "{clamp:?}");
+        }
+    }
+
+    #[test]
+    fn homogeneous_corners_equal_projected_corners() {
+        let b = [7.0, -2.0, 0.5, 4.0, 1.5, 1.7, 0.7];
+        let h = homog_corners(&b, &cam());
+        for (q, c) in h.iter().zip(corners(&b)) {
+            let want = apply(&cam(), c[0], c[1], c[2]);
+            for i in 0..3 {
+                assert!((q[i] - want[i]).abs() < 1e-9, "{q:?} vs {want:?}");
+            }
         }
     }
 

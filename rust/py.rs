@@ -69,12 +69,12 @@ fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult
     let ncheck = match cols {
         Cols::Exactly(c) | Cols::AtLeast(c) => c,
     };
-    // fast path: one branch-free pass over the rows (C order is one slice)
+    // fast path: one vectorised pass over the whole buffer (C order is one
+    // slice); only if it finds a non-finite value are the checked columns
+    // looked at row by row (extra channels may hold anything)
     let bad = match v.as_slice() {
-        Some(flat) if v.ncols() > 0 => flat.chunks_exact(v.ncols()).fold(false, |acc, r| {
-            acc | r[..ncheck].iter().fold(false, |a, x| a | !x.is_finite())
-        }),
-        _ => v.iter().any(|x| !x.is_finite()),
+        Some(flat) => flat.iter().fold(false, |a, x| a | !x.is_finite()),
+        None => true,
     };
     if bad {
         for (i, row) in v.outer_iter().enumerate() {

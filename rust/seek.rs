@@ -236,6 +236,8 @@ impl CamData<'_> {
 /// A candidate that passed the range and IoU gates.
 struct Cand {
     bbox: [f64; 7],
+    /// (sin, cos) of the heading, as `boxes::trig` gives them
+    trig: (f32, f32),
     iou: f64,
     step: usize,
     dmin: f64,
@@ -376,6 +378,11 @@ fn seek_one(
     let mut out = StepOut::default();
     let mut cz = vec![0f32; set.n];
     let mut cands: Vec<Cand> = Vec::with_capacity(kd * set.n);
+    let trigs: Vec<(f32, f32)> = set
+        .heading
+        .iter()
+        .map(|&h| crate::boxes::trig(h as f32))
+        .collect();
     let mut any_in_range = false;
     for step in 0..kd {
         let t = if kd > 1 {
@@ -433,6 +440,7 @@ fn seek_one(
             let d = set.dims[j];
             cands.push(Cand {
                 bbox: [centre[0], centre[1], centre[2], d[0], d[1], d[2], set.heading[j]],
+                trig: trigs[j],
                 iou,
                 step,
                 dmin,
@@ -740,7 +748,10 @@ fn density_counts(
             let e = sorted_depth.partition_point(|&d| d <= hi);
             let bc: Vec<BoxConst> = chunk
                 .iter()
-                .map(|&i| BoxConst::new(cands[i].bbox.map(|v| v as f32), margin))
+                .map(|&i| {
+                    let (sn, cs) = cands[i].trig;
+                    BoxConst::with_trig(cands[i].bbox.map(|v| v as f32), cs, sn, margin)
+                })
                 .collect();
             for (&i, n) in chunk
                 .iter()

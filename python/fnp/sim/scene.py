@@ -105,6 +105,9 @@ class SceneConfig:
         sensor_height: LiDAR height above the road under the ego (m).
         extent: (back, front) road span with buildings and clutter (m along s).
         object_extent: (back, front) span of the objects (m along s).
+        class_front: (class, front) per-class overrides of the front of
+            ``object_extent`` (m along s): KITTI's pedestrians and cyclists are
+            mostly labelled near the car.
         n_lanes: (lo, hi) inclusive range of the main road's lane count.
         lane_width, sidewalk_width, kerb_height: (lo, hi) uniform ranges (m).
         road_yaw_sigma: std of the road direction relative to the ego heading (rad).
@@ -133,6 +136,7 @@ class SceneConfig:
     sensor_height: float = 1.84
     extent: tuple[float, float] = (70.0, 75.0)
     object_extent: tuple[float, float] = (55.0, 60.0)
+    class_front: tuple[tuple[str, float], ...] = ()
     n_lanes: tuple[int, int] = (2, 4)
     lane_width: tuple[float, float] = (3.0, 3.7)
     sidewalk_width: tuple[float, float] = (2.5, 5.0)
@@ -180,6 +184,7 @@ class SceneConfig:
             sensor_height=1.73,
             extent=(40.0, 90.0),
             object_extent=(30.0, 70.0),
+            class_front=(("pedestrian", 40.0), ("bicycle", 40.0)),
             n_lanes=(2, 3),
             cross_at=(15.0, 60.0),
             p_cross_behind=0.1,
@@ -610,6 +615,7 @@ def _candidate(rng: np.random.Generator, g: Ground, cfg: SceneConfig, name: str,
                ) -> tuple[float, float, float, bool]:
     """Draw (s, l, heading relative to +u, on_road) for one object."""
     back, front = cfg.object_extent
+    front = min(front, dict(cfg.class_front).get(name, front))
     s = float(rng.uniform(-back, front))
     dy = size[1]
     lanes = -g.road_half + (np.arange(g.n_lanes) + 0.5) * g.lane_width

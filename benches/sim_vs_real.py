@@ -1,0 +1,200 @@
+"""Is the synthetic benchmark as hard as real data? Seeker recall, sim vs real KITTI.
+
+GT2D protocol on both sides (no 2D detector: every labelled object's 2D box is an
+input, no score threshold, no 2D NMS, `fnp.seeker.with_gt2d`), and each found
+box is compared with *its own* object (as ``benches/seek_quality.py``): recall
+at BEV IoU 0.5 and 3D IoU 0.25 / 0.5, per class Car / Pedestrian / Cyclist, for
+the `reference` and `fixed` seekers.
+
+* real: the labelled KITTI frames of ``../shared/data`` (``seek_quality.kitti_cases``:
+  every ``label_2`` row with a 3D box and an anchor), Car / Pedestrian / Cyclist
+  rows only. The label 2D boxes are the inputs.
+* synthetic: ``--frames`` KITTI-profile frames of `fnp.sim` (seeds ``--seed``,
+  ``--seed + 1``, ...). The labelled objects are the ones a KITTI annotator
+  would have labelled:
+
+  - class: `fnp.sim.KITTI_NAMES` maps to Car / Pedestrian / Cyclist (the sim's
+    ``bicycle`` is a Cyclist, ridden or parked; trucks and the rest are left
+    out, as KITTI's Van / Truck / Misc rows are not in these three classes);
+  - in the camera's field of view (`fnp.sim.fov_mask`: the box centre projects
+    into image_2, depth > 0.5 m);
+  - at least ``--min-points`` (5) LiDAR points on the object (KITTI objects
+    were annotated in the point cloud; objects without points are not labelled);
+  - not heavily occluded: visible fraction (camera ray casting, the simulated
+    detector's ``_visibility``) above ``--min-visible`` (0.2; KITTI's
+    "occluded = 2, largely occluded" objects stay, nearly hidden ones go).
+
+  The input 2D box is the GT 3D box projected into the image and clipped to it
+  (``fnp.project_boxes(mode="clip")``): KITTI's 2D label boxes are amodal (on
+  the real frames here, Car label boxes have median IoU 0.99 with their 3D
+  box's projection; pedestrians ~0.65, as their 2D boxes are tighter).
+
+    python benches/sim_vs_real.py [--data ../shared/data] [--frames 40] [--seed 1000]
+
+Prints the real and synthetic tables and their difference (sim - real); the
+goal is |difference| <= ~0.1 per class and metric. The real set is small
+(about 50 cars, 17 pedestrians, 8 cyclists), so one object moves the cyclist
+recall by 0.12: read the Pedestrian / Cyclist rows with that in mind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import fnp
+from fnp.seeker import SeekerConfig, with_gt2d
+from fnp.sim import KITTI_NAMES, fov_mask, make_frame
+from fnp.sim.detector import _visibility
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from seek_quality import DEFAULT_DATA, kitti_cases  # noqa: E402
+
+CLASSES = ("Car", "Pedestrian", "Cyclist")
+METRICS = ("BEV@0.5", "3D@0.25", "3D@0.5")
+PRESETS = {"reference": SeekerConfig.reference, "fixed": SeekerConfig.fixed}
+
+
+def own_ious(boxes: np.ndarray, valid: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) BEV and 3D IoU of each found box with its own GT (0 where not valid)."""
+    k = len(gt)
+    bev, iou3 = np.zeros(k), np.zeros(k)
+    for i in np.nonzero(valid)[0]:
+        b, g = boxes[i : i + 1].astype(np.float32), gt[i : i + 1].astype(np.float32)
+        bev[i] = fnp.iou_bev(b, g)[0, 0]
+        iou3[i] = fnp.iou_3d(b, g)[0, 0]
+    return bev, iou3
+
+
+def real_cases(data: Path) -> list[dict[str, Any]]:
+    """seek_quality's KITTI cases restricted to Car / Pedestrian / Cyclist."""
+    out = []
+    for c in kitti_cases(data):
+        keep = [i for i, n in enumerate(c["classes"]) if n in CLASSES]
+        if not keep:
+            continue
+        kw = dict(c["kw"])
+        kw["boxes2d"] = np.asarray(kw["boxes2d"])[keep]
+        kw["labels"] = [kw["labels"][i] for i in keep]
+        out.append(dict(kw=kw, gt=np.asarray(c["gt"])[keep], classes=[c["classes"][i] for i in keep]))
+    return out
+
+
+def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
+              ) -> tuple[list[dict[str, Any]], dict[str, int]]:
+    """``n`` KITTI-profile frames as cases (see the module docstring for the filter),
+    and the count of objects each filter step dropped."""
+    cases = []
+    dropped = {"class": 0, "fov": 0, "points": 0, "occluded": 0, "2d box": 0}
+    for s in range(seed, seed + n):
+        fr = make_frame(s, "kitti")
+        cal = fr.cameras[0]
+        names = np.array([KITTI_NAMES[x] for x in fr.names])
+        is_cls = np.isin(names, CLASSES)
+        fov = fov_mask(fr)
+        pts = fr.num_points >= min_points
+        rects, ok = fnp.project_boxes(fr.boxes, cal, mode="clip")
+        ok &= ((rects[:, 2] - rects[:, 0]) >= 1) & ((rects[:, 3] - rects[:, 1]) >= 1)
+        cand = np.nonzero(is_cls & fov & pts & ok)[0]
+        vis = np.zeros(len(fr.boxes))
+        if len(cand):
+            vis[cand], _ = _visibility(fr.scene, cal, cand, rects[cand].astype(np.float64), 10)
+        keep = is_cls & fov & pts & ok & (vis > min_visible)
+        dropped["class"] += int((~is_cls).sum())
+        dropped["fov"] += int((is_cls & ~fov).sum())
+        dropped["points"] += int((is_cls & fov & ~pts).sum())
+        dropped["2d box"] += int((is_cls & fov & pts & ~ok).sum())
+        dropped["occluded"] += int((is_cls & fov & pts & ok & (vis <= min_visible)).sum())
+        idx = np.nonzero(keep)[0]
+        if not len(idx):
+            continue
+        cases.append(dict(
+            kw=dict(points=fr.points, boxes2d=rects[idx], calib=cal, labels=list(names[idx])),
+            gt=fr.boxes[idx], classes=list(names[idx]),
+            dist=np.hypot(fr.boxes[idx, 0], fr.boxes[idx, 1]), npts=fr.num_points[idx],
+        ))
+    return cases, dropped
+
+
+def recall_table(cases: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, float]]:
+    """(preset, class) -> {n, metric: recall}."""
+    out: dict[tuple[str, str], dict[str, float]] = {}
+    for pname, make in PRESETS.items():
+        cfg = with_gt2d(make())
+        per: dict[str, list[tuple[float, float]]] = {c: [] for c in CLASSES}
+        for c in cases:
+            res = fnp.seek(config=cfg, **c["kw"])
+            bev, iou3 = own_ious(res.boxes, res.valid, c["gt"])
+            for i, cls in enumerate(c["classes"]):
+                per[cls].append((bev[i], iou3[i]))
+        for cls in CLASSES:
+            a = np.array(per[cls]).reshape(-1, 2)
+            n = len(a)
+            out[(pname, cls)] = {
+                "n": float(n),
+                "BEV@0.5": float((a[:, 0] >= 0.5).mean()) if n else float("nan"),
+                "3D@0.25": float((a[:, 1] >= 0.25).mean()) if n else float("nan"),
+                "3D@0.5": float((a[:, 1] >= 0.5).mean()) if n else float("nan"),
+            }
+    return out
+
+
+def format_tables(real: dict[tuple[str, str], dict[str, float]],
+                  sim: dict[tuple[str, str], dict[str, float]]) -> str:
+    head = ("| preset | class | n real | n sim | " + " | ".join(
+        f"{m} real | {m} sim | diff" for m in METRICS) + " |")
+    lines = [head, "|" + "---|" * (4 + 3 * len(METRICS))]
+    worst = 0.0
+    for key in real:
+        r, s = real[key], sim[key]
+        cells = []
+        for m in METRICS:
+            d = s[m] - r[m]
+            if np.isfinite(d):
+                worst = max(worst, abs(d))
+            cells.append(f"{r[m]:.2f} | {s[m]:.2f} | {d:+.2f}")
+        lines.append(f"| {key[0]} | {key[1]} | {int(r['n'])} | {int(s['n'])} | " + " | ".join(cells) + " |")
+    lines.append(f"\nlargest |sim - real|: {worst:.2f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
+    ap.add_argument("--frames", type=int, default=40, help="synthetic KITTI frames (default 40)")
+    ap.add_argument("--seed", type=int, default=1000, help="first synthetic seed (default 1000)")
+    ap.add_argument("--min-points", type=int, default=5, help="sim label filter: LiDAR points")
+    ap.add_argument("--min-visible", type=float, default=0.2, help="sim label filter: visible fraction")
+    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"no data at {args.data}: nothing to compare with", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    rc = real_cases(args.data)
+    sc, dropped = sim_cases(args.frames, args.seed, args.min_points, args.min_visible)
+    t1 = time.perf_counter()
+    real, sim = recall_table(rc), recall_table(sc)
+    out = format_tables(real, sim)
+    print(out)
+    dist = np.concatenate([c["dist"] for c in sc]) if sc else np.zeros(0)
+    cls = np.concatenate([c["classes"] for c in sc]) if sc else np.zeros(0, str)
+    for name in CLASSES:
+        d = dist[cls == name]
+        if len(d):
+            print(f"sim {name}: range median {np.median(d):.1f} m, 90% {np.percentile(d, 90):.1f} m")
+    print(f"sim filter dropped: {dropped}")
+    print(f"{len(rc)} real frames, {len(sc)} sim frames; sim {t1 - t0:.1f} s, "
+          f"seek {time.perf_counter() - t1:.1f} s")
+    if args.markdown:
+        args.markdown.write_text(out + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

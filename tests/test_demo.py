@@ -1,0 +1,125 @@
+"""``fnp demo`` (synthetic benchmark, pictures, table) and ``fnp eval`` (KITTI AP of folders)."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fnp import cli
+from fnp.data import kitti
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+KITTI_DIRS = [DATA / "kitti" / d / "training" for d in ("avod", "Complex-YOLOv3", "Kazuki-Hara_kitti")]
+
+
+def test_demo_runs_writes_pngs_and_prints_the_table(tmp_path, capsys):
+    from PIL import Image
+
+    out = tmp_path / "demo"
+    rc = cli.main(["demo", "--frames", "2", "--out", str(out)])
+    stdout, _ = capsys.readouterr()
+    assert rc == 0
+    assert "novel classes: truck, bus, motorcycle, traffic_cone" in stdout
+    for method in ("fixed", "reference"):
+        row = re.search(rf"^{method}\s+(\d+)((?:\s+[\d.]+|\s+-)+)$", stdout, re.M)
+        assert row, stdout
+        vals = [float(v) for v in row.group(2).split() if v != "-"]
+        assert all(0.0 <= v <= 100.0 for v in vals)
+    assert "AP_N" in stdout and "R@0.25" in stdout
+    pngs = sorted(out.glob("*.png"))
+    assert {p.name for p in pngs} == {"bev_0000.png", "cam_0000.png", "bev_0001.png", "cam_0001.png"}
+    with Image.open(out / "cam_0000.png") as im:
+        assert im.size == (1600, 900)  # the nuScenes camera size
+    with Image.open(out / "bev_0000.png") as im:
+        assert im.mode == "RGB" and min(im.size) > 500
+        assert len(np.unique(np.asarray(im.convert("RGB")).reshape(-1, 3), axis=0)) > 20  # not blank
+    assert (out / "results.md").read_text().count("](bev_") == 2
+
+
+def test_demo_kitti_profile_in_process(tmp_path):
+    from fnp.demo import run_demo
+
+    res = run_demo(frames=1, split="setting3", profile="kitti", out=None, quiet=True)
+    assert res.pictures == [] and res.num_gt > 0
+    assert set(res.rows["fixed"]) >= {"R@0.25", "R@0.5", "R 0-20m", "AP_N", "car AP"}
+    assert 0.0 <= res.rows["fixed"]["R@0.25"] <= 1.0
+
+
+@pytest.mark.parametrize("cmd", ["demo", "eval"])
+def test_help(cmd, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main([cmd, "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "--out" in text if cmd == "demo" else "--calib-dir" in text
+    if cmd == "demo":
+        for opt in ("--frames", "--split", "--profile", "--seed"):
+            assert opt in text
+
+
+def _gt_folders(tmp: Path) -> tuple[Path, Path, Path]:
+    """label_2 / calib / pred folders where the predictions are the GT (score 1), each
+    real frame copied 3 times (KITTI's R40 needs ~80 GT before a perfect detector
+    scores 1), or synthetic frames when shared/data is absent."""
+    label, calib, pred = tmp / "label_2", tmp / "calib", tmp / "pred"
+    for d in (label, calib, pred):
+        d.mkdir()
+    roots = [r for r in KITTI_DIRS if (r / "label_2").is_dir()]
+    n = 0
+    if roots:
+        for rep in range(3):
+            for root in roots:
+                for f in sorted((root / "label_2").glob("*.txt")):
+                    fid = f"{n:06d}"
+                    n += 1
+                    shutil.copy(f, label / f"{fid}.txt")
+                    shutil.copy(root / "calib" / f.name, calib / f"{fid}.txt")
+                    lines = [ln for ln in f.read_text().splitlines()
+                             if ln.strip() and not ln.startswith("DontCare")]
+                    (pred / f"{fid}.txt").write_text("".join(ln + " 1.0\n" for ln in lines))
+        return label, calib, pred
+    # no real data: synthetic KITTI-profile frames, GT written with format_label_lines
+    from fnp.sim import KITTI_NAMES, fov_mask, make_frame
+
+    cal_text = ("P2: 721.54 0 609.56 0 0 721.54 172.85 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
+                "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")
+    for seed in range(12):
+        fr = make_frame(seed, "kitti")
+        keep = np.nonzero(fov_mask(fr) & np.array([KITTI_NAMES[x] == "Car" for x in fr.names]))[0]
+        import fnp
+
+        rects, _ = fnp.project_boxes(fr.boxes[keep], fr.cameras[0])
+        fid = f"{seed:06d}"
+        (calib / f"{fid}.txt").write_text(cal_text)
+        kc = kitti.read_calib(calib / f"{fid}.txt")
+        lines = kitti.format_label_lines(["Car"] * len(keep), rects, fr.boxes[keep], None, kc)
+        # label lines: truncated 0, occluded 0 (format_label_lines writes -1 for results)
+        lines = [ln.replace("Car -1 -1", "Car 0.00 0", 1) for ln in lines]
+        kitti.write_label_file(label / f"{fid}.txt", lines)
+        kitti.write_label_file(pred / f"{fid}.txt", [ln + " 1.0000" for ln in lines])
+    return label, calib, pred
+
+
+def test_eval_predictions_equal_gt_give_ap_one(tmp_path, capsys):
+    label, calib, pred = _gt_folders(tmp_path)
+    rc = cli.main(["eval", str(pred), str(label), "--calib-dir", str(calib), "--classes", "Car"])
+    out, _ = capsys.readouterr()
+    assert rc == 0, out
+    lines = out.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("Car AP_R40"))
+    for met in ("bbox", "bev", "3d"):
+        row = next(ln for ln in lines[i + 1 : i + 4] if ln.split()[0] == met)
+        easy, mod, hard = (float(v) for v in row.split()[1:])
+        assert mod > 95.0 and hard > 95.0, row
+    # the default calib folder (next to label_2) gives the same table
+    rc = cli.main(["eval", str(pred), str(tmp_path), "--classes", "Car"])
+    assert rc == 0 and capsys.readouterr().out.splitlines()[1:] == lines[1:]
+
+
+def test_eval_missing_folder(tmp_path, capsys):
+    assert cli.main(["eval", str(tmp_path / "nope"), str(tmp_path)]) == 1
+    assert "not found" in capsys.readouterr().err
