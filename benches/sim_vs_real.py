@@ -24,10 +24,13 @@ the `reference` and `fixed` seekers.
     detector's ``_visibility``) above ``--min-visible`` (0.2; KITTI's
     "occluded = 2, largely occluded" objects stay, nearly hidden ones go).
 
-  The input 2D box is the GT 3D box projected into the image and clipped to it
-  (``fnp.project_boxes(mode="clip")``): KITTI's 2D label boxes are amodal (on
-  the real frames here, Car label boxes have median IoU 0.99 with their 3D
-  box's projection; pedestrians ~0.65, as their 2D boxes are tighter).
+  The input 2D box is the object's *silhouette* box: the image extent of the
+  object itself, occluders ignored (a 16 x 16 camera-ray bundle through the
+  projected GT box, `fnp.sim.detector.visibility`), clipped to the image.
+  KITTI's 2D label boxes are amodal and tight: on the real frames here, Car
+  label boxes have median IoU 0.99 with their 3D box's projection, pedestrian
+  boxes ~0.65 (a person is narrower than its 3D box's projection), which the
+  silhouette reproduces and the projected 3D box would not.
 
     python benches/sim_vs_real.py [--data ../shared/data] [--frames 40] [--seed 1000]
 
@@ -50,7 +53,7 @@ import numpy as np
 import fnp
 from fnp.seeker import SeekerConfig, with_gt2d
 from fnp.sim import KITTI_NAMES, fov_mask, make_frame
-from fnp.sim.detector import _visibility
+from fnp.sim.detector import visibility
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from seek_quality import DEFAULT_DATA, kitti_cases  # noqa: E402
@@ -102,8 +105,9 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
         ok &= ((rects[:, 2] - rects[:, 0]) >= 1) & ((rects[:, 3] - rects[:, 1]) >= 1)
         cand = np.nonzero(is_cls & fov & pts & ok)[0]
         vis = np.zeros(len(fr.boxes))
+        box2d = rects.astype(np.float64)
         if len(cand):
-            vis[cand], _ = _visibility(fr.scene, cal, cand, rects[cand].astype(np.float64), 10)
+            vis[cand], _, box2d[cand] = visibility(fr.scene, cal, cand, box2d[cand], 16)
         keep = is_cls & fov & pts & ok & (vis > min_visible)
         dropped["class"] += int((~is_cls).sum())
         dropped["fov"] += int((is_cls & ~fov).sum())
@@ -114,7 +118,7 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
         if not len(idx):
             continue
         cases.append(dict(
-            kw=dict(points=fr.points, boxes2d=rects[idx], calib=cal, labels=list(names[idx])),
+            kw=dict(points=fr.points, boxes2d=box2d[idx], calib=cal, labels=list(names[idx])),
             gt=fr.boxes[idx], classes=list(names[idx]),
             dist=np.hypot(fr.boxes[idx, 0], fr.boxes[idx, 1]), npts=fr.num_points[idx],
         ))

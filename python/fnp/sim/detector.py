@@ -164,6 +164,16 @@ class Detections:
 def _visibility(scene: Scene, calib: Calib, objs: NDArray[np.int64], rects: F64, grid: int
                 ) -> tuple[F64, F64]:
     """Visible fraction (B,) and visible-part rectangles (B, 4) of objects ``objs``."""
+    vis, vis_rect, _ = visibility(scene, calib, objs, rects, grid)
+    return vis, vis_rect
+
+
+def visibility(scene: Scene, calib: Calib, objs: NDArray[np.int64], rects: F64, grid: int
+               ) -> tuple[F64, F64, F64]:
+    """Visible fraction (B,), visible-part rectangles (B, 4) and silhouette
+    rectangles (B, 4; the object's own image extent, occluders ignored: an
+    amodal label box) of objects ``objs`` whose projected GT rectangles are
+    ``rects`` (B, 4), from a ``grid x grid`` ray bundle each."""
     b = len(objs)
     fr = (np.arange(grid) + 0.5) / grid
     u = rects[:, 0, None] + fr[None, :] * (rects[:, 2] - rects[:, 0])[:, None]  # (B, g)
@@ -194,7 +204,15 @@ def _visibility(scene: Scene, calib: Calib, objs: NDArray[np.int64], rects: F64,
     y2 = np.where(first, vv, -big).max(axis=1) + hv
     vis_rect = np.stack([np.maximum(x1, rects[:, 0]), np.maximum(y1, rects[:, 1]),
                          np.minimum(x2, rects[:, 2]), np.minimum(y2, rects[:, 3])], axis=1)
-    return vis, vis_rect
+    sx1 = np.where(sil, uu, big).min(axis=1) - hu
+    sy1 = np.where(sil, vv, big).min(axis=1) - hv
+    sx2 = np.where(sil, uu, -big).max(axis=1) + hu
+    sy2 = np.where(sil, vv, -big).max(axis=1) + hv
+    sil_rect = np.stack([np.maximum(sx1, rects[:, 0]), np.maximum(sy1, rects[:, 1]),
+                         np.minimum(sx2, rects[:, 2]), np.minimum(sy2, rects[:, 3])], axis=1)
+    none = n_sil == 0
+    sil_rect[none] = rects[none]
+    return vis, vis_rect, sil_rect
 
 
 def _truncation(boxes: F64, calib: Calib, clipped: F64) -> F64:

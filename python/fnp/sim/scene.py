@@ -125,6 +125,10 @@ class SceneConfig:
             barrier and traffic_cone the mean is the number of *groups*.
         group_size: (lo, hi) inclusive size of barrier / cone groups.
         size_means: (class, (dx, dy, dz)) overrides of `CLASS_SIZES` means.
+        size_cv: (class, (cv_shared, (cv_dx, cv_dy, cv_dz))) overrides of the
+            `CLASS_SIZES` log-normal spreads (KITTI's labelled pedestrians and
+            cyclists vary more in length and width than nuScenes' anchors
+            suggest: a stride, a bag, arms out).
         p_rider: (bicycle, motorcycle) probability of a rider (a ridden
             two-wheeler is on the road and taller).
         p_parked: probability that a vehicle is parked at the kerb.
@@ -165,6 +169,7 @@ class SceneConfig:
     )
     group_size: tuple[int, int] = (2, 7)
     size_means: tuple[tuple[str, tuple[float, float, float]], ...] = ()
+    size_cv: tuple[tuple[str, tuple[float, tuple[float, float, float]]], ...] = ()
     p_rider: tuple[float, float] = (0.3, 0.4)
     p_parked: float = 0.4
     p_on_cross: float = 0.25
@@ -195,6 +200,10 @@ class SceneConfig:
             ),
             size_means=(("car", (3.9, 1.6, 1.56)), ("pedestrian", (0.8, 0.6, 1.73)),
                         ("bicycle", (1.76, 0.6, 1.73))),
+            # KITTI train label spreads: Pedestrian l 0.84 +- 0.23, w 0.66 +- 0.14 m;
+            # Cyclist l 1.76 +- 0.18, w 0.60 +- 0.12 m
+            size_cv=(("pedestrian", (0.03, (0.27, 0.21, 0.06))),
+                     ("bicycle", (0.04, (0.10, 0.20, 0.05)))),
             p_rider=(0.9, 0.6),
             p_parked=0.55,
         )
@@ -415,6 +424,7 @@ def _shape_bounds(prims: list[Prim]) -> tuple[F64, F64]:
 def _size(rng: np.random.Generator, name: str, cfg: SceneConfig, rider: bool) -> tuple[float, ...]:
     means = dict(cfg.size_means)
     mean, cv_shared, cv_dims = CLASS_SIZES[name]
+    cv_shared, cv_dims = dict(cfg.size_cv).get(name, (cv_shared, cv_dims))
     m = np.array(means.get(name, mean), np.float64)
     if name in ("bicycle", "motorcycle"):
         # the class mean mixes parked (low) and ridden (tall) two-wheelers

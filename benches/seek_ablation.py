@@ -1,0 +1,75 @@
+"""What each difference between the `reference` and `fixed` seeker presets does.
+
+GT2D protocol on the real frames of ../shared/data (see seek_quality.py).
+Starting from `reference`, each row switches on one repair of `fixed`
+(cumulatively), then `fixed` with `refine=True` is shown for completeness.
+Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 / 3D IoU 0.25.
+
+    python benches/seek_ablation.py
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+import fnp
+from fnp.seeker import SeekerConfig, with_gt2d
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import seek_quality as q  # noqa: E402
+
+GROUPS = {
+    "KITTI Car": ["Car"],
+    "KITTI Ped": ["Pedestrian"],
+    "KITTI Cyc": ["Cyclist"],
+    "nuScenes all": list(fnp.seeker.NUSCENES_ANCHORS),
+}
+
+
+def steps() -> list[tuple[str, SeekerConfig]]:
+    r, f = with_gt2d(SeekerConfig.reference()), with_gt2d(SeekerConfig.fixed())
+    out = [("reference", r)]
+    c = replace(r, headings=f.headings)
+    out.append(("+ 12 headings in [0, pi)", c))
+    c = replace(c, scales=f.scales)
+    out.append(("+ 4 scales [0.957, 1.2]", c))
+    c = replace(c, projection="clip")
+    out.append(("+ near-plane clipping", c))
+    c = replace(c, height_mode="ground")
+    out.append(("+ ground height, road returns out", c))
+    c = replace(c, depth_quantiles=f.depth_quantiles, depth_steps=f.depth_steps)
+    out.append(("+ depth window q0-q50, 20 steps", c))
+    c = replace(c, max_range=f.max_range, depth_range=f.depth_range)
+    out.append(("+ 70 m range (= fixed)", c))
+    assert c == f, "the cumulative steps must end at the fixed preset"
+    out.append(("fixed + refine", replace(f, refine=True)))
+    return out
+
+
+def main() -> int:
+    if not q.DEFAULT_DATA.is_dir():
+        print(f"no data at {q.DEFAULT_DATA}", file=sys.stderr)
+        return 2
+    cases = q.kitti_cases(q.DEFAULT_DATA) + q.nuscenes_cases(q.DEFAULT_DATA)
+    print("| configuration | " + " | ".join(GROUPS) + " |")
+    print("|---|" + "---|" * len(GROUPS))
+    for name, cfg in steps():
+        per: dict[str, list[tuple[float, float]]] = {}
+        for c in cases:
+            m = q.score_case(fnp.seek(config=cfg, **c["kw"]), c["gt"])
+            for i, cls in enumerate(c["classes"]):
+                per.setdefault(cls, []).append((m["bev"][i], m["iou3"][i]))
+        cells = []
+        for cl in GROUPS.values():
+            a = np.array([x for c in cl for x in per.get(c, [])])
+            cells.append(f"{np.mean(a[:, 0] >= 0.5):.2f} / {np.mean(a[:, 1] >= 0.5):.2f} / {np.mean(a[:, 1] >= 0.25):.2f}")
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
