@@ -151,17 +151,18 @@ fn projection(a: &Doubles<'_>) -> PyResult<Proj> {
 }
 
 pub(crate) fn check_projection(p: &Proj) -> Result<(), Error> {
-    if p.iter().any(|x| !x.is_finite()) {
-        return Err(Error::BadCalibration(
-            "expected a finite (3, 4) lidar_to_image matrix".into(),
-        ));
+    let arg = "lidar_to_image";
+    if let Some(x) = p.iter().find(|x| !x.is_finite()) {
+        return Err(Error::Invalid { arg, msg: format!("expected a finite (3, 4) matrix, got {x}") });
     }
     let m = p.fixed_view::<3, 3>(0, 0).into_owned();
     let scale = m.norm().max(f64::MIN_POSITIVE);
-    if m.determinant().abs() <= 1e-12 * scale.powi(3) {
-        return Err(Error::BadCalibration(
-            "expected an invertible left 3x3 block of lidar_to_image, got a singular one".into(),
-        ));
+    let det = m.determinant();
+    if det.abs() <= 1e-12 * scale.powi(3) {
+        return Err(Error::Invalid {
+            arg,
+            msg: format!("expected an invertible left 3x3 block, got a singular one (determinant {det:e})"),
+        });
     }
     Ok(())
 }

@@ -71,7 +71,7 @@ def _gt_folders(tmp: Path) -> tuple[Path, Path, Path]:
     roots = [r for r in KITTI_DIRS if (r / "label_2").is_dir()]
     n = 0
     if roots:
-        for rep in range(3):
+        for _rep in range(3):
             for root in roots:
                 for f in sorted((root / "label_2").glob("*.txt")):
                     fid = f"{n:06d}"

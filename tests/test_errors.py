@@ -267,15 +267,15 @@ def test_core_projection_matrix_errors(kernel):
         f(np.eye(4))
     with pytest.raises(ValueError, match=r"^lidar_to_image: expected shape \(3, 4\), got \(12,\)"):
         f(np.ravel(P))
-    with pytest.raises(ValueError, match=r"^calib: expected a finite \(3, 4\) lidar_to_image"):
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected a finite \(3, 4\) matrix, got (NaN|inf)"):
         f(nan_at(P, 1, 3))
-    with pytest.raises(ValueError, match=r"^calib: expected a finite \(3, 4\) lidar_to_image"):
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected a finite \(3, 4\) matrix, got (NaN|inf)"):
         f(nan_at(P, 0, 0, np.inf))
     singular = np.array(P)
     singular[2, :3] = singular[0, :3]
-    with pytest.raises(ValueError, match=r"^calib: expected an invertible left 3x3 block"):
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected an invertible left 3x3 block"):
         f(singular)
-    with pytest.raises(ValueError, match=r"^calib: expected an invertible left 3x3 block"):
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected an invertible left 3x3 block"):
         f(np.zeros((3, 4)))
 
 

@@ -34,7 +34,7 @@
    wireframes, the 2D detections) for the first ``--pictures`` frames, and
    ``results.md`` (the table).
 
-Takes about 10-20 s for the default 30 frames on two cores (the simulator is
+Takes about 5 s for the default 30 frames on two cores (the simulator is
 the slow part, the seeker a few ms per frame).
 """
 

@@ -192,7 +192,7 @@ class DetectorConfig:
 def _conv_bn(cin: int, cout: int, stride: int = 1, k: int = 3) -> nn.Sequential:
     return nn.Sequential(
         nn.Conv2d(cin, cout, k, stride, k // 2, bias=False),
-        nn.BatchNorm2d(cout, eps=1e-3, momentum=0.01),
+        nn.BatchNorm2d(cout, eps=1e-3, momentum=0.1),
         nn.ReLU(inplace=True),
     )
 
@@ -205,9 +205,9 @@ class PillarFeatureNet(nn.Module):
         self.cfg = cfg
         c = cfg.pfn_channels
         self.lin1 = nn.Linear(9, c // 2, bias=False)
-        self.bn1 = nn.BatchNorm1d(c // 2, eps=1e-3, momentum=0.01)
+        self.bn1 = nn.BatchNorm1d(c // 2, eps=1e-3, momentum=0.1)
         self.lin2 = nn.Linear(c, c, bias=False)
-        self.bn2 = nn.BatchNorm1d(c, eps=1e-3, momentum=0.01)
+        self.bn2 = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
 
     def forward(self, points: Tensor, batch_size: int) -> Tensor:
         """points: (N, 1+D) float, column 0 the frame index in the batch."""

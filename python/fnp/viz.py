@@ -139,7 +139,7 @@ def bev_image(
     w = int(round((y_range[1] - y_range[0]) * px_per_m))
     h = int(round((x_range[1] - x_range[0]) * px_per_m))
 
-    def to_px(x: NDArray[np.float64], y: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    def to_px(x: Any, y: Any) -> tuple[Any, Any]:
         return (y_range[1] - y) * px_per_m, (x_range[1] - x) * px_per_m
 
     canvas = np.zeros((h, w, 3), np.uint8)

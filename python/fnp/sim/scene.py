@@ -126,9 +126,7 @@ class SceneConfig:
         group_size: (lo, hi) inclusive size of barrier / cone groups.
         size_means: (class, (dx, dy, dz)) overrides of `CLASS_SIZES` means.
         size_cv: (class, (cv_shared, (cv_dx, cv_dy, cv_dz))) overrides of the
-            `CLASS_SIZES` log-normal spreads (KITTI's labelled pedestrians and
-            cyclists vary more in length and width than nuScenes' anchors
-            suggest: a stride, a bag, arms out).
+            `CLASS_SIZES` log-normal spreads (none in the presets).
         p_rider: (bicycle, motorcycle) probability of a rider (a ridden
             two-wheeler is on the road and taller).
         p_parked: probability that a vehicle is parked at the kerb.
@@ -200,10 +198,6 @@ class SceneConfig:
             ),
             size_means=(("car", (3.9, 1.6, 1.56)), ("pedestrian", (0.8, 0.6, 1.73)),
                         ("bicycle", (1.76, 0.6, 1.73))),
-            # KITTI train label spreads: Pedestrian l 0.84 +- 0.23, w 0.66 +- 0.14 m;
-            # Cyclist l 1.76 +- 0.18, w 0.60 +- 0.12 m
-            size_cv=(("pedestrian", (0.03, (0.27, 0.21, 0.06))),
-                     ("bicycle", (0.04, (0.10, 0.20, 0.05)))),
             p_rider=(0.9, 0.6),
             p_parked=0.55,
         )
