@@ -16,6 +16,7 @@ import sys
 import time
 
 import numpy as np
+
 from fnp import _core
 from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.simulate import PropagatorConfig, propagate

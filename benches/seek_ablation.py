@@ -66,7 +66,8 @@ def main() -> int:
         cells = []
         for cl in GROUPS.values():
             a = np.array([x for c in cl for x in per.get(c, [])])
-            cells.append(f"{np.mean(a[:, 0] >= 0.5):.2f} / {np.mean(a[:, 1] >= 0.5):.2f} / {np.mean(a[:, 1] >= 0.25):.2f}")
+            bev5, d5, d25 = np.mean(a[:, 0] >= 0.5), np.mean(a[:, 1] >= 0.5), np.mean(a[:, 1] >= 0.25)
+            cells.append(f"{bev5:.2f} / {d5:.2f} / {d25:.2f}")
         print(f"| {name} | " + " | ".join(cells) + " |")
     return 0
 

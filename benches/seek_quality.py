@@ -115,7 +115,10 @@ def score_case(res: SeekResult, gt: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def table(rows: list[tuple[str, str, str, dict]]) -> str:
-    head = "| data | class | method | n | found | BEV@0.25 | BEV@0.5 | 3D@0.25 | 3D@0.5 | median centre err (m) |"
+    head = (
+        "| data | class | method | n | found | BEV@0.25 | BEV@0.5 | 3D@0.25 | 3D@0.5 "
+        "| median centre err (m) |"
+    )
     lines = [head, "|" + "---|" * 10]
     for data, cls, meth, m in rows:
         n = len(m["bev"])

@@ -5,6 +5,8 @@
 //! projected. Laid out shape-minor (structure of arrays over the shapes) in
 //! f32, these loops vectorise; `simd.rs` compiles [`step_generic`] per ISA.
 //! f32 is what the numpy reference computes in, too.
+// Index loops over parallel slices are what LLVM vectorises best here.
+#![allow(clippy::needless_range_loop)]
 
 /// Corner offsets of every shape, relative to its centre: `off[3 k + a][j]`
 /// is axis `a` of corner `k` of shape `j` (see `boxes::CORNER_SIGNS`).

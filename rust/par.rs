@@ -15,7 +15,8 @@ use std::sync::{Arc, Mutex};
 /// This process's pools, one per thread count used so far (benchmarks switch
 /// between 1 and 2 threads; rebuilding a pool each time costs milliseconds
 /// and leaves the old threads spinning).
-static POOL: Mutex<Option<(u32, Vec<(usize, Arc<ThreadPool>)>)>> = Mutex::new(None);
+type Pools = Vec<(usize, Arc<ThreadPool>)>;
+static POOL: Mutex<Option<(u32, Pools)>> = Mutex::new(None);
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
 fn default_threads() -> usize {

@@ -153,7 +153,10 @@ fn projection(a: &Doubles<'_>) -> PyResult<Proj> {
 pub(crate) fn check_projection(p: &Proj) -> Result<(), Error> {
     let arg = "lidar_to_image";
     if let Some(x) = p.iter().find(|x| !x.is_finite()) {
-        return Err(Error::Invalid { arg, msg: format!("expected a finite (3, 4) matrix, got {x}") });
+        return Err(Error::Invalid {
+            arg,
+            msg: format!("expected a finite (3, 4) matrix, got {x}"),
+        });
     }
     let m = p.fixed_view::<3, 3>(0, 0).into_owned();
     let scale = m.norm().max(f64::MIN_POSITIVE);

@@ -408,6 +408,7 @@ fn seek_one(
             height: cd.cam.height as f32,
         };
         crate::simd::seek_step(&set, inp, &mut out);
+        #[allow(clippy::needless_range_loop)] // j indexes a dozen parallel arrays
         for j in 0..set.n {
             if !out.in_range[j] {
                 continue;

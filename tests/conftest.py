@@ -5,10 +5,11 @@ Everything is seeded (np.random.default_rng(seed)); nothing here skips.
 
 from __future__ import annotations
 
-import fnp
 import numpy as np
 import pytest
 from hypothesis import strategies as st
+
+import fnp
 
 SEEDS = [0, 1, 2, 3, 4]
 

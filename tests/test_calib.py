@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 
-import fnp
 import numpy as np
 import oracles
 import pytest
 from conftest import camera_points, make_calib, rot_small, rot_z
+
+import fnp
 from fnp.calib import read_kitti_calib
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from fnp.data import kitti
 
 # KITTI's 2011_09_26 calibration (frame 000001), rounded as in the file

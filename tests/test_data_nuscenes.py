@@ -9,9 +9,10 @@ import struct
 from pathlib import Path
 from typing import Any
 
-import fnp
 import numpy as np
 import pytest
+
+import fnp
 from fnp.data import nuscenes as nu
 
 K = [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]]

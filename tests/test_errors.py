@@ -3,13 +3,14 @@ what was got; no input, however odd, lets a Rust panic reach Python."""
 
 from __future__ import annotations
 
-import fnp
 import numpy as np
 import pytest
 from conftest import make_calib
-from fnp import _core
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+import fnp
+from fnp import _core
 
 CALIB = make_calib()
 P = CALIB.lidar_to_image
@@ -267,9 +268,10 @@ def test_core_projection_matrix_errors(kernel):
         f(np.eye(4))
     with pytest.raises(ValueError, match=r"^lidar_to_image: expected shape \(3, 4\), got \(12,\)"):
         f(np.ravel(P))
-    with pytest.raises(ValueError, match=r"^lidar_to_image: expected a finite \(3, 4\) matrix, got (NaN|inf)"):
+    finite = r"^lidar_to_image: expected a finite \(3, 4\) matrix, got (NaN|inf)"
+    with pytest.raises(ValueError, match=finite):
         f(nan_at(P, 1, 3))
-    with pytest.raises(ValueError, match=r"^lidar_to_image: expected a finite \(3, 4\) matrix, got (NaN|inf)"):
+    with pytest.raises(ValueError, match=finite):
         f(nan_at(P, 0, 0, np.inf))
     singular = np.array(P)
     singular[2, :3] = singular[0, :3]

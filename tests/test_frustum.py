@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import fnp
 import numpy as np
 import oracles
 import pytest
 from conftest import SEEDS, camera_points, make_calib, random_rects, simple_calib
+
+import fnp
 
 
 def assert_csr_equal(got, want):

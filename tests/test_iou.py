@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import fnp
 import numpy as np
 import oracles
 import pytest
 from conftest import SEEDS, box_arrays, random_boxes, random_rects, rect_arrays, rot_z
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+import fnp
 
 HYP = settings(max_examples=60, deadline=None)
 

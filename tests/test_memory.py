@@ -10,6 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from fnp import _core
 from fnp import memory as mem
 from fnp.memory import (
@@ -21,8 +24,6 @@ from fnp.memory import (
     merge_pseudo_labels,
     to_box_frame,
 )
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 
 def _world_points(box: np.ndarray, n: int, rng: np.random.Generator, d: int = 5) -> np.ndarray:

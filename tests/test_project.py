@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import fnp
 import numpy as np
 import oracles
 import pytest
 from conftest import SEEDS, camera_boxes, camera_points, make_calib, points_near_boxes, simple_calib
+
+import fnp
 
 
 def calibs():

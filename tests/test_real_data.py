@@ -10,9 +10,10 @@ import pickle
 from pathlib import Path
 from typing import Any
 
-import fnp
 import numpy as np
 import pytest
+
+import fnp
 from fnp.data import kitti, nuscenes
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -7,6 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy import stats
+
 from fnp import _core
 from fnp.memory import EGO_BOX, BankConfig, BankObject, MemoryBank, Source, to_box_frame
 from fnp.simulate import (
@@ -20,7 +22,6 @@ from fnp.simulate import (
     propagate,
     thin_for_range,
 )
-from scipy import stats
 
 GROUND = -1.8
 

@@ -8,10 +8,11 @@ import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 
-import fnp
 import numpy as np
 import pytest
 from conftest import camera_boxes, camera_points, make_calib, random_rects, scene
+
+import fnp
 
 JOIN_TIMEOUT_S = 60
 

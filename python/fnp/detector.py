@@ -181,7 +181,8 @@ class DetectorConfig:
         unknown = set(d) - known
         if unknown:
             raise ValueError(f"unknown DetectorConfig keys: {sorted(unknown)}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        args: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**args)
 
 
 # ---------------------------------------------------------------------------
@@ -296,7 +297,8 @@ class PillarCenterNet(nn.Module):
         y = self.shared(self.smooth(p))
         return {"hm": self.hm(y), "reg": self.reg(y)}
 
-    def loss(self, out: Mapping[str, Tensor], targets: Mapping[str, Tensor]) -> tuple[Tensor, dict[str, float]]:
+    def loss(self, out: Mapping[str, Tensor], targets: Mapping[str, Tensor]
+             ) -> tuple[Tensor, dict[str, float]]:
         """Focal heat-map loss + ``reg_weight`` x masked L1 box loss."""
         cfg = self.cfg
         hm_loss = focal_loss(out["hm"].float(), targets["heatmap"], targets["hm_weight"])
