@@ -677,8 +677,8 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
     log.info("frames: %d train, %d val in %.1f s (world %d, device %s)", len(frames), len(val),
              time.time() - t0, world, device)
     ds = SimFrameDataset(frames, cfg)
-    sampler: DistributedSampler[int] = DistributedSampler(ds, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed,
-                                 drop_last=True)
+    sampler: DistributedSampler[int] = DistributedSampler(
+        ds, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed, drop_last=True)
     steps_per_epoch = len(sampler) // cfg.batch_size
     if steps_per_epoch < 1:
         raise ValueError("fewer frames per process than batch_size")
