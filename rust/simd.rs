@@ -13,6 +13,7 @@
 use crate::boxes::{BoxConst, count_tile_generic};
 use crate::candidates::{ShapeSet, StepIn, StepOut, step_generic};
 use crate::frustum::project_mask_generic;
+use crate::project::clamp_rects_generic;
 use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
@@ -83,6 +84,54 @@ pub fn seek_step(s: &ShapeSet, inp: StepIn, out: &mut StepOut) {
         }
     }
     step_generic(s, inp, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn clamp_avx512(
+    cols: &[Vec<f32>; 7],
+    p: &[f32; 12],
+    wd: f32,
+    ht: f32,
+    out: &mut [Vec<f32>; 5],
+    sc: &mut [Vec<f32>; 13],
+) {
+    clamp_rects_generic(cols, p, wd, ht, out, sc)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn clamp_avx2(
+    cols: &[Vec<f32>; 7],
+    p: &[f32; 12],
+    wd: f32,
+    ht: f32,
+    out: &mut [Vec<f32>; 5],
+    sc: &mut [Vec<f32>; 13],
+) {
+    clamp_rects_generic(cols, p, wd, ht, out, sc)
+}
+
+/// The clamp projection of a chunk of boxes (`project::clamp_rects_generic`).
+pub fn clamp_rects(
+    cols: &[Vec<f32>; 7],
+    p: &[f32; 12],
+    wd: f32,
+    ht: f32,
+    out: &mut [Vec<f32>; 5],
+    sc: &mut [Vec<f32>; 13],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { clamp_avx512(cols, p, wd, ht, out, sc) },
+            // SAFETY: as above, for AVX2 + FMA.
+            "avx2" => return unsafe { clamp_avx2(cols, p, wd, ht, out, sc) },
+            _ => {}
+        }
+    }
+    clamp_rects_generic(cols, p, wd, ht, out, sc)
 }
 
 /// Which instruction set the point-in-box kernel runs with on this CPU.
