@@ -697,6 +697,37 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
         .unwrap_or_default()
 }
 
+/// Indices that sort `keys` ascending (stable LSD radix sort, 3 passes of
+/// 11 bits): frustum sizes reach tens of thousands, where a comparison sort
+/// was a tenth of the seek.
+pub fn radix_argsort(keys: &[u32]) -> Vec<usize> {
+    let n = keys.len();
+    let mut idx: Vec<u32> = (0..n as u32).collect();
+    if n < 64 {
+        idx.sort_by_key(|&i| keys[i as usize]);
+        return idx.into_iter().map(|i| i as usize).collect();
+    }
+    let mut tmp = vec![0u32; n];
+    for pass in 0..3 {
+        let shift = 11 * pass;
+        let digit = |i: u32| ((keys[i as usize] >> shift) & 0x7ff) as usize;
+        let mut count = [0usize; 2049];
+        for &i in &idx {
+            count[digit(i) + 1] += 1;
+        }
+        for d in 0..2048 {
+            count[d + 1] += count[d];
+        }
+        for &i in &idx {
+            let d = digit(i);
+            tmp[count[d]] = i;
+            count[d] += 1;
+        }
+        std::mem::swap(&mut idx, &mut tmp);
+    }
+    idx.into_iter().map(|i| i as usize).collect()
+}
+
 /// Frustum points inside each candidate. Points are sorted by camera depth
 /// once; a depth step's candidates only see the points between their nearest
 /// and farthest corner depth.
@@ -708,9 +739,9 @@ fn density_counts(
     cands: &[Cand],
     margin: f32,
 ) -> Vec<u32> {
-    let mut order: Vec<usize> = (0..rows.len()).collect();
     // depths are > 0, where the f32 bit pattern orders like the value
-    order.sort_unstable_by_key(|&a| cd.img.depth[members[a]].to_bits());
+    let keys: Vec<u32> = members.iter().map(|&m| cd.img.depth[m].to_bits()).collect();
+    let order = radix_argsort(&keys);
     let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]] as f64).collect();
     let pts = Soa {
         x: order.iter().map(|&o| points[[rows[o], 0]]).collect(),
@@ -775,6 +806,18 @@ fn density_counts(
 mod tests {
     use super::*;
     use crate::project::rect_of_corners;
+
+    #[test]
+    fn radix_argsort_sorts_stably() {
+        let keys: Vec<u32> = (0..5000u32)
+            .map(|i| (i.wrapping_mul(2654435761) >> 7) % 1000)
+            .collect();
+        let order = radix_argsort(&keys);
+        for w in order.windows(2) {
+            assert!(keys[w[0]] < keys[w[1]] || (keys[w[0]] == keys[w[1]] && w[0] < w[1]));
+        }
+        assert_eq!(radix_argsort(&[3, 1, 2]), vec![1, 2, 0]);
+    }
 
     #[test]
     fn quantile_matches_numpy_linear() {
