@@ -221,3 +221,22 @@ def test_seek_nuscenes(capsys, tmp_path):
     assert sum(doc["valid"]) == int(m.group(4)) > k // 2
     assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
     assert "LIDAR_TOP" in doc["box_layout"]
+
+
+@needs_data
+def test_seek_result_kitti_lines_round_trip():
+    """SeekResult.kitti_lines writes the valid boxes; parsing them back gives
+    the same LiDAR boxes (to the 4 decimals written), names and 2D boxes."""
+    fr = kitti.load_frame(AVOD, "000001")
+    lab = fr.labels
+    keep = [i for i, n in enumerate(lab.names) if n in fnp.seeker.KITTI_ANCHORS]
+    res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep])
+    lines = res.kitti_lines(fr.kitti_calib)
+    assert len(lines) == int(res.valid.sum()) > 0
+    back = kitti.parse_label_lines(lines, fr.kitti_calib)
+    assert back.names == [res.labels[i] for i in np.nonzero(res.valid)[0]]
+    np.testing.assert_allclose(back.boxes2d, res.boxes2d[res.valid], atol=1e-3)
+    np.testing.assert_allclose(back.boxes[:, :6], res.boxes[res.valid][:, :6], atol=2e-3)
+    d = (back.boxes[:, 6] - res.boxes[res.valid][:, 6] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(d).max() < 1e-3
+    assert back.scores is not None

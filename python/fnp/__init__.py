@@ -42,26 +42,38 @@ from fnp._core import (
 )
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes, project_points
+from fnp.memory import BankConfig, MemoryBank, Source, merge_pseudo_labels
 from fnp.seeker import SeekerConfig, SeekResult, seek, seek_frames
+from fnp.simulate import DropConfig, PasteConfig, PropagatorConfig, drop_points, paste_objects, propagate
 
 __all__ = [
+    "BankConfig",
     "Calib",
+    "DropConfig",
+    "MemoryBank",
+    "PasteConfig",
+    "PropagatorConfig",
     "SeekResult",
     "SeekerConfig",
+    "Source",
     "__version__",
     "box_corners",
     "crop_frustum",
+    "drop_points",
     "iou_2d",
     "iou_2d_pairs",
     "iou_3d",
     "iou_bev",
     "nms_2d",
+    "merge_pseudo_labels",
     "nms_bev",
     "num_threads",
+    "paste_objects",
     "points_in_boxes",
     "points_in_boxes_indices",
     "project_boxes",
     "project_points",
+    "propagate",
     "seek",
     "seek_frames",
     "set_num_threads",

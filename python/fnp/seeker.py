@@ -233,6 +233,23 @@ class SeekResult:
     def __len__(self) -> int:
         return len(self.valid)
 
+    def kitti_lines(self, kitti_calib: Any, precision: int = 4) -> list[str]:
+        """KITTI result lines (16 columns: class, 2D box, 3D box in the rectified
+        camera frame, score) of the valid boxes; ``kitti_calib`` is a
+        `fnp.data.kitti.KittiCalib` or a calib file path. The score is the 2D
+        score, as the authors output it."""
+        from fnp.data.kitti import format_label_lines
+
+        keep = np.nonzero(self.valid)[0]
+        return format_label_lines(
+            [self.labels[i] for i in keep],
+            self.boxes2d[keep],
+            self.boxes[keep],
+            self.scores2d[keep],
+            kitti_calib,
+            precision,
+        )
+
     def to_dict(self) -> dict[str, NDArray[Any]]:
         """All fields as numpy arrays (labels and reasons as unicode arrays)."""
         out: dict[str, NDArray[Any]] = {}
