@@ -80,7 +80,7 @@ SUBCOMMANDS: dict[str, Subcommand] = {}
 
 #: Modules that `main` imports so that they register their subcommands, e.g.
 #: ``"fnp.eval_cli"``. Add yours here.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("fnp.demo", "fnp.eval_cli", "fnp.train")
+SUBCOMMAND_MODULES: tuple[str, ...] = ("fnp.demo", "fnp.eval_cli", "fnp.train_cli")
 
 
 def register(cmd: Subcommand) -> Subcommand:

@@ -92,7 +92,6 @@ from numpy.typing import NDArray
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 import fnp
-from fnp.cli import Subcommand, register
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
@@ -497,6 +496,7 @@ class _State:
     labels: list[Labels] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
     relabelled_epoch: int = -1
+    seeker_in_bank: bool = False
 
 
 def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State, bank: MemoryBank,
@@ -523,7 +523,12 @@ def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State,
         det = Predictions(p.boxes[kept], p.scores[kept], p.labels[kept])
         lab = _merge(fd, dcfg, det)
         state.labels[i] = lab
-        bank.admit(fd.points, lab.boxes, lab.labels, lab.scores, lab.sources, frame_id=fd.seed)
+        # Seeker boxes do not change between rounds: offer them once per bank lifetime
+        # (the bank config decides whether it keeps them); detector boxes every round.
+        offer = (lab.sources == int(Source.DETECTOR)) | (not state.seeker_in_bank)
+        bank.admit(fd.points, lab.boxes[offer], lab.labels[offer], lab.scores[offer],
+                   lab.sources[offer], frame_id=fd.seed)
+    state.seeker_in_bank = True
     sizes = {dcfg.classes[c]: len(q) for c, q in bank.queues().items()}
     return {"novel_predictions": n_pred, "novel_kept": n_kept,
             "ema": {dcfg.classes[c]: round(v, 5) for c, v in state.ema.items()},
@@ -688,7 +693,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
                             betas=(cfg.moms[0], 0.999))
     sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch, pct_start=cfg.pct_start,
+        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch + 1, pct_start=cfg.pct_start,
         div_factor=cfg.div_factor, max_momentum=cfg.moms[0], base_momentum=cfg.moms[1])
     use_amp = cfg.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
@@ -706,7 +711,8 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
         s = ck["state"]
         state = _State(s["epoch"], s["step_in_epoch"], s["global_step"], s["epoch_seed"],
                        {int(k): float(v) for k, v in s["ema"].items()},
-                       [Labels(**lab) for lab in s["labels"]], s["history"], s["relabelled_epoch"])
+                       [Labels(**lab) for lab in s["labels"]], s["history"], s["relabelled_epoch"],
+                       s["seeker_in_bank"])
         random.setstate(ck["rng"]["python"])
         rng.bit_generator.state = ck["rng"]["numpy"]
         torch.set_rng_state(ck["rng"]["torch"].cpu())
@@ -754,6 +760,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
                 bank.on_epoch_start()
                 if bank.config.reset_each_epoch:
                     state.ema.clear()
+                    state.seeker_in_bank = False
                 sync_buffers()
                 t = time.time()
                 info = _relabel(model, frames, state, bank, cfg, device, rank, world)
@@ -872,17 +879,8 @@ def config_from_args(config: str | None, preset: str | None, sets: Sequence[str]
     return TrainConfig.from_json(base)
 
 
-def _train_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--config", help="TrainConfig as JSON (keys of fnp.train.TrainConfig)")
-    g.add_argument("--preset", choices=sorted(PRESETS), help="a named configuration")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
-                   help="override one field, e.g. --set epochs=4 --set detector.voxel_size=[0.4,0.4]")
-    p.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt")
-
-
-def _train_run(args: argparse.Namespace) -> int:
+def run_train_command(args: argparse.Namespace) -> int:
+    """`fnp train` (arguments: fnp.train_cli)."""
     cfg = config_from_args(args.config, args.preset, args.set)
     res = train(cfg, args.out, resume=args.resume)
     if int(os.environ.get("RANK", "0")) == 0:
@@ -893,29 +891,10 @@ def _train_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _seeds(items: Sequence[str]) -> list[int]:
-    out: list[int] = []
-    for it in items:
-        if ":" in it:
-            a, b = it.split(":", 1)
-            out.extend(range(int(a), int(b)))
-        else:
-            out.append(int(it))
-    return out
-
-
-def _predict_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("checkpoint", help="ckpt.pt written by fnp train")
-    p.add_argument("--frames", nargs="+", required=True, metavar="SEED",
-                   help="sim frame seeds (ints or START:STOP ranges)")
-    p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--profile", default=None, help="sim profile (default: the checkpoint's)")
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--score-threshold", type=float, default=None)
-
-
-def _predict_run(args: argparse.Namespace) -> int:
+def run_predict_command(args: argparse.Namespace) -> int:
+    """`fnp predict` (arguments: fnp.train_cli)."""
     from fnp.sim import make_frame
+    from fnp.train_cli import seeds as _seeds
 
     ck = load_checkpoint(args.checkpoint, args.device)
     cfg = TrainConfig.from_json(ck["config"])
@@ -940,9 +919,3 @@ def _predict_run(args: argparse.Namespace) -> int:
         n += int(keep.sum())
     print(json.dumps({"frames": len(_seeds(args.frames)), "detections": n, "out": str(out)}))
     return 0
-
-
-register(Subcommand("train", "train the pillar detector with self-training (needs torch)",
-                    _train_args, _train_run, description=__doc__ or ""))
-register(Subcommand("predict", "run a trained detector on sim frames, write LiDAR-frame labels",
-                    _predict_args, _predict_run))
