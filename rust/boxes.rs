@@ -82,7 +82,7 @@ pub fn trig(h: f32) -> (f32, f32) {
 }
 
 /// Per-box constants of the inside test, all f32 as in OpenPCDet's kernel.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct BoxConst {
     pub cx: f32,
     pub cy: f32,
@@ -196,11 +196,16 @@ pub fn count_soa(pts: &Soa, boxes: &[BoxConst]) -> Vec<u32> {
 /// Counts of the points `(x[i], y[i], z[i])` inside each of `boxes`, serially.
 pub fn count_slices(x: &[f32], y: &[f32], z: &[f32], boxes: &[BoxConst]) -> Vec<u32> {
     let mut out = vec![0u32; boxes.len()];
+    count_into(x, y, z, boxes, &mut out);
+    out
+}
+
+/// `count_slices` adding into `out` (one count per box).
+pub fn count_into(x: &[f32], y: &[f32], z: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
     for start in (0..x.len()).step_by(TILE) {
         let end = (start + TILE).min(x.len());
-        crate::simd::count_tile(&x[start..end], &y[start..end], &z[start..end], boxes, &mut out);
+        crate::simd::count_tile(&x[start..end], &y[start..end], &z[start..end], boxes, out);
     }
-    out
 }
 
 /// `(N, 3+C), (M, 7) -> (M,)`: number of points inside each box.
@@ -216,14 +221,17 @@ pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: 
     let pts = crate::frustum::soa(&points);
     let bc = consts(&boxes, margin);
     let threads = crate::par::num_threads();
-    let counts: Vec<u32> = if m >= 8 * threads {
+    let n = pts.len();
+    // Few points and many boxes (a frustum's candidates): split the boxes.
+    // Otherwise split the point tiles, each sweeping every box while it sits
+    // in L1, and sum the per-thread counts: a whole sweep then streams once.
+    let counts: Vec<u32> = if m >= 8 * threads && n < 16 * TILE * threads {
         // chunks of boxes, each sweeping all point tiles
         let chunk = m.div_ceil(4 * threads).max(8);
         bc.par_chunks(chunk)
             .flat_map_iter(|bs| count_soa(&pts, bs))
             .collect()
     } else {
-        let n = pts.len();
         (0..n.div_ceil(TILE))
             .into_par_iter()
             .fold(

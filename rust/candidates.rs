@@ -11,7 +11,12 @@
 /// Corner offsets of every shape, relative to its centre: `off[3 k + a][j]`
 /// is axis `a` of corner `k` of shape `j` (see `boxes::CORNER_SIGNS`).
 pub struct ShapeSet {
+    /// number of shapes
     pub n: usize,
+    /// `n` rounded up to a multiple of 16: the arrays are padded with copies of
+    /// the last shape so that the vector loops need no remainder (the padding
+    /// is computed and ignored)
+    pub padded: usize,
     pub dims: Vec<[f64; 3]>,
     pub heading: Vec<f64>,
     off: Vec<Vec<f32>>,
@@ -37,8 +42,15 @@ impl ShapeSet {
                 heading.push(h);
             }
         }
+        let n = dims.len();
+        let padded = n.div_ceil(16) * 16;
+        for v in off.iter_mut() {
+            let last = v.last().copied().unwrap_or(0.0);
+            v.resize(padded, last);
+        }
         ShapeSet {
-            n: dims.len(),
+            n,
+            padded,
             dims,
             heading,
             off,
@@ -63,6 +75,8 @@ pub struct StepOut {
     /// camera depth extent of the moved box
     pub dmin: Vec<f32>,
     pub dmax: Vec<f32>,
+    /// IoU of the clamp-mode rectangle with `StepIn::rect` (0 if invisible)
+    pub iou: Vec<f32>,
     // corner-major scratch, 8 n each: corner coordinates and ranges
     xs: Vec<f32>,
     ys: Vec<f32>,
@@ -89,6 +103,7 @@ impl StepOut {
             &mut self.fz,
             &mut self.dmin,
             &mut self.dmax,
+            &mut self.iou,
         ] {
             v.resize(n, 0.0);
         }
@@ -100,12 +115,22 @@ impl StepOut {
     }
 }
 
+#[inline(always)]
+fn fmin(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b } // inputs are finite: no NaN handling needed
+}
+
+#[inline(always)]
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
 /// exp(x) for x <= 0 to ~2e-7 relative (Cephes' expf polynomial with
 /// branch-free range reduction), so that it vectorises; `f32::exp` is a libm
 /// call per element.
 #[inline(always)]
 pub fn exp_neg(x: f32) -> f32 {
-    let x = x.max(-87.0);
+    let x = fmax(x, -87.0);
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     // round to nearest by the 1.5 * 2^23 trick
     let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
@@ -124,7 +149,7 @@ pub struct StepIn<'a> {
     /// sample point x, y
     pub cx: f32,
     pub cy: f32,
-    /// per-shape centre z (the sample z, or ground + dz / 2)
+    /// per-shape centre z (the sample z, or ground + dz / 2), `ShapeSet::padded` long
     pub cz: &'a [f32],
     /// move z with the front point (false when the ground fixed it)
     pub move_z: bool,
@@ -134,12 +159,14 @@ pub struct StepIn<'a> {
     pub p: &'a [f32; 12],
     pub width: f32,
     pub height: f32,
+    /// the 2D box `[x1, y1, x2, y2]`
+    pub rect: [f32; 4],
 }
 
 /// Place, range-gate and (clamp-)project every shape of a step into `out`.
 #[inline(always)]
 pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
-    let n = s.n;
+    let n = s.padded;
     o.size(n);
     // Every loop below works on local slices borrowed from distinct fields:
     // that tells LLVM they do not alias, and so lets it vectorise across shapes.
@@ -149,6 +176,7 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
         rect,
         dmin,
         dmax,
+        iou,
         xs,
         ys,
         zs,
@@ -181,7 +209,7 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
     for k in 1..8 {
         let r = &rr[k * n..][..n];
         for j in 0..n {
-            rmin[j] = rmin[j].min(r[j]);
+            rmin[j] = fmin(rmin[j], r[j]);
         }
     }
     let (wsum, fx, fy, fz) = (&mut wsum[..n], &mut fx[..n], &mut fy[..n], &mut fz[..n]);
@@ -240,16 +268,28 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
             let a = p[0] * x + p[1] * y + p[2] * z + p[3];
             let b = p[4] * x + p[5] * y + p[6] * z + p[7];
             let w = p[8] * x + p[9] * y + p[10] * z + p[11];
-            let wc = w.clamp(1e-5, 1e5);
-            let u = (a / wc).clamp(0.0, inp.width);
-            let v = (b / wc).clamp(0.0, inp.height);
-            r0[j] = r0[j].min(u);
-            r1[j] = r1[j].min(v);
-            r2[j] = r2[j].max(u);
-            r3[j] = r3[j].max(v);
-            dlo[j] = dlo[j].min(w);
-            dhi[j] = dhi[j].max(w);
+            let r = 1.0 / fmin(fmax(w, 1e-5), 1e5);
+            let u = fmin(fmax(a * r, 0.0), inp.width);
+            let v = fmin(fmax(b * r, 0.0), inp.height);
+            r0[j] = fmin(r0[j], u);
+            r1[j] = fmin(r1[j], v);
+            r2[j] = fmax(r2[j], u);
+            r3[j] = fmax(r3[j], v);
+            dlo[j] = fmin(dlo[j], w);
+            dhi[j] = fmax(dhi[j], w);
         }
+    }
+    // IoU with the 2D box, and visibility (some corner in front, non-empty rect)
+    let [b0, b1, b2, b3] = inp.rect;
+    let area_b = (b2 - b0) * (b3 - b1);
+    let iou = &mut iou[..n];
+    for j in 0..n {
+        let iw = fmax(fmin(r2[j], b2) - fmax(r0[j], b0), 0.0);
+        let ih = fmax(fmin(r3[j], b3) - fmax(r1[j], b1), 0.0);
+        let inter = iw * ih;
+        let union = (r2[j] - r0[j]) * (r3[j] - r1[j]) + area_b - inter;
+        let visible = (dhi[j] > 0.0) & (r2[j] > r0[j]) & (r3[j] > r1[j]) & (union > 0.0);
+        iou[j] = if visible { inter / union } else { 0.0 };
     }
 }
 

@@ -12,9 +12,7 @@ use rayon::{ThreadPool, ThreadPoolBuilder};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-/// This process's pools, one per thread count used so far (benchmarks switch
-/// between 1 and 2 threads; rebuilding a pool each time costs milliseconds
-/// and leaves the old threads spinning).
+/// This process's pool (with the thread count it was built for).
 type Pools = Vec<(usize, Arc<ThreadPool>)>;
 static POOL: Mutex<Option<(u32, Pools)>> = Mutex::new(None);
 static THREADS: AtomicUsize = AtomicUsize::new(0);
@@ -36,9 +34,18 @@ pub fn num_threads() -> usize {
     }
 }
 
-/// Use `n` threads from now on (0 = back to the default).
+/// Use `n` threads from now on (0 = back to the default). The pool of the
+/// old size is dropped (its threads exit once idle): two live pools would
+/// compete for the cores, since rayon workers spin for a while after a job.
 pub fn set_num_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
+    let want = num_threads();
+    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((owner, pools)) = guard.as_mut()
+        && *owner == std::process::id()
+    {
+        pools.retain(|(k, _)| *k == want);
+    }
 }
 
 fn pool() -> Arc<ThreadPool> {

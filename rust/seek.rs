@@ -25,7 +25,7 @@
 //! tile kernel of `boxes.rs`; frustums run in parallel, and so do the depth
 //! steps of large frustums.
 
-use crate::boxes::{BoxConst, Soa, count_slices};
+use crate::boxes::{BoxConst, Soa, count_into};
 use crate::candidates::{ShapeSet, StepIn, StepOut};
 use crate::frustum::{OnImage, on_images, proj_f32};
 use crate::iou::rect_iou;
@@ -376,7 +376,7 @@ fn seek_one(
         .fold(0.0, f64::max);
     let pf = proj_f32(&cd.cam.p);
     let mut out = StepOut::default();
-    let mut cz = vec![0f32; set.n];
+    let mut cz = vec![0f32; set.padded];
     let mut cands: Vec<Cand> = Vec::with_capacity(kd * set.n);
     let trigs: Vec<(f32, f32)> = set
         .heading
@@ -392,8 +392,9 @@ fn seek_one(
         };
         let c: [f64; 3] = std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t);
         let ground_z = hground.and_then(|g| g.ground_at(c[0], c[1], reach + 1.0));
-        for (z, d) in cz.iter_mut().zip(&set.dims) {
-            // bottom on the ground, or the sample's z
+        for (j, z) in cz.iter_mut().enumerate() {
+            // bottom on the ground, or the sample's z (padding copies the last shape)
+            let d = set.dims[j.min(set.n - 1)];
             *z = ground_z.map_or(c[2], |g| g + 0.5 * d[2]) as f32;
         }
         let inp = StepIn {
@@ -406,6 +407,7 @@ fn seek_one(
             p: &pf,
             width: cd.cam.width as f32,
             height: cd.cam.height as f32,
+            rect: rect.map(|v| v as f32),
         };
         crate::simd::seek_step(&set, inp, &mut out);
         #[allow(clippy::needless_range_loop)] // j indexes a dozen parallel arrays
@@ -420,12 +422,7 @@ fn seek_one(
                 out.centre[2][j] as f64,
             ];
             let (iou, dmin, dmax) = match prm.projection {
-                Projection::Clamp => {
-                    let r = [out.rect[0][j], out.rect[1][j], out.rect[2][j], out.rect[3][j]].map(f64::from);
-                    let visible = out.dmax[j] > 0.0 && r[2] > r[0] && r[3] > r[1];
-                    let iou = if visible { rect_iou(&r, &rect) } else { 0.0 };
-                    (iou, out.dmin[j] as f64, out.dmax[j] as f64)
-                }
+                Projection::Clamp => (out.iou[j] as f64, out.dmin[j] as f64, out.dmax[j] as f64),
                 Projection::Clip { .. } => {
                     let corners = set.corners(j, centre);
                     let (r, ds) =
@@ -778,17 +775,16 @@ fn density_counts(
                 + pad;
             let s = sorted_depth.partition_point(|&d| d < lo);
             let e = sorted_depth.partition_point(|&d| d <= hi);
-            let bc: Vec<BoxConst> = chunk
-                .iter()
-                .map(|&i| {
-                    let (sn, cs) = cands[i].trig;
-                    BoxConst::with_trig(cands[i].bbox.map(|v| v as f32), cs, sn, margin)
-                })
-                .collect();
-            for (&i, n) in chunk
-                .iter()
-                .zip(count_slices(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc))
-            {
+            // stack buffers: this runs for every 8 candidates of every frustum
+            let mut bc = [BoxConst::default(); 8];
+            for (slot, &i) in bc.iter_mut().zip(chunk) {
+                let (sn, cs) = cands[i].trig;
+                *slot = BoxConst::with_trig(cands[i].bbox.map(|v| v as f32), cs, sn, margin);
+            }
+            let mut cnt = [0u32; 8];
+            let k = chunk.len();
+            count_into(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc[..k], &mut cnt[..k]);
+            for (&i, &n) in chunk.iter().zip(&cnt) {
                 out[i - a] = n;
             }
         }
