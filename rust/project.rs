@@ -267,18 +267,28 @@ pub fn project_boxes(
             .par_chunks_mut(4 * CHUNK)
             .zip(vis.par_chunks_mut(CHUNK))
             .enumerate()
-            .for_each(|(c, (r, v))| {
-                let n = v.len();
-                let rows = boxes.slice(ndarray::s![c * CHUNK..c * CHUNK + n, ..]);
-                let cols: [Vec<f32>; 7] = std::array::from_fn(|k| rows.column(k).to_vec());
-                let mut out: [Vec<f32>; 5] = std::array::from_fn(|_| vec![0f32; n]);
-                let mut scratch: [Vec<f32>; 13] = std::array::from_fn(|_| vec![0f32; n]);
-                crate::simd::clamp_rects(&cols, &pf, width as f32, height as f32, &mut out, &mut scratch);
-                for j in 0..n {
-                    r[4 * j..4 * j + 4].copy_from_slice(&[out[0][j], out[1][j], out[2][j], out[3][j]]);
-                    v[j] = out[4][j] > 0.0;
-                }
-            });
+            .for_each_init(
+                // per-thread buffers: columns in, corners scratch, rectangles out
+                || -> ([Vec<f32>; 7], [Vec<f32>; 5], [Vec<f32>; 13]) {
+                    (Default::default(), Default::default(), Default::default())
+                },
+                |(cols, out, scratch), (c, (r, v))| {
+                    let n = v.len();
+                    let rows = boxes.slice(ndarray::s![c * CHUNK..c * CHUNK + n, ..]);
+                    for (k, col) in cols.iter_mut().enumerate() {
+                        col.clear();
+                        col.extend(rows.column(k).iter());
+                    }
+                    for b in out.iter_mut().chain(scratch.iter_mut()) {
+                        b.resize(n, 0.0);
+                    }
+                    crate::simd::clamp_rects(cols, &pf, width as f32, height as f32, out, scratch);
+                    for j in 0..n {
+                        r[4 * j..4 * j + 4].copy_from_slice(&[out[0][j], out[1][j], out[2][j], out[3][j]]);
+                        v[j] = out[4][j] > 0.0;
+                    }
+                },
+            );
         return (rects, vis);
     }
     rects
