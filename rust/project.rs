@@ -249,6 +249,9 @@ pub fn clamp_rects_generic(
     }
 }
 
+/// Columns in, rectangles out and scratch of `clamp_rects_generic`.
+type ClampBuffers = ([Vec<f32>; 7], [Vec<f32>; 5], [Vec<f32>; 13]);
+
 /// `(M, 7) -> rects (M * 4), visible (M,)`. Invisible boxes get a zero rect.
 pub fn project_boxes(
     boxes: ArrayView2<f32>,
@@ -269,9 +272,7 @@ pub fn project_boxes(
             .enumerate()
             .for_each_init(
                 // per-thread buffers: columns in, corners scratch, rectangles out
-                || -> ([Vec<f32>; 7], [Vec<f32>; 5], [Vec<f32>; 13]) {
-                    (Default::default(), Default::default(), Default::default())
-                },
+                || -> ClampBuffers { (Default::default(), Default::default(), Default::default()) },
                 |(cols, out, scratch), (c, (r, v))| {
                     let n = v.len();
                     let rows = boxes.slice(ndarray::s![c * CHUNK..c * CHUNK + n, ..]);
