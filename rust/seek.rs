@@ -344,13 +344,19 @@ fn seek_one(
         cd.unproject(uv[i % 4][0], uv[i % 4][1], d)
     });
     let rows: Vec<usize> = members.iter().map(|&q| cd.img.idx[q] as usize).collect();
+    // the frustum points' xyz, gathered once (the clamp, the density count
+    // and the refinement all read them)
+    let xyz: Vec<[f32; 3]> = rows
+        .iter()
+        .map(|&r| [points[[r, 0]], points[[r, 1]], points[[r, 2]]])
+        .collect();
     if prm.clamp_to_points {
         // axis by axis in the LiDAR frame, as the authors (clamp_bottom = 1):
         // bounds = intersection of the points' and the corners' extents
         for a in 0..3 {
             let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
-            for &r in &rows {
-                let v = points[[r, a]] as f64;
+            for q in &xyz {
+                let v = q[a] as f64;
                 pmin = pmin.min(v);
                 pmax = pmax.max(v);
             }
@@ -455,7 +461,7 @@ fn seek_one(
         return Found::none(r, n);
     }
 
-    let counts = density_counts(points, &rows, &members, cd, &cands, prm.inside_margin);
+    let counts = density_counts(&xyz, &members, cd, &cands, prm.inside_margin);
     let cmax = counts.iter().copied().max().unwrap_or(0) as f64;
     let scores: Vec<f64> = cands
         .iter()
@@ -729,8 +735,7 @@ pub fn radix_argsort(keys: &[u32]) -> Vec<usize> {
 /// once; a depth step's candidates only see the points between their nearest
 /// and farthest corner depth.
 fn density_counts(
-    points: &ArrayView2<f32>,
-    rows: &[usize],
+    xyz: &[[f32; 3]],
     members: &[usize],
     cd: &CamData,
     cands: &[Cand],
@@ -741,9 +746,9 @@ fn density_counts(
     let order = radix_argsort(&keys);
     let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]] as f64).collect();
     let pts = Soa {
-        x: order.iter().map(|&o| points[[rows[o], 0]]).collect(),
-        y: order.iter().map(|&o| points[[rows[o], 1]]).collect(),
-        z: order.iter().map(|&o| points[[rows[o], 2]]).collect(),
+        x: order.iter().map(|&o| xyz[o][0]).collect(),
+        y: order.iter().map(|&o| xyz[o][1]).collect(),
+        z: order.iter().map(|&o| xyz[o][2]).collect(),
     };
     // group candidates by depth step (they are pushed in step order)
     let mut groups: Vec<(usize, usize)> = Vec::new();
@@ -790,7 +795,7 @@ fn density_counts(
         }
         out
     };
-    let work = rows.len() * cands.len();
+    let work = xyz.len() * cands.len();
     if work > 1 << 20 {
         groups.par_iter().flat_map_iter(count_group).collect()
     } else {
