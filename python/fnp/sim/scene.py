@@ -196,8 +196,15 @@ class SceneConfig:
                 ("trailer", 0.2), ("barrier", 0.2), ("motorcycle", 0.2), ("bicycle", 2.0),
                 ("pedestrian", 6.0), ("traffic_cone", 0.1),
             ),
-            size_means=(("car", (3.9, 1.6, 1.56)), ("pedestrian", (0.8, 0.6, 1.73)),
-                        ("bicycle", (1.76, 0.6, 1.73))),
+            # KITTI's class mean sizes (train split, as Frustum PointNets tabulate
+            # them) and the spread of the real labels in ../shared/data (std / mean
+            # of l, w, h: cars 0.11 / 0.07 / 0.08, pedestrians 0.26 / 0.24 / 0.07,
+            # cyclists 0.08 / 0.21 / 0.05): people and bikes vary far more than
+            # cars, which a fixed-anchor seeker feels
+            size_means=(("car", (3.88, 1.63, 1.53)), ("pedestrian", (0.84, 0.66, 1.76)),
+                        ("bicycle", (1.76, 0.60, 1.74))),
+            size_cv=(("car", (0.03, (0.10, 0.06, 0.07))), ("pedestrian", (0.02, (0.25, 0.22, 0.06))),
+                     ("bicycle", (0.02, (0.08, 0.20, 0.04)))),
             p_rider=(0.9, 0.6),
             p_parked=0.55,
         )
