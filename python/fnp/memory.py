@@ -387,9 +387,16 @@ class MemoryBank:
         pts = np.asarray(points)
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"points: expected (N, 3+C), got shape {pts.shape}")
-        b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+        b = np.asarray(boxes, dtype=np.float64)
+        if b.ndim != 2 or b.shape[1] != 7:
+            raise ValueError(f"boxes: expected shape (M, 7), got {b.shape}")
         m = b.shape[0]
-        lab = np.asarray(labels).reshape(-1).astype(np.int64)
+        lab_in = np.asarray(labels).reshape(-1)
+        if lab_in.size and lab_in.dtype.kind not in "iu":
+            raise ValueError(
+                f"labels: expected integer class ids, got dtype {lab_in.dtype} ({lab_in[:3].tolist()} ...)"
+            )
+        lab = lab_in.astype(np.int64)
         sc = np.asarray(scores, dtype=np.float64).reshape(-1)
         src = np.broadcast_to(np.asarray(source, dtype=np.int64), (m,))
         if lab.shape[0] != m or sc.shape[0] != m:
