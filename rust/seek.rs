@@ -18,12 +18,20 @@
 //! wins. `../shared/docs/REFERENCE.md` sections 1-2 describe the authors' code
 //! that the `reference` parameters reproduce.
 //!
-//! Speed: the camera projection is done once per camera; the density count
-//! sorts the frustum points by camera depth and tests each depth step's
-//! candidates only against the points within their depth extent (a box's
-//! depth range is that of its corners, since depth is affine), with the SIMD
-//! tile kernel of `boxes.rs`; frustums run in parallel, and so do the depth
-//! steps of large frustums.
+//! In `ground` height mode the road returns (points less than
+//! `ground_clearance` above the local ground, read off a 0.5 m grid of lowest
+//! returns) are left out of the depth window and of the density, and every
+//! candidate stands on the ground. `refine` optionally fits the chosen box to
+//! its object points afterwards ([`refine`]).
+//!
+//! Speed: one pass over the sweep projects it into every camera that has
+//! boxes; a frustum's candidates are generated a depth step at a time, all
+//! shapes at once in f32 SIMD (`candidates.rs`); the density count sorts the
+//! frustum points by camera depth (radix sort) and tests groups of candidates
+//! only against the points within their depth extent (a box's depth range is
+//! that of its corners, since depth is affine), with the SIMD tile kernel of
+//! `boxes.rs`; frustums run in parallel, and so do the depth steps of large
+//! frustums.
 
 use crate::boxes::{BoxConst, Soa, count_into};
 use crate::candidates::{ShapeSet, StepIn, StepOut};
