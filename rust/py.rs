@@ -88,6 +88,17 @@ fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult
 
 fn boxes3d<'a>(a: &'a Floats<'_>, name: &str) -> PyResult<ArrayView2<'a, f32>> {
     let v = matrix(a, name, "M", Cols::Exactly(7))?;
+    // fast path: one branch-free pass over C-ordered rows; rows are only
+    // walked one by one to word the error
+    let ok = match v.as_slice() {
+        Some(flat) => flat
+            .chunks_exact(7)
+            .fold(true, |acc, r| acc & (r[3] > 0.0) & (r[4] > 0.0) & (r[5] > 0.0)),
+        None => false,
+    };
+    if ok {
+        return Ok(v);
+    }
     for (i, r) in v.outer_iter().enumerate() {
         if r[3] <= 0.0 || r[4] <= 0.0 || r[5] <= 0.0 {
             return Err(err(
