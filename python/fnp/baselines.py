@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes
-from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, _vector, prefilter_2d
+from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, check_inputs, prefilter_2d
 
 __all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
 
@@ -296,26 +296,15 @@ def cluster_seek(
         ) from e
 
     cfg = config if config is not None else ClusterConfig()
-    rig = [calib] if isinstance(calib, Calib) else list(calib)
-    if not rig or not all(isinstance(c, Calib) for c in rig):
-        raise ValueError(f"calib: expected an fnp.Calib or a non-empty list of them, got {calib!r}")
+    rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] < 3:
         raise ValueError(f"points: expected shape (N, 3+C), got {pts.shape}")
     if pts.dtype.kind not in "fiu" or not np.isfinite(pts[:, :3]).all():
         raise ValueError("points: expected finite numbers")
     pts = np.ascontiguousarray(pts, dtype=np.float32)
-    b2 = np.asarray(boxes2d, dtype=np.float32)
-    if b2.ndim != 2 or b2.shape[1] != 4:
-        raise ValueError(f"boxes2d: expected shape (K, 4), got {b2.shape}")
     k = len(b2)
     names = _names(labels, k, cfg)
-    s2d = _vector("scores", scores, k, 1.0, np.float32)
-    if cameras is None and len(rig) > 1:
-        raise ValueError(f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None")
-    cams = _vector("cameras", cameras, k, 0, np.int64)
-    if k and (cams.min() < 0 or cams.max() >= len(rig)):
-        raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
 
     # the same 2D filters as the seeker; class ids only need to tell classes apart
     ids: dict[str, int] = {}

@@ -327,6 +327,31 @@ def prefilter_2d(
     return reason
 
 
+def check_inputs(
+    boxes2d: ArrayLike,
+    calib: Calib | Sequence[Calib],
+    scores: ArrayLike | None,
+    cameras: ArrayLike | None,
+) -> tuple[list[Calib], NDArray[np.float32], NDArray[np.float32], NDArray[np.int64]]:
+    """The checks every 2D-box lifter shares (`seek`, `fnp.baselines.cluster_seek`):
+    returns the rig, boxes2d (K, 4) float32, scores (K,) (1 where None) and
+    camera indices (K,) (0 where None, which a single camera allows)."""
+    rig = [calib] if isinstance(calib, Calib) else list(calib)
+    if not rig or not all(isinstance(c, Calib) for c in rig):
+        raise ValueError(f"calib: expected an fnp.Calib or a non-empty list of them, got {calib!r}")
+    b2 = np.asarray(boxes2d, dtype=np.float32)
+    if b2.ndim != 2 or b2.shape[1] != 4:
+        raise ValueError(f"boxes2d: expected shape (K, 4), got {b2.shape}")
+    k = len(b2)
+    s2d = _vector("scores", scores, k, 1.0, np.float32)
+    if cameras is None and len(rig) > 1:
+        raise ValueError(f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None")
+    cams = _vector("cameras", cameras, k, 0, np.int64)
+    if k and (cams.min() < 0 or cams.max() >= len(rig)):
+        raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
+    return rig, b2, s2d, cams
+
+
 def seek(
     points: ArrayLike,
     boxes2d: ArrayLike,
@@ -354,24 +379,13 @@ def seek(
         filters removed is returned with ``valid = False`` and its reason.
     """
     cfg = config if config is not None else SeekerConfig.fixed()
-    rig = [calib] if isinstance(calib, Calib) else list(calib)
-    if not rig or not all(isinstance(c, Calib) for c in rig):
-        raise ValueError(f"calib: expected an fnp.Calib or a non-empty list of them, got {calib!r}")
-    b2 = np.asarray(boxes2d, dtype=np.float32)
-    if b2.ndim != 2 or b2.shape[1] != 4:
-        raise ValueError(f"boxes2d: expected shape (K, 4), got {b2.shape}")
+    rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
     k = len(b2)
     names = _labels(labels, k, cfg)
-    s2d = _vector("scores", scores, k, 1.0, np.float32)
-    if cameras is None and len(rig) > 1:
-        raise ValueError(f"cameras: expected ({k},) camera indices for a rig of {len(rig)} cameras, got None")
-    cams = _vector("cameras", cameras, k, 0, np.int64)
-    if k and (cams.min() < 0 or cams.max() >= len(rig)):
-        raise ValueError(f"cameras: expected indices in [0, {len(rig)}), got {sorted(set(cams.tolist()))}")
 
     reason = prefilter_2d(b2, s2d, cams, [cfg.classes.index(n) for n in names], cfg.min_score, cfg.nms_2d)
     run = np.nonzero(reason == 0)[0]
-    out = {
+    out: dict[str, NDArray[Any]] = {
         "boxes": np.zeros((k, 7), np.float32),
         "score": np.zeros(k, np.float32),
         "density": np.zeros(k, np.float32),
