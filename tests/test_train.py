@@ -242,3 +242,81 @@ def test_ddp_two_gloo_ranks_train_the_same_model(tmp_path: Path) -> None:
         assert torch.equal(v, b[name]), name
         init = v
     assert init is not None
+
+
+def _frame(gt_xy: list[tuple[float, float]], gt_labels: list[int]) -> Any:
+    from fnp.train import FrameData
+
+    n = len(gt_xy)
+    boxes = np.zeros((n, 7))
+    boxes[:, :2] = np.array(gt_xy, float).reshape(-1, 2)
+    boxes[:, 3:6] = 1.0
+    e = np.zeros((0, 7))
+    return FrameData(0, np.zeros((0, 4), np.float32), boxes, ("car",) * n, np.array(gt_labels, np.int64),
+                     np.ones(n, np.int64), e, np.zeros(0, np.int64), np.zeros(0))
+
+
+def _preds(xy: list[tuple[float, float]], scores: list[float], labels: list[int]) -> Any:
+    from fnp.detector import Predictions
+
+    b = np.zeros((len(xy), 7))
+    b[:, :2] = np.array(xy, float).reshape(-1, 2)
+    return Predictions(b, np.array(scores, float), np.array(labels, np.int64))
+
+
+@needs_torch
+def test_base_calibrated_threshold_hand_computed() -> None:
+    from fnp.train import base_calibrated_threshold
+
+    # Class 0 is base, class 1 novel (ignored). By score: 0.9 TP, 0.8 FP (2 m off), 0.7 TP,
+    # 0.6 duplicate of the 0.9 object (FP), 0.5 TP. Cumulative precision 1, 1/2, 2/3, 2/4, 3/5.
+    fd = _frame([(0, 0), (10, 0), (20, 0), (30, 0)], [0, 0, 0, 1])
+    p = _preds([(0.2, 0), (5, 5), (10, 0.5), (0, 0.3), (20, 0), (30, 0)],
+               [0.9, 0.8, 0.7, 0.6, 0.5, 0.95], [0, 0, 0, 0, 0, 1])
+    assert base_calibrated_threshold([p], [fd], [0], 0.6, 1.0) == pytest.approx(0.5)
+    assert base_calibrated_threshold([p], [fd], [0], 0.65, 1.0) == pytest.approx(0.7)
+    assert base_calibrated_threshold([p], [fd], [0], 1.0, 1.0) == pytest.approx(0.9)
+    # A tighter match radius turns the 0.7 box (0.5 m off) into a false positive.
+    assert base_calibrated_threshold([p], [fd], [0], 0.65, 0.4) == pytest.approx(0.9)
+    # No base prediction, or no threshold reaching the precision: keep nothing.
+    assert base_calibrated_threshold([_preds([], [], [])], [fd], [0], 0.5, 1.0) == float("inf")
+    miss = _preds([(50, 50)], [0.9], [0])
+    assert base_calibrated_threshold([miss], [fd], [0], 0.5, 1.0) == float("inf")
+
+
+@needs_torch
+def test_base_calibrated_threshold_matches_brute_force() -> None:
+    from fnp.train import base_calibrated_threshold
+
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        frames, preds = [], []
+        for _f in range(3):
+            g = rng.uniform(0, 20, (6, 2))
+            gl = rng.integers(0, 3, 6)
+            frames.append(_frame([tuple(x) for x in g], list(gl)))
+            k = int(rng.integers(0, 10))
+            xy = np.concatenate([g[rng.integers(0, 6, k)] + rng.normal(0, 0.8, (k, 2))])
+            preds.append(_preds([tuple(x) for x in xy], list(rng.permutation(k) / 10 + 0.05),
+                                list(rng.integers(0, 3, k))))
+        target = float(rng.uniform(0.3, 1.0))
+        # Oracle: for every candidate t, greedy matching of the predictions >= t only.
+        best = float("inf")
+        for t in sorted({float(s) for p in preds for s, lab in zip(p.scores, p.labels, strict=True)
+                         if lab in (0, 1)}):
+            tp = n = 0
+            for p, fd in zip(preds, frames, strict=True):
+                for c in (0, 1):
+                    sel = [i for i in np.argsort(-p.scores, kind="stable") if p.labels[i] == c]
+                    free = [j for j in range(len(fd.gt_labels)) if fd.gt_labels[j] == c]
+                    for i in sel:
+                        if p.scores[i] < t:
+                            continue
+                        n += 1
+                        d = [np.hypot(*(p.boxes[i, :2] - fd.gt_boxes[j, :2])) for j in free]
+                        if d and min(d) <= 1.0:
+                            free.pop(int(np.argmin(d)))
+                            tp += 1
+            if n and tp / n >= target:
+                best = min(best, t)
+        assert base_calibrated_threshold(preds, frames, [0, 1], target, 1.0) == pytest.approx(best)

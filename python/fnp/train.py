@@ -18,7 +18,8 @@ those labels. Before every later epoch (every ``relabel_every`` epochs) the
 current detector runs over all training frames without augmentation; its
 novel predictions pass the EMA threshold (per class, ``ema <- m ema + (1-m)
 score`` updated on every novel prediction first, keep if ``score >= max(ema,
-min_score)``; m = 0.9997, floor 0.1), are merged with the seeker boxes
+min_score)``; m = 0.9997, floor 0.1; with ``base_precision`` set, also
+``score >= t_B``, see below), are merged with the seeker boxes
 (`merge_pseudo_labels`: class-agnostic BEV NMS 0.1, no overlap with base GT or
 the ego box) and offered to the `MemoryBank` (its `BankConfig` decides which
 sources it keeps). During the epoch, each training frame gets bank objects
@@ -27,6 +28,19 @@ plus the density simulator when ``density_sim``). Novel positives (seeker,
 detector and pasted boxes) carry classification weight ``novel_cls_weight``
 (0.5). Then the usual augmentation (x/y flips, rotation, scaling) applies to
 points and all boxes alike (pseudo-box centres scaled by s, REFERENCE 8.14).
+
+Base-calibrated threshold (``base_precision``, on in ``fixed``, off in
+``reference``): the authors' floor of 0.1 is a TransFusion score; a young
+CenterPoint-style detector trained with focal loss is calibrated differently,
+and at 0.1 it relabels thousands of background spots as novel objects, which
+the next round then learns (measured in benches/train_results.md). No novel GT
+exists to pick a better threshold, but base GT does: each round, the current
+detector's base-class predictions on the training frames are matched to base
+GT (same class, BEV centre within ``calib_match_dist`` m, greedy by score),
+and ``t_B`` is the lowest score at which the predictions at or above it reach
+precision ``base_precision``. Novel predictions must clear it too (the
+paper's "high-confidence pseudo-labelled boxes"). If no threshold reaches
+that precision, no detector label is kept that round.
 
 Presets of the method (``preset``): ``fixed`` (default) uses
 `BankConfig.fixed`, `PropagatorConfig.fixed`, `SeekerConfig.fixed`, a
@@ -135,7 +149,8 @@ class TrainConfig:
             of `fnp.eval.SPLITS`, must match ``detector.novel``).
         method: preset ("fixed" | "reference"), novel_labels ("seeker" |
             "none"), self_train, geometry_sim, density_sim, warmup_epochs,
-            relabel_every, ema_momentum, min_score, novel_cls_weight,
+            relabel_every, ema_momentum, min_score, base_precision (None = the
+            authors' rule only), calib_match_dist (m), novel_cls_weight,
             bank_capacity, n_paste (None = the preset's 10).
         augmentation: augment, rot_range (rad, uniform +-), scale_range, flip.
         optimisation: epochs, batch_size (per process), lr (peak), weight_decay,
@@ -160,6 +175,8 @@ class TrainConfig:
     relabel_every: int = 1
     ema_momentum: float = 0.9997
     min_score: float = 0.1
+    base_precision: float | None = 0.8
+    calib_match_dist: float = 1.0
     novel_cls_weight: float = 0.5
     bank_capacity: int = 60
     n_paste: int | None = None
@@ -200,6 +217,8 @@ class TrainConfig:
             raise ValueError("epochs, batch_size, relabel_every must be >= 1 and warmup_epochs >= 0")
         if self.train_seeds[1] <= self.train_seeds[0]:
             raise ValueError(f"train_seeds {self.train_seeds} is empty")
+        if self.base_precision is not None and not 0.0 < self.base_precision <= 1.0:
+            raise ValueError(f"base_precision must be in (0, 1] or None, got {self.base_precision}")
         if self.split in SPLITS and tuple(SPLITS[self.split][1]) != tuple(self.detector.novel):
             raise ValueError(f"split {self.split} novel classes differ from detector.novel")
 
@@ -245,7 +264,7 @@ def _quick() -> TrainConfig:
 PRESETS: dict[str, TrainConfig] = {
     "quick": _quick(),
     "fixed": TrainConfig(),
-    "reference": TrainConfig(preset="reference"),
+    "reference": TrainConfig(preset="reference", base_precision=None),
 }
 
 
@@ -499,6 +518,44 @@ class _State:
     seeker_in_bank: bool = False
 
 
+def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[FrameData],
+                              base_ids: Sequence[int], precision: float, match_dist: float) -> float:
+    """Lowest score ``t`` at which the base-class predictions scoring ``>= t``
+    reach ``precision`` against the base GT of ``frames`` (class-aware, BEV
+    centre distance ``<= match_dist`` m, greedy by descending score per frame
+    and class); ``inf`` when no ``t`` does (or there is no base prediction)."""
+    scores: list[NDArray[np.float64]] = []
+    hits: list[NDArray[np.bool_]] = []
+    for p, fd in zip(preds, frames, strict=True):
+        for c in base_ids:
+            sel = np.flatnonzero(p.labels == c)
+            if len(sel) == 0:
+                continue
+            sel = sel[np.argsort(-p.scores[sel], kind="stable")]
+            gt = fd.gt_boxes[fd.gt_labels == c, :2]
+            tp = np.zeros(len(sel), bool)
+            if len(gt):
+                d = np.linalg.norm(p.boxes[sel, None, :2] - gt[None], axis=2)  # (P, G)
+                free = np.ones(len(gt), bool)
+                for j in range(len(sel)):
+                    dj = np.where(free, d[j], np.inf)
+                    g = int(np.argmin(dj))
+                    if dj[g] <= match_dist:
+                        free[g] = False
+                        tp[j] = True
+            scores.append(p.scores[sel].astype(np.float64))
+            hits.append(tp)
+    if not scores:
+        return math.inf
+    s = np.concatenate(scores)
+    order = np.argsort(-s, kind="stable")
+    s, tp = s[order], np.concatenate(hits)[order]
+    prec = np.cumsum(tp) / np.arange(1, len(s) + 1)
+    last = np.append(s[1:] != s[:-1], True)  # a threshold takes all predictions tied at it
+    ok = np.flatnonzero((prec >= precision) & last)
+    return float(s[ok[-1]]) if len(ok) else math.inf
+
+
 def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State, bank: MemoryBank,
              cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dict[str, Any]:
     """The current detector relabels every training frame (REFERENCE 3.4, 3.9)."""
@@ -507,6 +564,10 @@ def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State,
     preds = _gather_predictions(local, world)
     novel = np.array(dcfg.novel_ids, np.int64)
     m = cfg.ema_momentum
+    t_base = 0.0
+    if cfg.base_precision is not None:
+        t_base = base_calibrated_threshold([preds[i] for i in range(len(frames))], frames, dcfg.base_ids,
+                                           cfg.base_precision, cfg.calib_match_dist)
     n_pred = n_kept = 0
     for i, fd in enumerate(frames):
         p = preds[i]
@@ -516,7 +577,7 @@ def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State,
             c = int(p.labels[k])
             e = m * state.ema.get(c, cfg.min_score) + (1 - m) * float(p.scores[k])
             state.ema[c] = e
-            keep[j] = p.scores[k] >= max(e, cfg.min_score)
+            keep[j] = p.scores[k] >= max(e, cfg.min_score, t_base)
         kept = sel[keep]
         n_pred += len(sel)
         n_kept += len(kept)
@@ -532,7 +593,8 @@ def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State,
     sizes = {dcfg.classes[c]: len(q) for c, q in bank.queues().items()}
     return {"novel_predictions": n_pred, "novel_kept": n_kept,
             "ema": {dcfg.classes[c]: round(v, 5) for c, v in state.ema.items()},
-            "effective_threshold": {dcfg.classes[c]: round(max(v, cfg.min_score), 5)
+            "base_threshold": None if cfg.base_precision is None else round(t_base, 5),
+            "effective_threshold": {dcfg.classes[c]: round(max(v, cfg.min_score, t_base), 5)
                                     for c, v in state.ema.items()},
             "n_detector_labels": int(sum((lab.sources == int(Source.DETECTOR)).sum()
                                          for lab in state.labels)),
