@@ -13,9 +13,11 @@ the `reference` and `fixed` seekers.
   ``--seed + 1``, ...). The labelled objects are the ones a KITTI annotator
   would have labelled:
 
-  - class: `fnp.sim.KITTI_NAMES` maps to Car / Pedestrian / Cyclist (the sim's
-    ``bicycle`` is a Cyclist, ridden or parked; trucks and the rest are left
-    out, as KITTI's Van / Truck / Misc rows are not in these three classes);
+  - class: `fnp.sim.KITTI_NAMES` maps to Car / Pedestrian / Cyclist; KITTI's
+    Cyclist is a person riding, so only ridden bicycles are Cyclists (the real
+    cyclists here are 1.74 +- 0.08 m tall: none is a parked bike); parked
+    bicycles, trucks and the rest are left out, as KITTI's Van / Truck / Misc
+    rows are not in these three classes;
   - in the camera's field of view (`fnp.sim.fov_mask`: the box centre projects
     into image_2, depth > 0.5 m);
   - at least ``--min-points`` (5) LiDAR points on the object (KITTI objects
@@ -24,25 +26,32 @@ the `reference` and `fixed` seekers.
     detector's ``_visibility``) above ``--min-visible`` (0.2; KITTI's
     "occluded = 2, largely occluded" objects stay, nearly hidden ones go).
 
-  The input 2D box is the object's *silhouette* box: the image extent of the
-  object itself, occluders ignored (a 16 x 16 camera-ray bundle through the
-  projected GT box, `fnp.sim.detector.visibility`), clipped to the image.
-  KITTI's 2D label boxes are amodal and tight: on the real frames here, Car
-  label boxes have median IoU 0.99 with their 3D box's projection, pedestrian
-  boxes ~0.65 (a person is narrower than its 3D box's projection), which the
-  silhouette reproduces and the projected 3D box would not.
+  The input 2D box follows what the real label boxes are (``--label-box kitti``,
+  measured on the real frames of ../shared/data against the projection of
+  their own 3D box): Car and Cyclist label boxes *are* the 3D box's projection
+  clipped to the image (median IoU 0.99, every cyclist in 0.98-1.00), so the
+  sim uses the clipped projection; Pedestrian label boxes are as tall as the
+  projection but narrower (width ratio 0.68, IoU ~0.65: drawn around the
+  person, not the 3D box), so the sim uses the object's *silhouette* box (its
+  own image extent, occluders ignored, from a 16 x 16 camera-ray bundle
+  through the projected box, `fnp.sim.detector.visibility`; width ratio 0.75).
+  ``--label-box silhouette`` / ``projection`` use one rule for every class.
 
-    python benches/sim_vs_real.py [--data ../shared/data] [--frames 40] [--seed 1000]
+    python benches/sim_vs_real.py [--data ../shared/data] [--frames 150] [--seed 1000]
 
 Prints the real and synthetic tables and their difference (sim - real); the
 goal is |difference| <= ~0.1 per class and metric. The real set is small
-(about 50 cars, 17 pedestrians, 8 cyclists), so one object moves the cyclist
-recall by 0.12: read the Pedestrian / Cyclist rows with that in mind.
+(51 cars, 17 pedestrians, 8 cyclists), so one object moves the cyclist
+recall by 0.12; the script prints the real numbers' binomial 95 % (Wilson)
+intervals: a sim value inside them is as close as the real sample can tell.
+150 sim frames give ~800 cars, ~330 pedestrians and ~80 cyclists (40 frames
+gave ~40 cyclists, whose recall moved by up to 0.15 between seeds).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -88,8 +97,8 @@ def real_cases(data: Path) -> list[dict[str, Any]]:
     return out
 
 
-def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
-              ) -> tuple[list[dict[str, Any]], dict[str, int]]:
+def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
+              label_box: str = "kitti") -> tuple[list[dict[str, Any]], dict[str, int]]:
     """``n`` KITTI-profile frames as cases (see the module docstring for the filter),
     and the count of objects each filter step dropped."""
     cases = []
@@ -97,7 +106,9 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
     for s in range(seed, seed + n):
         fr = make_frame(s, "kitti")
         cal = fr.cameras[0]
-        names = np.array([KITTI_NAMES[x] for x in fr.names])
+        names = np.array([KITTI_NAMES[x] for x in fr.names], dtype=object)
+        # KITTI's Cyclist is a person riding a bicycle: parked bicycles are not labelled
+        names[(np.asarray(fr.names) == "bicycle") & ~fr.scene.riders] = "DontCare"
         is_cls = np.isin(names, CLASSES)
         fov = fov_mask(fr)
         pts = fr.num_points >= min_points
@@ -107,7 +118,11 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2
         vis = np.zeros(len(fr.boxes))
         box2d = rects.astype(np.float64)
         if len(cand):
-            vis[cand], _, box2d[cand] = visibility(fr.scene, cal, cand, box2d[cand], 16)
+            vis[cand], _, sil = visibility(fr.scene, cal, cand, box2d[cand], 16)
+            use = np.ones(len(cand), bool) if label_box == "silhouette" else (
+                np.zeros(len(cand), bool) if label_box == "projection"
+                else names[cand] == "Pedestrian")
+            box2d[cand[use]] = sil[use]
         keep = is_cls & fov & pts & ok & (vis > min_visible)
         dropped["class"] += int((~is_cls).sum())
         dropped["fov"] += int((is_cls & ~fov).sum())
@@ -148,6 +163,30 @@ def recall_table(cases: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str,
     return out
 
 
+def wilson(p: float, n: float, z: float = 1.96) -> tuple[float, float]:
+    """Binomial 95 % (Wilson score) interval of a recall ``p`` measured on ``n`` objects."""
+    if not n or not np.isfinite(p):
+        return float("nan"), float("nan")
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def format_intervals(real: dict[tuple[str, str], dict[str, float]],
+                     sim: dict[tuple[str, str], dict[str, float]]) -> str:
+    """Per cell: the real recall's 95 % interval, and whether the sim value is inside."""
+    lines = ["| preset | class | n real | " + " | ".join(f"{m} real 95 % | sim inside" for m in METRICS)
+             + " |", "|" + "---|" * (3 + 2 * len(METRICS))]
+    for key in real:
+        r, s = real[key], sim[key]
+        cells = []
+        for m in METRICS:
+            lo, hi = wilson(r[m], r["n"])
+            cells.append(f"{lo:.2f}-{hi:.2f} | {'yes' if lo <= s[m] <= hi else 'no'}")
+        lines.append(f"| {key[0]} | {key[1]} | {int(r['n'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def format_tables(real: dict[tuple[str, str], dict[str, float]],
                   sim: dict[tuple[str, str], dict[str, float]]) -> str:
     head = ("| preset | class | n real | n sim | " + " | ".join(
@@ -170,10 +209,13 @@ def format_tables(real: dict[tuple[str, str], dict[str, float]],
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
-    ap.add_argument("--frames", type=int, default=40, help="synthetic KITTI frames (default 40)")
+    ap.add_argument("--frames", type=int, default=150, help="synthetic KITTI frames (default 150)")
     ap.add_argument("--seed", type=int, default=1000, help="first synthetic seed (default 1000)")
     ap.add_argument("--min-points", type=int, default=5, help="sim label filter: LiDAR points")
     ap.add_argument("--min-visible", type=float, default=0.2, help="sim label filter: visible fraction")
+    ap.add_argument("--label-box", choices=("kitti", "silhouette", "projection"), default="kitti",
+                    help="sim input 2D boxes: KITTI's (projection for Car / Cyclist, "
+                         "silhouette for Pedestrian; default), or one rule for all")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -181,10 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     t0 = time.perf_counter()
     rc = real_cases(args.data)
-    sc, dropped = sim_cases(args.frames, args.seed, args.min_points, args.min_visible)
+    sc, dropped = sim_cases(args.frames, args.seed, args.min_points, args.min_visible,
+                           args.label_box)
     t1 = time.perf_counter()
     real, sim = recall_table(rc), recall_table(sc)
-    out = format_tables(real, sim)
+    out = format_tables(real, sim) + "\n\n" + format_intervals(real, sim)
     print(out)
     dist = np.concatenate([c["dist"] for c in sc]) if sc else np.zeros(0)
     cls = np.concatenate([c["classes"] for c in sc]) if sc else np.zeros(0, str)

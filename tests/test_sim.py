@@ -123,8 +123,9 @@ def test_gt_boxes_enclose_own_points(profile: str) -> None:
         off, idx = fnp.points_in_boxes_indices(fr.points, boxes, margin=0.05)
         for j in np.nonzero(fr.num_points >= 10)[0]:
             inside = fr.point_labels[idx[off[j]:off[j + 1]]] == j
-            assert inside.sum() >= 0.98 * fr.num_points[j], (fr.names[j], inside.sum(),
-                                                               fr.num_points[j])
+            # one grazing return (KITTI's soft threshold keeps some) may leave by its noise
+            assert inside.sum() >= 0.98 * fr.num_points[j] - 1, (fr.names[j], inside.sum(),
+                                                                   fr.num_points[j])
 
 
 @pytest.mark.parametrize("profile", ["nuscenes", "kitti"])
@@ -242,3 +243,67 @@ def test_kitti_profile() -> None:
     fov = [np.asarray(f.names)[fov_mask(f)] for f in _frames("kitti", 4)]
     allnames = np.concatenate(fov)
     assert np.isin(allnames, ["car", "pedestrian", "bicycle"]).mean() > 0.85
+
+
+def test_kitti_shapes_and_ground_follow_the_real_labels() -> None:
+    """The KITTI profile's realism knobs (SceneConfig.kitti, benches/sim_vs_real.py)."""
+    from fnp.sim import SceneConfig
+    from fnp.sim.shapes import build_shape
+
+    nus, kit = SceneConfig.nuscenes(), SceneConfig.kitti()
+    # the nuScenes profile keeps the plain shapes and a level ground on average
+    assert not nus.stride_fill and not nus.rider_limbs and nus.tilt_mean == (0.0, 0.0)
+    assert nus.class_far == ()
+    assert kit.stride_fill and kit.rider_limbs and kit.tilt_mean[0] > 0
+    # neither shape option draws from the generator
+    a, b = np.random.default_rng(3), np.random.default_rng(3)
+    for rng, kw in ((a, {}), (b, {"stride_fill": True, "rider_limbs": True})):
+        build_shape("bicycle", (1.76, 0.6, 1.74), rng, True, **kw)
+        build_shape("pedestrian", (0.84, 0.66, 1.76), rng, **kw)
+    assert a.random() == b.random()
+    # a striding pedestrian spans (nearly) its drawn length; a rider has limbs
+    plain = build_shape("pedestrian", (0.84, 0.66, 1.76), np.random.default_rng(0))
+    walk = build_shape("pedestrian", (0.84, 0.66, 1.76), np.random.default_rng(0), stride_fill=True)
+    from fnp.sim.scene import _shape_bounds
+    lo, hi = _shape_bounds(walk)
+    assert 0.75 <= hi[0] - lo[0] <= 0.85 + 1e-6
+    rider = build_shape("bicycle", (1.76, 0.6, 1.74), np.random.default_rng(0), True,
+                        rider_limbs=True)
+    assert len(rider) == len(build_shape("bicycle", (1.76, 0.6, 1.74), np.random.default_rng(0),
+                                         True)) + 6
+    lo, hi = _shape_bounds(rider)
+    assert (hi - lo <= np.array([1.76, 0.6, 1.74]) + 1e-6).all()
+    assert len(plain) == len(walk)
+    # KITTI frames: pedestrian boxes ~0.84 m long, ground rising ahead
+    frames = _frames("kitti", 4)
+    ped = np.concatenate([f.boxes[np.asarray(f.names) == "pedestrian"] for f in frames])
+    assert len(ped) and 0.65 < ped[:, 3].mean() < 1.0
+    g = frames[0].scene.ground
+    assert g.height(40.0, 0.0) > g.height(0.0, 0.0) - 0.5
+
+
+def test_kitti_far_ground_and_road_turns() -> None:
+    """KITTI realism knobs measured on the real frames (benches/sim_vs_real.py): the
+    HDL-64's soft detection threshold keeps the road returning beyond 20 m, and
+    some frames' roads run off the ego heading (SceneConfig.p_road_turn)."""
+    from fnp.sim import NUSCENES_HDL32, SceneConfig
+
+    nus, kit = SceneConfig.nuscenes(), SceneConfig.kitti()
+    assert nus.p_road_turn == 0.0 and nus.road_turn_sigma == 0.0 and kit.p_road_turn > 0
+    assert NUSCENES_HDL32.signal_softness == 0.0 and PROFILES["kitti"].signal_softness > 0
+    # road (ground, label -1, low) returns ahead at 25-45 m: the former hard threshold
+    # left almost none; the soft one keeps the rings there
+    far = 0
+    for fr in _frames("kitti", 4):
+        p = fr.points
+        g = fr.scene.ground
+        low = (fr.point_labels < 0) & (p[:, 2] < g.height(p[:, 0], p[:, 1]) + 0.05)
+        r = np.hypot(p[:, 0], p[:, 1])
+        far += int((low & (r > 25) & (r < 45) & (np.abs(p[:, 1]) < 0.5 * p[:, 0])).sum())
+    assert far > 200, far  # 460 (the hard 0.004 threshold left 13)
+    # road directions: a few degrees in most frames, some far more (bends / turns)
+    from fnp.sim.scene import _layout
+
+    yaws = np.array([abs(math.degrees(math.atan2(g.u[1], g.u[0])))
+                     for g in (_layout(np.random.default_rng([s, 1]), kit) for s in range(60))])
+    assert np.median(yaws) < 8 and 0.1 < (yaws > 10).mean() < 0.5, yaws

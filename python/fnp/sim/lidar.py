@@ -10,7 +10,11 @@ Per ray: first hit (ground, kerb, building, clutter or object), then
 * dropout: a return is lost with probability ``dropout``, or when its signal
   ``reflect * |cos incidence| * (ref_range / r)^2`` is below ``min_signal``
   (dark surfaces at grazing angles and long range return nothing, so density
-  falls faster than 1/r^2 would alone);
+  falls faster than 1/r^2 would alone); with ``signal_softness`` > 0 the
+  threshold is soft instead: a return is kept with probability
+  ``1 / (1 + (min_signal / signal)^(1 / signal_softness))`` (one half at
+  ``min_signal``), as a real receiver's detection probability rises gradually
+  with the echo's strength;
 * intensity ``intensity_scale * clip(reflect * (0.3 + 0.7 |cos|) + N(0, intensity_noise^2), 0, 1)``;
 * returns outside ``[min_range, max_range]`` are dropped.
 
@@ -46,6 +50,8 @@ class LidarProfile:
         min_signal, ref_range: signal threshold at the reference range (m), see module doc.
         intensity_scale: 1.0 (KITTI reflectance in [0, 1]) or 255 (nuScenes).
         intensity_noise: intensity noise sigma before scaling.
+        signal_softness: 0 (default): ``min_signal`` is a hard threshold; > 0:
+            the log-logistic width of a soft one (see the module doc).
     """
 
     name: str
@@ -60,6 +66,7 @@ class LidarProfile:
     ref_range: float
     intensity_scale: float
     intensity_noise: float
+    signal_softness: float = 0.0
 
     @property
     def elevations(self) -> NDArray[np.float64]:
@@ -89,10 +96,17 @@ KITTI_HDL64 = LidarProfile(
     min_range=2.5,
     range_noise=0.02,
     dropout=0.02,
-    min_signal=0.004,
+    # a soft detection threshold, one half at 2.5e-4: on the real KITTI frames of
+    # ../shared/data the road around a labelled car returns to 50 m and more
+    # (a 3.6 m disc around a car holds a median of 60 / 27 / 10 occupied 0.5 m
+    # cells at 20-35 / 35-50 / 50+ m); the former hard 0.004 lost the road
+    # (reflect 0.12, grazing) beyond ~18 m (20 / 9 / 7 cells), so the local
+    # ground read off the points sat 0.1-0.35 m high under far cars
+    min_signal=2.5e-4,
     ref_range=10.0,
     intensity_scale=1.0,
     intensity_noise=0.05,
+    signal_softness=1.0,
 )
 
 NUSCENES_HDL32 = LidarProfile(
@@ -143,8 +157,14 @@ def scan(scene: Scene, profile: LidarProfile, rng: np.random.Generator) -> Lidar
         & (r >= profile.min_range)
         & (r <= profile.max_range)
         & (rng.random(n) >= profile.dropout)
-        & (signal >= profile.min_signal)
     )
+    if profile.signal_softness > 0:
+        with np.errstate(divide="ignore", over="ignore"):
+            p_det = 1.0 / (1.0 + (profile.min_signal / np.maximum(signal, 1e-30))
+                           ** (1.0 / profile.signal_softness))
+        keep &= rng.random(n) < p_det
+    else:
+        keep &= signal >= profile.min_signal
     idx = np.nonzero(keep)[0]
     inten = res.reflect[idx] * (0.3 + 0.7 * res.cos[idx]) + rng.normal(0, profile.intensity_noise,
                                                                        len(idx))

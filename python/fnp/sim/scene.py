@@ -133,6 +133,20 @@ class SceneConfig:
         p_on_cross: probability that a road object is put on the cross road.
         p_ped_crossing: probability that a pedestrian is on the road.
         max_tries: placement attempts per object.
+        tilt_mean: mean (x, y) ground gradient in the sensor frame (m/m): a
+            mounting pitch of the LiDAR relative to the road shows up as a
+            ground that rises (or falls) ahead.
+        class_far: (class, probability, front) per-class range tails: with this
+            probability an object's front of ``object_extent`` is ``front``
+            instead of its ``class_front``.
+        stride_fill: pedestrians stride so that their feet span the box length
+            (`fnp.sim.shapes`; KITTI's label boxes, see `SceneConfig.kitti`).
+        rider_limbs: riders of bicycles have arms to the handlebar grips and
+            legs to the pedals.
+        p_road_turn, road_turn_sigma: with probability ``p_road_turn`` the
+            ego is turning (or on a bend) and the road's direction is off its
+            heading by a further ``N(0, road_turn_sigma)`` (rad), on top of
+            ``road_yaw_sigma``; the draw is made only when ``p_road_turn`` > 0.
     """
 
     sensor_height: float = 1.84
@@ -173,6 +187,12 @@ class SceneConfig:
     p_on_cross: float = 0.25
     p_ped_crossing: float = 0.12
     max_tries: int = 30
+    tilt_mean: tuple[float, float] = (0.0, 0.0)
+    class_far: tuple[tuple[str, float, float], ...] = ()
+    stride_fill: bool = False
+    rider_limbs: bool = False
+    p_road_turn: float = 0.0
+    road_turn_sigma: float = 0.0
 
     @classmethod
     def nuscenes(cls) -> SceneConfig:
@@ -207,6 +227,32 @@ class SceneConfig:
                      ("bicycle", (0.02, (0.08, 0.20, 0.04)))),
             p_rider=(0.9, 0.6),
             p_parked=0.55,
+            # measured on the real frames of ../shared/data (label boxes and point
+            # clouds; benches/sim_vs_real.py): the ground under the labelled
+            # objects rises ahead of the Velodyne, bottom z = -1.70 + 0.009 r
+            # (r in m; the sensor is 1.73 m above the road under the car and
+            # pitched ~0.5 deg against it), and scatters 0.22 m about that line
+            # (the default 0.025 grade breaks gave 0.55 m)
+            tilt_mean=(0.009, 0.0),
+            break_grade_sigma=0.01,
+            # pedestrians and cyclists are labelled to ~55 m (2D boxes down to
+            # ~23 px): 4 of the 25 real ones are beyond 50 m, half are within
+            # ~20 m; most stay near the car (class_front), some are far
+            class_far=(("pedestrian", 0.5, 70.0), ("bicycle", 0.5, 70.0)),
+            # KITTI pedestrian boxes are 0.84 m long on average (0.95 +- 0.25 m
+            # here) and their points span 0.58 m along l: walking people, drawn
+            # around the stride; cyclists return ~1.3x a pedestrian's points
+            # at the same range (legs and arms) and span their box's width
+            stride_fill=True,
+            rider_limbs=True,
+            # the real cars' headings are off the sensor x axis by a per-frame
+            # amount (the road's direction; crossing cars aside): in 8 of the 13
+            # real frames with cars the cars are within ~3 deg of x, in 5 they
+            # share an offset of 6-20 deg (000008: 15-22 deg, 000010: 8-13 deg),
+            # so 31 % of the cars are > 10 deg off and the 75th / 90th percentiles
+            # are 10.8 / 18.4 deg; road_yaw_sigma alone (2.3 deg) gave 3.8 / 5.8
+            p_road_turn=0.4,
+            road_turn_sigma=0.26,
         )
 
 
@@ -458,10 +504,12 @@ def _layout(rng: np.random.Generator, cfg: SceneConfig) -> Ground:
     cross_half = float(rng.integers(1, 3)) * lw
     s_break = float(rng.uniform(-40, 60))
     k_break = float(rng.normal(0, cfg.break_grade_sigma)) if rng.random() < cfg.p_slope_break else 0.0
+    if cfg.p_road_turn > 0 and rng.random() < cfg.p_road_turn:
+        yaw += float(rng.normal(0, cfg.road_turn_sigma))
     return Ground(
         z0=-cfg.sensor_height,
-        gx=float(rng.normal(0, cfg.tilt_sigma)),
-        gy=float(rng.normal(0, cfg.tilt_sigma)),
+        gx=cfg.tilt_mean[0] + float(rng.normal(0, cfg.tilt_sigma)),
+        gy=cfg.tilt_mean[1] + float(rng.normal(0, cfg.tilt_sigma)),
         u=(math.cos(yaw), math.sin(yaw)),
         l_ego=l_ego,
         s_break=s_break,
@@ -627,6 +675,9 @@ def _candidate(rng: np.random.Generator, g: Ground, cfg: SceneConfig, name: str,
     """Draw (s, l, heading relative to +u, on_road) for one object."""
     back, front = cfg.object_extent
     front = min(front, dict(cfg.class_front).get(name, front))
+    far = {c: (p, f) for c, p, f in cfg.class_far}
+    if name in far and anchor is None and rng.random() < far[name][0]:
+        front = far[name][1]
     s = float(rng.uniform(-back, front))
     dy = size[1]
     lanes = -g.road_half + (np.arange(g.n_lanes) + 0.5) * g.lane_width
@@ -715,7 +766,8 @@ def _place_objects(b: _Builder, g: Ground, rng: np.random.Generator, cfg: SceneC
                 rider = bool(rng.random() < p_rider.get(name, 0.0))
                 size = _size(rng, name, cfg, rider)
                 s, lat, rel, on_road = _candidate(rng, g, cfg, name, sw, rider, size, anchor)
-                shape = build_shape(name, (size[0], size[1], size[2]), rng, rider)
+                shape = build_shape(name, (size[0], size[1], size[2]), rng, rider,
+                                    stride_fill=cfg.stride_fill, rider_limbs=cfg.rider_limbs)
                 lo, hi = _shape_bounds(shape)
                 dims = hi - lo
                 ctr_local = (lo + hi) / 2  # the box is the shape's exact bounds

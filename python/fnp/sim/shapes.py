@@ -143,6 +143,19 @@ def _cone(dx: float, dy: float, dz: float, rng: np.random.Generator) -> list[Pri
     ]
 
 
+def _limb(p0: tuple[float, float, float], p1: tuple[float, float, float], r: float,
+          refl: float) -> Prim:
+    """A cylinder of radius ``r`` from ``p0`` to ``p1`` (object frame)."""
+    d = np.subtract(p1, p0)
+    length = float(np.linalg.norm(d))
+    d = d / length
+    # the local z axis of Ry(pitch) Rx(roll) is (sin p cos r, -sin r, cos p cos r)
+    roll = -math.asin(float(np.clip(d[1], -1.0, 1.0)))
+    pitch = math.atan2(float(d[0]), float(d[2]))
+    c = (np.add(p0, p1) / 2).tolist()
+    return (CYLINDER, c[0], c[1], c[2], r, length / 2, 0.0, 0.0, pitch, roll, refl)
+
+
 def _rider(x: float, seat: float, dy: float, dz: float) -> list[Prim]:
     """Torso ellipsoid + head sphere from the seat height up to dz."""
     head = min(0.11, (dz - seat) / 5)
@@ -153,8 +166,37 @@ def _rider(x: float, seat: float, dy: float, dz: float) -> list[Prim]:
     ]
 
 
+def _rider_limbs(x: float, seat: float, dy: float, dz: float, bar: tuple[float, float],
+                 crank: tuple[float, float]) -> list[Prim]:
+    """A rider's arms (shoulders to the handlebar grips) and legs (hips over the
+    seat to the pedals at the crank), as thin cylinders inside the GT box.
+
+    A real rider's arms reach the grips at the ends of the handlebar, so they
+    span the bike's full width and, with the legs between the seat and the
+    pedals, return about as many LiDAR points as the torso (KITTI cyclists:
+    ~1.3x a pedestrian's points at the same range, ../shared/data).
+    """
+    head = min(0.11, (dz - seat) / 5)
+    torso_h = (dz - seat - 2 * head) / 2
+    shoulder_z = seat + 1.7 * torso_h
+    sh_y = min(0.17, dy / 2 - 0.06)
+    grip_y = dy / 2 - 0.05
+    arm_r, thigh_r, shin_r = 0.045, 0.065, 0.05
+    refl = 0.3
+    prims: list[Prim] = []
+    for s in (-1.0, 1.0):
+        prims.append(_limb((x + 0.05, s * sh_y, shoulder_z), (bar[0], s * grip_y, bar[1] + 0.02),
+                           arm_r, refl))
+        hip = (x, s * 0.1, seat + 0.06)
+        foot = (crank[0] + s * 0.12, s * 0.13, crank[1] + s * 0.12)  # pedals half a turn apart
+        knee = (0.5 * (hip[0] + foot[0]) + 0.22, s * 0.13, 0.5 * (hip[2] + foot[2]) + 0.08)
+        prims.append(_limb(hip, knee, thigh_r, refl))
+        prims.append(_limb(knee, foot, shin_r, refl))
+    return prims
+
+
 def _two_wheeler(dx: float, dy: float, dz: float, rng: np.random.Generator, motor: bool,
-                 rider: bool) -> list[Prim]:
+                 rider: bool, limbs: bool = False) -> list[Prim]:
     r = min(0.34 if not motor else 0.31, dx / 4.2)
     hw = 0.03 if not motor else 0.06
     rin = 0.8 * r if not motor else 0.45 * r  # spoked rims are mostly holes
@@ -175,6 +217,9 @@ def _two_wheeler(dx: float, dy: float, dz: float, rng: np.random.Generator, moto
     prims.append(_box(xf - 0.1 * dx, 0.0, bar_z, 0.02, dy / 2, 0.02, 0.3))
     if rider:
         prims += _rider(-0.05 * dx, frame_top, dy, dz)
+        if limbs:
+            prims += _rider_limbs(-0.05 * dx, frame_top, dy, dz, (xf - 0.1 * dx, bar_z),
+                                  (0.0, max(r, 0.2)))
     else:
         top = max(p[3] + (p[6] if p[0] == BOX else p[4]) for p in prims)
         if top < dz - 1e-3:  # seat post / windshield up to the box top
@@ -183,7 +228,8 @@ def _two_wheeler(dx: float, dy: float, dz: float, rng: np.random.Generator, moto
     return prims
 
 
-def _pedestrian(dx: float, dy: float, dz: float, rng: np.random.Generator) -> list[Prim]:
+def _pedestrian(dx: float, dy: float, dz: float, rng: np.random.Generator,
+                stride_fill: bool = False) -> list[Prim]:
     head = float(np.clip(0.065 * dz, 0.08, 0.13))
     hip = 0.5 * dz
     shoulder = dz - 2 * head - 0.03
@@ -191,11 +237,16 @@ def _pedestrian(dx: float, dy: float, dz: float, rng: np.random.Generator) -> li
     # legs: cylinders tilted by the stride angle, hip end near x = 0, foot ends
     # on z = 0 and inside |x| <= dx/2 (the stride sets how much of dx is used)
     ang = float(rng.uniform(0.05, 0.45))
-    for _ in range(20):
+    if stride_fill:
+        # a walking person mid-stride whose feet reach the box's front and back
+        # faces (KITTI's pedestrian boxes are drawn around the stride: l is
+        # ~0.84 m on average against a ~0.3 m deep body), up to a 0.6 rad stride
+        ang = 0.6
+    for _ in range(40 if stride_fill else 20):
         hz = (hip / 2 - leg_r * math.sin(ang)) / math.cos(ang)
         if 2 * hz * math.sin(ang) + leg_r * math.cos(ang) <= dx / 2:
             break
-        ang *= 0.85
+        ang *= 0.95 if stride_fill else 0.85
     prims: list[Prim] = []
     for s in (-1.0, 1.0):
         prims.append((CYLINDER, s * hz * math.sin(ang), s * 0.1, hip / 2, leg_r, hz, 0.0, 0.0,
@@ -215,8 +266,14 @@ def _pedestrian(dx: float, dy: float, dz: float, rng: np.random.Generator) -> li
 
 
 def build_shape(name: str, size: tuple[float, float, float], rng: np.random.Generator,
-                rider: bool = False) -> list[Prim]:
-    """Primitives of one object of class ``name`` with GT size ``(dx, dy, dz)`` (m)."""
+                rider: bool = False, stride_fill: bool = False, rider_limbs: bool = False
+                ) -> list[Prim]:
+    """Primitives of one object of class ``name`` with GT size ``(dx, dy, dz)`` (m).
+
+    ``stride_fill``: pedestrians stride so that their feet span ``dx`` (KITTI's
+    label lengths); ``rider_limbs``: riders of bicycles get arms and legs.
+    Neither draws from ``rng``, so a scene's other objects are unchanged.
+    """
     dx, dy, dz = size
     if name == "car":
         return _car(dx, dy, dz, rng)
@@ -235,7 +292,7 @@ def build_shape(name: str, size: tuple[float, float, float], rng: np.random.Gene
     if name == "motorcycle":
         return _two_wheeler(dx, dy, dz, rng, motor=True, rider=rider)
     if name == "bicycle":
-        return _two_wheeler(dx, dy, dz, rng, motor=False, rider=rider)
+        return _two_wheeler(dx, dy, dz, rng, motor=False, rider=rider, limbs=rider_limbs)
     if name == "pedestrian":
-        return _pedestrian(dx, dy, dz, rng)
+        return _pedestrian(dx, dy, dz, rng, stride_fill)
     raise ValueError(f"unknown class {name!r}")
