@@ -24,7 +24,17 @@ the `reference` and `fixed` seekers.
     were annotated in the point cloud; objects without points are not labelled);
   - not heavily occluded: visible fraction (camera ray casting, the simulated
     detector's ``_visibility``) above ``--min-visible`` (0.2; KITTI's
-    "occluded = 2, largely occluded" objects stay, nearly hidden ones go).
+    "occluded = 2, largely occluded" objects stay, nearly hidden ones go);
+  - small *and* occluded objects are not labelled (KITTI leaves them out or
+    marks them DontCare): an object less than ``--full-visible`` (0.7)
+    visible needs ``--min-visible-px`` (300) visible image pixels (visible
+    fraction x clipped projected box area). Measured on ../shared/data: the
+    share of a label box's above-ground returns that hit something > 2.5 m in
+    front of the car is > 0.5 for 6 / 31 / 30 / 10 % of the real cars at
+    0-20 / 20-30 / 30-45 / 45+ m (7 of the 10 real cars beyond 45 m are
+    "fully visible"); the sim without this rule gave 9 / 26 / 40-47 / 47-54 %
+    (seeds 1000 / 2000; far cars half hidden behind the cars in front), with
+    it 9 / 26 / 36-42 / 18-20 %.
 
   The input 2D box follows what the real label boxes are (``--label-box kitti``,
   measured on the real frames of ../shared/data against the projection of
@@ -98,11 +108,12 @@ def real_cases(data: Path) -> list[dict[str, Any]]:
 
 
 def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
-              label_box: str = "kitti") -> tuple[list[dict[str, Any]], dict[str, int]]:
+              label_box: str = "kitti", min_visible_px: float = 300.0,
+              full_visible: float = 0.7) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """``n`` KITTI-profile frames as cases (see the module docstring for the filter),
     and the count of objects each filter step dropped."""
     cases = []
-    dropped = {"class": 0, "fov": 0, "points": 0, "occluded": 0, "2d box": 0}
+    dropped = {"class": 0, "fov": 0, "points": 0, "occluded": 0, "small+occluded": 0, "2d box": 0}
     for s in range(seed, seed + n):
         fr = make_frame(s, "kitti")
         cal = fr.cameras[0]
@@ -117,18 +128,22 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
         cand = np.nonzero(is_cls & fov & pts & ok)[0]
         vis = np.zeros(len(fr.boxes))
         box2d = rects.astype(np.float64)
+        area = (box2d[:, 2] - box2d[:, 0]) * (box2d[:, 3] - box2d[:, 1])
         if len(cand):
             vis[cand], _, sil = visibility(fr.scene, cal, cand, box2d[cand], 16)
             use = np.ones(len(cand), bool) if label_box == "silhouette" else (
                 np.zeros(len(cand), bool) if label_box == "projection"
                 else names[cand] == "Pedestrian")
             box2d[cand[use]] = sil[use]
-        keep = is_cls & fov & pts & ok & (vis > min_visible)
+        seen = is_cls & fov & pts & ok & (vis > min_visible)
+        small = (vis < full_visible) & (vis * area < min_visible_px)
+        keep = seen & ~small
         dropped["class"] += int((~is_cls).sum())
         dropped["fov"] += int((is_cls & ~fov).sum())
         dropped["points"] += int((is_cls & fov & ~pts).sum())
         dropped["2d box"] += int((is_cls & fov & pts & ~ok).sum())
         dropped["occluded"] += int((is_cls & fov & pts & ok & (vis <= min_visible)).sum())
+        dropped["small+occluded"] += int((seen & small).sum())
         idx = np.nonzero(keep)[0]
         if not len(idx):
             continue
@@ -213,6 +228,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="first synthetic seed (default 1000)")
     ap.add_argument("--min-points", type=int, default=5, help="sim label filter: LiDAR points")
     ap.add_argument("--min-visible", type=float, default=0.2, help="sim label filter: visible fraction")
+    ap.add_argument("--min-visible-px", type=float, default=300.0,
+                    help="sim label filter: visible image pixels needed below --full-visible")
+    ap.add_argument("--full-visible", type=float, default=0.7,
+                    help="sim label filter: visible fraction that is labelled at any size")
     ap.add_argument("--label-box", choices=("kitti", "silhouette", "projection"), default="kitti",
                     help="sim input 2D boxes: KITTI's (projection for Car / Cyclist, "
                          "silhouette for Pedestrian; default), or one rule for all")
@@ -224,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rc = real_cases(args.data)
     sc, dropped = sim_cases(args.frames, args.seed, args.min_points, args.min_visible,
-                           args.label_box)
+                           args.label_box, args.min_visible_px, args.full_visible)
     t1 = time.perf_counter()
     real, sim = recall_table(rc), recall_table(sc)
     out = format_tables(real, sim) + "\n\n" + format_intervals(real, sim)
