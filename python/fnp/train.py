@@ -254,8 +254,9 @@ class TrainConfig:
 
 
 def _quick() -> TrainConfig:
-    # Sized for a 2-core CPU: 48 frames, 8 epochs (3 warm-up + 5 self-training rounds).
-    return TrainConfig(train_seeds=(0, 48), val_seeds=(100_000, 100_024), epochs=8,
+    # Sized for a 2-core CPU (about 7 minutes): 160 frames, 10 epochs (3 warm-up + 7
+    # self-training rounds). 48 frames x 8 epochs learnt only cars (benches/train_results.md).
+    return TrainConfig(train_seeds=(0, 160), val_seeds=(100_000, 100_024), epochs=10,
                        warmup_epochs=3, lr=2e-3, num_workers=2, log_every=8)
 
 
