@@ -25,9 +25,16 @@ pub struct ShapeSet {
 impl ShapeSet {
     /// Shapes in heading-major order: index `o * scales.len() + s`.
     pub fn new(anchor: [f64; 3], headings: &[f64], scales: &[f64]) -> Self {
-        let mut dims = Vec::new();
-        let mut heading = Vec::new();
-        let mut off = vec![Vec::new(); 24];
+        // `step_generic` shares x and y between corners k and k + 4
+        debug_assert!((0..4).all(|k| {
+            let (b, t) = (crate::boxes::CORNER_SIGNS[k], crate::boxes::CORNER_SIGNS[k + 4]);
+            b[..2] == t[..2]
+        }));
+        let n = headings.len() * scales.len();
+        let padded = n.div_ceil(16) * 16;
+        let mut dims = Vec::with_capacity(n);
+        let mut heading = Vec::with_capacity(n);
+        let mut off: Vec<Vec<f32>> = (0..24).map(|_| Vec::with_capacity(padded)).collect();
         for &h in headings {
             let (sn, cs) = h.sin_cos();
             for &s in scales {
@@ -42,8 +49,6 @@ impl ShapeSet {
                 heading.push(h);
             }
         }
-        let n = dims.len();
-        let padded = n.div_ceil(16) * 16;
         for v in off.iter_mut() {
             let last = v.last().copied().unwrap_or(0.0);
             v.resize(padded, last);
@@ -132,15 +137,20 @@ fn fmax(a: f32, b: f32) -> f32 {
 pub fn exp_neg(x: f32) -> f32 {
     let x = fmax(x, -87.0);
     const LOG2E: f32 = std::f32::consts::LOG2_E;
-    // round to nearest by the 1.5 * 2^23 trick
-    let n = (x * LOG2E + 12_582_912.0) - 12_582_912.0;
+    // round to nearest by the 1.5 * 2^23 trick: t's low mantissa bits then
+    // hold the integer n (|n| <= 126 here), read off without a float -> int
+    // cast (Rust's saturating `as i32` keeps LLVM from vectorising this loop)
+    let t = x * LOG2E + 12_582_912.0;
+    let n = t - 12_582_912.0;
     let r = x - n * 0.693_359_4 + n * 2.121_944_4e-4;
     let p = ((((1.987_569_1e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
         + 1.666_666_5e-1)
         * r
         + 5e-1;
     let e = p * r * r + r + 1.0;
-    e * f32::from_bits(((n as i32 + 127) as u32) << 23)
+    // bits(t) = bits(1.5 * 2^23) + n, so the exponent field of 2^n is
+    // bits(t) - 0x4B40_0000 + 127
+    e * f32::from_bits(t.to_bits().wrapping_sub(0x4B40_0000 - 127) << 23)
 }
 
 /// Inputs of one step that do not depend on the shape.
@@ -188,19 +198,36 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
         fz,
     } = o;
     let (cz, inv_t) = (&inp.cz[..n], inp.inv_temperature);
-    // corners and their range from the LiDAR origin
-    for k in 0..8 {
-        let (ox, oy, oz) = (&s.off[3 * k][..n], &s.off[3 * k + 1][..n], &s.off[3 * k + 2][..n]);
-        let (x, y, z, r) = (
-            &mut xs[k * n..][..n],
-            &mut ys[k * n..][..n],
-            &mut zs[k * n..][..n],
-            &mut rr[k * n..][..n],
-        );
-        for j in 0..n {
-            let (a, b, c) = (inp.cx + ox[j], inp.cy + oy[j], cz[j] + oz[j]);
-            (x[j], y[j], z[j]) = (a, b, c);
-            r[j] = (a * a + b * b + c * c).sqrt();
+    // corners and their range from the LiDAR origin; corner k + 4 is corner k
+    // raised (`boxes::CORNER_SIGNS`), so the two share x, y and the partial
+    // sums of x and y (the same operations, in the same order, as for one corner)
+    let (xs, ys, zs, rr) = (
+        &mut xs[..8 * n],
+        &mut ys[..8 * n],
+        &mut zs[..8 * n],
+        &mut rr[..8 * n],
+    );
+    {
+        let (xb, xt) = xs.split_at_mut(4 * n);
+        let (yb, yt) = ys.split_at_mut(4 * n);
+        let (zb, zt) = zs.split_at_mut(4 * n);
+        let (rb, rt) = rr.split_at_mut(4 * n);
+        for k in 0..4 {
+            let (ox, oy) = (&s.off[3 * k][..n], &s.off[3 * k + 1][..n]);
+            let (ozb, ozt) = (&s.off[3 * k + 2][..n], &s.off[3 * (k + 4) + 2][..n]);
+            let (xb, xt) = (&mut xb[k * n..][..n], &mut xt[k * n..][..n]);
+            let (yb, yt) = (&mut yb[k * n..][..n], &mut yt[k * n..][..n]);
+            let (zb, zt) = (&mut zb[k * n..][..n], &mut zt[k * n..][..n]);
+            let (rb, rt) = (&mut rb[k * n..][..n], &mut rt[k * n..][..n]);
+            for j in 0..n {
+                let (a, b) = (inp.cx + ox[j], inp.cy + oy[j]);
+                let (cb, ct) = (cz[j] + ozb[j], cz[j] + ozt[j]);
+                let h = a * a + b * b;
+                (xb[j], yb[j], zb[j]) = (a, b, cb);
+                (xt[j], yt[j], zt[j]) = (a, b, ct);
+                rb[j] = (h + cb * cb).sqrt();
+                rt[j] = (h + ct * ct).sqrt();
+            }
         }
     }
     // softmin weights exp(-(r - r_min) / T) and the front point
@@ -261,22 +288,28 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
     r3.fill(f32::NEG_INFINITY);
     dlo.fill(f32::INFINITY);
     dhi.fill(f32::NEG_INFINITY);
-    for k in 0..8 {
-        let (xk, yk, zk) = (&xs[k * n..][..n], &ys[k * n..][..n], &zs[k * n..][..n]);
+    // corners k and k + 4 again share x, y and `p[0] x + p[1] y` (the
+    // leftmost partial sum of `p[0] x + p[1] y + p[2] z + p[3]`) and its kin
+    for k in 0..4 {
+        let (xk, yk) = (&xs[k * n..][..n], &ys[k * n..][..n]);
+        let (zb, zt) = (&zs[k * n..][..n], &zs[(k + 4) * n..][..n]);
         for j in 0..n {
-            let (x, y, z) = (xk[j] + fx[j], yk[j] + fy[j], zk[j] + fz[j]);
-            let a = p[0] * x + p[1] * y + p[2] * z + p[3];
-            let b = p[4] * x + p[5] * y + p[6] * z + p[7];
-            let w = p[8] * x + p[9] * y + p[10] * z + p[11];
-            let r = 1.0 / fmin(fmax(w, 1e-5), 1e5);
-            let u = fmin(fmax(a * r, 0.0), inp.width);
-            let v = fmin(fmax(b * r, 0.0), inp.height);
-            r0[j] = fmin(r0[j], u);
-            r1[j] = fmin(r1[j], v);
-            r2[j] = fmax(r2[j], u);
-            r3[j] = fmax(r3[j], v);
-            dlo[j] = fmin(dlo[j], w);
-            dhi[j] = fmax(dhi[j], w);
+            let (x, y) = (xk[j] + fx[j], yk[j] + fy[j]);
+            let (pa, pb, pw) = (p[0] * x + p[1] * y, p[4] * x + p[5] * y, p[8] * x + p[9] * y);
+            for z in [zb[j] + fz[j], zt[j] + fz[j]] {
+                let a = pa + p[2] * z + p[3];
+                let b = pb + p[6] * z + p[7];
+                let w = pw + p[10] * z + p[11];
+                let r = 1.0 / fmin(fmax(w, 1e-5), 1e5);
+                let u = fmin(fmax(a * r, 0.0), inp.width);
+                let v = fmin(fmax(b * r, 0.0), inp.height);
+                r0[j] = fmin(r0[j], u);
+                r1[j] = fmin(r1[j], v);
+                r2[j] = fmax(r2[j], u);
+                r3[j] = fmax(r3[j], v);
+                dlo[j] = fmin(dlo[j], w);
+                dhi[j] = fmax(dhi[j], w);
+            }
         }
     }
     // IoU with the 2D box, and visibility (some corner in front, non-empty rect)

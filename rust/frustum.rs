@@ -96,15 +96,33 @@ pub fn proj_f32(p: &Proj) -> [f32; 12] {
     std::array::from_fn(|k| p[(k / 4, k % 4)] as f32)
 }
 
+/// Pixel bounds of a projection mask: `u0 <= u < u1`, `v0 <= v < v1`, with
+/// u0, v0 >= 0, tested as `u0 w <= a < u1 w` (no division), the minimum
+/// camera depth, and bounds `[u_lo, u_hi) x [v_lo, v_hi)` tested exactly on
+/// the divided `u = a / w`, `v = b / w`.
+#[derive(Clone, Copy, Debug)]
+pub struct Window {
+    pub u0: f32,
+    pub u1: f32,
+    pub v0: f32,
+    pub v1: f32,
+    pub near: f32,
+    pub u_lo: f32,
+    pub u_hi: f32,
+    pub v_lo: f32,
+    pub v_hi: f32,
+}
+
 /// `project_chunk_generic` plus `keep[i] = 1` where the point is in front
-/// (w > near) and on the `width x height` image, tested without a division:
-/// `0 <= a < W w` and `0 <= b < H w`. Branch-free, so it vectorises.
+/// (w > near) and projects into the window, tested without a division:
+/// `u0 w <= a < u1 w` and `v0 w <= b < v1 w` (with u0 = v0 = 0 and u1, v1 the
+/// image size: on the image). Branch-free, so it vectorises.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 pub fn project_mask_generic(
     p: &[f32; 12],
     (x, y, z): (&[f32], &[f32], &[f32]),
-    (wd, ht, nr): (f32, f32, f32),
+    win: Window,
     a: &mut [f32],
     b: &mut [f32],
     w: &mut [f32],
@@ -112,9 +130,23 @@ pub fn project_mask_generic(
 ) {
     project_chunk_generic(p, x, y, z, a, b, w);
     let n = keep.len().min(a.len()).min(b.len()).min(w.len());
+    let Window {
+        u0,
+        u1,
+        v0,
+        v1,
+        near,
+        u_lo,
+        u_hi,
+        v_lo,
+        v_hi,
+    } = win;
     for i in 0..n {
         let (ai, bi, wi) = (a[i], b[i], w[i]);
-        keep[i] = ((wi > nr) & (ai >= 0.0) & (ai < wd * wi) & (bi >= 0.0) & (bi < ht * wi)) as u8;
+        let (u, v) = (ai / wi, bi / wi);
+        let on = (wi > near) & (ai >= u0 * wi) & (ai < u1 * wi) & (bi >= v0 * wi) & (bi < v1 * wi);
+        keep[i] = (on & (u >= u_lo) & (u < u_hi) & (v >= v_lo) & (v < v_hi)) as u8;
+        (a[i], b[i]) = (u, v);
     }
 }
 
@@ -147,20 +179,209 @@ pub fn project_chunk_generic(
 
 /// Project every point once and keep those in front of the camera and on the image.
 pub fn on_image(points: &ArrayView2<f32>, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
-    on_images(points, &[(*p, width, height)], near)
+    on_images(points, &[(*p, width, height)], near, None)
         .pop()
         .unwrap_or_else(OnImage::empty)
+}
+
+/// Where a set of 2D boxes can reach on one image: [`OnImage::inside`] of any
+/// of them only returns points within the boxes' column buckets and within
+/// their union's pixel bounds, so the other points need not be kept.
+pub struct Region {
+    /// bucket b is scanned by some box
+    cols: Vec<bool>,
+    /// the union of the boxes, in the f32 pixels that `inside` compares
+    u0: f32,
+    u1: f32,
+    v0: f32,
+    v1: f32,
+}
+
+impl Region {
+    /// The region of `rects` (`[x1, y1, x2, y2]` px) on a `width`-wide image.
+    pub fn new(rects: &[[f64; 4]], width: f64) -> Self {
+        let nb = n_buckets(width as f32);
+        let mut r = Region {
+            cols: vec![false; nb],
+            u0: f32::INFINITY,
+            u1: f32::NEG_INFINITY,
+            v0: f32::INFINITY,
+            v1: f32::NEG_INFINITY,
+        };
+        for rect in rects {
+            let [x1, y1, x2, y2] = rect.map(|v| v as f32);
+            let (b0, b1) = bucket_span(x1, x2, nb);
+            r.cols[b0..b1].iter_mut().for_each(|c| *c = true);
+            (r.u0, r.u1) = (r.u0.min(x1), r.u1.max(x2));
+            (r.v0, r.v1) = (r.v0.min(y1), r.v1.max(y2));
+        }
+        r
+    }
+
+    /// The projection mask's window: the region's bounds widened by a pixel
+    /// (so that `a < u1 w` rounding differently from `a / w < u1` never drops
+    /// a point of the region), within the image.
+    fn window(&self, width: f32, height: f32, near: f32) -> Window {
+        let lo = |v: f32| if v - 1.0 > 0.0 { v - 1.0 } else { 0.0 };
+        let hi = |v: f32, lim: f32| if v + 1.0 < lim { v + 1.0 } else { lim };
+        // u < width and u < u1 is u < min(width, u1)
+        let min = |a: f32, b: f32| if a < b { a } else { b };
+        Window {
+            u0: lo(self.u0),
+            u1: hi(self.u1, width),
+            v0: lo(self.v0),
+            v1: hi(self.v1, height),
+            near,
+            u_lo: self.u0,
+            u_hi: min(self.u1, width),
+            v_lo: self.v0,
+            v_hi: min(self.v1, height),
+        }
+    }
+
+    /// The column test of a point in bucket `col` (the window holds the
+    /// bounds test).
+    #[inline]
+    fn holds(&self, col: usize) -> bool {
+        self.cols[col]
+    }
+}
+
+/// Column buckets of a `width`-wide image (one more for u = width rounding).
+fn n_buckets(width: f32) -> usize {
+    (width / BUCKET).ceil() as usize + 1
+}
+
+/// The bucket of a point at column u (>= 0).
+#[inline]
+fn bucket_of(u: f32, nb: usize) -> usize {
+    // u / 8 == u * 0.125 exactly; u32 converts faster than usize
+    ((u * (1.0 / BUCKET)) as u32 as usize).min(nb - 1)
+}
+
+/// The buckets `b0..b1` that [`OnImage::inside`] scans for columns `[x1, x2)`.
+fn bucket_span(x1: f32, x2: f32, nb: usize) -> (usize, usize) {
+    let b0 = ((x1.max(0.0) / BUCKET) as usize).min(nb);
+    let b1 = ((x2.max(0.0) / BUCKET) as usize + 1).min(nb);
+    (b0, b1)
+}
+
+/// (min, max) of a slice of finite values (+-inf for an empty one);
+/// `simd::min_max` dispatches it per ISA.
+#[inline(always)]
+pub fn min_max_generic(v: &[f32]) -> (f32, f32) {
+    // 16 independent lanes (one running min would chain every element on
+    // the previous one)
+    const L: usize = 16;
+    let (mut lo, mut hi) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L]);
+    let mut blocks = v.chunks_exact(L);
+    for c in &mut blocks {
+        for l in 0..L {
+            lo[l] = lo[l].min(c[l]);
+        }
+    }
+    for c in v.chunks_exact(L) {
+        for l in 0..L {
+            hi[l] = hi[l].max(c[l]);
+        }
+    }
+    for &x in blocks.remainder() {
+        lo[0] = lo[0].min(x);
+        hi[0] = hi[0].max(x);
+    }
+    (
+        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
+        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
+    )
+}
+
+/// No point of the axis-aligned box `[lo, hi]` passes [`project_mask_generic`]
+/// with `p` and `win`: each of the mask's five tests (`w > near`,
+/// `a >= u0 w`, `a < u1 w`, `b >= v0 w`, `b < v1 w`) is a linear inequality
+/// in the point, and one of them fails at all 8 corners of the box, so on all
+/// of it. It must fail by a margin of 1e-5 of the terms' magnitude, far above
+/// the rounding of the kernel's f32 arithmetic (< 1e-6 of it), so that a point
+/// the kernel would keep is never skipped.
+pub fn misses(p: &[f32; 12], win: &Window, lo: [f32; 3], hi: [f32; 3]) -> bool {
+    let row = |r: usize| -> [f64; 4] { std::array::from_fn(|k| p[4 * r + k] as f64) };
+    let (a, b, w) = (row(0), row(1), row(2));
+    // |terms| of a linear form over the box
+    let mag = |c: &[f64; 4]| -> f64 {
+        c[3].abs()
+            + (0..3)
+                .map(|i| c[i].abs() * (lo[i] as f64).abs().max((hi[i] as f64).abs()))
+                .sum::<f64>()
+    };
+    // the largest value of s * (f - t g) on the box, against its margin
+    let fails = |f: &[f64; 4], g: &[f64; 4], t: f64, s: f64| -> bool {
+        let c: [f64; 4] = std::array::from_fn(|k| s * (f[k] - t * g[k]));
+        let top = c[3]
+            + (0..3)
+                .map(|i| (c[i] * lo[i] as f64).max(c[i] * hi[i] as f64))
+                .sum::<f64>();
+        let margin = 1e-5 * (mag(f) + t.abs() * mag(g)) + 1e-9;
+        top < -margin
+    };
+    let (u0, u1, v0, v1) = (win.u0 as f64, win.u1 as f64, win.v0 as f64, win.v1 as f64);
+    let one = [0.0, 0.0, 0.0, 1.0];
+    // keep needs: w - near > 0, a - u0 w >= 0, u1 w - a > 0, b - v0 w >= 0, v1 w - b > 0
+    fails(&w, &one, win.near as f64, 1.0)
+        || fails(&a, &w, u0, 1.0)
+        || fails(&a, &w, u1, -1.0)
+        || fails(&b, &w, v0, 1.0)
+        || fails(&b, &w, v1, -1.0)
+}
+
+/// One chunk's accepted points of one camera.
+type Part = Vec<Hit>;
+
+/// A point accepted by a camera.
+#[derive(Clone, Copy)]
+struct Hit {
+    row: u32,
+    /// its column bucket
+    col: u16,
+    u: f32,
+    v: f32,
+    depth: f32,
 }
 
 /// `on_image` for several cameras in one pass over the sweep: each chunk of
 /// rows is de-interleaved once (into L1-sized buffers) and projected into
 /// every camera with the SIMD kernel; only the few accepted points are
-/// divided and stored.
-pub fn on_images(points: &ArrayView2<f32>, cams: &[(Proj, f64, f64)], near: f64) -> Vec<OnImage> {
-    const CHUNK: usize = 4096;
-    type Part = Vec<(u32, f32, f32, f32)>;
+/// divided and stored. With `regions` (one per camera), a camera keeps only
+/// the points in its region, which changes no [`OnImage::inside`] of the
+/// boxes the region was made of.
+pub fn on_images(
+    points: &ArrayView2<f32>,
+    cams: &[(Proj, f64, f64)],
+    near: f64,
+    regions: Option<&[Region]>,
+) -> Vec<OnImage> {
+    const CHUNK: usize = 1024;
     let n = points.nrows();
     let pfs: Vec<[f32; 12]> = cams.iter().map(|c| proj_f32(&c.0)).collect();
+    let wins: Vec<Window> = cams
+        .iter()
+        .enumerate()
+        .map(|(ci, c)| {
+            let (wd, ht, nr) = (c.1 as f32, c.2 as f32, near as f32);
+            match regions {
+                Some(r) => r[ci].window(wd, ht, nr),
+                None => Window {
+                    u0: 0.0,
+                    u1: wd,
+                    v0: 0.0,
+                    v1: ht,
+                    near: nr,
+                    u_lo: f32::NEG_INFINITY,
+                    u_hi: wd,
+                    v_lo: f32::NEG_INFINITY,
+                    v_hi: ht,
+                },
+            }
+        })
+        .collect();
     let parts: Vec<Vec<Part>> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map_init(
@@ -172,18 +393,35 @@ pub fn on_images(points: &ArrayView2<f32>, cams: &[(Proj, f64, f64)], near: f64)
                     unreachable!("six buffers")
                 };
                 xyz_rows(points, s, e, &mut x[..m], &mut y[..m], &mut z[..m]);
+                // the chunk's bounding box: sweeps are ordered by azimuth, so a
+                // chunk is a narrow sector that most cameras cannot see
+                let (lo, hi): ([f32; 3], [f32; 3]) = {
+                    let [(x0, x1), (y0, y1), (z0, z1)] =
+                        [&x[..m], &y[..m], &z[..m]].map(crate::simd::min_max);
+                    ([x0, y0, z0], [x1, y1, z1])
+                };
                 cams.iter()
                     .zip(&pfs)
-                    .map(|(cam, pf)| {
-                        let lim = (cam.1 as f32, cam.2 as f32, near as f32);
+                    .zip(&wins)
+                    .enumerate()
+                    .map(|(ci, ((_, pf), &win))| {
+                        if m == 0 || misses(pf, &win, lo, hi) {
+                            return Part::new();
+                        }
                         crate::simd::project_mask(
                             pf,
                             (&x[..m], &y[..m], &z[..m]),
-                            lim,
+                            win,
                             (&mut a[..m], &mut b[..m], &mut w[..m]),
                             &mut keep[..m],
                         );
-                        let mut out = Part::new();
+                        let kept = keep[..m].iter().map(|&k| k as usize).sum::<usize>();
+                        let mut out = Part::with_capacity(kept);
+                        if kept == 0 {
+                            return out;
+                        }
+                        let region = regions.map(|r| &r[ci]);
+                        let nb = n_buckets(cams[ci].1 as f32);
                         // most points miss a camera: skip 8 at a time
                         for (g, k8) in keep[..m].chunks(8).enumerate() {
                             if k8.iter().all(|&k| k == 0) {
@@ -191,10 +429,17 @@ pub fn on_images(points: &ArrayView2<f32>, cams: &[(Proj, f64, f64)], near: f64)
                             }
                             for (j, &k) in k8.iter().enumerate() {
                                 let i = 8 * g + j;
+                                // the kernel divided a, b into u, v and tested them
                                 if k != 0 {
-                                    let (u, v) = (a[i] / w[i], b[i] / w[i]);
-                                    if u < lim.0 && v < lim.1 {
-                                        out.push(((s + i) as u32, u, v, w[i]));
+                                    let col = bucket_of(a[i], nb);
+                                    if region.is_none_or(|r| r.holds(col)) {
+                                        out.push(Hit {
+                                            row: (s + i) as u32,
+                                            col: col as u16,
+                                            u: a[i],
+                                            v: b[i],
+                                            depth: w[i],
+                                        });
                                     }
                                 }
                             }
@@ -206,26 +451,33 @@ pub fn on_images(points: &ArrayView2<f32>, cams: &[(Proj, f64, f64)], near: f64)
         )
         .collect();
     (0..cams.len())
-        .map(|ci| {
-            bucketed(
-                parts.iter().flat_map(|p| p[ci].iter().copied()),
-                cams[ci].1 as f32,
-            )
-        })
+        .into_par_iter()
+        .map(|ci| bucketed(&parts, ci, cams[ci].1 as f32))
         .collect()
 }
 
-/// Counting sort of the accepted points by column bucket (stable: ascending
-/// row index within a bucket).
-fn bucketed(pts: impl Iterator<Item = (u32, f32, f32, f32)> + Clone, width: f32) -> OnImage {
-    let nb = (width / BUCKET).ceil() as usize + 1;
-    let col = |u: f32| ((u / BUCKET) as usize).min(nb - 1);
-    let mut bucket = vec![0u32; nb + 1];
-    for (_, u, _, _) in pts.clone() {
-        bucket[col(u) + 1] += 1;
+/// Counting sort of camera `ci`'s accepted points by column bucket (stable:
+/// ascending row index within a bucket).
+fn bucketed(parts: &[Vec<Part>], ci: usize, width: f32) -> OnImage {
+    let nb = n_buckets(width);
+    let pts = || parts.iter().flat_map(|p| p[ci].iter());
+    // two interleaved histograms: neighbouring points mostly share a bucket,
+    // and one histogram would chain every increment on the previous one
+    let mut hist = vec![0u32; 2 * nb];
+    for part in parts {
+        let p = &part[ci];
+        let mut pairs = p.chunks_exact(2);
+        for q in &mut pairs {
+            hist[q[0].col as usize] += 1;
+            hist[nb + q[1].col as usize] += 1;
+        }
+        for q in pairs.remainder() {
+            hist[q.col as usize] += 1;
+        }
     }
+    let mut bucket = vec![0u32; nb + 1];
     for b in 0..nb {
-        bucket[b + 1] += bucket[b];
+        bucket[b + 1] = bucket[b] + hist[b] + hist[nb + b];
     }
     let total = bucket[nb] as usize;
     let mut fill = bucket.clone();
@@ -236,11 +488,11 @@ fn bucketed(pts: impl Iterator<Item = (u32, f32, f32, f32)> + Clone, width: f32)
         depth: vec![0.0; total],
         bucket,
     };
-    for (i, u, v, w) in pts {
-        let k = &mut fill[col(u)];
+    for h in pts() {
+        let k = &mut fill[h.col as usize];
         let q = *k as usize;
         *k += 1;
-        (out.idx[q], out.u[q], out.v[q], out.depth[q]) = (i, u, v, w);
+        (out.idx[q], out.u[q], out.v[q], out.depth[q]) = (h.row, h.u, h.v, h.depth);
     }
     out
 }
@@ -260,13 +512,19 @@ impl OnImage {
     /// Positions (into this struct's arrays) of the points inside `rect`.
     pub fn inside(&self, rect: [f64; 4]) -> Vec<usize> {
         let [x1, y1, x2, y2] = rect.map(|v| v as f32);
-        let nb = self.bucket.len() - 1;
-        let b0 = ((x1.max(0.0) / BUCKET) as usize).min(nb);
-        let b1 = ((x2.max(0.0) / BUCKET) as usize + 1).min(nb);
+        let (b0, b1) = bucket_span(x1, x2, self.bucket.len() - 1);
         let (s, e) = (self.bucket[b0] as usize, self.bucket[b1] as usize);
-        (s..e)
-            .filter(|&k| self.u[k] >= x1 && self.u[k] < x2 && self.v[k] >= y1 && self.v[k] < y2)
-            .collect()
+        // branch-free compaction: about half the points of the columns are
+        // in the box, which a filter's branch would mispredict
+        let (u, v) = (&self.u[s..e], &self.v[s..e]);
+        let mut out = vec![0usize; e - s];
+        let mut c = 0;
+        for (k, (&uk, &vk)) in u.iter().zip(v).enumerate() {
+            out[c] = s + k;
+            c += ((uk >= x1) & (uk < x2) & (vk >= y1) & (vk < y2)) as usize;
+        }
+        out.truncate(c);
+        out
     }
 }
 
@@ -280,11 +538,16 @@ pub fn crop_frustum(
     height: f64,
     near: f64,
 ) -> (Vec<i64>, Vec<i64>) {
-    let img = on_image(&points, p, width, height, near);
-    let lists: Vec<Vec<i64>> = (0..boxes2d.nrows())
-        .into_par_iter()
-        .map(|k| {
-            let r = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
+    let rects: Vec<[f64; 4]> = (0..boxes2d.nrows())
+        .map(|k| std::array::from_fn(|j| boxes2d[[k, j]] as f64))
+        .collect();
+    let region = [Region::new(&rects, width)];
+    let img = on_images(&points, &[(*p, width, height)], near, Some(&region))
+        .pop()
+        .unwrap_or_else(OnImage::empty);
+    let lists: Vec<Vec<i64>> = rects
+        .par_iter()
+        .map(|&r| {
             // buckets order the points by column; the contract is ascending rows
             let mut rows: Vec<i64> = img.inside(r).into_iter().map(|q| img.idx[q] as i64).collect();
             rows.sort_unstable();
@@ -297,6 +560,41 @@ pub fn crop_frustum(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn regions_and_culling_keep_every_box_crop() {
+        // a ring of points around a camera looking along +x: chunks behind it
+        // are culled, and the region keeps exactly what the boxes crop
+        let p = Proj::new(
+            500.0, -500.0, 0.0, 0.0, 250.0, 0.0, -500.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        );
+        let n = 5000;
+        let pts = ndarray::Array2::from_shape_fn((n, 3), |(i, c)| {
+            let az = i as f32 / n as f32 * std::f32::consts::TAU - std::f32::consts::PI;
+            let r = 5.0 + (i % 13) as f32;
+            [r * az.cos(), r * az.sin(), -1.5 + (i % 7) as f32 * 0.4][c]
+        });
+        let rects = [
+            [100.0, 50.0, 300.0, 400.0],
+            [650.0, 0.0, 1000.0, 500.0],
+            [480.0, 240.0, 481.0, 241.0],
+        ];
+        let cams = [(p, 1000.0, 500.0)];
+        let all = on_images(&pts.view(), &cams, 1e-5, None).pop().unwrap();
+        let reg = [Region::new(&rects, 1000.0)];
+        let some = on_images(&pts.view(), &cams, 1e-5, Some(&reg)).pop().unwrap();
+        assert!(some.idx.len() < all.idx.len());
+        for r in rects {
+            let a: Vec<u32> = all.inside(r).into_iter().map(|q| all.idx[q]).collect();
+            let b: Vec<u32> = some.inside(r).into_iter().map(|q| some.idx[q]).collect();
+            assert_eq!(a, b);
+        }
+        // a chunk behind the camera is missed, one in front is not
+        let pf = proj_f32(&p);
+        let win = reg[0].window(1000.0, 500.0, 1e-5);
+        assert!(misses(&pf, &win, [-9.0, -1.0, -1.0], [-5.0, 1.0, 1.0]));
+        assert!(!misses(&pf, &win, [5.0, -1.0, -1.0], [9.0, 1.0, 1.0]));
+    }
 
     #[test]
     fn crop_keeps_front_points_in_half_open_box() {

@@ -25,19 +25,24 @@
 //! its object points afterwards ([`refine`]).
 //!
 //! Speed: one pass over the sweep projects it into every camera that has
-//! boxes; a frustum's candidates are generated a depth step at a time, all
-//! shapes at once in f32 SIMD (`candidates.rs`); the density count sorts the
-//! frustum points by camera depth (radix sort) and tests groups of candidates
-//! only against the points within their depth extent (a box's depth range is
-//! that of its corners, since depth is affine), with the SIMD tile kernel of
-//! `boxes.rs`; frustums run in parallel, and so do the depth steps of large
-//! frustums.
+//! boxes, keeping only the points that its boxes can reach (`frustum.rs`:
+//! chunks of the azimuth-ordered sweep that a camera cannot see are skipped
+//! whole); a frustum's candidates are generated a depth step at a time, all
+//! shapes at once in f32 SIMD (`candidates.rs`; the shapes of an anchor are
+//! built once per call and the buffers reused from frustum to frustum); the
+//! frustum points are sorted by camera depth once (radix sort, or a packed
+//! key sort when short), which gives the depth quantiles, and each candidate
+//! is tested only against the points within its own depth extent (a box's
+//! depth range is that of its corners, since depth is affine), found from the
+//! sorted depth keys, with the SIMD window kernel [`count_windows_generic`];
+//! frustums run in parallel, and so do the candidates of large frustums.
 
-use crate::boxes::{BoxConst, Soa, count_into};
+use crate::boxes::{BoxConst, Soa};
 use crate::candidates::{ShapeSet, StepIn, StepOut};
-use crate::frustum::{OnImage, on_images, proj_f32};
+use crate::frustum::{OnImage, Region, on_images, proj_f32};
 use crate::iou::rect_iou;
 use crate::project::{Projection, rect_and_depths};
+use crate::simd::min_max;
 use crate::{Error, Proj};
 use nalgebra::{Matrix3, Vector3};
 use ndarray::ArrayView2;
@@ -242,14 +247,13 @@ impl CamData<'_> {
 }
 
 /// A candidate that passed the range and IoU gates.
+/// (Its inside-test constants and depth window are kept beside it, in
+/// [`Scratch`], for the density count.)
 struct Cand {
-    bbox: [f64; 7],
-    /// (sin, cos) of the heading, as `boxes::trig` gives them
-    trig: (f32, f32),
+    centre: [f32; 3],
+    /// the shape
+    j: usize,
     iou: f64,
-    step: usize,
-    dmin: f64,
-    dmax: f64,
 }
 
 /// Seek one 3D box per 2D box.
@@ -270,7 +274,18 @@ pub fn seek(
         .iter()
         .map(|&c| (cameras[c].p, cameras[c].width, cameras[c].height))
         .collect();
-    let mut imgs = on_images(&points, &views, prm.crop_near).into_iter();
+    // each camera keeps only the points its boxes can reach
+    let regions: Vec<Region> = used
+        .iter()
+        .map(|&c| {
+            let rects: Vec<[f64; 4]> = (0..boxes2d.nrows())
+                .filter(|&k| cam_of[k] == c)
+                .map(|k| std::array::from_fn(|j| boxes2d[[k, j]] as f64))
+                .collect();
+            Region::new(&rects, cameras[c].width)
+        })
+        .collect();
+    let mut imgs = on_images(&points, &views, prm.crop_near, Some(&regions)).into_iter();
     let mut data = Vec::with_capacity(cameras.len());
     for (c, cam) in cameras.iter().enumerate() {
         let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();
@@ -286,24 +301,101 @@ pub fn seek(
     }
     let ground = (prm.height_mode == HeightMode::Ground || prm.refine)
         .then(|| GroundGrid::new(&points, prm.max_range + 20.0));
+    // the candidate shapes of each distinct anchor (boxes of one class share them)
+    let mut anchor_list: Vec<[f32; 3]> = Vec::new();
+    let shape_of: Vec<usize> = (0..boxes2d.nrows())
+        .map(|k| {
+            let a: [f32; 3] = std::array::from_fn(|j| anchors[[k, j]]);
+            match anchor_list
+                .iter()
+                .position(|b| b.map(f32::to_bits) == a.map(f32::to_bits))
+            {
+                Some(i) => i,
+                None => {
+                    anchor_list.push(a);
+                    anchor_list.len() - 1
+                }
+            }
+        })
+        .collect();
+    let shapes: Vec<Shapes> = anchor_list
+        .iter()
+        .map(|a| Shapes::new(a.map(|v| v as f64), prm))
+        .collect();
     Ok((0..boxes2d.nrows())
         .into_par_iter()
-        .map(|k| {
+        .map_init(Scratch::default, |scratch, k| {
             let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
-            let anchor: [f64; 3] = std::array::from_fn(|j| anchors[[k, j]] as f64);
-            seek_one(&points, &data[cam_of[k]], rect, anchor, ground.as_ref(), prm)
+            let cd = &data[cam_of[k]];
+            let sh = &shapes[shape_of[k]];
+            seek_one(&points, cd, rect, sh, ground.as_ref(), prm, scratch)
         })
         .collect())
+}
+
+/// The candidate shapes of one anchor, with what every frustum reads of them.
+struct Shapes {
+    anchor: [f64; 3],
+    set: ShapeSet,
+    /// (sin, cos) of each shape's heading, as `boxes::trig` gives them
+    trigs: Vec<(f32, f32)>,
+    /// largest half-diagonal of a footprint (m)
+    reach: f64,
+    /// half sizes of the inside test, f32 as in `BoxConst::with_trig`:
+    /// dx/2 + margin, dy/2 + margin, dz/2
+    half: Vec<[f32; 3]>,
+}
+
+impl Shapes {
+    fn new(anchor: [f64; 3], prm: &Params) -> Self {
+        let set = ShapeSet::new(anchor, &prm.headings, &prm.scales);
+        let reach = set
+            .dims
+            .iter()
+            .map(|d| 0.5 * d[0].hypot(d[1]))
+            .fold(0.0, f64::max);
+        let trigs = set
+            .heading
+            .iter()
+            .map(|&h| crate::boxes::trig(h as f32))
+            .collect();
+        let m = prm.inside_margin;
+        let half = set
+            .dims
+            .iter()
+            .map(|d| [d[0] as f32 / 2.0 + m, d[1] as f32 / 2.0 + m, d[2] as f32 / 2.0])
+            .collect();
+        Shapes {
+            anchor,
+            set,
+            trigs,
+            reach,
+            half,
+        }
+    }
+}
+
+/// Buffers one thread reuses from frustum to frustum.
+#[derive(Default)]
+struct Scratch {
+    out: StepOut,
+    cz: Vec<f32>,
+    cands: Vec<Cand>,
+    /// inside-test constants and depth-key window of each candidate
+    bc: Vec<BoxConst>,
+    lim: Vec<(u32, u32)>,
 }
 
 fn seek_one(
     points: &ArrayView2<f32>,
     cd: &CamData,
     rect: [f64; 4],
-    anchor: [f64; 3],
+    shapes: &Shapes,
     ground: Option<&GroundGrid>,
     prm: &Params,
+    scratch: &mut Scratch,
 ) -> Found {
+    let anchor = shapes.anchor;
     let members = cd.img.inside(rect);
     let n = members.len();
     let hground = if prm.height_mode == HeightMode::Ground {
@@ -339,10 +431,12 @@ fn seek_one(
         }
     }
     let members: Vec<usize> = obj.iter().map(|&k| members[k]).collect();
-    // depth window from the (object) frustum points' camera depth
-    let mut depth: Vec<f64> = members.iter().map(|&q| cd.img.depth[q] as f64).collect();
-    let d_lo = quantile(&mut depth, prm.depth_quantiles.0).max(prm.depth_range.0);
-    let d_hi = quantile(&mut depth, prm.depth_quantiles.1).min(prm.depth_range.1);
+    // The (object) frustum points sorted by camera depth, once: the depth
+    // window reads its quantiles off them, and the density count tests each
+    // candidate only against the points within its depth extent.
+    let fp = Frustum::new(points, &members, cd);
+    let d_lo = fp.quantile(prm.depth_quantiles.0).max(prm.depth_range.0);
+    let d_hi = fp.quantile(prm.depth_quantiles.1).min(prm.depth_range.1);
 
     // frustum solid: corners (right,bottom) (right,top) (left,top) (left,bottom), near then far
     let [x1, y1, x2, y2] = rect;
@@ -351,23 +445,12 @@ fn seek_one(
         let d = if i < 4 { d_lo } else { d_hi };
         cd.unproject(uv[i % 4][0], uv[i % 4][1], d)
     });
-    let rows: Vec<usize> = members.iter().map(|&q| cd.img.idx[q] as usize).collect();
-    // the frustum points' xyz, gathered once (the clamp, the density count
-    // and the refinement all read them)
-    let xyz: Vec<[f32; 3]> = rows
-        .iter()
-        .map(|&r| [points[[r, 0]], points[[r, 1]], points[[r, 2]]])
-        .collect();
     if prm.clamp_to_points {
         // axis by axis in the LiDAR frame, as the authors (clamp_bottom = 1):
         // bounds = intersection of the points' and the corners' extents
-        for a in 0..3 {
-            let (mut pmin, mut pmax) = (f64::INFINITY, f64::NEG_INFINITY);
-            for q in &xyz {
-                let v = q[a] as f64;
-                pmin = pmin.min(v);
-                pmax = pmax.max(v);
-            }
+        for (a, col) in [&fp.pts.x, &fp.pts.y, &fp.pts.z].into_iter().enumerate() {
+            let (pmin, pmax) = min_max(&col[..fp.len]);
+            let (pmin, pmax) = (pmin as f64, pmax as f64);
             let cmin = fr.iter().map(|c| c[a]).fold(f64::INFINITY, f64::min);
             let cmax = fr.iter().map(|c| c[a]).fold(f64::NEG_INFINITY, f64::max);
             let (lo, hi) = (pmin.max(cmin), pmax.min(cmax));
@@ -382,21 +465,20 @@ fn seek_one(
 
     // every (heading, scale) shape, placed at each depth step at once
     let kd = prm.depth_steps;
-    let set = ShapeSet::new(anchor, &prm.headings, &prm.scales);
-    let reach = set
-        .dims
-        .iter()
-        .map(|d| 0.5 * d[0].hypot(d[1]))
-        .fold(0.0, f64::max);
+    let (set, trigs, reach) = (&shapes.set, &shapes.trigs, shapes.reach);
     let pf = proj_f32(&cd.cam.p);
-    let mut out = StepOut::default();
-    let mut cz = vec![0f32; set.padded];
-    let mut cands: Vec<Cand> = Vec::with_capacity(kd * set.n);
-    let trigs: Vec<(f32, f32)> = set
-        .heading
-        .iter()
-        .map(|&h| crate::boxes::trig(h as f32))
-        .collect();
+    let Scratch {
+        out,
+        cz,
+        cands,
+        bc,
+        lim,
+    } = scratch;
+    cz.resize(set.padded, 0.0);
+    cands.clear();
+    bc.clear();
+    lim.clear();
+    let pad = depth_pad(cd, prm.inside_margin);
     let mut any_in_range = false;
     for step in 0..kd {
         let t = if kd > 1 {
@@ -414,7 +496,7 @@ fn seek_one(
         let inp = StepIn {
             cx: c[0] as f32,
             cy: c[1] as f32,
-            cz: &cz,
+            cz,
             move_z: ground_z.is_none(), // the ground fixed z: move in the ground plane only
             inv_temperature: (1.0 / prm.front_temperature) as f32,
             max_range: prm.max_range as f32,
@@ -423,7 +505,7 @@ fn seek_one(
             height: cd.cam.height as f32,
             rect: rect.map(|v| v as f32),
         };
-        crate::simd::seek_step(&set, inp, &mut out);
+        crate::simd::seek_step(set, inp, out);
         #[allow(clippy::needless_range_loop)] // j indexes a dozen parallel arrays
         for j in 0..set.n {
             if !out.in_range[j] {
@@ -449,15 +531,20 @@ fn seek_one(
             if iou <= prm.min_iou {
                 continue;
             }
-            let d = set.dims[j];
-            cands.push(Cand {
-                bbox: [centre[0], centre[1], centre[2], d[0], d[1], d[2], set.heading[j]],
-                trig: trigs[j],
-                iou,
-                step,
-                dmin,
-                dmax,
+            let c = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
+            let ([hx, hy, hz], (sin, cos)) = (shapes.half[j], trigs[j]);
+            bc.push(BoxConst {
+                cx: c[0],
+                cy: c[1],
+                cz: c[2],
+                cos,
+                sin,
+                hx,
+                hy,
+                hz,
             });
+            lim.push(key_window(dmin - pad, dmax + pad));
+            cands.push(Cand { centre: c, j, iou });
         }
     }
     if cands.is_empty() {
@@ -469,7 +556,7 @@ fn seek_one(
         return Found::none(r, n);
     }
 
-    let counts = density_counts(&xyz, &members, cd, &cands, prm.inside_margin);
+    let counts = density_counts(&fp, bc, lim);
     let cmax = counts.iter().copied().max().unwrap_or(0) as f64;
     let scores: Vec<f64> = cands
         .iter()
@@ -483,14 +570,26 @@ fn seek_one(
     let i = scores.iter().position(|&s| s >= top - 1e-6).unwrap_or(0);
     let best = (i, scores[i]);
     let (i, score) = best;
-    let mut bbox = cands[i].bbox;
+    let (c, j) = (cands[i].centre, cands[i].j);
+    let d = set.dims[j];
+    let mut bbox = [
+        c[0] as f64,
+        c[1] as f64,
+        c[2] as f64,
+        d[0],
+        d[1],
+        d[2],
+        set.heading[j],
+    ];
     let mut iou = cands[i].iou;
     if prm.refine
         && let Some(g) = ground
     {
-        let pts: Vec<[f64; 3]> = rows
+        // the points in crop order (the clustering's labels follow it)
+        let pts: Vec<[f64; 3]> = members
             .iter()
-            .map(|&r| {
+            .map(|&q| {
+                let r = cd.img.idx[q] as usize;
                 [
                     points[[r, 0]] as f64,
                     points[[r, 1]] as f64,
@@ -708,16 +807,23 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
         .unwrap_or_default()
 }
 
-/// Indices that sort `keys` ascending (stable LSD radix sort, 3 passes of
-/// 11 bits): frustum sizes reach tens of thousands, where a comparison sort
-/// was a tenth of the seek.
+/// Indices that sort `keys` ascending, stably (ties in index order). Short
+/// inputs sort (key, index) pairs packed in a u64; longer ones run an LSD
+/// radix sort of 3 passes of 11 bits: frustum sizes reach tens of thousands,
+/// where a comparison sort was a tenth of the seek, and most are under a few
+/// hundred, where the radix sort's 3 x 2048 buckets would cost more than the keys.
 pub fn radix_argsort(keys: &[u32]) -> Vec<usize> {
     let n = keys.len();
-    let mut idx: Vec<u32> = (0..n as u32).collect();
-    if n < 64 {
-        idx.sort_by_key(|&i| keys[i as usize]);
-        return idx.into_iter().map(|i| i as usize).collect();
+    if n < 512 {
+        let mut packed: Vec<u64> = keys
+            .iter()
+            .enumerate()
+            .map(|(i, &k)| ((k as u64) << 32) | i as u64)
+            .collect();
+        packed.sort_unstable();
+        return packed.into_iter().map(|p| (p & 0xffff_ffff) as usize).collect();
     }
+    let mut idx: Vec<u32> = (0..n as u32).collect();
     let mut tmp = vec![0u32; n];
     for pass in 0..3 {
         let shift = 11 * pass;
@@ -739,76 +845,195 @@ pub fn radix_argsort(keys: &[u32]) -> Vec<usize> {
     idx.into_iter().map(|i| i as usize).collect()
 }
 
-/// Frustum points inside each candidate. Points are sorted by camera depth
-/// once; a depth step's candidates only see the points between their nearest
-/// and farthest corner depth.
-fn density_counts(
-    xyz: &[[f32; 3]],
-    members: &[usize],
-    cd: &CamData,
-    cands: &[Cand],
-    margin: f32,
-) -> Vec<u32> {
-    // depths are > 0, where the f32 bit pattern orders like the value
-    let keys: Vec<u32> = members.iter().map(|&m| cd.img.depth[m].to_bits()).collect();
-    let order = radix_argsort(&keys);
-    let sorted_depth: Vec<f64> = order.iter().map(|&o| cd.img.depth[members[o]] as f64).collect();
-    let pts = Soa {
-        x: order.iter().map(|&o| xyz[o][0]).collect(),
-        y: order.iter().map(|&o| xyz[o][1]).collect(),
-        z: order.iter().map(|&o| xyz[o][2]).collect(),
-    };
-    // group candidates by depth step (they are pushed in step order)
-    let mut groups: Vec<(usize, usize)> = Vec::new();
-    let mut start = 0;
-    for i in 1..=cands.len() {
-        if i == cands.len() || cands[i].step != cands[start].step {
-            groups.push((start, i));
-            start = i;
+/// Lanes of a block of [`count_windows_generic`].
+pub const LANES: usize = 16;
+
+/// A frustum's points sorted by camera depth, xyz as structure of arrays.
+struct Frustum {
+    /// number of points
+    len: usize,
+    /// camera depth (> 0) as f32 bits, ascending (positive floats order like
+    /// their bit patterns), then `LANES` u32::MAX
+    keys: Vec<u32>,
+    /// every `LANES`-th key, padded with u32::MAX to a multiple of `LANES`
+    coarse: Vec<u32>,
+    /// `len` points, then `LANES` NaN (never inside a box) so that the last
+    /// block of a depth window can always read `LANES` values
+    pts: Soa,
+}
+
+impl Frustum {
+    fn new(points: &ArrayView2<f32>, members: &[usize], cd: &CamData) -> Self {
+        // depths are > 0, where the f32 bit pattern orders like the value
+        let keys: Vec<u32> = members.iter().map(|&m| cd.img.depth[m].to_bits()).collect();
+        let order = radix_argsort(&keys);
+        let len = members.len();
+        let mut sorted: Vec<u32> = Vec::with_capacity(len + LANES);
+        sorted.extend(order.iter().map(|&o| keys[o]));
+        let mut coarse: Vec<u32> = sorted.iter().step_by(LANES).copied().collect();
+        coarse.resize(coarse.len().div_ceil(LANES) * LANES, u32::MAX);
+        sorted.resize(len + LANES, u32::MAX);
+        let (mut x, mut y, mut z) = (
+            Vec::with_capacity(len + LANES),
+            Vec::with_capacity(len + LANES),
+            Vec::with_capacity(len + LANES),
+        );
+        let flat = points.as_slice();
+        for &o in &order {
+            let r = cd.img.idx[members[o]] as usize;
+            let p = match flat {
+                // C order: the row is one slice (no per-element index checks)
+                Some(f) => {
+                    let c = points.ncols();
+                    [f[r * c], f[r * c + 1], f[r * c + 2]]
+                }
+                None => [points[[r, 0]], points[[r, 1]], points[[r, 2]]],
+            };
+            x.push(p[0]);
+            y.push(p[1]);
+            z.push(p[2]);
+        }
+        for v in [&mut x, &mut y, &mut z] {
+            v.resize(len + LANES, f32::NAN);
+        }
+        Frustum {
+            len,
+            keys: sorted,
+            coarse,
+            pts: Soa { x, y, z },
         }
     }
-    // The inside test reaches `margin` beyond the box in x and y, so a box's
-    // depth extent is widened by that much (times the depth gradient |p2|),
-    // plus a millimetre so that float rounding never prunes an inside point.
+
+    /// numpy's default ("linear") quantile of the depths (as [`quantile`]).
+    fn quantile(&self, q: f64) -> f64 {
+        let n = self.len;
+        let h = (n - 1) as f64 * q;
+        let lo = h.floor() as usize;
+        let d = |i: usize| f32::from_bits(self.keys[i]) as f64;
+        let a = d(lo);
+        if lo + 1 >= n || h == lo as f64 {
+            return a;
+        }
+        let b = d(lo + 1);
+        a + (h - lo as f64) * (b - a)
+    }
+}
+
+/// Depth-key bounds `(lo, hi)` of a window: the depths `d` (> 0) with
+/// `lo <= bits(d) <= hi` are those with `d_lo <= d <= d_hi` in f64.
+fn key_window(d_lo: f64, d_hi: f64) -> (u32, u32) {
+    // smallest f32 >= d_lo, and largest f32 <= d_hi, as bits (all depths are > 0)
+    let lo = if d_lo <= 0.0 {
+        0
+    } else {
+        let f = d_lo as f32;
+        f.to_bits() + ((f as f64) < d_lo) as u32
+    };
+    let hi = if d_hi <= 0.0 {
+        0
+    } else {
+        let f = d_hi as f32;
+        f.to_bits() - ((f as f64) > d_hi) as u32
+    };
+    (lo, hi)
+}
+
+/// Number of the sorted, padded `keys` below `t` (<= 0x7F80_0000: the
+/// padding never counts), found on the `coarse` keys (every `LANES`-th) first:
+/// by counting the coarse keys below `t` (vectorised; frustums are mostly a
+/// few hundred points), or by binary search for the largest frustums, then by
+/// counting within one block of `LANES` keys.
+#[inline(always)]
+fn rank(keys: &[u32], coarse: &[u32], t: u32) -> usize {
+    let c = if coarse.len() <= 8 * LANES {
+        coarse.iter().map(|&k| (k < t) as u32).sum::<u32>() as usize
+    } else {
+        coarse.partition_point(|&k| k < t)
+    };
+    if c == 0 {
+        return 0;
+    }
+    // keys[base] < t <= keys[base + LANES]
+    let base = (c - 1) * LANES;
+    base + keys[base..base + LANES]
+        .iter()
+        .map(|&k| (k < t) as u32)
+        .sum::<u32>() as usize
+}
+
+/// `out[j]` = the points with depth key in `lim[j]` (inclusive) inside
+/// `boxes[j]`; `keys` sorted ascending (see [`rank`] for them and `coarse`),
+/// `x, y, z` the points in that order.
+///
+/// Each window is swept in blocks of [`LANES`] points; the last, partial block
+/// reads past the window (the arrays must hold `LANES - 1` values beyond the
+/// last point) and masks the lanes beyond it, so no scalar remainder loop
+/// runs: depth windows are mostly tens to hundreds of points. Written for
+/// auto-vectorisation; `simd.rs` compiles it per ISA.
+#[inline(always)]
+pub fn count_windows_generic(
+    (keys, coarse): (&[u32], &[u32]),
+    (x, y, z): (&[f32], &[f32], &[f32]),
+    boxes: &[BoxConst],
+    lim: &[(u32, u32)],
+    out: &mut [u32],
+) {
+    for ((b, &(klo, khi)), o) in boxes.iter().zip(lim).zip(out.iter_mut()) {
+        // keys <= khi are the keys < khi + 1 (khi is below the infinity's bits)
+        let s = rank(keys, coarse, klo);
+        let e = rank(keys, coarse, khi + 1).max(s);
+        let mut acc = [0u32; LANES];
+        let (wx, wy, wz) = (&x[s..e], &y[s..e], &z[s..e]);
+        for ((bx, by), bz) in wx
+            .chunks_exact(LANES)
+            .zip(wy.chunks_exact(LANES))
+            .zip(wz.chunks_exact(LANES))
+        {
+            for l in 0..LANES {
+                acc[l] += b.contains(bx[l], by[l], bz[l]) as u32;
+            }
+        }
+        let i = s + (e - s) / LANES * LANES;
+        if i < e {
+            let rem = (e - i) as u32;
+            let (bx, by, bz) = (&x[i..i + LANES], &y[i..i + LANES], &z[i..i + LANES]);
+            for l in 0..LANES {
+                acc[l] += (b.contains(bx[l], by[l], bz[l]) & ((l as u32) < rem)) as u32;
+            }
+        }
+        *o = acc.iter().sum();
+    }
+}
+
+/// How far a box's depth window reaches beyond its corners' depth extent:
+/// the inside test reaches `margin` beyond the box in x and y, so by that
+/// much times the depth gradient |p2|, plus a millimetre so that float
+/// rounding never prunes an inside point.
+fn depth_pad(cd: &CamData, margin: f32) -> f64 {
     let p = &cd.cam.p;
     let grad = (p[(2, 0)].powi(2) + p[(2, 1)].powi(2) + p[(2, 2)].powi(2)).sqrt();
-    let pad = grad * (margin as f64 * std::f64::consts::SQRT_2) + 1e-3;
-    let count_group = |&(a, b): &(usize, usize)| -> Vec<u32> {
-        // Candidates with similar depth extents share a pass over the points
-        // between them (the tile kernel amortises its loads over the boxes).
-        let mut order: Vec<usize> = (a..b).collect();
-        order.sort_unstable_by(|&i, &j| cands[i].dmin.total_cmp(&cands[j].dmin));
-        let mut out = vec![0u32; b - a];
-        for chunk in order.chunks(8) {
-            let lo = chunk.iter().map(|&i| cands[i].dmin).fold(f64::INFINITY, f64::min) - pad;
-            let hi = chunk
-                .iter()
-                .map(|&i| cands[i].dmax)
-                .fold(f64::NEG_INFINITY, f64::max)
-                + pad;
-            let s = sorted_depth.partition_point(|&d| d < lo);
-            let e = sorted_depth.partition_point(|&d| d <= hi);
-            // stack buffers: this runs for every 8 candidates of every frustum
-            let mut bc = [BoxConst::default(); 8];
-            for (slot, &i) in bc.iter_mut().zip(chunk) {
-                let (sn, cs) = cands[i].trig;
-                *slot = BoxConst::with_trig(cands[i].bbox.map(|v| v as f32), cs, sn, margin);
-            }
-            let mut cnt = [0u32; 8];
-            let k = chunk.len();
-            count_into(&pts.x[s..e], &pts.y[s..e], &pts.z[s..e], &bc[..k], &mut cnt[..k]);
-            for (&i, &n) in chunk.iter().zip(&cnt) {
-                out[i - a] = n;
-            }
-        }
-        out
-    };
-    let work = xyz.len() * cands.len();
-    if work > 1 << 20 {
-        groups.par_iter().flat_map_iter(count_group).collect()
+    grad * (margin as f64 * std::f64::consts::SQRT_2) + 1e-3
+}
+
+/// Frustum points inside each candidate (`bc`, with its depth-key window
+/// `lim`). A candidate only sees the points between its nearest and farthest
+/// corner depth (depth is affine, so those bound the box), plus
+/// [`depth_pad`]: a window of the depth-sorted points.
+fn density_counts(fp: &Frustum, bc: &[BoxConst], lim: &[(u32, u32)]) -> Vec<u32> {
+    let mut out = vec![0u32; bc.len()];
+    let keys = (&fp.keys[..], &fp.coarse[..]);
+    let xyz = (&fp.pts.x[..], &fp.pts.y[..], &fp.pts.z[..]);
+    if fp.len * bc.len() > 1 << 20 {
+        // large frustums: split the candidates over the threads
+        const CHUNK: usize = 64;
+        out.par_chunks_mut(CHUNK)
+            .zip(bc.par_chunks(CHUNK))
+            .zip(lim.par_chunks(CHUNK))
+            .for_each(|((o, b), l)| crate::simd::count_windows(keys, xyz, b, l, o));
     } else {
-        groups.iter().flat_map(count_group).collect()
+        crate::simd::count_windows(keys, xyz, bc, lim, &mut out);
     }
+    out
 }
 
 #[cfg(test)]
@@ -826,6 +1051,59 @@ mod tests {
             assert!(keys[w[0]] < keys[w[1]] || (keys[w[0]] == keys[w[1]] && w[0] < w[1]));
         }
         assert_eq!(radix_argsort(&[3, 1, 2]), vec![1, 2, 0]);
+    }
+
+    #[test]
+    fn windows_count_like_brute_force() {
+        // points on a line of depths with repeats, boxes of every window size
+        let n: usize = 300;
+        let depth: Vec<f32> = (0..n).map(|i| 2.0 + (i / 3) as f32 * 0.1).collect();
+        let mut keys: Vec<u32> = depth.iter().map(|d| d.to_bits()).collect();
+        let coarse_len = n.div_ceil(LANES).div_ceil(LANES) * LANES;
+        let mut coarse: Vec<u32> = keys.iter().step_by(LANES).copied().collect();
+        coarse.resize(coarse_len, u32::MAX);
+        keys.resize(n + LANES, u32::MAX);
+        let coord = |k: usize, i: usize| ((i * (7 + 3 * k)) % 17) as f32 * 0.25 - 2.0;
+        let mut pts: [Vec<f32>; 3] = std::array::from_fn(|k| (0..n).map(|i| coord(k, i)).collect());
+        for v in pts.iter_mut() {
+            v.resize(n + LANES, f32::NAN);
+        }
+        let bc: Vec<BoxConst> = (0..40)
+            .map(|m| {
+                let b = [
+                    0.1 * m as f32 - 2.0,
+                    0.3,
+                    -0.2,
+                    2.0 + 0.05 * m as f32,
+                    1.5,
+                    1.8,
+                    0.1 * m as f32,
+                ];
+                BoxConst::new(b, 0.01)
+            })
+            .collect();
+        for (d_lo, d_hi) in [
+            (0.0, 100.0),
+            (2.05, 2.05),
+            (2.1, 4.0),
+            (3.0, 3.3),
+            (9.0, 1.0),
+            (-1.0, 2.0),
+        ] {
+            let lim = vec![key_window(d_lo, d_hi); bc.len()];
+            let mut got = vec![0u32; bc.len()];
+            let xyz = (&pts[0][..], &pts[1][..], &pts[2][..]);
+            crate::simd::count_windows((&keys, &coarse), xyz, &bc, &lim, &mut got);
+            for (b, g) in bc.iter().zip(&got) {
+                let want = (0..n)
+                    .filter(|&i| {
+                        let d = depth[i] as f64;
+                        d >= d_lo && d <= d_hi && b.contains(pts[0][i], pts[1][i], pts[2][i])
+                    })
+                    .count() as u32;
+                assert_eq!(*g, want, "window ({d_lo}, {d_hi})");
+            }
+        }
     }
 
     #[test]

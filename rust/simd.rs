@@ -1,7 +1,8 @@
 //! Runtime CPU-feature dispatch for the point-in-box inner loop.
 //!
 //! Each kernel is written once (`boxes::count_tile_generic`,
-//! `frustum::project_mask_generic`: plain Rust that LLVM auto-vectorises) and
+//! `frustum::project_mask_generic`, `seek::count_windows_generic`, ...: plain
+//! Rust that LLVM auto-vectorises) and
 //! compiled three times: for AVX-512, for AVX2 and
 //! for the baseline target. A wheel is built for baseline x86-64 (SSE2), which
 //! alone reaches only about a third of the AVX-512 speed (PERFORMANCE.md 4.1).
@@ -12,8 +13,9 @@
 
 use crate::boxes::{BoxConst, count_tile_generic};
 use crate::candidates::{ShapeSet, StepIn, StepOut, step_generic};
-use crate::frustum::project_mask_generic;
+use crate::frustum::{Window, min_max_generic, project_mask_generic};
 use crate::project::clamp_rects_generic;
+use crate::seek::count_windows_generic;
 use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
@@ -33,18 +35,18 @@ type AbwMut<'a> = (&'a mut [f32], &'a mut [f32], &'a mut [f32]);
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
-fn mask_avx512(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), (a, b, w): AbwMut, keep: &mut [u8]) {
+fn mask_avx512(p: &[f32; 12], xyz: Xyz, lim: Window, (a, b, w): AbwMut, keep: &mut [u8]) {
     project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn mask_avx2(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), (a, b, w): AbwMut, keep: &mut [u8]) {
+fn mask_avx2(p: &[f32; 12], xyz: Xyz, lim: Window, (a, b, w): AbwMut, keep: &mut [u8]) {
     project_mask_generic(p, xyz, lim, a, b, w, keep)
 }
 
-/// Projection plus the in-front-and-on-image mask (`frustum::project_mask_generic`).
-pub fn project_mask(p: &[f32; 12], xyz: Xyz, lim: (f32, f32, f32), abw: AbwMut, keep: &mut [u8]) {
+/// Projection plus the in-front-and-in-window mask (`frustum::project_mask_generic`).
+pub fn project_mask(p: &[f32; 12], xyz: Xyz, lim: Window, abw: AbwMut, keep: &mut [u8]) {
     #[cfg(target_arch = "x86_64")]
     {
         match isa() {
@@ -170,4 +172,62 @@ pub fn count_tile(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &
         }
     }
     count_tile_generic(xs, ys, zs, boxes, out)
+}
+
+type Windows<'a> = (&'a [BoxConst], &'a [(u32, u32)]);
+/// sorted depth keys and every 16th of them (`seek::count_windows_generic`)
+type Keys<'a> = (&'a [u32], &'a [u32]);
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn windows_avx512(keys: Keys, xyz: Xyz, (b, lim): Windows, out: &mut [u32]) {
+    count_windows_generic(keys, xyz, b, lim, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn windows_avx2(keys: Keys, xyz: Xyz, (b, lim): Windows, out: &mut [u32]) {
+    count_windows_generic(keys, xyz, b, lim, out)
+}
+
+/// The seeker's density count, a depth window per box (`seek::count_windows_generic`).
+pub fn count_windows(keys: Keys, xyz: Xyz, boxes: &[BoxConst], lim: &[(u32, u32)], out: &mut [u32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { windows_avx512(keys, xyz, (boxes, lim), out) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { windows_avx2(keys, xyz, (boxes, lim), out) },
+            _ => {}
+        }
+    }
+    count_windows_generic(keys, xyz, boxes, lim, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn min_max_avx512(v: &[f32]) -> (f32, f32) {
+    min_max_generic(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn min_max_avx2(v: &[f32]) -> (f32, f32) {
+    min_max_generic(v)
+}
+
+/// (min, max) of finite values (`frustum::min_max_generic`).
+pub fn min_max(v: &[f32]) -> (f32, f32) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { min_max_avx512(v) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { min_max_avx2(v) },
+            _ => {}
+        }
+    }
+    min_max_generic(v)
 }
