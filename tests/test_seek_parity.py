@@ -125,3 +125,28 @@ def test_scores_agree(case):
     want = np.array([s if b is not None else np.nan for b, s in ref])
     ok = np.isfinite(want)
     np.testing.assert_allclose(res.score[ok], want[ok], atol=2e-5, err_msg=name)
+
+
+@pytest.mark.parametrize("spec", ["nusc1", "kitti"])
+@pytest.mark.parametrize("seed", [11, 14, 15])  # (KITTI seeds 12, 13 place too few objects)
+def test_same_box_on_other_scenes(spec, seed):
+    """The same comparison on scenes the benchmark never times (other seeds of the
+    workload generators): the per-candidate depth windows, the region filter of the
+    crop and the block kernels must not depend on the three benchmark frames."""
+    fs = dataclasses.replace(pr.FRAMES[spec], seed=seed, name=f"{spec}-{seed}")
+    fr = pr.make_frame(fs)
+    sp = pr.SeekParams()
+    ref = pr.seek_frame_numpy(fr, sp)
+    cfg = config_for(fr, sp)
+    res = fnp.seek(fr.points, fr.boxes2d, calibs(fr), labels=fr.box_cls.tolist(), cameras=fr.box_cam,
+                   config=cfg)
+    bad = []
+    for i, (box, _score) in enumerate(ref):
+        if box is None:
+            ok = not res.valid[i]
+        else:
+            iou = float(fnp.iou_3d(np.asarray(box, np.float32)[None], res.boxes[i : i + 1])[0, 0])
+            ok = bool(res.valid[i]) and iou >= 0.999
+        if not ok:
+            bad.append(i)
+    assert not bad, f"{fs.name}: frustums {bad} differ of {len(ref)}"
