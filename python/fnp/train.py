@@ -150,7 +150,8 @@ class TrainConfig:
         method: preset ("fixed" | "reference"), novel_labels ("seeker" |
             "none"), self_train, geometry_sim, density_sim, warmup_epochs,
             relabel_every, ema_momentum, min_score, base_precision (None = the
-            authors' rule only), calib_match_dist (m), novel_cls_weight,
+            authors' rule only; PRESETS["reference"] sets None, ``preset`` alone
+            does not), calib_match_dist (m), novel_cls_weight,
             bank_capacity, n_paste (None = the preset's 10).
         augmentation: augment, rot_range (rad, uniform +-), scale_range, flip.
         optimisation: epochs, batch_size (per process), lr (peak), weight_decay,
@@ -254,7 +255,7 @@ class TrainConfig:
 
 
 def _quick() -> TrainConfig:
-    # Sized for a 2-core CPU (about 7 minutes): 160 frames, 10 epochs (3 warm-up + 7
+    # Sized for a 2-core CPU (about 6 minutes): 160 frames, 10 epochs (3 warm-up + 7
     # self-training rounds). 48 frames x 8 epochs learnt only cars (benches/train_results.md).
     return TrainConfig(train_seeds=(0, 160), val_seeds=(100_000, 100_024), epochs=10,
                        warmup_epochs=3, lr=2e-3, num_workers=2, log_every=8)
