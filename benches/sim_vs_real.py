@@ -44,8 +44,13 @@ the `reference` and `fixed` seekers.
   projection but narrower (width ratio 0.68, IoU ~0.65: drawn around the
   person, not the 3D box), so the sim uses the object's *silhouette* box (its
   own image extent, occluders ignored, from a 16 x 16 camera-ray bundle
-  through the projected box, `fnp.sim.detector.visibility`; width ratio 0.75).
-  ``--label-box silhouette`` / ``projection`` use one rule for every class.
+  through the projected box, `fnp.sim.detector.visibility`; width ratio 0.75)
+  redrawn as an annotator would (`annotator_boxes`): width x 0.9 x lognormal
+  (0.18) (real ratio 0.68, log sd 0.23), centre shifted by N(0, 0.12) x the
+  projected width (real rms offset 0.12; ``--ped-width-scale``,
+  ``--ped-width-sigma``, ``--ped-shift-sigma``; the real seeker's lateral error
+  follows that offset). ``--label-box silhouette`` / ``projection`` use one
+  rule for every class (no redrawing).
 
     python benches/sim_vs_real.py [--data ../shared/data] [--frames 150] [--seed 1000]
 
@@ -109,7 +114,9 @@ def real_cases(data: Path) -> list[dict[str, Any]]:
 
 def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
               label_box: str = "kitti", min_visible_px: float = 300.0,
-              full_visible: float = 0.7) -> tuple[list[dict[str, Any]], dict[str, int]]:
+              full_visible: float = 0.7, ped_width_scale: float = 0.9,
+              ped_width_sigma: float = 0.18, ped_shift_sigma: float = 0.12,
+              ) -> tuple[list[dict[str, Any]], dict[str, int]]:
     """``n`` KITTI-profile frames as cases (see the module docstring for the filter),
     and the count of objects each filter step dropped."""
     cases = []
@@ -135,6 +142,11 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
                 np.zeros(len(cand), bool) if label_box == "projection"
                 else names[cand] == "Pedestrian")
             box2d[cand[use]] = sil[use]
+            ped = cand[names[cand] == "Pedestrian"] if label_box == "kitti" else cand[:0]
+            if len(ped):
+                box2d[ped] = annotator_boxes(box2d[ped], rects[ped], cal.width,
+                                             np.random.default_rng([s, 2]), ped_width_scale,
+                                             ped_width_sigma, ped_shift_sigma)
         seen = is_cls & fov & pts & ok & (vis > min_visible)
         small = (vis < full_visible) & (vis * area < min_visible_px)
         keep = seen & ~small
@@ -153,6 +165,32 @@ def sim_cases(n: int, seed: int, min_points: int = 5, min_visible: float = 0.2,
             dist=np.hypot(fr.boxes[idx, 0], fr.boxes[idx, 1]), npts=fr.num_points[idx],
         ))
     return cases, dropped
+
+
+def annotator_boxes(sil: np.ndarray, proj: np.ndarray, width: float, rng: np.random.Generator,
+                    scale: float, sigma: float, shift: float) -> np.ndarray:
+    """KITTI-annotator pedestrian 2D boxes from silhouette boxes ``sil`` (B, 4).
+
+    A KITTI pedestrian's 2D box was drawn in the image, around the body, apart
+    from its 3D box (drawn in the point cloud around the stride and arms).
+    Measured on the 17 real pedestrians of ../shared/data against their own 3D
+    box's projection ``proj`` (width ``wp``): the label box is as tall, its
+    width is 0.68 wp (geometric mean; log sd 0.23; the sim's silhouette 0.75,
+    log sd ~0.14) and its centre is off the projection's by 0.12 wp (rms;
+    median |offset| 0.09 wp; the silhouette's 0.01 wp). The seeker's lateral
+    error follows that offset (real median 0.13 m, silhouette boxes 0.03 m).
+    So: width x ``scale`` x lognormal(``sigma``), at most ``wp``; centre
+    shifted by N(0, ``shift``) x ``wp``; clipped to the image.
+    """
+    out = sil.astype(np.float64).copy()
+    if not len(out):
+        return out
+    wp = proj[:, 2] - proj[:, 0]
+    w = np.minimum((out[:, 2] - out[:, 0]) * scale * np.exp(sigma * rng.standard_normal(len(out))), wp)
+    c = 0.5 * (out[:, 0] + out[:, 2]) + shift * wp * rng.standard_normal(len(out))
+    out[:, 0] = np.clip(c - w / 2, 0.0, width - 1.0)
+    out[:, 2] = np.clip(c + w / 2, out[:, 0] + 1.0, width)
+    return out
 
 
 def recall_table(cases: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, float]]:
@@ -235,6 +273,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--label-box", choices=("kitti", "silhouette", "projection"), default="kitti",
                     help="sim input 2D boxes: KITTI's (projection for Car / Cyclist, "
                          "silhouette for Pedestrian; default), or one rule for all")
+    ap.add_argument("--ped-width-scale", type=float, default=0.9,
+                    help="kitti label boxes: pedestrian box width / silhouette width (median)")
+    ap.add_argument("--ped-width-sigma", type=float, default=0.18,
+                    help="kitti label boxes: log sd of that width factor")
+    ap.add_argument("--ped-shift-sigma", type=float, default=0.12,
+                    help="kitti label boxes: sd of the pedestrian box centre offset "
+                         "(fraction of the projected width)")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
@@ -243,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     rc = real_cases(args.data)
     sc, dropped = sim_cases(args.frames, args.seed, args.min_points, args.min_visible,
-                           args.label_box, args.min_visible_px, args.full_visible)
+                           args.label_box, args.min_visible_px, args.full_visible,
+                           args.ped_width_scale, args.ped_width_sigma, args.ped_shift_sigma)
     t1 = time.perf_counter()
     real, sim = recall_table(rc), recall_table(sc)
     out = format_tables(real, sim) + "\n\n" + format_intervals(real, sim)

@@ -307,3 +307,29 @@ def test_kitti_far_ground_and_road_turns() -> None:
     yaws = np.array([abs(math.degrees(math.atan2(g.u[1], g.u[0])))
                      for g in (_layout(np.random.default_rng([s, 1]), kit) for s in range(60))])
     assert np.median(yaws) < 8 and 0.1 < (yaws > 10).mean() < 0.5, yaws
+
+
+def test_annotator_pedestrian_boxes():
+    """The sim's KITTI pedestrian label boxes: narrower than the silhouette, shifted
+    off the projection's centre, as tall, inside the image, deterministic."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benches" / "sim_vs_real.py"
+    spec = importlib.util.spec_from_file_location("sim_vs_real_t", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    n = 2000
+    proj = np.tile([100.0, 50.0, 200.0, 250.0], (n, 1))
+    sil = np.tile([112.5, 50.0, 187.5, 250.0], (n, 1))  # width ratio 0.75
+    a = mod.annotator_boxes(sil, proj, 1242.0, np.random.default_rng(0), 0.9, 0.18, 0.12)
+    b = mod.annotator_boxes(sil, proj, 1242.0, np.random.default_rng(0), 0.9, 0.18, 0.12)
+    np.testing.assert_array_equal(a, b)
+    wr = (a[:, 2] - a[:, 0]) / 100.0
+    cx = ((a[:, 0] + a[:, 2]) / 2 - 150.0) / 100.0
+    assert abs(np.median(wr) - 0.675) < 0.02 and wr.max() <= 1.0 + 1e-9
+    assert abs(np.std(cx) - 0.12) < 0.01 and abs(np.mean(cx)) < 0.01
+    np.testing.assert_array_equal(a[:, [1, 3]], sil[:, [1, 3]])
+    # no spread: the silhouette scaled about its own centre
+    c = mod.annotator_boxes(sil, proj, 1242.0, np.random.default_rng(0), 1.0, 0.0, 0.0)
+    np.testing.assert_allclose(c, sil)
