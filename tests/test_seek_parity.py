@@ -77,6 +77,26 @@ def config_for(fr, sp) -> SeekerConfig:
     )
 
 
+def differing(ref, res) -> list[str]:
+    """One line per frustum where `res` is not the same box as the numpy seeker's ``ref``."""
+    bad = []
+    for i, (box, score) in enumerate(ref):
+        if box is None:
+            same = not res.valid[i]
+            iou = float("nan")
+        else:
+            iou = float(fnp.iou_3d(np.asarray(box, np.float32)[None], res.boxes[i : i + 1])[0, 0])
+            same = bool(res.valid[i]) and iou >= 0.999
+        if not same:
+            bad.append(
+                f"frustum {i}: reference box {None if box is None else np.round(box, 4).tolist()} "
+                f"score {score:.6f}; fnp box {np.round(res.boxes[i], 4).tolist()} score "
+                f"{res.score[i]:.6f} valid {bool(res.valid[i])} reason {res.reason[i]!r} "
+                f"3D IoU {iou:.5f}"
+            )
+    return bad
+
+
 @pytest.fixture(scope="module", params=list(EXPECTED))
 def case(request):
     fr = pr.make_frame(request.param)
@@ -96,21 +116,7 @@ def test_same_box_every_frustum(case):
         config=cfg,
     )
     assert len(res) == len(ref) == EXPECTED[name]
-    bad = []
-    for i, (box, score) in enumerate(ref):
-        if box is None:
-            same = not res.valid[i]
-            iou = float("nan")
-        else:
-            iou = float(fnp.iou_3d(np.asarray(box, np.float32)[None], res.boxes[i : i + 1])[0, 0])
-            same = bool(res.valid[i]) and iou >= 0.999
-        if not same:
-            bad.append(
-                f"frustum {i}: reference box {None if box is None else np.round(box, 4).tolist()} "
-                f"score {score:.6f}; fnp box {np.round(res.boxes[i], 4).tolist()} score "
-                f"{res.score[i]:.6f} valid {bool(res.valid[i])} reason {res.reason[i]!r} "
-                f"3D IoU {iou:.5f}"
-            )
+    bad = differing(ref, res)
     matched = len(ref) - len(bad)
     assert not bad, f"{name}: {matched}/{len(ref)} frustums match\n" + "\n".join(bad)
 
@@ -140,13 +146,5 @@ def test_same_box_on_other_scenes(spec, seed):
     cfg = config_for(fr, sp)
     res = fnp.seek(fr.points, fr.boxes2d, calibs(fr), labels=fr.box_cls.tolist(), cameras=fr.box_cam,
                    config=cfg)
-    bad = []
-    for i, (box, _score) in enumerate(ref):
-        if box is None:
-            ok = not res.valid[i]
-        else:
-            iou = float(fnp.iou_3d(np.asarray(box, np.float32)[None], res.boxes[i : i + 1])[0, 0])
-            ok = bool(res.valid[i]) and iou >= 0.999
-        if not ok:
-            bad.append(i)
-    assert not bad, f"{fs.name}: frustums {bad} differ of {len(ref)}"
+    bad = differing(ref, res)
+    assert not bad, f"{fs.name}: {len(ref) - len(bad)}/{len(ref)} frustums match\n" + "\n".join(bad)
