@@ -5,8 +5,8 @@
 //! `x1 <= u < x2`, `y1 <= v < y2` (half-open, as the authors' `on_box` mask).
 //! All depths are kept: ground, occluders and background are in the frustum.
 
-use crate::Proj;
 use crate::boxes::Soa;
+use crate::{Error, Proj};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
@@ -19,15 +19,22 @@ pub struct OnImage {
     pub v: Vec<f32>,
     /// camera depth (m)
     pub depth: Vec<f32>,
-    /// points of column bucket b are `bucket[b]..bucket[b + 1]`
+    /// The points of column bucket b are, in run r (a run of consecutive
+    /// rows, sorted on its own), `bucket[r * (nb + 1) + b]` up to the next
+    /// entry, nb the number of buckets: a run's points are contiguous, and
+    /// within a run they are ordered by bucket, then row.
     bucket: Vec<u32>,
+    /// the number of column buckets
+    nb: usize,
 }
 
 /// Width of a column bucket, pixels.
 const BUCKET: f32 = 8.0;
 
 /// Copy rows `start..end` of the xyz columns into `x, y, z` (fast path for
-/// C-contiguous input, where the rows are one slice).
+/// C-contiguous input, where the rows are one slice); `simd::xyz_rows`
+/// dispatches it per ISA.
+#[inline(always)]
 pub fn xyz_rows(
     points: &ArrayView2<f32>,
     start: usize,
@@ -86,7 +93,9 @@ pub fn soa(points: &ArrayView2<f32>) -> Soa {
         .zip(y.par_chunks_mut(CHUNK))
         .zip(z.par_chunks_mut(CHUNK))
         .enumerate()
-        .for_each(|(c, ((x, y), z))| xyz_rows(points, c * CHUNK, c * CHUNK + x.len(), x, y, z));
+        .for_each(|(c, ((x, y), z))| {
+            crate::simd::xyz_rows(points, c * CHUNK, c * CHUNK + x.len(), (x, y, z))
+        });
     Soa { x, y, z }
 }
 
@@ -180,6 +189,7 @@ pub fn project_chunk_generic(
 /// Project every point once and keep those in front of the camera and on the image.
 pub fn on_image(points: &ArrayView2<f32>, p: &Proj, width: f64, height: f64, near: f64) -> OnImage {
     on_images(points, &[(*p, width, height)], near, None)
+        .expect("finite test points")
         .pop()
         .unwrap_or_else(OnImage::empty)
 }
@@ -295,6 +305,46 @@ pub fn min_max_generic(v: &[f32]) -> (f32, f32) {
     )
 }
 
+/// (min, max) of a slice, and whether every value is finite: the crop's
+/// one pass over each chunk both bounds it and checks the coordinates, so
+/// the binding need not walk the sweep again. `simd::bounds` dispatches it.
+#[inline(always)]
+pub fn bounds_generic(v: &[f32]) -> (f32, f32, bool) {
+    // 16 independent lanes; written so, the loop vectorises (with
+    // compare-selects instead of min / max it stays scalar)
+    const L: usize = 16;
+    let (mut lo, mut hi) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L]);
+    // x * 0 is 0 for finite x and NaN for NaN or +-inf, so the sums stay 0
+    // exactly when every value is finite (min and max skip a NaN)
+    let mut z = [0f32; L];
+    let mut blocks = v.chunks_exact(L);
+    for c in &mut blocks {
+        for l in 0..L {
+            lo[l] = lo[l].min(c[l]);
+            hi[l] = hi[l].max(c[l]);
+            z[l] += c[l] * 0.0;
+        }
+    }
+    for &x in blocks.remainder() {
+        lo[0] = lo[0].min(x);
+        hi[0] = hi[0].max(x);
+        z[0] += x * 0.0;
+    }
+    (
+        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
+        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
+        z.iter().all(|&s| s == 0.0),
+    )
+}
+
+/// The first non-finite xyz value of the sweep, in row order.
+pub fn first_non_finite(points: &ArrayView2<f32>) -> Option<(usize, f32)> {
+    points
+        .outer_iter()
+        .enumerate()
+        .find_map(|(i, r)| r.iter().take(3).find(|x| !x.is_finite()).map(|&x| (i, x)))
+}
+
 /// No point of the axis-aligned box `[lo, hi]` passes [`project_mask_generic`]
 /// with `p` and `win`: each of the mask's five tests (`w > near`,
 /// `a >= u0 w`, `a < u1 w`, `b >= v0 w`, `b < v1 w`) is a linear inequality
@@ -352,12 +402,16 @@ struct Hit {
 /// divided and stored. With `regions` (one per camera), a camera keeps only
 /// the points in its region, which changes no [`OnImage::inside`] of the
 /// boxes the region was made of.
+///
+/// This pass reads every point, so it is also where the xyz columns are
+/// checked: a NaN or infinite coordinate is an [`Error::Invalid`] naming the
+/// first such row (the bindings skip their own walk over the sweep).
 pub fn on_images(
     points: &ArrayView2<f32>,
     cams: &[(Proj, f64, f64)],
     near: f64,
     regions: Option<&[Region]>,
-) -> Vec<OnImage> {
+) -> Result<Vec<OnImage>, Error> {
     const CHUNK: usize = 1024;
     let n = points.nrows();
     let pfs: Vec<[f32; 12]> = cams.iter().map(|c| proj_f32(&c.0)).collect();
@@ -382,7 +436,9 @@ pub fn on_images(
             }
         })
         .collect();
-    let parts: Vec<Vec<Part>> = (0..n.div_ceil(CHUNK))
+    // per chunk its accepted points per camera, or None if it holds a
+    // non-finite coordinate
+    let parts: Vec<Option<Vec<Part>>> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
         .map_init(
             || (vec![vec![0f32; CHUNK]; 6], vec![0u8; CHUNK]),
@@ -392,15 +448,17 @@ pub fn on_images(
                 let [x, y, z, a, b, w] = buf.as_mut_slice() else {
                     unreachable!("six buffers")
                 };
-                xyz_rows(points, s, e, &mut x[..m], &mut y[..m], &mut z[..m]);
+                crate::simd::xyz_rows(points, s, e, (&mut x[..m], &mut y[..m], &mut z[..m]));
                 // the chunk's bounding box: sweeps are ordered by azimuth, so a
                 // chunk is a narrow sector that most cameras cannot see
-                let (lo, hi): ([f32; 3], [f32; 3]) = {
-                    let [(x0, x1), (y0, y1), (z0, z1)] =
-                        [&x[..m], &y[..m], &z[..m]].map(crate::simd::min_max);
-                    ([x0, y0, z0], [x1, y1, z1])
-                };
-                cams.iter()
+                let [(x0, x1, fx), (y0, y1, fy), (z0, z1, fz)] =
+                    [&x[..m], &y[..m], &z[..m]].map(crate::simd::bounds);
+                if !(fx && fy && fz) {
+                    return None;
+                }
+                let (lo, hi) = ([x0, y0, z0], [x1, y1, z1]);
+                let parts = cams
+                    .iter()
                     .zip(&pfs)
                     .zip(&wins)
                     .enumerate()
@@ -446,54 +504,113 @@ pub fn on_images(
                         }
                         out
                     })
-                    .collect()
+                    .collect();
+                Some(parts)
             },
         )
         .collect();
-    (0..cams.len())
+    if parts.iter().any(Option::is_none) {
+        let (row, x) = first_non_finite(points).unwrap_or((0, f32::NAN));
+        return Err(Error::Invalid {
+            arg: "points",
+            msg: format!("expected finite values, got {x} in row {row}"),
+        });
+    }
+    let parts: Vec<Vec<Part>> = parts.into_iter().flatten().collect();
+    // one group of consecutive chunks per thread, each sorted by its own
+    // thread (a camera's counting sort is otherwise the crop's serial tail)
+    let groups = rayon::current_num_threads().max(1);
+    Ok((0..cams.len())
         .into_par_iter()
-        .map(|ci| bucketed(&parts, ci, cams[ci].1 as f32))
-        .collect()
+        .map(|ci| bucketed(&parts, ci, cams[ci].1 as f32, groups))
+        .collect())
 }
 
-/// Counting sort of camera `ci`'s accepted points by column bucket (stable:
-/// ascending row index within a bucket).
-fn bucketed(parts: &[Vec<Part>], ci: usize, width: f32) -> OnImage {
+/// Counting sort of camera `ci`'s accepted points by column bucket.
+///
+/// The chunks are cut into `groups` runs of about equal numbers of points,
+/// and each run is sorted on its own, in parallel, into its own contiguous
+/// slice of the output (stable: ascending row within a bucket). Since the
+/// runs are in row order, reading bucket b of every run in turn gives bucket
+/// b's points in ascending row order, which is what [`OnImage::inside`]
+/// does: its output does not depend on `groups`.
+fn bucketed(parts: &[Vec<Part>], ci: usize, width: f32, groups: usize) -> OnImage {
     let nb = n_buckets(width);
-    let pts = || parts.iter().flat_map(|p| p[ci].iter());
-    // two interleaved histograms: neighbouring points mostly share a bucket,
-    // and one histogram would chain every increment on the previous one
-    let mut hist = vec![0u32; 2 * nb];
-    for part in parts {
-        let p = &part[ci];
-        let mut pairs = p.chunks_exact(2);
-        for q in &mut pairs {
-            hist[q[0].col as usize] += 1;
-            hist[nb + q[1].col as usize] += 1;
-        }
-        for q in pairs.remainder() {
-            hist[q.col as usize] += 1;
+    // cut the chunks at about equal shares of this camera's points
+    let total: usize = parts.iter().map(|p| p[ci].len()).sum();
+    let groups = groups.clamp(1, parts.len().max(1));
+    let mut cuts = vec![0usize];
+    let mut acc = 0usize;
+    for (c, p) in parts.iter().enumerate() {
+        acc += p[ci].len();
+        if cuts.len() < groups && acc * groups >= total * cuts.len() && acc > 0 {
+            cuts.push(c + 1);
         }
     }
-    let mut bucket = vec![0u32; nb + 1];
-    for b in 0..nb {
-        bucket[b + 1] = bucket[b] + hist[b] + hist[nb + b];
-    }
-    let total = bucket[nb] as usize;
-    let mut fill = bucket.clone();
+    cuts.push(parts.len());
+    cuts.dedup();
+    let runs: Vec<&[Vec<Part>]> = cuts.windows(2).map(|w| &parts[w[0]..w[1]]).collect();
+    let sizes: Vec<usize> = runs.iter().map(|r| r.iter().map(|p| p[ci].len()).sum()).collect();
     let mut out = OnImage {
         idx: vec![0; total],
         u: vec![0.0; total],
         v: vec![0.0; total],
         depth: vec![0.0; total],
-        bucket,
+        bucket: Vec::with_capacity(runs.len() * (nb + 1)),
+        nb,
     };
-    for h in pts() {
-        let k = &mut fill[h.col as usize];
-        let q = *k as usize;
-        *k += 1;
-        (out.idx[q], out.u[q], out.v[q], out.depth[q]) = (h.row, h.u, h.v, h.depth);
+    // each run's slice of the four output columns
+    let mut slices = Vec::with_capacity(runs.len());
+    let (mut idx, mut u, mut v, mut depth) = (
+        &mut out.idx[..],
+        &mut out.u[..],
+        &mut out.v[..],
+        &mut out.depth[..],
+    );
+    let mut base = 0u32;
+    for &m in &sizes {
+        let (i0, i1) = std::mem::take(&mut idx).split_at_mut(m);
+        let (u0, u1) = std::mem::take(&mut u).split_at_mut(m);
+        let (v0, v1) = std::mem::take(&mut v).split_at_mut(m);
+        let (d0, d1) = std::mem::take(&mut depth).split_at_mut(m);
+        slices.push((base, i0, u0, v0, d0));
+        (idx, u, v, depth) = (i1, u1, v1, d1);
+        base += m as u32;
     }
+    let buckets: Vec<Vec<u32>> = runs
+        .par_iter()
+        .zip(slices.into_par_iter())
+        .map(|(run, (base, idx, u, v, depth))| {
+            // two interleaved histograms: neighbouring points mostly share a
+            // bucket, and one histogram would chain every increment on the
+            // previous one
+            let mut hist = vec![0u32; 2 * nb];
+            for part in run.iter() {
+                let mut pairs = part[ci].chunks_exact(2);
+                for q in &mut pairs {
+                    hist[q[0].col as usize] += 1;
+                    hist[nb + q[1].col as usize] += 1;
+                }
+                for q in pairs.remainder() {
+                    hist[q.col as usize] += 1;
+                }
+            }
+            let mut bucket = vec![0u32; nb + 1];
+            for b in 0..nb {
+                bucket[b + 1] = bucket[b] + hist[b] + hist[nb + b];
+            }
+            let mut fill = bucket.clone();
+            for h in run.iter().flat_map(|p| p[ci].iter()) {
+                let k = &mut fill[h.col as usize];
+                let q = *k as usize;
+                *k += 1;
+                (idx[q], u[q], v[q], depth[q]) = (h.row, h.u, h.v, h.depth);
+            }
+            bucket.iter_mut().for_each(|b| *b += base);
+            bucket
+        })
+        .collect();
+    out.bucket = buckets.concat();
     out
 }
 
@@ -506,22 +623,31 @@ impl OnImage {
             v: vec![],
             depth: vec![],
             bucket: vec![0, 0],
+            nb: 1,
         }
     }
 
-    /// Positions (into this struct's arrays) of the points inside `rect`.
+    /// Positions (into this struct's arrays) of the points inside `rect`,
+    /// by column bucket, then row.
     pub fn inside(&self, rect: [f64; 4]) -> Vec<usize> {
         let [x1, y1, x2, y2] = rect.map(|v| v as f32);
-        let (b0, b1) = bucket_span(x1, x2, self.bucket.len() - 1);
-        let (s, e) = (self.bucket[b0] as usize, self.bucket[b1] as usize);
-        // branch-free compaction: about half the points of the columns are
-        // in the box, which a filter's branch would mispredict
-        let (u, v) = (&self.u[s..e], &self.v[s..e]);
-        let mut out = vec![0usize; e - s];
+        let nb = self.nb;
+        let runs: Vec<&[u32]> = self.bucket.chunks_exact(nb + 1).collect();
+        let (b0, b1) = bucket_span(x1, x2, nb);
+        let scanned: usize = runs.iter().map(|r| (r[b1] - r[b0]) as usize).sum();
+        let mut out = vec![0usize; scanned];
         let mut c = 0;
-        for (k, (&uk, &vk)) in u.iter().zip(v).enumerate() {
-            out[c] = s + k;
-            c += ((uk >= x1) & (uk < x2) & (vk >= y1) & (vk < y2)) as usize;
+        for b in b0..b1 {
+            for r in &runs {
+                let (s, e) = (r[b] as usize, r[b + 1] as usize);
+                // branch-free compaction: about half the points of the
+                // columns are in the box, which a filter's branch would mispredict
+                let (u, v) = (&self.u[s..e], &self.v[s..e]);
+                for (k, (&uk, &vk)) in u.iter().zip(v).enumerate() {
+                    out[c] = s + k;
+                    c += ((uk >= x1) & (uk < x2) & (vk >= y1) & (vk < y2)) as usize;
+                }
+            }
         }
         out.truncate(c);
         out
@@ -537,12 +663,12 @@ pub fn crop_frustum(
     width: f64,
     height: f64,
     near: f64,
-) -> (Vec<i64>, Vec<i64>) {
+) -> Result<(Vec<i64>, Vec<i64>), Error> {
     let rects: Vec<[f64; 4]> = (0..boxes2d.nrows())
         .map(|k| std::array::from_fn(|j| boxes2d[[k, j]] as f64))
         .collect();
     let region = [Region::new(&rects, width)];
-    let img = on_images(&points, &[(*p, width, height)], near, Some(&region))
+    let img = on_images(&points, &[(*p, width, height)], near, Some(&region))?
         .pop()
         .unwrap_or_else(OnImage::empty);
     let lists: Vec<Vec<i64>> = rects
@@ -554,7 +680,7 @@ pub fn crop_frustum(
             rows
         })
         .collect();
-    crate::boxes::csr(lists)
+    Ok(crate::boxes::csr(lists))
 }
 
 #[cfg(test)]
@@ -580,9 +706,12 @@ mod tests {
             [480.0, 240.0, 481.0, 241.0],
         ];
         let cams = [(p, 1000.0, 500.0)];
-        let all = on_images(&pts.view(), &cams, 1e-5, None).pop().unwrap();
+        let all = on_images(&pts.view(), &cams, 1e-5, None).unwrap().pop().unwrap();
         let reg = [Region::new(&rects, 1000.0)];
-        let some = on_images(&pts.view(), &cams, 1e-5, Some(&reg)).pop().unwrap();
+        let some = on_images(&pts.view(), &cams, 1e-5, Some(&reg))
+            .unwrap()
+            .pop()
+            .unwrap();
         assert!(some.idx.len() < all.idx.len());
         for r in rects {
             let a: Vec<u32> = all.inside(r).into_iter().map(|q| all.idx[q]).collect();
@@ -597,6 +726,73 @@ mod tests {
     }
 
     #[test]
+    fn sorting_in_runs_gives_the_same_crops_for_any_thread_count() {
+        // 20 chunks of points in random order (every chunk spans the image),
+        // bucketed in 1, 2, 3 and 7 runs: the same points in the same order
+        let p = Proj::new(
+            500.0, -500.0, 0.0, 0.0, 250.0, 0.0, -500.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        );
+        let n = 20 * 1024 + 77;
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let pts = ndarray::Array2::from_shape_fn((n, 4), |(_, c)| match c {
+            0 => 2.0 + 30.0 * rnd(),
+            3 => f32::NAN, // extra channels may hold anything
+            _ => 20.0 * rnd() - 10.0,
+        });
+        let cams = [(p, 1000.0, 500.0)];
+        let rects = [
+            [0.0, 0.0, 1000.0, 500.0],
+            [100.0, 50.0, 300.0, 400.0],
+            [651.5, 0.0, 652.5, 500.0],
+        ];
+        let crops = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let img = pool
+                .install(|| on_images(&pts.view(), &cams, 1e-5, None))
+                .unwrap()
+                .pop()
+                .unwrap();
+            rects.map(|r| {
+                img.inside(r)
+                    .into_iter()
+                    .map(|q| (img.idx[q], img.depth[q]))
+                    .collect::<Vec<_>>()
+            })
+        };
+        let one = crops(1);
+        assert!(one[0].len() > 1000 && !one[2].is_empty());
+        for t in [2, 3, 7] {
+            assert_eq!(crops(t), one, "{t} threads");
+        }
+    }
+
+    #[test]
+    fn a_non_finite_coordinate_names_its_row() {
+        let p = Proj::new(50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0);
+        let mut pts = ndarray::Array2::<f32>::ones((5000, 3));
+        let boxes = ndarray::array![[40.0f32, 40.0, 60.0, 60.0]];
+        for (row, bad) in [(4321, f32::NAN), (17, f32::INFINITY), (2048, f32::NEG_INFINITY)] {
+            pts[[row, row % 3]] = bad;
+            let e = crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5).unwrap_err();
+            assert_eq!(
+                e.to_string(),
+                format!("points: expected finite values, got {bad} in row {row}")
+            );
+            pts[[row, row % 3]] = 1.0;
+        }
+        assert!(crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5).is_ok());
+    }
+
+    #[test]
     fn crop_keeps_front_points_in_half_open_box() {
         // camera at the origin looking along +x, f = 50, 100 x 100 image
         let p = Proj::new(50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0);
@@ -608,7 +804,7 @@ mod tests {
             [10.0, 30.0, 0.0]    // off the image
         ];
         let boxes = ndarray::array![[40.0f32, 40.0, 60.0, 60.0], [0.0, 0.0, 1.0, 1.0]];
-        let (o, i) = crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5);
+        let (o, i) = crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5).unwrap();
         assert_eq!(o, vec![0, 2, 2]);
         assert_eq!(i, vec![0, 3]);
     }

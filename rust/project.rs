@@ -35,7 +35,7 @@ pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Vec<f32> {
     out.par_chunks_mut(3 * CHUNK).enumerate().for_each(|(c, o)| {
         let (s, e) = (c * CHUNK, (c * CHUNK + o.len() / 3).min(n));
         let (mut x, mut y, mut z) = (vec![0f32; e - s], vec![0f32; e - s], vec![0f32; e - s]);
-        crate::frustum::xyz_rows(&points, s, e, &mut x, &mut y, &mut z);
+        crate::simd::xyz_rows(&points, s, e, (&mut x, &mut y, &mut z));
         for (k, uvd) in o.chunks_mut(3).enumerate() {
             let [a, b, w] = apply(p, x[k] as f64, y[k] as f64, z[k] as f64);
             let (u, v) = if w > 0.0 {

@@ -49,23 +49,7 @@ enum Cols {
 
 /// The one shape checker: a 2-D view with the right columns and finite values.
 fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult<ArrayView2<'a, f32>> {
-    let v = a.as_array();
-    let ok = v.ndim() == 2
-        && match cols {
-            Cols::Exactly(c) => v.shape()[1] == c,
-            Cols::AtLeast(c) => v.shape()[1] >= c,
-        };
-    if !ok {
-        let want = match cols {
-            Cols::Exactly(c) => format!("({rows}, {c})"),
-            Cols::AtLeast(c) => format!("({rows}, {c}+C)"),
-        };
-        return Err(err(
-            name,
-            format!("expected shape {want}, got {}", shape_str(v.shape())),
-        ));
-    }
-    let v = v.into_dimensionality::<Ix2>().map_err(|e| err(name, e))?;
+    let v = matrix_shape(a, name, rows, cols)?;
     let ncheck = match cols {
         Cols::Exactly(c) | Cols::AtLeast(c) => c,
     };
@@ -84,6 +68,28 @@ fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult
         }
     }
     Ok(v)
+}
+
+/// [`matrix`]'s shape check alone, for kernels that check the values in
+/// their own pass over them.
+fn matrix_shape<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult<ArrayView2<'a, f32>> {
+    let v = a.as_array();
+    let ok = v.ndim() == 2
+        && match cols {
+            Cols::Exactly(c) => v.shape()[1] == c,
+            Cols::AtLeast(c) => v.shape()[1] >= c,
+        };
+    if !ok {
+        let want = match cols {
+            Cols::Exactly(c) => format!("({rows}, {c})"),
+            Cols::AtLeast(c) => format!("({rows}, {c}+C)"),
+        };
+        return Err(err(
+            name,
+            format!("expected shape {want}, got {}", shape_str(v.shape())),
+        ));
+    }
+    v.into_dimensionality::<Ix2>().map_err(|e| err(name, e))
 }
 
 fn boxes3d<'a>(a: &'a Floats<'_>, name: &str) -> PyResult<ArrayView2<'a, f32>> {
@@ -131,6 +137,12 @@ fn boxes2d<'a>(a: &'a Floats<'_>, name: &str) -> PyResult<ArrayView2<'a, f32>> {
 
 fn points3<'a>(a: &'a Floats<'_>) -> PyResult<ArrayView2<'a, f32>> {
     matrix(a, "points", "N", Cols::AtLeast(3))
+}
+
+/// The shape check of [`points3`]: for the crop, whose pass over the sweep
+/// checks the coordinates itself (in parallel, without the GIL).
+fn points3_shape<'a>(a: &'a Floats<'_>) -> PyResult<ArrayView2<'a, f32>> {
+    matrix_shape(a, "points", "N", Cols::AtLeast(3))
 }
 
 fn scores_of(a: &Floats<'_>, n: usize) -> PyResult<Vec<f32>> {
@@ -338,12 +350,12 @@ fn crop_frustum<'py>(
     height: f64,
     near: f64,
 ) -> PyResult<Csr<'py>> {
-    let pts = points3(&points)?;
+    let pts = points3_shape(&points)?;
     let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
     let p = projection(&lidar_to_image)?;
     image_size(width, height)?;
     let near = nonneg("near", near)?;
-    let (o, i) = py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)));
+    let (o, i) = py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)))?;
     Ok((o.into_pyarray(py), i.into_pyarray(py)))
 }
 
@@ -478,7 +490,7 @@ fn seek<'py>(
     ground_clearance: f64,
     refine: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let pts = points3(&points)?;
+    let pts = points3_shape(&points)?;
     let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
     let k = b2.nrows();
     let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;

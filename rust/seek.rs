@@ -285,7 +285,7 @@ pub fn seek(
             Region::new(&rects, cameras[c].width)
         })
         .collect();
-    let mut imgs = on_images(&points, &views, prm.crop_near, Some(&regions)).into_iter();
+    let mut imgs = on_images(&points, &views, prm.crop_near, Some(&regions))?.into_iter();
     let mut data = Vec::with_capacity(cameras.len());
     for (c, cam) in cameras.iter().enumerate() {
         let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();

@@ -13,9 +13,12 @@
 
 use crate::boxes::{BoxConst, count_tile_generic};
 use crate::candidates::{ShapeSet, StepIn, StepOut, step_generic};
-use crate::frustum::{Window, min_max_generic, project_mask_generic};
+use crate::frustum::{
+    Window, bounds_generic, min_max_generic, project_mask_generic, xyz_rows as xyz_rows_generic,
+};
 use crate::project::clamp_rects_generic;
 use crate::seek::count_windows_generic;
+use ndarray::ArrayView2;
 use std::sync::OnceLock;
 
 #[cfg(target_arch = "x86_64")]
@@ -230,4 +233,59 @@ pub fn min_max(v: &[f32]) -> (f32, f32) {
         }
     }
     min_max_generic(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn bounds_avx512(v: &[f32]) -> (f32, f32, bool) {
+    bounds_generic(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn bounds_avx2(v: &[f32]) -> (f32, f32, bool) {
+    bounds_generic(v)
+}
+
+/// (min, max, all finite) of a slice (`frustum::bounds_generic`).
+pub fn bounds(v: &[f32]) -> (f32, f32, bool) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { bounds_avx512(v) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { bounds_avx2(v) },
+            _ => {}
+        }
+    }
+    bounds_generic(v)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512vl,avx512bw,avx512dq")]
+fn rows_avx512(points: &ArrayView2<f32>, s: usize, e: usize, (x, y, z): AbwMut) {
+    xyz_rows_generic(points, s, e, x, y, z)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn rows_avx2(points: &ArrayView2<f32>, s: usize, e: usize, (x, y, z): AbwMut) {
+    xyz_rows_generic(points, s, e, x, y, z)
+}
+
+/// Rows `s..e` of the xyz columns into `x, y, z` (`frustum::xyz_rows`).
+pub fn xyz_rows(points: &ArrayView2<f32>, s: usize, e: usize, xyz: AbwMut) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match isa() {
+            // SAFETY: isa() checked that the CPU supports these features.
+            "avx512" => return unsafe { rows_avx512(points, s, e, xyz) },
+            // SAFETY: as above, for AVX2.
+            "avx2" => return unsafe { rows_avx2(points, s, e, xyz) },
+            _ => {}
+        }
+    }
+    let (x, y, z) = xyz;
+    xyz_rows_generic(points, s, e, x, y, z)
 }

@@ -32,6 +32,9 @@ POINTS_KERNELS = {
     "points_in_boxes_indices": lambda p: fnp.points_in_boxes_indices(p, BOX),
     "project_points": lambda p: fnp.project_points(p, CALIB),
     "crop_frustum": lambda p: fnp.crop_frustum(p, R2, CALIB),
+    # the seek checks the points in its crop pass, the empty seek through the core
+    "seek": lambda p: fnp.seek(p, R2[:1], CALIB, labels=["Car"]),
+    "seek_empty": lambda p: fnp.seek(p, R2[:0], CALIB, labels=[]),
 }
 BOXES3D_KERNELS = {
     "points_in_boxes": ("boxes", lambda b: fnp.points_in_boxes(PTS, b)),
