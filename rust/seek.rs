@@ -163,26 +163,61 @@ impl GroundGrid {
     pub const CELL: f64 = 0.5;
 
     pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
+        const CHUNK: usize = 1024;
         let n = (2.0 * half_extent / Self::CELL).ceil() as usize;
         let mut g = GroundGrid {
             x0: -half_extent,
             y0: -half_extent,
             nx: n,
             ny: n,
-            zmin: vec![f32::INFINITY; n * n],
+            zmin: Vec::new(),
         };
-        for r in points.outer_iter() {
-            if let Some(k) = g.cell(r[0] as f64, r[1] as f64) {
-                g.zmin[k] = g.zmin[k].min(r[2]);
-            }
+        // one grid per thread over its share of the rows, then the cell-wise
+        // minimum: min is exact and order-free, so any split gives the same
+        // grid (it was a serial pass over the sweep, a third of a KITTI seek
+        // in ground mode)
+        let rows = points.nrows();
+        let shares = rayon::current_num_threads().clamp(1, rows.div_ceil(CHUNK).max(1));
+        let per = rows.div_ceil(shares).next_multiple_of(CHUNK);
+        let grid = &g;
+        let mut grids: Vec<Vec<f32>> = (0..shares)
+            .into_par_iter()
+            .map(|t| {
+                let mut zmin = vec![f32::INFINITY; n * n];
+                let (mut x, mut y, mut z) = (vec![0f32; CHUNK], vec![0f32; CHUNK], vec![0f32; CHUNK]);
+                let end = ((t + 1) * per).min(rows);
+                let mut s = (t * per).min(rows);
+                while s < end {
+                    let e = (s + CHUNK).min(end);
+                    let m = e - s;
+                    crate::simd::xyz_rows(points, s, e, (&mut x[..m], &mut y[..m], &mut z[..m]));
+                    for i in 0..m {
+                        if let Some(k) = grid.cell(x[i] as f64, y[i] as f64) {
+                            zmin[k] = zmin[k].min(z[i]);
+                        }
+                    }
+                    s = e;
+                }
+                zmin
+            })
+            .collect();
+        let mut zmin = grids.swap_remove(0);
+        for other in &grids {
+            zmin.par_chunks_mut(1 << 14)
+                .zip(other.par_chunks(1 << 14))
+                .for_each(|(a, b)| a.iter_mut().zip(b).for_each(|(a, &b)| *a = a.min(b)));
         }
+        g.zmin = zmin;
         g
     }
 
     fn cell(&self, x: f64, y: f64) -> Option<usize> {
-        let i = ((x - self.x0) / Self::CELL).floor();
-        let j = ((y - self.y0) / Self::CELL).floor();
-        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+        // floor(v) >= 0 iff v >= 0, floor(v) < n iff v < n, and on [0, n)
+        // truncation is floor: no libm floor call (the wheel's baseline x86-64
+        // has no rounding instruction)
+        let i = (x - self.x0) / Self::CELL;
+        let j = (y - self.y0) / Self::CELL;
+        (i >= 0.0 && j >= 0.0 && i < self.nx as f64 && j < self.ny as f64)
             .then(|| j as usize * self.nx + i as usize)
     }
 
@@ -285,7 +320,13 @@ pub fn seek(
             Region::new(&rects, cameras[c].width)
         })
         .collect();
-    let mut imgs = on_images(&points, &views, prm.crop_near, Some(&regions))?.into_iter();
+    // the ground grid is a pass over the sweep too: built beside the crop
+    let need_ground = prm.height_mode == HeightMode::Ground || prm.refine;
+    let (imgs, ground) = rayon::join(
+        || on_images(&points, &views, prm.crop_near, Some(&regions)),
+        || need_ground.then(|| GroundGrid::new(&points, prm.max_range + 20.0)),
+    );
+    let mut imgs = imgs?.into_iter();
     let mut data = Vec::with_capacity(cameras.len());
     for (c, cam) in cameras.iter().enumerate() {
         let m = cam.p.fixed_view::<3, 3>(0, 0).into_owned();
@@ -299,8 +340,6 @@ pub fn seek(
         };
         data.push(CamData { cam, minv, img });
     }
-    let ground = (prm.height_mode == HeightMode::Ground || prm.refine)
-        .then(|| GroundGrid::new(&points, prm.max_range + 20.0));
     // the candidate shapes of each distinct anchor (boxes of one class share them)
     let mut anchor_list: Vec<[f32; 3]> = Vec::new();
     let shape_of: Vec<usize> = (0..boxes2d.nrows())
@@ -1103,6 +1142,41 @@ mod tests {
                     .count() as u32;
                 assert_eq!(*g, want, "window ({d_lo}, {d_hi})");
             }
+        }
+    }
+
+    #[test]
+    fn ground_grid_is_the_cell_minimum_for_any_thread_count() {
+        let mut seed = 3u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 40) as f32 / (1u64 << 24) as f32
+        };
+        // 5000 points over +-12 m (some outside the +-10 m grid), 4 columns
+        let pts = ndarray::Array2::from_shape_fn((5000, 4), |(_, c)| 24.0 * rnd() - 12.0 + c as f32);
+        let grids: Vec<Vec<f32>> = [1, 2, 3]
+            .map(|t| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
+                pool.install(|| GroundGrid::new(&pts.view(), 10.0)).zmin
+            })
+            .into();
+        let g = GroundGrid::new(&pts.view(), 10.0);
+        let mut brute = vec![f32::INFINITY; g.nx * g.ny];
+        for r in pts.outer_iter() {
+            let (i, j) = (
+                ((r[0] as f64 + 10.0) / 0.5).floor(),
+                ((r[1] as f64 + 10.0) / 0.5).floor(),
+            );
+            if (0.0..40.0).contains(&i) && (0.0..40.0).contains(&j) {
+                let k = j as usize * 40 + i as usize;
+                brute[k] = brute[k].min(r[2]);
+            }
+        }
+        assert_eq!((g.nx, g.ny), (40, 40));
+        for z in &grids {
+            assert_eq!(z, &brute);
         }
     }
 
