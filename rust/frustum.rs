@@ -733,13 +733,7 @@ mod tests {
             500.0, -500.0, 0.0, 0.0, 250.0, 0.0, -500.0, 0.0, 1.0, 0.0, 0.0, 0.0,
         );
         let n = 20 * 1024 + 77;
-        let mut seed = 7u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rnd = crate::test_rng(7);
         let pts = ndarray::Array2::from_shape_fn((n, 4), |(_, c)| match c {
             0 => 2.0 + 30.0 * rnd(),
             3 => f32::NAN, // extra channels may hold anything

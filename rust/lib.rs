@@ -44,6 +44,17 @@ pub mod project;
 pub mod seek;
 mod simd;
 
+/// Uniform [0, 1) floats from a 64-bit LCG: seeded random inputs for unit tests.
+#[cfg(test)]
+pub(crate) fn test_rng(mut seed: u64) -> impl FnMut() -> f32 {
+    move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (seed >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
 #[cfg(feature = "python")]
 mod py;
 

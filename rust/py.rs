@@ -47,7 +47,7 @@ enum Cols {
     AtLeast(usize),
 }
 
-/// The one shape checker: a 2-D view with the right columns and finite values.
+/// The one input checker: a 2-D view with the right columns ([`matrix_shape`]) and finite values.
 fn matrix<'a>(a: &'a Floats<'_>, name: &str, rows: &str, cols: Cols) -> PyResult<ArrayView2<'a, f32>> {
     let v = matrix_shape(a, name, rows, cols)?;
     let ncheck = match cols {

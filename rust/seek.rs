@@ -1147,13 +1147,7 @@ mod tests {
 
     #[test]
     fn ground_grid_is_the_cell_minimum_for_any_thread_count() {
-        let mut seed = 3u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rnd = crate::test_rng(3);
         // 5000 points over +-12 m (some outside the +-10 m grid), 4 columns
         let pts = ndarray::Array2::from_shape_fn((5000, 4), |(_, c)| 24.0 * rnd() - 12.0 + c as f32);
         let grids: Vec<Vec<f32>> = [1, 2, 3]
