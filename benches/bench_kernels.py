@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """fnp kernels vs the numpy references of perf_reference.py, side by side.
 
-One run builds the PERFORMANCE.md workloads (shared/bench/perf_reference.py,
+One run builds the workloads of docs/performance.md section 3 (benches/reference,
 same seeds), checks fnp's answers against the references first, then times
 fnp and the references interleaved (A B A B ...), median of >= 7 repeats,
 with fnp at 1 and 2 threads, and prints a table of milliseconds and ratios.
@@ -234,7 +234,7 @@ def report_md(args, header) -> str:
         out += [f"* {'OK' if ok else '**FAIL**'} {n}: {d}" for n, ok, d in CHECKS]
         out.append("")
     if TARGETS:
-        out += ["| target (PERFORMANCE.md Section 6) | measured | met? |", "|---|---|---|"]
+        out += ["| target (docs/performance.md section 6) | measured | met? |", "|---|---|---|"]
         out += [f"| {n} | {m} | {'yes' if ok else '**NO**'} |" for n, ok, m in TARGETS]
         out.append("")
     return "\n".join(out)
@@ -308,7 +308,7 @@ def _iou_section(R, which):
         r = add_row(which, f"{kind} 500x500", st, f"max err {err:.1e}")
         if which == "bev":
             need = 27 if kind == "dense" else 12
-        else:  # G3 = G2's ratios against OpenPCDet BEV + height, converted with Section 4.2
+        else:  # G3 = G2's ratios against OpenPCDet BEV + height, converted by docs/performance.md 4.2
             need = 23 if kind == "dense" else 11
         target(
             f"{which} {kind}: >= {need}x numpy, 1t, err <= 1e-5",

@@ -1,6 +1,6 @@
 """Slow, independent numpy oracles for the fnp geometry kernels.
 
-Written from the documented conventions (fnp/__init__.py, _core.pyi, CONVENTIONS.md), not
+Written from the documented conventions (fnp/__init__.py, _core.pyi, docs/conventions.md), not
 from the Rust code. Every oracle first rounds its array inputs to float32, because that is
 what the kernels receive; geometry is then done in float64 unless the documented rule is
 float32 (the points-in-box test, which reproduces OpenPCDet's float32 arithmetic).

@@ -31,7 +31,7 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10
 DontCare -1 -1 -10 511.35 174.96 527.81 187.45 -1 -1 -1 -1000 -1000 -1000 -10
 """
 
-# CONVENTIONS.md 1.5 test vector: the cyclist above as an OpenPCDet box
+# docs/conventions.md 1.5 test vector: the cyclist above as an OpenPCDet box
 CYCLIST_BOX = [46.1253, -4.5721, -0.0315, 2.02, 0.60, 1.86, -0.0208]
 
 

@@ -96,7 +96,7 @@ def test_reference_preset_exact_values():
 
 
 def test_fixed_preset_values():
-    """The repairs of REFERENCE.md section 8 (the tuned numbers, e.g. depth_steps, may change)."""
+    """The repairs of docs/reference.md section 8 (the tuned numbers, e.g. depth_steps, may change)."""
     c = SeekerConfig.fixed()
     assert c == SeekerConfig()  # the default
     h = np.array(c.headings)

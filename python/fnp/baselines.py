@@ -2,7 +2,7 @@
 
 `cluster_seek` is the paper's Baseline III, "Top-down Clustering", in its
 frustum form (the authors' ``FrustumOV3DET`` / ``FrustumDBSCAN`` heads,
-``../shared/docs/REFERENCE.md`` section 4): per 2D box, cluster the LiDAR points
+``docs/reference.md`` section 4): per 2D box, cluster the LiDAR points
 of its frustum and fit a box to the largest cluster. It takes the same inputs
 as `fnp.seek` and returns the same `fnp.SeekResult` (one row per input 2D box,
 in input order, ``valid`` and ``reason`` per row), so the two can be evaluated

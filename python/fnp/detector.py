@@ -23,7 +23,7 @@ Training targets (`build_targets`, numpy, run in the DataLoader workers):
 CenterNet Gaussian heat maps (`gaussian_radius` with ``gaussian_overlap``,
 radius >= ``min_radius`` cells) on the class channel of each box, plus the 8
 regression values at the box centre cell. Each box carries a classification
-weight (novel pseudo-labels: 0.5, REFERENCE 3.8): the heat-map loss of that
+weight (novel pseudo-labels: 0.5, docs/reference.md 3.8): the heat-map loss of that
 class channel is multiplied by it over the box's Gaussian footprint.
 
 Loss (`PillarCenterNet.loss`): CenterNet's penalty-reduced focal loss

@@ -6,7 +6,7 @@ centre, rotated by -heading, every channel kept), its class, confidence,
 source and frame id. The geometry simulator (`fnp.simulate`) pastes them into
 other frames.
 
-Where this module departs from the authors' code (REFERENCE §3.5, §8 items 13
+Where this module departs from the authors' code (docs/reference.md §3.5, §8 items 13
 and 15), the `fixed` preset is the default and `reference` reproduces the code:
 
 * lifetime: one bank per process, kept across epochs. ``BankConfig.reference()``
@@ -603,7 +603,7 @@ def _fsync_dir(directory: Path) -> None:
 
 
 # ---------------------------------------------------------------------------
-# Merging seeker and detector pseudo-labels (REFERENCE §3.4, §8 item 15)
+# Merging seeker and detector pseudo-labels (docs/reference.md §3.4, §8 item 15)
 # ---------------------------------------------------------------------------
 
 

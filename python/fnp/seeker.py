@@ -7,7 +7,7 @@ score ``density_weight * n / max n + iou_weight * IoU`` (the search itself is
 anchors, the 2D pre-filters (score threshold, per-camera class-aware NMS), an
 optional cross-camera BEV NMS and the result container.
 
-Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
+Two presets (``docs/reference.md`` sections 1, 2 and 8):
 
 * `SeekerConfig.reference()` reproduces the authors' nuScenes configuration,
   quirks included: 6 depths x 10 headings over [0, pi] *inclusive* (0 and pi
@@ -15,7 +15,7 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   depth quantiles clamped to [2, 50] m, range gate 50 m, IoU gate 0.3,
   alpha = 1, inside margin 1e-5 (their GPU op), 2D NMS 0.4, 2D score >= 0.45,
   the clamped projection and the mid-frustum height.
-* `SeekerConfig.fixed()` (the default) repairs what section 8 lists: 12
+* `SeekerConfig.fixed()` (the default) repairs what docs/reference.md section 8 lists: 12
   headings over [0, pi) without the duplicate, the paper's 4 scales over
   [0.957, 1.2], near-plane clipping in the projection, and a ground-aware
   height (box bottom on the local ground instead of mid-frustum, road returns
@@ -56,7 +56,7 @@ __all__ = [
 ]
 
 #: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
-#: authors' class order (cbgs_pp_multihead.yaml; REFERENCE.md 1.3).
+#: authors' class order (cbgs_pp_multihead.yaml; docs/reference.md 1.3).
 NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
     "car": (4.63, 1.97, 1.74),
     "truck": (6.93, 2.51, 2.84),
@@ -71,7 +71,7 @@ NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
 }
 
 #: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
-#: Cyclist; the authors' KITTI port (REFERENCE.md 1.3) for the other classes.
+#: Cyclist; the authors' KITTI port (docs/reference.md 1.3, 1.7) for the other classes.
 KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Car": (3.9, 1.6, 1.56),
     "Pedestrian": (0.8, 0.6, 1.73),
@@ -172,7 +172,7 @@ class SeekerConfig:
 
     @classmethod
     def reference(cls) -> SeekerConfig:
-        """The authors' nuScenes seeker configuration, exactly (REFERENCE.md 0-2)."""
+        """The authors' nuScenes seeker configuration, exactly (docs/reference.md sections 0-2)."""
         return cls(
             depth_steps=6,
             scales=(0.957,),

@@ -17,7 +17,7 @@ Every training frame gets up to ``n_paste`` objects from the memory bank
    removed (as GT sampling does), and the object's points are rotated and
    translated there.
 
-Presets (REFERENCE §3.6-3.7, §8 items 9-12): ``fixed()`` is the product
+Presets (docs/reference.md §3.6-3.7, §8 items 9-12): ``fixed()`` is the product
 default, ``reference()`` reproduces the authors' code:
 
 =====================  ===============================  ===============================

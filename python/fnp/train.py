@@ -13,7 +13,7 @@ Data: `SimFrameDataset` over ``fnp.sim.make_frame(seed, profile)`` for the seeds
   score), merged with `merge_pseudo_labels` (cross-camera duplicates and
   overlaps with base GT removed); ``"none"`` = base-only detector.
 
-Self-training (REFERENCE 3.4-3.9): the first ``warmup_epochs`` epochs train on
+Self-training (docs/reference.md 3.4-3.9): the first ``warmup_epochs`` epochs train on
 those labels. Before every later epoch (every ``relabel_every`` epochs) the
 current detector runs over all training frames without augmentation; its
 novel predictions pass the EMA threshold (per class, ``ema <- m ema + (1-m)
@@ -27,7 +27,7 @@ pasted by the Remote Propagator (`fnp.simulate.propagate`: geometry simulator,
 plus the density simulator when ``density_sim``). Novel positives (seeker,
 detector and pasted boxes) carry classification weight ``novel_cls_weight``
 (0.5). Then the usual augmentation (x/y flips, rotation, scaling) applies to
-points and all boxes alike (pseudo-box centres scaled by s, REFERENCE 8.14).
+points and all boxes alike (pseudo-box centres scaled by s, docs/reference.md 8 item 14).
 
 Base-calibrated threshold (``base_precision``, on in ``fixed``, off in
 ``reference``): the authors' floor of 0.1 is a TransFusion score; a young
@@ -400,7 +400,7 @@ def _augment(points: NDArray[Any], boxes: NDArray[np.float64], rng: np.random.Ge
     b[:, 6] += a
     k = rng.uniform(*cfg.scale_range)
     pts[:, :3] *= k
-    b[:, :6] *= k  # centres and sizes by s (not s^2: REFERENCE 8.14)
+    b[:, :6] *= k  # centres and sizes by s (not s^2: docs/reference.md 8 item 14)
     b[:, 6] = np.angle(np.exp(1j * b[:, 6]))
     return pts, b
 
@@ -560,7 +560,7 @@ def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[Fra
 
 def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State, bank: MemoryBank,
              cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dict[str, Any]:
-    """The current detector relabels every training frame (REFERENCE 3.4, 3.9)."""
+    """The current detector relabels every training frame (docs/reference.md 3.4, 3.9)."""
     dcfg = cfg.detector
     local = _predict_frames(model, frames, range(rank, len(frames), world), device, cfg.batch_size)
     preds = _gather_predictions(local, world)

@@ -9,7 +9,7 @@ Frames: LiDAR (Velodyne) x forward, y left, z up; label boxes live in the
 *rectified* camera-0 frame (x right, y down, z forward) with the location at the
 **bottom centre**. fnp boxes are OpenPCDet's ``[x, y, z, dx, dy, dz, heading]``
 in the LiDAR frame with z at the gravity centre. The conversion is
-CONVENTIONS.md 1.5 (OpenPCDet ``boxes3d_kitti_camera_to_lidar``)::
+docs/conventions.md 1.5 (OpenPCDet ``boxes3d_kitti_camera_to_lidar``)::
 
     p_L = inv(R0_rect @ Tr_velo_to_cam) @ [x, y, z, 1]
     box = [p_L.x, p_L.y, p_L.z + h/2, l, w, h, -(ry + pi/2)]

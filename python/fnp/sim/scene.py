@@ -61,7 +61,7 @@ CLASSES: tuple[str, ...] = (
     "barrier", "motorcycle", "bicycle", "pedestrian", "traffic_cone",
 )
 
-# mean (dx, dy, dz) in metres = OpenPCDet's nuScenes anchors (CONVENTIONS.md section 5);
+# mean (dx, dy, dz) in metres = OpenPCDet's nuScenes anchors (docs/conventions.md section 5);
 # then a log-normal spread: one shared scale (cv_shared) times one per dimension (cv_dims)
 CLASS_SIZES: dict[str, tuple[tuple[float, float, float], float, tuple[float, float, float]]] = {
     "car": ((4.63, 1.97, 1.74), 0.07, (0.06, 0.04, 0.07)),
