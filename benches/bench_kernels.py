@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""fnp kernels vs the numpy references of perf_reference.py, side by side.
+"""fnp kernels vs the numpy references of benches/reference, side by side.
 
 One run builds the workloads of docs/performance.md section 3 (benches/reference,
 same seeds), checks fnp's answers against the references first, then times
@@ -35,14 +35,8 @@ for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-REF_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "bench"
-if not (REF_DIR / "perf_reference.py").is_file():
-    sys.exit(
-        f"bench_kernels: {REF_DIR / 'perf_reference.py'} not found; this script needs "
-        "the shared perf_reference.py (workloads and numpy references) next to the repo."
-    )
-sys.path.insert(0, str(REF_DIR))
-import perf_reference as pr  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benches/, when imported from elsewhere
+import reference as pr  # noqa: E402  (benches/reference: workloads, numpy kernels, numpy seeker)
 
 import fnp  # noqa: E402
 from fnp import _core  # noqa: E402
@@ -629,7 +623,7 @@ def main(argv=None):
     except OSError:
         cpu = platform.processor()
     header = (
-        f"fnp {fnp.__version__} kernels vs perf_reference.py numpy refs: "
+        f"fnp {fnp.__version__} kernels vs benches/reference numpy refs: "
         f"{datetime.datetime.now():%Y-%m-%d %H:%M}, {os.cpu_count()} CPUs ({cpu}), "
         f"fnp.simd_isa() = {fnp.simd_isa()}, numpy {np.__version__}, "
         f"python {platform.python_version()}, "

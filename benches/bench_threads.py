@@ -19,7 +19,7 @@ import argparse
 import statistics
 import time
 
-import bench_kernels as bk  # sets the numpy thread variables and finds perf_reference
+import bench_kernels as bk  # sets the numpy thread variables and imports benches/reference
 
 import fnp
 

@@ -1,17 +1,17 @@
-"""fnp.seek against the plain numpy seeker of shared/bench/perf_reference.py.
+"""fnp.seek against the plain numpy seeker of benches/reference (`seek_frame_numpy`).
 
-With a `SeekerConfig` equal to perf_reference's ``SeekParams()`` (its candidate
+With a `SeekerConfig` equal to the reference's ``SeekParams()`` (its candidate
 grid, gates and weights; no 2D filters; the clamped projection and the
 mid-frustum height of the authors' code; no refinement), `fnp.seek` must choose
 the same box as ``seek_frame_numpy`` for every frustum of the nusc1, nusc10 and
 kitti frames. "Same box" is 3D IoU >= 0.999 (so headings h and h + pi/2 of a
 square footprint, and 0 vs pi, count as the same box) and the same validity.
+The reference lives in the repository, so these tests need nothing beside it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import sys
 from pathlib import Path
 
@@ -21,14 +21,8 @@ import pytest
 import fnp
 from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, SeekerConfig
 
-BENCH = Path(__file__).resolve().parents[1].parent / "shared" / "bench"
-if not (BENCH / "perf_reference.py").is_file():
-    pytest.skip(
-        f"perf_reference.py not found at {BENCH} (the shared/ folder next to the repo is absent)",
-        allow_module_level=True,
-    )
-sys.path.insert(0, str(BENCH))
-pr = importlib.import_module("perf_reference")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+import reference as pr  # noqa: E402  (benches/reference: workloads, numpy kernels, numpy seeker)
 
 EXPECTED = {"nusc1": 40, "nusc10": 40, "kitti": 15}
 
@@ -55,7 +49,7 @@ def config_for(fr, sp) -> SeekerConfig:
     np.testing.assert_allclose(np.array(list(anchors.values())), fr.anchors, rtol=0, atol=1e-6)
     extra = {}
     if "refine" in {f.name for f in dataclasses.fields(SeekerConfig)}:
-        extra["refine"] = False  # perf_reference has no refinement step
+        extra["refine"] = False  # the reference seeker has no refinement step
     return SeekerConfig(
         depth_steps=sp.k_d,
         scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
@@ -148,3 +142,22 @@ def test_same_box_on_other_scenes(spec, seed):
                    config=cfg)
     bad = differing(ref, res)
     assert not bad, f"{fs.name}: {len(ref) - len(bad)}/{len(ref)} frustums match\n" + "\n".join(bad)
+
+
+# docs/performance.md section 3.4: the workload fingerprints (float64 sums of the points and
+# of the 2D boxes, total frustum points), so the in-repo workloads are the documented ones.
+FINGERPRINTS = {
+    "nusc1": (-17077.503569, 107463.4459, 9529),
+    "kitti": (-255999.476345, 21308.1407, 7312),
+}
+
+
+@pytest.mark.parametrize("name", list(FINGERPRINTS))
+def test_workload_fingerprints(name):
+    fr = pr.make_frame(name)
+    pts_sum, boxes_sum, frustum_points = FINGERPRINTS[name]
+    assert fr.points.shape == (pr.FRAMES[name].n_points, 3)
+    assert float(np.sum(fr.points, dtype=np.float64)) == pytest.approx(pts_sum, abs=1e-6)
+    assert float(np.sum(fr.boxes2d, dtype=np.float64)) == pytest.approx(boxes_sum, abs=1e-4)
+    crop = pr.frustum_crop_numpy(fr.points, fr.cams, fr.boxes2d, fr.box_cam)
+    assert sum(len(idx) for idx, _ in crop) == frustum_points
