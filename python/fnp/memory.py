@@ -1,6 +1,6 @@
 """Memory bank Q of the Remote Propagator, and the training-time label merge.
 
-The bank is a class-wise, fixed-capacity queue of objects (paper §3.3). Each
+The bank is a class-wise, fixed-capacity queue of objects (paper §4.3). Each
 object keeps its box, its points **in the box frame** (translated to the box
 centre, rotated by -heading, every channel kept), its class, confidence,
 source and frame id. The geometry simulator (`fnp.simulate`) pastes them into

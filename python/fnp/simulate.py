@@ -1,4 +1,4 @@
-"""Geometry and density simulators of the Remote Propagator (paper §3.3).
+"""Geometry and density simulators of the Remote Propagator (paper §4.3).
 
 Every training frame gets up to ``n_paste`` objects from the memory bank
 (`fnp.MemoryBank`), each moved, turned, optionally thinned and pasted:
