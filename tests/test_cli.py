@@ -42,37 +42,70 @@ def run_seek(capsys, *argv: str) -> tuple[int, re.Match[str], str]:
     return rc, m, err
 
 
-# ---- registry -------------------------------------------------------------------------------
+# ---- dispatcher -----------------------------------------------------------------------------
 
 
-def test_registry_has_seek():
-    assert "seek" in cli.SUBCOMMANDS
-    cmd = cli.SUBCOMMANDS["seek"]
-    assert isinstance(cmd, cli.Subcommand) and callable(cmd.run) and callable(cmd.add_arguments)
-    with pytest.raises(ValueError, match="already registered"):
-        cli.register(cli.Subcommand("seek", "x", lambda p: None, lambda a: 0))
+def test_every_command_module_has_the_protocol():
+    import importlib
+
+    for name, (mod, help_) in cli.COMMANDS.items():
+        m = importlib.import_module(mod)
+        assert callable(m.add_arguments) and callable(m.run), name
+        assert help_, name
 
 
-def test_register_another_subcommand(capsys):
-    seen: list[argparse.Namespace] = []
+def test_help_imports_no_command_module():
+    code = (
+        "import sys, contextlib, io\n"
+        "from fnp import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        cli.main(['--help'])\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in sys.modules"
+        " if m.startswith('fnp.commands.') or m in ('torch', 'fnp.train')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
-    def add(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--n", type=int, default=1)
+
+def test_user_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    import types
 
     def run(args: argparse.Namespace) -> int:
-        seen.append(args)
-        print("hello", args.n)
-        return 3
+        raise {"os": PermissionError(13, "Permission denied", str(tmp_path)),
+               "value": ValueError("boxes: expected shape (M, 7), got (3, 6)"),
+               "dep": __import__("fnp.deps").deps.MissingDependency("torch", "train", "fnp x")}[args.kind]
 
-    cmd = cli.register(cli.Subcommand("hello_test", "say hello", add, run))
-    try:
-        assert cli.main(["hello_test", "--n", "5"]) == 3
-        assert seen[0].n == 5
-        assert capsys.readouterr().out == "hello 5\n"
-        help_text = cli.build_parser().format_help()
-        assert "hello_test" in help_text and "seek" in help_text
-    finally:
-        del cli.SUBCOMMANDS[cmd.name]
+    mod = types.SimpleNamespace(add_arguments=lambda p: p.add_argument("kind"), run=run)
+    monkeypatch.setitem(cli.COMMANDS, "hello_test", ("fnp.hello_test", "say hello"))
+    monkeypatch.setattr(cli, "_load", lambda name: mod)
+    assert cli.main(["hello_test", "os"]) == 1
+    assert cli.main(["hello_test", "value"]) == 1
+    assert cli.main(["hello_test", "dep"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("fnp hello_test: error: [Errno 13] Permission denied")
+    assert err[1] == "fnp hello_test: error: boxes: expected shape (M, 7), got (3, 6)"
+    assert err[2] == "fnp hello_test: error: fnp x needs torch: pip install 'fnp[train]'"
+
+
+def test_missing_extra_is_one_line(monkeypatch, capsys):
+    """`fnp seek --method cluster` without scikit-learn: one line naming the extra."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *a, **k):
+        if name.split(".")[0] == "sklearn":
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    from fnp.deps import MissingDependency, require
+
+    with pytest.raises(MissingDependency, match=r"pip install 'fnp\[baselines\]'"):
+        require("sklearn.cluster", "baselines", "the clustering baseline")
 
 
 def test_no_command_prints_help(capsys):

@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.calib import Calib
+from fnp.deps import require
 from fnp.geometry import crop_frustum, project_boxes
 from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, check_inputs, prefilter_2d
 
@@ -288,7 +289,7 @@ def cluster_seek(
         ValueError: an argument has the wrong shape or value (named).
     """
     try:
-        from sklearn.cluster import DBSCAN
+        DBSCAN = require("sklearn.cluster", "baselines", "the clustering baseline").DBSCAN
     except ImportError as e:  # pragma: no cover - depends on the environment
         raise ImportError(
             "fnp.baselines.cluster_seek needs scikit-learn (pip install scikit-learn, "

@@ -1,115 +1,46 @@
 """The ``fnp`` command line (also ``python -m fnp``).
 
-Subcommands live in a registry, `SUBCOMMANDS`, so that each can be written in
-its own module. A subcommand is a `Subcommand` (name, one-line help,
-``add_arguments(parser)``, ``run(args) -> exit code``) passed to `register`.
-Modules other than this one are listed in `SUBCOMMAND_MODULES` and imported by
-`main` (each registers itself at import time); a module that fails to import
-(an optional dependency such as torch missing) still shows up, and its
-subcommand reports the import error when run. Keep heavy imports inside
-``run`` so that ``fnp --help`` stays fast.
+Each subcommand lives in its own module of `fnp.commands`, listed in
+`COMMANDS` with its one-line help. A command module defines
+``add_arguments(parser)`` and ``run(args) -> int`` (and may set ``DESCRIPTION``
+for ``fnp NAME --help``). Only the module of the command being run is imported,
+so ``fnp --help`` is fast and a missing optional dependency (torch,
+transformers, scikit-learn) affects only the commands that need it.
 
-``fnp seek`` (this module):
-
-* ``fnp seek KITTI_DIR --out OUT_DIR [--preset fixed|reference] [--frames ID ...]
-  [--gt2d] [--method seeker|cluster]``: every KITTI frame with a ``label_2`` file.
-  The label 2D boxes and class names are the input (there is no 2D detector
-  here; a result file with a 16th score column works too, its scores are the 2D
-  scores). DontCare rows and classes without an anchor (e.g. Misc) are skipped
-  and counted. One KITTI result file per frame, ``OUT_DIR/<id>.txt``, holding
-  the valid 3D boxes with their 2D box and the 2D score as the 16th column
-  (`fnp.data.kitti.format_label_lines`); a frame without valid boxes gets an
-  empty file.
-* ``fnp seek --nuscenes INFO_FILE --out OUT_DIR``: every sample of an
-  mmdetection3d v1.x info file, with each camera's ``cam_instances`` 2D boxes as
-  the input (classes -1 skipped). nuScenes boxes are in the LIDAR_TOP frame,
-  which KITTI result lines cannot express, so each sample gets
-  ``OUT_DIR/<sample token>.json`` (or ``<index>.json`` without a token)::
-
-      {"token": str, "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-       "boxes": [[7 floats] * K], "labels": [K str], "scores": [K 2D scores],
-       "oracle_scores": [K], "valid": [K bool], "reason": [K str],
-       "cameras": [K camera names], "boxes2d": [[x1, y1, x2, y2] * K]}
-
-  with one row per input 2D box (invalid rows included, boxes zero).
-
-``--gt2d`` is the paper's GT2D protocol for label boxes: it turns the 2D score
-threshold and the 2D NMS off (`fnp.seeker.with_gt2d`). Progress goes to stderr
-(tqdm when installed), the one-line summary to stdout.
+Errors a user can cause (bad arguments or files, unwritable output, a full
+disk, a missing extra) are printed as one line ``fnp CMD: error: ...`` with exit
+code 1 (2 for usage errors and missing extras), never as a traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import sys
-import time
-from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Any, TypeVar
+from collections.abc import Sequence
+from types import ModuleType
 
-__all__ = ["SUBCOMMANDS", "SUBCOMMAND_MODULES", "Subcommand", "main", "register"]
+from fnp.deps import MissingDependency
 
-T = TypeVar("T")
+__all__ = ["COMMANDS", "build_parser", "main"]
 
-
-@dataclass(frozen=True)
-class Subcommand:
-    """One ``fnp`` subcommand.
-
-    Attributes:
-        name: the word after ``fnp``.
-        help: one line for ``fnp --help``.
-        add_arguments: adds the subcommand's arguments to its parser.
-        run: runs it with the parsed arguments; returns the exit code.
-        description: longer text for ``fnp NAME --help`` (default: ``help``).
-    """
-
-    name: str
-    help: str
-    add_arguments: Callable[[argparse.ArgumentParser], None]
-    run: Callable[[argparse.Namespace], int]
-    description: str = ""
+#: name -> (module, one-line help), in the order of ``fnp --help``.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("fnp.commands.demo",
+             "run the seeker on a synthetic urban benchmark and print recall / AP (no data needed)"),
+    "seek": ("fnp.commands.seek", "lift 2D boxes (labels or detections) to 3D boxes for a dataset"),
+    "eval": ("fnp.commands.eval", "evaluate result files (KITTI AP)"),
+    "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),
+    "predict": ("fnp.commands.predict", "run a trained detector on frames and write result files"),
+}  # fmt: skip
 
 
-#: name -> Subcommand, in registration order (the order of ``fnp --help``).
-SUBCOMMANDS: dict[str, Subcommand] = {}
-
-#: Modules that `main` imports so that they register their subcommands, e.g.
-#: ``"fnp.eval_cli"``. Add yours here.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("fnp.demo", "fnp.eval_cli", "fnp.train_cli")
+def _load(name: str) -> ModuleType:
+    return importlib.import_module(COMMANDS[name][0])
 
 
-def register(cmd: Subcommand) -> Subcommand:
-    """Add ``cmd`` to `SUBCOMMANDS` (ValueError if the name is taken)."""
-    if cmd.name in SUBCOMMANDS and SUBCOMMANDS[cmd.name] is not cmd:
-        raise ValueError(f"fnp subcommand {cmd.name!r} is already registered")
-    SUBCOMMANDS[cmd.name] = cmd
-    return cmd
-
-
-def _import_subcommand_modules() -> None:
-    for mod in SUBCOMMAND_MODULES:
-        try:
-            importlib.import_module(mod)
-        except ImportError as e:
-            err = e
-            name = mod.rsplit(".", 1)[-1].removesuffix("_cli")
-            if name in SUBCOMMANDS:
-                continue
-
-            def fail(args: argparse.Namespace, _mod: str = mod, _err: ImportError = err) -> int:
-                print(f"fnp: cannot load {_mod}: {_err}", file=sys.stderr)
-                return 2
-
-            register(Subcommand(name, f"(unavailable: {e})", lambda p: None, fail))
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """The ``fnp`` parser with every registered subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``fnp`` parser; only ``command``'s module is imported for its arguments."""
     from fnp import __version__
 
     parser = argparse.ArgumentParser(
@@ -118,241 +49,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"fnp {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for cmd in SUBCOMMANDS.values():
+    for name, (_, help_) in COMMANDS.items():
+        if name != command:
+            sub.add_parser(name, help=help_)
+            continue
+        mod = _load(name)
         p = sub.add_parser(
-            cmd.name,
-            help=cmd.help,
-            description=cmd.description or cmd.help,
+            name,
+            help=help_,
+            description=getattr(mod, "DESCRIPTION", None) or help_,
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
-        cmd.add_arguments(p)
-        p.set_defaults(_run=cmd.run)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``fnp`` / ``python -m fnp``; returns the exit code."""
-    _import_subcommand_modules()
-    parser = build_parser()
-    args = parser.parse_args(list(argv) if argv is not None else None)
-    if getattr(args, "_run", None) is None:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in args_list if not a.startswith("-")), None)
+    if command not in COMMANDS:
+        command = None
+    try:
+        parser = build_parser(command)
+    except MissingDependency as e:
+        print(f"fnp {command}: error: {e}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(args_list)
+    run = getattr(args, "_run", None)
+    if run is None:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args._run(args))
-    except (FileNotFoundError, ValueError) as e:
+        return int(run(args))
+    except MissingDependency as e:
+        print(f"fnp {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError, EOFError) as e:
+        # OSError covers a missing file, an unwritable or full --out, a directory
+        # where a file was expected; ValueError covers bad values and corrupt files.
         print(f"fnp {args.command}: error: {e}", file=sys.stderr)
         return 1
-
-
-# ---------------------------------------------------------------------------------------------
-# progress
-
-
-def progress(items: Sequence[T], desc: str) -> Iterator[T]:
-    """Iterate with a progress bar on stderr: tqdm when installed, else a counter."""
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        tqdm = None
-    if tqdm is not None:
-        yield from tqdm(items, desc=desc, unit="frame", file=sys.stderr, leave=False)
-        return
-    n = len(items)
-    for i, item in enumerate(items, start=1):
-        yield item
-        print(f"\r{desc}: {i}/{n}", end="" if i < n else "\n", file=sys.stderr, flush=True)
-
-
-# ---------------------------------------------------------------------------------------------
-# fnp seek
-
-
-def _seek_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
-                   help="KITTI object folder (holding calib/, label_2/, velodyne*/, image_2/, "
-                        "or their parent training/)")  # fmt: skip
-    p.add_argument("--nuscenes", metavar="INFO_FILE",
-                   help="an mmdetection3d v1.x nuScenes info file (.pkl or .json) instead")  # fmt: skip
-    p.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder (created)")
-    p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
-                   help="seeker preset (default: fixed); see fnp.SeekerConfig")  # fmt: skip
-    p.add_argument("--method", choices=("seeker", "cluster"), default="seeker",
-                   help="seeker: the Greedy Box Seeker (default); cluster: the frustum "
-                        "DBSCAN baseline (fnp.baselines.cluster_seek)")  # fmt: skip
-    p.add_argument("--frames", nargs="+", metavar="ID",
-                   help="KITTI frame ids (default: every frame with a label_2 file)")  # fmt: skip
-    p.add_argument("--gt2d", action="store_true",
-                   help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
-
-
-def _frame_ids(ids: Iterable[str]) -> list[str]:
-    return [f"{int(i):06d}" if i.isdigit() else i for i in ids]
-
-
-class _Tally:
-    def __init__(self) -> None:
-        self.frames = 0
-        self.boxes = 0
-        self.valid = 0
-        self.invalid: Counter[str] = Counter()
-        self.skipped: Counter[str] = Counter()
-
-    def add(self, valid: Sequence[bool], reasons: Sequence[str]) -> None:
-        self.frames += 1
-        self.boxes += len(valid)
-        self.valid += int(sum(bool(v) for v in valid))
-        self.invalid.update(r for v, r in zip(valid, reasons, strict=True) if not v)
-
-    def summary(self, seconds: float) -> str:
-        skipped = sum(self.skipped.values())
-        skip = ""
-        if skipped:
-            skip = " (" + ", ".join(f"{k} {v}" for k, v in self.skipped.most_common()) + ")"
-        inv = ", ".join(f"{k} {v}" for k, v in self.invalid.most_common()) or "none"
-        return (
-            f"fnp seek: {self.frames} frames, {self.boxes} 2D boxes, {skipped} skipped{skip}, "
-            f"{self.valid} valid 3D boxes, invalid: {inv}, {seconds:.2f} s"
-        )
-
-
-def _runner(args: argparse.Namespace) -> tuple[Callable[..., Any], Any, set[str]]:
-    """(function, config, class names with an anchor) for --method/--preset/--gt2d."""
-    from fnp.seeker import SeekerConfig, seek, with_gt2d
-
-    seeker_cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
-    known = set(seeker_cfg.anchors)
-    if args.method == "cluster":
-        from fnp.baselines import ClusterConfig, cluster_seek
-
-        ccfg = ClusterConfig()
-        if args.gt2d:
-            ccfg = replace(ccfg, nms_2d=None, min_score=0.0)
-        return cluster_seek, ccfg, known
-    return seek, (with_gt2d(seeker_cfg) if args.gt2d else seeker_cfg), known
-
-
-def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
-    import numpy as np
-
-    from fnp.data import kitti
-
-    fn, cfg, known = _runner(args)
-    root = Path(args.kitti_dir)
-    split = kitti._split_dir(root)
-    ids = _frame_ids(args.frames) if args.frames else kitti.list_frames(root)
-    with_labels = [i for i in ids if (split / "label_2" / f"{i}.txt").is_file()]
-    if args.frames and len(with_labels) < len(ids):
-        missing = sorted(set(ids) - set(with_labels))
-        raise FileNotFoundError(f"no label_2 file for frame(s) {missing} under {split / 'label_2'}")
-    if not with_labels:
-        raise FileNotFoundError(f"no KITTI frame with a label_2 file under {split}")
-    tally = _Tally()
-    for fid in progress(with_labels, "fnp seek"):
-        fr = kitti.load_frame(root, fid)
-        lab = fr.labels
-        assert lab is not None  # every frame here has a label file
-        keep = []
-        for i, name in enumerate(lab.names):
-            if name == "DontCare":
-                tally.skipped["DontCare"] += 1
-            elif name not in known:
-                tally.skipped[name] += 1
-            else:
-                keep.append(i)
-        names = [lab.names[i] for i in keep]
-        res = fn(
-            fr.points,
-            lab.boxes2d[keep].reshape(-1, 4),
-            fr.calib,
-            labels=names,
-            scores=None if lab.scores is None else lab.scores[keep],
-            config=cfg,
-        )
-        tally.add(res.valid.tolist(), res.reason)
-        v = np.nonzero(res.valid)[0]
-        lines = kitti.format_label_lines(
-            [res.labels[i] for i in v],
-            res.boxes2d[v],
-            res.boxes[v],
-            res.scores2d[v],
-            fr.kitti_calib,
-        )
-        kitti.write_label_file(out / f"{fid}.txt", lines)
-    return tally
-
-
-def _seek_nuscenes(args: argparse.Namespace, out: Path) -> _Tally:
-    from fnp.data import nuscenes
-
-    fn, cfg, known = _runner(args)
-    info_path = Path(args.nuscenes)
-    n = len(nuscenes._load_info(info_path)["data_list"])
-    if n == 0:
-        raise ValueError(f"{info_path}: the info file has no samples")
-    out.mkdir(parents=True, exist_ok=True)
-    tally = _Tally()
-    for index in progress(list(range(n)), "fnp seek"):
-        fr = nuscenes.load_info_frame(info_path, index)
-        cb = fr.cam_boxes
-        keep = []
-        for i, c in enumerate(cb.labels.tolist()):
-            name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
-            if name not in known:
-                tally.skipped[name] += 1
-            else:
-                keep.append(i)
-        names = [nuscenes.CLASSES[int(cb.labels[i])] for i in keep]
-        res = fn(
-            fr.points,
-            cb.boxes2d[keep].reshape(-1, 4),
-            fr.cameras,
-            labels=names,
-            cameras=cb.camera[keep],
-            config=cfg,
-        )
-        tally.add(res.valid.tolist(), res.reason)
-        doc = {
-            "token": fr.token,
-            "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-            "boxes": res.boxes.astype(float).round(5).tolist(),
-            "labels": res.labels,
-            "scores": res.scores2d.astype(float).tolist(),
-            "oracle_scores": res.score.astype(float).round(6).tolist(),
-            "valid": res.valid.tolist(),
-            "reason": res.reason,
-            "cameras": [fr.cameras[int(c)].name for c in res.cameras],
-            "boxes2d": res.boxes2d.astype(float).round(3).tolist(),
-        }
-        stem = fr.token or f"{index:06d}"
-        (out / f"{stem}.json").write_text(json.dumps(doc, indent=1) + "\n")
-    return tally
-
-
-def _seek_run(args: argparse.Namespace) -> int:
-    if (args.kitti_dir is None) == (args.nuscenes is None):
-        print(
-            "fnp seek: error: give exactly one of KITTI_DIR or --nuscenes INFO_FILE",
-            file=sys.stderr,
-        )
-        return 2
-    if args.nuscenes is not None and args.frames:
-        print("fnp seek: error: --frames applies to KITTI_DIR only", file=sys.stderr)
-        return 2
-    t0 = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
-    print(tally.summary(time.perf_counter() - t0))
-    return 0
-
-
-register(
-    Subcommand(
-        "seek",
-        "lift 2D boxes (KITTI label_2 or nuScenes cam_instances) to 3D boxes",
-        _seek_arguments,
-        _seek_run,
-        description=(__doc__ or "").partition("``fnp seek`` (this module):")[2].strip(),
-    )
-)
+    except KeyboardInterrupt:
+        print(f"fnp {args.command}: interrupted", file=sys.stderr)
+        return 130

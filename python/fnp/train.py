@@ -944,7 +944,7 @@ def config_from_args(config: str | None, preset: str | None, sets: Sequence[str]
 
 
 def run_train_command(args: argparse.Namespace) -> int:
-    """`fnp train` (arguments: fnp.train_cli)."""
+    """`fnp train` (arguments: fnp.commands.train, fnp.commands.predict)."""
     cfg = config_from_args(args.config, args.preset, args.set)
     res = train(cfg, args.out, resume=args.resume)
     if int(os.environ.get("RANK", "0")) == 0:
@@ -956,9 +956,9 @@ def run_train_command(args: argparse.Namespace) -> int:
 
 
 def run_predict_command(args: argparse.Namespace) -> int:
-    """`fnp predict` (arguments: fnp.train_cli)."""
+    """`fnp predict` (arguments: fnp.commands.train, fnp.commands.predict)."""
+    from fnp.commands.predict import seeds as _seeds
     from fnp.sim import make_frame
-    from fnp.train_cli import seeds as _seeds
 
     ck = load_checkpoint(args.checkpoint, args.device)
     cfg = TrainConfig.from_json(ck["config"])

@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fnp.cli import Subcommand, register
+__all__ = ["DESCRIPTION", "add_arguments", "run"]
 
-__all__: list[str] = []
+DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 
 # velo (x fwd, y left, z up) -> camera (x right, y down, z fwd); used without calib files
 _AXIS_SWAP = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
@@ -50,7 +50,7 @@ def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
     return label, None
 
 
-def _arguments(p: argparse.ArgumentParser) -> None:
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("pred_dir", type=Path, metavar="PRED_DIR",
                    help="KITTI result files <id>.txt with a 16th score column")  # fmt: skip
     p.add_argument("gt_dir", type=Path, metavar="GT_DIR",
@@ -66,7 +66,7 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", nargs="+", metavar="ID", help="frame ids (default: every GT file)")
 
 
-def _run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from fnp.data import kitti
     from fnp.eval import KITTI_OVERLAPS, KittiDet, KittiGT, kitti_eval
 
@@ -118,13 +118,3 @@ def _run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     return 0
 
-
-register(
-    Subcommand(
-        "eval",
-        "KITTI AP (bbox / BEV / 3D, R11 and R40) of a folder of KITTI result files",
-        _arguments,
-        _run,
-        description=(__doc__ or "").split("\n", 2)[2].strip(),
-    )
-)

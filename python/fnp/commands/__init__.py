@@ -1,0 +1,1 @@
+"""The subcommands of ``fnp`` (see `fnp.cli`): one module per command."""

@@ -1,0 +1,39 @@
+"""``fnp demo``: the seeker on a synthetic urban benchmark (no data needed); see `fnp.demo`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import fnp.demo
+
+__all__ = ["DESCRIPTION", "add_arguments", "run"]
+
+DESCRIPTION = (fnp.demo.__doc__ or "").split("\n", 2)[2].strip()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", type=int, default=30, metavar="N",
+                   help="synthetic frames to generate (default: 30)")  # fmt: skip
+    p.add_argument("--split", choices=("setting1", "setting2", "setting3"), default="setting1",
+                   help="base/novel split of fnp.eval.SPLITS; only the novel classes' 2D "
+                        "detections are lifted (default: setting1)")  # fmt: skip
+    p.add_argument("--profile", choices=("nuscenes", "kitti"), default="nuscenes",
+                   help="nuscenes: 6 cameras + 32-beam LiDAR; kitti: front camera + 64-beam "
+                        "(default: nuscenes)")  # fmt: skip
+    p.add_argument("--out", type=Path, default=Path("fnp-demo"), metavar="DIR",
+                   help="folder for the pictures and results.md (default: ./fnp-demo)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, metavar="S",
+                   help="seed of the first frame; frame i uses S + i (default: 0)")  # fmt: skip
+    p.add_argument("--pictures", type=int, default=3, metavar="K",
+                   help="frames to draw (a BEV and a camera PNG each; default: 3, 0 = none)")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    res = fnp.demo.run_demo(args.frames, args.split, args.profile, args.out, args.seed, args.pictures)
+    print(res.table)
+    if res.pictures:
+        print(f"\npictures and results.md in {args.out}/: "
+              + ", ".join(p.name for p in res.pictures))
+    return 0
+
