@@ -26,7 +26,7 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
   projected size scales with 1 / depth); and the range gate is 70 m instead
   of 50 m (KITTI labels objects to 80 m). An L-shape fit of the chosen box
   to its object points (``refine=True``) is available but off: it did not
-  help on the real frames (README). The README measures each difference.
+  help on the real frames (docs/results.md), which measures each difference.
 """
 
 from __future__ import annotations
