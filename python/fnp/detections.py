@@ -1,0 +1,908 @@
+"""2D detection files: one container for a dataset's open-vocabulary 2D boxes.
+
+A dataset's detections are a `DetectionSet` of `ImageDetections`, one per image,
+keyed by ``(frame, camera)``: the KITTI frame id (``"000008"``) and camera folder
+(``"image_2"``), or the nuScenes sample token and camera channel
+(``"CAM_FRONT"`` ...). Boxes are ``[x1, y1, x2, y2]`` pixels of the *original*
+image (not of a detector's resized or padded input).
+
+Formats read and written:
+
+* **fnp JSON Lines** (`read_jsonl`, `write_jsonl`, `JsonlWriter`): one image per
+  line, ``{"frame", "camera", "width", "height", "boxes", "scores", "labels"}``.
+  Appendable, so a long run resumes where it stopped (`resume_jsonl` drops a torn
+  last line left by a kill).
+* **COCO results** (`read_coco`, `write_coco`): ``[{"image_id", "category_id",
+  "bbox": [x, y, w, h], "score"}]`` plus a COCO-style index (``images`` with
+  ``id``, ``file_name``, ``width``, ``height``; ``categories`` with ``id``,
+  ``name``) whose file names map images to frames and cameras
+  (`ImageCatalog.lookup`).
+* **transformers** ``post_process_*`` outputs (`from_transformers`).
+
+Every reader validates: a bad file raises ValueError naming the file, the line
+(JSON Lines, 1-based) or entry (COCO, 0-based) and the field. Boxes that reach
+outside their image are clipped to it and counted (`DetectionSet.num_clipped`,
+`DetectionSet.summary`), never dropped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path, PurePosixPath
+from typing import Any, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fnp.io import atomic_write_text
+
+__all__ = [
+    "DetectionSet",
+    "ImageCatalog",
+    "ImageDetections",
+    "ImageRef",
+    "JsonlWriter",
+    "clip_boxes",
+    "from_transformers",
+    "key_from_path",
+    "load",
+    "nuscenes_info_images",
+    "read_coco",
+    "read_jsonl",
+    "resume_jsonl",
+    "write_coco",
+    "write_jsonl",
+]
+
+StrPath = str | PathLike[str]
+Key = tuple[str, str]
+
+#: nuScenes camera channels (also `fnp.data.nuscenes.CAMERAS`; repeated here so that
+#: reading a detection file does not import the nuScenes loader).
+_NUSCENES_CAMERAS = (
+    "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT",
+)  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# one image
+
+
+@dataclass(eq=False)
+class ImageDetections:
+    """One image's 2D detections.
+
+    Attributes:
+        frame: KITTI frame id (``"000008"``) or nuScenes sample token.
+        camera: KITTI camera folder (``"image_2"``) or nuScenes channel (``"CAM_FRONT"``).
+        boxes: (K, 4) float64 ``[x1, y1, x2, y2]``, pixels of the original image.
+        scores: (K,) float64 detector scores.
+        labels: K class names.
+        width, height: the original image size in pixels, None when unknown.
+    """
+
+    frame: str
+    camera: str
+    boxes: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    labels: list[str]
+    width: int | None = None
+    height: int | None = None
+
+    def __post_init__(self) -> None:
+        self.frame = str(self.frame)
+        self.camera = str(self.camera)
+        self.boxes = np.asarray(self.boxes, dtype=np.float64).reshape(-1, 4)
+        self.scores = np.asarray(self.scores, dtype=np.float64).reshape(-1)
+        self.labels = [str(s) for s in self.labels]
+        if not len(self.boxes) == len(self.scores) == len(self.labels):
+            raise ValueError(
+                f"ImageDetections {self.frame}/{self.camera}: boxes {self.boxes.shape}, "
+                f"scores ({len(self.scores)},) and labels ({len(self.labels)}) differ in length"
+            )
+
+    @property
+    def key(self) -> Key:
+        """``(frame, camera)``."""
+        return (self.frame, self.camera)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    @classmethod
+    def empty(
+        cls, frame: str, camera: str, width: int | None = None, height: int | None = None
+    ) -> ImageDetections:
+        """An image with no detections."""
+        return cls(frame, camera, np.zeros((0, 4)), np.zeros(0), [], width, height)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON Lines record (floats written exactly, so reading it back is lossless)."""
+        return {
+            "frame": self.frame,
+            "camera": self.camera,
+            "width": self.width,
+            "height": self.height,
+            "boxes": self.boxes.tolist(),
+            "scores": self.scores.tolist(),
+            "labels": list(self.labels),
+        }
+
+
+# ---------------------------------------------------------------------------------------------
+# the images of a dataset
+
+
+@dataclass(frozen=True)
+class ImageRef:
+    """One image of a dataset.
+
+    Attributes:
+        frame, camera: its key.
+        file_name: the dataset-relative path used in COCO indexes
+            (``image_2/000008.png``, ``samples/CAM_FRONT/<name>.jpg``).
+        path: where the image is on disk (None when unknown).
+        width, height: pixels, None when unknown.
+    """
+
+    frame: str
+    camera: str
+    file_name: str
+    path: Path | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+class ImageCatalog:
+    """The images of a dataset: validates detections and maps COCO file names to keys.
+
+    Build one with `ImageCatalog.kitti` (a KITTI object folder) or
+    `ImageCatalog.nuscenes` (an info file); or from any list of `ImageRef`.
+    """
+
+    def __init__(self, refs: Iterable[ImageRef]) -> None:
+        self.refs: dict[Key, ImageRef] = {}
+        self._by_name: dict[str, Key] = {}
+        self._by_base: dict[str, list[Key]] = {}
+        for r in refs:
+            key = (r.frame, r.camera)
+            if key in self.refs:
+                raise ValueError(f"image catalog: image {key} listed twice")
+            self.refs[key] = r
+            name = _norm_name(r.file_name)
+            self._by_name[name] = key
+            self._by_base.setdefault(PurePosixPath(name).name, []).append(key)
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.refs
+
+    def frames(self) -> list[str]:
+        """Frame ids in catalog order, each once."""
+        return list(dict.fromkeys(f for f, _ in self.refs))
+
+    def cameras(self, frame: str) -> list[str]:
+        """The cameras of ``frame`` in catalog order."""
+        return [c for f, c in self.refs if f == frame]
+
+    def lookup(self, file_name: str) -> Key | None:
+        """The key of a COCO ``file_name``: its path relative to the dataset root, or
+        any path ending in it, or (if unique) its base name. None when not found."""
+        name = _norm_name(file_name)
+        if name in self._by_name:
+            return self._by_name[name]
+        parts = PurePosixPath(name).parts
+        for i in range(1, len(parts)):
+            key = self._by_name.get("/".join(parts[i:]))
+            if key is not None:
+                return key
+        cands = self._by_base.get(PurePosixPath(name).name, [])
+        if len(cands) == 1:
+            return cands[0]
+        if len(cands) > 1:
+            # one base name in several cameras (KITTI image_2/000008.png, image_3/000008.png):
+            # the folder names the camera
+            parent = PurePosixPath(name).parent.name
+            hits = [k for k in cands if k[1] == parent]
+            if len(hits) == 1:
+                return hits[0]
+        return None
+
+    @classmethod
+    def kitti(cls, root: StrPath, cameras: Sequence[str] = ("image_2",)) -> ImageCatalog:
+        """The images of a KITTI object folder (``root`` or ``root/training``).
+
+        Frames are `fnp.data.kitti.list_frames`; sizes come from the PNG headers (an
+        image that is missing gets no size and no path).
+        """
+        from fnp.data import kitti
+
+        r = Path(root)
+        # the layout rule of fnp.data.kitti: <root>/training unless <root> holds calib/
+        split = r / "training" if (r / "training").is_dir() and not (r / "calib").is_dir() else r
+        refs = []
+        for fid in kitti.list_frames(root):
+            for cam in cameras:
+                p = split / cam / f"{fid}.png"
+                w, h = kitti.image_size(p) if p.is_file() else (None, None)
+                refs.append(ImageRef(fid, cam, f"{cam}/{fid}.png", p if p.is_file() else None, w, h))
+        return cls(refs)
+
+    @classmethod
+    def nuscenes(cls, info_path: StrPath, data_root: StrPath | None = None) -> ImageCatalog:
+        """The six cameras of every sample of a nuScenes info file.
+
+        Reads mmdetection3d v1.x infos (``data_list[].images[CAM].img_path``, a file
+        name under ``samples/CAM/``) and OpenPCDet infos (``[].cams[CAM].data_path``,
+        ``samples/CAM/...``); ``.pkl`` files are unpickled, as the format requires, so
+        only open info files you trust. ``data_root`` defaults to the info's folder.
+        Sizes come from the JPEG headers (1600x900 when an image is missing).
+        """
+        from fnp.data import nuscenes
+
+        ip = Path(info_path)
+        root = Path(data_root) if data_root is not None else ip.parent
+        refs = []
+        for token, cams in nuscenes_info_images(ip):
+            for cam in nuscenes.CAMERAS:
+                if cam not in cams:
+                    continue
+                rel = cams[cam]
+                rel = rel if "/" in rel else f"samples/{cam}/{rel}"
+                p = root / rel
+                if p.is_file():
+                    w, h = nuscenes.jpeg_size(p)
+                else:
+                    w, h = nuscenes.DEFAULT_IMAGE_SIZE
+                refs.append(ImageRef(token, cam, rel, p if p.is_file() else None, w, h))
+        return cls(refs)
+
+
+def nuscenes_info_images(info_path: StrPath) -> list[tuple[str, dict[str, str]]]:
+    """``[(sample token, {camera: image path as stored})]`` of a nuScenes info file.
+
+    mmdetection3d v1.x (``data_list``) and OpenPCDet (a list with ``cams``) layouts;
+    ``.pkl`` is unpickled (the format requires it), ``.json`` parsed.
+    """
+    ip = Path(info_path)
+    if not ip.is_file():
+        raise FileNotFoundError(f"nuScenes info file not found: {ip}")
+    if ip.suffix == ".json":
+        info: Any = json.loads(ip.read_text())
+    else:
+        with ip.open("rb") as f:
+            info = pickle.load(f)  # noqa: S301 - info files are trusted local data (the format is pickle)
+    out: list[tuple[str, dict[str, str]]] = []
+    if isinstance(info, dict) and "data_list" in info:
+        for i, d in enumerate(info["data_list"]):
+            if "token" not in d or "images" not in d:
+                raise ValueError(f"{ip}: data_list[{i}] has no 'token' or 'images'")
+            out.append(
+                (str(d["token"]), {c: str(v["img_path"]) for c, v in d["images"].items() if "img_path" in v})
+            )
+    elif isinstance(info, list):
+        for i, d in enumerate(info):
+            if "token" not in d or "cams" not in d:
+                raise ValueError(
+                    f"{ip}: entry {i} has no 'token' or 'cams' (OpenPCDet infos need --with_cam)"
+                )
+            out.append(
+                (str(d["token"]), {c: _rel_samples(str(v["data_path"])) for c, v in d["cams"].items()})
+            )
+    else:
+        raise ValueError(f"{ip}: not a nuScenes info file (mmdetection3d 'data_list' or an OpenPCDet list)")
+    return out
+
+
+def _rel_samples(path: str) -> str:
+    """``.../samples/CAM_FRONT/x.jpg`` -> ``samples/CAM_FRONT/x.jpg`` (OpenPCDet may store
+    absolute paths)."""
+    parts = PurePosixPath(path.replace("\\", "/")).parts
+    if "samples" in parts:
+        return "/".join(parts[len(parts) - 1 - parts[::-1].index("samples") :])
+    return "/".join(parts)
+
+
+def _norm_name(name: str) -> str:
+    s = str(name).replace("\\", "/")
+    while s.startswith("./"):
+        s = s[2:]
+    return s.lstrip("/")
+
+
+def key_from_path(file_name: str) -> Key:
+    """The key of an image path without a catalog: ``.../image_2/000008.png`` ->
+    ``("000008", "image_2")``. nuScenes paths need a catalog (their frame is a sample
+    token, not in the path): ValueError."""
+    p = PurePosixPath(_norm_name(file_name))
+    cam = p.parent.name
+    if cam in _NUSCENES_CAMERAS:
+        raise ValueError(
+            f"{file_name!r} is a nuScenes image: pass the info file (--nuscenes INFO) to map it "
+            "to its sample token"
+        )
+    if not cam:
+        raise ValueError(f"{file_name!r} has no camera folder (expected e.g. image_2/000008.png)")
+    return (p.stem, cam)
+
+
+# ---------------------------------------------------------------------------------------------
+# the set
+
+
+@dataclass
+class DetectionSet:
+    """A dataset's 2D detections, keyed by ``(frame, camera)``, in file order.
+
+    Attributes:
+        images: key -> `ImageDetections`.
+        num_clipped: boxes that reached outside their image and were clipped to it.
+        num_outside: of those, boxes entirely outside (zero area after clipping; kept).
+        source: the file(s) read, for messages.
+    """
+
+    images: dict[Key, ImageDetections] = field(default_factory=dict)
+    num_clipped: int = 0
+    num_outside: int = 0
+    source: str = ""
+
+    def add(self, item: ImageDetections, where: str = "") -> None:
+        """Add one image; ValueError if its key is already there."""
+        if item.key in self.images:
+            raise ValueError(f"{where or self.source}: image {item.frame}/{item.camera} appears twice")
+        self.images[item.key] = item
+
+    def for_frame(self, frame: str) -> dict[str, ImageDetections]:
+        """camera -> detections of ``frame`` ({} if none)."""
+        return {c: d for (f, c), d in self.images.items() if f == frame}
+
+    def frames(self) -> list[str]:
+        """Frame ids in file order, each once."""
+        return list(dict.fromkeys(f for f, _ in self.images))
+
+    def get(self, frame: str, camera: str) -> ImageDetections | None:
+        """One image's detections, None if absent."""
+        return self.images.get((frame, camera))
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.images
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def __iter__(self) -> Iterator[ImageDetections]:
+        return iter(self.images.values())
+
+    @property
+    def num_boxes(self) -> int:
+        """Total number of boxes."""
+        return sum(len(d) for d in self.images.values())
+
+    def label_counts(self) -> dict[str, int]:
+        """class -> number of boxes, most frequent first."""
+        counts: dict[str, int] = {}
+        for d in self.images.values():
+            for lab in d.labels:
+                counts[lab] = counts.get(lab, 0) + 1
+        return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+
+    def summary(self) -> str:
+        """One line: images, frames, boxes per class, clipped boxes."""
+        per = ", ".join(f"{k} {v}" for k, v in self.label_counts().items()) or "none"
+        s = f"{len(self)} images of {len(self.frames())} frames, {self.num_boxes} boxes ({per})"
+        if self.num_clipped:
+            s += f"; {self.num_clipped} boxes clipped to their image"
+            if self.num_outside:
+                s += f" ({self.num_outside} entirely outside, kept with zero area)"
+        return s
+
+    def validate(self, catalog: ImageCatalog, where: str | None = None) -> None:
+        """Check every image is in ``catalog`` and its size agrees; fill missing sizes
+        from it and clip boxes to them (counted). ValueError names the image."""
+        src = where or self.source
+        for key, d in self.images.items():
+            ref = catalog.refs.get(key)
+            if ref is None:
+                raise ValueError(
+                    f"{src}: image {key[0]}/{key[1]} is not in the dataset ({len(catalog)} images)"
+                )
+            for name, got, want in (("width", d.width, ref.width), ("height", d.height, ref.height)):
+                if got is not None and want is not None and got != want:
+                    raise ValueError(
+                        f"{src}: image {key[0]}/{key[1]}: {name} {got} differs from the dataset's {want}"
+                    )
+            if d.width is None or d.height is None:
+                d.width = d.width if d.width is not None else ref.width
+                d.height = d.height if d.height is not None else ref.height
+                self._count(clip_boxes(d))
+
+    def _count(self, clipped: tuple[int, int]) -> None:
+        self.num_clipped += clipped[0]
+        self.num_outside += clipped[1]
+
+
+def clip_boxes(d: ImageDetections) -> tuple[int, int]:
+    """Clip ``d.boxes`` in place to ``[0, width] x [0, height]`` (no-op without a size).
+
+    Returns ``(clipped, outside)``: boxes changed, and of those the ones left with zero area.
+    """
+    if d.width is None or d.height is None or len(d.boxes) == 0:
+        return 0, 0
+    b = d.boxes
+    lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
+    c = np.clip(b, 0.0, lim)
+    changed = np.any(c != b, axis=1)
+    outside = changed & ((c[:, 2] <= c[:, 0]) | (c[:, 3] <= c[:, 1]))
+    d.boxes = c
+    return int(changed.sum()), int(outside.sum())
+
+
+def _check_item(d: ImageDetections, where: str) -> None:
+    """ValueError naming ``where`` and the field for a non-finite or inverted box, a
+    non-finite score or a bad size."""
+    for name, v in (("width", d.width), ("height", d.height)):
+        if v is not None and v <= 0:
+            raise ValueError(f"{where}: '{name}' must be a positive number of pixels, got {v}")
+    if len(d) == 0:
+        return
+    bad = ~np.isfinite(d.boxes).all(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{where}: 'boxes'[{i}] = {d.boxes[i].tolist()} is not finite")
+    inv = (d.boxes[:, 2] < d.boxes[:, 0]) | (d.boxes[:, 3] < d.boxes[:, 1])
+    if inv.any():
+        i = int(np.argmax(inv))
+        x1, y1, x2, y2 = d.boxes[i].tolist()
+        which = "x2 < x1" if x2 < x1 else "y2 < y1"
+        raise ValueError(
+            f"{where}: 'boxes'[{i}] = {[x1, y1, x2, y2]} has {which} (expected [x1, y1, x2, y2])"
+        )
+    bad = ~np.isfinite(d.scores)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{where}: 'scores'[{i}] = {d.scores[i]} is not finite")
+    for i, lab in enumerate(d.labels):
+        if not lab:
+            raise ValueError(f"{where}: 'labels'[{i}] is empty")
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON Lines
+
+_FIELDS = ("frame", "camera", "boxes", "scores", "labels")
+
+
+def _parse_record(rec: Any, where: str) -> ImageDetections:
+    if not isinstance(rec, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(rec).__name__}")
+    for k in _FIELDS:
+        if k not in rec:
+            raise ValueError(f"{where}: missing field '{k}'")
+    for k in ("frame", "camera"):
+        if not isinstance(rec[k], str | int) or isinstance(rec[k], bool) or rec[k] == "":
+            raise ValueError(f"{where}: '{k}' must be a non-empty string, got {rec[k]!r}")
+    size: dict[str, int | None] = {}
+    for k in ("width", "height"):
+        v = rec.get(k)
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool)):
+            raise ValueError(f"{where}: '{k}' must be an integer number of pixels or null, got {v!r}")
+        size[k] = v
+    boxes, scores, labels = rec["boxes"], rec["scores"], rec["labels"]
+    if not isinstance(boxes, list) or not all(
+        isinstance(b, list) and len(b) == 4 and all(_is_num(x) for x in b) for b in boxes
+    ):
+        raise ValueError(f"{where}: 'boxes' must be a list of [x1, y1, x2, y2] numbers")
+    if not isinstance(scores, list) or not all(_is_num(x) for x in scores):
+        raise ValueError(f"{where}: 'scores' must be a list of numbers")
+    if not isinstance(labels, list) or not all(isinstance(x, str) for x in labels):
+        raise ValueError(f"{where}: 'labels' must be a list of class names")
+    if not len(boxes) == len(scores) == len(labels):
+        raise ValueError(
+            f"{where}: 'boxes' ({len(boxes)}), 'scores' ({len(scores)}) and 'labels' ({len(labels)}) "
+            "must have the same length"
+        )
+    d = ImageDetections(
+        str(rec["frame"]), str(rec["camera"]),
+        np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(scores, dtype=np.float64),
+        labels, size["width"], size["height"],
+    )  # fmt: skip
+    _check_item(d, where)
+    return d
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionSet:
+    """Read an fnp JSON Lines detection file (blank lines are skipped).
+
+    Args:
+        path: the file.
+        catalog: the dataset; when given every image must be in it (sizes are
+            filled from it where the file has none).
+
+    Raises FileNotFoundError, or ValueError naming the file, the 1-based line and the
+    field. An image listed twice is an error. Boxes are clipped to the image (counted).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"detection file not found: {p}")
+    out = DetectionSet(source=str(p))
+    with p.open("r", encoding="utf-8") as f:
+        for n, line in enumerate(f, start=1):
+            if not line.strip():
+                continue
+            where = f"{p}: line {n}"
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{where}: not valid JSON ({e.msg} at column {e.colno})") from None
+            d = _parse_record(rec, where)
+            out._count(clip_boxes(d))
+            out.add(d, where)
+    if catalog is not None:
+        out.validate(catalog)
+    return out
+
+
+def _dumps(d: ImageDetections) -> str:
+    _check_item(d, f"image {d.frame}/{d.camera}")
+    # allow_nan=False: a NaN that slipped past the check would write invalid JSON
+    return json.dumps(d.to_json(), separators=(", ", ": "), allow_nan=False)
+
+
+def write_jsonl(path: StrPath, items: Iterable[ImageDetections], *, append: bool = False) -> None:
+    """Write detections as fnp JSON Lines, one image per line.
+
+    Without ``append`` the file is replaced atomically; with it the lines are added
+    at the end (each flushed as written; see `JsonlWriter`). ValueError for a
+    non-finite or inverted box before anything is written.
+    """
+    lines = [_dumps(d) + "\n" for d in items]
+    if not append:
+        atomic_write_text(path, "".join(lines))
+        return
+    with JsonlWriter(path) as w:
+        for line in lines:
+            w.write_line(line)
+
+
+class JsonlWriter:
+    """Appends images to a JSON Lines file, one flushed line each, so a killed run
+    loses at most the line being written (`resume_jsonl` removes it).
+
+    Use as a context manager; ``fsync=True`` also survives a power loss (slower)."""
+
+    def __init__(self, path: StrPath, fsync: bool = False) -> None:
+        self.path = Path(path)
+        self.fsync = fsync
+        self._f: TextIO | None = None
+
+    def __enter__(self) -> JsonlWriter:
+        self._f = self.path.open("a", encoding="utf-8")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def write(self, d: ImageDetections) -> None:
+        """Append one image."""
+        self.write_line(_dumps(d) + "\n")
+
+    def write_line(self, line: str) -> None:
+        """Append one prepared line (ending in a newline)."""
+        if self._f is None:
+            raise ValueError(f"{self.path}: JsonlWriter is not open (use it in a with block)")
+        self._f.write(line)
+        self._f.flush()
+        if self.fsync:
+            os.fsync(self._f.fileno())
+
+    def close(self) -> None:
+        """Flush and close."""
+        if self._f is not None:
+            self._f.flush()
+            os.fsync(self._f.fileno())
+            self._f.close()
+            self._f = None
+
+
+def resume_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionSet:
+    """Prepare a JSON Lines file for appending after an interrupted run.
+
+    A missing file gives an empty set. A last line that is torn (no final newline,
+    or not valid JSON: the write a kill interrupted) is cut off the file, so that
+    image is detected again; a bad line anywhere else is an error (ValueError as
+    `read_jsonl`). Returns what the file holds after the repair.
+    """
+    p = Path(path)
+    if not p.exists():
+        return DetectionSet(source=str(p))
+    data = p.read_bytes()
+    end = len(data)
+    if data and not data.endswith(b"\n"):
+        end = data.rfind(b"\n") + 1  # 0 when the only line is torn
+    else:
+        # a complete-looking last line can still be garbage when the disk filled up mid-write
+        start = data.rfind(b"\n", 0, max(end - 1, 0)) + 1
+        last = data[start:end].strip()
+        if last:
+            try:
+                json.loads(last)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                end = start
+    if end != len(data):
+        with p.open("r+b") as f:
+            f.truncate(end)
+            f.flush()
+            os.fsync(f.fileno())
+    return read_jsonl(p, catalog)
+
+
+# ---------------------------------------------------------------------------------------------
+# COCO
+
+
+def _load_json(path: StrPath | Mapping[str, Any] | Sequence[Any], what: str) -> tuple[Any, str]:
+    if isinstance(path, str | PathLike):
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"{what} not found: {p}")
+        try:
+            return json.loads(p.read_text(encoding="utf-8")), str(p)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{p}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    return path, f"<{what}>"
+
+
+def read_coco(
+    results: StrPath | Sequence[Mapping[str, Any]],
+    index: StrPath | Mapping[str, Any],
+    catalog: ImageCatalog | None = None,
+) -> DetectionSet:
+    """Read COCO detection results with the COCO-style index that names their images.
+
+    Args:
+        results: a file (or list) of ``{"image_id", "category_id", "bbox": [x, y, w, h],
+            "score"}`` (pixels; w = x2 - x1).
+        index: a file (or dict) with ``images`` (``id``, ``file_name``, optional
+            ``width``, ``height``) and ``categories`` (``id``, ``name``).
+        catalog: the dataset. File names are looked up in it (`ImageCatalog.lookup`)
+            and an image not in it is an error; without it the path gives the key
+            (``image_2/000008.png`` -> frame 000008, camera image_2; nuScenes
+            images need the catalog).
+
+    Every index image is in the result, with no boxes if no entry names it.
+    ValueError names the file, the entry and the field.
+    """
+    res, rsrc = _load_json(results, "COCO results file")
+    idx, isrc = _load_json(index, "COCO index file")
+    if not isinstance(idx, dict) or not isinstance(idx.get("images"), list):
+        raise ValueError(f"{isrc}: expected a COCO index object with an 'images' list")
+    if not isinstance(idx.get("categories"), list):
+        raise ValueError(f"{isrc}: expected a COCO index with a 'categories' list")
+    if isinstance(res, dict) and "annotations" in res:
+        res = res["annotations"]  # a GT-style file: its annotations are the boxes
+    if not isinstance(res, list):
+        raise ValueError(f"{rsrc}: expected a list of COCO result entries")
+
+    cats: dict[Any, str] = {}
+    for i, c in enumerate(idx["categories"]):
+        if not isinstance(c, dict) or "id" not in c or not isinstance(c.get("name"), str):
+            raise ValueError(f"{isrc}: categories[{i}] needs an 'id' and a 'name'")
+        cats[c["id"]] = c["name"]
+
+    out = DetectionSet(source=rsrc)
+    by_id: dict[Any, tuple[Key, int | None, int | None]] = {}
+    for i, im in enumerate(idx["images"]):
+        where = f"{isrc}: images[{i}]"
+        if not isinstance(im, dict) or "id" not in im or not isinstance(im.get("file_name"), str):
+            raise ValueError(f"{where}: needs an 'id' and a 'file_name'")
+        if im["id"] in by_id:
+            raise ValueError(f"{where}: image id {im['id']!r} appears twice")
+        if catalog is not None:
+            key = catalog.lookup(im["file_name"])
+            if key is None:
+                raise ValueError(f"{where}: file_name {im['file_name']!r} is not an image of the dataset")
+        else:
+            try:
+                key = key_from_path(im["file_name"])
+            except ValueError as err:
+                raise ValueError(f"{where}: {e}") from None
+        w, h = im.get("width"), im.get("height")
+        for name, v in (("width", w), ("height", h)):
+            if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
+                raise ValueError(f"{where}: '{name}' must be a positive integer, got {v!r}")
+        by_id[im["id"]] = (key, w, h)
+
+    rows: dict[Any, list[tuple[list[float], float, str]]] = {k: [] for k in by_id}
+    for i, e in enumerate(res):
+        where = f"{rsrc}: entry {i}"
+        if not isinstance(e, dict):
+            raise ValueError(f"{where}: expected an object")
+        for k in ("image_id", "category_id", "bbox", "score"):
+            if k not in e:
+                raise ValueError(f"{where}: missing field '{k}'")
+        if e["image_id"] not in by_id:
+            raise ValueError(f"{where}: 'image_id' {e['image_id']!r} is not in the index {isrc}")
+        if e["category_id"] not in cats:
+            raise ValueError(
+                f"{where}: unknown 'category_id' {e['category_id']!r} (the index has {sorted(cats, key=str)})"
+            )
+        bb = e["bbox"]
+        if not isinstance(bb, list) or len(bb) != 4 or not all(_is_num(x) for x in bb):
+            raise ValueError(f"{where}: 'bbox' must be [x, y, w, h] numbers, got {bb!r}")
+        x, y, w, h = (float(v) for v in bb)
+        if not all(math.isfinite(v) for v in (x, y, w, h)):
+            raise ValueError(f"{where}: 'bbox' {bb} is not finite")
+        if w < 0 or h < 0:
+            raise ValueError(
+                f"{where}: 'bbox' {bb} has a negative {'w (x2 < x1)' if w < 0 else 'h (y2 < y1)'}"
+            )
+        s = e["score"]
+        if not _is_num(s) or not math.isfinite(float(s)):
+            raise ValueError(f"{where}: 'score' must be a finite number, got {s!r}")
+        rows[e["image_id"]].append(([x, y, x + w, y + h], float(s), cats[e["category_id"]]))
+
+    for iid, (key, w, h) in by_id.items():
+        r = rows[iid]
+        d = ImageDetections(
+            key[0], key[1], np.array([b for b, _, _ in r], dtype=np.float64).reshape(-1, 4),
+            np.array([s for _, s, _ in r], dtype=np.float64), [c for _, _, c in r], w, h,
+        )  # fmt: skip
+        out._count(clip_boxes(d))
+        out.add(d, f"{isrc}: image {key[0]}/{key[1]}")
+    if catalog is not None:
+        out.validate(catalog)
+    return out
+
+
+def write_coco(
+    results_path: StrPath,
+    items: Iterable[ImageDetections],
+    index_path: StrPath | None = None,
+    *,
+    catalog: ImageCatalog | None = None,
+    classes: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Write COCO results (``bbox`` = [x, y, w, h], w = x2 - x1) and, optionally, the index.
+
+    Image ids are 1.. in item order; category ids 1.. in ``classes`` order (default:
+    class names sorted). File names come from ``catalog`` (the dataset-relative
+    path) or are ``<camera>/<frame>.png``. Both files are written atomically.
+
+    Returns the index dict.
+    """
+    items = list(items)
+    names = list(classes) if classes is not None else sorted({lab for d in items for lab in d.labels})
+    cat_id = {n: i + 1 for i, n in enumerate(names)}
+    images, res = [], []
+    for i, d in enumerate(items, start=1):
+        _check_item(d, f"image {d.frame}/{d.camera}")
+        ref = catalog.refs.get(d.key) if catalog is not None else None
+        if catalog is not None and ref is None:
+            raise ValueError(f"write_coco: image {d.frame}/{d.camera} is not in the dataset")
+        images.append({
+            "id": i,
+            "file_name": ref.file_name if ref is not None else f"{d.camera}/{d.frame}.png",
+            "width": d.width, "height": d.height, "frame": d.frame, "camera": d.camera,
+        })  # fmt: skip
+        for b, s, lab in zip(d.boxes.tolist(), d.scores.tolist(), d.labels, strict=True):
+            if lab not in cat_id:
+                raise ValueError(
+                    f"write_coco: image {d.frame}/{d.camera}: label {lab!r} not in classes {names}"
+                )
+            res.append({
+                "image_id": i, "category_id": cat_id[lab],
+                "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "score": s,
+            })  # fmt: skip
+    index = {"images": images, "categories": [{"id": cat_id[n], "name": n} for n in names]}
+    atomic_write_text(results_path, json.dumps(res, allow_nan=False))
+    if index_path is not None:
+        atomic_write_text(index_path, json.dumps(index, allow_nan=False))
+    return index
+
+
+# ---------------------------------------------------------------------------------------------
+# transformers
+
+
+def _to_numpy(x: Any) -> NDArray[Any]:
+    if hasattr(x, "detach"):  # a torch tensor, without importing torch
+        x = x.detach().float().cpu().numpy() if x.is_floating_point() else x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def from_transformers(
+    result: Mapping[str, Any],
+    frame: str,
+    camera: str,
+    *,
+    classes: Sequence[str] | None = None,
+    text_to_class: Mapping[str, str] | None = None,
+    width: int | None = None,
+    height: int | None = None,
+) -> ImageDetections:
+    """One image's ``post_process_*`` output (a dict of ``boxes`` (K, 4) xyxy,
+    ``scores`` (K,), ``labels`` (K,) and/or ``text_labels``) as `ImageDetections`.
+
+    The class of box k is, in order: ``classes[labels[k]]`` when ``classes`` is
+    given and labels are query indices (OWL-ViT / OWLv2: one entry per prompt,
+    mapping prompt -> class); else ``text_to_class[text_labels[k]]`` (Grounding DINO
+    returns phrases); else the text label or label itself. Boxes must already be in
+    original-image pixels (pass ``target_sizes``); with ``width`` / ``height`` they
+    are clipped to the image. ValueError for a label with no class.
+    """
+    boxes = _to_numpy(result["boxes"]).astype(np.float64).reshape(-1, 4)
+    scores = _to_numpy(result["scores"]).astype(np.float64).reshape(-1)
+    k = len(scores)
+    raw_labels = result.get("labels")
+    texts = result.get("text_labels")
+    names: list[str] = []
+    for i in range(k):
+        if classes is not None and raw_labels is not None and not isinstance(raw_labels, list | tuple):
+            q = int(_to_numpy(raw_labels).reshape(-1)[i])
+            if not 0 <= q < len(classes):
+                raise ValueError(f"from_transformers: label {q} out of range for {len(classes)} prompts")
+            names.append(classes[q])
+            continue
+        t = texts[i] if texts is not None else (raw_labels[i] if raw_labels is not None else None)
+        if t is None:
+            raise ValueError(f"from_transformers: box {i} has no label or text label")
+        t = str(t) if not hasattr(t, "item") else str(t.item())
+        if text_to_class is not None:
+            if t not in text_to_class:
+                raise ValueError(f"from_transformers: text label {t!r} maps to no class")
+            t = text_to_class[t]
+        names.append(t)
+    d = ImageDetections(frame, camera, boxes, scores, names, width, height)
+    _check_item(d, f"from_transformers {frame}/{camera}")
+    clip_boxes(d)
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# any file
+
+
+def load(
+    path: StrPath,
+    *,
+    coco_index: StrPath | Mapping[str, Any] | None = None,
+    catalog: ImageCatalog | None = None,
+) -> DetectionSet:
+    """Read a detection file: fnp JSON Lines or COCO results, told apart by content.
+
+    A file whose first non-blank character is ``[`` is COCO results (and needs
+    ``coco_index``); a ``.json`` file holding one object with ``annotations`` is
+    COCO too; anything else is JSON Lines. ``catalog`` validates the images (see
+    `read_jsonl`, `read_coco`).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"detection file not found: {p}")
+    with p.open("rb") as f:
+        head = f.read(4096).lstrip()
+    is_coco = head.startswith(b"[")
+    if not is_coco and p.suffix == ".json" and head.startswith(b"{"):
+        try:
+            obj = json.loads(p.read_text(encoding="utf-8"))
+            is_coco = isinstance(obj, dict) and "annotations" in obj
+        except json.JSONDecodeError:
+            is_coco = False
+    if is_coco:
+        if coco_index is None:
+            raise ValueError(
+                f"{p}: COCO results need the COCO index that names their images (coco_index=, --coco-index)"
+            )
+        return read_coco(p, coco_index, catalog)
+    return read_jsonl(p, catalog)
