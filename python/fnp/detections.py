@@ -717,7 +717,7 @@ def read_coco(
             try:
                 key = key_from_path(im["file_name"])
             except ValueError as err:
-                raise ValueError(f"{where}: {e}") from None
+                raise ValueError(f"{where}: {err}") from None
         w, h = im.get("width"), im.get("height")
         for name, v in (("width", w), ("height", h)):
             if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v <= 0):
