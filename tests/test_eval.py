@@ -597,7 +597,7 @@ def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp)
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_kitti_vectorised_matches_scalar(seed):
-    from fnp.eval import _counts, _dc_overlap, _kitti_clean, _kitti_overlaps, _tp_scores
+    from fnp.eval.kitti import _counts, _dc_overlap, _kitti_clean, _kitti_overlaps, _tp_scores
 
     rng = np.random.default_rng(seed)
     names = np.array(["Car", "Van", "Pedestrian", "DontCare"])

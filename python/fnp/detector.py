@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 import fnp
-from fnp.eval import NUSC_CLASSES, SPLITS
+from fnp.classes import NUSC_CLASSES, SPLITS
 
 __all__ = [
     "DetectorConfig",

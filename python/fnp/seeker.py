@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.calib import Calib
+from fnp.classes import KITTI_ANCHORS, NUSCENES_ANCHORS
 
 __all__ = [
     "KITTI_ANCHORS",
@@ -54,33 +55,6 @@ __all__ = [
     "seek_frames",
     "with_gt2d",
 ]
-
-#: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
-#: authors' class order (cbgs_pp_multihead.yaml; REFERENCE.md 1.3).
-NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
-    "car": (4.63, 1.97, 1.74),
-    "truck": (6.93, 2.51, 2.84),
-    "construction_vehicle": (6.37, 2.85, 3.19),
-    "bus": (10.5, 2.94, 3.47),
-    "trailer": (12.29, 2.90, 3.87),
-    "barrier": (0.50, 2.53, 0.98),
-    "motorcycle": (2.11, 0.77, 1.47),
-    "bicycle": (1.70, 0.60, 1.28),
-    "pedestrian": (0.73, 0.67, 1.77),
-    "traffic_cone": (0.41, 0.41, 1.07),
-}
-
-#: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
-#: Cyclist; the authors' KITTI port (REFERENCE.md 1.3) for the other classes.
-KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
-    "Car": (3.9, 1.6, 1.56),
-    "Pedestrian": (0.8, 0.6, 1.73),
-    "Cyclist": (1.76, 0.6, 1.73),
-    "Van": (6.93, 2.51, 2.84),
-    "Truck": (6.93, 2.51, 2.84),
-    "Tram": (6.37, 2.85, 3.19),
-    "Person_sitting": (0.8, 0.6, 1.73),
-}
 
 #: Why a 2D box got no 3D box (`SeekResult.reason`); "ok" for valid boxes.
 REASONS = ("ok", "no points", "nothing in range", "IoU gate", "removed by NMS", "score")
