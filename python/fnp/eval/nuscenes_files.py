@@ -1,0 +1,343 @@
+"""nuScenes GT and results files to the arrays of `fnp.eval.nuscenes`, as ``DetectionEval``.
+
+GT sources (`load_gt`):
+
+* an mmdetection3d v1.x info file (``.pkl`` / ``.json``, ``{"metainfo", "data_list"}``):
+  ``instances[].bbox_3d`` (LIDAR_TOP, gravity centre), ``bbox_label_3d`` (mmdet3d ids,
+  -1 = not a detection class), ``velocity`` (LIDAR_TOP), ``num_lidar_pts`` /
+  ``num_radar_pts``, with ``lidar_points.lidar2ego`` and ``ego2global``;
+* an OpenPCDet nuScenes info file (``.pkl``, a list of dicts with ``gt_boxes`` (K, 9) in
+  LIDAR_TOP, ``gt_names``, ``num_lidar_pts``, ``num_radar_pts``, ``ref_from_car``,
+  ``car_from_global``);
+* a nuScenes dataroot folder (``<root>/<version>/*.json``), read without the devkit the way
+  ``load_gt`` reads it: the samples of the scenes of ``eval_set`` (the devkit's mini splits,
+  a ``splits.json`` in the version folder, or the devkit's own split lists when it is
+  installed), annotations of the detection classes with their global box, the attribute,
+  ``num_lidar_pts + num_radar_pts`` and the devkit's ``box_velocity``.
+
+Info files are pickles: unpickling runs whatever the file says, so only open info files you
+made or trust (the format leaves no choice; JSON infos are read without that risk).
+
+Info files carry no attributes, so their GT has none and the NDS falls back to a variant
+(`fnp.eval.nuscenes`); a dataroot has them. Everything is evaluated in the global frame:
+boxes ``[x, y, z, l, w, h, yaw]`` with yaw the devkit's ``quaternion_yaw``, ego distance
+``|box_xy - ego_xy|`` to the LIDAR_TOP keyframe's ego pose, velocities global.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fnp.classes import NUSC_CATEGORY_TO_CLASS, NUSC_CLASSES, NUSC_MMDET3D_CLASSES
+from fnp.data.nuscenes_results import (
+    NuscenesResults,
+    lidar_to_global,
+    quaternion_to_matrix,
+    read_results,
+)
+from fnp.eval.frames import DetBoxes, GTBoxes
+
+__all__ = [
+    "MINI_SPLITS",
+    "NuscenesGT",
+    "load_gt",
+    "load_gt_dataroot",
+    "load_gt_info",
+    "results_frames",
+]
+
+StrPath = str | PathLike[str]
+F64 = NDArray[np.float64]
+
+#: The devkit's hard-coded mini splits (``nuscenes.utils.splits``).
+MINI_SPLITS: dict[str, tuple[str, ...]] = {
+    "mini_train": ("scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796",
+                   "scene-1077", "scene-1094", "scene-1100"),
+    "mini_val": ("scene-0103", "scene-0916"),
+}
+
+
+@dataclass
+class NuscenesGT:
+    """GT of an evaluation set, per sample token, in the global frame.
+
+    frames: token -> `GTBoxes` (boxes (M, 7) ``[x, y, z, l, w, h, yaw]`` global, ego_dist,
+    num_pts, velocity (M, 2) global m/s, attributes or None). ego_translation: token -> (3,)
+    global position of the LIDAR_TOP keyframe's ego pose. lidar2ego / ego2global: token ->
+    (4, 4) where known. source: what was read.
+    """
+
+    frames: dict[str, GTBoxes]
+    ego_translation: dict[str, F64]
+    lidar2ego: dict[str, F64] = field(default_factory=dict)
+    ego2global: dict[str, F64] = field(default_factory=dict)
+    source: str = ""
+
+    @property
+    def tokens(self) -> list[str]:
+        """Sample tokens in GT order."""
+        return list(self.frames)
+
+    @property
+    def has_attributes(self) -> bool:
+        """Whether the GT carries attributes."""
+        return any(g.attributes is not None for g in self.frames.values())
+
+
+def _global_boxes(trans: F64, size_wlh: F64, rot: F64) -> F64:
+    R = quaternion_to_matrix(rot) if len(rot) else np.zeros((0, 3, 3))
+    yaw = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+    return np.column_stack([trans, size_wlh[:, [1, 0, 2]], yaw]).reshape(-1, 7)
+
+
+def _ego_dist(boxes: F64, ego: F64) -> F64:
+    return np.hypot(boxes[:, 0] - ego[0], boxes[:, 1] - ego[1])
+
+
+def _from_lidar(token: str, boxes: F64, names: Sequence[str], vel: F64, npts: F64,
+                l2e: F64, e2g: F64) -> GTBoxes:
+    trans, size, rot, gvel = lidar_to_global(boxes, l2e, e2g, vel)
+    gb = _global_boxes(trans, size, rot)
+    ego = e2g[:3, 3]
+    return GTBoxes(list(names), gb, num_pts=npts, ego_dist=_ego_dist(gb, ego), velocity=gvel)
+
+
+def _unpickle(path: Path) -> Any:
+    with path.open("rb") as f:
+        return pickle.load(f)  # noqa: S301 - the info format is a pickle; see the module notes
+
+
+def load_gt_info(path: StrPath) -> NuscenesGT:
+    """GT from an mmdetection3d v1.x or OpenPCDet nuScenes info file (see module notes)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"nuScenes info file not found: {p}")
+    try:
+        info = json.loads(p.read_text()) if p.suffix == ".json" else _unpickle(p)
+    except (pickle.UnpicklingError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p}: not a readable info file ({type(e).__name__}: {e})") from None
+    frames: dict[str, GTBoxes] = {}
+    ego: dict[str, F64] = {}
+    l2es: dict[str, F64] = {}
+    e2gs: dict[str, F64] = {}
+    if isinstance(info, dict) and "data_list" in info:
+        cats = info.get("metainfo", {}).get("categories", {})
+        order = (tuple(sorted(cats, key=lambda k: cats[k])) if cats else NUSC_MMDET3D_CLASSES)
+        for i, d in enumerate(info["data_list"]):
+            where = f"{p}: data_list[{i}]"
+            try:
+                token = str(d["token"])
+                l2e = np.asarray(d["lidar_points"]["lidar2ego"], dtype=np.float64)
+                e2g = np.asarray(d["ego2global"], dtype=np.float64)
+            except (KeyError, TypeError) as e:
+                raise ValueError(f"{where}: missing field {e} (token, lidar_points.lidar2ego, "
+                                 "ego2global)") from None
+            inst = [x for x in d.get("instances", [])
+                    if 0 <= int(x.get("bbox_label_3d", -1)) < len(order)
+                    and order[int(x["bbox_label_3d"])] in NUSC_CLASSES]
+            boxes = np.array([x["bbox_3d"] for x in inst], dtype=np.float64).reshape(-1, 7)
+            names = [order[int(x["bbox_label_3d"])] for x in inst]
+            vel = np.array([x.get("velocity", [np.nan, np.nan]) for x in inst],
+                           dtype=np.float64).reshape(-1, 2)
+            npts = np.array([int(x.get("num_lidar_pts", 0)) + int(x.get("num_radar_pts", 0))
+                             for x in inst], dtype=np.float64)
+            if token in frames:
+                raise ValueError(f"{where}: sample token {token!r} appears twice")
+            frames[token] = _from_lidar(token, boxes, names, vel, npts, l2e, e2g)
+            ego[token], l2es[token], e2gs[token] = e2g[:3, 3].copy(), l2e, e2g
+        source = "mmdetection3d info"
+    elif isinstance(info, list) and (not info or "gt_boxes" in info[0] or "token" in info[0]):
+        for i, d in enumerate(info):
+            where = f"{p}: [{i}]"
+            try:
+                token = str(d["token"])
+                l2e = np.linalg.inv(np.asarray(d["ref_from_car"], dtype=np.float64))
+                e2g = np.linalg.inv(np.asarray(d["car_from_global"], dtype=np.float64))
+            except (KeyError, TypeError) as e:
+                raise ValueError(f"{where}: missing field {e} (token, ref_from_car, "
+                                 "car_from_global)") from None
+            gb = np.asarray(d.get("gt_boxes", np.zeros((0, 9))), dtype=np.float64)
+            gb = gb.reshape(len(gb), -1) if gb.size else np.zeros((0, 9))
+            gn = [str(n) for n in d.get("gt_names", [])]
+            keep = [j for j, n in enumerate(gn) if n in NUSC_CLASSES]
+            vel = gb[keep, 7:9] if gb.shape[1] >= 9 else np.full((len(keep), 2), np.nan)
+            nl = np.asarray(d.get("num_lidar_pts", np.ones(len(gn))), dtype=np.float64)
+            nrad = np.asarray(d.get("num_radar_pts", np.zeros(len(gn))), dtype=np.float64)
+            frames[token] = _from_lidar(token, gb[keep, :7], [gn[j] for j in keep], vel,
+                                        (nl + nrad)[keep], l2e, e2g)
+            ego[token], l2es[token], e2gs[token] = e2g[:3, 3].copy(), l2e, e2g
+        source = "OpenPCDet info"
+    else:
+        raise ValueError(f"{p}: expected an mmdetection3d v1.x info dict with 'data_list' or an "
+                         "OpenPCDet nuScenes info list")
+    return NuscenesGT(frames, ego, l2es, e2gs, source=f"{source} {p}")
+
+
+def _pose4(rec: Mapping[str, Any]) -> F64:
+    T = np.eye(4)
+    T[:3, :3] = quaternion_to_matrix(np.asarray(rec["rotation"], np.float64))
+    T[:3, 3] = rec["translation"]
+    return T
+
+
+def _table(root: Path, version: str, name: str) -> list[dict[str, Any]]:
+    p = root / version / f"{name}.json"
+    if not p.is_file():
+        raise FileNotFoundError(f"nuScenes table not found: {p}")
+    try:
+        t = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON ({e})") from None
+    if not isinstance(t, list):
+        raise ValueError(f"{p}: expected a JSON list of records")
+    return t
+
+
+def _split_scenes(root: Path, version: str, eval_set: str) -> set[str]:
+    sp = root / version / "splits.json"
+    if sp.is_file():
+        custom = json.loads(sp.read_text())
+        if eval_set in custom:
+            return set(custom[eval_set])
+    if eval_set in MINI_SPLITS:
+        return set(MINI_SPLITS[eval_set])
+    try:
+        from nuscenes.utils.splits import create_splits_scenes
+    except ImportError:
+        raise ValueError(
+            f"eval_set {eval_set!r}: not in {sp} and not a mini split; the scene lists of the "
+            "full splits come from nuscenes-devkit (pip install nuscenes-devkit) or a splits.json"
+        ) from None
+    scenes = create_splits_scenes()
+    if eval_set not in scenes:
+        raise ValueError(f"eval_set {eval_set!r}: unknown; expected one of {sorted(scenes)}")
+    return set(scenes[eval_set])
+
+
+def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
+                     eval_set: str = "mini_val") -> NuscenesGT:
+    """GT of ``eval_set`` from a nuScenes dataroot, as the devkit's ``load_gt`` +
+    ``add_center_dist`` compute it (no devkit needed for the mini splits or a splits.json)."""
+    root = Path(dataroot)
+    if not (root / version).is_dir():
+        raise FileNotFoundError(f"nuScenes version folder not found: {root / version}")
+    tab = {n: _table(root, version, n) for n in
+           ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor",
+            "sample_annotation", "instance", "category", "attribute")}
+    by = {n: {r["token"]: r for r in rows} for n, rows in tab.items()}
+    scenes = _split_scenes(root, version, eval_set)
+    sensor_of = {c["token"]: by["sensor"][c["sensor_token"]]["channel"]
+                 for c in tab["calibrated_sensor"]}
+    lidar_sd: dict[str, dict[str, Any]] = {}
+    for sd in tab["sample_data"]:
+        if sd.get("is_key_frame") and sensor_of.get(sd["calibrated_sensor_token"]) == "LIDAR_TOP":
+            lidar_sd[sd["sample_token"]] = sd
+    anns: dict[str, list[dict[str, Any]]] = {}
+    for a in tab["sample_annotation"]:
+        anns.setdefault(a["sample_token"], []).append(a)
+    attr_name = {a["token"]: a["name"] for a in tab["attribute"]}
+    cat_of_inst = {i["token"]: by["category"][i["category_token"]]["name"]
+                   for i in tab["instance"]}
+    stamp = {s["token"]: 1e-6 * s["timestamp"] for s in tab["sample"]}
+    sa = by["sample_annotation"]
+
+    def velocity(a: dict[str, Any]) -> F64:
+        has_prev, has_next = a["prev"] != "", a["next"] != ""
+        if not has_prev and not has_next:
+            return np.full(2, np.nan)
+        first = sa[a["prev"]] if has_prev else a
+        last = sa[a["next"]] if has_next else a
+        dt = stamp[last["sample_token"]] - stamp[first["sample_token"]]
+        if dt > (3.0 if has_prev and has_next else 1.5):
+            return np.full(2, np.nan)
+        d = np.asarray(last["translation"], np.float64) - np.asarray(first["translation"],
+                                                                       np.float64)
+        return (d / dt)[:2]
+
+    frames: dict[str, GTBoxes] = {}
+    ego: dict[str, F64] = {}
+    l2es: dict[str, F64] = {}
+    e2gs: dict[str, F64] = {}
+    for s in tab["sample"]:
+        if by["scene"][s["scene_token"]]["name"] not in scenes:
+            continue
+        tok = s["token"]
+        if tok not in lidar_sd:
+            raise ValueError(f"{root / version}: sample {tok!r} has no LIDAR_TOP keyframe")
+        sd = lidar_sd[tok]
+        pose = by["ego_pose"][sd["ego_pose_token"]]
+        cs = by["calibrated_sensor"][sd["calibrated_sensor_token"]]
+        rows = []
+        for a in anns.get(tok, []):
+            name = NUSC_CATEGORY_TO_CLASS.get(cat_of_inst[a["instance_token"]])
+            if name is None:
+                continue
+            at = a["attribute_tokens"]
+            if len(at) > 1:
+                raise ValueError(f"sample_annotation {a['token']!r}: more than one attribute")
+            rows.append((name, a, attr_name[at[0]] if at else ""))
+        k = len(rows)
+        trans = np.array([r[1]["translation"] for r in rows], np.float64).reshape(k, 3)
+        size = np.array([r[1]["size"] for r in rows], np.float64).reshape(k, 3)
+        rot = np.array([r[1]["rotation"] for r in rows], np.float64).reshape(k, 4)
+        gb = _global_boxes(trans, size, rot)
+        e = np.asarray(pose["translation"], np.float64)
+        frames[tok] = GTBoxes(
+            [r[0] for r in rows], gb,
+            num_pts=np.array([r[1]["num_lidar_pts"] + r[1]["num_radar_pts"] for r in rows],
+                             np.float64),
+            ego_dist=_ego_dist(gb, e),
+            velocity=np.array([velocity(r[1]) for r in rows], np.float64).reshape(k, 2),
+            attributes=[r[2] for r in rows],
+        )
+        ego[tok] = e
+        l2es[tok], e2gs[tok] = _pose4(cs), _pose4(pose)
+    if not frames:
+        raise ValueError(f"{root / version}: no sample of eval_set {eval_set!r} "
+                         f"(scenes {sorted(scenes)})")
+    return NuscenesGT(frames, ego, l2es, e2gs, source=f"dataroot {root} {version} {eval_set}")
+
+
+def load_gt(path: StrPath, version: str = "v1.0-mini", eval_set: str | None = None) -> NuscenesGT:
+    """`load_gt_dataroot` for a folder (``eval_set`` default: mini_val for a mini version,
+    else val), `load_gt_info` for a file."""
+    p = Path(path)
+    if p.is_dir():
+        es = eval_set or ("mini_val" if version.endswith("mini") else "val")
+        return load_gt_dataroot(p, version, es)
+    return load_gt_info(p)
+
+
+def results_frames(results: NuscenesResults | StrPath, gt: NuscenesGT,
+                   ) -> tuple[list[str], list[GTBoxes], list[DetBoxes]]:
+    """(tokens, GT frames, prediction frames) in the results file's sample order, the
+    predictions in the global frame with ego distances to the GT's ego poses.
+
+    Raises ValueError when the sample sets differ (the devkit asserts they are equal).
+    """
+    res = results if isinstance(results, NuscenesResults) else read_results(results)
+    have, want = set(res.samples), set(gt.frames)
+    if have != want:
+        extra, missing = sorted(have - want), sorted(want - have)
+        raise ValueError(
+            f"{res.path}: its samples differ from the GT's ({len(have)} vs {len(want)}): "
+            f"{len(missing)} GT samples without results (e.g. {missing[:3]}), "
+            f"{len(extra)} result samples not in the GT (e.g. {extra[:3]})"
+        )
+    tokens = list(res.samples)
+    dets = []
+    for t in tokens:
+        s = res.samples[t]
+        b = _global_boxes(s.translation, s.size, s.rotation)
+        dets.append(DetBoxes(s.names, b, s.scores, _ego_dist(b, gt.ego_translation[t]),
+                             velocity=s.velocity, attributes=s.attributes))
+    return tokens, [gt.frames[t] for t in tokens], dets
