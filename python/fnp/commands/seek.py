@@ -121,7 +121,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
 
     fn, cfg, known = _runner(args)
     root = Path(args.kitti_dir)
-    split = kitti._split_dir(root)
+    split = kitti.split_dir(root)
     ids = _frame_ids(args.frames) if args.frames else kitti.list_frames(root)
     with_labels = [i for i in ids if (split / "label_2" / f"{i}.txt").is_file()]
     if args.frames and len(with_labels) < len(ids):
@@ -169,13 +169,16 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> _Tally:
 
     fn, cfg, known = _runner(args)
     info_path = Path(args.nuscenes)
-    n = len(nuscenes._load_info(info_path)["data_list"])
+    from fnp.data.infos import read_nuscenes_infos
+
+    samples = read_nuscenes_infos(info_path)
+    n = len(samples)
     if n == 0:
         raise ValueError(f"{info_path}: the info file has no samples")
     out.mkdir(parents=True, exist_ok=True)
     tally = _Tally()
     for index in progress(list(range(n)), "fnp seek"):
-        fr = nuscenes.load_info_frame(info_path, index)
+        fr, _ = nuscenes.load_sample(samples[index])
         cb = fr.cam_boxes
         keep = []
         for i, c in enumerate(cb.labels.tolist()):

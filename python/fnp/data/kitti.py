@@ -26,11 +26,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp.calib import Calib, read_kitti_calib
+from fnp.data.pointcloud import read_points_bin
+from fnp.io import atomic_write_text
 
 __all__ = [
     "KITTI_CLASSES",
@@ -48,7 +51,11 @@ __all__ = [
     "parse_label_lines",
     "read_calib",
     "read_labels",
+    "read_image_sets",
     "read_velodyne",
+    "split_dir",
+    "make_labels",
+    "KittiInfo",
     "write_label_file",
 ]
 
@@ -69,17 +76,10 @@ def read_velodyne(path: StrPath, num_features: int = 4) -> NDArray[np.float32]:
 
     Records are little-endian float32 ``(x, y, z, reflectance)`` (16 bytes), LiDAR
     frame, metres; reflectance 0..1. Raises FileNotFoundError naming the path, and
-    ValueError when the size is not a multiple of the record size.
+    ValueError when the size in bytes is not a whole number of records
+    (`fnp.data.pointcloud.read_points_bin`).
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"KITTI point cloud not found: {p}")
-    raw = np.fromfile(p, dtype="<f4")
-    if raw.size % num_features:
-        raise ValueError(
-            f"{p}: {raw.size * 4} bytes is not a whole number of {num_features * 4}-byte points"
-        )
-    return raw.reshape(-1, num_features).astype(np.float32, copy=False)
+    return read_points_bin(path, num_features, "KITTI point cloud")
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -306,26 +306,68 @@ def parse_label_lines(
         rows.append(vals)
 
     a = np.array(rows, dtype=np.float64).reshape(-1, 15 if ncols is None else ncols - 1)
-    truncated, occluded, alpha = a[:, 0], a[:, 1].astype(np.int64), a[:, 2]
-    boxes2d, kitti7 = a[:, 3:7], a[:, 7:14]
+    return make_labels(
+        names,
+        a[:, 0],
+        a[:, 1],
+        a[:, 2],
+        a[:, 3:7],
+        a[:, 7:14],
+        calib,
+        scores=a[:, 14].copy() if ncols == 16 else None,
+    )
+
+
+def make_labels(
+    names: Sequence[str],
+    truncated: ArrayLike,
+    occluded: ArrayLike,
+    alpha: ArrayLike,
+    boxes2d: ArrayLike,
+    kitti7: ArrayLike,
+    calib: KittiCalib | StrPath | None,
+    scores: ArrayLike | None = None,
+    difficulty: ArrayLike | None = None,
+) -> KittiLabels:
+    """`KittiLabels` from the label columns of K objects (a file, or an info's annos).
+
+    Args:
+        names: K class names; truncated, occluded, alpha: (K,).
+        boxes2d: (K, 4) ``[x1, y1, x2, y2]`` px; kitti7: (K, 7) ``[h, w, l, x, y, z, ry]``.
+        calib: for the LiDAR boxes (None: no row has a 3D box).
+        scores: (K,) or None; difficulty: (K,) levels as stored (default: OpenPCDet's rule).
+
+    A row has a 3D box unless it is DontCare or its dimensions are placeholders (<= 0).
+    """
+    names = [str(n) for n in names]
+    k = len(names)
+    b2 = np.asarray(boxes2d, dtype=np.float64).reshape(k, 4)
+    k7 = np.asarray(kitti7, dtype=np.float64).reshape(k, 7)
+    trunc = np.asarray(truncated, dtype=np.float64).reshape(k)
+    occ = np.asarray(occluded, dtype=np.float64).reshape(k).astype(np.int64)
     dont_care = np.array([n == "DontCare" for n in names], dtype=bool)
-    has_3d = ~dont_care & (kitti7[:, :3] > 0).all(axis=1)
-    boxes = np.full((len(names), 7), np.nan)
+    has_3d = ~dont_care & (k7[:, :3] > 0).all(axis=1)
+    boxes = np.full((k, 7), np.nan)
     if calib is None:
         has_3d[:] = False
     elif has_3d.any():
-        boxes[has_3d] = kitti_camera_to_boxes(kitti7[has_3d], calib)
+        boxes[has_3d] = kitti_camera_to_boxes(k7[has_3d], calib)
+    diff = (
+        kitti_difficulty(b2, trunc, occ)
+        if difficulty is None
+        else np.asarray(difficulty, dtype=np.int64).reshape(k)
+    )
     return KittiLabels(
         names=names,
-        truncated=truncated,
-        occluded=occluded,
-        alpha=alpha,
-        boxes2d=boxes2d,
-        kitti7=kitti7,
+        truncated=trunc,
+        occluded=occ,
+        alpha=np.asarray(alpha, dtype=np.float64).reshape(k),
+        boxes2d=b2,
+        kitti7=k7,
         boxes=boxes,
         has_3d=has_3d,
-        difficulty=kitti_difficulty(boxes2d, truncated, occluded),
-        scores=a[:, 14].copy() if ncols == 16 else None,
+        difficulty=diff,
+        scores=None if scores is None else np.asarray(scores, dtype=np.float64).reshape(k),
     )
 
 
@@ -387,10 +429,11 @@ def format_label_lines(
 
 
 def write_label_file(path: StrPath, lines: Sequence[str]) -> None:
-    """Write lines from `format_label_lines` to ``path`` (one per line; parent created)."""
+    """Write lines from `format_label_lines` to ``path`` (one per line; parent created),
+    atomically (`fnp.io.atomic_write_text`): a crash leaves the old file or the new one."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("".join(line + "\n" for line in lines))
+    atomic_write_text(p, "".join(line + "\n" for line in lines))
 
 
 def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:
@@ -408,6 +451,34 @@ def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> N
     return np.asarray(
         (u >= 0) & (u < width) & (v >= 0) & (v < height) & (depth >= 0), dtype=np.bool_
     )
+
+
+# ---------------------------------------------------------------------------------------------
+# info records (OpenPCDet / mmdetection3d KITTI infos; see fnp.data.infos)
+
+
+@dataclass(frozen=True, eq=False)
+class KittiInfo:
+    """One frame of a KITTI info file, in fnp conventions.
+
+    Attributes:
+        frame_id: six-digit id.
+        kitti_calib: P2 / R0_rect / Tr_velo_to_cam of the frame.
+        image_shape: ``(height, width)`` px, None when the info has none.
+        labels: the GT objects of the info (`KittiLabels`, LiDAR boxes included), None
+            for a test split without annotations.
+        lidar_path: the point-cloud path as the info writes it (relative), or None.
+        num_points_in_gt: (K,) int64 as stored, or None.
+        raw: the entry exactly as unpickled (exports copy it).
+    """
+
+    frame_id: str
+    kitti_calib: KittiCalib
+    image_shape: tuple[int, int] | None
+    labels: KittiLabels | None
+    lidar_path: str | None
+    num_points_in_gt: NDArray[np.int64] | None
+    raw: dict[str, Any]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -442,9 +513,38 @@ class KittiFrame:
         return self.calib.width, self.calib.height
 
 
-def _split_dir(root: StrPath) -> Path:
+def split_dir(root: StrPath) -> Path:
+    """The folder holding ``calib/``, ``label_2/``...: ``root/training`` when ``root`` has
+    a ``training/`` folder and no ``calib/``, else ``root``."""
     r = Path(root)
     return r / "training" if (r / "training").is_dir() and not (r / "calib").is_dir() else r
+
+
+def read_image_sets(root: StrPath, split: str) -> list[str]:
+    """Frame ids of ``ImageSets/<split>.txt`` (one id per line, as OpenPCDet ships them).
+
+    The file is looked up in ``root``, ``root/..`` (``root`` = ``training/``) and
+    ``split_dir(root)``; ``split`` may also be a path to such a file. Raises
+    FileNotFoundError naming the places tried, ValueError naming the file and line
+    of an id that is not a number.
+    """
+    p = Path(split)
+    tried = [p] if p.suffix == ".txt" else []
+    r = Path(root)
+    tried += [r / "ImageSets" / f"{split}.txt", r.parent / "ImageSets" / f"{split}.txt",
+              split_dir(r) / "ImageSets" / f"{split}.txt"]  # fmt: skip
+    f = next((t for t in tried if t.is_file()), None)
+    if f is None:
+        raise FileNotFoundError(f"KITTI split {split!r} not found; tried " + ", ".join(map(str, tried)))
+    ids = []
+    for lineno, line in enumerate(f.read_text().splitlines(), start=1):
+        tok = line.strip()
+        if not tok:
+            continue
+        if not tok.isdigit():
+            raise ValueError(f"{f}:{lineno}: expected a frame id (digits), got {tok!r}")
+        ids.append(f"{int(tok):06d}")
+    return ids
 
 
 def _frame_id(frame_id: str | int) -> str:
@@ -453,7 +553,7 @@ def _frame_id(frame_id: str | int) -> str:
 
 def list_frames(root: StrPath) -> list[str]:
     """Sorted frame ids under ``root`` (or ``root/training``) that have a calib file."""
-    calib_dir = _split_dir(root) / "calib"
+    calib_dir = split_dir(root) / "calib"
     if not calib_dir.is_dir():
         raise FileNotFoundError(f"no KITTI calib folder at {calib_dir}")
     return sorted(p.stem for p in calib_dir.glob("*.txt"))
@@ -476,7 +576,7 @@ def load_frame(
     Raises FileNotFoundError naming the missing calib, image or every point-cloud
     path tried.
     """
-    split = _split_dir(root)
+    split = split_dir(root)
     fid = _frame_id(frame_id)
     tried = [split / d / f"{fid}.bin" for d in velodyne_dirs]
     velo = next((p for p in tried if p.is_file()), None)

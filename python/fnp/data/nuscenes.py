@@ -1,4 +1,4 @@
-"""nuScenes keyframes: from an mmdetection3d v1.x info file, or from a devkit dataroot.
+"""nuScenes keyframes: from an info file (mmdetection3d v1.x / 0.x, OpenPCDet), or a devkit dataroot.
 
 Frames: LIDAR_TOP sensor frame, x right, y forward, z up (metres). GT boxes are
 returned in fnp's OpenPCDet layout ``[x, y, z, dx=l, dy=w, dz=h, yaw]`` with z at
@@ -13,8 +13,6 @@ timestamps; do not rebuild it from ``cam2ego`` and ``lidar2ego``.
 
 from __future__ import annotations
 
-import json
-import pickle
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -26,12 +24,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp.calib import Calib
+from fnp.data.pointcloud import read_points_bin
+from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
 
 __all__ = [
     "CAMERAS",
     "CLASSES",
+    "NuScenesCamera",
     "NuScenesCameraBoxes",
     "NuScenesFrame",
+    "NuScenesSample",
+    "class_id",
+    "load_sample",
+    "resolve_data_path",
+    "pose_matrix",
     "jpeg_size",
     "load_devkit_frame",
     "load_info_frame",
@@ -79,17 +85,10 @@ _CATEGORY_TO_CLASS = {
 def read_pcd_bin(path: StrPath, num_features: int = 5) -> NDArray[np.float32]:
     """Read a nuScenes ``.pcd.bin`` -> (N, 5) float32 ``(x, y, z, intensity, ring)``.
 
-    Raises FileNotFoundError naming the path, ValueError for a truncated file.
+    Raises FileNotFoundError naming the path, ValueError when the size in bytes is
+    not a whole number of 20-byte records (`fnp.data.pointcloud.read_points_bin`).
     """
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"nuScenes point cloud not found: {p}")
-    raw = np.fromfile(p, dtype="<f4")
-    if raw.size % num_features:
-        raise ValueError(
-            f"{p}: {raw.size * 4} bytes is not a whole number of {num_features * 4}-byte points"
-        )
-    return raw.reshape(-1, num_features).astype(np.float32, copy=False)
+    return read_points_bin(path, num_features, "nuScenes point cloud")
 
 
 # SOFn markers carry the frame size; C4 (DHT), C8 (JPG), CC (DAC) share the range but do not
@@ -124,19 +123,6 @@ def jpeg_size(path: StrPath) -> tuple[int, int]:
                 height, width = struct.unpack(">HH", data[1:5])
                 return int(width), int(height)
             f.seek(length - 2, 1)
-
-
-def _load_info(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise FileNotFoundError(f"mmdetection3d info file not found: {path}")
-    if path.suffix == ".json":
-        info = json.loads(path.read_text())
-    else:
-        with path.open("rb") as f:
-            info = pickle.load(f)  # noqa: S301 - info files are trusted local data
-    if not isinstance(info, dict) or "data_list" not in info:
-        raise ValueError(f"{path}: expected an mmdetection3d v1.x info dict with 'data_list'")
-    return info
 
 
 # ---------------------------------------------------------------------------------------------
@@ -282,50 +268,118 @@ def _image_size(path: Path) -> tuple[int, int]:
         return DEFAULT_IMAGE_SIZE
 
 
-def load_info_frame(
-    info_path: StrPath, index: int = 0, data_root: StrPath | None = None
-) -> NuScenesFrame:
-    """Load keyframe ``index`` of an mmdetection3d v1.x nuScenes info file (.pkl or .json).
+@dataclass(frozen=True, eq=False)
+class NuScenesCamera:
+    """One camera of a sample as an info file gives it.
 
-    Paths are resolved as ``<data_root>/samples/<SENSOR>/<file>`` with ``data_root``
-    defaulting to the info file's folder. Image sizes come from the JPEG headers,
-    1600x900 when an image is missing. Raises FileNotFoundError naming a missing
-    info or point-cloud file.
+    Attributes:
+        name: channel, e.g. ``"CAM_FRONT"``.
+        K: (3, 3) intrinsics, pixels.
+        lidar2cam: (4, 4) keyframe LIDAR_TOP -> camera (ego motion between the two
+            timestamps included where the format has it).
+        image_path: the JPEG (resolved against the data root; may not exist).
     """
-    ip = Path(info_path)
-    info = _load_info(ip)
-    root = Path(data_root) if data_root is not None else ip.parent
-    data_list = info["data_list"]
-    if not 0 <= index < len(data_list):
-        raise IndexError(f"{ip}: index {index} out of range for {len(data_list)} samples")
-    d = data_list[index]
-    cats: Mapping[str, int] = info.get("metainfo", {}).get("categories", {})
-    if cats and tuple(sorted(cats, key=lambda k: cats[k])) != CLASSES:
-        raise ValueError(f"{ip}: metainfo.categories {dict(cats)} differ from fnp's {CLASSES}")
 
-    lidar = d["lidar_points"]
-    points = read_pcd_bin(root / "samples" / "LIDAR_TOP" / Path(lidar["lidar_path"]).name)
+    name: str
+    K: NDArray[np.float64]
+    lidar2cam: NDArray[np.float64]
+    image_path: Path
 
+
+@dataclass(frozen=True, eq=False)
+class NuScenesSample:
+    """One keyframe of a nuScenes info file, before any point cloud is read.
+
+    The info readers (`fnp.data.infos.read_nuscenes_infos`: mmdetection3d v1.x and
+    0.x, OpenPCDet) all produce this; `load_sample` turns it into a `NuScenesFrame`.
+
+    Attributes:
+        index: position in the info file.
+        token: sample token.
+        lidar_path: the keyframe ``.pcd.bin`` (resolved against the data root).
+        timestamp: keyframe LiDAR time, seconds.
+        lidar2ego, ego2global: (4, 4) float64 keyframe poses.
+        cameras: the cameras the info describes, in `CAMERAS` order (may be fewer
+            than 6, or none: OpenPCDet infos made without ``--with_cam``).
+        boxes: (M, 7) float64 GT ``[x, y, z, l, w, h, yaw]``, gravity centre, LIDAR_TOP.
+        labels: (M,) int64 into `CLASSES`, -1 = not a detection class.
+        velocity: (M, 2) float64 LIDAR_TOP m/s (NaN unknown).
+        num_lidar_pts, num_radar_pts: (M,) int64 (-1 unknown).
+        sweeps: previous sweeps, most recent first (`fnp.data.sweeps.Sweep`).
+        cam_instances: mmdetection3d v1.x ``cam_instances`` (camera -> entries), the
+            label 2D boxes; empty for the other formats.
+        info_format: the format it was read from (`fnp.data.infos.FORMATS`).
+    """
+
+    index: int
+    token: str
+    lidar_path: Path
+    timestamp: float
+    lidar2ego: NDArray[np.float64]
+    ego2global: NDArray[np.float64]
+    cameras: list[NuScenesCamera]
+    boxes: NDArray[np.float64]
+    labels: NDArray[np.int64]
+    velocity: NDArray[np.float64]
+    num_lidar_pts: NDArray[np.int64]
+    num_radar_pts: NDArray[np.int64]
+    sweeps: list[Sweep]
+    cam_instances: Mapping[str, list[dict[str, Any]]]
+    info_format: str
+
+
+def resolve_data_path(root: Path, path: str, default_dir: str) -> Path:
+    """Where an info file's sensor path lies under the data root ``root``.
+
+    Info files store paths in three ways: relative to the root
+    (``samples/LIDAR_TOP/x.pcd.bin``, OpenPCDet), as the converter saw them
+    (``./data/nuscenes/sweeps/LIDAR_TOP/x.pcd.bin``, mmdetection3d), or as a bare
+    file name (mmdetection3d v1.x keyframes). The part from the last ``samples``
+    or ``sweeps`` folder on is kept and put under ``root``; a bare name goes to
+    ``root/<default_dir>``. Purely lexical (no file system access).
+    """
+    parts = Path(path).parts
+    for i in range(len(parts) - 1, -1, -1):
+        if parts[i] in ("samples", "sweeps"):
+            return root.joinpath(*parts[i:])
+    if len(parts) > 1 and Path(path).is_absolute():
+        return Path(path)
+    return root / default_dir / Path(path).name
+
+
+def class_id(name: str) -> int:
+    """Index of a detection-class name in `CLASSES`; -1 for any other name (``ignore``)."""
+    try:
+        return CLASSES.index(name)
+    except ValueError:
+        return -1
+
+
+def load_sample(
+    sample: NuScenesSample,
+    sweeps: int = 0,
+    skip_missing: bool = False,
+) -> tuple[NuScenesFrame, SweepStack | None]:
+    """Read a sample's point cloud (with ``sweeps`` previous sweeps) -> `NuScenesFrame`.
+
+    With ``sweeps=0`` the points are the keyframe's ``(N, 5) [x, y, z, intensity,
+    ring]``; with ``sweeps >= 1`` they are `fnp.data.sweeps.stack_sweeps`'s
+    ``[x, y, z, intensity, time_lag]`` and the `SweepStack` (counts, missing files)
+    is returned too. Image sizes come from the JPEG headers (1600x900 when an image
+    is missing). Raises FileNotFoundError naming a missing point-cloud file.
+    """
+    points = read_pcd_bin(sample.lidar_path)
+    stack = None
+    if sweeps > 0:
+        stack = stack_sweeps(points, sample.lidar_path, sample.sweeps, sweeps, skip_missing)
+        points = stack.points
     cameras: list[Calib] = []
-    image_paths: list[Path] = []
-    for cam in CAMERAS:
-        im = d["images"][cam]
-        path = root / "samples" / cam / Path(im["img_path"]).name
-        w, h = _image_size(path)
-        cameras.append(Calib.from_matrices(im["cam2img"], im["lidar2cam"], w, h, cam))
-        image_paths.append(path)
-
-    inst = d.get("instances", [])
-    boxes = np.array([i["bbox_3d"] for i in inst], dtype=np.float64).reshape(-1, 7)
-    labels = np.array([i["bbox_label_3d"] for i in inst], dtype=np.int64)
-    n_lidar = np.array([i.get("num_lidar_pts", -1) for i in inst], dtype=np.int64)
-    n_radar = np.array([i.get("num_radar_pts", -1) for i in inst], dtype=np.int64)
-    vel = np.array([i.get("velocity", [np.nan, np.nan]) for i in inst], dtype=np.float64).reshape(
-        -1, 2
-    )
-
+    for cam in sample.cameras:
+        w, h = _image_size(cam.image_path)
+        cameras.append(Calib.from_matrices(cam.K, cam.lidar2cam, w, h, cam.name))
+    names = [c.name for c in sample.cameras]
     rows: list[tuple[int, dict[str, Any]]] = [
-        (c, ci) for c, cam in enumerate(CAMERAS) for ci in d.get("cam_instances", {}).get(cam, [])
+        (c, ci) for c, cam in enumerate(names) for ci in sample.cam_instances.get(cam, [])
     ]
     if rows:
         b3c = np.array([ci["bbox_3d"] for _, ci in rows], dtype=np.float64).reshape(-1, 7)
@@ -338,33 +392,54 @@ def load_info_frame(
             center_2d=np.array([ci["center_2d"] for _, ci in rows], dtype=np.float64),
             depth=np.array([ci["depth"] for _, ci in rows], dtype=np.float64),
             boxes_cam=b3c,
-            instance=match_cam_instances(b3c, lab_c, cam_idx, cameras, boxes, labels),
+            instance=match_cam_instances(b3c, lab_c, cam_idx, cameras, sample.boxes, sample.labels),
         )
     else:
         cam_boxes = NuScenesCameraBoxes.empty()
-
-    return NuScenesFrame(
-        token=str(d.get("token", "")),
+    frame = NuScenesFrame(
+        token=sample.token,
         points=points,
         cameras=cameras,
-        image_paths=image_paths,
-        boxes=boxes,
-        labels=labels,
-        num_lidar_pts=n_lidar,
-        num_radar_pts=n_radar,
-        velocity=vel,
+        image_paths=[c.image_path for c in sample.cameras],
+        boxes=sample.boxes,
+        labels=sample.labels,
+        num_lidar_pts=sample.num_lidar_pts,
+        num_radar_pts=sample.num_radar_pts,
+        velocity=sample.velocity,
         cam_boxes=cam_boxes,
-        lidar2ego=np.array(lidar["lidar2ego"], dtype=np.float64),
-        ego2global=np.array(d["ego2global"], dtype=np.float64),
+        lidar2ego=sample.lidar2ego,
+        ego2global=sample.ego2global,
     )
+    return frame, stack
+
+
+def load_info_frame(
+    info_path: StrPath, index: int = 0, data_root: StrPath | None = None, sweeps: int = 0
+) -> NuScenesFrame:
+    """Load keyframe ``index`` of a nuScenes info file (any format of
+    `fnp.data.infos.read_nuscenes_infos`: mmdetection3d v1.x / 0.x, OpenPCDet).
+
+    Paths are resolved under ``data_root`` (default: the info file's folder), see
+    `resolve_data_path`. This reads (unpickles) the whole info file: for many
+    samples read it once with `fnp.data.infos.read_nuscenes_infos` and call
+    `load_sample` per sample. ``.pkl`` infos are unpickled as the format requires;
+    load only files you trust.
+    """
+    from fnp.data.infos import read_nuscenes_infos
+
+    ip = Path(info_path)
+    samples = read_nuscenes_infos(ip, data_root)
+    if not 0 <= index < len(samples):
+        raise IndexError(f"{ip}: index {index} out of range for {len(samples)} samples")
+    return load_sample(samples[index], sweeps=sweeps)[0]
 
 
 # ---------------------------------------------------------------------------------------------
 # devkit
 
 
-def _pose(translation: Sequence[float], rotation: Sequence[float]) -> NDArray[np.float64]:
-    """(4, 4) from a nuScenes translation and (w, x, y, z) quaternion."""
+def pose_matrix(translation: Sequence[float], rotation: Sequence[float]) -> NDArray[np.float64]:
+    """(4, 4) float64 from a nuScenes translation (m) and (w, x, y, z) quaternion."""
     w, x, y, z = (float(v) for v in rotation)
     n = w * w + x * x + y * y + z * z
     s = 2.0 / n
@@ -412,8 +487,8 @@ def load_devkit_frame(nusc: Any, sample_token: str, version: str = "v1.0-mini") 
         pose = nusc.get("ego_pose", sd["ego_pose_token"])
         return (
             sd,
-            _pose(cs["translation"], cs["rotation"]),
-            _pose(pose["translation"], pose["rotation"]),
+            pose_matrix(cs["translation"], cs["rotation"]),
+            pose_matrix(pose["translation"], pose["rotation"]),
         )
 
     lidar_sd, lidar2ego, ego2global = sensor(sample["data"]["LIDAR_TOP"])
@@ -439,7 +514,7 @@ def load_devkit_frame(nusc: Any, sample_token: str, version: str = "v1.0-mini") 
     n_radar = []
     for ann_token in sample["anns"]:
         ann = nusc.get("sample_annotation", ann_token)
-        T = global2lidar @ _pose(ann["translation"], ann["rotation"])
+        T = global2lidar @ pose_matrix(ann["translation"], ann["rotation"])
         w, length, h = ann["size"]
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         rows.append([*T[:3, 3], length, w, h, yaw])

@@ -1,0 +1,177 @@
+"""Info files of OpenPCDet and mmdetection3d: read once, recognise the format, parse.
+
+Training frameworks describe a dataset split by an "info" file: a pickle (or
+fnp's plain-JSON export of one) with one entry per frame holding its sensor
+paths, calibration and GT objects. Six layouts are in use; `info_format` tells
+them apart from their structure and the readers turn each into fnp records:
+
+=======================  ==============================================  =====================
+format                   structure                                        reader
+=======================  ==============================================  =====================
+``mmdet3d-v1-kitti``     ``dict(metainfo, data_list)``, ``images.CAM2``   `read_kitti_infos`
+``mmdet3d-v1-nuscenes``  ``dict(metainfo, data_list)``, ``images.CAM_*``  `read_nuscenes_infos`
+``mmdet3d-v0-kitti``     ``list``, ``point_cloud.velodyne_path``          `read_kitti_infos`
+``mmdet3d-v0-nuscenes``  ``dict(infos, metadata)``                        `read_nuscenes_infos`
+``openpcdet-kitti``      ``list``, ``point_cloud.lidar_idx``              `read_kitti_infos`
+``openpcdet-nuscenes``   ``list``, ``lidar_path`` + ``ref_from_car``      `read_nuscenes_infos`
+=======================  ==============================================  =====================
+
+The file is read exactly once per call (a 28k-sample nuScenes train info is
+~1 GB of pickle); parse it once and keep the records.
+
+**Security**: ``.pkl`` info files are unpickled because that is the format both
+frameworks define; unpickling runs whatever code the file names, so load only
+info files you made or trust. JSON infos run nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from collections.abc import Sequence
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+from fnp.data.kitti import KittiInfo
+from fnp.data.nuscenes import NuScenesSample
+
+__all__ = [
+    "FORMATS",
+    "info_format",
+    "load_info_file",
+    "read_kitti_infos",
+    "read_nuscenes_infos",
+]
+
+StrPath = str | PathLike[str]
+
+FORMATS = (
+    "mmdet3d-v1-kitti",
+    "mmdet3d-v1-nuscenes",
+    "mmdet3d-v0-kitti",
+    "mmdet3d-v0-nuscenes",
+    "openpcdet-kitti",
+    "openpcdet-nuscenes",
+)
+
+
+def load_info_file(path: StrPath) -> Any:
+    """Unpickle (``.pkl``) or parse (``.json``) an info file, once.
+
+    ``.pkl`` files are unpickled as the OpenPCDet / mmdetection3d formats require:
+    trusted files only. Raises FileNotFoundError naming a missing file and
+    ValueError naming a file that is neither valid JSON nor a readable pickle.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"info file not found: {p}")
+    try:
+        if p.suffix == ".json":
+            return json.loads(p.read_text())
+        with p.open("rb") as f:
+            return pickle.load(f)  # noqa: S301 - the info format is a pickle; trusted files only
+    except (pickle.UnpicklingError, json.JSONDecodeError, EOFError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p}: not a readable info file ({type(e).__name__}: {e})") from None
+    except (AttributeError, ModuleNotFoundError, ImportError) as e:
+        # a pickle that references classes fnp does not have (e.g. an mmcv object)
+        raise ValueError(f"{p}: the pickle needs {e}; not an info file fnp can read") from None
+
+
+def _first(entries: Sequence[Any]) -> dict[str, Any]:
+    e = entries[0] if len(entries) else {}
+    return e if isinstance(e, dict) else {}
+
+
+def info_format(info: Any, path: StrPath = "<info>") -> str:
+    """Which of `FORMATS` an unpickled info object is. Raises ValueError naming the
+    file and what was found when it is none of them (or an empty list)."""
+    if isinstance(info, dict) and "data_list" in info:
+        meta = info.get("metainfo") or {}
+        ds = str(meta.get("dataset") or meta.get("DATASET") or "").lower()
+        if not ds:
+            images = _first(info["data_list"]).get("images", {})
+            ds = "kitti" if "CAM2" in images else "nuscenes" if "CAM_FRONT" in images else ""
+        if ds in ("kitti", "nuscenes"):
+            return f"mmdet3d-v1-{ds}"
+        raise ValueError(
+            f"{path}: an mmdetection3d v1.x info of dataset {ds or 'unknown'!r}; fnp reads KITTI "
+            "and nuScenes infos"
+        )
+    if isinstance(info, dict) and "infos" in info:
+        return "mmdet3d-v0-nuscenes"
+    if isinstance(info, list) and info:
+        e = _first(info)
+        pc = e.get("point_cloud")
+        if isinstance(pc, dict) and "lidar_idx" in pc:
+            return "openpcdet-kitti"
+        if isinstance(pc, dict) and "velodyne_path" in pc:
+            return "mmdet3d-v0-kitti"
+        if "lidar_path" in e and "ref_from_car" in e:
+            return "openpcdet-nuscenes"
+        raise ValueError(f"{path}: a list of info entries with keys {sorted(e)[:12]}: not a known format")
+    what = f"a {type(info).__name__}" + (f" with keys {sorted(info)[:12]}" if isinstance(info, dict) else "")
+    raise ValueError(
+        f"{path}: expected an OpenPCDet or mmdetection3d info file (a list of entries, "
+        f"dict(metainfo, data_list) or dict(infos, metadata)), got {what}"
+        + (" (empty)" if isinstance(info, list) else "")
+    )
+
+
+def read_kitti_infos(path: StrPath, info: Any = None) -> list[KittiInfo]:
+    """Every frame of a KITTI info file (OpenPCDet, mmdetection3d v1.x or 0.x) as
+    `fnp.data.kitti.KittiInfo` records, GT boxes converted to fnp's LiDAR layout.
+
+    ``info``: the already unpickled object (skips reading ``path`` again).
+    Raises ValueError naming the file when it is a nuScenes info or malformed.
+    """
+    from fnp.data import mmdet3d, openpcdet
+
+    p = Path(path)
+    obj = load_info_file(p) if info is None else info
+    fmt = info_format(obj, p)
+    if fmt == "openpcdet-kitti":
+        return openpcdet.kitti_infos(obj, p)
+    if fmt == "mmdet3d-v1-kitti":
+        return mmdet3d.kitti_infos_v1(obj, p)
+    if fmt == "mmdet3d-v0-kitti":
+        return mmdet3d.kitti_infos_v0(obj, p)
+    raise ValueError(f"{p}: a {fmt} info file, expected a KITTI one")
+
+
+def read_nuscenes_infos(
+    path: StrPath,
+    data_root: StrPath | None = None,
+    info: Any = None,
+    legacy_boxes: bool | None = None,
+) -> list[NuScenesSample]:
+    """Every sample of a nuScenes info file (mmdetection3d v1.x / 0.x, OpenPCDet) as
+    `fnp.data.nuscenes.NuScenesSample` records.
+
+    Args:
+        path: the info file (.pkl, or .json).
+        data_root: the nuScenes root holding ``samples/`` and ``sweeps/`` (default:
+            the info file's folder).
+        info: the already unpickled object (skips reading ``path`` again).
+        legacy_boxes: mmdetection3d 0.x only: True for infos of mmdetection3d <= 0.18
+            (boxes ``[x, y, z, w, l, h, -yaw - pi/2]``), False for >= 1.0.0rc0; None
+            infers it (the old converter wrote no ``num_features`` key).
+
+    Raises ValueError naming the file when it is a KITTI info or malformed.
+    """
+    from fnp.data import mmdet3d, openpcdet
+
+    p = Path(path)
+    root = Path(data_root) if data_root is not None else p.parent
+    obj = load_info_file(p) if info is None else info
+    fmt = info_format(obj, p)
+    if fmt == "mmdet3d-v1-nuscenes":
+        return mmdet3d.nuscenes_infos_v1(obj, p, root)
+    if fmt == "mmdet3d-v0-nuscenes":
+        return mmdet3d.nuscenes_infos_v0(obj, p, root, legacy_boxes)
+    if fmt == "openpcdet-nuscenes":
+        return openpcdet.nuscenes_infos(obj, p, root)
+    raise ValueError(
+        f"{p}: a {fmt} info file, expected a nuScenes one"
+        + (" (for KITTI run fnp seek KITTI_DIR)" if fmt.endswith("kitti") else "")
+    )
