@@ -132,8 +132,11 @@ def test_missing_files(tmp_path: Path) -> None:
     p.write_text(json.dumps(info))
     with pytest.raises(FileNotFoundError, match=r"LIDAR_TOP.x__LIDAR_TOP__1\.pcd\.bin"):
         nu.load_info_frame(p)
-    p.write_text(json.dumps({"infos": []}))
-    with pytest.raises(ValueError, match="data_list"):
+    p.write_text(json.dumps({"frames": []}))
+    with pytest.raises(ValueError, match="expected an OpenPCDet or mmdetection3d info"):
+        nu.load_info_frame(p)
+    p.write_text(json.dumps({"infos": [], "metadata": {"version": "v1.0-mini"}}))
+    with pytest.raises(IndexError, match="out of range for 0 samples"):
         nu.load_info_frame(p)
 
 
@@ -149,7 +152,7 @@ def test_jpeg_size(tmp_path: Path) -> None:
 def test_pose_matches_rotation_about_z() -> None:
     t = 0.7
     q = [np.cos(t / 2), 0.0, 0.0, np.sin(t / 2)]  # (w, x, y, z)
-    T = nu._pose([1, 2, 3], q)
+    T = nu.pose_matrix([1, 2, 3], q)
     np.testing.assert_allclose(
         T[:3, :3], [[np.cos(t), -np.sin(t), 0], [np.sin(t), np.cos(t), 0], [0, 0, 1]], atol=1e-12
     )
