@@ -105,13 +105,17 @@ def test_openpcdet_kitti_fixture_matches_label_files() -> None:
         np.testing.assert_array_equal(lab.difficulty, r["annos"]["difficulty"])
         # and = the label file of the same frame read with its calib file
         fid = g.frame_id
-        ref = kitti.read_labels(AVOD / "training" / "label_2" / f"{fid}.txt",
-                                AVOD / "training" / "calib" / f"{fid}.txt")  # fmt: skip
+        ref = kitti.read_labels(
+            AVOD / "training" / "label_2" / f"{fid}.txt", AVOD / "training" / "calib" / f"{fid}.txt"
+        )
         assert lab.names == ref.names
         np.testing.assert_allclose(lab.boxes_3d, ref.boxes_3d, atol=1e-4)
         np.testing.assert_allclose(lab.boxes2d, ref.boxes2d, atol=1e-2)
-        np.testing.assert_allclose(g.kitti_calib.lidar_to_rect, kitti.read_calib(
-            AVOD / "training" / "calib" / f"{fid}.txt").lidar_to_rect, atol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(
+            g.kitti_calib.lidar_to_rect,
+            kitti.read_calib(AVOD / "training" / "calib" / f"{fid}.txt").lidar_to_rect,
+            atol=1e-6,
+        )
         assert g.image_shape == tuple(r["image"]["image_shape"])
         np.testing.assert_array_equal(g.num_points_in_gt, r["annos"]["num_points_in_gt"])
 
@@ -129,15 +133,29 @@ def test_mmdet3d_v0_kitti_built_from_the_openpcdet_fixture(tmp_path: Path) -> No
         a["score"] = np.zeros(len(a["name"]))
         a["group_ids"] = np.arange(len(a["name"]), dtype=np.int32)
         c = r["calib"]
-        v0.append({
-            "image": {"image_idx": int(r["image"]["image_idx"]), "image_shape": r["image"]["image_shape"],
-                      "image_path": f"training/image_2/{r['image']['image_idx']}.png"},
-            "point_cloud": {"num_features": 4, "velodyne_path": f"training/velodyne/{r['image']['image_idx']}.bin"},
-            "calib": {"P0": c["P2"], "P1": c["P2"], "P2": c["P2"], "P3": c["P2"],
-                      "R0_rect": c["R0_rect"].astype(np.float64), "Tr_velo_to_cam": c["Tr_velo_to_cam"],
-                      "Tr_imu_to_velo": np.eye(4)},
-            "annos": a,
-        })  # fmt: skip
+        v0.append(
+            {
+                "image": {
+                    "image_idx": int(r["image"]["image_idx"]),
+                    "image_shape": r["image"]["image_shape"],
+                    "image_path": f"training/image_2/{r['image']['image_idx']}.png",
+                },
+                "point_cloud": {
+                    "num_features": 4,
+                    "velodyne_path": f"training/velodyne/{r['image']['image_idx']}.bin",
+                },
+                "calib": {
+                    "P0": c["P2"],
+                    "P1": c["P2"],
+                    "P2": c["P2"],
+                    "P3": c["P2"],
+                    "R0_rect": c["R0_rect"].astype(np.float64),
+                    "Tr_velo_to_cam": c["Tr_velo_to_cam"],
+                    "Tr_imu_to_velo": np.eye(4),
+                },
+                "annos": a,
+            }
+        )
     p = tmp_path / "kitti_infos_train.pkl"
     p.write_bytes(pickle.dumps(v0))
     assert infos.info_format(v0) == "mmdet3d-v0-kitti"
@@ -158,12 +176,15 @@ def test_mmdet3d_v1_kitti_fixture_is_read_as_kitti() -> None:
     assert infos.info_format(pickle.loads(MMDET_KITTI.read_bytes())) == "mmdet3d-v1-kitti"
     (g,) = infos.read_kitti_infos(MMDET_KITTI)
     assert g.frame_id == "000008" and g.image_shape == (375, 1242)
-    ref = kitti.read_labels(AVOD / "training" / "label_2" / "000008.txt", AVOD / "training" / "calib" / "000008.txt")
+    ref = kitti.read_labels(
+        AVOD / "training" / "label_2" / "000008.txt", AVOD / "training" / "calib" / "000008.txt"
+    )
     assert g.labels.names == ref.names  # DontCare (label -1) included
     np.testing.assert_array_equal(g.labels.has_3d, ref.has_3d)
     np.testing.assert_allclose(g.labels.boxes_3d, ref.boxes_3d, atol=2e-3)
-    np.testing.assert_allclose(g.kitti_calib.P2, kitti.read_calib(AVOD / "training" / "calib" / "000008.txt").P2,
-                               atol=1e-3)  # fmt: skip
+    np.testing.assert_allclose(
+        g.kitti_calib.P2, kitti.read_calib(AVOD / "training" / "calib" / "000008.txt").P2, atol=1e-3
+    )
     with pytest.raises(ValueError, match="mmdet3d-v1-kitti info file, expected a nuScenes one"):
         infos.read_nuscenes_infos(MMDET_KITTI)
     with pytest.raises(ValueError, match="openpcdet-kitti info file, expected a nuScenes one"):
@@ -199,9 +220,13 @@ def to_openpcdet(d: dict, with_cam: bool = True) -> dict:
         e["cams"] = {}
         for cam, im in d["images"].items():
             s2l = np.linalg.inv(np.array(im["lidar2cam"]))
-            e["cams"][cam] = {"data_path": f"samples/{cam}/{Path(im['img_path']).name}", "type": cam,
-                              "sensor2lidar_rotation": s2l[:3, :3], "sensor2lidar_translation": s2l[:3, 3],
-                              "camera_intrinsics": np.array(im["cam2img"])}  # fmt: skip
+            e["cams"][cam] = {
+                "data_path": f"samples/{cam}/{Path(im['img_path']).name}",
+                "type": cam,
+                "sensor2lidar_rotation": s2l[:3, :3],
+                "sensor2lidar_translation": s2l[:3, 3],
+                "camera_intrinsics": np.array(im["cam2img"]),
+            }
     return e
 
 
@@ -209,7 +234,12 @@ def quat_wxyz(R: np.ndarray) -> list[float]:
     """(w, x, y, z) of a rotation matrix (Shepperd's method, w >= 0 branch is enough here)."""
     w = math.sqrt(max(0.0, 1 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
     if w > 1e-6:
-        return [w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)]
+        return [
+            w,
+            (R[2, 1] - R[1, 2]) / (4 * w),
+            (R[0, 2] - R[2, 0]) / (4 * w),
+            (R[1, 0] - R[0, 1]) / (4 * w),
+        ]
     x = math.sqrt(max(0.0, 1 + R[0, 0] - R[1, 1] - R[2, 2])) / 2
     return [(R[2, 1] - R[1, 2]) / (4 * x), x, (R[0, 1] + R[1, 0]) / (4 * x), (R[0, 2] + R[2, 0]) / (4 * x)]
 
@@ -234,8 +264,12 @@ def to_mmdet3d_v0(d: dict, legacy: bool = False) -> dict:
         "ego2global_rotation": quat_wxyz(e2g[:3, :3]),
         "timestamp": int(round(d["timestamp"] * 1e6)),
         "gt_boxes": gt,
-        "gt_names": np.array([nuscenes.CLASSES[i["bbox_label_3d"]] if i["bbox_label_3d"] >= 0 else "movable_object.debris"
-                              for i in inst]),  # fmt: skip
+        "gt_names": np.array(
+            [
+                nuscenes.CLASSES[i["bbox_label_3d"]] if i["bbox_label_3d"] >= 0 else "movable_object.debris"
+                for i in inst
+            ]
+        ),
         "gt_velocity": np.array([i.get("velocity", [np.nan, np.nan]) for i in inst], dtype=np.float64),
         "num_lidar_pts": np.array([i["num_lidar_pts"] for i in inst]),
         "num_radar_pts": np.array([i["num_radar_pts"] for i in inst]),
@@ -245,9 +279,14 @@ def to_mmdet3d_v0(d: dict, legacy: bool = False) -> dict:
         e["num_features"] = 5
     for cam, im in d["images"].items():
         s2l = np.linalg.inv(np.array(im["lidar2cam"]))
-        e["cams"][cam] = {"data_path": f"./data/nuscenes/samples/{cam}/{Path(im['img_path']).name}", "type": cam,
-                          "sensor2lidar_rotation": s2l[:3, :3], "sensor2lidar_translation": s2l[:3, 3],
-                          "cam_intrinsic": np.array(im["cam2img"]), "timestamp": int(im["timestamp"] * 1e6)}  # fmt: skip
+        e["cams"][cam] = {
+            "data_path": f"./data/nuscenes/samples/{cam}/{Path(im['img_path']).name}",
+            "type": cam,
+            "sensor2lidar_rotation": s2l[:3, :3],
+            "sensor2lidar_translation": s2l[:3, 3],
+            "cam_intrinsic": np.array(im["cam2img"]),
+            "timestamp": int(im["timestamp"] * 1e6),
+        }
     return e
 
 

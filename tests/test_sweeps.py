@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_infos import to_mmdet3d_v0, to_openpcdet
 
 from fnp.data import infos, nuscenes
 from fnp.data.sweeps import Sweep, stack_sweeps
-from test_infos import to_mmdet3d_v0, to_openpcdet
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 NUSC_DIR = DATA / "nuscenes" / "mmdetection3d"
@@ -61,22 +61,41 @@ def _formats(world) -> dict[str, list[nuscenes.NuScenesSample]]:
     d, _, _, s2l, e2g_sweep, root = world
     l2e = np.array(d["lidar_points"]["lidar2ego"])
     v1 = dict(d)
-    v1["lidar_sweeps"] = [{
-        "timestamp": d["timestamp"] - LAG, "ego2global": e2g_sweep.tolist(), "sample_data_token": "sw1",
-        "lidar_points": {"lidar_path": "./data/nuscenes/sweeps/LIDAR_TOP/prev.pcd.bin",
-                         "lidar2ego": l2e.tolist(), "lidar2sensor": np.linalg.inv(s2l).astype(np.float32)},
-    }]  # fmt: skip
+    v1["lidar_sweeps"] = [
+        {
+            "timestamp": d["timestamp"] - LAG,
+            "ego2global": e2g_sweep.tolist(),
+            "sample_data_token": "sw1",
+            "lidar_points": {
+                "lidar_path": "./data/nuscenes/sweeps/LIDAR_TOP/prev.pcd.bin",
+                "lidar2ego": l2e.tolist(),
+                "lidar2sensor": np.linalg.inv(s2l).astype(np.float32),
+            },
+        }
+    ]
     pc = to_openpcdet(d)
     key_rel = pc["lidar_path"]
     # OpenPCDet pads a short chain to max_sweeps - 1 by repeating the last sweep
-    sw = {"lidar_path": "sweeps/LIDAR_TOP/prev.pcd.bin", "sample_data_token": "sw1", "transform_matrix": s2l,
-          "global_from_car": e2g_sweep, "car_from_current": l2e, "time_lag": LAG}  # fmt: skip
+    sw = {
+        "lidar_path": "sweeps/LIDAR_TOP/prev.pcd.bin",
+        "sample_data_token": "sw1",
+        "transform_matrix": s2l,
+        "global_from_car": e2g_sweep,
+        "car_from_current": l2e,
+        "time_lag": LAG,
+    }
     pc["sweeps"] = [sw] * 9
     v0 = to_mmdet3d_v0(d)
-    v0["sweeps"] = [{"data_path": "./data/nuscenes/sweeps/LIDAR_TOP/prev.pcd.bin", "type": "lidar",
-                     "sample_data_token": "sw1", "sensor2lidar_rotation": s2l[:3, :3],
-                     "sensor2lidar_translation": s2l[:3, 3],
-                     "timestamp": v0["timestamp"] - int(LAG * 1e6)}]  # fmt: skip
+    v0["sweeps"] = [
+        {
+            "data_path": "./data/nuscenes/sweeps/LIDAR_TOP/prev.pcd.bin",
+            "type": "lidar",
+            "sample_data_token": "sw1",
+            "sensor2lidar_rotation": s2l[:3, :3],
+            "sensor2lidar_translation": s2l[:3, 3],
+            "timestamp": v0["timestamp"] - int(LAG * 1e6),
+        }
+    ]
     info_v1 = {"metainfo": {"categories": {c: i for i, c in enumerate(nuscenes.CLASSES)}}, "data_list": [v1]}
     p = root / "i.pkl"
     out = {
@@ -113,8 +132,15 @@ def test_v1_lidar2sensor_fallback_agrees(world) -> None:
     """Without the sweep poses, v1.x falls back to inv(lidar2sensor) (float32)."""
     d, _, _, s2l, _, root = world
     v1 = dict(d)
-    v1["lidar_sweeps"] = [{"timestamp": d["timestamp"] - LAG, "lidar_points": {
-        "lidar_path": "sweeps/LIDAR_TOP/prev.pcd.bin", "lidar2sensor": np.linalg.inv(s2l).astype(np.float32)}}]  # fmt: skip
+    v1["lidar_sweeps"] = [
+        {
+            "timestamp": d["timestamp"] - LAG,
+            "lidar_points": {
+                "lidar_path": "sweeps/LIDAR_TOP/prev.pcd.bin",
+                "lidar2sensor": np.linalg.inv(s2l).astype(np.float32),
+            },
+        }
+    ]
     (s,) = infos.read_nuscenes_infos(root / "i.pkl", info={"metainfo": {}, "data_list": [v1]})
     np.testing.assert_allclose(s.sweeps[0].sensor2lidar, s2l, atol=1e-4)
 
