@@ -26,8 +26,9 @@ needs_data = pytest.mark.skipif(
 )
 
 SUMMARY = re.compile(
-    r"^fnp seek: (\d+) frames, (\d+) 2D boxes, (\d+) skipped.*, (\d+) valid 3D boxes, "
-    r"invalid: (.*), ([\d.]+) s$"
+    r"^fnp seek: (?P<frames>\d+) frames(?: \(\+(?P<resumed>\d+) already written\))?, "
+    r"(?P<boxes>\d+) 2D boxes, (?P<skipped>\d+) skipped.*, (?P<valid>\d+) valid 3D boxes, "
+    r"invalid: (?P<invalid>[^;]*?)(?:; (?P<notes>.*))?, (?P<rate>[\d.]+) frames/s, (?P<secs>[\d.]+) s$"
 )
 
 
@@ -141,7 +142,7 @@ def test_seek_kitti_all_frames(capsys, tmp_path):
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(out), "--gt2d")
     frames = [f for f in kitti.list_frames(AVOD) if (AVOD / "training" / "label_2" / f"{f}.txt").is_file()]
     assert sorted(p.stem for p in out.glob("*.txt")) == frames
-    n_frames, n_boxes, n_skipped, n_valid = (int(m.group(i)) for i in range(1, 5))
+    n_frames, n_boxes, n_skipped, n_valid = (int(m[k]) for k in ("frames", "boxes", "skipped", "valid"))
     assert n_frames == len(frames) == 13
     # avod: 57 objects with an anchor class, DontCare 26 and Misc 1 skipped
     assert (n_boxes, n_skipped) == (57, 27)
@@ -161,7 +162,7 @@ def test_seek_kitti_all_frames(capsys, tmp_path):
         h, w, length = vals[5:8]
         assert min(h, w, length) > 0
     # invalid reasons add up
-    inv = m.group(5)
+    inv = m["invalid"]
     n_inv = 0 if inv == "none" else sum(int(p.rsplit(" ", 1)[1]) for p in inv.split(", "))
     assert n_valid + n_inv == n_boxes
 
@@ -172,7 +173,8 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
     out = tmp_path / "out"
     run_seek(capsys, str(AVOD), "--out", str(out), "--frames", "8", "000002",
              "--preset", "reference", "--gt2d")  # fmt: skip
-    assert sorted(p.name for p in out.iterdir()) == ["000002.txt", "000008.txt"]
+    assert sorted(p.name for p in out.iterdir()) == ["000002.txt", "000008.txt", "scores", "seek_run.json"]
+    assert sorted(p.name for p in (out / "scores").iterdir()) == ["000002.json", "000008.json"]
     fr = kitti.load_frame(AVOD, "000008")
     lab = fr.labels
     assert lab is not None
@@ -191,12 +193,12 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
 def test_seek_kitti_filters_and_methods(capsys, tmp_path):
     # without --gt2d the preset's 2D filters apply (label boxes score 1: only NMS can act)
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "a"), "--frames", "76")
-    assert int(m.group(2)) == 9
+    assert int(m["boxes"]) == 9
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "b"), "--frames", "76",
                        "--method", "cluster", "--gt2d")  # fmt: skip
-    assert int(m.group(2)) == 9
+    assert int(m["boxes"]) == 9
     lines = (tmp_path / "b" / "000076.txt").read_text().splitlines()
-    assert len(lines) == int(m.group(4)) and all(len(ln.split()) == 16 for ln in lines)
+    assert len(lines) == int(m["valid"]) and all(len(ln.split()) == 16 for ln in lines)
 
 
 @needs_data
@@ -220,11 +222,11 @@ def test_seek_kitti_velodyne_in_image_and_scores(capsys, tmp_path):
     (root / "label_2" / "007347.txt").write_text("\n".join(scored) + "\n")
     out = tmp_path / "out"
     _, m, _ = run_seek(capsys, str(root), "--out", str(out))
-    assert int(m.group(1)) == 1
+    assert int(m["frames"]) == 1
     lines = (out / "007347.txt").read_text().splitlines()
     assert all(len(ln.split()) == 16 for ln in lines)
     assert {float(ln.split()[-1]) for ln in lines} <= {0.9}  # the 0.2 box is under min_score
-    assert "score 1" in m.group(5)
+    assert "score 1" in m["invalid"]
 
 
 @needs_data
@@ -241,19 +243,33 @@ def test_progress_without_tqdm(capsys, tmp_path, monkeypatch):
 def test_seek_nuscenes(capsys, tmp_path):
     out = tmp_path / "nus"
     _, m, _ = run_seek(capsys, "--nuscenes", str(INFO), "--out", str(out), "--gt2d")
-    files = list(out.glob("*.json"))
-    assert [f.stem for f in files] == ["ca9a282c9e77460f8360f564131a8af5"]
+    assert sorted(f.name for f in out.iterdir()) == [
+        "ca9a282c9e77460f8360f564131a8af5.json", "results_nusc.json", "seek_run.json"]  # fmt: skip
+    files = [out / "ca9a282c9e77460f8360f564131a8af5.json"]
     doc = json.loads(files[0].read_text())
     k = len(doc["labels"])
-    assert int(m.group(1)) == 1 and int(m.group(2)) == k > 50
+    assert int(m["frames"]) == 1 and int(m["boxes"]) == k > 50
     for key in ("boxes", "scores", "oracle_scores", "valid", "reason", "cameras", "boxes2d"):
         assert len(doc[key]) == k, key
     assert all(len(b) == 7 for b in doc["boxes"]) and all(len(b) == 4 for b in doc["boxes2d"])
     assert set(doc["cameras"]) <= {"CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
                                    "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}  # fmt: skip
-    assert sum(doc["valid"]) == int(m.group(4)) > k // 2
+    assert sum(doc["valid"]) == int(m["valid"]) > k // 2
     assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
     assert "LIDAR_TOP" in doc["box_layout"]
+    # results_nusc.json: the valid boxes in the global frame, scored by 2D x oracle score
+    res = json.loads((out / "results_nusc.json").read_text())
+    assert set(res["results"]) == {doc["token"]} and res["meta"]["use_lidar"]
+    rows = res["results"][doc["token"]]
+    valid = [i for i, v in enumerate(doc["valid"]) if v]
+    assert len(rows) == len(valid)
+    T = np.array(doc["ego2global"]) @ np.array(doc["lidar2ego"])
+    centre = {i: T[:3, :3] @ doc["boxes"][i][:3] + T[:3, 3] for i in valid}
+    want = {(round(float(doc["ranking_scores"][i]), 5), tuple(centre[i].round(2))) for i in valid}
+    got = {(round(r["detection_score"], 5), tuple(np.round(r["translation"], 2))) for r in rows}
+    assert got == want
+    for r in rows:
+        assert r["detection_name"] in doc["labels"] and len(r["size"]) == 3 and len(r["rotation"]) == 4
 
 
 @needs_data

@@ -1,81 +1,170 @@
-"""``fnp seek``: lift a dataset's 2D boxes to 3D boxes with the Greedy Box Seeker.
+"""``fnp seek``: lift a dataset's 2D boxes (open-vocabulary detections or labels) to 3D boxes.
 
-* ``fnp seek KITTI_DIR --out OUT_DIR [--preset fixed|reference] [--frames ID ...]
-  [--gt2d] [--method seeker|cluster]``: every KITTI frame with a ``label_2`` file.
-  The label 2D boxes and class names are the input (there is no 2D detector
-  here; a result file with a 16th score column works too, its scores are the 2D
-  scores). DontCare rows and classes without an anchor (e.g. Misc) are skipped
-  and counted. One KITTI result file per frame, ``OUT_DIR/<id>.txt``, holding
-  the valid 3D boxes with their 2D box and the 2D score as the 16th column
-  (`fnp.data.kitti.format_label_lines`); a frame without valid boxes gets an
-  empty file.
-* ``fnp seek --nuscenes INFO_FILE --out OUT_DIR``: every sample of an
-  mmdetection3d v1.x info file, with each camera's ``cam_instances`` 2D boxes as
-  the input (classes -1 skipped). nuScenes boxes are in the LIDAR_TOP frame,
-  which KITTI result lines cannot express, so each sample gets
-  ``OUT_DIR/<sample token>.json`` (or ``<index>.json`` without a token)::
+Inputs (exactly one dataset):
 
-      {"token": str, "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-       "boxes": [[7 floats] * K], "labels": [K str], "scores": [K 2D scores],
-       "oracle_scores": [K], "valid": [K bool], "reason": [K str],
-       "cameras": [K camera names], "boxes2d": [[x1, y1, x2, y2] * K]}
+* ``fnp seek KITTI_DIR --out OUT``: a KITTI object folder (``calib/``,
+  ``image_2/``, ``velodyne*/``, ``label_2/``; or its parent with ``training/``).
+  Frames: ``--frames ID ...``, ``--split train|val|FILE`` (``ImageSets/*.txt``),
+  else every frame (with ``--dets``) or every frame with a label file.
+* ``fnp seek --nuscenes INFO --out OUT``: every sample of a nuScenes info file
+  (mmdetection3d v1.x or 0.x, OpenPCDet; ``--data-root`` holds ``samples/`` and
+  ``sweeps/``, default the info's folder). ``--sweeps N`` stacks the N previous
+  sweeps in the keyframe's LiDAR frame (the authors use 9 + the keyframe).
 
-  with one row per input 2D box (invalid rows included, boxes zero).
+2D boxes:
 
-``--gt2d`` is the paper's GT2D protocol for label boxes: it turns the 2D score
-threshold and the 2D NMS off (`fnp.seeker.with_gt2d`). Progress goes to stderr
-(tqdm when installed), the one-line summary to stdout.
+* ``--dets DETS``: a detection file of `fnp.detections` (fnp JSON Lines, or COCO
+  results with ``--coco-index``); frames are KITTI ids / sample tokens, cameras
+  ``image_2`` / ``CAM_*``. The preset's 2D score threshold (``--min-score``
+  overrides it) and per-camera 2D NMS apply; ``--classes`` keeps some classes;
+  ``--anchors FILE.json`` gives the size of classes without a built-in anchor
+  (``{"traffic light": [0.4, 0.4, 1.0], "stroller": {"size": [1.0, 0.6, 1.1]}}``,
+  (l, w, h) metres; any name).
+* without ``--dets``: the label boxes (KITTI ``label_2``; nuScenes
+  ``cam_instances`` of mmdetection3d v1.x infos); DontCare rows and classes
+  without an anchor are skipped and counted.
+
+Outputs (``OUT``, every file written atomically):
+
+* KITTI: ``OUT/<id>.txt``, one 16-column KITTI result line per valid 3D box.
+  With ``--dets`` the score column is the ranking score ``2D score x oracle
+  score`` (as ``fnp demo`` ranks); with labels it is the 2D score.
+  ``OUT/scores/<id>.json`` keeps, line by line, ``labels``, ``score`` (the
+  column), ``score_2d``, ``oracle_score``.
+* nuScenes: ``OUT/<token>.json`` per sample (every input 2D box with its 3D box,
+  validity and reason, see below) and ``OUT/results_nusc.json``, the devkit's
+  results format (global frame, `fnp.data.nuscenes_results`) with the valid
+  boxes of the 10 detection classes scored by the ranking score::
+
+      {"token", "box_layout", "boxes": [[7] * K], "labels": [K], "scores": [K 2D],
+       "oracle_scores": [K], "ranking_scores": [K], "valid": [K], "reason": [K],
+       "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
+       "sweeps": int}
+
+Scale: the info file is read once; frames are read ahead on a thread while the
+Rust core seeks (``--prefetch``); a progress bar shows frames/s. An interrupted
+run resumes: frames whose result file exists are not sought again (the settings
+are kept in ``OUT/seek_run.json``; different settings are refused, use
+``--overwrite``).
+
+Bad input (detections for frames or cameras not in the dataset, frames without
+detections, classes without an anchor, missing sweep files) is an error naming
+the file and what is missing; with ``--skip-missing`` it is skipped and counted
+in the summary. Nothing is dropped silently.
+
+``.pkl`` info files are unpickled, as the OpenPCDet / mmdetection3d formats
+require: use trusted files only. ``--gt2d`` is the paper's GT2D protocol for
+label boxes (no 2D score threshold, no 2D NMS). Progress goes to stderr, the
+one-line summary to stdout.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import math
 import sys
 import time
+import warnings
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import replace
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from fnp.io import atomic_write_text
 from fnp.progress import progress
 
-__all__ = ["DESCRIPTION", "add_arguments", "run"]
+__all__ = ["DESCRIPTION", "add_arguments", "load_anchors", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
+KITTI_CAMERA = "image_2"
+RUN_FILE = "seek_run.json"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
                    help="KITTI object folder (holding calib/, label_2/, velodyne*/, image_2/, "
                         "or their parent training/)")  # fmt: skip
-    p.add_argument("--nuscenes", metavar="INFO_FILE",
-                   help="an mmdetection3d v1.x nuScenes info file (.pkl or .json) instead")  # fmt: skip
-    p.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder (created)")
+    p.add_argument("--nuscenes", metavar="INFO",
+                   help="a nuScenes info file instead (mmdetection3d v1.x / 0.x or OpenPCDet, .pkl or "
+                        ".json; .pkl infos are unpickled as the format requires: trusted files "
+                        "only)")  # fmt: skip
+    p.add_argument("--data-root", metavar="DIR",
+                   help="nuScenes root with samples/ and sweeps/ (default: the info file's folder)")
+    p.add_argument("--out", required=True, metavar="OUT", help="output folder (created)")
+    p.add_argument("--dets", metavar="DETS",
+                   help="2D detections (fnp JSON Lines, or COCO results with --coco-index) instead of "
+                        "the label boxes")  # fmt: skip
+    p.add_argument("--coco-index", metavar="FILE", help="COCO index naming the images of COCO results")
+    p.add_argument("--classes", nargs="+", metavar="CLASS", help="keep only these detection classes")
+    p.add_argument("--anchors", metavar="FILE.json",
+                   help='anchor sizes (l, w, h) m for more classes: {"name": [l, w, h], ...}')
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="seeker preset (default: fixed); see fnp.SeekerConfig")  # fmt: skip
     p.add_argument("--method", choices=("seeker", "cluster"), default="seeker",
                    help="seeker: the Greedy Box Seeker (default); cluster: the frustum "
                         "DBSCAN baseline (fnp.baselines.cluster_seek)")  # fmt: skip
-    p.add_argument("--frames", nargs="+", metavar="ID",
-                   help="KITTI frame ids (default: every frame with a label_2 file)")  # fmt: skip
+    p.add_argument("--min-score", type=float, metavar="S",
+                   help="2D score threshold (default: the preset's)")
+    p.add_argument("--cross-camera-nms", default="0.1", metavar="IOU",
+                   help="BEV IoU of the class-aware NMS between boxes found from different cameras "
+                        "of a rig (default 0.1; 'none' turns it off)")  # fmt: skip
+    p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
+    p.add_argument("--split", metavar="NAME",
+                   help="KITTI frames of ImageSets/NAME.txt (train, val, ...) or of a .txt file")
+    p.add_argument("--sweeps", type=int, default=0, metavar="N",
+                   help="nuScenes: stack N previous sweeps with a time-lag channel (authors: 9)")
+    p.add_argument("--skip-missing", action="store_true",
+                   help="skip (and count) frames, detections, classes or sweeps that are missing "
+                        "instead of stopping with an error")  # fmt: skip
+    p.add_argument("--overwrite", action="store_true",
+                   help="seek every frame again (default: resume, keeping the frames already written)")
+    p.add_argument("--prefetch", type=int, default=2, metavar="N",
+                   help="frames read ahead while seeking (default 2; 0 = none)")
     p.add_argument("--gt2d", action="store_true",
                    help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
 
 
-def _frame_ids(ids: Iterable[str]) -> list[str]:
-    return [f"{int(i):06d}" if i.isdigit() else i for i in ids]
+# ---------------------------------------------------------------------------------------------
+# anchors, settings, tally
 
 
-class _Tally:
-    def __init__(self) -> None:
-        self.frames = 0
-        self.boxes = 0
-        self.valid = 0
-        self.invalid: Counter[str] = Counter()
-        self.skipped: Counter[str] = Counter()
+def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
+    """``{class: (l, w, h)}`` from a JSON object ``{"name": [l, w, h]}`` or
+    ``{"name": {"size": [l, w, h]}}`` (metres, > 0). Raises ValueError naming the
+    file and the class for a bad entry."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--anchors: file not found: {p}")
+    try:
+        doc = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or not doc:
+        raise ValueError(f'{p}: expected a JSON object {{"class": [l, w, h], ...}}, got {type(doc).__name__}')
+    out: dict[str, tuple[float, float, float]] = {}
+    for name, v in doc.items():
+        size = v.get("size") if isinstance(v, dict) else v
+        ok = isinstance(size, list) and len(size) == 3 and all(isinstance(s, int | float) for s in size)
+        if not ok or not all(math.isfinite(s) and s > 0 for s in size):
+            raise ValueError(f"{p}: class {name!r}: expected a size [l, w, h] > 0 in metres, got {v!r}")
+        out[str(name)] = (float(size[0]), float(size[1]), float(size[2]))
+    return out
+
+
+@dataclass
+class Tally:
+    """What a run did, for the one-line summary."""
+
+    frames: int = 0
+    resumed: int = 0
+    boxes: int = 0
+    valid: int = 0
+    invalid: Counter[str] = field(default_factory=Counter)
+    skipped: Counter[str] = field(default_factory=Counter)
+    notes: list[str] = field(default_factory=list)
 
     def add(self, valid: Sequence[bool], reasons: Sequence[str]) -> None:
         self.frames += 1
@@ -89,141 +178,427 @@ class _Tally:
         if skipped:
             skip = " (" + ", ".join(f"{k} {v}" for k, v in self.skipped.most_common()) + ")"
         inv = ", ".join(f"{k} {v}" for k, v in self.invalid.most_common()) or "none"
+        resumed = f" (+{self.resumed} already written)" if self.resumed else ""
+        rate = self.frames / seconds if seconds > 0 else 0.0
+        notes = "".join(f"; {n}" for n in self.notes)
         return (
-            f"fnp seek: {self.frames} frames, {self.boxes} 2D boxes, {skipped} skipped{skip}, "
-            f"{self.valid} valid 3D boxes, invalid: {inv}, {seconds:.2f} s"
+            f"fnp seek: {self.frames} frames{resumed}, {self.boxes} 2D boxes, {skipped} skipped{skip}, "
+            f"{self.valid} valid 3D boxes, invalid: {inv}{notes}, {rate:.1f} frames/s, {seconds:.2f} s"
         )
 
 
-def _runner(args: argparse.Namespace) -> tuple[Callable[..., Any], Any, set[str]]:
-    """(function, config, class names with an anchor) for --method/--preset/--gt2d."""
+class Missing:
+    """Raise, or with ``--skip-missing`` count, one kind of missing input."""
+
+    def __init__(self, skip: bool, tally: Tally) -> None:
+        self.skip = skip
+        self.tally = tally
+
+    def __call__(self, kind: str, count: int, message: str) -> None:
+        if count <= 0:
+            return
+        if not self.skip:
+            raise ValueError(f"{message} (pass --skip-missing to skip and count them)")
+        self.tally.skipped[kind] += count
+
+
+def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], Any, set[str]]:
+    """(seek function, config, classes with an anchor) for --method/--preset/--gt2d/--anchors/
+    --min-score/--cross-camera-nms."""
     from fnp.seeker import SeekerConfig, seek, with_gt2d
 
-    seeker_cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
-    known = set(seeker_cfg.anchors)
+    cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
+    if args.anchors:
+        cfg = replace(cfg, anchors={**cfg.anchors, **load_anchors(args.anchors)})
+    if args.gt2d:
+        cfg = with_gt2d(cfg)
+    if args.min_score is not None:
+        if not math.isfinite(args.min_score):
+            raise ValueError(f"--min-score: expected a finite number, got {args.min_score}")
+        cfg = replace(cfg, min_score=float(args.min_score))
+    xnms = str(args.cross_camera_nms).lower()
+    if rig and xnms != "none":
+        try:
+            iou = float(xnms)
+        except ValueError:
+            msg = f"--cross-camera-nms: expected an IoU in [0, 1] or 'none', got {xnms!r}"
+            raise ValueError(msg) from None
+        cfg = replace(cfg, cross_camera_nms=iou)
     if args.method == "cluster":
         from fnp.baselines import ClusterConfig, cluster_seek
         from fnp.deps import require
 
         require("sklearn", "baselines", "fnp seek --method cluster")
-
-        ccfg = ClusterConfig()
+        ccfg = replace(ClusterConfig(), classes=tuple(cfg.anchors), cross_camera_nms=cfg.cross_camera_nms)
         if args.gt2d:
             ccfg = replace(ccfg, nms_2d=None, min_score=0.0)
-        return cluster_seek, ccfg, known
-    return seek, (with_gt2d(seeker_cfg) if args.gt2d else seeker_cfg), known
+        elif args.min_score is not None:
+            ccfg = replace(ccfg, min_score=cfg.min_score)
+        return cluster_seek, ccfg, set(cfg.anchors)
+    return seek, cfg, set(cfg.anchors)
 
 
-def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
+def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
+    """What decides the result files: a resumed run must use the same."""
+    dets = None
+    if args.dets:
+        d = Path(args.dets)
+        st = d.stat()
+        dets = {"path": str(d.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    cfg_text = repr(cfg)
+    return {
+        "dataset": str(Path(args.kitti_dir or args.nuscenes).resolve()),
+        "dets": dets,
+        "coco_index": args.coco_index,
+        "classes": sorted(args.classes) if args.classes else None,
+        "method": args.method,
+        "config_sha1": hashlib.sha1(cfg_text.encode()).hexdigest(),
+        "sweeps": args.sweeps,
+    }
+
+
+def _check_resume(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
+    run_file = out / RUN_FILE
+    if run_file.is_file() and not overwrite:
+        try:
+            old = json.loads(run_file.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        if diff:
+            raise ValueError(
+                f"{out}: already holds results of fnp seek with other settings "
+                f"(differs in {', '.join(diff)}); "
+                "use --overwrite to redo every frame, or another --out"
+            )
+    atomic_write_text(run_file, json.dumps(settings, indent=1) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# 2D boxes of one frame
+
+
+@dataclass
+class Boxes2D:
+    """The 2D boxes of one frame, all cameras: (K, 4) px, K labels, scores, camera index."""
+
+    boxes: list[list[float]] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
+    scores: list[float] = field(default_factory=list)
+    cameras: list[int] = field(default_factory=list)
+
+
+def _select_dets(
+    per_camera: Mapping[str, Any],
+    cam_index: Mapping[str, int],
+    sizes: Mapping[str, tuple[int, int]],
+    known: set[str],
+    classes: set[str] | None,
+    tally: Tally,
+    missing: Missing,
+    where: str,
+) -> Boxes2D:
+    """Turn a frame's `fnp.detections.ImageDetections` (camera -> detections) into seek inputs."""
+    out = Boxes2D()
+    for cam, d in per_camera.items():
+        if cam not in cam_index:
+            missing("detections for a camera not in the frame", len(d),
+                    f"{where}: detections for camera {cam!r}, which frame {d.frame} does not have "
+                    f"(cameras: {sorted(cam_index)})")  # fmt: skip
+            continue
+        w, h = sizes[cam]
+        if d.width is not None and d.height is not None and (d.width, d.height) != (w, h):
+            raise ValueError(
+                f"{where}: frame {d.frame} camera {cam}: detections were made on a {d.width}x{d.height} "
+                f"image, the dataset's is {w}x{h}"
+            )
+        for box, score, label in zip(d.boxes.tolist(), d.scores.tolist(), d.labels, strict=True):
+            if classes is not None and label not in classes:
+                tally.skipped["not in --classes"] += 1
+                continue
+            if label not in known:
+                missing(f"no anchor for {label!r}", 1,
+                        f"{where}: class {label!r} (frame {d.frame}) has no anchor; give its size (l, w, h) "
+                        "with --anchors FILE.json or leave it out with --classes")  # fmt: skip
+                continue
+            out.boxes.append(box)
+            out.labels.append(label)
+            out.scores.append(score)
+            out.cameras.append(cam_index[cam])
+    return out
+
+
+def _load_dets(args: argparse.Namespace) -> Any:
+    from fnp.detections import load
+
+    return load(args.dets, coco_index=args.coco_index)
+
+
+def _check_det_frames(
+    dets: Any, frames: Sequence[str], all_frames: set[str], dets_path: str, missing: Missing, tally: Tally
+) -> None:
+    """Detections for frames not in the dataset, and selected frames without detections."""
+    det_frames = set(dets.frames())
+    unknown = sorted(det_frames - all_frames)
+    n_unknown = sum(len(dets.for_frame(f)) for f in unknown)
+    missing("detections for frames not in the dataset", n_unknown,
+            f"{dets_path}: detections for {len(unknown)} frame(s) not in the dataset, "
+            f"e.g. {unknown[:5]}")  # fmt: skip
+    outside = det_frames & all_frames - set(frames)
+    if outside:
+        tally.notes.append(f"{len(outside)} detection frames outside the selected frames not used")
+    without = [f for f in frames if f not in det_frames]
+    missing("frames without detections", len(without),
+            f"{dets_path}: no detections for {len(without)} selected frame(s), "
+            f"e.g. {without[:5]}")  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# KITTI
+
+
+def _kitti_frames(args: argparse.Namespace, root: Path, split: Path) -> list[str]:
+    from fnp.data import kitti
+
+    if args.frames and args.split:
+        raise ValueError("give --frames or --split, not both")
+    if args.frames:
+        ids = [f"{int(i):06d}" if i.isdigit() else i for i in args.frames]
+    elif args.split:
+        ids = kitti.read_image_sets(root, args.split)
+    else:
+        ids = kitti.list_frames(root)
+        if not args.dets:
+            ids = [i for i in ids if (split / "label_2" / f"{i}.txt").is_file()]
+    calib_missing = [i for i in ids if not (split / "calib" / f"{i}.txt").is_file()]
+    if calib_missing:
+        raise FileNotFoundError(
+            f"no calib file for frame(s) {calib_missing[:10]} under {split / 'calib'}"
+        )
+    if not args.dets:
+        no_label = [i for i in ids if not (split / "label_2" / f"{i}.txt").is_file()]
+        if no_label:
+            raise FileNotFoundError(f"no label_2 file for frame(s) {no_label[:10]} under {split / 'label_2'}")
+    if not ids:
+        raise FileNotFoundError(f"no KITTI frame to seek under {split}")
+    return ids
+
+
+def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     import numpy as np
 
     from fnp.data import kitti
+    from fnp.data.prefetch import prefetch
 
-    fn, cfg, known = _runner(args)
+    fn, cfg, known = _runner(args, rig=False)
     root = Path(args.kitti_dir)
     split = kitti.split_dir(root)
-    ids = _frame_ids(args.frames) if args.frames else kitti.list_frames(root)
-    with_labels = [i for i in ids if (split / "label_2" / f"{i}.txt").is_file()]
-    if args.frames and len(with_labels) < len(ids):
-        missing = sorted(set(ids) - set(with_labels))
-        raise FileNotFoundError(f"no label_2 file for frame(s) {missing} under {split / 'label_2'}")
-    if not with_labels:
-        raise FileNotFoundError(f"no KITTI frame with a label_2 file under {split}")
-    tally = _Tally()
-    for fid in progress(with_labels, "fnp seek"):
-        fr = kitti.load_frame(root, fid)
-        lab = fr.labels
-        assert lab is not None  # every frame here has a label file
-        keep = []
-        for i, name in enumerate(lab.names):
-            if name == "DontCare":
-                tally.skipped["DontCare"] += 1
-            elif name not in known:
-                tally.skipped[name] += 1
-            else:
-                keep.append(i)
-        names = [lab.names[i] for i in keep]
-        res = fn(
-            fr.points,
-            lab.boxes2d[keep].reshape(-1, 4),
-            fr.calib,
-            labels=names,
-            scores=None if lab.scores is None else lab.scores[keep],
-            config=cfg,
-        )
+    ids = _kitti_frames(args, root, split)
+    tally = Tally()
+    missing = Missing(args.skip_missing, tally)
+    classes = set(args.classes) if args.classes else None
+    dets = None
+    if args.dets:
+        dets = _load_dets(args)
+        all_frames = set(kitti.list_frames(root))
+        _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
+        ids = [i for i in ids if i in set(dets.frames())]
+    _check_resume(out, _settings(args, cfg), args.overwrite)
+    todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
+    tally.resumed = len(ids) - len(todo)
+    (out / "scores").mkdir(exist_ok=True)
+
+    for fid, fr in progress(prefetch(lambda i: kitti.load_frame(root, i), todo, args.prefetch),
+                            "fnp seek", total=len(todo)):  # fmt: skip
+        if dets is not None:
+            sel = _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
+                               known, classes, tally, missing, args.dets)  # fmt: skip
+        else:
+            lab = fr.labels
+            assert lab is not None  # label mode selects frames with a label file
+            sel = Boxes2D()
+            for i, name in enumerate(lab.names):
+                if name == "DontCare" or name not in known or (classes is not None and name not in classes):
+                    tally.skipped[name] += 1
+                    continue
+                sel.boxes.append(lab.boxes2d[i].tolist())
+                sel.labels.append(name)
+                sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))
+                sel.cameras.append(0)
+        res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
+                 scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
         tally.add(res.valid.tolist(), res.reason)
         v = np.nonzero(res.valid)[0]
-        lines = kitti.format_label_lines(
-            [res.labels[i] for i in v],
-            res.boxes2d[v],
-            res.boxes[v],
-            res.scores2d[v],
-            fr.kitti_calib,
-        )
-        kitti.write_label_file(out / f"{fid}.txt", lines)
+        ranking = res.scores2d[v].astype(np.float64) * res.score[v].astype(np.float64)
+        column = ranking if dets is not None else res.scores2d[v].astype(np.float64)
+        side = {
+            "frame": fid,
+            "score_column": "2D score x oracle score" if dets is not None else "2D score",
+            "labels": [res.labels[i] for i in v],
+            "score": column.round(6).tolist(),
+            "score_2d": res.scores2d[v].astype(float).round(6).tolist(),
+            "oracle_score": res.score[v].astype(float).round(6).tolist(),
+        }
+        atomic_write_text(out / "scores" / f"{fid}.json", json.dumps(side) + "\n")
+        lines = kitti.format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, fr.kitti_calib)
+        kitti.write_label_file(out / f"{fid}.txt", lines)  # last: its existence marks the frame done
     return tally
 
 
-def _seek_nuscenes(args: argparse.Namespace, out: Path) -> _Tally:
-    from fnp.data import nuscenes
+# ---------------------------------------------------------------------------------------------
+# nuScenes
 
-    fn, cfg, known = _runner(args)
-    info_path = Path(args.nuscenes)
-    from fnp.data.infos import read_nuscenes_infos
 
-    samples = read_nuscenes_infos(info_path)
-    n = len(samples)
-    if n == 0:
-        raise ValueError(f"{info_path}: the info file has no samples")
-    out.mkdir(parents=True, exist_ok=True)
-    tally = _Tally()
-    for index in progress(list(range(n)), "fnp seek"):
-        fr, _ = nuscenes.load_sample(samples[index])
-        cb = fr.cam_boxes
-        keep = []
-        for i, c in enumerate(cb.labels.tolist()):
-            name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
-            if name not in known:
-                tally.skipped[name] += 1
-            else:
-                keep.append(i)
-        names = [nuscenes.CLASSES[int(cb.labels[i])] for i in keep]
-        res = fn(
-            fr.points,
-            cb.boxes2d[keep].reshape(-1, 4),
-            fr.cameras,
-            labels=names,
-            cameras=cb.camera[keep],
-            config=cfg,
+def _nusc_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
+    import numpy as np
+
+    ranking = res.scores2d.astype(np.float64) * res.score.astype(np.float64)
+    return {
+        "token": fr.token,
+        "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
+        "boxes": res.boxes.astype(float).round(5).tolist(),
+        "labels": list(res.labels),
+        "scores": res.scores2d.astype(float).tolist(),
+        "oracle_scores": res.score.astype(float).round(6).tolist(),
+        "ranking_scores": ranking.round(6).tolist(),
+        "valid": res.valid.tolist(),
+        "reason": list(res.reason),
+        "cameras": [fr.cameras[int(c)].name for c in res.cameras],
+        "boxes2d": res.boxes2d.astype(float).round(3).tolist(),
+        "lidar2ego": np.asarray(fr.lidar2ego, dtype=float).tolist(),
+        "ego2global": np.asarray(fr.ego2global, dtype=float).tolist(),
+        "sweeps": sweeps_used,
+    }
+
+
+def write_nusc_results(out: Path, docs: Iterable[dict[str, Any]], tally: Tally) -> Any:
+    """``OUT/results_nusc.json`` from per-sample documents (valid boxes of the 10 classes,
+    ranking score); other classes stay in the per-sample files and are counted."""
+    import numpy as np
+
+    from fnp.data.nuscenes import CLASSES
+    from fnp.data.nuscenes_results import SampleDetections, write_results
+
+    samples = []
+    other: Counter[str] = Counter()
+    for doc in docs:
+        keep = [i for i, v in enumerate(doc["valid"]) if v and doc["labels"][i] in CLASSES]
+        valid = [i for i, v in enumerate(doc["valid"]) if v]
+        other.update(doc["labels"][i] for i in valid if doc["labels"][i] not in CLASSES)
+        samples.append(
+            SampleDetections(
+                token=doc["token"],
+                boxes=np.array([doc["boxes"][i] for i in keep], np.float64).reshape(-1, 7),
+                scores=np.array([doc["ranking_scores"][i] for i in keep], np.float64),
+                names=[doc["labels"][i] for i in keep],
+                lidar2ego=np.array(doc["lidar2ego"], np.float64),
+                ego2global=np.array(doc["ego2global"], np.float64),
+            )
         )
+    meta = {"use_camera": True, "use_lidar": True, "use_radar": False, "use_map": False,
+            "use_external": False}  # fmt: skip
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = write_results(out / "results_nusc.json", samples, meta=meta)
+    if not report.velocity_given:
+        tally.notes.append("results_nusc.json has no velocities (the seeker estimates none; written as 0)")
+    for w in caught:
+        if "velocit" not in str(w.message):
+            tally.notes.append(str(w.message))
+    if other:
+        tally.notes.append(
+            "results_nusc.json leaves out non-nuScenes classes ("
+            + ", ".join(f"{k} {v}" for k, v in other.most_common()) + "; kept in the per-sample files)"
+        )
+    if report.num_cut:
+        tally.notes.append(f"results_nusc.json: {report.num_cut} boxes over the 500-per-sample cap left out")
+    return report
+
+
+def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
+    import numpy as np
+
+    from fnp.data import nuscenes
+    from fnp.data.infos import read_nuscenes_infos
+    from fnp.data.prefetch import prefetch
+
+    if args.frames or args.split:
+        raise ValueError("--frames and --split apply to KITTI_DIR only")
+    if args.sweeps < 0:
+        raise ValueError(f"--sweeps: expected N >= 0, got {args.sweeps}")
+    fn, cfg, known = _runner(args, rig=True)
+    info_path = Path(args.nuscenes)
+    samples = read_nuscenes_infos(info_path, args.data_root)  # read once
+    if not samples:
+        raise ValueError(f"{info_path}: the info file has no samples")
+    no_cams = [s.token for s in samples if not s.cameras]
+    if no_cams:
+        raise ValueError(
+            f"{info_path}: {len(no_cams)} sample(s) without camera calibration (e.g. {no_cams[0]}); "
+            "OpenPCDet infos need create_nuscenes_infos --with_cam"
+        )
+    tally = Tally()
+    missing = Missing(args.skip_missing, tally)
+    classes = set(args.classes) if args.classes else None
+    dets = None
+    tokens = [s.token for s in samples]
+    if args.dets:
+        dets = _load_dets(args)
+        _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
+        samples = [s for s in samples if s.token in set(dets.frames())]
+    elif any(not s.cam_instances for s in samples) and samples[0].info_format != "mmdet3d-v1-nuscenes":
+        raise ValueError(
+            f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
+        )
+    _check_resume(out, _settings(args, cfg), args.overwrite)
+    stem = {s.token: s.token or f"{s.index:06d}" for s in samples}
+    todo = [s for s in samples if args.overwrite or not (out / f"{stem[s.token]}.json").is_file()]
+    tally.resumed = len(samples) - len(todo)
+
+    def load(s: Any) -> Any:
+        return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
+
+    for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
+        if stack is not None and stack.missing:
+            tally.skipped["missing sweep file"] += len(stack.missing)
+        if dets is not None:
+            cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
+            sizes = {c.name: (c.width, c.height) for c in fr.cameras}
+            sel = _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
+                               args.dets)  # fmt: skip
+        else:
+            cb = fr.cam_boxes
+            sel = Boxes2D()
+            for i, c in enumerate(cb.labels.tolist()):
+                name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
+                if name not in known or (classes is not None and name not in classes):
+                    tally.skipped[name] += 1
+                    continue
+                sel.boxes.append(cb.boxes2d[i].tolist())
+                sel.labels.append(name)
+                sel.scores.append(1.0)
+                sel.cameras.append(int(cb.camera[i]))
+        res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras, labels=sel.labels,
+                 scores=np.array(sel.scores, np.float32), cameras=np.array(sel.cameras, np.int64),
+                 config=cfg)  # fmt: skip
         tally.add(res.valid.tolist(), res.reason)
-        doc = {
-            "token": fr.token,
-            "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-            "boxes": res.boxes.astype(float).round(5).tolist(),
-            "labels": res.labels,
-            "scores": res.scores2d.astype(float).tolist(),
-            "oracle_scores": res.score.astype(float).round(6).tolist(),
-            "valid": res.valid.tolist(),
-            "reason": res.reason,
-            "cameras": [fr.cameras[int(c)].name for c in res.cameras],
-            "boxes2d": res.boxes2d.astype(float).round(3).tolist(),
-        }
-        stem = fr.token or f"{index:06d}"
-        atomic_write_text(out / f"{stem}.json", json.dumps(doc, indent=1) + "\n")
+        doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
+        atomic_write_text(out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
+
+    docs = (json.loads((out / f"{stem[s.token]}.json").read_text()) for s in samples)
+    write_nusc_results(out, docs, tally)
     return tally
 
 
 def run(args: argparse.Namespace) -> int:
     if (args.kitti_dir is None) == (args.nuscenes is None):
-        print(
-            "fnp seek: error: give exactly one of KITTI_DIR or --nuscenes INFO_FILE",
-            file=sys.stderr,
-        )
+        print("fnp seek: error: give exactly one of KITTI_DIR or --nuscenes INFO", file=sys.stderr)
         return 2
-    if args.nuscenes is not None and args.frames:
-        print("fnp seek: error: --frames applies to KITTI_DIR only", file=sys.stderr)
+    if args.coco_index and not args.dets:
+        print("fnp seek: error: --coco-index needs --dets", file=sys.stderr)
         return 2
+    if args.prefetch < 0:
+        raise ValueError(f"--prefetch: expected N >= 0, got {args.prefetch}")
     t0 = time.perf_counter()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
