@@ -1,16 +1,35 @@
 """fnp.io: atomic writes keep the old file on failure, write through symlinks,
-keep the mode of the file they replace and clean temporaries of dead processes."""
+keep the mode of the file they replace, name the target in every error and
+clean the temporaries of dead writers."""
 
 from __future__ import annotations
 
+import errno
 import os
+import signal
 import stat
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
-from fnp.io import atomic_write_bytes, atomic_write_text
+from fnp import io as fio
+from fnp.io import atomic_write_bytes, atomic_write_text, atomic_writer, temporary_name
+
+HOST = fio._host()
+
+
+def _dead_pid() -> int:
+    """The pid of a process that has exited and been reaped."""
+    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                           capture_output=True, text=True, check=True)  # fmt: skip
+    return int(child.stdout)
+
+
+def _names(d: Path) -> list[str]:
+    return sorted(q.name for q in d.iterdir())
 
 
 def test_replaces_contents(tmp_path):
@@ -18,24 +37,61 @@ def test_replaces_contents(tmp_path):
     atomic_write_text(p, "old")
     atomic_write_text(p, "new")
     assert p.read_text() == "new"
-    assert [q.name for q in tmp_path.iterdir()] == ["a.json"]
+    assert _names(tmp_path) == ["a.json"]
 
 
-def test_keeps_mode_of_replaced_file(tmp_path):
+def test_streaming_writer_is_seekable(tmp_path):
+    p = tmp_path / "a.bin"
+    with atomic_writer(p) as f:
+        f.write(b"xxxx")
+        f.seek(0)
+        f.write(b"ab")
+        assert f.tell() == 2
+    assert p.read_bytes() == b"abxx"
+
+
+@pytest.mark.parametrize("mode", [0o644, 0o600, 0o640, 0o755])
+def test_keeps_mode_of_replaced_file(tmp_path, mode):
     p = tmp_path / "a.txt"
     p.write_text("x")
-    os.chmod(p, 0o644)
+    os.chmod(p, mode)
     atomic_write_text(p, "y")
-    assert stat.S_IMODE(p.stat().st_mode) == 0o644
+    assert stat.S_IMODE(p.stat().st_mode) == mode and p.read_text() == "y"
 
 
 def test_new_file_gets_umask_default(tmp_path):
-    old = os.umask(0o022)
+    old = os.umask(0o027)
     try:
         p = atomic_write_text(tmp_path / "new.txt", "y")
     finally:
         os.umask(old)
-    assert stat.S_IMODE(p.stat().st_mode) == 0o644
+    assert stat.S_IMODE(p.stat().st_mode) == 0o640
+
+
+def test_does_not_touch_the_process_umask(tmp_path, monkeypatch):
+    # Reading the umask with os.umask(0) briefly sets it to 0 for every thread:
+    # another thread creating a file then would make it world-writable.
+    def no_umask(mask):
+        raise AssertionError("os.umask called")
+
+    monkeypatch.setattr(os, "umask", no_umask)
+    atomic_write_text(tmp_path / "new.txt", "y")
+
+
+def test_temporary_is_never_more_readable_than_the_result(tmp_path, monkeypatch):
+    p = tmp_path / "secret.txt"
+    p.write_text("old")
+    os.chmod(p, 0o600)
+    seen = []
+    real_write = os.write
+
+    def spy(fd, data):
+        seen.append(stat.S_IMODE(os.fstat(fd).st_mode))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(os, "write", spy)
+    atomic_write_text(p, "new secret")
+    assert seen and all(m & ~0o600 == 0 for m in seen)
 
 
 def test_writes_through_symlink(tmp_path):
@@ -43,8 +99,37 @@ def test_writes_through_symlink(tmp_path):
     real.write_text("old")
     link = tmp_path / "link.txt"
     link.symlink_to(real)
-    atomic_write_text(link, "new")
+    assert atomic_write_text(link, "new") == real
     assert link.is_symlink() and real.read_text() == "new"
+
+
+def test_writes_through_relative_symlink_chain_into_another_folder(tmp_path):
+    (tmp_path / "data").mkdir()
+    real = tmp_path / "data" / "real.txt"
+    real.write_text("old")
+    os.chmod(real, 0o644)
+    (tmp_path / "hop.txt").symlink_to("data/real.txt")
+    (tmp_path / "link.txt").symlink_to("hop.txt")
+    atomic_write_text(tmp_path / "link.txt", "new")
+    assert real.read_text() == "new" and stat.S_IMODE(real.stat().st_mode) == 0o644
+    assert (tmp_path / "link.txt").is_symlink() and (tmp_path / "hop.txt").is_symlink()
+    assert _names(tmp_path / "data") == ["real.txt"]
+
+
+def test_dangling_symlink_creates_its_destination(tmp_path):
+    link = tmp_path / "link.txt"
+    link.symlink_to("made.txt")
+    atomic_write_text(link, "x")
+    assert link.is_symlink() and (tmp_path / "made.txt").read_text() == "x"
+
+
+def test_symlink_loop_is_an_oserror_naming_the_path(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    with pytest.raises(OSError) as e:
+        atomic_write_text(a, "x")
+    assert str(tmp_path) in str(e.value)
 
 
 def test_failure_leaves_old_file_and_no_temporary(tmp_path, monkeypatch):
@@ -52,33 +137,133 @@ def test_failure_leaves_old_file_and_no_temporary(tmp_path, monkeypatch):
     p.write_text("old")
 
     def boom(fd, data):
-        raise OSError(28, "No space left on device")
+        raise OSError(errno.ENOSPC, "No space left on device")
 
     monkeypatch.setattr(os, "write", boom)
-    with pytest.raises(OSError, match="No space"):
+    with pytest.raises(OSError, match="No space") as e:
         atomic_write_bytes(p, b"new contents")
     monkeypatch.undo()
+    # the error names the target, so a one-line CLI error says which file
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(p)
+    assert str(p) in str(e.value)
     assert p.read_text() == "old"
-    assert [q.name for q in tmp_path.iterdir()] == ["a.txt"]
+    assert _names(tmp_path) == ["a.txt"]
+
+
+def test_exception_in_the_with_block_leaves_old_file(tmp_path):
+    p = tmp_path / "a.txt"
+    p.write_text("old")
+    for exc in (RuntimeError("half-way"), KeyboardInterrupt()):
+        with pytest.raises(type(exc)), atomic_writer(p) as f:
+            f.write(b"partial")
+            raise exc
+        assert p.read_text() == "old" and _names(tmp_path) == ["a.txt"]
+
+
+def test_callers_own_oserror_keeps_its_filename(tmp_path):
+    p = tmp_path / "a.txt"
+    with pytest.raises(FileNotFoundError) as e, atomic_writer(p):
+        open(tmp_path / "elsewhere.txt", "rb")  # noqa: SIM115
+    assert e.value.filename == str(tmp_path / "elsewhere.txt")
 
 
 def test_directory_target_is_a_clear_error(tmp_path):
-    with pytest.raises(IsADirectoryError, match="is a directory"):
+    with pytest.raises(IsADirectoryError, match="is a directory") as e:
         atomic_write_text(tmp_path, "x")
+    assert e.value.filename == str(tmp_path)
+
+
+def test_missing_folder_and_path_through_a_file_name_the_target(tmp_path):
+    (tmp_path / "f").write_text("a file")
+    for target, cls in ((tmp_path / "no" / "x.txt", FileNotFoundError),
+                        (tmp_path / "f" / "x.txt", NotADirectoryError)):  # fmt: skip
+        with pytest.raises(cls) as e:
+            atomic_write_text(target, "x")
+        assert e.value.filename == str(target), e.value
+        assert ".fnp-tmp" not in str(e.value)
+
+
+def test_device_target_is_written_in_place(tmp_path):
+    # replacing /dev/null with a regular file (as root) would break the machine
+    before = os.stat("/dev/null")
+    atomic_write_text("/dev/null", "discarded")
+    after = os.stat("/dev/null")
+    assert stat.S_ISCHR(after.st_mode) and after.st_ino == before.st_ino
 
 
 def test_stale_temporaries_of_dead_processes_are_removed(tmp_path):
     p = tmp_path / "bank.npz"
-    # a process that has exited: its pid no longer runs
-    child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                           capture_output=True, text=True, check=True)
-    dead = int(child.stdout)
-    stale = tmp_path / f".bank.npz.{dead}.fnp-tmp"
+    dead = _dead_pid()
+    stale = tmp_path / f".bank.npz.{HOST}.{dead}.0badc0de.fnp-tmp"
     stale.write_bytes(b"\0" * 1000)
-    alive = tmp_path / f".bank.npz.{os.getppid()}.fnp-tmp"  # a live process's: kept
+    alive = tmp_path / f".bank.npz.{HOST}.{os.getppid()}.00000000.fnp-tmp"  # a live writer's
     alive.write_bytes(b"\0")
-    other = tmp_path / f".other.npz.{dead}.fnp-tmp"  # another target's: not ours to touch
+    other = tmp_path / f".other.npz.{HOST}.{dead}.0badc0de.fnp-tmp"  # another target's
     other.write_bytes(b"\0")
+    longer = tmp_path / f".bank.npz.gz.{HOST}.{dead}.0badc0de.fnp-tmp"  # target bank.npz.gz
+    longer.write_bytes(b"\0")
     atomic_write_bytes(p, b"data")
-    names = sorted(q.name for q in tmp_path.iterdir())
-    assert names == sorted(["bank.npz", alive.name, other.name])
+    assert _names(tmp_path) == sorted(["bank.npz", alive.name, other.name, longer.name])
+
+
+def test_temporaries_of_another_host_are_removed_only_when_old(tmp_path):
+    p = tmp_path / "r.json"
+    fresh = tmp_path / f".r.json.otherhost.{os.getpid()}.00000001.fnp-tmp"
+    old = tmp_path / f".r.json.otherhost.{os.getpid()}.00000002.fnp-tmp"
+    fresh.write_bytes(b"\0")
+    old.write_bytes(b"\0")
+    t = time.time() - fio.FOREIGN_STALE_S - 60
+    os.utime(old, (t, t))
+    atomic_write_text(p, "{}")
+    assert _names(tmp_path) == sorted(["r.json", fresh.name])
+
+
+def test_zombie_writer_counts_as_dead(tmp_path):
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        deadline = time.time() + 10
+        while time.time() < deadline:  # exited but not reaped: a zombie
+            with open(f"/proc/{child.pid}/stat", "rb") as f:
+                if f.read().rsplit(b")", 1)[1].split()[0] == b"Z":
+                    break
+            time.sleep(0.01)
+        tmp = tmp_path / f".z.txt.{HOST}.{child.pid}.0000000a.fnp-tmp"
+        tmp.write_bytes(b"\0")
+        atomic_write_text(tmp_path / "z.txt", "x")
+        assert _names(tmp_path) == ["z.txt"]
+    finally:
+        child.wait()
+
+
+def test_temporary_name_fields():
+    t = temporary_name(Path("/x/out.json"))
+    assert t.parent == Path("/x") and t.name.startswith(".out.json.")
+    host, pid, tag = t.name[len(".out.json.") : -len(".fnp-tmp")].split(".")
+    assert host == HOST and int(pid) == os.getpid() and len(tag) == 8
+
+
+_WRITER = """
+import sys, time
+from fnp.io import atomic_writer
+with atomic_writer(sys.argv[1]) as f:
+    f.write(b"x" * (8 << 20))
+    f.flush()
+    print("writing", flush=True)
+    time.sleep(60)  # killed here, half-way through a save
+"""
+
+
+def test_sigkill_during_writes_leaves_no_growing_temporaries(tmp_path):
+    p = tmp_path / "big.bin"
+    atomic_write_bytes(p, b"good")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    for _ in range(5):
+        child = subprocess.Popen([sys.executable, "-c", _WRITER, str(p)],
+                                 stdout=subprocess.PIPE, env=env)  # fmt: skip
+        assert child.stdout is not None and child.stdout.readline() == b"writing\n"
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+        assert p.read_bytes() == b"good"  # the old file survives every kill
+        assert len(_names(tmp_path)) <= 2  # at most the last killed writer's temporary
+    atomic_write_bytes(p, b"new")
+    assert _names(tmp_path) == ["big.bin"] and p.read_bytes() == b"new"

@@ -1,28 +1,63 @@
 """Atomic file writes: a reader sees the old file or the new one, never a torn one.
 
 The bytes go to a temporary file in the target's folder, are flushed and
-fsynced, and replace the target with one ``os.replace``. A crash (``kill -9``,
-a full disk) therefore leaves the old file intact. Details that matter:
+fsynced, and replace the target with one ``os.replace``; the folder is then
+fsynced so the rename itself survives a power cut. A crash (``kill -9``, a full
+disk, an exception half-way) therefore leaves the old file intact. Details that
+matter:
 
-* a symlink target is written *through* (its destination is replaced, the link
-  stays), as ``open(path, "w")`` would;
-* the new file keeps the mode of the file it replaces (a new file gets the
-  default mode of ``open``, i.e. 0666 minus the umask), not mkstemp's 0600;
-* temporaries are named ``.<name>.<pid>.fnp-tmp``; those left by a killed
-  process (whose pid no longer runs) are removed on the next write of the same
-  target, so repeated crashes do not fill the disk.
+* a symlink is written *through* (its final destination is replaced, the link
+  stays), as ``open(path, "w")`` would; a symlink loop is an ``OSError``;
+* the new file keeps the permission bits (and, where allowed, the owner and
+  group) of the file it replaces; a new file gets the default mode of ``open``
+  (0666 minus the umask), never mkstemp's 0600. The temporary is created with
+  at most those bits, so the data are never more readable than the result;
+* an existing target that is not a regular file (``/dev/null``, a FIFO, a
+  terminal) is written in place: there is nothing to replace atomically, and
+  replacing a device node with a file would be wrong;
+* temporaries are named ``.<name>.<host>.<pid>.<random>.fnp-tmp``. Before each
+  write, those of the same target left by a process of this host that no
+  longer runs (killed, or a zombie) are removed, so repeated crashes do not
+  fill the disk; those of another host (a shared network folder) are removed
+  only once they are a day old, since their writer may still be running;
+* every ``OSError`` names the target (``[Errno 28] No space left on device:
+  'out/000001.txt'``), so the CLI's one-line error says which file failed.
+
+Hard links are not preserved: the new file is a new inode, as with any atomic
+replace.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import io
 import os
+import re
+import secrets
+import socket
 import stat
+import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import BinaryIO
 
-__all__ = ["atomic_write_bytes", "atomic_write_text"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_writer", "temporary_name"]
 
 _SUFFIX = ".fnp-tmp"
+#: temporaries of another host are treated as stale after this many seconds
+FOREIGN_STALE_S = 24 * 3600.0
+
+
+def _host() -> str:
+    # Dots separate the name's fields, so the host part must not contain any.
+    return re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname()) or "host"
+
+
+def temporary_name(target: Path) -> Path:
+    """A fresh temporary path next to ``target`` (``.<name>.<host>.<pid>.<hex>.fnp-tmp``)."""
+    tag = f"{_host()}.{os.getpid()}.{secrets.token_hex(4)}"
+    return target.with_name(f".{target.name}.{tag}{_SUFFIX}")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -31,62 +66,202 @@ def _pid_alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     except PermissionError:
+        return True  # exists, owned by someone else
+    # A killed child that its parent has not reaped yet still has a pid: a zombie
+    # writes nothing any more, so its temporary is garbage too.
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            state = f.read().rsplit(b")", 1)[1].split()[0]
+    except (OSError, IndexError):
         return True
-    return True
+    return state not in (b"Z", b"X")
 
 
 def _clean_stale(target: Path) -> None:
+    """Remove the temporaries of ``target`` whose writer is gone (see module docstring)."""
     prefix = f".{target.name}."
     try:
-        entries = list(target.parent.iterdir())
+        entries = list(os.scandir(target.parent))
     except OSError:
         return
-    for p in entries:
-        name = p.name
+    host, me = _host(), os.getpid()
+    for e in entries:
+        name = e.name
         if not (name.startswith(prefix) and name.endswith(_SUFFIX)):
             continue
-        pid = name[len(prefix) : -len(_SUFFIX)]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+        # exactly host.pid.hex: a longer remainder belongs to a target whose
+        # name merely starts with ours (".a." is a prefix of ".a.b.")
+        fields = name[len(prefix) : -len(_SUFFIX)].split(".")
+        if len(fields) != 3 or not fields[1].isdigit():
+            continue
+        tmp_host, pid = fields[0], int(fields[1])
+        if tmp_host == host:
+            stale = pid != me and not _pid_alive(pid)
+        else:
+            try:
+                stale = time.time() - e.stat(follow_symlinks=False).st_mtime > FOREIGN_STALE_S
+            except OSError:
+                stale = False
+        if stale:
             with contextlib.suppress(OSError):
-                p.unlink()
+                os.unlink(e.path)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+def _resolve(path: str | os.PathLike[str]) -> Path:
+    """The file a write to ``path`` lands in: symlinks followed, loops an OSError."""
+    p = Path(path)
+    if not p.is_symlink():
+        return p
+    try:
+        return Path(os.path.realpath(p, strict=False))
+    except (OSError, RuntimeError) as e:  # pragma: no cover - realpath(strict=False) rarely raises
+        raise OSError(errno.ELOOP, "cannot resolve the symlink", str(p)) from e
+
+
+def _named(e: OSError, target: Path) -> OSError:
+    """``e`` with ``target`` as its filename (same class via errno).
+
+    Errors that already name a file (the temporary, or a file the caller's own
+    code opened) keep it; only anonymous ones (``os.write``, ``fsync``) get the
+    target, so a message never blames the wrong file.
+    """
+    if e.filename is not None:
+        return e
+    if e.errno is None:
+        return OSError(f"{target}: {e}")
+    return OSError(e.errno, e.strerror or os.strerror(e.errno), str(target))
+
+
+class _FdWriter(io.RawIOBase):
+    """A raw, seekable writer over a file descriptor that writes with `os.write`."""
+
+    def __init__(self, fd: int) -> None:
+        super().__init__()
+        self._fd = fd
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def write(self, b: bytes | bytearray | memoryview) -> int:  # type: ignore[override]
+        return os.write(self._fd, b)
+
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return os.lseek(self._fd, offset, whence)
+
+    def tell(self) -> int:
+        return os.lseek(self._fd, 0, os.SEEK_CUR)
+
+    def fileno(self) -> int:
+        return self._fd
+
+
+def _fsync_dir(directory: Path) -> None:
+    """fsync a folder so a rename in it is durable (POSIX; best effort elsewhere)."""
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _existing(target: Path) -> os.stat_result | None:
+    try:
+        return target.stat()
+    except FileNotFoundError:
+        return None
+    except OSError as e:  # a symlink loop, a path through a file (ENOTDIR), ...
+        raise _named(e, target) from e
+
+
+@contextlib.contextmanager
+def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+    """Context manager: a binary, seekable file whose contents replace ``path`` on success.
+
+    For writers that stream (``np.savez(f, ...)``, ``zipfile``) and should not build
+    the whole file in memory first. On a normal exit the data are flushed, fsynced
+    and renamed over ``path``; on an exception (or a ``KeyboardInterrupt``) the
+    temporary is removed and ``path`` is untouched. Writes go through `os.write`.
+
+    Raises:
+        IsADirectoryError: ``path`` is a folder.
+        OSError: any failure (no space, no permission, missing folder), with the
+            target as its filename.
+    """
+    target = _resolve(path)
+    st = _existing(target)
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there",
+                                str(target))  # fmt: skip
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        # a device or a FIFO: write in place (see the module docstring)
+        try:
+            fd = os.open(target, os.O_WRONLY)
+        except OSError as e:
+            raise _named(e, target) from e
+        try:
+            with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:
+                yield f  # type: ignore[misc]
+        except OSError as e:
+            raise _named(e, target) from e
+        finally:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        return
+    _clean_stale(target)
+    tmp = temporary_name(target)
+    fd = -1
+    try:
+        # Create with at most the final bits: the old file's mode, or 0666 (which
+        # the kernel narrows by the umask, the mode `open` would give a new file).
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL,
+                         0o666 if st is None else stat.S_IMODE(st.st_mode) & 0o666)  # fmt: skip
+        except OSError as e:
+            # name the target and its folder, not the temporary the user never asked for
+            raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
+                                   f"{target.parent})", str(target)) from e  # fmt: skip
+        with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:
+            yield f  # type: ignore[misc]
+            f.flush()
+            if st is not None:
+                if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+                    with contextlib.suppress(OSError):
+                        os.fchown(fd, st.st_uid, st.st_gid)
+                # after fchown, which clears set-id bits; restores bits the umask took
+                os.fchmod(fd, stat.S_IMODE(st.st_mode))
+            os.fsync(fd)
+        os.close(fd)
+        fd = -1
+        os.replace(tmp, target)
+    except BaseException as e:
+        if fd >= 0:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        if isinstance(e, OSError):
+            raise _named(e, target) from e
+        raise
+    _fsync_dir(target.parent)
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | bytearray | memoryview) -> Path:
     """Write ``data`` to ``path`` atomically; returns the path written (symlinks resolved).
 
     Raises OSError (e.g. ENOSPC, EACCES, IsADirectoryError) with the target named; the
     old contents of ``path`` are then unchanged and no temporary file is left behind.
     """
-    target = Path(path)
-    if target.is_symlink():
-        target = target.resolve()
-    if target.is_dir():
-        raise IsADirectoryError(f"{target}: is a directory, cannot write a file there")
-    _clean_stale(target)
-    try:
-        mode = stat.S_IMODE(target.stat().st_mode)
-    except FileNotFoundError:
-        umask = os.umask(0)
-        os.umask(umask)
-        mode = 0o666 & ~umask
-    tmp = target.with_name(f".{target.name}.{os.getpid()}{_SUFFIX}")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        try:
-            view = memoryview(data)
-            while view:
-                n = os.write(fd, view)
-                view = view[n:]
-            os.fchmod(fd, mode)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    return target
+    with atomic_writer(path) as f:
+        f.write(data)
+    return _resolve(path)
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:
