@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import stat
 import subprocess
 import sys
+import time
+from dataclasses import replace as dataclass_replace
 from pathlib import Path
 
 import numpy as np
@@ -395,3 +399,384 @@ def test_merge_empty_inputs() -> None:
 def test_import_does_not_pull_torch() -> None:
     code = "import sys, fnp, fnp.memory, fnp.simulate; assert 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ})
+
+
+# ---------------------------------------------------------------------------
+# Issue 16 item 4: non-finite input never enters the bank
+# ---------------------------------------------------------------------------
+
+_CAR = np.array([10.0, 0.0, -1.0, 2.0, 1.0, 1.5, 0.2])
+
+
+def _frame(m: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """m well-separated boxes 10 m+ from the sensor and 8 points inside each."""
+    rng = np.random.default_rng(seed)
+    boxes = np.array([[10.0 + 6 * i, 0.0, -1.0, 2.0, 1.0, 1.5, 0.2] for i in range(m)])
+    pts = np.concatenate([_world_points(b, 8, rng, d=4) for b in boxes]) if m else np.zeros((0, 4))
+    return pts.astype(np.float32), boxes
+
+
+def test_nan_score_does_not_poison_a_full_queue() -> None:
+    # The reproducer of issue 16: capacity 2, scores nan, 0.1, 0.9, 0.95 kept [nan, 0.1].
+    pts, boxes = _frame(1)
+    bank = MemoryBank(BankConfig(capacity=2))
+    with pytest.raises(ValueError, match=r"scores: row 0 is not finite"):
+        bank.admit(pts, boxes, [0], [np.nan], Source.SEEKER, "f")
+    for s in (0.1, 0.9, 0.95):
+        bank.admit(pts, boxes, [0], [s], Source.SEEKER, "f")
+    assert sorted(o.score for o in bank) == [0.9, 0.95]
+
+
+def test_nan_score_by_add_is_rejected() -> None:
+    bank = MemoryBank(BankConfig(capacity=2))
+    with pytest.raises(ValueError, match="score"):
+        bank.add(_obj(1, float("nan")))
+    bad_box = dataclass_replace(_obj(1, 0.5), box=np.array([10.0, 0, 0, 2, 1, np.inf, 0]))
+    with pytest.raises(ValueError, match="box: row 5 is not finite|box"):
+        bank.add(bad_box)
+    pts = _obj(1, 0.5).points.copy()
+    pts[2, 4] = np.nan
+    with pytest.raises(ValueError, match="points: row 2 is not finite"):
+        bank.add(dataclass_replace(_obj(1, 0.5), points=pts))
+    assert len(bank) == 0
+
+
+_nonfinite = st.sampled_from([np.nan, np.inf, -np.inf])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    m=st.integers(1, 5),
+    where=st.sampled_from(["boxes", "scores"]),
+    data=st.data(),
+    bad=_nonfinite,
+)
+def test_any_nonfinite_box_or_score_is_rejected(m: int, where: str, data, bad: float) -> None:  # type: ignore[no-untyped-def]
+    pts, boxes = _frame(m)
+    scores = np.linspace(0.2, 0.9, m)
+    row = data.draw(st.integers(0, m - 1), label="row")
+    if where == "boxes":
+        col = data.draw(st.integers(0, 6), label="col")
+        boxes[row, col] = bad
+    else:
+        scores[row] = bad
+    bank = MemoryBank(BankConfig(capacity=3))
+    bank.add(_obj(0, 0.5, d=4))  # the bank must be unchanged by the failed call
+    with pytest.raises(ValueError, match=rf"{where}: row {row} is not finite"):
+        bank.admit(pts, boxes, [0] * m, scores, Source.DETECTOR, "f")
+    assert [o.score for o in bank] == [0.5]
+
+
+def test_nonfinite_channel_of_a_point_inside_a_box_is_rejected() -> None:
+    pts, boxes = _frame(2)
+    bad = pts.copy()
+    bad[9, 3] = np.nan  # a point of box 1 (rows 8..15)
+    bank = MemoryBank()
+    with pytest.raises(ValueError, match=r"points: row 9 \(inside boxes row 1\) is not finite"):
+        bank.admit(bad, boxes, [0, 0], [0.5, 0.6], Source.DETECTOR, "f")
+    assert len(bank) == 0
+    # a NaN channel of a point outside every box is never stored: fine
+    outside = np.concatenate([pts, [[-50.0, 0.0, 0.0, np.nan]]]).astype(np.float32)
+    assert bank.admit(outside, boxes, [0, 0], [0.5, 0.6], Source.DETECTOR, "f").all()
+    # a NaN coordinate anywhere is an error (the point kernel's rule)
+    nan_xyz = np.concatenate([pts, [[np.nan, 0.0, 0.0, 0.0]]]).astype(np.float32)
+    with pytest.raises(ValueError, match="points"):
+        MemoryBank().admit(nan_xyz, boxes, [0, 0], [0.5, 0.6], Source.DETECTOR, "f")
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"source": 1.7}, "source: expected a Source or integer"),  # not truncated to 1
+        ({"source": 9}, r"source: row 0 is 9, not a Source"),
+        ({"source": [1, 2, 3]}, r"source: expected one Source or \(2,\)"),
+        ({"labels": [1.0, 2.0]}, "labels: expected integer"),
+        ({"labels": [True, False]}, "labels: expected integer"),
+        ({"scores": [0.5 + 1j, 0.2]}, "scores: expected real numbers"),
+        ({"boxes": np.ones((2, 7), dtype=complex)}, "boxes: expected real numbers"),
+        ({"points": np.ones((10, 4), dtype=np.int64)}, "points: expected a float array"),
+    ],
+)
+def test_admit_rejects_wrong_kinds(kw: dict[str, object], msg: str) -> None:
+    pts, boxes = _frame(2)
+    args: dict[str, object] = {"points": pts, "boxes": boxes, "labels": [0, 0],
+                               "scores": [0.5, 0.6], "source": Source.SEEKER}  # fmt: skip
+    args.update(kw)
+    with pytest.raises(ValueError, match=msg):
+        MemoryBank().admit(frame_id="f", **args)  # type: ignore[arg-type]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    capacity=st.integers(1, 4),
+    calls=st.lists(
+        st.lists(st.floats(-10, 10, allow_nan=False, allow_infinity=False), min_size=0, max_size=5),
+        min_size=1,
+        max_size=6,
+    ),
+)
+def test_finite_scores_keep_the_top_capacity(capacity: int, calls: list[list[float]]) -> None:
+    """Whatever the split into calls and the order, the kept scores are the
+    ``capacity`` largest of all scores offered (as a multiset)."""
+    bank = MemoryBank(BankConfig(capacity=capacity))
+    offered: list[float] = []
+    for i, scores in enumerate(calls):
+        pts, boxes = _frame(len(scores), seed=i)
+        got = bank.admit(pts, boxes, [3] * len(scores), scores, Source.SEEKER, i)
+        assert got.shape == (len(scores),)
+        offered += scores
+    want = sorted(offered, reverse=True)[:capacity]
+    assert sorted((o.score for o in bank), reverse=True) == want
+    assert len(bank.queue(3)) == min(capacity, len(offered))
+
+
+# ---------------------------------------------------------------------------
+# Issue 16 item 4: a CRC-valid file with bad contents is rejected by load
+# ---------------------------------------------------------------------------
+
+
+def _tamper(path: Path, fn) -> None:  # type: ignore[no-untyped-def]
+    """Rewrite a saved bank with ``fn(arrays, header)`` applied; the result is a
+    well-formed zip with valid CRCs (np.savez computes them)."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    header = json.loads(str(arrays["header"][()]))
+    fn(arrays, header)
+    if "header" not in arrays or isinstance(arrays["header"], np.ndarray) and \
+            arrays["header"].dtype.kind == "U" and arrays["header"].shape == ():
+        arrays["header"] = np.array(json.dumps(header))
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
+
+
+def _set(name: str, value: object):  # type: ignore[no-untyped-def]
+    def fn(a, h):  # type: ignore[no-untyped-def]
+        a[name] = value(a) if callable(value) else value
+    return fn
+
+
+def _nan_at(name: str, idx: tuple[int, ...], v: float = np.nan):  # type: ignore[no-untyped-def]
+    def fn(a, h):  # type: ignore[no-untyped-def]
+        x = a[name].copy()
+        x[idx] = v
+        a[name] = x
+    return fn
+
+
+def _header(**kw: object):  # type: ignore[no-untyped-def]
+    def fn(a, h):  # type: ignore[no-untyped-def]
+        for k, v in kw.items():
+            if isinstance(v, dict):
+                h[k] = {**h[k], **v}
+            else:
+                h[k] = v
+    return fn
+
+
+def _string_points(a, h):  # type: ignore[no-untyped-def]
+    a["points"] = a["points"].astype("U8")
+    h["point_dtype"] = a["points"].dtype.str  # consistent with the header: only the kind is wrong
+
+
+@pytest.mark.parametrize(
+    ("tamper", "msg"),
+    [
+        (_nan_at("scores", (2,)), r"scores: row 2 is not finite"),
+        (_nan_at("scores", (0,), np.inf), r"scores: row 0 is not finite"),
+        (_nan_at("boxes", (3, 6)), r"boxes: row 3 is not finite"),
+        (_nan_at("boxes", (1, 0), -np.inf), r"boxes: row 1 is not finite"),
+        (_nan_at("points", (7, 4)), r"points: row 7 is not finite"),
+        (_string_points, "points: expected a float array"),
+        (_set("labels", lambda a: a["labels"].astype(str)), r"labels: expected"),
+        (_set("scores", lambda a: a["scores"].astype(str)), r"scores: expected"),
+        (_set("boxes", lambda a: a["boxes"].astype(np.float32)), r"boxes: expected"),
+        (_set("header", np.array(b"{}")), "header: expected a 0-d str"),
+        (_set("header", np.array(["{}", "{}"])), "header: expected a 0-d str"),
+        (_set("frame_ids", lambda a: np.zeros(len(a["frame_ids"]))), "frame_ids: expected"),
+        (_header(n_objects="12"), "n_objects: expected an int"),
+        (_header(n_objects=12.0), "n_objects: expected an int"),
+        (_header(point_dim="5"), "point_dim: expected an int"),
+        (_header(config={"capacity": "4"}), r"BankConfig.capacity: expected int, got '4'"),
+        (_header(config={"capacity": True}), r"BankConfig.capacity: expected int"),
+        (_header(config={"sources": [7]}), r"BankConfig.sources\[0\]: expected a Source"),
+        (_header(config={"evil": 1}), r"BankConfig: unknown key 'evil'"),
+        (_header(config={"classes": [1, 2]}), r"labels: row \d+ is class 9, which the config"),
+        (_header(config={"sources": [0]}), r"sources: row \d+ is \w+, which the config"),
+    ],
+)
+def test_crc_valid_file_with_bad_contents_rejected(tmp_path: Path, tamper, msg: str) -> None:  # type: ignore[no-untyped-def]
+    path = tmp_path / "bank.npz"
+    _filled_bank().save(path)
+    _tamper(path, tamper)
+    with pytest.raises(ValueError, match=msg) as e:
+        MemoryBank.load(path)
+    assert str(path) in str(e.value)
+
+
+def test_object_array_member_is_rejected_without_unpickling(tmp_path: Path) -> None:
+    path = tmp_path / "bank.npz"
+    _filled_bank().save(path)
+
+    class Boom:
+        def __reduce__(self):  # type: ignore[no-untyped-def]
+            return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
+    def fn(a, h):  # type: ignore[no-untyped-def]
+        a["frame_ids"] = np.array([Boom()] * len(a["frame_ids"]), dtype=object)
+
+    _tamper(path, fn)
+    with pytest.raises(ValueError, match="not a valid fnp.MemoryBank file"):
+        MemoryBank.load(path)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_npy_file_and_folder_are_clear_errors(tmp_path: Path) -> None:
+    npy = tmp_path / "bank.npz"
+    with open(npy, "wb") as f:
+        np.save(f, np.zeros(3))
+    with pytest.raises(ValueError, match="not an .npz archive"):
+        MemoryBank.load(npy)
+    with pytest.raises(IsADirectoryError):
+        MemoryBank.load(tmp_path)
+
+
+# ---------------------------------------------------------------------------
+# Issue 16 item 6: saves leave no garbage, keep the mode, write through symlinks
+# ---------------------------------------------------------------------------
+
+_SAVER = """
+import sys
+import numpy as np
+from fnp.memory import BankConfig, BankObject, MemoryBank, Source
+rng = np.random.default_rng(0)
+bank = MemoryBank(BankConfig(capacity=8))
+for i in range(8):  # 8 x 250k x 4 float32: a 32 MB bank
+    bank.add(BankObject(np.array([10.0, 0, 0, 2, 1, 1.5, 0]),
+                        rng.random((250_000, 4), dtype=np.float32), 1, float(i),
+                        Source.DETECTOR, str(i)))
+print("ready", flush=True)
+while True:  # save over and over until killed: most kills land mid-save
+    bank.save(sys.argv[1])
+"""
+
+
+def test_kill_9_during_save_leaves_no_growing_temporaries(tmp_path: Path) -> None:
+    path = tmp_path / "bank.npz"
+    _filled_bank().save(path)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        child = subprocess.Popen([sys.executable, "-c", _SAVER, str(path)],
+                                 stdout=subprocess.PIPE, env=env)  # fmt: skip
+        assert child.stdout is not None and child.stdout.readline() == b"ready\n"
+        time.sleep(float(rng.uniform(0.05, 0.3)))
+        child.send_signal(signal.SIGKILL)
+        child.wait()
+        MemoryBank.load(path)  # whatever the moment of the kill: a whole bank
+        # each save removed the temporaries of the earlier, dead savers
+        assert len(list(tmp_path.iterdir())) <= 2, sorted(p.name for p in tmp_path.iterdir())
+    _filled_bank().save(path)
+    assert [p.name for p in tmp_path.iterdir()] == ["bank.npz"]
+
+
+def test_save_keeps_the_mode_of_the_replaced_file(tmp_path: Path) -> None:
+    path = tmp_path / "bank.npz"
+    _filled_bank().save(path)
+    os.chmod(path, 0o644)
+    _filled_bank().save(path)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o644
+    old = os.umask(0o022)
+    try:
+        _filled_bank().save(tmp_path / "new.npz")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "new.npz").stat().st_mode) == 0o644  # not mkstemp's 0600
+
+
+def test_save_writes_through_a_symlink(tmp_path: Path) -> None:
+    (tmp_path / "store").mkdir()
+    real = tmp_path / "store" / "bank.npz"
+    MemoryBank().save(real)
+    link = tmp_path / "latest.npz"
+    link.symlink_to(real)
+    bank = _filled_bank()
+    bank.save(link)
+    assert link.is_symlink() and link.resolve() == real.resolve()
+    assert MemoryBank.load(real).same_as(bank)
+
+
+def test_save_errors_name_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "bank.npz"
+
+    def full(fd, data):  # type: ignore[no-untyped-def]
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "write", full)
+    with pytest.raises(OSError, match="No space left") as e:
+        _filled_bank().save(path)
+    monkeypatch.undo()
+    assert e.value.filename == str(path) and not list(tmp_path.iterdir())
+
+
+# ---------------------------------------------------------------------------
+# Issue 16 item 8: merge drops (and counts) boxes with any size <= 0
+# ---------------------------------------------------------------------------
+
+
+def test_merge_drops_and_counts_zero_height_detector_boxes() -> None:
+    # dz <= 0 used to pass the dx / dy filter and stop training inside nms_bev
+    det = np.array([_b(10, 0), [20, 0, -1, 2, 1, 0.0, 0], [30, 0, -1, 2, 1, -1.0, 0]])
+    m = merge_pseudo_labels(np.zeros((0, 7)), [], [], det, [0.5, 0.6, 0.7], [1, 1, 1])
+    assert m.index.tolist() == [0]
+    assert m.dropped["empty_detector"] == 2 and m.dropped["empty_seeker"] == 0
+    assert set(m.dropped) == set(mem.MERGE_DROP_KEYS)
+
+
+_size = st.sampled_from([-1.0, 0.0, 1e-3, 0.5, 2.0])
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    seeker=st.lists(st.tuples(_size, _size, _size), max_size=5),
+    det=st.lists(st.tuples(_size, _size, _size), max_size=5),
+    gt=st.lists(st.tuples(_size, _size, _size), max_size=2),
+    prev=st.booleans(),
+)
+def test_merge_any_sizes(seeker, det, gt, prev) -> None:  # type: ignore[no-untyped-def]
+    """Over every mix of sizes (negative, zero, tiny, normal, any axis), the merge
+    never raises, keeps only boxes with all sizes > 0 and counts every empty box."""
+
+    def boxes(sizes, x0):  # type: ignore[no-untyped-def]
+        return np.array([[x0 + 7 * i, 0, -1, *s, 0.1 * i] for i, s in enumerate(sizes)]).reshape(-1, 7)
+
+    sb, db, gb = boxes(seeker, 10), boxes(det, 12), boxes(gt, 50)
+    kw = {"previous_boxes": db, "previous_labels": [1] * len(det)} if prev else {}
+    m = merge_pseudo_labels(sb, [0.5] * len(seeker), [1] * len(seeker),
+                            db, [0.4] * len(det), [1] * len(det), gb, **kw)  # fmt: skip
+    assert (m.boxes[:, 3:6] > 0).all()
+    assert m.dropped["empty_seeker"] == sum(min(s) <= 0 for s in seeker)
+    assert m.dropped["empty_detector"] == sum(min(s) <= 0 for s in det)
+    n_in = len(seeker) + len(det)
+    assert len(m) == n_in - sum(m.dropped.values())
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"detector_boxes": [[10, 0, 0, 2, 1, np.nan, 0]]}, r"detector_boxes: row 0 is not finite"),
+        ({"seeker_boxes": [[np.inf, 0, 0, 2, 1, 1, 0]], "seeker_scores": [0.5],
+          "seeker_labels": [1]}, r"seeker_boxes: row 0 is not finite"),  # fmt: skip
+        ({"detector_scores": [np.nan]}, r"detector_scores: row 0 is not finite"),
+        ({"detector_labels": [1.7]}, "detector_labels: expected integer"),
+        ({"detector_boxes": np.ones((1, 8))}, r"detector_boxes: expected shape \(M, 7\)"),
+        ({"gt_boxes": [[10, 0, 0, 2, 1, 1, np.nan]]}, r"gt_boxes: row 0 is not finite"),
+    ],
+)
+def test_merge_rejects_bad_input_by_name(kw: dict[str, object], msg: str) -> None:
+    args: dict[str, object] = {
+        "seeker_boxes": np.zeros((0, 7)), "seeker_scores": [], "seeker_labels": [],
+        "detector_boxes": [_b(10, 0)], "detector_scores": [0.5], "detector_labels": [1],
+    }  # fmt: skip
+    args.update(kw)
+    with pytest.raises(ValueError, match=msg):
+        merge_pseudo_labels(**args)  # type: ignore[arg-type]

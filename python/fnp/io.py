@@ -154,6 +154,11 @@ class _FdWriter(io.RawIOBase):
     def tell(self) -> int:
         return os.lseek(self._fd, 0, os.SEEK_CUR)
 
+    def truncate(self, size: int | None = None) -> int:
+        n = self.tell() if size is None else size
+        os.ftruncate(self._fd, n)
+        return n
+
     def fileno(self) -> int:
         return self._fd
 

@@ -34,10 +34,17 @@ each class in queue order. K = number of objects, P = total points, D = 3+C::
     offsets    (K+1,) int64    object k's points are points[offsets[k]:offsets[k+1]]
     points     (P, D) point_dtype  box-frame points, all channels, original order
 
-Writes are atomic (temporary file in the same directory, fsync, `os.replace`),
-so a crash mid-save leaves the previous file intact. Every zip member carries a
-CRC32 that is checked on read; a truncated, corrupt or inconsistent file raises
-`ValueError`.
+Writes are atomic (`fnp.io.atomic_writer`: temporary file in the same
+directory, fsync, `os.replace`), so a crash mid-save leaves the previous file
+intact; a temporary left by a killed save is removed by the next save of the
+same file, a replaced file keeps its mode, and a symlink is written through.
+Every zip member carries a CRC32 that is checked on read; a truncated, corrupt
+or inconsistent file raises `ValueError`, and so does a CRC-valid file whose
+contents break the schema (NaN or inf boxes, scores or points, string or object
+arrays, non-float points, unknown sources).
+
+Trust: nothing here runs code. The arrays are read with ``allow_pickle=False``
+and the header is JSON, so a crafted bank file can at worst be rejected.
 """
 
 from __future__ import annotations
@@ -45,7 +52,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -57,6 +63,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
+from fnp.boxes import as_boxes, iou_bev_matrix, nonempty
+from fnp.config import dataclass_from_json
+from fnp.io import atomic_writer
 
 __all__ = [
     "BANK_FORMAT",
@@ -65,6 +74,7 @@ __all__ = [
     "BankConfig",
     "BankObject",
     "MemoryBank",
+    "MERGE_DROP_KEYS",
     "MergedLabels",
     "Source",
     "merge_pseudo_labels",
@@ -203,17 +213,31 @@ class BankConfig:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> BankConfig:
-        """Inverse of `to_json`; unknown keys are an error."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        extra = set(d) - names
-        if extra:
-            raise ValueError(f"unknown BankConfig keys {sorted(extra)}")
-        kw = dict(d)
-        if kw.get("sources") is not None:
-            kw["sources"] = frozenset(Source(int(s)) for s in kw["sources"])
-        if kw.get("classes") is not None:
-            kw["classes"] = frozenset(int(c) for c in kw["classes"])
-        return cls(**kw)
+        """Inverse of `to_json` (`fnp.config.dataclass_from_json`): unknown keys and
+        wrongly typed values are a `ValueError` naming the key."""
+        return dataclass_from_json(cls, d)
+
+
+def _require_finite(name: str, a: NDArray[Any], what: str = "") -> None:
+    """ValueError naming ``name`` and the first row of ``a`` with a NaN or inf.
+
+    A NaN score compares false with everything, so one NaN in a full queue is
+    never the "weakest" and never replaced: it must not get in at all.
+    """
+    bad = ~np.isfinite(a)
+    if bad.any():
+        if a.ndim == 0:
+            raise ValueError(f"{name}: expected a finite number{what}, got {a[()]}")
+        row = int(np.flatnonzero(bad.reshape(a.shape[0], -1).any(axis=1))[0])
+        got = a[row].tolist() if a.ndim > 1 else a[row].item()
+        raise ValueError(f"{name}: row {row} is not finite{what}: {got}")
+
+
+def _require_float_points(name: str, pts: NDArray[Any]) -> None:
+    if pts.dtype.kind != "f":
+        raise ValueError(
+            f"{name}: expected a float array (float16 / float32 / float64), got dtype {pts.dtype}"
+        )
 
 
 def to_box_frame(points: ArrayLike, box: ArrayLike) -> NDArray[np.float64]:
@@ -332,15 +356,27 @@ class MemoryBank:
 
         Applies the class / source filters and the confidence replacement
         rule. Returns True if the object is now in the bank.
+
+        Raises:
+            ValueError: a non-finite box, score or point, a box that is not (7,),
+                points that are not an (n, 3+C) float array, or points whose
+                width or dtype differ from the bank's.
         """
         cfg = self._config
+        box = np.asarray(obj.box)
+        if box.shape != (7,) or box.dtype.kind not in "iuf":
+            raise ValueError(f"box: expected a (7,) real array, got {box.shape} {box.dtype}")
+        _require_finite("box", box)
+        _require_finite("score", np.asarray(obj.score, dtype=np.float64))
+        pts = obj.points
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise ValueError(f"points: expected (n, 3+C), got shape {pts.shape}")
+        _require_float_points("points", pts)
+        _require_finite("points", pts, f" (object of frame {obj.frame_id!r})")
         if cfg.classes is not None and obj.label not in cfg.classes:
             return False
         if cfg.sources is not None and obj.source not in cfg.sources:
             return False
-        pts = obj.points
-        if pts.ndim != 2 or pts.shape[1] < 3:
-            raise ValueError(f"points: expected (n, 3+C), got shape {pts.shape}")
         if self._point_dim is None:
             self._point_dim = int(pts.shape[1])
             self._point_dtype = pts.dtype
@@ -382,14 +418,30 @@ class MemoryBank:
 
         Returns:
             (M,) bool: which boxes entered the bank. Candidates are visited in
-            descending confidence (stable), as the authors do.
+            descending confidence (stable), as the authors do. Boxes with a size
+            <= 0, too few points or too close to the sensor are not admitted
+            (False), which is an admission rule, not an error.
+
+        Raises:
+            ValueError: naming the argument (and row) for a NaN or inf in
+                ``boxes`` or ``scores`` or in a point inside an admitted box;
+                for wrong shapes; for non-integer labels or sources (a float
+                source is not truncated) or an unknown `Source` value; for
+                points that are not a float array.
         """
         pts = np.asarray(points)
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"points: expected (N, 3+C), got shape {pts.shape}")
-        b = np.asarray(boxes, dtype=np.float64)
-        if b.ndim != 2 or b.shape[1] != 7:
-            raise ValueError(f"boxes: expected shape (M, 7), got {b.shape}")
+        _require_float_points("points", pts)
+        b_in = np.asarray(boxes)
+        if b_in.size == 0:
+            b_in = np.zeros((0, 7))  # [] or an empty frame, whatever its shape
+        if b_in.ndim != 2 or b_in.shape[1] != 7:
+            raise ValueError(f"boxes: expected shape (M, 7), got {b_in.shape}")
+        if b_in.size and b_in.dtype.kind not in "iuf":
+            raise ValueError(f"boxes: expected real numbers, got dtype {b_in.dtype}")
+        b = b_in.astype(np.float64, copy=False)
+        _require_finite("boxes", b)
         m = b.shape[0]
         lab_in = np.asarray(labels).reshape(-1)
         if lab_in.size and lab_in.dtype.kind not in "iu":
@@ -397,16 +449,30 @@ class MemoryBank:
                 f"labels: expected integer class ids, got dtype {lab_in.dtype} ({lab_in[:3].tolist()} ...)"
             )
         lab = lab_in.astype(np.int64)
-        sc = np.asarray(scores, dtype=np.float64).reshape(-1)
-        src = np.broadcast_to(np.asarray(source, dtype=np.int64), (m,))
+        sc_in = np.asarray(scores).reshape(-1)
+        if sc_in.size and sc_in.dtype.kind not in "iuf":
+            raise ValueError(f"scores: expected real numbers, got dtype {sc_in.dtype}")
+        sc = sc_in.astype(np.float64)
         if lab.shape[0] != m or sc.shape[0] != m:
             raise ValueError(f"labels / scores: expected ({m},), got {lab.shape} / {sc.shape}")
+        _require_finite("scores", sc)
+        src_in = np.asarray(source)
+        if src_in.dtype.kind not in "iu":
+            raise ValueError(f"source: expected a Source or integer Source values, got {src_in.dtype}")
+        src = np.broadcast_to(src_in.astype(np.int64), (m,)) if src_in.ndim == 0 else src_in.astype(np.int64)
+        if src.shape != (m,):
+            raise ValueError(f"source: expected one Source or ({m},), got shape {src_in.shape}")
+        known_src = np.array([int(v) for v in Source])
+        unknown = ~np.isin(src, known_src)
+        if unknown.any():
+            row = int(np.flatnonzero(unknown)[0])
+            raise ValueError(f"source: row {row} is {int(src[row])}, not a Source {known_src.tolist()}")
         admitted = np.zeros(m, dtype=np.bool_)
         if m == 0:
             return admitted
         cfg = self._config
         # Cheap vectorised gates first; only survivors go to the point kernel.
-        ok = np.isfinite(b).all(axis=1) & (b[:, 3] > 0) & (b[:, 4] > 0) & (b[:, 5] > 0)
+        ok = nonempty(b)
         ok &= np.linalg.norm(b[:, :3], axis=1) >= cfg.min_range
         if cfg.classes is not None:
             ok &= np.isin(lab, np.fromiter(cfg.classes, dtype=np.int64))
@@ -417,6 +483,17 @@ class MemoryBank:
             return admitted
         offsets, idx = _core.points_in_boxes_indices(pts, b[cand], cfg.margin)
         counts = np.diff(offsets)
+        # Points inside a candidate box would be stored and pasted elsewhere: a NaN
+        # channel there (xyz are finite, they fell in the box) must not get in.
+        # Checked before any object is added, so an error leaves the bank as it was.
+        bad = ~np.isfinite(pts[idx]).all(axis=1) if pts.dtype.kind == "f" else np.zeros(0, bool)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            j_box = int(np.searchsorted(offsets, k, side="right") - 1)
+            raise ValueError(
+                f"points: row {int(idx[k])} (inside boxes row {int(cand[j_box])}) is not "
+                f"finite: {pts[idx[k]].tolist()}"
+            )
         order = np.argsort(-sc[cand], kind="stable")
         fid = str(frame_id)
         for j in order:
@@ -441,9 +518,15 @@ class MemoryBank:
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the bank atomically to ``path`` (format in the module docstring).
 
-        The data go to a temporary file in the same directory, which is
-        flushed, fsynced and then renamed over ``path`` with `os.replace`; on
-        any error the temporary file is removed and ``path`` is untouched.
+        `fnp.io.atomic_writer`: the data go to a temporary file in the same
+        directory, which is fsynced and renamed over ``path``; on any error the
+        temporary is removed and ``path`` is untouched. A temporary left by a
+        save that was killed (``kill -9``) is removed by the next save of the
+        same ``path``. A replaced file keeps its mode; a symlink is written
+        through.
+
+        Raises:
+            OSError: naming ``path`` (no space, no permission, a folder there).
         """
         path = Path(path)
         objs = list(self)
@@ -478,38 +561,37 @@ class MemoryBank:
             "offsets": offsets,
             "points": points,
         }
-        directory = path.parent if str(path.parent) else Path(".")
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)  # type: ignore[arg-type]
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            # Leave nothing behind; the previous file at `path` is untouched.
-            try:
-                os.unlink(tmp)
-            except FileNotFoundError:
-                pass
-            raise
-        _fsync_dir(directory)
+        with atomic_writer(path) as f:
+            np.savez(f, **arrays)  # type: ignore[arg-type]
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> MemoryBank:
         """Read a bank written by `save`.
 
+        Nothing in the file can run code (``allow_pickle=False``, a JSON
+        header), and every array is checked against the schema before the bank
+        is built, so a crafted file is rejected rather than loaded.
+
         Raises:
             FileNotFoundError: no file at ``path``.
-            ValueError: the file is truncated, corrupt, of another format or
-                version, or internally inconsistent.
+            IsADirectoryError: ``path`` is a folder.
+            ValueError: naming ``path``: the file is truncated, corrupt, of
+                another format or version, or internally inconsistent, or its
+                (CRC-valid) contents break the schema: NaN or inf boxes, scores
+                or points, string / object / non-float arrays, unknown sources,
+                objects of a class or source the config does not keep.
         """
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no memory bank file at {path}")
+        if path.is_dir():
+            raise IsADirectoryError(f"{path}: is a directory, not a memory bank file")
         what = f"{path}: not a valid {BANK_FORMAT} file"
         try:
-            with np.load(path, allow_pickle=False) as z:
+            z = np.load(path, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError("a single .npy array, not an .npz archive")
+            with z:
                 names = set(z.files)
                 missing = {"header", *_SCHEMA} - names
                 if missing:
@@ -517,6 +599,8 @@ class MemoryBank:
                 data = {n: z[n] for n in ("header", *_SCHEMA)}
         except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError) as e:
             raise ValueError(f"{what} (truncated or corrupt?): {e}") from e
+        except MemoryError as e:  # a member whose header declares a huge shape
+            raise ValueError(f"{what}: an array declares more data than fits in memory") from e
         try:
             return cls._from_arrays(data)
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
@@ -524,14 +608,24 @@ class MemoryBank:
 
     @classmethod
     def _from_arrays(cls, a: Mapping[str, NDArray[Any]]) -> MemoryBank:
-        header = json.loads(str(a["header"][()]))
+        h = a["header"]
+        if h.shape != () or h.dtype.kind != "U":
+            raise ValueError(f"header: expected a 0-d str array, got {h.shape} {h.dtype}")
+        header = json.loads(str(h[()]))
         if not isinstance(header, dict) or header.get("format") != BANK_FORMAT:
             raise ValueError("header format field is not 'fnp.MemoryBank'")
         version = header.get("version")
         if version != BANK_FORMAT_VERSION:
             raise ValueError(f"unsupported format version {version!r} (this fnp reads 1)")
         config = BankConfig.from_json(header["config"])
-        k = int(header["n_objects"])
+        for key in ("n_objects", "n_points"):
+            v = header[key]
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"header {key}: expected an int >= 0, got {v!r}")
+        dim = header["point_dim"]
+        if dim is not None and (isinstance(dim, bool) or not isinstance(dim, int)):
+            raise ValueError(f"header point_dim: expected an int or null, got {dim!r}")
+        k = header["n_objects"]
         labels, boxes, scores = a["labels"], a["boxes"], a["scores"]
         sources, frame_ids, offsets, points = (
             a["sources"],
@@ -555,11 +649,17 @@ class MemoryBank:
             raise ValueError(
                 f"frame_ids: expected ({k},) str, got {frame_ids.shape} {frame_ids.dtype}"
             )
-        dim = header["point_dim"]
         if points.ndim != 2 or points.dtype.str != header["point_dtype"]:
             raise ValueError(
                 f"points: dtype {points.dtype.str} / ndim {points.ndim} mismatch header"
             )
+        # A CRC protects against bit rot, not against a file written wrong (or on
+        # purpose): string points would pass the dtype-vs-header check above, and
+        # a NaN score would stick in its queue forever (see `add`).
+        _require_float_points("points", points)
+        _require_finite("boxes", boxes)
+        _require_finite("scores", scores)
+        _require_finite("points", points)
         if k and (dim is None or points.shape[1] != dim or dim < 3):
             raise ValueError(f"points: expected (P, {dim}), got {points.shape}")
         if points.shape[0] != int(header["n_points"]):
@@ -568,6 +668,18 @@ class MemoryBank:
             raise ValueError("offsets: not a valid CSR index into points")
         if not np.isin(sources, [int(s) for s in Source]).all():
             raise ValueError("sources: unknown Source value")
+        if config.classes is not None:
+            stray = ~np.isin(labels, np.fromiter(config.classes, dtype=np.int64))
+            if stray.any():
+                row = int(np.flatnonzero(stray)[0])
+                raise ValueError(f"labels: row {row} is class {int(labels[row])}, which the "
+                                 f"config does not keep ({sorted(config.classes)})")  # fmt: skip
+        if config.sources is not None:
+            stray = ~np.isin(sources, [int(v) for v in config.sources])
+            if stray.any():
+                row = int(np.flatnonzero(stray)[0])
+                raise ValueError(f"sources: row {row} is {Source(int(sources[row])).name}, which "
+                                 f"the config does not admit")  # fmt: skip
         bank = cls(config)
         for i in range(k):
             obj = BankObject(
@@ -588,20 +700,6 @@ class MemoryBank:
         return bank
 
 
-def _fsync_dir(directory: Path) -> None:
-    """fsync a directory so the rename itself is durable (POSIX; best effort)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 # ---------------------------------------------------------------------------
 # Merging seeker and detector pseudo-labels (REFERENCE §3.4, §8 item 15)
 # ---------------------------------------------------------------------------
@@ -618,6 +716,12 @@ class MergedLabels:
         sources: (K,) int8 `Source` (SEEKER or DETECTOR).
         index: (K,) int64 row in the seeker array (source SEEKER) or the
             detector array (source DETECTOR).
+        dropped: how many input boxes each step removed, so nothing is dropped
+            silently (`MERGE_DROP_KEYS`): ``empty_seeker`` / ``empty_detector``
+            (a size dx, dy or dz <= 0), ``inconsistent`` (detector boxes without
+            a same-class match in ``previous_boxes``), ``nms`` (suppressed),
+            ``overlap`` (IoU with a GT or the ego box above ``gt_iou``). Counts
+            of the whole merge, also after `select`.
     """
 
     boxes: NDArray[np.float64]
@@ -625,6 +729,7 @@ class MergedLabels:
     labels: NDArray[np.int64]
     sources: NDArray[np.int8]
     index: NDArray[np.int64] = field(repr=False)
+    dropped: Mapping[str, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.boxes.shape[0])
@@ -633,21 +738,34 @@ class MergedLabels:
         """The rows of one source."""
         m = self.sources == int(source)
         return MergedLabels(
-            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m]
+            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m],
+            self.dropped,
         )
 
 
-def _as_boxes(x: ArrayLike | None) -> NDArray[np.float64]:
-    if x is None:
-        return np.zeros((0, 7))
-    return np.asarray(x, dtype=np.float64).reshape(-1, 7)
+#: keys of `MergedLabels.dropped`
+MERGE_DROP_KEYS = ("empty_seeker", "empty_detector", "inconsistent", "nms", "overlap")
 
 
-def _iou_bev(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float32]:
-    # The kernel returns (0, 0) when b is empty; callers want (Ma, 0).
-    if a.shape[0] == 0 or b.shape[0] == 0:
-        return np.zeros((a.shape[0], b.shape[0]), dtype=np.float32)
-    return _core.iou_bev(a, b)
+def _labels(x: ArrayLike, name: str) -> NDArray[np.int64]:
+    a = np.asarray(x).reshape(-1)
+    if a.size and a.dtype.kind not in "iu":
+        # a float label 1.7 would become class 1, a bool True class 1
+        raise ValueError(f"{name}: expected integer class ids, got dtype {a.dtype}")
+    return a.astype(np.int64)
+
+
+def _scores(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    a = np.asarray(x).reshape(-1)
+    if a.size and a.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
+    a = a.astype(np.float64)
+    _require_finite(name, a)
+    return a
+
+
+def _finite_boxes(x: ArrayLike | None, name: str) -> NDArray[np.float64]:
+    return as_boxes(x, name, finite=True)
 
 
 def merge_pseudo_labels(
@@ -673,12 +791,16 @@ def merge_pseudo_labels(
        box is kept only if a previous box *of the same class* has BEV IoU
        ``>= consistency_iou`` with it. The authors only log this statistic;
        it runs before the NMS so a dropped box cannot suppress others.
-    2. Empty boxes (dx <= 0 or dy <= 0) are dropped. The authors drop them
-       last, but an empty box has zero area, so it cannot suppress anything
-       in the NMS: dropping first gives the same result.
+    2. Empty boxes (any of dx, dy, dz <= 0) are dropped and counted
+       (``dropped["empty_seeker"]`` / ``["empty_detector"]``). The authors drop
+       dx or dy <= 0 last; an empty box has zero volume, so it cannot rightly
+       suppress anything in the NMS, and the IoU kernels reject it: dropping
+       first gives the same result. (A dz <= 0 detector box used to reach the
+       NMS and stop training there.)
     3. Class-agnostic rotated-BEV NMS at ``nms_iou`` over seeker + detector
        boxes, by raw score (GLIP and detector scores mixed, as in the code).
-    4. Drop boxes whose BEV IoU with any GT box or the ego box is ``> gt_iou``.
+    4. Drop boxes whose BEV IoU with any GT box or the ego box is ``> gt_iou``
+       (GT / ego boxes with a size <= 0 cannot overlap and are ignored).
 
     Args:
         seeker_boxes / detector_boxes: (Ms, 7) / (Md, 7) boxes.
@@ -688,32 +810,45 @@ def merge_pseudo_labels(
         previous_boxes, previous_labels: (Mp, 7), (Mp,) last round's detector labels.
 
     Returns:
-        `MergedLabels`, seeker rows first then detector rows, each in input order.
+        `MergedLabels`, seeker rows first then detector rows, each in input order,
+        with the per-step drop counts in ``dropped``.
+
+    Raises:
+        ValueError: naming the argument (and row) for NaN or inf boxes or
+            scores, non-integer labels, wrong shapes or lengths.
     """
-    sb, db = _as_boxes(seeker_boxes), _as_boxes(detector_boxes)
-    ss = np.asarray(seeker_scores, dtype=np.float64).reshape(-1)
-    ds = np.asarray(detector_scores, dtype=np.float64).reshape(-1)
-    sl = np.asarray(seeker_labels).reshape(-1).astype(np.int64)
-    dl = np.asarray(detector_labels).reshape(-1).astype(np.int64)
+    sb = _finite_boxes(seeker_boxes, "seeker_boxes")
+    db = _finite_boxes(detector_boxes, "detector_boxes")
+    ss = _scores(seeker_scores, "seeker_scores")
+    ds = _scores(detector_scores, "detector_scores")
+    sl = _labels(seeker_labels, "seeker_labels")
+    dl = _labels(detector_labels, "detector_labels")
     if ss.shape[0] != sb.shape[0] or sl.shape[0] != sb.shape[0]:
-        raise ValueError("seeker boxes / scores / labels lengths differ")
+        raise ValueError(f"seeker boxes / scores / labels lengths differ: "
+                         f"{sb.shape[0]} / {ss.shape[0]} / {sl.shape[0]}")  # fmt: skip
     if ds.shape[0] != db.shape[0] or dl.shape[0] != db.shape[0]:
-        raise ValueError("detector boxes / scores / labels lengths differ")
-    det_keep = np.ones(db.shape[0], dtype=np.bool_)
+        raise ValueError(f"detector boxes / scores / labels lengths differ: "
+                         f"{db.shape[0]} / {ds.shape[0]} / {dl.shape[0]}")  # fmt: skip
+    dropped = dict.fromkeys(MERGE_DROP_KEYS, 0)
+    s_ok, d_ok = nonempty(sb), nonempty(db)
+    dropped["empty_seeker"] = int((~s_ok).sum())
+    dropped["empty_detector"] = int((~d_ok).sum())
+    det_keep = d_ok.copy()
     if previous_boxes is not None:
-        pb = _as_boxes(previous_boxes)
+        pb = _finite_boxes(previous_boxes, "previous_boxes")
         if previous_labels is None:
             raise ValueError("previous_labels is required with previous_boxes")
-        pl = np.asarray(previous_labels).reshape(-1).astype(np.int64)
+        pl = _labels(previous_labels, "previous_labels")
         if pl.shape[0] != pb.shape[0]:
-            raise ValueError("previous boxes / labels lengths differ")
-        pb_ok = (pb[:, 3] > 0) & (pb[:, 4] > 0)
+            raise ValueError(f"previous boxes / labels lengths differ: {pb.shape[0]} / {pl.shape[0]}")
+        pb_ok = nonempty(pb)
         pb, pl = pb[pb_ok], pl[pb_ok]
-        d_ok = (db[:, 3] > 0) & (db[:, 4] > 0)
         iou = np.zeros((db.shape[0], pb.shape[0]), dtype=np.float32)
-        iou[d_ok] = _iou_bev(db[d_ok], pb)
+        iou[d_ok] = iou_bev_matrix(db[d_ok], pb)
         same = dl[:, None] == pl[None, :]
-        det_keep &= ((iou >= consistency_iou) & same).any(axis=1)
+        consistent = ((iou >= consistency_iou) & same).any(axis=1)
+        dropped["inconsistent"] = int((d_ok & ~consistent).sum())
+        det_keep &= consistent
 
     boxes = np.concatenate([sb, db], axis=0)
     scores = np.concatenate([ss, ds])
@@ -725,20 +860,22 @@ def merge_pseudo_labels(
         ]
     )
     index = np.concatenate([np.arange(sb.shape[0]), np.arange(db.shape[0])]).astype(np.int64)
-    alive = np.concatenate([np.ones(sb.shape[0], np.bool_), det_keep])
-    alive &= (boxes[:, 3] > 0) & (boxes[:, 4] > 0)
+    alive = np.concatenate([s_ok, det_keep])
     cand = np.flatnonzero(alive)
     keep = np.zeros(boxes.shape[0], dtype=np.bool_)
     if cand.size:
         kept = _core.nms_bev(boxes[cand], scores[cand], nms_iou)
         keep[cand[kept]] = True
-    rej = [_as_boxes(gt_boxes)]
+    dropped["nms"] = int(cand.size - keep.sum())
+    rej = [_finite_boxes(gt_boxes, "gt_boxes")]
     if ego_box is not None:
-        rej.append(_as_boxes(ego_box))
+        rej.append(_finite_boxes(ego_box, "ego_box"))
     reject = np.concatenate(rej, axis=0)
-    reject = reject[(reject[:, 3] > 0) & (reject[:, 4] > 0)]
+    reject = reject[nonempty(reject)]
     ki = np.flatnonzero(keep)
     if ki.size and reject.shape[0]:
-        bad = (_iou_bev(boxes[ki], reject) > gt_iou).any(axis=1)
+        bad = (iou_bev_matrix(boxes[ki], reject) > gt_iou).any(axis=1)
         keep[ki[bad]] = False
-    return MergedLabels(boxes[keep], scores[keep], labels[keep], sources[keep], index[keep])
+        dropped["overlap"] = int(bad.sum())
+    return MergedLabels(boxes[keep], scores[keep], labels[keep], sources[keep], index[keep],
+                        dropped)  # fmt: skip

@@ -74,7 +74,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
-from fnp.memory import EGO_BOX, BankObject, MemoryBank, _as_boxes, _iou_bev
+from fnp.boxes import as_boxes, iou_bev_matrix, nonempty
+from fnp.memory import EGO_BOX, BankObject, MemoryBank
 
 __all__ = [
     "DropConfig",
@@ -526,6 +527,9 @@ def paste_objects(
         raise ValueError(f"points: expected (N, 3+C), got shape {pts.shape}")
     out_dtype = pts.dtype if np.issubdtype(pts.dtype, np.floating) else np.dtype(np.float32)
     d = pts.shape[1]
+    # A NaN obstacle would silently drop out of the collision test.
+    scene = as_boxes(scene_boxes, "scene_boxes", finite=True)
+    seeker = as_boxes(seeker_boxes, "seeker_boxes", finite=True)
     objs = list(objects)
     k_all = len(objs)
     for o in objs:
@@ -545,7 +549,7 @@ def paste_objects(
     cx = base[:, None, 0] + noise[..., 0]
     cy = base[:, None, 1] + noise[..., 1]
     cz = base[:, None, 2] + noise[..., 2]
-    ok = np.broadcast_to(((base[:, 3] > 0) & (base[:, 4] > 0))[:, None], (k_all, t)).copy()
+    ok = np.broadcast_to(nonempty(base)[:, None], (k_all, t)).copy()
     far = np.zeros((k_all, t), dtype=np.bool_)
     if cfg.remote is not None:
         rc = cfg.remote
@@ -564,19 +568,19 @@ def paste_objects(
     cand = cand3.reshape(-1, 7)
     ok_flat = ok.reshape(-1)
 
-    obstacles = [_as_boxes(scene_boxes)]
+    obstacles = [scene]
     if cfg.check_seeker and seeker_boxes is not None:
-        obstacles.append(_as_boxes(seeker_boxes))
+        obstacles.append(seeker)
     if cfg.include_ego:
         obstacles.append(EGO_BOX[None, :])
     obst = np.concatenate(obstacles, axis=0)
-    obst = obst[(obst[:, 3] > 0) & (obst[:, 4] > 0)]  # empty boxes cannot be hit
+    obst = obst[nonempty(obst)]  # empty boxes cannot be hit (and the IoU kernel rejects them)
 
     # One IoU call of every still-valid try against the scene, one among the tries.
     live = np.flatnonzero(ok_flat)
     if live.size and obst.shape[0]:
-        live = live[~_collides(_iou_bev(cand[live], obst), cfg).any(axis=1)]
-    hit = _collides(_iou_bev(cand[live], cand[live]), cfg)
+        live = live[~_collides(iou_bev_matrix(cand[live], obst), cfg).any(axis=1)]
+    hit = _collides(iou_bev_matrix(cand[live], cand[live]), cfg)
     hit |= hit.T  # symmetric, whatever the kernel's rounding
     owner = live // t
     bounds = np.searchsorted(owner, np.arange(k_all + 1))
