@@ -93,20 +93,21 @@ def test_user_errors_are_one_line(tmp_path, capsys, monkeypatch):
 
 def test_missing_extra_is_one_line(monkeypatch, capsys):
     """`fnp seek --method cluster` without scikit-learn: one line naming the extra."""
-    import builtins
-
-    real_import = builtins.__import__
-
-    def fake_import(name, *a, **k):
-        if name.split(".")[0] == "sklearn":
-            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-        return real_import(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", fake_import)
+    # None in sys.modules makes the import fail as if the package were not installed
+    monkeypatch.setitem(sys.modules, "sklearn", None)
+    monkeypatch.setitem(sys.modules, "sklearn.cluster", None)
     from fnp.deps import MissingDependency, require
 
     with pytest.raises(MissingDependency, match=r"pip install 'fnp\[baselines\]'"):
         require("sklearn.cluster", "baselines", "the clustering baseline")
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(8, 12, (200, 1)), rng.uniform(-1, 1, (200, 2)), np.zeros((200, 1))]
+    from fnp.baselines import cluster_seek
+
+    calib = fnp.Calib(np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]]),
+                      np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]), 1242, 375)
+    with pytest.raises(MissingDependency, match=r"fnp\[baselines\]"):
+        cluster_seek(pts, np.array([[0.0, 0, 1242, 375]]), calib, labels=["Car"])
 
 
 def test_no_command_prints_help(capsys):
