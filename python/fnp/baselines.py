@@ -285,16 +285,10 @@ def cluster_seek(
         A `fnp.SeekResult`, one row per input box, in input order.
 
     Raises:
-        ImportError: scikit-learn is not installed.
+        fnp.deps.MissingDependency: scikit-learn is not installed (``fnp[baselines]``).
         ValueError: an argument has the wrong shape or value (named).
     """
-    try:
-        DBSCAN = require("sklearn.cluster", "baselines", "the clustering baseline").DBSCAN
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "fnp.baselines.cluster_seek needs scikit-learn (pip install scikit-learn, "
-            "or fnp[test]); fnp.seek does not"
-        ) from e
+    DBSCAN = require("sklearn.cluster", "baselines", "fnp.baselines.cluster_seek").DBSCAN
 
     cfg = config if config is not None else ClusterConfig()
     rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
