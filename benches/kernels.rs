@@ -1,5 +1,5 @@
 //! Criterion benches of the pure-Rust kernels on synthetic inputs shaped like
-//! the workloads of `shared/docs/PERFORMANCE.md` (Section 3.3).
+//! the workloads of `docs/performance.md`.
 //!
 //! The inputs are generated here with a tiny deterministic LCG (no `rand`), so
 //! they are *like* the reference workloads, not bit-identical to them; the

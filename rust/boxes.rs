@@ -9,20 +9,10 @@
 //! runs in f32 with the same operation order, so counts match bit for bit.
 //! A point inside two boxes counts for both; no M x N mask is ever built.
 
+use crate::CORNER_SIGNS;
+use crate::kernels::inside::BoxConst;
 use ndarray::ArrayView2;
 use rayon::prelude::*;
-
-/// Corner sign template, OpenPCDet's order (see the diagram in lib.rs).
-pub const CORNER_SIGNS: [[f64; 3]; 8] = [
-    [1., 1., -1.],
-    [1., -1., -1.],
-    [-1., -1., -1.],
-    [-1., 1., -1.],
-    [1., 1., 1.],
-    [1., -1., 1.],
-    [-1., -1., 1.],
-    [-1., 1., 1.],
-];
 
 /// The 12 edges of a box as pairs of corner indices.
 pub const EDGES: [[usize; 2]; 12] = [
@@ -75,58 +65,6 @@ pub fn box_corners(boxes: ArrayView2<f32>) -> Vec<f32> {
     out
 }
 
-/// (sin, cos) of an f32 heading, computed in f64 and rounded.
-pub fn trig(h: f32) -> (f32, f32) {
-    let (s, c) = (h as f64).sin_cos();
-    (s as f32, c as f32)
-}
-
-/// Per-box constants of the inside test, all f32 as in OpenPCDet's kernel.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct BoxConst {
-    pub cx: f32,
-    pub cy: f32,
-    pub cz: f32,
-    pub cos: f32,
-    pub sin: f32,
-    /// dx/2 + margin
-    pub hx: f32,
-    /// dy/2 + margin
-    pub hy: f32,
-    /// dz/2 (no margin on z)
-    pub hz: f32,
-}
-
-impl BoxConst {
-    pub fn new(b: [f32; 7], margin: f32) -> Self {
-        let (sin, cos) = trig(b[6]);
-        Self::with_trig(b, cos, sin, margin)
-    }
-
-    /// `new` with the heading's cos and sin already known (from [`trig`]).
-    pub fn with_trig(b: [f32; 7], cos: f32, sin: f32, margin: f32) -> Self {
-        BoxConst {
-            cx: b[0],
-            cy: b[1],
-            cz: b[2],
-            cos,
-            sin,
-            hx: b[3] / 2.0 + margin,
-            hy: b[4] / 2.0 + margin,
-            hz: b[5] / 2.0,
-        }
-    }
-
-    #[inline(always)]
-    pub fn contains(&self, x: f32, y: f32, z: f32) -> bool {
-        let dx = x - self.cx;
-        let dy = y - self.cy;
-        let lx = dx * self.cos + dy * self.sin;
-        let ly = dy * self.cos - dx * self.sin;
-        (lx.abs() < self.hx) & (ly.abs() < self.hy) & ((z - self.cz).abs() <= self.hz)
-    }
-}
-
 fn consts(boxes: &ArrayView2<f32>, margin: f32) -> Vec<BoxConst> {
     (0..boxes.nrows())
         .map(|m| {
@@ -139,19 +77,6 @@ fn consts(boxes: &ArrayView2<f32>, margin: f32) -> Vec<BoxConst> {
 /// Points per tile: 3 x 4 B x 2048 = 24 KiB of SoA coordinates stay in L1
 /// while every box sweeps over them, so DRAM traffic is per point, not per test.
 pub const TILE: usize = 2048;
-
-/// The inner loop, written so that LLVM vectorises it across points; `simd.rs`
-/// compiles it for AVX-512 / AVX2 / baseline.
-#[inline(always)]
-pub fn count_tile_generic(xs: &[f32], ys: &[f32], zs: &[f32], boxes: &[BoxConst], out: &mut [u32]) {
-    for (b, o) in boxes.iter().zip(out.iter_mut()) {
-        let mut n = 0u32;
-        for ((&x, &y), &z) in xs.iter().zip(ys).zip(zs) {
-            n += b.contains(x, y, z) as u32;
-        }
-        *o += n;
-    }
-}
 
 /// Structure-of-arrays copy of the xyz columns of `points`.
 pub struct Soa {

@@ -6,6 +6,7 @@
 //! All depths are kept: ground, occluders and background are in the frustum.
 
 use crate::boxes::Soa;
+use crate::kernels::project::Window;
 use crate::{Error, Proj};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
@@ -31,59 +32,6 @@ pub struct OnImage {
 /// Width of a column bucket, pixels.
 const BUCKET: f32 = 8.0;
 
-/// Copy rows `start..end` of the xyz columns into `x, y, z` (fast path for
-/// C-contiguous input, where the rows are one slice); `simd::xyz_rows`
-/// dispatches it per ISA.
-#[inline(always)]
-pub fn xyz_rows(
-    points: &ArrayView2<f32>,
-    start: usize,
-    end: usize,
-    x: &mut [f32],
-    y: &mut [f32],
-    z: &mut [f32],
-) {
-    // With the row length known at compile time LLVM de-interleaves with
-    // vector shuffles; 3, 4 (KITTI) and 5 (nuScenes) columns are the common cases.
-    fn rows<const C: usize>(flat: &[f32], x: &mut [f32], y: &mut [f32], z: &mut [f32]) {
-        for (((r, xi), yi), zi) in flat
-            .chunks_exact(C)
-            .zip(x.iter_mut())
-            .zip(y.iter_mut())
-            .zip(z.iter_mut())
-        {
-            (*xi, *yi, *zi) = (r[0], r[1], r[2]);
-        }
-    }
-    if let Some(flat) = points.as_slice() {
-        let c = points.ncols();
-        let flat = &flat[start * c..end * c];
-        match c {
-            3 => rows::<3>(flat, x, y, z),
-            4 => rows::<4>(flat, x, y, z),
-            5 => rows::<5>(flat, x, y, z),
-            _ => {
-                for (((r, xi), yi), zi) in flat
-                    .chunks_exact(c)
-                    .zip(x.iter_mut())
-                    .zip(y.iter_mut())
-                    .zip(z.iter_mut())
-                {
-                    (*xi, *yi, *zi) = (r[0], r[1], r[2]);
-                }
-            }
-        }
-    } else {
-        for k in 0..end - start {
-            (x[k], y[k], z[k]) = (
-                points[[start + k, 0]],
-                points[[start + k, 1]],
-                points[[start + k, 2]],
-            );
-        }
-    }
-}
-
 /// Structure-of-arrays xyz of a whole sweep, copied once per call.
 pub fn soa(points: &ArrayView2<f32>) -> Soa {
     const CHUNK: usize = 16384;
@@ -103,87 +51,6 @@ pub fn soa(points: &ArrayView2<f32>) -> Soa {
 /// numpy and torch references (1e-4 px at 1600 px, 1e-5 relative in depth).
 pub fn proj_f32(p: &Proj) -> [f32; 12] {
     std::array::from_fn(|k| p[(k / 4, k % 4)] as f32)
-}
-
-/// Pixel bounds of a projection mask: `u0 <= u < u1`, `v0 <= v < v1`, with
-/// u0, v0 >= 0, tested as `u0 w <= a < u1 w` (no division), the minimum
-/// camera depth, and bounds `[u_lo, u_hi) x [v_lo, v_hi)` tested exactly on
-/// the divided `u = a / w`, `v = b / w`.
-#[derive(Clone, Copy, Debug)]
-pub struct Window {
-    pub u0: f32,
-    pub u1: f32,
-    pub v0: f32,
-    pub v1: f32,
-    pub near: f32,
-    pub u_lo: f32,
-    pub u_hi: f32,
-    pub v_lo: f32,
-    pub v_hi: f32,
-}
-
-/// `project_chunk_generic` plus `keep[i] = 1` where the point is in front
-/// (w > near) and projects into the window, tested without a division:
-/// `u0 w <= a < u1 w` and `v0 w <= b < v1 w` (with u0 = v0 = 0 and u1, v1 the
-/// image size: on the image). Branch-free, so it vectorises.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-pub fn project_mask_generic(
-    p: &[f32; 12],
-    (x, y, z): (&[f32], &[f32], &[f32]),
-    win: Window,
-    a: &mut [f32],
-    b: &mut [f32],
-    w: &mut [f32],
-    keep: &mut [u8],
-) {
-    project_chunk_generic(p, x, y, z, a, b, w);
-    let n = keep.len().min(a.len()).min(b.len()).min(w.len());
-    let Window {
-        u0,
-        u1,
-        v0,
-        v1,
-        near,
-        u_lo,
-        u_hi,
-        v_lo,
-        v_hi,
-    } = win;
-    for i in 0..n {
-        let (ai, bi, wi) = (a[i], b[i], w[i]);
-        let (u, v) = (ai / wi, bi / wi);
-        let on = (wi > near) & (ai >= u0 * wi) & (ai < u1 * wi) & (bi >= v0 * wi) & (bi < v1 * wi);
-        keep[i] = (on & (u >= u_lo) & (u < u_hi) & (v >= v_lo) & (v < v_hi)) as u8;
-        (a[i], b[i]) = (u, v);
-    }
-}
-
-/// Homogeneous projection of a chunk of points: `a = u*w, b = v*w, w`.
-/// Written for auto-vectorisation; `simd.rs` dispatches it per ISA.
-#[inline(always)]
-pub fn project_chunk_generic(
-    p: &[f32; 12],
-    x: &[f32],
-    y: &[f32],
-    z: &[f32],
-    a: &mut [f32],
-    b: &mut [f32],
-    w: &mut [f32],
-) {
-    for i in 0..x
-        .len()
-        .min(a.len())
-        .min(b.len())
-        .min(w.len())
-        .min(y.len())
-        .min(z.len())
-    {
-        let (xi, yi, zi) = (x[i], y[i], z[i]);
-        a[i] = p[0] * xi + p[1] * yi + p[2] * zi + p[3];
-        b[i] = p[4] * xi + p[5] * yi + p[6] * zi + p[7];
-        w[i] = p[8] * xi + p[9] * yi + p[10] * zi + p[11];
-    }
 }
 
 /// Project every point once and keep those in front of the camera and on the image.
@@ -276,67 +143,6 @@ fn bucket_span(x1: f32, x2: f32, nb: usize) -> (usize, usize) {
     (b0, b1)
 }
 
-/// (min, max) of a slice of finite values (+-inf for an empty one);
-/// `simd::min_max` dispatches it per ISA.
-#[inline(always)]
-pub fn min_max_generic(v: &[f32]) -> (f32, f32) {
-    // 16 independent lanes (one running min would chain every element on
-    // the previous one)
-    const L: usize = 16;
-    let (mut lo, mut hi) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L]);
-    let mut blocks = v.chunks_exact(L);
-    for c in &mut blocks {
-        for l in 0..L {
-            lo[l] = lo[l].min(c[l]);
-        }
-    }
-    for c in v.chunks_exact(L) {
-        for l in 0..L {
-            hi[l] = hi[l].max(c[l]);
-        }
-    }
-    for &x in blocks.remainder() {
-        lo[0] = lo[0].min(x);
-        hi[0] = hi[0].max(x);
-    }
-    (
-        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
-        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
-    )
-}
-
-/// (min, max) of a slice, and whether every value is finite: the crop's
-/// one pass over each chunk both bounds it and checks the coordinates, so
-/// the binding need not walk the sweep again. `simd::bounds` dispatches it.
-#[inline(always)]
-pub fn bounds_generic(v: &[f32]) -> (f32, f32, bool) {
-    // 16 independent lanes; written so, the loop vectorises (with
-    // compare-selects instead of min / max it stays scalar)
-    const L: usize = 16;
-    let (mut lo, mut hi) = ([f32::INFINITY; L], [f32::NEG_INFINITY; L]);
-    // x * 0 is 0 for finite x and NaN for NaN or +-inf, so the sums stay 0
-    // exactly when every value is finite (min and max skip a NaN)
-    let mut z = [0f32; L];
-    let mut blocks = v.chunks_exact(L);
-    for c in &mut blocks {
-        for l in 0..L {
-            lo[l] = lo[l].min(c[l]);
-            hi[l] = hi[l].max(c[l]);
-            z[l] += c[l] * 0.0;
-        }
-    }
-    for &x in blocks.remainder() {
-        lo[0] = lo[0].min(x);
-        hi[0] = hi[0].max(x);
-        z[0] += x * 0.0;
-    }
-    (
-        lo.iter().fold(f32::INFINITY, |a, &b| a.min(b)),
-        hi.iter().fold(f32::NEG_INFINITY, |a, &b| a.max(b)),
-        z.iter().all(|&s| s == 0.0),
-    )
-}
-
 /// The first non-finite xyz value of the sweep, in row order.
 pub fn first_non_finite(points: &ArrayView2<f32>) -> Option<(usize, f32)> {
     points
@@ -345,7 +151,7 @@ pub fn first_non_finite(points: &ArrayView2<f32>) -> Option<(usize, f32)> {
         .find_map(|(i, r)| r.iter().take(3).find(|x| !x.is_finite()).map(|&x| (i, x)))
 }
 
-/// No point of the axis-aligned box `[lo, hi]` passes [`project_mask_generic`]
+/// No point of the axis-aligned box `[lo, hi]` passes `kernels::project::project_mask`
 /// with `p` and `win`: each of the mask's five tests (`w > near`,
 /// `a >= u0 w`, `a < u1 w`, `b >= v0 w`, `b < v1 w`) is a linear inequality
 /// in the point, and one of them fails at all 8 corners of the box, so on all

@@ -34,15 +34,37 @@
 //! * Counts and indices are `i64`; geometry is computed in f64 where accuracy
 //!   matters (IoU, projection) and in f32 in the point-in-box inner loop, the
 //!   same arithmetic as OpenPCDet's op so that counts match bit for bit.
+//!
+//! # Layout
+//!
+//! The inner loops live in [`kernels`] (plain Rust, written for
+//! auto-vectorisation); `simd.rs` compiles them per instruction set and
+//! dispatches at run time; [`boxes`], [`frustum`], [`project`], [`iou`] and
+//! [`seek`] do the work and reach the kernels only through `simd`, so the
+//! dependencies run one way. [`par`] is the fork-safe thread pool. Only
+//! `py.rs` (feature `python`) knows Python.
 
 pub mod boxes;
-pub mod candidates;
 pub mod frustum;
 pub mod iou;
+pub mod kernels;
 pub mod par;
 pub mod project;
 pub mod seek;
 mod simd;
+
+/// Corner sign template, OpenPCDet's order (the diagram above): corner k is
+/// `centre + R(heading) * (CORNER_SIGNS[k] * (dx, dy, dz) / 2)`.
+pub const CORNER_SIGNS: [[f64; 3]; 8] = [
+    [1., 1., -1.],
+    [1., -1., -1.],
+    [-1., -1., -1.],
+    [-1., 1., -1.],
+    [1., 1., 1.],
+    [1., -1., 1.],
+    [-1., -1., 1.],
+    [-1., 1., 1.],
+];
 
 /// Uniform [0, 1) floats from a 64-bit LCG: seeded random inputs for unit tests.
 #[cfg(test)]

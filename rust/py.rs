@@ -7,13 +7,13 @@
 //! float32 arrays are used without a copy (C order or strided alike).
 
 use crate::project::Projection;
-use crate::seek::{Camera, HeightMode, Params};
+use crate::seek::{Camera, Found, HeightMode, Params, ProjectionMode, Reason};
 use crate::{Error, Proj, boxes, frustum, iou, par, project};
 use ndarray::{Array2, Array3, ArrayView2, Ix2};
 use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBool, PyDict, PyString, PyTuple};
 
 type Floats<'py> = PyArrayLikeDyn<'py, f32, AllowTypeChange>;
 type Doubles<'py> = PyArrayLikeDyn<'py, f64, AllowTypeChange>;
@@ -431,38 +431,281 @@ fn nms_2d<'py>(
     Ok(out.into_pyarray(py))
 }
 
-fn in_range(name: &str, x: f64, lo: f64, hi: f64) -> PyResult<f64> {
-    if x.is_finite() && (lo..=hi).contains(&x) {
-        Ok(x)
-    } else {
-        Err(err(name, format!("expected a value in [{lo}, {hi}], got {x}")))
+/// Every knob of the seeker, checked (`seek::Params`; `fnp.SeekerConfig` maps
+/// onto it 1:1 through `SeekerConfig.params()`).
+///
+/// `SeekParams()` is the `fixed` preset; keyword arguments replace single
+/// knobs (`SeekParams(projection="clamp")`). Out-of-range values and values of
+/// the wrong type raise ValueError naming the knob.
+#[pyclass(frozen, module = "fnp._core", name = "SeekParams")]
+struct SeekParams(Params);
+
+/// The knobs, in `SeekerConfig`'s order.
+const PARAM_FIELDS: [&str; 17] = [
+    "depth_steps",
+    "scales",
+    "headings",
+    "depth_quantiles",
+    "depth_range",
+    "max_range",
+    "min_iou",
+    "density_weight",
+    "iou_weight",
+    "clamp_to_points",
+    "inside_margin",
+    "front_temperature",
+    "projection",
+    "near_plane",
+    "height_mode",
+    "ground_clearance",
+    "refine",
+];
+
+fn type_name(v: &Bound<'_, PyAny>) -> String {
+    v.get_type()
+        .name()
+        .map_or_else(|_| "?".to_string(), |n| n.to_string())
+}
+
+fn got(v: &Bound<'_, PyAny>) -> String {
+    let r = v.repr().map_or_else(|_| "?".to_string(), |r| r.to_string());
+    format!("{r} ({})", type_name(v))
+}
+
+fn knob_f64(v: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    if v.is_instance_of::<PyBool>() {
+        return Err(err(name, format!("expected a number, got {}", got(v))));
+    }
+    v.extract::<f64>()
+        .map_err(|_| err(name, format!("expected a number, got {}", got(v))))
+}
+
+fn knob_count(v: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
+    let bad = || err(name, format!("expected an integer >= 1, got {}", got(v)));
+    if v.is_instance_of::<PyBool>() {
+        return Err(bad());
+    }
+    let n = v.extract::<i64>().map_err(|_| bad())?;
+    usize::try_from(n).map_err(|_| bad())
+}
+
+fn knob_bool(v: &Bound<'_, PyAny>, name: &str) -> PyResult<bool> {
+    v.extract::<bool>()
+        .map_err(|_| err(name, format!("expected True or False, got {}", got(v))))
+}
+
+fn knob_list(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let bad = || err(name, format!("expected a sequence of numbers, got {}", got(v)));
+    if v.is_instance_of::<PyString>() {
+        return Err(bad());
+    }
+    let items = v.try_iter().map_err(|_| bad())?;
+    let mut out = Vec::new();
+    for item in items {
+        out.push(knob_f64(&item.map_err(|_| bad())?, name)?);
+    }
+    Ok(out)
+}
+
+fn knob_pair(v: &Bound<'_, PyAny>, name: &str) -> PyResult<(f64, f64)> {
+    match knob_list(v, name)?.as_slice() {
+        &[a, b] => Ok((a, b)),
+        other => Err(err(
+            name,
+            format!("expected a pair (lo, hi), got {} values", other.len()),
+        )),
     }
 }
 
-fn positive(name: &str, x: f64) -> PyResult<f64> {
-    if x.is_finite() && x > 0.0 {
-        Ok(x)
-    } else {
-        Err(err(name, format!("expected a finite value > 0, got {x}")))
+fn knob_str(v: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
+    v.extract::<String>()
+        .map_err(|_| err(name, format!("expected a string, got {}", got(v))))
+}
+
+/// Set knob `name` of `p` from a Python value.
+fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
+    match name {
+        "depth_steps" => p.depth_steps = knob_count(v, name)?,
+        "scales" => p.scales = knob_list(v, name)?,
+        "headings" => p.headings = knob_list(v, name)?,
+        "depth_quantiles" => p.depth_quantiles = knob_pair(v, name)?,
+        "depth_range" => p.depth_range = knob_pair(v, name)?,
+        "max_range" => p.max_range = knob_f64(v, name)?,
+        "min_iou" => p.min_iou = knob_f64(v, name)?,
+        "density_weight" => p.density_weight = knob_f64(v, name)?,
+        "iou_weight" => p.iou_weight = knob_f64(v, name)?,
+        "clamp_to_points" => p.clamp_to_points = knob_bool(v, name)?,
+        "inside_margin" => p.inside_margin = knob_f64(v, name)?,
+        "front_temperature" => p.front_temperature = knob_f64(v, name)?,
+        "projection" => p.projection = ProjectionMode::parse(&knob_str(v, name)?)?,
+        "near_plane" => p.near_plane = knob_f64(v, name)?,
+        "height_mode" => p.height_mode = HeightMode::parse(&knob_str(v, name)?)?,
+        "ground_clearance" => p.ground_clearance = knob_f64(v, name)?,
+        "refine" => p.refine = knob_bool(v, name)?,
+        _ => {
+            return Err(PyTypeError::new_err(format!(
+                "SeekParams: unexpected keyword {name:?}; the knobs are {}",
+                PARAM_FIELDS.join(", ")
+            )));
+        }
+    }
+    Ok(())
+}
+
+#[pymethods]
+impl SeekParams {
+    #[new]
+    #[pyo3(signature = (**knobs))]
+    fn new(knobs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let mut p = Params::default();
+        if let Some(k) = knobs {
+            for (name, v) in k.iter() {
+                set_knob(&mut p, &name.extract::<String>()?, &v)?;
+            }
+        }
+        p.validate()?;
+        Ok(SeekParams(p))
+    }
+
+    /// The knob names, in `SeekerConfig`'s order.
+    #[classattr]
+    #[pyo3(name = "FIELDS")]
+    fn fields(py: Python<'_>) -> PyResult<Py<PyTuple>> {
+        Ok(PyTuple::new(py, PARAM_FIELDS)?.unbind())
+    }
+
+    #[getter]
+    fn depth_steps(&self) -> usize {
+        self.0.depth_steps
+    }
+    #[getter]
+    fn scales(&self) -> Vec<f64> {
+        self.0.scales.clone()
+    }
+    #[getter]
+    fn headings(&self) -> Vec<f64> {
+        self.0.headings.clone()
+    }
+    #[getter]
+    fn depth_quantiles(&self) -> (f64, f64) {
+        self.0.depth_quantiles
+    }
+    #[getter]
+    fn depth_range(&self) -> (f64, f64) {
+        self.0.depth_range
+    }
+    #[getter]
+    fn max_range(&self) -> f64 {
+        self.0.max_range
+    }
+    #[getter]
+    fn min_iou(&self) -> f64 {
+        self.0.min_iou
+    }
+    #[getter]
+    fn density_weight(&self) -> f64 {
+        self.0.density_weight
+    }
+    #[getter]
+    fn iou_weight(&self) -> f64 {
+        self.0.iou_weight
+    }
+    #[getter]
+    fn clamp_to_points(&self) -> bool {
+        self.0.clamp_to_points
+    }
+    #[getter]
+    fn inside_margin(&self) -> f64 {
+        self.0.inside_margin
+    }
+    #[getter]
+    fn front_temperature(&self) -> f64 {
+        self.0.front_temperature
+    }
+    #[getter]
+    fn projection(&self) -> &'static str {
+        self.0.projection.name()
+    }
+    #[getter]
+    fn near_plane(&self) -> f64 {
+        self.0.near_plane
+    }
+    #[getter]
+    fn height_mode(&self) -> &'static str {
+        self.0.height_mode.name()
+    }
+    #[getter]
+    fn ground_clearance(&self) -> f64 {
+        self.0.ground_clearance
+    }
+    #[getter]
+    fn refine(&self) -> bool {
+        self.0.refine
+    }
+
+    fn __repr__(&self) -> String {
+        let p = &self.0;
+        format!(
+            "SeekParams(depth_steps={}, scales={:?}, headings={:?}, depth_quantiles={:?}, \
+             depth_range={:?}, max_range={:?}, min_iou={:?}, density_weight={:?}, iou_weight={:?}, \
+             clamp_to_points={}, inside_margin={:?}, front_temperature={:?}, projection={:?}, \
+             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, refine={})",
+            p.depth_steps,
+            p.scales,
+            p.headings,
+            p.depth_quantiles,
+            p.depth_range,
+            p.max_range,
+            p.min_iou,
+            p.density_weight,
+            p.iou_weight,
+            if p.clamp_to_points { "True" } else { "False" },
+            p.inside_margin,
+            p.front_temperature,
+            p.projection.name(),
+            p.near_plane,
+            p.height_mode.name(),
+            p.ground_clearance,
+            if p.refine { "True" } else { "False" },
+        )
     }
 }
 
-/// The greedy box seeker over a whole frame (see rust/seek.rs).
+/// The search's answer, one row per 2D box (`seek::Found`, column by column).
+#[pyclass(frozen, get_all, module = "fnp._core", name = "SeekOutput")]
+struct SeekOutput {
+    /// (K, 7) float32 LiDAR boxes, zeros where `reason != 0`
+    boxes: Py<PyArray2<f32>>,
+    /// (K,) float32 oracle score of the chosen candidate
+    score: Py<PyArray1<f32>>,
+    /// (K,) float32 its normalised density n / max n
+    density: Py<PyArray1<f32>>,
+    /// (K,) float32 IoU of its projection with the 2D box
+    iou: Py<PyArray1<f32>>,
+    /// (K,) int64 frustum points
+    n_points: Py<PyArray1<i64>>,
+    /// (K,) int64 frustum points inside the chosen box
+    n_inside: Py<PyArray1<i64>>,
+    /// (K,) int64 candidates that passed both gates
+    n_candidates: Py<PyArray1<i64>>,
+    /// (K,) uint8 reason code (index into `REASONS`; 0 = ok)
+    reason: Py<PyArray1<u8>>,
+}
+
+#[pymethods]
+impl SeekOutput {
+    fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
+        self.reason.bind(py).len()
+    }
+}
+
+/// The greedy box seeker over a whole frame (see rust/seek/).
 ///
 /// (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
-/// (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height) -> dict of
-/// arrays: boxes (K, 7), score, density, iou (K,) float32, n_points, n_inside,
-/// n_candidates (K,) int64, reason (K,) uint8 (0 ok, 1 no points,
-/// 2 nothing in range, 3 IoU gate).
+/// (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height), the knobs
+/// -> a `SeekOutput`.
 #[pyfunction]
-#[pyo3(signature = (
-    points, boxes2d, cameras, anchors, lidar_to_image, image_sizes, *,
-    depth_steps, scales, headings, depth_quantiles, depth_range, max_range, min_iou,
-    density_weight, iou_weight, clamp_to_points, inside_margin, front_temperature,
-    projection = "clamp", near = 0.1, height_mode = "frustum", crop_near = 1e-5,
-    ground_clearance = 0.2, refine = false
-))]
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)] // the frame's arrays, then the knobs
 fn seek<'py>(
     py: Python<'py>,
     points: Floats<'py>,
@@ -471,25 +714,8 @@ fn seek<'py>(
     anchors: Floats<'py>,
     lidar_to_image: Doubles<'py>,
     image_sizes: Doubles<'py>,
-    depth_steps: usize,
-    scales: Vec<f64>,
-    headings: Vec<f64>,
-    depth_quantiles: (f64, f64),
-    depth_range: (f64, f64),
-    max_range: f64,
-    min_iou: f64,
-    density_weight: f64,
-    iou_weight: f64,
-    clamp_to_points: bool,
-    inside_margin: f64,
-    front_temperature: f64,
-    projection: &str,
-    near: f64,
-    height_mode: &str,
-    crop_near: f64,
-    ground_clearance: f64,
-    refine: bool,
-) -> PyResult<Bound<'py, PyDict>> {
+    params: &Bound<'py, SeekParams>,
+) -> PyResult<SeekOutput> {
     let pts = points3_shape(&points)?;
     let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
     let k = b2.nrows();
@@ -547,88 +773,39 @@ fn seek<'py>(
         }
         cam_of.push(ci as usize);
     }
-    if depth_steps == 0 {
-        return Err(err("depth_steps", "expected >= 1, got 0"));
-    }
-    if scales.is_empty() || scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-        return Err(err(
-            "scales",
-            format!("expected a non-empty list of positive scales, got {scales:?}"),
-        ));
-    }
-    if headings.is_empty() || headings.iter().any(|h| !h.is_finite()) {
-        return Err(err(
-            "headings",
-            format!("expected a non-empty list of finite angles, got {headings:?}"),
-        ));
-    }
-    let (qlo, qhi) = depth_quantiles;
-    in_range("depth_quantiles", qlo, 0.0, 1.0)?;
-    in_range("depth_quantiles", qhi, 0.0, 1.0)?;
-    if qlo > qhi {
-        return Err(err(
-            "depth_quantiles",
-            format!("expected lo <= hi, got ({qlo}, {qhi})"),
-        ));
-    }
-    let (dmin, dmax) = depth_range;
-    if !(dmin.is_finite() && dmax.is_finite() && 0.0 <= dmin && dmin < dmax) {
-        return Err(err(
-            "depth_range",
-            format!("expected 0 <= min < max (m), got ({dmin}, {dmax})"),
-        ));
-    }
-    let prm = Params {
-        depth_steps,
-        scales,
-        headings,
-        depth_quantiles,
-        depth_range,
-        max_range: positive("max_range", max_range)?,
-        min_iou: in_range("min_iou", min_iou, 0.0, 1.0)?,
-        density_weight: nonneg("density_weight", density_weight)?,
-        iou_weight: nonneg("iou_weight", iou_weight)?,
-        clamp_to_points,
-        inside_margin: nonneg("inside_margin", inside_margin)? as f32,
-        front_temperature: positive("front_temperature", front_temperature)?,
-        projection: projection_mode(projection, near)?,
-        height_mode: match height_mode {
-            "frustum" => HeightMode::Frustum,
-            "ground" => HeightMode::Ground,
-            _ => {
-                return Err(err(
-                    "height_mode",
-                    format!("expected 'frustum' or 'ground', got {height_mode:?}"),
-                ));
-            }
-        },
-        crop_near: nonneg("crop_near", crop_near)?,
-        ground_clearance: nonneg("ground_clearance", ground_clearance)?,
-        refine,
-    };
+    let prm = params.get().0.clone();
     let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
-    let d = PyDict::new(py);
-    let col = |f: &dyn Fn(&crate::seek::Found) -> f32| found.iter().map(f).collect::<Vec<f32>>();
-    let icol = |f: &dyn Fn(&crate::seek::Found) -> i64| found.iter().map(f).collect::<Vec<i64>>();
-    d.set_item(
-        "boxes",
-        mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7),
-    )?;
-    d.set_item("score", col(&|f| f.score).into_pyarray(py))?;
-    d.set_item("density", col(&|f| f.density).into_pyarray(py))?;
-    d.set_item("iou", col(&|f| f.iou).into_pyarray(py))?;
-    d.set_item("n_points", icol(&|f| f.n_points).into_pyarray(py))?;
-    d.set_item("n_inside", icol(&|f| f.n_inside).into_pyarray(py))?;
-    d.set_item("n_candidates", icol(&|f| f.n_candidates).into_pyarray(py))?;
-    d.set_item(
-        "reason",
+    let col = |f: &dyn Fn(&Found) -> f32| {
         found
+            .iter()
+            .map(f)
+            .collect::<Vec<f32>>()
+            .into_pyarray(py)
+            .unbind()
+    };
+    let icol = |f: &dyn Fn(&Found) -> i64| {
+        found
+            .iter()
+            .map(f)
+            .collect::<Vec<i64>>()
+            .into_pyarray(py)
+            .unbind()
+    };
+    Ok(SeekOutput {
+        boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
+        score: col(&|f| f.score),
+        density: col(&|f| f.density),
+        iou: col(&|f| f.iou),
+        n_points: icol(&|f| f.n_points),
+        n_inside: icol(&|f| f.n_inside),
+        n_candidates: icol(&|f| f.n_candidates),
+        reason: found
             .iter()
             .map(|f| f.reason as u8)
             .collect::<Vec<u8>>()
-            .into_pyarray(py),
-    )?;
-    Ok(d)
+            .into_pyarray(py)
+            .unbind(),
+    })
 }
 
 /// Threads the kernels use (RAYON_NUM_THREADS, else all cores).
@@ -672,6 +849,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(nms_bev, m)?)?;
     m.add_function(wrap_pyfunction!(nms_2d, m)?)?;
     m.add_function(wrap_pyfunction!(seek, m)?)?;
+    m.add_class::<SeekParams>()?;
+    m.add_class::<SeekOutput>()?;
+    m.add("REASONS", PyTuple::new(m.py(), Reason::ALL.map(Reason::label))?)?;
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(simd_isa, m)?)?;

@@ -11,6 +11,7 @@ import pytest
 from conftest import make_calib
 
 import fnp
+from fnp import _core
 from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, REASONS, SeekerConfig, with_gt2d
 
 GROUND = -1.73  # LiDAR height above the road (KITTI)
@@ -96,7 +97,7 @@ def test_reference_preset_exact_values():
 
 
 def test_fixed_preset_values():
-    """The repairs of REFERENCE.md section 8 (the tuned numbers, e.g. depth_steps, may change)."""
+    """The repairs that docs/reference.md lists (the tuned numbers, e.g. depth_steps, may change)."""
     c = SeekerConfig.fixed()
     assert c == SeekerConfig()  # the default
     h = np.array(c.headings)
@@ -418,6 +419,105 @@ def test_result_fields_are_consistent(cam, two_objects):
     assert ((res.density >= 0) & (res.density <= 1 + 1e-6)).all()
     np.testing.assert_allclose(res.score, res.density + res.iou, atol=1e-5)
     np.testing.assert_array_equal(res.cameras, [0, 0])
+
+
+# ---- the knobs: defined once, in the core ----------------------------------------------------
+
+#: SeekerConfig's own fields: the 2D filters and the class table (not the search's knobs)
+PYTHON_ONLY = ("nms_2d", "min_score", "cross_camera_nms", "anchors")
+
+
+def test_config_maps_one_to_one_onto_core_params():
+    names = [f.name for f in dataclasses.fields(SeekerConfig)]
+    search = [n for n in names if n not in PYTHON_ONLY]
+    assert tuple(search) == _core.SeekParams.FIELDS
+    assert len(set(PYTHON_ONLY) & set(_core.SeekParams.FIELDS)) == 0
+
+
+def _knobs(obj) -> dict:
+    out = {}
+    for n in _core.SeekParams.FIELDS:
+        v = getattr(obj, n)
+        out[n] = tuple(v) if isinstance(v, list | tuple) else v
+    return out
+
+
+def test_defaults_are_the_cores():
+    assert _knobs(SeekerConfig()) == _knobs(_core.SeekParams())
+    # and numpy's linspace, value for value, as the presets were written
+    np.testing.assert_array_equal(_core.SeekParams().scales, np.linspace(0.957, 1.2, 4))
+    np.testing.assert_array_equal(
+        _core.SeekParams().headings, np.linspace(0.0, np.pi, 12, endpoint=False)
+    )
+
+
+@pytest.mark.parametrize("preset", [SeekerConfig.fixed, SeekerConfig.reference])
+def test_params_carry_every_knob(preset):
+    cfg = dataclasses.replace(preset(), depth_steps=7, inside_margin=0.03, refine=True)
+    assert _knobs(cfg.params()) == _knobs(cfg)
+
+
+@pytest.mark.parametrize(
+    "kw, word",
+    [
+        ({"depth_steps": -1}, "depth_steps"),
+        ({"depth_steps": 0}, "depth_steps"),
+        ({"depth_steps": 2.5}, "depth_steps"),
+        ({"depth_steps": True}, "depth_steps"),
+        ({"scales": ()}, "scales"),
+        ({"headings": (0.0, math.inf)}, "headings"),
+        ({"depth_quantiles": (0.5, 0.1)}, "depth_quantiles"),
+        ({"depth_quantiles": (0.5,)}, "depth_quantiles"),
+        ({"depth_range": (10.0, 5.0)}, "depth_range"),
+        ({"max_range": 0.0}, "max_range"),
+        ({"min_iou": math.nan}, "min_iou"),
+        ({"min_iou": "0.3"}, "min_iou"),
+        ({"density_weight": -1.0}, "density_weight"),
+        ({"iou_weight": math.nan}, "iou_weight"),
+        ({"clamp_to_points": 1}, "clamp_to_points"),
+        ({"inside_margin": -1e-3}, "inside_margin"),
+        ({"front_temperature": 0.0}, "front_temperature"),
+        ({"near_plane": math.nan}, "near_plane"),
+        ({"ground_clearance": -0.1}, "ground_clearance"),
+    ],
+)
+def test_core_checks_every_knob(kw, word):
+    with pytest.raises(ValueError, match=f"^{word}: "):
+        SeekerConfig(**kw)
+    with pytest.raises(ValueError, match=f"^{word}: "):
+        _core.SeekParams(**kw)
+
+
+def test_unknown_knob_is_a_type_error():
+    with pytest.raises(TypeError, match="bogus"):
+        _core.SeekParams(bogus=1)
+
+
+def test_reasons_are_the_cores():
+    assert REASONS == _core.REASONS
+    assert REASONS[0] == "ok" and fnp.seeker.REASON_NMS == 4 and fnp.seeker.REASON_SCORE == 5
+
+
+def test_core_seek_returns_a_typed_output(cam, two_objects):
+    points, rects, _ = two_objects
+    out = _core.seek(
+        points,
+        rects,
+        np.zeros(len(rects), np.int64),
+        np.array([CAR, PED], np.float32),
+        cam.lidar_to_image[None],
+        np.array([[cam.width, cam.height]], np.float64),
+        GT2D_FIXED.params(),
+    )
+    assert isinstance(out, _core.SeekOutput) and len(out) == len(rects)
+    assert out.boxes.shape == (2, 7) and out.boxes.dtype == np.float32
+    for name in ("score", "density", "iou"):
+        assert getattr(out, name).dtype == np.float32
+    for name in ("n_points", "n_inside", "n_candidates"):
+        assert getattr(out, name).dtype == np.int64
+    assert out.reason.dtype == np.uint8 and (out.reason == 0).all()
+    res = fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"], config=GT2D_FIXED)
+    np.testing.assert_array_equal(res.boxes, out.boxes)
 
 
 # ---- quality on synthetic scenes --------------------------------------------------------------

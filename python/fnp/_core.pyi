@@ -4,6 +4,9 @@ All array arguments accept any real array-like; float32 is the zero-copy path.
 Bad shapes, non-finite values and out-of-range arguments raise ValueError.
 """
 
+from collections.abc import Sequence
+from typing import ClassVar, final
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -69,6 +72,108 @@ def nms_bev(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np
 def nms_2d(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np.int64]:
     """(K, 4), (K,) -> kept indices (int64): greedy 2D NMS (suppress IoU > threshold)."""
 
+REASONS: tuple[str, ...]
+"""Why a 2D box got no 3D box, by reason code (`SeekOutput.reason`): "ok",
+"no points", "nothing in range", "IoU gate" (the search's), "removed by NMS",
+"score" (the 2D filters of `fnp.seeker`)."""
+
+@final
+class SeekParams:
+    """Every knob of the seeker, checked (rust/seek/params.rs).
+
+    ``SeekParams()`` is the ``fixed`` preset; keyword arguments replace single
+    knobs. `fnp.SeekerConfig` maps onto it 1:1 (``SeekerConfig.params()``).
+    Out-of-range values and values of the wrong type raise ValueError naming
+    the knob; an unknown keyword raises TypeError.
+    """
+
+    FIELDS: ClassVar[tuple[str, ...]]
+    def __new__(
+        cls,
+        *,
+        depth_steps: int = ...,
+        scales: Sequence[float] = ...,
+        headings: Sequence[float] = ...,
+        depth_quantiles: Sequence[float] = ...,
+        depth_range: Sequence[float] = ...,
+        max_range: float = ...,
+        min_iou: float = ...,
+        density_weight: float = ...,
+        iou_weight: float = ...,
+        clamp_to_points: bool = ...,
+        inside_margin: float = ...,
+        front_temperature: float = ...,
+        projection: str = ...,
+        near_plane: float = ...,
+        height_mode: str = ...,
+        ground_clearance: float = ...,
+        refine: bool = ...,
+    ) -> SeekParams: ...
+    @property
+    def depth_steps(self) -> int: ...
+    @property
+    def scales(self) -> list[float]: ...
+    @property
+    def headings(self) -> list[float]: ...
+    @property
+    def depth_quantiles(self) -> tuple[float, float]: ...
+    @property
+    def depth_range(self) -> tuple[float, float]: ...
+    @property
+    def max_range(self) -> float: ...
+    @property
+    def min_iou(self) -> float: ...
+    @property
+    def density_weight(self) -> float: ...
+    @property
+    def iou_weight(self) -> float: ...
+    @property
+    def clamp_to_points(self) -> bool: ...
+    @property
+    def inside_margin(self) -> float: ...
+    @property
+    def front_temperature(self) -> float: ...
+    @property
+    def projection(self) -> str: ...
+    @property
+    def near_plane(self) -> float: ...
+    @property
+    def height_mode(self) -> str: ...
+    @property
+    def ground_clearance(self) -> float: ...
+    @property
+    def refine(self) -> bool: ...
+
+@final
+class SeekOutput:
+    """The search's answer, one row per 2D box, in input order."""
+
+    @property
+    def boxes(self) -> NDArray[np.float32]:
+        """(K, 7) LiDAR boxes, zeros where ``reason != 0``."""
+    @property
+    def score(self) -> NDArray[np.float32]:
+        """(K,) oracle score of the chosen candidate."""
+    @property
+    def density(self) -> NDArray[np.float32]:
+        """(K,) its normalised density n / max n."""
+    @property
+    def iou(self) -> NDArray[np.float32]:
+        """(K,) IoU of its projection with the 2D box."""
+    @property
+    def n_points(self) -> NDArray[np.int64]:
+        """(K,) frustum points."""
+    @property
+    def n_inside(self) -> NDArray[np.int64]:
+        """(K,) frustum points inside the chosen box."""
+    @property
+    def n_candidates(self) -> NDArray[np.int64]:
+        """(K,) candidates that passed both gates."""
+    @property
+    def reason(self) -> NDArray[np.uint8]:
+        """(K,) reason code, an index into `REASONS` (0 = ok, 1-3 from the search)."""
+    def __len__(self) -> int: ...
+
 def seek(
     points: ArrayLike,
     boxes2d: ArrayLike,
@@ -76,33 +181,13 @@ def seek(
     anchors: ArrayLike,
     lidar_to_image: ArrayLike,
     image_sizes: ArrayLike,
-    *,
-    depth_steps: int,
-    scales: list[float],
-    headings: list[float],
-    depth_quantiles: tuple[float, float],
-    depth_range: tuple[float, float],
-    max_range: float,
-    min_iou: float,
-    density_weight: float,
-    iou_weight: float,
-    clamp_to_points: bool,
-    inside_margin: float,
-    front_temperature: float,
-    projection: str = "clamp",
-    near: float = 0.1,
-    height_mode: str = "frustum",
-    crop_near: float = 1e-5,
-    ground_clearance: float = 0.2,
-    refine: bool = False,
-) -> dict[str, NDArray[np.generic]]:
-    """The greedy box seeker over a whole frame (see rust/seek.rs).
+    params: SeekParams,
+) -> SeekOutput:
+    """The greedy box seeker over a whole frame (see rust/seek/).
 
     (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
-    (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height) -> dict of
-    arrays: boxes (K, 7), score, density, iou (K,) float32, n_points, n_inside,
-    n_candidates (K,) int64, reason (K,) uint8 (0 ok, 1 no points,
-    2 nothing in range, 3 IoU gate).
+    (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height), the knobs
+    -> a `SeekOutput`.
     """
 
 def num_threads() -> int:

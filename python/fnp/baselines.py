@@ -2,7 +2,7 @@
 
 `cluster_seek` is the paper's Baseline III, "Top-down Clustering", in its
 frustum form (the authors' ``FrustumOV3DET`` / ``FrustumDBSCAN`` heads,
-``../shared/docs/REFERENCE.md`` section 4): per 2D box, cluster the LiDAR points
+``docs/reference.md``): per 2D box, cluster the LiDAR points
 of its frustum and fit a box to the largest cluster. It takes the same inputs
 as `fnp.seek` and returns the same `fnp.SeekResult` (one row per input 2D box,
 in input order, ``valid`` and ``reason`` per row), so the two can be evaluated
@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes
-from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, check_inputs, prefilter_2d
+from fnp.seeker import REASONS, SeekResult, check_inputs, cross_camera_nms, default_anchors, prefilter_2d
 
 __all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
 
@@ -109,7 +109,7 @@ class ClusterConfig:
     nms_2d: float | None = 0.4
     min_score: float = 0.45
     cross_camera_nms: float | None = None
-    classes: tuple[str, ...] = field(default_factory=lambda: tuple(_default_anchors()))
+    classes: tuple[str, ...] = field(default_factory=lambda: tuple(default_anchors()))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "classes", tuple(str(c) for c in self.classes))
@@ -367,7 +367,7 @@ def cluster_seek(
         _core.points_in_boxes(pts, np.zeros((0, 7), np.float32))  # validates points
 
     if cfg.cross_camera_nms is not None:
-        _cross_camera_nms(boxes, score, cams, names, reason, cfg.cross_camera_nms)
+        cross_camera_nms(boxes, score, cams, names, reason, cfg.cross_camera_nms)
     bad = reason != 0
     boxes[bad] = 0.0
     return SeekResult(

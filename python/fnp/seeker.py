@@ -3,11 +3,14 @@
 `seek` lifts every 2D box into its camera frustum, enumerates anchor boxes over
 depth, heading and scale and keeps, per 2D box, the one with the best oracle
 score ``density_weight * n / max n + iou_weight * IoU`` (the search itself is
-`fnp._core.seek`, in Rust; see rust/seek.rs). This module adds the class
+`fnp._core.seek`, in Rust; see rust/seek/). This module adds the class
 anchors, the 2D pre-filters (score threshold, per-camera class-aware NMS), an
-optional cross-camera BEV NMS and the result container.
+optional cross-camera BEV NMS and the result container. The search's knobs
+are defined once, in the Rust core (`fnp._core.SeekParams`): `SeekerConfig`
+takes its defaults from there and hands them over 1:1 (`SeekerConfig.params`),
+and the core checks their ranges.
 
-Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
+Two presets (``docs/reference.md`` describes the authors' code):
 
 * `SeekerConfig.reference()` reproduces the authors' nuScenes configuration,
   quirks included: 6 depths x 10 headings over [0, pi] *inclusive* (0 and pi
@@ -26,7 +29,7 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   projected size scales with 1 / depth); and the range gate is 70 m instead
   of 50 m (KITTI labels objects to 80 m). An L-shape fit of the chosen box
   to its object points (``refine=True``) is available but off: it did not
-  help on the real frames (README). The README measures each difference.
+  help on the real frames. ``docs/results.md`` measures each difference.
 """
 
 from __future__ import annotations
@@ -47,8 +50,13 @@ __all__ = [
     "KITTI_ANCHORS",
     "NUSCENES_ANCHORS",
     "REASONS",
+    "REASON_NMS",
+    "REASON_SCORE",
     "SeekResult",
     "SeekerConfig",
+    "check_inputs",
+    "cross_camera_nms",
+    "default_anchors",
     "prefilter_2d",
     "seek",
     "seek_frames",
@@ -56,7 +64,7 @@ __all__ = [
 ]
 
 #: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
-#: authors' class order (cbgs_pp_multihead.yaml; REFERENCE.md 1.3).
+#: authors' class order (cbgs_pp_multihead.yaml; docs/reference.md).
 NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
     "car": (4.63, 1.97, 1.74),
     "truck": (6.93, 2.51, 2.84),
@@ -71,7 +79,7 @@ NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
 }
 
 #: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
-#: Cyclist; the authors' KITTI port (REFERENCE.md 1.3) for the other classes.
+#: Cyclist; the authors' KITTI port (docs/reference.md) for the other classes.
 KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Car": (3.9, 1.6, 1.56),
     "Pedestrian": (0.8, 0.6, 1.73),
@@ -82,11 +90,19 @@ KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Person_sitting": (0.8, 0.6, 1.73),
 }
 
-#: Why a 2D box got no 3D box (`SeekResult.reason`); "ok" for valid boxes.
-REASONS = ("ok", "no points", "nothing in range", "IoU gate", "removed by NMS", "score")
+#: Why a 2D box got no 3D box (`SeekResult.reason`), by reason code; "ok" for
+#: valid boxes. The codes are the Rust core's (`seek::Reason`).
+REASONS: tuple[str, ...] = _core.REASONS
+#: The codes that the 2D filters here give: NMS (2D or cross-camera) and score.
+REASON_NMS = REASONS.index("removed by NMS")
+REASON_SCORE = REASONS.index("score")
+
+#: The core's defaults of the search's knobs (the `fixed` preset).
+_DEFAULTS = _core.SeekParams()
 
 
-def _default_anchors() -> dict[str, tuple[float, float, float]]:
+def default_anchors() -> dict[str, tuple[float, float, float]]:
+    """The anchor table of `SeekerConfig`: nuScenes' classes, then KITTI's."""
     return {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
 
 
@@ -125,41 +141,43 @@ class SeekerConfig:
         ground_clearance: see ``height_mode``, metres.
         refine: fit the chosen box to its object points (L-shape heading,
             sensor-facing sides on the points, height from the points); see
-            ``refine`` in rust/seek.rs.
+            ``refine`` in rust/seek/refine.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
+
+    The search's knobs (all but ``nms_2d``, ``min_score``,
+    ``cross_camera_nms`` and ``anchors``, which are this module's 2D filters
+    and class table) default to the Rust core's `fnp._core.SeekParams()`, and
+    the core checks their ranges when the config is made.
     """
 
-    depth_steps: int = 20
-    scales: tuple[float, ...] = tuple(np.linspace(0.957, 1.2, 4).tolist())
-    headings: tuple[float, ...] = tuple(np.linspace(0.0, math.pi, 12, endpoint=False).tolist())
-    depth_quantiles: tuple[float, float] = (0.0, 0.5)
-    depth_range: tuple[float, float] = (2.0, 70.0)
-    max_range: float = 70.0
-    min_iou: float = 0.3
-    density_weight: float = 1.0
-    iou_weight: float = 1.0
-    clamp_to_points: bool = True
-    inside_margin: float = 1e-5
-    front_temperature: float = 1.0
+    depth_steps: int = _DEFAULTS.depth_steps
+    scales: tuple[float, ...] = tuple(_DEFAULTS.scales)
+    headings: tuple[float, ...] = tuple(_DEFAULTS.headings)
+    depth_quantiles: tuple[float, float] = _DEFAULTS.depth_quantiles
+    depth_range: tuple[float, float] = _DEFAULTS.depth_range
+    max_range: float = _DEFAULTS.max_range
+    min_iou: float = _DEFAULTS.min_iou
+    density_weight: float = _DEFAULTS.density_weight
+    iou_weight: float = _DEFAULTS.iou_weight
+    clamp_to_points: bool = _DEFAULTS.clamp_to_points
+    inside_margin: float = _DEFAULTS.inside_margin
+    front_temperature: float = _DEFAULTS.front_temperature
     nms_2d: float | None = 0.4
     min_score: float = 0.45
     cross_camera_nms: float | None = None
-    projection: Literal["clamp", "clip"] = "clip"
-    near_plane: float = 0.1
-    height_mode: Literal["frustum", "ground"] = "ground"
-    ground_clearance: float = 0.2
-    refine: bool = False
-    anchors: dict[str, tuple[float, float, float]] = field(default_factory=_default_anchors)
+    projection: Literal["clamp", "clip"] = _DEFAULTS.projection  # type: ignore[assignment]
+    near_plane: float = _DEFAULTS.near_plane
+    height_mode: Literal["frustum", "ground"] = _DEFAULTS.height_mode  # type: ignore[assignment]
+    ground_clearance: float = _DEFAULTS.ground_clearance
+    refine: bool = _DEFAULTS.refine
+    anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
 
     def __post_init__(self) -> None:
         # lists are accepted for convenience and stored as tuples (hashable, frozen)
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
         object.__setattr__(self, "headings", tuple(float(h) for h in self.headings))
-        if self.projection not in ("clamp", "clip"):
-            raise ValueError(f"projection: expected 'clamp' or 'clip', got {self.projection!r}")
-        if self.height_mode not in ("frustum", "ground"):
-            raise ValueError(f"height_mode: expected 'frustum' or 'ground', got {self.height_mode!r}")
+        self.params()  # the core's range checks of the search's knobs
         for name in ("nms_2d", "cross_camera_nms"):
             v = getattr(self, name)
             if v is not None and not 0.0 <= v <= 1.0:
@@ -170,9 +188,13 @@ class SeekerConfig:
             if len(size) != 3 or not all(math.isfinite(s) and s > 0 for s in size):
                 raise ValueError(f"anchors[{name!r}]: expected (l, w, h) > 0 in metres, got {size}")
 
+    def params(self) -> _core.SeekParams:
+        """The search's knobs as the core takes them (field for field, same names)."""
+        return _core.SeekParams(**{name: getattr(self, name) for name in _core.SeekParams.FIELDS})
+
     @classmethod
     def reference(cls) -> SeekerConfig:
-        """The authors' nuScenes seeker configuration, exactly (REFERENCE.md 0-2)."""
+        """The authors' nuScenes seeker configuration, exactly (docs/reference.md)."""
         return cls(
             depth_steps=6,
             scales=(0.957,),
@@ -304,13 +326,13 @@ def prefilter_2d(
     min_score: float,
     nms_iou: float | None,
 ) -> NDArray[np.uint8]:
-    """The 2D detector's filters: (K,) reason codes, 0 = keep, 5 = below
-    ``min_score``, 4 = removed by per-camera class-aware NMS at ``nms_iou``
-    (None = no NMS). The threshold and the NMS commute for greedy NMS, so
+    """The 2D detector's filters: (K,) reason codes, 0 = keep, `REASON_SCORE` =
+    below ``min_score``, `REASON_NMS` = removed by per-camera class-aware NMS at
+    ``nms_iou`` (None = no NMS). The threshold and the NMS commute for greedy NMS, so
     their order (the authors apply the threshold after NMS) does not matter."""
     k = len(boxes2d)
     reason = np.zeros(k, np.uint8)
-    reason[scores < min_score] = 5
+    reason[scores < min_score] = REASON_SCORE
     alive = np.nonzero(reason == 0)[0]
     if nms_iou is None or len(alive) == 0:
         return reason
@@ -323,7 +345,7 @@ def prefilter_2d(
     span = float(b.max()) - lo + 1.0
     moved = b - lo + (group * span)[:, None]
     kept = _core.nms_2d(moved[alive], scores[alive], nms_iou)
-    reason[np.setdiff1d(alive, alive[kept])] = 4
+    reason[np.setdiff1d(alive, alive[kept])] = REASON_NMS
     return reason
 
 
@@ -402,31 +424,15 @@ def seek(
             anchors,
             np.stack([c.lidar_to_image for c in rig]),
             np.array([[c.width, c.height] for c in rig], np.float64),
-            depth_steps=cfg.depth_steps,
-            scales=list(cfg.scales),
-            headings=list(cfg.headings),
-            depth_quantiles=cfg.depth_quantiles,
-            depth_range=cfg.depth_range,
-            max_range=cfg.max_range,
-            min_iou=cfg.min_iou,
-            density_weight=cfg.density_weight,
-            iou_weight=cfg.iou_weight,
-            clamp_to_points=cfg.clamp_to_points,
-            inside_margin=cfg.inside_margin,
-            front_temperature=cfg.front_temperature,
-            projection=cfg.projection,
-            near=cfg.near_plane,
-            height_mode=cfg.height_mode,
-            ground_clearance=cfg.ground_clearance,
-            refine=cfg.refine,
+            cfg.params(),
         )
         for key in out:
-            out[key][run] = res[key]
-        reason[run] = res["reason"]
+            out[key][run] = getattr(res, key)
+        reason[run] = res.reason
     else:
         _core.points_in_boxes(points, np.zeros((0, 7), np.float32))  # validates points
     if cfg.cross_camera_nms is not None:
-        _cross_camera_nms(out["boxes"], out["score"], cams, names, reason, cfg.cross_camera_nms)
+        cross_camera_nms(out["boxes"], out["score"], cams, names, reason, cfg.cross_camera_nms)
     valid = reason == 0
     return SeekResult(
         boxes=out["boxes"],
@@ -444,7 +450,7 @@ def seek(
     )
 
 
-def _cross_camera_nms(
+def cross_camera_nms(
     boxes: NDArray[np.float32],
     score: NDArray[np.float32],
     cams: NDArray[np.int64],
@@ -453,7 +459,9 @@ def _cross_camera_nms(
     threshold: float,
 ) -> None:
     """Suppress, in place, a box that overlaps a better-scored box of the same
-    class found from another camera (BEV IoU > threshold)."""
+    class found from another camera (BEV IoU > threshold): its ``reason``
+    becomes `REASON_NMS`. ``boxes`` (K, 7), ``score``, ``cams``, ``names``,
+    ``reason`` (K,); only rows with reason 0 take part."""
     idx = np.nonzero(reason == 0)[0]
     if len(idx) < 2:
         return
@@ -467,7 +475,7 @@ def _cross_camera_nms(
             for j in kept
         )
         if dup:
-            reason[i] = 4
+            reason[i] = REASON_NMS
         else:
             kept.append(int(i))
 

@@ -3,13 +3,13 @@
 //! At a depth step every (heading, scale) shape is put at the same sample
 //! point, moved so that its soft-nearest corner sits there, range-gated and
 //! projected. Laid out shape-minor (structure of arrays over the shapes) in
-//! f32, these loops vectorise; `simd.rs` compiles [`step_generic`] per ISA.
+//! f32, these loops vectorise; `simd.rs` compiles [`step`] per ISA.
 //! f32 is what the numpy reference computes in, too.
 // Index loops over parallel slices are what LLVM vectorises best here.
 #![allow(clippy::needless_range_loop)]
 
 /// Corner offsets of every shape, relative to its centre: `off[3 k + a][j]`
-/// is axis `a` of corner `k` of shape `j` (see `boxes::CORNER_SIGNS`).
+/// is axis `a` of corner `k` of shape `j` (see `crate::CORNER_SIGNS`).
 pub struct ShapeSet {
     /// number of shapes
     pub n: usize,
@@ -25,9 +25,9 @@ pub struct ShapeSet {
 impl ShapeSet {
     /// Shapes in heading-major order: index `o * scales.len() + s`.
     pub fn new(anchor: [f64; 3], headings: &[f64], scales: &[f64]) -> Self {
-        // `step_generic` shares x and y between corners k and k + 4
+        // `step` shares x and y between corners k and k + 4
         debug_assert!((0..4).all(|k| {
-            let (b, t) = (crate::boxes::CORNER_SIGNS[k], crate::boxes::CORNER_SIGNS[k + 4]);
+            let (b, t) = (crate::CORNER_SIGNS[k], crate::CORNER_SIGNS[k + 4]);
             b[..2] == t[..2]
         }));
         let n = headings.len() * scales.len();
@@ -39,7 +39,7 @@ impl ShapeSet {
             let (sn, cs) = h.sin_cos();
             for &s in scales {
                 let d = [anchor[0] * s, anchor[1] * s, anchor[2] * s];
-                for (k, [sx, sy, sz]) in crate::boxes::CORNER_SIGNS.iter().enumerate() {
+                for (k, [sx, sy, sz]) in crate::CORNER_SIGNS.iter().enumerate() {
                     let (lx, ly) = (sx * d[0] * 0.5, sy * d[1] * 0.5);
                     off[3 * k].push((lx * cs - ly * sn) as f32);
                     off[3 * k + 1].push((lx * sn + ly * cs) as f32);
@@ -175,7 +175,7 @@ pub struct StepIn<'a> {
 
 /// Place, range-gate and (clamp-)project every shape of a step into `out`.
 #[inline(always)]
-pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
+pub fn step(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
     let n = s.padded;
     o.size(n);
     // Every loop below works on local slices borrowed from distinct fields:
@@ -199,7 +199,7 @@ pub fn step_generic(s: &ShapeSet, inp: StepIn, o: &mut StepOut) {
     } = o;
     let (cz, inv_t) = (&inp.cz[..n], inp.inv_temperature);
     // corners and their range from the LiDAR origin; corner k + 4 is corner k
-    // raised (`boxes::CORNER_SIGNS`), so the two share x, y and the partial
+    // raised (`crate::CORNER_SIGNS`), so the two share x, y and the partial
     // sums of x and y (the same operations, in the same order, as for one corner)
     let (xs, ys, zs, rr) = (
         &mut xs[..8 * n],

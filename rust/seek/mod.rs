@@ -1,0 +1,45 @@
+//! Greedy Box Seeker and Greedy Box Oracle (FnP paper section 3.2).
+//!
+//! For every 2D box: crop its frustum points, take a depth window from the
+//! quantiles of their camera depth, build the frustum solid between the two
+//! depths, place `depth_steps` sample points from its near to its far face,
+//! and at each put the class anchor at every heading and scale. Each
+//! candidate is moved so that its soft-nearest corner (softmin of corner
+//! range from the LiDAR origin) sits on the sample point: the sample is the
+//! visible *front* of the object, the box extends away from the sensor.
+//! Candidates beyond the range gate or whose projection overlaps the 2D box
+//! by IoU <= `min_iou` are dropped; the rest are scored
+//!
+//! ```text
+//! score_i = density_weight * n_i / max_j n_j + iou_weight * IoU_i
+//! ```
+//!
+//! with `n_i` the frustum points inside candidate i, and the first maximum
+//! wins. `docs/reference.md` describes the authors' code that the
+//! `reference` parameters reproduce.
+//!
+//! In `ground` height mode the road returns (points less than
+//! `ground_clearance` above the local ground, read off a 0.5 m grid of lowest
+//! returns) are left out of the depth window and of the density, and every
+//! candidate stands on the ground. `refine` optionally fits the chosen box to
+//! its object points afterwards ([`refine()`]).
+//!
+//! The concepts, one module each:
+//!
+//! * [`params`]: every knob ([`Params`]) and its range checks.
+//! * [`search`]: the search itself ([`seek()`]), frustum by frustum.
+//! * [`ground`]: the grid of lowest returns that the ground height is read from.
+//! * [`refine`](mod@refine): the L-shape fit of the chosen box to its points.
+//! * [`window`]: the frustum points sorted by camera depth, and the density
+//!   count of a candidate over the window of points within its depth extent.
+
+pub mod ground;
+pub mod params;
+pub mod refine;
+pub mod search;
+pub mod window;
+
+pub use ground::GroundGrid;
+pub use params::{HeightMode, Params, ProjectionMode};
+pub use refine::refine;
+pub use search::{Camera, Found, Reason, seek};
