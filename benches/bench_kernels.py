@@ -421,6 +421,8 @@ def sec_crop(R):
 
 
 _SEEK_ARGS: dict = {}
+#: the per-box columns of `_core.SeekOutput` besides ``boxes``
+SEEK_COLUMNS = ("score", "density", "iou", "n_points", "n_inside", "n_candidates", "reason")
 
 
 def seek_args(fr, sp):
@@ -539,8 +541,8 @@ def sec_seek(R):
         ref = pr.seek_frame_numpy(fr, sp)
         fnp.set_num_threads(1)
         res = fnp_seek(fr, sp)
-        fb = np.asarray(res["boxes"])
-        reason = np.asarray(res["reason"])
+        fb = np.asarray(res.boxes)
+        reason = np.asarray(res.reason)
         agree = solid = 0
         bad = []
         for bi, (rb, _score) in enumerate(ref):
@@ -568,7 +570,7 @@ def sec_seek(R):
                         mine,
                         ref[bi],
                         ni,
-                        {k: np.asarray(res[k])[bi] for k in res if k != "boxes"},
+                        {k: np.asarray(getattr(res, k))[bi] for k in SEEK_COLUMNS},
                     )
                 )
         st = interleaved(
