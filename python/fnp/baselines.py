@@ -55,7 +55,7 @@ from fnp import _core
 from fnp.calib import Calib
 from fnp.deps import require
 from fnp.geometry import crop_frustum, project_boxes
-from fnp.seeker import REASONS, SeekResult, _cross_camera_nms, _default_anchors, check_inputs, prefilter_2d
+from fnp.seeker import REASONS, SeekResult, check_inputs, cross_camera_nms, default_anchors, prefilter_2d
 
 __all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
 
@@ -110,7 +110,7 @@ class ClusterConfig:
     nms_2d: float | None = 0.4
     min_score: float = 0.45
     cross_camera_nms: float | None = None
-    classes: tuple[str, ...] = field(default_factory=lambda: tuple(_default_anchors()))
+    classes: tuple[str, ...] = field(default_factory=lambda: tuple(default_anchors()))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "classes", tuple(str(c) for c in self.classes))
@@ -362,7 +362,7 @@ def cluster_seek(
         _core.points_in_boxes(pts, np.zeros((0, 7), np.float32))  # validates points
 
     if cfg.cross_camera_nms is not None:
-        _cross_camera_nms(boxes, score, cams, names, reason, cfg.cross_camera_nms)
+        cross_camera_nms(boxes, score, cams, names, reason, cfg.cross_camera_nms)
     bad = reason != 0
     boxes[bad] = 0.0
     return SeekResult(
