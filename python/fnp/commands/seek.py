@@ -328,6 +328,23 @@ def _select_dets(
     return out
 
 
+def _check_det_classes(
+    dets: Any, known: set[str], classes: set[str] | None, dets_path: str, skip: bool
+) -> None:
+    """Every detected class (after ``--classes``) needs an anchor: checked before any seeking."""
+    if skip:
+        return  # counted box by box in _select_dets
+    no_anchor: Counter[str] = Counter()
+    for d in dets:
+        no_anchor.update(lab for lab in d.labels if lab not in known and (classes is None or lab in classes))
+    if no_anchor:
+        listed = ", ".join(f"{k!r} ({v} boxes)" for k, v in no_anchor.most_common(8))
+        raise ValueError(
+            f"{dets_path}: class(es) without an anchor: {listed}; give their size (l, w, h) with "
+            "--anchors FILE.json, leave them out with --classes, or pass --skip-missing to skip and count them"
+        )
+
+
 def _load_dets(args: argparse.Namespace) -> Any:
     from fnp.detections import load
 
@@ -402,6 +419,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         dets = _load_dets(args)
         all_frames = set(kitti.list_frames(root))
         _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
+        _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
         ids = [i for i in ids if i in set(dets.frames())]
     _check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
@@ -545,6 +563,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     if args.dets:
         dets = _load_dets(args)
         _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
+        _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
         samples = [s for s in samples if s.token in set(dets.frames())]
     elif any(not s.cam_instances for s in samples) and samples[0].info_format != "mmdet3d-v1-nuscenes":
         raise ValueError(
