@@ -26,7 +26,8 @@ pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found 
 
 SUMMARY = re.compile(
     r"^fnp seek: (?P<frames>\d+) frames(?: \(\+(?P<resumed>\d+) already written\))?, "
-    r"(?P<boxes>\d+) 2D boxes, (?P<skipped>\d+) skipped(?: \((?P<why>[^)]*)\))?, (?P<valid>\d+) valid 3D boxes, "
+    r"(?P<boxes>\d+) 2D boxes, (?P<skipped>\d+) skipped(?: \((?P<why>[^)]*)\))?, "
+    r"(?P<valid>\d+) valid 3D boxes, "
     r"invalid: (?P<invalid>[^;]*?)(?:; (?P<notes>.*))?, (?P<rate>[\d.]+) frames/s, (?P<secs>[\d.]+) s$"
 )
 
@@ -83,8 +84,14 @@ def test_kitti_dets_ranking_score_and_side_file(capsys, tmp_path: Path) -> None:
         # the same boxes as the API on the same inputs
         lab = kitti.read_labels(AVOD / "training" / "label_2" / f"{fid}.txt", None)
         keep = [i for i, n in enumerate(lab.names) if n not in ("DontCare", "Misc")]
-        res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep],
-                       scores=np.full(len(keep), 0.9), config=SeekerConfig.fixed())  # fmt: skip
+        res = fnp.seek(
+            fr.points,
+            lab.boxes2d[keep],
+            fr.calib,
+            labels=[lab.names[i] for i in keep],
+            scores=np.full(len(keep), 0.9),
+            config=SeekerConfig.fixed(),
+        )
         assert back.names == [res.labels[i] for i in np.nonzero(res.valid)[0]]
         assert (np.diag(fnp.iou_3d(back.boxes.astype(np.float32), res.boxes[res.valid])) > 0.99).all()
 
@@ -99,15 +106,47 @@ def test_kitti_min_score_classes_and_anchors(capsys, tmp_path: Path) -> None:
     assert (tmp_path / "o1" / "000008.txt").is_file()
     anchors = tmp_path / "a.json"
     anchors.write_text(json.dumps({"stroller": {"size": [1.0, 0.6, 1.1]}}))
-    m = seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o2"), "--frames", "8",
-             "--anchors", str(anchors))  # fmt: skip
+    m = seek(
+        capsys,
+        str(AVOD),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o2"),
+        "--frames",
+        "8",
+        "--anchors",
+        str(anchors),
+    )
     assert int(m["skipped"]) == 0
-    m = seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o3"), "--frames", "8",
-             "--classes", "Car")  # fmt: skip
+    m = seek(
+        capsys,
+        str(AVOD),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o3"),
+        "--frames",
+        "8",
+        "--classes",
+        "Car",
+    )
     labels = json.loads((tmp_path / "o3" / "scores" / "000008.json").read_text())["labels"]
     assert set(labels) <= {"Car"} and "not in --classes" in m["why"]
-    m = seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o4"), "--frames", "8",
-             "--classes", "Car", "--min-score", "0.95")  # fmt: skip
+    m = seek(
+        capsys,
+        str(AVOD),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o4"),
+        "--frames",
+        "8",
+        "--classes",
+        "Car",
+        "--min-score",
+        "0.95",
+    )
     assert int(m["valid"]) == 0 and "score" in m["invalid"]
     anchors.write_text(json.dumps({"stroller": [1.0, -0.6, 1.1]}))
     err = seek_fails(
@@ -122,8 +161,17 @@ def test_kitti_bad_detections(capsys, tmp_path: Path) -> None:
     write_jsonl(tmp_path / "d.jsonl", items, append=True)
     err = seek_fails(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o"), "--frames", "8")
     assert "d.jsonl" in err and "999999" in err and "not in the dataset" in err
-    m = seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o"), "--frames", "8",
-             "--skip-missing")  # fmt: skip
+    m = seek(
+        capsys,
+        str(AVOD),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o"),
+        "--frames",
+        "8",
+        "--skip-missing",
+    )
     assert "detections for frames not in the dataset 1" in m["why"]
     # selected frames without detections
     d2 = kitti_dets(["000008"], tmp_path / "e.jsonl")
@@ -133,15 +181,17 @@ def test_kitti_bad_detections(capsys, tmp_path: Path) -> None:
     write_jsonl(
         tmp_path / "c.jsonl", [ImageDetections("000008", "image_3", [[1, 2, 30, 40]], [0.9], ["Car"])]
     )
-    err = seek_fails(capsys, str(AVOD), "--dets", str(tmp_path / "c.jsonl"), "--out", str(tmp_path / "q"),
-                     "--frames", "8")  # fmt: skip
+    err = seek_fails(
+        capsys, str(AVOD), "--dets", str(tmp_path / "c.jsonl"), "--out", str(tmp_path / "q"), "--frames", "8"
+    )
     assert "image_3" in err
     write_jsonl(
         tmp_path / "s.jsonl",
         [ImageDetections("000008", "image_2", [[1, 2, 30, 40]], [0.9], ["Car"], 640, 480)],
     )
-    err = seek_fails(capsys, str(AVOD), "--dets", str(tmp_path / "s.jsonl"), "--out", str(tmp_path / "r"),
-                     "--frames", "8")  # fmt: skip
+    err = seek_fails(
+        capsys, str(AVOD), "--dets", str(tmp_path / "s.jsonl"), "--out", str(tmp_path / "r"), "--frames", "8"
+    )
     assert "640x480" in err and "1242x375" in err
 
 
@@ -165,11 +215,32 @@ def test_kitti_resume_split_and_settings(capsys, tmp_path: Path) -> None:
     assert (int(m["frames"]), int(m["resumed"])) == (1, 2)
     assert (out / "000002.txt").read_text() == first
     # other settings on the same folder are refused, --overwrite redoes all
-    err = seek_fails(capsys, str(tmp_path / "kitti"), "--dets", str(dets), "--out", str(out), "--split", "val",
-                     "--preset", "reference")  # fmt: skip
+    err = seek_fails(
+        capsys,
+        str(tmp_path / "kitti"),
+        "--dets",
+        str(dets),
+        "--out",
+        str(out),
+        "--split",
+        "val",
+        "--preset",
+        "reference",
+    )
     assert "other settings" in err and "--overwrite" in err
-    m = seek(capsys, str(tmp_path / "kitti"), "--dets", str(dets), "--out", str(out), "--split", "val",
-             "--preset", "reference", "--overwrite")  # fmt: skip
+    m = seek(
+        capsys,
+        str(tmp_path / "kitti"),
+        "--dets",
+        str(dets),
+        "--out",
+        str(out),
+        "--split",
+        "val",
+        "--preset",
+        "reference",
+        "--overwrite",
+    )
     assert int(m["frames"]) == 3 and m["resumed"] is None
     err = seek_fails(
         capsys, str(tmp_path / "kitti"), "--dets", str(dets), "--out", str(out), "--split", "test"
@@ -197,8 +268,19 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
     anchors.write_text(json.dumps({"stroller": [1.0, 0.6, 1.1]}))
     dets = nusc_dets(tmp_path / "d.jsonl", extra_label="stroller")
     out = tmp_path / "out"
-    m = seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(out), "--anchors", str(anchors),
-             "--sweeps", "9")  # fmt: skip
+    m = seek(
+        capsys,
+        "--nuscenes",
+        str(INFO),
+        "--dets",
+        str(dets),
+        "--out",
+        str(out),
+        "--anchors",
+        str(anchors),
+        "--sweeps",
+        "9",
+    )
     doc = json.loads((out / "ca9a282c9e77460f8360f564131a8af5.json").read_text())
     assert doc["sweeps"] == 0  # the shared sample lists no sweeps
     assert int(m["frames"]) == 1 and len(doc["labels"]) == int(m["boxes"]) > 50
@@ -211,15 +293,35 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
     if any(v and lab == "stroller" for v, lab in zip(doc["valid"], doc["labels"], strict=True)):
         assert "non-nuScenes classes (stroller 1" in m["notes"]
     # cross-camera NMS is on for the rig by default: turning it off keeps at least as many boxes
-    m2 = seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "o2"), "--anchors",
-              str(anchors), "--cross-camera-nms", "none")  # fmt: skip
+    m2 = seek(
+        capsys,
+        "--nuscenes",
+        str(INFO),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o2"),
+        "--anchors",
+        str(anchors),
+        "--cross-camera-nms",
+        "none",
+    )
     assert int(m2["valid"]) >= int(m["valid"])
     # a sample token the info does not have
     write_jsonl(
         dets, [ImageDetections("nope", "CAM_FRONT", [[1, 2, 30, 40]], [0.9], ["car"], 1600, 900)], append=True
     )
-    err = seek_fails(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "o3"), "--anchors",
-                     str(anchors))  # fmt: skip
+    err = seek_fails(
+        capsys,
+        "--nuscenes",
+        str(INFO),
+        "--dets",
+        str(dets),
+        "--out",
+        str(tmp_path / "o3"),
+        "--anchors",
+        str(anchors),
+    )
     assert "'nope'" in err or "nope" in err
 
 
@@ -230,8 +332,14 @@ def test_nuscenes_openpcdet_info_with_missing_sweep(capsys, tmp_path: Path) -> N
 
     d = pickle.loads(INFO.read_bytes())["data_list"][0]
     e = to_openpcdet(d)
-    e["sweeps"] = [{"lidar_path": "sweeps/LIDAR_TOP/gone.pcd.bin", "sample_data_token": "s",
-                    "transform_matrix": np.eye(4), "time_lag": 0.05}]  # fmt: skip
+    e["sweeps"] = [
+        {
+            "lidar_path": "sweeps/LIDAR_TOP/gone.pcd.bin",
+            "sample_data_token": "s",
+            "transform_matrix": np.eye(4),
+            "time_lag": 0.05,
+        }
+    ]
     info = tmp_path / "nuscenes_infos_10sweeps_val.pkl"
     info.write_bytes(pickle.dumps([e]))
     dets = nusc_dets(tmp_path / "d.jsonl")
@@ -246,6 +354,11 @@ def test_nuscenes_openpcdet_info_with_missing_sweep(capsys, tmp_path: Path) -> N
     )
     assert "--dets" in err
     # a KITTI info given as --nuscenes
-    err = seek_fails(capsys, "--nuscenes", str(DATA / "kitti" / "mmdetection3d" / "000008.pkl"), "--out",
-                     str(tmp_path / "q"))  # fmt: skip
+    err = seek_fails(
+        capsys,
+        "--nuscenes",
+        str(DATA / "kitti" / "mmdetection3d" / "000008.pkl"),
+        "--out",
+        str(tmp_path / "q"),
+    )
     assert "KITTI" in err or "kitti" in err

@@ -341,7 +341,8 @@ def _check_det_classes(
         listed = ", ".join(f"{k!r} ({v} boxes)" for k, v in no_anchor.most_common(8))
         raise ValueError(
             f"{dets_path}: class(es) without an anchor: {listed}; give their size (l, w, h) with "
-            "--anchors FILE.json, leave them out with --classes, or pass --skip-missing to skip and count them"
+            "--anchors FILE.json, leave them out with --classes, or pass --skip-missing to skip and "
+            "count them"
         )
 
 
