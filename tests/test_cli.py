@@ -15,6 +15,7 @@ import pytest
 
 import fnp
 from fnp import cli
+from fnp.commands.seek import read_scores
 from fnp.data import kitti
 from fnp.seeker import SeekerConfig, with_gt2d
 
@@ -173,8 +174,9 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
     out = tmp_path / "out"
     run_seek(capsys, str(AVOD), "--out", str(out), "--frames", "8", "000002",
              "--preset", "reference", "--gt2d")  # fmt: skip
-    assert sorted(p.name for p in out.iterdir()) == ["000002.txt", "000008.txt", "scores", "seek_run.json"]
-    assert sorted(p.name for p in (out / "scores").iterdir()) == ["000002.json", "000008.json"]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["000002.txt", "000008.txt", "scores.jsonl", "seek_run.json"]
+    assert sorted(read_scores(out)) == ["000002", "000008"]
     fr = kitti.load_frame(AVOD, "000008")
     lab = fr.labels
     assert lab is not None

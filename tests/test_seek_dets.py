@@ -14,6 +14,7 @@ import pytest
 
 import fnp
 from fnp import cli
+from fnp.commands.seek import read_scores
 from fnp.data import kitti, nuscenes
 from fnp.detections import ImageDetections, write_jsonl
 from fnp.seeker import SeekerConfig
@@ -76,7 +77,7 @@ def test_kitti_dets_ranking_score_and_side_file(capsys, tmp_path: Path) -> None:
     assert int(m["frames"]) == 2
     for fid in ("000001", "000008"):
         fr = kitti.load_frame(AVOD, fid)
-        side = json.loads((out / "scores" / f"{fid}.json").read_text())
+        side = read_scores(out)[f"{fid}"]
         back = kitti.read_labels(out / f"{fid}.txt", fr.kitti_calib)
         assert back.names == side["labels"] and len(back) > 0
         np.testing.assert_allclose(back.scores, np.array(side["score_2d"]) * side["oracle_score"], atol=2e-4)
@@ -131,7 +132,7 @@ def test_kitti_min_score_classes_and_anchors(capsys, tmp_path: Path) -> None:
         "--classes",
         "Car",
     )
-    labels = json.loads((tmp_path / "o3" / "scores" / "000008.json").read_text())["labels"]
+    labels = read_scores(tmp_path / "o3")["000008"]["labels"]
     assert set(labels) <= {"Car"} and "not in --classes" in m["why"]
     m = seek(
         capsys,

@@ -35,20 +35,36 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def _clean_stale(target: Path) -> None:
-    prefix = f".{target.name}."
+# folder -> {target name: its stale temporaries}, listed once per process and folder:
+# listing the folder on every write would make writing n result files O(n^2). A
+# temporary is stale when the process named in it is gone; a process that dies
+# after the listing leaves its temporaries for the next run to remove.
+_STALE: dict[Path, dict[str, list[Path]]] = {}
+
+
+def _list_stale(folder: Path) -> dict[str, list[Path]]:
+    found: dict[str, list[Path]] = {}
     try:
-        entries = list(target.parent.iterdir())
+        entries = list(os.scandir(folder))
     except OSError:
-        return
-    for p in entries:
-        name = p.name
-        if not (name.startswith(prefix) and name.endswith(_SUFFIX)):
+        return found
+    for e in entries:
+        name = e.name
+        if not (name.startswith(".") and name.endswith(_SUFFIX)):
             continue
-        pid = name[len(prefix) : -len(_SUFFIX)]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-            with contextlib.suppress(OSError):
-                p.unlink()
+        target, _, pid = name[1 : -len(_SUFFIX)].rpartition(".")
+        if target and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            found.setdefault(target, []).append(folder / name)
+    return found
+
+
+def _clean_stale(target: Path) -> None:
+    folder = target.parent
+    if folder not in _STALE:
+        _STALE[folder] = _list_stale(folder)
+    for p in _STALE[folder].pop(target.name, []):
+        with contextlib.suppress(OSError):
+            p.unlink()
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:

@@ -29,8 +29,8 @@ Outputs (``OUT``, every file written atomically):
 * KITTI: ``OUT/<id>.txt``, one 16-column KITTI result line per valid 3D box.
   With ``--dets`` the score column is the ranking score ``2D score x oracle
   score`` (as ``fnp demo`` ranks); with labels it is the 2D score.
-  ``OUT/scores/<id>.json`` keeps, line by line, ``labels``, ``score`` (the
-  column), ``score_2d``, ``oracle_score``.
+  ``OUT/scores.jsonl`` keeps, per frame (one JSON line, `read_scores`), the
+  rows' ``labels``, ``score`` (the column), ``score_2d``, ``oracle_score``.
 * nuScenes: ``OUT/<token>.json`` per sample (every input 2D box with its 3D box,
   validity and reason, see below) and ``OUT/results_nusc.json``, the devkit's
   results format (global frame, `fnp.data.nuscenes_results`) with the valid
@@ -76,11 +76,71 @@ from typing import Any
 from fnp.io import atomic_write_text
 from fnp.progress import progress
 
-__all__ = ["DESCRIPTION", "add_arguments", "load_anchors", "run"]
+__all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
 RUN_FILE = "seek_run.json"
+SCORES_FILE = "scores.jsonl"
+
+
+def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
+    """Write one frame: its side line first, its result file last (the result file's
+    existence marks the frame done; a resumed run seeks it again otherwise). The score
+    column is the ranking score ``2D x oracle`` when ``ranked``, else the 2D score."""
+    import numpy as np
+
+    from fnp.data.kitti import format_label_lines, write_label_file
+
+    v = np.nonzero(res.valid)[0]
+    s2d = res.scores2d[v].astype(np.float64)
+    column = s2d * res.score[v].astype(np.float64) if ranked else s2d
+    side = {
+        "frame": fid,
+        "score_column": "2D score x oracle score" if ranked else "2D score",
+        "labels": [res.labels[i] for i in v],
+        "score": column.round(6).tolist(),
+        "score_2d": s2d.round(6).tolist(),
+        "oracle_score": res.score[v].astype(float).round(6).tolist(),
+    }
+    lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
+    side_f.write(json.dumps(side) + "\n")
+    side_f.flush()
+    write_label_file(out / f"{fid}.txt", lines)
+
+
+def cut_torn_line(path: Path) -> None:
+    """Drop a last line without its newline (a run killed while appending)."""
+    if not path.is_file():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        keep = data.rfind(b"\n") + 1
+        with path.open("r+b") as f:
+            f.truncate(keep)
+
+
+def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
+    """``OUT/scores.jsonl`` of a KITTI run: frame id -> its side record (``labels``,
+    ``score`` (the result file's column), ``score_2d``, ``oracle_score``, aligned with
+    the lines of ``OUT/<id>.txt``). A frame sought twice (a resumed run) keeps its
+    last record; a torn last line is ignored."""
+    p = Path(out) / SCORES_FILE
+    recs: dict[str, dict[str, Any]] = {}
+    if not p.is_file():
+        return recs
+    lines = p.read_text(encoding="utf-8").splitlines()
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            if lineno == len(lines):
+                break  # torn last line
+            raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+        recs[str(rec["frame"])] = rec
+    return recs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -121,8 +181,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "instead of stopping with an error")  # fmt: skip
     p.add_argument("--overwrite", action="store_true",
                    help="seek every frame again (default: resume, keeping the frames already written)")
-    p.add_argument("--prefetch", type=int, default=2, metavar="N",
-                   help="frames read ahead while seeking (default 2; 0 = none)")
+    p.add_argument("--prefetch", type=int, default=4, metavar="N",
+                   help="frames read ahead while seeking (default 4; 0 = none)")
     p.add_argument("--gt2d", action="store_true",
                    help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
 
@@ -406,7 +466,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     import numpy as np
 
     from fnp.data import kitti
-    from fnp.data.prefetch import prefetch
+    from fnp.data.prefetch import WriteBehind, prefetch
 
     fn, cfg, known = _runner(args, rig=False)
     root = Path(args.kitti_dir)
@@ -425,42 +485,41 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     _check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
     tally.resumed = len(ids) - len(todo)
-    (out / "scores").mkdir(exist_ok=True)
+    scores_file = out / SCORES_FILE
+    if args.overwrite:
+        scores_file.unlink(missing_ok=True)
+    cut_torn_line(scores_file)
 
-    for fid, fr in progress(prefetch(lambda i: kitti.load_frame(root, i), todo, args.prefetch),
-                            "fnp seek", total=len(todo)):  # fmt: skip
+    with_labels = dets is None
+
+    def prepare(fid: str) -> tuple[Any, Boxes2D]:
+        # on the read-ahead thread: the Python work here overlaps the seek of the
+        # previous frame, which runs in Rust without the GIL
+        fr = kitti.load_frame(root, fid, labels=with_labels)
         if dets is not None:
-            sel = _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
-                               known, classes, tally, missing, args.dets)  # fmt: skip
-        else:
-            lab = fr.labels
-            assert lab is not None  # label mode selects frames with a label file
-            sel = Boxes2D()
-            for i, name in enumerate(lab.names):
-                if name == "DontCare" or name not in known or (classes is not None and name not in classes):
-                    tally.skipped[name] += 1
-                    continue
-                sel.boxes.append(lab.boxes2d[i].tolist())
-                sel.labels.append(name)
-                sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))
-                sel.cameras.append(0)
-        res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
-                 scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
-        tally.add(res.valid.tolist(), res.reason)
-        v = np.nonzero(res.valid)[0]
-        ranking = res.scores2d[v].astype(np.float64) * res.score[v].astype(np.float64)
-        column = ranking if dets is not None else res.scores2d[v].astype(np.float64)
-        side = {
-            "frame": fid,
-            "score_column": "2D score x oracle score" if dets is not None else "2D score",
-            "labels": [res.labels[i] for i in v],
-            "score": column.round(6).tolist(),
-            "score_2d": res.scores2d[v].astype(float).round(6).tolist(),
-            "oracle_score": res.score[v].astype(float).round(6).tolist(),
-        }
-        atomic_write_text(out / "scores" / f"{fid}.json", json.dumps(side) + "\n")
-        lines = kitti.format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, fr.kitti_calib)
-        kitti.write_label_file(out / f"{fid}.txt", lines)  # last: its existence marks the frame done
+            return fr, _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
+                                    known, classes, tally, missing, args.dets)  # fmt: skip
+        lab = fr.labels
+        assert lab is not None  # label mode selects frames with a label file
+        sel = Boxes2D()
+        for i, name in enumerate(lab.names):
+            if name == "DontCare" or name not in known or (classes is not None and name not in classes):
+                tally.skipped[name] += 1
+                continue
+            sel.boxes.append(lab.boxes2d[i].tolist())
+            sel.labels.append(name)
+            sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))
+            sel.cameras.append(0)
+        return fr, sel
+
+    ranked = dets is not None
+    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=16) as writer:
+        for fid, (fr, sel) in progress(prefetch(prepare, todo, args.prefetch), "fnp seek", total=len(todo)):
+            res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
+                     scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
+            tally.add(res.valid.tolist(), res.reason)
+            # formatting on the writer thread too: it overlaps the next seek
+            writer.submit(_write_kitti_frame, side_f, out, fid, res, fr.kitti_calib, ranked)
     return tally
 
 
@@ -539,7 +598,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
 
     from fnp.data import nuscenes
     from fnp.data.infos import read_nuscenes_infos
-    from fnp.data.prefetch import prefetch
+    from fnp.data.prefetch import WriteBehind, prefetch
 
     if args.frames or args.split:
         raise ValueError("--frames and --split apply to KITTI_DIR only")
@@ -578,32 +637,33 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     def load(s: Any) -> Any:
         return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
 
-    for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
-        if stack is not None and stack.missing:
-            tally.skipped["missing sweep file"] += len(stack.missing)
-        if dets is not None:
-            cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
-            sizes = {c.name: (c.width, c.height) for c in fr.cameras}
-            sel = _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
-                               args.dets)  # fmt: skip
-        else:
-            cb = fr.cam_boxes
-            sel = Boxes2D()
-            for i, c in enumerate(cb.labels.tolist()):
-                name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
-                if name not in known or (classes is not None and name not in classes):
-                    tally.skipped[name] += 1
-                    continue
-                sel.boxes.append(cb.boxes2d[i].tolist())
-                sel.labels.append(name)
-                sel.scores.append(1.0)
-                sel.cameras.append(int(cb.camera[i]))
-        res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras, labels=sel.labels,
-                 scores=np.array(sel.scores, np.float32), cameras=np.array(sel.cameras, np.int64),
-                 config=cfg)  # fmt: skip
-        tally.add(res.valid.tolist(), res.reason)
-        doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
-        atomic_write_text(out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
+    with WriteBehind(depth=16) as writer:
+        for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
+            if stack is not None and stack.missing:
+                tally.skipped["missing sweep file"] += len(stack.missing)
+            if dets is not None:
+                cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
+                sizes = {c.name: (c.width, c.height) for c in fr.cameras}
+                sel = _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
+                                   args.dets)  # fmt: skip
+            else:
+                cb = fr.cam_boxes
+                sel = Boxes2D()
+                for i, c in enumerate(cb.labels.tolist()):
+                    name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
+                    if name not in known or (classes is not None and name not in classes):
+                        tally.skipped[name] += 1
+                        continue
+                    sel.boxes.append(cb.boxes2d[i].tolist())
+                    sel.labels.append(name)
+                    sel.scores.append(1.0)
+                    sel.cameras.append(int(cb.camera[i]))
+            res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras, labels=sel.labels,
+                     scores=np.array(sel.scores, np.float32), cameras=np.array(sel.cameras, np.int64),
+                     config=cfg)  # fmt: skip
+            tally.add(res.valid.tolist(), res.reason)
+            doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
+            writer.submit(atomic_write_text, out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
 
     docs = (json.loads((out / f"{stem[s.token]}.json").read_text()) for s in samples)
     write_nusc_results(out, docs, tally)

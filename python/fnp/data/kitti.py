@@ -559,11 +559,34 @@ def list_frames(root: StrPath) -> list[str]:
     return sorted(p.stem for p in calib_dir.glob("*.txt"))
 
 
+# KITTI has 4 distinct calibration files over 7481 frames: parsing each frame's file
+# again and decomposing P2 costs more Python time than reading its point cloud.
+# The cache is keyed on the file's bytes (so an edited file is re-parsed); both
+# objects are immutable.
+_CALIB_CACHE: dict[tuple[bytes, int, int], tuple[KittiCalib, Calib]] = {}
+_CALIB_CACHE_MAX = 64
+
+
+def _calib_pair(path: Path, width: int, height: int) -> tuple[KittiCalib, Calib]:
+    if not path.is_file():
+        raise FileNotFoundError(f"KITTI calib file not found: {path}")
+    key = (path.read_bytes(), width, height)
+    hit = _CALIB_CACHE.get(key)
+    if hit is None:
+        kc = read_calib(path)
+        hit = (kc, kc.to_calib(width, height))  # = Calib.from_kitti(path, width, height)
+        if len(_CALIB_CACHE) >= _CALIB_CACHE_MAX:
+            _CALIB_CACHE.clear()
+        _CALIB_CACHE[key] = hit
+    return hit
+
+
 def load_frame(
     root: StrPath,
     frame_id: str | int,
     velodyne_dirs: Sequence[str] = VELODYNE_DIRS,
     image_wh: tuple[int, int] | None = None,
+    labels: bool = True,
 ) -> KittiFrame:
     """Load points, calibration and labels of one frame.
 
@@ -572,6 +595,7 @@ def load_frame(
         frame_id: ``"000008"`` or 8.
         velodyne_dirs: point-cloud folders tried in order (first existing file wins).
         image_wh: ``(width, height)``; by default read from ``image_2/<id>.png``.
+        labels: False skips the label file (``KittiFrame.labels`` None).
 
     Raises FileNotFoundError naming the missing calib, image or every point-cloud
     path tried.
@@ -584,17 +608,17 @@ def load_frame(
         raise FileNotFoundError(
             f"KITTI point cloud for frame {fid} not found; tried " + ", ".join(map(str, tried))
         )
-    kc = read_calib(split / "calib" / f"{fid}.txt")
     image_path = split / "image_2" / f"{fid}.png"
     width, height = image_wh if image_wh is not None else image_size(image_path)
+    kc, cal = _calib_pair(split / "calib" / f"{fid}.txt", width, height)
     label_path = split / "label_2" / f"{fid}.txt"
-    labels = read_labels(label_path, kc) if label_path.is_file() else None
+    objects = read_labels(label_path, kc) if labels and label_path.is_file() else None
     return KittiFrame(
         frame_id=fid,
         points=read_velodyne(velo),
-        calib=Calib.from_kitti(split / "calib" / f"{fid}.txt", width, height),
+        calib=cal,
         kitti_calib=kc,
-        labels=labels,
+        labels=objects,
         image_path=image_path,
         velodyne_path=velo,
     )

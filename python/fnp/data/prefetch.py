@@ -1,10 +1,12 @@
-"""Read ahead: load the next items on a background thread while the caller works.
+"""Read ahead and write behind: file I/O on background threads while the caller computes.
 
 Labelling a dataset alternates reading a frame (file I/O and parsing, mostly
 outside the GIL) with seeking it (the Rust core, which releases the GIL). With
 `prefetch` the reads of the next ``depth`` frames overlap the current seek, and
 at most ``depth`` loaded frames are held at any time, so memory does not grow
-with the dataset.
+with the dataset. `WriteBehind` does the same for the result files: an atomic
+write ends in an fsync and a rename (milliseconds each, GIL released) that
+overlap the next seek instead of adding to it.
 """
 
 from __future__ import annotations
@@ -12,9 +14,9 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from typing import TypeVar
+from typing import Any, TypeVar
 
-__all__ = ["prefetch"]
+__all__ = ["WriteBehind", "prefetch"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -51,3 +53,45 @@ def prefetch(
         finally:
             for _, fut in pending:
                 fut.cancel()
+
+
+class WriteBehind:
+    """Run write jobs in order on one background thread, at most ``depth`` queued.
+
+    Use as a context manager; ``submit(fn, *args)`` queues ``fn(*args)``. An
+    exception of a job is re-raised by the next ``submit`` or on exit, so a failed
+    write (a full disk) stops the run; jobs run one at a time, in submission order,
+    so "write A, then B" holds on disk as in the caller.
+    """
+
+    def __init__(self, depth: int = 4) -> None:
+        if depth < 1:
+            raise ValueError(f"WriteBehind: expected depth >= 1, got {depth}")
+        self.depth = depth
+        self._ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fnp-write")
+        self._pending: deque[Future[Any]] = deque()
+
+    def __enter__(self) -> WriteBehind:
+        return self
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> None:
+        while self._pending and (self._pending[0].done() or len(self._pending) >= self.depth):
+            self._pending.popleft().result()
+        self._pending.append(self._ex.submit(fn, *args))
+
+    def close(self) -> None:
+        """Wait for every queued job; re-raise the first failure."""
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            self._ex.shutdown(wait=True)
+
+    def __exit__(self, *exc: object) -> None:
+        if exc[0] is not None:  # already failing: finish the queued writes, keep that error
+            try:
+                self.close()
+            except Exception:  # noqa: BLE001 - the original error is the one to report
+                pass
+            return
+        self.close()

@@ -1,0 +1,210 @@
+"""Dataset labelling from disk vs the in-memory seek, and peak memory vs frame count.
+
+    python benches/bench_label.py [--rounds 3] [--big 160]
+
+Frames: the 16 labelled KITTI frames of ``../shared/data`` (avod, Complex-YOLOv3,
+Kazuki-Hara), put in one temporary KITTI folder as symlinks; the "big" set
+repeats them (symlinked copies under new ids) to ``--big`` frames. The 2D
+detections are each frame's label boxes (DontCare and Misc left out) with score
+0.9, written as an fnp JSON Lines file, so both sides seek exactly the same
+boxes with the default preset.
+
+* **in memory**: every frame loaded beforehand (`fnp.data.kitti.load_frame`);
+  timed: `fnp.seek` over the frames, one after another, as
+  ``fnp seek`` calls it (2D filters included), nothing else.
+* **from disk**: ``fnp seek DIR --dets DETS --out OUT --overwrite`` in the same
+  process (``fnp.cli.main``): reading the detections, every point cloud, calib
+  and PNG header, seeking, writing the result and side files. Frames are read
+  ahead on a thread while the Rust core seeks.
+
+The two run alternately (order swapped every round), ``--rounds`` times, on the ``--big`` frames (so the
+run's fixed costs, ~0.1 s of imports, argument parsing and reading the
+detections, are spread as in a real dataset); the reported
+ratio is the median of the per-round ratios disk fps / memory fps (neighbouring
+runs see the same load of this shared machine), and the ratio of the best runs
+(the least disturbed ones) is given too. Peak RSS: ``fnp seek`` on 16
+and on ``--big`` frames, each in a fresh process (``VmHWM`` of /proc/self/status).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+import fnp  # noqa: E402
+from fnp import cli  # noqa: E402
+from fnp.data import kitti  # noqa: E402
+from fnp.seeker import SeekerConfig  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT.parent / "shared" / "data" / "kitti"
+SOURCES = [
+    (DATA / "avod" / "training", "velodyne"),
+    (DATA / "Complex-YOLOv3" / "training", "velodyne"),
+    (DATA / "Kazuki-Hara_kitti" / "training", "velodyne_in_image"),
+]
+
+
+def machine() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        model = next(ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name"))
+    except (OSError, subprocess.CalledProcessError, StopIteration):
+        model = "unknown CPU"
+    return f"{model}, {os.cpu_count()} CPUs"
+
+
+def build(folder: Path, n: int) -> tuple[Path, Path]:
+    """A KITTI folder of ``n`` frames (symlinks; the 16 shared frames repeated) and its
+    detections file."""
+    base = []
+    for split, velo in SOURCES:
+        for calib in sorted((split / "calib").glob("*.txt")):
+            base.append((split, velo, calib.stem))
+    root = folder / "training"
+    for sub in ("calib", "image_2", "velodyne", "label_2"):
+        (root / sub).mkdir(parents=True, exist_ok=True)
+    items = []
+    from fnp.detections import ImageDetections, write_jsonl
+
+    for k in range(n):
+        split, velo, fid = base[k % len(base)]
+        new = f"{k:06d}"
+        for sub, src_name, ext in (("calib", "calib", "txt"), ("image_2", "image_2", "png"),
+                                   ("velodyne", velo, "bin"), ("label_2", "label_2", "txt")):  # fmt: skip
+            dst = root / sub / f"{new}.{ext}"
+            if not dst.exists():
+                dst.symlink_to(split / src_name / f"{fid}.{ext}")
+        lab = kitti.read_labels(root / "label_2" / f"{new}.txt", None)
+        keep = [i for i, name in enumerate(lab.names) if name not in ("DontCare", "Misc")]
+        w, h = kitti.image_size(root / "image_2" / f"{new}.png")
+        items.append(ImageDetections(new, "image_2", lab.boxes2d[keep], np.full(len(keep), 0.9),
+                                     [lab.names[i] for i in keep], w, h))  # fmt: skip
+    dets = folder / "dets.jsonl"
+    write_jsonl(dets, items)
+    return folder, dets
+
+
+def in_memory_fps(folder: Path, dets_path: Path) -> float:
+    from fnp.detections import load
+
+    dets = load(dets_path)
+    cfg = SeekerConfig.fixed()
+    jobs = []
+    for fid in kitti.list_frames(folder):
+        fr = kitti.load_frame(folder, fid)
+        d = dets.get(fid, "image_2")
+        jobs.append((fr.points, d.boxes.astype(np.float32), fr.calib, d.labels, d.scores.astype(np.float32)))
+    fnp.seek(*jobs[0][:3], labels=jobs[0][3], scores=jobs[0][4], config=cfg)  # warm
+    t0 = time.perf_counter()
+    for pts, b2, cal, labels, scores in jobs:
+        fnp.seek(pts, b2, cal, labels=labels, scores=scores, config=cfg)
+    return len(jobs) / (time.perf_counter() - t0)
+
+
+def from_disk_fps(folder: Path, dets_path: Path, out: Path) -> float:
+    import contextlib
+    import io
+
+    n = len(kitti.list_frames(folder))
+    t0 = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        rc = cli.main(["seek", str(folder), "--dets", str(dets_path), "--out", str(out), "--overwrite"])
+    if rc != 0:
+        raise SystemExit(f"fnp seek failed with {rc}")
+    return n / (time.perf_counter() - t0)
+
+
+def peak_rss_mb(folder: Path, dets_path: Path, out: Path) -> float:
+    code = (
+        "import sys, contextlib, io\n"
+        "from fnp import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+        f"    rc = cli.main(['seek', {str(folder)!r}, '--dets', {str(dets_path)!r}, '--out', {str(out)!r},"
+        " '--overwrite'])\n"
+        # VmHWM: this process's own peak (ru_maxrss would include the parent's RSS at fork time)
+        "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM'))\n"
+        "print(hwm.split()[1], rc)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "python")}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    kb, rc = r.stdout.split()
+    if rc != "0":
+        raise SystemExit(f"fnp seek failed: {r.stderr}")
+    return int(kb) / 1024
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--big", type=int, default=160)
+    ap.add_argument("--json", metavar="FILE", help="also write the numbers here")
+    a = ap.parse_args()
+    if not DATA.is_dir():
+        print(f"bench_label: needs the shared KITTI frames at {DATA}", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="fnp-bench-label-") as tmp:
+        t = Path(tmp)
+        small, small_dets = build(t / "small", 16)
+        big, big_dets = build(t / "big", a.big)
+        from_disk_fps(big, big_dets, t / "out_big")  # warm: first imports (tqdm...) and page cache
+        mem, disk, ratios = [], [], []
+        for r in range(a.rounds):
+            if r % 2:  # alternate the order: a drift of the machine's load favours neither
+                d = from_disk_fps(big, big_dets, t / "out_big")
+                m = in_memory_fps(big, big_dets)
+            else:
+                m = in_memory_fps(big, big_dets)
+                d = from_disk_fps(big, big_dets, t / "out_big")
+            mem.append(m)
+            disk.append(d)
+            ratios.append(d / m)
+        rss_small = peak_rss_mb(small, small_dets, t / "rss_small")
+        rss_big = peak_rss_mb(big, big_dets, t / "rss_big")
+        n_boxes = sum(len(json.loads(ln)["labels"]) for ln in big_dets.read_text().splitlines() if ln.strip())
+    res = {
+        "machine": machine(),
+        "fnp_threads": fnp.get_num_threads() if hasattr(fnp, "get_num_threads") else None,
+        "frames": a.big,
+        "boxes_2d": n_boxes,
+        "in_memory_fps_median": statistics.median(mem),
+        "from_disk_fps_median": statistics.median(disk),
+        "ratio_disk_over_memory_median": statistics.median(ratios),
+        "ratio_best_disk_over_best_memory": max(disk) / max(mem),
+        "in_memory_fps_best": max(mem),
+        "from_disk_fps_best": max(disk),
+        "ratios": ratios,
+        "peak_rss_mb_16": rss_small,
+        f"peak_rss_mb_{a.big}": rss_big,
+        "rss_growth_mb": rss_big - rss_small,
+        "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
+    print(f"machine: {res['machine']}")
+    print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds})")
+    print(f"from disk : {res['from_disk_fps_median']:.2f} frames/s")
+    print(f"ratio disk / memory: {res['ratio_disk_over_memory_median']:.3f} (rounds: "
+          + ", ".join(f"{r:.3f}" for r in ratios) + ")  goal >= 0.8")  # fmt: skip
+    print(f"best runs: in memory {max(mem):.2f}, from disk {max(disk):.2f} frames/s, "
+          f"ratio {max(disk) / max(mem):.3f}")  # fmt: skip
+    print(f"load average (1, 5, 15 min): {os.getloadavg()}")
+    print(f"peak RSS fnp seek: 16 frames {rss_small:.1f} MB, {a.big} frames {rss_big:.1f} MB "
+          f"(growth {rss_big - rss_small:+.1f} MB)")  # fmt: skip
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
