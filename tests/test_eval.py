@@ -553,16 +553,18 @@ def test_nuscenes_eval_matches_devkit_pipeline():
 
 
 # ------------------------------------------------------------------------------------------
-# KITTI: vectorised matching vs a scalar, line-by-line reading of compute_statistics_jit
+# KITTI: the batched evaluation vs a scalar, line-by-line reading of compute_statistics_jit
 # ------------------------------------------------------------------------------------------
 
 
-def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp):
+def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp,
+                  ga=None, da=None):
     """One frame, one threshold, loops only (ov: (N_det, M_gt); dc_hit: (N_det,) or None)."""
     n = len(scores)
     assigned = [False] * n
     ign_thr = [compute_fp and scores[j] < thresh for j in range(n)]
     tp = fp = fn = 0
+    sim = 0.0
     tps = []
     for i in range(len(ig_gt)):
         if ig_gt[i] == -1:
@@ -585,6 +587,8 @@ def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp)
         elif valid != -1e7:
             tp += 1
             tps.append(scores[det_idx])
+            if ga is not None:
+                sim += (1.0 + math.cos(ga[i] - da[det_idx])) / 2.0
             assigned[det_idx] = True
     if compute_fp:
         for j in range(n):
@@ -592,44 +596,151 @@ def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp)
                 if dc_hit is not None and dc_hit[j]:
                     continue
                 fp += 1
-    return tp, fp, fn, tps
+    return tp, fp, fn, tps, sim
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_kitti_vectorised_matches_scalar(seed):
-    from fnp.eval.kitti import _counts, _dc_overlap, _kitti_clean, _kitti_overlaps, _tp_scores
+def _scalar_clean(gt, det, cls, diff):
+    c = cls.lower()
+    neighbour = {"car": "van", "pedestrian": "person_sitting"}.get(c)
+    ig_gt, nv = [], 0
+    for name, b2, tr, oc in zip(gt.names, gt.boxes2d, gt.truncated, gt.occluded, strict=True):
+        hard = (oc > fe.MAX_OCCLUSION[diff] or tr > fe.MAX_TRUNCATION[diff]
+                or b2[3] - b2[1] <= fe.MIN_HEIGHT[diff])
+        if name.lower() == c:
+            ig_gt.append(1 if hard else 0)
+            nv += not hard
+        elif name.lower() == neighbour:
+            ig_gt.append(1)
+        else:
+            ig_gt.append(-1)
+    ig_det = []
+    for name, b2 in zip(det.names, det.boxes2d, strict=True):
+        f = 0 if name.lower() == c else -1
+        ig_det.append(1 if abs(b2[3] - b2[1]) < fe.MIN_HEIGHT[diff] else f)
+    return ig_gt, ig_det, nv
 
-    rng = np.random.default_rng(seed)
+
+def _scalar_overlaps(gt, det, metric):
+    ov = np.zeros((len(det.names), len(gt.names)))
+    fn = {"bbox": fe_iou("iou_2d"), "bev": fe_iou("iou_bev"), "3d": fe_iou("iou_3d")}[metric]
+    for i in range(len(det.names)):
+        for j in range(len(gt.names)):
+            if gt.names[j] == "DontCare":
+                continue
+            a = det.boxes2d[i:i + 1] if metric == "bbox" else det.boxes[i:i + 1]
+            b = gt.boxes2d[j:j + 1] if metric == "bbox" else gt.boxes[j:j + 1]
+            ov[i, j] = float(fn(a, b)[0, 0])
+    dc = []
+    for i in range(len(det.names)):
+        best = 0.0
+        for j in range(len(gt.names)):
+            if gt.names[j] != "DontCare":
+                continue
+            a, b = det.boxes2d[i], gt.boxes2d[j]
+            iw = min(a[2], b[2]) - max(a[0], b[0])
+            ih = min(a[3], b[3]) - max(a[1], b[1])
+            if iw > 0 and ih > 0:
+                best = max(best, iw * ih / ((a[2] - a[0]) * (a[3] - a[1])))
+        dc.append(best)
+    return ov, np.array(dc)
+
+
+def fe_iou(name):
+    import fnp
+
+    return getattr(fnp, name)
+
+
+def _random_kitti(rng, n_frames):
     names = np.array(["Car", "Van", "Pedestrian", "DontCare"])
-    seen = np.zeros(3, dtype=np.int64)
-    for _ in range(15):
+    gts, dets = [], []
+    for _ in range(n_frames):
         m, n = int(rng.integers(0, 7)), int(rng.integers(0, 9))
         gb = np.column_stack([rng.uniform(0, 12, (m, 2)), np.zeros(m), rng.uniform(1, 4, (m, 3)),
                               rng.uniform(-3, 3, m)])
         g2 = np.column_stack([rng.uniform(0, 300, (m, 2)), np.zeros((m, 2))])
         g2[:, 2:] = g2[:, :2] + rng.uniform(10, 80, (m, 2))
-        gt = fe.KittiGT(rng.choice(names, m, p=[0.6, 0.15, 0.1, 0.15]), g2, gb,
-                        rng.choice([0.0, 0.2, 0.4, 0.6], m), rng.integers(0, 4, m))
+        gts.append(fe.KittiGT(rng.choice(names, m, p=[0.6, 0.15, 0.1, 0.15]), g2, gb,
+                              rng.choice([0.0, 0.2, 0.4, 0.6], m), rng.integers(0, 4, m),
+                              alpha=rng.uniform(-3, 3, m)))
         src = rng.integers(0, max(m, 1), n)
         db = gb[src] + rng.normal(0, 0.3, (n, 7)) if m else rng.uniform(1, 3, (n, 7))
         db[:, 3:6] = np.abs(db[:, 3:6]) + 0.5
         d2 = (g2[src] if m else np.tile([0.0, 0, 50, 50], (n, 1))) + rng.normal(0, 4, (n, 4))
-        det = fe.KittiDet(rng.choice(["Car", "Pedestrian"], n, p=[0.8, 0.2]), d2, db,
-                          np.round(rng.random(n), 1))
-        for met in ("bbox", "bev"):
-            ov_all = _kitti_overlaps(gt, det, met)
-            dco = _dc_overlap(det.boxes2d, gt.boxes2d[gt.names == "DontCare"])
+        d2[:, 2:] = np.maximum(d2[:, 2:], d2[:, :2] + 1)
+        dets.append(fe.KittiDet(rng.choice(["Car", "Pedestrian"], n, p=[0.8, 0.2]), d2, db,
+                                np.round(rng.random(n), 1), alpha=rng.uniform(-3, 3, n)))
+    return gts, dets
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kitti_batched_matches_scalar(seed):
+    """Precision, recall and AOS curves of kitti_eval vs loops over frames and thresholds."""
+    rng = np.random.default_rng(seed)
+    gts, dets = _random_kitti(rng, 25)
+    res = fe.kitti_eval(gts, dets, classes=["Car", "Pedestrian"], metrics=["bbox", "bev"],
+                        overlaps={"Car": (0.5, 0.5, 0.5), "Pedestrian": (0.3, 0.3, 0.3)})
+    seen = np.zeros(3)
+    for mi, met in enumerate(("bbox", "bev")):
+        per = [_scalar_overlaps(g, d, met) for g, d in zip(gts, dets, strict=True)]
+        for ci, (cls, min_ov) in enumerate((("Car", 0.5), ("Pedestrian", 0.3))):
             for diff in (0, 1, 2):
-                ig_gt, ig_det, _ = _kitti_clean(gt, det, "Car", diff)
-                keep = np.flatnonzero(ig_det != -1)
-                in_dc = (dco[keep] > 0.5).any(axis=1) if met == "bbox" else None
-                args = (ov_all[keep], ig_gt, ig_det[keep], det.scores[keep])
-                ref = _scalar_stats(*args, in_dc, 0.5, 0.0, False)[3]
-                assert _tp_scores(*args, 0.5) == ref
-                thr = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
-                got = _counts(*args, in_dc, 0.5, thr)
+                tps, flags, nv = [], [], 0
+                for (ov, dc), g, d in zip(per, gts, dets, strict=True):
+                    ig_gt, ig_det, k = _scalar_clean(g, d, cls, diff)
+                    nv += k
+                    dc_hit = dc > min_ov if met == "bbox" else None
+                    flags.append((ov, ig_gt, ig_det, d.scores, dc_hit, g.alpha, d.alpha))
+                    tps += _scalar_stats(ov, ig_gt, ig_det, d.scores, dc_hit, min_ov, 0, False)[3]
+                assert res.num_valid_gt[ci, diff] == nv
+                if nv == 0:
+                    continue
+                thr = fe.kitti_thresholds(tps, nv)
+                p, r, a = np.zeros(41), np.zeros(41), np.zeros(41)
                 for k, t in enumerate(thr):
-                    tp, fp, fn, _ = _scalar_stats(*args, in_dc, 0.5, t, True)
-                    assert got[k].tolist() == [tp, fp, fn]
-                seen += got.sum(axis=0)
+                    tp = fp = fn = sim = 0
+                    for ov, ig_gt, ig_det, sc, dc_hit, ga, da in flags:
+                        s = _scalar_stats(ov, ig_gt, ig_det, sc, dc_hit, min_ov, t, True, ga, da)
+                        tp, fp, fn, sim = tp + s[0], fp + s[1], fn + s[2], sim + s[4]
+                    p[k] = tp / (tp + fp) if tp + fp else 0.0
+                    r[k] = tp / (tp + fn) if tp + fn else 0.0
+                    a[k] = sim / (tp + fp) if tp + fp else 0.0
+                    seen += (tp, fp, fn)
+                for x in (p, r, a):
+                    x[: len(thr)] = np.maximum.accumulate(x[: len(thr)][::-1])[::-1]
+                np.testing.assert_allclose(res.precision[ci, mi, diff], p, atol=1e-12)
+                np.testing.assert_allclose(res.recall[ci, mi, diff], r, atol=1e-12)
+                if met == "bbox":
+                    np.testing.assert_allclose(res.aos[ci, diff], a, atol=1e-12)
     assert (seen > 0).all()  # TPs, FPs and FNs all occurred
+
+
+def test_kitti_aos_hand():
+    gts, dets = _frames()
+    for g, d in zip(gts, dets, strict=True):
+        g.alpha = np.zeros(len(g.names))
+        d.alpha = np.full(len(d.names), np.pi / 2)  # every TP 90 degrees off: similarity 1/2
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    np.testing.assert_allclose(res.aos_r40[0], 0.5)
+    assert "aos" in res.format()
+    # without alphas (or all -10 as in files without them) there is no AOS
+    assert fe.kitti_eval(*_frames(), classes=["Car"]).aos is None
+
+
+def test_kitti_degenerate_rows_match_nothing():
+    gts, dets = _frames()
+    # a zero-size 3D box and an empty 2D box above every TP: they are FPs, not errors
+    dets[0] = _add_det(dets[0], "Car", [10, 0, -1, 0.0, 1.8, 1.5, 0], [0, 100, 60, 150], 2.0)
+    dets[1] = _add_det(dets[1], "Car", [10, 0, -1, 4, 1.8, 1.5, 0], [100, 100, 100, 150], 2.0)
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    assert res.ap("Car", "3d") == pytest.approx(80 / 82)
+    assert res.ap("Car", "bbox") == pytest.approx(80 / 82)
+
+
+def test_kitti_no_gt_is_na():
+    gts, dets = _frames(n_frames=2)
+    res = fe.kitti_eval(gts, dets, classes=["Car", "Cyclist"])
+    assert "n/a" in res.format().split("Cyclist")[1]
+    d = res.to_dict()
+    assert d["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
+    assert d["Car"]["AP_R40"]["3d"]["Moderate"] == pytest.approx(res.ap("Car", "3d"))

@@ -74,6 +74,7 @@ class KittiGT:
     boxes2d: (M, 4) float ``[x1, y1, x2, y2]`` image pixels.
     boxes: (M, 7) float LiDAR boxes (values of DontCare rows are never used).
     truncated: (M,) float in [0, 1]; occluded: (M,) int 0..3.
+    alpha: (M,) observation angle (radians, label column 4) for AOS, or None.
     """
 
     names: Any
@@ -81,6 +82,7 @@ class KittiGT:
     boxes: Any = None
     truncated: Any = None
     occluded: Any = None
+    alpha: Any = None
 
     def __post_init__(self) -> None:
         self.names = as_names(self.names)
@@ -89,19 +91,22 @@ class KittiGT:
         self.boxes = as_rows(self.boxes, m, 7, "boxes")
         self.truncated = as_vector(self.truncated, m, "truncated")
         self.occluded = as_vector(self.occluded, m, "occluded")
+        self.alpha = None if self.alpha is None else as_vector(self.alpha, m, "alpha")
 
 
 @dataclass
 class KittiDet:
     """One frame of KITTI-style detections.
 
-    names: (N,) str; boxes2d: (N, 4) pixels; boxes: (N, 7) LiDAR boxes; scores: (N,) float.
+    names: (N,) str; boxes2d: (N, 4) pixels; boxes: (N, 7) LiDAR boxes; scores: (N,) float;
+    alpha: (N,) observation angle (radians) for AOS, or None (-10 in a result file: none).
     """
 
     names: Any
     boxes2d: Any
     boxes: Any = None
     scores: Any = None
+    alpha: Any = None
 
     def __post_init__(self) -> None:
         self.names = as_names(self.names)
@@ -109,6 +114,7 @@ class KittiDet:
         self.boxes2d = as_rows(self.boxes2d, n, 4, "boxes2d")
         self.boxes = as_rows(self.boxes, n, 7, "boxes")
         self.scores = as_vector(self.scores, n, "scores")
+        self.alpha = None if self.alpha is None else as_vector(self.alpha, n, "alpha")
 
 
 def _velocity(x: ArrayLike | None, n: int) -> F64 | None:

@@ -116,124 +116,338 @@ def kitti_ap_r40(precision: ArrayLike) -> F64:
     return np.asarray(p[..., 1:].sum(axis=-1) / 40.0)
 
 
-def _dc_overlap(det2d: F64, dc2d: F64) -> F64:
-    """(N, 4), (K, 4) -> (N, K) intersection over the detection's own area (criterion 0)."""
-    if len(det2d) == 0 or len(dc2d) == 0:
-        return np.zeros((len(det2d), len(dc2d)))
-    iw = np.minimum(det2d[:, None, 2], dc2d[None, :, 2]) - np.maximum(
-        det2d[:, None, 0], dc2d[None, :, 0]
-    )
-    ih = np.minimum(det2d[:, None, 3], dc2d[None, :, 3]) - np.maximum(
-        det2d[:, None, 1], dc2d[None, :, 1]
-    )
-    inter = np.where((iw > 0) & (ih > 0), iw * ih, 0.0)
-    area = ((det2d[:, 2] - det2d[:, 0]) * (det2d[:, 3] - det2d[:, 1]))[:, None]
+# ---------------------------------------------------------------------------------------------
+# The whole set as flat arrays: frame f's rows are [off[f], off[f + 1]).
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class KittiSet:
+    """GT and detections of all frames, concatenated (what `kitti_eval` works on).
+
+    g_*: GT rows (names lower-case, boxes2d (G, 4), boxes (G, 7), truncated, occluded, alpha);
+    d_*: detection rows (names, boxes2d (D, 4), boxes (D, 7), scores, alpha); g_off / d_off:
+    (F + 1,) row offsets per frame; g_frame / d_frame: (G,) / (D,) frame of each row.
+    d_alpha is None when a frame lacks alphas (AOS is then not computed).
+    """
+
+    g_names: NDArray[np.str_]
+    g_box2d: F64
+    g_box: F64
+    g_trunc: F64
+    g_occ: F64
+    g_alpha: F64
+    g_off: NDArray[np.int64]
+    d_names: NDArray[np.str_]
+    d_box2d: F64
+    d_box: F64
+    d_score: F64
+    d_alpha: F64 | None
+    d_off: NDArray[np.int64]
+
+    @property
+    def num_frames(self) -> int:
+        """F."""
+        return len(self.g_off) - 1
+
+    @property
+    def g_frame(self) -> NDArray[np.int64]:
+        """(G,) frame index of each GT row."""
+        return np.repeat(np.arange(self.num_frames), np.diff(self.g_off))
+
+    @property
+    def d_frame(self) -> NDArray[np.int64]:
+        """(D,) frame index of each detection row."""
+        return np.repeat(np.arange(self.num_frames), np.diff(self.d_off))
+
+    @classmethod
+    def from_frames(cls, gts: Sequence[KittiGT], dets: Sequence[KittiDet]) -> KittiSet:
+        """Concatenate per-frame `KittiGT` / `KittiDet` (same length and order)."""
+        def cat(xs: list[Any], width: int | None = None) -> Any:
+            if not xs:
+                return np.zeros((0, width) if width else 0)
+            return np.concatenate(xs) if width is None else np.concatenate(
+                [np.asarray(x, np.float64)[:, :width].reshape(-1, width) for x in xs])
+
+        g_n = [len(g.names) for g in gts]
+        d_n = [len(d.names) for d in dets]
+        has_alpha = all(d.alpha is not None for d in dets if len(d.names))
+        d_alpha = None
+        if has_alpha:
+            d_alpha = cat([np.asarray(d.alpha if d.alpha is not None else np.zeros(0), np.float64)
+                           for d in dets])
+            # OpenPCDet computes AOS unless the detections' alphas are the -10 placeholder
+            if len(d_alpha) == 0 or bool(np.all(d_alpha == -10)):
+                d_alpha = None
+        return cls(
+            g_names=np.char.lower(cat([g.names for g in gts]).astype(str)),
+            g_box2d=cat([g.boxes2d for g in gts], 4),
+            g_box=cat([g.boxes for g in gts], 7),
+            g_trunc=cat([g.truncated for g in gts]).astype(np.float64),
+            g_occ=cat([g.occluded for g in gts]).astype(np.float64),
+            g_alpha=cat([np.zeros(len(g.names)) if g.alpha is None else g.alpha for g in gts]
+                        ).astype(np.float64),
+            g_off=np.concatenate([[0], np.cumsum(g_n)]).astype(np.int64),
+            d_names=np.char.lower(cat([d.names for d in dets]).astype(str)),
+            d_box2d=cat([d.boxes2d for d in dets], 4),
+            d_box=cat([d.boxes for d in dets], 7),
+            d_score=cat([d.scores for d in dets]).astype(np.float64),
+            d_alpha=d_alpha,
+            d_off=np.concatenate([[0], np.cumsum(d_n)]).astype(np.int64),
+        )
+
+
+def valid_boxes2d(b: F64) -> NDArray[np.bool_]:
+    """(N,) rows of (N, 4) ``[x1, y1, x2, y2]`` that are finite with x2 > x1 and y2 > y1."""
+    return np.isfinite(b).all(axis=1) & (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
+
+
+def valid_boxes3d(b: F64) -> NDArray[np.bool_]:
+    """(N,) rows of (N, 7) boxes that are finite with dx, dy, dz > 0."""
+    return np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1)
+
+
+_CHUNK = 8  # frames per kernel call: all-pairs within the chunk, the diagonal blocks kept
+
+
+def pair_overlaps(ks: KittiSet, metric: str) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """IoU of every (detection, GT) pair of the same frame for one metric.
+
+    Returns (buffer, base): frame f's (N_f, M_f) matrix is
+    ``buffer[base[f]:base[f] + N_f * M_f].reshape(N_f, M_f)``; the buffer ends with one 0
+    (the index of padded pairs). DontCare columns and degenerate rows (a 2D box with
+    x2 <= x1 or y2 <= y1, a 3D box with a size <= 0 or a non-finite value) are 0: such a
+    detection matches nothing, as in OpenPCDet, whose kernels give it IoU 0.
+    """
+    if metric not in KITTI_METRICS:
+        raise ValueError(f"unknown metric {metric!r}; expected one of {KITTI_METRICS}")
+    n = np.diff(ks.d_off)
+    m = np.diff(ks.g_off)
+    base = np.concatenate([[0], np.cumsum(n * m)]).astype(np.int64)
+    buf = np.zeros(int(base[-1]) + 1, dtype=np.float32)
+    if metric == "bbox":
+        d_ok, g_ok = valid_boxes2d(ks.d_box2d), valid_boxes2d(ks.g_box2d)
+        fn, db, gb = fnp.iou_2d, ks.d_box2d, ks.g_box2d
+    else:
+        d_ok, g_ok = valid_boxes3d(ks.d_box), valid_boxes3d(ks.g_box)
+        fn = fnp.iou_bev if metric == "bev" else fnp.iou_3d
+        db, gb = ks.d_box, ks.g_box
+    g_ok &= ks.g_names != "dontcare"
+    nf = ks.num_frames
+    for c0 in range(0, nf, _CHUNK):
+        c1 = min(nf, c0 + _CHUNK)
+        dr = np.arange(ks.d_off[c0], ks.d_off[c1])
+        gr = np.arange(ks.g_off[c0], ks.g_off[c1])
+        dr, gr = dr[d_ok[dr]], gr[g_ok[gr]]
+        if len(dr) == 0 or len(gr) == 0:
+            continue
+        big = np.asarray(fn(db[dr], gb[gr]), dtype=np.float32)
+        d_pos = np.searchsorted(dr, ks.d_off[c0:c1 + 1])
+        g_pos = np.searchsorted(gr, ks.g_off[c0:c1 + 1])
+        for k, f in enumerate(range(c0, c1)):
+            a0, a1, b0, b1 = d_pos[k], d_pos[k + 1], g_pos[k], g_pos[k + 1]
+            if a0 == a1 or b0 == b1:
+                continue
+            mat = buf[base[f]:base[f + 1]].reshape(n[f], m[f])
+            mat[np.ix_(dr[a0:a1] - ks.d_off[f], gr[b0:b1] - ks.g_off[f])] = big[a0:a1, b0:b1]
+    return buf, base
+
+
+def dontcare_overlap(ks: KittiSet) -> F64:
+    """(D,) largest intersection over the detection's own 2D area with a DontCare region of
+    its frame (OpenPCDet's ``image_box_overlap`` criterion 0), 0 without DontCare."""
+    out = np.zeros(len(ks.d_score))
+    dc = np.flatnonzero(ks.g_names == "dontcare")
+    if len(dc) == 0 or len(out) == 0:
+        return out
+    dc_frame = ks.g_frame[dc]
+    d_frame = ks.d_frame
+    # pairs (detection, DontCare row) of the same frame
+    counts = np.bincount(dc_frame, minlength=ks.num_frames)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    per_det = counts[d_frame]
+    di = np.repeat(np.arange(len(d_frame)), per_det)
+    offs = np.arange(len(di)) - np.repeat(np.cumsum(per_det) - per_det, per_det)
+    ci = dc[starts[d_frame[di]] + offs]
+    a, b = ks.d_box2d[di], ks.g_box2d[ci]
+    iw = np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0])
+    ih = np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1])
+    area = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1])
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(inter > 0, inter / area, 0.0)
+        r = np.where((iw > 0) & (ih > 0) & (area > 0), iw * ih / area, 0.0)
+    np.maximum.at(out, di, r)
+    return out
 
 
-def _kitti_clean(
-    gt: KittiGT, det: KittiDet, cls: str, diff: int
-) -> tuple[NDArray[np.int8], NDArray[np.int8], int]:
-    """``clean_data``: (M,) GT flags and (N,) det flags (0 valid, 1 ignored, -1 other), #valid."""
+def clean_flags(ks: KittiSet, cls: str, diff: int) -> tuple[NDArray[np.int8], NDArray[np.int8], int]:
+    """``clean_data`` over the whole set: (G,) GT flags and (D,) detection flags (0 valid,
+    1 ignored, -1 not of this class), and the number of valid GT."""
     c = cls.lower()
-    gn = np.char.lower(gt.names)
-    height = gt.boxes2d[:, 3] - gt.boxes2d[:, 1]
+    gn = ks.g_names
+    height = ks.g_box2d[:, 3] - ks.g_box2d[:, 1]
     valid = gn == c
     neighbour = gn == _NEIGHBOUR.get(c, "\0")
     hard = (
-        (gt.occluded > MAX_OCCLUSION[diff])
-        | (gt.truncated > MAX_TRUNCATION[diff])
+        (ks.g_occ > MAX_OCCLUSION[diff])
+        | (ks.g_trunc > MAX_TRUNCATION[diff])
         | (height <= MIN_HEIGHT[diff])
     )
     ig_gt = np.full(len(gn), -1, dtype=np.int8)
     ig_gt[neighbour | (valid & hard)] = 1
     ig_gt[valid & ~hard] = 0
-    dn = np.char.lower(det.names)
-    dh = np.abs(det.boxes2d[:, 3] - det.boxes2d[:, 1])
-    ig_det = np.where(dn == c, 0, -1).astype(np.int8)
+    dh = np.abs(ks.d_box2d[:, 3] - ks.d_box2d[:, 1])
+    ig_det = np.where(ks.d_names == c, 0, -1).astype(np.int8)
     ig_det[dh < MIN_HEIGHT[diff]] = 1
     return ig_gt, ig_det, int((valid & ~hard).sum())
 
 
-def _tp_scores(ov: F64, ig_gt: NDArray[np.int8], ig_det: NDArray[np.int8], scores: F64,
-               min_ov: float) -> list[float]:
-    """compute_statistics_jit with compute_fp=False: scores of the TPs (highest score wins)."""
-    out: list[float] = []
-    n = len(scores)
-    if n == 0:
-        return out
-    assigned = np.zeros(n, dtype=bool)
-    for i in np.flatnonzero(ig_gt != -1):
-        cand = ~assigned & (ov[:, i] > min_ov)
-        if not cand.any():
+def _slots(rows: NDArray[np.int64], frame: NDArray[np.int64], nf: int
+           ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Pad the selected flat rows (ascending) per frame: (F', W) row index (-1 = pad), the
+    frames kept (those with a row) and the (F', W) local slot in the frame's order."""
+    fr = frame[rows]
+    keep_f, inv, cnt = np.unique(fr, return_inverse=True, return_counts=True)
+    w = int(cnt.max()) if len(cnt) else 0
+    start = np.concatenate([[0], np.cumsum(cnt)])[inv]
+    rank = np.arange(len(rows)) - start
+    out = np.full((len(keep_f), w), -1, dtype=np.int64)
+    out[inv, rank] = rows
+    return out, keep_f, rank
+
+
+@dataclass
+class _Problem:
+    """One (class, difficulty, metric) matching problem, padded over the frames that hold
+    candidates: ov (F, N, M) float64, ig_gt (F, M), ig_det (F, N) int8 (-1 = pad), score
+    (F, N), in_dc (F, N) bool, alpha_gt (F, M), alpha_det (F, N)."""
+
+    ov: F64
+    ig_gt: NDArray[np.int8]
+    ig_det: NDArray[np.int8]
+    score: F64
+    in_dc: NDArray[np.bool_]
+    alpha_gt: F64
+    alpha_det: F64
+
+    def with_flags(self, ig_gt: NDArray[np.int8], ig_det: NDArray[np.int8],
+                   g_rows: NDArray[np.int64], d_rows: NDArray[np.int64]) -> _Problem:
+        """A copy with the flags of the flat rows (-1 at pads)."""
+        def take(a: NDArray[np.int8], rows: NDArray[np.int64]) -> NDArray[np.int8]:
+            if len(a) == 0:
+                return np.full(rows.shape, -1, dtype=np.int8)
+            return np.where(rows >= 0, a[np.maximum(rows, 0)], -1).astype(np.int8)
+
+        return _Problem(self.ov, take(ig_gt, g_rows), take(ig_det, d_rows), self.score,
+                        self.in_dc, self.alpha_gt, self.alpha_det)
+
+
+def match_tp_scores(pb: _Problem, min_ov: float) -> F64:
+    """``compute_statistics_jit`` with compute_fp=False over all frames at once: the scores
+    of the TPs (per GT in order, the highest-scoring unassigned candidate, first on ties)."""
+    f_n, n = pb.score.shape
+    assigned = np.zeros((f_n, n), dtype=bool)
+    rows = np.arange(f_n)
+    det_ok = pb.ig_det != -1
+    out = []
+    for i in range(pb.ig_gt.shape[1]):
+        gi = pb.ig_gt[:, i]
+        cand = det_ok & ~assigned & (pb.ov[:, :, i] > min_ov) & (gi != -1)[:, None]
+        has = cand.any(axis=1)
+        if not has.any():
             continue
-        j = int(np.argmax(np.where(cand, scores, -np.inf)))
-        assigned[j] = True
-        if ig_gt[i] == 0 and ig_det[j] == 0:
-            out.append(float(scores[j]))
-    return out
+        j = np.argmax(np.where(cand, pb.score, -np.inf), axis=1)
+        assigned[rows[has], j[has]] = True
+        tp = has & (gi == 0) & (pb.ig_det[rows, j] == 0)
+        out.append(pb.score[rows[tp], j[tp]])
+    return np.concatenate(out) if out else np.zeros(0)
 
 
-def _counts(ov: F64, ig_gt: NDArray[np.int8], ig_det: NDArray[np.int8], scores: F64,
-            in_dc: NDArray[np.bool_] | None, min_ov: float, thr: F64) -> NDArray[np.int64]:
-    """compute_statistics_jit with compute_fp=True at all thresholds at once -> (K, 3) tp/fp/fn.
+def match_counts(pb: _Problem, min_ov: float, thr: F64) -> F64:
+    """``compute_statistics_jit`` with compute_fp=True at every threshold at once:
+    (K, 4) float64 ``[tp, fp, fn, similarity]`` summed over the frames.
 
-    Rows of ``ov``/``scores`` are the frame's detections with ig_det != -1 only.
+    GT and detections that have no candidate pair (IoU > min_ov with a non-ignored-class
+    partner) are counted directly (an uncontested valid GT is an FN at every threshold, an
+    uncontested valid detection an FP wherever its score passes, unless in a DontCare
+    region); only the contested rows run the greedy loop, vectorised over thresholds and
+    frames. similarity: the sum of ``(1 + cos(alpha_gt - alpha_det)) / 2`` over the TPs.
     """
-    k, n = len(thr), len(scores)
-    out = np.zeros((k, 3), dtype=np.int64)
-    active = scores[None, :] >= thr[:, None]  # (K, N)
-    assigned = np.zeros((k, n), dtype=bool)
-    rows = np.arange(k)
+    k = len(thr)
+    out = np.zeros((k, 4))
+    det_ok = pb.ig_det != -1
+    gt_ok = pb.ig_gt != -1
+    pair = (pb.ov > min_ov) & det_ok[:, :, None] & gt_ok[:, None, :]
+    cont_gt = pair.any(axis=1)
+    cont_det = pair.any(axis=2)
+    out[:, 2] += int((gt_ok & (pb.ig_gt == 0) & ~cont_gt).sum())
+    free = np.sort(pb.score[det_ok & (pb.ig_det == 0) & ~cont_det & ~pb.in_dc])
+    out[:, 1] += len(free) - np.searchsorted(free, thr, side="left")
+    n_cont = cont_gt.sum(axis=1)
+    fr = np.flatnonzero(n_cont)
+    if len(fr) == 0:
+        return out
+    # frames by descending number of contested GT: step i then only touches a prefix
+    fr = fr[np.argsort(-n_cont[fr], kind="stable")]
+    n_sorted = n_cont[fr]
+    # compact: contested frames, GT slots and detection slots, order kept
+    cg, cd = cont_gt[fr], cont_det[fr]
+    g_sel, _, _ = _slots(np.flatnonzero(cg.ravel()), np.repeat(np.arange(len(fr)),
+                                                               cg.shape[1]), len(fr))
+    d_sel, _, _ = _slots(np.flatnonzero(cd.ravel()), np.repeat(np.arange(len(fr)),
+                                                               cd.shape[1]), len(fr))
+    g_loc = np.where(g_sel >= 0, g_sel % cg.shape[1], 0)
+    d_loc = np.where(d_sel >= 0, d_sel % cd.shape[1], 0)
+    rr = fr[:, None]
+    ig_gt = np.where(g_sel >= 0, pb.ig_gt[rr, g_loc], -1)
+    ig_det = np.where(d_sel >= 0, pb.ig_det[rr, d_loc], -1)
+    sc = np.where(d_sel >= 0, pb.score[rr, d_loc], -np.inf)
+    in_dc = np.where(d_sel >= 0, pb.in_dc[rr, d_loc], False)
+    ov = pb.ov[fr[:, None, None], d_loc[:, :, None], g_loc[:, None, :]]
+    ov = np.where((d_sel >= 0)[:, :, None] & (g_sel >= 0)[:, None, :], ov, 0.0)
+    a_gt = pb.alpha_gt[rr, g_loc]
+    a_det = pb.alpha_det[rr, d_loc]
+    f_n, n = sc.shape
     is0 = ig_det == 0
-    for i in np.flatnonzero(ig_gt != -1):
-        if n == 0:
-            if ig_gt[i] == 0:
-                out[:, 2] += 1
-            continue
-        c = active & ~assigned & (ov[:, i] > min_ov)[None, :]
-        c0 = c & is0[None, :]
-        c1 = c & ~is0[None, :]
-        has0 = c0.any(axis=1)
-        found = has0 | c1.any(axis=1)
-        j0 = np.argmax(np.where(c0, ov[:, i][None, :], -np.inf), axis=1)
-        j1 = np.argmax(c1, axis=1)
+    # avail: active at the threshold (score >= thr) and not yet assigned, (K, F, N)
+    avail = (sc[None, :, :] >= thr[:, None, None]) & (ig_det != -1)[None]
+    for i in range(ig_gt.shape[1]):
+        nf = int(np.count_nonzero(n_sorted > i))  # frames with more than i contested GT
+        gi = ig_gt[:nf, i]
+        o = ov[:nf, :, i]
+        c = avail[:, :nf] & ((o > min_ov) & (gi != -1)[:, None])[None]
+        c0 = c & is0[None, :nf]
+        v0 = np.where(c0, o[None], -1.0)
+        j0 = np.argmax(v0, axis=2)
+        has0 = np.take_along_axis(v0, j0[:, :, None], axis=2)[:, :, 0] > -1.0
+        c1 = c & ~is0[None, :nf]
+        j1 = np.argmax(c1, axis=2)
+        has1 = np.take_along_axis(c1, j1[:, :, None], axis=2)[:, :, 0]
+        found = has0 | has1
         j = np.where(has0, j0, j1)
-        if ig_gt[i] == 0:
-            out[:, 0] += has0
-            out[:, 2] += ~found
-        assigned[rows[found], j[found]] = True
-    free = active & ~assigned & is0[None, :]
-    if in_dc is not None:
-        free &= ~in_dc[None, :]
-    out[:, 1] = free.sum(axis=1)
+        valid = (gi == 0)[None, :]
+        tp = has0 & valid
+        out[:, 0] += tp.sum(axis=1)
+        out[:, 2] += (~found & valid).sum(axis=1)
+        if tp.any():
+            ff = np.arange(nf)[None, :]
+            sim = (1.0 + np.cos(a_gt[:nf, i][None, :] - a_det[ff, j])) / 2.0
+            out[:, 3] += np.where(tp, sim, 0.0).sum(axis=1)
+        kf, ffi = np.nonzero(found)
+        avail[kf, ffi, j[kf, ffi]] = False
+    out[:, 1] += (avail & is0[None] & ~in_dc[None]).sum(axis=(1, 2))
     return out
-
-
-def _kitti_overlaps(gt: KittiGT, det: KittiDet, metric: str) -> F64:
-    """(N_det, M_gt) IoU for one metric; DontCare columns are 0 (their boxes are never used)."""
-    ov = np.zeros((len(det.names), len(gt.names)))
-    keep = np.flatnonzero(gt.names != "DontCare")
-    if len(keep) == 0 or len(det.names) == 0:
-        return ov
-    if metric == "bbox":
-        ov[:, keep] = fnp.iou_2d(det.boxes2d, gt.boxes2d[keep])
-    elif metric == "bev":
-        ov[:, keep] = fnp.iou_bev(det.boxes[:, :7], gt.boxes[keep, :7])
-    elif metric == "3d":
-        ov[:, keep] = fnp.iou_3d(det.boxes[:, :7], gt.boxes[keep, :7])
-    else:
-        raise ValueError(f"unknown metric {metric!r}; expected one of {KITTI_METRICS}")
-    return ov
 
 
 @dataclass
 class KittiResult:
-    """KITTI AP for classes x metrics x difficulties.
+    """KITTI AP for classes x metrics x difficulties, and AOS.
 
     precision, recall: (C, Mt, D, 41) interpolated curves at the 41 sampled thresholds.
     ap_r40, ap_r11: (C, Mt, D) fractions. min_overlaps: (C, Mt). num_valid_gt: (C, D).
+    aos: (C, D, 41) interpolated orientation similarity on the 2D (bbox) matches, and
+    aos_r40 / aos_r11 (C, D), or None when the detections carry no alpha or "bbox" is not
+    among the metrics. A class / difficulty without valid GT has AP 0 in the arrays and
+    "n/a" in the table and None in `to_dict`.
     """
 
     classes: tuple[str, ...]
@@ -245,6 +459,9 @@ class KittiResult:
     ap_r40: F64
     ap_r11: F64
     num_valid_gt: NDArray[np.int64]
+    aos: F64 | None = None
+    aos_r40: F64 | None = None
+    aos_r11: F64 | None = None
 
     def ap(self, cls: str, metric: str = "3d", difficulty: str = "Moderate",
            r40: bool = True) -> float:
@@ -255,17 +472,49 @@ class KittiResult:
         return float((self.ap_r40 if r40 else self.ap_r11)[c, m, d])
 
     def format(self) -> str:
-        """OpenPCDet-like table, AP in percent, R11 then R40."""
+        """OpenPCDet-like table, AP in percent, R11 then R40; "n/a" without valid GT."""
         lines = []
         hdr = "  ".join(f"{d:>8}" for d in self.difficulties)
         for c, cls in enumerate(self.classes):
-            for name, arr in (("AP_R11", self.ap_r11), ("AP_R40", self.ap_r40)):
+            none = self.num_valid_gt[c] == 0
+            for name, arr, aos in (("AP_R11", self.ap_r11, self.aos_r11),
+                                   ("AP_R40", self.ap_r40, self.aos_r40)):
                 ovs = ", ".join(f"{o:.2f}" for o in self.min_overlaps[c])
                 lines.append(f"{cls} {name} @ {ovs}   ({hdr})")
-                for m, met in enumerate(self.metrics):
-                    vals = "  ".join(f"{pct(float(v)):>8}" for v in arr[c, m])
-                    lines.append(f"  {met:<5} {vals}")
+                rows = [(met, arr[c, m]) for m, met in enumerate(self.metrics)]
+                if aos is not None:
+                    rows.append(("aos", aos[c]))
+                for met, vals in rows:
+                    txt = "  ".join(f"{'n/a' if none[d] else pct(float(v)):>8}"
+                                    for d, v in enumerate(vals))
+                    lines.append(f"  {met:<5} {txt}")
         return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: ``{class: {"num_valid_gt": {diff: n}, "AP_R40": {metric: {diff: AP}},
+        "AP_R11": {...}, "AOS_R40": {diff: AOS}, "AOS_R11": {...}}}`` as fractions, None where
+        the class has no valid GT at that difficulty; plus ``min_overlaps``."""
+        out: dict[str, Any] = {}
+        for c, cls in enumerate(self.classes):
+            none = self.num_valid_gt[c] == 0
+
+            def vals(a: F64, none: NDArray[np.bool_] = none) -> dict[str, float | None]:
+                return {d: None if none[i] else float(a[i])
+                        for i, d in enumerate(self.difficulties)}
+
+            e: dict[str, Any] = {
+                "num_valid_gt": {d: int(self.num_valid_gt[c, i])
+                                 for i, d in enumerate(self.difficulties)},
+                "min_overlaps": {m: float(self.min_overlaps[c, i])
+                                 for i, m in enumerate(self.metrics)},
+                "AP_R40": {m: vals(self.ap_r40[c, i]) for i, m in enumerate(self.metrics)},
+                "AP_R11": {m: vals(self.ap_r11[c, i]) for i, m in enumerate(self.metrics)},
+            }
+            if self.aos_r40 is not None and self.aos_r11 is not None:
+                e["AOS_R40"] = vals(self.aos_r40[c])
+                e["AOS_R11"] = vals(self.aos_r11[c])
+            out[cls] = e
+        return out
 
 
 def kitti_eval(
@@ -277,22 +526,32 @@ def kitti_eval(
     difficulties: Sequence[int] = (0, 1, 2),
     dontcare_all_metrics: bool = False,
 ) -> KittiResult:
-    """KITTI AP (R11 and R40) as OpenPCDet's kitti_object_eval_python computes it.
+    """KITTI AP (R11 and R40) and AOS as OpenPCDet's kitti_object_eval_python computes it.
 
     gts, dets: per-frame :class:`KittiGT` / :class:`KittiDet` (or mappings of their fields),
     same length and order. classes: KITTI names evaluated. metrics: subset of
     ("bbox", "bev", "3d"). overlaps: "strict" (Car 0.7 / Ped 0.5 / Cyc 0.5), "loose", or
     ``{class: (bbox, bev, 3d)}`` min IoU (a match needs IoU strictly greater). difficulties:
     indices into ("Easy", "Moderate", "Hard"). dontcare_all_metrics: apply the DontCare
-    ignore to BEV/3D as well (the Python port only applies it to bbox).
+    ignore to BEV/3D as well (the Python port only applies it to bbox). AOS is computed on
+    the bbox matches when every detection frame has ``alpha`` (and not all are -10).
     """
     if len(gts) != len(dets):
         raise ValueError(f"{len(gts)} GT frames but {len(dets)} detection frames")
     g_list = [coerce(g, KittiGT) for g in gts]
     d_list = [coerce(d, KittiDet) for d in dets]
-    table = KITTI_OVERLAPS[overlaps] if isinstance(overlaps, str) else overlaps
+    if isinstance(overlaps, str):
+        if overlaps not in KITTI_OVERLAPS:
+            raise ValueError(f"overlaps: expected one of {sorted(KITTI_OVERLAPS)} or a mapping, "
+                             f"got {overlaps!r}")
+        table: Mapping[str, Sequence[float]] = KITTI_OVERLAPS[overlaps]
+    else:
+        table = overlaps
     metrics = tuple(metrics)
     classes = tuple(classes)
+    bad = [c for c in classes if c not in table]
+    if bad:
+        raise ValueError(f"classes: no overlaps for {bad}; known: {sorted(table)}")
     diffs = tuple(int(d) for d in difficulties)
     c_n, m_n, d_n = len(classes), len(metrics), len(diffs)
     prec = np.zeros((c_n, m_n, d_n, 41))
@@ -301,46 +560,48 @@ def kitti_eval(
     min_ovs = np.array(
         [[float(table[c][KITTI_METRICS.index(m)]) for m in metrics] for c in classes]
     ).reshape(c_n, m_n)
+    ks = KittiSet.from_frames(g_list, d_list)
+    do_aos = ks.d_alpha is not None and "bbox" in metrics
+    aos = np.zeros((c_n, d_n, 41)) if do_aos else None
+    g_frame, d_frame = ks.g_frame, ks.d_frame
+    dc_max = dontcare_overlap(ks)
+    no_dc = np.zeros(len(ks.d_score), dtype=bool)
+    dh = np.abs(ks.d_box2d[:, 3] - ks.d_box2d[:, 1])
     for mi, met in enumerate(metrics):
-        ovs = [_kitti_overlaps(g, d, met) for g, d in zip(g_list, d_list, strict=True)]
+        buf, base = pair_overlaps(ks, met)
         use_dc = met == "bbox" or dontcare_all_metrics
-        dc_ov = [
-            _dc_overlap(d.boxes2d, g.boxes2d[g.names == "DontCare"]) if use_dc else None
-            for g, d in zip(g_list, d_list, strict=True)
-        ]
         for ci, cls in enumerate(classes):
+            c = cls.lower()
             min_ov = float(min_ovs[ci, mi])
+            in_dc = dc_max > min_ov if use_dc else no_dc
+            # rows that can take part at some difficulty: the class and its neighbour (GT);
+            # the class or anything small enough to be ignored (detections)
+            g_cand = np.flatnonzero((ks.g_names == c) | (ks.g_names == _NEIGHBOUR.get(c, "\0")))
+            d_cand = np.flatnonzero((ks.d_names == c) | (dh < max(MIN_HEIGHT)))
+            frames = np.union1d(g_frame[g_cand], d_frame[d_cand])
+            g_rows = _rows_by_frame(g_cand, g_frame, frames)
+            d_rows = _rows_by_frame(d_cand, d_frame, frames)
+            pb0 = _problem_frames(ks, buf, base, g_rows, d_rows, frames, in_dc)
             for di, diff in enumerate(diffs):
-                frames = []
-                total_valid = 0
-                tps: list[float] = []
-                for f, (g, d) in enumerate(zip(g_list, d_list, strict=True)):
-                    ig_gt, ig_det, nv = _kitti_clean(g, d, cls, diff)
-                    total_valid += nv
-                    keep = np.flatnonzero(ig_det != -1)
-                    ov = ovs[f][keep]
-                    sc = d.scores[keep]
-                    igd = ig_det[keep]
-                    dco = dc_ov[f]
-                    in_dc = None if dco is None else (dco[keep] > min_ov).any(axis=1)
-                    frames.append((ov, ig_gt, igd, sc, in_dc))
-                    tps += _tp_scores(ov, ig_gt, igd, sc, min_ov)
-                nvalid[ci, di] = total_valid
-                thr = kitti_thresholds(tps, total_valid) if total_valid > 0 else np.zeros(0)
+                ig_gt, ig_det, nv = clean_flags(ks, cls, diff)
+                nvalid[ci, di] = nv
+                if nv == 0:
+                    continue
+                pb = pb0.with_flags(ig_gt, ig_det, g_rows, d_rows)
+                thr = kitti_thresholds(match_tp_scores(pb, min_ov), nv)
                 if len(thr) == 0:
                     continue
-                pr = np.zeros((len(thr), 3), dtype=np.int64)
-                for ov, ig_gt, igd, sc, in_dc in frames:
-                    if len(sc) == 0 and not (ig_gt == 0).any():
-                        continue
-                    pr += _counts(ov, ig_gt, igd, sc, in_dc, min_ov, thr)
-                tp, fp, fn = pr[:, 0].astype(float), pr[:, 1].astype(float), pr[:, 2]
+                pr = match_counts(pb, min_ov, thr)
+                tp, fp, fn = pr[:, 0], pr[:, 1], pr[:, 2]
                 with np.errstate(divide="ignore", invalid="ignore"):
                     p = np.where(tp + fp > 0, tp / (tp + fp), 0.0)
                     r = np.where(tp + fn > 0, tp / (tp + fn), 0.0)
+                    o = np.where(tp + fp > 0, pr[:, 3] / (tp + fp), 0.0)
                 k = len(thr)
                 prec[ci, mi, di, :k] = np.maximum.accumulate(p[::-1])[::-1]
                 rec[ci, mi, di, :k] = np.maximum.accumulate(r[::-1])[::-1]
+                if aos is not None and met == "bbox":
+                    aos[ci, di, :k] = np.maximum.accumulate(o[::-1])[::-1]
     return KittiResult(
         classes=classes,
         metrics=metrics,
@@ -351,6 +612,52 @@ def kitti_eval(
         ap_r40=kitti_ap_r40(prec),
         ap_r11=kitti_ap_r11(prec),
         num_valid_gt=nvalid,
+        aos=aos,
+        aos_r40=None if aos is None else kitti_ap_r40(aos),
+        aos_r11=None if aos is None else kitti_ap_r11(aos),
     )
 
 
+def _rows_by_frame(rows: NDArray[np.int64], frame: NDArray[np.int64],
+                   frames: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(len(frames), W) flat rows of each frame in ``frames`` (ascending), -1 padded."""
+    pos = np.searchsorted(frames, frame[rows])
+    cnt = np.bincount(pos, minlength=len(frames))
+    w = int(cnt.max()) if len(cnt) else 0
+    start = np.concatenate([[0], np.cumsum(cnt)])
+    rank = np.arange(len(rows)) - start[pos]
+    out = np.full((len(frames), w), -1, dtype=np.int64)
+    out[pos, rank] = rows
+    return out
+
+
+def _problem_frames(ks: KittiSet, buf: NDArray[np.float32], base: NDArray[np.int64],
+                    g_rows: NDArray[np.int64], d_rows: NDArray[np.int64],
+                    frames: NDArray[np.int64], in_dc: NDArray[np.bool_]) -> _Problem:
+    """The padded `_Problem` of ``frames`` with their candidate rows (-1 pad); the flags
+    are all -1 until `_Problem.with_flags`."""
+    f = frames
+    gl = np.where(g_rows >= 0, g_rows - ks.g_off[f][:, None], 0)
+    dl = np.where(d_rows >= 0, d_rows - ks.d_off[f][:, None], 0)
+    m_f = (ks.g_off[f + 1] - ks.g_off[f])[:, None, None]
+    idx = base[f][:, None, None] + dl[:, :, None] * m_f + gl[:, None, :]
+    pad = (d_rows < 0)[:, :, None] | (g_rows < 0)[:, None, :]
+    idx = np.where(pad, len(buf) - 1, idx)
+    gd = np.maximum(g_rows, 0)
+    dd = np.maximum(d_rows, 0)
+    alpha_d = ks.d_alpha if ks.d_alpha is not None else np.zeros(len(ks.d_score))
+
+    def take(a: NDArray[Any], rows: NDArray[np.int64], fill: Any) -> NDArray[Any]:
+        if len(a) == 0:
+            return np.full(rows.shape, fill, dtype=np.asarray(fill).dtype)
+        return np.where(rows >= 0, a[np.maximum(rows, 0)], fill)
+
+    return _Problem(
+        ov=buf[idx].astype(np.float64),
+        ig_gt=np.full(g_rows.shape, -1, dtype=np.int8),
+        ig_det=np.full(d_rows.shape, -1, dtype=np.int8),
+        score=take(ks.d_score, d_rows, -np.inf),
+        in_dc=take(in_dc, d_rows, False),
+        alpha_gt=take(ks.g_alpha, gd, 0.0),
+        alpha_det=take(alpha_d, dd, 0.0),
+    )
