@@ -1,30 +1,57 @@
-"""``fnp eval PRED_DIR GT_DIR``: KITTI AP of a folder of result files.
+"""``fnp eval``: KITTI AP of a folder of result files, or nuScenes metrics of a results JSON.
 
-``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--classes Car Pedestrian ...]
-[--metric kitti] [--overlaps strict|loose] [--frames ID ...]``
+KITTI: ``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--split-file FILE]
+[--classes Car Pedestrian ...] [--overlaps strict|loose] [--frames ID ...] [--json OUT]``
 
 * ``PRED_DIR``: one KITTI result file per frame, ``<id>.txt``, 16 columns (the
   15 label columns and a score; ``fnp seek --out`` writes them). A frame
-  without a file counts as "no detections"; 15-column files get score 1.
+  without a file counts as "no detections" (a warning lists them); 15-column
+  files get score 1.
 * ``GT_DIR``: the ``label_2`` folder (or its parent ``training/`` folder).
-  Every ``<id>.txt`` in it is a frame (``--frames`` picks some).
+  The frames are ``--frames``, else the ids of ``--split-file`` (an ImageSets
+  file such as ``ImageSets/val.txt``: one id per line), else every
+  ``<id>.txt`` in it.
 * ``--calib-dir``: the ``calib`` folder (default: ``GT_DIR/../calib``, or
   ``GT_DIR/calib`` when GT_DIR is the split folder). The calib turns the camera
   boxes into LiDAR boxes for the IoUs. Without calib files, a fixed axis swap
   is used: the BEV and 3D IoUs are the same (both sides use the same rigid
   transform), so AP does not change.
+* A prediction row with a zero or negative size (h, w, l <= 0, or a 2D box
+  with x2 <= x1 or y2 <= y1) is kept as a detection that matches nothing (IoU 0,
+  as in OpenPCDet's kernels), so it counts as a false positive; a warning names
+  the files and lines.
 
-Prints `fnp.eval.kitti_eval`'s table: 2D bbox, BEV and 3D AP, R11 and R40, per
-difficulty (Easy / Moderate / Hard), at the strict (Car 0.7, Pedestrian /
-Cyclist 0.5) or loose (0.5 / 0.25) overlaps. ``--metric kitti`` is the only
-metric for KITTI folders (nuScenes results are JSON, see ``fnp seek``).
+Prints `fnp.eval.kitti_eval`'s table: 2D bbox, BEV and 3D AP, R11 and R40, and
+AOS (when the results carry alphas), per difficulty, at the strict (Car 0.7,
+Pedestrian / Cyclist 0.5) or loose (0.5 / 0.25) overlaps; "n/a" for a class
+without valid GT.
+
+nuScenes: ``fnp eval --nuscenes INFO --results FILE [--split setting1]
+[--json OUT] [--version v1.0-mini] [--eval-set mini_val] [--nds auto]``
+
+* ``INFO``: the GT. An mmdetection3d v1.x or OpenPCDet info file of the
+  validation samples (``.pkl`` files are pickles: unpickling runs code, so open
+  only info files you trust), or a nuScenes dataroot folder (``--version``,
+  ``--eval-set``; read from its JSON tables without the devkit).
+* ``--results``: a devkit results JSON (``results_nusc.json``, as ``fnp seek
+  --nuscenes`` and ``fnp predict`` write it). Its samples must be the GT's.
+* Metrics as nuscenes-devkit's ``DetectionEval`` (detection_cvpr_2019): mAP over
+  the ten classes and four distance thresholds, ATE / ASE / AOE / AVE / AAE,
+  and NDS: the official one when the results have velocities and the GT has
+  velocities and attributes, else a labelled variant (``--nds`` forces one;
+  docs/evaluation.md). Plus AP_B / AP_N of ``--split`` and AR_N (class-agnostic
+  recall of the novel classes at 3D IoU 0.3 / 0.5 / 0.7, mean).
+
+``--json OUT`` writes the numbers (keys in docs/evaluation.md) atomically.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +61,7 @@ DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 
 # velo (x fwd, y left, z up) -> camera (x right, y down, z fwd); used without calib files
 _AXIS_SWAP = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])
+_LIST = 10  # ids / lines named in a warning
 
 
 def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
@@ -51,37 +79,106 @@ def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("pred_dir", type=Path, metavar="PRED_DIR",
-                   help="KITTI result files <id>.txt with a 16th score column")  # fmt: skip
-    p.add_argument("gt_dir", type=Path, metavar="GT_DIR",
-                   help="the GT label_2 folder (or the training/ folder holding it)")  # fmt: skip
+    p.add_argument("pred_dir", type=Path, metavar="PRED_DIR", nargs="?",
+                   help="KITTI: result files <id>.txt with a 16th score column")  # fmt: skip
+    p.add_argument("gt_dir", type=Path, metavar="GT_DIR", nargs="?",
+                   help="KITTI: the GT label_2 folder (or the training/ folder holding it)")  # fmt: skip
     p.add_argument("--calib-dir", type=Path, metavar="DIR",
-                   help="calib folder (default: next to label_2)")  # fmt: skip
+                   help="KITTI: calib folder (default: next to label_2)")  # fmt: skip
+    p.add_argument("--split-file", type=Path, metavar="FILE",
+                   help="KITTI: ImageSets file (one frame id per line) choosing the frames")  # fmt: skip
     p.add_argument("--classes", nargs="+", default=["Car", "Pedestrian", "Cyclist"],
                    metavar="CLASS", help="KITTI classes (default: Car Pedestrian Cyclist)")  # fmt: skip
     p.add_argument("--metric", choices=("kitti",), default="kitti",
-                   help="kitti: KITTI AP R11/R40, bbox/BEV/3D (default)")  # fmt: skip
+                   help="kitti: KITTI AP R11/R40, bbox/BEV/3D, AOS (default)")  # fmt: skip
     p.add_argument("--overlaps", choices=("strict", "loose"), default="strict",
-                   help="IoU thresholds: strict (Car 0.7) or loose (Car 0.5) (default: strict)")  # fmt: skip
-    p.add_argument("--frames", nargs="+", metavar="ID", help="frame ids (default: every GT file)")
+                   help="KITTI IoU thresholds: strict (Car 0.7) or loose (Car 0.5)")  # fmt: skip
+    p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids (default: every GT file)")
+    p.add_argument("--nuscenes", type=Path, metavar="INFO",
+                   help="nuScenes GT: an info file (.pkl is unpickled: trusted files only) or a "
+                        "dataroot folder")  # fmt: skip
+    p.add_argument("--results", type=Path, metavar="FILE", help="nuScenes results JSON to evaluate")
+    p.add_argument("--split", default="setting1", metavar="SETTING",
+                   help="base/novel split for AP_B / AP_N / AR_N (setting1, setting2, setting3; "
+                        "default setting1)")  # fmt: skip
+    p.add_argument("--version", default="v1.0-mini",
+                   help="dataroot version folder (default v1.0-mini)")  # fmt: skip
+    p.add_argument("--eval-set", default=None,
+                   help="dataroot split (default: mini_val for a mini version, else val)")  # fmt: skip
+    p.add_argument("--nds", default="auto",
+                   choices=("auto", "official", "no_vel", "no_attr", "no_vel_attr"),
+                   help="NDS variant (default auto: the richest the inputs support)")  # fmt: skip
+    p.add_argument("--json", type=Path, metavar="OUT", help="also write the metrics as JSON")
+
+
+def _write_json(path: Path, payload: dict[str, Any]) -> None:
+    from fnp.io import atomic_write_text
+
+    atomic_write_text(path, json.dumps(payload, indent=1, allow_nan=False) + "\n")
+    print(f"fnp eval: wrote {path}")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.nuscenes is not None or args.results is not None:
+        if args.pred_dir is not None or args.gt_dir is not None:
+            raise ValueError("fnp eval: give either PRED_DIR GT_DIR (KITTI) or --nuscenes INFO "
+                             "--results FILE, not both")
+        if args.nuscenes is None or args.results is None:
+            raise ValueError("fnp eval: --nuscenes INFO and --results FILE go together")
+        return _run_nuscenes(args)
+    if args.pred_dir is None or args.gt_dir is None:
+        raise ValueError("fnp eval: expected PRED_DIR GT_DIR (KITTI) or --nuscenes INFO "
+                         "--results FILE")
+    return _run_kitti(args)
+
+
+def _read_ids(path: Path) -> list[str]:
+    if not path.is_file():
+        raise FileNotFoundError(f"split file not found: {path}")
+    ids = []
+    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
+        s = line.strip()
+        if not s:
+            continue
+        if not s.isdigit():
+            raise ValueError(f"{path}:{lineno}: expected a frame id (digits), got {s!r}")
+        ids.append(f"{int(s):06d}")
+    if not ids:
+        raise ValueError(f"{path}: no frame ids")
+    return ids
+
+
+def _degenerate_lines(path: Path, d: Any) -> list[int]:
+    """File line numbers (1-based) of the rows with a zero / negative 3D size or 2D box."""
+    bad = ((d.kitti7[:, :3] <= 0).any(axis=1)
+           | (d.boxes2d[:, 2] <= d.boxes2d[:, 0]) | (d.boxes2d[:, 3] <= d.boxes2d[:, 1]))
+    bad &= np.array([n != "DontCare" for n in d.names], dtype=bool)
+    if not bad.any():
+        return []
+    lines = [i for i, ln in enumerate(path.read_text().splitlines(), start=1) if ln.split()]
+    return [lines[i] for i in np.flatnonzero(bad)]
+
+
+def _run_kitti(args: argparse.Namespace) -> int:
     from fnp.data import kitti
     from fnp.eval import KITTI_OVERLAPS, KittiDet, KittiGT, kitti_eval
+    from fnp.progress import progress
 
     label_dir, calib_dir = _dirs(args.gt_dir, args.calib_dir)
     if not args.pred_dir.is_dir():
         raise FileNotFoundError(f"prediction folder not found: {args.pred_dir}")
     if args.frames:
         ids = [f"{int(i):06d}" if i.isdigit() else i for i in args.frames]
-        missing = [i for i in ids if not (label_dir / f"{i}.txt").is_file()]
-        if missing:
-            raise FileNotFoundError(f"no GT label file for frame(s) {missing} in {label_dir}")
+    elif args.split_file is not None:
+        ids = _read_ids(args.split_file)
     else:
         ids = sorted(p.stem for p in label_dir.glob("*.txt"))
     if not ids:
         raise FileNotFoundError(f"no GT label files in {label_dir}")
+    missing = [i for i in ids if not (label_dir / f"{i}.txt").is_file()]
+    if missing:
+        raise FileNotFoundError(f"no GT label file for {len(missing)} frame(s) "
+                                f"{missing[:_LIST]} in {label_dir}")
     table = KITTI_OVERLAPS[args.overlaps]
     unknown = [c for c in args.classes if c not in table]
     if unknown:
@@ -89,8 +186,11 @@ def run(args: argparse.Namespace) -> int:
     fallback = kitti.KittiCalib(np.hstack([np.eye(3) * 700.0, np.zeros((3, 1))]), np.eye(3),
                                 _AXIS_SWAP)
     gts, dets = [], []
-    n_pred_files = n_pred = 0
-    for fid in ids:
+    n_pred = 0
+    no_pred: list[str] = []
+    degenerate: list[str] = []
+    n_degenerate = 0
+    for fid in progress(ids, "fnp eval: reading"):
         calib = fallback
         if calib_dir is not None:
             cpath = calib_dir / f"{fid}.txt"
@@ -98,23 +198,79 @@ def run(args: argparse.Namespace) -> int:
                 raise FileNotFoundError(f"calib file not found: {cpath}")
             calib = kitti.read_calib(cpath)
         g = kitti.read_labels(label_dir / f"{fid}.txt", calib)
-        gts.append(KittiGT(g.names, g.boxes2d, np.nan_to_num(g.boxes), g.truncated, g.occluded))
+        gts.append(KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded, alpha=g.alpha))
         ppath = args.pred_dir / f"{fid}.txt"
         if ppath.is_file():
-            n_pred_files += 1
             d = kitti.read_labels(ppath, calib)
             n_pred += len(d)
+            bad = _degenerate_lines(ppath, d)
+            n_degenerate += len(bad)
+            degenerate += [f"{ppath}:{ln}" for ln in bad[: max(0, _LIST - len(degenerate))]]
             scores = d.scores if d.scores is not None else np.ones(len(d))
-            dets.append(KittiDet(d.names, d.boxes2d, np.nan_to_num(d.boxes), scores))
+            dets.append(KittiDet(d.names, d.boxes2d, d.boxes, scores, alpha=d.alpha))
         else:
-            dets.append(KittiDet([], np.zeros((0, 4)), np.zeros((0, 7)), np.zeros(0)))
+            no_pred.append(fid)
+            dets.append(KittiDet([], np.zeros((0, 4)), np.zeros((0, 7)), np.zeros(0),
+                                 alpha=np.zeros(0)))
     res = kitti_eval(gts, dets, classes=args.classes, overlaps=args.overlaps)
     note = "" if calib_dir is not None else " (no calib folder: fixed axis swap, same IoUs)"
-    print(f"fnp eval: {len(ids)} frames, {n_pred_files} prediction files, {n_pred} predictions, "
+    n_files = len(ids) - len(no_pred)
+    print(f"fnp eval: {len(ids)} frames, {n_files} prediction files, {n_pred} predictions, "
           f"GT {label_dir}{note}")
     print(res.format())
-    if n_pred_files == 0:
-        print(f"fnp eval: warning: no prediction file in {args.pred_dir} matches a GT frame",
+    if no_pred:
+        more = f" (and {len(no_pred) - _LIST} more)" if len(no_pred) > _LIST else ""
+        print(f"fnp eval: warning: {len(no_pred)} GT frame(s) have no prediction file in "
+              f"{args.pred_dir}, counted as no detections: {', '.join(no_pred[:_LIST])}{more}",
               file=sys.stderr)
+    if n_degenerate:
+        print(f"fnp eval: warning: {n_degenerate} prediction row(s) with a zero or negative "
+              f"size, kept as detections that match nothing: {', '.join(degenerate)}"
+              f"{' ...' if n_degenerate > len(degenerate) else ''}", file=sys.stderr)
+    if args.json is not None:
+        _write_json(args.json, {
+            "dataset": "kitti", "frames": len(ids), "prediction_files": n_files,
+            "predictions": n_pred, "frames_without_predictions": no_pred,
+            "degenerate_predictions": n_degenerate, "overlaps": args.overlaps,
+            "classes": res.to_dict(),
+        })
     return 0
 
+
+def _run_nuscenes(args: argparse.Namespace) -> int:
+    from fnp.classes import SPLITS
+    from fnp.data.nuscenes_results import read_results
+    from fnp.eval import ar_novel, nusc_filter, nuscenes_eval, split_ap
+    from fnp.eval.nuscenes_files import load_gt, results_frames
+
+    if args.split not in SPLITS:
+        raise ValueError(f"--split: expected one of {sorted(SPLITS)}, got {args.split!r}")
+    if not args.nuscenes.exists():
+        raise FileNotFoundError(f"--nuscenes: no such info file or dataroot: {args.nuscenes}")
+    gt = load_gt(args.nuscenes, args.version, args.eval_set)
+    res_file = read_results(args.results)
+    tokens, g, d = results_frames(res_file, gt)
+    res = nuscenes_eval(g, d, nds_variant=args.nds)
+    sp = split_ap(res, args.split)
+    gf, df = nusc_filter(g, d)
+    arn = ar_novel(gf, df, args.split)
+    print(f"fnp eval: {len(tokens)} samples, {res_file.num_boxes} predicted boxes, "
+          f"GT {gt.source}")
+    print(res.format())
+    print(sp.format())
+    print(arn.format())
+    if args.json is not None:
+        out = res.to_dict()
+        out.update({
+            "dataset": "nuscenes",
+            "samples": len(tokens),
+            "split": args.split,
+            "AP_B": None if not np.isfinite(sp.ap_b) else sp.ap_b,
+            "AP_N": None if not np.isfinite(sp.ap_n) else sp.ap_n,
+            "AR_N": None if not np.isfinite(arn.ar_n) else arn.ar_n,
+            "AR_N_thresholds": {f"{t:g}": float(r) for t, r in
+                                zip(arn.thresholds, arn.recall, strict=True)},
+            "meta": res_file.meta,
+        })
+        _write_json(args.json, out)
+    return 0
