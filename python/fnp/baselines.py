@@ -2,7 +2,7 @@
 
 `cluster_seek` is the paper's Baseline III, "Top-down Clustering", in its
 frustum form (the authors' ``FrustumOV3DET`` / ``FrustumDBSCAN`` heads,
-``../shared/docs/REFERENCE.md`` section 4): per 2D box, cluster the LiDAR points
+``docs/reference.md`` section 4): per 2D box, cluster the LiDAR points
 of its frustum and fit a box to the largest cluster. It takes the same inputs
 as `fnp.seek` and returns the same `fnp.SeekResult` (one row per input 2D box,
 in input order, ``valid`` and ``reason`` per row), so the two can be evaluated
@@ -285,16 +285,10 @@ def cluster_seek(
         A `fnp.SeekResult`, one row per input box, in input order.
 
     Raises:
-        ImportError: scikit-learn is not installed.
+        fnp.deps.MissingDependency: scikit-learn is not installed (``fnp[baselines]``).
         ValueError: an argument has the wrong shape or value (named).
     """
-    try:
-        DBSCAN = require("sklearn.cluster", "baselines", "the clustering baseline").DBSCAN
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "fnp.baselines.cluster_seek needs scikit-learn (pip install scikit-learn, "
-            "or fnp[test]); fnp.seek does not"
-        ) from e
+    DBSCAN = require("sklearn.cluster", "baselines", "fnp.baselines.cluster_seek").DBSCAN
 
     cfg = config if config is not None else ClusterConfig()
     rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)

@@ -110,7 +110,7 @@ KITTI_TYPES: tuple[str, ...] = (
 KITTI_EVAL_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist", "Van", "Person_sitting", "Truck")
 
 #: OpenPCDet's nuScenes multi-head anchor sizes (l, w, h) in metres, in the
-#: authors' class order (cbgs_pp_multihead.yaml; REFERENCE.md 1.3).
+#: authors' class order (cbgs_pp_multihead.yaml; docs/reference.md 1.3).
 NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
     "car": (4.63, 1.97, 1.74),
     "truck": (6.93, 2.51, 2.84),
@@ -125,7 +125,7 @@ NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
 }
 
 #: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
-#: Cyclist; the authors' KITTI port (REFERENCE.md 1.3) for the other classes.
+#: Cyclist; the authors' KITTI port (docs/reference.md 1.3, 1.7) for the other classes.
 KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Car": (3.9, 1.6, 1.56),
     "Pedestrian": (0.8, 0.6, 1.73),

@@ -7,7 +7,7 @@ score ``density_weight * n / max n + iou_weight * IoU`` (the search itself is
 anchors, the 2D pre-filters (score threshold, per-camera class-aware NMS), an
 optional cross-camera BEV NMS and the result container.
 
-Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
+Two presets (``docs/reference.md`` sections 1, 2 and 8):
 
 * `SeekerConfig.reference()` reproduces the authors' nuScenes configuration,
   quirks included: 6 depths x 10 headings over [0, pi] *inclusive* (0 and pi
@@ -15,7 +15,7 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   depth quantiles clamped to [2, 50] m, range gate 50 m, IoU gate 0.3,
   alpha = 1, inside margin 1e-5 (their GPU op), 2D NMS 0.4, 2D score >= 0.45,
   the clamped projection and the mid-frustum height.
-* `SeekerConfig.fixed()` (the default) repairs what section 8 lists: 12
+* `SeekerConfig.fixed()` (the default) repairs what docs/reference.md section 8 lists: 12
   headings over [0, pi) without the duplicate, the paper's 4 scales over
   [0.957, 1.2], near-plane clipping in the projection, and a ground-aware
   height (box bottom on the local ground instead of mid-frustum, road returns
@@ -26,7 +26,7 @@ Two presets (``../shared/docs/REFERENCE.md`` sections 1, 2 and 8):
   projected size scales with 1 / depth); and the range gate is 70 m instead
   of 50 m (KITTI labels objects to 80 m). An L-shape fit of the chosen box
   to its object points (``refine=True``) is available but off: it did not
-  help on the real frames (README). The README measures each difference.
+  help on the real frames (docs/results.md), which measures each difference.
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ class SeekerConfig:
 
     @classmethod
     def reference(cls) -> SeekerConfig:
-        """The authors' nuScenes seeker configuration, exactly (REFERENCE.md 0-2)."""
+        """The authors' nuScenes seeker configuration, exactly (docs/reference.md sections 0-2)."""
         return cls(
             depth_steps=6,
             scales=(0.957,),
