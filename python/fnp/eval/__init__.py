@@ -9,8 +9,10 @@ are (K, 4) ``[x1, y1, x2, y2]`` pixels. All AP / recall values are fractions in 
 
 Modules: `fnp.eval.frames` (per-frame inputs), `fnp.eval.kitti` (OpenPCDet's KITTI
 evaluation), `fnp.eval.nuscenes` (the devkit's detection metrics on arrays, AP_B / AP_N),
-`fnp.eval.recall` (AR_N, recall by range). Every public name is re-exported here, so
-``from fnp.eval import kitti_eval`` works. The class lists live in `fnp.classes`.
+`fnp.eval.nuscenes_files` (GT from info files or a dataroot, results files, in the
+global frame as ``DetectionEval`` sees them), `fnp.eval.recall` (AR_N, recall by range).
+Every public name is re-exported here, so ``from fnp.eval import kitti_eval`` works. The
+class lists live in `fnp.classes`.
 """
 
 from __future__ import annotations
@@ -32,12 +34,15 @@ from fnp.eval.kitti import (
     kitti_thresholds,
 )
 from fnp.eval.nuscenes import (
+    NDS_VARIANTS,
+    NUSC_ALL_TP_METRICS,
     NUSC_CLASS_RANGE,
     NUSC_DIST_THS,
     NUSC_TP_METRICS,
     NuscMetricData,
     NuscResult,
     SplitAPResult,
+    nds,
     nusc_accumulate,
     nusc_calc_ap,
     nusc_calc_tp,
@@ -45,6 +50,7 @@ from fnp.eval.nuscenes import (
     nuscenes_eval,
     split_ap,
 )
+from fnp.eval.nuscenes_files import NuscenesGT, load_gt, results_frames
 from fnp.eval.recall import (
     RangeRecallResult,
     RecallResult,
@@ -66,12 +72,15 @@ __all__ = [
     "MAX_OCCLUSION",
     "MAX_TRUNCATION",
     "MIN_HEIGHT",
+    "NDS_VARIANTS",
+    "NUSC_ALL_TP_METRICS",
     "NUSC_CLASSES",
     "NUSC_CLASS_RANGE",
     "NUSC_DIST_THS",
     "NUSC_TP_METRICS",
     "NuscMetricData",
     "NuscResult",
+    "NuscenesGT",
     "RangeRecallResult",
     "RecallResult",
     "SPLITS",
@@ -82,11 +91,14 @@ __all__ = [
     "kitti_ap_r40",
     "kitti_eval",
     "kitti_thresholds",
+    "load_gt",
+    "nds",
     "nusc_accumulate",
     "nusc_calc_ap",
     "nusc_calc_tp",
     "nusc_filter",
     "nuscenes_eval",
     "recall_by_range",
+    "results_frames",
     "split_ap",
 ]

@@ -204,7 +204,8 @@ def valid_boxes2d(b: F64) -> NDArray[np.bool_]:
 
 def valid_boxes3d(b: F64) -> NDArray[np.bool_]:
     """(N,) rows of (N, 7) boxes that are finite with dx, dy, dz > 0."""
-    return np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1)
+    ok: NDArray[np.bool_] = np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1)
+    return ok
 
 
 _CHUNK = 8  # frames per kernel call: all-pairs within the chunk, the diagonal blocks kept

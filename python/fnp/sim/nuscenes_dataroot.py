@@ -144,7 +144,7 @@ def _rz(yaw: float) -> F64:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _T(R: F64, t: Sequence[float]) -> F64:
+def _T(R: F64, t: Sequence[float] | F64) -> F64:
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
@@ -415,10 +415,10 @@ def write_dataroot(
             "first_sample_token": sample_toks[0], "last_sample_token": sample_toks[-1],
         })
     # next links of the annotation chains
-    by_tok = {a["token"]: a for a in tables["sample_annotation"]}
-    for a in tables["sample_annotation"]:
-        if a["prev"]:
-            by_tok[a["prev"]]["next"] = a["token"]
+    by_tok = {r["token"]: r for r in tables["sample_annotation"]}
+    for r in tables["sample_annotation"]:
+        if r["prev"]:
+            by_tok[r["prev"]]["next"] = r["token"]
     for name, rows in tables.items():
         atomic_write_text(vdir / f"{name}.json", json.dumps(rows, indent=0))
     if splits is not None:

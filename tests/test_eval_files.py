@@ -1,0 +1,234 @@
+"""Synthetic nuScenes dataroot, GT loading (dataroot / mmdet3d info / OpenPCDet info) and the
+``fnp eval`` command (nuScenes and KITTI). No nuscenes-devkit needed (tests/devkit has the
+cross-check against the official evaluation)."""
+
+from __future__ import annotations
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+
+from fnp import cli
+from fnp.classes import NUSC_CLASSES
+from fnp.data.nuscenes_results import SampleDetections, write_results
+from fnp.eval import nuscenes_eval
+from fnp.eval.nuscenes_files import load_gt, results_frames
+from fnp.sim.nuscenes_dataroot import write_dataroot
+
+
+@pytest.fixture(scope="module")
+def ds(tmp_path_factory):
+    return write_dataroot(tmp_path_factory.mktemp("nusc"), n_scenes=2, samples_per_scene=3, seed=4)
+
+
+def _perfect(ds, attributes=True):
+    """The GT of every eval keyframe that has LiDAR points, as detections."""
+    out = []
+    for s in ds.eval_samples():
+        k = s.num_lidar_pts > 0
+        out.append(SampleDetections(
+            s.token, s.boxes[k], np.linspace(0.9, 0.5, int(k.sum())),
+            list(np.asarray(s.names)[k]), s.lidar2ego, s.ego2global, velocity=s.velocity[k],
+            attributes=list(np.asarray(s.attributes)[k]) if attributes else None))
+    return out
+
+
+def test_dataroot_tables_link_up(ds):
+    v = ds.root / ds.version
+    tabs = {p.stem: json.loads(p.read_text()) for p in v.glob("*.json")}
+    assert set(tabs) >= {"scene", "sample", "sample_data", "ego_pose", "calibrated_sensor",
+                         "sensor", "sample_annotation", "instance", "category", "attribute",
+                         "visibility", "log", "map"}
+    tok = {n: {r["token"] for r in rows} for n, rows in tabs.items()}
+    for sd in tabs["sample_data"]:
+        assert sd["sample_token"] in tok["sample"] and sd["ego_pose_token"] in tok["ego_pose"]
+        assert sd["calibrated_sensor_token"] in tok["calibrated_sensor"]
+        assert (ds.root / sd["filename"]).is_file() or sd["fileformat"] == "jpg"
+    anns = {a["token"]: a for a in tabs["sample_annotation"]}
+    for a in anns.values():
+        assert a["next"] == "" or anns[a["next"]]["prev"] == a["token"]
+        assert a["instance_token"] in tok["instance"]
+    assert {log for m in tabs["map"] for log in m["log_tokens"]} == tok["log"]
+    assert (ds.root / tabs["map"][0]["filename"]).is_file()
+    assert [s["name"] for s in tabs["scene"]] == ["scene-0103", "scene-0916"]
+    # LiDAR files are (x, y, z, intensity, ring) float32 and hold the objects' points
+    s = ds.samples[1]
+    pts = np.fromfile(s.lidar_path, dtype="<f4").reshape(-1, 5)
+    import fnp
+
+    counts = fnp.points_in_boxes(pts[:, :3], s.boxes.astype(np.float32), margin=0.05)
+    # points move with their box, so a box holds (at least most of) its own points
+    assert (counts >= 0.9 * s.num_lidar_pts).mean() > 0.9
+
+
+def test_dataroot_gt_equals_info_gt_and_velocities(ds):
+    a = load_gt(ds.root, ds.version, "mini_val")
+    b = load_gt(ds.info_path)
+    assert a.tokens == b.tokens == [s.token for s in ds.eval_samples()]
+    for t in a.tokens:
+        ga, gb = a.frames[t], b.frames[t]
+        assert ga.names.tolist() == gb.names.tolist()
+        np.testing.assert_allclose(ga.boxes[:, :6], gb.boxes[:, :6], atol=1e-6)
+        dyaw = (ga.boxes[:, 6] - gb.boxes[:, 6] + np.pi) % (2 * np.pi) - np.pi
+        np.testing.assert_allclose(dyaw, 0.0, atol=1e-6)
+        np.testing.assert_allclose(ga.ego_dist, gb.ego_dist, atol=1e-6)
+        # the devkit-style finite-difference velocity equals the simulated one (constant motion)
+        np.testing.assert_allclose(ga.velocity, gb.velocity, atol=1e-5)
+    assert a.has_attributes and not b.has_attributes
+
+
+def test_perfect_results_cli(ds, tmp_path, capsys):
+    results = tmp_path / "results_nusc.json"
+    write_results(results, _perfect(ds))
+    out = tmp_path / "m.json"
+    assert cli.main(["eval", "--nuscenes", str(ds.root), "--results", str(results),
+                     "--json", str(out), "--split", "setting2"]) == 0
+    text = capsys.readouterr().out
+    assert "official NDS" in text and "AP_N" in text and "AR_N" in text
+    js = json.loads(out.read_text())
+    gt = load_gt(ds.root)
+    present = {c for g in gt.frames.values() for c, n in zip(g.names, g.num_pts, strict=True)
+               if n > 0}
+    for c in NUSC_CLASSES:
+        assert js["per_class"][c]["AP"] == pytest.approx(1.0 if c in present else 0.0), c
+    assert js["mAP"] == pytest.approx(len(present) / 10)
+    assert js["NDS_variant"] == "official"
+    assert js["tp_errors"]["trans_err"] < 1e-6 + (10 - len(present)) / 10
+    assert js["split"] == "setting2" and js["AR_N"] is not None
+    assert set(js) >= {"mAP", "NDS", "per_class", "tp_errors", "AP_B", "AP_N", "AR_N"}
+    # the info file as GT: same mAP, attributes unknown -> the no_attr variant
+    assert cli.main(["eval", "--nuscenes", str(ds.info_path), "--results", str(results),
+                     "--json", str(out)]) == 0
+    js2 = json.loads(out.read_text())
+    assert js2["mAP"] == pytest.approx(js["mAP"]) and js2["NDS_variant"] == "no_attr"
+
+
+def test_openpcdet_info_gt(ds, tmp_path):
+    """An OpenPCDet-style info list of the same keyframes gives the same GT frames."""
+    infos = []
+    for s in ds.eval_samples():
+        keep = s.num_lidar_pts > 0  # OpenPCDet keeps lidar + radar > 0 only
+        infos.append({
+            "token": s.token,
+            "ref_from_car": np.linalg.inv(s.lidar2ego),
+            "car_from_global": np.linalg.inv(s.ego2global),
+            "gt_boxes": np.column_stack([s.boxes, s.velocity])[keep],
+            "gt_names": np.asarray(s.names)[keep],
+            "num_lidar_pts": s.num_lidar_pts[keep], "num_radar_pts": np.zeros(int(keep.sum())),
+        })
+    p = tmp_path / "nuscenes_infos_10sweeps_val.pkl"
+    p.write_bytes(pickle.dumps(infos))
+    a, b = load_gt(p), load_gt(ds.info_path)
+    for t in a.tokens:
+        keep = b.frames[t].num_pts > 0
+        np.testing.assert_allclose(a.frames[t].boxes, b.frames[t].boxes[keep], atol=1e-9)
+
+
+def test_results_errors(ds, tmp_path, capsys):
+    results = tmp_path / "r.json"
+    dets = _perfect(ds)
+    write_results(results, dets[:-1])  # one sample short
+    assert cli.main(["eval", "--nuscenes", str(ds.root), "--results", str(results)]) == 1
+    assert "samples differ" in capsys.readouterr().err
+    data = json.loads(json.dumps({"meta": {}, "results": {d.token: [] for d in dets}}))
+    tok = dets[0].token
+    data["results"][tok] = [{"sample_token": tok, "translation": [0, 0, 0], "size": [1, 0, 1],
+                             "rotation": [1, 0, 0, 0], "velocity": [0, 0],
+                             "detection_name": "car", "detection_score": 0.3,
+                             "attribute_name": ""}]
+    results.write_text(json.dumps(data))
+    assert cli.main(["eval", "--nuscenes", str(ds.root), "--results", str(results)]) == 1
+    err = capsys.readouterr().err
+    assert f"results['{tok}'][0].size" in err and len(err.strip().splitlines()) == 1
+    assert cli.main(["eval", "--nuscenes", str(ds.root)]) == 1
+    assert "go together" in capsys.readouterr().err
+    assert cli.main(["eval"]) == 1
+
+
+def test_nds_variants_by_input(ds, tmp_path):
+    results = tmp_path / "r.json"
+    with pytest.warns(UserWarning, match="mAVE"):
+        write_results(results, [SampleDetections(d.token, d.boxes, d.scores, d.names, d.lidar2ego,
+                                                 d.ego2global) for d in _perfect(ds)])
+    gt = load_gt(ds.root)
+    res = nuscenes_eval(*results_frames(results, gt)[1:])
+    assert res.nds_variant == "no_vel"
+    assert res.nds == pytest.approx((5 * res.mean_ap + sum(
+        max(0.0, 1 - res.mean_tp_errors[m]) for m in ("trans_err", "scale_err", "orient_err",
+                                                      "attr_err"))) / 9)
+    forced = nuscenes_eval(*results_frames(results, gt)[1:], nds_variant="official")
+    assert forced.nds == pytest.approx(forced.nds_devkit)
+    with pytest.raises(ValueError, match="nds_variant"):
+        nuscenes_eval(*results_frames(results, gt)[1:], nds_variant="nope")
+
+
+def test_write_dataroot_errors(tmp_path):
+    from fnp.sim import make_frame
+
+    with pytest.raises(ValueError, match="nuScenes-profile"):
+        write_dataroot(tmp_path, [make_frame(0, "kitti")])
+    with pytest.raises(ValueError, match="samples_per_scene"):
+        write_dataroot(tmp_path, n_scenes=1, samples_per_scene=0)
+    with pytest.raises(ValueError, match="scene_names"):
+        write_dataroot(tmp_path, [make_frame(0)] * 11)
+
+
+# ------------------------------------------------------------------------------------------
+# KITTI folders
+# ------------------------------------------------------------------------------------------
+
+
+def _kitti_folders(tmp):
+    """A few synthetic KITTI frames as label_2 / calib / pred folders (pred = GT, score 1)."""
+    import fnp
+    from fnp.data import kitti
+    from fnp.sim import KITTI_NAMES, fov_mask, make_frame
+
+    label, calib, pred = tmp / "label_2", tmp / "calib", tmp / "pred"
+    for d in (label, calib, pred):
+        d.mkdir()
+    cal_text = ("P2: 721.54 0 609.56 0 0 721.54 172.85 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
+                "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")
+    for seed in range(4):
+        fr = make_frame(seed, "kitti")
+        keep = np.nonzero(fov_mask(fr) & np.array([KITTI_NAMES[x] == "Car" for x in fr.names]))[0]
+        rects, _ = fnp.project_boxes(fr.boxes[keep], fr.cameras[0])
+        fid = f"{seed:06d}"
+        (calib / f"{fid}.txt").write_text(cal_text)
+        kc = kitti.read_calib(calib / f"{fid}.txt")
+        lines = kitti.format_label_lines(["Car"] * len(keep), rects, fr.boxes[keep], None, kc)
+        lines = [ln.replace("Car -1 -1", "Car 0.00 0", 1) for ln in lines]
+        kitti.write_label_file(label / f"{fid}.txt", lines)
+        kitti.write_label_file(pred / f"{fid}.txt", [ln + " 1.0000" for ln in lines])
+    return label, calib, pred
+
+
+def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
+    label, calib, pred = _kitti_folders(tmp_path)
+    (pred / "000003.txt").unlink()
+    # a zero-size row in frame 0: kept as an unmatched detection, named by file and line
+    rows = (pred / "000000.txt").read_text().splitlines()
+    parts = rows[0].split()
+    parts[8:11] = ["0.0", "0.0", "0.0"]
+    (pred / "000000.txt").write_text("\n".join([*rows, " ".join(parts)]) + "\n")
+    split = tmp_path / "val.txt"
+    split.write_text("0\n1\n3")
+    out = tmp_path / "k.json"
+    rc = cli.main(["eval", str(pred), str(label), "--calib-dir", str(calib), "--split-file",
+                   str(split), "--classes", "Car", "Cyclist", "--json", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "3 frames, 2 prediction files" in cap.out
+    assert "1 GT frame(s) have no prediction file" in cap.err and "000003" in cap.err
+    assert f"{pred / '000000.txt'}:{len(rows) + 1}" in cap.err
+    assert "n/a" in cap.out.split("Cyclist")[1]
+    js = json.loads(out.read_text())
+    assert js["frames_without_predictions"] == ["000003"] and js["degenerate_predictions"] == 1
+    assert js["classes"]["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
+    assert 0 < js["classes"]["Car"]["AP_R40"]["3d"]["Moderate"] <= 1
+    bad = tmp_path / "bad.txt"
+    bad.write_text("000001\nabc\n")
+    assert cli.main(["eval", str(pred), str(label), "--split-file", str(bad)]) == 1
+    assert "bad.txt:2" in capsys.readouterr().err
