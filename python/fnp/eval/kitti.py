@@ -204,8 +204,7 @@ def valid_boxes2d(b: F64) -> NDArray[np.bool_]:
 
 def valid_boxes3d(b: F64) -> NDArray[np.bool_]:
     """(N,) rows of (N, 7) boxes that are finite with dx, dy, dz > 0."""
-    ok: NDArray[np.bool_] = np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1)
-    return ok
+    return np.asarray(np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1))
 
 
 _CHUNK = 8  # frames per kernel call: all-pairs within the chunk, the diagonal blocks kept
@@ -383,14 +382,10 @@ def match_counts(pb: _Problem, min_ov: float, thr: F64) -> F64:
     out[:, 2] += int((gt_ok & (pb.ig_gt == 0) & ~cont_gt).sum())
     free = np.sort(pb.score[det_ok & (pb.ig_det == 0) & ~cont_det & ~pb.in_dc])
     out[:, 1] += len(free) - np.searchsorted(free, thr, side="left")
-    n_cont = cont_gt.sum(axis=1)
-    fr = np.flatnonzero(n_cont)
+    fr = np.flatnonzero(cont_gt.any(axis=1))
     if len(fr) == 0:
         return out
-    # frames by descending number of contested GT: step i then only touches a prefix
-    fr = fr[np.argsort(-n_cont[fr], kind="stable")]
-    n_sorted = n_cont[fr]
-    # compact: contested frames, GT slots and detection slots, order kept
+    # compact: contested frames, GT slots and detection slots (contested rows first, order kept)
     cg, cd = cont_gt[fr], cont_det[fr]
     g_sel, _, _ = _slots(np.flatnonzero(cg.ravel()), np.repeat(np.arange(len(fr)),
                                                                cg.shape[1]), len(fr))
@@ -407,35 +402,78 @@ def match_counts(pb: _Problem, min_ov: float, thr: F64) -> F64:
     ov = np.where((d_sel >= 0)[:, :, None] & (g_sel >= 0)[:, None, :], ov, 0.0)
     a_gt = pb.alpha_gt[rr, g_loc]
     a_det = pb.alpha_det[rr, d_loc]
-    f_n, n = sc.shape
+    # Which detections are active at a threshold depends only on how many of the frame's
+    # contested detections pass it, p in 0..n: the greedy loop runs once per frame and
+    # state p (rank by descending score < p) instead of once per threshold, in buckets of
+    # frames with similar detection counts, and the K thresholds then pick their state.
+    f_all, n_all = sc.shape
+    order = np.argsort(-sc, axis=1, kind="stable")
+    rank = np.empty_like(order)
+    rank[np.arange(f_all)[:, None], order] = np.arange(n_all)[None, :]
+    pk = (sc[None, :, :] >= thr[:, None, None]).sum(axis=2)  # (K, F) state of each threshold
+    n_det = (d_sel >= 0).sum(axis=1)
+    n_gt = (g_sel >= 0).sum(axis=1)
+    hit_all = (ov > min_ov) & (ig_gt != -1)[:, None, :]
+    lo = 0
+    while lo < n_all:
+        hi = max(1, 2 * lo)
+        fb = np.flatnonzero((n_det > lo) & (n_det <= hi))
+        lo = hi
+        if len(fb) == 0:
+            continue
+        fb = fb[np.argsort(-n_gt[fb], kind="stable")]  # step i then only touches a prefix
+        nb, mb = int(n_det[fb].max()), int(n_gt[fb].max())
+        counts = _greedy_states(hit_all[fb, :nb, :mb], ov[fb, :nb, :mb].astype(np.float32),
+                                ig_gt[fb, :mb], ig_det[fb, :nb], rank[fb, :nb], in_dc[fb, :nb],
+                                a_gt[fb, :mb], a_det[fb, :nb], n_gt[fb])
+        sel = pk[:, fb]  # (K, Fb), each in 0..nb
+        for c in range(4):
+            out[:, c] += np.take_along_axis(counts[c], sel, axis=0).sum(axis=1)
+    return out
+
+
+def _greedy_states(hit: NDArray[np.bool_], ov32: NDArray[np.float32], ig_gt: NDArray[Any],
+                   ig_det: NDArray[Any], rank: NDArray[np.int64], in_dc: NDArray[np.bool_],
+                   a_gt: F64, a_det: F64, n_gt: NDArray[np.int64]) -> F64:
+    """compute_fp=True matching of F frames (N detections, M GT, frames sorted by
+    descending ``n_gt``) in every state p = 0..N (detection active iff rank < p):
+    (4, N + 1, F) tp, fp, fn, similarity.
+
+    Per GT in order: the highest-IoU active unassigned candidate with ig_det 0 (first on
+    ties), else the first active unassigned ig_det 1 candidate; a candidate has
+    ``hit`` (IoU above the overlap with a GT that takes part).
+    """
+    f_n, n = rank.shape
+    states = n + 1
+    out = np.zeros((4, states, f_n))
     is0 = ig_det == 0
-    # avail: active at the threshold (score >= thr) and not yet assigned, (K, F, N)
-    avail = (sc[None, :, :] >= thr[:, None, None]) & (ig_det != -1)[None]
+    # avail: active in the state and not yet assigned, (P, F, N)
+    avail = (rank[None, :, :] < np.arange(states)[:, None, None]) & (ig_det != -1)[None]
+    minus = np.float32(-1.0)
     for i in range(ig_gt.shape[1]):
-        nf = int(np.count_nonzero(n_sorted > i))  # frames with more than i contested GT
+        nf = int(np.count_nonzero(n_gt > i))
         gi = ig_gt[:nf, i]
-        o = ov[:nf, :, i]
-        c = avail[:, :nf] & ((o > min_ov) & (gi != -1)[:, None])[None]
+        c = avail[:, :nf] & hit[None, :nf, :, i]
         c0 = c & is0[None, :nf]
-        v0 = np.where(c0, o[None], -1.0)
+        v0 = np.where(c0, ov32[None, :nf, :, i], minus)
         j0 = np.argmax(v0, axis=2)
-        has0 = np.take_along_axis(v0, j0[:, :, None], axis=2)[:, :, 0] > -1.0
-        c1 = c & ~is0[None, :nf]
-        j1 = np.argmax(c1, axis=2)
-        has1 = np.take_along_axis(c1, j1[:, :, None], axis=2)[:, :, 0]
+        has0 = np.take_along_axis(v0, j0[:, :, None], axis=2)[:, :, 0] > minus
+        c ^= c0  # the ignored (ig_det == 1) candidates
+        j1 = np.argmax(c, axis=2)
+        has1 = np.take_along_axis(c, j1[:, :, None], axis=2)[:, :, 0]
         found = has0 | has1
         j = np.where(has0, j0, j1)
         valid = (gi == 0)[None, :]
         tp = has0 & valid
-        out[:, 0] += tp.sum(axis=1)
-        out[:, 2] += (~found & valid).sum(axis=1)
+        out[0, :, :nf] += tp
+        out[2, :, :nf] += ~found & valid
         if tp.any():
             ff = np.arange(nf)[None, :]
             sim = (1.0 + np.cos(a_gt[:nf, i][None, :] - a_det[ff, j])) / 2.0
-            out[:, 3] += np.where(tp, sim, 0.0).sum(axis=1)
-        kf, ffi = np.nonzero(found)
-        avail[kf, ffi, j[kf, ffi]] = False
-    out[:, 1] += (avail & is0[None] & ~in_dc[None]).sum(axis=(1, 2))
+            out[3, :, :nf] += np.where(tp, sim, 0.0)
+        ps, fs = np.nonzero(found)
+        avail[ps, fs, j[ps, fs]] = False
+    out[1] = (avail & is0[None] & ~in_dc[None]).sum(axis=2)
     return out
 
 
