@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from fnp.io import read_text
 
 __all__ = ["Calib", "read_kitti_calib"]
 
@@ -123,11 +124,14 @@ def read_kitti_calib(path: str | PathLike[str]) -> dict[str, NDArray[np.float64]
     """Parse a KITTI calib file into P0..P3 (3, 4), R0_rect (4, 4, padded) and
     Tr_velo_to_cam / Tr_imu_to_velo (4, 4, padded)."""
     raw: dict[str, NDArray[np.float64]] = {}
-    for line in Path(path).read_text().splitlines():
+    for lineno, line in enumerate(read_text(path).splitlines(), 1):
         if ":" not in line:
             continue
         key, vals = line.split(":", 1)
-        raw[key.strip()] = np.array(vals.split(), dtype=np.float64)
+        try:
+            raw[key.strip()] = np.array(vals.split(), dtype=np.float64)
+        except ValueError as e:
+            raise ValueError(f"{path}:{lineno}: {key.strip()}: {e}") from None
     need = {"P2": 12, "R0_rect": 9, "Tr_velo_to_cam": 12}
     for key, n in need.items():
         if key not in raw or raw[key].size != n:

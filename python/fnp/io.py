@@ -42,7 +42,14 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_writer", "temporary_name"]
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_writer",
+    "ensure_dir",
+    "read_text",
+    "temporary_name",
+]
 
 _SUFFIX = ".fnp-tmp"
 #: temporaries of another host are treated as stale after this many seconds
@@ -272,3 +279,36 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | bytearray | m
 def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:
     """`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
     return atomic_write_bytes(path, text.encode(encoding))
+
+
+def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:
+    """The text of ``path``; a file that does not decode is a `ValueError` naming it.
+
+    ``Path.read_text`` raises a bare `UnicodeDecodeError` ("'utf-8' codec can't
+    decode byte 0xff in position 0") that says nothing about which file was
+    binary or corrupt. OSErrors (missing, a folder, no permission) name the path
+    already and pass through.
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as e:
+        raise ValueError(
+            f"{p}: not a {encoding} text file (byte {e.start} is {data[e.start]:#04x}); "
+            f"corrupt or binary?"
+        ) from None
+
+
+def ensure_dir(path: str | os.PathLike[str], what: str = "output folder") -> Path:
+    """Create folder ``path`` (and its parents) if missing; returns it.
+
+    Raises `NotADirectoryError` naming ``what`` when ``path`` (or a parent) is an
+    existing file, where ``mkdir`` would say only "File exists", and passes
+    other `OSError` (no permission, read-only file system) through, path named.
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise NotADirectoryError(errno.ENOTDIR, f"{what} is an existing file, not a folder", str(p))
+    p.mkdir(parents=True, exist_ok=True)
+    return p

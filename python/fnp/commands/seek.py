@@ -39,7 +39,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text
+from fnp.io import atomic_write_text, ensure_dir
 from fnp.progress import progress
 
 __all__ = ["DESCRIPTION", "add_arguments", "run"]
@@ -172,7 +172,6 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> _Tally:
     n = len(nuscenes._load_info(info_path)["data_list"])
     if n == 0:
         raise ValueError(f"{info_path}: the info file has no samples")
-    out.mkdir(parents=True, exist_ok=True)
     tally = _Tally()
     for index in progress(list(range(n)), "fnp seek"):
         fr = nuscenes.load_info_frame(info_path, index)
@@ -222,8 +221,7 @@ def run(args: argparse.Namespace) -> int:
         print("fnp seek: error: --frames applies to KITTI_DIR only", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(args.out, "--out")
     tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
     print(tally.summary(time.perf_counter() - t0))
     return 0

@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp.calib import Calib, read_kitti_calib
+from fnp.io import atomic_write_text, read_text
 
 __all__ = [
     "KITTI_CLASSES",
@@ -339,7 +340,7 @@ def read_labels(path: StrPath, calib: KittiCalib | StrPath | None) -> KittiLabel
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"KITTI label file not found: {p}")
-    return parse_label_lines(p.read_text().splitlines(), calib, source=str(p))
+    return parse_label_lines(read_text(p).splitlines(), calib, source=str(p))
 
 
 def format_label_lines(
@@ -387,10 +388,14 @@ def format_label_lines(
 
 
 def write_label_file(path: StrPath, lines: Sequence[str]) -> None:
-    """Write lines from `format_label_lines` to ``path`` (one per line; parent created)."""
+    """Write lines from `format_label_lines` to ``path`` (one per line; parent created).
+
+    Atomic (`fnp.io.atomic_write_text`): a full disk or a kill leaves the old file,
+    never a truncated one.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("".join(line + "\n" for line in lines))
+    atomic_write_text(p, "".join(line + "\n" for line in lines))
 
 
 def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:

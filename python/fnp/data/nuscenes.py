@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp.calib import Calib
+from fnp.io import read_text
 
 __all__ = [
     "CAMERAS",
@@ -130,12 +131,23 @@ def _load_info(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise FileNotFoundError(f"mmdetection3d info file not found: {path}")
     if path.suffix == ".json":
-        info = json.loads(path.read_text())
+        try:
+            info = json.loads(read_text(path))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON (truncated or corrupt?): {e}") from None
     else:
         with path.open("rb") as f:
-            info = pickle.load(f)  # noqa: S301 - info files are trusted local data
-    if not isinstance(info, dict) or "data_list" not in info:
-        raise ValueError(f"{path}: expected an mmdetection3d v1.x info dict with 'data_list'")
+            try:
+                # Unpickling runs code named by the file: .pkl infos must come from a
+                # trusted source (the format requires pickle; prefer the .json form).
+                info = pickle.load(f)  # noqa: S301
+            except Exception as e:  # a corrupt pickle can raise almost anything
+                raise ValueError(
+                    f"{path}: cannot read the pickled info file (truncated or corrupt?): "
+                    f"{type(e).__name__}: {e}"
+                ) from None
+    if not isinstance(info, dict) or not isinstance(info.get("data_list"), list):
+        raise ValueError(f"{path}: expected an mmdetection3d v1.x info dict with a 'data_list' list")
     return info
 
 
@@ -290,9 +302,18 @@ def load_info_frame(
     Paths are resolved as ``<data_root>/samples/<SENSOR>/<file>`` with ``data_root``
     defaulting to the info file's folder. Image sizes come from the JPEG headers,
     1600x900 when an image is missing. Raises FileNotFoundError naming a missing
-    info or point-cloud file.
+    info or point-cloud file, and ValueError naming the info file and the sample
+    for a corrupt file or a malformed entry (a missing key, a wrong type).
     """
     ip = Path(info_path)
+    try:
+        return _load_info_frame(ip, index, data_root)
+    except (KeyError, TypeError, AttributeError) as e:
+        what = f"missing key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+        raise ValueError(f"{ip}: sample {index}: malformed info entry ({what})") from e
+
+
+def _load_info_frame(ip: Path, index: int, data_root: StrPath | None) -> NuScenesFrame:
     info = _load_info(ip)
     root = Path(data_root) if data_root is not None else ip.parent
     data_list = info["data_list"]

@@ -1,0 +1,328 @@
+"""Every user-caused failure of ``fnp seek`` / ``fnp eval`` is one line
+``fnp CMD: error: ...`` naming the file, exit code 1, never a traceback
+(issue 16 items 6 and 7).
+
+The KITTI cases run on frame 000000 of ``../shared/data/kitti/avod`` (linked
+into a temporary folder, then one file replaced by a corrupt one) and skip when
+the data are absent; the nuScenes info-file cases craft their files and always
+run.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import pickle
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fnp import cli
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+KITTI = DATA / "kitti" / "avod" / "training"
+INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800"
+needs_data = pytest.mark.skipif(
+    not KITTI.is_dir(), reason=f"real data not found at {KITTI} (shared/data is absent)"
+)
+FRAME = "000000"
+FOLDERS = {"calib": ".txt", "image_2": ".png", "label_2": ".txt", "velodyne": ".bin"}
+
+
+def error_line(cmd: str, rc: int, err: str) -> str:
+    """The single ``fnp CMD: error:`` line of stderr (progress bars aside)."""
+    assert "Traceback" not in err, err
+    assert rc == 1, (rc, err)
+    # tqdm redraws with \r; its bar is not part of the message
+    lines = [s.strip() for s in re.split(r"[\r\n]", err) if s.strip()]
+    errors = [s for s in lines if f"fnp {cmd}: error: " in s]
+    assert len(errors) == 1, err
+    msg = errors[0][errors[0].index(f"fnp {cmd}: error: ") :]
+    assert "\n" not in msg
+    return msg
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    rc = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture
+def kitti(tmp_path: Path) -> Path:
+    """A one-frame KITTI folder (links to the real files): ``<tmp>/kitti/training``."""
+    split = tmp_path / "kitti" / "training"
+    for folder, ext in FOLDERS.items():
+        (split / folder).mkdir(parents=True)
+        (split / folder / f"{FRAME}{ext}").symlink_to(KITTI / folder / f"{FRAME}{ext}")
+    return split
+
+
+def _replace(split: Path, folder: str, data: bytes) -> Path:
+    p = split / folder / f"{FRAME}{FOLDERS[folder]}"
+    p.unlink()
+    p.write_bytes(data)
+    return p
+
+
+def _real(folder: str) -> bytes:
+    return (KITTI / folder / f"{FRAME}{FOLDERS[folder]}").read_bytes()
+
+
+# ---- fnp seek: where the output goes -----------------------------------------------------------
+
+
+@needs_data
+def test_seek_works_on_the_linked_frame(kitti, tmp_path, capsys):
+    # the baseline the failures below depart from
+    rc, out, err = run(capsys, "seek", str(kitti.parent), "--out", str(tmp_path / "out"))
+    assert rc == 0, err
+    assert (tmp_path / "out" / f"{FRAME}.txt").is_file()
+
+
+@needs_data
+def test_seek_out_is_a_file(kitti, tmp_path, capsys):
+    f = tmp_path / "results.txt"
+    f.write_text("not a folder")
+    msg = error_line("seek", *run(capsys, "seek", str(kitti.parent), "--out", str(f))[::2])
+    assert str(f) in msg and "not a folder" in msg
+    assert f.read_text() == "not a folder"
+
+
+@needs_data
+def test_seek_out_under_a_file(kitti, tmp_path, capsys):
+    f = tmp_path / "results.txt"
+    f.write_text("x")
+    out = f / "sub"
+    msg = error_line("seek", *run(capsys, "seek", str(kitti.parent), "--out", str(out))[::2])
+    assert str(out) in msg and "Not a directory" in msg
+
+
+@needs_data
+@pytest.mark.skipif(os.geteuid() == 0, reason="running as root: chmod does not stop root writing")
+def test_seek_out_not_writable_chmod(kitti, tmp_path, capsys):
+    out = tmp_path / "ro"
+    out.mkdir()
+    out.chmod(0o500)
+    try:
+        msg = error_line("seek", *run(capsys, "seek", str(kitti.parent), "--out", str(out))[::2])
+    finally:
+        out.chmod(0o700)
+    assert str(out) in msg and "Permission denied" in msg
+
+
+def _sys_is_read_only() -> bool:
+    try:
+        (Path("/sys") / ".fnp-probe").write_bytes(b"")
+    except OSError:
+        return True
+    os.unlink("/sys/.fnp-probe")  # pragma: no cover - a writable /sys: skip
+    return False
+
+
+@needs_data
+@pytest.mark.skipif(not Path("/sys").is_dir() or not _sys_is_read_only(),
+                    reason="needs a folder even root cannot write (/sys)")  # fmt: skip
+@pytest.mark.parametrize("out", ["/sys", "/sys/fnp-out"])
+def test_seek_out_not_writable_even_for_root(kitti, capsys, out):
+    # /sys itself: the result file cannot be created; /sys/fnp-out: the folder cannot
+    msg = error_line("seek", *run(capsys, "seek", str(kitti.parent), "--out", out)[::2])
+    assert out in msg
+
+
+@needs_data
+def test_seek_full_disk_keeps_the_old_result(kitti, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    old = out / f"{FRAME}.txt"
+    old.write_text("the previous run's result\n")
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "write", full)
+    rc, _, err = run(capsys, "seek", str(kitti.parent), "--out", str(out))
+    monkeypatch.undo()
+    msg = error_line("seek", rc, err)
+    assert "No space left on device" in msg and str(old) in msg
+    # atomic: the old file is whole, no temporary is left
+    assert old.read_text() == "the previous run's result\n"
+    assert [p.name for p in out.iterdir()] == [old.name]
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+def test_seek_full_disk_nuscenes_json(tmp_path, capsys, monkeypatch):
+    # the nuScenes JSON results go through fnp.io too
+    out = tmp_path / "out"
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(os, "write", full)
+    rc, _, err = run(capsys, "seek", "--nuscenes", str(INFO.with_suffix(".json")), "--out", str(out))
+    monkeypatch.undo()
+    msg = error_line("seek", rc, err)
+    assert "No space left on device" in msg and f"{out}{os.sep}" in msg and msg.endswith(".json'")
+    assert list(out.iterdir()) == []
+
+
+# ---- fnp seek: corrupt KITTI inputs ------------------------------------------------------------
+
+
+CORRUPT_KITTI = {
+    "calib binary": ("calib", lambda: b"\xff\xfe\x00\x01garbage", "not a utf-8 text file"),
+    "calib truncated": ("calib", lambda: _real("calib")[:300], "expected"),
+    "calib not a number": ("calib", lambda: _real("calib").replace(b"P2: ", b"P2: x"), "P2"),
+    "calib empty": ("calib", lambda: b"", "expected P2"),
+    "label binary": ("label_2", lambda: b"\xff\xfe\x00\x01garbage", "not a utf-8 text file"),
+    "label short row": ("label_2", lambda: b"Car 0 0 0 1 2 3\n", "columns"),
+    "label not a number": ("label_2", lambda: _real("label_2").replace(b"0.00", b"abc", 1), ":1:"),
+    "png truncated": ("image_2", lambda: _real("image_2")[:10], "not a PNG"),
+    "png not a png": ("image_2", lambda: b"GIF89a" + bytes(40), "not a PNG"),
+    "velodyne not whole points": ("velodyne", lambda: _real("velodyne")[:1001], "bytes"),
+}
+
+
+@needs_data
+@pytest.mark.parametrize("case", sorted(CORRUPT_KITTI))
+def test_seek_corrupt_kitti_file(kitti, tmp_path, capsys, case):
+    folder, data, want = CORRUPT_KITTI[case]
+    bad = _replace(kitti, folder, data())
+    msg = error_line("seek", *run(capsys, "seek", str(kitti.parent), "--out", str(tmp_path / "o"))[::2])
+    assert str(bad) in msg and want in msg, msg
+
+
+# ---- fnp seek --nuscenes: corrupt info files (crafted: always run) --------------------------
+
+
+def _info_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
+    good = {"metainfo": {}, "data_list": [{"token": "t", "lidar_points": {"lidar_path": "x.bin"}}]}
+    blob = pickle.dumps(good)
+    cases = {
+        "pkl truncated": ("a.pkl", blob[: len(blob) // 2], "truncated or corrupt"),
+        "pkl empty": ("b.pkl", b"", "truncated or corrupt"),
+        "pkl garbage": ("c.pkl", b"\x80\x05garbage", "truncated or corrupt"),
+        "pkl a list": ("d.pkl", pickle.dumps([1, 2]), "expected an mmdetection3d v1.x info dict"),
+        "pkl data_list not a list": ("e.pkl", pickle.dumps({"data_list": 5}), "'data_list' list"),
+        "json truncated": ("f.json", json.dumps(good).encode()[:30], "not valid JSON"),
+        "json binary": ("g.json", b"\xff\xfe{}", "not a utf-8 text file"),
+        "json missing keys": ("h.json", json.dumps({"data_list": [{"foo": 1}]}).encode(),
+                              "sample 0: malformed info entry (missing key 'lidar_points')"),
+        "json wrong types": ("i.json", json.dumps({"data_list": [{"lidar_points": 3}]}).encode(),
+                             "sample 0: malformed info entry"),
+    }  # fmt: skip
+    out = {}
+    for name, (fname, data, want) in cases.items():
+        p = tmp / fname
+        p.write_bytes(data)
+        out[name] = (p, want)
+    return out
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["pkl truncated", "pkl empty", "pkl garbage", "pkl a list", "pkl data_list not a list",
+     "json truncated", "json binary", "json missing keys", "json wrong types"],
+)  # fmt: skip
+def test_seek_corrupt_info_file(tmp_path, capsys, case):
+    path, want = _info_cases(tmp_path)[case]
+    msg = error_line("seek", *run(capsys, "seek", "--nuscenes", str(path), "--out", str(tmp_path / "o"))[::2])
+    assert str(path) in msg and want in msg, msg
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".pkl").is_file(), reason=f"real data not found at {INFO}.pkl")
+@pytest.mark.parametrize("suffix", [".pkl", ".json"])
+def test_seek_truncated_real_info_file(tmp_path, capsys, suffix):
+    real = INFO.with_suffix(suffix).read_bytes()
+    p = tmp_path / f"info{suffix}"
+    p.write_bytes(real[: len(real) // 3])
+    msg = error_line("seek", *run(capsys, "seek", "--nuscenes", str(p), "--out", str(tmp_path / "o"))[::2])
+    assert str(p) in msg and "truncated or corrupt" in msg
+
+
+# ---- fnp eval ---------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def predictions(kitti, tmp_path, capsys) -> Path:
+    out = tmp_path / "pred"
+    rc, _, err = run(capsys, "seek", str(kitti.parent), "--out", str(out))
+    assert rc == 0, err
+    return out
+
+
+@needs_data
+def test_eval_works_on_the_linked_frame(kitti, predictions, capsys):
+    rc, out, err = run(capsys, "eval", str(predictions), str(kitti))
+    assert rc == 0, err
+    assert "1 frames, 1 prediction files" in out
+
+
+CORRUPT_EVAL = {
+    "prediction binary": ("pred", b"\xff\xfe\x00\x01", "not a utf-8 text file"),
+    "prediction short row": ("pred", b"Car 0 0 0 1 2 3\n", "columns"),
+    "prediction nan": ("pred", b"Car 0 0 0 1 2 3 4 1 1 1 1 1 nan 0 0.5\n", "non-finite"),
+    "gt binary": ("label_2", b"\xff\xfe\x00\x01", "not a utf-8 text file"),
+    "gt short row": ("label_2", b"Car 1 2\n", "columns"),
+    "calib binary": ("calib", b"\xff\xfe\x00\x01", "not a utf-8 text file"),
+    "calib truncated": ("calib", b"P0: 1 2 3\n", "expected P2"),
+}
+
+
+@needs_data
+@pytest.mark.parametrize("case", sorted(CORRUPT_EVAL))
+def test_eval_corrupt_file(kitti, predictions, capsys, case):
+    where, data, want = CORRUPT_EVAL[case]
+    if where == "pred":
+        bad = predictions / f"{FRAME}.txt"
+        bad.write_bytes(data)
+    else:
+        bad = _replace(kitti, where, data)
+    msg = error_line("eval", *run(capsys, "eval", str(predictions), str(kitti))[::2])
+    assert str(bad) in msg and want in msg, msg
+
+
+@needs_data
+def test_eval_prediction_folder_is_a_file(kitti, tmp_path, capsys):
+    f = tmp_path / "pred.txt"
+    f.write_text("x")
+    msg = error_line("eval", *run(capsys, "eval", str(f), str(kitti))[::2])
+    assert str(f) in msg
+
+
+# ---- the real process: stderr is one line, exit code 1 ------------------------------------------
+
+
+def _fnp(*argv: str) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    return subprocess.run([sys.executable, "-m", "fnp", *argv], capture_output=True, text=True,
+                          env=env, timeout=120)  # fmt: skip
+
+
+def test_subprocess_corrupt_info_file(tmp_path):
+    p = tmp_path / "info.pkl"
+    p.write_bytes(pickle.dumps({"data_list": []})[:7])
+    r = _fnp("seek", "--nuscenes", str(p), "--out", str(tmp_path / "o"))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"fnp seek: error: {p}")
+
+
+@needs_data
+def test_subprocess_out_is_a_file(kitti, tmp_path):
+    f = tmp_path / "results"
+    f.write_text("x")
+    r = _fnp("seek", str(kitti.parent), "--out", str(f))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert error_line("seek", r.returncode, r.stderr).endswith(f"'{f}'")
+
+
+@needs_data
+def test_subprocess_corrupt_calib_in_eval(kitti, predictions):
+    bad = _replace(kitti, "calib", b"\x00\xff" * 8)
+    r = _fnp("eval", str(predictions), str(kitti))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert str(bad) in error_line("eval", r.returncode, r.stderr)
