@@ -52,7 +52,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="KITTI object folder (holding calib/, label_2/, velodyne*/, image_2/, "
                         "or their parent training/)")  # fmt: skip
     p.add_argument("--nuscenes", metavar="INFO_FILE",
-                   help="an mmdetection3d v1.x nuScenes info file (.pkl or .json) instead")  # fmt: skip
+                   help="an mmdetection3d v1.x nuScenes info file (.pkl or .json) instead; "
+                        "a .pkl is unpickled, which can run code: use only trusted .pkl "
+                        "files (the .json form is plain data)")  # fmt: skip
     p.add_argument("--out", required=True, metavar="OUT_DIR", help="output folder (created)")
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="seeker preset (default: fixed); see fnp.SeekerConfig")  # fmt: skip
