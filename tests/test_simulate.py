@@ -403,3 +403,81 @@ def test_presets() -> None:
         DropConfig(p_drop=1.5)
     with pytest.raises(ValueError):
         PasteConfig(z_mode="float")  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------
+# Issue 16: bad input is an error naming the field, never a silently disabled rule
+# ---------------------------------------------------------------------------
+
+_PASTE_FLOATS = ["sigma_xyz", "sigma_theta", "min_range", "collision_iou", "ground_margin",
+                 "ground_percentile"]  # fmt: skip
+
+
+@pytest.mark.parametrize("name", _PASTE_FLOATS)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_paste_config_floats_must_be_finite(name: str, bad: float) -> None:
+    # collision_iou = nan made every try collision-free (iou > nan is False)
+    with pytest.raises(ValueError, match=rf"PasteConfig\.{name} must be a finite number"):
+        PasteConfig(**{name: bad})
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"max_tries": 10**9}, r"max_tries must be in \[1, 1000\]"),
+        ({"max_tries": 0}, r"max_tries must be in \[1, 1000\]"),
+        ({"n_paste": 10**7}, r"n_paste must be in \[0, 10000\]"),
+        ({"n_paste": 2.5}, "n_paste must be an int"),
+        ({"max_tries": True}, "max_tries must be an int"),
+    ],
+)
+def test_paste_config_counts_are_bounded(kw: dict[str, object], msg: str) -> None:
+    with pytest.raises(ValueError, match=msg):
+        PasteConfig(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"max_range": math.nan}, r"RemoteConfig\.max_range must be a finite number"),
+        ({"azimuth_res": math.inf}, r"RemoteConfig\.azimuth_res must be a finite number"),
+        ({"scale": (1.0, math.nan)}, r"RemoteConfig\.scale must be a finite number"),
+        ({"points_per_cell": 1.5}, "points_per_cell must be an int"),
+    ],
+)
+def test_remote_config_rejects_nonfinite(kw: dict[str, object], msg: str) -> None:
+    with pytest.raises(ValueError, match=msg):
+        RemoteConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_drop_config_and_choose_objects_reject_nan() -> None:
+    with pytest.raises(ValueError, match="p_drop"):
+        DropConfig(p_drop=math.nan)
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="class_limit"):
+        choose_objects({1: [_object(rng, 10, 0)]}, 3, rng, class_limit=math.nan)
+
+
+@pytest.mark.parametrize("which", ["scene_boxes", "seeker_boxes"])
+def test_nonfinite_obstacle_is_an_error(which: str) -> None:
+    # a NaN obstacle used to drop out of the collision test without a word
+    rng = np.random.default_rng(3)
+    pts, boxes = _scene(rng, 500, 3)
+    bad = boxes.copy()
+    bad[1, 0] = np.nan
+    kw = {"scene_boxes": bad} if which == "scene_boxes" else {"scene_boxes": boxes, "seeker_boxes": bad}
+    with pytest.raises(ValueError, match=rf"{which}: row 1 is not finite"):
+        paste_objects(pts, objects=_bank_objects(rng, 3), rng=rng, **kw)  # type: ignore[arg-type]
+
+
+def test_zero_height_boxes_do_not_stop_pasting() -> None:
+    # dz <= 0 passed the old dx / dy filter and reached the IoU kernel, which rejects it
+    rng = np.random.default_rng(4)
+    pts, boxes = _scene(rng, 2000, 4)
+    boxes[0, 5] = 0.0  # an empty scene box: cannot be hit
+    objs = _bank_objects(rng, 4)
+    flat = replace(objs[0], box=np.concatenate([objs[0].box[:5], [0.0], objs[0].box[6:]]))
+    res = paste_objects(pts, boxes, [flat, *objs[1:]], rng, seeker_boxes=boxes[:1])
+    assert len(res.boxes) >= 1
+    assert all(o is not flat for o in res.objects)  # an empty object is never placed
+    assert (res.boxes[:, 3:6] > 0).all()

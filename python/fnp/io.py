@@ -219,7 +219,7 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         except OSError as e:
             raise _named(e, target) from e
         try:
-            with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:
+            with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
                 yield f  # type: ignore[misc]
         except OSError as e:
             raise _named(e, target) from e
@@ -240,7 +240,7 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
             # name the target and its folder, not the temporary the user never asked for
             raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
                                    f"{target.parent})", str(target)) from e  # fmt: skip
-        with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:
+        with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
             yield f  # type: ignore[misc]
             f.flush()
             if st is not None:

@@ -694,8 +694,8 @@ class MemoryBank:
             if len(q) >= config.capacity:
                 raise ValueError(f"class {obj.label} holds more than capacity={config.capacity}")
             q.append(obj)
-        if k:
-            bank._point_dim = int(dim)
+        if k and dim is not None:  # dim is an int >= 3 here (checked above)
+            bank._point_dim = dim
             bank._point_dtype = points.dtype
         return bank
 

@@ -78,6 +78,8 @@ from fnp.boxes import as_boxes, iou_bev_matrix, nonempty
 from fnp.memory import EGO_BOX, BankObject, MemoryBank
 
 __all__ = [
+    "MAX_PASTE",
+    "MAX_TRIES",
     "DropConfig",
     "PasteConfig",
     "PasteResult",
@@ -100,6 +102,27 @@ _TALL = 1.0e6
 # ---------------------------------------------------------------------------
 
 
+#: upper bounds of `PasteConfig.n_paste` / ``max_tries`` (defaults 10 / 10): the
+#: candidate arrays and IoU matrices grow with n_paste x max_tries, so an absurd
+#: value must be a clear error, not a MemoryError deep inside.
+MAX_PASTE = 10_000
+MAX_TRIES = 1_000
+
+
+def _require_finite_fields(cfg: object, names: Sequence[str]) -> None:
+    for name in names:
+        v = getattr(cfg, name)
+        vals = v if isinstance(v, tuple) else (v,)
+        for x in vals:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ValueError(f"{type(cfg).__name__}.{name} must be a finite number, got {v!r}")
+
+
+def _require_int(name: str, v: object) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise ValueError(f"{name} must be an int, got {v!r}")
+
+
 @dataclass(frozen=True)
 class DropConfig:
     """Density simulator.
@@ -118,6 +141,7 @@ class DropConfig:
     min_points: int = 0
 
     def __post_init__(self) -> None:
+        _require_int("min_points", self.min_points)
         if not 0.0 <= self.p_drop <= 1.0:
             raise ValueError(f"p_drop must be in [0, 1], got {self.p_drop}")
         if self.min_points < 0:
@@ -156,6 +180,9 @@ class RemoteConfig:
     points_per_cell: int = 1
 
     def __post_init__(self) -> None:
+        _require_finite_fields(self, ("p_far", "max_range", "azimuth_res", "elevation_res"))
+        _require_finite_fields(self, ("scale",))
+        _require_int("points_per_cell", self.points_per_cell)
         if not 0.0 <= self.p_far <= 1.0:
             raise ValueError(f"p_far must be in [0, 1], got {self.p_far}")
         lo, hi = self.scale
@@ -213,8 +240,16 @@ class PasteConfig:
     remote: RemoteConfig | None = None
 
     def __post_init__(self) -> None:
-        if self.n_paste < 0 or self.max_tries < 1:
-            raise ValueError("n_paste must be >= 0 and max_tries >= 1")
+        # A NaN here switches a rule off without a word (``iou > nan`` is never a
+        # collision, ``range >= nan`` rejects every try), so every float must be finite.
+        _require_finite_fields(self, ("sigma_xyz", "sigma_theta", "min_range", "collision_iou",
+                                      "ground_margin", "ground_percentile"))  # fmt: skip
+        for name in ("n_paste", "max_tries", "ground_min_points"):
+            _require_int(name, getattr(self, name))
+        if not 0 <= self.n_paste <= MAX_PASTE:
+            raise ValueError(f"n_paste must be in [0, {MAX_PASTE}], got {self.n_paste}")
+        if not 1 <= self.max_tries <= MAX_TRIES:
+            raise ValueError(f"max_tries must be in [1, {MAX_TRIES}], got {self.max_tries}")
         if self.sigma_xyz < 0 or self.sigma_theta < 0:
             raise ValueError("sigma_xyz and sigma_theta must be >= 0")
         if self.z_mode not in ("ground", "noise", "keep"):
@@ -370,6 +405,9 @@ def choose_objects(
     Returns:
         The chosen objects in draw order (with repetition).
     """
+    _require_int("n", n)
+    if class_limit is not None and math.isnan(class_limit):
+        raise ValueError("class_limit: expected a number or None, got nan (which would switch the cap off)")
     pool = sorted(queues) if classes is None else sorted(int(c) for c in classes)
     if not skip_empty:
         pool = [c for c in pool if len(queues.get(c, ())) > 0]
