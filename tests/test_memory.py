@@ -780,3 +780,43 @@ def test_merge_rejects_bad_input_by_name(kw: dict[str, object], msg: str) -> Non
     args.update(kw)
     with pytest.raises(ValueError, match=msg):
         merge_pseudo_labels(**args)  # type: ignore[arg-type]
+
+
+def test_member_declaring_a_huge_array_is_rejected(tmp_path: Path) -> None:
+    # a crafted .npy header inside a CRC-valid zip: (10^12, 4) float32 points
+    import zipfile
+
+    path = tmp_path / "bank.npz"
+    MemoryBank().save(path)
+    with zipfile.ZipFile(path) as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    hdr = "{'descr': '<f4', 'fortran_order': False, 'shape': (1000000000000, 4), }"
+    hdr = hdr.ljust(117) + "\n"
+    members["points.npy"] = b"\x93NUMPY\x01\x00" + len(hdr).to_bytes(2, "little") + hdr.encode()
+    with zipfile.ZipFile(path, "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    with pytest.raises(ValueError, match="not a valid fnp.MemoryBank file"):
+        MemoryBank.load(path)
+
+
+@pytest.mark.parametrize(
+    ("kw", "msg"),
+    [
+        ({"capacity": 2.5}, "capacity must be an int"),
+        ({"capacity": True}, "capacity must be an int"),
+        ({"min_points": 1.0}, "min_points must be an int"),
+        ({"margin": float("nan")}, "margin must be finite"),
+        ({"min_range": float("nan")}, "min_range must be finite"),
+    ],
+)
+def test_bank_config_rejects_bad_values(kw: dict[str, object], msg: str) -> None:
+    with pytest.raises(ValueError, match=msg):
+        BankConfig(**kw)  # type: ignore[arg-type]
+
+
+def test_to_box_frame_shapes_are_named() -> None:
+    with pytest.raises(ValueError, match=r"box: expected shape \(7,\)"):
+        to_box_frame(np.zeros((3, 3)), np.zeros(6))
+    with pytest.raises(ValueError, match=r"points: expected \(n, 3\+C\)"):
+        to_box_frame(np.zeros((3, 2)), np.zeros(7))

@@ -175,6 +175,12 @@ class BankConfig:
     margin: float = 0.0
 
     def __post_init__(self) -> None:
+        for name in ("capacity", "min_points"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ValueError(f"{name} must be an int, got {v!r}")
+        if not np.isfinite(self.margin):
+            raise ValueError(f"margin must be finite, got {self.margin}")
         if self.capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {self.capacity}")
         if self.min_points < 0:
@@ -246,7 +252,11 @@ def to_box_frame(points: ArrayLike, box: ArrayLike) -> NDArray[np.float64]:
     Translate by -centre, rotate by -heading about z; other channels unchanged.
     """
     p = np.array(points, dtype=np.float64, copy=True, ndmin=2)
-    b = np.asarray(box, dtype=np.float64).reshape(7)
+    if p.ndim != 2 or p.shape[1] < 3:
+        raise ValueError(f"points: expected (n, 3+C), got shape {p.shape}")
+    b = np.asarray(box, dtype=np.float64)
+    if b.shape != (7,):
+        raise ValueError(f"box: expected shape (7,), got {b.shape}")
     c, s = np.cos(b[6]), np.sin(b[6])
     x = p[:, 0] - b[0]
     y = p[:, 1] - b[1]
