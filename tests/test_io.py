@@ -267,3 +267,52 @@ def test_sigkill_during_writes_leaves_no_growing_temporaries(tmp_path):
         assert len(_names(tmp_path)) <= 2  # at most the last killed writer's temporary
     atomic_write_bytes(p, b"new")
     assert _names(tmp_path) == ["big.bin"] and p.read_bytes() == b"new"
+
+
+def test_long_names_get_a_short_unique_temporary(tmp_path):
+    long_a = tmp_path / ("a" * 240 + ".json")  # legal (<= 255 bytes), no room for the fields
+    long_b = tmp_path / ("a" * 240 + ".txt")
+    for p in (long_a, long_b):
+        t = temporary_name(p)
+        assert len(os.fsencode(t.name)) <= 255
+        atomic_write_text(p, p.suffix)
+    assert temporary_name(long_a).name.split(".")[1] != temporary_name(long_b).name.split(".")[1]
+    assert long_a.read_text() == ".json" and long_b.read_text() == ".txt"
+    # stale temporaries of a long name are found and removed too
+    dead = temporary_name(long_a).name.replace(f".{os.getpid()}.", f".{_dead_pid()}.")
+    (tmp_path / dead).write_bytes(b"\0")
+    atomic_write_text(long_a, "again")
+    assert _names(tmp_path) == sorted([long_a.name, long_b.name])
+
+
+def test_read_only_target_is_refused_like_open(tmp_path, monkeypatch):
+    p = tmp_path / "ro.txt"
+    p.write_text("keep")
+    p.chmod(0o444)
+    if os.geteuid() == 0:  # root may write any file; check the rule itself
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda q, m: False if Path(q) == p else real(q, m))
+    with pytest.raises(PermissionError, match="read-only") as e:
+        atomic_write_text(p, "replaced")
+    assert e.value.filename == str(p) and p.read_text() == "keep"
+    assert _names(tmp_path) == ["ro.txt"]
+
+
+def test_read_text_names_an_undecodable_file(tmp_path):
+    p = tmp_path / "label.txt"
+    p.write_bytes(b"Car 0 0\n\xff\xfe")
+    with pytest.raises(ValueError, match=r"label\.txt: not a utf-8 text file \(byte 8 is 0xff\)"):
+        fio.read_text(p)
+    p.write_text("ok")
+    assert fio.read_text(p) == "ok"
+
+
+def test_ensure_dir(tmp_path):
+    assert fio.ensure_dir(tmp_path / "a" / "b").is_dir()
+    f = tmp_path / "f"
+    f.write_text("x")
+    with pytest.raises(NotADirectoryError, match="--out is an existing file") as e:
+        fio.ensure_dir(f, "--out")
+    assert e.value.filename == str(f)
+    with pytest.raises(NotADirectoryError):
+        fio.ensure_dir(f / "sub")

@@ -12,6 +12,9 @@ matter:
   group) of the file it replaces; a new file gets the default mode of ``open``
   (0666 minus the umask), never mkstemp's 0600. The temporary is created with
   at most those bits, so the data are never more readable than the result;
+* a read-only target is refused (``PermissionError``) as ``open(path, "w")``
+  would, instead of being replaced behind the user's back (root may write it,
+  as with ``open``);
 * an existing target that is not a regular file (``/dev/null``, a FIFO, a
   terminal) is written in place: there is nothing to replace atomically, and
   replacing a device node with a file would be wrong;
@@ -19,7 +22,9 @@ matter:
   write, those of the same target left by a process of this host that no
   longer runs (killed, or a zombie) are removed, so repeated crashes do not
   fill the disk; those of another host (a shared network folder) are removed
-  only once they are a day old, since their writer may still be running;
+  only once they are a day old, since their writer may still be running. A
+  target name too long to take these fields (over 160 bytes) is shortened in
+  the temporary's name and tagged with a hash of the full name;
 * every ``OSError`` names the target (``[Errno 28] No space left on device:
   'out/000001.txt'``), so the CLI's one-line error says which file failed.
 
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import io
 import os
 import re
@@ -61,10 +67,21 @@ def _host() -> str:
     return re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname()) or "host"
 
 
+def _prefix(target: Path) -> str:
+    """``.<name>.`` of the temporaries of ``target``. A name too long to take the
+    extra fields (file names are at most 255 bytes) is shortened and tagged with a
+    hash of the full name, so that it stays unique to this target."""
+    name = target.name
+    if len(os.fsencode(name)) > 160:
+        digest = hashlib.sha1(os.fsencode(name)).hexdigest()[:12]
+        name = name[:40] + "~" + digest  # <= 160 bytes of UTF-8 + 13
+    return f".{name}."
+
+
 def temporary_name(target: Path) -> Path:
     """A fresh temporary path next to ``target`` (``.<name>.<host>.<pid>.<hex>.fnp-tmp``)."""
-    tag = f"{_host()}.{os.getpid()}.{secrets.token_hex(4)}"
-    return target.with_name(f".{target.name}.{tag}{_SUFFIX}")
+    tag = f"{_host()[:40]}.{os.getpid()}.{secrets.token_hex(4)}"
+    return target.with_name(f"{_prefix(target)}{tag}{_SUFFIX}")
 
 
 def _pid_alive(pid: int) -> bool:
@@ -86,12 +103,12 @@ def _pid_alive(pid: int) -> bool:
 
 def _clean_stale(target: Path) -> None:
     """Remove the temporaries of ``target`` whose writer is gone (see module docstring)."""
-    prefix = f".{target.name}."
+    prefix = _prefix(target)
     try:
         entries = list(os.scandir(target.parent))
     except OSError:
         return
-    host, me = _host(), os.getpid()
+    host, me = _host()[:40], os.getpid()
     for e in entries:
         name = e.name
         if not (name.startswith(prefix) and name.endswith(_SUFFIX)):
@@ -212,6 +229,9 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there",
                                 str(target))  # fmt: skip
+    if st is not None and stat.S_ISREG(st.st_mode) and not os.access(target, os.W_OK):
+        # open(path, "w") would refuse a read-only file; replacing it would not
+        raise PermissionError(errno.EACCES, "the file is read-only, not replacing it", str(target))
     if st is not None and not stat.S_ISREG(st.st_mode):
         # a device or a FIFO: write in place (see the module docstring)
         try:
