@@ -73,7 +73,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text
+from fnp.io import atomic_write_text, ensure_dir
 from fnp.progress import progress
 
 __all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
@@ -680,8 +680,7 @@ def run(args: argparse.Namespace) -> int:
     if args.prefetch < 0:
         raise ValueError(f"--prefetch: expected N >= 0, got {args.prefetch}")
     t0 = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = ensure_dir(args.out, "--out")
     tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
     print(tally.summary(time.perf_counter() - t0))
     return 0

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp.calib import Calib, read_kitti_calib
 from fnp.data.pointcloud import read_points_bin
-from fnp.io import atomic_write_text
+from fnp.io import atomic_write_text, read_text
 
 __all__ = [
     "KITTI_CLASSES",
@@ -381,7 +381,7 @@ def read_labels(path: StrPath, calib: KittiCalib | StrPath | None) -> KittiLabel
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"KITTI label file not found: {p}")
-    return parse_label_lines(p.read_text().splitlines(), calib, source=str(p))
+    return parse_label_lines(read_text(p).splitlines(), calib, source=str(p))
 
 
 def format_label_lines(
