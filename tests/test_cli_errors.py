@@ -148,7 +148,7 @@ def test_seek_full_disk_keeps_the_old_result(kitti, tmp_path, capsys, monkeypatc
     rc, _, err = run(capsys, "seek", str(kitti.parent), "--out", str(out))
     monkeypatch.undo()
     msg = error_line("seek", rc, err)
-    assert "No space left on device" in msg and str(old) in msg
+    assert "No space left on device" in msg and str(out) in msg  # names the file it wrote
     # atomic: the old file is whole, no temporary is left
     assert old.read_text() == "the previous run's result\n"
     assert [p.name for p in out.iterdir()] == [old.name]
@@ -206,14 +206,15 @@ def _info_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
         "pkl truncated": ("a.pkl", blob[: len(blob) // 2], "truncated or corrupt"),
         "pkl empty": ("b.pkl", b"", "truncated or corrupt"),
         "pkl garbage": ("c.pkl", b"\x80\x05garbage", "truncated or corrupt"),
-        "pkl a list": ("d.pkl", pickle.dumps([1, 2]), "expected an mmdetection3d v1.x info dict"),
+        "pkl a list": ("d.pkl", pickle.dumps([1, 2]), "not a known format"),
         "pkl data_list not a list": ("e.pkl", pickle.dumps({"data_list": 5}), "'data_list' list"),
         "json truncated": ("f.json", json.dumps(good).encode()[:30], "not valid JSON"),
         "json binary": ("g.json", b"\xff\xfe{}", "not a utf-8 text file"),
-        "json missing keys": ("h.json", json.dumps({"data_list": [{"foo": 1}]}).encode(),
-                              "sample 0: malformed info entry (missing key 'lidar_points')"),
-        "json wrong types": ("i.json", json.dumps({"data_list": [{"lidar_points": 3}]}).encode(),
-                             "sample 0: malformed info entry"),
+        "json missing keys": ("h.json", json.dumps({"metainfo": {"dataset": "nuscenes"}, "data_list": [{"foo": 1}]}).encode(),
+                              "entry 0 has no 'lidar_points'"),
+        "json wrong types": ("i.json", json.dumps({"metainfo": {"dataset": "nuscenes"},
+                                                  "data_list": [{"lidar_points": 3}]}).encode(),
+                             "entry 0 has no"),
     }  # fmt: skip
     out = {}
     for name, (fname, data, want) in cases.items():

@@ -66,16 +66,23 @@ def load_info_file(path: StrPath) -> Any:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"info file not found: {p}")
-    try:
-        if p.suffix == ".json":
-            return json.loads(p.read_text())
-        with p.open("rb") as f:
+    if p.suffix == ".json":
+        try:
+            return json.loads(p.read_text(encoding="utf-8"))
+        except UnicodeDecodeError:
+            raise ValueError(f"{p}: not a utf-8 text file (an info .json must be JSON)") from None
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{p}: not valid JSON (truncated or corrupt?): {e}") from None
+    with p.open("rb") as f:
+        try:
             return pickle.load(f)  # noqa: S301 - the info format is a pickle; trusted files only
-    except (pickle.UnpicklingError, json.JSONDecodeError, EOFError, UnicodeDecodeError) as e:
-        raise ValueError(f"{p}: not a readable info file ({type(e).__name__}: {e})") from None
-    except (AttributeError, ModuleNotFoundError, ImportError) as e:
-        # a pickle that references classes fnp does not have (e.g. an mmcv object)
-        raise ValueError(f"{p}: the pickle needs {e}; not an info file fnp can read") from None
+        except (AttributeError, ModuleNotFoundError, ImportError) as e:
+            # a pickle that references classes fnp does not have (e.g. an mmcv object)
+            raise ValueError(f"{p}: the pickle needs {e}; not an info file fnp can read") from None
+        except Exception as e:  # a corrupt pickle can raise almost anything
+            raise ValueError(
+                f"{p}: cannot read the pickled info file (truncated or corrupt?): {type(e).__name__}: {e}"
+            ) from None
 
 
 def _first(entries: Sequence[Any]) -> dict[str, Any]:
@@ -87,6 +94,11 @@ def info_format(info: Any, path: StrPath = "<info>") -> str:
     """Which of `FORMATS` an unpickled info object is. Raises ValueError naming the
     file and what was found when it is none of them (or an empty list)."""
     if isinstance(info, dict) and "data_list" in info:
+        if not isinstance(info["data_list"], list):
+            raise ValueError(
+                f"{path}: expected an info dict whose 'data_list' is a list, "
+                f"got a {type(info['data_list']).__name__}"
+            )
         meta = info.get("metainfo") or {}
         ds = str(meta.get("dataset") or meta.get("DATASET") or "").lower()
         if not ds:
@@ -99,6 +111,8 @@ def info_format(info: Any, path: StrPath = "<info>") -> str:
             "and nuScenes infos"
         )
     if isinstance(info, dict) and "infos" in info:
+        if not isinstance(info["infos"], list):
+            raise ValueError(f"{path}: expected 'infos' to be a list, got a {type(info['infos']).__name__}")
         return "mmdet3d-v0-nuscenes"
     if isinstance(info, list) and info:
         e = _first(info)
