@@ -96,7 +96,7 @@ def info_format(info: Any, path: StrPath = "<info>") -> str:
     if isinstance(info, dict) and "data_list" in info:
         if not isinstance(info["data_list"], list):
             raise ValueError(
-                f"{path}: expected an info dict whose 'data_list' is a list, "
+                f"{path}: expected an info dict with a 'data_list' list, "
                 f"got a {type(info['data_list']).__name__}"
             )
         meta = info.get("metainfo") or {}
