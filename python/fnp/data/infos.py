@@ -81,7 +81,7 @@ def load_info_file(path: StrPath) -> Any:
             raise ValueError(f"{p}: the pickle needs {e}; not an info file fnp can read") from None
         except Exception as e:  # a corrupt pickle can raise almost anything
             raise ValueError(
-                f"{p}: cannot read the pickled info file (truncated or corrupt?): {type(e).__name__}: {e}"
+                f"{p}: not a readable info file (truncated or corrupt?): {type(e).__name__}: {e}"
             ) from None
 
 
