@@ -136,11 +136,35 @@ fn bucket_of(u: f32, nb: usize) -> usize {
     ((u * (1.0 / BUCKET)) as u32 as usize).min(nb - 1)
 }
 
-/// The buckets `b0..b1` that [`OnImage::inside`] scans for columns `[x1, x2)`.
+/// The buckets `b0..b1` that [`OnImage::inside`] scans for columns `[x1, x2)`
+/// (any finite x1 <= x2: far off-image columns clamp to the first or last
+/// bucket before the integer conversion, so `b0 <= b1 <= nb` always holds).
 fn bucket_span(x1: f32, x2: f32, nb: usize) -> (usize, usize) {
-    let b0 = ((x1.max(0.0) / BUCKET) as usize).min(nb);
-    let b1 = ((x2.max(0.0) / BUCKET) as usize + 1).min(nb);
-    (b0, b1)
+    let nbf = nb as f32;
+    let b0 = ((x1.max(0.0) / BUCKET).min(nbf) as usize).min(nb);
+    let b1 = ((x2.max(0.0) / BUCKET).min(nbf) as usize + 1).min(nb);
+    (b0.min(b1), b1)
+}
+
+/// An image size the crop takes: finite, positive, at most
+/// [`MAX_IMAGE_SIDE`](crate::MAX_IMAGE_SIDE) on each side.
+pub fn check_image_size(width: f64, height: f64) -> Result<(), Error> {
+    let max = crate::MAX_IMAGE_SIDE;
+    for (arg, v) in [("width", width), ("height", height)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::Invalid {
+                arg,
+                msg: format!("expected a positive image {arg}, got {v}"),
+            });
+        }
+        if v > max {
+            return Err(Error::Invalid {
+                arg,
+                msg: format!("expected an image {arg} of at most {max} px, got {v}"),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// The first non-finite xyz value of the sweep, in row order.
@@ -220,6 +244,16 @@ pub fn on_images(
 ) -> Result<Vec<OnImage>, Error> {
     const CHUNK: usize = 1024;
     let n = points.nrows();
+    if n > u32::MAX as usize {
+        // rows are stored as u32
+        return Err(Error::Invalid {
+            arg: "points",
+            msg: format!("expected at most {} points, got {n}", u32::MAX),
+        });
+    }
+    for &(_, w, h) in cams {
+        check_image_size(w, h)?;
+    }
     let pfs: Vec<[f32; 12]> = cams.iter().map(|c| proj_f32(&c.0)).collect();
     let wins: Vec<Window> = cams
         .iter()
@@ -572,6 +606,47 @@ mod tests {
         assert!(one[0].len() > 1000 && !one[2].is_empty());
         for t in [2, 3, 7] {
             assert_eq!(crops(t), one, "{t} threads");
+        }
+    }
+
+    #[test]
+    fn bucket_spans_of_far_off_image_boxes_stay_in_range() {
+        let nb = n_buckets(1242.0);
+        for (x1, x2) in [
+            (2000.0f32, 1e21),
+            (5.0, 1e21),
+            (-1e30, 1e30),
+            (-1e30, -1e20),
+            (0.0, 7.9),
+            (1241.0, 1242.0),
+            (f32::MAX / 2.0, f32::MAX),
+        ] {
+            let (b0, b1) = bucket_span(x1, x2, nb);
+            assert!(b0 <= b1 && b1 <= nb, "({x1}, {x2}): {b0}..{b1} of {nb}");
+            if x1 < 1242.0 && x2 > 0.0 {
+                assert!(b1 > b0, "({x1}, {x2}) overlaps the image");
+            }
+        }
+        // x1 < 8 with a huge x2 scans from the first bucket to the last
+        assert_eq!(bucket_span(5.0, 1e21, nb), (0, nb));
+    }
+
+    #[test]
+    fn image_sizes_are_bounded() {
+        assert!(check_image_size(1242.0, 375.0).is_ok());
+        assert!(check_image_size(crate::MAX_IMAGE_SIDE, crate::MAX_IMAGE_SIDE).is_ok());
+        for (w, h, arg) in [
+            (1e21, 375.0, "width"),
+            (1e9, 1.0, "width"),
+            (5.0, 65537.0, "height"),
+        ] {
+            match check_image_size(w, h) {
+                Err(Error::Invalid { arg: a, msg }) => {
+                    assert_eq!(a, arg);
+                    assert!(msg.contains("at most 65536"), "{msg}");
+                }
+                other => panic!("{other:?}"),
+            }
         }
     }
 

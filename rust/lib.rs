@@ -53,6 +53,12 @@ pub mod project;
 pub mod seek;
 mod simd;
 
+/// Largest image width or height (px) that the kernels take. The crop sorts
+/// a camera's points into column buckets of 8 px (indexed by `u16`, one
+/// histogram per thread), so the image size drives memory: a calibration
+/// with an absurd width is refused up front instead of allocating for it.
+pub const MAX_IMAGE_SIDE: f64 = 65536.0;
+
 /// Corner sign template, OpenPCDet's order (the diagram above): corner k is
 /// `centre + R(heading) * (CORNER_SIGNS[k] * (dx, dy, dz) / 2)`.
 pub const CORNER_SIGNS: [[f64; 3]; 8] = [

@@ -10,7 +10,10 @@ use crate::project::Projection;
 use crate::seek::{Camera, Found, HeightMode, Params, ProjectionMode, Reason};
 use crate::{Error, Proj, boxes, frustum, iou, par, project};
 use ndarray::{Array2, Array3, ArrayView2, Ix2};
-use numpy::{AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayLikeDyn};
+use numpy::{
+    AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString, PyTuple};
@@ -26,8 +29,74 @@ impl From<Error> for PyErr {
     }
 }
 
+pyo3::create_exception!(
+    _core,
+    InternalError,
+    pyo3::exceptions::PyRuntimeError,
+    "A bug in fnp's Rust core (a Rust panic), turned into a Python exception: it \
+     subclasses RuntimeError, so `except Exception` catches it. Please report it."
+);
+
+/// Run a binding's body with any Rust panic in it (or in the pool threads it
+/// waits for, which rayon re-raises here) turned into [`InternalError`]:
+/// pyo3 alone would raise `PanicException`, a `BaseException` that `except
+/// Exception` does not catch. The inputs are validated before the kernels
+/// run, so this is a last line of defence, not an error path.
+fn guard<T>(body: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
+        Ok(r) => r,
+        Err(payload) => {
+            let msg = payload
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| payload.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "(no message)".to_string());
+            Err(InternalError::new_err(format!(
+                "fnp internal error (a Rust panic, please report it): {msg}"
+            )))
+        }
+    }
+}
+
 fn err(arg: &str, msg: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(format!("{arg}: {msg}"))
+}
+
+/// dtype kinds accepted as coordinates and sizes: numpy would convert bool
+/// (to 0 / 1) and complex (dropping the imaginary part, with only a
+/// warning), which is never what a caller meant.
+const REALS: &[u8] = b"fiu";
+/// dtype kinds accepted as indices (a float index would be truncated).
+const INTS: &[u8] = b"iu";
+
+/// `ob` as an array of `T` (no copy when it already is one), after checking
+/// that its numpy dtype is of one of `kinds`; errors name the argument.
+fn real<'py, T: numpy::Element>(
+    ob: &Bound<'py, PyAny>,
+    name: &str,
+    kinds: &[u8],
+) -> PyResult<PyArrayLikeDyn<'py, T, AllowTypeChange>>
+where
+    PyArrayLikeDyn<'py, T, AllowTypeChange>: for<'a> FromPyObject<'a, 'py, Error = PyErr>,
+{
+    let arr: Bound<'py, PyUntypedArray> = match ob.cast::<PyUntypedArray>() {
+        Ok(a) => a.clone(),
+        Err(_) => {
+            let np = ob.py().import("numpy")?;
+            let a = np
+                .getattr("asarray")?
+                .call1((ob,))
+                .map_err(|e| err(name, format!("expected an array of numbers ({e})")))?;
+            a.cast_into::<PyUntypedArray>()
+                .map_err(|_| err(name, "expected an array of numbers"))?
+        }
+    };
+    let dtype = arr.dtype();
+    if !kinds.contains(&dtype.kind()) {
+        let want = if kinds == INTS { "integers" } else { "real numbers" };
+        return Err(err(name, format!("expected {want}, got dtype {dtype}")));
+    }
+    arr.into_any().extract().map_err(|e: PyErr| err(name, e))
 }
 
 fn shape_str(s: &[usize]) -> String {
@@ -194,19 +263,7 @@ pub(crate) fn check_projection(p: &Proj) -> Result<(), Error> {
 }
 
 fn image_size(width: f64, height: f64) -> PyResult<()> {
-    if !(width.is_finite() && width > 0.0) {
-        return Err(err(
-            "width",
-            format!("expected a positive image width, got {width}"),
-        ));
-    }
-    if !(height.is_finite() && height > 0.0) {
-        return Err(err(
-            "height",
-            format!("expected a positive image height, got {height}"),
-        ));
-    }
-    Ok(())
+    Ok(frustum::check_image_size(width, height)?)
 }
 
 fn nonneg(name: &str, x: f64) -> PyResult<f64> {
@@ -248,14 +305,18 @@ type Csr<'py> = (Bound<'py, PyArray1<i64>>, Bound<'py, PyArray1<i64>>);
 #[pyo3(signature = (points, boxes, margin = 0.0))]
 fn points_in_boxes<'py>(
     py: Python<'py>,
-    points: Floats<'py>,
-    boxes: Floats<'py>,
+    points: Bound<'py, PyAny>,
+    boxes: Bound<'py, PyAny>,
     margin: f64,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
-    let (pts, bx) = (points3(&points)?, boxes3d(&boxes, "boxes")?);
-    let margin = nonneg("margin", margin)? as f32;
-    let out = py.detach(|| par::install(|| boxes::points_in_boxes(pts, bx, margin)));
-    Ok(out.into_pyarray(py))
+    guard(|| {
+        let points = real::<f32>(&points, "points", REALS)?;
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let (pts, bx) = (points3(&points)?, boxes3d(&boxes, "boxes")?);
+        let margin = nonneg("margin", margin)? as f32;
+        let out = py.detach(|| par::install(|| boxes::points_in_boxes(pts, bx, margin)));
+        Ok(out.into_pyarray(py))
+    })
 }
 
 /// (N, 3+C), (M, 7) -> offsets (M+1,), indices: the points inside each box (CSR).
@@ -263,39 +324,50 @@ fn points_in_boxes<'py>(
 #[pyo3(signature = (points, boxes, margin = 0.0))]
 fn points_in_boxes_indices<'py>(
     py: Python<'py>,
-    points: Floats<'py>,
-    boxes: Floats<'py>,
+    points: Bound<'py, PyAny>,
+    boxes: Bound<'py, PyAny>,
     margin: f64,
 ) -> PyResult<Csr<'py>> {
-    let (pts, bx) = (points3(&points)?, boxes3d(&boxes, "boxes")?);
-    let margin = nonneg("margin", margin)? as f32;
-    let (o, i) = py.detach(|| par::install(|| boxes::points_in_boxes_indices(pts, bx, margin)));
-    Ok((o.into_pyarray(py), i.into_pyarray(py)))
+    guard(|| {
+        let points = real::<f32>(&points, "points", REALS)?;
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let (pts, bx) = (points3(&points)?, boxes3d(&boxes, "boxes")?);
+        let margin = nonneg("margin", margin)? as f32;
+        let (o, i) = py.detach(|| par::install(|| boxes::points_in_boxes_indices(pts, bx, margin)));
+        Ok((o.into_pyarray(py), i.into_pyarray(py)))
+    })
 }
 
 /// (M, 7) -> (M, 8, 3) float32 corners in OpenPCDet's order.
 #[pyfunction]
-fn box_corners<'py>(py: Python<'py>, boxes: Floats<'py>) -> PyResult<Bound<'py, PyArray3<f32>>> {
-    let bx = boxes3d(&boxes, "boxes")?;
-    let m = bx.nrows();
-    let out = py.detach(|| par::install(|| boxes::box_corners(bx)));
-    Ok(Array3::from_shape_vec((m, 8, 3), out)
-        .expect("8 x 3 corners per box")
-        .into_pyarray(py))
+fn box_corners<'py>(py: Python<'py>, boxes: Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    guard(|| {
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let bx = boxes3d(&boxes, "boxes")?;
+        let m = bx.nrows();
+        let out = py.detach(|| par::install(|| boxes::box_corners(bx)));
+        Ok(Array3::from_shape_vec((m, 8, 3), out)
+            .expect("8 x 3 corners per box")
+            .into_pyarray(py))
+    })
 }
 
 /// (N, 3+C), (3, 4) -> (N, 3) float32 (u, v, camera depth); u = v = NaN where depth <= 0.
 #[pyfunction]
 fn project_points<'py>(
     py: Python<'py>,
-    points: Floats<'py>,
-    lidar_to_image: Doubles<'py>,
+    points: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let pts = points3(&points)?;
-    let n = pts.nrows();
-    let p = projection(&lidar_to_image)?;
-    let out = py.detach(|| par::install(|| project::project_points(pts, &p)));
-    Ok(mat(py, out, n, 3))
+    guard(|| {
+        let points = real::<f32>(&points, "points", REALS)?;
+        let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
+        let pts = points3(&points)?;
+        let n = pts.nrows();
+        let p = projection(&lidar_to_image)?;
+        let out = py.detach(|| par::install(|| project::project_points(pts, &p)));
+        Ok(mat(py, out, n, 3))
+    })
 }
 
 /// (M, 7), (3, 4) -> rects (M, 4) float32, visible (M,) bool.
@@ -306,20 +378,24 @@ fn project_points<'py>(
 #[pyo3(signature = (boxes, lidar_to_image, width, height, mode = "clip", near = 0.1))]
 fn project_boxes<'py>(
     py: Python<'py>,
-    boxes: Floats<'py>,
-    lidar_to_image: Doubles<'py>,
+    boxes: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
     width: f64,
     height: f64,
     mode: &str,
     near: f64,
 ) -> PyResult<Rects<'py>> {
-    let bx = boxes3d(&boxes, "boxes")?;
-    let m = bx.nrows();
-    let p = projection(&lidar_to_image)?;
-    image_size(width, height)?;
-    let mode = projection_mode(mode, near)?;
-    let (r, v) = py.detach(|| par::install(|| project::project_boxes(bx, &p, width, height, mode)));
-    Ok((mat(py, r, m, 4), v.into_pyarray(py)))
+    guard(|| {
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
+        let bx = boxes3d(&boxes, "boxes")?;
+        let m = bx.nrows();
+        let p = projection(&lidar_to_image)?;
+        image_size(width, height)?;
+        let mode = projection_mode(mode, near)?;
+        let (r, v) = py.detach(|| par::install(|| project::project_boxes(bx, &p, width, height, mode)));
+        Ok((mat(py, r, m, 4), v.into_pyarray(py)))
+    })
 }
 
 fn projection_mode(mode: &str, near: f64) -> PyResult<Projection> {
@@ -343,61 +419,99 @@ fn projection_mode(mode: &str, near: f64) -> PyResult<Projection> {
 #[pyo3(signature = (points, boxes2d, lidar_to_image, width, height, near = 1e-5))]
 fn crop_frustum<'py>(
     py: Python<'py>,
-    points: Floats<'py>,
-    boxes2d: Floats<'py>,
-    lidar_to_image: Doubles<'py>,
+    points: Bound<'py, PyAny>,
+    boxes2d: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
     width: f64,
     height: f64,
     near: f64,
 ) -> PyResult<Csr<'py>> {
-    let pts = points3_shape(&points)?;
-    let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
-    let p = projection(&lidar_to_image)?;
-    image_size(width, height)?;
-    let near = nonneg("near", near)?;
-    let (o, i) = py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)))?;
-    Ok((o.into_pyarray(py), i.into_pyarray(py)))
+    guard(|| {
+        let points = real::<f32>(&points, "points", REALS)?;
+        let boxes2d = real::<f32>(&boxes2d, "boxes2d", REALS)?;
+        let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
+        let pts = points3_shape(&points)?;
+        let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
+        let p = projection(&lidar_to_image)?;
+        image_size(width, height)?;
+        let near = nonneg("near", near)?;
+        let (o, i) =
+            py.detach(|| par::install(|| frustum::crop_frustum(pts, b2, &p, width, height, near)))?;
+        Ok((o.into_pyarray(py), i.into_pyarray(py)))
+    })
 }
 
 /// (Ka, 4), (Kb, 4) -> (Ka, Kb) float32 IoU of image rectangles.
 #[pyfunction]
-fn iou_2d<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
-    let (na, nb) = (a.nrows(), b.nrows());
-    let out = py.detach(|| par::install(|| iou::iou_2d(a, b)));
-    Ok(mat(py, out, na, nb))
+fn iou_2d<'py>(
+    py: Python<'py>,
+    a: Bound<'py, PyAny>,
+    b: Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    guard(|| {
+        let a = real::<f32>(&a, "a", REALS)?;
+        let b = real::<f32>(&b, "b", REALS)?;
+        let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
+        let (na, nb) = (a.nrows(), b.nrows());
+        let out = py.detach(|| par::install(|| iou::iou_2d(a, b)));
+        Ok(mat(py, out, na, nb))
+    })
 }
 
 /// (K, 4), (K, 4) -> (K,) float32 IoU of a[i] with b[i].
 #[pyfunction]
-fn iou_2d_pairs<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray1<f32>>> {
-    let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
-    if a.nrows() != b.nrows() {
-        return Err(err(
-            "b",
-            format!("expected shape ({}, 4) like a, got ({}, 4)", a.nrows(), b.nrows()),
-        ));
-    }
-    let out = py.detach(|| par::install(|| iou::iou_2d_pairs(a, b)));
-    Ok(out.into_pyarray(py))
+fn iou_2d_pairs<'py>(
+    py: Python<'py>,
+    a: Bound<'py, PyAny>,
+    b: Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    guard(|| {
+        let a = real::<f32>(&a, "a", REALS)?;
+        let b = real::<f32>(&b, "b", REALS)?;
+        let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
+        if a.nrows() != b.nrows() {
+            return Err(err(
+                "b",
+                format!("expected shape ({}, 4) like a, got ({}, 4)", a.nrows(), b.nrows()),
+            ));
+        }
+        let out = py.detach(|| par::install(|| iou::iou_2d_pairs(a, b)));
+        Ok(out.into_pyarray(py))
+    })
 }
 
 /// (Ma, 7), (Mb, 7) -> (Ma, Mb) float32 rotated bird's-eye-view IoU (exact).
 #[pyfunction]
-fn iou_bev<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
-    let (na, nb) = (a.nrows(), b.nrows());
-    let out = py.detach(|| par::install(|| iou::iou_bev(a, b)));
-    Ok(mat(py, out, na, nb))
+fn iou_bev<'py>(
+    py: Python<'py>,
+    a: Bound<'py, PyAny>,
+    b: Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    guard(|| {
+        let a = real::<f32>(&a, "a", REALS)?;
+        let b = real::<f32>(&b, "b", REALS)?;
+        let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
+        let (na, nb) = (a.nrows(), b.nrows());
+        let out = py.detach(|| par::install(|| iou::iou_bev(a, b)));
+        Ok(mat(py, out, na, nb))
+    })
 }
 
 /// (Ma, 7), (Mb, 7) -> (Ma, Mb) float32 3D IoU (boxes rotated about z).
 #[pyfunction]
-fn iou_3d<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Bound<'py, PyArray2<f32>>> {
-    let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
-    let (na, nb) = (a.nrows(), b.nrows());
-    let out = py.detach(|| par::install(|| iou::iou_3d(a, b)));
-    Ok(mat(py, out, na, nb))
+fn iou_3d<'py>(
+    py: Python<'py>,
+    a: Bound<'py, PyAny>,
+    b: Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    guard(|| {
+        let a = real::<f32>(&a, "a", REALS)?;
+        let b = real::<f32>(&b, "b", REALS)?;
+        let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
+        let (na, nb) = (a.nrows(), b.nrows());
+        let out = py.detach(|| par::install(|| iou::iou_3d(a, b)));
+        Ok(mat(py, out, na, nb))
+    })
 }
 
 /// (M, 7), (M,) -> kept indices (int64), by descending score; a box is
@@ -405,30 +519,38 @@ fn iou_3d<'py>(py: Python<'py>, a: Floats<'py>, b: Floats<'py>) -> PyResult<Boun
 #[pyfunction]
 fn nms_bev<'py>(
     py: Python<'py>,
-    boxes: Floats<'py>,
-    scores: Floats<'py>,
+    boxes: Bound<'py, PyAny>,
+    scores: Bound<'py, PyAny>,
     threshold: f64,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
-    let bx = boxes3d(&boxes, "boxes")?;
-    let s = scores_of(&scores, bx.nrows())?;
-    let t = self::threshold(threshold)?;
-    let out = py.detach(|| iou::nms_bev(bx, &s, t));
-    Ok(out.into_pyarray(py))
+    guard(|| {
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let scores = real::<f32>(&scores, "scores", REALS)?;
+        let bx = boxes3d(&boxes, "boxes")?;
+        let s = scores_of(&scores, bx.nrows())?;
+        let t = self::threshold(threshold)?;
+        let out = py.detach(|| iou::nms_bev(bx, &s, t));
+        Ok(out.into_pyarray(py))
+    })
 }
 
 /// (K, 4), (K,) -> kept indices (int64): greedy 2D NMS (suppress IoU > threshold).
 #[pyfunction]
 fn nms_2d<'py>(
     py: Python<'py>,
-    boxes: Floats<'py>,
-    scores: Floats<'py>,
+    boxes: Bound<'py, PyAny>,
+    scores: Bound<'py, PyAny>,
     threshold: f64,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
-    let bx = boxes2d(&boxes, "boxes")?;
-    let s = scores_of(&scores, bx.nrows())?;
-    let t = self::threshold(threshold)?;
-    let out = py.detach(|| iou::nms_2d(bx, &s, t));
-    Ok(out.into_pyarray(py))
+    guard(|| {
+        let boxes = real::<f32>(&boxes, "boxes", REALS)?;
+        let scores = real::<f32>(&scores, "scores", REALS)?;
+        let bx = boxes2d(&boxes, "boxes")?;
+        let s = scores_of(&scores, bx.nrows())?;
+        let t = self::threshold(threshold)?;
+        let out = py.detach(|| iou::nms_2d(bx, &s, t));
+        Ok(out.into_pyarray(py))
+    })
 }
 
 /// Every knob of the seeker, checked (`seek::Params`; `fnp.SeekerConfig` maps
@@ -557,14 +679,16 @@ impl SeekParams {
     #[new]
     #[pyo3(signature = (**knobs))]
     fn new(knobs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        let mut p = Params::default();
-        if let Some(k) = knobs {
-            for (name, v) in k.iter() {
-                set_knob(&mut p, &name.extract::<String>()?, &v)?;
+        guard(|| {
+            let mut p = Params::default();
+            if let Some(k) = knobs {
+                for (name, v) in k.iter() {
+                    set_knob(&mut p, &name.extract::<String>()?, &v)?;
+                }
             }
-        }
-        p.validate()?;
-        Ok(SeekParams(p))
+            p.validate()?;
+            Ok(SeekParams(p))
+        })
     }
 
     /// The knob names, in `SeekerConfig`'s order.
@@ -695,7 +819,7 @@ struct SeekOutput {
 #[pymethods]
 impl SeekOutput {
     fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
-        self.reason.bind(py).len()
+        Ok(self.reason.bind(py).len())
     }
 }
 
@@ -708,129 +832,160 @@ impl SeekOutput {
 #[allow(clippy::too_many_arguments)] // the frame's arrays, then the knobs
 fn seek<'py>(
     py: Python<'py>,
-    points: Floats<'py>,
-    boxes2d: Floats<'py>,
-    cameras: PyArrayLikeDyn<'py, i64, AllowTypeChange>,
-    anchors: Floats<'py>,
-    lidar_to_image: Doubles<'py>,
-    image_sizes: Doubles<'py>,
+    points: Bound<'py, PyAny>,
+    boxes2d: Bound<'py, PyAny>,
+    cameras: Bound<'py, PyAny>,
+    anchors: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
+    image_sizes: Bound<'py, PyAny>,
     params: &Bound<'py, SeekParams>,
 ) -> PyResult<SeekOutput> {
-    let pts = points3_shape(&points)?;
-    let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
-    let k = b2.nrows();
-    let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
-    if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
-        return Err(err(
-            "anchors",
-            format!(
-                "expected ({k}, 3) positive sizes, got shape {}",
-                shape_str(an.shape())
-            ),
-        ));
-    }
-    let p = lidar_to_image.as_array();
-    if p.ndim() != 3 || p.shape()[1..] != [3, 4] {
-        return Err(err(
-            "lidar_to_image",
-            format!("expected shape (C, 3, 4), got {}", shape_str(p.shape())),
-        ));
-    }
-    let c = p.shape()[0];
-    let sz = image_sizes.as_array();
-    if sz.shape() != [c, 2] {
-        return Err(err(
-            "image_sizes",
-            format!("expected shape ({c}, 2), got {}", shape_str(sz.shape())),
-        ));
-    }
-    let mut cams = Vec::with_capacity(c);
-    for i in 0..c {
-        let m = Proj::from_fn(|r, q| p[[i, r, q]]);
-        check_projection(&m)?;
-        let (w, h) = (sz[[i, 0]], sz[[i, 1]]);
-        image_size(w, h)?;
-        cams.push(Camera {
-            p: m,
-            width: w,
-            height: h,
-        });
-    }
-    let cam_arr = cameras.as_array();
-    if cam_arr.ndim() != 1 || cam_arr.len() != k {
-        return Err(err(
-            "cameras",
-            format!("expected shape ({k},), got {}", shape_str(cam_arr.shape())),
-        ));
-    }
-    let mut cam_of = Vec::with_capacity(k);
-    for &ci in cam_arr.iter() {
-        if ci < 0 || ci as usize >= c {
+    guard(|| {
+        let points = real::<f32>(&points, "points", REALS)?;
+        let boxes2d = real::<f32>(&boxes2d, "boxes2d", REALS)?;
+        let cameras = real::<i64>(&cameras, "cameras", INTS)?;
+        let anchors = real::<f32>(&anchors, "anchors", REALS)?;
+        let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
+        let image_sizes = real::<f64>(&image_sizes, "image_sizes", REALS)?;
+        let pts = points3_shape(&points)?;
+        let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
+        let k = b2.nrows();
+        let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
+        if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
             return Err(err(
-                "cameras",
-                format!("expected camera indices in [0, {c}), got {ci}"),
+                "anchors",
+                format!(
+                    "expected ({k}, 3) positive sizes, got shape {}",
+                    shape_str(an.shape())
+                ),
             ));
         }
-        cam_of.push(ci as usize);
-    }
-    let prm = params.get().0.clone();
-    let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
-    let col = |f: &dyn Fn(&Found) -> f32| {
-        found
-            .iter()
-            .map(f)
-            .collect::<Vec<f32>>()
-            .into_pyarray(py)
-            .unbind()
-    };
-    let icol = |f: &dyn Fn(&Found) -> i64| {
-        found
-            .iter()
-            .map(f)
-            .collect::<Vec<i64>>()
-            .into_pyarray(py)
-            .unbind()
-    };
-    Ok(SeekOutput {
-        boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
-        score: col(&|f| f.score),
-        density: col(&|f| f.density),
-        iou: col(&|f| f.iou),
-        n_points: icol(&|f| f.n_points),
-        n_inside: icol(&|f| f.n_inside),
-        n_candidates: icol(&|f| f.n_candidates),
-        reason: found
-            .iter()
-            .map(|f| f.reason as u8)
-            .collect::<Vec<u8>>()
-            .into_pyarray(py)
-            .unbind(),
+        let max_anchor = Params::MAX_ANCHOR_SIZE;
+        if let Some(v) = an.iter().find(|&&v| v as f64 > max_anchor) {
+            return Err(err(
+                "anchors",
+                format!("expected sizes of at most {max_anchor} m, got {v}"),
+            ));
+        }
+        let p = lidar_to_image.as_array();
+        if p.ndim() != 3 || p.shape()[1..] != [3, 4] {
+            return Err(err(
+                "lidar_to_image",
+                format!("expected shape (C, 3, 4), got {}", shape_str(p.shape())),
+            ));
+        }
+        let c = p.shape()[0];
+        let sz = image_sizes.as_array();
+        if sz.shape() != [c, 2] {
+            return Err(err(
+                "image_sizes",
+                format!("expected shape ({c}, 2), got {}", shape_str(sz.shape())),
+            ));
+        }
+        let mut cams = Vec::with_capacity(c);
+        for i in 0..c {
+            let m = Proj::from_fn(|r, q| p[[i, r, q]]);
+            check_projection(&m)?;
+            let (w, h) = (sz[[i, 0]], sz[[i, 1]]);
+            image_size(w, h)?;
+            cams.push(Camera {
+                p: m,
+                width: w,
+                height: h,
+            });
+        }
+        let cam_arr = cameras.as_array();
+        if cam_arr.ndim() != 1 || cam_arr.len() != k {
+            return Err(err(
+                "cameras",
+                format!("expected shape ({k},), got {}", shape_str(cam_arr.shape())),
+            ));
+        }
+        let mut cam_of = Vec::with_capacity(k);
+        for &ci in cam_arr.iter() {
+            if ci < 0 || ci as usize >= c {
+                return Err(err(
+                    "cameras",
+                    format!("expected camera indices in [0, {c}), got {ci}"),
+                ));
+            }
+            cam_of.push(ci as usize);
+        }
+        let prm = params.get().0.clone();
+        let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
+        let col = |f: &dyn Fn(&Found) -> f32| {
+            found
+                .iter()
+                .map(f)
+                .collect::<Vec<f32>>()
+                .into_pyarray(py)
+                .unbind()
+        };
+        let icol = |f: &dyn Fn(&Found) -> i64| {
+            found
+                .iter()
+                .map(f)
+                .collect::<Vec<i64>>()
+                .into_pyarray(py)
+                .unbind()
+        };
+        Ok(SeekOutput {
+            boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
+            score: col(&|f| f.score),
+            density: col(&|f| f.density),
+            iou: col(&|f| f.iou),
+            n_points: icol(&|f| f.n_points),
+            n_inside: icol(&|f| f.n_inside),
+            n_candidates: icol(&|f| f.n_candidates),
+            reason: found
+                .iter()
+                .map(|f| f.reason as u8)
+                .collect::<Vec<u8>>()
+                .into_pyarray(py)
+                .unbind(),
+        })
     })
 }
 
 /// Threads the kernels use (RAYON_NUM_THREADS, else all cores).
 #[pyfunction]
-fn num_threads() -> usize {
-    par::num_threads()
+fn num_threads() -> PyResult<usize> {
+    guard(|| Ok(par::num_threads()))
 }
 
 /// Use n threads from now on (0 restores the default).
 #[pyfunction]
 fn set_num_threads(n: i64) -> PyResult<()> {
-    if !(0..=4096).contains(&n) {
-        return Err(err(
-            "n",
-            format!("expected a thread count in [0, 4096] (0 = default), got {n}"),
-        ));
-    }
-    par::set_num_threads(n as usize);
-    Ok(())
+    guard(|| {
+        if !(0..=4096).contains(&n) {
+            return Err(err(
+                "n",
+                format!("expected a thread count in [0, 4096] (0 = default), got {n}"),
+            ));
+        }
+        par::set_num_threads(n as usize);
+        Ok(())
+    })
+}
+
+/// Panic inside the core, on a pool thread, with `message`: a check that a
+/// Rust panic reaches Python as `InternalError` (an `Exception`), never as
+/// pyo3's `PanicException`.
+#[pyfunction]
+fn trigger_panic(message: &str) -> PyResult<()> {
+    guard(|| {
+        let m = message.to_string();
+        par::install(move || {
+            rayon::join(|| (), move || panic!("{m}"));
+        });
+        Ok(())
+    })
 }
 
 /// The instruction set the point-in-box kernel dispatched to ("avx512", "avx2", "baseline").
 #[pyfunction]
-fn simd_isa() -> &'static str {
-    crate::simd::isa()
+fn simd_isa() -> PyResult<&'static str> {
+    guard(|| Ok(crate::simd::isa()))
 }
 
 #[pymodule]
@@ -855,5 +1010,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(simd_isa, m)?)?;
+    m.add_function(wrap_pyfunction!(trigger_panic, m)?)?;
+    m.add("InternalError", m.py().get_type::<InternalError>())?;
+    m.add("MAX_IMAGE_SIDE", crate::MAX_IMAGE_SIDE)?;
+    m.add("MAX_ANCHOR_SIZE", Params::MAX_ANCHOR_SIZE)?;
     Ok(())
 }

@@ -440,3 +440,170 @@ def test_fuzz_projection_matrix(vals, copy_row):
             _only_value_error(lambda m=mode: _core.project_boxes(BOX, p, 100.0, 50.0, m))
         _only_value_error(lambda: _core.project_points(PTS, p))
         _only_value_error(lambda: _core.crop_frustum(PTS, R2, p, 100.0, 50.0))
+
+
+# ---- silently wrong data and misleading errors (issue 16 items 5 and 7) ----------------------
+
+ALL_ARRAY_KERNELS = {
+    **{f"points/{k}": ("points", f) for k, f in POINTS_KERNELS.items() if k != "seek_empty"},
+    **{f"boxes/{k}": v for k, v in BOXES3D_KERNELS.items()},
+    **{f"boxes2d/{k}": v for k, v in BOXES2D_KERNELS.items()},
+}
+
+
+def _as(kind: str, shape_of: np.ndarray) -> np.ndarray:
+    a = np.ones_like(np.asarray(shape_of, np.float64))
+    return a.astype(bool) if kind == "bool" else a.astype(np.complex128) + 1j
+
+
+@pytest.mark.parametrize("kind", ["bool", "complex"])
+@pytest.mark.parametrize("kernel", list(ALL_ARRAY_KERNELS))
+def test_bool_and_complex_arrays_are_not_coordinates(kernel, kind):
+    arg, f = ALL_ARRAY_KERNELS[kernel]
+    three_d = "iou_bev" in kernel or "iou_3d" in kernel
+    like = {"points": np.zeros((5, 4)), "boxes": BOX, "a": BOX if three_d else R2}
+    like |= {"b": like["a"], "boxes2d": R2}
+    if kernel.startswith("boxes2d/") or kernel in ("boxes/nms_2d",):
+        like["a"] = like["b"] = like["boxes"] = R2
+    bad = _as(kind, like[arg])
+    with pytest.raises(ValueError, match=rf"^{arg}: expected real numbers, got dtype {bad.dtype}"):
+        f(bad)
+
+
+@pytest.mark.parametrize("kind", ["bool", "complex"])
+def test_bool_and_complex_matrices_and_scores(kind):
+    with pytest.raises(ValueError, match=r"^lidar_to_image: expected real numbers"):
+        _core.project_points(PTS, _as(kind, P))
+    with pytest.raises(ValueError, match=r"^scores: expected real numbers"):
+        fnp.nms_bev(BOX, _as(kind, S3), 0.5)
+    with pytest.raises(ValueError, match=r"^K: expected real numbers"):
+        fnp.Calib(_as(kind, CALIB.K), CALIB.lidar_to_cam, 100, 100)
+
+
+def test_float_camera_indices_are_not_truncated():
+    pts = np.zeros((5, 4), np.float32)
+    with pytest.raises(ValueError, match=r"^cameras: expected integer indices, got \[1.7\]"):
+        fnp.seek(pts, R2[:2], [CALIB, CALIB], labels=["Car", "Car"], cameras=[0.0, 1.7])
+    # integral floats are indices
+    res = fnp.seek(pts, R2[:2], [CALIB, CALIB], labels=["Car", "Car"], cameras=[0.0, 1.0])
+    assert res.cameras.tolist() == [0, 1]
+    with pytest.raises(ValueError, match=r"^cameras: expected integers, got dtype float64"):
+        _core.seek(
+            pts, R2[:1], np.array([0.0]), [[4.0, 2.0, 1.5]], P[None], [[100.0, 100.0]], _core.SeekParams()
+        )
+
+
+@pytest.mark.parametrize("labels", [[True, False, True], np.array([True, False, True])])
+def test_bool_labels_are_not_class_indices(labels):
+    with pytest.raises(ValueError, match=r"^labels: expected class names or integer indices, got True"):
+        fnp.seek(PTS, R2, CALIB, labels=labels)
+
+
+@pytest.mark.parametrize(
+    "kw, word",
+    [
+        ({"min_score": np.nan}, "min_score"),
+        ({"min_score": "0.5"}, "min_score"),
+        ({"nms_2d": np.nan}, "nms_2d"),
+        ({"cross_camera_nms": np.nan}, "cross_camera_nms"),
+        ({"min_iou": np.nan}, "min_iou"),
+        ({"max_range": np.nan}, "max_range"),
+        ({"depth_quantiles": (np.nan, 0.5)}, "depth_quantiles"),
+        ({"depth_range": (2.0, np.nan)}, "depth_range"),
+        ({"density_weight": np.nan}, "density_weight"),
+        ({"iou_weight": np.nan}, "iou_weight"),
+        ({"inside_margin": np.nan}, "inside_margin"),
+        ({"front_temperature": np.nan}, "front_temperature"),
+        ({"near_plane": np.nan}, "near_plane"),
+        ({"ground_clearance": np.nan}, "ground_clearance"),
+        ({"scales": (np.nan,)}, "scales"),
+        ({"headings": (np.nan,)}, "headings"),
+        ({"anchors": {"Car": (np.nan, 1.0, 1.0)}}, "anchors"),
+    ],
+)
+def test_nan_thresholds_are_rejected(kw, word):
+    with pytest.raises(ValueError, match=rf"^{word}\b"):
+        fnp.SeekerConfig(**kw)
+
+
+def test_inverted_box_is_reported_with_its_own_coordinates():
+    # the 2D NMS shifts the boxes per camera and class: the check runs before it
+    boxes = np.array([[0, 0, 10, 10], [100, 100, 50, 200]], np.float32)
+    for cfg in (fnp.SeekerConfig(), fnp.SeekerConfig(nms_2d=None)):
+        want = r"^boxes2d: expected x2 > x1 and y2 > y1, got \[100, 100, 50, 200\] in row 1$"
+        with pytest.raises(ValueError, match=want):
+            fnp.seek(PTS, boxes, CALIB, labels=["Car", "Car"], config=cfg)
+    with pytest.raises(ValueError, match=r"^boxes2d: expected finite values, got \[0, 0, inf, 10\] in row 0"):
+        fnp.seek(PTS, [[0, 0, np.inf, 10]], CALIB, labels=["Car"])
+
+
+@pytest.mark.parametrize("steps", [-1, -(2**70), 2.0, "3", None, True])
+def test_depth_steps_errors_name_the_field(steps):
+    with pytest.raises(ValueError, match=r"^depth_steps: expected an integer >= 1, got"):
+        fnp.SeekerConfig(depth_steps=steps)
+
+
+@pytest.mark.parametrize("calib", [None, 3, object()])
+def test_a_missing_calib_is_a_clear_error(calib):
+    with pytest.raises(ValueError, match=r"^calib: expected an fnp.Calib or a non-empty list of them"):
+        fnp.seek(PTS, R2, calib, labels=["Car"] * 3)
+    with pytest.raises(ValueError, match=r"^calib: expected an fnp.Calib"):
+        fnp.crop_frustum(PTS, R2, calib)
+
+
+def _rigid(R, t=(0.0, 0.0, 0.0)):
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+@pytest.mark.parametrize(
+    "T",
+    [
+        _rigid(np.diag([2.0, 1.0, 1.0])),  # scaled
+        _rigid([[1.0, 0.3, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),  # sheared
+        _rigid(np.diag([1.0, 1.0, -1.0])),  # a reflection: orthonormal, det -1
+        _rigid(np.eye(3) * 1.001),
+    ],
+)
+def test_non_rigid_lidar_to_cam_is_rejected(T):
+    with pytest.raises(ValueError, match=r"^lidar_to_cam: expected a rigid transform"):
+        fnp.Calib(CALIB.K, T, 100, 100)
+
+
+@pytest.mark.parametrize(
+    "K",
+    [
+        [[700.0, 0, 50], [10.0, 700, 50], [0, 0, 1]],  # not upper triangular
+        [[700.0, 0, 50], [0, 700, 50], [0.001, 0, 1]],
+        [[700.0, 0, 50], [0, 700, 50], [0, 0, 2]],  # K[2] != [0, 0, 1]
+        [[-700.0, 0, 50], [0, 700, 50], [0, 0, 1]],  # negative focal
+        [[700.0, 0, 50], [0, -700, 50], [0, 0, 1]],
+    ],
+)
+def test_non_pinhole_k_is_rejected(K):
+    with pytest.raises(ValueError, match=r"^K: expected pinhole intrinsics"):
+        fnp.Calib(K, CALIB.lidar_to_cam, 100, 100)
+
+
+def test_rigid_with_skew_is_accepted():
+    K = np.array([[700.0, 1.5, 50], [0, 690, 50], [0, 0, 1]])
+    c = fnp.Calib(K, _rigid(np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]]), (0.1, -0.2, 0.3)), 100, 100)
+    assert c.width == 100
+
+
+def test_kitti_calib_errors_name_the_file(tmp_path):
+    f = tmp_path / "000123.txt"
+    good = "P2: 700 0 600 45 0 700 180 0 0 0 1 0.003\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
+    f.write_text(good + "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 x 0\n")
+    with pytest.raises(ValueError, match=rf"^{f}, line 3: Tr_velo_to_cam: expected numbers, got '0 -1"):
+        fnp.Calib.from_kitti(f, 1242, 375)
+    f.write_text(good + "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 nan 0\n")
+    with pytest.raises(ValueError, match=rf"^{f}, line 3: Tr_velo_to_cam: expected finite numbers"):
+        fnp.Calib.from_kitti(f, 1242, 375)
+    f.write_text(good + "Tr_velo_to_cam: 0 -2 0 0 0 0 -1 0 1 0 0 0\n")  # not rigid
+    with pytest.raises(ValueError, match=rf"^{f}: lidar_to_cam: expected a rigid transform"):
+        fnp.Calib.from_kitti(f, 1242, 375)
+    f.write_text(good + "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 0 0\n")
+    assert fnp.Calib.from_kitti(f, 1242, 375).width == 1242

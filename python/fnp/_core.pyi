@@ -72,6 +72,18 @@ def nms_bev(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np
 def nms_2d(boxes: ArrayLike, scores: ArrayLike, threshold: float) -> NDArray[np.int64]:
     """(K, 4), (K,) -> kept indices (int64): greedy 2D NMS (suppress IoU > threshold)."""
 
+MAX_IMAGE_SIDE: float
+"""Largest image width or height (px) the kernels take (their column buckets grow with it)."""
+MAX_ANCHOR_SIZE: float
+"""Largest anchor side (m) that `seek` takes."""
+
+class InternalError(RuntimeError):
+    """A bug in the Rust core (a panic), raised as an ordinary exception."""
+
+def trigger_panic(message: str) -> None:
+    """Panic inside the core, on a pool thread: raises `InternalError` (a check
+    that no Rust panic reaches Python as anything but an `Exception`)."""
+
 REASONS: tuple[str, ...]
 """Why a 2D box got no 3D box, by reason code (`SeekOutput.reason`): "ok",
 "no points", "nothing in range", "IoU gate" (the search's), "removed by NMS",

@@ -16,10 +16,22 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["Calib", "read_kitti_calib"]
+from fnp._core import MAX_IMAGE_SIDE
+
+__all__ = ["RIGID_TOLERANCE", "Calib", "read_kitti_calib"]
+
+#: Largest deviation of ``R^T R`` from the identity (element-wise) for the
+#: rotation block of ``lidar_to_cam``. Calibration files give their numbers to
+#: about 7 digits (KITTI and nuScenes: < 1e-7); a scaled or sheared matrix is
+#: off by far more.
+RIGID_TOLERANCE = 1e-4
 
 
 def _matrix(name: str, value: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]:
+    kind = np.asarray(value).dtype.kind
+    if kind not in "iuf":
+        # bool and complex would convert (complex dropping its imaginary part)
+        raise ValueError(f"{name}: expected real numbers, got dtype {np.asarray(value).dtype}")
     a = np.array(value, dtype=np.float64)
     if a.shape != shape:
         raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
@@ -34,10 +46,12 @@ class Calib:
     """One pinhole camera.
 
     Attributes:
-        K: (3, 3) intrinsics, pixels.
+        K: (3, 3) pinhole intrinsics, pixels: upper triangular (a skew
+            ``K[0, 1]`` is allowed), positive focal lengths, ``K[2] = [0, 0, 1]``.
         lidar_to_cam: (4, 4) rigid transform, LiDAR frame -> camera frame
-            (x right, y down, z forward), metres.
-        width, height: image size in pixels.
+            (x right, y down, z forward), metres: a rotation block (orthonormal
+            within `RIGID_TOLERANCE`, determinant +1) and last row [0, 0, 0, 1].
+        width, height: image size in pixels, 1 to ``fnp._core.MAX_IMAGE_SIDE``.
         name: optional camera name (e.g. ``"CAM_FRONT"``).
     """
 
@@ -53,14 +67,32 @@ class Calib:
         T = _matrix("lidar_to_cam", self.lidar_to_cam, (4, 4))
         if abs(np.linalg.det(K)) < 1e-9 or K[2, 2] == 0:
             raise ValueError(f"K: expected invertible intrinsics, got {K.tolist()}")
+        pinhole = (
+            K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1 and K[0, 0] > 0 and K[1, 1] > 0
+        )
+        if not pinhole:
+            raise ValueError(
+                "K: expected pinhole intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+                f"got {K.tolist()}"
+            )
         if not np.allclose(T[3], [0, 0, 0, 1]):
             raise ValueError(f"lidar_to_cam: expected last row [0, 0, 0, 1], got {T[3].tolist()}")
-        if abs(np.linalg.det(T[:3, :3])) < 1e-9:
+        R = T[:3, :3]
+        if abs(np.linalg.det(R)) < 1e-9:
             raise ValueError("lidar_to_cam: expected an invertible rotation block, got a singular one")
+        off = float(np.abs(R.T @ R - np.eye(3)).max())
+        if off > RIGID_TOLERANCE or np.linalg.det(R) < 0:
+            raise ValueError(
+                "lidar_to_cam: expected a rigid transform (rotation block orthonormal within "
+                f"{RIGID_TOLERANCE:g}, determinant +1), got max |R^T R - I| = {off:.3g}, "
+                f"determinant {np.linalg.det(R):.6g}"
+            )
         for dim in ("width", "height"):
             v = getattr(self, dim)
-            if not (isinstance(v, int | np.integer) and v > 0):
+            if not (isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_) and v > 0):
                 raise ValueError(f"{dim}: expected a positive integer pixel count, got {v!r}")
+            if v > MAX_IMAGE_SIDE:
+                raise ValueError(f"{dim}: expected at most {MAX_IMAGE_SIDE:g} pixels, got {v!r}")
         P = K @ T[:3]
         P.setflags(write=False)
         object.__setattr__(self, "K", K)
@@ -102,9 +134,13 @@ class Calib:
 
     @classmethod
     def from_kitti(cls, path: str | PathLike[str], width: int, height: int) -> Calib:
-        """Read a KITTI object calib file; projects like ``P2 @ R0_rect @ Tr_velo_to_cam``."""
+        """Read a KITTI object calib file; projects like ``P2 @ R0_rect @ Tr_velo_to_cam``.
+        Errors name the file."""
         c = read_kitti_calib(path)
-        return cls.from_projection(c["P2"], c["R0_rect"] @ c["Tr_velo_to_cam"], width, height, "image_2")
+        try:
+            return cls.from_projection(c["P2"], c["R0_rect"] @ c["Tr_velo_to_cam"], width, height, "image_2")
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
 
     @property
     def cam_to_lidar(self) -> NDArray[np.float64]:
@@ -123,11 +159,18 @@ def read_kitti_calib(path: str | PathLike[str]) -> dict[str, NDArray[np.float64]
     """Parse a KITTI calib file into P0..P3 (3, 4), R0_rect (4, 4, padded) and
     Tr_velo_to_cam / Tr_imu_to_velo (4, 4, padded)."""
     raw: dict[str, NDArray[np.float64]] = {}
-    for line in Path(path).read_text().splitlines():
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
         if ":" not in line:
             continue
         key, vals = line.split(":", 1)
-        raw[key.strip()] = np.array(vals.split(), dtype=np.float64)
+        where = f"{path}, line {n}: {key.strip()}"
+        try:
+            v = np.array(vals.split(), dtype=np.float64)
+        except ValueError:
+            raise ValueError(f"{where}: expected numbers, got {vals.strip()!r}") from None
+        if not np.isfinite(v).all():
+            raise ValueError(f"{where}: expected finite numbers, got {vals.strip()!r}")
+        raw[key.strip()] = v
     need = {"P2": 12, "R0_rect": 9, "Tr_velo_to_cam": 12}
     for key, n in need.items():
         if key not in raw or raw[key].size != n:

@@ -106,6 +106,10 @@ def default_anchors() -> dict[str, tuple[float, float, float]]:
     return {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
 
 
+def _is_number(v: object) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
 @dataclass(frozen=True)
 class SeekerConfig:
     """Every knob of the seeker. Use `dataclasses.replace` to change one.
@@ -180,13 +184,20 @@ class SeekerConfig:
         self.params()  # the core's range checks of the search's knobs
         for name in ("nms_2d", "cross_camera_nms"):
             v = getattr(self, name)
-            if v is not None and not 0.0 <= v <= 1.0:
-                raise ValueError(f"{name}: expected None or an IoU in [0, 1], got {v}")
+            if v is not None and not (_is_number(v) and 0.0 <= v <= 1.0):
+                raise ValueError(f"{name}: expected None or an IoU in [0, 1], got {v!r}")
+        # NaN would switch the threshold off (every comparison with it is False)
+        if not (_is_number(self.min_score) and not math.isnan(self.min_score)):
+            raise ValueError(f"min_score: expected a number (not NaN), got {self.min_score!r}")
         if not self.anchors:
             raise ValueError("anchors: expected at least one class, got none")
         for name, size in self.anchors.items():
-            if len(size) != 3 or not all(math.isfinite(s) and s > 0 for s in size):
+            if len(size) != 3 or not all(_is_number(s) and math.isfinite(s) and s > 0 for s in size):
                 raise ValueError(f"anchors[{name!r}]: expected (l, w, h) > 0 in metres, got {size}")
+            if max(size) > _core.MAX_ANCHOR_SIZE:
+                raise ValueError(
+                    f"anchors[{name!r}]: expected sizes of at most {_core.MAX_ANCHOR_SIZE:g} m, got {size}"
+                )
 
     def params(self) -> _core.SeekParams:
         """The search's knobs as the core takes them (field for field, same names)."""
@@ -294,6 +305,8 @@ def _labels(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: Seek
         raise ValueError(f"labels: expected {k} labels (one per 2D box), got {len(labels)}")
     out = []
     for lab in labels:
+        if isinstance(lab, bool | np.bool_):
+            raise ValueError(f"labels: expected class names or integer indices, got {bool(lab)} (a bool)")
         if isinstance(lab, int | np.integer):
             if not 0 <= int(lab) < len(classes):
                 raise ValueError(f"labels: index {lab} out of range for {len(classes)} classes {classes}")
@@ -315,6 +328,9 @@ def _vector(name: str, value: ArrayLike | None, k: int, default: float, dtype: t
         raise ValueError(f"{name}: expected numbers, got dtype {a.dtype}")
     if not np.isfinite(a).all():
         raise ValueError(f"{name}: expected finite values, got {a[~np.isfinite(a)][:3].tolist()}")
+    if np.issubdtype(dtype, np.integer) and a.dtype.kind == "f" and (a != np.round(a)).any():
+        # an index of 1.7 must not quietly become 1
+        raise ValueError(f"{name}: expected integer indices, got {a[a != np.round(a)][:3].tolist()}")
     return a.astype(dtype)
 
 
@@ -358,12 +374,31 @@ def check_inputs(
     """The checks every 2D-box lifter shares (`seek`, `fnp.baselines.cluster_seek`):
     returns the rig, boxes2d (K, 4) float32, scores (K,) (1 where None) and
     camera indices (K,) (0 where None, which a single camera allows)."""
-    rig = [calib] if isinstance(calib, Calib) else list(calib)
+    if isinstance(calib, Calib):
+        rig = [calib]
+    else:
+        try:
+            rig = list(calib)
+        except TypeError:
+            rig = []
     if not rig or not all(isinstance(c, Calib) for c in rig):
-        raise ValueError(f"calib: expected an fnp.Calib or a non-empty list of them, got {calib!r}")
-    b2 = np.asarray(boxes2d, dtype=np.float32)
+        raise ValueError(
+            "calib: expected an fnp.Calib or a non-empty list of them, "
+            f"got {type(calib).__name__} {calib!r:.80}"
+        )
+    raw = np.asarray(boxes2d)
+    if raw.dtype.kind not in "iuf":
+        raise ValueError(f"boxes2d: expected real numbers, got dtype {raw.dtype}")
+    b2 = raw.astype(np.float32)
     if b2.ndim != 2 or b2.shape[1] != 4:
         raise ValueError(f"boxes2d: expected shape (K, 4), got {b2.shape}")
+    # checked here, on the caller's coordinates: the 2D NMS moves the boxes
+    bad = ~np.isfinite(b2).all(axis=1) | (b2[:, 2] <= b2[:, 0]) | (b2[:, 3] <= b2[:, 1])
+    if bad.any():
+        i = int(np.argmax(bad))
+        got = ", ".join(f"{v:g}" for v in b2[i].tolist())
+        want = "finite values" if not np.isfinite(b2[i]).all() else "x2 > x1 and y2 > y1"
+        raise ValueError(f"boxes2d: expected {want}, got [{got}] in row {i}")
     k = len(b2)
     s2d = _vector("scores", scores, k, 1.0, np.float32)
     if cameras is None and len(rig) > 1:

@@ -19,9 +19,23 @@ pub fn quantile(v: &mut [f64], q: f64) -> f64 {
 }
 
 /// Lowest LiDAR return per BEV cell, to read the local ground height from.
+///
+/// The grid is the square `[-h, h]^2` around the sensor in cells of
+/// [`CELL`](Self::CELL) m, `h` the half extent it is made for (the range gate
+/// plus a margin) but at most [`MAX_HALF_EXTENT`](Self::MAX_HALF_EXTENT): a
+/// huge range gate ("no gate") reads the ground within that distance and
+/// takes no more memory than it. Only the window of cells that holds the
+/// sweep's points is stored (cells without points never count, so this
+/// changes no ground height), and the per-thread copies of the build stay
+/// within [`BUILD_BUDGET`](Self::BUILD_BUDGET) cells in all.
 pub struct GroundGrid {
     x0: f64,
     y0: f64,
+    /// cells per side of the whole grid
+    n: usize,
+    /// the stored window: cells `i0..i0 + nx` by `j0..j0 + ny`
+    i0: usize,
+    j0: usize,
     nx: usize,
     ny: usize,
     zmin: Vec<f32>,
@@ -29,29 +43,53 @@ pub struct GroundGrid {
 
 impl GroundGrid {
     pub const CELL: f64 = 0.5;
+    /// Largest half extent of the grid (m).
+    pub const MAX_HALF_EXTENT: f64 = 512.0;
+    /// Grids up to this many cells are stored whole (no pass for the
+    /// points' extent): a 0.5 m grid of +-128 m, which covers the default
+    /// range gates.
+    const WHOLE: usize = 1 << 18;
+    /// Cells of all per-thread grids of a build together (at least one grid).
+    pub const BUILD_BUDGET: usize = 1 << 22;
 
     pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
+        Self::build(points, half_extent, None)
+    }
+
+    /// `new`, with the window of stored cells forced on (`Some(true)`) or off
+    /// (`Some(false)`, the whole grid) for the tests; `None` chooses by size.
+    fn build(points: &ArrayView2<f32>, half_extent: f64, window: Option<bool>) -> Self {
         const CHUNK: usize = 1024;
-        let n = (2.0 * half_extent / Self::CELL).ceil() as usize;
+        let h = half_extent.min(Self::MAX_HALF_EXTENT);
+        let n = (2.0 * h / Self::CELL).ceil() as usize;
         let mut g = GroundGrid {
-            x0: -half_extent,
-            y0: -half_extent,
+            x0: -h,
+            y0: -h,
+            n,
+            i0: 0,
+            j0: 0,
             nx: n,
             ny: n,
             zmin: Vec::new(),
         };
+        if window.unwrap_or(n * n > Self::WHOLE) {
+            (g.i0, g.j0, g.nx, g.ny) = g.window_of(points);
+        }
         // one grid per thread over its share of the rows, then the cell-wise
         // minimum: min is exact and order-free, so any split gives the same
         // grid (it was a serial pass over the sweep, a third of a KITTI seek
         // in ground mode)
+        let cells = g.nx * g.ny;
         let rows = points.nrows();
-        let shares = rayon::current_num_threads().clamp(1, rows.div_ceil(CHUNK).max(1));
+        let shares = rayon::current_num_threads()
+            .clamp(1, rows.div_ceil(CHUNK).max(1))
+            .min((Self::BUILD_BUDGET / cells.max(1)).max(1));
         let per = rows.div_ceil(shares).next_multiple_of(CHUNK);
         let grid = &g;
         let mut grids: Vec<Vec<f32>> = (0..shares)
             .into_par_iter()
             .map(|t| {
-                let mut zmin = vec![f32::INFINITY; n * n];
+                let mut zmin = vec![f32::INFINITY; cells];
                 let (mut x, mut y, mut z) = (vec![0f32; CHUNK], vec![0f32; CHUNK], vec![0f32; CHUNK]);
                 let end = ((t + 1) * per).min(rows);
                 let mut s = (t * per).min(rows);
@@ -60,7 +98,7 @@ impl GroundGrid {
                     let m = e - s;
                     crate::simd::xyz_rows(points, s, e, (&mut x[..m], &mut y[..m], &mut z[..m]));
                     for i in 0..m {
-                        if let Some(k) = grid.cell(x[i] as f64, y[i] as f64) {
+                        if let Some(k) = grid.cell(x[i] as f64, y[i] as f64).and_then(|c| grid.local(c)) {
                             zmin[k] = zmin[k].min(z[i]);
                         }
                     }
@@ -79,14 +117,63 @@ impl GroundGrid {
         g
     }
 
-    fn cell(&self, x: f64, y: f64) -> Option<usize> {
+    /// The cells `(i0, j0, nx, ny)` between the points' lowest and highest
+    /// cell on each axis, within the grid (empty when no point is on it).
+    /// The cell of a coordinate is monotonic in it, so the cells of the
+    /// extreme coordinates bound every point's cell.
+    fn window_of(&self, points: &ArrayView2<f32>) -> (usize, usize, usize, usize) {
+        const CHUNK: usize = 4096;
+        let rows = points.nrows();
+        let inf = f32::INFINITY;
+        let (xlo, xhi, ylo, yhi) = (0..rows.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| {
+                let (s, e) = (c * CHUNK, ((c + 1) * CHUNK).min(rows));
+                let m = e - s;
+                let (mut x, mut y, mut z) = (vec![0f32; m], vec![0f32; m], vec![0f32; m]);
+                crate::simd::xyz_rows(points, s, e, (&mut x, &mut y, &mut z));
+                let (x0, x1, _) = crate::simd::bounds(&x);
+                let (y0, y1, _) = crate::simd::bounds(&y);
+                (x0, x1, y0, y1)
+            })
+            .reduce(
+                || (inf, -inf, inf, -inf),
+                |a, b| (a.0.min(b.0), a.1.max(b.1), a.2.min(b.2), a.3.max(b.3)),
+            );
+        let n = self.n as f64;
+        // the cell range [lo, hi] of coordinates [a, b], within [0, n)
+        let span = |a: f32, b: f32, o: f64| -> (usize, usize) {
+            let lo = ((a as f64 - o) / Self::CELL).max(0.0);
+            let hi = ((b as f64 - o) / Self::CELL).min(n - 1.0);
+            if lo.is_nan() || hi.is_nan() || lo > hi || hi < 0.0 || lo >= n {
+                return (0, 0);
+            }
+            (lo as usize, hi as usize - lo as usize + 1)
+        };
+        let (i0, nx) = span(xlo, xhi, self.x0);
+        let (j0, ny) = span(ylo, yhi, self.y0);
+        if nx == 0 || ny == 0 {
+            return (0, 0, 0, 0);
+        }
+        (i0, j0, nx, ny)
+    }
+
+    /// The cell `(i, j)` of the whole grid that holds (x, y), if any.
+    fn cell(&self, x: f64, y: f64) -> Option<(usize, usize)> {
         // floor(v) >= 0 iff v >= 0, floor(v) < n iff v < n, and on [0, n)
         // truncation is floor: no libm floor call (the wheel's baseline x86-64
         // has no rounding instruction)
         let i = (x - self.x0) / Self::CELL;
         let j = (y - self.y0) / Self::CELL;
-        (i >= 0.0 && j >= 0.0 && i < self.nx as f64 && j < self.ny as f64)
-            .then(|| j as usize * self.nx + i as usize)
+        let n = self.n as f64;
+        (i >= 0.0 && j >= 0.0 && i < n && j < n).then_some((i as usize, j as usize))
+    }
+
+    /// The index into `zmin` of cell `(i, j)`, if the window holds it.
+    #[inline]
+    fn local(&self, (i, j): (usize, usize)) -> Option<usize> {
+        let (a, b) = (i.wrapping_sub(self.i0), j.wrapping_sub(self.j0));
+        (a < self.nx && b < self.ny).then_some(b * self.nx + a)
     }
 
     /// `ground_at(x, y, 2 m)`, memoised per grid cell in `cache`.
@@ -94,11 +181,10 @@ impl GroundGrid {
         &self,
         x: f64,
         y: f64,
-        cache: &mut std::collections::HashMap<usize, Option<f64>>,
+        cache: &mut std::collections::HashMap<(usize, usize), Option<f64>>,
     ) -> Option<f64> {
-        let k = self.cell(x, y)?;
-        *cache.entry(k).or_insert_with(|| {
-            let (i, j) = (k % self.nx, k / self.nx);
+        let (i, j) = self.cell(x, y)?;
+        *cache.entry((i, j)).or_insert_with(|| {
             let cx = self.x0 + (i as f64 + 0.5) * Self::CELL;
             let cy = self.y0 + (j as f64 + 0.5) * Self::CELL;
             self.ground_at(cx, cy, 2.0)
@@ -115,14 +201,17 @@ impl GroundGrid {
             ((x - self.x0) / Self::CELL).floor() as i64,
             ((y - self.y0) / Self::CELL).floor() as i64,
         );
+        // the cells outside the window hold no point: only the window is read
+        let (i0, j0) = (self.i0 as i64, self.j0 as i64);
+        let (i1, j1) = (i0 + self.nx as i64 - 1, j0 + self.ny as i64 - 1);
         let mut z: Vec<f64> = Vec::new();
-        for j in (cj - r).max(0)..=(cj + r).min(self.ny as i64 - 1) {
-            for i in (ci - r).max(0)..=(ci + r).min(self.nx as i64 - 1) {
+        for j in cj.saturating_sub(r).max(j0)..=cj.saturating_add(r).min(j1) {
+            for i in ci.saturating_sub(r).max(i0)..=ci.saturating_add(r).min(i1) {
                 let (dx, dy) = ((i - ci) as f64, (j - cj) as f64);
-                if dx * dx + dy * dy > (r * r) as f64 {
+                if dx * dx + dy * dy > (r as f64) * (r as f64) {
                     continue;
                 }
-                let v = self.zmin[j as usize * self.nx + i as usize];
+                let v = self.zmin[(j - j0) as usize * self.nx + (i - i0) as usize];
                 if v.is_finite() {
                     z.push(v as f64);
                 }
@@ -163,6 +252,59 @@ mod tests {
         for z in &grids {
             assert_eq!(z, &brute);
         }
+    }
+
+    #[test]
+    fn the_window_changes_no_ground_height() {
+        let mut rnd = crate::test_rng(5);
+        // a patch of points away from the sensor, some off the +-10 m grid
+        let pts = ndarray::Array2::from_shape_fn((3000, 3), |(_, c)| match c {
+            0 => 3.0 + 9.0 * rnd(),
+            1 => -6.0 + 8.0 * rnd(),
+            _ => -1.8 + 0.5 * rnd(),
+        });
+        let whole = GroundGrid::build(&pts.view(), 10.0, Some(false));
+        let win = GroundGrid::build(&pts.view(), 10.0, Some(true));
+        assert!(
+            win.nx * win.ny < whole.nx * whole.ny / 4,
+            "{} x {}",
+            win.nx,
+            win.ny
+        );
+        let (mut c1, mut c2) = (Default::default(), Default::default());
+        for a in 0..80 {
+            for b in 0..80 {
+                let (x, y) = (-15.0 + 0.37 * a as f64, -15.0 + 0.37 * b as f64);
+                for r in [0.5, 1.0, 2.0, 3.3] {
+                    assert_eq!(
+                        whole.ground_at(x, y, r),
+                        win.ground_at(x, y, r),
+                        "({x}, {y}, {r})"
+                    );
+                }
+                assert_eq!(
+                    whole.ground_cached(x, y, &mut c1),
+                    win.ground_cached(x, y, &mut c2)
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_huge_extent_is_capped_and_windowed() {
+        let pts = ndarray::array![[10.0f32, 0.0, -1.7], [12.0, 1.0, -1.6], [1e30, -1e30, 0.0]];
+        for h in [1e4, 1e9, 1e19, f64::INFINITY] {
+            let g = GroundGrid::new(&pts.view(), h);
+            assert_eq!(g.n, 2048);
+            assert!(g.nx * g.ny <= 2048 * 2048 && g.zmin.len() == g.nx * g.ny);
+            assert!(g.ground_at(10.0, 0.0, 5.0).is_none()); // two cells only
+        }
+        // no point on the grid at all
+        let far = ndarray::array![[1e6f32, 1e6, 0.0]];
+        let g = GroundGrid::new(&far.view(), 1e9);
+        assert_eq!(g.zmin.len(), 0);
+        assert!(g.ground_at(0.0, 0.0, 2.0).is_none());
+        assert!(g.ground_at(f64::MAX, -f64::MAX, 1e9).is_none());
     }
 
     #[test]

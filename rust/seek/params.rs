@@ -87,7 +87,8 @@ pub struct Params {
     /// (min, max) clamp of that window (m)
     pub depth_range: (f64, f64),
     /// candidates whose front point is this far from the LiDAR or farther are
-    /// dropped (m)
+    /// dropped (m); inf = no range gate (the ground is read within
+    /// `GroundGrid::MAX_HALF_EXTENT` of the sensor whatever the gate)
     pub max_range: f64,
     /// candidates whose projection has IoU <= this with the 2D box are dropped
     pub min_iou: f64,
@@ -179,6 +180,18 @@ fn positive(arg: &'static str, x: f64) -> Result<(), Error> {
 }
 
 impl Params {
+    /// Most depth steps per frustum.
+    pub const MAX_DEPTH_STEPS: usize = 4096;
+    /// Most shapes (headings x scales) per anchor.
+    pub const MAX_SHAPES: usize = 16384;
+    /// Most candidates per frustum (depth steps x shapes): a thread keeps
+    /// about 64 bytes per candidate of its current frustum.
+    pub const MAX_CANDIDATES: usize = 1 << 18;
+    /// Largest anchor scale factor.
+    pub const MAX_SCALE: f64 = 10.0;
+    /// Largest anchor side (m), checked where the anchors come in.
+    pub const MAX_ANCHOR_SIZE: f64 = 100.0;
+
     /// The projection of the candidates' rectangles.
     pub fn projection(&self) -> Projection {
         match self.projection {
@@ -194,21 +207,68 @@ impl Params {
         if self.depth_steps == 0 {
             return Err(invalid("depth_steps", "expected >= 1, got 0"));
         }
+        if self.depth_steps > Self::MAX_DEPTH_STEPS {
+            return Err(invalid(
+                "depth_steps",
+                format!(
+                    "expected at most {}, got {}",
+                    Self::MAX_DEPTH_STEPS,
+                    self.depth_steps
+                ),
+            ));
+        }
+        let short = |v: &[f64]| -> String {
+            match v.len() {
+                0..=8 => format!("{v:?}"),
+                n => format!("{n} values"),
+            }
+        };
         if self.scales.is_empty() || self.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
             return Err(invalid(
                 "scales",
                 format!(
-                    "expected a non-empty list of positive scales, got {:?}",
-                    self.scales
+                    "expected a non-empty list of positive scales, got {}",
+                    short(&self.scales)
                 ),
+            ));
+        }
+        if let Some(s) = self.scales.iter().find(|&&s| s > Self::MAX_SCALE) {
+            return Err(invalid(
+                "scales",
+                format!("expected scales of at most {}, got {s}", Self::MAX_SCALE),
             ));
         }
         if self.headings.is_empty() || self.headings.iter().any(|h| !h.is_finite()) {
             return Err(invalid(
                 "headings",
                 format!(
-                    "expected a non-empty list of finite angles, got {:?}",
-                    self.headings
+                    "expected a non-empty list of finite angles, got {}",
+                    short(&self.headings)
+                ),
+            ));
+        }
+        let shapes = self.headings.len().saturating_mul(self.scales.len());
+        if shapes > Self::MAX_SHAPES {
+            return Err(invalid(
+                "headings",
+                format!(
+                    "expected at most {} headings x scales, got {} x {}",
+                    Self::MAX_SHAPES,
+                    self.headings.len(),
+                    self.scales.len()
+                ),
+            ));
+        }
+        if shapes.saturating_mul(self.depth_steps) > Self::MAX_CANDIDATES {
+            return Err(invalid(
+                "depth_steps",
+                format!(
+                    "expected at most {} candidates per frustum (depth_steps x headings x scales), \
+                     got {} x {} x {}",
+                    Self::MAX_CANDIDATES,
+                    self.depth_steps,
+                    self.headings.len(),
+                    self.scales.len()
                 ),
             ));
         }
@@ -228,7 +288,17 @@ impl Params {
                 format!("expected 0 <= min < max (m), got ({dmin}, {dmax})"),
             ));
         }
-        positive("max_range", self.max_range)?;
+        // +inf (or any huge value) is "no range gate"; the ground grid caps
+        // its own extent (`GroundGrid::MAX_HALF_EXTENT`)
+        if self.max_range.is_nan() || self.max_range <= 0.0 {
+            return Err(invalid(
+                "max_range",
+                format!(
+                    "expected a value > 0 (m; inf = no range gate), got {}",
+                    self.max_range
+                ),
+            ));
+        }
         in_range("min_iou", self.min_iou, 0.0, 1.0)?;
         nonneg("density_weight", self.density_weight)?;
         nonneg("iou_weight", self.iou_weight)?;
@@ -259,6 +329,55 @@ mod tests {
         assert_eq!(p.headings[0], 0.0);
         // numpy: i * step + start
         assert_eq!(p.headings[5], 5.0 * (std::f64::consts::PI / 12.0));
+    }
+
+    #[test]
+    fn counts_are_bounded_and_a_huge_range_is_no_gate() {
+        let ok = |p: Params| p.validate().map(|_| ()).map_err(|e| e.to_string());
+        let d = Params::default;
+        assert!(
+            ok(Params {
+                max_range: f64::INFINITY,
+                ..d()
+            })
+            .is_ok()
+        );
+        assert!(
+            ok(Params {
+                depth_steps: 4097,
+                ..d()
+            })
+            .unwrap_err()
+            .starts_with("depth_steps: expected at most 4096")
+        );
+        assert!(
+            ok(Params {
+                headings: vec![0.0; 1_000_000],
+                scales: vec![1.0],
+                ..d()
+            })
+            .unwrap_err()
+            .starts_with("headings: expected at most 16384 headings x scales, got 1000000 x 1")
+        );
+        assert!(
+            ok(Params {
+                depth_steps: 4096,
+                headings: vec![0.0; 64],
+                scales: vec![1.0],
+                ..d()
+            })
+            .is_ok()
+        );
+        assert!(
+            ok(Params {
+                depth_steps: 4096,
+                headings: vec![0.0; 65],
+                scales: vec![1.0],
+                ..d()
+            })
+            .unwrap_err()
+            .starts_with("depth_steps: expected at most 262144 candidates")
+        );
     }
 
     #[test]
