@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ def methods() -> dict[str, Method]:
     out: dict[str, Method] = {
         "reference": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.reference()), **kw),
         "fixed": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.fixed()), **kw),
+        "fixed + free space": _freespace,
     }
     try:
         from fnp.baselines import cluster_seek
@@ -42,6 +44,14 @@ def methods() -> dict[str, Method]:
     else:
         out["cluster"] = lambda **kw: cluster_seek(**kw)
     return out
+
+
+def _freespace(**kw: Any) -> SeekResult:
+    """`fixed`, then the free-space re-check of `fnp.freespace` (a Python stage)."""
+    from fnp.freespace import refit
+
+    cfg = with_gt2d(SeekerConfig.fixed())
+    return refit(fnp.seek(config=cfg, **kw), kw["points"], kw["calib"], cfg)
 
 
 def kitti_cases(data: Path) -> list[dict]:
@@ -135,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    ap.add_argument("--methods", nargs="*", help="subset of: reference fixed cluster")
+    ap.add_argument("--methods", nargs="*", help="subset of: reference fixed 'fixed + free space' cluster")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}: nothing to measure", file=sys.stderr)

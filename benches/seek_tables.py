@@ -146,6 +146,7 @@ def presets() -> dict[str, Method]:
     out: dict[str, Method] = {
         "reference": _seeker(SeekerConfig.reference()),
         "fixed": _seeker(SeekerConfig.fixed()),
+        "fixed + free space": freespace_method(SeekerConfig.fixed()),
         "cluster (Baseline III)": lambda **kw: cluster_seek(config=ccfg, **kw),
     }
     return out
@@ -252,9 +253,16 @@ def recall_table(title: str, scored: dict[str, Scored]) -> str:
     return "\n".join(lines)
 
 
-def extra_methods(names: Sequence[str]) -> dict[str, Method]:
-    """Methods beyond the presets, by name (see `fnp.seek_fidelity` if present)."""
-    return {}
+def freespace_method(base: SeekerConfig, fcfg: Any = None) -> Method:
+    """``base`` followed by the free-space re-check (`fnp.freespace.refit`)."""
+    from fnp.freespace import refit
+
+    g = with_gt2d(base)
+
+    def run(**kw: Any) -> SeekResult:
+        res = fnp.seek(config=g, **kw)
+        return refit(res, kw["points"], kw["calib"], g, fcfg)
+    return run
 
 
 def main(argv: list[str] | None = None) -> int:
