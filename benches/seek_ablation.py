@@ -2,15 +2,19 @@
 
 GT2D protocol on the real frames of ../shared/data (see seek_quality.py).
 Starting from `reference`, each row switches on one repair of `fixed`
-(cumulatively), then `fixed` with `refine=True` is shown for completeness.
-Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 / 3D IoU 0.25.
+(cumulatively), then `fixed` with `refine=True` is shown for completeness,
+and `fixed` followed by the free-space re-check (`fnp.freespace.refit`,
+docs/seeker-fidelity.md). Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 /
+3D IoU 0.25.
 
-    python benches/seek_ablation.py
+    python benches/seek_ablation.py [--data ../shared/data]
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -31,6 +35,7 @@ GROUPS = {
 
 
 def steps() -> list[tuple[str, SeekerConfig]]:
+    """The cumulative configurations from `reference` to `fixed`, then `fixed + refine`."""
     r, f = with_gt2d(SeekerConfig.reference()), with_gt2d(SeekerConfig.fixed())
     out = [("reference", r)]
     c = replace(r, headings=f.headings)
@@ -50,17 +55,32 @@ def steps() -> list[tuple[str, SeekerConfig]]:
     return out
 
 
-def main() -> int:
-    if not q.DEFAULT_DATA.is_dir():
-        print(f"no data at {q.DEFAULT_DATA}", file=sys.stderr)
+def runs() -> list[tuple[str, Callable[..., fnp.SeekResult]]]:
+    """Every row's seeker: the steps, then `fixed` + the free-space re-check."""
+    from fnp.freespace import refit
+
+    out: list[tuple[str, Callable[..., fnp.SeekResult]]] = [
+        (name, lambda cfg=cfg, **kw: fnp.seek(config=cfg, **kw)) for name, cfg in steps()]
+    f = with_gt2d(SeekerConfig.fixed())
+    out.append(("fixed + free space",
+                lambda **kw: refit(fnp.seek(config=f, **kw), kw["points"], kw["calib"], f)))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=q.DEFAULT_DATA, help="the shared data folder")
+    args = ap.parse_args(argv)
+    if not args.data.is_dir():
+        print(f"no data at {args.data}", file=sys.stderr)
         return 2
-    cases = q.kitti_cases(q.DEFAULT_DATA) + q.nuscenes_cases(q.DEFAULT_DATA)
+    cases = q.kitti_cases(args.data) + q.nuscenes_cases(args.data)
     print("| configuration | " + " | ".join(GROUPS) + " |")
     print("|---|" + "---|" * len(GROUPS))
-    for name, cfg in steps():
+    for name, fn in runs():
         per: dict[str, list[tuple[float, float]]] = {}
         for c in cases:
-            m = q.score_case(fnp.seek(config=cfg, **c["kw"]), c["gt"])
+            m = q.score_case(fn(**c["kw"]), c["gt"])
             for i, cls in enumerate(c["classes"]):
                 per.setdefault(cls, []).append((m["bev"][i], m["iou3"][i]))
         cells = []

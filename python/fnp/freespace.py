@@ -72,6 +72,9 @@ class FreeSpaceConfig:
         max_points: free-space rays are a random subset of at most this many
             frustum points (weighted back to the full count).
         min_iou: IoU gate on the candidates' projection.
+        rerank_top: None = free space on every candidate; k = only on the seeker's
+            box and the k best candidates by ``IoU + n / max n`` (the others
+            cannot win), which is what makes the stage cheap.
         seed: seed of the subset's `numpy.random.Generator`.
     """
 
@@ -89,6 +92,7 @@ class FreeSpaceConfig:
     clearance: float = 0.2
     max_points: int = 300
     min_iou: float = 0.3
+    rerank_top: int | None = None
     seed: int = 0
 
 
@@ -204,9 +208,14 @@ def refit_one(points: NDArray[np.float32], box2d: NDArray[np.float64], calib: Ca
     if len(rays) > cfg.max_points:
         weight = len(rays) / cfg.max_points
         rays = rays[rng.choice(len(rays), cfg.max_points, replace=False)]
-    f = free_space_counts(rays, cands, cfg.core_margin, cfg.core_fraction) * weight
-    score = iou + (n - cfg.free_space_weight * f) / max(n.max(), 1e-6)
-    score = np.where(iou > cfg.min_iou, score, -np.inf)
+    base = np.where(iou > cfg.min_iou, iou + n / max(n.max(), 1e-6), -np.inf)
+    f = np.full(len(cands), np.inf)
+    if cfg.rerank_top is None:
+        top = np.arange(len(cands))
+    else:
+        top = np.union1d([0], np.argsort(-base, kind="stable")[: cfg.rerank_top])
+    f[top] = free_space_counts(rays, cands[top], cfg.core_margin, cfg.core_fraction) * weight
+    score = np.where(np.isfinite(f), base - cfg.free_space_weight * f / max(n.max(), 1e-6), -np.inf)
     i = int(np.argmax(score))
     better = np.isfinite(score[i]) and score[i] > score[0] and f[i] < f[0] - cfg.min_fs_drop * max(n[0], 1.0)
     if not better:
