@@ -75,12 +75,15 @@ class FreeSpaceConfig:
         rerank_top: None = free space on every candidate; k = only on the seeker's
             box and the k best candidates by ``IoU + n / max n`` (the others
             cannot win), which is what makes the stage cheap.
+        rescore: replace ``SeekResult.score`` of every re-checked box by its
+            score here (the oracle's terms with the free-space penalty), so that
+            boxes crossed by rays rank lower.
         seed: seed of the subset's `numpy.random.Generator`.
     """
 
     free_space_weight: float = 2.0
     min_fs_drop: float = 0.01
-    core_margin: float = 0.3
+    core_margin: float = 0.4
     core_fraction: float = 0.25
     local_steps: int = 7
     local_lateral: int = 3
@@ -90,9 +93,10 @@ class FreeSpaceConfig:
     max_depth_steps: int = 80
     depth_quantile: float = 0.9
     clearance: float = 0.2
-    max_points: int = 300
+    max_points: int = 128
     min_iou: float = 0.3
-    rerank_top: int | None = None
+    rerank_top: int | None = 64
+    rescore: bool = False
     seed: int = 0
 
 
@@ -185,8 +189,10 @@ def _sweep(depths: NDArray[np.float64], box2d: NDArray[np.float64], calib: Calib
 
 def refit_one(points: NDArray[np.float32], box2d: NDArray[np.float64], calib: Calib,
               b0: NDArray[np.float64], anchor: Sequence[float], cfg: FreeSpaceConfig,
-              rng: np.random.Generator, projection: str = "clip") -> tuple[NDArray[np.float64], float, bool]:
-    """One box: (7,) the box to keep, its projected IoU, whether it was replaced."""
+              rng: np.random.Generator, projection: str = "clip"
+              ) -> tuple[NDArray[np.float64], float, bool, float | None]:
+    """One box: (7,) the box to keep, its projected IoU, whether it was replaced, and
+    its score with the free-space term (None where the box could not be re-checked)."""
     w2, h2 = box2d[2] - box2d[0], box2d[3] - box2d[1]
     rects2 = np.array([box2d, [box2d[0] - 0.1 * w2, box2d[1] - 0.1 * h2, box2d[2] + 0.1 * w2,
                                box2d[3] + 0.1 * h2]], np.float32)
@@ -196,7 +202,7 @@ def refit_one(points: NDArray[np.float32], box2d: NDArray[np.float64], calib: Ca
     obj = inner[inner[:, 2] > gz + cfg.clearance]
     rays = np.asarray(points[idx[off[1]:off[2]], :3], np.float64)
     if len(obj) < 3 or len(rays) == 0:
-        return b0, 0.0, False
+        return b0, 0.0, False, None
     depths = _core.project_points(obj, calib.lidar_to_image)[:, 2].astype(np.float64)
     cands = np.vstack([b0[None], _local(b0, anchor, cfg), _sweep(depths, box2d, calib, anchor, gz, cfg)])
     c32 = cands.astype(np.float32)
@@ -219,25 +225,28 @@ def refit_one(points: NDArray[np.float32], box2d: NDArray[np.float64], calib: Ca
     i = int(np.argmax(score))
     better = np.isfinite(score[i]) and score[i] > score[0] and f[i] < f[0] - cfg.min_fs_drop * max(n[0], 1.0)
     if not better:
-        return b0, float(iou[0]), False
-    return cands[i], float(iou[i]), True
+        return b0, float(iou[0]), False, float(score[0]) if np.isfinite(score[0]) else None
+    return cands[i], float(iou[i]), True, float(score[i])
 
 
 def refit(result: SeekResult, points: NDArray[np.float32], calib: Calib | Sequence[Calib],
           config: SeekerConfig, cfg: FreeSpaceConfig | None = None) -> SeekResult:
     """Re-check, in place, every valid box of ``result`` (from ``fnp.seek(points, ...,
     calib, config=config)``) against free space; returns ``result``. Replaced boxes
-    get their new projected IoU in ``result.iou``; ``score`` is left as the oracle's."""
+    get their new projected IoU in ``result.iou``; ``score`` stays the oracle's unless
+    ``cfg.rescore``."""
     fcfg = cfg if cfg is not None else FreeSpaceConfig()
     rig = [calib] if isinstance(calib, Calib) else list(calib)
     pts = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float32)
     rng = np.random.default_rng(fcfg.seed)
     for i in np.nonzero(result.valid)[0]:
         cam = rig[int(result.cameras[i])]
-        b, iou, changed = refit_one(pts, result.boxes2d[i].astype(np.float64), cam,
+        b, iou, changed, sc = refit_one(pts, result.boxes2d[i].astype(np.float64), cam,
                                     result.boxes[i].astype(np.float64), config.anchors[result.labels[i]],
                                     fcfg, rng, config.projection)
         if changed:
             result.boxes[i] = b.astype(np.float32)
             result.iou[i] = iou
+        if fcfg.rescore and sc is not None:
+            result.score[i] = sc
     return result
