@@ -1,7 +1,7 @@
 #!/usr/bin/env python
-"""fnp kernels vs the numpy references of perf_reference.py, side by side.
+"""fnp kernels vs the numpy references of benches/reference, side by side.
 
-One run builds the PERFORMANCE.md workloads (shared/bench/perf_reference.py,
+One run builds the workloads of docs/performance.md section 3 (benches/reference,
 same seeds), checks fnp's answers against the references first, then times
 fnp and the references interleaved (A B A B ...), median of >= 7 repeats,
 with fnp at 1 and 2 threads, and prints a table of milliseconds and ratios.
@@ -35,14 +35,8 @@ for _v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "OMP_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-REF_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "bench"
-if not (REF_DIR / "perf_reference.py").is_file():
-    sys.exit(
-        f"bench_kernels: {REF_DIR / 'perf_reference.py'} not found; this script needs "
-        "the shared perf_reference.py (workloads and numpy references) next to the repo."
-    )
-sys.path.insert(0, str(REF_DIR))
-import perf_reference as pr  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benches/, when imported from elsewhere
+import reference as pr  # noqa: E402  (benches/reference: workloads, numpy kernels, numpy seeker)
 
 import fnp  # noqa: E402
 from fnp import _core  # noqa: E402
@@ -234,7 +228,7 @@ def report_md(args, header) -> str:
         out += [f"* {'OK' if ok else '**FAIL**'} {n}: {d}" for n, ok, d in CHECKS]
         out.append("")
     if TARGETS:
-        out += ["| target (PERFORMANCE.md Section 6) | measured | met? |", "|---|---|---|"]
+        out += ["| target (docs/performance.md section 6) | measured | met? |", "|---|---|---|"]
         out += [f"| {n} | {m} | {'yes' if ok else '**NO**'} |" for n, ok, m in TARGETS]
         out.append("")
     return "\n".join(out)
@@ -308,7 +302,7 @@ def _iou_section(R, which):
         r = add_row(which, f"{kind} 500x500", st, f"max err {err:.1e}")
         if which == "bev":
             need = 27 if kind == "dense" else 12
-        else:  # G3 = G2's ratios against OpenPCDet BEV + height, converted with Section 4.2
+        else:  # G3 = G2's ratios against OpenPCDet BEV + height, converted by docs/performance.md 4.2
             need = 23 if kind == "dense" else 11
         target(
             f"{which} {kind}: >= {need}x numpy, 1t, err <= 1e-5",
@@ -421,6 +415,8 @@ def sec_crop(R):
 
 
 _SEEK_ARGS: dict = {}
+#: the per-box columns of `_core.SeekOutput` besides ``boxes``
+SEEK_COLUMNS = ("score", "density", "iou", "n_points", "n_inside", "n_candidates", "reason")
 
 
 def seek_args(fr, sp):
@@ -436,20 +432,22 @@ def seek_args(fr, sp):
             anchors=np.ascontiguousarray(fr.anchors[fr.box_cls]),
             lidar_to_image=np.stack([c.P for c in fr.cams]),
             image_sizes=np.array([[c.width, c.height] for c in fr.cams], np.float64),
-            depth_steps=sp.k_d,
-            scales=list(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
-            headings=list(np.linspace(0, np.pi, sp.k_o, endpoint=False)),
-            depth_quantiles=(sp.lq, sp.uq),
-            depth_range=(sp.min_depth, sp.max_dist),
-            max_range=sp.max_dist,
-            min_iou=sp.min_cam_iou,
-            density_weight=sp.dns_w,
-            iou_weight=sp.iou_w,
-            clamp_to_points=sp.clamp_to_points,
-            inside_margin=sp.margin,
-            front_temperature=1.0,
-            projection="clamp",
-            height_mode="frustum",
+            params=_core.SeekParams(
+                depth_steps=sp.k_d,
+                scales=list(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
+                headings=list(np.linspace(0, np.pi, sp.k_o, endpoint=False)),
+                depth_quantiles=(sp.lq, sp.uq),
+                depth_range=(sp.min_depth, sp.max_dist),
+                max_range=sp.max_dist,
+                min_iou=sp.min_cam_iou,
+                density_weight=sp.dns_w,
+                iou_weight=sp.iou_w,
+                clamp_to_points=sp.clamp_to_points,
+                inside_margin=sp.margin,
+                front_temperature=1.0,
+                projection="clamp",
+                height_mode="frustum",
+            ),
         )
     return _SEEK_ARGS[key]
 
@@ -537,8 +535,8 @@ def sec_seek(R):
         ref = pr.seek_frame_numpy(fr, sp)
         fnp.set_num_threads(1)
         res = fnp_seek(fr, sp)
-        fb = np.asarray(res["boxes"])
-        reason = np.asarray(res["reason"])
+        fb = np.asarray(res.boxes)
+        reason = np.asarray(res.reason)
         agree = solid = 0
         bad = []
         for bi, (rb, _score) in enumerate(ref):
@@ -566,7 +564,7 @@ def sec_seek(R):
                         mine,
                         ref[bi],
                         ni,
-                        {k: np.asarray(res[k])[bi] for k in res if k != "boxes"},
+                        {k: np.asarray(getattr(res, k))[bi] for k in SEEK_COLUMNS},
                     )
                 )
         st = interleaved(
@@ -629,7 +627,7 @@ def main(argv=None):
     except OSError:
         cpu = platform.processor()
     header = (
-        f"fnp {fnp.__version__} kernels vs perf_reference.py numpy refs: "
+        f"fnp {fnp.__version__} kernels vs benches/reference numpy refs: "
         f"{datetime.datetime.now():%Y-%m-%d %H:%M}, {os.cpu_count()} CPUs ({cpu}), "
         f"fnp.simd_isa() = {fnp.simd_isa()}, numpy {np.__version__}, "
         f"python {platform.python_version()}, "

@@ -15,6 +15,7 @@ import pytest
 
 import fnp
 from fnp import cli
+from fnp.commands.seek import read_scores
 from fnp.data import kitti
 from fnp.seeker import SeekerConfig, with_gt2d
 
@@ -26,8 +27,9 @@ needs_data = pytest.mark.skipif(
 )
 
 SUMMARY = re.compile(
-    r"^fnp seek: (\d+) frames, (\d+) 2D boxes, (\d+) skipped.*, (\d+) valid 3D boxes, "
-    r"invalid: (.*), ([\d.]+) s$"
+    r"^fnp seek: (?P<frames>\d+) frames(?: \(\+(?P<resumed>\d+) already written\))?, "
+    r"(?P<boxes>\d+) 2D boxes, (?P<skipped>\d+) skipped.*, (?P<valid>\d+) valid 3D boxes, "
+    r"invalid: (?P<invalid>[^;]*?)(?:; (?P<notes>.*))?, (?P<rate>[\d.]+) frames/s, (?P<secs>[\d.]+) s$"
 )
 
 
@@ -42,37 +44,71 @@ def run_seek(capsys, *argv: str) -> tuple[int, re.Match[str], str]:
     return rc, m, err
 
 
-# ---- registry -------------------------------------------------------------------------------
+# ---- dispatcher -----------------------------------------------------------------------------
 
 
-def test_registry_has_seek():
-    assert "seek" in cli.SUBCOMMANDS
-    cmd = cli.SUBCOMMANDS["seek"]
-    assert isinstance(cmd, cli.Subcommand) and callable(cmd.run) and callable(cmd.add_arguments)
-    with pytest.raises(ValueError, match="already registered"):
-        cli.register(cli.Subcommand("seek", "x", lambda p: None, lambda a: 0))
+def test_every_command_module_has_the_protocol():
+    import importlib
+
+    for name, (mod, help_) in cli.COMMANDS.items():
+        m = importlib.import_module(mod)
+        assert callable(m.add_arguments) and callable(m.run), name
+        assert help_, name
 
 
-def test_register_another_subcommand(capsys):
-    seen: list[argparse.Namespace] = []
+def test_help_imports_no_command_module():
+    code = (
+        "import sys, contextlib, io\n"
+        "from fnp import cli\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        cli.main(['--help'])\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        "print(sorted(m for m in sys.modules"
+        " if m.startswith('fnp.commands.') or m in ('torch', 'fnp.train')))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
-    def add(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--n", type=int, default=1)
+
+def test_user_errors_are_one_line(tmp_path, capsys, monkeypatch):
+    import types
 
     def run(args: argparse.Namespace) -> int:
-        seen.append(args)
-        print("hello", args.n)
-        return 3
+        raise {"os": PermissionError(13, "Permission denied", str(tmp_path)),
+               "value": ValueError("boxes: expected shape (M, 7), got (3, 6)"),
+               "dep": __import__("fnp.deps").deps.MissingDependency("torch", "train", "fnp x")}[args.kind]
 
-    cmd = cli.register(cli.Subcommand("hello_test", "say hello", add, run))
-    try:
-        assert cli.main(["hello_test", "--n", "5"]) == 3
-        assert seen[0].n == 5
-        assert capsys.readouterr().out == "hello 5\n"
-        help_text = cli.build_parser().format_help()
-        assert "hello_test" in help_text and "seek" in help_text
-    finally:
-        del cli.SUBCOMMANDS[cmd.name]
+    mod = types.SimpleNamespace(add_arguments=lambda p: p.add_argument("kind"), run=run)
+    monkeypatch.setitem(cli.COMMANDS, "hello_test", ("fnp.hello_test", "say hello"))
+    monkeypatch.setattr(cli, "_load", lambda name: mod)
+    assert cli.main(["hello_test", "os"]) == 1
+    assert cli.main(["hello_test", "value"]) == 1
+    assert cli.main(["hello_test", "dep"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[0].startswith("fnp hello_test: error: [Errno 13] Permission denied")
+    assert err[1] == "fnp hello_test: error: boxes: expected shape (M, 7), got (3, 6)"
+    assert err[2] == "fnp hello_test: error: fnp x needs torch: pip install 'fnp[train]'"
+
+
+def test_missing_extra_is_one_line(monkeypatch, capsys):
+    """`fnp seek --method cluster` without scikit-learn: one line naming the extra."""
+    # None in sys.modules makes the import fail as if the package were not installed
+    monkeypatch.setitem(sys.modules, "sklearn", None)
+    monkeypatch.setitem(sys.modules, "sklearn.cluster", None)
+    from fnp.deps import MissingDependency, require
+
+    with pytest.raises(MissingDependency, match=r"pip install 'fnp\[baselines\]'"):
+        require("sklearn.cluster", "baselines", "the clustering baseline")
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(8, 12, (200, 1)), rng.uniform(-1, 1, (200, 2)), np.zeros((200, 1))]
+    from fnp.baselines import cluster_seek
+
+    calib = fnp.Calib(np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]]),
+                      np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]), 1242, 375)
+    with pytest.raises(MissingDependency, match=r"fnp\[baselines\]"):
+        cluster_seek(pts, np.array([[0.0, 0, 1242, 375]]), calib, labels=["Car"])
 
 
 def test_no_command_prints_help(capsys):
@@ -108,7 +144,7 @@ def test_seek_kitti_all_frames(capsys, tmp_path):
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(out), "--gt2d")
     frames = [f for f in kitti.list_frames(AVOD) if (AVOD / "training" / "label_2" / f"{f}.txt").is_file()]
     assert sorted(p.stem for p in out.glob("*.txt")) == frames
-    n_frames, n_boxes, n_skipped, n_valid = (int(m.group(i)) for i in range(1, 5))
+    n_frames, n_boxes, n_skipped, n_valid = (int(m[k]) for k in ("frames", "boxes", "skipped", "valid"))
     assert n_frames == len(frames) == 13
     # avod: 57 objects with an anchor class, DontCare 26 and Misc 1 skipped
     assert (n_boxes, n_skipped) == (57, 27)
@@ -128,7 +164,7 @@ def test_seek_kitti_all_frames(capsys, tmp_path):
         h, w, length = vals[5:8]
         assert min(h, w, length) > 0
     # invalid reasons add up
-    inv = m.group(5)
+    inv = m["invalid"]
     n_inv = 0 if inv == "none" else sum(int(p.rsplit(" ", 1)[1]) for p in inv.split(", "))
     assert n_valid + n_inv == n_boxes
 
@@ -139,7 +175,9 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
     out = tmp_path / "out"
     run_seek(capsys, str(AVOD), "--out", str(out), "--frames", "8", "000002",
              "--preset", "reference", "--gt2d")  # fmt: skip
-    assert sorted(p.name for p in out.iterdir()) == ["000002.txt", "000008.txt"]
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["000002.txt", "000008.txt", "scores.jsonl", "seek_run.json"]
+    assert sorted(read_scores(out)) == ["000002", "000008"]
     fr = kitti.load_frame(AVOD, "000008")
     lab = fr.labels
     assert lab is not None
@@ -158,12 +196,12 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
 def test_seek_kitti_filters_and_methods(capsys, tmp_path):
     # without --gt2d the preset's 2D filters apply (label boxes score 1: only NMS can act)
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "a"), "--frames", "76")
-    assert int(m.group(2)) == 9
+    assert int(m["boxes"]) == 9
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "b"), "--frames", "76",
                        "--method", "cluster", "--gt2d")  # fmt: skip
-    assert int(m.group(2)) == 9
+    assert int(m["boxes"]) == 9
     lines = (tmp_path / "b" / "000076.txt").read_text().splitlines()
-    assert len(lines) == int(m.group(4)) and all(len(ln.split()) == 16 for ln in lines)
+    assert len(lines) == int(m["valid"]) and all(len(ln.split()) == 16 for ln in lines)
 
 
 @needs_data
@@ -187,11 +225,11 @@ def test_seek_kitti_velodyne_in_image_and_scores(capsys, tmp_path):
     (root / "label_2" / "007347.txt").write_text("\n".join(scored) + "\n")
     out = tmp_path / "out"
     _, m, _ = run_seek(capsys, str(root), "--out", str(out))
-    assert int(m.group(1)) == 1
+    assert int(m["frames"]) == 1
     lines = (out / "007347.txt").read_text().splitlines()
     assert all(len(ln.split()) == 16 for ln in lines)
     assert {float(ln.split()[-1]) for ln in lines} <= {0.9}  # the 0.2 box is under min_score
-    assert "score 1" in m.group(5)
+    assert "score 1" in m["invalid"]
 
 
 @needs_data
@@ -208,19 +246,33 @@ def test_progress_without_tqdm(capsys, tmp_path, monkeypatch):
 def test_seek_nuscenes(capsys, tmp_path):
     out = tmp_path / "nus"
     _, m, _ = run_seek(capsys, "--nuscenes", str(INFO), "--out", str(out), "--gt2d")
-    files = list(out.glob("*.json"))
-    assert [f.stem for f in files] == ["ca9a282c9e77460f8360f564131a8af5"]
+    assert sorted(f.name for f in out.iterdir()) == [
+        "ca9a282c9e77460f8360f564131a8af5.json", "results_nusc.json", "seek_run.json"]  # fmt: skip
+    files = [out / "ca9a282c9e77460f8360f564131a8af5.json"]
     doc = json.loads(files[0].read_text())
     k = len(doc["labels"])
-    assert int(m.group(1)) == 1 and int(m.group(2)) == k > 50
+    assert int(m["frames"]) == 1 and int(m["boxes"]) == k > 50
     for key in ("boxes", "scores", "oracle_scores", "valid", "reason", "cameras", "boxes2d"):
         assert len(doc[key]) == k, key
     assert all(len(b) == 7 for b in doc["boxes"]) and all(len(b) == 4 for b in doc["boxes2d"])
     assert set(doc["cameras"]) <= {"CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
                                    "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}  # fmt: skip
-    assert sum(doc["valid"]) == int(m.group(4)) > k // 2
+    assert sum(doc["valid"]) == int(m["valid"]) > k // 2
     assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
     assert "LIDAR_TOP" in doc["box_layout"]
+    # results_nusc.json: the valid boxes in the global frame, scored by 2D x oracle score
+    res = json.loads((out / "results_nusc.json").read_text())
+    assert set(res["results"]) == {doc["token"]} and res["meta"]["use_lidar"]
+    rows = res["results"][doc["token"]]
+    valid = [i for i, v in enumerate(doc["valid"]) if v]
+    assert len(rows) == len(valid)
+    T = np.array(doc["ego2global"]) @ np.array(doc["lidar2ego"])
+    centre = {i: T[:3, :3] @ doc["boxes"][i][:3] + T[:3, 3] for i in valid}
+    want = {(round(float(doc["ranking_scores"][i]), 5), tuple(centre[i].round(2))) for i in valid}
+    got = {(round(r["detection_score"], 5), tuple(np.round(r["translation"], 2))) for r in rows}
+    assert got == want
+    for r in rows:
+        assert r["detection_name"] in doc["labels"] and len(r["size"]) == 3 and len(r["rotation"]) == 4
 
 
 @needs_data
