@@ -415,6 +415,8 @@ def sec_crop(R):
 
 
 _SEEK_ARGS: dict = {}
+#: the per-box columns of `_core.SeekOutput` besides ``boxes``
+SEEK_COLUMNS = ("score", "density", "iou", "n_points", "n_inside", "n_candidates", "reason")
 
 
 def seek_args(fr, sp):
@@ -430,20 +432,22 @@ def seek_args(fr, sp):
             anchors=np.ascontiguousarray(fr.anchors[fr.box_cls]),
             lidar_to_image=np.stack([c.P for c in fr.cams]),
             image_sizes=np.array([[c.width, c.height] for c in fr.cams], np.float64),
-            depth_steps=sp.k_d,
-            scales=list(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
-            headings=list(np.linspace(0, np.pi, sp.k_o, endpoint=False)),
-            depth_quantiles=(sp.lq, sp.uq),
-            depth_range=(sp.min_depth, sp.max_dist),
-            max_range=sp.max_dist,
-            min_iou=sp.min_cam_iou,
-            density_weight=sp.dns_w,
-            iou_weight=sp.iou_w,
-            clamp_to_points=sp.clamp_to_points,
-            inside_margin=sp.margin,
-            front_temperature=1.0,
-            projection="clamp",
-            height_mode="frustum",
+            params=_core.SeekParams(
+                depth_steps=sp.k_d,
+                scales=list(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
+                headings=list(np.linspace(0, np.pi, sp.k_o, endpoint=False)),
+                depth_quantiles=(sp.lq, sp.uq),
+                depth_range=(sp.min_depth, sp.max_dist),
+                max_range=sp.max_dist,
+                min_iou=sp.min_cam_iou,
+                density_weight=sp.dns_w,
+                iou_weight=sp.iou_w,
+                clamp_to_points=sp.clamp_to_points,
+                inside_margin=sp.margin,
+                front_temperature=1.0,
+                projection="clamp",
+                height_mode="frustum",
+            ),
         )
     return _SEEK_ARGS[key]
 
@@ -531,8 +535,8 @@ def sec_seek(R):
         ref = pr.seek_frame_numpy(fr, sp)
         fnp.set_num_threads(1)
         res = fnp_seek(fr, sp)
-        fb = np.asarray(res["boxes"])
-        reason = np.asarray(res["reason"])
+        fb = np.asarray(res.boxes)
+        reason = np.asarray(res.reason)
         agree = solid = 0
         bad = []
         for bi, (rb, _score) in enumerate(ref):
@@ -560,7 +564,7 @@ def sec_seek(R):
                         mine,
                         ref[bi],
                         ni,
-                        {k: np.asarray(res[k])[bi] for k in res if k != "boxes"},
+                        {k: np.asarray(getattr(res, k))[bi] for k in SEEK_COLUMNS},
                     )
                 )
         st = interleaved(
