@@ -4,7 +4,7 @@ nuscenes-devkit pins numpy < 2, so these tests run in their own environment: ``b
 scripts/test`` makes ``.venv-devkit`` (nuscenes-devkit, numpy < 2, pytest and the fnp wheel it
 has just built) and runs this folder there; the main suite runs on the numpy that ``pip
 install .`` gives and does not collect this folder (``norecursedirs`` in pyproject.toml). By
-hand: ``.venv-devkit/bin/python -m pytest tests/devkit/test_nuscenes_devkit.py``.
+hand: ``.venv-devkit/bin/python -m pytest --confcutdir=tests/devkit tests/devkit``.
 """
 
 from __future__ import annotations
