@@ -28,6 +28,8 @@ __all__ = ["COMMANDS", "build_parser", "main"]
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fnp.commands.demo",
              "run the seeker on a synthetic urban benchmark and print recall / AP (no data needed)"),
+    "detect": ("fnp.commands.detect",
+               "run an open-vocabulary 2D detector (OWLv2, OWL-ViT, Grounding DINO) over a dataset's images"),
     "seek": ("fnp.commands.seek", "lift 2D boxes (labels or detections) to 3D boxes for a dataset"),
     "eval": ("fnp.commands.eval", "evaluate result files (KITTI AP)"),
     "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),
