@@ -151,22 +151,22 @@ def test_writer_refuses_nan_before_writing(tmp_path: Path) -> None:
     assert not p.exists()
 
 
-def test_clipping_is_counted_never_dropped(tmp_path: Path) -> None:
+def test_clipping_and_dropping_are_counted(tmp_path: Path) -> None:
     p = tmp_path / "d.jsonl"
     rec = {
         "frame": "1", "camera": "image_2", "width": 100, "height": 50,
-        "boxes": [[-5, 10, 20, 30], [90, 40, 120, 60], [10, 10, 20, 20], [150, 0, 160, 10]],
-        "scores": [0.9, 0.8, 0.7, 0.6], "labels": ["a", "b", "c", "d"],
+        "boxes": [[-5, 10, 20, 30], [90, 40, 120, 60], [10, 10, 20, 20], [150, 0, 160, 10], [5, 5, 5, 9]],
+        "scores": [0.9, 0.8, 0.7, 0.6, 0.5], "labels": ["a", "b", "c", "d", "e"],
     }  # fmt: skip
     p.write_text(json.dumps(rec) + "\n")
     s = fd.read_jsonl(p)
     d = s.get("1", "image_2")
-    assert d is not None and len(d) == 4
-    np.testing.assert_array_equal(
-        d.boxes, [[0, 10, 20, 30], [90, 40, 100, 50], [10, 10, 20, 20], [100, 0, 100, 10]]
-    )
-    assert (s.num_clipped, s.num_outside) == (3, 1)
-    assert "3 boxes clipped" in s.summary() and "1 entirely outside" in s.summary()
+    # the box right of the image and the zero-width one are dropped, with their score and label
+    assert d is not None and d.labels == ["a", "b", "c"]
+    np.testing.assert_array_equal(d.boxes, [[0, 10, 20, 30], [90, 40, 100, 50], [10, 10, 20, 20]])
+    np.testing.assert_array_equal(d.scores, [0.9, 0.8, 0.7])
+    assert (s.num_clipped, s.num_dropped) == (3, 2)
+    assert "3 boxes clipped" in s.summary() and "2 boxes with no area" in s.summary()
 
 
 # ---------------------------------------------------------------------------------------------

@@ -22,7 +22,9 @@ Formats read and written:
 Every reader validates: a bad file raises ValueError naming the file, the line
 (JSON Lines, 1-based) or entry (COCO, 0-based) and the field. Boxes that reach
 outside their image are clipped to it and counted (`DetectionSet.num_clipped`,
-`DetectionSet.summary`), never dropped.
+`DetectionSet.summary`); a box left with no area (entirely outside its image, or of
+zero width or height) is no detection of anything in it: it is dropped and counted
+(`DetectionSet.num_dropped`), never silently.
 """
 
 from __future__ import annotations
@@ -345,13 +347,14 @@ class DetectionSet:
     Attributes:
         images: key -> `ImageDetections`.
         num_clipped: boxes that reached outside their image and were clipped to it.
-        num_outside: of those, boxes entirely outside (zero area after clipping; kept).
+        num_dropped: boxes with no area inside their image (entirely outside it, or of
+            zero width / height): dropped, and counted here.
         source: the file(s) read, for messages.
     """
 
     images: dict[Key, ImageDetections] = field(default_factory=dict)
     num_clipped: int = 0
-    num_outside: int = 0
+    num_dropped: int = 0
     source: str = ""
 
     def add(self, item: ImageDetections, where: str = "") -> None:
@@ -400,8 +403,8 @@ class DetectionSet:
         s = f"{len(self)} images of {len(self.frames())} frames, {self.num_boxes} boxes ({per})"
         if self.num_clipped:
             s += f"; {self.num_clipped} boxes clipped to their image"
-            if self.num_outside:
-                s += f" ({self.num_outside} entirely outside, kept with zero area)"
+        if self.num_dropped:
+            s += f"; {self.num_dropped} boxes with no area inside their image dropped"
         return s
 
     def validate(self, catalog: ImageCatalog, where: str | None = None) -> None:
@@ -426,23 +429,30 @@ class DetectionSet:
 
     def _count(self, clipped: tuple[int, int]) -> None:
         self.num_clipped += clipped[0]
-        self.num_outside += clipped[1]
+        self.num_dropped += clipped[1]
 
 
 def clip_boxes(d: ImageDetections) -> tuple[int, int]:
-    """Clip ``d.boxes`` in place to ``[0, width] x [0, height]`` (no-op without a size).
+    """Clip ``d``'s boxes in place to ``[0, width] x [0, height]`` (when its size is
+    known), then drop the boxes left with no area (and their scores and labels).
 
-    Returns ``(clipped, outside)``: boxes changed, and of those the ones left with zero area.
+    Returns ``(clipped, dropped)``: boxes changed by clipping, boxes removed.
     """
-    if d.width is None or d.height is None or len(d.boxes) == 0:
+    if len(d.boxes) == 0:
         return 0, 0
     b = d.boxes
-    lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
-    c = np.clip(b, 0.0, lim)
-    changed = np.any(c != b, axis=1)
-    outside = changed & ((c[:, 2] <= c[:, 0]) | (c[:, 3] <= c[:, 1]))
-    d.boxes = c
-    return int(changed.sum()), int(outside.sum())
+    clipped = 0
+    if d.width is not None and d.height is not None:
+        lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
+        c = np.clip(b, 0.0, lim)
+        clipped = int(np.any(c != b, axis=1).sum())
+        b = c
+    keep = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
+    d.boxes = b[keep]
+    if not keep.all():
+        d.scores = d.scores[keep]
+        d.labels = [lab for lab, k in zip(d.labels, keep.tolist(), strict=True) if k]
+    return clipped, int((~keep).sum())
 
 
 def _check_item(d: ImageDetections, where: str) -> None:
