@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import fnp
 from fnp import detections as fd
 from fnp.detections import DetectionSet, ImageCatalog, ImageDetections, ImageRef
 
@@ -382,3 +383,64 @@ def test_nuscenes_catalog_maps_img_path_to_sample_token(tmp_path: Path) -> None:
     }
     with pytest.raises(ValueError, match="not an image of the dataset"):
         fd.read_coco(res, bad, catalog=cat)
+
+
+# ---------------------------------------------------------------------------------------------
+# into the seeker (fnp.seek / fnp.seek_frames take one frame's detections)
+
+
+def assert_same_seek(a: fnp.SeekResult, b: fnp.SeekResult) -> None:
+    np.testing.assert_array_equal(a.boxes, b.boxes)
+    np.testing.assert_array_equal(a.valid, b.valid)
+    np.testing.assert_array_equal(a.score, b.score)
+    assert list(a.labels) == list(b.labels)
+
+
+@needs_data
+def test_seek_takes_kitti_detections() -> None:
+    from fnp.data import kitti
+
+    f = kitti.load_frame(KITTI, "000008")
+    assert f.labels is not None
+    keep = [i for i, n in enumerate(f.labels.names) if n in ("Car", "Pedestrian", "Cyclist")]
+    boxes, names = f.labels.boxes2d[keep], [f.labels.names[i] for i in keep]
+    scores = np.linspace(0.9, 0.5, len(keep))
+    dets = ImageDetections("000008", "image_2", boxes, scores, names, *f.image_size)
+    want = fnp.seek(f.points, boxes, f.calib, labels=names, scores=scores)
+    assert want.valid.any()
+    assert_same_seek(fnp.seek(f.points, dets, f.calib), want)
+    got = fnp.seek_frames([{"points": f.points, "dets": dets, "calib": f.calib}] * 2, workers=2)
+    for g in got:
+        assert_same_seek(g, want)
+    with pytest.raises(ValueError, match="leave them out"):
+        fnp.seek(f.points, dets, f.calib, labels=names)
+
+
+@needs_data
+def test_seek_takes_a_rig_of_named_cameras() -> None:
+    from fnp.data import nuscenes
+
+    f = nuscenes.load_info_frame(NUSC_INFO)
+    cb = f.cam_boxes
+    ok = cb.labels >= 0
+    names = [nuscenes.CLASSES[i] for i in cb.labels[ok]]
+    boxes, cams = cb.boxes2d[ok], cb.camera[ok]
+    scores = np.full(len(boxes), 0.8)
+    want = fnp.seek(f.points, boxes, f.cameras, labels=names, scores=scores, cameras=cams)
+    dets = {}
+    for c, cal in enumerate(f.cameras):
+        sel = np.nonzero(cams == c)[0]
+        if len(sel):
+            dets[cal.name] = ImageDetections(
+                f.token, cal.name, boxes[sel], scores[sel], [names[i] for i in sel], cal.width, cal.height
+            )
+    assert len(dets) > 1
+    assert_same_seek(fnp.seek(f.points, dets, f.cameras), want)
+    # a DetectionSet's frame, and a {camera: Calib} rig, work too
+    s = DetectionSet()
+    for d in dets.values():
+        s.add(d)
+    assert_same_seek(fnp.seek(f.points, s.for_frame(f.token), {c.name: c for c in f.cameras}), want)
+    bad = {"CAM_TOP": ImageDetections(f.token, "CAM_TOP", [[0, 0, 5, 5]], [1.0], ["car"])}
+    with pytest.raises(ValueError, match="'CAM_TOP'.*not in the rig"):
+        fnp.seek(f.points, bad, f.cameras)

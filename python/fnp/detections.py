@@ -58,6 +58,7 @@ __all__ = [
     "read_coco",
     "read_jsonl",
     "resume_jsonl",
+    "seek_inputs",
     "write_coco",
     "write_jsonl",
 ]
@@ -878,6 +879,65 @@ def from_transformers(
     _check_item(d, f"from_transformers {frame}/{camera}")
     clip_boxes(d)
     return d
+
+
+# ---------------------------------------------------------------------------------------------
+# into the seeker
+
+
+def seek_inputs(dets: ImageDetections | Mapping[str, ImageDetections], calib: Any) -> dict[str, Any]:
+    """One frame's detections as `fnp.seek` keyword arguments.
+
+    Args:
+        dets: one image's `ImageDetections`, or camera -> `ImageDetections` for a rig.
+        calib: one `fnp.Calib`, a list of them, or camera -> `Calib`. With several
+            cameras each detection's camera is found by name (``Calib.name`` or the
+            dict key); a single camera takes any detections.
+
+    Returns ``{"boxes2d": (K, 4), "labels": K names, "scores": (K,), "cameras": (K,)
+    indices into "calib", "calib": the list of cameras}``, the images concatenated in
+    ``dets`` order. ValueError names a camera that the rig lacks.
+    """
+    from fnp.calib import Calib
+
+    if isinstance(dets, ImageDetections):
+        items = [dets]
+    elif isinstance(dets, Mapping):
+        items = list(dets.values())
+        for cam, d in dets.items():
+            if not isinstance(d, ImageDetections) or d.camera != cam:
+                raise ValueError(f"dets[{cam!r}]: expected that camera's ImageDetections, got {d!r:.80}")
+    else:
+        raise ValueError(
+            f"dets: expected ImageDetections or {{camera: ImageDetections}}, got {type(dets).__name__}"
+        )
+    if isinstance(calib, Calib):
+        rig, names = [calib], [calib.name]
+    elif isinstance(calib, Mapping):
+        rig, names = list(calib.values()), [str(k) for k in calib]
+    else:
+        rig = list(calib)
+        names = [getattr(c, "name", "") for c in rig]
+    if len(rig) == 1:
+        index = {d.camera: 0 for d in items}  # one camera: every image is its image
+        if len(items) > 1:
+            raise ValueError(f"dets: {len(items)} cameras' detections for one calib; pass the rig")
+    else:
+        index = {n: i for i, n in enumerate(names)}
+        if len(index) != len(rig) or "" in index:
+            raise ValueError(f"calib: a rig of {len(rig)} cameras needs distinct camera names, got {names}")
+    cams: list[int] = []
+    for d in items:
+        if d.camera not in index:
+            raise ValueError(f"dets: camera {d.camera!r} (frame {d.frame}) is not in the rig {names}")
+        cams.extend([index[d.camera]] * len(d))
+    return {
+        "boxes2d": np.concatenate([d.boxes for d in items]) if items else np.zeros((0, 4)),
+        "labels": [lab for d in items for lab in d.labels],
+        "scores": np.concatenate([d.scores for d in items]) if items else np.zeros(0),
+        "cameras": np.asarray(cams, dtype=np.int64),
+        "calib": rig,
+    }
 
 
 # ---------------------------------------------------------------------------------------------

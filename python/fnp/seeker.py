@@ -365,8 +365,11 @@ def seek(
 
     Args:
         points: (N, 3+C) LiDAR points, metres.
-        boxes2d: (K, 4) ``[x1, y1, x2, y2]`` pixels.
-        calib: one `Calib`, or a list of them (a multi-camera rig).
+        boxes2d: (K, 4) ``[x1, y1, x2, y2]`` pixels; or one frame's detections, an
+            `fnp.detections.ImageDetections` or ``{camera: ImageDetections}`` (e.g.
+            ``DetectionSet.for_frame(frame)``), which carry labels, scores and cameras.
+        calib: one `Calib`, or a list of them (a multi-camera rig; matched to the
+            detections' cameras by ``Calib.name``), or with detections ``{camera: Calib}``.
         labels: (K,) class names, or indices into ``config.classes``.
         scores: (K,) 2D detector scores; None counts as 1.
         cameras: (K,) index into ``calib`` of each box's camera (required for
@@ -379,6 +382,14 @@ def seek(
         filters removed is returned with ``valid = False`` and its reason.
     """
     cfg = config if config is not None else SeekerConfig.fixed()
+    from fnp.detections import ImageDetections, seek_inputs
+
+    if isinstance(boxes2d, ImageDetections | dict):
+        if labels is not None or scores is not None or cameras is not None:
+            raise ValueError("labels, scores, cameras: leave them out, the detections carry them")
+        d = seek_inputs(boxes2d, calib)
+        boxes2d, calib = d["boxes2d"], d["calib"]
+        labels, scores, cameras = d["labels"], d["scores"], d["cameras"]
     rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
     k = len(b2)
     names = _labels(labels, k, cfg)
@@ -479,11 +490,12 @@ def seek_frames(
 ) -> list[SeekResult]:
     """`seek` over many frames; each frame is a dict of `seek`'s keyword
     arguments (``points``, ``boxes2d``, ``calib``, optional ``labels``,
-    ``scores``, ``cameras``). Frames run concurrently on ``workers`` Python
+    ``scores``, ``cameras``; ``dets`` = one frame's detections may stand for
+    ``boxes2d``). Frames run concurrently on ``workers`` Python
     threads (the Rust search releases the GIL and shares one thread pool), and
     results come back in input order."""
     cfg = config if config is not None else SeekerConfig.fixed()
-    frames = list(frames)
+    frames = [{("boxes2d" if k == "dets" else k): v for k, v in f.items()} for f in frames]
     if workers <= 1 or len(frames) <= 1:
         return [seek(config=cfg, **f) for f in frames]
     with ThreadPoolExecutor(max_workers=workers) as ex:
