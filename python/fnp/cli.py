@@ -29,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("fnp.commands.demo",
              "run the seeker on a synthetic urban benchmark and print recall / AP (no data needed)"),
     "seek": ("fnp.commands.seek", "lift 2D boxes (labels or detections) to 3D boxes for a dataset"),
+    "export": ("fnp.commands.export", "write pseudo-labels as OpenPCDet / mmdet3d infos or KITTI labels"),
     "eval": ("fnp.commands.eval", "evaluate result files (KITTI AP)"),
     "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),
     "predict": ("fnp.commands.predict", "run a trained detector on frames and write result files"),

@@ -1,0 +1,209 @@
+"""``fnp export``: turn ``fnp seek`` pseudo-labels into files a training framework reads.
+
+    fnp export OUT --format openpcdet|mmdet3d|kitti --infos INFO --novel CLASS ... --out FILE
+
+``OUT`` is an ``fnp seek`` output folder, ``INFO`` the user's info file of the same
+frames, ``--novel`` the classes whose GT is not to be used. Every format keeps the
+base-class GT objects of ``INFO`` unchanged, drops the GT of the novel classes and
+adds fnp's pseudo-labels of the novel classes (score = fnp's ranking score):
+
+* ``openpcdet``: ``INFO`` = OpenPCDet ``kitti_infos_*.pkl``; ``FILE`` = a copy with
+  consistent ``annos`` (name, truncated, occluded, alpha, bbox, dimensions,
+  location, rotation_y, score, difficulty, index, gt_boxes_lidar,
+  num_points_in_gt), plus, unless ``--no-gt-database``, the GT database for GT
+  sampling: ``<FILE folder>/<--db-name>/`` (default ``gt_database_fnp``) of every
+  object's points and ``<FILE stem>_dbinfos.pkl``, paths relative to FILE's folder
+  (put FILE in OpenPCDet's data root, ``data/kitti``).
+* ``mmdet3d``: ``INFO`` = mmdetection3d v1.x infos (KITTI or nuScenes); ``FILE`` =
+  a copy whose ``instances`` carry the pseudo-labels in mmdetection3d's box
+  conventions (KITTI: camera box, bottom centre; nuScenes: LiDAR box, gravity centre).
+* ``kitti``: ``INFO`` = any KITTI info (OpenPCDet, mmdetection3d); ``FILE`` = a folder
+  of 15-column label files ``<id>.txt`` (a ``label_2`` for training).
+
+Point clouds (for ``num_points_in_gt`` and the GT database) come from the dataset the
+seek ran on (``OUT/seek_run.json``; ``--kitti-dir`` / ``--data-root`` override). A
+frame of ``INFO`` without pseudo-labels in ``OUT`` is an error naming it, or, with
+``--skip-missing``, exported with its base GT only and counted. ``.pkl`` infos are
+unpickled, as the formats require: trusted files only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import pickle
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["DESCRIPTION", "add_arguments", "run"]
+
+DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("seek_out", metavar="OUT", help="an fnp seek output folder")
+    p.add_argument("--format", required=True, choices=("openpcdet", "mmdet3d", "kitti"), help="what to write")
+    p.add_argument("--infos", required=True, metavar="INFO",
+                   help="the info file of the frames (.pkl infos are unpickled as the format requires: "
+                        "trusted files only)")  # fmt: skip
+    p.add_argument("--novel", required=True, nargs="+", metavar="CLASS",
+                   help="classes whose GT is replaced by fnp's pseudo-labels")
+    p.add_argument("--out", required=True, metavar="FILE", help="the info file (or label folder) to write")
+    p.add_argument("--kitti-dir", metavar="DIR", help="KITTI folder of the point clouds (default: the seek's)")
+    p.add_argument("--data-root", metavar="DIR", help="nuScenes root (default: the info file's folder)")
+    p.add_argument("--no-gt-database", action="store_true", help="openpcdet: do not write the GT database")
+    p.add_argument("--db-name", default="gt_database_fnp", metavar="NAME",
+                   help="openpcdet: GT database folder name next to FILE (default gt_database_fnp)")
+    p.add_argument("--skip-missing", action="store_true",
+                   help="export frames without pseudo-labels with their base GT only (counted)")
+
+
+def _seek_dataset(out: Path) -> str | None:
+    try:
+        return str(json.loads((out / "seek_run.json").read_text())["dataset"])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _kitti_points(args: argparse.Namespace, out: Path) -> Callable[[str], Any]:
+    from fnp.data import kitti
+
+    root = args.kitti_dir or _seek_dataset(out)
+    if root is None or Path(root).suffix in (".pkl", ".json"):
+        raise ValueError(f"{out}: no KITTI folder recorded in seek_run.json; give --kitti-dir")
+
+    def points(fid: str) -> Any:
+        return kitti.load_frame(root, fid, labels=False).points
+
+    return points
+
+
+def _missing(args: argparse.Namespace, n: int, what: str, example: list[str]) -> None:
+    if n and not args.skip_missing:
+        raise ValueError(
+            f"{args.seek_out}: no pseudo-labels for {n} {what} of {args.infos} (e.g. {example[:5]}); "
+            "seek them first, or pass --skip-missing to export them with their base GT only"
+        )
+
+
+def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
+    from fnp.data import infos as infos_mod
+    from fnp.data.mmdet3d import KITTI_CLASSES
+    from fnp.export import mmdet3d as mm
+    from fnp.export import openpcdet as op
+    from fnp.export.kitti import label_lines, write_kitti_labels
+    from fnp.export.pseudo import read_kitti_pseudo
+    from fnp.io import atomic_write_bytes
+    from fnp.progress import progress
+
+    out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
+    recs = infos_mod.read_kitti_infos(args.infos, info=obj)
+    pseudo = {r.frame_id: read_kitti_pseudo(out, r.frame_id, r.kitti_calib) for r in recs}
+    absent = [f for f, p in pseudo.items() if p is None]
+    _missing(args, len(absent), "frame(s)", absent)
+    stats.missing_frames = len(absent)
+    stats.frames = len(recs)
+    if args.format == "kitti":
+        target.mkdir(parents=True, exist_ok=True)
+        for r in recs:
+            write_kitti_labels(target, r.frame_id, label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib))
+            if pseudo[r.frame_id] is not None:
+                stats.pseudo_added.update(n for n in pseudo[r.frame_id].names if n in novel)
+                stats.pseudo_other.update(n for n in pseudo[r.frame_id].names if n not in novel)
+        return f"{len(recs)} label files in {target}"
+    points = _kitti_points(args, out)
+    if args.format == "openpcdet":
+        if fmt != "openpcdet-kitti":
+            raise ValueError(f"{args.infos}: --format openpcdet needs OpenPCDet KITTI infos, got {fmt}")
+        entries = []
+        for r in progress(recs, "fnp export", unit="frame"):
+            e = copy.copy(r.raw)
+            shape = r.image_shape or (375, 1242)
+            if "annos" in r.raw:
+                e["annos"] = op.merge_annos(r.raw["annos"], pseudo[r.frame_id], novel, r.kitti_calib, shape,
+                                            points(r.frame_id), stats)  # fmt: skip
+            entries.append(e)
+        atomic_write_bytes(target, pickle.dumps(entries))
+        extra = ""
+        if not args.no_gt_database:
+            db_dir = target.parent / args.db_name
+            dbinfos = target.with_name(f"{target.stem}_dbinfos.pkl")
+            op.write_gt_database([e for e in entries if "annos" in e], points, db_dir, dbinfos, target.parent, stats)
+            extra = f", GT database {db_dir} ({stats.db_objects} objects) + {dbinfos}"
+        return f"{target}{extra}"
+    if fmt != "mmdet3d-v1-kitti":
+        raise ValueError(f"{args.infos}: --format mmdet3d needs mmdetection3d v1.x infos, got {fmt}")
+    meta = dict(obj.get("metainfo") or {})
+    cats = mm.categories_with(meta, novel, KITTI_CLASSES)
+    id_to_name = {v: k for k, v in cats.items()}
+    meta["categories"] = cats
+    data = []
+    for r in progress(recs, "fnp export", unit="frame"):
+        e = dict(r.raw)
+        e["instances"] = mm.kitti_instances(r.raw, pseudo[r.frame_id], novel, cats, id_to_name, r.kitti_calib,
+                                            points(r.frame_id), stats)  # fmt: skip
+        data.append(e)
+    atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
+    return str(target)
+
+
+def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
+    from fnp.data import infos as infos_mod
+    from fnp.data.nuscenes import CLASSES, read_pcd_bin
+    from fnp.export import mmdet3d as mm
+    from fnp.export.pseudo import read_nuscenes_pseudo
+    from fnp.io import atomic_write_bytes
+    from fnp.progress import progress
+
+    if args.format != "mmdet3d" or fmt != "mmdet3d-v1-nuscenes":
+        raise ValueError(
+            f"{args.infos}: a {fmt} info; for nuScenes fnp exports --format mmdet3d from mmdetection3d v1.x infos"
+        )
+    out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
+    samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
+    pseudo = {s.token: read_nuscenes_pseudo(out, s.token) for s in samples}
+    absent = [t for t, p in pseudo.items() if p is None]
+    _missing(args, len(absent), "sample(s)", absent)
+    stats.missing_frames = len(absent)
+    stats.frames = len(samples)
+    meta = dict(obj.get("metainfo") or {})
+    cats = mm.categories_with(meta, novel, CLASSES)
+    id_to_name = {v: k for k, v in cats.items()}
+    meta["categories"] = cats
+    data = []
+    for s, d in progress(list(zip(samples, obj["data_list"], strict=True)), "fnp export", unit="frame"):
+        e = dict(d)
+        pts = read_pcd_bin(s.lidar_path) if pseudo[s.token] is not None else None
+        e["instances"], e["cam_instances"] = mm.nuscenes_instances(d, pseudo[s.token], novel, cats, id_to_name,
+                                                                   pts, stats)  # fmt: skip
+        data.append(e)
+    atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
+    return str(target)
+
+
+def run(args: argparse.Namespace) -> int:
+    from fnp.data.infos import info_format, load_info_file
+    from fnp.export.openpcdet import ExportStats
+
+    out = Path(args.seek_out)
+    if not out.is_dir():
+        raise FileNotFoundError(f"fnp seek output folder not found: {out}")
+    obj = load_info_file(args.infos)  # read once
+    fmt = info_format(obj, args.infos)
+    stats = ExportStats()
+    if fmt.endswith("kitti"):
+        where = _export_kitti_infos(args, obj, fmt, stats)
+    else:
+        where = _export_nuscenes_infos(args, obj, fmt, stats)
+    added = ", ".join(f"{k} {v}" for k, v in stats.pseudo_added.most_common()) or "none"
+    other = sum(stats.pseudo_other.values())
+    notes = f", {other} pseudo-labels of non-novel classes not used" if other else ""
+    miss = f", {stats.missing_frames} frames without pseudo-labels (base GT only)" if stats.missing_frames else ""
+    print(
+        f"fnp export: {stats.frames} frames, base GT kept {stats.base_kept}, novel GT removed "
+        f"{stats.novel_gt_removed}, pseudo-labels added: {added}{notes}{miss} -> {where}"
+    )
+    return 0
+
