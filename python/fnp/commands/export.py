@@ -48,16 +48,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--infos", required=True, metavar="INFO",
                    help="the info file of the frames (.pkl infos are unpickled as the format requires: "
                         "trusted files only)")  # fmt: skip
-    p.add_argument("--novel", required=True, nargs="+", metavar="CLASS",
-                   help="classes whose GT is replaced by fnp's pseudo-labels")
+    p.add_argument(
+        "--novel",
+        required=True,
+        nargs="+",
+        metavar="CLASS",
+        help="classes whose GT is replaced by fnp's pseudo-labels",
+    )
     p.add_argument("--out", required=True, metavar="FILE", help="the info file (or label folder) to write")
-    p.add_argument("--kitti-dir", metavar="DIR", help="KITTI folder of the point clouds (default: the seek's)")
+    p.add_argument(
+        "--kitti-dir", metavar="DIR", help="KITTI folder of the point clouds (default: the seek's)"
+    )
     p.add_argument("--data-root", metavar="DIR", help="nuScenes root (default: the info file's folder)")
     p.add_argument("--no-gt-database", action="store_true", help="openpcdet: do not write the GT database")
-    p.add_argument("--db-name", default="gt_database_fnp", metavar="NAME",
-                   help="openpcdet: GT database folder name next to FILE (default gt_database_fnp)")
-    p.add_argument("--skip-missing", action="store_true",
-                   help="export frames without pseudo-labels with their base GT only (counted)")
+    p.add_argument(
+        "--db-name",
+        default="gt_database_fnp",
+        metavar="NAME",
+        help="openpcdet: GT database folder name next to FILE (default gt_database_fnp)",
+    )
+    p.add_argument(
+        "--skip-missing",
+        action="store_true",
+        help="export frames without pseudo-labels with their base GT only (counted)",
+    )
 
 
 def _seek_dataset(out: Path) -> str | None:
@@ -108,7 +122,9 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
     if args.format == "kitti":
         target.mkdir(parents=True, exist_ok=True)
         for r in recs:
-            write_kitti_labels(target, r.frame_id, label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib))
+            write_kitti_labels(
+                target, r.frame_id, label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib)
+            )
             if pseudo[r.frame_id] is not None:
                 stats.pseudo_added.update(n for n in pseudo[r.frame_id].names if n in novel)
                 stats.pseudo_other.update(n for n in pseudo[r.frame_id].names if n not in novel)
@@ -130,7 +146,9 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
         if not args.no_gt_database:
             db_dir = target.parent / args.db_name
             dbinfos = target.with_name(f"{target.stem}_dbinfos.pkl")
-            op.write_gt_database([e for e in entries if "annos" in e], points, db_dir, dbinfos, target.parent, stats)
+            op.write_gt_database(
+                [e for e in entries if "annos" in e], points, db_dir, dbinfos, target.parent, stats
+            )
             extra = f", GT database {db_dir} ({stats.db_objects} objects) + {dbinfos}"
         return f"{target}{extra}"
     if fmt != "mmdet3d-v1-kitti":
@@ -159,7 +177,8 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
 
     if args.format != "mmdet3d" or fmt != "mmdet3d-v1-nuscenes":
         raise ValueError(
-            f"{args.infos}: a {fmt} info; for nuScenes fnp exports --format mmdet3d from mmdetection3d v1.x infos"
+            f"{args.infos}: a {fmt} info; for nuScenes fnp exports --format mmdet3d from mmdetection3d "
+            "v1.x infos"
         )
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
@@ -176,8 +195,8 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
     for s, d in progress(list(zip(samples, obj["data_list"], strict=True)), "fnp export", unit="frame"):
         e = dict(d)
         pts = read_pcd_bin(s.lidar_path) if pseudo[s.token] is not None else None
-        e["instances"], e["cam_instances"] = mm.nuscenes_instances(d, pseudo[s.token], novel, cats, id_to_name,
-                                                                   pts, stats)  # fmt: skip
+        inst, cams = mm.nuscenes_instances(d, pseudo[s.token], novel, cats, id_to_name, pts, stats)
+        e["instances"], e["cam_instances"] = inst, cams
         data.append(e)
     atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
     return str(target)
@@ -190,6 +209,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.seek_out)
     if not out.is_dir():
         raise FileNotFoundError(f"fnp seek output folder not found: {out}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     obj = load_info_file(args.infos)  # read once
     fmt = info_format(obj, args.infos)
     stats = ExportStats()
@@ -200,10 +220,13 @@ def run(args: argparse.Namespace) -> int:
     added = ", ".join(f"{k} {v}" for k, v in stats.pseudo_added.most_common()) or "none"
     other = sum(stats.pseudo_other.values())
     notes = f", {other} pseudo-labels of non-novel classes not used" if other else ""
-    miss = f", {stats.missing_frames} frames without pseudo-labels (base GT only)" if stats.missing_frames else ""
+    miss = (
+        f", {stats.missing_frames} frames without pseudo-labels (base GT only)"
+        if stats.missing_frames
+        else ""
+    )
     print(
         f"fnp export: {stats.frames} frames, base GT kept {stats.base_kept}, novel GT removed "
         f"{stats.novel_gt_removed}, pseudo-labels added: {added}{notes}{miss} -> {where}"
     )
     return 0
-

@@ -17,7 +17,13 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.data.kitti import KittiCalib, KittiLabels, boxes_to_kitti_camera, kitti_camera_to_boxes, write_label_file
+from fnp.data.kitti import (
+    KittiCalib,
+    KittiLabels,
+    boxes_to_kitti_camera,
+    kitti_camera_to_boxes,
+    write_label_file,
+)
 from fnp.export.pseudo import PseudoLabels
 
 __all__ = ["CameraFields", "camera_fields", "label_lines", "write_kitti_labels"]
@@ -54,7 +60,9 @@ def _line(name: str, trunc: float, occ: int, alpha: float, b2: Sequence[float], 
     return " ".join([name, f"{trunc:.2f}", str(int(occ))] + [f"{v:.4f}" for v in vals])
 
 
-def label_lines(base: KittiLabels | None, novel: set[str], pseudo: PseudoLabels | None, calib: KittiCalib) -> list[str]:
+def label_lines(
+    base: KittiLabels | None, novel: set[str], pseudo: PseudoLabels | None, calib: KittiCalib
+) -> list[str]:
     """One frame's training labels: the base-class GT rows of ``base`` (its rows whose
     class is not in ``novel``) unchanged, then the pseudo-labels, then DontCare rows
     (KITTI keeps them last)."""
@@ -64,7 +72,9 @@ def label_lines(base: KittiLabels | None, novel: set[str], pseudo: PseudoLabels 
         for i, name in enumerate(base.names):
             if name in novel:
                 continue
-            row = _line(name, base.truncated[i], base.occluded[i], base.alpha[i], base.boxes2d[i], base.kitti7[i])
+            row = _line(
+                name, base.truncated[i], base.occluded[i], base.alpha[i], base.boxes2d[i], base.kitti7[i]
+            )
             (dont_care if name == "DontCare" else out).append(row)
     if pseudo is not None and len(pseudo):
         cf = camera_fields(pseudo.boxes, calib)

@@ -37,7 +37,13 @@ from fnp.export.kitti import camera_fields
 from fnp.export.openpcdet import ExportStats, num_points_fov
 from fnp.export.pseudo import PseudoLabels
 
-__all__ = ["categories_with", "kitti_instances", "mmdet3d_difficulty", "nuscenes_instances", "to_mmdet3d_camera"]
+__all__ = [
+    "categories_with",
+    "kitti_instances",
+    "mmdet3d_difficulty",
+    "nuscenes_instances",
+    "to_mmdet3d_camera",
+]
 
 
 def categories_with(metainfo: Mapping[str, Any], novel: set[str], default: tuple[str, ...]) -> dict[str, int]:
@@ -151,7 +157,9 @@ def nuscenes_instances(
             base.append(copy.deepcopy(ins))
     stats.base_kept += len(base)
     cam_inst = {
-        cam: [copy.deepcopy(ci) for ci in rows if id_to_name.get(int(ci.get("bbox_label_3d", -1))) not in novel]
+        cam: [
+            copy.deepcopy(ci) for ci in rows if id_to_name.get(int(ci.get("bbox_label_3d", -1))) not in novel
+        ]
         for cam, rows in (entry.get("cam_instances") or {}).items()
     }
     if pseudo is not None:

@@ -129,8 +129,11 @@ def merge_annos(
             "rotation_y": k7[:, 6],
             "score": p.scores,
             "difficulty": kitti_difficulty(b2, np.zeros(k), np.zeros(k)),
-            "num_points_in_gt": (np.full(k, -1) if points is None
-                                 else num_points_fov(points, cf.boxes_lidar, calib, image_shape)),  # fmt: skip
+            "num_points_in_gt": (
+                np.full(k, -1)
+                if points is None
+                else num_points_fov(points, cf.boxes_lidar, calib, image_shape)
+            ),  # fmt: skip
         }
     out: dict[str, Any] = {}
     for key in ROW_FIELDS:
@@ -141,7 +144,9 @@ def merge_annos(
             out[key] = np.concatenate([np.arange(len(base) + k), np.full(len(dont), -1)]).astype(orig.dtype)
             continue
         if key == "name":
-            out[key] = np.array([names[i] for i in base] + ([] if p is None else p.names) + [names[i] for i in dont])
+            out[key] = np.array(
+                [names[i] for i in base] + ([] if p is None else p.names) + [names[i] for i in dont]
+            )
             continue
         parts = [orig[base]]
         if p is not None:

@@ -46,7 +46,9 @@ class PseudoLabels:
     def select(self, classes: set[str]) -> PseudoLabels:
         """Only the rows whose class is in ``classes``."""
         k = [i for i, n in enumerate(self.names) if n in classes]
-        return PseudoLabels(self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k])
+        return PseudoLabels(
+            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k]
+        )
 
 
 def read_kitti_pseudo(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoLabels | None:
