@@ -125,9 +125,10 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
             write_kitti_labels(
                 target, r.frame_id, label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib)
             )
-            if pseudo[r.frame_id] is not None:
-                stats.pseudo_added.update(n for n in pseudo[r.frame_id].names if n in novel)
-                stats.pseudo_other.update(n for n in pseudo[r.frame_id].names if n not in novel)
+            pl = pseudo[r.frame_id]
+            if pl is not None:
+                stats.pseudo_added.update(n for n in pl.names if n in novel)
+                stats.pseudo_other.update(n for n in pl.names if n not in novel)
         return f"{len(recs)} label files in {target}"
     points = _kitti_points(args, out)
     if args.format == "openpcdet":

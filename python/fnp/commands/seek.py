@@ -207,10 +207,11 @@ def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
     out: dict[str, tuple[float, float, float]] = {}
     for name, v in doc.items():
         size = v.get("size") if isinstance(v, dict) else v
-        ok = isinstance(size, list) and len(size) == 3 and all(isinstance(s, int | float) for s in size)
-        if not ok or not all(math.isfinite(s) and s > 0 for s in size):
+        vals = size if isinstance(size, list) else []
+        ok = len(vals) == 3 and all(isinstance(s, int | float) and not isinstance(s, bool) for s in vals)
+        if not ok or not all(math.isfinite(s) and s > 0 for s in vals):
             raise ValueError(f"{p}: class {name!r}: expected a size [l, w, h] > 0 in metres, got {v!r}")
-        out[str(name)] = (float(size[0]), float(size[1]), float(size[2]))
+        out[str(name)] = (float(vals[0]), float(vals[1]), float(vals[2]))
     return out
 
 

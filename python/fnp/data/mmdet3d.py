@@ -35,7 +35,7 @@ from fnp.data.nuscenes import (
     pose_matrix,
     resolve_data_path,
 )
-from fnp.data.openpcdet import annos_to_labels, field, kitti_calib_4x4, matrix, rigid_from_rt
+from fnp.data.openpcdet import annos_to_labels, field, inverse, kitti_calib_4x4, matrix, rigid_from_rt
 from fnp.data.sweeps import Sweep
 
 __all__ = [
@@ -146,14 +146,12 @@ def _sweep_v1(
     lp = field(s, "lidar_points", path, index)
     l2e, e2g = lp.get("lidar2ego"), s.get("ego2global")
     if l2e is not None and e2g is not None:
-        s2l = np.linalg.inv(key_e2g @ key_l2e) @ (
+        s2l = inverse(key_e2g @ key_l2e) @ (
             matrix(e2g, (4, 4), "lidar_sweeps[].ego2global", path, index)
             @ matrix(l2e, (4, 4), "lidar_sweeps[].lidar_points.lidar2ego", path, index)
         )
     else:
-        s2l = np.linalg.inv(
-            matrix(field(lp, "lidar2sensor", path, index), (4, 4), "lidar2sensor", path, index)
-        )
+        s2l = inverse(matrix(field(lp, "lidar2sensor", path, index), (4, 4), "lidar2sensor", path, index))
     return Sweep(
         resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP"),
         s2l,
@@ -256,7 +254,7 @@ def nuscenes_infos_v0(
                 NuScenesCamera(
                     name,
                     matrix(field(c, "cam_intrinsic", path, i), (3, 3), f"cams.{name}.cam_intrinsic", path, i),
-                    np.linalg.inv(s2l),
+                    inverse(s2l),
                     resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
                 )
             )

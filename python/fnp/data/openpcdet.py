@@ -42,7 +42,7 @@ from fnp.data.nuscenes import (
 )
 from fnp.data.sweeps import Sweep
 
-__all__ = ["annos_to_labels", "field", "kitti_infos", "nuscenes_infos", "rigid_from_rt"]
+__all__ = ["annos_to_labels", "field", "inverse", "kitti_infos", "matrix", "nuscenes_infos", "rigid_from_rt"]
 
 
 def field(entry: Mapping[str, Any], key: str, path: Path, index: int) -> Any:
@@ -60,6 +60,11 @@ def matrix(value: Any, shape: tuple[int, int], what: str, path: Path, index: int
     if a.shape != shape or not np.isfinite(a).all():
         raise ValueError(f"{path}: entry {index}: {what} must be a finite {shape} matrix, got {a.shape}")
     return a
+
+
+def inverse(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The inverse of a (4, 4) transform, float64."""
+    return np.asarray(np.linalg.inv(a), dtype=np.float64)
 
 
 def rigid_from_rt(rotation: Any, translation: Any) -> NDArray[np.float64]:
@@ -159,10 +164,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
     """
     out = []
     for i, e in enumerate(entries):
-        lidar2ego = np.linalg.inv(matrix(field(e, "ref_from_car", path, i), (4, 4), "ref_from_car", path, i))
-        ego2global = np.linalg.inv(
-            matrix(field(e, "car_from_global", path, i), (4, 4), "car_from_global", path, i)
-        )
+        lidar2ego = inverse(matrix(field(e, "ref_from_car", path, i), (4, 4), "ref_from_car", path, i))
+        ego2global = inverse(matrix(field(e, "car_from_global", path, i), (4, 4), "car_from_global", path, i))
         cams = []
         for name in CAMERAS:
             c = (e.get("cams") or {}).get(name)
@@ -178,7 +181,7 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
                 NuScenesCamera(
                     name,
                     K,
-                    np.linalg.inv(s2l),
+                    inverse(s2l),
                     resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
                 )  # fmt: skip
             )
