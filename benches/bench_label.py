@@ -148,7 +148,7 @@ def peak_rss_mb(folder: Path, dets_path: Path, out: Path) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--big", type=int, default=160)
     ap.add_argument("--json", metavar="FILE", help="also write the numbers here")
     a = ap.parse_args()

@@ -82,6 +82,10 @@ DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
 RUN_FILE = "seek_run.json"
 SCORES_FILE = "scores.jsonl"
+# result files are written atomically, each waiting for two fsyncs (file, folder): one
+# writer thread caps a run at ~60 frames/s on this machine's disk, below the seek itself;
+# writes of different frames run side by side on WRITERS threads
+WRITERS = 8
 
 
 def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
@@ -514,7 +518,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         return fr, sel
 
     ranked = dets is not None
-    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=16) as writer:
+    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=32, workers=WRITERS) as writer:
         for fid, (fr, sel) in progress(prefetch(prepare, todo, args.prefetch), "fnp seek", total=len(todo)):
             res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
                      scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
@@ -638,7 +642,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     def load(s: Any) -> Any:
         return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
 
-    with WriteBehind(depth=16) as writer:
+    with WriteBehind(depth=32, workers=WRITERS) as writer:
         for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
             if stack is not None and stack.missing:
                 tally.skipped["missing sweep file"] += len(stack.missing)

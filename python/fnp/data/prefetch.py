@@ -56,19 +56,21 @@ def prefetch(
 
 
 class WriteBehind:
-    """Run write jobs in order on one background thread, at most ``depth`` queued.
+    """Run write jobs on ``workers`` background threads, at most ``depth`` queued.
 
     Use as a context manager; ``submit(fn, *args)`` queues ``fn(*args)``. An
     exception of a job is re-raised by the next ``submit`` or on exit, so a failed
-    write (a full disk) stops the run; jobs run one at a time, in submission order,
-    so "write A, then B" holds on disk as in the caller.
+    write (a full disk) stops the run. With one worker the jobs run in submission
+    order; with several, jobs run concurrently (an atomic write waits for two
+    fsyncs, which the file system completes faster side by side), so put writes
+    whose order matters into one job.
     """
 
-    def __init__(self, depth: int = 4) -> None:
-        if depth < 1:
-            raise ValueError(f"WriteBehind: expected depth >= 1, got {depth}")
+    def __init__(self, depth: int = 4, workers: int = 1) -> None:
+        if depth < 1 or workers < 1:
+            raise ValueError(f"WriteBehind: expected depth >= 1 and workers >= 1, got {depth}, {workers}")
         self.depth = depth
-        self._ex = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fnp-write")
+        self._ex = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="fnp-write")
         self._pending: deque[Future[Any]] = deque()
 
     def __enter__(self) -> WriteBehind:
