@@ -176,7 +176,7 @@ def main() -> int:
         n_boxes = sum(len(json.loads(ln)["labels"]) for ln in big_dets.read_text().splitlines() if ln.strip())
     res = {
         "machine": machine(),
-        "fnp_threads": fnp.get_num_threads() if hasattr(fnp, "get_num_threads") else None,
+        "fnp_threads": fnp.num_threads(),
         "frames": a.big,
         "boxes_2d": n_boxes,
         "in_memory_fps_median": statistics.median(mem),
@@ -191,7 +191,7 @@ def main() -> int:
         "rss_growth_mb": rss_big - rss_small,
         "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
-    print(f"machine: {res['machine']}")
+    print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}")
     print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds})")
     print(f"from disk : {res['from_disk_fps_median']:.2f} frames/s")
     print(f"ratio disk / memory: {res['ratio_disk_over_memory_median']:.3f} (rounds: "

@@ -423,7 +423,7 @@ def _check_det_frames(
     """Detections for frames not in the dataset, and selected frames without detections."""
     det_frames = set(dets.frames())
     unknown = sorted(det_frames - all_frames)
-    n_unknown = sum(len(dets.for_frame(f)) for f in unknown)
+    n_unknown = sum(len(d) for f in unknown for d in dets.for_frame(f).values())  # boxes
     missing("detections for frames not in the dataset", n_unknown,
             f"{dets_path}: detections for {len(unknown)} frame(s) not in the dataset, "
             f"e.g. {unknown[:5]}")  # fmt: skip
@@ -486,7 +486,8 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         all_frames = set(kitti.list_frames(root))
         _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
-        ids = [i for i in ids if i in set(dets.frames())]
+        have = set(dets.frames())
+        ids = [i for i in ids if i in have]
     _check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
     tally.resumed = len(ids) - len(todo)
@@ -629,7 +630,8 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         dets = _load_dets(args)
         _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
-        samples = [s for s in samples if s.token in set(dets.frames())]
+        have = set(dets.frames())
+        samples = [s for s in samples if s.token in have]
     elif any(not s.cam_instances for s in samples) and samples[0].info_format != "mmdet3d-v1-nuscenes":
         raise ValueError(
             f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
