@@ -375,3 +375,42 @@ def test_fnp_export_end_to_end(tmp_path: Path) -> None:
         "--skip-missing",
     )
     assert rc == 1 and "needs OpenPCDet KITTI infos" in err
+
+
+def test_openpcdet_nuscenes_export(tmp_path: Path) -> None:
+    """OpenPCDet nuScenes infos (built from the shared sample, see test_infos): base rows
+    unchanged, pseudo rows read back, the 10-sweep GT database layout."""
+    from test_infos import to_openpcdet
+
+    d = pickle.loads(NUSC.read_bytes())["data_list"][0]
+    e = to_openpcdet(d)
+    info = tmp_path / "nuscenes_infos_10sweeps_train.pkl"
+    info.write_bytes(pickle.dumps([e]))
+    (s,) = infos.read_nuscenes_infos(info, data_root=NUSC.parent)
+    novel = {"pedestrian"}
+    k = [i for i, lab in enumerate(s.labels) if lab == nuscenes.CLASSES.index("pedestrian")]
+    moved = s.boxes[k] + [0.1, 0, 0, 0, 0, 0, 0]
+    p = PseudoLabels(s.token, ["pedestrian"] * len(k), moved, np.zeros((len(k), 4)), np.full(len(k), 0.6))
+    st = op.ExportStats()
+    new = op.merge_nuscenes_entry(e, p, novel, nuscenes.read_pcd_bin(s.lidar_path), st)
+    keep = [i for i, nm in enumerate(e["gt_names"]) if nm not in novel]
+    for key in op.NUSC_ROW_FIELDS:
+        assert new[key].dtype.kind == np.asarray(e[key]).dtype.kind, key
+        assert new[key].shape[1:] == np.asarray(e[key]).shape[1:], key
+        assert len(new[key]) == len(keep) + len(k), key
+        np.testing.assert_array_equal(new[key][: len(keep)], np.asarray(e[key])[keep], err_msg=key)
+    assert st.novel_gt_removed == len(k) == st.pseudo_added["pedestrian"]
+    out = tmp_path / "nuscenes_infos_10sweeps_train_fnp.pkl"
+    out.write_bytes(pickle.dumps([new]))
+    (back,) = infos.read_nuscenes_infos(out, data_root=NUSC.parent)
+    np.testing.assert_allclose(back.boxes[len(keep) :], p.boxes)
+    # GT database with the stacked cloud (no sweeps listed here: keyframe, lag 0)
+    db_dir, dbinfos = tmp_path / "gt_database_fnp", tmp_path / "dbinfos.pkl"
+    pts5 = nuscenes.load_sample(back, sweeps=9)[0].points
+    op.write_nuscenes_gt_database([new], lambda i: pts5, db_dir, dbinfos, tmp_path, st)
+    db = pickle.loads(dbinfos.read_bytes())
+    assert sum(len(v) for v in db.values()) == len(new["gt_names"])
+    row = db["pedestrian"][-1]
+    assert set(row) == {"name", "path", "image_idx", "gt_idx", "box3d_lidar", "num_points_in_gt"}
+    assert row["box3d_lidar"].shape == (9,) and row["image_idx"] == 0
+    assert np.fromfile(tmp_path / row["path"], np.float32).size == 5 * row["num_points_in_gt"]

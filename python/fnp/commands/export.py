@@ -7,7 +7,8 @@ frames, ``--novel`` the classes whose GT is not to be used. Every format keeps t
 base-class GT objects of ``INFO`` unchanged, drops the GT of the novel classes and
 adds fnp's pseudo-labels of the novel classes (score = fnp's ranking score):
 
-* ``openpcdet``: ``INFO`` = OpenPCDet ``kitti_infos_*.pkl``; ``FILE`` = a copy with
+* ``openpcdet``: ``INFO`` = OpenPCDet ``kitti_infos_*.pkl`` (or nuScenes
+  ``nuscenes_infos_10sweeps_*.pkl``: per-object ``gt_*`` rows); ``FILE`` = a copy with
   consistent ``annos`` (name, truncated, occluded, alpha, bbox, dimensions,
   location, rotation_y, score, difficulty, index, gt_boxes_lidar,
   num_points_in_gt), plus, unless ``--no-gt-database``, the GT database for GT
@@ -176,10 +177,11 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
     from fnp.io import atomic_write_bytes
     from fnp.progress import progress
 
-    if args.format != "mmdet3d" or fmt != "mmdet3d-v1-nuscenes":
+    ok = (args.format, fmt) in (("mmdet3d", "mmdet3d-v1-nuscenes"), ("openpcdet", "openpcdet-nuscenes"))
+    if not ok:
         raise ValueError(
             f"{args.infos}: a {fmt} info; for nuScenes fnp exports --format mmdet3d from mmdetection3d "
-            "v1.x infos"
+            "v1.x infos and --format openpcdet from OpenPCDet infos"
         )
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
@@ -188,6 +190,8 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
     _missing(args, len(absent), "sample(s)", absent)
     stats.missing_frames = len(absent)
     stats.frames = len(samples)
+    if args.format == "openpcdet":
+        return _export_openpcdet_nuscenes(args, obj, samples, pseudo, stats)
     meta = dict(obj.get("metainfo") or {})
     cats = mm.categories_with(meta, novel, CLASSES)
     id_to_name = {v: k for k, v in cats.items()}
@@ -201,6 +205,31 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
         data.append(e)
     atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
     return str(target)
+
+
+def _export_openpcdet_nuscenes(args: argparse.Namespace, obj: Any, samples: list[Any], pseudo: dict[str, Any],
+                               stats: Any) -> str:  # fmt: skip
+    from fnp.data.nuscenes import load_sample, read_pcd_bin
+    from fnp.export import openpcdet as op
+    from fnp.io import atomic_write_bytes
+    from fnp.progress import progress
+
+    novel, target = set(args.novel), Path(args.out)
+    entries = []
+    for s, e in progress(list(zip(samples, obj, strict=True)), "fnp export", unit="frame"):
+        pts = read_pcd_bin(s.lidar_path) if pseudo[s.token] is not None else None
+        entries.append(op.merge_nuscenes_entry(e, pseudo[s.token], novel, pts, stats))
+    atomic_write_bytes(target, pickle.dumps(entries))
+    if args.no_gt_database:
+        return str(target)
+    db_dir = target.parent / args.db_name
+    dbinfos = target.with_name(f"{target.stem}_dbinfos.pkl")
+
+    def points(i: int) -> Any:  # 10-sweep clouds, as OpenPCDet's database holds them
+        return load_sample(samples[i], sweeps=9, skip_missing=args.skip_missing)[0].points
+
+    op.write_nuscenes_gt_database(entries, points, db_dir, dbinfos, target.parent, stats)
+    return f"{target}, GT database {db_dir} ({stats.db_objects} objects) + {dbinfos}"
 
 
 def run(args: argparse.Namespace) -> int:

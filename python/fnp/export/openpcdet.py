@@ -1,4 +1,4 @@
-"""OpenPCDet KITTI infos carrying fnp's pseudo-labels, and their GT database.
+"""OpenPCDet infos (KITTI, nuScenes) carrying fnp's pseudo-labels, and their GT databases.
 
 `merge_annos` rewrites one info entry's ``annos`` (layout of OpenPCDet
 ``kitti_dataset.py`` ``get_infos``): rows of the base classes stay exactly as they
@@ -50,7 +50,14 @@ from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
 from fnp.export.kitti import camera_fields
 from fnp.export.pseudo import PseudoLabels
 
-__all__ = ["ExportStats", "merge_annos", "num_points_fov", "write_gt_database"]
+__all__ = [
+    "ExportStats",
+    "merge_annos",
+    "merge_nuscenes_entry",
+    "num_points_fov",
+    "write_gt_database",
+    "write_nuscenes_gt_database",
+]
 
 #: per-object annos fields of OpenPCDet's KITTI infos (N rows) besides gt_boxes_lidar (M rows)
 ROW_FIELDS = ("name", "truncated", "occluded", "alpha", "bbox", "dimensions", "location",
@@ -218,6 +225,134 @@ def write_gt_database(
                     "difficulty": int(a["difficulty"][i]),
                     "bbox": np.asarray(a["bbox"][i]).copy(),
                     "score": float(a["score"][i]),
+                })  # fmt: skip
+                stats.db_objects += 1
+        if db_dir.exists():
+            old = db_dir.with_name(f"{db_dir.name}.fnp-old-{os.getpid()}")
+            db_dir.rename(old)
+            tmp.rename(db_dir)
+            shutil.rmtree(old)
+        else:
+            tmp.rename(db_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    atomic_write_bytes(dbinfos_path, pickle.dumps(db))
+
+
+# ---------------------------------------------------------------------------------------------
+# nuScenes (OpenPCDet nuscenes_infos_10sweeps_*.pkl)
+
+#: per-object keys of OpenPCDet's nuScenes infos (``fill_trainval_infos``)
+NUSC_ROW_FIELDS = (
+    "gt_boxes",
+    "gt_boxes_velocity",
+    "gt_names",
+    "gt_boxes_token",
+    "num_lidar_pts",
+    "num_radar_pts",
+)
+
+
+def merge_nuscenes_entry(
+    entry: Mapping[str, Any],
+    pseudo: PseudoLabels | None,
+    novel: set[str],
+    points: NDArray[np.float32] | None,
+    stats: ExportStats,
+) -> dict[str, Any]:
+    """A copy of one OpenPCDet nuScenes info entry: GT rows of the base classes unchanged,
+    those of ``novel`` replaced by the pseudo-labels. Pseudo rows: ``gt_boxes`` (K, 9) =
+    fnp's box (centre, l, w, h, yaw; LIDAR_TOP) + velocity 0, ``gt_boxes_velocity`` 0,
+    ``gt_boxes_token`` ``"fnp-<i>"``, ``num_lidar_pts`` keyframe points in the box (``points``;
+    -1 without), ``num_radar_pts`` 0. Other per-object keys get -1 / empty rows."""
+    out = dict(entry)
+    names = [str(n) for n in entry.get("gt_names", [])]
+    n = len(names)
+    keep = [i for i, nm in enumerate(names) if nm not in novel]
+    stats.base_kept += len(keep)
+    stats.novel_gt_removed += n - len(keep)
+    p = None
+    if pseudo is not None:
+        stats.pseudo_other.update(nm for nm in pseudo.names if nm not in novel)
+        p = pseudo.select(novel)
+        stats.pseudo_added.update(p.names)
+    k = 0 if p is None else len(p)
+    gt = np.asarray(entry.get("gt_boxes", np.zeros((0, 9))), dtype=np.float64).reshape(n, -1)
+    fresh: dict[str, NDArray[Any]] = {}
+    if p is not None:
+        vel_cols = max(gt.shape[1] - 7, 0) if n else 2
+        fresh = {
+            "gt_boxes": np.concatenate([p.boxes, np.zeros((k, vel_cols))], axis=1),
+            "gt_boxes_velocity": np.zeros((k, 3)),
+            "gt_names": np.array(p.names),
+            "gt_boxes_token": np.array([f"fnp-{j}" for j in range(k)]),
+            "num_lidar_pts": (
+                np.full(k, -1)
+                if points is None
+                else _core.points_in_boxes(points, p.boxes.astype(np.float32))
+            ),  # fmt: skip
+            "num_radar_pts": np.zeros(k, np.int64),
+        }
+    for key, v in entry.items():
+        if not (key in NUSC_ROW_FIELDS or key.startswith("gt_")):
+            continue
+        a = np.asarray(v)
+        if a.ndim < 1 or len(a) != n:
+            raise ValueError(f"{key}: {len(a) if a.ndim else 'no'} rows, expected {n} (one per gt_names)")
+        if a.dtype.kind in "US":
+            add_s = [str(x) for x in fresh[key]] if key in fresh else [""] * k
+            out[key] = np.array([str(x) for x in a[keep]] + add_s)
+            continue
+        add = fresh[key] if key in fresh else np.full((k, *a.shape[1:]), -1)
+        out[key] = np.concatenate(
+            [a[keep], np.asarray(add).reshape((k, *a.shape[1:])).astype(a.dtype)], axis=0
+        )
+    for key in NUSC_ROW_FIELDS:  # an entry without GT (e.g. all filtered) still gets the rows
+        if key not in out and p is not None:
+            out[key] = fresh[key]
+    return out
+
+
+def write_nuscenes_gt_database(
+    entries: list[dict[str, Any]],
+    points_of: Callable[[int], NDArray[np.float32]],
+    db_dir: Path,
+    dbinfos_path: Path,
+    root: Path,
+    stats: ExportStats,
+) -> None:
+    """OpenPCDet's nuScenes GT database: ``<db_dir>/<info index>_<name>_<i>.bin`` with the
+    multi-sweep points (x, y, z, intensity, time lag; float32, xyz minus the box centre)
+    inside each box and ``{class: [{name, path, image_idx (info index), gt_idx, box3d_lidar
+    (9,), num_points_in_gt}]}``. ``points_of(i)``: entry i's stacked cloud (N, 5)."""
+    from fnp.io import atomic_write_bytes
+
+    tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    db: dict[str, list[dict[str, Any]]] = {}
+    try:
+        for idx, e in enumerate(entries):
+            boxes = np.asarray(e.get("gt_boxes", np.zeros((0, 9))), dtype=np.float64)
+            if not len(boxes):
+                continue
+            pts = points_of(idx)
+            offsets, ids = _core.points_in_boxes_indices(pts, boxes[:, :7].astype(np.float32))
+            for i in range(len(boxes)):
+                name = str(e["gt_names"][i])
+                inside = pts[ids[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
+                inside[:, :3] -= boxes[i, :3].astype(np.float32)
+                fname = f"{idx}_{name}_{i}.bin"
+                (tmp / fname).write_bytes(inside.tobytes())
+                db.setdefault(name, []).append({
+                    "name": name,
+                    "path": os.path.relpath(db_dir / fname, root),
+                    "image_idx": idx,
+                    "gt_idx": i,
+                    "box3d_lidar": boxes[i].copy(),
+                    "num_points_in_gt": int(len(inside)),
                 })  # fmt: skip
                 stats.db_objects += 1
         if db_dir.exists():
