@@ -97,6 +97,20 @@ def test_kitti_dets_ranking_score_and_side_file(capsys, tmp_path: Path) -> None:
         assert (np.diag(fnp.iou_3d(back.boxes.astype(np.float32), res.boxes[res.valid])) > 0.99).all()
 
 
+def test_kitti_coco_detections_equal_jsonl(capsys, tmp_path: Path) -> None:
+    """COCO results + index give the same pseudo-labels as the same detections in JSON Lines."""
+    from fnp.detections import load, write_coco
+
+    dets = kitti_dets(["000001", "000008"], tmp_path / "d.jsonl")
+    write_coco(tmp_path / "r.bbox.json", list(load(dets)), tmp_path / "r.index.json")
+    seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "a"), "--frames", "1", "8")
+    coco = ["--dets", str(tmp_path / "r.bbox.json"), "--coco-index", str(tmp_path / "r.index.json")]
+    seek(capsys, str(AVOD), *coco, "--out", str(tmp_path / "b"), "--frames", "1", "8")
+    for fid in ("000001", "000008"):
+        assert (tmp_path / "a" / f"{fid}.txt").read_text() == (tmp_path / "b" / f"{fid}.txt").read_text()
+        assert (tmp_path / "a" / f"{fid}.txt").read_text()
+
+
 def test_kitti_min_score_classes_and_anchors(capsys, tmp_path: Path) -> None:
     dets = kitti_dets(["000008"], tmp_path / "d.jsonl", extra={"000008": ("stroller", [700, 160, 760, 230])})
     out = tmp_path / "o1"
