@@ -133,7 +133,7 @@ def test_read_errors(tmp_path):
     for change, match in (({"size": [0, 2, 1]}, r"results\['a'\]\[0\]\.size"),
                           ({"detection_name": "Car"}, "detection_name"),
                           ({"sample_token": "b"}, "differs from its key"),
-                          ({"rotation": [2, 0, 0, 0]}, "unit quaternion"),
+                          ({"rotation": [0, 0, 0, 0]}, "got zeros"),
                           ({"translation": [1, 2]}, "translation")):
         p.write_text(json.dumps({"meta": {}, "results": {"a": [{**good, **change}]}}))
         with pytest.raises(ValueError, match=match):

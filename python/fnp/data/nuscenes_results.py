@@ -523,8 +523,8 @@ def read_results(path: StrPath, max_boxes: int | None = MAX_BOXES_PER_SAMPLE) ->
                 raise ValueError(f"{where}.size: (w, l, h) must be > 0 m, got {size}")
             sz.append(size)
             q = _floats(box, "rotation", 4, where)
-            if not math.isclose(math.fsum(x * x for x in q), 1.0, abs_tol=1e-3):
-                raise ValueError(f"{where}.rotation: expected a unit quaternion (w, x, y, z), got {q}")
+            if math.fsum(x * x for x in q) < 1e-12:  # any other scale is normalised, as the devkit does
+                raise ValueError(f"{where}.rotation: expected a quaternion (w, x, y, z), got zeros")
             r.append(q)
             v.append(_floats(box, "velocity", 2, where, nan_ok=True))
             name = box.get("detection_name")
