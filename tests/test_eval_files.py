@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -232,3 +233,46 @@ def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
     bad.write_text("000001\nabc\n")
     assert cli.main(["eval", str(pred), str(label), "--split-file", str(bad)]) == 1
     assert "bad.txt:2" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# The real nuScenes keyframe of shared/data (mmdetection3d info)
+# ------------------------------------------------------------------------------------------
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+NUSC_INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
+
+
+@pytest.mark.skipif(not NUSC_INFO.is_file(), reason=f"real nuScenes info not found at {NUSC_INFO}")
+def test_real_info_gt_round_trip(tmp_path):
+    gt = load_gt(NUSC_INFO)
+    assert load_gt(NUSC_INFO.with_suffix(".json")).tokens == gt.tokens
+    (tok,) = gt.tokens
+    g = gt.frames[tok]
+    with NUSC_INFO.open("rb") as f:
+        info = pickle.load(f)  # noqa: S301 - the shared fixture
+    inst = info["data_list"][0]["instances"]
+    assert len(g.names) == sum(i["bbox_label_3d"] >= 0 for i in inst)
+    # the GT with points as detections, through a results file: AP 1 for every class with GT
+    # in range (a detection of a GT without points would be an FP, as in the devkit)
+    d = info["data_list"][0]
+    seen = [i for i in inst if i["bbox_label_3d"] >= 0
+            and i["num_lidar_pts"] + i["num_radar_pts"] > 0]
+    lidar = np.array([i["bbox_3d"] for i in seen])
+    names = [str(n) for n, p in zip(g.names, g.num_pts, strict=True) if p > 0]
+    vel = np.nan_to_num(np.array([i["velocity"] for i in seen]))
+    results = tmp_path / "results_nusc.json"
+    write_results(results, [SampleDetections(tok, lidar, np.linspace(1, 0.5, len(lidar)), names,
+                                             np.array(d["lidar_points"]["lidar2ego"]),
+                                             np.array(d["ego2global"]), velocity=vel)])
+    toks, gf, df = results_frames(results, gt)
+    np.testing.assert_allclose(df[0].boxes[:, :6], gf[0].boxes[gf[0].num_pts > 0, :6], atol=1e-4)
+    res = nuscenes_eval(gf, df)
+    kept = {n for n, p, e in zip(g.names, g.num_pts, g.ego_dist, strict=True)
+            if p > 0 and e < {"traffic_cone": 30, "barrier": 30, "pedestrian": 40,
+                              "motorcycle": 40, "bicycle": 40}.get(str(n), 50)}
+    for c, cls in enumerate(res.classes):
+        assert res.class_ap[c] == pytest.approx(1.0 if cls in kept else 0.0), cls
+        if cls in kept:
+            assert res.tp_errors["trans_err"][c] < 1e-3 and res.tp_errors["scale_err"][c] < 1e-6
+    assert res.nds_variant == "no_attr"
