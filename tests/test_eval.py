@@ -8,6 +8,7 @@ KITTI cases therefore use 80 cars (20 frames x 4) unless they say otherwise.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -589,3 +590,41 @@ def test_kitti_no_gt_is_na():
     d = res.to_dict()
     assert d["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
     assert d["Car"]["AP_R40"]["3d"]["Moderate"] == pytest.approx(res.ap("Car", "3d"))
+
+
+KITTI_ROOT = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "avod"
+              / "training")
+
+
+@pytest.mark.skipif(not (KITTI_ROOT / "label_2").is_dir(),
+                    reason=f"real KITTI labels not found at {KITTI_ROOT}")
+def test_kitti_real_labels_match_the_former_per_frame_code():
+    """Real KITTI labels (DontCare, Van, truncation, occlusion), noisy copies as detections:
+    the batched evaluation gives the former per-frame code's curves bit for bit."""
+    import sys
+
+    from fnp.data import kitti
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    from reference import kitti_eval as ref
+
+    rng = np.random.default_rng(0)
+    gts, dets, rg, rd = [], [], [], []
+    for _rep in range(6):
+        for f in sorted((KITTI_ROOT / "label_2").glob("*.txt")):
+            g = kitti.read_labels(f, kitti.read_calib(KITTI_ROOT / "calib" / f.name))
+            keep = [i for i, n in enumerate(g.names) if n != "DontCare"]
+            b = g.boxes[keep] + rng.normal(0, 0.1, (len(keep), 7)) * [1, 1, 1, 0.3, 0.3, 0.3, 0.5]
+            b2 = g.boxes2d[keep] + rng.normal(0, 2, (len(keep), 4))
+            sc = rng.random(len(keep))
+            names = [g.names[i] for i in keep]
+            gts.append(fe.KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded))
+            dets.append(fe.KittiDet(names, b2, b, sc))
+            rg.append(ref.KittiGT(g.names, g.boxes2d, np.nan_to_num(g.boxes), g.truncated,
+                                  g.occluded))
+            rd.append(ref.KittiDet(names, b2, b, sc))
+    new = fe.kitti_eval(gts, dets)
+    old = ref.kitti_eval(rg, rd)
+    for k in ("precision", "recall", "ap_r40", "ap_r11", "num_valid_gt"):
+        assert np.array_equal(getattr(new, k), getattr(old, k)), k
+    assert 0.3 < new.ap("Car", "3d") < 1.0
