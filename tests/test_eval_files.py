@@ -276,3 +276,18 @@ def test_real_info_gt_round_trip(tmp_path):
         if cls in kept:
             assert res.tp_errors["trans_err"][c] < 1e-3 and res.tp_errors["scale_err"][c] < 1e-6
     assert res.nds_variant == "no_attr"
+
+
+def test_info_label_ids_from_metainfo(ds, tmp_path):
+    """Labels are read through metainfo.categories (ids), names with id -1 are not labels."""
+    with ds.info_path.open("rb") as f:
+        info = pickle.load(f)  # noqa: S301 - written by the test fixture
+    cats = info["metainfo"]["categories"]
+    swap = {"car": cats["truck"], "truck": cats["car"]}
+    info["metainfo"]["categories"] = {**cats, **swap, "static_object.bicycle_rack": -1}
+    p = tmp_path / "swapped.pkl"
+    p.write_bytes(pickle.dumps(info))
+    a, b = load_gt(ds.info_path), load_gt(p)
+    for t in a.tokens:
+        want = [{"car": "truck", "truck": "car"}.get(n, n) for n in a.frames[t].names]
+        assert b.frames[t].names.tolist() == want

@@ -131,7 +131,10 @@ def load_gt_info(path: StrPath) -> NuscenesGT:
     e2gs: dict[str, F64] = {}
     if isinstance(info, dict) and "data_list" in info:
         cats = info.get("metainfo", {}).get("categories", {})
-        order = (tuple(sorted(cats, key=lambda k: cats[k])) if cats else NUSC_MMDET3D_CLASSES)
+        # label id -> name; names with id -1 (not a class) are not labels
+        ids = {int(v): str(k) for k, v in cats.items() if int(v) >= 0}
+        order = (tuple(ids.get(i, "") for i in range(max(ids) + 1)) if ids
+                 else NUSC_MMDET3D_CLASSES)
         for i, d in enumerate(info["data_list"]):
             where = f"{p}: data_list[{i}]"
             try:
