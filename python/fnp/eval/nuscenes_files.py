@@ -21,9 +21,10 @@ made or trust (the format leaves no choice; JSON infos are read without that ris
 Info files carry no attributes, so their GT has none and the NDS falls back to a variant
 (`fnp.eval.nuscenes`); a dataroot has them. Info velocities are LIDAR_TOP (vx, vy): they are
 rotated back to the global frame as (vx, vy, 0), which matches the devkit's global velocity
-up to the vertical component the converters dropped (zero for a level ego vehicle). Everything is evaluated in the global frame:
-boxes ``[x, y, z, l, w, h, yaw]`` with yaw the devkit's ``quaternion_yaw``, ego distance
-``|box_xy - ego_xy|`` to the LIDAR_TOP keyframe's ego pose, velocities global.
+up to the vertical component the converters dropped (zero for a level ego vehicle).
+Everything is evaluated in the global frame: boxes ``[x, y, z, l, w, h, yaw]`` with yaw
+the devkit's ``quaternion_yaw``, ego distance ``|box_xy - ego_xy|`` to the LIDAR_TOP
+keyframe's ego pose, velocities global.
 """
 
 from __future__ import annotations
