@@ -214,6 +214,11 @@ def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
     parts = rows[0].split()
     parts[8:11] = ["0.0", "0.0", "0.0"]
     (pred / "000000.txt").write_text("\n".join([*rows, " ".join(parts)]) + "\n")
+    # and a zero-width 2D box in the GT of frame 1: a warning too, not an abort
+    g_rows = (label / "000001.txt").read_text().splitlines()
+    gp = g_rows[0].split()
+    gp[6] = gp[4]
+    (label / "000001.txt").write_text("\n".join([" ".join(gp), *g_rows[1:]]) + "\n")
     split = tmp_path / "val.txt"
     split.write_text("0\n1\n3")
     out = tmp_path / "k.json"
@@ -227,6 +232,7 @@ def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
     assert "n/a" in cap.out.split("Cyclist")[1]
     js = json.loads(out.read_text())
     assert js["frames_without_predictions"] == ["000003"] and js["degenerate_predictions"] == 1
+    assert js["degenerate_gt"] == 1 and f"{label / '000001.txt'}:1" in cap.err
     assert js["classes"]["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
     assert 0 < js["classes"]["Car"]["AP_R40"]["3d"]["Moderate"] <= 1
     bad = tmp_path / "bad.txt"

@@ -190,6 +190,8 @@ def _run_kitti(args: argparse.Namespace) -> int:
     no_pred: list[str] = []
     degenerate: list[str] = []
     n_degenerate = 0
+    degenerate_gt: list[str] = []
+    n_degenerate_gt = 0
     for fid in progress(ids, "fnp eval: reading"):
         calib = fallback
         if calib_dir is not None:
@@ -197,7 +199,11 @@ def _run_kitti(args: argparse.Namespace) -> int:
             if not cpath.is_file():
                 raise FileNotFoundError(f"calib file not found: {cpath}")
             calib = kitti.read_calib(cpath)
-        g = kitti.read_labels(label_dir / f"{fid}.txt", calib)
+        gpath = label_dir / f"{fid}.txt"
+        g = kitti.read_labels(gpath, calib)
+        bad_gt = _degenerate_lines(gpath, g)
+        n_degenerate_gt += len(bad_gt)
+        degenerate_gt += [f"{gpath}:{ln}" for ln in bad_gt[: max(0, _LIST - len(degenerate_gt))]]
         gts.append(KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded, alpha=g.alpha))
         ppath = args.pred_dir / f"{fid}.txt"
         if ppath.is_file():
@@ -227,11 +233,17 @@ def _run_kitti(args: argparse.Namespace) -> int:
         print(f"fnp eval: warning: {n_degenerate} prediction row(s) with a zero or negative "
               f"size, kept as detections that match nothing: {', '.join(degenerate)}"
               f"{' ...' if n_degenerate > len(degenerate) else ''}", file=sys.stderr)
+    if n_degenerate_gt:
+        print(f"fnp eval: warning: {n_degenerate_gt} GT row(s) with a zero or negative size "
+              f"can never be matched (they count as misses where they are valid GT): "
+              f"{', '.join(degenerate_gt)}{' ...' if n_degenerate_gt > len(degenerate_gt) else ''}",
+              file=sys.stderr)
     if args.json is not None:
         _write_json(args.json, {
             "dataset": "kitti", "frames": len(ids), "prediction_files": n_files,
             "predictions": n_pred, "frames_without_predictions": no_pred,
-            "degenerate_predictions": n_degenerate, "overlaps": args.overlaps,
+            "degenerate_predictions": n_degenerate, "degenerate_gt": n_degenerate_gt,
+            "overlaps": args.overlaps,
             "classes": res.to_dict(),
         })
     return 0
