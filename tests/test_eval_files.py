@@ -112,6 +112,7 @@ def test_openpcdet_info_gt(ds, tmp_path):
     for s in ds.eval_samples():
         keep = s.num_lidar_pts > 0  # OpenPCDet keeps lidar + radar > 0 only
         infos.append({
+            "lidar_path": f"samples/LIDAR_TOP/{s.lidar_path.name}", "sweeps": [],
             "token": s.token,
             "ref_from_car": np.linalg.inv(s.lidar2ego),
             "car_from_global": np.linalg.inv(s.ego2global),

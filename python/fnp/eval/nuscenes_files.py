@@ -2,13 +2,10 @@
 
 GT sources (`load_gt`):
 
-* an mmdetection3d v1.x info file (``.pkl`` / ``.json``, ``{"metainfo", "data_list"}``):
-  ``instances[].bbox_3d`` (LIDAR_TOP, gravity centre), ``bbox_label_3d`` (mmdet3d ids,
-  -1 = not a detection class), ``velocity`` (LIDAR_TOP), ``num_lidar_pts`` /
-  ``num_radar_pts``, with ``lidar_points.lidar2ego`` and ``ego2global``;
-* an OpenPCDet nuScenes info file (``.pkl``, a list of dicts with ``gt_boxes`` (K, 9) in
-  LIDAR_TOP, ``gt_names``, ``num_lidar_pts``, ``num_radar_pts``, ``ref_from_car``,
-  ``car_from_global``);
+* an info file of mmdetection3d (v1.x or 0.x) or OpenPCDet (``.pkl`` / ``.json``), read by
+  `fnp.data.infos.read_nuscenes_infos`: the LIDAR_TOP GT boxes (gravity centre), their
+  detection class (others are dropped), velocity and LiDAR / radar point counts, with the
+  keyframe's ``lidar2ego`` and ``ego2global``;
 * a nuScenes dataroot folder (``<root>/<version>/*.json``), read without the devkit the way
   ``load_gt`` reads it: the samples of the scenes of ``eval_set`` (the devkit's mini splits,
   a ``splits.json`` in the version folder, or the devkit's own split lists when it is
@@ -30,7 +27,6 @@ keyframe's ego pose, velocities global.
 from __future__ import annotations
 
 import json
-import pickle
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -40,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.classes import NUSC_CATEGORY_TO_CLASS, NUSC_CLASSES, NUSC_MMDET3D_CLASSES
+from fnp.classes import NUSC_CATEGORY_TO_CLASS
 from fnp.data.nuscenes_results import (
     NuscenesResults,
     lidar_to_global,
@@ -114,78 +110,36 @@ def _from_lidar(token: str, boxes: F64, names: Sequence[str], vel: F64, npts: F6
     return GTBoxes(list(names), gb, num_pts=npts, ego_dist=_ego_dist(gb, ego), velocity=gvel)
 
 
-def _unpickle(path: Path) -> Any:
-    with path.open("rb") as f:
-        return pickle.load(f)  # noqa: S301 - the info format is a pickle; see the module notes
-
-
 def load_gt_info(path: StrPath) -> NuscenesGT:
-    """GT from an mmdetection3d v1.x or OpenPCDet nuScenes info file (see module notes)."""
+    """GT from a nuScenes info file: mmdetection3d v1.x / 0.x or OpenPCDet, parsed by
+    `fnp.data.infos.read_nuscenes_infos` (see the module notes)."""
+    from fnp.data.infos import read_nuscenes_infos
+    from fnp.data.nuscenes import CLASSES as INFO_CLASSES
+
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"nuScenes info file not found: {p}")
-    try:
-        info = json.loads(p.read_text()) if p.suffix == ".json" else _unpickle(p)
-    except (pickle.UnpicklingError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{p}: not a readable info file ({type(e).__name__}: {e})") from None
+    samples = read_nuscenes_infos(p)
     frames: dict[str, GTBoxes] = {}
     ego: dict[str, F64] = {}
     l2es: dict[str, F64] = {}
     e2gs: dict[str, F64] = {}
-    if isinstance(info, dict) and "data_list" in info:
-        cats = info.get("metainfo", {}).get("categories", {})
-        # label id -> name; names with id -1 (not a class) are not labels
-        ids = {int(v): str(k) for k, v in cats.items() if int(v) >= 0}
-        order = (tuple(ids.get(i, "") for i in range(max(ids) + 1)) if ids
-                 else NUSC_MMDET3D_CLASSES)
-        for i, d in enumerate(info["data_list"]):
-            where = f"{p}: data_list[{i}]"
-            try:
-                token = str(d["token"])
-                l2e = np.asarray(d["lidar_points"]["lidar2ego"], dtype=np.float64)
-                e2g = np.asarray(d["ego2global"], dtype=np.float64)
-            except (KeyError, TypeError) as e:
-                raise ValueError(f"{where}: missing field {e} (token, lidar_points.lidar2ego, "
-                                 "ego2global)") from None
-            inst = [x for x in d.get("instances", [])
-                    if 0 <= int(x.get("bbox_label_3d", -1)) < len(order)
-                    and order[int(x["bbox_label_3d"])] in NUSC_CLASSES]
-            boxes = np.array([x["bbox_3d"] for x in inst], dtype=np.float64).reshape(-1, 7)
-            names = [order[int(x["bbox_label_3d"])] for x in inst]
-            vel = np.array([x.get("velocity", [np.nan, np.nan]) for x in inst],
-                           dtype=np.float64).reshape(-1, 2)
-            npts = np.array([int(x.get("num_lidar_pts", 0)) + int(x.get("num_radar_pts", 0))
-                             for x in inst], dtype=np.float64)
-            if token in frames:
-                raise ValueError(f"{where}: sample token {token!r} appears twice")
-            frames[token] = _from_lidar(token, boxes, names, vel, npts, l2e, e2g)
-            ego[token], l2es[token], e2gs[token] = e2g[:3, 3].copy(), l2e, e2g
-        source = "mmdetection3d info"
-    elif isinstance(info, list) and (not info or "gt_boxes" in info[0] or "token" in info[0]):
-        for i, d in enumerate(info):
-            where = f"{p}: [{i}]"
-            try:
-                token = str(d["token"])
-                l2e = np.linalg.inv(np.asarray(d["ref_from_car"], dtype=np.float64))
-                e2g = np.linalg.inv(np.asarray(d["car_from_global"], dtype=np.float64))
-            except (KeyError, TypeError) as e:
-                raise ValueError(f"{where}: missing field {e} (token, ref_from_car, "
-                                 "car_from_global)") from None
-            gb = np.asarray(d.get("gt_boxes", np.zeros((0, 9))), dtype=np.float64)
-            gb = gb.reshape(len(gb), -1) if gb.size else np.zeros((0, 9))
-            gn = [str(n) for n in d.get("gt_names", [])]
-            keep = [j for j, n in enumerate(gn) if n in NUSC_CLASSES]
-            vel = gb[keep, 7:9] if gb.shape[1] >= 9 else np.full((len(keep), 2), np.nan)
-            nl = np.asarray(d.get("num_lidar_pts", np.ones(len(gn))), dtype=np.float64)
-            nrad = np.asarray(d.get("num_radar_pts", np.zeros(len(gn))), dtype=np.float64)
-            frames[token] = _from_lidar(token, gb[keep, :7], [gn[j] for j in keep], vel,
-                                        (nl + nrad)[keep], l2e, e2g)
-            ego[token], l2es[token], e2gs[token] = e2g[:3, 3].copy(), l2e, e2g
-        source = "OpenPCDet info"
-    else:
-        raise ValueError(f"{p}: expected an mmdetection3d v1.x info dict with 'data_list' or an "
-                         "OpenPCDet nuScenes info list")
-    return NuscenesGT(frames, ego, l2es, e2gs, source=f"{source} {p}")
+    formats = set()
+    for s in samples:
+        if s.token in frames:
+            raise ValueError(f"{p}: sample {s.index}: token {s.token!r} appears twice")
+        keep = np.flatnonzero(s.labels >= 0)
+        names = [INFO_CLASSES[int(i)] for i in s.labels[keep]]
+        # unknown point counts (-1) count as "has points", as nothing says otherwise
+        npts = (np.maximum(s.num_lidar_pts[keep], 0) + np.maximum(s.num_radar_pts[keep], 0)
+                + ((s.num_lidar_pts[keep] < 0) & (s.num_radar_pts[keep] < 0)))
+        l2e = np.asarray(s.lidar2ego, dtype=np.float64)
+        e2g = np.asarray(s.ego2global, dtype=np.float64)
+        frames[s.token] = _from_lidar(s.token, s.boxes[keep], names, s.velocity[keep],
+                                      npts.astype(np.float64), l2e, e2g)
+        ego[s.token], l2es[s.token], e2gs[s.token] = e2g[:3, 3].copy(), l2e, e2g
+        formats.add(s.info_format)
+    return NuscenesGT(frames, ego, l2es, e2gs, source=f"{'/'.join(sorted(formats))} info {p}")
 
 
 def _pose4(rec: Mapping[str, Any]) -> F64:
