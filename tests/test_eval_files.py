@@ -46,7 +46,7 @@ def test_dataroot_tables_link_up(ds):
     for sd in tabs["sample_data"]:
         assert sd["sample_token"] in tok["sample"] and sd["ego_pose_token"] in tok["ego_pose"]
         assert sd["calibrated_sensor_token"] in tok["calibrated_sensor"]
-        assert (ds.root / sd["filename"]).is_file() or sd["fileformat"] == "jpg"
+        assert (ds.root / sd["filename"]).is_file()
     anns = {a["token"]: a for a in tabs["sample_annotation"]}
     for a in anns.values():
         assert a["next"] == "" or anns[a["next"]]["prev"] == a["token"]
@@ -62,6 +62,31 @@ def test_dataroot_tables_link_up(ds):
     counts = fnp.points_in_boxes(pts[:, :3], s.boxes.astype(np.float32), margin=0.05)
     # points move with their box, so a box holds (at least most of) its own points
     assert (counts >= 0.9 * s.num_lidar_pts).mean() > 0.9
+
+
+def test_info_loads_with_fnp_reader(ds):
+    """fnp's own info reader takes the written info: points, six cameras, JPEG sizes."""
+    from fnp.data.nuscenes import jpeg_size, load_info_frame
+
+    fr = load_info_frame(ds.info_path)
+    s = ds.eval_samples()[0]
+    assert fr.token == s.token and len(fr.cameras) == 6
+    assert fr.points.shape[1] == 5 and len(fr.points) > 1000
+    np.testing.assert_allclose(fr.boxes, s.boxes, atol=1e-9)
+    assert jpeg_size(fr.image_paths[0]) == (fr.cameras[0].width, fr.cameras[0].height)
+    # a GT box centre lands where the camera chain (lidar2cam, K) puts it
+    import fnp
+
+    uvd = fnp.project_points(s.boxes[:, :3], fr.cameras[0])
+    sim_uvd = fnp.project_points(s.boxes[:, :3] @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+                                 ds_sim_cameras()[0])
+    np.testing.assert_allclose(uvd, sim_uvd, rtol=1e-4, atol=1e-3)
+
+
+def ds_sim_cameras():
+    from fnp.sim import nuscenes_cameras
+
+    return nuscenes_cameras()
 
 
 def test_dataroot_gt_equals_info_gt_and_velocities(ds):

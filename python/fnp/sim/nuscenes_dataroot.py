@@ -10,8 +10,9 @@ moving objects, and writes what ``nuscenes.NuScenes`` loads and ``DetectionEval`
   annotation (none for barriers and cones);
 * ``<root>/samples/LIDAR_TOP/<name>.pcd.bin`` (float32 x, y, z, intensity, ring) for every
   keyframe, and an empty ``<root>/maps/<name>.png`` (the loader only checks it exists);
-  the six ``CAM_*`` keyframes are in the tables (intrinsics, extrinsics) but no image files
-  are written;
+* the six ``CAM_*`` keyframes in the tables (intrinsics, extrinsics) and, with ``images``,
+  their files: plain grey JPEGs of the cameras' size (the simulator renders no pictures;
+  the files are there so that readers that open or size them work);
 * optionally an mmdetection3d v1.x info file ``<root>/nuscenes_infos_<eval_set>.pkl`` of the
   same keyframes (what `fnp.data.nuscenes.load_info_frame` and ``fnp eval --nuscenes``
   read).
@@ -38,6 +39,8 @@ Everything is deterministic in ``seed`` (a ``numpy.random.Generator`` per scene)
 
 from __future__ import annotations
 
+import functools
+import io
 import json
 import math
 import pickle
@@ -135,6 +138,16 @@ class SyntheticNuscenes:
         return [s for s in self.samples if s.scene in keep]
 
 
+@functools.cache
+def _grey_jpeg(size: tuple[int, int]) -> bytes:
+    """A plain grey JPEG of ``size`` (width, height), encoded once per size."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.new("RGB", size, (128, 128, 128)).save(buf, "JPEG", quality=75)
+    return buf.getvalue()
+
+
 def _tok(kind: str, *ids: int) -> str:
     return f"{kind}-" + "-".join(f"{i:04d}" for i in ids)
 
@@ -187,6 +200,7 @@ def write_dataroot(
     yaw_rate: tuple[float, float] = (-0.1, 0.1),
     moving_fraction: float = 0.5,
     write_info: bool = True,
+    images: bool = True,
 ) -> SyntheticNuscenes:
     """Write a synthetic nuScenes dataroot at ``root`` (see the module notes).
 
@@ -204,6 +218,7 @@ def write_dataroot(
         moving_fraction: probability that an object (other than barrier / cone) moves.
         write_info: also write ``nuscenes_infos_<eval_set>.pkl`` (mmdetection3d v1.x) for the
             eval set's keyframes.
+        images: write the camera keyframes' JPEG files (grey placeholders).
 
     Raises ValueError for a frame of another profile, too few names or bad ranges.
     """
@@ -373,6 +388,11 @@ def write_dataroot(
             for c_i, ch in enumerate(channels):
                 sd_tok = _tok("sample_data", samp_i + k, c_i)
                 is_lidar = ch == "LIDAR_TOP"
+                if images and not is_lidar:
+                    size = (int(cam_by_name[ch].width), int(cam_by_name[ch].height))
+                    img = out / "samples" / ch / f"{scene_name}__{ch}__{stamp}.jpg"
+                    img.parent.mkdir(parents=True, exist_ok=True)
+                    atomic_write_bytes(img, _grey_jpeg(size))
                 tables["sample_data"].append({
                     "token": sd_tok, "sample_token": s_tok, "ego_pose_token": pose_tok,
                     "calibrated_sensor_token": _tok("calibrated_sensor", c_i),
