@@ -32,6 +32,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("fnp.commands.eval", "evaluate result files (KITTI AP)"),
     "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),
     "predict": ("fnp.commands.predict", "run a trained detector on frames and write result files"),
+    "relabel": ("fnp.commands.relabel",
+                "one self-training round through files (EMA threshold, merge, memory bank) for an "
+                "external detector's predictions"),
 }  # fmt: skip
 
 

@@ -57,6 +57,7 @@ from torch import Tensor, nn
 
 import fnp
 from fnp.eval import NUSC_CLASSES, SPLITS
+from fnp.selftrain import Predictions
 
 __all__ = [
     "DetectorConfig",
@@ -430,22 +431,6 @@ def collate_targets(targets: Sequence[Mapping[str, NDArray[Any]]]) -> dict[str, 
 # ---------------------------------------------------------------------------
 # Decoding
 # ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Predictions:
-    """One frame's detections: boxes (K, 7) float64, scores (K,) float64,
-    labels (K,) int64 indices into ``DetectorConfig.classes``; by descending score."""
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    labels: NDArray[np.int64]
-
-    def __len__(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def names(self, classes: Sequence[str]) -> list[str]:
-        return [classes[i] for i in self.labels]
 
 
 @torch.no_grad()

@@ -1,69 +1,53 @@
-"""Multi-round self-training of the pillar detector on synthetic frames (one loop).
+"""Multi-round self-training of the pillar detector on a frame source (one loop).
 
-``fnp train --preset quick`` / ``fnp train --config FILE.json [--set KEY=JSON ...]
-[--out DIR] [--resume]`` and ``fnp predict CHECKPOINT --frames SEED ... --out DIR``.
+``train(cfg, out_dir, source)`` trains `fnp.detector.PillarCenterNet` on the
+frames of a `fnp.frames.FrameSource` (a KITTI folder, nuScenes infos, or the
+synthetic generator; ``fnp train`` builds it from ``--data``). Labels of a
+training frame:
 
-Data: `SimFrameDataset` over ``fnp.sim.make_frame(seed, profile)`` for the seeds
-``range(*train_seeds)`` (cached in memory, optionally on disk under
-``cache_dir``). Labels of a training frame:
+* base classes: the dataset's GT boxes;
+* novel classes (``novel_labels = "seeker"``): round 0 = the source's
+  pseudo-labels (``fnp seek`` result files, or the seeker run on the fly),
+  merged with `merge_pseudo_labels` (cross-camera duplicates and overlaps with
+  base GT removed); ``"none"`` = base-only detector.
 
-* base classes: GT boxes;
-* novel classes (``novel_labels = "seeker"``): round 0 = the seeker's boxes
-  (`fnp.seek` on the simulated 2D detections of novel classes, score = 2D
-  score), merged with `merge_pseudo_labels` (cross-camera duplicates and
-  overlaps with base GT removed); ``"none"`` = base-only detector.
-
-Self-training (docs/reference.md 3.4-3.9): the first ``warmup_epochs`` epochs train on
-those labels. Before every later epoch (every ``relabel_every`` epochs) the
-current detector runs over all training frames without augmentation; its
-novel predictions pass the EMA threshold (per class, ``ema <- m ema + (1-m)
-score`` updated on every novel prediction first, keep if ``score >= max(ema,
-min_score)``; m = 0.9997, floor 0.1; with ``base_precision`` set, also
-``score >= t_B``, see below), are merged with the seeker boxes
-(`merge_pseudo_labels`: class-agnostic BEV NMS 0.1, no overlap with base GT or
-the ego box) and offered to the `MemoryBank` (its `BankConfig` decides which
-sources it keeps). During the epoch, each training frame gets bank objects
-pasted by the Remote Propagator (`fnp.simulate.propagate`: geometry simulator,
-plus the density simulator when ``density_sim``). Novel positives (seeker,
-detector and pasted boxes) carry classification weight ``novel_cls_weight``
-(0.5). Then the usual augmentation (x/y flips, rotation, scaling) applies to
-points and all boxes alike (pseudo-box centres scaled by s, docs/reference.md 8 item 14).
+Self-training (docs/reference.md 3.4-3.9, `fnp.selftrain`): the first
+``warmup_epochs`` epochs train on those labels. Before every later epoch (every
+``relabel_every`` epochs) the current detector runs over all training frames
+without augmentation and `fnp.selftrain.relabel_round` turns its novel
+predictions into the next labels (EMA threshold, optionally the base-calibrated
+threshold ``base_precision``, merge with the seeker boxes, memory bank). During
+the epoch, each training frame gets, in this order (the authors' augmentor
+order): GT sampling of base classes (``gt_sampling``, `fnp.augment`), bank
+objects pasted by the Remote Propagator (`fnp.simulate.propagate`: geometry
+simulator, plus the density simulator when ``density_sim``), then global
+augmentation (flip, rotation, scaling, translation) of points and all boxes.
+Novel positives carry classification weight ``novel_cls_weight`` (0.5).
 
 Base-calibrated threshold (``base_precision``, on in ``fixed``, off in
-``reference``): the authors' floor of 0.1 is a TransFusion score; a young
-CenterPoint-style detector trained with focal loss is calibrated differently,
-and at 0.1 it relabels thousands of background spots as novel objects, which
-the next round then learns (measured in benches/train_results.md). No novel GT
-exists to pick a better threshold, but base GT does: each round, the current
-detector's base-class predictions on the training frames are matched to base
-GT (same class, BEV centre within ``calib_match_dist`` m, greedy by score),
-and ``t_B`` is the lowest score at which the predictions at or above it reach
-precision ``base_precision``. Novel predictions must clear it too (the
-paper's "high-confidence pseudo-labelled boxes"). If no threshold reaches
-that precision, no detector label is kept that round.
+``reference``): the authors' floor of 0.1 is a TransFusion score; this
+focal-loss head is calibrated differently, and at 0.1 it relabels thousands of
+background spots as novel objects (benches/train_results.md). Each round, the
+lowest score at which the detector's base-class predictions on the training
+frames reach ``base_precision`` against base GT is also required of novel
+predictions.
 
-Presets of the method (``preset``): ``fixed`` (default) uses
-`BankConfig.fixed`, `PropagatorConfig.fixed`, `SeekerConfig.fixed`, a
-persistent EMA; ``reference`` uses the ``reference()`` configs (bank reset
-every epoch and fed with detector boxes only, one-sided heading noise,
-p_drop 0.5 with replacement, the code's per-class paste cap) and resets the
-EMA with the bank.
+Presets (``preset``): ``fixed`` (default) uses `BankConfig.fixed`,
+`PropagatorConfig.fixed`, `SeekerConfig.fixed` and a persistent EMA;
+``reference`` uses the ``reference()`` configs and resets the EMA with the bank.
+`PRESETS` holds named `TrainConfig` s for ``fnp train --preset``.
 
-Loop (nanoGPT style, `train`): AdamW + OneCycleLR (per step), gradient
-clipping, AMP on CUDA, evaluation every ``eval_every`` epochs on
-``range(*val_seeds)`` (nuScenes AP -> AP_B / AP_N, AR_N, novel recall by
-range), checkpoints ``OUT/ckpt.pt`` written atomically (temporary file +
-`os.replace`) at every epoch end and every ``ckpt_every_steps`` steps. A
-checkpoint holds model, optimiser, scheduler, AMP scaler, the RNG states
-(python, the numpy Generator that draws each epoch's data seed, torch CPU and
-CUDA), the memory bank (`MemoryBank.save` bytes), the EMA thresholds, the
-current pseudo-labels, epoch and step: ``--resume`` continues at the exact
-batch where the checkpoint was taken (per-sample randomness is
-``default_rng([epoch_seed, frame index])``, the batch order a seeded
-DistributedSampler), so with ``deterministic=True`` and the same number of
-workers an interrupted run ends with the same weights as an uninterrupted one.
-Checkpoints are loaded with ``torch.load(weights_only=False)``: only load
-checkpoints you wrote.
+Loop (`train`, nanoGPT style): AdamW + OneCycleLR (per step), gradient
+clipping, AMP on CUDA, evaluation every ``eval_every`` epochs on the
+validation source, checkpoints ``OUT/ckpt.pt`` (`fnp.checkpoint`: data only,
+written atomically) at every epoch end and every ``ckpt_every_steps`` steps.
+``resume=True`` continues at the exact batch where the checkpoint was taken
+(per-sample randomness is ``default_rng([epoch_seed, frame index])``, the batch
+order a seeded DistributedSampler), so with ``deterministic=True`` an
+interrupted run ends with the same weights as an uninterrupted one. A resume
+with a different config is refused (the differing keys are listed) unless
+``force``; a run cannot be extended (its one-cycle schedule spans ``epochs``):
+start a new run from its weights with ``init``.
 
 Distributed: under ``torchrun`` (``WORLD_SIZE > 1``) the loop initialises
 ``torch.distributed`` (NCCL on CUDA, gloo on CPU), wraps the model in
@@ -74,18 +58,11 @@ process.
 
 Outputs in ``out_dir``: ``ckpt.pt`` (latest), ``config.json``, ``train.log``,
 ``metrics.jsonl`` (one JSON object per evaluation).
-
-``fnp predict`` writes, per frame, ``OUT/<seed>.txt`` with one detection per
-line in the LiDAR frame, ``name x y z dx dy dz heading score`` (m, rad, z =
-box centre; KITTI-like but not KITTI camera coordinates, since sim frames have
-no KITTI calib), and ``OUT/<seed>.json`` with the same data.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import io
 import json
 import logging
 import math
@@ -105,7 +82,8 @@ import torch.distributed as dist
 from numpy.typing import NDArray
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
-import fnp
+from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
+from fnp.checkpoint import load_checkpoint, save_checkpoint
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
@@ -114,20 +92,36 @@ from fnp.detector import (
     collate_points,
     collate_targets,
 )
-from fnp.eval import SPLITS, DetBoxes, GTBoxes, ar_novel, nuscenes_eval, recall_by_range, split_ap
-from fnp.memory import BankConfig, MemoryBank, Source, merge_pseudo_labels
+from fnp.eval import (
+    NUSC_CLASSES,
+    SPLITS,
+    DetBoxes,
+    GTBoxes,
+    ar_novel,
+    nuscenes_eval,
+    recall_by_range,
+    split_ap,
+)
+from fnp.frames import FrameLabels, FrameSource, KittiSource, NuScenesSource, SimSource
+from fnp.io import atomic_write_text
+from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.seeker import SeekerConfig
+from fnp.selftrain import Labels, RelabelConfig, RoundFrame, relabel_round, seed_labels
 from fnp.simulate import DropConfig, PropagatorConfig, propagate
 
 __all__ = [
     "PRESETS",
-    "FrameData",
-    "Labels",
-    "SimFrameDataset",
+    "RESUME_FREE_KEYS",
     "TrainConfig",
+    "TrainDataset",
     "TrainResult",
+    "TrainState",
+    "evaluate",
     "load_checkpoint",
-    "load_frames",
+    "load_model",
+    "make_source",
+    "predict_source",
+    "round_frames",
     "train",
 ]
 
@@ -144,16 +138,23 @@ class TrainConfig:
     """Everything a training run depends on (JSON: `to_json` / `from_json`).
 
     Attributes (groups):
-        data: profile, train_seeds / val_seeds ``(start, stop)`` seed ranges,
-            cache_dir (frame cache on disk, None = memory only), split (a key
-            of `fnp.eval.SPLITS`, must match ``detector.novel``).
+        data: data (None = synthetic frames; ``"kitti:DIR"`` / ``"nuscenes:INFO"``),
+            data_split (KITTI ``ImageSets`` name, None = every labelled frame),
+            val_split (KITTI split evaluated in the loop; None = no evaluation on
+            real data), pseudo_labels (folder of ``fnp seek`` output; None = run
+            the seeker on the fly), sweeps (nuScenes sweeps per keyframe);
+            synthetic: profile, train_seeds / val_seeds ``(start, stop)`` seed
+            ranges, cache_dir (frame cache on disk); split (a key of
+            `fnp.eval.SPLITS`, must match ``detector.novel``, or "custom").
         method: preset ("fixed" | "reference"), novel_labels ("seeker" |
             "none"), self_train, geometry_sim, density_sim, warmup_epochs,
             relabel_every, ema_momentum, min_score, base_precision (None = the
-            authors' rule only; PRESETS["reference"] sets None, ``preset`` alone
-            does not), calib_match_dist (m), novel_cls_weight,
+            authors' rule only), calib_match_dist (m), novel_cls_weight,
             bank_capacity, n_paste (None = the preset's 10).
-        augmentation: augment, rot_range (rad, uniform +-), scale_range, flip.
+        augmentation: augment (all of it), gt_sampling (base-class GT
+            sampling), gt_sample_count (objects per base class a frame is topped
+            up to), gt_min_points, flip / flip_axes, rot_range (rad, uniform +-),
+            scale_range, translate_std (m, 0 = off).
         optimisation: epochs, batch_size (per process), lr (peak), weight_decay,
             div_factor, pct_start, moms (max, base), grad_clip, amp (CUDA only).
         run: seed, deterministic, device ("auto" | "cpu" | "cuda"), num_workers,
@@ -162,6 +163,11 @@ class TrainConfig:
             in this process, as a kill would: for tests).
     """
 
+    data: str | None = None
+    data_split: str | None = None
+    val_split: str | None = None
+    pseudo_labels: str | None = None
+    sweeps: int = 0
     profile: Literal["nuscenes", "kitti"] = "nuscenes"
     train_seeds: tuple[int, int] = (0, 64)
     val_seeds: tuple[int, int] = (100_000, 100_032)
@@ -182,9 +188,14 @@ class TrainConfig:
     bank_capacity: int = 60
     n_paste: int | None = None
     augment: bool = True
+    gt_sampling: bool = False
+    gt_sample_count: int = 15
+    gt_min_points: int = 5
     rot_range: float = math.pi / 4
     scale_range: tuple[float, float] = (0.95, 1.05)
     flip: bool = True
+    flip_axes: tuple[str, ...] = ("x", "y")
+    translate_std: float = 0.0
     epochs: int = 20
     batch_size: int = 2
     lr: float = 1e-3
@@ -206,7 +217,7 @@ class TrainConfig:
     detector: DetectorConfig = field(default_factory=DetectorConfig)
 
     def __post_init__(self) -> None:
-        for name in ("train_seeds", "val_seeds", "scale_range", "moms"):
+        for name in ("train_seeds", "val_seeds", "scale_range", "moms", "flip_axes"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
         if isinstance(self.detector, Mapping):
             object.__setattr__(self, "detector", DetectorConfig.from_json(self.detector))
@@ -216,12 +227,20 @@ class TrainConfig:
             raise ValueError(f"novel_labels must be seeker / none, got {self.novel_labels!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.relabel_every < 1 or self.warmup_epochs < 0:
             raise ValueError("epochs, batch_size, relabel_every must be >= 1 and warmup_epochs >= 0")
-        if self.train_seeds[1] <= self.train_seeds[0]:
+        if self.data is None and self.train_seeds[1] <= self.train_seeds[0]:
             raise ValueError(f"train_seeds {self.train_seeds} is empty")
+        if self.data is not None and self.data.partition(":")[0] not in ("kitti", "nuscenes"):
+            raise ValueError(f"data: expected kitti:DIR or nuscenes:INFO_FILE, got {self.data!r}")
         if self.base_precision is not None and not 0.0 < self.base_precision <= 1.0:
             raise ValueError(f"base_precision must be in (0, 1] or None, got {self.base_precision}")
+        if not math.isfinite(self.min_score):
+            raise ValueError(f"min_score must be finite, got {self.min_score}")
+        if self.gt_sample_count < 0 or self.gt_min_points < 1 or self.sweeps < 0:
+            raise ValueError("gt_sample_count and sweeps must be >= 0, gt_min_points >= 1")
         if self.split in SPLITS and tuple(SPLITS[self.split][1]) != tuple(self.detector.novel):
-            raise ValueError(f"split {self.split} novel classes differ from detector.novel")
+            raise ValueError(f"split {self.split} novel classes differ from detector.novel "
+                             f"({self.detector.novel}); set split=custom for other classes")
+        self.global_augment()  # validates the augmentation fields
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -253,6 +272,22 @@ class TrainConfig:
     def seeker_config(self) -> SeekerConfig:
         return SeekerConfig.reference() if self.preset == "reference" else SeekerConfig.fixed()
 
+    def relabel_config(self) -> RelabelConfig:
+        d = self.detector
+        return RelabelConfig(d.novel_ids, d.base_ids, self.ema_momentum, self.min_score,
+                             self.base_precision, self.calib_match_dist)
+
+    def global_augment(self) -> GlobalAugment:
+        return GlobalAugment(self.flip_axes if self.flip else (), self.rot_range, self.scale_range,
+                             self.translate_std)
+
+
+#: Keys a resumed run may change without ``--force``: they do not change what
+#: the run computes (logging, progress, workers, where the cache lives, when it
+#: stops or checkpoints, evaluation frequency, device).
+RESUME_FREE_KEYS = frozenset({"stop_after_steps", "progress", "log_every", "num_workers", "device",
+                              "cache_dir", "ckpt_every_steps", "eval_every"})
+
 
 def _quick() -> TrainConfig:
     # Sized for a 2-core CPU (about 6 minutes): 160 frames, 10 epochs (3 warm-up + 7
@@ -261,9 +296,25 @@ def _quick() -> TrainConfig:
                        warmup_epochs=3, lr=2e-3, num_workers=2, log_every=8)
 
 
-#: Named configurations for ``fnp train --preset``: ``quick`` (CPU-sized,
-#: fixed method), ``fixed`` and ``reference`` (the paper's 20-epoch schedule).
+def _smoke() -> TrainConfig:
+    # About a minute on a 2-core CPU for a handful of real KITTI frames: a small
+    # network, 6 epochs (2 warm-up), GT sampling and the authors' global augmentation
+    # (KITTI flips only y -> -y: the x -> -x flip would put the scene behind the camera).
+    det = DetectorConfig(classes=("Car", "Pedestrian", "Cyclist"), novel=("Pedestrian", "Cyclist"),
+                         point_cloud_range=(0.0, -39.68, -3.0, 69.12, 39.68, 1.0),
+                         voxel_size=(0.32, 0.32), intensity_scale=1.0, pfn_channels=16,
+                         backbone_channels=(16, 32, 64), backbone_layers=(1, 1, 1),
+                         neck_channels=32, head_channels=16)
+    return TrainConfig(split="custom", epochs=6, warmup_epochs=2, batch_size=2, lr=3e-3,
+                       num_workers=2, eval_every=0, log_every=5, gt_sampling=True,
+                       flip_axes=("x",), translate_std=0.2, detector=det)
+
+
+#: Named configurations for ``fnp train --preset``: ``smoke`` (a minute on a CPU,
+#: KITTI classes and range), ``quick`` (CPU-sized synthetic benchmark, fixed
+#: method), ``fixed`` and ``reference`` (the paper's 20-epoch schedule).
 PRESETS: dict[str, TrainConfig] = {
+    "smoke": _smoke(),
     "quick": _quick(),
     "fixed": TrainConfig(),
     "reference": TrainConfig(preset="reference", base_precision=None),
@@ -275,102 +326,56 @@ PRESETS: dict[str, TrainConfig] = {
 # ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, eq=False)
-class FrameData:
-    """One cached frame: points (N, 4) float32, GT boxes (M, 7) / names /
-    labels (class index or -1) / num_points, and the seeker's novel boxes
-    (S, 7), labels (S,) and 2D scores (S,)."""
-
-    seed: int
-    points: NDArray[np.float32]
-    gt_boxes: NDArray[np.float64]
-    gt_names: tuple[str, ...]
-    gt_labels: NDArray[np.int64]
-    num_points: NDArray[np.int64]
-    seek_boxes: NDArray[np.float64]
-    seek_labels: NDArray[np.int64]
-    seek_scores: NDArray[np.float64]
-
-
-def _make_frame_data(seed: int, cfg: TrainConfig) -> FrameData:
-    from fnp.sim import make_frame
-
-    fr = make_frame(seed, cfg.profile)
-    classes = cfg.detector.classes
-    lab = np.array([classes.index(n) if n in classes else -1 for n in fr.names], np.int64)
-    det = fr.detections
-    novel = set(cfg.detector.novel)
-    sel = np.array([n in novel for n in det.labels], bool)
-    sb, sl, ss = np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0)
-    if sel.any():
-        names = [n for n, k in zip(det.labels, sel, strict=True) if k]
-        r = fnp.seek(fr.points, det.boxes2d[sel], fr.cameras, labels=names, scores=det.scores[sel],
-                     cameras=det.cameras[sel], config=cfg.seeker_config())
-        v = r.valid
-        sb = r.boxes[v].astype(np.float64)
-        sl = np.array([classes.index(n) for n, k in zip(r.labels, v, strict=True) if k], np.int64)
-        ss = r.scores2d[v].astype(np.float64)
-    return FrameData(seed, fr.points, fr.boxes.astype(np.float64), tuple(fr.names), lab,
-                     fr.num_points, sb.reshape(-1, 7), sl, ss)
+def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> FrameSource | None:
+    """The frame source of ``cfg`` (None for ``val`` when there is no validation data)."""
+    novel = cfg.detector.novel
+    if cfg.data is None:
+        seeds = cfg.train_seeds if which == "train" else cfg.val_seeds
+        if which == "val" and seeds[1] <= seeds[0]:
+            return None
+        return SimSource(range(*seeds), cfg.profile, novel, cfg.preset, cache_dir=cfg.cache_dir)
+    kind, _, path = cfg.data.partition(":")
+    if which == "val" and cfg.val_split is None:
+        return None
+    pseudo: Any = "none" if cfg.novel_labels == "none" else ("files" if cfg.pseudo_labels else "seeker")
+    if kind == "kitti":
+        split = cfg.data_split if which == "train" else cfg.val_split
+        return KittiSource(path, split=split, novel=novel, pseudo=pseudo if which == "train" else "none",
+                           pseudo_dir=cfg.pseudo_labels, seeker_config=cfg.seeker_config())
+    if which == "val":
+        raise ValueError("val_split applies to kitti data only; evaluate nuScenes with fnp predict")
+    return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=cfg.pseudo_labels,
+                          seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps)
 
 
-def load_frames(seeds: Sequence[int], cfg: TrainConfig) -> list[FrameData]:
-    """Frames of ``seeds`` (from ``cfg.cache_dir`` when cached there)."""
-    out = []
-    cache = Path(cfg.cache_dir) if cfg.cache_dir else None
-    tag = f"{cfg.profile}_{cfg.preset}_{'-'.join(cfg.detector.novel)}"
-    for s in seeds:
-        path = cache / f"{tag}_{s}.npz" if cache else None
-        if path is not None and path.exists():
-            z = np.load(path, allow_pickle=False)
-            out.append(FrameData(int(s), z["points"], z["gt_boxes"], tuple(str(n) for n in z["gt_names"]),
-                                 z["gt_labels"], z["num_points"], z["seek_boxes"], z["seek_labels"],
-                                 z["seek_scores"]))
-            continue
-        fd = _make_frame_data(int(s), cfg)
-        if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            arrays = {k: getattr(fd, k) for k in ("points", "gt_boxes", "gt_labels", "num_points",
-                                                   "seek_boxes", "seek_labels", "seek_scores")}
-            fdh, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-            with os.fdopen(fdh, "wb") as f:
-                np.savez(f, gt_names=np.array(fd.gt_names, dtype=np.str_), **arrays)
-            os.replace(tmp, path)
-        out.append(fd)
-    return out
+def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]:
+    """Class names -> indices into ``classes`` (-1 for names not in it)."""
+    idx = {c: i for i, c in enumerate(classes)}
+    return np.array([idx.get(n, -1) for n in names], np.int64)
 
 
-@dataclass
-class Labels:
-    """Current novel pseudo-labels of one training frame (seeker + detector)."""
-
-    boxes: NDArray[np.float64]
-    labels: NDArray[np.int64]
-    scores: NDArray[np.float64]
-    sources: NDArray[np.int8]
-
-    @classmethod
-    def empty(cls) -> Labels:
-        return cls(np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int8))
+def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:
+    """A frame's base-class GT and seeker boxes in the detector's class indices."""
+    gl = class_ids(lab.gt_names, dcfg.classes)
+    base = np.isin(gl, np.array(dcfg.base_ids, np.int64))
+    sl = class_ids(lab.pseudo_names, dcfg.classes)
+    novel = np.isin(sl, np.array(dcfg.novel_ids, np.int64))  # a pseudo-label of a base class is dropped
+    return RoundFrame(lab.frame_id, lab.gt_boxes[base], gl[base], lab.pseudo_boxes[novel].reshape(-1, 7),
+                      sl[novel], lab.pseudo_scores[novel])
 
 
-def _base_mask(fd: FrameData, dcfg: DetectorConfig) -> NDArray[np.bool_]:
-    return np.isin(fd.gt_labels, np.array(dcfg.base_ids, np.int64))
+def round_frames(source: FrameSource, dcfg: DetectorConfig) -> list[RoundFrame]:
+    """`round_frame` of every frame of ``source`` (reads labels only, no points)."""
+    return [round_frame(source.labels(i), dcfg) for i in range(len(source))]
 
 
-def _merge(fd: FrameData, dcfg: DetectorConfig, det: Predictions | None) -> Labels:
-    base_gt = fd.gt_boxes[_base_mask(fd, dcfg)]
-    db = det.boxes if det is not None else np.zeros((0, 7))
-    ds = det.scores if det is not None else np.zeros(0)
-    dl = det.labels if det is not None else np.zeros(0, np.int64)
-    m = merge_pseudo_labels(fd.seek_boxes, fd.seek_scores, fd.seek_labels, db, ds, dl, base_gt)
-    return Labels(m.boxes, m.labels, m.scores, m.sources)
+def build_gt_database(source: FrameSource, rounds: Sequence[RoundFrame], min_points: int) -> GTDatabase:
+    """The base-class GT objects of the training frames (one pass over the points)."""
+    def frame(i: int) -> tuple[str, NDArray[np.float32], NDArray[np.float64], NDArray[np.int64]]:
+        r = rounds[i]
+        return r.frame_id, source.frame(i).points, r.base_boxes, r.base_labels
 
-
-def _seed_labels(frames: Sequence[FrameData], cfg: TrainConfig) -> list[Labels]:
-    if cfg.novel_labels == "none":
-        return [Labels.empty() for _ in frames]
-    return [_merge(fd, cfg.detector, None) for fd in frames]
+    return GTDatabase.build(len(source), frame, min_points)
 
 
 # ---------------------------------------------------------------------------
@@ -378,74 +383,55 @@ def _seed_labels(frames: Sequence[FrameData], cfg: TrainConfig) -> list[Labels]:
 # ---------------------------------------------------------------------------
 
 
-def _augment(points: NDArray[Any], boxes: NDArray[np.float64], rng: np.random.Generator,
-             cfg: TrainConfig) -> tuple[NDArray[Any], NDArray[np.float64]]:
-    pts = points.copy()
-    b = boxes.copy()
-    if cfg.flip:
-        if rng.random() < 0.5:  # about the x axis: y -> -y
-            pts[:, 1] *= -1
-            b[:, 1] *= -1
-            b[:, 6] = -b[:, 6]
-        if rng.random() < 0.5:  # about the y axis: x -> -x
-            pts[:, 0] *= -1
-            b[:, 0] *= -1
-            b[:, 6] = np.pi - b[:, 6]
-    a = rng.uniform(-cfg.rot_range, cfg.rot_range)
-    c, s = math.cos(a), math.sin(a)
-    x, y = pts[:, 0].copy(), pts[:, 1].copy()
-    pts[:, 0], pts[:, 1] = c * x - s * y, s * x + c * y
-    bx, by = b[:, 0].copy(), b[:, 1].copy()
-    b[:, 0], b[:, 1] = c * bx - s * by, s * bx + c * by
-    b[:, 6] += a
-    k = rng.uniform(*cfg.scale_range)
-    pts[:, :3] *= k
-    b[:, :6] *= k  # centres and sizes by s (not s^2: docs/reference.md 8 item 14)
-    b[:, 6] = np.angle(np.exp(1j * b[:, 6]))
-    return pts, b
-
-
-class SimFrameDataset(Dataset[dict[str, Any]]):
-    """Training samples: points + targets of frame i, with the current labels,
-    the Remote Propagator (when ``simulate``) and augmentation.
+class TrainDataset(Dataset[dict[str, Any]]):
+    """Training samples: points + targets of frame i (read from the source in the
+    worker), with the current labels, GT sampling, the Remote Propagator (when
+    ``simulate``) and global augmentation.
 
     Set ``epoch_seed``, ``labels``, ``bank`` and ``simulate`` before iterating
     (workers are re-forked every epoch, so they see the new values)."""
 
-    def __init__(self, frames: Sequence[FrameData], cfg: TrainConfig) -> None:
-        self.frames = list(frames)
+    def __init__(self, source: FrameSource, rounds: Sequence[RoundFrame], cfg: TrainConfig,
+                 gt_db: GTDatabase | None = None) -> None:
+        self.source = source
+        self.rounds = list(rounds)
         self.cfg = cfg
+        self.gt_db = gt_db
         self.epoch_seed = 0
-        self.labels: list[Labels] = [Labels.empty() for _ in self.frames]
+        self.labels: list[Labels] = [Labels.empty() for _ in self.rounds]
         self.bank: MemoryBank | None = None
         self.simulate = False
         self.prop_cfg = cfg.propagator_config()
+        self.aug = cfg.global_augment()
+        self.gt_counts = counts_for(cfg.detector.base_ids, cfg.gt_sample_count)
 
     def __len__(self) -> int:
-        return len(self.frames)
+        return len(self.rounds)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
         cfg, dcfg = self.cfg, self.cfg.detector
-        fd, lab = self.frames[i], self.labels[i]
+        rf, lab = self.rounds[i], self.labels[i]
+        points = self.source.frame(i).points
         rng = np.random.default_rng([self.epoch_seed, i])
-        base = _base_mask(fd, dcfg)
-        boxes = [fd.gt_boxes[base]]
-        labels = [fd.gt_labels[base]]
-        weights = [np.ones(int(base.sum()))]
-        boxes.append(lab.boxes)
-        labels.append(lab.labels)
-        weights.append(np.full(len(lab.labels), cfg.novel_cls_weight))
-        points = fd.points
+        base_b, base_l = rf.base_boxes, rf.base_labels
+        # GT sampling first (the authors' augmentor order): base objects from other
+        # frames, colliding with nothing the frame already has, labels included.
+        if self.gt_db is not None and cfg.augment:
+            points, sb, sl = self.gt_db.sample(points, np.concatenate([base_b, lab.boxes]),
+                                               np.concatenate([base_l, lab.labels]), self.gt_counts, rng)
+            base_b, base_l = np.concatenate([base_b, sb]), np.concatenate([base_l, sl])
+        boxes = [base_b, lab.boxes]
+        labels = [base_l, lab.labels]
+        weights = [np.ones(len(base_l)), np.full(len(lab.labels), cfg.novel_cls_weight)]
         n_pasted = 0
         if self.simulate and self.bank is not None and len(self.bank):
             det = lab.sources == int(Source.DETECTOR)
-            scene = np.concatenate([fd.gt_boxes[base], lab.boxes[det]], axis=0)
+            scene = np.concatenate([base_b, lab.boxes[det]], axis=0)
             kw: dict[str, Any] = {}
             if cfg.preset == "reference":  # the code's cap: #GT / #known classes per novel class
-                kw["class_counts"] = {int(c): int(n) for c, n in zip(*np.unique(lab.labels[det],
-                                                                              return_counts=True),
-                                                                   strict=True)}
-                kw["class_limit"] = base.sum() / max(len(dcfg.base_ids), 1)
+                u, n = np.unique(lab.labels[det], return_counts=True)
+                kw["class_counts"] = {int(c): int(k) for c, k in zip(u, n, strict=True)}
+                kw["class_limit"] = len(base_l) / max(len(dcfg.base_ids), 1)
             res = propagate(points, scene, self.bank, rng, self.prop_cfg,
                             seeker_boxes=lab.boxes[~det], classes=dcfg.novel_ids, **kw)
             points = res.points
@@ -455,7 +441,7 @@ class SimFrameDataset(Dataset[dict[str, Any]]):
             weights.append(np.full(n_pasted, cfg.novel_cls_weight))
         b = np.concatenate(boxes, axis=0).reshape(-1, 7)
         if cfg.augment:
-            points, b = _augment(points, b, rng, cfg)
+            points, b = global_augment(points, b, rng, self.aug)
         tg = build_targets(b, np.concatenate(labels), np.concatenate(weights), dcfg)
         return {"points": np.ascontiguousarray(points, dtype=np.float32), "targets": tg,
                 "n_pasted": n_pasted}
@@ -479,17 +465,18 @@ class _ListSampler(Sampler[int]):
 
 
 # ---------------------------------------------------------------------------
-# Relabelling, evaluation
+# Prediction, relabelling, evaluation
 # ---------------------------------------------------------------------------
 
 
-def _predict_frames(model: PillarCenterNet, frames: Sequence[FrameData], idx: Sequence[int],
-                    device: torch.device, batch_size: int) -> dict[int, Predictions]:
+def predict_source(model: PillarCenterNet, source: FrameSource, indices: Sequence[int],
+                   device: torch.device | str, batch_size: int) -> dict[int, Predictions]:
+    """The model's predictions on frames ``indices`` of ``source`` (no augmentation)."""
     out: dict[int, Predictions] = {}
-    idx = list(idx)
+    idx = list(indices)
     for j in range(0, len(idx), batch_size):
         chunk = idx[j : j + batch_size]
-        preds = model.predict([frames[i].points for i in chunk], device)
+        preds = model.predict([source.frame(i).points for i in chunk], device)
         out.update(zip(chunk, preds, strict=True))
     return out
 
@@ -505,8 +492,45 @@ def _gather_predictions(local: dict[int, Predictions], world: int) -> dict[int, 
     return merged
 
 
+def evaluate(model: PillarCenterNet, source: FrameSource, cfg: TrainConfig,
+             device: torch.device) -> dict[str, Any]:
+    """AP_B / AP_N (nuScenes centre-distance AP), AR_N and novel recall by range."""
+    dcfg = cfg.detector
+    preds = predict_source(model, source, range(len(source)), device, cfg.batch_size)
+    gts = []
+    for i in range(len(source)):
+        lab = source.labels(i)
+        known = bool(len(lab.num_points)) and bool((lab.num_points >= 0).all())
+        gts.append(GTBoxes(lab.gt_names, lab.gt_boxes, lab.num_points if known else None))
+    dets = [DetBoxes(preds[i].names(dcfg.classes), preds[i].boxes, preds[i].scores)
+            for i in range(len(source))]
+    split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
+    nusc = set(dcfg.classes) <= set(NUSC_CLASSES)
+    res = nuscenes_eval(gts, dets, classes=dcfg.classes,
+                        **({} if nusc else {"class_range": None}))
+    sp = split_ap(res, split)
+    ar = ar_novel(gts, dets, split)
+    rr = recall_by_range(gts, dets, dcfg.novel, iou_threshold=0.5)
+    return {"AP_B": float(sp.ap_b), "AP_N": float(sp.ap_n), "mAP": float(sp.mean_ap),
+            "AR_N": float(ar.ar_n), "AR_N_at": [float(x) for x in ar.recall],
+            "novel_recall_by_range": {"edges": [float(e) for e in rr.edges],
+                                      "recall": [float(x) for x in rr.recall],
+                                      "num_gt": [int(x) for x in rr.num_gt]},
+            "per_class_ap": {str(k): float(v) for k, v in sp.per_class.items()}}
+
+
+# ---------------------------------------------------------------------------
+# Training state and checkpoints
+# ---------------------------------------------------------------------------
+
+
+def _plain(x: Any) -> Any:
+    # history records go into the weights-only checkpoint: JSON types only
+    return json.loads(json.dumps(x, default=float))
+
+
 @dataclass
-class _State:
+class TrainState:
     """Mutable training state (everything a checkpoint restores besides torch objects)."""
 
     epoch: int = 0
@@ -519,159 +543,129 @@ class _State:
     relabelled_epoch: int = -1
     seeker_in_bank: bool = False
 
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for the checkpoint (label arrays as tensors)."""
+        return {"epoch": self.epoch, "step_in_epoch": self.step_in_epoch,
+                "global_step": self.global_step, "epoch_seed": self.epoch_seed,
+                "ema": {int(k): float(v) for k, v in self.ema.items()},
+                "labels": [{"boxes": torch.from_numpy(np.ascontiguousarray(lab.boxes, np.float64)),
+                            "labels": torch.from_numpy(np.ascontiguousarray(lab.labels, np.int64)),
+                            "scores": torch.from_numpy(np.ascontiguousarray(lab.scores, np.float64)),
+                            "sources": torch.from_numpy(np.ascontiguousarray(lab.sources, np.int8))}
+                           for lab in self.labels],
+                "history": _plain(self.history), "relabelled_epoch": self.relabelled_epoch,
+                "seeker_in_bank": self.seeker_in_bank}
 
-def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[FrameData],
-                              base_ids: Sequence[int], precision: float, match_dist: float) -> float:
-    """Lowest score ``t`` at which the base-class predictions scoring ``>= t``
-    reach ``precision`` against the base GT of ``frames`` (class-aware, BEV
-    centre distance ``<= match_dist`` m, greedy by descending score per frame
-    and class); ``inf`` when no ``t`` does (or there is no base prediction)."""
-    scores: list[NDArray[np.float64]] = []
-    hits: list[NDArray[np.bool_]] = []
-    for p, fd in zip(preds, frames, strict=True):
-        for c in base_ids:
-            sel = np.flatnonzero(p.labels == c)
-            if len(sel) == 0:
-                continue
-            sel = sel[np.argsort(-p.scores[sel], kind="stable")]
-            gt = fd.gt_boxes[fd.gt_labels == c, :2]
-            tp = np.zeros(len(sel), bool)
-            if len(gt):
-                d = np.linalg.norm(p.boxes[sel, None, :2] - gt[None], axis=2)  # (P, G)
-                free = np.ones(len(gt), bool)
-                for j in range(len(sel)):
-                    dj = np.where(free, d[j], np.inf)
-                    g = int(np.argmin(dj))
-                    if dj[g] <= match_dist:
-                        free[g] = False
-                        tp[j] = True
-            scores.append(p.scores[sel].astype(np.float64))
-            hits.append(tp)
-    if not scores:
-        return math.inf
-    s = np.concatenate(scores)
-    order = np.argsort(-s, kind="stable")
-    s, tp = s[order], np.concatenate(hits)[order]
-    prec = np.cumsum(tp) / np.arange(1, len(s) + 1)
-    last = np.append(s[1:] != s[:-1], True)  # a threshold takes all predictions tied at it
-    ok = np.flatnonzero((prec >= precision) & last)
-    return float(s[ok[-1]]) if len(ok) else math.inf
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainState:
+        """Inverse of `to_dict`."""
+        labels = [Labels(lab["boxes"].numpy().reshape(-1, 7), lab["labels"].numpy(),
+                         lab["scores"].numpy(), lab["sources"].numpy()) for lab in d["labels"]]
+        return cls(int(d["epoch"]), int(d["step_in_epoch"]), int(d["global_step"]),
+                   int(d["epoch_seed"]), {int(k): float(v) for k, v in d["ema"].items()}, labels,
+                   list(d["history"]), int(d["relabelled_epoch"]), bool(d["seeker_in_bank"]))
 
 
-def _relabel(model: PillarCenterNet, frames: Sequence[FrameData], state: _State, bank: MemoryBank,
-             cfg: TrainConfig, device: torch.device, rank: int, world: int) -> dict[str, Any]:
-    """The current detector relabels every training frame (docs/reference.md 3.4, 3.9)."""
-    dcfg = cfg.detector
-    local = _predict_frames(model, frames, range(rank, len(frames), world), device, cfg.batch_size)
-    preds = _gather_predictions(local, world)
-    novel = np.array(dcfg.novel_ids, np.int64)
-    m = cfg.ema_momentum
-    t_base = 0.0
-    if cfg.base_precision is not None:
-        t_base = base_calibrated_threshold([preds[i] for i in range(len(frames))], frames, dcfg.base_ids,
-                                           cfg.base_precision, cfg.calib_match_dist)
-    n_pred = n_kept = 0
-    for i, fd in enumerate(frames):
-        p = preds[i]
-        sel = np.flatnonzero(np.isin(p.labels, novel))
-        keep = np.zeros(len(sel), bool)
-        for j, k in enumerate(sel):  # EMA first, then the test (the authors' order)
-            c = int(p.labels[k])
-            e = m * state.ema.get(c, cfg.min_score) + (1 - m) * float(p.scores[k])
-            state.ema[c] = e
-            keep[j] = p.scores[k] >= max(e, cfg.min_score, t_base)
-        kept = sel[keep]
-        n_pred += len(sel)
-        n_kept += len(kept)
-        det = Predictions(p.boxes[kept], p.scores[kept], p.labels[kept])
-        lab = _merge(fd, dcfg, det)
-        state.labels[i] = lab
-        # Seeker boxes do not change between rounds: offer them once per bank lifetime
-        # (the bank config decides whether it keeps them); detector boxes every round.
-        offer = (lab.sources == int(Source.DETECTOR)) | (not state.seeker_in_bank)
-        bank.admit(fd.points, lab.boxes[offer], lab.labels[offer], lab.scores[offer],
-                   lab.sources[offer], frame_id=fd.seed)
-    state.seeker_in_bank = True
-    sizes = {dcfg.classes[c]: len(q) for c, q in bank.queues().items()}
-    return {"novel_predictions": n_pred, "novel_kept": n_kept,
-            "ema": {dcfg.classes[c]: round(v, 5) for c, v in state.ema.items()},
-            "base_threshold": None if cfg.base_precision is None else round(t_base, 5),
-            "effective_threshold": {dcfg.classes[c]: round(max(v, cfg.min_score, t_base), 5)
-                                    for c, v in state.ema.items()},
-            "n_detector_labels": int(sum((lab.sources == int(Source.DETECTOR)).sum()
-                                         for lab in state.labels)),
-            "n_seeker_labels": int(sum((lab.sources == int(Source.SEEKER)).sum()
-                                       for lab in state.labels)),
-            "bank": sizes}
-
-
-def evaluate(model: PillarCenterNet, frames: Sequence[FrameData], cfg: TrainConfig,
-             device: torch.device) -> dict[str, Any]:
-    """AP_B / AP_N (nuScenes centre-distance AP), AR_N and novel recall by range."""
-    dcfg = cfg.detector
-    preds = _predict_frames(model, frames, range(len(frames)), device, cfg.batch_size)
-    gts = [GTBoxes(fd.gt_names, fd.gt_boxes, fd.num_points) for fd in frames]
-    dets = [DetBoxes(preds[i].names(dcfg.classes), preds[i].boxes, preds[i].scores)
-            for i in range(len(frames))]
-    split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
-    res = nuscenes_eval(gts, dets, classes=dcfg.classes)
-    sp = split_ap(res, split)
-    ar = ar_novel(gts, dets, split)
-    rr = recall_by_range(gts, dets, dcfg.novel, iou_threshold=0.5)
-    return {"AP_B": sp.ap_b, "AP_N": sp.ap_n, "mAP": sp.mean_ap, "AR_N": ar.ar_n,
-            "AR_N_at": [float(x) for x in ar.recall],
-            "novel_recall_by_range": {"edges": list(rr.edges), "recall": [float(x) for x in rr.recall],
-                                      "num_gt": [int(x) for x in rr.num_gt]},
-            "per_class_ap": sp.per_class}
-
-
-# ---------------------------------------------------------------------------
-# Checkpoints
-# ---------------------------------------------------------------------------
-
-
-def _bank_bytes(bank: MemoryBank) -> bytes:
+def bank_to_bytes(bank: MemoryBank) -> bytes:
+    """The bank's ``.npz`` file as bytes (`MemoryBank.save`)."""
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "bank.npz"
         bank.save(p)
         return p.read_bytes()
 
 
-def _bank_from_bytes(data: bytes) -> MemoryBank:
+def bank_from_bytes(data: bytes) -> MemoryBank:
+    """Inverse of `bank_to_bytes` (`MemoryBank.load`, no pickle)."""
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "bank.npz"
         p.write_bytes(data)
         return MemoryBank.load(p)
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    fdh, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fdh, "wb") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint written by `train` (trusted files only: pickle)."""
-    ck: dict[str, Any] = torch.load(path, map_location=map_location, weights_only=False)
-    return ck
+def config_differences(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
+    """Keys (``detector.x`` for detector fields) whose values differ, as
+    ``key: old -> new``, ignoring `RESUME_FREE_KEYS`."""
+    out = []
+    for k in sorted(set(old) | set(new)):
+        if k in RESUME_FREE_KEYS:
+            continue
+        a, b = old.get(k), new.get(k)
+        if k == "detector" and isinstance(a, Mapping) and isinstance(b, Mapping):
+            out += [f"detector.{d}" for d in config_differences(a, b)]
+        elif _plain(a) != _plain(b):
+            out.append(f"{k}: {json.dumps(_plain(a))} -> {json.dumps(_plain(b))}")
+    return out
 
 
 def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> PillarCenterNet:
-    """The detector of a checkpoint, in eval mode."""
+    """The detector of a checkpoint, in eval mode (weights-only loading)."""
     ck = load_checkpoint(path, device)
     cfg = TrainConfig.from_json(ck["config"])
     model = PillarCenterNet(cfg.detector).to(device)
     model.load_state_dict(ck["model"])
     return model.eval()
+
+
+# ---------------------------------------------------------------------------
+# Process set-up (distributed, logging)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Proc:
+    rank: int
+    world: int
+    local_rank: int
+    device: torch.device
+    cuda: bool
+
+    @property
+    def ddp(self) -> bool:
+        return self.world > 1
+
+
+def _setup_process(cfg: TrainConfig) -> _Proc:
+    """Rank, device and process group from torchrun's environment; seeds."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
+    device = torch.device(f"cuda:{local_rank}" if want_cuda else "cpu")
+    if want_cuda:
+        torch.cuda.set_device(device)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if want_cuda else "gloo")
+    if cfg.deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        if want_cuda:
+            torch.backends.cudnn.benchmark = False
+    random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    return _Proc(rank, world, local_rank, device, want_cuda)
+
+
+def _setup_logging(out: Path, rank: int) -> None:
+    if rank != 0:
+        log.setLevel(logging.WARNING)
+        return
+    log.setLevel(logging.INFO)
+    for h in [h for h in log.handlers if getattr(h, "_fnp", False)]:
+        log.removeHandler(h)  # a second run in one process logs to its own folder
+        h.close()
+    for h in (logging.StreamHandler(sys.stderr), logging.FileHandler(out / "train.log")):
+        h.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
+        setattr(h, "_fnp", True)  # noqa: B010
+        log.addHandler(h)
+
+
+def _progress(total: int, enabled: bool, desc: str) -> Any:
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=desc, leave=False, file=sys.stderr, dynamic_ncols=True)
 
 
 # ---------------------------------------------------------------------------
@@ -691,123 +685,110 @@ class TrainResult:
     out_dir: Path
 
 
-def _setup_logging(out: Path, rank: int) -> None:
-    if rank != 0:
-        log.setLevel(logging.WARNING)
-        return
-    log.setLevel(logging.INFO)
-    if not any(getattr(h, "_fnp", False) for h in log.handlers):
-        for h in (logging.StreamHandler(sys.stderr), logging.FileHandler(out / "train.log")):
-            h.setFormatter(logging.Formatter("%(asctime)s %(message)s", "%H:%M:%S"))
-            setattr(h, "_fnp", True)  # noqa: B010
-            log.addHandler(h)
-
-
-def _progress(total: int, enabled: bool, desc: str) -> Any:
-    if not enabled:
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:
-        return None
-    return tqdm(total=total, desc=desc, leave=False, file=sys.stderr, dynamic_ncols=True)
-
-
-def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = False) -> TrainResult:
-    """Run (or resume) a training run; see the module docstring."""
+def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource | None = None,
+          val_source: FrameSource | None = None, resume: bool = False, force: bool = False,
+          init: str | os.PathLike[str] | None = None) -> TrainResult:
+    """Run (or resume) a training run on ``source`` (default: `make_source` of
+    ``cfg``); see the module docstring. ``init``: start from that checkpoint's
+    model weights (new schedule, optimiser and bank)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    # -- distributed ----------------------------------------------------------
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    device = torch.device(f"cuda:{local_rank}" if want_cuda else "cpu")
-    if want_cuda:
-        torch.cuda.set_device(device)
-    ddp = world > 1
-    if ddp and not dist.is_initialized():
-        dist.init_process_group("nccl" if want_cuda else "gloo")
+    proc = _setup_process(cfg)
+    device, rank, world = proc.device, proc.rank, proc.world
     _setup_logging(out, rank)
-    if cfg.deterministic:
-        torch.use_deterministic_algorithms(True, warn_only=True)
-        if want_cuda:
-            torch.backends.cudnn.benchmark = False
-    random.seed(cfg.seed)
-    torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)  # draws each epoch's data seed
+    ckpt_path = out / "ckpt.pt"
+    ck = load_checkpoint(ckpt_path, device) if resume and ckpt_path.exists() else None
+    if ck is not None:
+        # A resumed run must be the run that was interrupted: refuse a changed config.
+        diff = config_differences(ck["config"], cfg.to_json())
+        if diff and not force:
+            raise ValueError(f"--resume: the config differs from the checkpoint's ({ckpt_path}): "
+                             + "; ".join(diff) + ". Use the same options, or --force to continue anyway")
     if rank == 0:
-        (out / "config.json").write_text(json.dumps(cfg.to_json(), indent=1))
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_json(), indent=1))
 
-    # -- data -----------------------------------------------------------------
+    # -- data: labels of every frame in memory, points read by the workers ----
     t0 = time.time()
-    frames = load_frames(range(*cfg.train_seeds), cfg)
-    val = load_frames(range(*cfg.val_seeds), cfg) if rank == 0 and cfg.eval_every > 0 else []
-    log.info("frames: %d train, %d val in %.1f s (world %d, device %s)", len(frames), len(val),
-             time.time() - t0, world, device)
-    ds = SimFrameDataset(frames, cfg)
+    source = source if source is not None else make_source(cfg, "train")
+    assert source is not None
+    if val_source is None and rank == 0 and cfg.eval_every > 0:
+        val_source = make_source(cfg, "val")
+    dcfg = cfg.detector
+    rounds = round_frames(source, dcfg)
+    gt_db = build_gt_database(source, rounds, cfg.gt_min_points) if cfg.gt_sampling else None
+    log.info("frames: %d train (%s), %d val in %.1f s (world %d, device %s)%s", len(source),
+             source.kind, len(val_source) if val_source is not None else 0, time.time() - t0, world,
+             device, f", GT database {gt_db.class_counts()}" if gt_db is not None else "")
+    ds = TrainDataset(source, rounds, cfg, gt_db)
     sampler: DistributedSampler[int] = DistributedSampler(
         ds, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed, drop_last=True)
     steps_per_epoch = len(sampler) // cfg.batch_size
     if steps_per_epoch < 1:
-        raise ValueError("fewer frames per process than batch_size")
+        raise ValueError(f"{len(source)} training frames over {world} process(es) give fewer frames per "
+                         f"process than batch_size {cfg.batch_size}")
 
-    # -- model, optimiser -----------------------------------------------------
-    model = PillarCenterNet(cfg.detector).to(device)
+    # -- model, optimiser, schedule, bank, state --------------------------------
+    model = PillarCenterNet(dcfg).to(device)
+    if init is not None and ck is None:
+        model.load_state_dict(load_checkpoint(init, device)["model"])
+        log.info("initialised from the weights of %s", init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
                             betas=(cfg.moms[0], 0.999))
+    total_steps = cfg.epochs * steps_per_epoch + 1
     sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=cfg.lr, total_steps=cfg.epochs * steps_per_epoch + 1, pct_start=cfg.pct_start,
+        opt, max_lr=cfg.lr, total_steps=total_steps, pct_start=cfg.pct_start,
         div_factor=cfg.div_factor, max_momentum=cfg.moms[0], base_momentum=cfg.moms[1])
     use_amp = cfg.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     bank = MemoryBank(cfg.bank_config())
-    state = _State(labels=_seed_labels(frames, cfg))
-
-    ckpt_path = out / "ckpt.pt"
-    if resume and ckpt_path.exists():
-        ck = load_checkpoint(ckpt_path, device)
+    state = TrainState(labels=seed_labels(rounds) if cfg.novel_labels != "none"
+                       else [Labels.empty() for _ in rounds])
+    if ck is not None:
+        # Restore everything the next step depends on, RNGs included (exact resume).
+        if int(ck["scheduler"]["total_steps"]) != total_steps:
+            raise ValueError(
+                f"--resume: {ckpt_path} was trained with a one-cycle schedule of "
+                f"{ck['scheduler']['total_steps']} steps, this config gives {total_steps} "
+                f"(epochs {cfg.epochs} x {steps_per_epoch} steps + 1): a one-cycle run cannot be "
+                f"extended or shortened. Start a new run from its weights instead: fnp train ... "
+                f"--init {ckpt_path} --out NEW_RUN")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
         scaler.load_state_dict(ck["scaler"])
-        bank = _bank_from_bytes(ck["bank"])
-        s = ck["state"]
-        state = _State(s["epoch"], s["step_in_epoch"], s["global_step"], s["epoch_seed"],
-                       {int(k): float(v) for k, v in s["ema"].items()},
-                       [Labels(**lab) for lab in s["labels"]], s["history"], s["relabelled_epoch"],
-                       s["seeker_in_bank"])
-        random.setstate(ck["rng"]["python"])
+        bank = bank_from_bytes(bytes(ck["bank"]))
+        state = TrainState.from_dict(ck["state"])
+        if len(state.labels) != len(rounds):
+            raise ValueError(f"--resume: {ckpt_path} has labels for {len(state.labels)} frames, the data "
+                             f"has {len(rounds)}")
+        random.setstate(_py_rng_state(ck["rng"]["python"]))
         rng.bit_generator.state = ck["rng"]["numpy"]
         torch.set_rng_state(ck["rng"]["torch"].cpu())
-        if want_cuda and ck["rng"].get("cuda") is not None:
+        if proc.cuda and ck["rng"].get("cuda") is not None:
             torch.cuda.set_rng_state(ck["rng"]["cuda"].cpu())
         log.info("resumed from %s: epoch %d step %d", ckpt_path, state.epoch, state.step_in_epoch)
     elif resume:
         log.info("no checkpoint at %s: starting fresh", ckpt_path)
-    ds.labels = state.labels
     net: torch.nn.Module = model
-    if ddp:
+    if proc.ddp:
         net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[local_rank] if want_cuda else None)
+            model, device_ids=[proc.local_rank] if proc.cuda else None)
 
     def save() -> None:
         if rank != 0:
             return
-        ck = {
+        save_checkpoint({
             "model": model.state_dict(), "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
-            "bank": _bank_bytes(bank), "config": cfg.to_json(),
-            "state": {**{k: v for k, v in dataclasses.asdict(state).items() if k != "labels"},
-                      "labels": [dataclasses.asdict(lab) for lab in state.labels]},
+            "bank": bank_to_bytes(bank), "config": cfg.to_json(), "state": state.to_dict(),
             "rng": {"python": random.getstate(), "numpy": rng.bit_generator.state,
                     "torch": torch.get_rng_state(),
-                    "cuda": torch.cuda.get_rng_state(device) if want_cuda else None},
-        }
-        _atomic_torch_save(ck, ckpt_path)
+                    "cuda": torch.cuda.get_rng_state(device) if proc.cuda else None},
+        }, ckpt_path)
 
     def sync_buffers() -> None:  # BN statistics from rank 0 before inference
-        if ddp:
+        if proc.ddp:
             for b in model.buffers():
                 dist.broadcast(b, 0)
 
@@ -816,10 +797,11 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
     steps_here = 0
     while state.epoch < cfg.epochs:
         epoch = state.epoch
-        fresh_epoch = state.step_in_epoch == 0
-        # -- start of epoch: bank lifetime, relabelling, data seed -----------
+        # -- start of epoch: bank lifetime, relabelling, data seed ---------------
+        # Relabelling happens once per epoch, before its first step; a resume in the
+        # middle of an epoch must not redo it (relabelled_epoch records it).
         self_training = cfg.self_train and cfg.novel_labels != "none" and epoch >= cfg.warmup_epochs
-        if fresh_epoch and state.relabelled_epoch < epoch:
+        if state.step_in_epoch == 0 and state.relabelled_epoch < epoch:
             if self_training and (epoch - cfg.warmup_epochs) % cfg.relabel_every == 0:
                 bank.on_epoch_start()
                 if bank.config.reset_each_epoch:
@@ -827,19 +809,27 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
                     state.seeker_in_bank = False
                 sync_buffers()
                 t = time.time()
-                info = _relabel(model, frames, state, bank, cfg, device, rank, world)
-                log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t, json.dumps(info))
+                local = predict_source(model, source, range(rank, len(source), world), device,
+                                       cfg.batch_size)
+                preds = _gather_predictions(local, world)
+                res = relabel_round([preds[i] for i in range(len(source))], rounds, state.ema, bank,
+                                    state.seeker_in_bank, cfg.relabel_config(),
+                                    lambda i: source.frame(i).points, dcfg.classes)
+                state.labels = res.labels
+                state.seeker_in_bank = True
+                log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t, json.dumps(res.info))
             state.relabelled_epoch = epoch
             state.epoch_seed = int(rng.integers(2**63 - 1))
         ds.epoch_seed = state.epoch_seed
         ds.labels = state.labels
         ds.bank = bank
         ds.simulate = self_training and cfg.geometry_sim
+        # -- the epoch's batches, from the checkpoint's step on ------------------
         sampler.set_epoch(epoch)
         order = list(sampler)[state.step_in_epoch * cfg.batch_size : steps_per_epoch * cfg.batch_size]
         loader = DataLoader(ds, batch_size=cfg.batch_size, sampler=_ListSampler(order),
                             num_workers=cfg.num_workers, collate_fn=_collate, drop_last=True,
-                            pin_memory=want_cuda)
+                            pin_memory=proc.cuda)
         net.train()
         bar = _progress(steps_per_epoch, cfg.progress and rank == 0, f"epoch {epoch}")
         if bar is not None:
@@ -882,12 +872,13 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
         if stopped:
             log.info("stopped after %d steps (stop_after_steps)", steps_here)
             break
-        # -- end of epoch: evaluate, checkpoint ------------------------------
+        # -- end of epoch: evaluate (rank 0's own BN statistics), checkpoint -----
         rec: dict[str, Any] = {"epoch": epoch, "train_loss": loss_sum / max(seen, 1),
                                "pasted": n_pasted, "epoch_s": round(time.time() - t_ep, 2)}
-        if rank == 0 and cfg.eval_every and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
+        if rank == 0 and val_source is not None and cfg.eval_every \
+                and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
             t = time.time()
-            metrics = evaluate(model, val, cfg, device)  # rank 0's own BN statistics
+            metrics = evaluate(model, val_source, cfg, device)
             rec.update(metrics)
             rec["eval_s"] = round(time.time() - t, 2)
             log.info("epoch %d: loss %.4f AP_B %.4f AP_N %.4f AR_N %.4f (%.1f s)", epoch,
@@ -901,85 +892,13 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], resume: bool = Fals
         state.epoch += 1
         state.step_in_epoch = 0
         save()
-        if ddp:
+        if proc.ddp:
             dist.barrier()
-    if ddp:
+    if proc.ddp:
         dist.barrier()
     return TrainResult(model, metrics, state.history, stopped, out)
 
 
-# ---------------------------------------------------------------------------
-# CLI
-# ---------------------------------------------------------------------------
-
-
-def _parse_set(items: Sequence[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for it in items:
-        k, sep, v = it.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects KEY=JSON, got {it!r}")
-        try:
-            val = json.loads(v)
-        except json.JSONDecodeError:
-            val = v
-        if k.startswith("detector."):
-            out.setdefault("detector", {})[k.split(".", 1)[1]] = val
-        else:
-            out[k] = val
-    return out
-
-
-def config_from_args(config: str | None, preset: str | None, sets: Sequence[str]) -> TrainConfig:
-    """``--config FILE.json`` or ``--preset NAME``, then ``--set KEY=JSON`` overrides."""
-    if (config is None) == (preset is None):
-        raise ValueError("give exactly one of --config and --preset")
-    base = json.loads(Path(config).read_text()) if config else PRESETS[str(preset)].to_json()
-    over = _parse_set(sets)
-    det = dict(base.get("detector", {}))
-    det.update(over.pop("detector", {}))
-    base.update(over)
-    base["detector"] = det
-    return TrainConfig.from_json(base)
-
-
-def run_train_command(args: argparse.Namespace) -> int:
-    """`fnp train` (arguments: fnp.commands.train, fnp.commands.predict)."""
-    cfg = config_from_args(args.config, args.preset, args.set)
-    res = train(cfg, args.out, resume=args.resume)
-    if int(os.environ.get("RANK", "0")) == 0:
-        m = res.metrics or {}
-        print(json.dumps({k: m.get(k) for k in ("AP_B", "AP_N", "mAP", "AR_N")} | {"out": str(res.out_dir)}))
-    if dist.is_initialized():
-        dist.destroy_process_group()
-    return 0
-
-
-def run_predict_command(args: argparse.Namespace) -> int:
-    """`fnp predict` (arguments: fnp.commands.train, fnp.commands.predict)."""
-    from fnp.commands.predict import seeds as _seeds
-    from fnp.sim import make_frame
-
-    ck = load_checkpoint(args.checkpoint, args.device)
-    cfg = TrainConfig.from_json(ck["config"])
-    model = PillarCenterNet(cfg.detector).to(args.device)
-    model.load_state_dict(ck["model"])
-    model.eval()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    classes = cfg.detector.classes
-    n = 0
-    for s in _seeds(args.frames):
-        fr = make_frame(s, args.profile or cfg.profile)
-        p = model.predict([fr.points], args.device)[0]
-        keep = np.ones(len(p), bool) if args.score_threshold is None else p.scores >= args.score_threshold
-        names = [classes[i] for i in p.labels[keep]]
-        lines = [f"{nm} " + " ".join(f"{v:.4f}" for v in b) + f" {sc:.4f}"
-                 for nm, b, sc in zip(names, p.boxes[keep], p.scores[keep], strict=True)]
-        (out / f"{s}.txt").write_text("".join(ln + "\n" for ln in lines))
-        (out / f"{s}.json").write_text(json.dumps({
-            "seed": s, "box_layout": "x y z dx dy dz heading (LiDAR frame, m, rad, z centre)",
-            "boxes": p.boxes[keep].tolist(), "labels": names, "scores": p.scores[keep].tolist()}))
-        n += int(keep.sum())
-    print(json.dumps({"frames": len(_seeds(args.frames)), "detections": n, "out": str(out)}))
-    return 0
+def _py_rng_state(s: Any) -> tuple[Any, ...]:
+    # random.setstate wants (version, tuple of ints, gauss); a checkpoint may hold lists
+    return (int(s[0]), tuple(int(v) for v in s[1]), s[2])

@@ -1,5 +1,30 @@
 """``fnp train``: train the pillar detector with the paper's self-training rounds.
 
+    fnp train --data kitti:DIR [--split train] [--pseudo-labels SEEK_DIR] [--novel CLASS ...]
+              [--preset smoke|quick|fixed|reference | --config FILE.json] [--set KEY=JSON ...]
+              --out RUN [--resume [--force]] [--init CKPT]
+    fnp train --data nuscenes:INFO [--setting setting1|setting2|setting3] [--sweeps N] ...
+    fnp train --preset quick --out RUN          (no --data: the synthetic benchmark)
+
+Writes ``RUN/ckpt.pt`` (a data-only checkpoint, see docs/training.md),
+``RUN/config.json``, ``RUN/train.log`` and ``RUN/metrics.jsonl``.
+
+Data: KITTI base classes come from ``label_2``; the novel classes (``--novel``,
+default Pedestrian Cyclist, so base = Car) from ``--pseudo-labels``, the KITTI
+result files written by ``fnp seek``, or, without it, from the seeker run on
+the fly on the label 2D boxes. nuScenes: ``--setting`` picks the paper's split
+(setting1 default); pseudo-labels from ``fnp seek --nuscenes`` JSON files. A
+nuScenes ``.pkl`` info file is unpickled because the format requires it: use
+only info files you trust (or their ``.json`` export).
+
+Configuration: ``--preset`` (default fixed) or ``--config``, then the
+dataset's defaults (classes, point-cloud range), then ``--set KEY=JSON``
+overrides (``--set epochs=4 --set detector.voxel_size=[0.4,0.4]``).
+``--resume`` continues RUN exactly; it refuses a config that differs from the
+checkpoint's (listing the keys) unless ``--force``. A finished run cannot be
+extended (the one-cycle schedule spans its epochs): train a new run from its
+weights with ``--init RUN/ckpt.pt --out NEW_RUN``.
+
 The training module (`fnp.train`, torch) is imported only when the command
 runs; torch comes with the ``train`` extra (``pip install 'fnp[train]'``).
 """
@@ -7,26 +32,150 @@ runs; torch comes with the ``train`` extra (``pip install 'fnp[train]'``).
 from __future__ import annotations
 
 import argparse
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
 
 from fnp.deps import require
 
-__all__ = ["PRESET_NAMES", "add_arguments", "run"]
+__all__ = ["DESCRIPTION", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
+           "parse_set", "run"]
 
-PRESET_NAMES = ("fixed", "quick", "reference")
+DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
+PRESET_NAMES = ("smoke", "quick", "fixed", "reference")
+KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
+KITTI_RANGE = (0.0, -39.68, -3.0, 69.12, 39.68, 1.0)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    g = p.add_mutually_exclusive_group(required=True)
+    g = p.add_mutually_exclusive_group()
     g.add_argument("--config", help="TrainConfig as JSON (keys of fnp.train.TrainConfig)")
-    g.add_argument("--preset", choices=PRESET_NAMES, help="a named configuration")
+    g.add_argument("--preset", choices=PRESET_NAMES, help="a named configuration (default: fixed)")
+    p.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
+                   help="training data (default: synthetic frames); a .pkl info is unpickled: "
+                        "trusted files only")
+    p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame)")
+    p.add_argument("--pseudo-labels", metavar="DIR",
+                   help="novel-class pseudo-labels written by fnp seek (default: run the seeker now)")
+    p.add_argument("--novel", nargs="+", metavar="CLASS",
+                   help="KITTI novel classes (default: Pedestrian Cyclist); the others are base")
+    p.add_argument("--classes", nargs="+", metavar="CLASS",
+                   help="KITTI classes the detector predicts (default: Car Pedestrian Cyclist)")
+    p.add_argument("--setting", choices=("setting1", "setting2", "setting3"),
+                   help="nuScenes base/novel split (default: setting1)")
+    p.add_argument("--sweeps", type=int, default=None, help="nuScenes sweeps per keyframe")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="override one field, e.g. --set epochs=4 --set detector.voxel_size=[0.4,0.4]")
     p.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt")
+    p.add_argument("--force", action="store_true",
+                   help="with --resume: continue although the config differs from the checkpoint's")
+    p.add_argument("--init", metavar="CKPT", help="start from this checkpoint's weights (new schedule)")
+
+
+def parse_set(items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=JSON`` items -> overrides (``detector.KEY`` into a nested dict); a value
+    that is not JSON is taken as a string."""
+    out: dict[str, Any] = {}
+    for it in items:
+        k, sep, v = it.partition("=")
+        if not sep or not k:
+            raise ValueError(f"--set expects KEY=JSON, got {it!r}")
+        try:
+            val = json.loads(v)
+        except json.JSONDecodeError:
+            val = v
+        if k.startswith("detector."):
+            out.setdefault("detector", {})[k.split(".", 1)[1]] = val
+        else:
+            out[k] = val
+    return out
+
+
+def data_defaults(data: str | None, *, split: str | None = None, pseudo_labels: str | None = None,
+                  novel: Sequence[str] | None = None, classes: Sequence[str] | None = None,
+                  setting: str | None = None, sweeps: int | None = None,
+                  preset: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The config keys the dataset decides (classes, range, augmentation axes)."""
+    if data is None:
+        if any(v is not None for v in (split, pseudo_labels, novel, classes, setting, sweeps)):
+            raise ValueError("--split / --pseudo-labels / --novel / --classes / --setting / --sweeps "
+                             "need --data")
+        return {}
+    kind = data.partition(":")[0]
+    out: dict[str, Any] = {"data": data, "data_split": split, "pseudo_labels": pseudo_labels}
+    det = dict((preset or {}).get("detector", {}))
+    if kind == "kitti":
+        if setting is not None or sweeps is not None:
+            raise ValueError("--setting / --sweeps apply to nuscenes data")
+        cls = tuple(classes) if classes else KITTI_CLASSES
+        nov = tuple(novel) if novel is not None else tuple(c for c in ("Pedestrian", "Cyclist") if c in cls)
+        bad = [c for c in nov if c not in cls]
+        if bad:
+            raise ValueError(f"--novel {bad} not in the detector's classes {list(cls)} (see --classes)")
+        det.update(classes=list(cls), novel=list(nov), intensity_scale=1.0)
+        if tuple(det.get("point_cloud_range", ())) != KITTI_RANGE:
+            det["point_cloud_range"] = list(KITTI_RANGE)  # the camera's field of view, OpenPCDet's
+        out.update(split="custom", flip_axes=["x"], detector=det)
+    elif kind == "nuscenes":
+        if split is not None or novel is not None or classes is not None:
+            raise ValueError("--split / --novel / --classes apply to kitti data; use --setting")
+        from fnp.eval import NUSC_CLASSES, SPLITS
+
+        s = setting or "setting1"
+        det.update(classes=list(NUSC_CLASSES), novel=list(SPLITS[s][1]), intensity_scale=1.0 / 255.0)
+        det.setdefault("point_features", 5)
+        out.update(split=s, detector=det, sweeps=sweeps or 0)
+    else:
+        raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {data!r}")
+    return out
+
+
+def config_from_args(config: str | None, preset: str | None, sets: Sequence[str],
+                     **data: Any) -> Any:
+    """``--config FILE.json`` or ``--preset NAME`` (default fixed), then the data's
+    defaults (`data_defaults`), then ``--set KEY=JSON`` overrides -> `TrainConfig`."""
+    from fnp.train import PRESETS, TrainConfig
+
+    if config is not None and preset is not None:
+        raise ValueError("give at most one of --config and --preset")
+    if config is not None:
+        p = Path(config)
+        try:
+            base = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--config {p}: not JSON ({e})") from None
+    else:
+        base = PRESETS[preset or "fixed"].to_json()
+    base.update(data_defaults(data.pop("data", None), preset=base, **data))
+    over = parse_set(sets)
+    det = dict(base.get("detector", {}))
+    det.update(over.pop("detector", {}))
+    base.update(over)
+    base["detector"] = det
+    return TrainConfig.from_json(base)
 
 
 def run(args: argparse.Namespace) -> int:
     require("torch", "train", "fnp train")
-    from fnp.train import run_train_command
+    import torch.distributed as dist
 
-    return run_train_command(args)
+    from fnp.train import train
+
+    cfg = config_from_args(args.config, args.preset, args.set, data=args.data, split=args.split,
+                           pseudo_labels=args.pseudo_labels, novel=args.novel, classes=args.classes,
+                           setting=args.setting, sweeps=args.sweeps)
+    if args.force and not args.resume:
+        raise ValueError("--force applies to --resume only")
+    res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
+    if int(os.environ.get("RANK", "0")) == 0:
+        m = res.metrics or {}
+        last = res.history[-1]["train_loss"] if res.history else None
+        print(json.dumps({k: m.get(k) for k in ("AP_B", "AP_N", "mAP", "AR_N")}
+                         | {"train_loss": last, "out": str(res.out_dir),
+                            "checkpoint": str(Path(res.out_dir) / "ckpt.pt")}))
+    if dist.is_initialized():
+        dist.destroy_process_group()
+    return 0

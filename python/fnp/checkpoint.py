@@ -1,0 +1,84 @@
+"""Checkpoint files of ``fnp train``: data only, never code.
+
+A checkpoint (``RUN/ckpt.pt``) is a `torch.save` zip whose pickle holds only
+what torch's *weights-only* unpickler accepts: tensors, dicts, lists, tuples,
+strings, bytes, ints, floats, bools and None. numpy arrays of the training state
+are stored as tensors or lists and the memory bank as the bytes of its ``.npz``
+file (`fnp.memory.MemoryBank.save`, itself loaded with ``allow_pickle=False``).
+It is read with ``torch.load(weights_only=True)``, so a file crafted to run code
+when unpickled (a ``__reduce__`` calling ``os.system``) is refused before any of
+it runs.
+
+Keys: ``format`` ("fnp-train-checkpoint"), ``version`` (1), ``config`` (the
+`TrainConfig` JSON), ``model`` (state dict), ``optimizer``, ``scheduler``,
+``scaler`` (state dicts), ``bank`` (bytes), ``state`` (`TrainState.to_dict`:
+epoch, steps, EMA thresholds, pseudo-labels, history) and ``rng`` (python,
+numpy Generator, torch CPU / CUDA states).
+
+Writes are atomic (`fnp.io.atomic_write_bytes`).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from fnp.io import atomic_write_bytes
+
+__all__ = ["FORMAT", "VERSION", "load_checkpoint", "save_checkpoint"]
+
+FORMAT = "fnp-train-checkpoint"
+VERSION = 1
+
+
+def save_checkpoint(ck: dict[str, Any], path: str | os.PathLike[str]) -> None:
+    """Write ``ck`` (plus ``format`` / ``version``) to ``path`` atomically.
+
+    Raises ValueError when ``ck`` holds something the weights-only loader would
+    refuse (checked by loading the bytes back before they replace ``path``)."""
+    p = Path(path)
+    buf = io.BytesIO()
+    torch.save({"format": FORMAT, "version": VERSION, **ck}, buf)
+    data = buf.getvalue()
+    try:  # a checkpoint we could not load back must not replace a good one
+        torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise ValueError(f"checkpoint for {p} holds non-data objects: {e}") from None
+    atomic_write_bytes(p, data)
+
+
+def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
+                    ) -> dict[str, Any]:
+    """Read a checkpoint written by ``fnp train`` (weights-only: no code runs).
+
+    Raises FileNotFoundError for a missing file and ValueError, naming the file,
+    for a truncated or corrupt file, a pickle that holds anything but data (a
+    crafted file), or a file that is not an fnp checkpoint."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {p}")
+    try:
+        ck = torch.load(p, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{p}: refused: the checkpoint holds objects other than tensors and plain "
+                         f"data (weights-only loading; nothing in it was run): {first}") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as e:
+        if isinstance(e, FileNotFoundError):
+            raise
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{p}: not a readable checkpoint (truncated or corrupt?): {first}") from None
+    if not isinstance(ck, dict) or ck.get("format") != FORMAT:
+        raise ValueError(f"{p}: not an fnp training checkpoint (no format={FORMAT!r} key)")
+    if ck.get("version") != VERSION:
+        raise ValueError(f"{p}: checkpoint version {ck.get('version')!r}, this fnp reads {VERSION}")
+    for key in ("config", "model"):
+        if key not in ck:
+            raise ValueError(f"{p}: checkpoint has no {key!r} entry")
+    return ck
