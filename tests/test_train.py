@@ -110,7 +110,8 @@ def test_targets_and_decode_round_trip() -> None:
 
 @needs_torch
 def test_loop_learns_and_recovers_training_boxes(tmp_path: Path) -> None:
-    from fnp.train import load_frames, load_model, train
+    from fnp.frames import SimSource
+    from fnp.train import load_model, round_frames, train
 
     # 2 frames, 1 step per epoch, 30 steps, no augmentation: overfit.
     cfg = small_config(train_seeds=[0, 2], epochs=30, warmup_epochs=30, self_train=False,
@@ -120,14 +121,15 @@ def test_loop_learns_and_recovers_training_boxes(tmp_path: Path) -> None:
     losses = [h["train_loss"] for h in res.history]
     assert losses[-1] < 0.3 * losses[0], losses
     model = load_model(tmp_path / "ckpt.pt")
-    frames = load_frames(range(0, 2), cfg)
-    preds = model.predict([f.points for f in frames])
+    src = SimSource(range(0, 2), cfg.profile, cfg.detector.novel)
+    preds = model.predict([src.frame(i).points for i in range(2)])
     r = cfg.detector.point_cloud_range
     hit = total = 0
-    for fd, p in zip(frames, preds, strict=True):
-        inside = (np.abs(fd.gt_boxes[:, 0]) < r[3] - 1) & (np.abs(fd.gt_boxes[:, 1]) < r[4] - 1)
-        base = np.isin(fd.gt_labels, cfg.detector.base_ids) & inside & (fd.num_points >= 5)
-        for b, lab in zip(fd.gt_boxes[base], fd.gt_labels[base], strict=True):
+    for i, (rf, p) in enumerate(zip(round_frames(src, cfg.detector), preds, strict=True)):
+        npts = src.labels(i).num_points[np.isin(src.labels(i).gt_names, cfg.detector.base)]
+        inside = (np.abs(rf.base_boxes[:, 0]) < r[3] - 1) & (np.abs(rf.base_boxes[:, 1]) < r[4] - 1)
+        base = inside & (npts >= 5)
+        for b, lab in zip(rf.base_boxes[base], rf.base_labels[base], strict=True):
             same = p.labels == lab
             d = np.hypot(p.boxes[same, 0] - b[0], p.boxes[same, 1] - b[1])
             hit += bool(same.any() and d.min() < 2.0)
@@ -155,7 +157,7 @@ def test_resume_after_interruption_gives_the_same_weights(
     With step checkpoints the run continues at the next batch; without them it
     redoes epoch 1 from the epoch-0 checkpoint. Either way the final weights,
     optimiser moments and bank equal the uninterrupted run's."""
-    from fnp.train import _bank_from_bytes, load_checkpoint, train
+    from fnp.train import bank_from_bytes, load_checkpoint, train
 
     cfg = small_config(ckpt_every_steps=ckpt_every_steps, stop_after_steps=3)
     r1 = train(cfg, tmp_path)
@@ -172,8 +174,8 @@ def test_resume_after_interruption_gives_the_same_weights(
         assert torch.equal(v, end["model"][k]), k
     for a, b in zip(ref["optimizer"]["state"].values(), end["optimizer"]["state"].values(), strict=True):
         assert torch.equal(a["exp_avg"], b["exp_avg"])
-    assert _bank_from_bytes(ref["bank"]).same_as(_bank_from_bytes(end["bank"]))
-    assert len(_bank_from_bytes(end["bank"])) > 0
+    assert bank_from_bytes(ref["bank"]).same_as(bank_from_bytes(end["bank"]))
+    assert len(bank_from_bytes(end["bank"])) > 0
     assert sum(h["pasted"] for h in end["state"]["history"]) > 0
 
 
@@ -181,8 +183,10 @@ def test_resume_after_interruption_gives_the_same_weights(
 def test_cli_predict_writes_labels(tmp_path: Path, uninterrupted: dict[str, Any]) -> None:
     from fnp.cli import main
 
+    from fnp.checkpoint import save_checkpoint
+
     ck = tmp_path / "ckpt.pt"
-    torch.save(uninterrupted, ck)
+    save_checkpoint(uninterrupted, ck)
     assert main(["predict", str(ck), "--frames", "0:2", "--out", str(tmp_path / "pred")]) == 0
     for s in (0, 1):
         lines = (tmp_path / "pred" / f"{s}.txt").read_text().splitlines()
@@ -195,7 +199,8 @@ def test_cli_predict_writes_labels(tmp_path: Path, uninterrupted: dict[str, Any]
 
 @needs_torch
 def test_config_presets_and_overrides(tmp_path: Path) -> None:
-    from fnp.train import PRESETS, TrainConfig, config_from_args
+    from fnp.commands.train import config_from_args
+    from fnp.train import PRESETS, TrainConfig
 
     cfg = config_from_args(None, "quick", ["epochs=3", "detector.voxel_size=[0.4,0.4]", "preset=reference"])
     assert cfg.epochs == 3 and cfg.detector.voxel_size == (0.4, 0.4) and cfg.preset == "reference"
@@ -233,7 +238,7 @@ def test_ddp_two_gloo_ranks_train_the_same_model(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-4000:]
     a = torch.load(tmp_path / "out" / "rank0.pt")
     b = torch.load(tmp_path / "out" / "rank1.pt")
-    ck = torch.load(tmp_path / "out" / "ckpt.pt", weights_only=False)
+    ck = torch.load(tmp_path / "out" / "ckpt.pt", weights_only=True)
     assert ck["state"]["global_step"] == 4  # 4 frames / (2 ranks x 1) x 2 epochs
     init = None
     for name, v in a.items():
@@ -245,19 +250,18 @@ def test_ddp_two_gloo_ranks_train_the_same_model(tmp_path: Path) -> None:
 
 
 def _frame(gt_xy: list[tuple[float, float]], gt_labels: list[int]) -> Any:
-    from fnp.train import FrameData
+    from fnp.selftrain import RoundFrame
 
     n = len(gt_xy)
     boxes = np.zeros((n, 7))
     boxes[:, :2] = np.array(gt_xy, float).reshape(-1, 2)
     boxes[:, 3:6] = 1.0
-    e = np.zeros((0, 7))
-    return FrameData(0, np.zeros((0, 4), np.float32), boxes, ("car",) * n, np.array(gt_labels, np.int64),
-                     np.ones(n, np.int64), e, np.zeros(0, np.int64), np.zeros(0))
+    return RoundFrame("0", boxes, np.array(gt_labels, np.int64), np.zeros((0, 7)), np.zeros(0, np.int64),
+                      np.zeros(0))
 
 
 def _preds(xy: list[tuple[float, float]], scores: list[float], labels: list[int]) -> Any:
-    from fnp.detector import Predictions
+    from fnp.selftrain import Predictions
 
     b = np.zeros((len(xy), 7))
     b[:, :2] = np.array(xy, float).reshape(-1, 2)
@@ -266,7 +270,7 @@ def _preds(xy: list[tuple[float, float]], scores: list[float], labels: list[int]
 
 @needs_torch
 def test_base_calibrated_threshold_hand_computed() -> None:
-    from fnp.train import base_calibrated_threshold
+    from fnp.selftrain import base_calibrated_threshold
 
     # Class 0 is base, class 1 novel (ignored). By score: 0.9 TP, 0.8 FP (2 m off), 0.7 TP,
     # 0.6 duplicate of the 0.9 object (FP), 0.5 TP. Cumulative precision 1, 1/2, 2/3, 2/4, 3/5.
@@ -286,7 +290,7 @@ def test_base_calibrated_threshold_hand_computed() -> None:
 
 @needs_torch
 def test_base_calibrated_threshold_matches_brute_force() -> None:
-    from fnp.train import base_calibrated_threshold
+    from fnp.selftrain import base_calibrated_threshold
 
     rng = np.random.default_rng(3)
     for _ in range(30):
@@ -308,15 +312,255 @@ def test_base_calibrated_threshold_matches_brute_force() -> None:
             for p, fd in zip(preds, frames, strict=True):
                 for c in (0, 1):
                     sel = [i for i in np.argsort(-p.scores, kind="stable") if p.labels[i] == c]
-                    free = [j for j in range(len(fd.gt_labels)) if fd.gt_labels[j] == c]
+                    free = [j for j in range(len(fd.base_labels)) if fd.base_labels[j] == c]
                     for i in sel:
                         if p.scores[i] < t:
                             continue
                         n += 1
-                        d = [np.hypot(*(p.boxes[i, :2] - fd.gt_boxes[j, :2])) for j in free]
+                        d = [np.hypot(*(p.boxes[i, :2] - fd.base_boxes[j, :2])) for j in free]
                         if d and min(d) <= 1.0:
                             free.pop(int(np.argmin(d)))
                             tp += 1
             if n and tp / n >= target:
                 best = min(best, t)
         assert base_calibrated_threshold(preds, frames, [0, 1], target, 1.0) == pytest.approx(best)
+
+
+# ---------------------------------------------------------------------------
+# Checkpoints are data (issue 16 item 1, issue 13 item 7)
+# ---------------------------------------------------------------------------
+
+
+class _RunsCode:
+    """Unpickling this writes a marker file: what a crafted checkpoint would do."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Path.write_text, (Path(self.marker), "code ran"))
+
+
+@needs_torch
+@pytest.mark.parametrize("where", ["top", "nested"])
+def test_crafted_checkpoint_is_refused_and_its_code_does_not_run(
+    tmp_path: Path, uninterrupted: dict[str, Any], where: str
+) -> None:
+    from fnp.checkpoint import load_checkpoint
+    from fnp.cli import main
+    from fnp.train import load_model
+
+    marker = tmp_path / "marker"
+    ck = dict(uninterrupted)
+    if where == "top":
+        ck["payload"] = _RunsCode(str(marker))
+    else:
+        ck["state"] = {**ck["state"], "history": [{"x": _RunsCode(str(marker))}]}
+    path = tmp_path / "ckpt.pt"
+    torch.save(ck, path)  # a plain pickle, as an attacker would write it
+    for call in (lambda: load_checkpoint(path), lambda: load_model(path)):
+        with pytest.raises(ValueError, match="refused") as e:
+            call()
+        assert str(path) in str(e.value)
+        assert not marker.exists()
+    assert main(["predict", str(path), "--frames", "0", "--out", str(tmp_path / "p")]) == 1
+    assert not marker.exists()
+    run = tmp_path / "run"
+    run.mkdir()
+    torch.save(ck, run / "ckpt.pt")
+    with pytest.raises(ValueError, match="refused"):
+        from fnp.train import train
+
+        train(small_config(), run, resume=True)
+    assert not marker.exists()
+
+
+@needs_torch
+def test_truncated_checkpoint_is_a_one_line_error_naming_the_file(
+    tmp_path: Path, uninterrupted: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fnp.checkpoint import load_checkpoint, save_checkpoint
+    from fnp.cli import main
+
+    good = tmp_path / "good.pt"
+    save_checkpoint(uninterrupted, good)
+    data = good.read_bytes()
+    for n in (0, 10, len(data) // 2, len(data) - 5):
+        bad = tmp_path / f"cut{n}.pt"
+        bad.write_bytes(data[:n])
+        with pytest.raises(ValueError, match="truncated or corrupt") as e:
+            load_checkpoint(bad)
+        assert str(bad) in str(e.value)
+        assert main(["predict", str(bad), "--frames", "0", "--out", str(tmp_path / "p")]) == 1
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and str(bad) in err and "Traceback" not in err
+    # a data-only file that is not an fnp checkpoint
+    other = tmp_path / "other.pt"
+    torch.save({"model": {}}, other)
+    with pytest.raises(ValueError, match="not an fnp training checkpoint"):
+        load_checkpoint(other)
+
+
+@needs_torch
+def test_checkpoint_round_trips_weights_only(uninterrupted: dict[str, Any]) -> None:
+    from fnp.train import TrainState
+
+    st = TrainState.from_dict(uninterrupted["state"])
+    again = TrainState.from_dict(st.to_dict())
+    assert again.epoch == st.epoch == 2 and again.epoch_seed == st.epoch_seed
+    assert again.ema == st.ema and again.history == st.history
+    for a, b in zip(st.labels, again.labels, strict=True):
+        np.testing.assert_array_equal(a.boxes, b.boxes)
+        np.testing.assert_array_equal(a.sources, b.sources)
+
+
+# ---------------------------------------------------------------------------
+# Resume guards (issue 16 item 8)
+# ---------------------------------------------------------------------------
+
+
+@needs_torch
+def test_resume_refuses_a_changed_config_unless_forced(tmp_path: Path) -> None:
+    from fnp.train import load_checkpoint, train
+
+    cfg = small_config(train_seeds=[0, 2], epochs=2, warmup_epochs=2, self_train=False,
+                       batch_size=1, stop_after_steps=1, ckpt_every_steps=1)
+    train(cfg, tmp_path)
+    saved = json.loads((tmp_path / "config.json").read_text())
+    changed = small_config(train_seeds=[0, 2], epochs=2, warmup_epochs=2, self_train=False,
+                           batch_size=1, lr=5e-3, weight_decay=0.1)
+    with pytest.raises(ValueError, match="differs") as e:
+        train(changed, tmp_path, resume=True)
+    assert "lr: 0.003 -> 0.005" in str(e.value) and "weight_decay" in str(e.value)
+    assert json.loads((tmp_path / "config.json").read_text()) == saved  # not overwritten
+    # keys that do not change the computation pass (stop_after_steps, progress, ...)
+    res = train(small_config(train_seeds=[0, 2], epochs=2, warmup_epochs=2, self_train=False,
+                             batch_size=1, progress=False, log_every=3), tmp_path, resume=True)
+    assert not res.stopped and load_checkpoint(tmp_path / "ckpt.pt")["state"]["epoch"] == 2
+    # extending the finished run: refused with the way out, even with force
+    longer = small_config(train_seeds=[0, 2], epochs=4, warmup_epochs=2, self_train=False, batch_size=1)
+    with pytest.raises(ValueError, match="--init"):
+        train(longer, tmp_path, resume=True, force=True)
+    res = train(longer, tmp_path / "more", init=tmp_path / "ckpt.pt")
+    assert len(res.history) == 4
+    # a forced resume with a changed learning rate runs and records the new config
+    forced = small_config(train_seeds=[0, 2], epochs=2, warmup_epochs=2, self_train=False,
+                          batch_size=1, lr=5e-3)
+    train(forced, tmp_path, resume=True, force=True)
+    assert json.loads((tmp_path / "config.json").read_text())["lr"] == 5e-3
+
+
+@needs_torch
+def test_cli_resume_error_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fnp.cli import main
+
+    base = ["train", "--preset", "quick", "--out", str(tmp_path), "--set", "train_seeds=[0,2]",
+            "--set", "val_seeds=[0,0]", "--set", "epochs=1", "--set", "warmup_epochs=1",
+            "--set", "num_workers=0", "--set", "progress=false", "--set", "eval_every=0",
+            "--set", f"detector={json.dumps(SMALL_DET)}"]
+    assert main(base) == 0
+    capsys.readouterr()
+    assert main([*base, "--resume", "--set", "batch_size=1"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "batch_size: 2 -> 1" in err and "--force" in err
+
+
+# ---------------------------------------------------------------------------
+# Frame cache and augmentation
+# ---------------------------------------------------------------------------
+
+
+@needs_torch
+def test_sim_frame_cache_is_independent_of_the_class_order(tmp_path: Path) -> None:
+    """Issue 16 item 5: the cache was keyed without detector.classes, so a reordered
+    class list read stale class indices. The cache now stores names."""
+    from fnp.detector import DetectorConfig
+    from fnp.frames import SimSource
+    from fnp.train import round_frame
+
+    a = SimSource(range(3), "nuscenes", ("truck", "bus", "motorcycle", "traffic_cone"), cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("*.npz"))) == 3
+    b = SimSource(range(3), "nuscenes", ("truck", "bus", "motorcycle", "traffic_cone"), cache_dir=tmp_path)
+    d1 = DetectorConfig()
+    d2 = DetectorConfig(classes=tuple(reversed(d1.classes)), novel=d1.novel)
+    for i in range(3):
+        la, lb = a.labels(i), b.labels(i)
+        assert la.gt_names == lb.gt_names and la.pseudo_names == lb.pseudo_names
+        np.testing.assert_array_equal(a.frame(i).points, b.frame(i).points)
+        r1, r2 = round_frame(lb, d1), round_frame(lb, d2)
+        assert [d1.classes[c] for c in r1.base_labels] == [d2.classes[c] for c in r2.base_labels]
+        assert [d1.classes[c] for c in r1.seek_labels] == [d2.classes[c] for c in r2.seek_labels]
+        assert len(r1.seek_labels) == len(la.pseudo_names)
+
+
+def _points_in(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    import fnp
+
+    return np.asarray(fnp.points_in_boxes(points, boxes))
+
+
+def test_global_augment_moves_points_and_boxes_together() -> None:
+    from fnp.augment import GlobalAugment, global_augment
+
+    rng = np.random.default_rng(0)
+    boxes = np.c_[rng.uniform(-30, 30, (6, 2)), rng.uniform(-1, 1, 6), rng.uniform(1, 4, (6, 3)),
+                  rng.uniform(-np.pi, np.pi, 6)]
+    parts = []
+    for b in boxes:
+        loc = rng.uniform(-0.4, 0.4, (50, 3)) * b[3:6]
+        c, s = np.cos(b[6]), np.sin(b[6])
+        parts.append(np.c_[c * loc[:, 0] - s * loc[:, 1], s * loc[:, 0] + c * loc[:, 1], loc[:, 2]] + b[:3])
+    pts = np.concatenate(parts)
+    pts = np.c_[pts, rng.random(len(pts))].astype(np.float32)
+    before = _points_in(pts, boxes)
+    assert (before >= 50).all()
+    for seed in range(20):
+        cfg = GlobalAugment(("x", "y"), np.pi / 4, (0.95, 1.05), translate_std=0.5)
+        p2, b2 = global_augment(pts, boxes, np.random.default_rng(seed), cfg)
+        np.testing.assert_array_equal(_points_in(p2, b2), before)
+        assert (np.abs(b2[:, 6]) <= np.pi).all()
+        np.testing.assert_array_equal(p2[:, 3], pts[:, 3])
+    # off: no random numbers drawn for a switched-off step
+    r1, r2 = np.random.default_rng(1), np.random.default_rng(1)
+    global_augment(pts, boxes, r1, GlobalAugment(("x", "y"), 0.3, (1.0, 1.0), 0.0))
+    r2.random(2)
+    r2.uniform(-0.3, 0.3)
+    r2.uniform(1.0, 1.0)
+    assert r1.random() == r2.random()
+
+
+def test_gt_sampling_pastes_without_collisions() -> None:
+    from fnp.augment import GTDatabase
+
+    rng = np.random.default_rng(0)
+    db_boxes = np.array([[10.0 + 6 * k, 5.0 * (k % 2), -1.0, 4.0, 1.8, 1.5, 0.1 * k] for k in range(8)])
+    db_pts = []
+    for b in db_boxes:
+        loc = rng.uniform(-0.45, 0.45, (30, 3)) * b[3:6]
+        c, s = np.cos(b[6]), np.sin(b[6])
+        xyz = np.c_[c * loc[:, 0] - s * loc[:, 1], s * loc[:, 0] + c * loc[:, 1], loc[:, 2]] + b[:3]
+        db_pts.append(np.c_[xyz, rng.random(30)].astype(np.float32))
+    frames = [("a", np.concatenate(db_pts[:4]), db_boxes[:4], np.zeros(4, np.int64)),
+              ("b", np.concatenate(db_pts[4:]), db_boxes[4:], np.zeros(4, np.int64))]
+    db = GTDatabase.build(2, lambda i: frames[i], min_points=5)
+    assert len(db) == 8 and db.class_counts() == {0: 8}
+    scene_boxes = db_boxes[:2].copy()
+    scene = np.c_[rng.uniform(0, 60, (4000, 2)), rng.uniform(-2, 0, 4000), rng.random(4000)].astype(np.float32)
+    for seed in range(10):
+        p, b, lab = db.sample(scene, scene_boxes, np.zeros(2, np.int64), {0: 6}, np.random.default_rng(seed))
+        assert len(b) <= 4 and (lab == 0).all()
+        if len(b):
+            import fnp
+
+            assert (fnp.iou_bev(b, scene_boxes) == 0).all()  # the frame's own objects collide
+            iou = fnp.iou_bev(b, b)
+            np.fill_diagonal(iou, 0)
+            assert (iou == 0).all()
+            # inside each pasted box: exactly the object's points
+            assert (_points_in(p, b) == 30).all()
+        assert len(p) == len(scene) - _points_in(scene, b).sum() + 30 * len(b) if len(b) else len(p) == len(scene)
+    # a class already at its count draws nothing and consumes no randomness
+    r = np.random.default_rng(5)
+    p, b, _ = db.sample(scene, scene_boxes, np.zeros(2, np.int64), {0: 2}, r)
+    assert len(b) == 0 and p is scene
+    assert r.random() == np.random.default_rng(5).random()

@@ -140,6 +140,7 @@ class TrainConfig:
     Attributes (groups):
         data: data (None = synthetic frames; ``"kitti:DIR"`` / ``"nuscenes:INFO"``),
             data_split (KITTI ``ImageSets`` name, None = every labelled frame),
+            data_frames (KITTI frame ids instead of a split),
             val_split (KITTI split evaluated in the loop; None = no evaluation on
             real data), pseudo_labels (folder of ``fnp seek`` output; None = run
             the seeker on the fly), sweeps (nuScenes sweeps per keyframe);
@@ -165,6 +166,7 @@ class TrainConfig:
 
     data: str | None = None
     data_split: str | None = None
+    data_frames: tuple[str, ...] | None = None
     val_split: str | None = None
     pseudo_labels: str | None = None
     sweeps: int = 0
@@ -219,6 +221,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for name in ("train_seeds", "val_seeds", "scale_range", "moms", "flip_axes"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
+        if self.data_frames is not None:
+            object.__setattr__(self, "data_frames", tuple(str(f) for f in self.data_frames))
         if isinstance(self.detector, Mapping):
             object.__setattr__(self, "detector", DetectorConfig.from_json(self.detector))
         if self.preset not in ("fixed", "reference"):
@@ -340,7 +344,8 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
     pseudo: Any = "none" if cfg.novel_labels == "none" else ("files" if cfg.pseudo_labels else "seeker")
     if kind == "kitti":
         split = cfg.data_split if which == "train" else cfg.val_split
-        return KittiSource(path, split=split, novel=novel, pseudo=pseudo if which == "train" else "none",
+        frames = cfg.data_frames if which == "train" else None
+        return KittiSource(path, split=split, frames=frames, novel=novel, pseudo=pseudo if which == "train" else "none",
                            pseudo_dir=cfg.pseudo_labels, seeker_config=cfg.seeker_config())
     if which == "val":
         raise ValueError("val_split applies to kitti data only; evaluate nuScenes with fnp predict")

@@ -19,7 +19,9 @@ what ``fnp train`` does between two rounds (`fnp.selftrain.relabel_round`):
 4. the memory bank: the merged boxes are offered to it (seeker boxes once).
 
 ``OLD`` is the output of ``fnp seek`` (round 1) or of a previous
-``fnp relabel`` (whose seeker rows, bank and EMA thresholds it continues).
+``fnp relabel`` (whose bank and EMA thresholds it continues; the seeker boxes
+are read again from the ``fnp seek`` folder its state names, since they do
+not change between rounds).
 ``NEW`` gets one KITTI result file per frame with the merged labels (score =
 2D score for seeker boxes, detector score otherwise; train the next round on
 them), ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     from fnp.data import kitti
     from fnp.frames import KittiSource
     from fnp.io import atomic_write_text
-    from fnp.memory import BankConfig, MemoryBank, Source
+    from fnp.memory import BankConfig, MemoryBank
     from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, relabel_round
 
     kind, _, root = args.data.partition(":")
@@ -128,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
     if state is not None and list(state.get("classes", [])) != list(classes):
         raise ValueError(f"{old / STATE_FILE}: classes {state.get('classes')} differ from --classes "
                          f"{list(classes)}")
+    seeker_dir = old if state is None else Path(state["seeker_labels"])
+    if not seeker_dir.is_dir():
+        raise FileNotFoundError(f"{old / STATE_FILE}: its seeker pseudo-label folder {seeker_dir} is gone")
     ema: dict[int, float] = {}
     seeker_in_bank = False
     bank = MemoryBank(bank_cfg)
@@ -153,19 +158,13 @@ def run(args: argparse.Namespace) -> int:
         calibs.append(kc)
         gl = np.array([cls_id.get(n, -1) for n in lab.gt_names], np.int64)
         base = np.isin(gl, np.array(base_ids, np.int64))
-        # seeker rows of OLD: every novel row of an fnp seek file; of a relabel output,
-        # the rows its state marks as seeker boxes
-        op = old / f"{fid}.txt"
+        # The seeker boxes do not change between rounds (the loop keeps round 0's): read
+        # them from the fnp seek output, which a relabel state names.
+        op = seeker_dir / f"{fid}.txt"
         if not op.is_file():
             raise FileNotFoundError(f"pseudo-label file not found: {op} (one per frame)")
         ol = kitti.read_labels(op, kc)
-        rows = list(range(len(ol)))
-        if state is not None:
-            src = state["sources"].get(fid)
-            if src is None or len(src) != len(ol):
-                raise ValueError(f"{old / STATE_FILE}: no source list of {len(ol)} rows for frame {fid}")
-            rows = [j for j in rows if src[j] == int(Source.SEEKER)]
-        rows = [j for j in rows if ol.has_3d[j] and ol.names[j] in args.novel]
+        rows = [j for j in range(len(ol)) if ol.has_3d[j] and ol.names[j] in args.novel]
         scores = ol.scores if ol.scores is not None else np.ones(len(ol))
         rounds.append(RoundFrame(fid, lab.gt_boxes[base], gl[base], ol.boxes[rows].reshape(-1, 7),
                                  np.array([cls_id[ol.names[j]] for j in rows], np.int64),
@@ -201,6 +200,7 @@ def run(args: argparse.Namespace) -> int:
     doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(args.novel),
            "round": int(state["round"]) + 1 if state is not None else 1,
            "ema": {classes[c]: v for c, v in ema.items()}, "seeker_in_bank": True,
+           "seeker_labels": str(seeker_dir.resolve()),
            "sources": sources, "info": res.info, "unknown_prediction_classes": unknown}
     atomic_write_text(out / STATE_FILE, json.dumps(doc, indent=1) + "\n")
     info = res.info

@@ -57,6 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="training data (default: synthetic frames); a .pkl info is unpickled: "
                         "trusted files only")
     p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame)")
+    p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids to train on (instead of --split)")
     p.add_argument("--pseudo-labels", metavar="DIR",
                    help="novel-class pseudo-labels written by fnp seek (default: run the seeker now)")
     p.add_argument("--novel", nargs="+", metavar="CLASS",
@@ -94,18 +95,22 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def data_defaults(data: str | None, *, split: str | None = None, pseudo_labels: str | None = None,
+def data_defaults(data: str | None, *, split: str | None = None, frames: Sequence[str] | None = None,
+                  pseudo_labels: str | None = None,
                   novel: Sequence[str] | None = None, classes: Sequence[str] | None = None,
                   setting: str | None = None, sweeps: int | None = None,
                   preset: dict[str, Any] | None = None) -> dict[str, Any]:
     """The config keys the dataset decides (classes, range, augmentation axes)."""
     if data is None:
-        if any(v is not None for v in (split, pseudo_labels, novel, classes, setting, sweeps)):
-            raise ValueError("--split / --pseudo-labels / --novel / --classes / --setting / --sweeps "
-                             "need --data")
+        if any(v is not None for v in (split, frames, pseudo_labels, novel, classes, setting, sweeps)):
+            raise ValueError("--split / --frames / --pseudo-labels / --novel / --classes / --setting / "
+                             "--sweeps need --data")
         return {}
     kind = data.partition(":")[0]
-    out: dict[str, Any] = {"data": data, "data_split": split, "pseudo_labels": pseudo_labels}
+    if split is not None and frames:
+        raise ValueError("give at most one of --split and --frames")
+    out: dict[str, Any] = {"data": data, "data_split": split, "pseudo_labels": pseudo_labels,
+                           "data_frames": list(frames) if frames else None}
     det = dict((preset or {}).get("detector", {}))
     if kind == "kitti":
         if setting is not None or sweeps is not None:
@@ -116,17 +121,18 @@ def data_defaults(data: str | None, *, split: str | None = None, pseudo_labels: 
         if bad:
             raise ValueError(f"--novel {bad} not in the detector's classes {list(cls)} (see --classes)")
         det.update(classes=list(cls), novel=list(nov), intensity_scale=1.0)
-        if tuple(det.get("point_cloud_range", ())) != KITTI_RANGE:
-            det["point_cloud_range"] = list(KITTI_RANGE)  # the camera's field of view, OpenPCDet's
+        if float(det.get("point_cloud_range", [-1.0])[0]) < 0:
+            # a range reaching behind the sensor (the nuScenes default) becomes the camera's
+            # field of view (OpenPCDet's KITTI range); a front-only range is kept
+            det["point_cloud_range"] = list(KITTI_RANGE)
         out.update(split="custom", flip_axes=["x"], detector=det)
     elif kind == "nuscenes":
-        if split is not None or novel is not None or classes is not None:
-            raise ValueError("--split / --novel / --classes apply to kitti data; use --setting")
+        if split is not None or frames or novel is not None or classes is not None:
+            raise ValueError("--split / --frames / --novel / --classes apply to kitti data; use --setting")
         from fnp.eval import NUSC_CLASSES, SPLITS
 
         s = setting or "setting1"
         det.update(classes=list(NUSC_CLASSES), novel=list(SPLITS[s][1]), intensity_scale=1.0 / 255.0)
-        det.setdefault("point_features", 5)
         out.update(split=s, detector=det, sweeps=sweeps or 0)
     else:
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {data!r}")
@@ -165,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
     from fnp.train import train
 
     cfg = config_from_args(args.config, args.preset, args.set, data=args.data, split=args.split,
-                           pseudo_labels=args.pseudo_labels, novel=args.novel, classes=args.classes,
+                           frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel, classes=args.classes,
                            setting=args.setting, sweeps=args.sweeps)
     if args.force and not args.resume:
         raise ValueError("--force applies to --resume only")
