@@ -116,6 +116,7 @@ __all__ = [
     "TrainDataset",
     "TrainResult",
     "TrainState",
+    "collate_batch",
     "evaluate",
     "load_checkpoint",
     "load_model",
@@ -452,7 +453,8 @@ class TrainDataset(Dataset[dict[str, Any]]):
                 "n_pasted": n_pasted}
 
 
-def _collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
+def collate_batch(batch: list[dict[str, Any]]) -> dict[str, Any]:
+    """`TrainDataset` samples -> one batch (points with a frame-index column, stacked targets)."""
     return {"points": collate_points([b["points"] for b in batch]),
             "targets": collate_targets([b["targets"] for b in batch]),
             "batch_size": len(batch), "n_pasted": sum(b["n_pasted"] for b in batch)}
@@ -833,7 +835,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
         sampler.set_epoch(epoch)
         order = list(sampler)[state.step_in_epoch * cfg.batch_size : steps_per_epoch * cfg.batch_size]
         loader = DataLoader(ds, batch_size=cfg.batch_size, sampler=_ListSampler(order),
-                            num_workers=cfg.num_workers, collate_fn=_collate, drop_last=True,
+                            num_workers=cfg.num_workers, collate_fn=collate_batch, drop_last=True,
                             pin_memory=proc.cuda)
         net.train()
         bar = _progress(steps_per_epoch, cfg.progress and rank == 0, f"epoch {epoch}")
