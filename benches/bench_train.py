@@ -83,8 +83,8 @@ def main() -> int:
             fnp_main(["seek", kitti_dir, "--out", str(seek)])
         finally:
             sys.stdout = old
-    cfg = config_from_args(None, "quick", ["num_workers=%d" % a.workers, "progress=false", "gt_sampling=true"],
-                           data=a.data, pseudo_labels=str(seek))
+    sets = [f"num_workers={a.workers}", "progress=false", "gt_sampling=true"]
+    cfg = config_from_args(None, "quick", sets, data=a.data, pseudo_labels=str(seek))
     torch.set_num_threads(a.threads)
     src = make_source(cfg, "train")
     assert src is not None

@@ -181,9 +181,8 @@ def test_resume_after_interruption_gives_the_same_weights(
 
 @needs_torch
 def test_cli_predict_writes_labels(tmp_path: Path, uninterrupted: dict[str, Any]) -> None:
-    from fnp.cli import main
-
     from fnp.checkpoint import save_checkpoint
+    from fnp.cli import main
 
     ck = tmp_path / "ckpt.pt"
     save_checkpoint(uninterrupted, ck)
@@ -545,7 +544,8 @@ def test_gt_sampling_pastes_without_collisions() -> None:
     db = GTDatabase.build(2, lambda i: frames[i], min_points=5)
     assert len(db) == 8 and db.class_counts() == {0: 8}
     scene_boxes = db_boxes[:2].copy()
-    scene = np.c_[rng.uniform(0, 60, (4000, 2)), rng.uniform(-2, 0, 4000), rng.random(4000)].astype(np.float32)
+    scene = np.c_[rng.uniform(0, 60, (4000, 2)), rng.uniform(-2, 0, 4000), rng.random(4000)]
+    scene = scene.astype(np.float32)
     for seed in range(10):
         p, b, lab = db.sample(scene, scene_boxes, np.zeros(2, np.int64), {0: 6}, np.random.default_rng(seed))
         assert len(b) <= 4 and (lab == 0).all()
@@ -558,7 +558,8 @@ def test_gt_sampling_pastes_without_collisions() -> None:
             assert (iou == 0).all()
             # inside each pasted box: exactly the object's points
             assert (_points_in(p, b) == 30).all()
-        assert len(p) == len(scene) - _points_in(scene, b).sum() + 30 * len(b) if len(b) else len(p) == len(scene)
+        removed = _points_in(scene, b).sum() if len(b) else 0
+        assert len(p) == len(scene) - removed + 30 * len(b)
     # a class already at its count draws nothing and consumes no randomness
     r = np.random.default_rng(5)
     p, b, _ = db.sample(scene, scene_boxes, np.zeros(2, np.int64), {0: 2}, r)

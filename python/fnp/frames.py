@@ -430,7 +430,7 @@ class NuScenesSource:
                 r = np.asarray(sw["sensor2lidar_rotation"], np.float64)
                 t = np.asarray(sw["sensor2lidar_translation"], np.float64)
             else:  # mmdet3d v1.x stores lidar2sensor: invert it
-                inv = np.linalg.inv(m)
+                inv = np.asarray(np.linalg.inv(m), np.float64)
                 r, t = inv[:3, :3], inv[:3, 3]
             xyz = pts[:, :3].astype(np.float64) @ r.T + t
             lag = t0 - float(sw.get("timestamp", t0))
@@ -552,11 +552,12 @@ class SimSource:
         from fnp.seeker import SeekerConfig
         from fnp.sim import make_frame
 
-        fr = make_frame(seed, self.profile)
+        fr = make_frame(seed, self.profile)  # type: ignore[arg-type]  # checked by make_frame
         det = fr.detections
         novel = set(self.novel)
         sel = np.array([n in novel for n in det.labels], bool)
-        pb, pn, ps = np.zeros((0, 7)), (), np.zeros(0)
+        pb, ps = np.zeros((0, 7)), np.zeros(0)
+        pn: tuple[str, ...] = ()
         if sel.any():
             names = [n for n, k in zip(det.labels, sel, strict=True) if k]
             cfg = SeekerConfig.reference() if self.seeker_preset == "reference" else SeekerConfig.fixed()

@@ -346,8 +346,9 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
     if kind == "kitti":
         split = cfg.data_split if which == "train" else cfg.val_split
         frames = cfg.data_frames if which == "train" else None
-        return KittiSource(path, split=split, frames=frames, novel=novel, pseudo=pseudo if which == "train" else "none",
-                           pseudo_dir=cfg.pseudo_labels, seeker_config=cfg.seeker_config())
+        return KittiSource(path, split=split, frames=frames, novel=novel,
+                           pseudo=pseudo if which == "train" else "none", pseudo_dir=cfg.pseudo_labels,
+                           seeker_config=cfg.seeker_config())
     if which == "val":
         raise ValueError("val_split applies to kitti data only; evaluate nuScenes with fnp predict")
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=cfg.pseudo_labels,
@@ -512,9 +513,11 @@ def evaluate(model: PillarCenterNet, source: FrameSource, cfg: TrainConfig,
     dets = [DetBoxes(preds[i].names(dcfg.classes), preds[i].boxes, preds[i].scores)
             for i in range(len(source))]
     split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
-    nusc = set(dcfg.classes) <= set(NUSC_CLASSES)
-    res = nuscenes_eval(gts, dets, classes=dcfg.classes,
-                        **({} if nusc else {"class_range": None}))
+    # the devkit's class ranges exist for nuScenes names only; other classes: no range filter
+    if set(dcfg.classes) <= set(NUSC_CLASSES):
+        res = nuscenes_eval(gts, dets, classes=dcfg.classes)
+    else:
+        res = nuscenes_eval(gts, dets, classes=dcfg.classes, class_range=None)
     sp = split_ap(res, split)
     ar = ar_novel(gts, dets, split)
     rr = recall_by_range(gts, dets, dcfg.novel, iou_threshold=0.5)

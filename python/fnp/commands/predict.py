@@ -94,7 +94,7 @@ def kitti_result_lines(boxes: NDArray[np.float64], scores: NDArray[np.float64], 
     r = np.asarray(rects, np.float64)
     ok = np.asarray(visible, bool) & (r[:, 2] > r[:, 0]) & (r[:, 3] > r[:, 1])
     keep = np.flatnonzero(ok)
-    return kitti.format_label_lines([names[i] for i in keep], r[keep], b[keep],
+    return kitti.format_label_lines([names[int(i)] for i in keep], r[keep], b[keep],
                                     np.asarray(scores, np.float64)[keep], kitti_calib)
 
 
@@ -196,18 +196,17 @@ def run(args: argparse.Namespace) -> int:
         idx = list(range(j, min(j + args.batch_size, len(source))))
         frames = [source.frame(i) for i in idx]
         preds = model.predict([f.points for f in frames], args.device)
-        for fr, p in zip(frames, preds, strict=True):
+        for f, p in zip(frames, preds, strict=True):
             k = keep(p)
             names = [classes[i] for i in p.labels[k]]
             if source.kind == "kitti":
-                lines = kitti_result_lines(p.boxes[k], p.scores[k], names, fr.meta["kitti_calib"],
-                                           fr.meta["calib"])
-                atomic_write_text(out / f"{fr.frame_id}.txt", "".join(ln + "\n" for ln in lines))
+                lines = kitti_result_lines(p.boxes[k], p.scores[k], names, f.meta["kitti_calib"],
+                                           f.meta["calib"])
+                atomic_write_text(out / f"{f.frame_id}.txt", "".join(ln + "\n" for ln in lines))
                 n += len(lines)
             else:
-                results[fr.frame_id] = nuscenes_result_boxes(
-                    fr.frame_id, p.boxes[k], p.scores[k], names, fr.meta["lidar2ego"],
-                    fr.meta["ego2global"])
+                results[f.frame_id] = nuscenes_result_boxes(
+                    f.frame_id, p.boxes[k], p.scores[k], names, f.meta["lidar2ego"], f.meta["ego2global"])
                 n += int(k.sum())
     written = str(out)
     if source.kind == "nuscenes":

@@ -186,16 +186,17 @@ def run(args: argparse.Namespace) -> int:
                         lambda i: source.frame(i).points, classes)
     out.mkdir(parents=True, exist_ok=True)
     sources: dict[str, list[int]] = {}
-    for i, lab in enumerate(res.labels):
+    for i, new in enumerate(res.labels):
         fid = rounds[i].frame_id
-        rects = np.zeros((len(lab.boxes), 4))
-        if len(lab.boxes):
-            r, vis = fnp.project_boxes(lab.boxes, source.frame(i).meta["calib"])
+        rects = np.zeros((len(new.boxes), 4))
+        if len(new.boxes):
+            # 2D boxes for the KITTI format: the projected 3D box (zeros if it misses the image)
+            r, vis = fnp.project_boxes(new.boxes, source.frame(i).meta["calib"])
             rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
-        lines = kitti.format_label_lines([classes[c] for c in lab.labels], rects, lab.boxes, lab.scores,
-                                         calibs[i], precision=6)
+        lines = kitti.format_label_lines([classes[int(c)] for c in new.labels], rects, new.boxes,
+                                         new.scores, calibs[i], precision=6)
         atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
-        sources[fid] = [int(s) for s in lab.sources]
+        sources[fid] = [int(s) for s in new.sources]
     bank.save(out / BANK_FILE)
     doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(args.novel),
            "round": int(state["round"]) + 1 if state is not None else 1,

@@ -57,7 +57,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="training data (default: synthetic frames); a .pkl info is unpickled: "
                         "trusted files only")
     p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame)")
-    p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids to train on (instead of --split)")
+    p.add_argument("--frames", nargs="+", metavar="ID",
+                   help="KITTI frame ids to train on (instead of --split)")
     p.add_argument("--pseudo-labels", metavar="DIR",
                    help="novel-class pseudo-labels written by fnp seek (default: run the seeker now)")
     p.add_argument("--novel", nargs="+", metavar="CLASS",
@@ -171,8 +172,8 @@ def run(args: argparse.Namespace) -> int:
     from fnp.train import train
 
     cfg = config_from_args(args.config, args.preset, args.set, data=args.data, split=args.split,
-                           frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel, classes=args.classes,
-                           setting=args.setting, sweeps=args.sweeps)
+                           frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel,
+                           classes=args.classes, setting=args.setting, sweeps=args.sweeps)
     if args.force and not args.resume:
         raise ValueError("--force applies to --resume only")
     res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
