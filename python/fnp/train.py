@@ -116,12 +116,14 @@ __all__ = [
     "TrainDataset",
     "TrainResult",
     "TrainState",
+    "checkpoint_dict",
     "collate_batch",
     "evaluate",
     "load_checkpoint",
     "load_model",
     "make_source",
     "predict_source",
+    "restore_checkpoint",
     "round_frames",
     "train",
 ]
@@ -616,6 +618,38 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     return model.eval()
 
 
+def checkpoint_dict(cfg: TrainConfig, model: PillarCenterNet, opt: torch.optim.Optimizer,
+                    sched: torch.optim.lr_scheduler.LRScheduler, scaler: torch.amp.GradScaler,
+                    bank: MemoryBank, state: TrainState, rng: np.random.Generator,
+                    device: torch.device) -> dict[str, Any]:
+    """Everything a run needs to continue exactly, as plain data (`fnp.checkpoint`)."""
+    return {
+        "model": model.state_dict(), "optimizer": opt.state_dict(),
+        "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
+        "bank": bank_to_bytes(bank), "config": cfg.to_json(), "state": state.to_dict(),
+        "rng": {"python": random.getstate(), "numpy": rng.bit_generator.state,
+                "torch": torch.get_rng_state(),
+                "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None},
+    }
+
+
+def restore_checkpoint(ck: Mapping[str, Any], model: PillarCenterNet, opt: torch.optim.Optimizer,
+                       sched: torch.optim.lr_scheduler.LRScheduler, scaler: torch.amp.GradScaler,
+                       rng: np.random.Generator, cuda: bool) -> tuple[MemoryBank, TrainState]:
+    """Inverse of `checkpoint_dict`: loads the torch objects and the RNGs in place and
+    returns the bank and the training state."""
+    model.load_state_dict(ck["model"])
+    opt.load_state_dict(ck["optimizer"])
+    sched.load_state_dict(ck["scheduler"])
+    scaler.load_state_dict(ck["scaler"])
+    random.setstate(_py_rng_state(ck["rng"]["python"]))
+    rng.bit_generator.state = ck["rng"]["numpy"]
+    torch.set_rng_state(ck["rng"]["torch"].cpu())
+    if cuda and ck["rng"].get("cuda") is not None:
+        torch.cuda.set_rng_state(ck["rng"]["cuda"].cpu())
+    return bank_from_bytes(bytes(ck["bank"])), TrainState.from_dict(ck["state"])
+
+
 # ---------------------------------------------------------------------------
 # Process set-up (distributed, logging)
 # ---------------------------------------------------------------------------
@@ -763,20 +797,10 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
                 f"(epochs {cfg.epochs} x {steps_per_epoch} steps + 1): a one-cycle run cannot be "
                 f"extended or shortened. Start a new run from its weights instead: fnp train ... "
                 f"--init {ckpt_path} --out NEW_RUN")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        scaler.load_state_dict(ck["scaler"])
-        bank = bank_from_bytes(bytes(ck["bank"]))
-        state = TrainState.from_dict(ck["state"])
+        bank, state = restore_checkpoint(ck, model, opt, sched, scaler, rng, proc.cuda)
         if len(state.labels) != len(rounds):
             raise ValueError(f"--resume: {ckpt_path} has labels for {len(state.labels)} frames, the data "
                              f"has {len(rounds)}")
-        random.setstate(_py_rng_state(ck["rng"]["python"]))
-        rng.bit_generator.state = ck["rng"]["numpy"]
-        torch.set_rng_state(ck["rng"]["torch"].cpu())
-        if proc.cuda and ck["rng"].get("cuda") is not None:
-            torch.cuda.set_rng_state(ck["rng"]["cuda"].cpu())
         log.info("resumed from %s: epoch %d step %d", ckpt_path, state.epoch, state.step_in_epoch)
     elif resume:
         log.info("no checkpoint at %s: starting fresh", ckpt_path)
@@ -788,14 +812,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
     def save() -> None:
         if rank != 0:
             return
-        save_checkpoint({
-            "model": model.state_dict(), "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
-            "bank": bank_to_bytes(bank), "config": cfg.to_json(), "state": state.to_dict(),
-            "rng": {"python": random.getstate(), "numpy": rng.bit_generator.state,
-                    "torch": torch.get_rng_state(),
-                    "cuda": torch.cuda.get_rng_state(device) if proc.cuda else None},
-        }, ckpt_path)
+        save_checkpoint(checkpoint_dict(cfg, model, opt, sched, scaler, bank, state, rng, device), ckpt_path)
 
     def sync_buffers() -> None:  # BN statistics from rank 0 before inference
         if proc.ddp:
