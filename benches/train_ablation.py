@@ -53,7 +53,9 @@ def fnp_train(out: Path, sets: list[str], resume: bool) -> float:
     for s in sets:
         cmd += ["--set", s]
     if resume:
-        cmd.append("--resume")
+        # the rows change options that act only after the shared warm-up: a deliberate
+        # config change on resume, which fnp train refuses without --force
+        cmd += ["--resume", "--force"]
     t = time.time()
     with open(out.with_suffix(".stdout"), "w") as f:
         subprocess.run(cmd, check=True, stdout=f, stderr=subprocess.STDOUT)
