@@ -376,3 +376,28 @@ def test_predict_nuscenes_writes_devkit_results(tmp_path: Path) -> None:
         fwd = np.linalg.inv(t)[:3, :3] @ np.array([np.cos(yaw_g), np.sin(yaw_g), 0.0])
         assert abs(np.angle(np.exp(1j * (np.arctan2(fwd[1], fwd[0]) - b[6])))) < 1e-3
         assert rec["detection_name"] in cfg.detector.classes
+    # fnp eval reads what fnp predict wrote
+    assert main(["eval", "--nuscenes", str(NUSC_JSON), "--results",
+                 str(tmp_path / "p" / "results_nusc.json")]) == 0
+
+
+@pytest.mark.skipif(not NUSC_JSON.is_file(), reason=f"nuScenes sample not found at {NUSC_JSON}")
+def test_train_on_nuscenes_infos_with_seek_json(tmp_path: Path) -> None:
+    from fnp.checkpoint import load_checkpoint
+    from fnp.cli import main
+
+    seek = tmp_path / "seek"
+    assert main(["seek", "--nuscenes", str(NUSC_JSON), "--out", str(seek)]) == 0
+    det = json.dumps({"voxel_size": [0.8, 0.8], "backbone_channels": [16, 16, 16], "neck_channels": 16,
+                      "head_channels": 16, "pfn_channels": 16})
+    run = tmp_path / "run"
+    assert main(["train", "--data", f"nuscenes:{NUSC_JSON}", "--setting", "setting1", "--pseudo-labels",
+                 str(seek), "--preset", "smoke", "--set", "epochs=2", "--set", "warmup_epochs=1",
+                 "--set", "batch_size=1", "--set", "num_workers=0", "--set", "progress=false",
+                 "--set", f"detector={det}", "--out", str(run)]) == 0
+    ck = load_checkpoint(run / "ckpt.pt")
+    cfg = ck["config"]
+    assert cfg["split"] == "setting1" and cfg["detector"]["point_cloud_range"][0] < 0
+    novel = {cfg["detector"]["classes"].index(c) for c in cfg["detector"]["novel"]}
+    labels = ck["state"]["labels"][0]["labels"].tolist()
+    assert labels and set(labels) <= novel  # seeker boxes of the novel classes only

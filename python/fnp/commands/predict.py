@@ -9,10 +9,12 @@
   image_2; boxes that project outside the image are not written), the format
   ``fnp eval DIR KITTI_DIR`` and the KITTI devkit read. Every frame gets a file.
 * nuScenes: ``DIR/results_nusc.json`` in the nuScenes devkit's detection
-  results format (boxes moved to the global frame with each sample's
-  ``lidar2ego`` / ``ego2global``; size ``[w, l, h]``, rotation a ``[w, x, y, z]``
-  quaternion; velocity 0 and each class's default attribute, since the detector
-  predicts neither). A ``.pkl`` info is unpickled: use only trusted info files.
+  results format (`fnp.data.nuscenes_results.write_results`: boxes moved to the
+  global frame with each sample's ``lidar2ego`` / ``ego2global``; velocity 0 and
+  the class's default attribute, since the detector predicts neither; at most
+  500 boxes per sample). ``fnp eval --nuscenes INFO --results
+  DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is unpickled: use only
+  trusted info files.
 * synthetic (``--frames``): ``DIR/<seed>.txt`` with ``name x y z dx dy dz
   heading score`` per line (LiDAR frame, z centre) and ``DIR/<seed>.json``.
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,19 +37,9 @@ from numpy.typing import NDArray
 
 from fnp.deps import require
 
-__all__ = ["DESCRIPTION", "add_arguments", "kitti_result_lines", "nuscenes_result_boxes", "run", "seeds"]
+__all__ = ["DESCRIPTION", "add_arguments", "kitti_result_lines", "run", "seeds"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
-
-#: nuScenes devkit: the attribute written for each class when none is predicted
-#: (mmdetection3d's NuScenesDataset.DefaultAttribute).
-NUSC_DEFAULT_ATTRIBUTE = {
-    "car": "vehicle.parked", "pedestrian": "pedestrian.moving", "trailer": "vehicle.parked",
-    "truck": "vehicle.parked", "bus": "vehicle.moving", "motorcycle": "cycle.without_rider",
-    "construction_vehicle": "vehicle.parked", "bicycle": "cycle.without_rider", "barrier": "",
-    "traffic_cone": "",
-}  # fmt: skip
-
 
 def seeds(items: Sequence[str]) -> list[int]:
     """Frame seeds from ints and ``START:STOP`` ranges."""
@@ -96,49 +89,6 @@ def kitti_result_lines(boxes: NDArray[np.float64], scores: NDArray[np.float64], 
     keep = np.flatnonzero(ok)
     return kitti.format_label_lines([names[int(i)] for i in keep], r[keep], b[keep],
                                     np.asarray(scores, np.float64)[keep], kitti_calib)
-
-
-def _quaternion(rot: NDArray[np.float64]) -> list[float]:
-    """(3, 3) rotation -> ``[w, x, y, z]`` (Shepperd's method, w >= 0)."""
-    m = rot
-    t = m[0, 0] + m[1, 1] + m[2, 2]
-    if t > 0:
-        s = math.sqrt(t + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    if q[0] < 0:
-        q = [-v for v in q]
-    return [float(v) for v in q]
-
-
-def nuscenes_result_boxes(token: str, boxes: NDArray[np.float64], scores: NDArray[np.float64],
-                          names: Sequence[str], lidar2ego: NDArray[np.float64],
-                          ego2global: NDArray[np.float64]) -> list[dict[str, Any]]:
-    """Devkit result boxes of one sample from LIDAR_TOP boxes (gravity centre)."""
-    t = np.asarray(ego2global, np.float64) @ np.asarray(lidar2ego, np.float64)  # LiDAR -> global
-    out = []
-    for b, s, n in zip(np.asarray(boxes, np.float64).reshape(-1, 7), scores, names, strict=True):
-        c, h = math.cos(b[6]), math.sin(b[6])
-        rz = np.array([[c, -h, 0.0], [h, c, 0.0], [0.0, 0.0, 1.0]])
-        out.append({
-            "sample_token": token,
-            "translation": (t[:3, :3] @ b[:3] + t[:3, 3]).tolist(),
-            "size": [float(b[4]), float(b[3]), float(b[5])],  # devkit: w, l, h
-            "rotation": _quaternion(t[:3, :3] @ rz),
-            "velocity": [0.0, 0.0],
-            "detection_name": n,
-            "detection_score": float(s),
-            "attribute_name": NUSC_DEFAULT_ATTRIBUTE.get(n, ""),
-        })
-    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -191,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
     source = parse_data_spec(args.data, split=args.split, frames=args.frame_ids, require_labels=False)
     n = 0
-    results: dict[str, list[dict[str, Any]]] = {}
+    samples: list[Any] = []
     for j in range(0, len(source), args.batch_size):
         idx = list(range(j, min(j + args.batch_size, len(source))))
         frames = [source.frame(i) for i in idx]
@@ -205,13 +155,23 @@ def run(args: argparse.Namespace) -> int:
                 atomic_write_text(out / f"{f.frame_id}.txt", "".join(ln + "\n" for ln in lines))
                 n += len(lines)
             else:
-                results[f.frame_id] = nuscenes_result_boxes(
-                    f.frame_id, p.boxes[k], p.scores[k], names, f.meta["lidar2ego"], f.meta["ego2global"])
+                from fnp.data.nuscenes_results import SampleDetections
+
+                samples.append(SampleDetections(f.frame_id, p.boxes[k], p.scores[k], names,
+                                                f.meta["lidar2ego"], f.meta["ego2global"]))
                 n += int(k.sum())
     written = str(out)
     if source.kind == "nuscenes":
-        doc = {"meta": {"use_camera": False, "use_lidar": True, "use_radar": False, "use_map": False,
-                        "use_external": False}, "results": results}
-        written = str(atomic_write_text(out / "results_nusc.json", json.dumps(doc)))
+        import warnings
+
+        from fnp.data.nuscenes_results import write_results
+
+        with warnings.catch_warnings():  # the report's warnings are printed below, once
+            warnings.simplefilter("ignore")
+            rep = write_results(out / "results_nusc.json", samples,
+                                meta={"use_camera": False, "use_lidar": True})
+        for w in rep.warnings:
+            print(f"fnp predict: warning: {w}", file=sys.stderr)
+        written = str(rep.path)
     print(json.dumps({"frames": len(source), "detections": n, "out": written}))
     return 0

@@ -47,6 +47,7 @@ DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 PRESET_NAMES = ("smoke", "quick", "fixed", "reference")
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 KITTI_RANGE = (0.0, -39.68, -3.0, 69.12, 39.68, 1.0)
+NUSC_RANGE = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -134,7 +135,9 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
 
         s = setting or "setting1"
         det.update(classes=list(NUSC_CLASSES), novel=list(SPLITS[s][1]), intensity_scale=1.0 / 255.0)
-        out.update(split=s, detector=det, sweeps=sweeps or 0)
+        if float(det.get("point_cloud_range", [0.0])[0]) >= 0:
+            det["point_cloud_range"] = list(NUSC_RANGE)  # a front-only (KITTI) range: all around
+        out.update(split=s, detector=det, sweeps=sweeps or 0, flip_axes=["x", "y"])
     else:
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {data!r}")
     return out
