@@ -48,6 +48,7 @@ def small_config(**kw: Any) -> Any:
 def test_import_fnp_does_not_import_torch() -> None:
     code = (
         "import sys, fnp, fnp.sim, fnp.memory, fnp.simulate, fnp.eval, fnp.cli, fnp.seeker\n"
+        "import fnp.frames, fnp.selftrain, fnp.augment, fnp.commands.relabel\n"
         "assert 'torch' not in sys.modules, 'import fnp pulled in torch'\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)

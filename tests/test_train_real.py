@@ -401,3 +401,23 @@ def test_train_on_nuscenes_infos_with_seek_json(tmp_path: Path) -> None:
     novel = {cfg["detector"]["classes"].index(c) for c in cfg["detector"]["novel"]}
     labels = ck["state"]["labels"][0]["labels"].tolist()
     assert labels and set(labels) <= novel  # seeker boxes of the novel classes only
+
+
+def test_relabel_errors_are_one_line(
+    tmp_path: Path, seek_dir: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fnp.cli import main
+
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    (pred / "000007.txt").write_text("Car -1 -1 0 1 2 30 40 1.5 1.6 3.9 1 1.7 10 0\n")  # no score
+    base = ["relabel", "--data", f"kitti:{AVOD}", "--predictions", str(pred), "--pseudo-labels",
+            str(seek_dir), "--out", str(tmp_path / "new")]
+    cases = [(["--frames", "000007"], "16th score column"), (["--frames", "000008"], "000008.txt"),
+             (["--frames", "000007", "--novel", "Truck"], "--novel"),
+             (["--frames", "000007", "--min-score", "nan"], "--min-score")]
+    for extra, msg in cases:
+        assert main([*base, *extra]) == 1, extra
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and msg in err and "Traceback" not in err, err
+    assert not (tmp_path / "new").exists()
