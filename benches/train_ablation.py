@@ -13,7 +13,9 @@ Rows, all on synthetic nuScenes-like frames, Setting 1, the `quick` preset sized
 * ``full``: + density simulator (the full method);
 * ``ref``: the full method with the ``reference`` presets (the authors' code: seeker,
   bank reset every epoch, one-sided heading noise, p_drop 0.5, EMA threshold only): a
-  fresh run.
+  fresh run;
+* ``gts``: the full method with GT sampling of the base classes (the "GT Sampling" row of
+  the paper's Table 5): a fresh run (GT sampling acts from the first epoch).
 
 ``seeker``, ``st``, ``geo`` and ``full`` share their first ``warmup_epochs`` epochs (seeker labels only; the
 options that differ act only after the warm-up), so they are trained once (``warm``,
@@ -44,8 +46,9 @@ ROWS = {
     "geo": ("+ geometry simulator", ["density_sim=false"]),
     "full": ("+ density simulator (full method)", []),
     "ref": ("full method, `reference` presets", ["preset=reference", "base_precision=null"]),
+    "gts": ("full method + GT sampling of base classes", ["gt_sampling=true"]),
 }
-FRESH = ("base", "ref")  # rows that do not share the warm-up
+FRESH = ("base", "ref", "gts")  # rows that do not share the warm-up
 
 
 def fnp_train(out: Path, sets: list[str], resume: bool) -> float:
