@@ -35,6 +35,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("fnp.commands.eval", "evaluate results (KITTI AP / AOS, nuScenes mAP / NDS)"),
     "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),
     "predict": ("fnp.commands.predict", "run a trained detector on frames and write result files"),
+    "relabel": ("fnp.commands.relabel",
+                "one self-training round through files (EMA threshold, merge, memory bank) for an "
+                "external detector's predictions"),
 }  # fmt: skip
 
 
