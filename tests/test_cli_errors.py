@@ -326,3 +326,57 @@ def test_subprocess_corrupt_calib_in_eval(kitti, predictions):
     r = _fnp("eval", str(predictions), str(kitti))
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     assert str(bad) in error_line("eval", r.returncode, r.stderr)
+
+
+# ---- any damage to a real info file: success or one line naming it ----------------------------
+
+_JUNK = [None, "x", 0, -1, 50, 7.5, 1e300, float("nan"), [], {}, [1, 2], [[1, 2], [3]], True, 10**30]
+
+
+def _paths(o, p=()):
+    yield p
+    if isinstance(o, dict):
+        for k, v in o.items():
+            yield from _paths(v, (*p, k))
+    elif isinstance(o, list):
+        for i, v in enumerate(o[:3]):
+            yield from _paths(v, (*p, i))
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+def test_seek_any_damaged_info_entry(tmp_path_factory):
+    """Property: replace or delete any one node of the real info JSON (types, NaN, huge
+    numbers, ragged lists, out-of-range labels): ``fnp seek --nuscenes`` either works or
+    exits 1 with one line naming the info file, never with another exception."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    base = json.loads(INFO.with_suffix(".json").read_text())
+    nodes = [p for p in _paths(base) if p]
+    d = tmp_path_factory.mktemp("info")
+    (d / "samples").symlink_to(INFO.parent / "samples")
+    info = d / "info.json"
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(i=st.integers(0, len(nodes) - 1), delete=st.booleans(), junk=st.sampled_from(_JUNK))
+    def check(i, delete, junk):
+        doc = json.loads(json.dumps(base))
+        *head, last = nodes[i]
+        parent = doc
+        for k in head:
+            parent = parent[k]
+        if delete and isinstance(parent, dict):
+            del parent[last]
+        else:
+            parent[last] = junk
+        info.write_text(json.dumps(doc))
+        import contextlib
+        import io
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out")])
+        if rc != 0:
+            assert str(info) in error_line("seek", rc, err.getvalue())
+
+    check()

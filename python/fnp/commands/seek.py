@@ -34,7 +34,8 @@ import json
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -116,6 +117,15 @@ def _runner(args: argparse.Namespace) -> tuple[Callable[..., Any], Any, set[str]
     return seek, (with_gt2d(seeker_cfg) if args.gt2d else seeker_cfg), known
 
 
+@contextmanager
+def _frame_context(where: str) -> Iterator[None]:
+    """Prefix a ValueError of the seeker (bad values read from a file) with the frame."""
+    try:
+        yield
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from e
+
+
 def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
     import numpy as np
 
@@ -145,14 +155,15 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
             else:
                 keep.append(i)
         names = [lab.names[i] for i in keep]
-        res = fn(
-            fr.points,
-            lab.boxes2d[keep].reshape(-1, 4),
-            fr.calib,
-            labels=names,
-            scores=None if lab.scores is None else lab.scores[keep],
-            config=cfg,
-        )
+        with _frame_context(f"frame {fid}"):
+            res = fn(
+                fr.points,
+                lab.boxes2d[keep].reshape(-1, 4),
+                fr.calib,
+                labels=names,
+                scores=None if lab.scores is None else lab.scores[keep],
+                config=cfg,
+            )
         tally.add(res.valid.tolist(), res.reason)
         v = np.nonzero(res.valid)[0]
         lines = kitti.format_label_lines(
@@ -186,14 +197,15 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> _Tally:
             else:
                 keep.append(i)
         names = [nuscenes.CLASSES[int(cb.labels[i])] for i in keep]
-        res = fn(
-            fr.points,
-            cb.boxes2d[keep].reshape(-1, 4),
-            fr.cameras,
-            labels=names,
-            cameras=cb.camera[keep],
-            config=cfg,
-        )
+        with _frame_context(f"{info_path}: sample {index}"):
+            res = fn(
+                fr.points,
+                cb.boxes2d[keep].reshape(-1, 4),
+                fr.cameras,
+                labels=names,
+                cameras=cb.camera[keep],
+                config=cfg,
+            )
         tally.add(res.valid.tolist(), res.reason)
         doc = {
             "token": fr.token,

@@ -308,9 +308,24 @@ def load_info_frame(
     ip = Path(info_path)
     try:
         return _load_info_frame(ip, index, data_root)
-    except (KeyError, TypeError, AttributeError) as e:
+    except (KeyError, TypeError, AttributeError, OverflowError) as e:
         what = f"missing key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
         raise ValueError(f"{ip}: sample {index}: malformed info entry ({what})") from e
+    except ValueError as e:
+        if str(ip) in str(e):
+            raise
+        # numpy's own ("setting an array element with a sequence") or a calib check:
+        # say which info file and sample it came from
+        raise ValueError(f"{ip}: sample {index}: {e}") from e
+
+
+def _check_labels(ip: Path, index: int, what: str, labels: NDArray[np.int64]) -> None:
+    """Class indices must be -1 (ignore) or index `CLASSES`; anything else is a corrupt file."""
+    bad = (labels < -1) | (labels >= len(CLASSES))
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{ip}: sample {index}: {what} row {row}: bbox_label_3d {int(labels[row])} "
+                         f"is not -1 or a class index 0..{len(CLASSES) - 1}")  # fmt: skip
 
 
 def _load_info_frame(ip: Path, index: int, data_root: StrPath | None) -> NuScenesFrame:
@@ -339,6 +354,7 @@ def _load_info_frame(ip: Path, index: int, data_root: StrPath | None) -> NuScene
     inst = d.get("instances", [])
     boxes = np.array([i["bbox_3d"] for i in inst], dtype=np.float64).reshape(-1, 7)
     labels = np.array([i["bbox_label_3d"] for i in inst], dtype=np.int64)
+    _check_labels(ip, index, "instances", labels)
     n_lidar = np.array([i.get("num_lidar_pts", -1) for i in inst], dtype=np.int64)
     n_radar = np.array([i.get("num_radar_pts", -1) for i in inst], dtype=np.int64)
     vel = np.array([i.get("velocity", [np.nan, np.nan]) for i in inst], dtype=np.float64).reshape(
@@ -351,6 +367,7 @@ def _load_info_frame(ip: Path, index: int, data_root: StrPath | None) -> NuScene
     if rows:
         b3c = np.array([ci["bbox_3d"] for _, ci in rows], dtype=np.float64).reshape(-1, 7)
         lab_c = np.array([ci["bbox_label_3d"] for _, ci in rows], dtype=np.int64)
+        _check_labels(ip, index, "cam_instances", lab_c)
         cam_idx = np.array([c for c, _ in rows], dtype=np.int64)
         cam_boxes = NuScenesCameraBoxes(
             boxes2d=np.array([ci["bbox"] for _, ci in rows], dtype=np.float64).reshape(-1, 4),
