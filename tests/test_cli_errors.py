@@ -380,3 +380,47 @@ def test_seek_any_damaged_info_entry(tmp_path_factory):
             assert str(info) in error_line("seek", rc, err.getvalue())
 
     check()
+
+
+_TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-300", "99999999999",
+           "Car", "DontCare", "3.5"]  # fmt: skip
+
+
+@needs_data
+@pytest.mark.parametrize("folder", ["calib", "label_2"])
+def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
+    """Property: replace up to three whitespace-separated tokens of the real calib or
+    label file with junk (NaN, inf, huge, empty, words): ``fnp seek`` either works
+    or exits 1 with one line naming the damaged file, never another exception."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    real = (KITTI / folder / f"{FRAME}.txt").read_text().splitlines()
+    rows = [line.split(" ") for line in real]
+    cells = [(r, c) for r, row in enumerate(rows) for c in range(len(row))]
+    d = tmp_path_factory.mktemp("kitti")
+    split = d / "training"
+    for f, ext in FOLDERS.items():
+        (split / f).mkdir(parents=True)
+        if f != folder:
+            (split / f / f"{FRAME}{ext}").symlink_to(KITTI / f / f"{FRAME}{ext}")
+    bad = split / folder / f"{FRAME}.txt"
+
+    @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(edits=st.lists(st.tuples(st.sampled_from(cells), st.sampled_from(_TOKENS)),
+                          min_size=1, max_size=3))  # fmt: skip
+    def check(edits):
+        doc = [list(row) for row in rows]
+        for (r, c), tok in edits:
+            doc[r][c] = tok
+        bad.write_text("\n".join(" ".join(row) for row in doc) + "\n")
+        import contextlib
+        import io
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(["seek", str(d), "--out", str(d / "out")])
+        if rc != 0:
+            assert str(bad) in error_line("seek", rc, err.getvalue())
+
+    check()

@@ -105,7 +105,11 @@ class Calib:
     def from_kitti(cls, path: str | PathLike[str], width: int, height: int) -> Calib:
         """Read a KITTI object calib file; projects like ``P2 @ R0_rect @ Tr_velo_to_cam``."""
         c = read_kitti_calib(path)
-        return cls.from_projection(c["P2"], c["R0_rect"] @ c["Tr_velo_to_cam"], width, height, "image_2")
+        try:
+            return cls.from_projection(c["P2"], c["R0_rect"] @ c["Tr_velo_to_cam"], width, height,
+                                       "image_2")  # fmt: skip
+        except ValueError as e:  # a singular or non-pinhole matrix: say which file holds it
+            raise ValueError(f"{path}: {e}") from e
 
     @property
     def cam_to_lidar(self) -> NDArray[np.float64]:
@@ -132,6 +136,9 @@ def read_kitti_calib(path: str | PathLike[str]) -> dict[str, NDArray[np.float64]
             raw[key.strip()] = np.array(vals.split(), dtype=np.float64)
         except ValueError as e:
             raise ValueError(f"{path}:{lineno}: {key.strip()}: {e}") from None
+        if not np.isfinite(raw[key.strip()]).all():
+            # NaN would flow into every converted box (and be zeroed by fnp eval)
+            raise ValueError(f"{path}:{lineno}: {key.strip()}: non-finite value in {vals.strip()!r}")
     need = {"P2": 12, "R0_rect": 9, "Tr_velo_to_cam": 12}
     for key, n in need.items():
         if key not in raw or raw[key].size != n:

@@ -155,7 +155,8 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> _Tally:
             else:
                 keep.append(i)
         names = [lab.names[i] for i in keep]
-        with _frame_context(f"frame {fid}"):
+        with _frame_context(f"frame {fid} ({split / 'label_2' / f'{fid}.txt'}, "
+                            f"{split / 'calib' / f'{fid}.txt'})"):  # fmt: skip
             res = fn(
                 fr.points,
                 lab.boxes2d[keep].reshape(-1, 4),
