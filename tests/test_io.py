@@ -316,3 +316,39 @@ def test_ensure_dir(tmp_path):
     assert e.value.filename == str(f)
     with pytest.raises(NotADirectoryError):
         fio.ensure_dir(f / "sub")
+
+
+def test_load_npz_errors_name_the_file(tmp_path):
+    import numpy as np
+
+    good = tmp_path / "good.npz"
+    with open(good, "wb") as f:
+        np.savez(f, a=np.arange(3), b=np.zeros(2))
+    assert fio.load_npz(good, ["a"])["a"].tolist() == [0, 1, 2]
+    data = good.read_bytes()
+    cases = {
+        "garbage.npz": (b"not a zip", "truncated or corrupt"),
+        "truncated.npz": (data[: len(data) // 2], "truncated or corrupt"),
+        "empty.npz": (b"", "truncated or corrupt"),
+    }
+    for name, (blob, want) in cases.items():
+        (tmp_path / name).write_bytes(blob)
+        with pytest.raises(ValueError, match=want) as e:
+            fio.load_npz(tmp_path / name, ["a"], "not a valid frame cache file")
+        assert str(e.value).startswith(f"{tmp_path / name}: not a valid frame cache file")
+    with pytest.raises(ValueError, match=r"missing arrays \['c', 'd'\]"):
+        fio.load_npz(good, ["a", "c", "d"])
+    obj = tmp_path / "obj.npz"
+    with open(obj, "wb") as f:
+        np.savez(f, a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(ValueError, match="allow_pickle"):
+        fio.load_npz(obj, ["a"])
+    npy = tmp_path / "one.npy"
+    np.save(npy, np.zeros(2))
+    with pytest.raises(ValueError, match="not an .npz archive"):
+        fio.load_npz(npy, ["a"])
+    with pytest.raises(IsADirectoryError):
+        fio.load_npz(tmp_path, ["a"])
+    with pytest.raises(FileNotFoundError) as e:
+        fio.load_npz(tmp_path / "nope.npz", ["a"])
+    assert e.value.filename == str(tmp_path / "nope.npz")

@@ -44,15 +44,19 @@ import secrets
 import socket
 import stat
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_writer",
     "ensure_dir",
+    "load_npz",
     "read_text",
     "temporary_name",
 ]
@@ -332,3 +336,41 @@ def ensure_dir(path: str | os.PathLike[str], what: str = "output folder") -> Pat
         raise NotADirectoryError(errno.ENOTDIR, f"{what} is an existing file, not a folder", str(p))
     p.mkdir(parents=True, exist_ok=True)
     return p
+
+
+def load_npz(path: str | os.PathLike[str], names: Iterable[str], what: str = "") -> dict[str, NDArray[Any]]:
+    """The arrays ``names`` of the ``.npz`` file ``path``, read without pickle.
+
+    Every failure is a `ValueError` starting with the path (and ``what``, e.g.
+    ``"not a valid fnp.MemoryBank file"``): not a zip, truncated, a bad CRC, a
+    missing member (all missing ones are listed), an object array (refused: it
+    would need unpickling), a member declaring more data than fits in memory.
+    ``FileNotFoundError`` / ``IsADirectoryError`` name the path.
+
+    numpy raises `zipfile.BadZipFile`, `KeyError`, `EOFError`, `MemoryError` or
+    `ValueError` for these, most without the file name.
+    """
+    import zipfile
+
+    import numpy as np
+
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(errno.ENOENT, "no such file", str(p))
+    if p.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "is a directory, not an .npz file", str(p))
+    head = f"{p}: {what}" if what else f"{p}: not a valid .npz file"
+    wanted = list(names)
+    try:
+        z = np.load(p, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with z:
+            missing = [n for n in wanted if n not in z.files]
+            if missing:
+                raise ValueError(f"missing arrays {missing}")
+            return {n: z[n] for n in wanted}
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError) as e:
+        raise ValueError(f"{head} (truncated or corrupt?): {e}") from e
+    except MemoryError as e:
+        raise ValueError(f"{head}: an array declares more data than fits in memory") from e

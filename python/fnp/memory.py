@@ -52,7 +52,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import zipfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -65,7 +64,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.boxes import as_boxes, iou_bev_matrix, nonempty
 from fnp.config import dataclass_from_json
-from fnp.io import atomic_writer
+from fnp.io import atomic_writer, load_npz
 
 __all__ = [
     "BANK_FORMAT",
@@ -594,23 +593,9 @@ class MemoryBank:
         path = Path(path)
         if not path.exists():
             raise FileNotFoundError(f"no memory bank file at {path}")
-        if path.is_dir():
-            raise IsADirectoryError(f"{path}: is a directory, not a memory bank file")
-        what = f"{path}: not a valid {BANK_FORMAT} file"
-        try:
-            z = np.load(path, allow_pickle=False)
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise ValueError("a single .npy array, not an .npz archive")
-            with z:
-                names = set(z.files)
-                missing = {"header", *_SCHEMA} - names
-                if missing:
-                    raise ValueError(f"missing arrays {sorted(missing)}")
-                data = {n: z[n] for n in ("header", *_SCHEMA)}
-        except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError) as e:
-            raise ValueError(f"{what} (truncated or corrupt?): {e}") from e
-        except MemoryError as e:  # a member whose header declares a huge shape
-            raise ValueError(f"{what}: an array declares more data than fits in memory") from e
+        what = f"not a valid {BANK_FORMAT} file"
+        data = load_npz(path, ("header", *_SCHEMA), what)
+        what = f"{path}: {what}"
         try:
             return cls._from_arrays(data)
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
