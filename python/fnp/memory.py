@@ -1,12 +1,12 @@
 """Memory bank Q of the Remote Propagator, and the training-time label merge.
 
-The bank is a class-wise, fixed-capacity queue of objects (paper §3.3). Each
+The bank is a class-wise, fixed-capacity queue of objects (paper §4.3). Each
 object keeps its box, its points **in the box frame** (translated to the box
 centre, rotated by -heading, every channel kept), its class, confidence,
 source and frame id. The geometry simulator (`fnp.simulate`) pastes them into
 other frames.
 
-Where this module departs from the authors' code (REFERENCE §3.5, §8 items 13
+Where this module departs from the authors' code (docs/reference.md §3.5, §8 items 13
 and 15), the `fixed` preset is the default and `reference` reproduces the code:
 
 * lifetime: one bank per process, kept across epochs. ``BankConfig.reference()``
@@ -696,7 +696,7 @@ class MemoryBank:
 
 
 # ---------------------------------------------------------------------------
-# Merging seeker and detector pseudo-labels (REFERENCE §3.4, §8 item 15)
+# Merging seeker and detector pseudo-labels (docs/reference.md §3.4, §8 item 15)
 # ---------------------------------------------------------------------------
 
 

@@ -1,4 +1,4 @@
-"""Geometry and density simulators of the Remote Propagator (paper §3.3).
+"""Geometry and density simulators of the Remote Propagator (paper §4.3).
 
 Every training frame gets up to ``n_paste`` objects from the memory bank
 (`fnp.MemoryBank`), each moved, turned, optionally thinned and pasted:
@@ -17,7 +17,7 @@ Every training frame gets up to ``n_paste`` objects from the memory bank
    removed (as GT sampling does), and the object's points are rotated and
    translated there.
 
-Presets (REFERENCE §3.6-3.7, §8 items 9-12): ``fixed()`` is the product
+Presets (docs/reference.md §3.6-3.7, §8 items 9-12): ``fixed()`` is the product
 default, ``reference()`` reproduces the authors' code:
 
 =====================  ===============================  ===============================
