@@ -352,3 +352,39 @@ def test_load_npz_errors_name_the_file(tmp_path):
     with pytest.raises(FileNotFoundError) as e:
         fio.load_npz(tmp_path / "nope.npz", ["a"])
     assert e.value.filename == str(tmp_path / "nope.npz")
+
+
+def test_writing_many_files_into_one_folder_lists_it_rarely(tmp_path, monkeypatch):
+    # one listing per write made writing a KITTI split (7481 files) O(n^2): the
+    # listing is now refreshed only when 100x older than it took, ~1 % of the time
+    spent = []
+    real = os.scandir
+
+    def timed(path):
+        t = time.perf_counter()
+        out = list(real(path))
+        spent.append(time.perf_counter() - t)
+        return iter(out)
+
+    monkeypatch.setattr(os, "scandir", timed)
+    # without fsync (this disk's ~10 ms would hide the listing) writes are fast, so
+    # one listing per write would be most of the time
+    monkeypatch.setattr(os, "fsync", lambda fd: None)
+    n = 300
+    t0 = time.perf_counter()
+    for i in range(n):
+        atomic_write_text(tmp_path / f"{i:06d}.txt", "x")
+    total = time.perf_counter() - t0
+    assert len(spent) <= n // 10, (len(spent), sum(spent), total)
+    assert sum(spent) <= 0.05 * total
+    assert len(list(tmp_path.iterdir())) == n
+
+
+def test_a_writer_dying_after_the_listing_is_still_cleaned(tmp_path):
+    p = tmp_path / "bank.npz"
+    atomic_write_bytes(p, b"1")  # lists the folder
+    dead = tmp_path / f".bank.npz.{HOST}.{_dead_pid()}.0badc0de.fnp-tmp"
+    dead.write_bytes(b"\\0")
+    time.sleep(0.05)
+    atomic_write_bytes(p, b"2")
+    assert _names(tmp_path) == ["bank.npz"]

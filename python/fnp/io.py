@@ -21,7 +21,9 @@ matter:
 * temporaries are named ``.<name>.<host>.<pid>.<random>.fnp-tmp``. Before each
   write, those of the same target left by a process of this host that no
   longer runs (killed, or a zombie) are removed, so repeated crashes do not
-  fill the disk; those of another host (a shared network folder) are removed
+  fill the disk (the folder's listing is cached per process and refreshed once it
+  is 100x older than listing took, so writing n files into one folder stays
+  O(n)); those of another host (a shared network folder) are removed
   only once they are a day old, since their writer may still be running. A
   target name too long to take these fields (over 160 bytes) is shortened in
   the temporary's name and tagged with a hash of the full name;
@@ -43,6 +45,7 @@ import re
 import secrets
 import socket
 import stat
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -105,34 +108,59 @@ def _pid_alive(pid: int) -> bool:
     return state not in (b"Z", b"X")
 
 
-def _clean_stale(target: Path) -> None:
-    """Remove the temporaries of ``target`` whose writer is gone (see module docstring)."""
-    prefix = _prefix(target)
+# Listing the folder on every write would make writing n result files into one
+# folder O(n^2) (a KITTI split is 7481 files). So each folder's listing of
+# temporaries is kept, per process, and listed again only once it is older than
+# `_RELIST_FACTOR` times what the listing took: listing then costs at most ~1 % of
+# the time spent writing, and a writer that died meanwhile is still seen soon
+# (in a small folder, within milliseconds).
+_RELIST_FACTOR = 100.0
+_LISTINGS: dict[str, tuple[float, float, dict[str, list[tuple[str, str, int]]]]] = {}
+_LISTINGS_LOCK = threading.Lock()
+
+
+def _list_temporaries(folder: Path) -> dict[str, list[tuple[str, str, int]]]:
+    """{temporary prefix ``.<name>.``: [(path, host, pid)]} of the fnp temporaries in ``folder``."""
+    found: dict[str, list[tuple[str, str, int]]] = {}
     try:
-        entries = list(os.scandir(target.parent))
+        entries = list(os.scandir(folder))
     except OSError:
-        return
-    host, me = _host()[:40], os.getpid()
+        return found
     for e in entries:
         name = e.name
-        if not (name.startswith(prefix) and name.endswith(_SUFFIX)):
+        if not (name.startswith(".") and name.endswith(_SUFFIX)):
             continue
-        # exactly host.pid.hex: a longer remainder belongs to a target whose
-        # name merely starts with ours (".a." is a prefix of ".a.b.")
-        fields = name[len(prefix) : -len(_SUFFIX)].split(".")
-        if len(fields) != 3 or not fields[1].isdigit():
+        # .<target name>.<host>.<pid>.<hex>.fnp-tmp; the target name may hold dots
+        parts = name[: -len(_SUFFIX)].rsplit(".", 3)
+        if len(parts) != 4 or not parts[2].isdigit() or len(parts[0]) < 2:
             continue
-        tmp_host, pid = fields[0], int(fields[1])
+        found.setdefault(parts[0] + ".", []).append((e.path, parts[1], int(parts[2])))
+    return found
+
+
+def _clean_stale(target: Path) -> None:
+    """Remove the temporaries of ``target`` whose writer is gone (see module docstring)."""
+    key = os.path.abspath(target.parent)
+    now = time.monotonic()
+    with _LISTINGS_LOCK:
+        listed = _LISTINGS.get(key)
+        if listed is None or now - listed[0] > _RELIST_FACTOR * listed[1]:
+            found = _list_temporaries(target.parent)
+            listed = (time.monotonic(), time.monotonic() - now, found)
+            _LISTINGS[key] = listed
+        mine = listed[2].pop(_prefix(target), [])
+    host, me = _host()[:40], os.getpid()
+    for path, tmp_host, pid in mine:
         if tmp_host == host:
             stale = pid != me and not _pid_alive(pid)
         else:
             try:
-                stale = time.time() - e.stat(follow_symlinks=False).st_mtime > FOREIGN_STALE_S
+                stale = time.time() - os.lstat(path).st_mtime > FOREIGN_STALE_S
             except OSError:
                 stale = False
         if stale:
             with contextlib.suppress(OSError):
-                os.unlink(e.path)
+                os.unlink(path)
 
 
 def _resolve(path: str | os.PathLike[str]) -> Path:
