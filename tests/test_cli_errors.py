@@ -426,3 +426,31 @@ def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
             assert str(bad) in error_line("seek", rc, err.getvalue())
 
     check()
+
+
+# ---- resuming over damaged results of an earlier run ------------------------------------------
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("damage", ["torn", "old version", "not an object"])
+def test_seek_resume_over_a_damaged_sample_result(tmp_path, capsys, damage):
+    out = tmp_path / "out"
+    argv = ["seek", "--nuscenes", str(INFO.with_suffix(".json")), "--out", str(out)]
+    rc, _, err = run(capsys, *argv)
+    assert rc == 0, err
+    (doc,) = [p for p in out.glob("*.json") if p.name not in ("seek_run.json", "results_nusc.json")]
+    text = doc.read_text()
+    doc.write_text({"torn": text[: len(text) // 2], "old version": '{"token": "t", "valid": []}',
+                    "not an object": "[1, 2]"}[damage])  # fmt: skip
+    msg = error_line("seek", *run(capsys, *argv)[::2])  # the sample is resumed: its file is read back
+    assert str(doc) in msg and "--overwrite" in msg, msg
+    rc, _, err = run(capsys, *argv, "--overwrite")
+    assert rc == 0, err
+
+
+def test_read_scores_names_a_bad_record(tmp_path):
+    from fnp.commands.seek import SCORES_FILE, read_scores
+
+    (tmp_path / SCORES_FILE).write_text('{"frame": "000000", "labels": []}\n{"labels": []}\n{"frame": 1}\n')
+    with pytest.raises(ValueError, match=rf"{SCORES_FILE}:2: not a {SCORES_FILE} record"):
+        read_scores(tmp_path)

@@ -73,7 +73,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text, ensure_dir
+from fnp.io import atomic_write_text, ensure_dir, read_text
 from fnp.progress import progress
 
 __all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
@@ -139,8 +139,27 @@ def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
             if lineno == len(lines):
                 break  # torn last line
             raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
         recs[str(rec["frame"])] = rec
     return recs
+
+
+_DOC_KEYS = ("token", "valid", "labels", "boxes", "ranking_scores", "lidar2ego", "ego2global")
+
+
+def _read_doc(p: Path) -> dict[str, Any]:
+    """A per-sample result written earlier (resume): a ValueError naming the file when it
+    is torn, corrupt or from another version, instead of a KeyError later."""
+    try:
+        doc = json.loads(read_text(p))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON (truncated or corrupt? rerun with --overwrite): {e}") from None
+    missing = [k for k in _DOC_KEYS if k not in doc] if isinstance(doc, dict) else list(_DOC_KEYS)
+    if missing:
+        raise ValueError(f"{p}: not an fnp seek result of this version (missing {missing}); "
+                         "rerun with --overwrite")  # fmt: skip
+    return doc
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -597,7 +616,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     import numpy as np
 
     from fnp.data import nuscenes
-    from fnp.data.infos import read_nuscenes_infos
+    from fnp.data.infos import malformed_entries, read_nuscenes_infos
     from fnp.data.prefetch import WriteBehind, prefetch
 
     if args.frames or args.split:
@@ -635,7 +654,8 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     tally.resumed = len(samples) - len(todo)
 
     def load(s: Any) -> Any:
-        return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
+        with malformed_entries(info_path, f"sample {s.index}"):
+            return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
 
     with WriteBehind(depth=16) as writer:
         for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
@@ -665,7 +685,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
             writer.submit(atomic_write_text, out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
 
-    docs = (json.loads((out / f"{stem[s.token]}.json").read_text()) for s in samples)
+    docs = (_read_doc(out / f"{stem[s.token]}.json") for s in samples)
     write_nusc_results(out, docs, tally)
     return tally
 

@@ -26,9 +26,10 @@ info files you made or trust. JSON infos run nothing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import pickle
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -132,6 +133,23 @@ def info_format(info: Any, path: StrPath = "<info>") -> str:
     )
 
 
+@contextlib.contextmanager
+def malformed_entries(path: StrPath, where: str = "") -> Iterator[None]:
+    """Turn what a malformed entry makes the readers raise (a missing key, a wrong
+    type, a ragged or overflowing array) into a ValueError naming the file (and
+    ``where``, e.g. ``"sample 3"``)."""
+    head = f"{path}: {where}: " if where else f"{path}: "
+    try:
+        yield
+    except (KeyError, TypeError, AttributeError, IndexError, OverflowError) as e:
+        what = f"missing key {e}" if isinstance(e, KeyError) else f"{type(e).__name__}: {e}"
+        raise ValueError(f"{head}malformed info entry ({what})") from e
+    except ValueError as e:
+        if str(path) in str(e):
+            raise
+        raise ValueError(f"{head}{e}") from e
+
+
 def read_kitti_infos(path: StrPath, info: Any = None) -> list[KittiInfo]:
     """Every frame of a KITTI info file (OpenPCDet, mmdetection3d v1.x or 0.x) as
     `fnp.data.kitti.KittiInfo` records, GT boxes converted to fnp's LiDAR layout.
@@ -143,13 +161,14 @@ def read_kitti_infos(path: StrPath, info: Any = None) -> list[KittiInfo]:
 
     p = Path(path)
     obj = load_info_file(p) if info is None else info
-    fmt = info_format(obj, p)
-    if fmt == "openpcdet-kitti":
-        return openpcdet.kitti_infos(obj, p)
-    if fmt == "mmdet3d-v1-kitti":
-        return mmdet3d.kitti_infos_v1(obj, p)
-    if fmt == "mmdet3d-v0-kitti":
-        return mmdet3d.kitti_infos_v0(obj, p)
+    with malformed_entries(p):
+        fmt = info_format(obj, p)
+        if fmt == "openpcdet-kitti":
+            return openpcdet.kitti_infos(obj, p)
+        if fmt == "mmdet3d-v1-kitti":
+            return mmdet3d.kitti_infos_v1(obj, p)
+        if fmt == "mmdet3d-v0-kitti":
+            return mmdet3d.kitti_infos_v0(obj, p)
     raise ValueError(f"{p}: a {fmt} info file, expected a KITTI one")
 
 
@@ -178,13 +197,14 @@ def read_nuscenes_infos(
     p = Path(path)
     root = Path(data_root) if data_root is not None else p.parent
     obj = load_info_file(p) if info is None else info
-    fmt = info_format(obj, p)
-    if fmt == "mmdet3d-v1-nuscenes":
-        return mmdet3d.nuscenes_infos_v1(obj, p, root)
-    if fmt == "mmdet3d-v0-nuscenes":
-        return mmdet3d.nuscenes_infos_v0(obj, p, root, legacy_boxes)
-    if fmt == "openpcdet-nuscenes":
-        return openpcdet.nuscenes_infos(obj, p, root)
+    with malformed_entries(p):
+        fmt = info_format(obj, p)
+        if fmt == "mmdet3d-v1-nuscenes":
+            return mmdet3d.nuscenes_infos_v1(obj, p, root)
+        if fmt == "mmdet3d-v0-nuscenes":
+            return mmdet3d.nuscenes_infos_v0(obj, p, root, legacy_boxes)
+        if fmt == "openpcdet-nuscenes":
+            return openpcdet.nuscenes_infos(obj, p, root)
     raise ValueError(
         f"{p}: a {fmt} info file, expected a nuScenes one"
         + (" (for KITTI run fnp seek KITTI_DIR)" if fmt.endswith("kitti") else "")
