@@ -328,3 +328,129 @@ def test_subprocess_corrupt_calib_in_eval(kitti, predictions):
     r = _fnp("eval", str(predictions), str(kitti))
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     assert str(bad) in error_line("eval", r.returncode, r.stderr)
+
+
+# ---- any damage to a real info file: success or one line naming it ----------------------------
+
+_JUNK = [None, "x", 0, -1, 50, 7.5, 1e300, float("nan"), [], {}, [1, 2], [[1, 2], [3]], True, 10**30]
+
+
+def _paths(o, p=()):
+    yield p
+    if isinstance(o, dict):
+        for k, v in o.items():
+            yield from _paths(v, (*p, k))
+    elif isinstance(o, list):
+        for i, v in enumerate(o[:3]):
+            yield from _paths(v, (*p, i))
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+def test_seek_any_damaged_info_entry(tmp_path_factory):
+    """Property: replace or delete any one node of the real info JSON (types, NaN, huge
+    numbers, ragged lists, out-of-range labels): ``fnp seek --nuscenes`` either works or
+    exits 1 with one line naming the info file, never with another exception."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    base = json.loads(INFO.with_suffix(".json").read_text())
+    nodes = [p for p in _paths(base) if p]
+    d = tmp_path_factory.mktemp("info")
+    (d / "samples").symlink_to(INFO.parent / "samples")
+    info = d / "info.json"
+
+    @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(i=st.integers(0, len(nodes) - 1), delete=st.booleans(), junk=st.sampled_from(_JUNK))
+    def check(i, delete, junk):
+        doc = json.loads(json.dumps(base))
+        *head, last = nodes[i]
+        parent = doc
+        for k in head:
+            parent = parent[k]
+        if delete and isinstance(parent, dict):
+            del parent[last]
+        else:
+            parent[last] = junk
+        info.write_text(json.dumps(doc))
+        import contextlib
+        import io
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out")])
+        if rc != 0:
+            assert str(info) in error_line("seek", rc, err.getvalue())
+
+    check()
+
+
+_TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-300", "99999999999",
+           "Car", "DontCare", "3.5"]  # fmt: skip
+
+
+@needs_data
+@pytest.mark.parametrize("folder", ["calib", "label_2"])
+def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
+    """Property: replace up to three whitespace-separated tokens of the real calib or
+    label file with junk (NaN, inf, huge, empty, words): ``fnp seek`` either works
+    or exits 1 with one line naming the damaged file, never another exception."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    real = (KITTI / folder / f"{FRAME}.txt").read_text().splitlines()
+    rows = [line.split(" ") for line in real]
+    cells = [(r, c) for r, row in enumerate(rows) for c in range(len(row))]
+    d = tmp_path_factory.mktemp("kitti")
+    split = d / "training"
+    for f, ext in FOLDERS.items():
+        (split / f).mkdir(parents=True)
+        if f != folder:
+            (split / f / f"{FRAME}{ext}").symlink_to(KITTI / f / f"{FRAME}{ext}")
+    bad = split / folder / f"{FRAME}.txt"
+
+    @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(edits=st.lists(st.tuples(st.sampled_from(cells), st.sampled_from(_TOKENS)),
+                          min_size=1, max_size=3))  # fmt: skip
+    def check(edits):
+        doc = [list(row) for row in rows]
+        for (r, c), tok in edits:
+            doc[r][c] = tok
+        bad.write_text("\n".join(" ".join(row) for row in doc) + "\n")
+        import contextlib
+        import io
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(["seek", str(d), "--out", str(d / "out")])
+        if rc != 0:
+            assert str(bad) in error_line("seek", rc, err.getvalue())
+
+    check()
+
+
+# ---- resuming over damaged results of an earlier run ------------------------------------------
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("damage", ["torn", "old version", "not an object"])
+def test_seek_resume_over_a_damaged_sample_result(tmp_path, capsys, damage):
+    out = tmp_path / "out"
+    argv = ["seek", "--nuscenes", str(INFO.with_suffix(".json")), "--out", str(out)]
+    rc, _, err = run(capsys, *argv)
+    assert rc == 0, err
+    (doc,) = [p for p in out.glob("*.json") if p.name not in ("seek_run.json", "results_nusc.json")]
+    text = doc.read_text()
+    doc.write_text({"torn": text[: len(text) // 2], "old version": '{"token": "t", "valid": []}',
+                    "not an object": "[1, 2]"}[damage])  # fmt: skip
+    msg = error_line("seek", *run(capsys, *argv)[::2])  # the sample is resumed: its file is read back
+    assert str(doc) in msg and "--overwrite" in msg, msg
+    rc, _, err = run(capsys, *argv, "--overwrite")
+    assert rc == 0, err
+
+
+def test_read_scores_names_a_bad_record(tmp_path):
+    from fnp.commands.seek import SCORES_FILE, read_scores
+
+    (tmp_path / SCORES_FILE).write_text('{"frame": "000000", "labels": []}\n{"labels": []}\n{"frame": 1}\n')
+    with pytest.raises(ValueError, match=rf"{SCORES_FILE}:2: not a {SCORES_FILE} record"):
+        read_scores(tmp_path)

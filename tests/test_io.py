@@ -316,3 +316,75 @@ def test_ensure_dir(tmp_path):
     assert e.value.filename == str(f)
     with pytest.raises(NotADirectoryError):
         fio.ensure_dir(f / "sub")
+
+
+def test_load_npz_errors_name_the_file(tmp_path):
+    import numpy as np
+
+    good = tmp_path / "good.npz"
+    with open(good, "wb") as f:
+        np.savez(f, a=np.arange(3), b=np.zeros(2))
+    assert fio.load_npz(good, ["a"])["a"].tolist() == [0, 1, 2]
+    data = good.read_bytes()
+    cases = {
+        "garbage.npz": (b"not a zip", "truncated or corrupt"),
+        "truncated.npz": (data[: len(data) // 2], "truncated or corrupt"),
+        "empty.npz": (b"", "truncated or corrupt"),
+    }
+    for name, (blob, want) in cases.items():
+        (tmp_path / name).write_bytes(blob)
+        with pytest.raises(ValueError, match=want) as e:
+            fio.load_npz(tmp_path / name, ["a"], "not a valid frame cache file")
+        assert str(e.value).startswith(f"{tmp_path / name}: not a valid frame cache file")
+    with pytest.raises(ValueError, match=r"missing arrays \['c', 'd'\]"):
+        fio.load_npz(good, ["a", "c", "d"])
+    obj = tmp_path / "obj.npz"
+    with open(obj, "wb") as f:
+        np.savez(f, a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(ValueError, match="allow_pickle"):
+        fio.load_npz(obj, ["a"])
+    npy = tmp_path / "one.npy"
+    np.save(npy, np.zeros(2))
+    with pytest.raises(ValueError, match="not an .npz archive"):
+        fio.load_npz(npy, ["a"])
+    with pytest.raises(IsADirectoryError):
+        fio.load_npz(tmp_path, ["a"])
+    with pytest.raises(FileNotFoundError) as e:
+        fio.load_npz(tmp_path / "nope.npz", ["a"])
+    assert e.value.filename == str(tmp_path / "nope.npz")
+
+
+def test_writing_many_files_into_one_folder_lists_it_rarely(tmp_path, monkeypatch):
+    # one listing per write made writing a KITTI split (7481 files) O(n^2): the
+    # listing is now refreshed only when 100x older than it took, ~1 % of the time
+    spent = []
+    real = os.scandir
+
+    def timed(path):
+        t = time.perf_counter()
+        out = list(real(path))
+        spent.append(time.perf_counter() - t)
+        return iter(out)
+
+    monkeypatch.setattr(os, "scandir", timed)
+    # without fsync (this disk's ~10 ms would hide the listing) writes are fast, so
+    # one listing per write would be most of the time
+    monkeypatch.setattr(os, "fsync", lambda fd: None)
+    n = 300
+    t0 = time.perf_counter()
+    for i in range(n):
+        atomic_write_text(tmp_path / f"{i:06d}.txt", "x")
+    total = time.perf_counter() - t0
+    assert len(spent) <= n // 10, (len(spent), sum(spent), total)
+    assert sum(spent) <= 0.05 * total
+    assert len(list(tmp_path.iterdir())) == n
+
+
+def test_a_writer_dying_after_the_listing_is_still_cleaned(tmp_path):
+    p = tmp_path / "bank.npz"
+    atomic_write_bytes(p, b"1")  # lists the folder
+    dead = tmp_path / f".bank.npz.{HOST}.{_dead_pid()}.0badc0de.fnp-tmp"
+    dead.write_bytes(b"\\0")
+    time.sleep(0.05)
+    atomic_write_bytes(p, b"2")
+    assert _names(tmp_path) == ["bank.npz"]
