@@ -3,19 +3,67 @@
 //! rayon's global pool deadlocks in a process forked after the pool started
 //! (the child inherits the pool's state but not its threads), and torch's
 //! DataLoader forks its workers. So every parallel call goes through
-//! [`install`], which uses a pool built lazily *per process id*: a forked child
-//! sees a foreign pid and builds its own pool. The parent's pool object is
-//! leaked in the child on purpose: dropping it would wait for threads that do
-//! not exist there.
+//! [`install`], which uses a pool of this process's own.
+//!
+//! A fork copies memory but only the forking thread. A lock that another
+//! thread held at that moment stays held in the child forever, so the child
+//! must never wait on a lock that its parent may have held. The pools are
+//! therefore kept in a [`Registry`] *per process id*: a child sees that the
+//! registry it inherited belongs to another pid and makes its own (with a
+//! fresh lock) without touching the inherited one, whose lock may be held by
+//! a thread that does not exist in the child. The inherited registry and its
+//! pools are leaked on purpose: dropping them would wait for threads that do
+//! not exist there. The locks are only held for a lookup or an insert, never
+//! while a pool is built or dropped.
+#![allow(unsafe_code)] // one raw-pointer read of a leaked, never-freed registry
 
 use rayon::{ThreadPool, ThreadPoolBuilder};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicPtr, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 
-/// This process's pool (with the thread count it was built for).
-type Pools = Vec<(usize, Arc<ThreadPool>)>;
-static POOL: Mutex<Option<(u32, Pools)>> = Mutex::new(None);
+/// The pools of one process, by the thread count they were built for.
+struct Registry {
+    pid: u32,
+    pools: Mutex<Vec<(usize, Arc<ThreadPool>)>>,
+}
+
+/// The registry of the process that last made one: a pointer from
+/// `Box::leak`, never freed.
+static CURRENT: AtomicPtr<Registry> = AtomicPtr::new(std::ptr::null_mut());
 static THREADS: AtomicUsize = AtomicUsize::new(0);
+
+/// This process's registry, made (lock-free) on first use in each process.
+fn registry() -> &'static Registry {
+    let pid = std::process::id();
+    loop {
+        let p = CURRENT.load(Ordering::Acquire);
+        // SAFETY: CURRENT is null or holds a pointer from `Box::leak` below,
+        // which is never freed, so it is valid for 'static (and a forked child
+        // has its own copy of that memory).
+        if let Some(r) = unsafe { p.as_ref() }
+            && r.pid == pid
+        {
+            return r;
+        }
+        let mine: &'static mut Registry = Box::leak(Box::new(Registry {
+            pid,
+            pools: Mutex::new(Vec::new()),
+        }));
+        let mine_ptr: *mut Registry = mine;
+        if CURRENT
+            .compare_exchange(p, mine_ptr, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok()
+        {
+            return mine;
+        }
+        // another thread of this process installed one first: use that (the
+        // few bytes of ours stay leaked)
+    }
+}
+
+fn lock(r: &Registry) -> MutexGuard<'_, Vec<(usize, Arc<ThreadPool>)>> {
+    r.pools.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn default_threads() -> usize {
     std::env::var("RAYON_NUM_THREADS")
@@ -40,27 +88,19 @@ pub fn num_threads() -> usize {
 pub fn set_num_threads(n: usize) {
     THREADS.store(n, Ordering::Relaxed);
     let want = num_threads();
-    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some((owner, pools)) = guard.as_mut()
-        && *owner == std::process::id()
-    {
-        pools.retain(|(k, _)| *k == want);
-    }
+    let old: Vec<(usize, Arc<ThreadPool>)> = {
+        let mut pools = lock(registry());
+        let (keep, old) = std::mem::take(&mut *pools)
+            .into_iter()
+            .partition(|(k, _)| *k == want);
+        *pools = keep;
+        old
+    };
+    drop(old); // outside the lock: dropping a pool signals its threads
 }
 
-fn pool() -> Arc<ThreadPool> {
-    let pid = std::process::id();
-    let n = num_threads();
-    let mut guard = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if guard.as_ref().is_some_and(|(owner, _)| *owner != pid) {
-        // inherited through fork: the pools' threads do not exist here
-        std::mem::forget(guard.take());
-    }
-    let (_, pools) = guard.get_or_insert_with(|| (pid, Vec::new()));
-    if let Some((_, p)) = pools.iter().find(|(k, _)| *k == n) {
-        return p.clone();
-    }
-    let pool = ThreadPoolBuilder::new()
+fn build(n: usize) -> Arc<ThreadPool> {
+    ThreadPoolBuilder::new()
         .num_threads(n)
         .thread_name(|i| format!("fnp-{i}"))
         .build()
@@ -72,9 +112,27 @@ fn pool() -> Arc<ThreadPool> {
                     .build()
                     .expect("a one-thread rayon pool cannot fail to build"),
             )
-        });
-    pools.push((n, pool.clone()));
-    pool
+        })
+}
+
+fn pool() -> Arc<ThreadPool> {
+    let n = num_threads();
+    let reg = registry();
+    if let Some((_, p)) = lock(reg).iter().find(|(k, _)| *k == n) {
+        return p.clone();
+    }
+    // built outside the lock (it starts threads); a pool that another thread
+    // built meanwhile wins, and ours is dropped
+    let fresh = build(n);
+    let mut pools = lock(reg);
+    if let Some((_, p)) = pools.iter().find(|(k, _)| *k == n) {
+        let p = p.clone();
+        drop(pools);
+        drop(fresh);
+        return p;
+    }
+    pools.push((n, fresh.clone()));
+    fresh
 }
 
 /// Run `f` inside this process's pool (rayon calls in `f` use it).
@@ -82,4 +140,20 @@ pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     // Even with one thread we install a pool: a bare par_iter would otherwise
     // start rayon's global (fork-unsafe) pool.
     pool().install(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pools_follow_the_thread_count() {
+        let a = install(rayon::current_num_threads);
+        set_num_threads(3);
+        assert_eq!(install(rayon::current_num_threads), 3);
+        assert_eq!(lock(registry()).len(), 1);
+        set_num_threads(0);
+        assert_eq!(install(rayon::current_num_threads), a);
+        assert_eq!(registry().pid, std::process::id());
+    }
 }

@@ -988,8 +988,28 @@ fn simd_isa() -> PyResult<&'static str> {
     guard(|| Ok(crate::simd::isa()))
 }
 
+/// Run the binding's array conversions once (see `_core`).
+fn warm_up(py: Python<'_>) -> PyResult<()> {
+    let f = ndarray::Array2::<f32>::zeros((1, 7)).into_pyarray(py);
+    let l = pyo3::types::PyList::new(py, [0.0f64, 1.0])?;
+    for ob in [f.as_any(), l.as_any()] {
+        let _ = real::<f32>(ob, "warm-up", REALS)?.as_array();
+        let _ = real::<f64>(ob, "warm-up", REALS)?.as_array();
+    }
+    let i = vec![0i64].into_pyarray(py);
+    let _ = real::<i64>(i.as_any(), "warm-up", INTS)?.as_array();
+    let _ = (vec![0u8].into_pyarray(py), vec![false].into_pyarray(py));
+    Ok(())
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // The one-time initialisations (the ISA; numpy's C API, its borrow
+    // registry, the dtypes) happen now, at import. Each takes a lock while it
+    // runs, and a child forked while another thread held one would wait for
+    // it forever.
+    crate::simd::isa();
+    warm_up(m.py())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(points_in_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(points_in_boxes_indices, m)?)?;

@@ -6,9 +6,9 @@
 //! only about a third of the AVX-512 speed (docs/performance.md). This module
 //! only dispatches: it imports the kernels and nothing that calls it.
 //!
-//! This is the one module that needs `unsafe`: calling a `#[target_feature]`
-//! function is only sound after checking that the CPU has the feature, which
-//! [`isa`] does (once, cached) right before each call.
+//! Calling a `#[target_feature]` function is only sound after checking that
+//! the CPU has the feature, which [`isa`] does (once, cached) right before
+//! each call: with `par.rs`'s one pointer read, the only `unsafe` in fnp.
 #![allow(unsafe_code)]
 
 use crate::kernels::inside::{self, BoxConst};

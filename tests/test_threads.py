@@ -176,6 +176,69 @@ def test_fork_after_set_num_threads(restore_threads):
     assert_same(got, ref)
 
 
+FORKS = 200
+CHILD_TIMEOUT_S = 20.0
+
+
+def _toggle(stop, errors) -> None:
+    """Switch fnp between 1 and 2 threads, with a tiny parallel call after each switch:
+    the pool registry's lock is taken and released all the time."""
+    pts, box = np.zeros((4, 3), np.float32), np.array([[0, 0, 0, 1, 1, 1, 0]], np.float32)
+    try:
+        while not stop.is_set():
+            for n in (1, 2):
+                fnp.set_num_threads(n)
+                fnp.points_in_boxes(pts, box)
+    except BaseException as e:  # noqa: BLE001 - reported by the test
+        errors.append(e)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # fork with threads, on purpose
+def test_fork_while_another_thread_switches_the_pool(restore_threads):
+    """Issue 16 item 3: a fork while another thread holds the pool's lock (in
+    `set_num_threads` or the pool lookup) must not leave the child waiting on a lock
+    whose holder does not exist there. Every child makes one call and exits; none may
+    hang (on the old pool, about 1 child in 20 did)."""
+    import threading
+    import time
+
+    stop, errors = threading.Event(), []
+    th = threading.Thread(target=_toggle, args=(stop, errors), daemon=True)
+    th.start()
+    pts, box = np.ones((100, 3), np.float32), np.array([[1, 1, 1, 1, 1, 1, 0]], np.float32)
+    hung, failed = 0, 0
+    try:
+        for _ in range(FORKS):
+            pid = os.fork()
+            if pid == 0:  # child: one call, then leave without running any Python cleanup
+                code = 0
+                try:
+                    if fnp.points_in_boxes(pts, box)[0] != 100:
+                        code = 3
+                except BaseException:  # noqa: BLE001
+                    code = 4
+                os._exit(code)
+            deadline = time.monotonic() + CHILD_TIMEOUT_S
+            while True:
+                done, status = os.waitpid(pid, os.WNOHANG)
+                if done:
+                    failed += os.waitstatus_to_exitcode(status) != 0
+                    break
+                if time.monotonic() > deadline:
+                    hung += 1
+                    os.kill(pid, 9)
+                    os.waitpid(pid, 0)
+                    break
+                time.sleep(0.002)
+    finally:
+        stop.set()
+        th.join(10)
+    assert not errors, errors
+    assert hung == 0, f"{hung} of {FORKS} forked children hung"
+    assert failed == 0, f"{failed} of {FORKS} forked children failed"
+
+
 def test_rayon_num_threads_env():
     env = dict(os.environ, RAYON_NUM_THREADS="3")
     code = (
