@@ -441,7 +441,7 @@ fn nms_2d<'py>(
 struct SeekParams(Params);
 
 /// The knobs, in `SeekerConfig`'s order.
-const PARAM_FIELDS: [&str; 17] = [
+const PARAM_FIELDS: [&str; 20] = [
     "depth_steps",
     "scales",
     "headings",
@@ -459,6 +459,9 @@ const PARAM_FIELDS: [&str; 17] = [
     "height_mode",
     "ground_clearance",
     "refine",
+    "free_space_weight",
+    "free_space_core",
+    "free_space_quantile",
 ];
 
 fn type_name(v: &Bound<'_, PyAny>) -> String {
@@ -542,6 +545,9 @@ fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
         "height_mode" => p.height_mode = HeightMode::parse(&knob_str(v, name)?)?,
         "ground_clearance" => p.ground_clearance = knob_f64(v, name)?,
         "refine" => p.refine = knob_bool(v, name)?,
+        "free_space_weight" => p.free_space_weight = knob_f64(v, name)?,
+        "free_space_core" => p.free_space_core = knob_f64(v, name)?,
+        "free_space_quantile" => p.free_space_quantile = knob_f64(v, name)?,
         _ => {
             return Err(PyTypeError::new_err(format!(
                 "SeekParams: unexpected keyword {name:?}; the knobs are {}",
@@ -642,6 +648,18 @@ impl SeekParams {
     fn refine(&self) -> bool {
         self.0.refine
     }
+    #[getter]
+    fn free_space_weight(&self) -> f64 {
+        self.0.free_space_weight
+    }
+    #[getter]
+    fn free_space_core(&self) -> f64 {
+        self.0.free_space_core
+    }
+    #[getter]
+    fn free_space_quantile(&self) -> f64 {
+        self.0.free_space_quantile
+    }
 
     fn __repr__(&self) -> String {
         let p = &self.0;
@@ -649,7 +667,8 @@ impl SeekParams {
             "SeekParams(depth_steps={}, scales={:?}, headings={:?}, depth_quantiles={:?}, \
              depth_range={:?}, max_range={:?}, min_iou={:?}, density_weight={:?}, iou_weight={:?}, \
              clamp_to_points={}, inside_margin={:?}, front_temperature={:?}, projection={:?}, \
-             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, refine={})",
+             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, refine={}, \
+             free_space_weight={:?}, free_space_core={:?}, free_space_quantile={:?})",
             p.depth_steps,
             p.scales,
             p.headings,
@@ -667,6 +686,9 @@ impl SeekParams {
             p.height_mode.name(),
             p.ground_clearance,
             if p.refine { "True" } else { "False" },
+            p.free_space_weight,
+            p.free_space_core,
+            p.free_space_quantile,
         )
     }
 }

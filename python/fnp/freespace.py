@@ -138,7 +138,8 @@ def free_space_counts(points: NDArray[np.float64], boxes: NDArray[np.float64], m
             hi = np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
             t_in = np.maximum(t_in, lo)
             t_out = np.minimum(t_out, hi)
-    has_core = (half[0] > 0) & (half[1] > 0) & (half[2] > 0)
+    # a core thinner than a millimetre is float noise of a side equal to twice the margin
+    has_core = (half[0] > 1e-3) & (half[1] > 1e-3) & (half[2] > 1e-3)
     through = (t_in < t_out) & (t_out < 1.0 - 1e-6) & has_core
     return through.sum(axis=1).astype(np.int64)
 

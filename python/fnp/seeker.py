@@ -116,6 +116,20 @@ class SeekerConfig:
         refine: fit the chosen box to its object points (L-shape heading,
             sensor-facing sides on the points, height from the points); see
             ``refine`` in rust/seek/refine.rs.
+        free_space_weight: > 0 re-ranks the grid's 64 best candidates with a
+            free-space penalty: frustum returns whose ray crosses a candidate's
+            core and ends behind it count against it (weight per ray against
+            one inside point); the grid's choice is replaced only by a
+            candidate crossed by fewer rays. 0 = off. See rust/seek/freespace.rs
+            and docs/seeker-fidelity.md.
+        free_space_core: the core is the box shrunk per side by at least this
+            (m; and by a quarter of the side): with 0.4, pedestrians and
+            cyclists have no core and are never penalised.
+        free_space_quantile: with the penalty on, shapes that have a core are
+            searched to this depth quantile instead of ``depth_quantiles[1]``
+            (at the same step density): a candidate behind the object's front
+            is crossed by the rays that hit the front, so the deeper window
+            is safe for them, not for coreless shapes.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
 
@@ -145,6 +159,9 @@ class SeekerConfig:
     height_mode: Literal["frustum", "ground"] = _DEFAULTS.height_mode  # type: ignore[assignment]
     ground_clearance: float = _DEFAULTS.ground_clearance
     refine: bool = _DEFAULTS.refine
+    free_space_weight: float = _DEFAULTS.free_space_weight
+    free_space_core: float = _DEFAULTS.free_space_core
+    free_space_quantile: float = _DEFAULTS.free_space_quantile
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
 
     def __post_init__(self) -> None:
@@ -182,6 +199,7 @@ class SeekerConfig:
             projection="clamp",
             height_mode="frustum",
             refine=False,
+            free_space_weight=0.0,
         )
 
     @classmethod

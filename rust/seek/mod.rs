@@ -26,6 +26,9 @@
 //!
 //! The concepts, one module each:
 //!
+//! * [`freespace`]: rays that cross a candidate and end behind it, the
+//!   evidence against it that re-ranks the best candidates
+//!   (`Params::free_space_weight`).
 //! * [`params`]: every knob ([`Params`]) and its range checks.
 //! * [`search`]: the search itself ([`seek()`]), frustum by frustum.
 //! * [`ground`]: the grid of lowest returns that the ground height is read from.
@@ -33,6 +36,7 @@
 //! * [`window`]: the frustum points sorted by camera depth, and the density
 //!   count of a candidate over the window of points within its depth extent.
 
+pub mod freespace;
 pub mod ground;
 pub mod params;
 pub mod refine;

@@ -111,6 +111,14 @@ pub struct Params {
     pub ground_clearance: f64,
     /// fit the chosen box to its object points afterwards (`seek::refine`)
     pub refine: bool,
+    /// weight of the free-space penalty (`seek::freespace`) against the
+    /// density term when the best candidates are re-ranked; 0 = off
+    pub free_space_weight: f64,
+    /// the free-space core is the box shrunk per side by at least this (m)
+    pub free_space_core: f64,
+    /// with the free-space penalty on, shapes that have a core are searched
+    /// to this depth quantile instead of `depth_quantiles.1` (same step density)
+    pub free_space_quantile: f64,
 }
 
 /// numpy's `linspace(start, stop, num, endpoint)`, value for value (the
@@ -146,6 +154,9 @@ impl Default for Params {
             height_mode: HeightMode::Ground,
             ground_clearance: 0.2,
             refine: false,
+            free_space_weight: 2.0,
+            free_space_core: 0.4,
+            free_space_quantile: 0.9,
         }
     }
 }
@@ -241,6 +252,9 @@ impl Params {
             ));
         }
         nonneg("ground_clearance", self.ground_clearance)?;
+        nonneg("free_space_weight", self.free_space_weight)?;
+        nonneg("free_space_core", self.free_space_core)?;
+        in_range("free_space_quantile", self.free_space_quantile, 0.0, 1.0)?;
         Ok(())
     }
 }
@@ -316,6 +330,18 @@ mod tests {
                 ground_clearance: f64::NAN,
                 ..Params::default()
             },
+            Params {
+                free_space_weight: -1.0,
+                ..Params::default()
+            },
+            Params {
+                free_space_core: f64::NAN,
+                ..Params::default()
+            },
+            Params {
+                free_space_quantile: 1.5,
+                ..Params::default()
+            },
         ];
         let names = [
             "depth_steps",
@@ -331,6 +357,9 @@ mod tests {
             "front_temperature",
             "near_plane",
             "ground_clearance",
+            "free_space_weight",
+            "free_space_core",
+            "free_space_quantile",
         ];
         for (p, name) in bad.iter().zip(names) {
             match p.validate() {

@@ -14,6 +14,7 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
+use super::freespace::{core_half, crossings};
 use super::ground::GroundGrid;
 use super::params::{HeightMode, Params};
 use super::refine::refine;
@@ -141,6 +142,8 @@ struct Cand {
     /// the shape
     j: usize,
     iou: f64,
+    /// a step of the deeper free-space window, beyond the grid's far face
+    extra: bool,
 }
 
 /// Seek one 3D box per 2D box.
@@ -321,6 +324,8 @@ fn seek_one(
             obj = above;
         }
     }
+    // every frustum point, road included, is a ray for the free-space check
+    let rays_of = members.clone();
     let members: Vec<usize> = obj.iter().map(|&k| members[k]).collect();
     // The (object) frustum points sorted by camera depth, once: the depth
     // window reads its quantiles off them, and the density count tests each
@@ -328,6 +333,23 @@ fn seek_one(
     let fp = Frustum::new(points, &members, &cd.img);
     let d_lo = fp.quantile(prm.depth_quantiles.0).max(prm.depth_range.0);
     let d_hi = fp.quantile(prm.depth_quantiles.1).min(prm.depth_range.1);
+    // A shape with a free-space core is also searched deeper, to the
+    // `free_space_quantile` depth, by extra steps of the same size beyond the
+    // far face: a candidate behind the object's front is crossed by the rays
+    // that hit the front. The grid's own steps stay as they are, and the extra
+    // candidates can only win through the free-space re-ranking.
+    let deep = prm.free_space_weight > 0.0
+        && prm.free_space_quantile > prm.depth_quantiles.1
+        && shapes
+            .set
+            .dims
+            .iter()
+            .any(|d| core_half(*d, prm.free_space_core).is_some());
+    let d_deep = if deep {
+        fp.quantile(prm.free_space_quantile).min(prm.depth_range.1)
+    } else {
+        d_hi
+    };
 
     // frustum solid: corners (right,bottom) (right,top) (left,top) (left,bottom), near then far
     let [x1, y1, x2, y2] = rect;
@@ -356,6 +378,12 @@ fn seek_one(
 
     // every (heading, scale) shape, placed at each depth step at once
     let kd = prm.depth_steps;
+    let extra = if deep && kd > 1 && d_hi > d_lo + 1e-6 && d_deep > d_hi {
+        let t_max = (d_deep - d_lo) / (d_hi - d_lo);
+        (((t_max - 1.0) * (kd - 1) as f64).floor() as usize).min(3 * kd)
+    } else {
+        0
+    };
     let (set, trigs, reach) = (&shapes.set, &shapes.trigs, shapes.reach);
     let pf = proj_f32(&cd.cam.p);
     let Scratch {
@@ -372,7 +400,7 @@ fn seek_one(
     let projection = prm.projection();
     let pad = depth_pad(&cd.cam.p, prm.inside_margin as f32);
     let mut any_in_range = false;
-    for step in 0..kd {
+    for step in 0..kd + extra {
         let t = if kd > 1 {
             step as f64 / (kd - 1) as f64
         } else {
@@ -436,7 +464,12 @@ fn seek_one(
                 hz,
             });
             lim.push(key_window(dmin - pad, dmax + pad));
-            cands.push(Cand { centre: c, j, iou });
+            cands.push(Cand {
+                centre: c,
+                j,
+                iou,
+                extra: step >= kd,
+            });
         }
     }
     if cands.is_empty() {
@@ -449,7 +482,16 @@ fn seek_one(
     }
 
     let counts = density_counts(&fp, bc, lim);
-    let cmax = counts.iter().copied().max().unwrap_or(0) as f64;
+    // normalised over the grid's own steps, so that the extra free-space
+    // steps leave the grid's scores (and choice) as they are
+    let any_own = cands.iter().any(|c| !c.extra);
+    let cmax = cands
+        .iter()
+        .zip(&counts)
+        .filter(|(c, _)| !c.extra || !any_own)
+        .map(|(_, &n)| n)
+        .max()
+        .unwrap_or(0) as f64;
     let scores: Vec<f64> = cands
         .iter()
         .zip(&counts)
@@ -458,8 +500,40 @@ fn seek_one(
     // First maximum wins; scores within 1e-6 of the best count as ties, so that
     // boxes that are the same shape (a square footprint turned by 90 degrees, or
     // headings 0 and pi) do not flip on float rounding.
-    let top = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let i = scores.iter().position(|&s| s >= top - 1e-6).unwrap_or(0);
+    // the grid's choice is made among its own steps
+    let own = |k: usize| !cands[k].extra || cands.iter().all(|c| c.extra);
+    let top = (0..scores.len())
+        .filter(|&k| own(k))
+        .map(|k| scores[k])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut i = (0..scores.len())
+        .position(|k| own(k) && scores[k] >= top - 1e-6)
+        .unwrap_or(0);
+    if prm.free_space_weight > 0.0 {
+        let boxes: Vec<[f64; 7]> = cands
+            .iter()
+            .map(|c| {
+                let d = set.dims[c.j];
+                [
+                    c.centre[0] as f64,
+                    c.centre[1] as f64,
+                    c.centre[2] as f64,
+                    d[0],
+                    d[1],
+                    d[2],
+                    set.heading[c.j],
+                ]
+            })
+            .collect();
+        let rays: Vec<[f32; 3]> = rays_of
+            .iter()
+            .map(|&q| {
+                let r = cd.img.idx[q] as usize;
+                [points[[r, 0]], points[[r, 1]], points[[r, 2]]]
+            })
+            .collect();
+        i = free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
+    }
     let best = (i, scores[i]);
     let (i, score) = best;
     let (c, j) = (cands[i].centre, cands[i].j);
@@ -518,6 +592,57 @@ fn seek_one(
     }
 }
 
+/// Candidates the free-space check looks at (by oracle score; the others
+/// cannot win), and the rays it casts at most (an even subset).
+const FS_TOP: usize = 64;
+const FS_RAYS: usize = 128;
+
+/// The free-space re-ranking of the grid's best candidates: among the
+/// [`FS_TOP`] best by oracle score, the one with the best
+/// `score - free_space_weight * f / max n` (f: rays that cross its core and
+/// end behind it, [`crossings`]) replaces the grid's choice `best` only if it
+/// also scores higher than `best` does with that penalty and is crossed by
+/// fewer rays, by at least 1 % of `best`'s count: the check acts on evidence
+/// against the grid's box, never on the count alone.
+fn free_space_rerank(
+    boxes: &[[f64; 7]],
+    scores: &[f64],
+    counts: &[u32],
+    cmax: f64,
+    best: usize,
+    rays: &[[f32; 3]],
+    prm: &Params,
+) -> usize {
+    let step = rays.len().div_ceil(FS_RAYS).max(1);
+    let sub: Vec<[f32; 3]> = rays.iter().step_by(step).copied().collect();
+    let weight = rays.len() as f64 / sub.len().max(1) as f64;
+    let f = |k: usize| crossings(&sub, &boxes[k], prm.free_space_core) as f64 * weight;
+    let pen = |k: usize, fk: f64| scores[k] - prm.free_space_weight * fk / (cmax + 1e-8);
+    let mut order: Vec<usize> = (0..scores.len()).collect();
+    if order.len() > FS_TOP {
+        order.select_nth_unstable_by(FS_TOP - 1, |&a, &b| {
+            scores[b].total_cmp(&scores[a]).then(a.cmp(&b))
+        });
+        order.truncate(FS_TOP);
+    }
+    order.sort_unstable();
+    let f_best = f(best);
+    let s_best = pen(best, f_best);
+    let mut pick = (best, s_best, f_best);
+    for &k in &order {
+        let fk = f(k);
+        let sk = pen(k, fk);
+        if sk > pick.1 + 1e-9 {
+            pick = (k, sk, fk);
+        }
+    }
+    if pick.0 != best && pick.2 < f_best - 0.01 * (counts[best] as f64).max(1.0) {
+        pick.0
+    } else {
+        best
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -552,6 +677,9 @@ mod tests {
             height_mode: HeightMode::Frustum,
             ground_clearance: 0.2,
             refine: false,
+            free_space_weight: 0.0,
+            free_space_core: 0.4,
+            free_space_quantile: 0.9,
         }
     }
 
@@ -596,6 +724,59 @@ mod tests {
                 assert!((f.bbox[2] as f64 - gt[2]).abs() < 0.05, "{f:?}");
             }
         }
+    }
+
+    #[test]
+    fn free_space_rerank_acts_on_evidence_against_the_best() {
+        // candidate 0 (the grid's best) sits in front of a wall of returns at
+        // x = 30 that its rays cross; candidate 1 scores a little lower and is
+        // crossed by none
+        let boxes = [
+            [10.0, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0],
+            [30.5, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0],
+        ];
+        let rays: Vec<[f32; 3]> = (0..50).map(|k| [30.0, -0.5 + 0.02 * k as f32, 0.0]).collect();
+        let counts = [50, 40];
+        let prm = Params {
+            free_space_weight: 2.0,
+            ..params()
+        };
+        assert_eq!(
+            free_space_rerank(&boxes, &[1.8, 1.6], &counts, 50.0, 0, &rays, &prm),
+            1
+        );
+        // too weak a penalty to outweigh the score difference
+        let weak = Params {
+            free_space_weight: 0.05,
+            ..params()
+        };
+        assert_eq!(
+            free_space_rerank(&boxes, &[1.8, 1.6], &counts, 50.0, 0, &rays, &weak),
+            0
+        );
+        // no evidence against the best: it stays
+        let far: Vec<[f32; 3]> = rays.iter().map(|p| [p[0], p[1] + 20.0, p[2]]).collect();
+        assert_eq!(
+            free_space_rerank(&boxes, &[1.8, 1.9], &counts, 50.0, 0, &far, &prm),
+            0
+        );
+    }
+
+    #[test]
+    fn free_space_keeps_a_box_nothing_speaks_against() {
+        let (pts, gt) = scene();
+        let cam = camera();
+        let corners = crate::boxes::corners(&gt);
+        let r = rect_of_corners(&corners, &cam.p, cam.width, cam.height, Projection::Clamp).unwrap();
+        let b2 = ndarray::Array2::from_shape_vec((1, 4), r.map(|v| v as f32).to_vec()).unwrap();
+        let anchors = ndarray::array![[4.0f32, 2.0, 1.5]];
+        let off = seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &params()).unwrap();
+        let on = Params {
+            free_space_weight: 2.0,
+            ..params()
+        };
+        let on = seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &on).unwrap();
+        assert_eq!(off[0].bbox, on[0].bbox);
     }
 
     #[test]
