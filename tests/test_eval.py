@@ -1,4 +1,4 @@
-"""fnp.eval: hand-computed KITTI / nuScenes cases and a cross-check against nuscenes-devkit.
+"""fnp.eval: hand-computed KITTI / nuScenes cases (the nuscenes-devkit cross-check is in tests/devkit).
 
 KITTI note: OpenPCDet's ``get_thresholds`` keeps one threshold per TP while each TP moves recall
 by more than 1/40, so the 41 precision samples are only all filled with >= ~80 valid GT. The
@@ -8,6 +8,7 @@ KITTI cases therefore use 80 cars (20 frames x 4) unless they say otherwise.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -398,171 +399,18 @@ def test_recall_by_range():
 
 
 # ------------------------------------------------------------------------------------------
-# Cross-check against nuscenes-devkit
+# KITTI: the batched evaluation vs a scalar, line-by-line reading of compute_statistics_jit
 # ------------------------------------------------------------------------------------------
 
 
-def _random_scene(rng: np.random.Generator, n_frames: int, classes: tuple[str, ...]):
-    gts, dets = [], []
-    for _ in range(n_frames):
-        m = int(rng.integers(0, 8))
-        gb = np.column_stack([
-            rng.uniform(-40, 40, (m, 2)), rng.uniform(-1, 1, m),
-            rng.uniform(0.5, 5, (m, 3)), rng.uniform(-np.pi, np.pi, m),
-        ])
-        gn = rng.choice(classes, m)
-        # predictions: noisy copies of some GT (right or wrong class) plus clutter
-        keep = rng.random(m) < 0.8
-        pb = gb[keep].copy()
-        pb[:, :2] += rng.normal(0, 0.8, (len(pb), 2))
-        pb[:, 3:6] *= rng.uniform(0.7, 1.3, (len(pb), 3))
-        pb[:, 6] += rng.normal(0, 0.5, len(pb))
-        pn = np.where(rng.random(len(pb)) < 0.85, gn[keep], rng.choice(classes, len(pb)))
-        k = int(rng.integers(0, 5))
-        cb = np.column_stack([
-            rng.uniform(-40, 40, (k, 2)), rng.uniform(-1, 1, k),
-            rng.uniform(0.5, 5, (k, 3)), rng.uniform(-np.pi, np.pi, k),
-        ])
-        pb = np.vstack([pb, cb])
-        pn = np.concatenate([pn, rng.choice(classes, k)])
-        scores = np.round(rng.random(len(pb)), 1)  # coarse: many ties
-        gts.append(fe.GTBoxes(gn, gb, num_pts=rng.integers(1, 50, m)))
-        dets.append(fe.DetBoxes(pn, pb, scores))
-    return gts, dets
-
-
-def _to_devkit(gts, dets):
-    from nuscenes.eval.common.data_classes import EvalBoxes
-    from nuscenes.eval.detection.data_classes import DetectionBox
-    from pyquaternion import Quaternion
-
-    def mk(token, name, b, score, npts):
-        return DetectionBox(
-            sample_token=token,
-            translation=tuple(float(v) for v in b[:3]),
-            size=(float(b[4]), float(b[3]), float(b[5])),  # (w, l, h)
-            rotation=tuple(float(v) for v in Quaternion(axis=[0, 0, 1], angle=float(b[6]))),
-            ego_translation=tuple(float(v) for v in b[:3]),
-            num_pts=int(npts),
-            detection_name=str(name),
-            detection_score=float(score),
-        )
-
-    gt_eb, pr_eb = EvalBoxes(), EvalBoxes()
-    for f, (g, d) in enumerate(zip(gts, dets, strict=True)):
-        tok = f"s{f}"
-        gt_eb.add_boxes(tok, [mk(tok, n, b, -1.0, p)
-                              for n, b, p in zip(g.names, g.boxes, g.num_pts, strict=True)])
-        pr_eb.add_boxes(tok, [mk(tok, n, b, s, -1)
-                              for n, b, s in zip(d.names, d.boxes, d.scores, strict=True)])
-    return gt_eb, pr_eb
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_nusc_matches_devkit(seed):
-    algo = pytest.importorskip(
-        "nuscenes.eval.detection.algo",
-        reason="nuscenes-devkit not installed (pip install nuscenes-devkit)",
-    )
-    from nuscenes.eval.common.utils import center_distance
-
-    rng = np.random.default_rng(seed)
-    classes = ("car", "pedestrian", "barrier", "traffic_cone")
-    gts, dets = _random_scene(rng, 40, classes)
-    gt_eb, pr_eb = _to_devkit(gts, dets)
-    checked = 0
-    for cls in classes:
-        for th in fe.NUSC_DIST_THS:
-            ref = algo.accumulate(gt_eb, pr_eb, cls, center_distance, th)
-            ours = fe.nusc_accumulate(gts, dets, cls, th)
-            for key in ("recall", "precision", "confidence", "trans_err", "scale_err",
-                        "orient_err"):
-                np.testing.assert_allclose(getattr(ours, key), getattr(ref, key),
-                                           rtol=1e-9, atol=1e-9, err_msg=f"{cls} {th} {key}")
-            assert fe.nusc_calc_ap(ours, 0.1, 0.1) == pytest.approx(
-                algo.calc_ap(ref, 0.1, 0.1), abs=1e-12)
-            for m in fe.NUSC_TP_METRICS:
-                assert fe.nusc_calc_tp(ours, 0.1, m) == pytest.approx(
-                    algo.calc_tp(ref, 0.1, m), abs=1e-9)
-            checked += ref.max_recall_ind > 0
-    assert checked >= 8  # the comparison saw real matches, not only "no predictions"
-
-
-def test_nusc_filter_matches_devkit():
-    pytest.importorskip("nuscenes.eval.common.loaders",
-                        reason="nuscenes-devkit not installed (pip install nuscenes-devkit)")
-    from nuscenes.eval.common.loaders import filter_eval_boxes
-
-    rng = np.random.default_rng(3)
-    gts, dets = _random_scene(rng, 10, ("car", "pedestrian", "barrier"))
-    for g in gts:  # make the range and point filters bite
-        g.boxes[:, :2] *= 1.6
-        g.ego_dist = np.hypot(g.boxes[:, 0], g.boxes[:, 1])
-        g.num_pts[::3] = 0
-    gt_eb, _ = _to_devkit(gts, dets)
-    class _NoBikeRacks:  # the bike-rack step reads sample annotations; give it none
-        def get(self, table, token):
-            return {"anns": []}
-
-    ref = filter_eval_boxes(_NoBikeRacks(), gt_eb, dict(fe.NUSC_CLASS_RANGE))
-    ours, _ = fe.nusc_filter(gts, dets)
-    for f, g in enumerate(ours):
-        assert [b.detection_name for b in ref[f"s{f}"]] == g.names.tolist()
-        np.testing.assert_allclose(
-            np.reshape([b.translation[:2] for b in ref[f"s{f}"]], (-1, 2)), g.boxes[:, :2]
-        )
-
-
-def test_nuscenes_eval_matches_devkit_pipeline():
-    """End to end: devkit filter + accumulate + calc_ap/calc_tp per class vs nuscenes_eval."""
-    algo = pytest.importorskip(
-        "nuscenes.eval.detection.algo",
-        reason="nuscenes-devkit not installed (pip install nuscenes-devkit)",
-    )
-    from nuscenes.eval.common.loaders import filter_eval_boxes
-    from nuscenes.eval.common.utils import center_distance
-
-    class _NoBikeRacks:
-        def get(self, table, token):
-            return {"anns": []}
-
-    rng = np.random.default_rng(7)
-    gts, dets = _random_scene(rng, 30, fe.NUSC_CLASSES)
-    for g, d in zip(gts, dets, strict=True):
-        g.boxes[:, :2] *= 1.4
-        g.ego_dist = np.hypot(g.boxes[:, 0], g.boxes[:, 1])
-        d.boxes[:, :2] *= 1.4
-        d.ego_dist = np.hypot(d.boxes[:, 0], d.boxes[:, 1])
-    gt_eb, pr_eb = _to_devkit(gts, dets)
-    rng_map = dict(fe.NUSC_CLASS_RANGE)
-    gt_eb = filter_eval_boxes(_NoBikeRacks(), gt_eb, rng_map)
-    pr_eb = filter_eval_boxes(_NoBikeRacks(), pr_eb, rng_map)
-    ours = fe.nuscenes_eval(gts, dets)
-    for c, cls in enumerate(fe.NUSC_CLASSES):
-        aps = [algo.calc_ap(algo.accumulate(gt_eb, pr_eb, cls, center_distance, th), 0.1, 0.1)
-               for th in fe.NUSC_DIST_THS]
-        np.testing.assert_allclose(ours.ap[c], aps, atol=1e-12, err_msg=cls)
-        md = algo.accumulate(gt_eb, pr_eb, cls, center_distance, 2.0)
-        for m in fe.NUSC_TP_METRICS:
-            if cls == "traffic_cone" and m == "orient_err":
-                continue
-            assert ours.tp_errors[m][c] == pytest.approx(algo.calc_tp(md, 0.1, m), abs=1e-9)
-    assert 0.0 < ours.mean_ap < 1.0
-    tp_scores = [max(0.0, 1 - ours.mean_tp_errors[m]) for m in fe.NUSC_TP_METRICS]
-    assert ours.nds_no_vel_attr == pytest.approx((5 * ours.mean_ap + sum(tp_scores)) / 8)
-
-
-# ------------------------------------------------------------------------------------------
-# KITTI: vectorised matching vs a scalar, line-by-line reading of compute_statistics_jit
-# ------------------------------------------------------------------------------------------
-
-
-def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp):
+def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp,
+                  ga=None, da=None):
     """One frame, one threshold, loops only (ov: (N_det, M_gt); dc_hit: (N_det,) or None)."""
     n = len(scores)
     assigned = [False] * n
     ign_thr = [compute_fp and scores[j] < thresh for j in range(n)]
     tp = fp = fn = 0
+    sim = 0.0
     tps = []
     for i in range(len(ig_gt)):
         if ig_gt[i] == -1:
@@ -585,6 +433,8 @@ def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp)
         elif valid != -1e7:
             tp += 1
             tps.append(scores[det_idx])
+            if ga is not None:
+                sim += (1.0 + math.cos(ga[i] - da[det_idx])) / 2.0
             assigned[det_idx] = True
     if compute_fp:
         for j in range(n):
@@ -592,44 +442,189 @@ def _scalar_stats(ov, ig_gt, ig_det, scores, dc_hit, min_ov, thresh, compute_fp)
                 if dc_hit is not None and dc_hit[j]:
                     continue
                 fp += 1
-    return tp, fp, fn, tps
+    return tp, fp, fn, tps, sim
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_kitti_vectorised_matches_scalar(seed):
-    from fnp.eval import _counts, _dc_overlap, _kitti_clean, _kitti_overlaps, _tp_scores
+def _scalar_clean(gt, det, cls, diff):
+    c = cls.lower()
+    neighbour = {"car": "van", "pedestrian": "person_sitting"}.get(c)
+    ig_gt, nv = [], 0
+    for name, b2, tr, oc in zip(gt.names, gt.boxes2d, gt.truncated, gt.occluded, strict=True):
+        hard = (oc > fe.MAX_OCCLUSION[diff] or tr > fe.MAX_TRUNCATION[diff]
+                or b2[3] - b2[1] <= fe.MIN_HEIGHT[diff])
+        if name.lower() == c:
+            ig_gt.append(1 if hard else 0)
+            nv += not hard
+        elif name.lower() == neighbour:
+            ig_gt.append(1)
+        else:
+            ig_gt.append(-1)
+    ig_det = []
+    for name, b2 in zip(det.names, det.boxes2d, strict=True):
+        f = 0 if name.lower() == c else -1
+        ig_det.append(1 if abs(b2[3] - b2[1]) < fe.MIN_HEIGHT[diff] else f)
+    return ig_gt, ig_det, nv
 
-    rng = np.random.default_rng(seed)
+
+def _scalar_overlaps(gt, det, metric):
+    ov = np.zeros((len(det.names), len(gt.names)))
+    fn = {"bbox": fe_iou("iou_2d"), "bev": fe_iou("iou_bev"), "3d": fe_iou("iou_3d")}[metric]
+    for i in range(len(det.names)):
+        for j in range(len(gt.names)):
+            if gt.names[j] == "DontCare":
+                continue
+            a = det.boxes2d[i:i + 1] if metric == "bbox" else det.boxes[i:i + 1]
+            b = gt.boxes2d[j:j + 1] if metric == "bbox" else gt.boxes[j:j + 1]
+            ov[i, j] = float(fn(a, b)[0, 0])
+    dc = []
+    for i in range(len(det.names)):
+        best = 0.0
+        for j in range(len(gt.names)):
+            if gt.names[j] != "DontCare":
+                continue
+            a, b = det.boxes2d[i], gt.boxes2d[j]
+            iw = min(a[2], b[2]) - max(a[0], b[0])
+            ih = min(a[3], b[3]) - max(a[1], b[1])
+            if iw > 0 and ih > 0:
+                best = max(best, iw * ih / ((a[2] - a[0]) * (a[3] - a[1])))
+        dc.append(best)
+    return ov, np.array(dc)
+
+
+def fe_iou(name):
+    import fnp
+
+    return getattr(fnp, name)
+
+
+def _random_kitti(rng, n_frames):
     names = np.array(["Car", "Van", "Pedestrian", "DontCare"])
-    seen = np.zeros(3, dtype=np.int64)
-    for _ in range(15):
+    gts, dets = [], []
+    for _ in range(n_frames):
         m, n = int(rng.integers(0, 7)), int(rng.integers(0, 9))
         gb = np.column_stack([rng.uniform(0, 12, (m, 2)), np.zeros(m), rng.uniform(1, 4, (m, 3)),
                               rng.uniform(-3, 3, m)])
         g2 = np.column_stack([rng.uniform(0, 300, (m, 2)), np.zeros((m, 2))])
         g2[:, 2:] = g2[:, :2] + rng.uniform(10, 80, (m, 2))
-        gt = fe.KittiGT(rng.choice(names, m, p=[0.6, 0.15, 0.1, 0.15]), g2, gb,
-                        rng.choice([0.0, 0.2, 0.4, 0.6], m), rng.integers(0, 4, m))
+        gts.append(fe.KittiGT(rng.choice(names, m, p=[0.6, 0.15, 0.1, 0.15]), g2, gb,
+                              rng.choice([0.0, 0.2, 0.4, 0.6], m), rng.integers(0, 4, m),
+                              alpha=rng.uniform(-3, 3, m)))
         src = rng.integers(0, max(m, 1), n)
         db = gb[src] + rng.normal(0, 0.3, (n, 7)) if m else rng.uniform(1, 3, (n, 7))
         db[:, 3:6] = np.abs(db[:, 3:6]) + 0.5
         d2 = (g2[src] if m else np.tile([0.0, 0, 50, 50], (n, 1))) + rng.normal(0, 4, (n, 4))
-        det = fe.KittiDet(rng.choice(["Car", "Pedestrian"], n, p=[0.8, 0.2]), d2, db,
-                          np.round(rng.random(n), 1))
-        for met in ("bbox", "bev"):
-            ov_all = _kitti_overlaps(gt, det, met)
-            dco = _dc_overlap(det.boxes2d, gt.boxes2d[gt.names == "DontCare"])
+        d2[:, 2:] = np.maximum(d2[:, 2:], d2[:, :2] + 1)
+        dets.append(fe.KittiDet(rng.choice(["Car", "Pedestrian"], n, p=[0.8, 0.2]), d2, db,
+                                np.round(rng.random(n), 1), alpha=rng.uniform(-3, 3, n)))
+    return gts, dets
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_kitti_batched_matches_scalar(seed):
+    """Precision, recall and AOS curves of kitti_eval vs loops over frames and thresholds."""
+    rng = np.random.default_rng(seed)
+    gts, dets = _random_kitti(rng, 25)
+    res = fe.kitti_eval(gts, dets, classes=["Car", "Pedestrian"], metrics=["bbox", "bev"],
+                        overlaps={"Car": (0.5, 0.5, 0.5), "Pedestrian": (0.3, 0.3, 0.3)})
+    seen = np.zeros(3)
+    for mi, met in enumerate(("bbox", "bev")):
+        per = [_scalar_overlaps(g, d, met) for g, d in zip(gts, dets, strict=True)]
+        for ci, (cls, min_ov) in enumerate((("Car", 0.5), ("Pedestrian", 0.3))):
             for diff in (0, 1, 2):
-                ig_gt, ig_det, _ = _kitti_clean(gt, det, "Car", diff)
-                keep = np.flatnonzero(ig_det != -1)
-                in_dc = (dco[keep] > 0.5).any(axis=1) if met == "bbox" else None
-                args = (ov_all[keep], ig_gt, ig_det[keep], det.scores[keep])
-                ref = _scalar_stats(*args, in_dc, 0.5, 0.0, False)[3]
-                assert _tp_scores(*args, 0.5) == ref
-                thr = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
-                got = _counts(*args, in_dc, 0.5, thr)
+                tps, flags, nv = [], [], 0
+                for (ov, dc), g, d in zip(per, gts, dets, strict=True):
+                    ig_gt, ig_det, k = _scalar_clean(g, d, cls, diff)
+                    nv += k
+                    dc_hit = dc > min_ov if met == "bbox" else None
+                    flags.append((ov, ig_gt, ig_det, d.scores, dc_hit, g.alpha, d.alpha))
+                    tps += _scalar_stats(ov, ig_gt, ig_det, d.scores, dc_hit, min_ov, 0, False)[3]
+                assert res.num_valid_gt[ci, diff] == nv
+                if nv == 0:
+                    continue
+                thr = fe.kitti_thresholds(tps, nv)
+                p, r, a = np.zeros(41), np.zeros(41), np.zeros(41)
                 for k, t in enumerate(thr):
-                    tp, fp, fn, _ = _scalar_stats(*args, in_dc, 0.5, t, True)
-                    assert got[k].tolist() == [tp, fp, fn]
-                seen += got.sum(axis=0)
+                    tp = fp = fn = sim = 0
+                    for ov, ig_gt, ig_det, sc, dc_hit, ga, da in flags:
+                        s = _scalar_stats(ov, ig_gt, ig_det, sc, dc_hit, min_ov, t, True, ga, da)
+                        tp, fp, fn, sim = tp + s[0], fp + s[1], fn + s[2], sim + s[4]
+                    p[k] = tp / (tp + fp) if tp + fp else 0.0
+                    r[k] = tp / (tp + fn) if tp + fn else 0.0
+                    a[k] = sim / (tp + fp) if tp + fp else 0.0
+                    seen += (tp, fp, fn)
+                for x in (p, r, a):
+                    x[: len(thr)] = np.maximum.accumulate(x[: len(thr)][::-1])[::-1]
+                np.testing.assert_allclose(res.precision[ci, mi, diff], p, atol=1e-12)
+                np.testing.assert_allclose(res.recall[ci, mi, diff], r, atol=1e-12)
+                if met == "bbox":
+                    np.testing.assert_allclose(res.aos[ci, diff], a, atol=1e-12)
     assert (seen > 0).all()  # TPs, FPs and FNs all occurred
+
+
+def test_kitti_aos_hand():
+    gts, dets = _frames()
+    for g, d in zip(gts, dets, strict=True):
+        g.alpha = np.zeros(len(g.names))
+        d.alpha = np.full(len(d.names), np.pi / 2)  # every TP 90 degrees off: similarity 1/2
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    np.testing.assert_allclose(res.aos_r40[0], 0.5)
+    assert "aos" in res.format()
+    # without alphas (or all -10 as in files without them) there is no AOS
+    assert fe.kitti_eval(*_frames(), classes=["Car"]).aos is None
+
+
+def test_kitti_degenerate_rows_match_nothing():
+    gts, dets = _frames()
+    # a zero-size 3D box and an empty 2D box above every TP: they are FPs, not errors
+    dets[0] = _add_det(dets[0], "Car", [10, 0, -1, 0.0, 1.8, 1.5, 0], [0, 100, 60, 150], 2.0)
+    dets[1] = _add_det(dets[1], "Car", [10, 0, -1, 4, 1.8, 1.5, 0], [100, 100, 100, 150], 2.0)
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    assert res.ap("Car", "3d") == pytest.approx(80 / 82)
+    assert res.ap("Car", "bbox") == pytest.approx(80 / 82)
+
+
+def test_kitti_no_gt_is_na():
+    gts, dets = _frames(n_frames=2)
+    res = fe.kitti_eval(gts, dets, classes=["Car", "Cyclist"])
+    assert "n/a" in res.format().split("Cyclist")[1]
+    d = res.to_dict()
+    assert d["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
+    assert d["Car"]["AP_R40"]["3d"]["Moderate"] == pytest.approx(res.ap("Car", "3d"))
+
+
+KITTI_ROOT = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "avod"
+              / "training")
+
+
+@pytest.mark.skipif(not (KITTI_ROOT / "label_2").is_dir(),
+                    reason=f"real KITTI labels not found at {KITTI_ROOT}")
+def test_kitti_real_labels_match_the_former_per_frame_code():
+    """Real KITTI labels (DontCare, Van, truncation, occlusion), noisy copies as detections:
+    the batched evaluation gives the former per-frame code's curves bit for bit."""
+    import sys
+
+    from fnp.data import kitti
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    from reference import kitti_eval as ref
+
+    rng = np.random.default_rng(0)
+    gts, dets, rg, rd = [], [], [], []
+    for _rep in range(6):
+        for f in sorted((KITTI_ROOT / "label_2").glob("*.txt")):
+            g = kitti.read_labels(f, kitti.read_calib(KITTI_ROOT / "calib" / f.name))
+            keep = [i for i, n in enumerate(g.names) if n != "DontCare"]
+            b = g.boxes[keep] + rng.normal(0, 0.1, (len(keep), 7)) * [1, 1, 1, 0.3, 0.3, 0.3, 0.5]
+            b2 = g.boxes2d[keep] + rng.normal(0, 2, (len(keep), 4))
+            sc = rng.random(len(keep))
+            names = [g.names[i] for i in keep]
+            gts.append(fe.KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded))
+            dets.append(fe.KittiDet(names, b2, b, sc))
+            rg.append(ref.KittiGT(g.names, g.boxes2d, np.nan_to_num(g.boxes), g.truncated,
+                                  g.occluded))
+            rd.append(ref.KittiDet(names, b2, b, sc))
+    new = fe.kitti_eval(gts, dets)
+    old = ref.kitti_eval(rg, rd)
+    for k in ("precision", "recall", "ap_r40", "ap_r11", "num_valid_gt"):
+        assert np.array_equal(getattr(new, k), getattr(old, k)), k
+    assert 0.3 < new.ap("Car", "3d") < 1.0

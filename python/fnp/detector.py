@@ -23,7 +23,7 @@ Training targets (`build_targets`, numpy, run in the DataLoader workers):
 CenterNet Gaussian heat maps (`gaussian_radius` with ``gaussian_overlap``,
 radius >= ``min_radius`` cells) on the class channel of each box, plus the 8
 regression values at the box centre cell. Each box carries a classification
-weight (novel pseudo-labels: 0.5, REFERENCE 3.8): the heat-map loss of that
+weight (novel pseudo-labels: 0.5, docs/reference.md 3.8): the heat-map loss of that
 class channel is multiplied by it over the box's Gaussian footprint.
 
 Loss (`PillarCenterNet.loss`): CenterNet's penalty-reduced focal loss
@@ -56,7 +56,8 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 import fnp
-from fnp.eval import NUSC_CLASSES, SPLITS
+from fnp.classes import NUSC_CLASSES, SPLITS
+from fnp.selftrain import Predictions
 
 __all__ = [
     "DetectorConfig",
@@ -430,22 +431,6 @@ def collate_targets(targets: Sequence[Mapping[str, NDArray[Any]]]) -> dict[str, 
 # ---------------------------------------------------------------------------
 # Decoding
 # ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Predictions:
-    """One frame's detections: boxes (K, 7) float64, scores (K,) float64,
-    labels (K,) int64 indices into ``DetectorConfig.classes``; by descending score."""
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    labels: NDArray[np.int64]
-
-    def __len__(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def names(self, classes: Sequence[str]) -> list[str]:
-        return [classes[i] for i in self.labels]
 
 
 @torch.no_grad()
