@@ -493,7 +493,7 @@ def test_two_gloo_ranks_write_the_single_process_file(models: dict[str, Path], t
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(k, None)
     single = tmp_path / "single.jsonl"
-    subprocess.run([*args, "--out", str(single)], env=env, check=True, capture_output=True, timeout=300)
+    assert cli(*args[3:], "--out", single) == 0  # in this process (torch threads 1, as the ranks)
     multi = tmp_path / "multi.jsonl"
     port = str(_free_port())
     procs = [
