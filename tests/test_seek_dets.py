@@ -307,6 +307,13 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
     assert len(res) == len(valid_nusc)
     if any(v and lab == "stroller" for v, lab in zip(doc["valid"], doc["labels"], strict=True)):
         assert "non-nuScenes classes (stroller 1" in m["notes"]
+    # an interrupted run resumes: the sample is kept, results_nusc.json is rebuilt from the files
+    (out / "results_nusc.json").unlink()
+    m_again = seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(out), "--anchors",
+                   str(anchors), "--sweeps", "9")  # fmt: skip
+    assert (int(m_again["frames"]), int(m_again["resumed"])) == (0, 1)
+    again = json.loads((out / "results_nusc.json").read_text())["results"][doc["token"]]
+    assert again == res
     # cross-camera NMS is on for the rig by default: turning it off keeps at least as many boxes
     m2 = seek(
         capsys,
