@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fnp import eval as fe
 
@@ -522,8 +524,17 @@ def _random_kitti(rng, n_frames):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_kitti_batched_matches_scalar(seed):
     """Precision, recall and AOS curves of kitti_eval vs loops over frames and thresholds."""
-    rng = np.random.default_rng(seed)
-    gts, dets = _random_kitti(rng, 25)
+    _check_against_scalar(np.random.default_rng(seed), 25)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 12))
+def test_kitti_batched_matches_scalar_property(seed, n_frames):
+    _check_against_scalar(np.random.default_rng(seed), n_frames, need_all=False)
+
+
+def _check_against_scalar(rng, n_frames, need_all=True):
+    gts, dets = _random_kitti(rng, n_frames)
     res = fe.kitti_eval(gts, dets, classes=["Car", "Pedestrian"], metrics=["bbox", "bev"],
                         overlaps={"Car": (0.5, 0.5, 0.5), "Pedestrian": (0.3, 0.3, 0.3)})
     seen = np.zeros(3)
@@ -558,7 +569,8 @@ def test_kitti_batched_matches_scalar(seed):
                 np.testing.assert_allclose(res.recall[ci, mi, diff], r, atol=1e-12)
                 if met == "bbox":
                     np.testing.assert_allclose(res.aos[ci, diff], a, atol=1e-12)
-    assert (seen > 0).all()  # TPs, FPs and FNs all occurred
+    if need_all:
+        assert (seen > 0).all()  # TPs, FPs and FNs all occurred
 
 
 def test_kitti_aos_hand():
