@@ -229,6 +229,7 @@ def nusc_accumulate(
             reach = (dist < dist_th).any(axis=1)
             taken = np.zeros(len(gb), dtype=bool)
             idx = np.arange(len(pm))
+            mp, mg = [], []
             for p in np.lexsort((idx, sc))[::-1]:
                 if not reach[p]:
                     continue
@@ -236,16 +237,21 @@ def nusc_accumulate(
                 j = int(np.argmin(dd))
                 if dd[j] < dist_th:
                     taken[j] = True
-                    tp[p] = True
-                    s_p, s_g = pb[p, 3:6], gb[j, 3:6]
-                    inter = np.prod(np.minimum(s_p, s_g))
-                    iou = inter / (np.prod(s_p) + np.prod(s_g) - inter)
-                    yaw = abs(float(_angle_diff(gb[j, 6], pb[p, 6], period)))
-                    vel = (np.nan if gv is None or pv is None
-                           else float(np.linalg.norm(pv[p] - gv[j])))
-                    att = (np.nan if ga is None or pa is None or ga[j] == ""
-                           else 1.0 - float(ga[j] == pa[p]))
-                    err[p] = (dist[p, j], 1.0 - iou, yaw, vel, att)
+                    mp.append(p)
+                    mg.append(j)
+            if mp:
+                P, J = np.array(mp), np.array(mg)
+                tp[P] = True
+                s_p, s_g = pb[P, 3:6], gb[J, 3:6]
+                inter = np.prod(np.minimum(s_p, s_g), axis=1)
+                err[P, 0] = dist[P, J]
+                err[P, 1] = 1.0 - inter / (np.prod(s_p, axis=1) + np.prod(s_g, axis=1) - inter)
+                err[P, 2] = np.abs(_angle_diff(gb[J, 6], pb[P, 6], period))
+                if gv is not None and pv is not None:
+                    err[P, 3] = np.linalg.norm(pv[P] - gv[J], axis=1)
+                if ga is not None and pa is not None:
+                    att = 1.0 - (ga[J] == pa[P]).astype(np.float64)
+                    err[P, 4] = np.where(ga[J] == "", np.nan, att)
         sc_all.append(sc)
         tp_all.append(tp)
         err_all.append(err)
