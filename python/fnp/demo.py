@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.io import atomic_write_text
 from fnp.progress import progress
 
 __all__ = ["DemoResult", "run_demo"]
@@ -202,7 +203,7 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
               f"(in view, >= 1 LiDAR point); {elapsed:.1f} s ({timing})")
     table = _format(rows, novel, header)
     if out is not None:
-        (out / "results.md").write_text("```\n" + table + "\n```\n" + "".join(
+        atomic_write_text(out / "results.md", "```\n" + table + "\n```\n" + "".join(
             f"\n![{p.stem}]({p.name})\n" for p in pics))
     return DemoResult(rows=rows, table=table, pictures=pics, novel=novel, num_gt=num_gt,
                       num_2d=num_2d, seconds=elapsed)
