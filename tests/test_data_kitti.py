@@ -246,3 +246,14 @@ def test_fov_mask(calib_path: Path) -> None:
     kc = kitti.read_calib(calib_path)
     pts = np.array([[20.0, 0, 0], [-20.0, 0, 0], [5.0, 40.0, 0], [30.0, 1.0, -1.0]])
     np.testing.assert_array_equal(kitti.fov_mask(pts, kc, 1242, 375), [True, False, False, True])
+
+
+@pytest.mark.parametrize("width,height", [(2**31, 375), (0, 375), (1242, 2**20), (70000, 10)])
+def test_png_header_size_is_bounded(tmp_path: Path, width: int, height: int) -> None:
+    """A damaged PNG header must not drive the crop's allocations: the error names the PNG."""
+    import struct
+
+    png = tmp_path / "000000.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00\x00\x00\x0dIHDR" + struct.pack(">II", width, height))
+    with pytest.raises(ValueError, match=rf"000000\.png: PNG header gives {width} x {height} px"):
+        kitti.image_size(png)

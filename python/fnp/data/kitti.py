@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fnp._core import MAX_IMAGE_SIDE
 from fnp.calib import Calib, read_kitti_calib
 from fnp.data.pointcloud import read_points_bin
 from fnp.io import atomic_write_text, read_text
@@ -95,6 +96,11 @@ def image_size(png_path: StrPath) -> tuple[int, int]:
     if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
         raise ValueError(f"{p}: not a PNG file (no IHDR header)")
     width, height = struct.unpack(">II", head[16:24])
+    if not (1 <= width <= MAX_IMAGE_SIDE and 1 <= height <= MAX_IMAGE_SIDE):
+        # a damaged or crafted header; the crop's column buckets scale with the width
+        raise ValueError(
+            f"{p}: PNG header gives {width} x {height} px; expected 1..{MAX_IMAGE_SIDE} per side"
+        )
     return int(width), int(height)
 
 
