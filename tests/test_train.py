@@ -566,3 +566,26 @@ def test_gt_sampling_pastes_without_collisions() -> None:
     p, b, _ = db.sample(scene, scene_boxes, np.zeros(2, np.int64), {0: 2}, r)
     assert len(b) == 0 and p is scene
     assert r.random() == np.random.default_rng(5).random()
+
+
+@needs_torch
+def test_pillar_net_reads_the_time_channel_when_asked() -> None:
+    """nuScenes points carry a time lag (5th channel): point_features=5 feeds it to the
+    pillar net, point_features=4 ignores it; a 4-channel frame reads it as 0."""
+    from fnp.detector import DetectorConfig, PillarFeatureNet, collate_points
+
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.uniform(-20, 20, (800, 2)), rng.uniform(-2, 1, (800, 1)), rng.random((800, 1)),
+                rng.uniform(0, 0.5, (800, 1))].astype(np.float32)
+    later = pts.copy()
+    later[:, 4] += 0.3
+    for nf, changes in ((4, False), (5, True)):
+        torch.manual_seed(0)
+        net = PillarFeatureNet(DetectorConfig.from_json({**SMALL_DET, "point_features": nf})).eval()
+        with torch.no_grad():
+            a = net(collate_points([pts]), 1)
+            b = net(collate_points([later]), 1)
+            c = net(collate_points([pts[:, :4]]), 1)
+            d = net(collate_points([np.c_[pts[:, :4], np.zeros((800, 1), np.float32)]]), 1)
+        assert (not torch.equal(a, b)) == changes
+        assert torch.equal(c, d)

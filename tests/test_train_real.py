@@ -398,6 +398,7 @@ def test_train_on_nuscenes_infos_with_seek_json(tmp_path: Path) -> None:
     ck = load_checkpoint(run / "ckpt.pt")
     cfg = ck["config"]
     assert cfg["split"] == "setting1" and cfg["detector"]["point_cloud_range"][0] < 0
+    assert cfg["detector"]["point_features"] == 5  # the time lag reaches the pillar net
     novel = {cfg["detector"]["classes"].index(c) for c in cfg["detector"]["novel"]}
     labels = ck["state"]["labels"][0]["labels"].tolist()
     assert labels and set(labels) <= novel  # seeker boxes of the novel classes only

@@ -85,8 +85,10 @@ class DetectorConfig:
         novel: the novel classes (a subset of ``classes``); the rest are base.
         point_cloud_range: ``(x_min, y_min, z_min, x_max, y_max, z_max)`` (m).
         voxel_size: ``(vx, vy)`` pillar size (m); pillars span the z range.
-        point_features: input point channels (x, y, z and extras; the 4th is
-            intensity, scaled by ``intensity_scale``; more are ignored).
+        point_features: input point channels used (x, y, z, then intensity,
+            scaled by ``intensity_scale``, then extras such as nuScenes' time lag
+            (s), used as they are); channels beyond it are ignored, missing
+            ones read as 0.
         intensity_scale: multiplies the intensity channel (nuScenes: 0-255).
         pfn_channels: pillar feature width.
         backbone_channels / backbone_layers / backbone_strides: per level, the
@@ -206,7 +208,9 @@ class PillarFeatureNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         c = cfg.pfn_channels
-        self.lin1 = nn.Linear(9, c // 2, bias=False)
+        # 9 geometric features (point, intensity, offsets) + the extra channels (time lag)
+        self.n_extra = max(cfg.point_features - 4, 0)
+        self.lin1 = nn.Linear(9 + self.n_extra, c // 2, bias=False)
         self.bn1 = nn.BatchNorm1d(c // 2, eps=1e-3, momentum=0.1)
         self.lin2 = nn.Linear(c, c, bias=False)
         self.bn2 = nn.BatchNorm1d(c, eps=1e-3, momentum=0.1)
@@ -241,9 +245,13 @@ class PillarFeatureNet(nn.Module):
         mean = mean / count[:, None]
         cx = (ix.to(xyz.dtype) + 0.5) * vx + x0
         cy = (iy.to(xyz.dtype) + 0.5) * vy + y0
-        feats = torch.cat(
-            [xyz, inten, xyz - mean[inv], (xyz[:, 0] - cx)[:, None], (xyz[:, 1] - cy)[:, None]], dim=1
-        )
+        parts = [xyz, inten, xyz - mean[inv], (xyz[:, 0] - cx)[:, None], (xyz[:, 1] - cy)[:, None]]
+        if self.n_extra:
+            extra = points[keep, 5 : 5 + self.n_extra].float()
+            if extra.shape[1] < self.n_extra:  # a frame without the channel (e.g. no sweeps)
+                extra = F.pad(extra, (0, self.n_extra - extra.shape[1]))
+            parts.append(extra)
+        feats = torch.cat(parts, dim=1)
         h = F.relu(self.bn1(self.lin1(feats)))
         # ReLU output is >= 0, so a zero-initialised amax is the max over the pillar's points.
         pmax = torch.zeros(p, h.shape[1], device=h.device, dtype=h.dtype).scatter_reduce_(

@@ -137,6 +137,7 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
         det.update(classes=list(NUSC_CLASSES), novel=list(SPLITS[s][1]), intensity_scale=1.0 / 255.0)
         if float(det.get("point_cloud_range", [0.0])[0]) >= 0:
             det["point_cloud_range"] = list(NUSC_RANGE)  # a front-only (KITTI) range: all around
+        det["point_features"] = 5  # x, y, z, intensity, time lag (the sweeps' timing)
         out.update(split=s, detector=det, sweeps=sweeps or 0, flip_axes=["x", "y"])
     else:
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {data!r}")
