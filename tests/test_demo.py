@@ -118,6 +118,12 @@ def test_eval_predictions_equal_gt_give_ap_one(tmp_path, capsys):
     # the default calib folder (next to label_2) gives the same table
     rc = cli.main(["eval", str(pred), str(tmp_path), "--classes", "Car"])
     assert rc == 0 and capsys.readouterr().out.splitlines()[1:] == lines[1:]
+    # and so does the KITTI root holding training/ (as fnp seek and fnp train take it)
+    root = tmp_path / "kitti_root"
+    root.mkdir()
+    (root / "training").symlink_to(tmp_path)
+    rc = cli.main(["eval", str(pred), str(root), "--classes", "Car"])
+    assert rc == 0 and capsys.readouterr().out.splitlines()[1:] == lines[1:]
 
 
 def test_eval_missing_folder(tmp_path, capsys):

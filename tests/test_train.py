@@ -493,6 +493,19 @@ def test_sim_frame_cache_is_independent_of_the_class_order(tmp_path: Path) -> No
         assert len(r1.seek_labels) == len(la.pseudo_names)
 
 
+def test_sim_frame_cache_truncated_is_one_clear_error(tmp_path: Path) -> None:
+    """A truncated cache file (a killed run, a full disk) is a ValueError naming it, not a
+    zipfile traceback; writing the cache leaves no temporaries behind."""
+    from fnp.frames import SimSource
+
+    SimSource(range(1), "nuscenes", ("truck",), cache_dir=tmp_path)
+    files = sorted(tmp_path.iterdir())
+    assert len(files) == 1 and files[0].suffix == ".npz"
+    files[0].write_bytes(files[0].read_bytes()[:200])
+    with pytest.raises(ValueError, match=rf"{files[0].name}: not a valid frame cache file"):
+        SimSource(range(1), "nuscenes", ("truck",), cache_dir=tmp_path)
+
+
 def _points_in(points: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     import fnp
 

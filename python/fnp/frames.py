@@ -43,7 +43,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +50,8 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
+
+from fnp.io import atomic_writer, load_npz
 
 __all__ = [
     "Frame",
@@ -515,30 +516,24 @@ class SimSource:
     def _load_or_make(self, seed: int) -> Frame:
         path = self._cache_path(seed)
         if path is not None and path.exists():
-            try:
-                z = np.load(path, allow_pickle=False)
-                lab = FrameLabels(str(seed), z["gt_boxes"], tuple(str(n) for n in z["gt_names"]),
-                                  z["num_points"].astype(np.int64), z["pseudo_boxes"],
-                                  tuple(str(n) for n in z["pseudo_names"]), z["pseudo_scores"])
-                return Frame(lab, z["points"], {"seed": seed})
-            except (OSError, KeyError, ValueError) as e:
-                raise ValueError(f"frame cache file {path} is unreadable ({e}); delete it") from None
+            names = ("points", "gt_boxes", "gt_names", "num_points", "pseudo_boxes", "pseudo_names",
+                     "pseudo_scores")  # fmt: skip
+            z = load_npz(path, names, "not a valid frame cache file (delete it to rebuild)")
+            lab = FrameLabels(str(seed), z["gt_boxes"], tuple(str(n) for n in z["gt_names"]),
+                              z["num_points"].astype(np.int64), z["pseudo_boxes"],
+                              tuple(str(n) for n in z["pseudo_names"]), z["pseudo_scores"])
+            return Frame(lab, z["points"], {"seed": seed})
         fr = self._make(seed)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             lab = fr.labels
-            fdh, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
-            try:
-                with os.fdopen(fdh, "wb") as f:
-                    np.savez(f, points=fr.points, gt_boxes=lab.gt_boxes,
-                             gt_names=np.array(lab.gt_names, dtype=np.str_), num_points=lab.num_points,
-                             pseudo_boxes=lab.pseudo_boxes,
-                             pseudo_names=np.array(lab.pseudo_names, dtype=np.str_),
-                             pseudo_scores=lab.pseudo_scores)
-                os.replace(tmp, path)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
+            # atomic: a killed run leaves the old file or none, and no stray temporaries
+            with atomic_writer(path) as f:
+                np.savez(f, points=fr.points, gt_boxes=lab.gt_boxes,
+                         gt_names=np.array(lab.gt_names, dtype=np.str_), num_points=lab.num_points,
+                         pseudo_boxes=lab.pseudo_boxes,
+                         pseudo_names=np.array(lab.pseudo_names, dtype=np.str_),
+                         pseudo_scores=lab.pseudo_scores)
         return fr
 
 

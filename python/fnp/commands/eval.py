@@ -7,7 +7,7 @@ KITTI: ``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--split-file FILE]
   15 label columns and a score; ``fnp seek --out`` writes them). A frame
   without a file counts as "no detections" (a warning lists them); 15-column
   files get score 1.
-* ``GT_DIR``: the ``label_2`` folder (or its parent ``training/`` folder).
+* ``GT_DIR``: the ``label_2`` folder, its parent ``training/`` folder, or the KITTI root holding ``training/``.
   The frames are ``--frames``, else the ids of ``--split-file`` (an ImageSets
   file such as ``ImageSets/val.txt``: one id per line), else every
   ``<id>.txt`` in it.
@@ -65,14 +65,17 @@ _LIST = 10  # ids / lines named in a warning
 
 
 def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
-    label = gt_dir / "label_2" if (gt_dir / "label_2").is_dir() else gt_dir
+    from fnp.data.kitti import split_dir
+
+    base = split_dir(gt_dir)  # KITTI root -> root/training, as fnp seek and fnp train accept it
+    label = base / "label_2" if (base / "label_2").is_dir() else gt_dir
     if not label.is_dir():
         raise FileNotFoundError(f"GT label folder not found: {label}")
     if calib_dir is not None:
         if not calib_dir.is_dir():
             raise FileNotFoundError(f"calib folder not found: {calib_dir}")
         return label, calib_dir
-    for cand in (label.parent / "calib", gt_dir / "calib"):
+    for cand in (label.parent / "calib", base / "calib"):
         if cand.is_dir():
             return label, cand
     return label, None
