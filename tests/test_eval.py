@@ -595,6 +595,15 @@ def test_kitti_degenerate_rows_match_nothing():
     assert res.ap("Car", "bbox") == pytest.approx(80 / 82)
 
 
+def test_kitti_size_zero_in_float32_matches_nothing():
+    """1e-300 is > 0 in float64 but 0 in the float32 kernels: a false positive, not an error."""
+    gts, dets = _frames()
+    dets[0] = _add_det(dets[0], "Car", [10, 0, -1, 1e-300, 1.8, 1.5, 0], [0, 100, 60, 150], 2.0)
+    dets[1] = _add_det(dets[1], "Car", [10, 0, -1, 4, 1.8, 1.5, 0], [100, 100, 100, 150], 2.0)
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    assert res.ap("Car", "3d") == pytest.approx(80 / 82)
+
+
 def test_kitti_no_gt_is_na():
     gts, dets = _frames(n_frames=2)
     res = fe.kitti_eval(gts, dets, classes=["Car", "Cyclist"])

@@ -153,7 +153,7 @@ def _read_ids(path: Path) -> list[str]:
 
 def _degenerate_lines(path: Path, d: Any) -> list[int]:
     """File line numbers (1-based) of the rows with a zero / negative 3D size or 2D box."""
-    bad = ((d.kitti7[:, :3] <= 0).any(axis=1)
+    bad = ((d.kitti7[:, :3].astype(np.float32) <= 0).any(axis=1)  # float32: the kernels' precision
            | (d.boxes2d[:, 2] <= d.boxes2d[:, 0]) | (d.boxes2d[:, 3] <= d.boxes2d[:, 1]))
     bad &= np.array([n != "DontCare" for n in d.names], dtype=bool)
     if not bad.any():

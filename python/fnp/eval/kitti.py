@@ -204,7 +204,9 @@ def valid_boxes2d(b: F64) -> NDArray[np.bool_]:
 
 def valid_boxes3d(b: F64) -> NDArray[np.bool_]:
     """(N,) rows of (N, 7) boxes that are finite with dx, dy, dz > 0."""
-    return np.asarray(np.isfinite(b[:, :7]).all(axis=1) & (b[:, 3:6] > 0).all(axis=1))
+    # sizes compared in float32, the precision of the IoU kernels: 1e-300 is 0 there
+    sizes = b[:, 3:6].astype(np.float32)
+    return np.asarray(np.isfinite(b[:, :7]).all(axis=1) & (sizes > 0).all(axis=1))
 
 
 _CHUNK = 8  # frames per kernel call: all-pairs within the chunk, the diagonal blocks kept
