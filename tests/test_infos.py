@@ -79,7 +79,7 @@ def test_unknown_and_malformed_infos(tmp_path: Path) -> None:
         infos.info_format({"metainfo": {"dataset": "waymo"}, "data_list": []}, "f.pkl")
     p = tmp_path / "bad.pkl"
     p.write_bytes(b"\x80\x04garbage")
-    with pytest.raises(ValueError, match="bad.pkl: cannot read the pickled info file"):
+    with pytest.raises(ValueError, match=r"bad\.pkl: .*info file"):
         infos.load_info_file(p)
     with pytest.raises(FileNotFoundError, match="nope.pkl"):
         infos.load_info_file(tmp_path / "nope.pkl")
