@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -54,7 +53,6 @@ __all__ = [
     "from_transformers",
     "key_from_path",
     "load",
-    "nuscenes_info_images",
     "read_coco",
     "read_jsonl",
     "resume_jsonl",
@@ -241,68 +239,30 @@ class ImageCatalog:
 
     @classmethod
     def nuscenes(cls, info_path: StrPath, data_root: StrPath | None = None) -> ImageCatalog:
-        """The six cameras of every sample of a nuScenes info file.
+        """The cameras of every sample of a nuScenes info file (mmdetection3d v1.x or
+        0.x, OpenPCDet with cameras), read by `fnp.data.infos.read_nuscenes_infos`.
 
-        Reads mmdetection3d v1.x infos (``data_list[].images[CAM].img_path``, a file
-        name under ``samples/CAM/``) and OpenPCDet infos (``[].cams[CAM].data_path``,
-        ``samples/CAM/...``); ``.pkl`` files are unpickled, as the format requires, so
-        only open info files you trust. ``data_root`` defaults to the info's folder.
-        Sizes come from the JPEG headers (1600x900 when an image is missing).
+        ``.pkl`` files are unpickled, as the format requires, so only open info files
+        you trust. ``data_root`` (holding ``samples/``) defaults to the info's folder.
+        File names are ``samples/<CAM>/<name>.jpg``; sizes come from the JPEG headers
+        (1600x900 when an image is missing).
         """
         from fnp.data import nuscenes
+        from fnp.data.infos import read_nuscenes_infos
 
-        ip = Path(info_path)
-        root = Path(data_root) if data_root is not None else ip.parent
         refs = []
-        for token, cams in nuscenes_info_images(ip):
-            for cam in nuscenes.CAMERAS:
-                if cam not in cams:
-                    continue
-                rel = cams[cam]
-                rel = rel if "/" in rel else f"samples/{cam}/{rel}"
-                p = root / rel
+        for sample in read_nuscenes_infos(info_path, data_root):
+            for cam in sample.cameras:
+                p = cam.image_path
                 if p.is_file():
                     w, h = nuscenes.jpeg_size(p)
                 else:
                     w, h = nuscenes.DEFAULT_IMAGE_SIZE
-                refs.append(ImageRef(token, cam, rel, p if p.is_file() else None, w, h))
+                rel = _rel_samples(str(p))
+                if not rel.startswith("samples/"):
+                    rel = f"samples/{cam.name}/{p.name}"
+                refs.append(ImageRef(sample.token, cam.name, rel, p if p.is_file() else None, w, h))
         return cls(refs)
-
-
-def nuscenes_info_images(info_path: StrPath) -> list[tuple[str, dict[str, str]]]:
-    """``[(sample token, {camera: image path as stored})]`` of a nuScenes info file.
-
-    mmdetection3d v1.x (``data_list``) and OpenPCDet (a list with ``cams``) layouts;
-    ``.pkl`` is unpickled (the format requires it), ``.json`` parsed.
-    """
-    ip = Path(info_path)
-    if not ip.is_file():
-        raise FileNotFoundError(f"nuScenes info file not found: {ip}")
-    if ip.suffix == ".json":
-        info: Any = json.loads(ip.read_text())
-    else:
-        with ip.open("rb") as f:
-            info = pickle.load(f)  # noqa: S301 - info files are trusted local data (the format is pickle)
-    out: list[tuple[str, dict[str, str]]] = []
-    if isinstance(info, dict) and "data_list" in info:
-        for i, d in enumerate(info["data_list"]):
-            if "token" not in d or "images" not in d:
-                raise ValueError(f"{ip}: data_list[{i}] has no 'token' or 'images'")
-            out.append(
-                (str(d["token"]), {c: str(v["img_path"]) for c, v in d["images"].items() if "img_path" in v})
-            )
-    elif isinstance(info, list):
-        for i, d in enumerate(info):
-            if "token" not in d or "cams" not in d:
-                raise ValueError(
-                    f"{ip}: entry {i} has no 'token' or 'cams' (OpenPCDet infos need --with_cam)"
-                )
-            out.append(
-                (str(d["token"]), {c: _rel_samples(str(v["data_path"])) for c, v in d["cams"].items()})
-            )
-    else:
-        raise ValueError(f"{ip}: not a nuScenes info file (mmdetection3d 'data_list' or an OpenPCDet list)")
-    return out
 
 
 def _rel_samples(path: str) -> str:

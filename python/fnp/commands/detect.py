@@ -157,7 +157,9 @@ def run(args: argparse.Namespace) -> int:
         catalog = ImageCatalog.kitti(args.kitti_dir, tuple(args.cameras or ("image_2",)))
         default_classes = DEFAULT_KITTI_CLASSES
     if len(catalog) == 0:
-        raise ValueError("the dataset has no images")
+        if args.nuscenes is not None:
+            raise ValueError(f"{args.nuscenes}: lists no camera images (OpenPCDet infos need --with_cam)")
+        raise ValueError(f"{args.kitti_dir}: no images (frames are the files of calib/)")
 
     if args.vocab is not None:
         vocab = Vocabulary.from_json(args.vocab, args.classes)
