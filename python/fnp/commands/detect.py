@@ -127,7 +127,8 @@ def plan_batches(
 
 
 def _dist() -> tuple[Any, int, int, int]:
-    """(torch.distributed or None, rank, world size, local rank) from torchrun's variables."""
+    """(torch.distributed or None, rank, world size, local rank) from torchrun's variables
+    (``FNP_DIST_BACKEND=gloo`` forces gloo where CUDA is available)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return None, 0, 1, 0
@@ -139,6 +140,9 @@ def _dist() -> tuple[Any, int, int, int]:
         backend = (
             "nccl" if torch.cuda.is_available() and os.environ.get("FNP_DIST_BACKEND") != "gloo" else "gloo"
         )
+        if backend == "nccl":
+            # NCCL's object collectives use the current device: one GPU per rank
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
         dist.init_process_group(backend=backend)
     return dist, dist.get_rank(), dist.get_world_size(), int(os.environ.get("LOCAL_RANK", "0"))
 
