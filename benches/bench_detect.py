@@ -19,7 +19,9 @@ Rounds are interleaved (decode, model, pipeline, decode, ...) and the table give
 medians. The goal is pipeline >= 0.8 x min(decode, model): the slower stage sets the
 pace once the other is hidden behind it. ``--image-size`` sets the tiny model's input
 side (OWL) or shortest edge (Grounding DINO), which moves the balance between the stages.
-The machine (``lscpu``) and the load average are printed with the table; "cores
+The machine (``lscpu``), the load average and the machine's *parallel capacity*
+(`parallel_capacity`, measured between rounds: 2.0 = two free cores) are printed with
+the table, because overlap can only show where a second core is free; "cores
 busy" is this process's CPU seconds per wall second (worker processes not included), so
 a pipeline near 2 with threads overlaps, and values well under 1 mean other jobs held
 the cores.
@@ -50,6 +52,47 @@ def cpu_name() -> str:
         if line.startswith("Model name:"):
             return line.split(":", 1)[1].strip()
     return "unknown CPU"
+
+
+def parallel_capacity(seconds: float = 1.0) -> float:
+    """How much faster two independent CPU jobs (a torch matmul loop and a scipy blur
+    loop, the two stages' kind of work) finish on two threads than one after the other:
+    2.0 when two cores are free, 1.0 or less when other jobs hold them. Overlap can only
+    pay when this is well above 1."""
+    import threading
+
+    import numpy as np
+    import torch
+    from scipy import ndimage
+
+    x = torch.randn(384, 384)
+    img = np.random.default_rng(0).random((900, 900), dtype=np.float32)
+
+    def mm(n: int) -> None:
+        for _ in range(n):
+            x @ x
+
+    def blur(n: int) -> None:
+        for _ in range(n):
+            ndimage.gaussian_filter(img, 2.0)
+
+    t0 = time.perf_counter()
+    mm(5)
+    per_mm = (time.perf_counter() - t0) / 5
+    t0 = time.perf_counter()
+    blur(2)
+    per_blur = (time.perf_counter() - t0) / 2
+    n_mm, n_blur = max(1, round(seconds / 2 / per_mm)), max(1, round(seconds / 2 / per_blur))
+    t0 = time.perf_counter()
+    mm(n_mm)
+    blur(n_blur)
+    serial = time.perf_counter() - t0
+    th = threading.Thread(target=blur, args=(n_blur,))
+    t0 = time.perf_counter()
+    th.start()
+    mm(n_mm)
+    th.join()
+    return serial / (time.perf_counter() - t0)
 
 
 def main() -> int:
@@ -104,12 +147,14 @@ def main() -> int:
         cpu: dict[str, list[float]] = {k: [] for k in times}
         fns = {"decode": decode, "model": model, "pipeline": pipeline}
         load0 = os.getloadavg()[0]
+        capacity = [parallel_capacity()]
         for _ in range(a.rounds):
             for name, f in fns.items():
                 t0, c0 = time.perf_counter(), time.process_time()
                 f()
                 times[name].append(time.perf_counter() - t0)
                 cpu[name].append(time.process_time() - c0)  # all threads of this process
+            capacity.append(parallel_capacity())
         load1 = os.getloadavg()[0]
 
     rate = {k: n_images / statistics.median(v) for k, v in times.items()}
@@ -118,7 +163,9 @@ def main() -> int:
     mode = f"{a.workers} {'process' if a.processes else 'thread'}(s)"
     print(f"bench_detect: {a.family}, input {a.image_size}, {n_images} real images in {len(batches)} "
           f"batches, torch threads {a.threads}, preprocessing {mode}, {a.rounds} rounds")  # fmt: skip
-    print(f"machine: {cpu_name()}, {os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f}")
+    print(f"machine: {cpu_name()}, {os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f}, "
+          f"parallel capacity {statistics.median(capacity):.2f} (min {min(capacity):.2f}, 2 = two free "
+          "cores)")  # fmt: skip
     print(
         "| stage | images/s | s per round (median) | CPU s per round | cores busy |\n"
         "|---|---:|---:|---:|---:|"
