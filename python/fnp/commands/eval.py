@@ -7,7 +7,8 @@ KITTI: ``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--split-file FILE]
   15 label columns and a score; ``fnp seek --out`` writes them). A frame
   without a file counts as "no detections" (a warning lists them); 15-column
   files get score 1.
-* ``GT_DIR``: the ``label_2`` folder, its parent ``training/`` folder, or the KITTI root holding ``training/``.
+* ``GT_DIR``: the ``label_2`` folder, its parent ``training/`` folder, or the KITTI
+  root holding ``training/``.
   The frames are ``--frames``, else the ids of ``--split-file`` (an ImageSets
   file such as ``ImageSets/val.txt``: one id per line), else every
   ``<id>.txt`` in it.
