@@ -282,6 +282,20 @@ def test_kitti_label_lines(tmp_path: Path) -> None:
     assert back.occluded[2] == 0 and back.truncated[2] == 0  # a pseudo-label: unknown
 
 
+def test_kitti_label_lines_use_only_novel_pseudo_labels() -> None:
+    """Pseudo-labels of base classes are not written: base classes keep their GT (the
+    export used to append every pseudo-label, e.g. a second, seeker-made Car)."""
+    from fnp.export.openpcdet import ExportStats
+
+    r = infos.read_kitti_infos(PCDET)[1]  # Truck, Car, Cyclist, 4 DontCare
+    p = gt_as_pseudo(r, {"Car", "Cyclist"})  # a Car pseudo-label too
+    stats = ExportStats()
+    lines = label_lines(r.labels, {"Cyclist"}, p, r.kitti_calib, stats)
+    assert [ln.split()[0] for ln in lines] == ["Truck", "Car", "Cyclist"] + ["DontCare"] * 4
+    assert stats.base_kept == 2 and stats.novel_gt_removed == 1
+    assert stats.pseudo_added == {"Cyclist": 1} and stats.pseudo_other == {"Car": 1}
+
+
 # ---- the command ---------------------------------------------------------------------------
 
 

@@ -123,13 +123,8 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
     if args.format == "kitti":
         target.mkdir(parents=True, exist_ok=True)
         for r in recs:
-            write_kitti_labels(
-                target, r.frame_id, label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib)
-            )
-            pl = pseudo[r.frame_id]
-            if pl is not None:
-                stats.pseudo_added.update(n for n in pl.names if n in novel)
-                stats.pseudo_other.update(n for n in pl.names if n not in novel)
+            lines = label_lines(r.labels, novel, pseudo[r.frame_id], r.kitti_calib, stats)
+            write_kitti_labels(target, r.frame_id, lines)
         return f"{len(recs)} label files in {target}"
     points = _kitti_points(args, out)
     if args.format == "openpcdet":

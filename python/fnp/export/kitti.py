@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +26,9 @@ from fnp.data.kitti import (
     write_label_file,
 )
 from fnp.export.pseudo import PseudoLabels
+
+if TYPE_CHECKING:  # openpcdet imports this module
+    from fnp.export.openpcdet import ExportStats
 
 __all__ = ["CameraFields", "camera_fields", "label_lines", "write_kitti_labels"]
 
@@ -61,25 +65,43 @@ def _line(name: str, trunc: float, occ: int, alpha: float, b2: Sequence[float], 
 
 
 def label_lines(
-    base: KittiLabels | None, novel: set[str], pseudo: PseudoLabels | None, calib: KittiCalib
+    base: KittiLabels | None,
+    novel: set[str],
+    pseudo: PseudoLabels | None,
+    calib: KittiCalib,
+    stats: ExportStats | None = None,
 ) -> list[str]:
     """One frame's training labels: the base-class GT rows of ``base`` (its rows whose
-    class is not in ``novel``) unchanged, then the pseudo-labels, then DontCare rows
-    (KITTI keeps them last)."""
+    class is not in ``novel``) unchanged, then the pseudo-labels of the ``novel`` classes
+    (pseudo-labels of other classes are not used: those classes keep their GT), then
+    DontCare rows (KITTI keeps them last). ``stats`` counts what was kept, removed, added."""
     out: list[str] = []
     dont_care: list[str] = []
     if base is not None:
         for i, name in enumerate(base.names):
             if name in novel:
+                if stats is not None:
+                    stats.novel_gt_removed += 1
                 continue
             row = _line(
                 name, base.truncated[i], base.occluded[i], base.alpha[i], base.boxes2d[i], base.kitti7[i]
             )
-            (dont_care if name == "DontCare" else out).append(row)
+            if name == "DontCare":
+                dont_care.append(row)
+            else:
+                out.append(row)
+                if stats is not None:
+                    stats.base_kept += 1
     if pseudo is not None and len(pseudo):
-        cf = camera_fields(pseudo.boxes, calib)
-        for i, name in enumerate(pseudo.names):
-            out.append(_line(name, 0.0, 0, cf.alpha[i], pseudo.boxes2d[i], cf.kitti7[i]))
+        if stats is not None:
+            stats.pseudo_other.update(n for n in pseudo.names if n not in novel)
+        p = pseudo.select(novel)
+        if stats is not None:
+            stats.pseudo_added.update(p.names)
+        if len(p):
+            cf = camera_fields(p.boxes, calib)
+            for i, name in enumerate(p.names):
+                out.append(_line(name, 0.0, 0, cf.alpha[i], p.boxes2d[i], cf.kitti7[i]))
     return out + dont_care
 
 
