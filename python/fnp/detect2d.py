@@ -469,7 +469,16 @@ class _BatchDataset:
         return len(self.batches)
 
     def __getitem__(self, i: int) -> PreparedBatch:
-        return self.pre(self.batches[i])
+        import torch
+
+        pb = self.pre(self.batches[i])
+        # as torch tensors the pixels cross to the main process through shared memory;
+        # numpy arrays would be pickled through the pipe (80 MB for six nuScenes cameras)
+        pb.groups = [
+            (idx, torch.from_numpy(pv), None if pm is None else torch.from_numpy(pm))  # type: ignore[misc]
+            for idx, pv, pm in pb.groups
+        ]
+        return pb
 
 
 # ---------------------------------------------------------------------------------------------
@@ -597,9 +606,15 @@ class Detector2D:
         """
         torch = self._torch
         n = len(pixel_values)
-        inputs: dict[str, Any] = {"pixel_values": torch.from_numpy(np.ascontiguousarray(pixel_values))}
+
+        def as_tensor(x: Any, dtype: Any) -> Any:  # a DataLoader worker already sent a tensor
+            return (
+                x if isinstance(x, torch.Tensor) else torch.from_numpy(np.ascontiguousarray(x, dtype=dtype))
+            )
+
+        inputs: dict[str, Any] = {"pixel_values": as_tensor(pixel_values, np.float32)}
         if self.family == "grounding-dino":
-            inputs["pixel_mask"] = torch.from_numpy(np.asarray(pixel_mask, dtype=np.int64))
+            inputs["pixel_mask"] = as_tensor(pixel_mask, np.int64)
             for k, v in self._text_inputs.items():
                 inputs[k] = v.expand(n, -1)
         else:
