@@ -57,6 +57,7 @@ from torch import Tensor, nn
 
 import fnp
 from fnp.classes import NUSC_CLASSES, SPLITS
+from fnp.config import dataclass_from_json
 from fnp.selftrain import Predictions
 
 __all__ = [
@@ -180,12 +181,9 @@ class DetectorConfig:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> DetectorConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown DetectorConfig keys: {sorted(unknown)}")
-        args: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
-        return cls(**args)
+        """From `to_json`'s dict; unknown keys and wrongly typed values are errors naming
+        the key (`fnp.config.dataclass_from_json`)."""
+        return dataclass_from_json(cls, d)
 
 
 # ---------------------------------------------------------------------------

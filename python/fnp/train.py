@@ -84,6 +84,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
 from fnp.checkpoint import load_checkpoint, save_checkpoint
+from fnp.config import dataclass_from_json
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
@@ -256,11 +257,9 @@ class TrainConfig:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> TrainConfig:
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown TrainConfig keys: {sorted(unknown)}")
-        return cls(**dict(d))
+        """From `to_json`'s dict; unknown keys and wrongly typed values are errors naming
+        the key (`fnp.config.dataclass_from_json`)."""
+        return dataclass_from_json(cls, d)
 
     # -- the method's component configs ------------------------------------
 
