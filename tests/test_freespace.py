@@ -4,6 +4,8 @@ boxes without a core are never touched)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import rot_z
@@ -136,3 +138,24 @@ def test_pedestrians_and_unfound_boxes_are_left_alone():
     ped = np.array([n == "Pedestrian" for n in names]) | ~res.valid
     assert ped.any()
     np.testing.assert_array_equal(res.boxes[ped], before[ped])
+
+
+def test_the_core_reranking_helps_cars_and_leaves_pedestrians():
+    """The Rust re-ranking (`SeekerConfig.free_space_weight`, on in `fixed`) on ray-cast
+    KITTI-like frames: cars are found at least as well as without it, pedestrians
+    (no core) get exactly the same boxes."""
+    cfg_on = with_gt2d(SeekerConfig.fixed())
+    assert cfg_on.free_space_weight > 0
+    cfg_off = dataclasses.replace(cfg_on, free_space_weight=0.0)
+    car_on, car_off = [], []
+    for seed in (21, 22, 23, 24):
+        fr, cal, names, rects, gt = _kitti_scene(seed)
+        on = fnp.seek(fr.points, rects, cal, labels=list(names), config=cfg_on)
+        off = fnp.seek(fr.points, rects, cal, labels=list(names), config=cfg_off)
+        ped = np.array([n == "Pedestrian" for n in names])
+        np.testing.assert_array_equal(on.boxes[ped], off.boxes[ped])
+        for i in np.nonzero(~ped & on.valid & off.valid)[0]:
+            car_on.append(fnp.iou_bev(on.boxes[i:i + 1], gt[i:i + 1])[0, 0])
+            car_off.append(fnp.iou_bev(off.boxes[i:i + 1], gt[i:i + 1])[0, 0])
+    assert len(car_on) >= 10
+    assert np.mean(np.array(car_on) >= 0.5) >= np.mean(np.array(car_off) >= 0.5)

@@ -50,6 +50,8 @@ def config_for(fr, sp) -> SeekerConfig:
     extra = {}
     if "refine" in {f.name for f in dataclasses.fields(SeekerConfig)}:
         extra["refine"] = False  # the reference seeker has no refinement step
+    if "free_space_weight" in {f.name for f in dataclasses.fields(SeekerConfig)}:
+        extra["free_space_weight"] = 0.0  # nor a free-space re-ranking
     return SeekerConfig(
         depth_steps=sp.k_d,
         scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),

@@ -93,6 +93,7 @@ def test_reference_preset_exact_values():
     assert c.height_mode == "frustum"
     if hasattr(c, "refine"):
         assert c.refine is False  # the authors' seeker has no refinement step
+    assert c.free_space_weight == 0.0  # nor a free-space re-ranking
     assert c.anchors == {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
 
 
@@ -556,6 +557,11 @@ def test_finds_a_car_anywhere_in_view(cam, seed):
     )
     points = make_scene(truth, seed=seed)
     rects, _ = fnp.project_boxes(truth, cam)
-    res = fnp.seek(points, rects, cam, labels=["Car"], config=GT2D_FIXED)
+    # make_scene's LiDAR sees through the car (returns on all four sides, and the road
+    # behind it is not shadowed), which the free-space re-ranking rightly holds against
+    # the true box: this test is about the grid search, so it is off here
+    # (tests/test_freespace.py tests the re-ranking on ray-cast frames)
+    cfg = dataclasses.replace(GT2D_FIXED, free_space_weight=0.0)
+    res = fnp.seek(points, rects, cam, labels=["Car"], config=cfg)
     assert res.valid[0]
     assert fnp.iou_bev(res.boxes, truth)[0, 0] > 0.5

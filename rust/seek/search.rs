@@ -378,11 +378,13 @@ fn seek_one(
 
     // every (heading, scale) shape, placed at each depth step at once
     let kd = prm.depth_steps;
-    let extra = if deep && kd > 1 && d_hi > d_lo + 1e-6 && d_deep > d_hi {
+    // at most FS_EXTRA_STEPS extra steps, the grid's step or longer, evenly up to the deep end
+    let (extra, t_max) = if deep && kd > 1 && d_hi > d_lo + 1e-6 && d_deep > d_hi {
         let t_max = (d_deep - d_lo) / (d_hi - d_lo);
-        (((t_max - 1.0) * (kd - 1) as f64).floor() as usize).min(3 * kd)
+        let n = ((t_max - 1.0) * (kd - 1) as f64).floor() as usize;
+        (n.min(FS_EXTRA_STEPS), t_max)
     } else {
-        0
+        (0, 1.0)
     };
     let (set, trigs, reach) = (&shapes.set, &shapes.trigs, shapes.reach);
     let pf = proj_f32(&cd.cam.p);
@@ -401,7 +403,9 @@ fn seek_one(
     let pad = depth_pad(&cd.cam.p, prm.inside_margin as f32);
     let mut any_in_range = false;
     for step in 0..kd + extra {
-        let t = if kd > 1 {
+        let t = if step >= kd {
+            1.0 + (t_max - 1.0) * (step + 1 - kd) as f64 / extra as f64
+        } else if kd > 1 {
             step as f64 / (kd - 1) as f64
         } else {
             0.0
@@ -431,7 +435,7 @@ fn seek_one(
             if !out.in_range[j] {
                 continue;
             }
-            any_in_range = true;
+            any_in_range |= step < kd;
             let centre = [
                 out.centre[0][j] as f64,
                 out.centre[1][j] as f64,
@@ -471,6 +475,10 @@ fn seek_one(
                 extra: step >= kd,
             });
         }
+    }
+    // the extra free-space steps only offer alternatives to the grid's box
+    if cands.iter().all(|c| c.extra) {
+        cands.clear();
     }
     if cands.is_empty() {
         let r = if any_in_range {
@@ -595,6 +603,8 @@ fn seek_one(
 /// Candidates the free-space check looks at (by oracle score; the others
 /// cannot win), and the rays it casts at most (an even subset).
 const FS_TOP: usize = 64;
+/// Extra depth steps of the deeper free-space window, at most.
+const FS_EXTRA_STEPS: usize = 8;
 const FS_RAYS: usize = 128;
 
 /// The free-space re-ranking of the grid's best candidates: among the
