@@ -447,6 +447,7 @@ def seek_args(fr, sp):
                 front_temperature=1.0,
                 projection="clamp",
                 height_mode="frustum",
+                free_space_weight=0.0,  # the numpy seeker has no free-space re-ranking
             ),
         )
     return _SEEK_ARGS[key]

@@ -3,8 +3,8 @@
 GT2D protocol on the real frames of ../shared/data (see seek_quality.py).
 Starting from `reference`, each row switches on one repair of `fixed`
 (cumulatively), then `fixed` with `refine=True` is shown for completeness,
-and `fixed` followed by the free-space re-check (`fnp.freespace.refit`,
-docs/seeker-fidelity.md). Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 /
+and `fixed` followed by the Python prototype of the free-space re-check
+(`fnp.freespace.refit`, docs/seeker-fidelity.md). Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 /
 3D IoU 0.25.
 
     python benches/seek_ablation.py [--data ../shared/data]
@@ -49,7 +49,10 @@ def steps() -> list[tuple[str, SeekerConfig]]:
     c = replace(c, depth_quantiles=f.depth_quantiles, depth_steps=f.depth_steps)
     out.append(("+ depth window q0-q50, 20 steps", c))
     c = replace(c, max_range=f.max_range, depth_range=f.depth_range)
-    out.append(("+ 70 m range (= fixed)", c))
+    out.append(("+ 70 m range (fixed without free space)", c))
+    c = replace(c, free_space_weight=f.free_space_weight, free_space_core=f.free_space_core,
+                free_space_quantile=f.free_space_quantile)
+    out.append(("+ free-space re-ranking (= fixed)", c))
     assert c == f, "the cumulative steps must end at the fixed preset"
     out.append(("fixed + refine", replace(f, refine=True)))
     return out
@@ -62,7 +65,7 @@ def runs() -> list[tuple[str, Callable[..., fnp.SeekResult]]]:
     out: list[tuple[str, Callable[..., fnp.SeekResult]]] = [
         (name, lambda cfg=cfg, **kw: fnp.seek(config=cfg, **kw)) for name, cfg in steps()]
     f = with_gt2d(SeekerConfig.fixed())
-    out.append(("fixed + free space",
+    out.append(("fixed + Python refit (prototype)",
                 lambda **kw: refit(fnp.seek(config=f, **kw), kw["points"], kw["calib"], f)))
     return out
 

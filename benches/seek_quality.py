@@ -5,7 +5,9 @@ no score threshold and no duplicate NMS), and the 3D box found for it is
 compared with *its own* object: recall at BEV IoU 0.25 / 0.5 and 3D IoU
 0.25 / 0.5, and the median centre distance (3D, metres, over the boxes that
 were found). Methods side by side: the authors' seeker (`reference`), the
-repaired one (`fixed`) and the frustum-clustering Baseline III (`cluster`).
+repaired one (`fixed`, with its free-space re-ranking; `fixed, no free space`
+without it), `fixed` followed by the Python prototype `fnp.freespace.refit`,
+and the frustum-clustering Baseline III (`cluster`).
 
     python benches/seek_quality.py [--data ../shared/data] [--markdown PATH]
 """
@@ -16,6 +18,7 @@ import argparse
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +38,9 @@ def methods() -> dict[str, Method]:
     out: dict[str, Method] = {
         "reference": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.reference()), **kw),
         "fixed": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.fixed()), **kw),
-        "fixed + free space": _freespace,
+        "fixed, no free space": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(SeekerConfig.fixed(), free_space_weight=0.0)), **kw),
+        "fixed + refit (Python)": _freespace,
     }
     try:
         from fnp.baselines import cluster_seek
@@ -47,7 +52,8 @@ def methods() -> dict[str, Method]:
 
 
 def _freespace(**kw: Any) -> SeekResult:
-    """`fixed`, then the free-space re-check of `fnp.freespace` (a Python stage)."""
+    """`fixed`, then the free-space re-check of `fnp.freespace` (the Python prototype:
+    a local grid and a deeper sweep around the box, ~10x the seek's time)."""
     from fnp.freespace import refit
 
     cfg = with_gt2d(SeekerConfig.fixed())
@@ -145,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    ap.add_argument("--methods", nargs="*", help="subset of: reference fixed 'fixed + free space' cluster")
+    ap.add_argument("--methods", nargs="*",
+                    help="subset of: reference fixed 'fixed, no free space' 'fixed + refit (Python)' cluster")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}: nothing to measure", file=sys.stderr)

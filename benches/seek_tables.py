@@ -145,8 +145,9 @@ def presets() -> dict[str, Method]:
     ccfg = replace(ClusterConfig(), nms_2d=None, min_score=0.0)
     out: dict[str, Method] = {
         "reference": _seeker(SeekerConfig.reference()),
+        "fixed, no free space": _seeker(replace(SeekerConfig.fixed(), free_space_weight=0.0)),
         "fixed": _seeker(SeekerConfig.fixed()),
-        "fixed + free space": freespace_method(SeekerConfig.fixed()),
+        "fixed + refit (Python)": freespace_method(SeekerConfig.fixed()),
         "cluster (Baseline III)": lambda **kw: cluster_seek(config=ccfg, **kw),
     }
     return out
@@ -288,7 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     t4 = presets()
     if args.methods:
         t4 = {k: v for k, v in t4.items() if any(k.startswith(m) for m in args.methods)}
-    t6 = oracle_ablation({"reference": SeekerConfig.reference(), "fixed": SeekerConfig.fixed()})
+    t6 = oracle_ablation({"reference": SeekerConfig.reference(),
+                          "fixed, no free space": replace(SeekerConfig.fixed(), free_space_weight=0.0),
+                          "fixed": SeekerConfig.fixed()})
     blocks = []
     for title, cases in sets:
         s4 = {k: evaluate(fn, cases) for k, fn in t4.items()}
