@@ -27,7 +27,12 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
   steps, since an occluder in front of the object pulls the 25 % quantile
   short of it and the projected-IoU term already pins the depth (the
   projected size scales with 1 / depth); and the range gate is 70 m instead
-  of 50 m (KITTI labels objects to 80 m). An L-shape fit of the chosen box
+  of 50 m (KITTI labels objects to 80 m). Its best candidates are re-ranked
+  against free space (``free_space_weight``): returns whose ray crosses a
+  candidate's core and ends behind it count against it, which moves cars
+  that the grid placed short of them, on what lies in front (pedestrians and
+  cyclists have no core and keep their boxes; docs/seeker-fidelity.md).
+  An L-shape fit of the chosen box
   to its object points (``refine=True``) is available but off: it did not
   help on the real frames (docs/results.md), which measures each difference.
 """
