@@ -8,9 +8,12 @@ KITTI cases therefore use 80 cars (20 frames x 4) unless they say otherwise.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fnp import eval as fe
 
@@ -521,8 +524,17 @@ def _random_kitti(rng, n_frames):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_kitti_batched_matches_scalar(seed):
     """Precision, recall and AOS curves of kitti_eval vs loops over frames and thresholds."""
-    rng = np.random.default_rng(seed)
-    gts, dets = _random_kitti(rng, 25)
+    _check_against_scalar(np.random.default_rng(seed), 25)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 12))
+def test_kitti_batched_matches_scalar_property(seed, n_frames):
+    _check_against_scalar(np.random.default_rng(seed), n_frames, need_all=False)
+
+
+def _check_against_scalar(rng, n_frames, need_all=True):
+    gts, dets = _random_kitti(rng, n_frames)
     res = fe.kitti_eval(gts, dets, classes=["Car", "Pedestrian"], metrics=["bbox", "bev"],
                         overlaps={"Car": (0.5, 0.5, 0.5), "Pedestrian": (0.3, 0.3, 0.3)})
     seen = np.zeros(3)
@@ -557,7 +569,8 @@ def test_kitti_batched_matches_scalar(seed):
                 np.testing.assert_allclose(res.recall[ci, mi, diff], r, atol=1e-12)
                 if met == "bbox":
                     np.testing.assert_allclose(res.aos[ci, diff], a, atol=1e-12)
-    assert (seen > 0).all()  # TPs, FPs and FNs all occurred
+    if need_all:
+        assert (seen > 0).all()  # TPs, FPs and FNs all occurred
 
 
 def test_kitti_aos_hand():
@@ -582,6 +595,15 @@ def test_kitti_degenerate_rows_match_nothing():
     assert res.ap("Car", "bbox") == pytest.approx(80 / 82)
 
 
+def test_kitti_size_zero_in_float32_matches_nothing():
+    """1e-300 is > 0 in float64 but 0 in the float32 kernels: a false positive, not an error."""
+    gts, dets = _frames()
+    dets[0] = _add_det(dets[0], "Car", [10, 0, -1, 1e-300, 1.8, 1.5, 0], [0, 100, 60, 150], 2.0)
+    dets[1] = _add_det(dets[1], "Car", [10, 0, -1, 4, 1.8, 1.5, 0], [100, 100, 100, 150], 2.0)
+    res = fe.kitti_eval(gts, dets, classes=["Car"])
+    assert res.ap("Car", "3d") == pytest.approx(80 / 82)
+
+
 def test_kitti_no_gt_is_na():
     gts, dets = _frames(n_frames=2)
     res = fe.kitti_eval(gts, dets, classes=["Car", "Cyclist"])
@@ -589,3 +611,41 @@ def test_kitti_no_gt_is_na():
     d = res.to_dict()
     assert d["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
     assert d["Car"]["AP_R40"]["3d"]["Moderate"] == pytest.approx(res.ap("Car", "3d"))
+
+
+KITTI_ROOT = (Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti" / "avod"
+              / "training")
+
+
+@pytest.mark.skipif(not (KITTI_ROOT / "label_2").is_dir(),
+                    reason=f"real KITTI labels not found at {KITTI_ROOT}")
+def test_kitti_real_labels_match_the_former_per_frame_code():
+    """Real KITTI labels (DontCare, Van, truncation, occlusion), noisy copies as detections:
+    the batched evaluation gives the former per-frame code's curves bit for bit."""
+    import sys
+
+    from fnp.data import kitti
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    from reference import kitti_eval as ref
+
+    rng = np.random.default_rng(0)
+    gts, dets, rg, rd = [], [], [], []
+    for _rep in range(6):
+        for f in sorted((KITTI_ROOT / "label_2").glob("*.txt")):
+            g = kitti.read_labels(f, kitti.read_calib(KITTI_ROOT / "calib" / f.name))
+            keep = [i for i, n in enumerate(g.names) if n != "DontCare"]
+            b = g.boxes[keep] + rng.normal(0, 0.1, (len(keep), 7)) * [1, 1, 1, 0.3, 0.3, 0.3, 0.5]
+            b2 = g.boxes2d[keep] + rng.normal(0, 2, (len(keep), 4))
+            sc = rng.random(len(keep))
+            names = [g.names[i] for i in keep]
+            gts.append(fe.KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded))
+            dets.append(fe.KittiDet(names, b2, b, sc))
+            rg.append(ref.KittiGT(g.names, g.boxes2d, np.nan_to_num(g.boxes), g.truncated,
+                                  g.occluded))
+            rd.append(ref.KittiDet(names, b2, b, sc))
+    new = fe.kitti_eval(gts, dets)
+    old = ref.kitti_eval(rg, rd)
+    for k in ("precision", "recall", "ap_r40", "ap_r11", "num_valid_gt"):
+        assert np.array_equal(getattr(new, k), getattr(old, k)), k
+    assert 0.3 < new.ap("Car", "3d") < 1.0

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -45,7 +46,7 @@ def test_dataroot_tables_link_up(ds):
     for sd in tabs["sample_data"]:
         assert sd["sample_token"] in tok["sample"] and sd["ego_pose_token"] in tok["ego_pose"]
         assert sd["calibrated_sensor_token"] in tok["calibrated_sensor"]
-        assert (ds.root / sd["filename"]).is_file() or sd["fileformat"] == "jpg"
+        assert (ds.root / sd["filename"]).is_file()
     anns = {a["token"]: a for a in tabs["sample_annotation"]}
     for a in anns.values():
         assert a["next"] == "" or anns[a["next"]]["prev"] == a["token"]
@@ -61,6 +62,31 @@ def test_dataroot_tables_link_up(ds):
     counts = fnp.points_in_boxes(pts[:, :3], s.boxes.astype(np.float32), margin=0.05)
     # points move with their box, so a box holds (at least most of) its own points
     assert (counts >= 0.9 * s.num_lidar_pts).mean() > 0.9
+
+
+def test_info_loads_with_fnp_reader(ds):
+    """fnp's own info reader takes the written info: points, six cameras, JPEG sizes."""
+    from fnp.data.nuscenes import jpeg_size, load_info_frame
+
+    fr = load_info_frame(ds.info_path)
+    s = ds.eval_samples()[0]
+    assert fr.token == s.token and len(fr.cameras) == 6
+    assert fr.points.shape[1] == 5 and len(fr.points) > 1000
+    np.testing.assert_allclose(fr.boxes, s.boxes, atol=1e-9)
+    assert jpeg_size(fr.image_paths[0]) == (fr.cameras[0].width, fr.cameras[0].height)
+    # a GT box centre lands where the camera chain (lidar2cam, K) puts it
+    import fnp
+
+    uvd = fnp.project_points(s.boxes[:, :3], fr.cameras[0])
+    sim_uvd = fnp.project_points(s.boxes[:, :3] @ np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]),
+                                 ds_sim_cameras()[0])
+    np.testing.assert_allclose(uvd, sim_uvd, rtol=1e-4, atol=1e-3)
+
+
+def ds_sim_cameras():
+    from fnp.sim import nuscenes_cameras
+
+    return nuscenes_cameras()
 
 
 def test_dataroot_gt_equals_info_gt_and_velocities(ds):
@@ -111,6 +137,7 @@ def test_openpcdet_info_gt(ds, tmp_path):
     for s in ds.eval_samples():
         keep = s.num_lidar_pts > 0  # OpenPCDet keeps lidar + radar > 0 only
         infos.append({
+            "lidar_path": f"samples/LIDAR_TOP/{s.lidar_path.name}", "sweeps": [],
             "token": s.token,
             "ref_from_car": np.linalg.inv(s.lidar2ego),
             "car_from_global": np.linalg.inv(s.ego2global),
@@ -213,6 +240,11 @@ def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
     parts = rows[0].split()
     parts[8:11] = ["0.0", "0.0", "0.0"]
     (pred / "000000.txt").write_text("\n".join([*rows, " ".join(parts)]) + "\n")
+    # and a zero-width 2D box in the GT of frame 1: a warning too, not an abort
+    g_rows = (label / "000001.txt").read_text().splitlines()
+    gp = g_rows[0].split()
+    gp[6] = gp[4]
+    (label / "000001.txt").write_text("\n".join([" ".join(gp), *g_rows[1:]]) + "\n")
     split = tmp_path / "val.txt"
     split.write_text("0\n1\n3")
     out = tmp_path / "k.json"
@@ -226,9 +258,68 @@ def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
     assert "n/a" in cap.out.split("Cyclist")[1]
     js = json.loads(out.read_text())
     assert js["frames_without_predictions"] == ["000003"] and js["degenerate_predictions"] == 1
+    assert js["degenerate_gt"] == 1 and f"{label / '000001.txt'}:1" in cap.err
     assert js["classes"]["Cyclist"]["AP_R40"]["3d"]["Moderate"] is None
     assert 0 < js["classes"]["Car"]["AP_R40"]["3d"]["Moderate"] <= 1
     bad = tmp_path / "bad.txt"
     bad.write_text("000001\nabc\n")
     assert cli.main(["eval", str(pred), str(label), "--split-file", str(bad)]) == 1
     assert "bad.txt:2" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# The real nuScenes keyframe of shared/data (mmdetection3d info)
+# ------------------------------------------------------------------------------------------
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+NUSC_INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
+
+
+@pytest.mark.skipif(not NUSC_INFO.is_file(), reason=f"real nuScenes info not found at {NUSC_INFO}")
+def test_real_info_gt_round_trip(tmp_path):
+    gt = load_gt(NUSC_INFO)
+    assert load_gt(NUSC_INFO.with_suffix(".json")).tokens == gt.tokens
+    (tok,) = gt.tokens
+    g = gt.frames[tok]
+    with NUSC_INFO.open("rb") as f:
+        info = pickle.load(f)  # noqa: S301 - the shared fixture
+    inst = info["data_list"][0]["instances"]
+    assert len(g.names) == sum(i["bbox_label_3d"] >= 0 for i in inst)
+    # the GT with points as detections, through a results file: AP 1 for every class with GT
+    # in range (a detection of a GT without points would be an FP, as in the devkit)
+    d = info["data_list"][0]
+    seen = [i for i in inst if i["bbox_label_3d"] >= 0
+            and i["num_lidar_pts"] + i["num_radar_pts"] > 0]
+    lidar = np.array([i["bbox_3d"] for i in seen])
+    names = [str(n) for n, p in zip(g.names, g.num_pts, strict=True) if p > 0]
+    vel = np.nan_to_num(np.array([i["velocity"] for i in seen]))
+    results = tmp_path / "results_nusc.json"
+    write_results(results, [SampleDetections(tok, lidar, np.linspace(1, 0.5, len(lidar)), names,
+                                             np.array(d["lidar_points"]["lidar2ego"]),
+                                             np.array(d["ego2global"]), velocity=vel)])
+    toks, gf, df = results_frames(results, gt)
+    np.testing.assert_allclose(df[0].boxes[:, :6], gf[0].boxes[gf[0].num_pts > 0, :6], atol=1e-4)
+    res = nuscenes_eval(gf, df)
+    kept = {n for n, p, e in zip(g.names, g.num_pts, g.ego_dist, strict=True)
+            if p > 0 and e < {"traffic_cone": 30, "barrier": 30, "pedestrian": 40,
+                              "motorcycle": 40, "bicycle": 40}.get(str(n), 50)}
+    for c, cls in enumerate(res.classes):
+        assert res.class_ap[c] == pytest.approx(1.0 if cls in kept else 0.0), cls
+        if cls in kept:
+            assert res.tp_errors["trans_err"][c] < 1e-3 and res.tp_errors["scale_err"][c] < 1e-6
+    assert res.nds_variant == "no_attr"
+
+
+def test_info_label_ids_from_metainfo(ds, tmp_path):
+    """Labels are read through metainfo.categories (ids), names with id -1 are not labels."""
+    with ds.info_path.open("rb") as f:
+        info = pickle.load(f)  # noqa: S301 - written by the test fixture
+    cats = info["metainfo"]["categories"]
+    swap = {"car": cats["truck"], "truck": cats["car"]}
+    info["metainfo"]["categories"] = {**cats, **swap, "static_object.bicycle_rack": -1}
+    p = tmp_path / "swapped.pkl"
+    p.write_bytes(pickle.dumps(info))
+    a, b = load_gt(ds.info_path), load_gt(p)
+    for t in a.tokens:
+        want = [{"car": "truck", "truck": "car"}.get(n, n) for n in a.frames[t].names]
+        assert b.frames[t].names.tolist() == want

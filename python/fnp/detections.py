@@ -22,7 +22,9 @@ Formats read and written:
 Every reader validates: a bad file raises ValueError naming the file, the line
 (JSON Lines, 1-based) or entry (COCO, 0-based) and the field. Boxes that reach
 outside their image are clipped to it and counted (`DetectionSet.num_clipped`,
-`DetectionSet.summary`), never dropped.
+`DetectionSet.summary`); a box left with no area (entirely outside its image, or of
+zero width or height) is no detection of anything in it: it is dropped and counted
+(`DetectionSet.num_dropped`), never silently.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -52,10 +53,10 @@ __all__ = [
     "from_transformers",
     "key_from_path",
     "load",
-    "nuscenes_info_images",
     "read_coco",
     "read_jsonl",
     "resume_jsonl",
+    "seek_inputs",
     "write_coco",
     "write_jsonl",
 ]
@@ -238,68 +239,30 @@ class ImageCatalog:
 
     @classmethod
     def nuscenes(cls, info_path: StrPath, data_root: StrPath | None = None) -> ImageCatalog:
-        """The six cameras of every sample of a nuScenes info file.
+        """The cameras of every sample of a nuScenes info file (mmdetection3d v1.x or
+        0.x, OpenPCDet with cameras), read by `fnp.data.infos.read_nuscenes_infos`.
 
-        Reads mmdetection3d v1.x infos (``data_list[].images[CAM].img_path``, a file
-        name under ``samples/CAM/``) and OpenPCDet infos (``[].cams[CAM].data_path``,
-        ``samples/CAM/...``); ``.pkl`` files are unpickled, as the format requires, so
-        only open info files you trust. ``data_root`` defaults to the info's folder.
-        Sizes come from the JPEG headers (1600x900 when an image is missing).
+        ``.pkl`` files are unpickled, as the format requires, so only open info files
+        you trust. ``data_root`` (holding ``samples/``) defaults to the info's folder.
+        File names are ``samples/<CAM>/<name>.jpg``; sizes come from the JPEG headers
+        (1600x900 when an image is missing).
         """
         from fnp.data import nuscenes
+        from fnp.data.infos import read_nuscenes_infos
 
-        ip = Path(info_path)
-        root = Path(data_root) if data_root is not None else ip.parent
         refs = []
-        for token, cams in nuscenes_info_images(ip):
-            for cam in nuscenes.CAMERAS:
-                if cam not in cams:
-                    continue
-                rel = cams[cam]
-                rel = rel if "/" in rel else f"samples/{cam}/{rel}"
-                p = root / rel
+        for sample in read_nuscenes_infos(info_path, data_root):
+            for cam in sample.cameras:
+                p = cam.image_path
                 if p.is_file():
                     w, h = nuscenes.jpeg_size(p)
                 else:
                     w, h = nuscenes.DEFAULT_IMAGE_SIZE
-                refs.append(ImageRef(token, cam, rel, p if p.is_file() else None, w, h))
+                rel = _rel_samples(str(p))
+                if not rel.startswith("samples/"):
+                    rel = f"samples/{cam.name}/{p.name}"
+                refs.append(ImageRef(sample.token, cam.name, rel, p if p.is_file() else None, w, h))
         return cls(refs)
-
-
-def nuscenes_info_images(info_path: StrPath) -> list[tuple[str, dict[str, str]]]:
-    """``[(sample token, {camera: image path as stored})]`` of a nuScenes info file.
-
-    mmdetection3d v1.x (``data_list``) and OpenPCDet (a list with ``cams``) layouts;
-    ``.pkl`` is unpickled (the format requires it), ``.json`` parsed.
-    """
-    ip = Path(info_path)
-    if not ip.is_file():
-        raise FileNotFoundError(f"nuScenes info file not found: {ip}")
-    if ip.suffix == ".json":
-        info: Any = json.loads(ip.read_text())
-    else:
-        with ip.open("rb") as f:
-            info = pickle.load(f)  # noqa: S301 - info files are trusted local data (the format is pickle)
-    out: list[tuple[str, dict[str, str]]] = []
-    if isinstance(info, dict) and "data_list" in info:
-        for i, d in enumerate(info["data_list"]):
-            if "token" not in d or "images" not in d:
-                raise ValueError(f"{ip}: data_list[{i}] has no 'token' or 'images'")
-            out.append(
-                (str(d["token"]), {c: str(v["img_path"]) for c, v in d["images"].items() if "img_path" in v})
-            )
-    elif isinstance(info, list):
-        for i, d in enumerate(info):
-            if "token" not in d or "cams" not in d:
-                raise ValueError(
-                    f"{ip}: entry {i} has no 'token' or 'cams' (OpenPCDet infos need --with_cam)"
-                )
-            out.append(
-                (str(d["token"]), {c: _rel_samples(str(v["data_path"])) for c, v in d["cams"].items()})
-            )
-    else:
-        raise ValueError(f"{ip}: not a nuScenes info file (mmdetection3d 'data_list' or an OpenPCDet list)")
-    return out
 
 
 def _rel_samples(path: str) -> str:
@@ -345,13 +308,14 @@ class DetectionSet:
     Attributes:
         images: key -> `ImageDetections`.
         num_clipped: boxes that reached outside their image and were clipped to it.
-        num_outside: of those, boxes entirely outside (zero area after clipping; kept).
+        num_dropped: boxes with no area inside their image (entirely outside it, or of
+            zero width / height): dropped, and counted here.
         source: the file(s) read, for messages.
     """
 
     images: dict[Key, ImageDetections] = field(default_factory=dict)
     num_clipped: int = 0
-    num_outside: int = 0
+    num_dropped: int = 0
     source: str = ""
 
     def add(self, item: ImageDetections, where: str = "") -> None:
@@ -400,8 +364,8 @@ class DetectionSet:
         s = f"{len(self)} images of {len(self.frames())} frames, {self.num_boxes} boxes ({per})"
         if self.num_clipped:
             s += f"; {self.num_clipped} boxes clipped to their image"
-            if self.num_outside:
-                s += f" ({self.num_outside} entirely outside, kept with zero area)"
+        if self.num_dropped:
+            s += f"; {self.num_dropped} boxes with no area inside their image dropped"
         return s
 
     def validate(self, catalog: ImageCatalog, where: str | None = None) -> None:
@@ -426,23 +390,30 @@ class DetectionSet:
 
     def _count(self, clipped: tuple[int, int]) -> None:
         self.num_clipped += clipped[0]
-        self.num_outside += clipped[1]
+        self.num_dropped += clipped[1]
 
 
 def clip_boxes(d: ImageDetections) -> tuple[int, int]:
-    """Clip ``d.boxes`` in place to ``[0, width] x [0, height]`` (no-op without a size).
+    """Clip ``d``'s boxes in place to ``[0, width] x [0, height]`` (when its size is
+    known), then drop the boxes left with no area (and their scores and labels).
 
-    Returns ``(clipped, outside)``: boxes changed, and of those the ones left with zero area.
+    Returns ``(clipped, dropped)``: boxes changed by clipping, boxes removed.
     """
-    if d.width is None or d.height is None or len(d.boxes) == 0:
+    if len(d.boxes) == 0:
         return 0, 0
     b = d.boxes
-    lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
-    c = np.clip(b, 0.0, lim)
-    changed = np.any(c != b, axis=1)
-    outside = changed & ((c[:, 2] <= c[:, 0]) | (c[:, 3] <= c[:, 1]))
-    d.boxes = c
-    return int(changed.sum()), int(outside.sum())
+    clipped = 0
+    if d.width is not None and d.height is not None:
+        lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
+        c = np.clip(b, 0.0, lim)
+        clipped = int(np.any(c != b, axis=1).sum())
+        b = c
+    keep = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
+    d.boxes = b[keep]
+    if not keep.all():
+        d.scores = d.scores[keep]
+        d.labels = [lab for lab, k in zip(d.labels, keep.tolist(), strict=True) if k]
+    return clipped, int((~keep).sum())
 
 
 def _check_item(d: ImageDetections, where: str) -> None:
@@ -868,6 +839,65 @@ def from_transformers(
     _check_item(d, f"from_transformers {frame}/{camera}")
     clip_boxes(d)
     return d
+
+
+# ---------------------------------------------------------------------------------------------
+# into the seeker
+
+
+def seek_inputs(dets: ImageDetections | Mapping[str, ImageDetections], calib: Any) -> dict[str, Any]:
+    """One frame's detections as `fnp.seek` keyword arguments.
+
+    Args:
+        dets: one image's `ImageDetections`, or camera -> `ImageDetections` for a rig.
+        calib: one `fnp.Calib`, a list of them, or camera -> `Calib`. With several
+            cameras each detection's camera is found by name (``Calib.name`` or the
+            dict key); a single camera takes any detections.
+
+    Returns ``{"boxes2d": (K, 4), "labels": K names, "scores": (K,), "cameras": (K,)
+    indices into "calib", "calib": the list of cameras}``, the images concatenated in
+    ``dets`` order. ValueError names a camera that the rig lacks.
+    """
+    from fnp.calib import Calib
+
+    if isinstance(dets, ImageDetections):
+        items = [dets]
+    elif isinstance(dets, Mapping):
+        items = list(dets.values())
+        for cam, d in dets.items():
+            if not isinstance(d, ImageDetections) or d.camera != cam:
+                raise ValueError(f"dets[{cam!r}]: expected that camera's ImageDetections, got {d!r:.80}")
+    else:
+        raise ValueError(
+            f"dets: expected ImageDetections or {{camera: ImageDetections}}, got {type(dets).__name__}"
+        )
+    if isinstance(calib, Calib):
+        rig, names = [calib], [calib.name]
+    elif isinstance(calib, Mapping):
+        rig, names = list(calib.values()), [str(k) for k in calib]
+    else:
+        rig = list(calib)
+        names = [getattr(c, "name", "") for c in rig]
+    if len(rig) == 1:
+        index = {d.camera: 0 for d in items}  # one camera: every image is its image
+        if len(items) > 1:
+            raise ValueError(f"dets: {len(items)} cameras' detections for one calib; pass the rig")
+    else:
+        index = {n: i for i, n in enumerate(names)}
+        if len(index) != len(rig) or "" in index:
+            raise ValueError(f"calib: a rig of {len(rig)} cameras needs distinct camera names, got {names}")
+    cams: list[int] = []
+    for d in items:
+        if d.camera not in index:
+            raise ValueError(f"dets: camera {d.camera!r} (frame {d.frame}) is not in the rig {names}")
+        cams.extend([index[d.camera]] * len(d))
+    return {
+        "boxes2d": np.concatenate([d.boxes for d in items]) if items else np.zeros((0, 4)),
+        "labels": [lab for d in items for lab in d.labels],
+        "scores": np.concatenate([d.scores for d in items]) if items else np.zeros(0),
+        "cameras": np.asarray(cams, dtype=np.int64),
+        "calib": rig,
+    }
 
 
 # ---------------------------------------------------------------------------------------------

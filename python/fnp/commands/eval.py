@@ -7,7 +7,8 @@ KITTI: ``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--split-file FILE]
   15 label columns and a score; ``fnp seek --out`` writes them). A frame
   without a file counts as "no detections" (a warning lists them); 15-column
   files get score 1.
-* ``GT_DIR``: the ``label_2`` folder (or its parent ``training/`` folder).
+* ``GT_DIR``: the ``label_2`` folder, its parent ``training/`` folder, or the KITTI
+  root holding ``training/``.
   The frames are ``--frames``, else the ids of ``--split-file`` (an ImageSets
   file such as ``ImageSets/val.txt``: one id per line), else every
   ``<id>.txt`` in it.
@@ -65,14 +66,17 @@ _LIST = 10  # ids / lines named in a warning
 
 
 def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
-    label = gt_dir / "label_2" if (gt_dir / "label_2").is_dir() else gt_dir
+    from fnp.data.kitti import split_dir
+
+    base = split_dir(gt_dir)  # KITTI root -> root/training, as fnp seek and fnp train accept it
+    label = base / "label_2" if (base / "label_2").is_dir() else gt_dir
     if not label.is_dir():
         raise FileNotFoundError(f"GT label folder not found: {label}")
     if calib_dir is not None:
         if not calib_dir.is_dir():
             raise FileNotFoundError(f"calib folder not found: {calib_dir}")
         return label, calib_dir
-    for cand in (label.parent / "calib", gt_dir / "calib"):
+    for cand in (label.parent / "calib", base / "calib"):
         if cand.is_dir():
             return label, cand
     return label, None
@@ -150,7 +154,7 @@ def _read_ids(path: Path) -> list[str]:
 
 def _degenerate_lines(path: Path, d: Any) -> list[int]:
     """File line numbers (1-based) of the rows with a zero / negative 3D size or 2D box."""
-    bad = ((d.kitti7[:, :3] <= 0).any(axis=1)
+    bad = ((d.kitti7[:, :3].astype(np.float32) <= 0).any(axis=1)  # float32: the kernels' precision
            | (d.boxes2d[:, 2] <= d.boxes2d[:, 0]) | (d.boxes2d[:, 3] <= d.boxes2d[:, 1]))
     bad &= np.array([n != "DontCare" for n in d.names], dtype=bool)
     if not bad.any():
@@ -190,6 +194,8 @@ def _run_kitti(args: argparse.Namespace) -> int:
     no_pred: list[str] = []
     degenerate: list[str] = []
     n_degenerate = 0
+    degenerate_gt: list[str] = []
+    n_degenerate_gt = 0
     for fid in progress(ids, "fnp eval: reading"):
         calib = fallback
         if calib_dir is not None:
@@ -197,7 +203,11 @@ def _run_kitti(args: argparse.Namespace) -> int:
             if not cpath.is_file():
                 raise FileNotFoundError(f"calib file not found: {cpath}")
             calib = kitti.read_calib(cpath)
-        g = kitti.read_labels(label_dir / f"{fid}.txt", calib)
+        gpath = label_dir / f"{fid}.txt"
+        g = kitti.read_labels(gpath, calib)
+        bad_gt = _degenerate_lines(gpath, g)
+        n_degenerate_gt += len(bad_gt)
+        degenerate_gt += [f"{gpath}:{ln}" for ln in bad_gt[: max(0, _LIST - len(degenerate_gt))]]
         gts.append(KittiGT(g.names, g.boxes2d, g.boxes, g.truncated, g.occluded, alpha=g.alpha))
         ppath = args.pred_dir / f"{fid}.txt"
         if ppath.is_file():
@@ -227,11 +237,17 @@ def _run_kitti(args: argparse.Namespace) -> int:
         print(f"fnp eval: warning: {n_degenerate} prediction row(s) with a zero or negative "
               f"size, kept as detections that match nothing: {', '.join(degenerate)}"
               f"{' ...' if n_degenerate > len(degenerate) else ''}", file=sys.stderr)
+    if n_degenerate_gt:
+        print(f"fnp eval: warning: {n_degenerate_gt} GT row(s) with a zero or negative size "
+              f"can never be matched (they count as misses where they are valid GT): "
+              f"{', '.join(degenerate_gt)}{' ...' if n_degenerate_gt > len(degenerate_gt) else ''}",
+              file=sys.stderr)
     if args.json is not None:
         _write_json(args.json, {
             "dataset": "kitti", "frames": len(ids), "prediction_files": n_files,
             "predictions": n_pred, "frames_without_predictions": no_pred,
-            "degenerate_predictions": n_degenerate, "overlaps": args.overlaps,
+            "degenerate_predictions": n_degenerate, "degenerate_gt": n_degenerate_gt,
+            "overlaps": args.overlaps,
             "classes": res.to_dict(),
         })
     return 0

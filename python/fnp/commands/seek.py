@@ -73,7 +73,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text, ensure_dir
+from fnp.io import atomic_write_text, ensure_dir, read_text
 from fnp.progress import progress
 
 __all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
@@ -82,6 +82,10 @@ DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
 RUN_FILE = "seek_run.json"
 SCORES_FILE = "scores.jsonl"
+# result files are written atomically, each waiting for two fsyncs (file, folder): one
+# writer thread caps a run at ~60 frames/s on this machine's disk, below the seek itself;
+# writes of different frames run side by side on WRITERS threads
+WRITERS = 8
 
 
 def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
@@ -139,8 +143,27 @@ def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
             if lineno == len(lines):
                 break  # torn last line
             raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
         recs[str(rec["frame"])] = rec
     return recs
+
+
+_DOC_KEYS = ("token", "valid", "labels", "boxes", "ranking_scores", "lidar2ego", "ego2global")
+
+
+def _read_doc(p: Path) -> dict[str, Any]:
+    """A per-sample result written earlier (resume): a ValueError naming the file when it
+    is torn, corrupt or from another version, instead of a KeyError later."""
+    try:
+        doc = json.loads(read_text(p))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON (truncated or corrupt? rerun with --overwrite): {e}") from None
+    missing = [k for k in _DOC_KEYS if k not in doc] if isinstance(doc, dict) else list(_DOC_KEYS)
+    if missing:
+        raise ValueError(f"{p}: not an fnp seek result of this version (missing {missing}); "
+                         "rerun with --overwrite")  # fmt: skip
+    return doc
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -207,10 +230,11 @@ def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
     out: dict[str, tuple[float, float, float]] = {}
     for name, v in doc.items():
         size = v.get("size") if isinstance(v, dict) else v
-        ok = isinstance(size, list) and len(size) == 3 and all(isinstance(s, int | float) for s in size)
-        if not ok or not all(math.isfinite(s) and s > 0 for s in size):
+        vals = size if isinstance(size, list) else []
+        ok = len(vals) == 3 and all(isinstance(s, int | float) and not isinstance(s, bool) for s in vals)
+        if not ok or not all(math.isfinite(s) and s > 0 for s in vals):
             raise ValueError(f"{p}: class {name!r}: expected a size [l, w, h] > 0 in metres, got {v!r}")
-        out[str(name)] = (float(size[0]), float(size[1]), float(size[2]))
+        out[str(name)] = (float(vals[0]), float(vals[1]), float(vals[2]))
     return out
 
 
@@ -418,7 +442,7 @@ def _check_det_frames(
     """Detections for frames not in the dataset, and selected frames without detections."""
     det_frames = set(dets.frames())
     unknown = sorted(det_frames - all_frames)
-    n_unknown = sum(len(dets.for_frame(f)) for f in unknown)
+    n_unknown = sum(len(d) for f in unknown for d in dets.for_frame(f).values())  # boxes
     missing("detections for frames not in the dataset", n_unknown,
             f"{dets_path}: detections for {len(unknown)} frame(s) not in the dataset, "
             f"e.g. {unknown[:5]}")  # fmt: skip
@@ -481,7 +505,8 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         all_frames = set(kitti.list_frames(root))
         _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
-        ids = [i for i in ids if i in set(dets.frames())]
+        have = set(dets.frames())
+        ids = [i for i in ids if i in have]
     _check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
     tally.resumed = len(ids) - len(todo)
@@ -513,7 +538,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         return fr, sel
 
     ranked = dets is not None
-    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=16) as writer:
+    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=32, workers=WRITERS) as writer:
         for fid, (fr, sel) in progress(prefetch(prepare, todo, args.prefetch), "fnp seek", total=len(todo)):
             res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
                      scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
@@ -597,7 +622,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     import numpy as np
 
     from fnp.data import nuscenes
-    from fnp.data.infos import read_nuscenes_infos
+    from fnp.data.infos import malformed_entries, read_nuscenes_infos
     from fnp.data.prefetch import WriteBehind, prefetch
 
     if args.frames or args.split:
@@ -624,7 +649,8 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         dets = _load_dets(args)
         _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
-        samples = [s for s in samples if s.token in set(dets.frames())]
+        have = set(dets.frames())
+        samples = [s for s in samples if s.token in have]
     elif any(not s.cam_instances for s in samples) and samples[0].info_format != "mmdet3d-v1-nuscenes":
         raise ValueError(
             f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
@@ -635,9 +661,10 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     tally.resumed = len(samples) - len(todo)
 
     def load(s: Any) -> Any:
-        return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
+        with malformed_entries(info_path, f"sample {s.index}"):
+            return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
 
-    with WriteBehind(depth=16) as writer:
+    with WriteBehind(depth=32, workers=WRITERS) as writer:
         for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
             if stack is not None and stack.missing:
                 tally.skipped["missing sweep file"] += len(stack.missing)
@@ -665,7 +692,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
             writer.submit(atomic_write_text, out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
 
-    docs = (json.loads((out / f"{stem[s.token]}.json").read_text()) for s in samples)
+    docs = (_read_doc(out / f"{stem[s.token]}.json") for s in samples)
     write_nusc_results(out, docs, tally)
     return tally
 
