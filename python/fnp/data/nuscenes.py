@@ -24,6 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp.calib import Calib
+from fnp.classes import NUSC_CATEGORY_TO_CLASS, NUSC_MMDET3D_CLASSES
 from fnp.data.pointcloud import read_points_bin
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
 
@@ -52,30 +53,9 @@ CAMERAS = (
     "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT",
 )  # fmt: skip
 # the 10 detection classes with mmdet3d's ids (metainfo.categories); -1 = not a detection class
-CLASSES = (
-    "car", "truck", "trailer", "bus", "construction_vehicle",
-    "bicycle", "motorcycle", "pedestrian", "traffic_cone", "barrier",
-)  # fmt: skip
+CLASSES = NUSC_MMDET3D_CLASSES  # mmdetection3d's class ids (metainfo.categories)
 DEFAULT_IMAGE_SIZE = (1600, 900)
 
-# nuScenes category -> detection class (mmdet3d NuScenesDataset.NameMapping / devkit
-# eval/detection/utils.category_to_detection_name); anything else is -1
-_CATEGORY_TO_CLASS = {
-    "movable_object.barrier": "barrier",
-    "vehicle.bicycle": "bicycle",
-    "vehicle.bus.bendy": "bus",
-    "vehicle.bus.rigid": "bus",
-    "vehicle.car": "car",
-    "vehicle.construction": "construction_vehicle",
-    "vehicle.motorcycle": "motorcycle",
-    "human.pedestrian.adult": "pedestrian",
-    "human.pedestrian.child": "pedestrian",
-    "human.pedestrian.construction_worker": "pedestrian",
-    "human.pedestrian.police_officer": "pedestrian",
-    "movable_object.trafficcone": "traffic_cone",
-    "vehicle.trailer": "trailer",
-    "vehicle.truck": "truck",
-}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -518,7 +498,7 @@ def load_devkit_frame(nusc: Any, sample_token: str, version: str = "v1.0-mini") 
         w, length, h = ann["size"]
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         rows.append([*T[:3, 3], length, w, h, yaw])
-        name = _CATEGORY_TO_CLASS.get(ann["category_name"])
+        name = NUSC_CATEGORY_TO_CLASS.get(ann["category_name"])
         labels.append(CLASSES.index(name) if name is not None else -1)
         n_lidar.append(ann["num_lidar_pts"])
         n_radar.append(ann["num_radar_pts"])
