@@ -77,6 +77,19 @@ class ExportStats:
     db_objects: int = 0
 
 
+
+def swap_in_dir(tmp: Path, target: Path) -> None:
+    """Put the finished folder ``tmp`` at ``target``, replacing an old one: renames, so a
+    reader sees the old folder or the new one, and the old one is removed only after."""
+    if target.exists():
+        old = target.with_name(f"{target.name}.fnp-old-{os.getpid()}")
+        target.rename(old)
+        tmp.rename(target)
+        shutil.rmtree(old)
+    else:
+        tmp.rename(target)
+
+
 def num_points_fov(points: NDArray[np.float32], boxes: NDArray[np.float64], calib: KittiCalib,
                    image_shape: tuple[int, int]) -> NDArray[np.int32]:  # fmt: skip
     """(M,) int32 points of the image_2 field of view inside each box: OpenPCDet's
@@ -227,13 +240,7 @@ def write_gt_database(
                     "score": float(a["score"][i]),
                 })  # fmt: skip
                 stats.db_objects += 1
-        if db_dir.exists():
-            old = db_dir.with_name(f"{db_dir.name}.fnp-old-{os.getpid()}")
-            db_dir.rename(old)
-            tmp.rename(db_dir)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(db_dir)
+        swap_in_dir(tmp, db_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -355,13 +362,7 @@ def write_nuscenes_gt_database(
                     "num_points_in_gt": int(len(inside)),
                 })  # fmt: skip
                 stats.db_objects += 1
-        if db_dir.exists():
-            old = db_dir.with_name(f"{db_dir.name}.fnp-old-{os.getpid()}")
-            db_dir.rename(old)
-            tmp.rename(db_dir)
-            shutil.rmtree(old)
-        else:
-            tmp.rename(db_dir)
+        swap_in_dir(tmp, db_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
