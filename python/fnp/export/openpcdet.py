@@ -77,7 +77,6 @@ class ExportStats:
     db_objects: int = 0
 
 
-
 def swap_in_dir(tmp: Path, target: Path) -> None:
     """Put the finished folder ``tmp`` at ``target``, replacing an old one: renames, so a
     reader sees the old folder or the new one, and the old one is removed only after."""
