@@ -3,8 +3,10 @@
 //! Every function validates its arguments here, once (shape, finiteness,
 //! ranges), then releases the GIL and calls the pure-Rust core, which trusts
 //! its inputs. Errors are `ValueError`s that name the argument, the expected
-//! shape or range and what was got. Inputs may be any real array-like;
-//! float32 arrays are used without a copy (C order or strided alike).
+//! shape or range and what was got. Inputs may be any real array-like (the
+//! dtype is checked before numpy converts it: bool and complex are refused);
+//! float32 arrays are used without a copy (C order or strided alike). Every
+//! binding runs under [`guard`], so a panic is an `InternalError`.
 
 use crate::project::Projection;
 use crate::seek::{Camera, Found, HeightMode, Params, ProjectionMode, Reason};

@@ -1,7 +1,9 @@
 """Type stubs for the Rust extension `fnp._core` (see rust/py.rs).
 
-All array arguments accept any real array-like; float32 is the zero-copy path.
-Bad shapes, non-finite values and out-of-range arguments raise ValueError.
+All array arguments accept any real array-like (integer or float dtype; bool,
+complex and object arrays are refused); float32 is the zero-copy path. Bad
+shapes, non-finite values and out-of-range arguments raise ValueError naming the
+argument; a Rust panic (a bug) raises `InternalError`, a RuntimeError.
 """
 
 from collections.abc import Sequence

@@ -145,7 +145,7 @@ class Calib:
     @property
     def cam_to_lidar(self) -> NDArray[np.float64]:
         """(4, 4) inverse of ``lidar_to_cam``."""
-        return np.linalg.inv(self.lidar_to_cam)
+        return np.asarray(np.linalg.inv(self.lidar_to_cam), dtype=np.float64)
 
     def unproject(self, u: ArrayLike, v: ArrayLike, depth: ArrayLike) -> NDArray[np.float64]:
         """Pixels (u, v) at camera depth ``depth`` (m) -> LiDAR xyz, shape (..., 3)."""
