@@ -264,3 +264,28 @@ def test_a_panic_is_an_ordinary_exception():
         assert "caught" in str(e)
     # the pool survives the panic
     assert fnp.points_in_boxes(PTS, np.array([[10, 0, 0, 50, 50, 50, 0]], np.float32))[0] > 0
+
+
+# ---- any value of any knob -----------------------------------------------------------------
+
+ANY = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**80), 2**80),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=5),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=5),
+    st.lists(st.integers(-5, 5), max_size=3).map(tuple),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(_core.SeekParams.FIELDS), ANY)
+def test_any_value_of_any_knob_is_taken_or_named(knob, value):
+    try:
+        p = _core.SeekParams(**{knob: value})
+    except ValueError as e:
+        assert str(e).startswith(f"{knob}: "), e
+    else:
+        got = getattr(p, knob)
+        assert got == value or list(got) == list(value) or float(got) == float(value)
