@@ -288,4 +288,7 @@ def test_any_value_of_any_knob_is_taken_or_named(knob, value):
         assert str(e).startswith(f"{knob}: "), e
     else:
         got = getattr(p, knob)
-        assert got == value or list(got) == list(value) or float(got) == float(value)
+        if isinstance(got, tuple | list):
+            assert list(got) == list(value)
+        else:  # a float knob keeps the nearest float64 (2**53 + 1 -> 2**53)
+            assert got == value or float(got) == float(value)
