@@ -432,23 +432,7 @@ def seek_args(fr, sp):
             anchors=np.ascontiguousarray(fr.anchors[fr.box_cls]),
             lidar_to_image=np.stack([c.P for c in fr.cams]),
             image_sizes=np.array([[c.width, c.height] for c in fr.cams], np.float64),
-            params=_core.SeekParams(
-                depth_steps=sp.k_d,
-                scales=list(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
-                headings=list(np.linspace(0, np.pi, sp.k_o, endpoint=False)),
-                depth_quantiles=(sp.lq, sp.uq),
-                depth_range=(sp.min_depth, sp.max_dist),
-                max_range=sp.max_dist,
-                min_iou=sp.min_cam_iou,
-                density_weight=sp.dns_w,
-                iou_weight=sp.iou_w,
-                clamp_to_points=sp.clamp_to_points,
-                inside_margin=sp.margin,
-                front_temperature=1.0,
-                projection="clamp",
-                height_mode="frustum",
-                free_space_weight=0.0,  # the numpy seeker has no free-space re-ranking
-            ),
+            params=_core.SeekParams(**pr.fnp_knobs(sp)),
         )
     return _SEEK_ARGS[key]
 

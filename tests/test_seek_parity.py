@@ -47,30 +47,7 @@ def config_for(fr, sp) -> SeekerConfig:
     anchors = {name: table[name] for name in classes}
     # the anchors are the same numbers in both tables
     np.testing.assert_allclose(np.array(list(anchors.values())), fr.anchors, rtol=0, atol=1e-6)
-    extra = {}
-    if "refine" in {f.name for f in dataclasses.fields(SeekerConfig)}:
-        extra["refine"] = False  # the reference seeker has no refinement step
-    if "free_space_weight" in {f.name for f in dataclasses.fields(SeekerConfig)}:
-        extra["free_space_weight"] = 0.0  # nor a free-space re-ranking
-    return SeekerConfig(
-        depth_steps=sp.k_d,
-        scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
-        headings=tuple(np.linspace(0.0, np.pi, sp.k_o, endpoint=False)),
-        depth_quantiles=(sp.lq, sp.uq),
-        depth_range=(sp.min_depth, sp.max_dist),
-        max_range=sp.max_dist,
-        min_iou=sp.min_cam_iou,
-        density_weight=sp.dns_w,
-        iou_weight=sp.iou_w,
-        clamp_to_points=sp.clamp_to_points,
-        inside_margin=sp.margin,
-        nms_2d=None,
-        min_score=0.0,
-        projection="clamp",
-        height_mode="frustum",
-        anchors=anchors,
-        **extra,
-    )
+    return SeekerConfig(**pr.fnp_knobs(sp), nms_2d=None, min_score=0.0, anchors=anchors)
 
 
 def differing(ref, res) -> list[str]:

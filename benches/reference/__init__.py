@@ -30,7 +30,7 @@ from .kernels import (
     project_rects_numpy,
     shapely_refs,
 )
-from .seeker import SeekParams, seek_candidates, seek_frame_numpy
+from .seeker import SeekParams, fnp_knobs, seek_candidates, seek_frame_numpy
 from .workloads import (
     FRAMES,
     KITTI,
@@ -67,6 +67,7 @@ __all__ = [
     "bev_iou_numpy",
     "bev_overlap_numpy",
     "boxes_to_corners",
+    "fnp_knobs",
     "frustum_crop_numpy",
     "iou2d_paired_numpy",
     "iou3d_from_bev_overlap",

@@ -52,6 +52,31 @@ class SeekParams:
     margin: float = 1e-2     # point-in-box x/y margin (z has none)
 
 
+def fnp_knobs(sp: SeekParams) -> dict:
+    """``sp`` as fnp's seeker knobs (`fnp.SeekerConfig` / `fnp._core.SeekParams` names):
+    the same grid, gates and weights, the authors' clamped projection and mid-frustum
+    height, and none of fnp's own steps (refinement, free-space re-ranking), which this
+    seeker does not have. The one translation the parity tests and benchmarks share."""
+    return dict(
+        depth_steps=sp.k_d,
+        scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
+        headings=tuple(np.linspace(0.0, np.pi, sp.k_o, endpoint=False)),
+        depth_quantiles=(sp.lq, sp.uq),
+        depth_range=(sp.min_depth, sp.max_dist),
+        max_range=sp.max_dist,
+        min_iou=sp.min_cam_iou,
+        density_weight=sp.dns_w,
+        iou_weight=sp.iou_w,
+        clamp_to_points=sp.clamp_to_points,
+        inside_margin=sp.margin,
+        front_temperature=1.0,
+        projection="clamp",
+        height_mode="frustum",
+        refine=False,
+        free_space_weight=0.0,
+    )
+
+
 def _base_boxes(anchor, sp: SeekParams):
     """(k_o*k_s, 7) boxes at the origin, orientation-major."""
     scales = np.linspace(sp.size_min, sp.size_max, sp.k_s)
