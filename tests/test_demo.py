@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from kitti_fixtures import synthetic_kitti_folders
 
 from fnp import cli
-from fnp.data import kitti
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 KITTI_DIRS = [DATA / "kitti" / d / "training" for d in ("avod", "Complex-YOLOv3", "Kazuki-Hara_kitti")]
@@ -83,25 +83,7 @@ def _gt_folders(tmp: Path) -> tuple[Path, Path, Path]:
                     (pred / f"{fid}.txt").write_text("".join(ln + " 1.0\n" for ln in lines))
         return label, calib, pred
     # no real data: synthetic KITTI-profile frames, GT written with format_label_lines
-    from fnp.sim import KITTI_NAMES, fov_mask, make_frame
-
-    cal_text = ("P2: 721.54 0 609.56 0 0 721.54 172.85 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
-                "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")
-    for seed in range(12):
-        fr = make_frame(seed, "kitti")
-        keep = np.nonzero(fov_mask(fr) & np.array([KITTI_NAMES[x] == "Car" for x in fr.names]))[0]
-        import fnp
-
-        rects, _ = fnp.project_boxes(fr.boxes[keep], fr.cameras[0])
-        fid = f"{seed:06d}"
-        (calib / f"{fid}.txt").write_text(cal_text)
-        kc = kitti.read_calib(calib / f"{fid}.txt")
-        lines = kitti.format_label_lines(["Car"] * len(keep), rects, fr.boxes[keep], None, kc)
-        # label lines: truncated 0, occluded 0 (format_label_lines writes -1 for results)
-        lines = [ln.replace("Car -1 -1", "Car 0.00 0", 1) for ln in lines]
-        kitti.write_label_file(label / f"{fid}.txt", lines)
-        kitti.write_label_file(pred / f"{fid}.txt", [ln + " 1.0000" for ln in lines])
-    return label, calib, pred
+    return synthetic_kitti_folders(tmp, 12)
 
 
 def test_eval_predictions_equal_gt_give_ap_one(tmp_path, capsys):

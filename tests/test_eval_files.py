@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from kitti_fixtures import synthetic_kitti_folders
 
 from fnp import cli
 from fnp.classes import NUSC_CLASSES
@@ -209,27 +210,7 @@ def test_write_dataroot_errors(tmp_path):
 
 def _kitti_folders(tmp):
     """A few synthetic KITTI frames as label_2 / calib / pred folders (pred = GT, score 1)."""
-    import fnp
-    from fnp.data import kitti
-    from fnp.sim import KITTI_NAMES, fov_mask, make_frame
-
-    label, calib, pred = tmp / "label_2", tmp / "calib", tmp / "pred"
-    for d in (label, calib, pred):
-        d.mkdir()
-    cal_text = ("P2: 721.54 0 609.56 0 0 721.54 172.85 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
-                "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")
-    for seed in range(4):
-        fr = make_frame(seed, "kitti")
-        keep = np.nonzero(fov_mask(fr) & np.array([KITTI_NAMES[x] == "Car" for x in fr.names]))[0]
-        rects, _ = fnp.project_boxes(fr.boxes[keep], fr.cameras[0])
-        fid = f"{seed:06d}"
-        (calib / f"{fid}.txt").write_text(cal_text)
-        kc = kitti.read_calib(calib / f"{fid}.txt")
-        lines = kitti.format_label_lines(["Car"] * len(keep), rects, fr.boxes[keep], None, kc)
-        lines = [ln.replace("Car -1 -1", "Car 0.00 0", 1) for ln in lines]
-        kitti.write_label_file(label / f"{fid}.txt", lines)
-        kitti.write_label_file(pred / f"{fid}.txt", [ln + " 1.0000" for ln in lines])
-    return label, calib, pred
+    return synthetic_kitti_folders(tmp, 4)
 
 
 def test_kitti_cli_split_file_json_and_warnings(tmp_path, capsys):
