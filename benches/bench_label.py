@@ -12,10 +12,11 @@ boxes with the default preset.
 * **in memory**: every frame loaded beforehand (`fnp.data.kitti.load_frame`);
   timed: `fnp.seek` over the frames, one after another, as
   ``fnp seek`` calls it (2D filters included), nothing else.
-* **from disk**: ``fnp seek DIR --dets DETS --out OUT --overwrite`` in the same
-  process (``fnp.cli.main``): reading the detections, every point cloud, calib
-  and PNG header, seeking, writing the result and side files. Frames are read
-  ahead on a thread while the Rust core seeks.
+* **from disk**: ``fnp seek DIR --dets DETS --out OUT`` into a fresh ``OUT``, in
+  the same process (``fnp.cli.main``): reading the detections, every point
+  cloud, calib and PNG header, seeking, writing the result and side files and
+  the final file-system sync. Frames are read ahead on a thread and each search
+  runs on the Rust pool while the main thread writes the previous frame.
 
 The two run alternately (order swapped every round), ``--rounds`` times, on the ``--big`` frames (so the
 run's fixed costs, ~0.1 s of imports, argument parsing and reading the
@@ -115,13 +116,17 @@ def in_memory_fps(folder: Path, dets_path: Path) -> float:
 
 
 def from_disk_fps(folder: Path, dets_path: Path, out: Path) -> float:
+    """``fnp seek`` into a fresh ``out`` (a labelling run writes new files; the
+    folder of an earlier round is removed first, outside the timing)."""
     import contextlib
     import io
+    import shutil
 
     n = len(kitti.list_frames(folder))
+    shutil.rmtree(out, ignore_errors=True)
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
-        rc = cli.main(["seek", str(folder), "--dets", str(dets_path), "--out", str(out), "--overwrite"])
+        rc = cli.main(["seek", str(folder), "--dets", str(dets_path), "--out", str(out)])
     if rc != 0:
         raise SystemExit(f"fnp seek failed with {rc}")
     return n / (time.perf_counter() - t0)

@@ -142,6 +142,13 @@ pub fn install<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     pool().install(f)
 }
 
+/// Run `f` on a thread of this process's pool without waiting for it (rayon
+/// calls in `f` use that pool). A panic in `f` aborts the process, as rayon
+/// does for `spawn`: catch it inside `f`.
+pub fn spawn(f: impl FnOnce() + Send + 'static) {
+    pool().spawn(f)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

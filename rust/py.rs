@@ -47,17 +47,23 @@ pyo3::create_exception!(
 fn guard<T>(body: impl FnOnce() -> PyResult<T>) -> PyResult<T> {
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(body)) {
         Ok(r) => r,
-        Err(payload) => {
-            let msg = payload
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| payload.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "(no message)".to_string());
-            Err(InternalError::new_err(format!(
-                "fnp internal error (a Rust panic, please report it): {msg}"
-            )))
-        }
+        Err(payload) => Err(panic_error(&panic_message(payload.as_ref()))),
     }
+}
+
+/// The text of a panic's payload (`panic!` gives a `&str` or a `String`).
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "(no message)".to_string())
+}
+
+fn panic_error(msg: &str) -> PyErr {
+    InternalError::new_err(format!(
+        "fnp internal error (a Rust panic, please report it): {msg}"
+    ))
 }
 
 fn err(arg: &str, msg: impl std::fmt::Display) -> PyErr {
@@ -847,6 +853,146 @@ impl SeekOutput {
     }
 }
 
+/// A frame's seek inputs after the boundary checks, borrowed from the
+/// caller's arrays: points, boxes2d, camera of each box, anchors, the rig.
+struct Checked<'a> {
+    /// the (possibly converted) points array object, to keep it alive
+    points_obj: Py<PyAny>,
+    pts: ArrayView2<'a, f32>,
+    b2: ArrayView2<'a, f32>,
+    cam_of: Vec<usize>,
+    an: ArrayView2<'a, f32>,
+    cams: Vec<Camera>,
+}
+
+/// Convert and check the arrays of `seek` / `seek_start`, then hand the
+/// borrowed views to `run` (they live as long as the converted arrays).
+#[allow(clippy::too_many_arguments)]
+fn with_checked<'py, R>(
+    points: Bound<'py, PyAny>,
+    boxes2d: Bound<'py, PyAny>,
+    cameras: Bound<'py, PyAny>,
+    anchors: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
+    image_sizes: Bound<'py, PyAny>,
+    run: impl FnOnce(Checked<'_>) -> PyResult<R>,
+) -> PyResult<R> {
+    let points = real::<f32>(&points, "points", REALS)?;
+    let boxes2d = real::<f32>(&boxes2d, "boxes2d", REALS)?;
+    let cameras = real::<i64>(&cameras, "cameras", INTS)?;
+    let anchors = real::<f32>(&anchors, "anchors", REALS)?;
+    let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
+    let image_sizes = real::<f64>(&image_sizes, "image_sizes", REALS)?;
+    let pts = points3_shape(&points)?;
+    let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
+    let k = b2.nrows();
+    let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
+    if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
+        return Err(err(
+            "anchors",
+            format!(
+                "expected ({k}, 3) positive sizes, got shape {}",
+                shape_str(an.shape())
+            ),
+        ));
+    }
+    let max_anchor = Params::MAX_ANCHOR_SIZE;
+    if let Some(v) = an.iter().find(|&&v| v as f64 > max_anchor) {
+        return Err(err(
+            "anchors",
+            format!("expected sizes of at most {max_anchor} m, got {v}"),
+        ));
+    }
+    let p = lidar_to_image.as_array();
+    if p.ndim() != 3 || p.shape()[1..] != [3, 4] {
+        return Err(err(
+            "lidar_to_image",
+            format!("expected shape (C, 3, 4), got {}", shape_str(p.shape())),
+        ));
+    }
+    let c = p.shape()[0];
+    let sz = image_sizes.as_array();
+    if sz.shape() != [c, 2] {
+        return Err(err(
+            "image_sizes",
+            format!("expected shape ({c}, 2), got {}", shape_str(sz.shape())),
+        ));
+    }
+    let mut cams = Vec::with_capacity(c);
+    for i in 0..c {
+        let m = Proj::from_fn(|r, q| p[[i, r, q]]);
+        check_projection(&m)?;
+        let (w, h) = (sz[[i, 0]], sz[[i, 1]]);
+        image_size(w, h)?;
+        cams.push(Camera {
+            p: m,
+            width: w,
+            height: h,
+        });
+    }
+    let cam_arr = cameras.as_array();
+    if cam_arr.ndim() != 1 || cam_arr.len() != k {
+        return Err(err(
+            "cameras",
+            format!("expected shape ({k},), got {}", shape_str(cam_arr.shape())),
+        ));
+    }
+    let mut cam_of = Vec::with_capacity(k);
+    for &ci in cam_arr.iter() {
+        if ci < 0 || ci as usize >= c {
+            return Err(err(
+                "cameras",
+                format!("expected camera indices in [0, {c}), got {ci}"),
+            ));
+        }
+        cam_of.push(ci as usize);
+    }
+    run(Checked {
+        points_obj: (**points).clone().into_any().unbind(),
+        pts,
+        b2,
+        cam_of,
+        an,
+        cams,
+    })
+}
+
+/// The search's rows as a `SeekOutput` (column by column).
+fn output(py: Python<'_>, found: &[Found]) -> SeekOutput {
+    let k = found.len();
+    let col = |f: &dyn Fn(&Found) -> f32| {
+        found
+            .iter()
+            .map(f)
+            .collect::<Vec<f32>>()
+            .into_pyarray(py)
+            .unbind()
+    };
+    let icol = |f: &dyn Fn(&Found) -> i64| {
+        found
+            .iter()
+            .map(f)
+            .collect::<Vec<i64>>()
+            .into_pyarray(py)
+            .unbind()
+    };
+    SeekOutput {
+        boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
+        score: col(&|f| f.score),
+        density: col(&|f| f.density),
+        iou: col(&|f| f.iou),
+        n_points: icol(&|f| f.n_points),
+        n_inside: icol(&|f| f.n_inside),
+        n_candidates: icol(&|f| f.n_candidates),
+        reason: found
+            .iter()
+            .map(|f| f.reason as u8)
+            .collect::<Vec<u8>>()
+            .into_pyarray(py)
+            .unbind(),
+    }
+}
+
 /// The greedy box seeker over a whole frame (see rust/seek/).
 ///
 /// (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
@@ -865,110 +1011,177 @@ fn seek<'py>(
     params: &Bound<'py, SeekParams>,
 ) -> PyResult<SeekOutput> {
     guard(|| {
-        let points = real::<f32>(&points, "points", REALS)?;
-        let boxes2d = real::<f32>(&boxes2d, "boxes2d", REALS)?;
-        let cameras = real::<i64>(&cameras, "cameras", INTS)?;
-        let anchors = real::<f32>(&anchors, "anchors", REALS)?;
-        let lidar_to_image = real::<f64>(&lidar_to_image, "lidar_to_image", REALS)?;
-        let image_sizes = real::<f64>(&image_sizes, "image_sizes", REALS)?;
-        let pts = points3_shape(&points)?;
-        let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
-        let k = b2.nrows();
-        let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
-        if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
-            return Err(err(
-                "anchors",
-                format!(
-                    "expected ({k}, 3) positive sizes, got shape {}",
-                    shape_str(an.shape())
-                ),
-            ));
-        }
-        let max_anchor = Params::MAX_ANCHOR_SIZE;
-        if let Some(v) = an.iter().find(|&&v| v as f64 > max_anchor) {
-            return Err(err(
-                "anchors",
-                format!("expected sizes of at most {max_anchor} m, got {v}"),
-            ));
-        }
-        let p = lidar_to_image.as_array();
-        if p.ndim() != 3 || p.shape()[1..] != [3, 4] {
-            return Err(err(
-                "lidar_to_image",
-                format!("expected shape (C, 3, 4), got {}", shape_str(p.shape())),
-            ));
-        }
-        let c = p.shape()[0];
-        let sz = image_sizes.as_array();
-        if sz.shape() != [c, 2] {
-            return Err(err(
-                "image_sizes",
-                format!("expected shape ({c}, 2), got {}", shape_str(sz.shape())),
-            ));
-        }
-        let mut cams = Vec::with_capacity(c);
-        for i in 0..c {
-            let m = Proj::from_fn(|r, q| p[[i, r, q]]);
-            check_projection(&m)?;
-            let (w, h) = (sz[[i, 0]], sz[[i, 1]]);
-            image_size(w, h)?;
-            cams.push(Camera {
-                p: m,
-                width: w,
-                height: h,
-            });
-        }
-        let cam_arr = cameras.as_array();
-        if cam_arr.ndim() != 1 || cam_arr.len() != k {
-            return Err(err(
-                "cameras",
-                format!("expected shape ({k},), got {}", shape_str(cam_arr.shape())),
-            ));
-        }
-        let mut cam_of = Vec::with_capacity(k);
-        for &ci in cam_arr.iter() {
-            if ci < 0 || ci as usize >= c {
-                return Err(err(
-                    "cameras",
-                    format!("expected camera indices in [0, {c}), got {ci}"),
-                ));
-            }
-            cam_of.push(ci as usize);
-        }
         let prm = params.get().0.clone();
-        let found = py.detach(|| par::install(|| crate::seek::seek(pts, b2, &cam_of, an, &cams, &prm)))?;
-        let col = |f: &dyn Fn(&Found) -> f32| {
-            found
-                .iter()
-                .map(f)
-                .collect::<Vec<f32>>()
-                .into_pyarray(py)
-                .unbind()
-        };
-        let icol = |f: &dyn Fn(&Found) -> i64| {
-            found
-                .iter()
-                .map(f)
-                .collect::<Vec<i64>>()
-                .into_pyarray(py)
-                .unbind()
-        };
-        Ok(SeekOutput {
-            boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
-            score: col(&|f| f.score),
-            density: col(&|f| f.density),
-            iou: col(&|f| f.iou),
-            n_points: icol(&|f| f.n_points),
-            n_inside: icol(&|f| f.n_inside),
-            n_candidates: icol(&|f| f.n_candidates),
-            reason: found
-                .iter()
-                .map(|f| f.reason as u8)
-                .collect::<Vec<u8>>()
-                .into_pyarray(py)
-                .unbind(),
-        })
+        with_checked(
+            points,
+            boxes2d,
+            cameras,
+            anchors,
+            lidar_to_image,
+            image_sizes,
+            |a| {
+                let found = py.detach(|| {
+                    par::install(|| crate::seek::seek(a.pts, a.b2, &a.cam_of, a.an, &a.cams, &prm))
+                })?;
+                Ok(output(py, &found))
+            },
+        )
     })
+}
+
+/// What a job's pool thread sends back: the search's rows, its error, or the
+/// message of a panic.
+type JobResult = Result<Result<Vec<Found>, Error>, String>;
+
+/// A `seek_start` running on the pool; `wait()` gives its `SeekOutput`.
+#[pyclass(frozen, module = "fnp._core", name = "SeekJob")]
+struct SeekJob {
+    rx: std::sync::Mutex<Option<std::sync::mpsc::Receiver<JobResult>>>,
+    /// the process that started it: a forked child has no pool thread to wait for
+    pid: u32,
+    /// the points array the pool thread reads in place (dropped after the job)
+    _points: Option<Py<PyAny>>,
+}
+
+impl SeekJob {
+    fn receiver(&self) -> Option<std::sync::mpsc::Receiver<JobResult>> {
+        self.rx.lock().unwrap_or_else(|e| e.into_inner()).take()
+    }
+}
+
+impl Drop for SeekJob {
+    /// A job dropped before `wait()` still waits for its pool thread, which
+    /// reads the points array that this object keeps alive.
+    fn drop(&mut self) {
+        if std::process::id() != self.pid {
+            return; // a forked child: the parent's pool thread does not run here
+        }
+        if let Some(rx) = self.receiver() {
+            Python::attach(|py| py.detach(move || drop(rx.recv())));
+        }
+    }
+}
+
+#[pymethods]
+impl SeekJob {
+    /// Block (without the GIL) until the seek is done -> its `SeekOutput`.
+    /// A second call is a RuntimeError; a Rust error or panic is raised here.
+    fn wait(&self, py: Python<'_>) -> PyResult<SeekOutput> {
+        if std::process::id() != self.pid {
+            return Err(pyo3::exceptions::PyRuntimeError::new_err(
+                "SeekJob.wait: this job was started by the parent process before a fork; \
+                 it cannot be waited for in the child",
+            ));
+        }
+        let rx = self
+            .receiver()
+            .ok_or_else(|| pyo3::exceptions::PyRuntimeError::new_err("SeekJob.wait: called twice"))?;
+        match py.detach(move || rx.recv()) {
+            Ok(Ok(Ok(found))) => Ok(output(py, &found)),
+            Ok(Ok(Err(e))) => Err(e.into()),
+            Ok(Err(msg)) => Err(panic_error(&msg)),
+            Err(_) => Err(InternalError::new_err(
+                "fnp internal error: a seek job ended without an answer (please report it)",
+            )),
+        }
+    }
+}
+
+/// A read-only view's raw parts, sent to a pool thread: the array object they
+/// point into is held by the `SeekJob`, which outlives the thread's use of it.
+struct RawView {
+    ptr: *const f32,
+    rows: usize,
+    cols: usize,
+}
+
+#[allow(unsafe_code)]
+// SAFETY: the pointer is only read, while the owning array is kept alive by
+// the job (see `SeekJob::drop`); f32 data are plain values.
+unsafe impl Send for RawView {}
+
+/// The points a job reads: in place (a C-ordered array, kept alive by the
+/// job), else an owned copy.
+enum JobPoints {
+    InPlace(RawView),
+    Owned(Array2<f32>),
+}
+
+impl JobPoints {
+    #[allow(unsafe_code)]
+    fn view(&self) -> ArrayView2<'_, f32> {
+        match self {
+            // SAFETY: `RawView` was taken from a standard-layout (rows, cols)
+            // view of an array that lives until the job is waited for or dropped
+            JobPoints::InPlace(r) => unsafe { ArrayView2::from_shape_ptr((r.rows, r.cols), r.ptr) },
+            JobPoints::Owned(a) => a.view(),
+        }
+    }
+}
+
+/// `seek`, started on the pool and returned at once as a `SeekJob`: the
+/// caller keeps the GIL and can read or write files while the core works.
+/// The arrays are checked here. A C-ordered float32 points array is read in
+/// place, so it must not be written to until the job is done (the job keeps
+/// it alive); other points, and the small arrays, are copied.
+#[pyfunction]
+#[allow(clippy::too_many_arguments)] // the frame's arrays, then the knobs
+fn seek_start<'py>(
+    py: Python<'py>,
+    points: Bound<'py, PyAny>,
+    boxes2d: Bound<'py, PyAny>,
+    cameras: Bound<'py, PyAny>,
+    anchors: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
+    image_sizes: Bound<'py, PyAny>,
+    params: &Bound<'py, SeekParams>,
+) -> PyResult<SeekJob> {
+    guard(|| {
+        let prm = params.get().0.clone();
+        with_checked(
+            points,
+            boxes2d,
+            cameras,
+            anchors,
+            lidar_to_image,
+            image_sizes,
+            |a| {
+                let (pts, keep) = if a.pts.is_standard_layout() {
+                    let (rows, cols) = a.pts.dim();
+                    let raw = RawView {
+                        ptr: a.pts.as_ptr(),
+                        rows,
+                        cols,
+                    };
+                    (JobPoints::InPlace(raw), Some(a.points_obj))
+                } else {
+                    (JobPoints::Owned(py.detach(|| a.pts.to_owned())), None)
+                };
+                let (b2, an) = (a.b2.to_owned(), a.an.to_owned());
+                let (cam_of, cams) = (a.cam_of, a.cams);
+                let mut job = start_job(move || {
+                    crate::seek::seek(pts.view(), b2.view(), &cam_of, an.view(), &cams, &prm)
+                });
+                job._points = keep;
+                Ok(job)
+            },
+        )
+    })
+}
+
+/// Run `f` on the pool; its answer (or its panic's message) goes to the job.
+fn start_job(f: impl FnOnce() -> Result<Vec<Found>, Error> + Send + 'static) -> SeekJob {
+    let (tx, rx) = std::sync::mpsc::channel::<JobResult>();
+    par::spawn(move || {
+        let r =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| panic_message(p.as_ref()));
+        let _ = tx.send(r); // a job dropped unwaited is no error
+    });
+    SeekJob {
+        rx: std::sync::Mutex::new(Some(rx)),
+        pid: std::process::id(),
+        _points: None,
+    }
 }
 
 /// Threads the kernels use (RAYON_NUM_THREADS, else all cores).
@@ -1003,6 +1216,17 @@ fn trigger_panic(message: &str) -> PyResult<()> {
             rayon::join(|| (), move || panic!("{m}"));
         });
         Ok(())
+    })
+}
+
+/// A `SeekJob` whose pool thread panics with `message` (inside a nested
+/// parallel call, as a seek's would): `wait()` must raise `InternalError`.
+#[pyfunction]
+fn trigger_panic_job(message: &str) -> SeekJob {
+    let m = message.to_string();
+    start_job(move || {
+        rayon::join(|| (), move || panic!("{m}"));
+        Ok(Vec::new())
     })
 }
 
@@ -1048,6 +1272,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(nms_bev, m)?)?;
     m.add_function(wrap_pyfunction!(nms_2d, m)?)?;
     m.add_function(wrap_pyfunction!(seek, m)?)?;
+    m.add_function(wrap_pyfunction!(seek_start, m)?)?;
+    m.add_class::<SeekJob>()?;
     m.add_class::<SeekParams>()?;
     m.add_class::<SeekOutput>()?;
     m.add("REASONS", PyTuple::new(m.py(), Reason::ALL.map(Reason::label))?)?;
@@ -1055,6 +1281,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(simd_isa, m)?)?;
     m.add_function(wrap_pyfunction!(trigger_panic, m)?)?;
+    m.add_function(wrap_pyfunction!(trigger_panic_job, m)?)?;
     m.add("InternalError", m.py().get_type::<InternalError>())?;
     m.add("MAX_IMAGE_SIDE", crate::MAX_IMAGE_SIDE)?;
     m.add("MAX_ANCHOR_SIZE", Params::MAX_ANCHOR_SIZE)?;

@@ -359,3 +359,28 @@ def test_resolve_data_path() -> None:
     assert f(r, "samples/CAM_FRONT/b.jpg", "x") == r / "samples/CAM_FRONT/b.jpg"
     assert f(r, "c.pcd.bin", "samples/LIDAR_TOP") == r / "samples/LIDAR_TOP/c.pcd.bin"
     assert f(r, "/abs/elsewhere/d.bin", "samples/LIDAR_TOP") == Path("/abs/elsewhere/d.bin")
+
+
+@settings(max_examples=20, deadline=None)
+@given(n=st.integers(0, 40), feats=st.sampled_from([4, 5]), extra=st.integers(0, 3))
+def test_bin_reader_mmap_equals_read(tmp_path_factory, n: int, feats: int, extra: int) -> None:
+    """``mmap=True`` gives the same points (read-only, over the file) and the same errors."""
+    d = tmp_path_factory.mktemp("bin")
+    p = d / "x.bin"
+    data = np.random.default_rng(n).normal(size=(n, feats)).astype("<f4")
+    p.write_bytes(data.tobytes() + b"\x01" * extra)
+    if extra:
+        for mm in (False, True):
+            with pytest.raises(ValueError, match="bytes is not a whole number"):
+                read_points_bin(p, feats, mmap=mm)
+        return
+    got = read_points_bin(p, feats, mmap=True)
+    np.testing.assert_array_equal(got, read_points_bin(p, feats))
+    assert got.shape == (n, feats) and got.dtype == np.float32
+    if n:
+        assert not got.flags.writeable  # a view of the file: never written through
+    for mm in (False, True):
+        with pytest.raises(FileNotFoundError, match="not found"):
+            read_points_bin(d, feats, mmap=mm)  # a folder
+        with pytest.raises(FileNotFoundError, match="nope.bin"):
+            read_points_bin(d / "nope.bin", feats, mmap=mm)

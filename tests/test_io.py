@@ -388,3 +388,20 @@ def test_a_writer_dying_after_the_listing_is_still_cleaned(tmp_path):
     time.sleep(0.05)
     atomic_write_bytes(p, b"2")
     assert _names(tmp_path) == ["bank.npz"]
+
+
+def test_non_durable_write_is_atomic_and_sync_filesystem(tmp_path, monkeypatch):
+    """``durable=False`` skips both fsyncs but still replaces through a temporary;
+    `sync_filesystem` flushes the folder's file system once."""
+    calls = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: calls.append(fd) or real(fd))
+    p = tmp_path / "r.txt"
+    fio.atomic_write_text(p, "old\n")
+    assert len(calls) == 2  # file and folder
+    fio.atomic_write_text(p, "new\n", durable=False)
+    assert len(calls) == 2 and p.read_text() == "new\n"
+    assert [q.name for q in tmp_path.iterdir()] == ["r.txt"]  # no temporary left
+    fio.sync_filesystem(tmp_path)
+    with pytest.raises(FileNotFoundError, match="nope"):
+        fio.sync_filesystem(tmp_path / "nope")

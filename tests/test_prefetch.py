@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from fnp.commands.seek import cut_torn_line, read_scores
-from fnp.data.prefetch import WriteBehind, prefetch
+from fnp.data.prefetch import WriteBehind, overlapped, prefetch
 
 
 @pytest.mark.parametrize("depth", [0, 1, 3])
@@ -67,3 +67,56 @@ def test_scores_side_file_torn_line_and_resume(tmp_path: Path) -> None:
     p.write_text('not json\n{"frame": "1"}\n')
     with pytest.raises(ValueError, match=r"scores.jsonl:1"):
         read_scores(tmp_path)
+
+
+class _Job:
+    """A stand-in for `fnp.seeker.SeekJob`: records when it was started and waited for."""
+
+    def __init__(self, log: list[str], i: int) -> None:
+        self.log, self.i = log, i
+        log.append(f"start {i}")
+
+    def result(self) -> int:
+        self.log.append(f"wait {self.i}")
+        return self.i * 10
+
+
+@pytest.mark.parametrize("inflight", [1, 2, 3])
+def test_overlapped_order_and_overlap(inflight: int) -> None:
+    log: list[str] = []
+    done: list[tuple[int, int, int]] = []
+
+    def load(i: int) -> int:
+        log.append(f"load {i}")
+        return -i
+
+    def finish(i: int, loaded: int, res: int) -> None:
+        log.append(f"finish {i}")
+        done.append((i, loaded, res))
+
+    yielded = list(overlapped(range(6), load, lambda i, ld: _Job(log, i), finish, 0, inflight))
+    assert yielded == list(range(6))
+    assert done == [(i, -i, 10 * i) for i in range(6)]
+    for i in range(6):
+        # item i is waited for only once `inflight` later items are loaded, and written
+        # after the next search started (the write overlaps it)
+        if i + inflight < 6:
+            assert log.index(f"load {i + inflight}") < log.index(f"wait {i}")
+            assert log.index(f"start {i + inflight}") < log.index(f"finish {i}")
+        running = sum(1 for j in range(6) if log.index(f"start {j}") < log.index(f"wait {i}"))
+        assert running - i <= inflight  # never more than `inflight` searches at once
+    with pytest.raises(ValueError, match="inflight >= 1"):
+        list(overlapped(range(2), load, lambda i, ld: _Job(log, i), finish, 0, 0))
+
+
+def test_overlapped_errors_surface_in_order() -> None:
+    def start(i: int, ld: int) -> _Job:
+        if i == 3:
+            raise ValueError("frame 3 is bad")
+        return _Job([], i)
+
+    done: list[int] = []
+    with pytest.raises(ValueError, match="frame 3"):
+        for _ in overlapped(range(6), lambda i: i, start, lambda i, ld, r: done.append(i), 2, 2):
+            pass
+    assert done == [0]  # frame 1 and 2 were still running when frame 3 failed to start

@@ -111,6 +111,21 @@ def test_kitti_coco_detections_equal_jsonl(capsys, tmp_path: Path) -> None:
         assert (tmp_path / "a" / f"{fid}.txt").read_text()
 
 
+@pytest.mark.parametrize("pipeline", [("--inflight", "1", "--prefetch", "0"), ("--inflight", "3", "--prefetch", "1")])
+def test_kitti_pipeline_settings_give_the_same_files(capsys, tmp_path: Path, pipeline) -> None:
+    """Searches in flight and read-ahead change when work happens, never the result:
+    every result file and side record is byte-identical to the default run's."""
+    frames = ["000001", "000002", "000004", "000008"]
+    dets = kitti_dets(frames, tmp_path / "d.jsonl")
+    seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "a"), "--frames", *frames)
+    seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "b"), "--frames", *frames, *pipeline)
+    for fid in frames:
+        assert (tmp_path / "a" / f"{fid}.txt").read_bytes() == (tmp_path / "b" / f"{fid}.txt").read_bytes()
+    assert read_scores(tmp_path / "a") == read_scores(tmp_path / "b")
+    assert "--inflight: expected N >= 1" in seek_fails(
+        capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "c"), "--inflight", "0")
+
+
 def test_kitti_min_score_classes_and_anchors(capsys, tmp_path: Path) -> None:
     dets = kitti_dets(["000008"], tmp_path / "d.jsonl", extra={"000008": ("stroller", [700, 160, 760, 230])})
     out = tmp_path / "o1"
@@ -229,6 +244,16 @@ def test_kitti_resume_split_and_settings(capsys, tmp_path: Path) -> None:
     m = seek(capsys, str(tmp_path / "kitti"), "--dets", str(dets), "--out", str(out), "--split", "val")
     assert (int(m["frames"]), int(m["resumed"])) == (1, 2)
     assert (out / "000002.txt").read_text() == first
+    # a power cut after the rename, before the data reached the disk (result files are
+    # not fsynced one by one): an emptied file, or one without its side record, is redone
+    assert first.count("\n") > 0
+    (out / "000002.txt").write_text("")
+    side = [ln for ln in (out / "scores.jsonl").read_text().splitlines() if '"000004"' not in ln]
+    (out / "scores.jsonl").write_text("".join(ln + "\n" for ln in side))
+    m = seek(capsys, str(tmp_path / "kitti"), "--dets", str(dets), "--out", str(out), "--split", "val")
+    assert (int(m["frames"]), int(m["resumed"])) == (2, 1)
+    assert (out / "000002.txt").read_text() == first
+    assert set(read_scores(out)) == {"000001", "000002", "000004"}
     # other settings on the same folder are refused, --overwrite redoes all
     err = seek_fails(
         capsys,

@@ -565,3 +565,83 @@ def test_finds_a_car_anywhere_in_view(cam, seed):
     res = fnp.seek(points, rects, cam, labels=["Car"], config=cfg)
     assert res.valid[0]
     assert fnp.iou_bev(res.boxes, truth)[0, 0] > 0.5
+
+
+# ---------------------------------------------------------------------------------------------
+# SeekJob: the search started on the pool (fnp seek overlaps its file I/O with it)
+
+
+def _same(got: fnp.SeekResult, want: fnp.SeekResult) -> None:
+    for key, value in want.to_dict().items():
+        np.testing.assert_array_equal(got.to_dict()[key], value, err_msg=key)
+
+
+@pytest.mark.parametrize("preset", ["fixed", "reference"])
+def test_seek_job_equals_seek(cam, two_objects, preset):
+    from fnp.seeker import SeekJob, seek_start
+
+    points, rects, _ = two_objects
+    cfg = getattr(SeekerConfig, preset)()
+    kw = {"labels": ["Car", "Pedestrian"], "config": cfg}
+    want = fnp.seek(points, rects, cam, **kw)
+    _same(seek_start(points, rects, cam, **kw).result(), want)
+    job = SeekJob(points, rects, cam, **kw)
+    first = job.result()  # never started: searched here, synchronously
+    assert job.result() is first
+    _same(first, want)
+    # several in flight, waited for in reverse order; float64 and strided points are copied
+    views = [points, points.astype(np.float64), np.asfortranarray(points), points[::1]]
+    jobs = [SeekJob(v, rects, cam, **kw).start() for v in views]
+    for j in reversed(jobs):
+        _same(j.result(), want)
+    # no box left by the 2D filters: nothing runs on the pool, the points are still checked
+    none = seek_start(points, np.zeros((0, 4)), cam, labels=[], config=cfg).result()
+    assert len(none) == 0
+    with pytest.raises(ValueError, match="points"):
+        seek_start(np.full((5, 4), np.nan, np.float32), np.zeros((0, 4)), cam, labels=[], config=cfg)
+
+
+def test_seek_job_keeps_its_points_alive_and_may_be_dropped(cam, two_objects):
+    import gc
+
+    from fnp.seeker import seek_start
+
+    points, rects, _ = two_objects
+    want = fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"])
+    job = seek_start(points.copy(), rects, cam, labels=["Car", "Pedestrian"])  # the only reference
+    gc.collect()
+    _same(job.result(), want)
+    for _ in range(5):  # dropped unwaited: the drop waits for the pool thread reading the array
+        seek_start(points.copy(), rects, cam, labels=["Car", "Pedestrian"])
+    gc.collect()
+    _same(fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"]), want)
+
+
+def test_seek_job_errors_and_panics():
+    job = _core.trigger_panic_job("in a job")
+    with pytest.raises(_core.InternalError, match="in a job"):
+        job.wait()
+    with pytest.raises(RuntimeError, match="called twice"):
+        job.wait()
+    assert isinstance(_core.InternalError("x"), Exception)
+
+
+def test_seek_job_in_a_forked_child(cam, two_objects):
+    import os
+
+    from fnp.seeker import seek_start
+
+    points, rects, _ = two_objects
+    job = seek_start(points, rects, cam, labels=["Car", "Pedestrian"])
+    raw = job._job  # the _core.SeekJob
+    pid = os.fork()
+    if pid == 0:  # the child has no pool thread of the parent's: waiting is an error, not a hang
+        code = 3
+        try:
+            raw.wait()
+        except RuntimeError as e:
+            code = 0 if "fork" in str(e) else 4
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert job.result().valid.all()

@@ -86,6 +86,9 @@ def trigger_panic(message: str) -> None:
     """Panic inside the core, on a pool thread: raises `InternalError` (a check
     that no Rust panic reaches Python as anything but an `Exception`)."""
 
+def trigger_panic_job(message: str) -> SeekJob:
+    """A `SeekJob` whose pool thread panics: its ``wait()`` raises `InternalError`."""
+
 REASONS: tuple[str, ...]
 """Why a 2D box got no 3D box, by reason code (`SeekOutput.reason`): "ok",
 "no points", "nothing in range", "IoU gate" (the search's), "removed by NMS",
@@ -212,6 +215,28 @@ def seek(
     (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height), the knobs
     -> a `SeekOutput`.
     """
+
+@final
+class SeekJob:
+    """A `seek_start` running on the pool."""
+
+    def wait(self) -> SeekOutput:
+        """Block (without the GIL) until the seek is done -> its `SeekOutput`.
+        A second call, or a call in a forked child, is a RuntimeError."""
+
+def seek_start(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    cameras: ArrayLike,
+    anchors: ArrayLike,
+    lidar_to_image: ArrayLike,
+    image_sizes: ArrayLike,
+    params: SeekParams,
+) -> SeekJob:
+    """`seek`, started on the pool and returned at once. The arrays are checked
+    here; a C-ordered float32 ``points`` array is read in place (kept alive by
+    the job; do not write to it until ``wait()`` returns), others are copied."""
+
 
 def num_threads() -> int:
     """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""

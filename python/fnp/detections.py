@@ -468,10 +468,10 @@ def _parse_record(rec: Any, where: str) -> ImageDetections:
         size[k] = v
     boxes, scores, labels = rec["boxes"], rec["scores"], rec["labels"]
     if not isinstance(boxes, list) or not all(
-        isinstance(b, list) and len(b) == 4 and all(_is_num(x) for x in b) for b in boxes
+        type(b) is list and len(b) == 4 and all(type(x) in _NUMBER_TYPES for x in b) for b in boxes
     ):
         raise ValueError(f"{where}: 'boxes' must be a list of [x1, y1, x2, y2] numbers")
-    if not isinstance(scores, list) or not all(_is_num(x) for x in scores):
+    if not isinstance(scores, list) or not all(type(x) in _NUMBER_TYPES for x in scores):
         raise ValueError(f"{where}: 'scores' must be a list of numbers")
     if not isinstance(labels, list) or not all(isinstance(x, str) for x in labels):
         raise ValueError(f"{where}: 'labels' must be a list of class names")
@@ -491,6 +491,11 @@ def _parse_record(rec: Any, where: str) -> ImageDetections:
 
 def _is_num(x: Any) -> bool:
     return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+# what json.loads gives for a JSON number: exactly int or float (so bool is not one); a
+# type lookup per value instead of two isinstance calls (a record has 4 numbers per box)
+_NUMBER_TYPES = frozenset((int, float))
 
 
 def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionSet:

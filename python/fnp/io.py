@@ -32,6 +32,12 @@ matter:
 
 Hard links are not preserved: the new file is a new inode, as with any atomic
 replace.
+
+``durable=False`` leaves out the two fsyncs: the write stays atomic for readers
+and against a killed process (the rename is the last step), but a power cut may
+lose it or leave it empty. Writers of many small files that can be recreated
+(``fnp seek``'s result files, checked again on resume) use it and call
+`sync_filesystem` once at the end, instead of waiting for the disk per file.
 """
 
 from __future__ import annotations
@@ -61,6 +67,7 @@ __all__ = [
     "ensure_dir",
     "load_npz",
     "read_text",
+    "sync_filesystem",
     "temporary_name",
 ]
 
@@ -71,7 +78,14 @@ FOREIGN_STALE_S = 24 * 3600.0
 
 def _host() -> str:
     # Dots separate the name's fields, so the host part must not contain any.
-    return re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname()) or "host"
+    name = socket.gethostname()
+    cached = _HOST.get(name)
+    if cached is None:
+        cached = _HOST[name] = re.sub(r"[^A-Za-z0-9_-]", "-", name) or "host"
+    return cached
+
+
+_HOST: dict[str, str] = {}
 
 
 def _prefix(target: Path) -> str:
@@ -233,6 +247,21 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def _target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result | None]:
+    """(`_resolve` d path, its `_existing` stat), with one ``lstat`` for a path that is
+    not a symlink (the common case; this runs once per file written)."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return Path(path), None
+    except OSError as e:
+        raise _named(e, Path(path)) from e
+    if not stat.S_ISLNK(st.st_mode):
+        return Path(path), st
+    target = _resolve(path)
+    return target, _existing(target)
+
+
 def _existing(target: Path) -> os.stat_result | None:
     try:
         return target.stat()
@@ -242,22 +271,53 @@ def _existing(target: Path) -> os.stat_result | None:
         raise _named(e, target) from e
 
 
+def sync_filesystem(path: str | os.PathLike[str]) -> None:
+    """Flush the file system holding ``path`` to disk (Linux ``syncfs``; elsewhere
+    ``os.sync``): makes every earlier ``durable=False`` write there durable."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError as e:
+        raise _named(e, Path(path)) from e
+    try:
+        if _syncfs is not None and _syncfs(fd) == 0:
+            return
+        os.sync()
+    finally:
+        os.close(fd)
+
+
+def _load_syncfs() -> Any:
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        f = libc.syncfs
+    except (OSError, AttributeError):
+        return None
+    f.argtypes, f.restype = [ctypes.c_int], ctypes.c_int
+    return f
+
+
+_syncfs = _load_syncfs() if os.name == "posix" and hasattr(os, "sync") else None
+
+
 @contextlib.contextmanager
-def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterator[BinaryIO]:
     """Context manager: a binary, seekable file whose contents replace ``path`` on success.
 
     For writers that stream (``np.savez(f, ...)``, ``zipfile``) and should not build
     the whole file in memory first. On a normal exit the data are flushed, fsynced
-    and renamed over ``path``; on an exception (or a ``KeyboardInterrupt``) the
-    temporary is removed and ``path`` is untouched. Writes go through `os.write`.
+    (unless ``durable=False``, see the module docstring) and renamed over ``path``;
+    on an exception (or a ``KeyboardInterrupt``) the temporary is removed and
+    ``path`` is untouched. Writes go through `os.write`.
 
     Raises:
         IsADirectoryError: ``path`` is a folder.
         OSError: any failure (no space, no permission, missing folder), with the
             target as its filename.
     """
-    target = _resolve(path)
-    st = _existing(target)
+    target, st = _target(path)
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there",
                                 str(target))  # fmt: skip
@@ -301,7 +361,8 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
                         os.fchown(fd, st.st_uid, st.st_gid)
                 # after fchown, which clears set-id bits; restores bits the umask took
                 os.fchmod(fd, stat.S_IMODE(st.st_mode))
-            os.fsync(fd)
+            if durable:
+                os.fsync(fd)
         os.close(fd)
         fd = -1
         os.replace(tmp, target)
@@ -314,23 +375,29 @@ def atomic_writer(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         if isinstance(e, OSError):
             raise _named(e, target) from e
         raise
-    _fsync_dir(target.parent)
+    if durable:
+        _fsync_dir(target.parent)
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes | bytearray | memoryview) -> Path:
+def atomic_write_bytes(
+    path: str | os.PathLike[str], data: bytes | bytearray | memoryview, durable: bool = True
+) -> Path:
     """Write ``data`` to ``path`` atomically; returns the path written (symlinks resolved).
+    ``durable=False``: no fsyncs (see the module docstring).
 
     Raises OSError (e.g. ENOSPC, EACCES, IsADirectoryError) with the target named; the
     old contents of ``path`` are then unchanged and no temporary file is left behind.
     """
-    with atomic_writer(path) as f:
+    with atomic_writer(path, durable) as f:
         f.write(data)
     return _resolve(path)
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str, encoding: str = "utf-8") -> Path:
+def atomic_write_text(
+    path: str | os.PathLike[str], text: str, encoding: str = "utf-8", durable: bool = True
+) -> Path:
     """`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
-    return atomic_write_bytes(path, text.encode(encoding))
+    return atomic_write_bytes(path, text.encode(encoding), durable)
 
 
 def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:

@@ -40,8 +40,8 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
@@ -58,6 +58,7 @@ __all__ = [
     "REASONS",
     "REASON_NMS",
     "REASON_SCORE",
+    "SeekJob",
     "SeekResult",
     "SeekerConfig",
     "check_inputs",
@@ -66,6 +67,7 @@ __all__ = [
     "prefilter_2d",
     "seek",
     "seek_frames",
+    "seek_start",
     "with_gt2d",
 ]
 
@@ -435,62 +437,138 @@ def seek(
         frustum is empty, whose candidates all fail a gate, or that the 2D
         filters removed is returned with ``valid = False`` and its reason.
     """
-    cfg = config if config is not None else SeekerConfig.fixed()
-    from fnp.detections import ImageDetections, seek_inputs
+    return SeekJob(points, boxes2d, calib, labels, scores, cameras, config).result()
 
-    if isinstance(boxes2d, ImageDetections | dict):
-        if labels is not None or scores is not None or cameras is not None:
-            raise ValueError("labels, scores, cameras: leave them out, the detections carry them")
-        d = seek_inputs(boxes2d, calib)
-        boxes2d, calib = d["boxes2d"], d["calib"]
-        labels, scores, cameras = d["labels"], d["scores"], d["cameras"]
-    rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
-    k = len(b2)
-    names = _labels(labels, k, cfg)
 
-    reason = prefilter_2d(b2, s2d, cams, [cfg.classes.index(n) for n in names], cfg.min_score, cfg.nms_2d)
-    run = np.nonzero(reason == 0)[0]
-    out: dict[str, NDArray[Any]] = {
-        "boxes": np.zeros((k, 7), np.float32),
-        "score": np.zeros(k, np.float32),
-        "density": np.zeros(k, np.float32),
-        "iou": np.zeros(k, np.float32),
-        "n_points": np.zeros(k, np.int64),
-        "n_inside": np.zeros(k, np.int64),
-    }
-    if len(run):
-        anchors = np.array([cfg.anchors[names[i]] for i in run], np.float32)
-        res = _core.seek(
-            points,
-            b2[run],
-            cams[run],
+def seek_start(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    calib: Calib | Sequence[Calib],
+    labels: Sequence[str | int] | NDArray[Any] | None = None,
+    scores: ArrayLike | None = None,
+    cameras: ArrayLike | None = None,
+    config: SeekerConfig | None = None,
+) -> SeekJob:
+    """`seek`, started on the Rust core's thread pool: ``SeekJob(...).start()``.
+    Returns at once; ``result()`` waits for the `SeekResult`."""
+    return SeekJob(points, boxes2d, calib, labels, scores, cameras, config).start()
+
+
+class SeekJob:
+    """One frame's `seek` in steps, so that a caller can overlap it with file I/O.
+
+    ``SeekJob(...)`` takes `seek`'s arguments, checks them and applies the 2D
+    filters (a bad input raises here); nothing is searched yet. ``start()`` runs
+    the search on the Rust core's thread pool and returns at once, while the
+    calling thread keeps the GIL (to read the next frame or write the last one;
+    ``fnp seek`` prepares frame k+1 and writes frame k-1 during frame k's
+    search). ``result()`` waits for it (or, not started, searches here) and gives
+    the `SeekResult` that `seek` would, the same object on later calls.
+
+    A started job reads a C-ordered float32 ``points`` array in place: do not
+    write to that array until ``result()`` returns (other arrays are copied).
+    """
+
+    def __init__(
+        self,
+        points: ArrayLike,
+        boxes2d: ArrayLike,
+        calib: Calib | Sequence[Calib],
+        labels: Sequence[str | int] | NDArray[Any] | None = None,
+        scores: ArrayLike | None = None,
+        cameras: ArrayLike | None = None,
+        config: SeekerConfig | None = None,
+    ) -> None:
+        cfg = config if config is not None else SeekerConfig.fixed()
+        from fnp.detections import ImageDetections, seek_inputs
+
+        if isinstance(boxes2d, ImageDetections | dict):
+            if labels is not None or scores is not None or cameras is not None:
+                raise ValueError("labels, scores, cameras: leave them out, the detections carry them")
+            d = seek_inputs(boxes2d, calib)
+            boxes2d, calib = d["boxes2d"], d["calib"]
+            labels, scores, cameras = d["labels"], d["scores"], d["cameras"]
+        rig, b2, s2d, cams = check_inputs(boxes2d, calib, scores, cameras)
+        k = len(b2)
+        names = _labels(labels, k, cfg)
+        self.cfg, self.points, self.rig, self.b2, self.s2d, self.cams, self.names = (
+            cfg, points, rig, b2, s2d, cams, names)  # fmt: skip
+        self.reason = prefilter_2d(b2, s2d, cams, [cfg.classes.index(n) for n in names], cfg.min_score,
+                                   cfg.nms_2d)  # fmt: skip
+        self.run = np.nonzero(self.reason == 0)[0]
+        self._job: Any = None
+        self._started = False
+        self._result: SeekResult | None = None
+
+    def start(self) -> SeekJob:
+        """Start the search on the pool (once); returns self."""
+        if not self._started:
+            self._started = True
+            if len(self.run):
+                self._job = _core.seek_start(*self._core_args())
+            else:
+                _core.points_in_boxes(self.points, np.zeros((0, 7), np.float32))  # validates points
+        return self
+
+    def result(self) -> SeekResult:
+        """The `SeekResult`: waits for a started search (the GIL released), else
+        searches here."""
+        if self._result is None:
+            if self._started:
+                out = self._job.wait() if self._job is not None else None
+            elif len(self.run):
+                out = _core.seek(*self._core_args())
+            else:
+                _core.points_in_boxes(self.points, np.zeros((0, 7), np.float32))  # validates points
+                out = None
+            self._result = self._finish(out)
+        return self._result
+
+    def _core_args(self) -> tuple[Any, ...]:
+        run, cfg = self.run, self.cfg
+        anchors = np.array([cfg.anchors[self.names[i]] for i in run], np.float32)
+        return (
+            self.points,
+            self.b2[run],
+            self.cams[run],
             anchors,
-            np.stack([c.lidar_to_image for c in rig]),
-            np.array([[c.width, c.height] for c in rig], np.float64),
+            np.stack([c.lidar_to_image for c in self.rig]),
+            np.array([[c.width, c.height] for c in self.rig], np.float64),
             cfg.params(),
         )
-        for key in out:
-            out[key][run] = getattr(res, key)
-        reason[run] = res.reason
-    else:
-        _core.points_in_boxes(points, np.zeros((0, 7), np.float32))  # validates points
-    if cfg.cross_camera_nms is not None:
-        cross_camera_nms(out["boxes"], out["score"], cams, names, reason, cfg.cross_camera_nms)
-    valid = reason == 0
-    return SeekResult(
-        boxes=out["boxes"],
-        valid=valid,
-        score=out["score"],
-        density=out["density"],
-        iou=out["iou"],
-        n_points=out["n_points"],
-        n_inside=out["n_inside"],
-        labels=names,
-        scores2d=s2d,
-        cameras=cams,
-        reason=[REASONS[r] for r in reason],
-        boxes2d=b2,
-    )
+
+    def _finish(self, res: Any) -> SeekResult:
+        """The `SeekResult` from the search's output ``res`` (None: no box was sought):
+        the 2D filters' reasons, then the cross-camera NMS."""
+        k, run, reason, cfg = len(self.b2), self.run, self.reason, self.cfg
+        out: dict[str, NDArray[Any]] = {
+            "boxes": np.zeros((k, 7), np.float32),
+            "score": np.zeros(k, np.float32),
+            "density": np.zeros(k, np.float32),
+            "iou": np.zeros(k, np.float32),
+            "n_points": np.zeros(k, np.int64),
+            "n_inside": np.zeros(k, np.int64),
+        }
+        if res is not None:
+            for key in out:
+                out[key][run] = getattr(res, key)
+            reason[run] = res.reason
+        if cfg.cross_camera_nms is not None:
+            cross_camera_nms(out["boxes"], out["score"], self.cams, self.names, reason, cfg.cross_camera_nms)
+        return SeekResult(
+            boxes=out["boxes"],
+            valid=reason == 0,
+            score=out["score"],
+            density=out["density"],
+            iou=out["iou"],
+            n_points=out["n_points"],
+            n_inside=out["n_inside"],
+            labels=self.names,
+            scores2d=self.s2d,
+            cameras=self.cams,
+            reason=[REASONS[r] for r in reason],
+            boxes2d=self.b2,
+        )
 
 
 def cross_camera_nms(
@@ -531,15 +609,22 @@ def seek_frames(
     """`seek` over many frames; each frame is a dict of `seek`'s keyword
     arguments (``points``, ``boxes2d``, ``calib``, optional ``labels``,
     ``scores``, ``cameras``; ``dets`` = one frame's detections may stand for
-    ``boxes2d``). Frames run concurrently on ``workers`` Python
-    threads (the Rust search releases the GIL and shares one thread pool), and
-    results come back in input order."""
+    ``boxes2d``). Up to ``workers`` frames are sought at once on the Rust
+    core's one thread pool (`SeekJob`): the serial steps of one frame (the 2D
+    filters, the last boxes of its search) overlap the parallel ones of the
+    next. Results come back in input order and equal `seek`'s."""
     cfg = config if config is not None else SeekerConfig.fixed()
-    frames = [{("boxes2d" if k == "dets" else k): v for k, v in f.items()} for f in frames]
-    if workers <= 1 or len(frames) <= 1:
-        return [seek(config=cfg, **f) for f in frames]
-    with ThreadPoolExecutor(max_workers=workers) as ex:
-        return list(ex.map(lambda f: seek(config=cfg, **f), frames))
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    running: deque[SeekJob] = deque()
+    out: list[SeekResult] = []
+    for f in frames:
+        kw = {("boxes2d" if k == "dets" else k): v for k, v in f.items()}
+        if len(running) == workers:
+            out.append(running.popleft().result())
+        running.append(SeekJob(config=cfg, **kw).start())
+    out.extend(job.result() for job in running)
+    return out
 
 
 def with_gt2d(config: SeekerConfig) -> SeekerConfig:

@@ -73,7 +73,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text, ensure_dir, read_text
+from fnp.io import atomic_write_text, ensure_dir, read_text, sync_filesystem
 from fnp.progress import progress
 
 __all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
@@ -82,16 +82,19 @@ DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
 RUN_FILE = "seek_run.json"
 SCORES_FILE = "scores.jsonl"
-# result files are written atomically, each waiting for two fsyncs (file, folder): one
-# writer thread caps a run at ~60 frames/s on this machine's disk, below the seek itself;
-# writes of different frames run side by side on WRITERS threads
+# per-sample nuScenes results are written atomically, each waiting for two fsyncs (file,
+# folder): one writer thread caps a run at ~60 frames/s on this machine's disk, below the
+# seek itself; writes of different samples run side by side on WRITERS threads
 WRITERS = 8
 
 
 def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
-    """Write one frame: its side line first, its result file last (the result file's
-    existence marks the frame done; a resumed run seeks it again otherwise). The score
-    column is the ranking score ``2D x oracle`` when ``ranked``, else the 2D score."""
+    """Write one frame: its side line first, its result file last. The result file is
+    written atomically but not fsynced (the run syncs the file system once at its
+    end); a resumed run counts a frame done only when its result file has as many
+    lines as its side record has rows (`_kitti_done`), so a frame lost to a power cut
+    is sought again. The score column is the ranking score ``2D x oracle`` when
+    ``ranked``, else the 2D score."""
     import numpy as np
 
     from fnp.data.kitti import format_label_lines, write_label_file
@@ -110,7 +113,24 @@ def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: 
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
     side_f.flush()
-    write_label_file(out / f"{fid}.txt", lines)
+    write_label_file(out / f"{fid}.txt", lines, durable=False)
+
+
+def _kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
+    """The frames of ``ids`` that an earlier run finished: a result file whose number
+    of lines matches the frame's record in ``scores.jsonl`` (the record is written
+    first; a file emptied or torn by a power cut, or without a record, is not done)."""
+    recs = read_scores(out)
+    done = set()
+    for fid in ids:
+        p = out / f"{fid}.txt"
+        rec = recs.get(fid)
+        if rec is None or not p.is_file():
+            continue
+        n = sum(1 for ln in p.read_bytes().splitlines() if ln.strip())
+        if n == len(rec.get("labels", ())):
+            done.add(fid)
+    return done
 
 
 def cut_torn_line(path: Path) -> None:
@@ -205,7 +225,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="seek every frame again (default: resume, keeping the frames already written)")
     p.add_argument("--prefetch", type=int, default=4, metavar="N",
-                   help="frames read ahead while seeking (default 4; 0 = none)")
+                   help="frames read ahead on a thread while seeking (default 4; 0 = read on the "
+                        "main thread between two searches)")  # fmt: skip
+    p.add_argument("--inflight", type=int, default=2, metavar="N",
+                   help="KITTI: frames sought at once on the Rust pool (default 2: the serial steps "
+                        "of one overlap the parallel ones of the next; 1 = one after another)")  # fmt: skip
     p.add_argument("--gt2d", action="store_true",
                    help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
 
@@ -286,10 +310,27 @@ class Missing:
         self.tally.skipped[kind] += count
 
 
-def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], Any, set[str]]:
+class _Deferred:
+    """``fn(*args, **kwargs)`` with the ``start()`` / ``result()`` of `fnp.seeker.SeekJob`
+    (computed by ``result()``), for methods without a background search."""
+
+    def __init__(self, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+        self._call = lambda: fn(*args, **kwargs)
+
+    def start(self) -> _Deferred:
+        return self
+
+    def result(self) -> Any:
+        return self._call()
+
+
+def _runner(
+    args: argparse.Namespace, rig: bool, job: bool = False
+) -> tuple[Callable[..., Any], Any, set[str]]:
     """(seek function, config, classes with an anchor) for --method/--preset/--gt2d/--anchors/
-    --min-score/--cross-camera-nms."""
-    from fnp.seeker import SeekerConfig, seek, with_gt2d
+    --min-score/--cross-camera-nms. ``job``: the function returns a job with ``start()``
+    and ``result()`` (`fnp.seeker.SeekJob`), for `fnp.data.prefetch.overlapped`."""
+    from fnp.seeker import SeekerConfig, SeekJob, seek, with_gt2d
 
     cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
     if args.anchors:
@@ -318,8 +359,10 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
             ccfg = replace(ccfg, nms_2d=None, min_score=0.0)
         elif args.min_score is not None:
             ccfg = replace(ccfg, min_score=cfg.min_score)
+        if job:
+            return (lambda *a, **k: _Deferred(cluster_seek, *a, **k)), ccfg, set(cfg.anchors)
         return cluster_seek, ccfg, set(cfg.anchors)
-    return seek, cfg, set(cfg.anchors)
+    return (SeekJob if job else seek), cfg, set(cfg.anchors)
 
 
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
@@ -490,9 +533,9 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     import numpy as np
 
     from fnp.data import kitti
-    from fnp.data.prefetch import WriteBehind, prefetch
+    from fnp.data.prefetch import overlapped
 
-    fn, cfg, known = _runner(args, rig=False)
+    make_job, cfg, known = _runner(args, rig=False, job=True)
     root = Path(args.kitti_dir)
     split = kitti.split_dir(root)
     ids = _kitti_frames(args, root, split)
@@ -508,22 +551,20 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         have = set(dets.frames())
         ids = [i for i in ids if i in have]
     _check_resume(out, _settings(args, cfg), args.overwrite)
-    todo = [i for i in ids if args.overwrite or not (out / f"{i}.txt").is_file()]
-    tally.resumed = len(ids) - len(todo)
     scores_file = out / SCORES_FILE
     if args.overwrite:
         scores_file.unlink(missing_ok=True)
     cut_torn_line(scores_file)
+    done = set() if args.overwrite else _kitti_done(out, ids)
+    todo = [i for i in ids if i not in done]
+    tally.resumed = len(ids) - len(todo)
 
     with_labels = dets is None
 
-    def prepare(fid: str) -> tuple[Any, Boxes2D]:
-        # on the read-ahead thread: the Python work here overlaps the seek of the
-        # previous frame, which runs in Rust without the GIL
-        fr = kitti.load_frame(root, fid, labels=with_labels)
+    def boxes(fid: str, fr: Any) -> Boxes2D:
         if dets is not None:
-            return fr, _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
-                                    known, classes, tally, missing, args.dets)  # fmt: skip
+            return _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
+                                known, classes, tally, missing, args.dets)  # fmt: skip
         lab = fr.labels
         assert lab is not None  # label mode selects frames with a label file
         sel = Boxes2D()
@@ -535,16 +576,29 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
             sel.labels.append(name)
             sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))
             sel.cameras.append(0)
-        return fr, sel
+        return sel
+
+    def prepare(fid: str) -> tuple[Any, Any]:
+        # read the frame and check its seek: done while the previous frame is sought
+        # (on the read-ahead thread, or between two searches with --prefetch 0)
+        fr = kitti.load_frame(root, fid, labels=with_labels, mmap=True)  # read once, by the core
+        sel = boxes(fid, fr)
+        job = make_job(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
+                       scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
+        return fr, job
 
     ranked = dets is not None
-    with scores_file.open("a", encoding="utf-8") as side_f, WriteBehind(depth=32, workers=WRITERS) as writer:
-        for fid, (fr, sel) in progress(prefetch(prepare, todo, args.prefetch), "fnp seek", total=len(todo)):
-            res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
-                     scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
+    with scores_file.open("a", encoding="utf-8") as side_f:
+
+        def finish(fid: str, loaded: tuple[Any, Any], res: Any) -> None:
             tally.add(res.valid.tolist(), res.reason)
-            # formatting on the writer thread too: it overlaps the next seek
-            writer.submit(_write_kitti_frame, side_f, out, fid, res, fr.kitti_calib, ranked)
+            _write_kitti_frame(side_f, out, fid, res, loaded[0].kitti_calib, ranked)
+
+        jobs = overlapped(todo, prepare, lambda _, loaded: loaded[1].start(), finish, args.prefetch,
+                          args.inflight)  # fmt: skip
+        for _ in progress(jobs, "fnp seek", total=len(todo)):
+            pass
+    sync_filesystem(out)  # the result files were not fsynced one by one
     return tally
 
 
@@ -706,6 +760,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.prefetch < 0:
         raise ValueError(f"--prefetch: expected N >= 0, got {args.prefetch}")
+    if args.inflight < 1:
+        raise ValueError(f"--inflight: expected N >= 1, got {args.inflight}")
     t0 = time.perf_counter()
     out = ensure_dir(args.out, "--out")
     tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)

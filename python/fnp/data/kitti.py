@@ -21,6 +21,7 @@ Camera-box arrays in this module use the label's column order
 from __future__ import annotations
 
 import math
+import os
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -72,15 +73,15 @@ VELODYNE_DIRS = ("velodyne", "velodyne_in_image", "velodyne_reduced")
 # point clouds and images
 
 
-def read_velodyne(path: StrPath, num_features: int = 4) -> NDArray[np.float32]:
+def read_velodyne(path: StrPath, num_features: int = 4, mmap: bool = False) -> NDArray[np.float32]:
     """Read a KITTI ``.bin`` point cloud -> (N, num_features) float32.
 
     Records are little-endian float32 ``(x, y, z, reflectance)`` (16 bytes), LiDAR
     frame, metres; reflectance 0..1. Raises FileNotFoundError naming the path, and
     ValueError when the size in bytes is not a whole number of records
-    (`fnp.data.pointcloud.read_points_bin`).
+    (`fnp.data.pointcloud.read_points_bin`; ``mmap``: a read-only mapped array).
     """
-    return read_points_bin(path, num_features, "KITTI point cloud")
+    return read_points_bin(path, num_features, "KITTI point cloud", mmap)
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -88,11 +89,12 @@ _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 def image_size(png_path: StrPath) -> tuple[int, int]:
     """``(width, height)`` in pixels from a PNG's IHDR chunk (reads 24 bytes, no decode)."""
-    p = Path(png_path)
-    if not p.is_file():
-        raise FileNotFoundError(f"image not found: {p}")
-    with p.open("rb") as f:
-        head = f.read(24)
+    p = os.fspath(png_path)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(24)
+    except (FileNotFoundError, IsADirectoryError):
+        raise FileNotFoundError(f"image not found: {p}") from None
     if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
         raise ValueError(f"{p}: not a PNG file (no IHDR header)")
     width, height = struct.unpack(">II", head[16:24])
@@ -425,21 +427,24 @@ def format_label_lines(
         raise ValueError(f"format_label_lines: expected {m} scores, got {len(s)}")
     cam = boxes_to_kitti_camera(b3, kitti_calib)
     alpha = -np.arctan2(-b3[:, 1], b3[:, 0]) + cam[:, 6]
-    out = []
-    for i, name in enumerate(names):
-        if not name or any(ch.isspace() for ch in name):
+    for name in names:
+        if name.split() != [name]:  # empty, or with white space
             raise ValueError(f"format_label_lines: class name {name!r} is empty or has spaces")
-        vals = [alpha[i], *b2[i], *cam[i]] + ([] if s is None else [s[i]])
-        out.append(" ".join([name, "-1", "-1"] + [f"{v:.{precision}f}" for v in vals]))
-    return out
+    cols = [alpha[:, None], b2, cam] + ([] if s is None else [s[:, None]])
+    table = np.concatenate(cols, axis=1).tolist()
+    # one format string per row: alpha, bbox (4), h w l, x y z, ry [, score]
+    fmt = "%s -1 -1 " + " ".join([f"%.{int(precision)}f"] * (12 if s is None else 13))
+    return [fmt % (name, *row) for name, row in zip(names, table, strict=True)]
 
 
-def write_label_file(path: StrPath, lines: Sequence[str]) -> None:
+def write_label_file(path: StrPath, lines: Sequence[str], durable: bool = True) -> None:
     """Write lines from `format_label_lines` to ``path`` (one per line; parent created),
-    atomically (`fnp.io.atomic_write_text`): a crash leaves the old file or the new one."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(p, "".join(line + "\n" for line in lines))
+    atomically (`fnp.io.atomic_write_text`; ``durable=False`` skips its fsyncs): a
+    crash leaves the old file or the new one."""
+    parent = os.path.dirname(os.fspath(path))
+    if parent and not os.path.isdir(parent):
+        os.makedirs(parent, exist_ok=True)
+    atomic_write_text(path, "".join(line + "\n" for line in lines), durable=durable)
 
 
 def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:
@@ -522,8 +527,9 @@ class KittiFrame:
 def split_dir(root: StrPath) -> Path:
     """The folder holding ``calib/``, ``label_2/``...: ``root/training`` when ``root`` has
     a ``training/`` folder and no ``calib/``, else ``root``."""
-    r = Path(root)
-    return r / "training" if (r / "training").is_dir() and not (r / "calib").is_dir() else r
+    r = os.fspath(root)
+    training = os.path.join(r, "training")
+    return Path(training if os.path.isdir(training) and not os.path.isdir(os.path.join(r, "calib")) else r)
 
 
 def read_image_sets(root: StrPath, split: str) -> list[str]:
@@ -573,10 +579,12 @@ _CALIB_CACHE: dict[tuple[bytes, int, int], tuple[KittiCalib, Calib]] = {}
 _CALIB_CACHE_MAX = 64
 
 
-def _calib_pair(path: Path, width: int, height: int) -> tuple[KittiCalib, Calib]:
-    if not path.is_file():
-        raise FileNotFoundError(f"KITTI calib file not found: {path}")
-    key = (path.read_bytes(), width, height)
+def _calib_pair(path: str, width: int, height: int) -> tuple[KittiCalib, Calib]:
+    try:
+        with open(path, "rb") as f:
+            key = (f.read(), width, height)
+    except (FileNotFoundError, IsADirectoryError):
+        raise FileNotFoundError(f"KITTI calib file not found: {path}") from None
     hit = _CALIB_CACHE.get(key)
     if hit is None:
         kc = read_calib(path)
@@ -593,6 +601,7 @@ def load_frame(
     velodyne_dirs: Sequence[str] = VELODYNE_DIRS,
     image_wh: tuple[int, int] | None = None,
     labels: bool = True,
+    mmap: bool = False,
 ) -> KittiFrame:
     """Load points, calibration and labels of one frame.
 
@@ -602,29 +611,36 @@ def load_frame(
         velodyne_dirs: point-cloud folders tried in order (first existing file wins).
         image_wh: ``(width, height)``; by default read from ``image_2/<id>.png``.
         labels: False skips the label file (``KittiFrame.labels`` None).
+        mmap: map the point cloud read-only instead of reading it (`read_velodyne`).
 
     Raises FileNotFoundError naming the missing calib, image or every point-cloud
     path tried.
     """
-    split = split_dir(root)
+    # strings and one open per file, not pathlib and is_file(): this runs per frame
+    split = os.fspath(split_dir(root))
     fid = _frame_id(frame_id)
-    tried = [split / d / f"{fid}.bin" for d in velodyne_dirs]
-    velo = next((p for p in tried if p.is_file()), None)
-    if velo is None:
-        raise FileNotFoundError(
-            f"KITTI point cloud for frame {fid} not found; tried " + ", ".join(map(str, tried))
-        )
-    image_path = split / "image_2" / f"{fid}.png"
+    tried, velo, points = [], None, None
+    for d in velodyne_dirs:
+        tried.append(os.path.join(split, d, f"{fid}.bin"))
+        try:
+            points = read_velodyne(tried[-1], mmap=mmap)
+        except FileNotFoundError:
+            continue
+        velo = tried[-1]
+        break
+    if velo is None or points is None:
+        raise FileNotFoundError(f"KITTI point cloud for frame {fid} not found; tried " + ", ".join(tried))
+    image_path = os.path.join(split, "image_2", f"{fid}.png")
     width, height = image_wh if image_wh is not None else image_size(image_path)
-    kc, cal = _calib_pair(split / "calib" / f"{fid}.txt", width, height)
-    label_path = split / "label_2" / f"{fid}.txt"
-    objects = read_labels(label_path, kc) if labels and label_path.is_file() else None
+    kc, cal = _calib_pair(os.path.join(split, "calib", f"{fid}.txt"), width, height)
+    label_path = os.path.join(split, "label_2", f"{fid}.txt")
+    objects = read_labels(label_path, kc) if labels and os.path.isfile(label_path) else None
     return KittiFrame(
         frame_id=fid,
-        points=read_velodyne(velo),
+        points=points,
         calib=cal,
         kitti_calib=kc,
         labels=objects,
-        image_path=image_path,
-        velodyne_path=velo,
+        image_path=Path(image_path),
+        velodyne_path=Path(velo),
     )

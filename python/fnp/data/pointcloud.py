@@ -11,9 +11,10 @@ of 1 000 003 bytes would read as 62 500 points.
 
 from __future__ import annotations
 
+import mmap as _mmap
 import os
+import stat
 from os import PathLike
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +25,7 @@ FLOAT_BYTES = 4
 
 
 def read_points_bin(
-    path: str | PathLike[str], num_features: int, what: str = "point cloud"
+    path: str | PathLike[str], num_features: int, what: str = "point cloud", mmap: bool = False
 ) -> NDArray[np.float32]:
     """Read a headerless float32 point file -> (N, num_features) float32.
 
@@ -32,6 +33,11 @@ def read_points_bin(
         path: the ``.bin`` file.
         num_features: floats per point (4 for KITTI, 5 for nuScenes).
         what: how the file is named in errors (``"KITTI point cloud"``).
+        mmap: map the file instead of reading it: a read-only array over the page
+            cache, with no copy and no fresh memory to fault in (``fnp seek`` reads
+            each scan once, in the Rust core). The file must not be truncated
+            while the array is alive (the process would get SIGBUS), as with
+            any memory map. An empty file is read, not mapped.
 
     Raises:
         FileNotFoundError: naming the path when it is not a file.
@@ -40,18 +46,33 @@ def read_points_bin(
     """
     if num_features < 1:
         raise ValueError(f"num_features: expected >= 1, got {num_features}")
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"{what} not found: {p}")
-    record = FLOAT_BYTES * num_features
-    size = os.stat(p).st_size
-    if size % record:
-        raise ValueError(
-            f"{p}: {size} bytes is not a whole number of {record}-byte points "
-            f"({num_features} float32 each): {size // record} points and {size % record} "
-            "bytes left over (truncated or not this format)"
-        )
-    raw = np.fromfile(p, dtype="<f4")
-    if raw.size * FLOAT_BYTES != size:  # the file changed between stat and read
-        raise ValueError(f"{p}: read {raw.size * FLOAT_BYTES} bytes, expected {size}")
+    p = os.fspath(path)
+    try:
+        fd = os.open(p, os.O_RDONLY)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{what} not found: {p}") from None
+    except IsADirectoryError:
+        raise FileNotFoundError(f"{what} not found: {p} (a folder)") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise FileNotFoundError(f"{what} not found: {p} (not a regular file)")
+        record = FLOAT_BYTES * num_features
+        size = st.st_size
+        if size % record:
+            raise ValueError(
+                f"{p}: {size} bytes is not a whole number of {record}-byte points "
+                f"({num_features} float32 each): {size // record} points and {size % record} "
+                "bytes left over (truncated or not this format)"
+            )
+        if mmap and size:
+            m = _mmap.mmap(fd, size, access=_mmap.ACCESS_READ)
+            raw = np.frombuffer(m, dtype="<f4")
+        else:
+            with os.fdopen(os.dup(fd), "rb") as f:
+                raw = np.fromfile(f, dtype="<f4")
+            if raw.size * FLOAT_BYTES != size:  # the file changed between stat and read
+                raise ValueError(f"{p}: read {raw.size * FLOAT_BYTES} bytes, expected {size}")
+    finally:
+        os.close(fd)
     return raw.reshape(-1, num_features).astype(np.float32, copy=False)

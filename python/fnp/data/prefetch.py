@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, TypeVar
 
-__all__ = ["WriteBehind", "prefetch"]
+__all__ = ["WriteBehind", "overlapped", "prefetch"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -53,6 +53,46 @@ def prefetch(
         finally:
             for _, fut in pending:
                 fut.cancel()
+
+
+def overlapped(
+    items: Iterable[T],
+    load: Callable[[T], R],
+    start: Callable[[T, R], Any],
+    finish: Callable[[T, R, Any], None],
+    depth: int = 0,
+    inflight: int = 1,
+) -> Iterator[T]:
+    """Compute on the items in order, each computation overlapping the I/O of its
+    neighbours, all Python on the calling thread.
+
+    ``start(item, loaded)`` launches a computation that runs without the GIL and
+    returns a handle with ``result()`` (`fnp.seeker.SeekJob.start`);
+    ``finish(item, loaded, result)`` consumes it (writes the result). Up to
+    ``inflight`` computations run at once: the oldest is waited for only when
+    that many are running, and is finished (written) once the next one has
+    started, so writing item k and loading the next items happen while the
+    pool computes. ``depth`` > 0 loads on a thread as in `prefetch`; at most
+    ``inflight + depth + 1`` loaded items are held. Yields each item once it is
+    finished (a progress bar can wrap this).
+    """
+    if inflight < 1:
+        raise ValueError(f"overlapped: expected inflight >= 1, got {inflight}")
+    running: deque[tuple[T, R, Any]] = deque()
+    for item, loaded in prefetch(load, items, depth):
+        done = None
+        if len(running) == inflight:
+            head = running.popleft()
+            done = (head, head[2].result())
+        running.append((item, loaded, start(item, loaded)))
+        if done is not None:
+            (it, ld, _), res = done
+            finish(it, ld, res)
+            yield it
+    while running:
+        it, ld, job = running.popleft()
+        finish(it, ld, job.result())
+        yield it
 
 
 class WriteBehind:
