@@ -10,8 +10,11 @@ detections are each frame's label boxes (DontCare and Misc left out) with score
 boxes with the default preset.
 
 * **in memory**: every frame loaded beforehand (`fnp.data.kitti.load_frame`);
-  timed: `fnp.seek` over the frames, one after another, as
-  ``fnp seek`` calls it (2D filters included), nothing else.
+  timed: seeking them with the same preset (2D filters included), nothing else,
+  in the faster of two ways, measured side by side each round: `fnp.seek`
+  one frame after another, and `fnp.seek_frames` with 2 frames in flight on the
+  Rust pool (the way ``fnp seek`` runs them). The ratio is against that faster
+  one, so the pipelining that ``fnp seek`` does cannot flatter it.
 * **from disk**: ``fnp seek DIR --dets DETS --out OUT`` into a fresh ``OUT``, in
   the same process (``fnp.cli.main``): reading the detections, every point
   cloud, calib and PNG header, seeking, writing the result and side files and
@@ -98,7 +101,10 @@ def build(folder: Path, n: int) -> tuple[Path, Path]:
     return folder, dets
 
 
-def in_memory_fps(folder: Path, dets_path: Path) -> float:
+def in_memory_fps(folder: Path, dets_path: Path, workers: int = 1) -> float:
+    """Frames/s of seeking the frames held in memory: `fnp.seek` one frame after another
+    (``workers=1``), or `fnp.seek_frames` with ``workers`` frames in flight (as
+    ``fnp seek --inflight`` runs them)."""
     from fnp.detections import load
 
     dets = load(dets_path)
@@ -109,6 +115,12 @@ def in_memory_fps(folder: Path, dets_path: Path) -> float:
         d = dets.get(fid, "image_2")
         jobs.append((fr.points, d.boxes.astype(np.float32), fr.calib, d.labels, d.scores.astype(np.float32)))
     fnp.seek(*jobs[0][:3], labels=jobs[0][3], scores=jobs[0][4], config=cfg)  # warm
+    if workers > 1:
+        keys = ("points", "boxes2d", "calib", "labels", "scores")
+        frames = [dict(zip(keys, job, strict=True)) for job in jobs]
+        t0 = time.perf_counter()
+        fnp.seek_frames(frames, config=cfg, workers=workers)
+        return len(jobs) / (time.perf_counter() - t0)
     t0 = time.perf_counter()
     for pts, b2, cal, labels, scores in jobs:
         fnp.seek(pts, b2, cal, labels=labels, scores=scores, config=cfg)
@@ -165,17 +177,20 @@ def main() -> int:
         small, small_dets = build(t / "small", 16)
         big, big_dets = build(t / "big", a.big)
         from_disk_fps(big, big_dets, t / "out_big")  # warm: first imports (tqdm...) and page cache
-        mem, disk, ratios = [], [], []
+        seq, mem, disk, ratios = [], [], [], []
         for r in range(a.rounds):
             if r % 2:  # alternate the order: a drift of the machine's load favours neither
                 d = from_disk_fps(big, big_dets, t / "out_big")
-                m = in_memory_fps(big, big_dets)
+                s2 = in_memory_fps(big, big_dets, workers=2)
+                s1 = in_memory_fps(big, big_dets)
             else:
-                m = in_memory_fps(big, big_dets)
+                s1 = in_memory_fps(big, big_dets)
+                s2 = in_memory_fps(big, big_dets, workers=2)
                 d = from_disk_fps(big, big_dets, t / "out_big")
-            mem.append(m)
+            seq.append(s1)
+            mem.append(max(s1, s2))  # the reference: the faster way to seek frames in memory
             disk.append(d)
-            ratios.append(d / m)
+            ratios.append(d / mem[-1])
         rss_small = peak_rss_mb(small, small_dets, t / "rss_small")
         rss_big = peak_rss_mb(big, big_dets, t / "rss_big")
         n_boxes = sum(len(json.loads(ln)["labels"]) for ln in big_dets.read_text().splitlines() if ln.strip())
@@ -185,6 +200,7 @@ def main() -> int:
         "frames": a.big,
         "boxes_2d": n_boxes,
         "in_memory_fps_median": statistics.median(mem),
+        "in_memory_one_by_one_fps_median": statistics.median(seq),
         "from_disk_fps_median": statistics.median(disk),
         "ratio_disk_over_memory_median": statistics.median(ratios),
         "ratio_best_disk_over_best_memory": max(disk) / max(mem),
@@ -197,7 +213,9 @@ def main() -> int:
         "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}")
-    print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds})")
+    print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds}; the faster of "
+          f"fnp.seek one by one, {res['in_memory_one_by_one_fps_median']:.2f}, and fnp.seek_frames with "
+          "2 in flight)")  # fmt: skip
     print(f"from disk : {res['from_disk_fps_median']:.2f} frames/s")
     print(f"ratio disk / memory: {res['ratio_disk_over_memory_median']:.3f} (rounds: "
           + ", ".join(f"{r:.3f}" for r in ratios) + ")  goal >= 0.8")  # fmt: skip

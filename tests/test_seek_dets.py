@@ -111,7 +111,8 @@ def test_kitti_coco_detections_equal_jsonl(capsys, tmp_path: Path) -> None:
         assert (tmp_path / "a" / f"{fid}.txt").read_text()
 
 
-@pytest.mark.parametrize("pipeline", [("--inflight", "1", "--prefetch", "0"), ("--inflight", "3", "--prefetch", "1")])
+@pytest.mark.parametrize("pipeline", [("--inflight", "1", "--prefetch", "0"),
+                                      ("--inflight", "3", "--prefetch", "1")])  # fmt: skip
 def test_kitti_pipeline_settings_give_the_same_files(capsys, tmp_path: Path, pipeline) -> None:
     """Searches in flight and read-ahead change when work happens, never the result:
     every result file and side record is byte-identical to the default run's."""
@@ -370,6 +371,16 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
         str(anchors),
     )
     assert "'nope'" in err or "nope" in err
+
+
+def test_nuscenes_pipeline_settings_give_the_same_results(capsys, tmp_path: Path) -> None:
+    dets = nusc_dets(tmp_path / "d.jsonl")
+    seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "a"))
+    seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "b"),
+         "--inflight", "1", "--prefetch", "0")  # fmt: skip
+    for name in sorted(p.name for p in (tmp_path / "a").glob("*.json")):
+        if name != "seek_run.json":
+            assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
 
 
 def test_nuscenes_openpcdet_info_with_missing_sweep(capsys, tmp_path: Path) -> None:

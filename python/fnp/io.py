@@ -302,21 +302,8 @@ def _load_syncfs() -> Any:
 _syncfs = _load_syncfs() if os.name == "posix" and hasattr(os, "sync") else None
 
 
-@contextlib.contextmanager
-def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterator[BinaryIO]:
-    """Context manager: a binary, seekable file whose contents replace ``path`` on success.
-
-    For writers that stream (``np.savez(f, ...)``, ``zipfile``) and should not build
-    the whole file in memory first. On a normal exit the data are flushed, fsynced
-    (unless ``durable=False``, see the module docstring) and renamed over ``path``;
-    on an exception (or a ``KeyboardInterrupt``) the temporary is removed and
-    ``path`` is untouched. Writes go through `os.write`.
-
-    Raises:
-        IsADirectoryError: ``path`` is a folder.
-        OSError: any failure (no space, no permission, missing folder), with the
-            target as its filename.
-    """
+def _writable_target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result | None]:
+    """`_target`, refusing a folder and a read-only file as ``open(path, "w")`` would."""
     target, st = _target(path)
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there",
@@ -324,21 +311,15 @@ def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterato
     if st is not None and stat.S_ISREG(st.st_mode) and not os.access(target, os.W_OK):
         # open(path, "w") would refuse a read-only file; replacing it would not
         raise PermissionError(errno.EACCES, "the file is read-only, not replacing it", str(target))
-    if st is not None and not stat.S_ISREG(st.st_mode):
-        # a device or a FIFO: write in place (see the module docstring)
-        try:
-            fd = os.open(target, os.O_WRONLY)
-        except OSError as e:
-            raise _named(e, target) from e
-        try:
-            with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
-                yield f  # type: ignore[misc]
-        except OSError as e:
-            raise _named(e, target) from e
-        finally:
-            with contextlib.suppress(OSError):
-                os.close(fd)
-        return
+    return target, st
+
+
+@contextlib.contextmanager
+def _replacing(target: Path, st: os.stat_result | None, durable: bool) -> Iterator[int]:
+    """The file descriptor of a fresh temporary next to ``target`` (a regular file or
+    none; ``st`` its stat); on a normal exit the temporary gets the old file's owner
+    and mode, is fsynced (``durable``) and renamed over ``target``, and the folder is
+    fsynced; on an exception it is removed."""
     _clean_stale(target)
     tmp = temporary_name(target)
     fd = -1
@@ -352,17 +333,15 @@ def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterato
             # name the target and its folder, not the temporary the user never asked for
             raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
                                    f"{target.parent})", str(target)) from e  # fmt: skip
-        with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
-            yield f  # type: ignore[misc]
-            f.flush()
-            if st is not None:
-                if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
-                    with contextlib.suppress(OSError):
-                        os.fchown(fd, st.st_uid, st.st_gid)
-                # after fchown, which clears set-id bits; restores bits the umask took
-                os.fchmod(fd, stat.S_IMODE(st.st_mode))
-            if durable:
-                os.fsync(fd)
+        yield fd
+        if st is not None:
+            if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+                with contextlib.suppress(OSError):
+                    os.fchown(fd, st.st_uid, st.st_gid)
+            # after fchown, which clears set-id bits; restores bits the umask took
+            os.fchmod(fd, stat.S_IMODE(st.st_mode))
+        if durable:
+            os.fsync(fd)
         os.close(fd)
         fd = -1
         os.replace(tmp, target)
@@ -379,6 +358,43 @@ def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterato
         _fsync_dir(target.parent)
 
 
+@contextlib.contextmanager
+def atomic_writer(path: str | os.PathLike[str], durable: bool = True) -> Iterator[BinaryIO]:
+    """Context manager: a binary, seekable file whose contents replace ``path`` on success.
+
+    For writers that stream (``np.savez(f, ...)``, ``zipfile``) and should not build
+    the whole file in memory first. On a normal exit the data are flushed, fsynced
+    (unless ``durable=False``, see the module docstring) and renamed over ``path``;
+    on an exception (or a ``KeyboardInterrupt``) the temporary is removed and
+    ``path`` is untouched. Writes go through `os.write`.
+
+    Raises:
+        IsADirectoryError: ``path`` is a folder.
+        OSError: any failure (no space, no permission, missing folder), with the
+            target as its filename.
+    """
+    target, st = _writable_target(path)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        # a device or a FIFO: write in place (see the module docstring)
+        try:
+            fd = os.open(target, os.O_WRONLY)
+        except OSError as e:
+            raise _named(e, target) from e
+        try:
+            with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
+                yield f  # type: ignore[misc]
+        except OSError as e:
+            raise _named(e, target) from e
+        finally:
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        return
+    with _replacing(target, st, durable) as fd:
+        with io.BufferedWriter(_FdWriter(fd), buffer_size=1 << 20) as f:  # type: ignore[type-var]
+            yield f  # type: ignore[misc]
+            f.flush()
+
+
 def atomic_write_bytes(
     path: str | os.PathLike[str], data: bytes | bytearray | memoryview, durable: bool = True
 ) -> Path:
@@ -388,9 +404,16 @@ def atomic_write_bytes(
     Raises OSError (e.g. ENOSPC, EACCES, IsADirectoryError) with the target named; the
     old contents of ``path`` are then unchanged and no temporary file is left behind.
     """
-    with atomic_writer(path, durable) as f:
-        f.write(data)
-    return _resolve(path)
+    target, st = _writable_target(path)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        with atomic_writer(path, durable) as f:  # a device or a FIFO: in place
+            f.write(data)
+        return target
+    with _replacing(target, st, durable) as fd:
+        view = memoryview(data).cast("B")
+        while view:
+            view = view[os.write(fd, view) :]
+    return target
 
 
 def atomic_write_text(

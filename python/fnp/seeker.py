@@ -360,7 +360,9 @@ def prefilter_2d(
     span = float(b.max()) - lo + 1.0
     moved = b - lo + (group * span)[:, None]
     kept = _core.nms_2d(moved[alive], scores[alive], nms_iou)
-    reason[np.setdiff1d(alive, alive[kept])] = REASON_NMS
+    removed = np.ones(len(alive), bool)
+    removed[kept] = False
+    reason[alive[removed]] = REASON_NMS
     return reason
 
 

@@ -41,11 +41,14 @@ Outputs (``OUT``, every file written atomically):
        "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
        "sweeps": int}
 
-Scale: the info file is read once; frames are read ahead on a thread while the
-Rust core seeks (``--prefetch``); a progress bar shows frames/s. An interrupted
-run resumes: frames whose result file exists are not sought again (the settings
-are kept in ``OUT/seek_run.json``; different settings are refused, use
-``--overwrite``).
+Scale: the info file is read once; frames are read and checked ahead on a thread
+(``--prefetch``) and sought on the Rust pool, two at a time (``--inflight``),
+while the main thread writes the finished ones; a progress bar shows frames/s.
+KITTI result files are not fsynced one by one: the file system is synced once
+at the end. An interrupted run resumes: frames whose result is complete are not
+sought again (a KITTI result file must have as many lines as its record in
+``scores.jsonl``; the settings are kept in ``OUT/seek_run.json``; different
+settings are refused, use ``--overwrite``).
 
 Bad input (detections for frames or cameras not in the dataset, frames without
 detections, classes without an anchor, missing sweep files) is an error naming
@@ -228,8 +231,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames read ahead on a thread while seeking (default 4; 0 = read on the "
                         "main thread between two searches)")  # fmt: skip
     p.add_argument("--inflight", type=int, default=2, metavar="N",
-                   help="KITTI: frames sought at once on the Rust pool (default 2: the serial steps "
-                        "of one overlap the parallel ones of the next; 1 = one after another)")  # fmt: skip
+                   help="frames sought at once on the Rust pool (default 2: the serial steps of one "
+                        "overlap the parallel ones of the next; 1 = one after another)")  # fmt: skip
     p.add_argument("--gt2d", action="store_true",
                    help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
 
@@ -324,13 +327,12 @@ class _Deferred:
         return self._call()
 
 
-def _runner(
-    args: argparse.Namespace, rig: bool, job: bool = False
-) -> tuple[Callable[..., Any], Any, set[str]]:
-    """(seek function, config, classes with an anchor) for --method/--preset/--gt2d/--anchors/
-    --min-score/--cross-camera-nms. ``job``: the function returns a job with ``start()``
-    and ``result()`` (`fnp.seeker.SeekJob`), for `fnp.data.prefetch.overlapped`."""
-    from fnp.seeker import SeekerConfig, SeekJob, seek, with_gt2d
+def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], Any, set[str]]:
+    """(job maker, config, classes with an anchor) for --method/--preset/--gt2d/--anchors/
+    --min-score/--cross-camera-nms. The maker takes `fnp.seek`'s arguments and returns a
+    job with ``start()`` and ``result()`` (`fnp.seeker.SeekJob`), for
+    `fnp.data.prefetch.overlapped`."""
+    from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
     cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
     if args.anchors:
@@ -359,10 +361,8 @@ def _runner(
             ccfg = replace(ccfg, nms_2d=None, min_score=0.0)
         elif args.min_score is not None:
             ccfg = replace(ccfg, min_score=cfg.min_score)
-        if job:
-            return (lambda *a, **k: _Deferred(cluster_seek, *a, **k)), ccfg, set(cfg.anchors)
-        return cluster_seek, ccfg, set(cfg.anchors)
-    return (SeekJob if job else seek), cfg, set(cfg.anchors)
+        return (lambda *a, **k: _Deferred(cluster_seek, *a, **k)), ccfg, set(cfg.anchors)
+    return SeekJob, cfg, set(cfg.anchors)
 
 
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
@@ -535,7 +535,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     from fnp.data import kitti
     from fnp.data.prefetch import overlapped
 
-    make_job, cfg, known = _runner(args, rig=False, job=True)
+    make_job, cfg, known = _runner(args, rig=False)
     root = Path(args.kitti_dir)
     split = kitti.split_dir(root)
     ids = _kitti_frames(args, root, split)
@@ -677,13 +677,13 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
 
     from fnp.data import nuscenes
     from fnp.data.infos import malformed_entries, read_nuscenes_infos
-    from fnp.data.prefetch import WriteBehind, prefetch
+    from fnp.data.prefetch import WriteBehind, overlapped
 
     if args.frames or args.split:
         raise ValueError("--frames and --split apply to KITTI_DIR only")
     if args.sweeps < 0:
         raise ValueError(f"--sweeps: expected N >= 0, got {args.sweeps}")
-    fn, cfg, known = _runner(args, rig=True)
+    make_job, cfg, known = _runner(args, rig=True)
     info_path = Path(args.nuscenes)
     samples = read_nuscenes_infos(info_path, args.data_root)  # read once
     if not samples:
@@ -714,37 +714,49 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     todo = [s for s in samples if args.overwrite or not (out / f"{stem[s.token]}.json").is_file()]
     tally.resumed = len(samples) - len(todo)
 
-    def load(s: Any) -> Any:
+    def boxes(s: Any, fr: Any) -> Boxes2D:
+        if dets is not None:
+            cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
+            sizes = {c.name: (c.width, c.height) for c in fr.cameras}
+            return _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
+                                args.dets)  # fmt: skip
+        cb = fr.cam_boxes
+        sel = Boxes2D()
+        for i, c in enumerate(cb.labels.tolist()):
+            name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
+            if name not in known or (classes is not None and name not in classes):
+                tally.skipped[name] += 1
+                continue
+            sel.boxes.append(cb.boxes2d[i].tolist())
+            sel.labels.append(name)
+            sel.scores.append(1.0)
+            sel.cameras.append(int(cb.camera[i]))
+        return sel
+
+    def prepare(s: Any) -> tuple[Any, Any, Any]:
+        # on the read-ahead thread, while the previous sample is sought
         with malformed_entries(info_path, f"sample {s.index}"):
-            return nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
+            fr, stack = nuscenes.load_sample(s, sweeps=args.sweeps, skip_missing=args.skip_missing)
+        if stack is not None and stack.missing:
+            tally.skipped["missing sweep file"] += len(stack.missing)
+        sel = boxes(s, fr)
+        job = make_job(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras,
+                       labels=sel.labels, scores=np.array(sel.scores, np.float32),
+                       cameras=np.array(sel.cameras, np.int64), config=cfg)  # fmt: skip
+        return fr, stack, job
 
     with WriteBehind(depth=32, workers=WRITERS) as writer:
-        for s, (fr, stack) in progress(prefetch(load, todo, args.prefetch), "fnp seek", total=len(todo)):
-            if stack is not None and stack.missing:
-                tally.skipped["missing sweep file"] += len(stack.missing)
-            if dets is not None:
-                cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
-                sizes = {c.name: (c.width, c.height) for c in fr.cameras}
-                sel = _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
-                                   args.dets)  # fmt: skip
-            else:
-                cb = fr.cam_boxes
-                sel = Boxes2D()
-                for i, c in enumerate(cb.labels.tolist()):
-                    name = nuscenes.CLASSES[c] if c >= 0 else "ignore"
-                    if name not in known or (classes is not None and name not in classes):
-                        tally.skipped[name] += 1
-                        continue
-                    sel.boxes.append(cb.boxes2d[i].tolist())
-                    sel.labels.append(name)
-                    sel.scores.append(1.0)
-                    sel.cameras.append(int(cb.camera[i]))
-            res = fn(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras, labels=sel.labels,
-                     scores=np.array(sel.scores, np.float32), cameras=np.array(sel.cameras, np.int64),
-                     config=cfg)  # fmt: skip
+
+        def finish(s: Any, loaded: tuple[Any, Any, Any], res: Any) -> None:
+            fr, stack, _ = loaded
             tally.add(res.valid.tolist(), res.reason)
             doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
             writer.submit(atomic_write_text, out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
+
+        start = lambda _, loaded: loaded[2].start()  # noqa: E731
+        jobs = overlapped(todo, prepare, start, finish, args.prefetch, args.inflight)
+        for _ in progress(jobs, "fnp seek", total=len(todo)):
+            pass
 
     docs = (_read_doc(out / f"{stem[s.token]}.json") for s in samples)
     write_nusc_results(out, docs, tally)
