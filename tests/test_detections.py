@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fnp
 from fnp import detections as fd
@@ -444,3 +446,36 @@ def test_seek_takes_a_rig_of_named_cameras() -> None:
     bad = {"CAM_TOP": ImageDetections(f.token, "CAM_TOP", [[0, 0, 5, 5]], [1.0], ["car"])}
     with pytest.raises(ValueError, match="'CAM_TOP'.*not in the rig"):
         fnp.seek(f.points, bad, f.cameras)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 4), st.sampled_from([None, (100, 50), (640, 480)]),
+                          st.integers(0, 10**6)), min_size=1, max_size=8))  # fmt: skip
+def test_read_jsonl_batch_checks_equal_per_record_ones(tmp_path_factory, recs) -> None:
+    """`read_jsonl` checks and clips all records in one pass; it must give what checking
+    and clipping each record on its own gives (boxes, kept rows, counts)."""
+    from fnp.detections import _parse_record, clip_boxes
+
+    lines = []
+    for i, (k, size, seed) in enumerate(recs):
+        rng = np.random.default_rng(seed)
+        xy = rng.uniform(-60, 700, (k, 2))
+        wh = rng.uniform(0, 80, (k, 2)) * (rng.uniform(size=(k, 1)) > 0.1)
+        rec = {"frame": f"{i:06d}", "camera": "image_2", "boxes": np.hstack([xy, xy + wh]).tolist(),
+               "scores": rng.uniform(0, 1, k).tolist(), "labels": ["Car"] * k}  # fmt: skip
+        if size is not None:
+            rec["width"], rec["height"] = size
+        lines.append(json.dumps(rec))
+    p = tmp_path_factory.mktemp("d") / "d.jsonl"
+    p.write_text("\n".join(lines) + "\n")
+    got = fd.read_jsonl(p)
+    clipped = dropped = 0
+    for i, line in enumerate(lines):
+        d = _parse_record(json.loads(line), "x")
+        c, r = clip_boxes(d)
+        clipped, dropped = clipped + c, dropped + r
+        g = got.get(f"{i:06d}", "image_2")
+        np.testing.assert_array_equal(g.boxes, d.boxes)
+        np.testing.assert_array_equal(g.scores, d.scores)
+        assert g.labels == d.labels
+    assert (got.num_clipped, got.num_dropped) == (clipped, dropped)

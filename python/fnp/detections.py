@@ -317,6 +317,7 @@ class DetectionSet:
     num_clipped: int = 0
     num_dropped: int = 0
     source: str = ""
+    _frame_index: tuple[int, dict[str, list[Key]]] | None = field(default=None, repr=False, compare=False)
 
     def add(self, item: ImageDetections, where: str = "") -> None:
         """Add one image; ValueError if its key is already there."""
@@ -325,8 +326,16 @@ class DetectionSet:
         self.images[item.key] = item
 
     def for_frame(self, frame: str) -> dict[str, ImageDetections]:
-        """camera -> detections of ``frame`` ({} if none)."""
-        return {c: d for (f, c), d in self.images.items() if f == frame}
+        """camera -> detections of ``frame`` ({} if none). O(cameras of the frame): an
+        index of ``images`` by frame is built once (and again whenever the number of
+        images changed), so a dataset's pass over its frames stays linear."""
+        index = self._frame_index
+        if index is None or index[0] != len(self.images):
+            by_frame: dict[str, list[Key]] = {}
+            for key in self.images:
+                by_frame.setdefault(key[0], []).append(key)
+            index = self._frame_index = (len(self.images), by_frame)
+        return {k[1]: self.images[k] for k in index[1].get(frame, ()) if k in self.images}
 
     def frames(self) -> list[str]:
         """Frame ids in file order, each once."""
@@ -451,7 +460,7 @@ def _check_item(d: ImageDetections, where: str) -> None:
 _FIELDS = ("frame", "camera", "boxes", "scores", "labels")
 
 
-def _parse_record(rec: Any, where: str) -> ImageDetections:
+def _parse_record(rec: Any, where: str, check: bool = True) -> ImageDetections:
     if not isinstance(rec, dict):
         raise ValueError(f"{where}: expected a JSON object, got {type(rec).__name__}")
     for k in _FIELDS:
@@ -485,8 +494,49 @@ def _parse_record(rec: Any, where: str) -> ImageDetections:
         np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(scores, dtype=np.float64),
         labels, size["width"], size["height"],
     )  # fmt: skip
-    _check_item(d, where)
+    if check:
+        _check_item(d, where)
     return d
+
+
+def _check_and_clip_all(items: Sequence[tuple[str, ImageDetections]]) -> tuple[int, int]:
+    """`_check_item` then `clip_boxes` of every ``(where, item)``, as one pass of array
+    operations over all boxes (a file has one record per image, with a few boxes each).
+    The first bad item, in file order, raises `_check_item`'s message. Returns
+    ``(clipped, dropped)`` summed."""
+    for where, d in items:  # sizes and labels: plain Python, cheap
+        if (d.width is not None and d.width <= 0) or (d.height is not None and d.height <= 0) or (
+            "" in d.labels
+        ):
+            _check_item(d, where)
+    counts = np.array([len(d) for _, d in items], np.int64)
+    if not counts.sum():
+        return 0, 0
+    b = np.concatenate([d.boxes for _, d in items])
+    sc = np.concatenate([d.scores for _, d in items])
+    owner = np.repeat(np.arange(len(items)), counts)
+    bad = ~np.isfinite(b).all(axis=1) | (b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc)
+    if bad.any():
+        where, d = items[int(owner[int(np.argmax(bad))])]
+        _check_item(d, where)  # raises, naming the line and the field
+    # clip_boxes, for all at once: only images of known size are clipped
+    sized = np.array([d.width is not None and d.height is not None for _, d in items])[owner]
+    w = np.array([d.width or 0 for _, d in items], np.float64)[owner]
+    h = np.array([d.height or 0 for _, d in items], np.float64)[owner]
+    lim = np.where(sized[:, None], np.stack([w, h, w, h], axis=1), np.inf)
+    c = np.clip(b, np.where(sized[:, None], 0.0, -np.inf), lim)
+    clipped = int(np.any(c != b, axis=1).sum())
+    keep = (c[:, 2] > c[:, 0]) & (c[:, 3] > c[:, 1])
+    ends = np.cumsum(counts)
+    for (_, d), kb, kk in zip(items, np.split(c, ends[:-1]), np.split(keep, ends[:-1]), strict=True):
+        if not len(d):
+            continue
+        if kk.all():
+            d.boxes = kb
+        else:
+            d.boxes, d.scores = kb[kk], d.scores[kk]
+            d.labels = [lab for lab, k in zip(d.labels, kk.tolist(), strict=True) if k]
+    return clipped, int((~keep).sum())
 
 
 def _is_num(x: Any) -> bool:
@@ -513,6 +563,7 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
     if not p.is_file():
         raise FileNotFoundError(f"detection file not found: {p}")
     out = DetectionSet(source=str(p))
+    items: list[tuple[str, ImageDetections]] = []
     with p.open("r", encoding="utf-8") as f:
         for n, line in enumerate(f, start=1):
             if not line.strip():
@@ -522,9 +573,10 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
                 rec = json.loads(line)
             except json.JSONDecodeError as e:
                 raise ValueError(f"{where}: not valid JSON ({e.msg} at column {e.colno})") from None
-            d = _parse_record(rec, where)
-            out._count(clip_boxes(d))
-            out.add(d, where)
+            items.append((where, _parse_record(rec, where, check=False)))
+    out._count(_check_and_clip_all(items))
+    for where, d in items:
+        out.add(d, where)
     if catalog is not None:
         out.validate(catalog)
     return out

@@ -688,6 +688,12 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     samples = read_nuscenes_infos(info_path, args.data_root)  # read once
     if not samples:
         raise ValueError(f"{info_path}: the info file has no samples")
+    no_token = [s.index for s in samples if not isinstance(s.token, str) or not s.token]
+    if no_token:
+        raise ValueError(
+            f"{info_path}: sample {no_token[0]}: no sample token ({len(no_token)} sample(s)); "
+            "results_nusc.json is keyed by it"
+        )
     no_cams = [s.token for s in samples if not s.cameras]
     if no_cams:
         raise ValueError(
@@ -710,8 +716,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
         )
     _check_resume(out, _settings(args, cfg), args.overwrite)
-    stem = {s.token: s.token or f"{s.index:06d}" for s in samples}
-    todo = [s for s in samples if args.overwrite or not (out / f"{stem[s.token]}.json").is_file()]
+    todo = [s for s in samples if args.overwrite or not (out / f"{s.token}.json").is_file()]
     tally.resumed = len(samples) - len(todo)
 
     def boxes(s: Any, fr: Any) -> Boxes2D:
@@ -751,14 +756,14 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             fr, stack, _ = loaded
             tally.add(res.valid.tolist(), res.reason)
             doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
-            writer.submit(atomic_write_text, out / f"{stem[s.token]}.json", json.dumps(doc, indent=1) + "\n")
+            writer.submit(atomic_write_text, out / f"{s.token}.json", json.dumps(doc, indent=1) + "\n")
 
         start = lambda _, loaded: loaded[2].start()  # noqa: E731
         jobs = overlapped(todo, prepare, start, finish, args.prefetch, args.inflight)
         for _ in progress(jobs, "fnp seek", total=len(todo)):
             pass
 
-    docs = (_read_doc(out / f"{stem[s.token]}.json") for s in samples)
+    docs = (_read_doc(out / f"{s.token}.json") for s in samples)
     write_nusc_results(out, docs, tally)
     return tally
 
