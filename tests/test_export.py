@@ -264,6 +264,54 @@ def test_mmdet3d_nuscenes_conversion_and_read_back(tmp_path: Path) -> None:
     np.testing.assert_array_equal(back.boxes[: len(keep)], s.boxes[keep])
 
 
+def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -> None:
+    """GT boxes exported as pseudo-labels (with the camera of each of the fixture's own
+    ``cam_instances`` rows) give that row back: the camera box, its projection and depth."""
+    raw = pickle.loads(NUSC.read_bytes())
+    d = raw["data_list"][0]
+    novel = {"pedestrian", "barrier", "car"}
+    cats = mm.categories_with(raw["metainfo"], novel, mm.DEFAULT_CATEGORIES["nuscenes"])
+    id_to_name = {v: k for k, v in cats.items()}
+    names, boxes, cams, want = [], [], [], []
+    lidar = np.array([i["bbox_3d"] for i in d["instances"]], np.float64)
+    for cam, rows in d["cam_instances"].items():
+        t = np.asarray(d["images"][cam]["lidar2cam"])
+        centres = lidar[:, :3] @ t[:3, :3].T + t[:3, 3]
+        for ci in rows:
+            if id_to_name.get(ci["bbox_label_3d"]) not in novel:
+                continue
+            j = int(np.argmin(np.linalg.norm(centres - np.asarray(ci["bbox_3d"][:3]), axis=1)))
+            names.append(id_to_name[ci["bbox_label_3d"]])
+            boxes.append(lidar[j])
+            cams.append(cam)
+            want.append(ci)
+    assert len(want) > 20
+    p = PseudoLabels(d["token"], names, np.array(boxes), np.array([w["bbox"] for w in want]),
+                     np.full(len(want), 0.5), cams)  # fmt: skip
+    st = op.ExportStats()
+    _, cam = mm.nuscenes_instances(d, p, novel, cats, id_to_name, None, st)
+    assert st.cam_instances_added == len(want)
+    got = [r for rows in cam.values() for r in rows if "score" in r]
+    got_by_cam = {c: [r for r in cam[c] if "score" in r] for c in cam}
+    order = {c: 0 for c in cam}
+    for w, c in zip(want, cams, strict=True):
+        g = got_by_cam[c][order[c]]
+        order[c] += 1
+        np.testing.assert_allclose(g["bbox_3d"][:6], w["bbox_3d"][:6], atol=2e-2)
+        dyaw = (g["bbox_3d"][6] - w["bbox_3d"][6] + np.pi) % (2 * np.pi) - np.pi
+        assert abs(dyaw) < 2e-3
+        np.testing.assert_allclose(g["center_2d"], w["center_2d"], atol=1.0)
+        assert abs(g["depth"] - w["depth"]) < 2e-2
+        assert set(g) == set(w) | {"score"} and g["bbox_label_3d"] == w["bbox_label_3d"]
+        assert 0 <= g["attr_label"] < len(mm.MMDET3D_NUSCENES_ATTRIBUTES)
+    assert len(got) == len(want)
+    # without cameras (a per-sample file of an older fnp): no rows, and the summary says so
+    st = op.ExportStats()
+    mm.nuscenes_instances(d, PseudoLabels(p.frame, p.names, p.boxes, p.boxes2d, p.scores), novel, cats,
+                          id_to_name, None, st)  # fmt: skip
+    assert st.cam_instances_added == 0 and any("without their cameras" in n for n in st.notes)
+
+
 # ---- KITTI labels --------------------------------------------------------------------------
 
 

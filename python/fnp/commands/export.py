@@ -245,6 +245,9 @@ def run(args: argparse.Namespace) -> int:
     added = ", ".join(f"{k} {v}" for k, v in stats.pseudo_added.most_common()) or "none"
     other = sum(stats.pseudo_other.values())
     notes = f", {other} pseudo-labels of non-novel classes not used" if other else ""
+    if stats.cam_instances_added:
+        notes += f", {stats.cam_instances_added} added to cam_instances"
+    notes += "".join(f"; {n}" for n in sorted(stats.notes))
     miss = (
         f", {stats.missing_frames} frames without pseudo-labels (base GT only)"
         if stats.missing_frames

@@ -15,9 +15,16 @@ mmdetection3d's own box conventions (``fnp.data.mmdet3d``) are written:
 Base-class instances stay as they were, instances of the ``novel`` classes are
 replaced by pseudo-labels (``score`` = fnp's ranking score), DontCare / ``-1``
 instances stay (KITTI: last). A novel class missing from ``metainfo.categories``
-gets the next free id. nuScenes ``cam_instances`` of novel classes are removed
-and none are added for pseudo-labels (they are mono-3D targets; fnp has no
-per-camera boxes for them).
+gets the next free id. nuScenes ``cam_instances`` (mono-3D targets) of novel
+classes are removed; each pseudo-label is added to the ``cam_instances`` of the
+camera it was sought from, as mmdetection3d's ``get_nuscenes_2d_boxes`` lays
+them out: ``bbox_3d`` ``[x, y, z, l, h, w, yaw]`` in that camera's frame at the
+gravity centre (``lidar2cam``; yaw such that the heading is ``(cos yaw, 0,
+-sin yaw)``), ``center_2d`` / ``depth`` its ``cam2img`` projection, ``velocity``
+``[0, 0]``, ``attr_label`` the class default (`DEFAULT_ATTRIBUTE`) in mmdetection3d's
+attribute order. Their ``bbox`` is the 2D detection the box was sought from (the
+converter's is the projected GT box, clipped to the image). Checked against the
+fixture's own ``cam_instances``: the GT boxes converted this way match them.
 """
 
 from __future__ import annotations
@@ -33,12 +40,15 @@ from fnp import _core
 from fnp.data.kitti import KittiCalib
 from fnp.data.mmdet3d import KITTI_CLASSES
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
+from fnp.data.nuscenes_results import DEFAULT_ATTRIBUTE
 from fnp.export.kitti import camera_fields
 from fnp.export.openpcdet import ExportStats, num_points_fov
 from fnp.export.pseudo import PseudoLabels
 
 __all__ = [
+    "MMDET3D_NUSCENES_ATTRIBUTES",
     "categories_with",
+    "lidar_to_cam_box",
     "kitti_instances",
     "mmdet3d_difficulty",
     "nuscenes_instances",
@@ -138,6 +148,66 @@ def kitti_instances(
     return out + dont
 
 
+#: mmdetection3d's ``attr_label`` order (``convert_utils.get_nuscenes_2d_boxes``; not the
+#: devkit's); the last, "None", is for classes without attributes
+MMDET3D_NUSCENES_ATTRIBUTES = (
+    "cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
+    "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped", "None",
+)  # fmt: skip
+
+
+def lidar_to_cam_box(boxes: NDArray[np.float64], lidar2cam: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(K, 7) fnp LiDAR boxes (gravity centre) -> (K, 7) camera boxes ``[x, y, z, l, h, w,
+    yaw]`` at the gravity centre, ``lidar2cam`` (4, 4): the heading ``(cos t, sin t, 0)``
+    maps to ``R (cos t, sin t, 0)``, and ``yaw = atan2(-d_z, d_x)`` of it (the camera box's
+    heading is ``(cos yaw, 0, -sin yaw)``, as in KITTI's ``rotation_y``)."""
+    b = np.asarray(boxes, np.float64).reshape(-1, 7)
+    t = np.asarray(lidar2cam, np.float64)
+    c = b[:, :3] @ t[:3, :3].T + t[:3, 3]
+    d = np.stack([np.cos(b[:, 6]), np.sin(b[:, 6]), np.zeros(len(b))], axis=1) @ t[:3, :3].T
+    yaw = np.arctan2(-d[:, 2], d[:, 0])
+    return np.concatenate([c, b[:, [3, 5, 4]], yaw[:, None]], axis=1)
+
+
+def _cam_instances(
+    entry: Mapping[str, Any], p: PseudoLabels, categories: Mapping[str, int], stats: ExportStats
+) -> dict[str, list[dict[str, Any]]]:
+    """camera -> the ``cam_instances`` rows of the pseudo-labels ``p`` (see the module docstring)."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    if p.cameras is None:
+        stats.notes.add("pseudo-labels without their cameras (an older fnp seek file): "
+                        "no cam_instances added")  # fmt: skip
+        return out
+    images = entry.get("images") or {}
+    for i, cam in enumerate(p.cameras):
+        img = images.get(cam) or {}
+        if "lidar2cam" not in img or "cam2img" not in img:
+            stats.notes.add(f"no lidar2cam / cam2img for {cam}: its pseudo-labels get no cam_instances")
+            continue
+        box = lidar_to_cam_box(p.boxes[i : i + 1], np.asarray(img["lidar2cam"]))[0]
+        if box[2] <= 0:  # behind the camera: not a mono-3D target of it
+            continue
+        k = np.asarray(img["cam2img"], np.float64)[:3, :3]
+        uvw = k @ box[:3]
+        name = p.names[i]
+        attr = DEFAULT_ATTRIBUTE.get(name, "") or "None"
+        cid = int(categories[name])
+        out.setdefault(cam, []).append({
+            "bbox_label": cid,
+            "bbox_label_3d": cid,
+            "bbox": [float(v) for v in p.boxes2d[i]],
+            "bbox_3d_isvalid": True,
+            "bbox_3d": [float(v) for v in box],
+            "velocity": [0.0, 0.0],
+            "center_2d": [float(uvw[0] / uvw[2]), float(uvw[1] / uvw[2])],
+            "depth": float(uvw[2]),
+            "attr_label": MMDET3D_NUSCENES_ATTRIBUTES.index(attr)
+            if attr in MMDET3D_NUSCENES_ATTRIBUTES else len(MMDET3D_NUSCENES_ATTRIBUTES) - 1,
+            "score": float(p.scores[i]),
+        })  # fmt: skip
+    return out
+
+
 def nuscenes_instances(
     entry: Mapping[str, Any],
     pseudo: PseudoLabels | None,
@@ -180,6 +250,9 @@ def nuscenes_instances(
                 "velocity": [0.0, 0.0],
                 "score": float(p.scores[i]),
             })  # fmt: skip
+        for cam, rows in _cam_instances(entry, p, categories, stats).items():
+            cam_inst.setdefault(cam, []).extend(rows)
+            stats.cam_instances_added += len(rows)
     return base, cam_inst
 
 

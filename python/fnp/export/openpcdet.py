@@ -75,6 +75,10 @@ class ExportStats:
     pseudo_other: Counter[str] = field(default_factory=Counter)
     missing_frames: int = 0
     db_objects: int = 0
+    #: mmdet3d nuScenes: pseudo-labels added to their camera's ``cam_instances``
+    cam_instances_added: int = 0
+    #: things the summary should say once (e.g. why some rows got no cam_instances)
+    notes: set[str] = field(default_factory=set)
 
 
 def swap_in_dir(tmp: Path, target: Path) -> None:

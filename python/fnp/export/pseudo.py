@@ -32,6 +32,8 @@ class PseudoLabels:
             gravity centre (metres, radians).
         boxes2d: (K, 4) float64 ``[x1, y1, x2, y2]`` px of the 2D box each was sought from.
         scores: (K,) float64 confidence (the ranking score of ``fnp seek``).
+        cameras: K camera names (``CAM_FRONT``...) the boxes were sought from, or None
+            (KITTI: always ``image_2``).
     """
 
     frame: str
@@ -39,6 +41,7 @@ class PseudoLabels:
     boxes: NDArray[np.float64]
     boxes2d: NDArray[np.float64]
     scores: NDArray[np.float64]
+    cameras: list[str] | None = None
 
     def __len__(self) -> int:
         return len(self.names)
@@ -46,8 +49,9 @@ class PseudoLabels:
     def select(self, classes: set[str]) -> PseudoLabels:
         """Only the rows whose class is in ``classes``."""
         k = [i for i, n in enumerate(self.names) if n in classes]
+        cams = None if self.cameras is None else [self.cameras[i] for i in k]
         return PseudoLabels(
-            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k]
+            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k], cams
         )
 
 
@@ -87,6 +91,7 @@ def read_nuscenes_pseudo(out_dir: str | Path, token: str) -> PseudoLabels | None
             boxes=np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7),
             boxes2d=np.array([doc["boxes2d"][i] for i in v], dtype=np.float64).reshape(-1, 4),
             scores=np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64),
+            cameras=[str(doc["cameras"][i]) for i in v] if "cameras" in doc else None,
         )
     except (json.JSONDecodeError, KeyError, IndexError, TypeError) as e:
         raise ValueError(f"{p}: not an fnp seek per-sample file ({type(e).__name__}: {e})") from None
