@@ -1,10 +1,11 @@
 """Dataset labelling from disk vs the in-memory seek, and peak memory vs frame count.
 
-    python benches/bench_label.py [--rounds 3] [--big 160]
+    python benches/bench_label.py [--rounds 10] [--frames 480] [--big 160]
 
 Frames: the 16 labelled KITTI frames of ``../shared/data`` (avod, Complex-YOLOv3,
-Kazuki-Hara), put in one temporary KITTI folder as symlinks; the "big" set
-repeats them (symlinked copies under new ids) to ``--big`` frames. The 2D
+Kazuki-Hara), put in one temporary KITTI folder as symlinks; bigger sets
+repeat them (symlinked copies under new ids) to ``--frames`` (throughput) and
+``--big`` (memory) frames. The 2D
 detections are each frame's label boxes (DontCare and Misc left out) with score
 0.9, written as an fnp JSON Lines file, so both sides seek exactly the same
 boxes with the default preset.
@@ -21,13 +22,16 @@ boxes with the default preset.
   the final file-system sync. Frames are read ahead on a thread and each search
   runs on the Rust pool while the main thread writes the previous frame.
 
-The two run alternately (order swapped every round), ``--rounds`` times, on the ``--big`` frames (so the
-run's fixed costs, ~0.1 s of imports, argument parsing and reading the
-detections, are spread as in a real dataset); the reported
-ratio is the median of the per-round ratios disk fps / memory fps (neighbouring
-runs see the same load of this shared machine), and the ratio of the best runs
-(the least disturbed ones) is given too. Peak RSS: ``fnp seek`` on 16
-and on ``--big`` frames, each in a fresh process (``VmHWM`` of /proc/self/status).
+The two run alternately (order swapped every round), ``--rounds`` times, on
+``--frames`` frames. A run has ~20 ms of fixed costs besides its frames
+(argument parsing, listing the folder, the settings file, the final sync; the
+detection file scales with the frames): 5 % of a 160-frame run, 1.5 % of a
+480-frame one, nothing on a real split of 3712 frames, so the default is 480
+(``--frames 160`` shows the short run). The reported ratio is the median of
+the per-round ratios disk fps / memory fps (neighbouring runs see the same load
+of this shared machine), and the ratio of the best runs (the least disturbed
+ones) is given too. Peak RSS: ``fnp seek`` on 16 and on ``--big`` frames, each
+in a fresh process (``VmHWM`` of /proc/self/status).
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -101,19 +106,27 @@ def build(folder: Path, n: int) -> tuple[Path, Path]:
     return folder, dets
 
 
+_LOADED: dict[Path, list[tuple[Any, ...]]] = {}
+
+
 def in_memory_fps(folder: Path, dets_path: Path, workers: int = 1) -> float:
     """Frames/s of seeking the frames held in memory: `fnp.seek` one frame after another
     (``workers=1``), or `fnp.seek_frames` with ``workers`` frames in flight (as
-    ``fnp seek --inflight`` runs them)."""
+    ``fnp seek --inflight`` runs them). The frames are loaded once per folder."""
     from fnp.detections import load
 
-    dets = load(dets_path)
     cfg = SeekerConfig.fixed()
-    jobs = []
-    for fid in kitti.list_frames(folder):
-        fr = kitti.load_frame(folder, fid)
-        d = dets.get(fid, "image_2")
-        jobs.append((fr.points, d.boxes.astype(np.float32), fr.calib, d.labels, d.scores.astype(np.float32)))
+    if folder not in _LOADED:
+        dets = load(dets_path)
+        jobs = []
+        for fid in kitti.list_frames(folder):
+            fr = kitti.load_frame(folder, fid)
+            d = dets.get(fid, "image_2")
+            jobs.append((fr.points, d.boxes.astype(np.float32), fr.calib, d.labels,
+                         d.scores.astype(np.float32)))  # fmt: skip
+        _LOADED.clear()  # one folder's frames at a time
+        _LOADED[folder] = jobs
+    jobs = _LOADED[folder]
     fnp.seek(*jobs[0][:3], labels=jobs[0][3], scores=jobs[0][4], config=cfg)  # warm
     if workers > 1:
         keys = ("points", "boxes2d", "calib", "labels", "scores")
@@ -166,7 +179,8 @@ def peak_rss_mb(folder: Path, dets_path: Path, out: Path) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=10)
-    ap.add_argument("--big", type=int, default=160)
+    ap.add_argument("--frames", type=int, default=480, help="frames of the throughput runs")
+    ap.add_argument("--big", type=int, default=160, help="frames of the second peak-RSS run")
     ap.add_argument("--json", metavar="FILE", help="also write the numbers here")
     a = ap.parse_args()
     if not DATA.is_dir():
@@ -176,28 +190,30 @@ def main() -> int:
         t = Path(tmp)
         small, small_dets = build(t / "small", 16)
         big, big_dets = build(t / "big", a.big)
-        from_disk_fps(big, big_dets, t / "out_big")  # warm: first imports (tqdm...) and page cache
+        many, many_dets = build(t / "many", a.frames)
+        from_disk_fps(many, many_dets, t / "out_many")  # warm: first imports (tqdm...) and page cache
         seq, mem, disk, ratios = [], [], [], []
         for r in range(a.rounds):
             if r % 2:  # alternate the order: a drift of the machine's load favours neither
-                d = from_disk_fps(big, big_dets, t / "out_big")
-                s2 = in_memory_fps(big, big_dets, workers=2)
-                s1 = in_memory_fps(big, big_dets)
+                d = from_disk_fps(many, many_dets, t / "out_many")
+                s2 = in_memory_fps(many, many_dets, workers=2)
+                s1 = in_memory_fps(many, many_dets)
             else:
-                s1 = in_memory_fps(big, big_dets)
-                s2 = in_memory_fps(big, big_dets, workers=2)
-                d = from_disk_fps(big, big_dets, t / "out_big")
+                s1 = in_memory_fps(many, many_dets)
+                s2 = in_memory_fps(many, many_dets, workers=2)
+                d = from_disk_fps(many, many_dets, t / "out_many")
             seq.append(s1)
             mem.append(max(s1, s2))  # the reference: the faster way to seek frames in memory
             disk.append(d)
             ratios.append(d / mem[-1])
         rss_small = peak_rss_mb(small, small_dets, t / "rss_small")
         rss_big = peak_rss_mb(big, big_dets, t / "rss_big")
-        n_boxes = sum(len(json.loads(ln)["labels"]) for ln in big_dets.read_text().splitlines() if ln.strip())
+        lines = many_dets.read_text().splitlines()
+        n_boxes = sum(len(json.loads(ln)["labels"]) for ln in lines if ln.strip())
     res = {
         "machine": machine(),
         "fnp_threads": fnp.num_threads(),
-        "frames": a.big,
+        "frames": a.frames,
         "boxes_2d": n_boxes,
         "in_memory_fps_median": statistics.median(mem),
         "in_memory_one_by_one_fps_median": statistics.median(seq),
@@ -212,7 +228,8 @@ def main() -> int:
         "rss_growth_mb": rss_big - rss_small,
         "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
-    print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}")
+    print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}; "
+          f"{a.frames} frames, {n_boxes} 2D boxes")  # fmt: skip
     print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds}; the faster of "
           f"fnp.seek one by one, {res['in_memory_one_by_one_fps_median']:.2f}, and fnp.seek_frames with "
           "2 in flight)")  # fmt: skip

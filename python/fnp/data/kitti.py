@@ -20,6 +20,7 @@ Camera-box arrays in this module use the label's column order
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import struct
@@ -130,9 +131,11 @@ class KittiCalib:
         c = read_kitti_calib(path)
         return cls(c["P2"], c["R0_rect"][:3, :3], c["Tr_velo_to_cam"][:3])
 
-    @property
+    @functools.cached_property
     def lidar_to_rect(self) -> NDArray[np.float64]:
-        """(4, 4) ``R0_rect(4x4) @ Tr_velo_to_cam(4x4)``: LiDAR -> rectified camera 0."""
+        """(4, 4) ``R0_rect(4x4) @ Tr_velo_to_cam(4x4)``: LiDAR -> rectified camera 0
+        (computed once: the matrices of a calib are never changed, and a calib file's
+        object is shared by its frames)."""
         r0 = np.eye(4)
         r0[:3, :3] = self.R0_rect
         v2c = np.eye(4)
@@ -194,10 +197,14 @@ def boxes_to_kitti_camera(boxes: ArrayLike, calib: KittiCalib | StrPath) -> NDAr
     """
     c = _as_kitti_calib(calib)
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    bottom = np.stack([b[:, 0], b[:, 1], b[:, 2] - b[:, 5] / 2, np.ones(len(b))], axis=1)
-    p = bottom @ c.lidar_to_rect.T
-    ry = _wrap_angle(-b[:, 6] - np.pi / 2)
-    return np.stack([b[:, 5], b[:, 4], b[:, 3], p[:, 0], p[:, 1], p[:, 2], ry], axis=1)
+    m = c.lidar_to_rect
+    bottom = b[:, :3].copy()
+    bottom[:, 2] -= b[:, 5] / 2
+    out = np.empty((len(b), 7))
+    out[:, :3] = b[:, [5, 4, 3]]  # h, w, l
+    out[:, 3:6] = bottom @ m[:3, :3].T + m[:3, 3]
+    out[:, 6] = _wrap_angle(-b[:, 6] - np.pi / 2)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
