@@ -1,6 +1,7 @@
 """Dataset labelling from disk vs the in-memory seek, and peak memory vs frame count.
 
     python benches/bench_label.py [--rounds 10] [--frames 480] [--big 160]
+    python benches/bench_label.py --vs CHECKOUT [--rounds 8] [--frames 480]
 
 Frames: the 16 labelled KITTI frames of ``../shared/data`` (avod, Complex-YOLOv3,
 Kazuki-Hara), put in one temporary KITTI folder as symlinks; bigger sets
@@ -32,6 +33,13 @@ the per-round ratios disk fps / memory fps (neighbouring runs see the same load
 of this shared machine), and the ratio of the best runs (the least disturbed
 ones) is given too. Peak RSS: ``fnp seek`` on 16 and on ``--big`` frames, each
 in a fresh process (``VmHWM`` of /proc/self/status).
+
+``--vs CHECKOUT`` compares instead ``fnp seek`` of this checkout with that of
+another one (e.g. ``git worktree add /tmp/old <commit>``, with its ``_core``
+built into ``/tmp/old/python/fnp``): each run is a fresh process with that
+checkout's ``python/`` on ``PYTHONPATH`` that times only ``fnp.cli.main`` (after
+one warm call), alternating, into a fresh ``OUT``; it prints the median of the
+per-round ratios new / other.
 """
 
 from __future__ import annotations
@@ -176,16 +184,62 @@ def peak_rss_mb(folder: Path, dets_path: Path, out: Path) -> float:
     return int(kb) / 1024
 
 
+_TIMED_RUN = r"""
+import contextlib, io, shutil, sys, time
+from fnp import cli
+folder, dets, out = sys.argv[1:4]
+args = ["seek", folder, "--dets", dets, "--out", out]
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    cli.main(args + ["--frames", "000000"])  # warm: the commands' own imports
+shutil.rmtree(out, ignore_errors=True)
+t0 = time.perf_counter()
+with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+    rc = cli.main(args)
+print(time.perf_counter() - t0, rc)
+"""
+
+
+def checkout_fps(checkout: Path, folder: Path, dets_path: Path, out: Path) -> float:
+    """``fnp seek`` frames/s of the fnp in ``checkout/python``, in a fresh process."""
+    env = {**os.environ, "PYTHONPATH": str(checkout / "python")}
+    r = subprocess.run([sys.executable, "-c", _TIMED_RUN, str(folder), str(dets_path), str(out)],
+                       env=env, capture_output=True, text=True)  # fmt: skip
+    if r.returncode != 0 or len(r.stdout.split()) != 2 or r.stdout.split()[1] != "0":
+        raise SystemExit(f"fnp seek of {checkout} failed: {r.stderr.strip()[-500:]}")
+    return len(kitti.list_frames(folder)) / float(r.stdout.split()[0])
+
+
+def versus(other: Path, rounds: int, frames: int) -> int:
+    with tempfile.TemporaryDirectory(prefix="fnp-bench-label-") as tmp:
+        t = Path(tmp)
+        folder, dets = build(t / "many", frames)
+        got: dict[str, list[float]] = {"this": [], "other": []}
+        for r in range(rounds):
+            for name in ("this", "other") if r % 2 == 0 else ("other", "this"):
+                got[name].append(checkout_fps(ROOT if name == "this" else other, folder, dets, t / "out"))
+    ratios = [a / b for a, b in zip(got["this"], got["other"], strict=True)]
+    print(f"machine: {machine()}; {frames} frames, {rounds} rounds")
+    print(f"this checkout {statistics.median(got['this']):.1f} frames/s, {other}: "
+          f"{statistics.median(got['other']):.1f} frames/s")  # fmt: skip
+    print(f"this / other: median {statistics.median(ratios):.2f} (rounds "
+          + ", ".join(f"{x:.2f}" for x in ratios) + ")")  # fmt: skip
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rounds", type=int, default=10)
     ap.add_argument("--frames", type=int, default=480, help="frames of the throughput runs")
     ap.add_argument("--big", type=int, default=160, help="frames of the second peak-RSS run")
     ap.add_argument("--json", metavar="FILE", help="also write the numbers here")
+    ap.add_argument("--vs", type=Path, metavar="CHECKOUT",
+                    help="compare fnp seek with that of another fnp checkout (its _core built in place)")
     a = ap.parse_args()
     if not DATA.is_dir():
         print(f"bench_label: needs the shared KITTI frames at {DATA}", file=sys.stderr)
         return 2
+    if a.vs is not None:
+        return versus(a.vs.resolve(), a.rounds, a.frames)
     with tempfile.TemporaryDirectory(prefix="fnp-bench-label-") as tmp:
         t = Path(tmp)
         small, small_dets = build(t / "small", 16)
