@@ -460,8 +460,10 @@ class SeekJob:
     """One frame's `seek` in steps, so that a caller can overlap it with file I/O.
 
     ``SeekJob(...)`` takes `seek`'s arguments, checks them and applies the 2D
-    filters (a bad input raises here); nothing is searched yet. ``start()`` runs
-    the search on the Rust core's thread pool and returns at once, while the
+    filters (bad boxes, labels, scores or calibrations raise here); nothing is
+    searched yet. ``start()`` checks the arrays the core reads (the points: a
+    ValueError now, not later) and runs the search on the Rust core's thread
+    pool, returning at once, while the
     calling thread keeps the GIL (to read the next frame or write the last one;
     ``fnp seek`` prepares frame k+1 and writes frame k-1 during frame k's
     search). ``result()`` waits for it (or, not started, searches here) and gives
