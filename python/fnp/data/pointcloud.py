@@ -37,7 +37,10 @@ def read_points_bin(
             cache, with no copy and no fresh memory to fault in (``fnp seek`` reads
             each scan once, in the Rust core). The file must not be truncated
             while the array is alive (the process would get SIGBUS), as with
-            any memory map. An empty file is read, not mapped.
+            any memory map, and each mapped array holds one file descriptor
+            until it is freed (Python's ``mmap`` keeps a duplicate): map the
+            frames being processed, not a whole dataset at once. An empty file
+            is read, not mapped.
 
     Raises:
         FileNotFoundError: naming the path when it is not a file.
