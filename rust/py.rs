@@ -61,9 +61,40 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 }
 
 fn panic_error(msg: &str) -> PyErr {
+    let at = LAST_PANIC_AT
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .take()
+        .map(|loc| format!(" (at {loc})"))
+        .unwrap_or_default();
     InternalError::new_err(format!(
-        "fnp internal error (a Rust panic, please report it): {msg}"
+        "fnp internal error (a Rust panic, please report it): {msg}{at}"
     ))
+}
+
+/// Where the last panic happened, for [`panic_error`]'s message.
+static LAST_PANIC_AT: std::sync::Mutex<Option<String>> = std::sync::Mutex::new(None);
+
+/// Every fnp entry point catches its panics ([`guard`], [`start_job`]) and
+/// raises them as [`InternalError`], message and place included, so Rust's
+/// default hook printing "thread ... panicked at ..." to stderr would only
+/// make an exception look like a crash. This hook (fnp's own: each Rust
+/// extension module has its own std) keeps the place and prints nothing,
+/// unless `FNP_DEBUG_PANICS` is set.
+fn install_panic_hook() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let default = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            if let Some(loc) = info.location() {
+                *LAST_PANIC_AT.lock().unwrap_or_else(|e| e.into_inner()) =
+                    Some(format!("{}:{}", loc.file(), loc.line()));
+            }
+            if std::env::var_os("FNP_DEBUG_PANICS").is_some() {
+                default(info);
+            }
+        }));
+    });
 }
 
 fn err(arg: &str, msg: impl std::fmt::Display) -> PyErr {
@@ -1257,6 +1288,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // runs, and a child forked while another thread held one would wait for
     // it forever.
     crate::simd::isa();
+    install_panic_hook();
     warm_up(m.py())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(points_in_boxes, m)?)?;

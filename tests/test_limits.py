@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import re
 import resource
+import subprocess
+import sys
 
 import numpy as np
 import oracles
@@ -264,6 +268,28 @@ def test_a_panic_is_an_ordinary_exception():
         assert "caught" in str(e)
     # the pool survives the panic
     assert fnp.points_in_boxes(PTS, np.array([[10, 0, 0, 50, 50, 50, 0]], np.float32))[0] > 0
+
+
+def test_a_panic_prints_nothing_and_names_its_place():
+    """The exception carries the message and the source place; nothing goes to stderr
+    (Rust's default hook would print "thread ... panicked at ...", which reads as a crash)."""
+    code = (
+        "from fnp import _core\n"
+        "for f in (lambda: _core.trigger_panic('boom'), lambda: _core.trigger_panic_job('job').wait()):\n"
+        "    try:\n"
+        "        f()\n"
+        "    except _core.InternalError as e:\n"
+        "        print(e)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "FNP_DEBUG_PANICS"}
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert r.stderr == "", r.stderr
+    lines = r.stdout.splitlines()
+    assert len(lines) == 2 and "boom" in lines[0] and "job" in lines[1], r.stdout
+    assert all(re.search(r"\(at rust/py\.rs:\d+\)", ln) for ln in lines), r.stdout
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       env={**env, "FNP_DEBUG_PANICS": "1"}, check=True)  # fmt: skip
+    assert "panicked at" in r.stderr
 
 
 # ---- any value of any knob -----------------------------------------------------------------
