@@ -504,6 +504,19 @@ pub fn crop_frustum(
     height: f64,
     near: f64,
 ) -> Result<(Vec<i64>, Vec<i64>), Error> {
+    crop_frustum_within(points, boxes2d, p, width, height, near, crate::MAX_OUTPUT)
+}
+
+/// [`crop_frustum`] that refuses to return more than `max` indices.
+fn crop_frustum_within(
+    points: ArrayView2<f32>,
+    boxes2d: ArrayView2<f32>,
+    p: &Proj,
+    width: f64,
+    height: f64,
+    near: f64,
+    max: usize,
+) -> Result<(Vec<i64>, Vec<i64>), Error> {
     let rects: Vec<[f64; 4]> = (0..boxes2d.nrows())
         .map(|k| std::array::from_fn(|j| boxes2d[[k, j]] as f64))
         .collect();
@@ -511,6 +524,25 @@ pub fn crop_frustum(
     let img = on_images(&points, &[(*p, width, height)], near, Some(&region))?
         .pop()
         .unwrap_or_else(OnImage::empty);
+    // Many large boxes over a dense cloud can ask for more indices than memory
+    // holds, and a failed allocation aborts the process: count them first when
+    // the cheap bound (boxes x points on the image) is above the limit.
+    if rects.len().saturating_mul(img.idx.len()) > max {
+        let mut total = 0usize;
+        for &r in &rects {
+            total += img.inside(r).len();
+            if total > max {
+                return Err(Error::Invalid {
+                    arg: "boxes2d",
+                    msg: format!(
+                        "the {} frustums hold more than the {max} point indices one call \
+                         returns; crop fewer boxes per call",
+                        rects.len()
+                    ),
+                });
+            }
+        }
+    }
     let lists: Vec<Vec<i64>> = rects
         .par_iter()
         .map(|&r| {
@@ -526,6 +558,26 @@ pub fn crop_frustum(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_crop_larger_than_the_limit_is_refused() {
+        let p = Proj::new(
+            500.0, -500.0, 0.0, 0.0, 250.0, 0.0, -500.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        );
+        let pts = ndarray::Array2::from_shape_fn((400, 3), |(i, c)| {
+            [10.0, (i % 20) as f32 * 0.2 - 2.0, (i / 20) as f32 * 0.1 - 1.0][c]
+        });
+        let boxes = ndarray::Array2::from_shape_fn((8, 4), |(_, j)| [0.0, 0.0, 1000.0, 500.0][j]);
+        let (o, _) = crop_frustum_within(pts.view(), boxes.view(), &p, 1000.0, 500.0, 1e-5, 3200)
+            .expect("within the limit");
+        assert_eq!(o[8], 3200); // every point in every box
+        let e = crop_frustum_within(pts.view(), boxes.view(), &p, 1000.0, 500.0, 1e-5, 3199).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("boxes2d: the 8 frustums hold more than"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn regions_and_culling_keep_every_box_crop() {

@@ -59,6 +59,11 @@ mod simd;
 /// with an absurd width is refused up front instead of allocating for it.
 pub const MAX_IMAGE_SIDE: f64 = 65536.0;
 
+/// Most elements of one array a kernel returns (2^31: 8 GiB of float32 IoU,
+/// 16 GiB of int64 indices). The bindings refuse a request for more with a
+/// `ValueError`: an allocation that fails aborts the process.
+pub const MAX_OUTPUT: usize = 1 << 31;
+
 /// Corner sign template, OpenPCDet's order (the diagram above): corner k is
 /// `centre + R(heading) * (CORNER_SIGNS[k] * (dx, dy, dz) / 2)`.
 pub const CORNER_SIGNS: [[f64; 3]; 8] = [

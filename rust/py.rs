@@ -101,6 +101,21 @@ fn err(arg: &str, msg: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(format!("{arg}: {msg}"))
 }
 
+/// An (na, nb) pairwise result within [`crate::MAX_OUTPUT`] elements.
+fn pairs_fit(na: usize, nb: usize) -> PyResult<()> {
+    match na.checked_mul(nb) {
+        Some(n) if n <= crate::MAX_OUTPUT => Ok(()),
+        _ => Err(err(
+            "a, b",
+            format!(
+                "a ({na}) x b ({nb}) pairs is more than the {} values one call returns; \
+                 pass a in blocks of rows",
+                crate::MAX_OUTPUT
+            ),
+        )),
+    }
+}
+
 /// dtype kinds accepted as coordinates and sizes: numpy would convert bool
 /// (to 0 / 1) and complex (dropping the imaginary part, with only a
 /// warning), which is never what a caller meant.
@@ -372,6 +387,24 @@ fn points_in_boxes_indices<'py>(
         let boxes = real::<f32>(&boxes, "boxes", REALS)?;
         let (pts, bx) = (points3(&points)?, boxes3d(&boxes, "boxes")?);
         let margin = nonneg("margin", margin)? as f32;
+        if bx.nrows().saturating_mul(pts.nrows()) > crate::MAX_OUTPUT {
+            // count first (see `crate::MAX_OUTPUT`): only when the cheap bound is above it
+            let n: i64 = py
+                .detach(|| par::install(|| boxes::points_in_boxes(pts, bx, margin)))
+                .iter()
+                .sum();
+            if n as usize > crate::MAX_OUTPUT {
+                return Err(err(
+                    "boxes",
+                    format!(
+                        "the {} boxes hold {n} point indices in all, more than the {} one call \
+                         returns; pass fewer boxes per call",
+                        bx.nrows(),
+                        crate::MAX_OUTPUT
+                    ),
+                ));
+            }
+        }
         let (o, i) = py.detach(|| par::install(|| boxes::points_in_boxes_indices(pts, bx, margin)));
         Ok((o.into_pyarray(py), i.into_pyarray(py)))
     })
@@ -492,6 +525,7 @@ fn iou_2d<'py>(
         let b = real::<f32>(&b, "b", REALS)?;
         let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
+        pairs_fit(na, nb)?;
         let out = py.detach(|| par::install(|| iou::iou_2d(a, b)));
         Ok(mat(py, out, na, nb))
     })
@@ -531,6 +565,7 @@ fn iou_bev<'py>(
         let b = real::<f32>(&b, "b", REALS)?;
         let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
+        pairs_fit(na, nb)?;
         let out = py.detach(|| par::install(|| iou::iou_bev(a, b)));
         Ok(mat(py, out, na, nb))
     })
@@ -548,6 +583,7 @@ fn iou_3d<'py>(
         let b = real::<f32>(&b, "b", REALS)?;
         let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
+        pairs_fit(na, nb)?;
         let out = py.detach(|| par::install(|| iou::iou_3d(a, b)));
         Ok(mat(py, out, na, nb))
     })

@@ -318,3 +318,25 @@ def test_any_value_of_any_knob_is_taken_or_named(knob, value):
             assert list(got) == list(value)
         else:  # a float knob keeps the nearest float64 (2**53 + 1 -> 2**53)
             assert got == value or float(got) == float(value)
+
+
+# ---- outputs too large to allocate ------------------------------------------------------------
+
+
+def test_outputs_beyond_the_limit_are_a_value_error_not_an_abort():
+    """A failed allocation aborts the process; the bindings refuse such requests first."""
+    r2 = np.broadcast_to(np.array([[0, 0, 10, 10]], np.float32), (50_000, 4))
+    b3 = np.broadcast_to(np.array([[0, 0, 0, 4, 4, 4, 0]], np.float32), (50_000, 7))
+    with pytest.raises(ValueError, match=r"a \(50000\) x b \(50000\) pairs"):
+        _core.iou_2d(r2, r2)
+    for f in (_core.iou_bev, _core.iou_3d):
+        with pytest.raises(ValueError, match=r"a \(50000\) x b \(50000\) pairs"):
+            f(b3, b3)
+    pts = np.zeros((1_000_000, 4), np.float32)
+    with pytest.raises(ValueError, match=r"boxes: the 3000 boxes hold 3000000000 point indices"):
+        _core.points_in_boxes_indices(pts, b3[:3000])
+    # below the bound nothing changes, and a large bound with few real hits is fine
+    assert _core.iou_2d(r2[:7], r2[:5]).shape == (7, 5)
+    far = np.broadcast_to(np.array([[100, 100, 0, 1, 1, 1, 0]], np.float32), (3000, 7))
+    offsets, idx = _core.points_in_boxes_indices(pts, far)
+    assert offsets[-1] == 0 and len(idx) == 0
