@@ -8,7 +8,8 @@
 //!
 //! Calling a `#[target_feature]` function is only sound after checking that
 //! the CPU has the feature, which [`isa`] does (once, cached) right before
-//! each call: with `par.rs`'s one pointer read, the only `unsafe` in fnp.
+//! each call: with `par.rs`'s one pointer read and `py.rs`'s view of a
+//! `SeekJob`'s points (read in place on a pool thread), the only `unsafe` in fnp.
 #![allow(unsafe_code)]
 
 use crate::kernels::inside::{self, BoxConst};
