@@ -13,10 +13,11 @@ boxes with the default preset.
 
 * **in memory**: every frame loaded beforehand (`fnp.data.kitti.load_frame`);
   timed: seeking them with the same preset (2D filters included), nothing else,
-  in the faster of two ways, measured side by side each round: `fnp.seek`
-  one frame after another, and `fnp.seek_frames` with 2 frames in flight on the
-  Rust pool (the way ``fnp seek`` runs them). The ratio is against that faster
-  one, so the pipelining that ``fnp seek`` does cannot flatter it.
+  in two ways, measured side by side each round: `fnp.seek` one frame after
+  another, and `fnp.seek_frames` with 2 frames in flight on the Rust pool (the
+  way ``fnp seek`` runs them). The reference is the faster of the two by its
+  median over the rounds, so the pipelining that ``fnp seek`` does cannot
+  flatter the ratio; the ratio to one-by-one `fnp.seek` is printed too.
 * **from disk**: ``fnp seek DIR --dets DETS --out OUT`` into a fresh ``OUT``, in
   the same process (``fnp.cli.main``): reading the detections, every point
   cloud, calib and PNG header, seeking, writing the result and side files and
@@ -246,37 +247,47 @@ def main() -> int:
         big, big_dets = build(t / "big", a.big)
         many, many_dets = build(t / "many", a.frames)
         from_disk_fps(many, many_dets, t / "out_many")  # warm: first imports (tqdm...) and page cache
-        seq, mem, disk, ratios = [], [], [], []
+        seq, flight, disk = [], [], []
         for r in range(a.rounds):
             if r % 2:  # alternate the order: a drift of the machine's load favours neither
-                d = from_disk_fps(many, many_dets, t / "out_many")
-                s2 = in_memory_fps(many, many_dets, workers=2)
-                s1 = in_memory_fps(many, many_dets)
+                disk.append(from_disk_fps(many, many_dets, t / "out_many"))
+                flight.append(in_memory_fps(many, many_dets, workers=2))
+                seq.append(in_memory_fps(many, many_dets))
             else:
-                s1 = in_memory_fps(many, many_dets)
-                s2 = in_memory_fps(many, many_dets, workers=2)
-                d = from_disk_fps(many, many_dets, t / "out_many")
-            seq.append(s1)
-            mem.append(max(s1, s2))  # the reference: the faster way to seek frames in memory
-            disk.append(d)
-            ratios.append(d / mem[-1])
+                seq.append(in_memory_fps(many, many_dets))
+                flight.append(in_memory_fps(many, many_dets, workers=2))
+                disk.append(from_disk_fps(many, many_dets, t / "out_many"))
         rss_small = peak_rss_mb(small, small_dets, t / "rss_small")
         rss_big = peak_rss_mb(big, big_dets, t / "rss_big")
         lines = many_dets.read_text().splitlines()
         n_boxes = sum(len(json.loads(ln)["labels"]) for ln in lines if ln.strip())
+    # the reference: the faster way to seek frames in memory, chosen by its median over
+    # the rounds (taking the faster of the two within each round would favour the
+    # luckier measurement on a noisy machine), then paired with disk round by round
+    two = statistics.median(flight) >= statistics.median(seq)
+    mem = flight if two else seq
+    ratios = [d / m for d, m in zip(disk, mem, strict=True)]
     res = {
         "machine": machine(),
         "fnp_threads": fnp.num_threads(),
         "frames": a.frames,
         "boxes_2d": n_boxes,
+        "reference": "fnp.seek_frames, 2 in flight" if two else "fnp.seek one by one",
         "in_memory_fps_median": statistics.median(mem),
         "in_memory_one_by_one_fps_median": statistics.median(seq),
+        "in_memory_two_in_flight_fps_median": statistics.median(flight),
         "from_disk_fps_median": statistics.median(disk),
         "ratio_disk_over_memory_median": statistics.median(ratios),
+        "ratio_of_medians": statistics.median(disk) / statistics.median(mem),
+        "ratio_disk_over_one_by_one_median": statistics.median(
+            [d / m for d, m in zip(disk, seq, strict=True)]),  # fmt: skip
         "ratio_best_disk_over_best_memory": max(disk) / max(mem),
         "in_memory_fps_best": max(mem),
         "from_disk_fps_best": max(disk),
         "ratios": ratios,
+        "one_by_one": seq,
+        "two_in_flight": flight,
+        "from_disk": disk,
         "peak_rss_mb_16": rss_small,
         f"peak_rss_mb_{a.big}": rss_big,
         "rss_growth_mb": rss_big - rss_small,
@@ -284,12 +295,14 @@ def main() -> int:
     }
     print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}; "
           f"{a.frames} frames, {n_boxes} 2D boxes")  # fmt: skip
-    print(f"in memory : {res['in_memory_fps_median']:.2f} frames/s (median of {a.rounds}; the faster of "
-          f"fnp.seek one by one, {res['in_memory_one_by_one_fps_median']:.2f}, and fnp.seek_frames with "
-          "2 in flight)")  # fmt: skip
+    print(f"in memory : one by one {res['in_memory_one_by_one_fps_median']:.2f}, 2 in flight "
+          f"{res['in_memory_two_in_flight_fps_median']:.2f} frames/s (medians of {a.rounds}); "
+          f"reference: {res['reference']}")  # fmt: skip
     print(f"from disk : {res['from_disk_fps_median']:.2f} frames/s")
-    print(f"ratio disk / memory: {res['ratio_disk_over_memory_median']:.3f} (rounds: "
-          + ", ".join(f"{r:.3f}" for r in ratios) + ")  goal >= 0.8")  # fmt: skip
+    print(f"ratio disk / reference: median of rounds {res['ratio_disk_over_memory_median']:.3f} (rounds: "
+          + ", ".join(f"{r:.3f}" for r in ratios)
+          + f"), of medians {res['ratio_of_medians']:.3f}  goal >= 0.8")  # fmt: skip
+    print(f"ratio disk / one by one: median of rounds {res['ratio_disk_over_one_by_one_median']:.3f}")
     print(f"best runs: in memory {max(mem):.2f}, from disk {max(disk):.2f} frames/s, "
           f"ratio {max(disk) / max(mem):.3f}")  # fmt: skip
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
