@@ -127,6 +127,43 @@ def test_kitti_pipeline_settings_give_the_same_files(capsys, tmp_path: Path, pip
         capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "c"), "--inflight", "0")
 
 
+def test_kitti_ctrl_c_stops_after_a_frame_and_resumes(capsys, tmp_path: Path) -> None:
+    """Ctrl-C during a run: exit 130, and what was written is consistent (a rerun resumes
+    exactly the frames whose result files are there and seeks only the rest)."""
+    import _thread
+    import threading
+
+    root = tmp_path / "kitti" / "training"
+    frames = [f"{k:06d}" for k in range(200)]
+    src = ["000001", "000002", "000004", "000008"]
+    for sub, ext in (("calib", "txt"), ("image_2", "png"), ("velodyne", "bin")):
+        (root / sub).mkdir(parents=True)
+        for k, fid in enumerate(frames):
+            (root / sub / f"{fid}.{ext}").symlink_to(AVOD / "training" / sub / f"{src[k % 4]}.{ext}")
+    items = list(fnp.detections.load(kitti_dets(src, tmp_path / "src.jsonl")))
+    by = {d.frame: d for d in items}
+    write_jsonl(tmp_path / "d.jsonl", [ImageDetections(fid, "image_2", by[src[k % 4]].boxes,
+                by[src[k % 4]].scores, by[src[k % 4]].labels, by[src[k % 4]].width, by[src[k % 4]].height)
+                for k, fid in enumerate(frames)])  # fmt: skip
+    out = tmp_path / "out"
+    argv = ["seek", str(tmp_path / "kitti"), "--dets", str(tmp_path / "d.jsonl"), "--out", str(out)]
+    timer = threading.Timer(0.15, _thread.interrupt_main)
+    timer.start()
+    try:
+        rc = cli.main(argv)
+        timer.join()  # an interrupt after the run ended lands here, not in later tests
+    except KeyboardInterrupt:
+        rc = 0
+    err = capsys.readouterr().err
+    if rc == 0:
+        pytest.skip("the run finished before the interrupt (a very fast machine)")
+    assert rc == 130 and "interrupted" in err
+    done = sorted(p.stem for p in out.glob("0*.txt"))
+    assert len(done) < len(frames)  # none yet if the interrupt came while reading the detections
+    m = seek(capsys, *argv[1:])
+    assert int(m["resumed"]) == len(done) and int(m["frames"]) == len(frames) - len(done)
+
+
 def test_kitti_min_score_classes_and_anchors(capsys, tmp_path: Path) -> None:
     dets = kitti_dets(["000008"], tmp_path / "d.jsonl", extra={"000008": ("stroller", [700, 160, 760, 230])})
     out = tmp_path / "o1"
