@@ -578,13 +578,13 @@ def _same(got: fnp.SeekResult, want: fnp.SeekResult) -> None:
 
 @pytest.mark.parametrize("preset", ["fixed", "reference"])
 def test_seek_job_equals_seek(cam, two_objects, preset):
-    from fnp.seeker import SeekJob, seek_start
+    from fnp.seeker import SeekJob
 
     points, rects, _ = two_objects
     cfg = getattr(SeekerConfig, preset)()
     kw = {"labels": ["Car", "Pedestrian"], "config": cfg}
     want = fnp.seek(points, rects, cam, **kw)
-    _same(seek_start(points, rects, cam, **kw).result(), want)
+    _same(SeekJob(points, rects, cam, **kw).start().result(), want)
     job = SeekJob(points, rects, cam, **kw)
     first = job.result()  # never started: searched here, synchronously
     assert job.result() is first
@@ -595,24 +595,24 @@ def test_seek_job_equals_seek(cam, two_objects, preset):
     for j in reversed(jobs):
         _same(j.result(), want)
     # no box left by the 2D filters: nothing runs on the pool, the points are still checked
-    none = seek_start(points, np.zeros((0, 4)), cam, labels=[], config=cfg).result()
+    none = SeekJob(points, np.zeros((0, 4)), cam, labels=[], config=cfg).start().result()
     assert len(none) == 0
     with pytest.raises(ValueError, match="points"):
-        seek_start(np.full((5, 4), np.nan, np.float32), np.zeros((0, 4)), cam, labels=[], config=cfg)
+        SeekJob(np.full((5, 4), np.nan, np.float32), np.zeros((0, 4)), cam, labels=[], config=cfg).start()
 
 
 def test_seek_job_keeps_its_points_alive_and_may_be_dropped(cam, two_objects):
     import gc
 
-    from fnp.seeker import seek_start
+    from fnp.seeker import SeekJob
 
     points, rects, _ = two_objects
     want = fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"])
-    job = seek_start(points.copy(), rects, cam, labels=["Car", "Pedestrian"])  # the only reference
+    job = SeekJob(points.copy(), rects, cam, labels=["Car", "Pedestrian"]).start()  # the only reference
     gc.collect()
     _same(job.result(), want)
     for _ in range(5):  # dropped unwaited: the drop waits for the pool thread reading the array
-        seek_start(points.copy(), rects, cam, labels=["Car", "Pedestrian"])
+        SeekJob(points.copy(), rects, cam, labels=["Car", "Pedestrian"]).start()
     gc.collect()
     _same(fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"]), want)
 
@@ -629,10 +629,10 @@ def test_seek_job_errors_and_panics():
 def test_seek_job_in_a_forked_child(cam, two_objects):
     import os
 
-    from fnp.seeker import seek_start
+    from fnp.seeker import SeekJob
 
     points, rects, _ = two_objects
-    job = seek_start(points, rects, cam, labels=["Car", "Pedestrian"])
+    job = SeekJob(points, rects, cam, labels=["Car", "Pedestrian"]).start()
     raw = job._job  # the _core.SeekJob
     pid = os.fork()
     if pid == 0:  # the child has no pool thread of the parent's: waiting is an error, not a hang

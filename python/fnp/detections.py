@@ -408,20 +408,35 @@ def clip_boxes(d: ImageDetections) -> tuple[int, int]:
 
     Returns ``(clipped, dropped)``: boxes changed by clipping, boxes removed.
     """
-    if len(d.boxes) == 0:
+    return _clip_all([d])
+
+
+def _clip_all(items: Sequence[ImageDetections]) -> tuple[int, int]:
+    """`clip_boxes` of every item, as one pass of array operations over all their boxes
+    (a detection file has one record per image, with a few boxes each); the counts
+    summed."""
+    counts = np.array([len(d.boxes) for d in items], np.int64)
+    if not counts.sum():
         return 0, 0
-    b = d.boxes
-    clipped = 0
-    if d.width is not None and d.height is not None:
-        lim = np.array([d.width, d.height, d.width, d.height], dtype=np.float64)
-        c = np.clip(b, 0.0, lim)
-        clipped = int(np.any(c != b, axis=1).sum())
-        b = c
-    keep = (b[:, 2] > b[:, 0]) & (b[:, 3] > b[:, 1])
-    d.boxes = b[keep]
-    if not keep.all():
-        d.scores = d.scores[keep]
-        d.labels = [lab for lab, k in zip(d.labels, keep.tolist(), strict=True) if k]
+    b = np.concatenate([d.boxes for d in items])
+    owner = np.repeat(np.arange(len(items)), counts)
+    # only images of known size are clipped
+    sized = np.array([d.width is not None and d.height is not None for d in items])[owner]
+    w = np.array([d.width or 0 for d in items], np.float64)[owner]
+    h = np.array([d.height or 0 for d in items], np.float64)[owner]
+    lim = np.where(sized[:, None], np.stack([w, h, w, h], axis=1), np.inf)
+    c = np.clip(b, np.where(sized[:, None], 0.0, -np.inf), lim)
+    clipped = int(np.any(c != b, axis=1).sum())
+    keep = (c[:, 2] > c[:, 0]) & (c[:, 3] > c[:, 1])
+    ends = np.cumsum(counts)[:-1]
+    for d, kb, kk in zip(items, np.split(c, ends), np.split(keep, ends), strict=True):
+        if not len(kk):
+            continue
+        if kk.all():
+            d.boxes = kb
+        else:
+            d.boxes, d.scores = kb[kk], d.scores[kk]
+            d.labels = [lab for lab, k in zip(d.labels, kk.tolist(), strict=True) if k]
     return clipped, int((~keep).sum())
 
 
@@ -500,43 +515,22 @@ def _parse_record(rec: Any, where: str, check: bool = True) -> ImageDetections:
 
 
 def _check_and_clip_all(items: Sequence[tuple[str, ImageDetections]]) -> tuple[int, int]:
-    """`_check_item` then `clip_boxes` of every ``(where, item)``, as one pass of array
-    operations over all boxes (a file has one record per image, with a few boxes each).
-    The first bad item, in file order, raises `_check_item`'s message. Returns
-    ``(clipped, dropped)`` summed."""
+    """`_check_item` of every ``(where, item)`` as one array pass over all boxes (the
+    first bad item, in file order, raises `_check_item`'s message), then `_clip_all`."""
     for where, d in items:  # sizes and labels: plain Python, cheap
         if (d.width is not None and d.width <= 0) or (d.height is not None and d.height <= 0) or (
             "" in d.labels
         ):
             _check_item(d, where)
     counts = np.array([len(d) for _, d in items], np.int64)
-    if not counts.sum():
-        return 0, 0
-    b = np.concatenate([d.boxes for _, d in items])
-    sc = np.concatenate([d.scores for _, d in items])
-    owner = np.repeat(np.arange(len(items)), counts)
-    bad = ~np.isfinite(b).all(axis=1) | (b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc)
-    if bad.any():
-        where, d = items[int(owner[int(np.argmax(bad))])]
-        _check_item(d, where)  # raises, naming the line and the field
-    # clip_boxes, for all at once: only images of known size are clipped
-    sized = np.array([d.width is not None and d.height is not None for _, d in items])[owner]
-    w = np.array([d.width or 0 for _, d in items], np.float64)[owner]
-    h = np.array([d.height or 0 for _, d in items], np.float64)[owner]
-    lim = np.where(sized[:, None], np.stack([w, h, w, h], axis=1), np.inf)
-    c = np.clip(b, np.where(sized[:, None], 0.0, -np.inf), lim)
-    clipped = int(np.any(c != b, axis=1).sum())
-    keep = (c[:, 2] > c[:, 0]) & (c[:, 3] > c[:, 1])
-    ends = np.cumsum(counts)
-    for (_, d), kb, kk in zip(items, np.split(c, ends[:-1]), np.split(keep, ends[:-1]), strict=True):
-        if not len(d):
-            continue
-        if kk.all():
-            d.boxes = kb
-        else:
-            d.boxes, d.scores = kb[kk], d.scores[kk]
-            d.labels = [lab for lab, k in zip(d.labels, kk.tolist(), strict=True) if k]
-    return clipped, int((~keep).sum())
+    if counts.sum():
+        b = np.concatenate([d.boxes for _, d in items])
+        sc = np.concatenate([d.scores for _, d in items])
+        bad = ~np.isfinite(b).all(axis=1) | (b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc)
+        if bad.any():
+            where, d = items[int(np.repeat(np.arange(len(items)), counts)[int(np.argmax(bad))])]
+            _check_item(d, where)  # raises, naming the line and the field
+    return _clip_all([d for _, d in items])
 
 
 def _is_num(x: Any) -> bool:

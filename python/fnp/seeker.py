@@ -40,7 +40,6 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -67,7 +66,6 @@ __all__ = [
     "prefilter_2d",
     "seek",
     "seek_frames",
-    "seek_start",
     "with_gt2d",
 ]
 
@@ -442,20 +440,6 @@ def seek(
     return SeekJob(points, boxes2d, calib, labels, scores, cameras, config).result()
 
 
-def seek_start(
-    points: ArrayLike,
-    boxes2d: ArrayLike,
-    calib: Calib | Sequence[Calib],
-    labels: Sequence[str | int] | NDArray[Any] | None = None,
-    scores: ArrayLike | None = None,
-    cameras: ArrayLike | None = None,
-    config: SeekerConfig | None = None,
-) -> SeekJob:
-    """`seek`, started on the Rust core's thread pool: ``SeekJob(...).start()``.
-    Returns at once; ``result()`` waits for the `SeekResult`."""
-    return SeekJob(points, boxes2d, calib, labels, scores, cameras, config).start()
-
-
 class SeekJob:
     """One frame's `seek` in steps, so that a caller can overlap it with file I/O.
 
@@ -511,7 +495,7 @@ class SeekJob:
             if len(self.run):
                 self._job = _core.seek_start(*self._core_args())
             else:
-                _core.points_in_boxes(self.points, np.zeros((0, 7), np.float32))  # validates points
+                self._check_points()
         return self
 
     def result(self) -> SeekResult:
@@ -523,10 +507,15 @@ class SeekJob:
             elif len(self.run):
                 out = _core.seek(*self._core_args())
             else:
-                _core.points_in_boxes(self.points, np.zeros((0, 7), np.float32))  # validates points
+                self._check_points()
                 out = None
             self._result = self._finish(out)
         return self._result
+
+    def _check_points(self) -> None:
+        """With no box left to seek, the points are checked all the same (as the core
+        checks them in a search): one kernel call on no boxes."""
+        _core.points_in_boxes(self.points, np.zeros((0, 7), np.float32))
 
     def _core_args(self) -> tuple[Any, ...]:
         run, cfg = self.run, self.cfg
@@ -617,17 +606,16 @@ def seek_frames(
     core's one thread pool (`SeekJob`): the serial steps of one frame (the 2D
     filters, the last boxes of its search) overlap the parallel ones of the
     next. Results come back in input order and equal `seek`'s."""
+    from fnp.data.prefetch import overlapped
+
     cfg = config if config is not None else SeekerConfig.fixed()
     if workers < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
-    running: deque[SeekJob] = deque()
+    kws = ({("boxes2d" if k == "dets" else k): v for k, v in f.items()} for f in frames)
     out: list[SeekResult] = []
-    for f in frames:
-        kw = {("boxes2d" if k == "dets" else k): v for k, v in f.items()}
-        if len(running) == workers:
-            out.append(running.popleft().result())
-        running.append(SeekJob(config=cfg, **kw).start())
-    out.extend(job.result() for job in running)
+    for _ in overlapped(kws, lambda kw: kw, lambda _, kw: SeekJob(config=cfg, **kw).start(),
+                        lambda _, kw, res: out.append(res), inflight=workers):  # fmt: skip
+        pass
     return out
 
 
