@@ -568,6 +568,9 @@ def _check_against_scalar(rng, n_frames, need_all=True):
                 np.testing.assert_allclose(res.precision[ci, mi, diff], p, atol=1e-12)
                 np.testing.assert_allclose(res.recall[ci, mi, diff], r, atol=1e-12)
                 if met == "bbox":
+                    if res.aos is None:  # no detection at all: AOS is not computed
+                        assert sum(len(d.scores) for d in dets) == 0
+                        continue
                     np.testing.assert_allclose(res.aos[ci, diff], a, atol=1e-12)
     if need_all:
         assert (seen > 0).all()  # TPs, FPs and FNs all occurred

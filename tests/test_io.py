@@ -242,6 +242,36 @@ def test_temporary_name_fields():
     assert host == HOST and int(pid) == os.getpid() and len(tag) == 8
 
 
+def test_temporary_names_are_unique_and_a_forked_child_gets_its_own():
+    names = {temporary_name(Path("/x/out.json")) for _ in range(1000)}
+    assert len(names) == 1000
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: its pid and tags, never its parent's
+        try:
+            os.write(w, temporary_name(Path("/x/out.json")).name.encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    child_name = os.read(r, 4096).decode()
+    os.close(r)
+    os.waitpid(pid, 0)
+    assert child_name.split(".")[-3] == str(pid) and Path("/x") / child_name not in names
+
+
+def test_a_taken_temporary_name_is_skipped(tmp_path, monkeypatch):
+    """A temporary left under this pid (a reused pid, or a live writer of ours) is
+    neither overwritten nor removed: the next tag is used."""
+    import itertools
+
+    monkeypatch.setattr(fio, "_TAGS", itertools.count(7))
+    taken = tmp_path / f".t.txt.{HOST[:40]}.{os.getpid()}.00000007.fnp-tmp"
+    taken.write_bytes(b"someone else's")
+    atomic_write_text(tmp_path / "t.txt", "mine", durable=False)
+    assert (tmp_path / "t.txt").read_text() == "mine" and taken.read_bytes() == b"someone else's"
+    assert _names(tmp_path) == sorted([taken.name, "t.txt"])
+
+
 _WRITER = """
 import sys, time
 from fnp.io import atomic_writer

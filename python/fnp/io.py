@@ -18,7 +18,8 @@ matter:
 * an existing target that is not a regular file (``/dev/null``, a FIFO, a
   terminal) is written in place: there is nothing to replace atomically, and
   replacing a device node with a file would be wrong;
-* temporaries are named ``.<name>.<host>.<pid>.<random>.fnp-tmp``. Before each
+* temporaries are named ``.<name>.<host>.<pid>.<tag>.fnp-tmp`` (``tag``: 8 hex
+  digits of a per-process counter from a random start). Before each
   write, those of the same target left by a process of this host that no
   longer runs (killed, or a zombie) are removed, so repeated crashes do not
   fill the disk (the folder's listing is cached per process and refreshed once it
@@ -46,6 +47,7 @@ import contextlib
 import errno
 import hashlib
 import io
+import itertools
 import os
 import re
 import secrets
@@ -77,32 +79,51 @@ FOREIGN_STALE_S = 24 * 3600.0
 
 
 def _host() -> str:
-    # Dots separate the name's fields, so the host part must not contain any.
-    name = socket.gethostname()
-    cached = _HOST.get(name)
-    if cached is None:
-        cached = _HOST[name] = re.sub(r"[^A-Za-z0-9_-]", "-", name) or "host"
-    return cached
+    # Dots separate the name's fields, so the host part must not contain any. Looked up
+    # once per process: a syscall per write is measurable in ``fnp seek``.
+    global _HOST
+    if _HOST is None:
+        _HOST = re.sub(r"[^A-Za-z0-9_-]", "-", socket.gethostname()) or "host"
+    return _HOST
 
 
-_HOST: dict[str, str] = {}
+_HOST: str | None = None
+# this process's pid and the counter behind its temporaries' tags, renewed in a forked
+# child (a child must not reuse its parent's names)
+_PID = os.getpid()
+_TAGS = itertools.count(secrets.randbits(32))
 
 
-def _prefix(target: Path) -> str:
-    """``.<name>.`` of the temporaries of ``target``. A name too long to take the
-    extra fields (file names are at most 255 bytes) is shortened and tagged with a
-    hash of the full name, so that it stays unique to this target."""
-    name = target.name
+def _after_fork() -> None:
+    global _PID, _TAGS
+    _PID, _TAGS = os.getpid(), itertools.count(secrets.randbits(32))
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork)
+
+
+def _prefix(name: str) -> str:
+    """``.<name>.`` of the temporaries of a target named ``name``. A name too long to
+    take the extra fields (file names are at most 255 bytes) is shortened and tagged
+    with a hash of the full name, so that it stays unique to this target."""
     if len(os.fsencode(name)) > 160:
         digest = hashlib.sha1(os.fsencode(name)).hexdigest()[:12]
         name = name[:40] + "~" + digest  # <= 160 bytes of UTF-8 + 13
     return f".{name}."
 
 
+def _temporary(target: str) -> str:
+    """`temporary_name` on strings: the tag is a per-process counter (from a random
+    start), so no two temporaries of this process share a name."""
+    folder, name = os.path.split(target)
+    tag = f"{_host()[:40]}.{_PID}.{next(_TAGS) & 0xFFFFFFFF:08x}"
+    return os.path.join(folder, f"{_prefix(name)}{tag}{_SUFFIX}")
+
+
 def temporary_name(target: Path) -> Path:
     """A fresh temporary path next to ``target`` (``.<name>.<host>.<pid>.<hex>.fnp-tmp``)."""
-    tag = f"{_host()[:40]}.{os.getpid()}.{secrets.token_hex(4)}"
-    return target.with_name(f"{_prefix(target)}{tag}{_SUFFIX}")
+    return Path(_temporary(os.fspath(target)))
 
 
 def _pid_alive(pid: int) -> bool:
@@ -133,7 +154,7 @@ _LISTINGS: dict[str, tuple[float, float, dict[str, list[tuple[str, str, int]]]]]
 _LISTINGS_LOCK = threading.Lock()
 
 
-def _list_temporaries(folder: Path) -> dict[str, list[tuple[str, str, int]]]:
+def _list_temporaries(folder: str) -> dict[str, list[tuple[str, str, int]]]:
     """{temporary prefix ``.<name>.``: [(path, host, pid)]} of the fnp temporaries in ``folder``."""
     found: dict[str, list[tuple[str, str, int]]] = {}
     try:
@@ -152,18 +173,20 @@ def _list_temporaries(folder: Path) -> dict[str, list[tuple[str, str, int]]]:
     return found
 
 
-def _clean_stale(target: Path) -> None:
+def _clean_stale(target: str) -> None:
     """Remove the temporaries of ``target`` whose writer is gone (see module docstring)."""
-    key = os.path.abspath(target.parent)
+    folder, name = os.path.split(os.path.abspath(target))
     now = time.monotonic()
     with _LISTINGS_LOCK:
-        listed = _LISTINGS.get(key)
+        listed = _LISTINGS.get(folder)
         if listed is None or now - listed[0] > _RELIST_FACTOR * listed[1]:
-            found = _list_temporaries(target.parent)
+            found = _list_temporaries(folder)
             listed = (time.monotonic(), time.monotonic() - now, found)
-            _LISTINGS[key] = listed
-        mine = listed[2].pop(_prefix(target), [])
-    host, me = _host()[:40], os.getpid()
+            _LISTINGS[folder] = listed
+        mine = listed[2].pop(_prefix(name), None)
+    if not mine:
+        return
+    host, me = _host()[:40], _PID
     for path, tmp_host, pid in mine:
         if tmp_host == host:
             stale = pid != me and not _pid_alive(pid)
@@ -177,18 +200,17 @@ def _clean_stale(target: Path) -> None:
                 os.unlink(path)
 
 
-def _resolve(path: str | os.PathLike[str]) -> Path:
+def _resolve(path: str) -> str:
     """The file a write to ``path`` lands in: symlinks followed, loops an OSError."""
-    p = Path(path)
-    if not p.is_symlink():
-        return p
+    if not os.path.islink(path):
+        return path
     try:
-        return Path(os.path.realpath(p, strict=False))
+        return os.path.realpath(path, strict=False)
     except (OSError, RuntimeError) as e:  # pragma: no cover - realpath(strict=False) rarely raises
-        raise OSError(errno.ELOOP, "cannot resolve the symlink", str(p)) from e
+        raise OSError(errno.ELOOP, "cannot resolve the symlink", path) from e
 
 
-def _named(e: OSError, target: Path) -> OSError:
+def _named(e: OSError, target: str | Path) -> OSError:
     """``e`` with ``target`` as its filename (same class via errno).
 
     Errors that already name a file (the temporary, or a file the caller's own
@@ -233,7 +255,7 @@ class _FdWriter(io.RawIOBase):
         return self._fd
 
 
-def _fsync_dir(directory: Path) -> None:
+def _fsync_dir(directory: str) -> None:
     """fsync a folder so a rename in it is durable (POSIX; best effort elsewhere)."""
     try:
         fd = os.open(directory, os.O_RDONLY)
@@ -247,24 +269,25 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
-def _target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result | None]:
+def _target(path: str | os.PathLike[str]) -> tuple[str, os.stat_result | None]:
     """(`_resolve` d path, its `_existing` stat), with one ``lstat`` for a path that is
     not a symlink (the common case; this runs once per file written)."""
+    p = os.fspath(path)
     try:
-        st = os.lstat(path)
+        st = os.lstat(p)
     except FileNotFoundError:
-        return Path(path), None
+        return p, None
     except OSError as e:
-        raise _named(e, Path(path)) from e
+        raise _named(e, p) from e
     if not stat.S_ISLNK(st.st_mode):
-        return Path(path), st
-    target = _resolve(path)
+        return p, st
+    target = _resolve(p)
     return target, _existing(target)
 
 
-def _existing(target: Path) -> os.stat_result | None:
+def _existing(target: str) -> os.stat_result | None:
     try:
-        return target.stat()
+        return os.stat(target)
     except FileNotFoundError:
         return None
     except OSError as e:  # a symlink loop, a path through a file (ENOTDIR), ...
@@ -302,37 +325,44 @@ def _load_syncfs() -> Any:
 _syncfs = _load_syncfs() if os.name == "posix" and hasattr(os, "sync") else None
 
 
-def _writable_target(path: str | os.PathLike[str]) -> tuple[Path, os.stat_result | None]:
+def _writable_target(path: str | os.PathLike[str]) -> tuple[str, os.stat_result | None]:
     """`_target`, refusing a folder and a read-only file as ``open(path, "w")`` would."""
     target, st = _target(path)
     if st is not None and stat.S_ISDIR(st.st_mode):
-        raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there",
-                                str(target))  # fmt: skip
+        raise IsADirectoryError(errno.EISDIR, "is a directory, cannot write a file there", target)
     if st is not None and stat.S_ISREG(st.st_mode) and not os.access(target, os.W_OK):
         # open(path, "w") would refuse a read-only file; replacing it would not
-        raise PermissionError(errno.EACCES, "the file is read-only, not replacing it", str(target))
+        raise PermissionError(errno.EACCES, "the file is read-only, not replacing it", target)
     return target, st
 
 
+def _create_temporary(target: str, mode: int) -> tuple[str, int]:
+    """(path, fd) of a new temporary of ``target``; a name left by an earlier process
+    that had this pid is skipped."""
+    for _ in range(100):
+        tmp = _temporary(target)
+        try:
+            return tmp, os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
+        except FileExistsError:
+            continue
+        except OSError as e:
+            # name the target and its folder, not the temporary the user never asked for
+            raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
+                                   f"{os.path.dirname(target) or '.'})", target) from e  # fmt: skip
+    raise FileExistsError(errno.EEXIST, "no free temporary name", target)
+
+
 @contextlib.contextmanager
-def _replacing(target: Path, st: os.stat_result | None, durable: bool) -> Iterator[int]:
+def _replacing(target: str, st: os.stat_result | None, durable: bool) -> Iterator[int]:
     """The file descriptor of a fresh temporary next to ``target`` (a regular file or
     none; ``st`` its stat); on a normal exit the temporary gets the old file's owner
     and mode, is fsynced (``durable``) and renamed over ``target``, and the folder is
     fsynced; on an exception it is removed."""
     _clean_stale(target)
-    tmp = temporary_name(target)
-    fd = -1
+    # Create with at most the final bits: the old file's mode, or 0666 (which the
+    # kernel narrows by the umask, the mode `open` would give a new file).
+    tmp, fd = _create_temporary(target, 0o666 if st is None else stat.S_IMODE(st.st_mode) & 0o666)
     try:
-        # Create with at most the final bits: the old file's mode, or 0666 (which
-        # the kernel narrows by the umask, the mode `open` would give a new file).
-        try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL,
-                         0o666 if st is None else stat.S_IMODE(st.st_mode) & 0o666)  # fmt: skip
-        except OSError as e:
-            # name the target and its folder, not the temporary the user never asked for
-            raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
-                                   f"{target.parent})", str(target)) from e  # fmt: skip
         yield fd
         if st is not None:
             if (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
@@ -355,7 +385,7 @@ def _replacing(target: Path, st: os.stat_result | None, durable: bool) -> Iterat
             raise _named(e, target) from e
         raise
     if durable:
-        _fsync_dir(target.parent)
+        _fsync_dir(os.path.dirname(target) or ".")
 
 
 @contextlib.contextmanager
@@ -408,12 +438,12 @@ def atomic_write_bytes(
     if st is not None and not stat.S_ISREG(st.st_mode):
         with atomic_writer(path, durable) as f:  # a device or a FIFO: in place
             f.write(data)
-        return target
+        return Path(target)
     with _replacing(target, st, durable) as fd:
         view = memoryview(data).cast("B")
         while view:
             view = view[os.write(fd, view) :]
-    return target
+    return Path(target)
 
 
 def atomic_write_text(

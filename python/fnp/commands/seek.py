@@ -67,6 +67,7 @@ import argparse
 import hashlib
 import json
 import math
+import os
 import sys
 import time
 import warnings
@@ -91,7 +92,7 @@ SCORES_FILE = "scores.jsonl"
 WRITERS = 8
 
 
-def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
+def _write_kitti_frame(side_f: Any, out: str, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
     """Write one frame: its side line first, its result file last. The result file is
     written atomically but not fsynced (the run syncs the file system once at its
     end); a resumed run counts a frame done only when its result file has as many
@@ -116,7 +117,7 @@ def _write_kitti_frame(side_f: Any, out: Path, fid: str, res: Any, kitti_calib: 
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
     side_f.flush()
-    write_label_file(out / f"{fid}.txt", lines, durable=False)
+    write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
 
 
 def _kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
@@ -581,18 +582,19 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     def prepare(fid: str) -> tuple[Any, Any]:
         # read the frame and check its seek: done while the previous frame is sought
         # (on the read-ahead thread, or between two searches with --prefetch 0)
-        fr = kitti.load_frame(root, fid, labels=with_labels, mmap=True)  # read once, by the core
+        fr = kitti.load_frame(split, fid, labels=with_labels, mmap=True)  # read once, by the core
         sel = boxes(fid, fr)
         job = make_job(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
                        scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
         return fr, job
 
     ranked = dets is not None
+    out_str = os.fspath(out)
     with scores_file.open("a", encoding="utf-8") as side_f:
 
         def finish(fid: str, loaded: tuple[Any, Any], res: Any) -> None:
             tally.add(res.valid.tolist(), res.reason)
-            _write_kitti_frame(side_f, out, fid, res, loaded[0].kitti_calib, ranked)
+            _write_kitti_frame(side_f, out_str, fid, res, loaded[0].kitti_calib, ranked)
 
         jobs = overlapped(todo, prepare, lambda _, loaded: loaded[1].start(), finish, args.prefetch,
                           args.inflight)  # fmt: skip

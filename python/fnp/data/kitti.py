@@ -88,12 +88,33 @@ def read_velodyne(path: StrPath, num_features: int = 4, mmap: bool = False) -> N
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
+def _read_head(path: str, size: int) -> bytes:
+    """Up to ``size`` bytes from the start of ``path``, in three syscalls (``open`` adds
+    four more: fstat, ioctl, lseek...; this runs for every frame of a dataset)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        return os.read(fd, size)
+    finally:
+        os.close(fd)
+
+
+def _read_all(path: str) -> bytes:
+    """The whole (small) file at ``path`` with ``os`` calls, not ``open`` (see `_read_head`)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        parts = []
+        while chunk := os.read(fd, 1 << 16):
+            parts.append(chunk)
+        return b"".join(parts)
+    finally:
+        os.close(fd)
+
+
 def image_size(png_path: StrPath) -> tuple[int, int]:
     """``(width, height)`` in pixels from a PNG's IHDR chunk (reads 24 bytes, no decode)."""
     p = os.fspath(png_path)
     try:
-        with open(p, "rb") as f:
-            head = f.read(24)
+        head = _read_head(p, 24)
     except (FileNotFoundError, IsADirectoryError):
         raise FileNotFoundError(f"image not found: {p}") from None
     if len(head) < 24 or head[:8] != _PNG_SIGNATURE or head[12:16] != b"IHDR":
@@ -448,10 +469,16 @@ def write_label_file(path: StrPath, lines: Sequence[str], durable: bool = True) 
     """Write lines from `format_label_lines` to ``path`` (one per line; parent created),
     atomically (`fnp.io.atomic_write_text`; ``durable=False`` skips its fsyncs): a
     crash leaves the old file or the new one."""
-    parent = os.path.dirname(os.fspath(path))
-    if parent and not os.path.isdir(parent):
+    text = "".join(line + "\n" for line in lines)
+    try:
+        atomic_write_text(path, text, durable=durable)
+    except FileNotFoundError:
+        # the parent is looked for only when missing: this runs once per frame
+        parent = os.path.dirname(os.fspath(path))
+        if not parent or os.path.isdir(parent):
+            raise
         os.makedirs(parent, exist_ok=True)
-    atomic_write_text(path, "".join(line + "\n" for line in lines), durable=durable)
+        atomic_write_text(path, text, durable=durable)
 
 
 def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:
@@ -588,8 +615,7 @@ _CALIB_CACHE_MAX = 64
 
 def _calib_pair(path: str, width: int, height: int) -> tuple[KittiCalib, Calib]:
     try:
-        with open(path, "rb") as f:
-            key = (f.read(), width, height)
+        key = (_read_all(path), width, height)
     except (FileNotFoundError, IsADirectoryError):
         raise FileNotFoundError(f"KITTI calib file not found: {path}") from None
     hit = _CALIB_CACHE.get(key)
