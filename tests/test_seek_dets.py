@@ -112,7 +112,8 @@ def test_kitti_coco_detections_equal_jsonl(capsys, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("pipeline", [("--inflight", "1", "--prefetch", "0"),
-                                      ("--inflight", "3", "--prefetch", "1")])  # fmt: skip
+                                      ("--inflight", "3", "--prefetch", "1"),
+                                      ("--prefetch", "4")])  # fmt: skip
 def test_kitti_pipeline_settings_give_the_same_files(capsys, tmp_path: Path, pipeline) -> None:
     """Searches in flight and read-ahead change when work happens, never the result:
     every result file and side record is byte-identical to the default run's."""

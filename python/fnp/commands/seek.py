@@ -41,9 +41,10 @@ Outputs (``OUT``, every file written atomically):
        "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
        "sweeps": int}
 
-Scale: the info file is read once; frames are read and checked ahead on a thread
-(``--prefetch``) and sought on the Rust pool, two at a time (``--inflight``),
-while the main thread writes the finished ones; a progress bar shows frames/s.
+Scale: the info file is read once; frames are read and checked ahead (on the main
+thread for KITTI, on a thread for nuScenes: ``--prefetch``) and sought on the Rust
+pool, two at a time (``--inflight``), while the main thread writes the finished
+ones; a progress bar shows frames/s.
 KITTI result files are not fsynced one by one: the file system is synced once
 at the end. An interrupted run resumes: frames whose result is complete are not
 sought again (a KITTI result file must have as many lines as its record in
@@ -228,9 +229,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "instead of stopping with an error")  # fmt: skip
     p.add_argument("--overwrite", action="store_true",
                    help="seek every frame again (default: resume, keeping the frames already written)")
-    p.add_argument("--prefetch", type=int, default=4, metavar="N",
-                   help="frames read ahead on a thread while seeking (default 4; 0 = read on the "
-                        "main thread between two searches)")  # fmt: skip
+    p.add_argument("--prefetch", type=int, default=None, metavar="N",
+                   help="frames read ahead on a thread while seeking (0 = read on the main thread "
+                        "while the pool seeks; default: 0 for KITTI, whose small reads cost less "
+                        "than a second Python thread's GIL hand-offs, 4 for nuScenes)")  # fmt: skip
     p.add_argument("--inflight", type=int, default=2, metavar="N",
                    help="frames sought at once on the Rust pool (default 2: the serial steps of one "
                         "overlap the parallel ones of the next; 1 = one after another)")  # fmt: skip
@@ -777,6 +779,8 @@ def run(args: argparse.Namespace) -> int:
     if args.coco_index and not args.dets:
         print("fnp seek: error: --coco-index needs --dets", file=sys.stderr)
         return 2
+    if args.prefetch is None:
+        args.prefetch = 0 if args.kitti_dir is not None else 4
     if args.prefetch < 0:
         raise ValueError(f"--prefetch: expected N >= 0, got {args.prefetch}")
     if args.inflight < 1:

@@ -219,11 +219,10 @@ def boxes_to_kitti_camera(boxes: ArrayLike, calib: KittiCalib | StrPath) -> NDAr
     c = _as_kitti_calib(calib)
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     m = c.lidar_to_rect
-    bottom = b[:, :3].copy()
-    bottom[:, 2] -= b[:, 5] / 2
     out = np.empty((len(b), 7))
-    out[:, :3] = b[:, [5, 4, 3]]  # h, w, l
-    out[:, 3:6] = bottom @ m[:3, :3].T + m[:3, 3]
+    out[:, :3] = b[:, 5:2:-1]  # h, w, l
+    # bottom centre: the gravity centre lowered by h / 2 along LiDAR z
+    out[:, 3:6] = b[:, :3] @ m[:3, :3].T + (m[:3, 3] - np.outer(b[:, 5] / 2, m[:3, 2]))
     out[:, 6] = _wrap_angle(-b[:, 6] - np.pi / 2)
     return out
 
@@ -561,9 +560,12 @@ class KittiFrame:
 def split_dir(root: StrPath) -> Path:
     """The folder holding ``calib/``, ``label_2/``...: ``root/training`` when ``root`` has
     a ``training/`` folder and no ``calib/``, else ``root``."""
-    r = os.fspath(root)
+    return Path(_split_dir(os.fspath(root)))
+
+
+def _split_dir(r: str) -> str:
     training = os.path.join(r, "training")
-    return Path(training if os.path.isdir(training) and not os.path.isdir(os.path.join(r, "calib")) else r)
+    return training if os.path.isdir(training) and not os.path.isdir(os.path.join(r, "calib")) else r
 
 
 def read_image_sets(root: StrPath, split: str) -> list[str]:
@@ -650,7 +652,7 @@ def load_frame(
     path tried.
     """
     # strings and one open per file, not pathlib and is_file(): this runs per frame
-    split = os.fspath(split_dir(root))
+    split = _split_dir(os.fspath(root))
     fid = _frame_id(frame_id)
     tried, velo, points = [], None, None
     for d in velodyne_dirs:

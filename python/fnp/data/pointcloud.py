@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 __all__ = ["read_points_bin"]
 
 FLOAT_BYTES = 4
+_WILLNEED = getattr(_mmap, "MADV_WILLNEED", None)
 
 
 def read_points_bin(
@@ -35,7 +36,9 @@ def read_points_bin(
         what: how the file is named in errors (``"KITTI point cloud"``).
         mmap: map the file instead of reading it: a read-only array over the page
             cache, with no copy and no fresh memory to fault in (``fnp seek`` reads
-            each scan once, in the Rust core). The file must not be truncated
+            each scan once, in the Rust core); the kernel is asked to read the
+            file ahead (``MADV_WILLNEED``) so that a scan not yet cached arrives
+            while earlier frames are sought. The file must not be truncated
             while the array is alive (the process would get SIGBUS), as with
             any memory map, and each mapped array holds one file descriptor
             until it is freed (Python's ``mmap`` keeps a duplicate): map the
@@ -70,6 +73,10 @@ def read_points_bin(
             )
         if mmap and size:
             m = _mmap.mmap(fd, size, access=_mmap.ACCESS_READ)
+            if _WILLNEED is not None:
+                # start reading a file not in the page cache now, in the background: the
+                # pages are touched later, by the search, which should not wait for the disk
+                m.madvise(_WILLNEED)
             raw = np.frombuffer(m, dtype="<f4")
         else:
             with os.fdopen(os.dup(fd), "rb") as f:
