@@ -52,7 +52,9 @@ def steps() -> list[tuple[str, SeekerConfig]]:
     out.append(("+ 70 m range (fixed without free space)", c))
     c = replace(c, free_space_weight=f.free_space_weight, free_space_core=f.free_space_core,
                 free_space_quantile=f.free_space_quantile)
-    out.append(("+ free-space re-ranking (= fixed)", c))
+    out.append(("+ free-space re-ranking", c))
+    c = replace(c, ground_plane=f.ground_plane)
+    out.append(("+ ground capped by the sweep's plane (= fixed)", c))
     assert c == f, "the cumulative steps must end at the fixed preset"
     out.append(("fixed + refine", replace(f, refine=True)))
     return out

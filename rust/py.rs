@@ -638,7 +638,7 @@ fn nms_2d<'py>(
 struct SeekParams(Params);
 
 /// The knobs, in `SeekerConfig`'s order.
-const PARAM_FIELDS: [&str; 20] = [
+const PARAM_FIELDS: [&str; 21] = [
     "depth_steps",
     "scales",
     "headings",
@@ -655,6 +655,7 @@ const PARAM_FIELDS: [&str; 20] = [
     "near_plane",
     "height_mode",
     "ground_clearance",
+    "ground_plane",
     "refine",
     "free_space_weight",
     "free_space_core",
@@ -741,6 +742,7 @@ fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
         "near_plane" => p.near_plane = knob_f64(v, name)?,
         "height_mode" => p.height_mode = HeightMode::parse(&knob_str(v, name)?)?,
         "ground_clearance" => p.ground_clearance = knob_f64(v, name)?,
+        "ground_plane" => p.ground_plane = knob_bool(v, name)?,
         "refine" => p.refine = knob_bool(v, name)?,
         "free_space_weight" => p.free_space_weight = knob_f64(v, name)?,
         "free_space_core" => p.free_space_core = knob_f64(v, name)?,
@@ -844,6 +846,10 @@ impl SeekParams {
         self.0.ground_clearance
     }
     #[getter]
+    fn ground_plane(&self) -> bool {
+        self.0.ground_plane
+    }
+    #[getter]
     fn refine(&self) -> bool {
         self.0.refine
     }
@@ -866,7 +872,7 @@ impl SeekParams {
             "SeekParams(depth_steps={}, scales={:?}, headings={:?}, depth_quantiles={:?}, \
              depth_range={:?}, max_range={:?}, min_iou={:?}, density_weight={:?}, iou_weight={:?}, \
              clamp_to_points={}, inside_margin={:?}, front_temperature={:?}, projection={:?}, \
-             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, refine={}, \
+             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, ground_plane={}, refine={}, \
              free_space_weight={:?}, free_space_core={:?}, free_space_quantile={:?})",
             p.depth_steps,
             p.scales,
@@ -884,6 +890,7 @@ impl SeekParams {
             p.near_plane,
             p.height_mode.name(),
             p.ground_clearance,
+            if p.ground_plane { "True" } else { "False" },
             if p.refine { "True" } else { "False" },
             p.free_space_weight,
             p.free_space_core,

@@ -124,6 +124,7 @@ class SeekParams:
         near_plane: float = ...,
         height_mode: str = ...,
         ground_clearance: float = ...,
+        ground_plane: bool = ...,
         refine: bool = ...,
         free_space_weight: float = ...,
         free_space_core: float = ...,
@@ -161,6 +162,8 @@ class SeekParams:
     def height_mode(self) -> str: ...
     @property
     def ground_clearance(self) -> float: ...
+    @property
+    def ground_plane(self) -> bool: ...
     @property
     def refine(self) -> bool: ...
     @property

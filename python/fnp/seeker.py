@@ -122,6 +122,10 @@ class SeekerConfig:
             ``ground_clearance`` (m) above it (road returns) left out of the
             depth window and the density.
         ground_clearance: see ``height_mode``, metres.
+        ground_plane: in ground mode, the local ground is at most 0.3 m above
+            a plane fitted to the whole sweep's lowest returns: under sparse
+            beams a far object's window may hold none of the road, and its
+            own returns would read as the ground (rust/seek/ground.rs).
         refine: fit the chosen box to its object points (L-shape heading,
             sensor-facing sides on the points, height from the points); see
             ``refine`` in rust/seek/refine.rs.
@@ -167,6 +171,7 @@ class SeekerConfig:
     near_plane: float = _DEFAULTS.near_plane
     height_mode: Literal["frustum", "ground"] = _DEFAULTS.height_mode  # type: ignore[assignment]
     ground_clearance: float = _DEFAULTS.ground_clearance
+    ground_plane: bool = _DEFAULTS.ground_plane
     refine: bool = _DEFAULTS.refine
     free_space_weight: float = _DEFAULTS.free_space_weight
     free_space_core: float = _DEFAULTS.free_space_core
@@ -214,6 +219,7 @@ class SeekerConfig:
             min_score=0.45,
             projection="clamp",
             height_mode="frustum",
+            ground_plane=False,
             refine=False,
             free_space_weight=0.0,
         )

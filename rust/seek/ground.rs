@@ -1,6 +1,7 @@
 //! The ground under the seeker's candidates: the lowest LiDAR return per
 //! 0.5 m bird's-eye-view cell, and the local ground height read off it (a low
-//! quantile of the cells around a point).
+//! quantile of the cells around a point), capped by a plane fitted to the
+//! low cells of the whole sweep.
 
 use ndarray::ArrayView2;
 use rayon::prelude::*;
@@ -39,6 +40,8 @@ pub struct GroundGrid {
     nx: usize,
     ny: usize,
     zmin: Vec<f32>,
+    /// `z = a x + b y + c` fitted to the sweep's ground cells (`fit_plane`)
+    plane: Option<[f64; 3]>,
 }
 
 impl GroundGrid {
@@ -51,9 +54,25 @@ impl GroundGrid {
     const WHOLE: usize = 1 << 18;
     /// Cells of all per-thread grids of a build together (at least one grid).
     pub const BUILD_BUDGET: usize = 1 << 22;
+    /// How far (m) the local ground may rise above the sweep's plane: a curb, a
+    /// gentle slope and the plane's own error. A local estimate higher than that
+    /// read the object's own returns, not the road (far objects under sparse
+    /// beams), and the plane is used instead.
+    pub const PLANE_MARGIN: f64 = 0.3;
+    /// Fewest ground cells for a plane (a 5 m x 5 m patch of road).
+    const MIN_PLANE_CELLS: usize = 100;
 
     pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
-        Self::build(points, half_extent, None)
+        Self::with_plane(points, half_extent, true)
+    }
+
+    /// `new`, with or without the sweep's plane (`Params::ground_plane`).
+    pub fn with_plane(points: &ArrayView2<f32>, half_extent: f64, plane: bool) -> Self {
+        let mut g = Self::build(points, half_extent, None);
+        if plane {
+            g.plane = g.fit_plane();
+        }
+        g
     }
 
     /// `new`, with the window of stored cells forced on (`Some(true)`) or off
@@ -71,6 +90,7 @@ impl GroundGrid {
             nx: n,
             ny: n,
             zmin: Vec::new(),
+            plane: None,
         };
         if window.unwrap_or(n * n > Self::WHOLE) {
             (g.i0, g.j0, g.nx, g.ny) = g.window_of(points);
@@ -115,6 +135,39 @@ impl GroundGrid {
         }
         g.zmin = zmin;
         g
+    }
+
+    /// The ground plane of the sweep: least squares on the low cells (about the
+    /// 30 % with the lowest minimum return), then three times on the cells within
+    /// 0.25 m of the last plane. None with fewer than
+    /// [`MIN_PLANE_CELLS`](Self::MIN_PLANE_CELLS) cells to fit.
+    fn fit_plane(&self) -> Option<[f64; 3]> {
+        let mut cells: Vec<[f64; 3]> = Vec::new();
+        for (k, &z) in self.zmin.iter().enumerate() {
+            if z.is_finite() {
+                let (i, j) = (self.i0 + k % self.nx, self.j0 + k / self.nx);
+                let x = self.x0 + (i as f64 + 0.5) * Self::CELL;
+                let y = self.y0 + (j as f64 + 0.5) * Self::CELL;
+                cells.push([x, y, z as f64]);
+            }
+        }
+        if cells.len() < Self::MIN_PLANE_CELLS {
+            return None;
+        }
+        // the starting set needs only a rough 30 % quantile: from at most ~4096 cells
+        let stride = cells.len() / 4096 + 1;
+        let mut zs: Vec<f64> = cells.iter().step_by(stride).map(|c| c[2]).collect();
+        let low = quantile(&mut zs, 0.3);
+        let (mut plane, _) = lstsq_plane(&cells, |c| c[2] <= low)?;
+        for _ in 0..3 {
+            let p = plane;
+            let near = |c: &[f64; 3]| (c[2] - (p[0] * c[0] + p[1] * c[1] + p[2])).abs() < 0.25;
+            match lstsq_plane(&cells, near) {
+                Some((q, n)) if n >= Self::MIN_PLANE_CELLS => plane = q,
+                _ => break,
+            }
+        }
+        Some(plane)
     }
 
     /// The cells `(i0, j0, nx, ny)` between the points' lowest and highest
@@ -194,7 +247,10 @@ impl GroundGrid {
     /// Ground height near (x, y): the 20 % quantile of the lowest return of
     /// the cells within `radius`. Cells under an object hold its lowest
     /// visible point, cells around it the road, so a low quantile finds the
-    /// road without trusting a single noisy return. None with < 4 cells seen.
+    /// road without trusting a single noisy return. None with < 4 cells seen
+    /// (the plane is not extrapolated there: on the KITTI frames that put far
+    /// boxes on the wrong ground). With a sweep plane (`fit_plane`) the height
+    /// is at most the plane's plus [`PLANE_MARGIN`](Self::PLANE_MARGIN).
     pub fn ground_at(&self, x: f64, y: f64, radius: f64) -> Option<f64> {
         let r = (radius / Self::CELL).ceil() as i64;
         let (ci, cj) = (
@@ -217,8 +273,43 @@ impl GroundGrid {
                 }
             }
         }
-        (z.len() >= 4).then(|| quantile(&mut z, 0.2))
+        if z.len() < 4 {
+            return None;
+        }
+        let local = quantile(&mut z, 0.2);
+        // a local height above the sweep's plane by more than the margin read the
+        // object's own returns (no road under sparse far beams): the plane's is used
+        Some(self.plane.map_or(local, |p| {
+            local.min(p[0] * x + p[1] * y + p[2] + Self::PLANE_MARGIN)
+        }))
     }
+}
+
+/// Least-squares plane `z = a x + b y + c` through the points of `pts` that
+/// `keep` keeps, and their number; None when they are fewer than 3 or
+/// collinear. One pass of moments (coordinates are metres around the sensor,
+/// so the products stay far from f64's precision limits), Cramer's rule.
+fn lstsq_plane(pts: &[[f64; 3]], keep: impl Fn(&[f64; 3]) -> bool) -> Option<([f64; 3], usize)> {
+    let mut m = [0f64; 9]; // n, x, y, z, xx, xy, yy, xz, yz
+    for p in pts.iter().filter(|p| keep(p)) {
+        let [x, y, z] = *p;
+        let t = [1.0, x, y, z, x * x, x * y, y * y, x * z, y * z];
+        m.iter_mut().zip(t).for_each(|(a, b)| *a += b);
+    }
+    let n = m[0];
+    if n < 3.0 {
+        return None;
+    }
+    let (mx, my, mz) = (m[1] / n, m[2] / n, m[3] / n);
+    let (sxx, sxy, syy) = (m[4] / n - mx * mx, m[5] / n - mx * my, m[6] / n - my * my);
+    let (sxz, syz) = (m[7] / n - mx * mz, m[8] / n - my * mz);
+    let det = sxx * syy - sxy * sxy;
+    if det <= 1e-9 * (sxx * syy).max(f64::MIN_POSITIVE) {
+        return None;
+    }
+    let a = (sxz * syy - syz * sxy) / det;
+    let b = (syz * sxx - sxz * sxy) / det;
+    Some(([a, b, mz - a * mx - b * my], n as usize))
 }
 
 #[cfg(test)]
@@ -263,8 +354,10 @@ mod tests {
             1 => -6.0 + 8.0 * rnd(),
             _ => -1.8 + 0.5 * rnd(),
         });
-        let whole = GroundGrid::build(&pts.view(), 10.0, Some(false));
-        let win = GroundGrid::build(&pts.view(), 10.0, Some(true));
+        let mut whole = GroundGrid::build(&pts.view(), 10.0, Some(false));
+        let mut win = GroundGrid::build(&pts.view(), 10.0, Some(true));
+        (whole.plane, win.plane) = (whole.fit_plane(), win.fit_plane());
+        assert!(whole.plane.is_some() && whole.plane == win.plane);
         assert!(
             win.nx * win.ny < whole.nx * whole.ny / 4,
             "{} x {}",
@@ -288,6 +381,56 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A sloped road from 3 to 35 m, and (optionally) a far object at x = 45 m
+    /// whose returns start 0.8 m above the road with no road return around it.
+    fn road_and_far_object(object: bool) -> ndarray::Array2<f32> {
+        let mut r32 = crate::test_rng(11);
+        let mut rnd = move || r32() as f64;
+        let road = |x: f64, y: f64| 0.01 * x - 0.02 * y - 1.7;
+        let mut rows: Vec<[f32; 3]> = (0..20_000)
+            .map(|_| {
+                let (x, y) = (3.0 + 32.0 * rnd(), -15.0 + 30.0 * rnd());
+                [x as f32, y as f32, (road(x, y) + 0.02 * (rnd() - 0.5)) as f32]
+            })
+            .collect();
+        if object {
+            for _ in 0..400 {
+                let (x, y) = (44.0 + 2.0 * rnd(), -1.0 + 2.0 * rnd());
+                rows.push([x as f32, y as f32, (road(x, y) + 0.8 + 1.0 * rnd()) as f32]);
+            }
+        }
+        ndarray::Array2::from_shape_fn((rows.len(), 3), |(r, c)| rows[r][c])
+    }
+
+    #[test]
+    fn the_sweep_plane_is_the_road() {
+        let g = GroundGrid::new(&road_and_far_object(true).view(), 60.0);
+        let p = g.plane.expect("a plane");
+        // cell centres, not the points, are fitted: 0.25 m of x is a 2.5 mm step
+        assert!((p[0] - 0.01).abs() < 2e-3 && (p[1] + 0.02).abs() < 2e-3, "{p:?}");
+        assert!((p[2] + 1.7).abs() < 0.03, "{p:?}");
+        // too few cells: no plane, the local heights alone
+        let few = ndarray::Array2::from_shape_fn((40, 3), |(r, c)| [r as f32 * 0.5, 0.0, -1.7][c]);
+        assert!(GroundGrid::new(&few.view(), 60.0).plane.is_none());
+    }
+
+    #[test]
+    fn a_far_object_without_road_around_it_stands_on_the_plane() {
+        let with_road = GroundGrid::new(&road_and_far_object(true).view(), 60.0);
+        let road_z = 0.01 * 45.0 - 1.7;
+        let got = with_road.ground_at(45.0, 0.0, 2.0).unwrap();
+        assert!((got - (road_z + GroundGrid::PLANE_MARGIN)).abs() < 0.05, "{got}");
+        // on the road the local height is below the cap and stays
+        let near = with_road.ground_at(20.0, 5.0, 2.0).unwrap();
+        assert!((near - (0.01 * 20.0 - 0.1 - 1.7)).abs() < 0.06, "{near}");
+        // the object alone (no plane): its own low returns, 0.8 m up
+        let mut only = road_and_far_object(true);
+        only.slice_mut(ndarray::s![..20_000, 2]).fill(f32::NAN);
+        let alone = GroundGrid::new(&only.slice(ndarray::s![20_000.., ..]), 60.0);
+        assert!(alone.plane.is_none());
+        assert!(alone.ground_at(45.0, 0.0, 2.0).unwrap() > road_z + 0.75);
     }
 
     #[test]

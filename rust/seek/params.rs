@@ -110,6 +110,9 @@ pub struct Params {
     /// ground mode: frustum points less than this above the local ground are
     /// ground returns and take no part in the depth window or the density (m)
     pub ground_clearance: f64,
+    /// cap the local ground by the sweep's ground plane plus
+    /// `GroundGrid::PLANE_MARGIN` (`seek::ground`)
+    pub ground_plane: bool,
     /// fit the chosen box to its object points afterwards (`seek::refine`)
     pub refine: bool,
     /// weight of the free-space penalty (`seek::freespace`) against the
@@ -154,6 +157,7 @@ impl Default for Params {
             near_plane: 0.1,
             height_mode: HeightMode::Ground,
             ground_clearance: 0.2,
+            ground_plane: true,
             refine: false,
             free_space_weight: 2.0,
             free_space_core: 0.4,

@@ -179,7 +179,7 @@ pub fn seek(
     let need_ground = prm.height_mode == HeightMode::Ground || prm.refine;
     let (imgs, ground) = rayon::join(
         || on_images(&points, &views, CROP_NEAR, Some(&regions)),
-        || need_ground.then(|| GroundGrid::new(&points, prm.max_range + 20.0)),
+        || need_ground.then(|| GroundGrid::with_plane(&points, prm.max_range + 20.0, prm.ground_plane)),
     );
     let mut imgs = imgs?.into_iter();
     let mut data = Vec::with_capacity(cameras.len());
@@ -686,6 +686,7 @@ mod tests {
             near_plane: 0.1,
             height_mode: HeightMode::Frustum,
             ground_clearance: 0.2,
+            ground_plane: false,
             refine: false,
             free_space_weight: 0.0,
             free_space_core: 0.4,
