@@ -173,6 +173,20 @@ def test_image_size_from_png_header(tmp_path: Path) -> None:
         kitti.image_size(tmp_path / "b.png")
 
 
+def test_per_frame_small_reads(tmp_path: Path) -> None:
+    """The PNG header and calib reads (os.read, not open): missing files and folders are
+    named, and a file longer than one read comes back whole."""
+    with pytest.raises(FileNotFoundError, match="image not found"):
+        kitti.image_size(tmp_path / "none.png")
+    (tmp_path / "dir.png").mkdir()
+    with pytest.raises(FileNotFoundError, match="image not found"):
+        kitti.image_size(tmp_path / "dir.png")
+    data = bytes(range(256)) * 1000  # 256 kB: four reads of 64 kB
+    (tmp_path / "big.txt").write_bytes(data)
+    assert kitti._read_all(str(tmp_path / "big.txt")) == data
+    assert kitti._read_head(str(tmp_path / "big.txt"), 24) == data[:24]
+
+
 def test_load_frame_and_list_frames(frame_root: Path) -> None:
     assert kitti.list_frames(frame_root) == ["000007"]
     fr = kitti.load_frame(frame_root, 7)
