@@ -55,8 +55,9 @@ class SeekParams:
 def fnp_knobs(sp: SeekParams) -> dict:
     """``sp`` as fnp's seeker knobs (`fnp.SeekerConfig` / `fnp._core.SeekParams` names):
     the same grid, gates and weights, the authors' clamped projection and mid-frustum
-    height, and none of fnp's own steps (refinement, free-space re-ranking), which this
-    seeker does not have. The one translation the parity tests and benchmarks share."""
+    height, and none of fnp's own steps (refinement, free-space re-ranking, the sweep's
+    ground plane), which this seeker does not have. The one translation the parity tests
+    and benchmarks share."""
     return dict(
         depth_steps=sp.k_d,
         scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
@@ -72,6 +73,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         front_temperature=1.0,
         projection="clamp",
         height_mode="frustum",
+        ground_plane=False,
         refine=False,
         free_space_weight=0.0,
     )
