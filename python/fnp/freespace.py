@@ -148,7 +148,7 @@ def _unproject(calib: Calib, u: float, v: float, d: NDArray[np.float64]) -> NDAr
     """(D,) camera depths at pixel (u, v) -> (D, 3) LiDAR points."""
     m = calib.lidar_to_image
     rhs = np.stack([d * u, d * v, d], -1) - m[:, 3]
-    return np.linalg.solve(m[:, :3], rhs.T).T
+    return np.asarray(np.linalg.solve(m[:, :3], rhs.T).T, dtype=np.float64)
 
 
 def _local(b0: NDArray[np.float64], anchor: Sequence[float], cfg: FreeSpaceConfig) -> NDArray[np.float64]:

@@ -147,7 +147,7 @@ def scan(scene: Scene, profile: LidarProfile, rng: np.random.Generator) -> Lidar
     elev = profile.elevations
     step = profile.azimuth_step
     phase = float(rng.uniform(0, step))
-    az = -np.pi + phase + step * np.arange(profile.azimuth_steps)
+    az = np.asarray(-np.pi + phase + step * np.arange(profile.azimuth_steps), dtype=np.float64)
     res, dirs = cast_grid(scene.prims, scene.ground, np.zeros(3), elev, az, profile.max_range)
     n = len(dirs)
     r = res.t + rng.normal(0.0, profile.range_noise, n)
