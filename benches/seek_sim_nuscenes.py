@@ -29,10 +29,8 @@ def cases(frames: int, seed: int):
         rows, cams, gts, labs = [], [], [], []
         for ci, cal in enumerate(fr.cameras):
             rects, ok = fnp.project_boxes(fr.boxes, cal, mode="clip")
-            c = np.c_[fr.boxes[:, :3], np.ones(len(fr.boxes))] @ np.asarray(cal.lidar_to_image).T
-            with np.errstate(divide="ignore", invalid="ignore"):
-                u, v = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
-            centre_in = (c[:, 2] > 0.5) & (u >= 0) & (u < cal.width) & (v >= 0) & (v < cal.height)
+            u, v, depth = fnp.project_points(fr.boxes[:, :3], cal).T
+            centre_in = (depth > 0.5) & (u >= 0) & (u < cal.width) & (v >= 0) & (v < cal.height)
             size_ok = ((rects[:, 2] - rects[:, 0]) >= 1) & ((rects[:, 3] - rects[:, 1]) >= 1)
             for i in np.nonzero(ok & centre_in & size_ok & (fr.num_points >= 5))[0]:
                 rows.append(rects[i])

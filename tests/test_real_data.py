@@ -256,31 +256,28 @@ def test_nuscenes_points_in_boxes_close_to_num_lidar_pts(
     np.testing.assert_allclose(counts, f.num_lidar_pts, rtol=0.1, atol=2)
 
 
-def _gt2d_columns(frame: nuscenes.NuScenesFrame, config: Any) -> np.ndarray:
-    """benches/seek_quality.py's columns on the keyframe, GT2D protocol: found, BEV@0.25,
-    BEV@0.5, 3D@0.25, 3D@0.5 (each box scored against its own object)."""
+def _gt2d_columns(config: Any) -> np.ndarray:
+    """benches/seek_quality.py's nuScenes columns (its cases and scoring), GT2D protocol:
+    found, BEV@0.25, BEV@0.5, 3D@0.25, 3D@0.5 (each box against its own object)."""
+    import sys
+
     from fnp.seeker import with_gt2d
 
-    cb = frame.cam_boxes
-    keep = np.nonzero((cb.instance >= 0) & (cb.labels >= 0))[0]
-    labels = [nuscenes.CLASSES[cb.labels[i]] for i in keep]
-    res = fnp.seek(frame.points, cb.boxes2d[keep], frame.cameras, cameras=cb.camera[keep], labels=labels,
-                   config=with_gt2d(config))  # fmt: skip
-    gt = frame.boxes[cb.instance[keep]].astype(np.float32)
-    bev, iou3 = np.zeros(len(keep)), np.zeros(len(keep))
-    for i in np.nonzero(res.valid)[0]:
-        bev[i] = fnp.iou_bev(res.boxes[i : i + 1], gt[i : i + 1])[0, 0]
-        iou3[i] = fnp.iou_3d(res.boxes[i : i + 1], gt[i : i + 1])[0, 0]
-    return np.array([res.valid.mean(), (bev >= 0.25).mean(), (bev >= 0.5).mean(),
-                     (iou3 >= 0.25).mean(), (iou3 >= 0.5).mean()])  # fmt: skip
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    import seek_quality as sq
+
+    scored = [sq.score_case(fnp.seek(**c["kw"], config=with_gt2d(config)), c["gt"])
+              for c in sq.nuscenes_cases(DATA)]  # fmt: skip
+    m = {k: np.concatenate([x[k] for x in scored]) for k in scored[0]}
+    return np.array([m["valid"].mean(), (m["bev"] >= 0.25).mean(), (m["bev"] >= 0.5).mean(),
+                     (m["iou3"] >= 0.25).mean(), (m["iou3"] >= 0.5).mean()])  # fmt: skip
 
 
 def test_nuscenes_default_seeker_beats_the_reference_on_every_column() -> None:
     """The sweep's ground plane caps the local ground: far boxes under sparse beams no longer
     stand on their own returns. Without it `fixed` fell below `reference` at 3D@0.25 (0.33
     against 0.35) and led by only 0.07 at BEV@0.5."""
-    frame = nuscenes.load_info_frame(NUSC_INFO.with_suffix(".pkl"))
-    fixed = _gt2d_columns(frame, fnp.SeekerConfig.fixed())
-    ref = _gt2d_columns(frame, fnp.SeekerConfig.reference())
+    fixed = _gt2d_columns(fnp.SeekerConfig.fixed())
+    ref = _gt2d_columns(fnp.SeekerConfig.reference())
     assert (fixed >= ref).all(), (fixed, ref)
     assert fixed[2] >= ref[2] + 0.05, (fixed, ref)

@@ -62,12 +62,8 @@ impl GroundGrid {
     /// Fewest ground cells for a plane (a 5 m x 5 m patch of road).
     const MIN_PLANE_CELLS: usize = 100;
 
-    pub fn new(points: &ArrayView2<f32>, half_extent: f64) -> Self {
-        Self::with_plane(points, half_extent, true)
-    }
-
-    /// `new`, with or without the sweep's plane (`Params::ground_plane`).
-    pub fn with_plane(points: &ArrayView2<f32>, half_extent: f64, plane: bool) -> Self {
+    /// With `plane`, the sweep's ground plane is fitted too (`Params::ground_plane`).
+    pub fn new(points: &ArrayView2<f32>, half_extent: f64, plane: bool) -> Self {
         let mut g = Self::build(points, half_extent, None);
         if plane {
             g.plane = g.fit_plane();
@@ -324,10 +320,10 @@ mod tests {
         let grids: Vec<Vec<f32>> = [1, 2, 3]
             .map(|t| {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
-                pool.install(|| GroundGrid::new(&pts.view(), 10.0)).zmin
+                pool.install(|| GroundGrid::new(&pts.view(), 10.0, true)).zmin
             })
             .into();
-        let g = GroundGrid::new(&pts.view(), 10.0);
+        let g = GroundGrid::new(&pts.view(), 10.0, true);
         let mut brute = vec![f32::INFINITY; g.nx * g.ny];
         for r in pts.outer_iter() {
             let (i, j) = (
@@ -406,19 +402,19 @@ mod tests {
 
     #[test]
     fn the_sweep_plane_is_the_road() {
-        let g = GroundGrid::new(&road_and_far_object(true).view(), 60.0);
+        let g = GroundGrid::new(&road_and_far_object(true).view(), 60.0, true);
         let p = g.plane.expect("a plane");
         // cell centres, not the points, are fitted: 0.25 m of x is a 2.5 mm step
         assert!((p[0] - 0.01).abs() < 2e-3 && (p[1] + 0.02).abs() < 2e-3, "{p:?}");
         assert!((p[2] + 1.7).abs() < 0.03, "{p:?}");
         // too few cells: no plane, the local heights alone
         let few = ndarray::Array2::from_shape_fn((40, 3), |(r, c)| [r as f32 * 0.5, 0.0, -1.7][c]);
-        assert!(GroundGrid::new(&few.view(), 60.0).plane.is_none());
+        assert!(GroundGrid::new(&few.view(), 60.0, true).plane.is_none());
     }
 
     #[test]
     fn a_far_object_without_road_around_it_stands_on_the_plane() {
-        let with_road = GroundGrid::new(&road_and_far_object(true).view(), 60.0);
+        let with_road = GroundGrid::new(&road_and_far_object(true).view(), 60.0, true);
         let road_z = 0.01 * 45.0 - 1.7;
         let got = with_road.ground_at(45.0, 0.0, 2.0).unwrap();
         assert!((got - (road_z + GroundGrid::PLANE_MARGIN)).abs() < 0.05, "{got}");
@@ -428,7 +424,7 @@ mod tests {
         // the object alone (no plane): its own low returns, 0.8 m up
         let mut only = road_and_far_object(true);
         only.slice_mut(ndarray::s![..20_000, 2]).fill(f32::NAN);
-        let alone = GroundGrid::new(&only.slice(ndarray::s![20_000.., ..]), 60.0);
+        let alone = GroundGrid::new(&only.slice(ndarray::s![20_000.., ..]), 60.0, true);
         assert!(alone.plane.is_none());
         assert!(alone.ground_at(45.0, 0.0, 2.0).unwrap() > road_z + 0.75);
     }
@@ -437,14 +433,14 @@ mod tests {
     fn a_huge_extent_is_capped_and_windowed() {
         let pts = ndarray::array![[10.0f32, 0.0, -1.7], [12.0, 1.0, -1.6], [1e30, -1e30, 0.0]];
         for h in [1e4, 1e9, 1e19, f64::INFINITY] {
-            let g = GroundGrid::new(&pts.view(), h);
+            let g = GroundGrid::new(&pts.view(), h, true);
             assert_eq!(g.n, 2048);
             assert!(g.nx * g.ny <= 2048 * 2048 && g.zmin.len() == g.nx * g.ny);
             assert!(g.ground_at(10.0, 0.0, 5.0).is_none()); // two cells only
         }
         // no point on the grid at all
         let far = ndarray::array![[1e6f32, 1e6, 0.0]];
-        let g = GroundGrid::new(&far.view(), 1e9);
+        let g = GroundGrid::new(&far.view(), 1e9, true);
         assert_eq!(g.zmin.len(), 0);
         assert!(g.ground_at(0.0, 0.0, 2.0).is_none());
         assert!(g.ground_at(f64::MAX, -f64::MAX, 1e9).is_none());

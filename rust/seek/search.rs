@@ -179,7 +179,7 @@ pub fn seek(
     let need_ground = prm.height_mode == HeightMode::Ground || prm.refine;
     let (imgs, ground) = rayon::join(
         || on_images(&points, &views, CROP_NEAR, Some(&regions)),
-        || need_ground.then(|| GroundGrid::with_plane(&points, prm.max_range + 20.0, prm.ground_plane)),
+        || need_ground.then(|| GroundGrid::new(&points, prm.max_range + 20.0, prm.ground_plane)),
     );
     let mut imgs = imgs?.into_iter();
     let mut data = Vec::with_capacity(cameras.len());
