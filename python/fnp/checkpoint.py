@@ -63,6 +63,15 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint not found: {p}")
+    # torch.save writes a zip archive; a cut one has no central directory. Checked here
+    # because torch (2.16) reports an empty or cut file as a refused pickle.
+    try:
+        is_zip = zipfile.is_zipfile(p)
+    except OSError as e:
+        raise ValueError(f"{p}: not a readable checkpoint: {e}") from None
+    if not is_zip:
+        raise ValueError(f"{p}: not a readable checkpoint (truncated or corrupt?): not a zip "
+                         "archive, the format torch.save writes")
     try:
         ck = torch.load(p, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
