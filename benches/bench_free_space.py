@@ -2,12 +2,12 @@
 
 The workloads of ``benches/bench_kernels.py`` (its nuScenes 10-sweep, 1-sweep
 and KITTI frames, built by ``bench_kernels.frame``), seeked by the Rust core
-with the `fixed` knobs (`fnp._core.SeekParams()`) three ways, interleaved
-round by round on one thread: without the free-space re-ranking and without
-the sweep's ground plane (``free_space_weight = 0, ground_plane = False``:
-`fixed` before issue 15), with the re-ranking only, and as the default (both);
-the median per frame and the ratios to the first (the issue's budget: at most
-1.5 x).
+with the `fixed` knobs (`fnp._core.SeekParams()`) four ways, interleaved
+round by round on one thread: `fixed` before issue 15 (no free-space
+re-ranking, no sweep's ground plane, no re-centring of thin boxes), then
+adding the re-ranking, the plane and the re-centring one after the other (the
+last is the default); the median per frame and the ratios to the first (the
+issue's budget: at most 1.5 x).
 
     python benches/bench_free_space.py [--repeat 15] [--threads 1]
 """
@@ -37,25 +37,31 @@ def main(argv: list[str] | None = None) -> int:
     fnp.set_num_threads(args.threads)
     print(f"machine: {platform.processor() or platform.machine()}, fnp threads {args.threads}, "
           f"SIMD {fnp.simd_isa()}")
-    print("| workload | before: no free space, no plane (ms) | + free space (ms) | fixed: + plane (ms) "
-          "| ratio free space | ratio fixed |")
-    print("|---|---:|---:|---:|---:|---:|")
+    settings = {
+        "before": dict(free_space_weight=0.0, ground_plane=False, recenter=False),
+        "+ free space": dict(ground_plane=False, recenter=False),
+        "+ plane": dict(recenter=False),
+        "fixed: + re-centring": {},
+    }
+    names = list(settings)
+    print("| workload | " + " | ".join(f"{k} (ms)" for k in names) + " | "
+          + " | ".join(f"ratio {k}" for k in names[1:]) + " |")  # fmt: skip
+    print("|---|" + "---:|" * (2 * len(names) - 1))
     for name in ("nusc10", "nusc1", "kitti"):
         fr = bk.frame(name)
         kw = dict(points=fr.points, boxes2d=fr.boxes2d, cameras=fr.box_cam,
                   anchors=np.ascontiguousarray(fr.anchors[fr.box_cls]),
                   lidar_to_image=np.stack([c.P for c in fr.cams]),
                   image_sizes=np.array([[c.width, c.height] for c in fr.cams], np.float64))
-        params = {"before": _core.SeekParams(free_space_weight=0.0, ground_plane=False),
-                  "free space": _core.SeekParams(ground_plane=False), "fixed": _core.SeekParams()}
+        params = {k: _core.SeekParams(**v) for k, v in settings.items()}
         times: dict[str, list[float]] = {k: [] for k in params}
         for _ in range(args.repeat):
             for k, p in params.items():
                 t0 = time.perf_counter()
                 _core.seek(params=p, **kw)
                 times[k].append(time.perf_counter() - t0)
-        before, fs, fixed = (1e3 * float(np.median(times[k])) for k in params)
-        cells = (f"{before:.2f}", f"{fs:.2f}", f"{fixed:.2f}", f"{fs / before:.2f}", f"{fixed / before:.2f}")
+        ms = [1e3 * float(np.median(times[k])) for k in names]
+        cells = [f"{m:.2f}" for m in ms] + [f"{m / ms[0]:.2f}" for m in ms[1:]]
         print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
     return 0
 

@@ -54,7 +54,9 @@ def steps() -> list[tuple[str, SeekerConfig]]:
                 free_space_quantile=f.free_space_quantile)
     out.append(("+ free-space re-ranking", c))
     c = replace(c, ground_plane=f.ground_plane)
-    out.append(("+ ground capped by the sweep's plane (= fixed)", c))
+    out.append(("+ ground capped by the sweep's plane", c))
+    c = replace(c, recenter=f.recenter)
+    out.append(("+ thin boxes re-centred on their returns (= fixed)", c))
     assert c == f, "the cumulative steps must end at the fixed preset"
     out.append(("fixed + refine", replace(f, refine=True)))
     return out

@@ -5,8 +5,9 @@ no score threshold and no duplicate NMS), and the 3D box found for it is
 compared with *its own* object: recall at BEV IoU 0.25 / 0.5 and 3D IoU
 0.25 / 0.5, and the median centre distance (3D, metres, over the boxes that
 were found). Methods side by side: the authors' seeker (`reference`), the
-repaired one (`fixed`, with its free-space re-ranking; `fixed, no free space`
-without it), `fixed` followed by the Python prototype `fnp.freespace.refit`,
+repaired one (`fixed`, with its free-space re-ranking and its re-centring of
+thin boxes; `fixed, no free space` and `fixed, no re-centring` without each),
+`fixed` followed by the Python prototype `fnp.freespace.refit`,
 and the frustum-clustering Baseline III (`cluster`).
 
     python benches/seek_quality.py [--data ../shared/data] [--markdown PATH]
@@ -40,6 +41,8 @@ def methods() -> dict[str, Method]:
         "fixed": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.fixed()), **kw),
         "fixed, no free space": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), free_space_weight=0.0)), **kw),
+        "fixed, no re-centring": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(SeekerConfig.fixed(), recenter=False)), **kw),
         "fixed + refit (Python)": _freespace,
     }
     try:
@@ -152,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
     ap.add_argument("--methods", nargs="*",
-                    help="subset of: reference fixed 'fixed, no free space' 'fixed + refit (Python)' cluster")
+                    help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
+                         "'fixed + refit (Python)' cluster")
     args = ap.parse_args(argv)
     if not args.data.is_dir():
         print(f"no data at {args.data}: nothing to measure", file=sys.stderr)

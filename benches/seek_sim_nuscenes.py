@@ -1,5 +1,5 @@
-"""GT2D recall on synthetic nuScenes frames: `reference`, `fixed` and `fixed` without the
-sweep's ground plane.
+"""GT2D recall on synthetic nuScenes frames: `reference`, `fixed`, and `fixed` without the
+sweep's ground plane or without the re-centring of thin boxes.
 
     python benches/seek_sim_nuscenes.py [--frames 60] [--seed 5000]
 
@@ -48,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     fixed = with_gt2d(SeekerConfig.fixed())
     cfgs = {"reference": with_gt2d(SeekerConfig.reference()), "fixed": fixed,
-            "fixed, no ground plane": replace(fixed, ground_plane=False)}  # fmt: skip
+            "fixed, no ground plane": replace(fixed, ground_plane=False),
+            "fixed, no re-centring": replace(fixed, recenter=False)}  # fmt: skip
     got: dict[str, list[tuple[float, float, float]]] = {k: [] for k in cfgs}
     for fr, b2, cams, gt, labs in cases(args.frames, args.seed):
         for name, cfg in cfgs.items():

@@ -146,6 +146,7 @@ def presets() -> dict[str, Method]:
     out: dict[str, Method] = {
         "reference": _seeker(SeekerConfig.reference()),
         "fixed, no free space": _seeker(replace(SeekerConfig.fixed(), free_space_weight=0.0)),
+        "fixed, no re-centring": _seeker(replace(SeekerConfig.fixed(), recenter=False)),
         "fixed": _seeker(SeekerConfig.fixed()),
         "fixed + refit (Python)": freespace_method(SeekerConfig.fixed()),
         "cluster (Baseline III)": lambda **kw: cluster_seek(config=ccfg, **kw),

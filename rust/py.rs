@@ -638,7 +638,7 @@ fn nms_2d<'py>(
 struct SeekParams(Params);
 
 /// The knobs, in `SeekerConfig`'s order.
-const PARAM_FIELDS: [&str; 21] = [
+const PARAM_FIELDS: [&str; 22] = [
     "depth_steps",
     "scales",
     "headings",
@@ -660,6 +660,7 @@ const PARAM_FIELDS: [&str; 21] = [
     "free_space_weight",
     "free_space_core",
     "free_space_quantile",
+    "recenter",
 ];
 
 fn type_name(v: &Bound<'_, PyAny>) -> String {
@@ -747,6 +748,7 @@ fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
         "free_space_weight" => p.free_space_weight = knob_f64(v, name)?,
         "free_space_core" => p.free_space_core = knob_f64(v, name)?,
         "free_space_quantile" => p.free_space_quantile = knob_f64(v, name)?,
+        "recenter" => p.recenter = knob_bool(v, name)?,
         _ => {
             return Err(PyTypeError::new_err(format!(
                 "SeekParams: unexpected keyword {name:?}; the knobs are {}",
@@ -865,6 +867,10 @@ impl SeekParams {
     fn free_space_quantile(&self) -> f64 {
         self.0.free_space_quantile
     }
+    #[getter]
+    fn recenter(&self) -> bool {
+        self.0.recenter
+    }
 
     fn __repr__(&self) -> String {
         let p = &self.0;
@@ -873,7 +879,7 @@ impl SeekParams {
              depth_range={:?}, max_range={:?}, min_iou={:?}, density_weight={:?}, iou_weight={:?}, \
              clamp_to_points={}, inside_margin={:?}, front_temperature={:?}, projection={:?}, \
              near_plane={:?}, height_mode={:?}, ground_clearance={:?}, ground_plane={}, refine={}, \
-             free_space_weight={:?}, free_space_core={:?}, free_space_quantile={:?})",
+             free_space_weight={:?}, free_space_core={:?}, free_space_quantile={:?}, recenter={})",
             p.depth_steps,
             p.scales,
             p.headings,
@@ -895,6 +901,7 @@ impl SeekParams {
             p.free_space_weight,
             p.free_space_core,
             p.free_space_quantile,
+            if p.recenter { "True" } else { "False" },
         )
     }
 }

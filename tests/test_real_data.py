@@ -281,3 +281,38 @@ def test_nuscenes_default_seeker_beats_the_reference_on_every_column() -> None:
     ref = _gt2d_columns(fnp.SeekerConfig.reference())
     assert (fixed >= ref).all(), (fixed, ref)
     assert fixed[2] >= ref[2] + 0.05, (fixed, ref)
+
+
+def _kitti_recall(config: Any) -> dict[str, np.ndarray]:
+    """benches/seek_quality.py's KITTI cases, GT2D: class -> (BEV@0.5, 3D@0.25, 3D@0.5)."""
+    import sys
+
+    from fnp.seeker import with_gt2d
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    import seek_quality as sq
+
+    per: dict[str, list[tuple[float, float]]] = {}
+    for c in sq.kitti_cases(DATA):
+        m = sq.score_case(fnp.seek(**c["kw"], config=with_gt2d(config)), c["gt"])
+        for i, name in enumerate(c["classes"]):
+            per.setdefault(name, []).append((m["bev"][i], m["iou3"][i]))
+    out = {}
+    for name, rows in per.items():
+        a = np.array(rows)
+        out[name] = np.array([(a[:, 0] >= 0.5).mean(), (a[:, 1] >= 0.25).mean(), (a[:, 1] >= 0.5).mean()])
+    return out
+
+
+def test_kitti_recentring_lifts_pedestrians_and_keeps_every_cell() -> None:
+    """Re-centring the coreless boxes on their returns (`SeekerConfig.recenter`): on the
+    shared frames (validation only; the constants come from the synthetic frames) pedestrian
+    3D@0.5 went 0.47 -> 0.76 and no Car / Pedestrian / Cyclist cell fell."""
+    import dataclasses
+
+    on = _kitti_recall(fnp.SeekerConfig.fixed())
+    off = _kitti_recall(dataclasses.replace(fnp.SeekerConfig.fixed(), recenter=False))
+    for name in ("Car", "Pedestrian", "Cyclist"):
+        assert (on[name] >= off[name]).all(), (name, on[name], off[name])
+    assert on["Pedestrian"][2] >= off["Pedestrian"][2] + 0.15, (on["Pedestrian"], off["Pedestrian"])
+    np.testing.assert_array_equal(on["Car"], off["Car"])  # cars have a core: untouched

@@ -645,3 +645,30 @@ def test_seek_job_in_a_forked_child(cam, two_objects):
     _, status = os.waitpid(pid, 0)
     assert os.waitstatus_to_exitcode(status) == 0
     assert job.result().valid.all()
+
+
+def test_recentring_lifts_thin_objects_on_unseen_synthetic_frames():
+    """`recenter` on KITTI-profile synthetic frames of a seed no constant was chosen on
+    (benches/seek_tables.py's GT2D cases): pedestrians and cyclists gain at 3D@0.5, cars
+    (which have a free-space core) keep every box."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    from seek_quality import score_case
+    from seek_tables import synthetic_cases
+
+    cases = synthetic_cases(30, 7000)
+    on, off = GT2D_FIXED, dataclasses.replace(GT2D_FIXED, recenter=False)
+    hits: dict[str, list[tuple[float, float]]] = {}
+    for c in cases:
+        a = fnp.seek(config=on, **c.kw)
+        b = fnp.seek(config=off, **c.kw)
+        ma, mb = score_case(a, c.gt), score_case(b, c.gt)
+        for i, name in enumerate(c.classes):
+            hits.setdefault(name, []).append((ma["iou3"][i] >= 0.5, mb["iou3"][i] >= 0.5))
+            if name == "Car":
+                np.testing.assert_array_equal(a.boxes[i], b.boxes[i])
+    ped = np.array(hits["Pedestrian"], float).mean(axis=0)
+    assert ped[0] >= ped[1] + 0.08, ped
+    assert len(hits["Pedestrian"]) >= 30

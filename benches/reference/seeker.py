@@ -76,6 +76,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         ground_plane=False,
         refine=False,
         free_space_weight=0.0,
+        recenter=False,
     )
 
 

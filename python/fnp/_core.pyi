@@ -129,6 +129,7 @@ class SeekParams:
         free_space_weight: float = ...,
         free_space_core: float = ...,
         free_space_quantile: float = ...,
+        recenter: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -172,6 +173,8 @@ class SeekParams:
     def free_space_core(self) -> float: ...
     @property
     def free_space_quantile(self) -> float: ...
+    @property
+    def recenter(self) -> bool: ...
 
 @final
 class SeekOutput:

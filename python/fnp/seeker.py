@@ -31,7 +31,9 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
   against free space (``free_space_weight``): returns whose ray crosses a
   candidate's core and ends behind it count against it, which moves cars
   that the grid placed short of them, on what lies in front (pedestrians and
-  cyclists have no core and keep their boxes; docs/seeker-fidelity.md).
+  cyclists have no core and keep their boxes). Those coreless shapes are
+  re-centred on their returns instead (``recenter``): across the ray to their
+  mean, along it a little behind their median (docs/seeker-fidelity.md).
   An L-shape fit of the chosen box
   to its object points (``refine=True``) is available but off: it did not
   help on the real frames (docs/results.md), which measures each difference.
@@ -143,6 +145,11 @@ class SeekerConfig:
             (at the same step density): a candidate behind the object's front
             is crossed by the rays that hit the front, so the deeper window
             is safe for them, not for coreless shapes.
+        recenter: move the chosen box of a shape without a free-space core
+            (pedestrians, cyclists, barriers, cones) onto its returns: across
+            the ray to their mean, along it 0.07 m beyond their median range;
+            kept only if its projection still passes ``min_iou``. See
+            rust/seek/recenter.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
 
@@ -176,6 +183,7 @@ class SeekerConfig:
     free_space_weight: float = _DEFAULTS.free_space_weight
     free_space_core: float = _DEFAULTS.free_space_core
     free_space_quantile: float = _DEFAULTS.free_space_quantile
+    recenter: bool = _DEFAULTS.recenter
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
 
     def __post_init__(self) -> None:
@@ -222,6 +230,7 @@ class SeekerConfig:
             ground_plane=False,
             refine=False,
             free_space_weight=0.0,
+            recenter=False,
         )
 
     @classmethod
@@ -241,7 +250,9 @@ class SeekResult:
     Attributes:
         boxes: (K, 7) float32 LiDAR boxes; zeros where not valid.
         valid: (K,) bool.
-        score: (K,) oracle score of the chosen candidate.
+        score: (K,) oracle score of the chosen candidate (the grid's; the box
+            of a thin shape is then re-centred on its returns, ``recenter``,
+            and score, density, iou and n_inside stay the candidate's).
         density: (K,) its normalised point count n / max n.
         iou: (K,) IoU of its projection with the 2D box.
         n_points: (K,) int64 frustum points.

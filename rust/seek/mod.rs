@@ -32,6 +32,8 @@
 //! * [`params`]: every knob ([`Params`]) and its range checks.
 //! * [`search`]: the search itself ([`seek()`]), frustum by frustum.
 //! * [`ground`]: the grid of lowest returns that the ground height is read from.
+//! * [`recenter`](mod@recenter): a thin box (no free-space core) moved onto
+//!   its returns, across the ray to their mean and along it behind their median.
 //! * [`refine`](mod@refine): the L-shape fit of the chosen box to its points.
 //! * [`window`]: the frustum points sorted by camera depth, and the density
 //!   count of a candidate over the window of points within its depth extent.
@@ -39,11 +41,13 @@
 pub mod freespace;
 pub mod ground;
 pub mod params;
+pub mod recenter;
 pub mod refine;
 pub mod search;
 pub mod window;
 
 pub use ground::GroundGrid;
 pub use params::{HeightMode, Params, ProjectionMode};
+pub use recenter::recenter;
 pub use refine::refine;
 pub use search::{Camera, Found, Reason, seek};

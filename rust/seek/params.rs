@@ -123,6 +123,9 @@ pub struct Params {
     /// with the free-space penalty on, shapes that have a core are searched
     /// to this depth quantile instead of `depth_quantiles.1` (same step density)
     pub free_space_quantile: f64,
+    /// re-centre the chosen box on its returns when it is a shape without a
+    /// free-space core (`seek::recenter`)
+    pub recenter: bool,
 }
 
 /// numpy's `linspace(start, stop, num, endpoint)`, value for value (the
@@ -162,6 +165,7 @@ impl Default for Params {
             free_space_weight: 2.0,
             free_space_core: 0.4,
             free_space_quantile: 0.9,
+            recenter: true,
         }
     }
 }

@@ -17,6 +17,7 @@
 use super::freespace::{core_half, crossings};
 use super::ground::GroundGrid;
 use super::params::{HeightMode, Params};
+use super::recenter::recenter;
 use super::refine::refine;
 use super::window::{Frustum, density_counts, depth_pad, key_window};
 use crate::frustum::{OnImage, Region, on_images, proj_f32};
@@ -556,11 +557,9 @@ fn seek_one(
         set.heading[j],
     ];
     let mut iou = cands[i].iou;
-    if prm.refine
-        && let Some(g) = ground
-    {
-        // the points in crop order (the clustering's labels follow it)
-        let pts: Vec<[f64; 3]> = members
+    // the object's points in crop order (the clustering's labels follow it)
+    let object_points = || -> Vec<[f64; 3]> {
+        members
             .iter()
             .map(|&q| {
                 let r = cd.img.idx[q] as usize;
@@ -570,18 +569,34 @@ fn seek_one(
                     points[[r, 2]] as f64,
                 ]
             })
-            .collect();
+            .collect()
+    };
+    // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
+    let projected_iou = |b: &[f64; 7]| -> f64 {
+        let (r, _) = rect_and_depths(
+            &crate::boxes::corners(b),
+            &cd.cam.p,
+            cd.cam.width,
+            cd.cam.height,
+            projection,
+        );
+        r.map_or(0.0, |r| rect_iou(&r, &rect))
+    };
+    if prm.recenter
+        && core_half([d[0], d[1], d[2]], prm.free_space_core).is_none()
+        && let Some(b) = recenter(&object_points(), &bbox)
+        && projected_iou(&b) > prm.min_iou
+    {
+        // the oracle's terms (score, density, iou, n_inside) stay the grid candidate's
+        bbox = b;
+    }
+    if prm.refine
+        && let Some(g) = ground
+    {
+        let pts = object_points();
         let base = [anchor[0], anchor[1], anchor[2]].map(|a| a * bbox[3] / anchor[0]);
         if let Some(b) = refine(&pts, &bbox, base, g) {
-            let (r, _) = rect_and_depths(
-                &crate::boxes::corners(&b),
-                &cd.cam.p,
-                cd.cam.width,
-                cd.cam.height,
-                projection,
-            );
-            let riou = r.map_or(0.0, |r| rect_iou(&r, &rect));
-            // keep the fit only if it still explains the 2D box
+            let riou = projected_iou(&b);
             if riou > prm.min_iou {
                 bbox = b;
                 iou = riou;
@@ -691,6 +706,7 @@ mod tests {
             free_space_weight: 0.0,
             free_space_core: 0.4,
             free_space_quantile: 0.9,
+            recenter: false,
         }
     }
 
