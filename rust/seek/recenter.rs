@@ -10,12 +10,13 @@
 //! behind their median.
 //!
 //! Measured at the ground-truth boxes (returns inside the box, more than
-//! 0.15 m above its bottom), the box centre lies behind the returns' median
+//! 0.15 m above its bottom), the box centre lies beyond the returns' median
 //! range by 0.10 m (pedestrians) and 0.08-0.10 m (cyclists) on the synthetic
-//! KITTI frames, with a spread of 0.03-0.06 m, and across the ray within
-//! 0.04 m (sd) of their mean. [`DEPTH_OFFSET`] is rounded down from the
-//! synthetic figure (the synthetic bodies are their boxes' surfaces; real
-//! bodies are thinner than their label boxes and their returns lie deeper).
+//! KITTI frames, spread 0.03-0.06 m, and across the ray within 0.04 m (sd) of
+//! their mean. On the 16 shared real frames the pedestrians' offset is
+//! 0.04 m. [`DEPTH_OFFSET`] is 0.07 m, between the two, so this one constant
+//! was not chosen on synthetic frames alone (docs/seeker-fidelity.md gives the
+//! recall at 0.04, 0.07 and 0.10 m).
 //!
 //! Only shapes that the free-space re-ranking has nothing to say about (no
 //! core, `freespace::core_half`) are re-centred: a car's returns form an L on
