@@ -284,7 +284,8 @@ def test_kitti_resume_split_and_settings(capsys, tmp_path: Path) -> None:
     assert (int(m["frames"]), int(m["resumed"])) == (1, 2)
     assert (out / "000002.txt").read_text() == first
     # a power cut after the rename, before the data reached the disk (result files are
-    # not fsynced one by one): an emptied file, or one without its side record, is redone
+    # not fsynced one by one): an emptied file, or one without its side record (the records
+    # are buffered: a kill can lose the last ones), is redone
     assert first.count("\n") > 0
     (out / "000002.txt").write_text("")
     side = [ln for ln in (out / "scores.jsonl").read_text().splitlines() if '"000004"' not in ln]

@@ -94,12 +94,13 @@ WRITERS = 8
 
 
 def _write_kitti_frame(side_f: Any, out: str, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
-    """Write one frame: its side line first, its result file last. The result file is
-    written atomically but not fsynced (the run syncs the file system once at its
-    end); a resumed run counts a frame done only when its result file has as many
-    lines as its side record has rows (`_kitti_done`), so a frame lost to a power cut
-    is sought again. The score column is the ranking score ``2D x oracle`` when
-    ``ranked``, else the 2D score."""
+    """Write one frame: its side line (buffered: ``scores.jsonl`` is written in blocks,
+    not flushed per frame) and its result file. The result file is written atomically
+    but not fsynced (the run syncs the file system once at its end). A resumed run
+    counts a frame done only when its result file has as many lines as its side record
+    has rows (`_kitti_done`): a frame whose record a kill or a power cut lost, or whose
+    file it emptied, is sought again. The score column is the ranking score
+    ``2D x oracle`` when ``ranked``, else the 2D score."""
     import numpy as np
 
     from fnp.data.kitti import format_label_lines, write_label_file
@@ -117,14 +118,13 @@ def _write_kitti_frame(side_f: Any, out: str, fid: str, res: Any, kitti_calib: A
     }
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
-    side_f.flush()
     write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
 
 
 def _kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
     """The frames of ``ids`` that an earlier run finished: a result file whose number
-    of lines matches the frame's record in ``scores.jsonl`` (the record is written
-    first; a file emptied or torn by a power cut, or without a record, is not done)."""
+    of lines matches the frame's record in ``scores.jsonl`` (a file emptied or torn by a
+    power cut, or whose buffered record a kill lost, is not done)."""
     recs = read_scores(out)
     done = set()
     for fid in ids:
