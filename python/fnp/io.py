@@ -63,6 +63,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "atomic_store_text",
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_writer",
@@ -434,23 +435,35 @@ def atomic_write_bytes(
     Raises OSError (e.g. ENOSPC, EACCES, IsADirectoryError) with the target named; the
     old contents of ``path`` are then unchanged and no temporary file is left behind.
     """
+    return Path(_write_bytes(path, data, durable))
+
+
+def _write_bytes(path: str | os.PathLike[str], data: bytes | bytearray | memoryview, durable: bool) -> str:
+    """`atomic_write_bytes`, returning the path written as a string (no `Path` to
+    build: writers of many small files call this per file)."""
     target, st = _writable_target(path)
     if st is not None and not stat.S_ISREG(st.st_mode):
         with atomic_writer(path, durable) as f:  # a device or a FIFO: in place
             f.write(data)
-        return Path(target)
+        return target
     with _replacing(target, st, durable) as fd:
         view = memoryview(data).cast("B")
         while view:
             view = view[os.write(fd, view) :]
-    return Path(target)
+    return target
 
 
 def atomic_write_text(
     path: str | os.PathLike[str], text: str, encoding: str = "utf-8", durable: bool = True
 ) -> Path:
     """`atomic_write_bytes` of ``text`` encoded with ``encoding``."""
-    return atomic_write_bytes(path, text.encode(encoding), durable)
+    return Path(_write_bytes(path, text.encode(encoding), durable))
+
+
+def atomic_store_text(path: str | os.PathLike[str], text: str, durable: bool = True) -> None:
+    """`atomic_write_text` (UTF-8) that returns nothing: no `Path` is built, for loops
+    that write a file per item."""
+    _write_bytes(path, text.encode("utf-8"), durable)
 
 
 def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:

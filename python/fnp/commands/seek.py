@@ -107,14 +107,17 @@ def _write_kitti_frame(side_f: Any, out: str, fid: str, res: Any, kitti_calib: A
 
     v = np.nonzero(res.valid)[0]
     s2d = res.scores2d[v].astype(np.float64)
-    column = s2d * res.score[v].astype(np.float64) if ranked else s2d
+    oracle = res.score[v].astype(np.float64)
+    column = s2d * oracle if ranked else s2d
+    # one rounding and one conversion for the three score lists (this runs per frame)
+    col6, s2d6, oracle6 = np.stack([column, s2d, oracle]).round(6).tolist()
     side = {
         "frame": fid,
         "score_column": "2D score x oracle score" if ranked else "2D score",
         "labels": [res.labels[i] for i in v],
-        "score": column.round(6).tolist(),
-        "score_2d": s2d.round(6).tolist(),
-        "oracle_score": res.score[v].astype(float).round(6).tolist(),
+        "score": col6,
+        "score_2d": s2d6,
+        "oracle_score": oracle6,
     }
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
@@ -591,7 +594,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         return fr, job
 
     ranked = dets is not None
-    out_str = os.fspath(out)
+    out_str = os.path.abspath(out)  # once: a relative path would cost a getcwd per file written
     with scores_file.open("a", encoding="utf-8") as side_f:
 
         def finish(fid: str, loaded: tuple[Any, Any], res: Any) -> None:

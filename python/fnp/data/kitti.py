@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp._core import MAX_IMAGE_SIDE
 from fnp.calib import Calib, read_kitti_calib
 from fnp.data.pointcloud import read_points_bin
-from fnp.io import atomic_write_text, read_text
+from fnp.io import atomic_store_text, read_text
 
 __all__ = [
     "KITTI_CLASSES",
@@ -216,15 +216,22 @@ def boxes_to_kitti_camera(boxes: ArrayLike, calib: KittiCalib | StrPath) -> NDAr
     The inverse of `kitti_camera_to_boxes`: location is the bottom centre in the
     rectified camera-0 frame (m), ``ry = -heading - pi/2`` wrapped to [-pi, pi).
     """
-    c = _as_kitti_calib(calib)
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
-    m = c.lidar_to_rect
     out = np.empty((len(b), 7))
+    _camera_columns(b, _as_kitti_calib(calib).lidar_to_rect, out)
+    return out
+
+
+def _camera_columns(b: NDArray[np.float64], m: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+    """`boxes_to_kitti_camera` of (M, 7) float64 LiDAR boxes ``b`` into the first 7
+    columns of ``out`` (a view of a wider table is fine); ``m`` the (4, 4)
+    ``lidar_to_rect``. Few numpy calls: the KITTI writer runs this once per frame."""
     out[:, :3] = b[:, 5:2:-1]  # h, w, l
     # bottom centre: the gravity centre lowered by h / 2 along LiDAR z
-    out[:, 3:6] = b[:, :3] @ m[:3, :3].T + (m[:3, 3] - np.outer(b[:, 5] / 2, m[:3, 2]))
-    out[:, 6] = _wrap_angle(-b[:, 6] - np.pi / 2)
-    return out
+    bottom = b[:, :3].copy()
+    bottom[:, 2] -= 0.5 * b[:, 5]
+    out[:, 3:6] = bottom @ m[:3, :3].T + m[:3, 3]
+    out[:, 6] = (-b[:, 6] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi  # ry, wrapped to [-pi, pi)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -452,13 +459,17 @@ def format_label_lines(
     s = None if scores is None else np.asarray(scores, dtype=np.float64).reshape(-1)
     if s is not None and len(s) != m:
         raise ValueError(f"format_label_lines: expected {m} scores, got {len(s)}")
-    cam = boxes_to_kitti_camera(b3, kitti_calib)
-    alpha = -np.arctan2(-b3[:, 1], b3[:, 0]) + cam[:, 6]
     for name in names:
         if name.split() != [name]:  # empty, or with white space
             raise ValueError(f"format_label_lines: class name {name!r} is empty or has spaces")
-    cols = [alpha[:, None], b2, cam] + ([] if s is None else [s[:, None]])
-    table = np.concatenate(cols, axis=1).tolist()
+    # one table: alpha, bbox (4), h w l x y z ry [, score]
+    t = np.empty((m, 12 if s is None else 13))
+    t[:, 1:5] = b2
+    _camera_columns(b3, _as_kitti_calib(kitti_calib).lidar_to_rect, t[:, 5:12])
+    t[:, 0] = -np.arctan2(-b3[:, 1], b3[:, 0]) + t[:, 11]
+    if s is not None:
+        t[:, 12] = s
+    table = t.tolist()
     # one format string per row: alpha, bbox (4), h w l, x y z, ry [, score]
     fmt = "%s -1 -1 " + " ".join([f"%.{int(precision)}f"] * (12 if s is None else 13))
     return [fmt % (name, *row) for name, row in zip(names, table, strict=True)]
@@ -470,14 +481,14 @@ def write_label_file(path: StrPath, lines: Sequence[str], durable: bool = True) 
     crash leaves the old file or the new one."""
     text = "".join(line + "\n" for line in lines)
     try:
-        atomic_write_text(path, text, durable=durable)
+        atomic_store_text(path, text, durable=durable)
     except FileNotFoundError:
         # the parent is looked for only when missing: this runs once per frame
         parent = os.path.dirname(os.fspath(path))
         if not parent or os.path.isdir(parent):
             raise
         os.makedirs(parent, exist_ok=True)
-        atomic_write_text(path, text, durable=durable)
+        atomic_store_text(path, text, durable=durable)
 
 
 def fov_mask(points: ArrayLike, calib: KittiCalib, width: int, height: int) -> NDArray[np.bool_]:
