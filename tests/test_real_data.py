@@ -306,8 +306,9 @@ def _kitti_recall(config: Any) -> dict[str, np.ndarray]:
 
 def test_kitti_recentring_lifts_pedestrians_and_keeps_every_cell() -> None:
     """Re-centring the coreless boxes on their returns (`SeekerConfig.recenter`): on the
-    shared frames (validation only; the constants come from the synthetic frames) pedestrian
-    3D@0.5 went 0.47 -> 0.76 and no Car / Pedestrian / Cyclist cell fell."""
+    shared frames pedestrian 3D@0.5 went 0.47 -> 0.76 and no Car / Pedestrian / Cyclist
+    cell fell. (Its depth offset lies between the synthetic frames' statistic and these
+    frames': docs/seeker-fidelity.md.)"""
     import dataclasses
 
     on = _kitti_recall(fnp.SeekerConfig.fixed())

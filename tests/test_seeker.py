@@ -649,8 +649,9 @@ def test_seek_job_in_a_forked_child(cam, two_objects):
 
 def test_recentring_lifts_thin_objects_on_unseen_synthetic_frames():
     """`recenter` on KITTI-profile synthetic frames of a seed no constant was chosen on
-    (benches/seek_tables.py's GT2D cases): pedestrians and cyclists gain at 3D@0.5, cars
-    (which have a free-space core) keep every box."""
+    (benches/seek_tables.py's GT2D cases): pedestrians gain at 3D@0.5 (0.52 -> 0.67 when
+    written; the 15 cyclists, 0.67 -> 0.80, are too few to assert on), and cars (which
+    have a free-space core) keep every box."""
     import sys
     from pathlib import Path
 
