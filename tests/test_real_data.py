@@ -256,16 +256,22 @@ def test_nuscenes_points_in_boxes_close_to_num_lidar_pts(
     np.testing.assert_allclose(counts, f.num_lidar_pts, rtol=0.1, atol=2)
 
 
+def _seek_quality() -> Any:
+    """benches/seek_quality.py (its cases and scoring), imported from the benches folder."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+    import seek_quality
+
+    return seek_quality
+
+
 def _gt2d_columns(config: Any) -> np.ndarray:
     """benches/seek_quality.py's nuScenes columns (its cases and scoring), GT2D protocol:
     found, BEV@0.25, BEV@0.5, 3D@0.25, 3D@0.5 (each box against its own object)."""
-    import sys
-
     from fnp.seeker import with_gt2d
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-    import seek_quality as sq
-
+    sq = _seek_quality()
     scored = [sq.score_case(fnp.seek(**c["kw"], config=with_gt2d(config)), c["gt"])
               for c in sq.nuscenes_cases(DATA)]  # fmt: skip
     m = {k: np.concatenate([x[k] for x in scored]) for k in scored[0]}
@@ -285,13 +291,9 @@ def test_nuscenes_default_seeker_beats_the_reference_on_every_column() -> None:
 
 def _kitti_recall(config: Any) -> dict[str, np.ndarray]:
     """benches/seek_quality.py's KITTI cases, GT2D: class -> (BEV@0.5, 3D@0.25, 3D@0.5)."""
-    import sys
-
     from fnp.seeker import with_gt2d
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-    import seek_quality as sq
-
+    sq = _seek_quality()
     per: dict[str, list[tuple[float, float]]] = {}
     for c in sq.kitti_cases(DATA):
         m = sq.score_case(fnp.seek(**c["kw"], config=with_gt2d(config)), c["gt"])

@@ -583,7 +583,7 @@ fn seek_one(
         r.map_or(0.0, |r| rect_iou(&r, &rect))
     };
     if prm.recenter
-        && core_half([d[0], d[1], d[2]], prm.free_space_core).is_none()
+        && core_half(d, prm.free_space_core).is_none()
         && let Some(b) = recenter(&object_points(), &bbox)
         && projected_iou(&b) > prm.min_iou
     {

@@ -231,7 +231,7 @@ def _camera_columns(b: NDArray[np.float64], m: NDArray[np.float64], out: NDArray
     bottom = b[:, :3].copy()
     bottom[:, 2] -= 0.5 * b[:, 5]
     out[:, 3:6] = bottom @ m[:3, :3].T + m[:3, 3]
-    out[:, 6] = (-b[:, 6] - np.pi / 2 + np.pi) % (2 * np.pi) - np.pi  # ry, wrapped to [-pi, pi)
+    out[:, 6] = _wrap_angle(-b[:, 6] - np.pi / 2)  # ry
 
 
 # ---------------------------------------------------------------------------------------------
