@@ -86,22 +86,19 @@ pub struct Soa {
 }
 
 impl Soa {
-    pub fn new(points: &ArrayView2<f32>) -> Self {
-        Soa {
-            x: points.column(0).to_vec(),
-            y: points.column(1).to_vec(),
-            z: points.column(2).to_vec(),
-        }
-    }
-
-    /// The subset `idx` of `points` (used for frustum points).
-    pub fn gather(points: &ArrayView2<f32>, idx: &[i64]) -> Self {
-        let g = |c: usize| idx.iter().map(|&i| points[[i as usize, c]]).collect();
-        Soa {
-            x: g(0),
-            y: g(1),
-            z: g(2),
-        }
+    /// The xyz columns of a whole sweep, copied once per call (in parallel chunks).
+    pub fn from_points(points: &ArrayView2<f32>) -> Self {
+        const CHUNK: usize = 16384;
+        let n = points.nrows();
+        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        x.par_chunks_mut(CHUNK)
+            .zip(y.par_chunks_mut(CHUNK))
+            .zip(z.par_chunks_mut(CHUNK))
+            .enumerate()
+            .for_each(|(c, ((x, y), z))| {
+                crate::simd::xyz_rows(points, c * CHUNK, c * CHUNK + x.len(), (x, y, z))
+            });
+        Soa { x, y, z }
     }
 
     pub fn len(&self) -> usize {
@@ -143,7 +140,7 @@ pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: 
     if m == 0 || points.nrows() == 0 {
         return vec![0; m];
     }
-    let pts = crate::frustum::soa(&points);
+    let pts = Soa::from_points(&points);
     let bc = consts(&boxes, margin);
     let threads = crate::par::num_threads();
     let n = pts.len();
@@ -185,7 +182,7 @@ pub fn points_in_boxes_indices(
     boxes: ArrayView2<f32>,
     margin: f32,
 ) -> (Vec<i64>, Vec<i64>) {
-    let pts = crate::frustum::soa(&points);
+    let pts = Soa::from_points(&points);
     let bc = consts(&boxes, margin);
     let per_box: Vec<Vec<i64>> = bc
         .par_iter()

@@ -5,7 +5,6 @@
 //! `x1 <= u < x2`, `y1 <= v < y2` (half-open, as the authors' `on_box` mask).
 //! All depths are kept: ground, occluders and background are in the frustum.
 
-use crate::boxes::Soa;
 use crate::kernels::project::Window;
 use crate::{Error, Proj};
 use ndarray::ArrayView2;
@@ -31,21 +30,6 @@ pub struct OnImage {
 
 /// Width of a column bucket, pixels.
 const BUCKET: f32 = 8.0;
-
-/// Structure-of-arrays xyz of a whole sweep, copied once per call.
-pub fn soa(points: &ArrayView2<f32>) -> Soa {
-    const CHUNK: usize = 16384;
-    let n = points.nrows();
-    let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
-    x.par_chunks_mut(CHUNK)
-        .zip(y.par_chunks_mut(CHUNK))
-        .zip(z.par_chunks_mut(CHUNK))
-        .enumerate()
-        .for_each(|(c, ((x, y), z))| {
-            crate::simd::xyz_rows(points, c * CHUNK, c * CHUNK + x.len(), (x, y, z))
-        });
-    Soa { x, y, z }
-}
 
 /// `p` as f32, row-major: the per-point projection runs in f32 like the
 /// numpy and torch references (1e-4 px at 1600 px, 1e-5 relative in depth).

@@ -637,32 +637,6 @@ fn nms_2d<'py>(
 #[pyclass(frozen, module = "fnp._core", name = "SeekParams")]
 struct SeekParams(Params);
 
-/// The knobs, in `SeekerConfig`'s order.
-const PARAM_FIELDS: [&str; 22] = [
-    "depth_steps",
-    "scales",
-    "headings",
-    "depth_quantiles",
-    "depth_range",
-    "max_range",
-    "min_iou",
-    "density_weight",
-    "iou_weight",
-    "clamp_to_points",
-    "inside_margin",
-    "front_temperature",
-    "projection",
-    "near_plane",
-    "height_mode",
-    "ground_clearance",
-    "ground_plane",
-    "refine",
-    "free_space_weight",
-    "free_space_core",
-    "free_space_quantile",
-    "recenter",
-];
-
 fn type_name(v: &Bound<'_, PyAny>) -> String {
     v.get_type()
         .name()
@@ -724,187 +698,157 @@ fn knob_str(v: &Bound<'_, PyAny>, name: &str) -> PyResult<String> {
         .map_err(|_| err(name, format!("expected a string, got {}", got(v))))
 }
 
-/// Set knob `name` of `p` from a Python value.
-fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
-    match name {
-        "depth_steps" => p.depth_steps = knob_count(v, name)?,
-        "scales" => p.scales = knob_list(v, name)?,
-        "headings" => p.headings = knob_list(v, name)?,
-        "depth_quantiles" => p.depth_quantiles = knob_pair(v, name)?,
-        "depth_range" => p.depth_range = knob_pair(v, name)?,
-        "max_range" => p.max_range = knob_f64(v, name)?,
-        "min_iou" => p.min_iou = knob_f64(v, name)?,
-        "density_weight" => p.density_weight = knob_f64(v, name)?,
-        "iou_weight" => p.iou_weight = knob_f64(v, name)?,
-        "clamp_to_points" => p.clamp_to_points = knob_bool(v, name)?,
-        "inside_margin" => p.inside_margin = knob_f64(v, name)?,
-        "front_temperature" => p.front_temperature = knob_f64(v, name)?,
-        "projection" => p.projection = ProjectionMode::parse(&knob_str(v, name)?)?,
-        "near_plane" => p.near_plane = knob_f64(v, name)?,
-        "height_mode" => p.height_mode = HeightMode::parse(&knob_str(v, name)?)?,
-        "ground_clearance" => p.ground_clearance = knob_f64(v, name)?,
-        "ground_plane" => p.ground_plane = knob_bool(v, name)?,
-        "refine" => p.refine = knob_bool(v, name)?,
-        "free_space_weight" => p.free_space_weight = knob_f64(v, name)?,
-        "free_space_core" => p.free_space_core = knob_f64(v, name)?,
-        "free_space_quantile" => p.free_space_quantile = knob_f64(v, name)?,
-        "recenter" => p.recenter = knob_bool(v, name)?,
-        _ => {
-            return Err(PyTypeError::new_err(format!(
-                "SeekParams: unexpected keyword {name:?}; the knobs are {}",
-                PARAM_FIELDS.join(", ")
-            )));
-        }
-    }
-    Ok(())
+/// A knob's type as Python sees it: how a value is read (checked, naming
+/// the knob), returned by its getter, and written by `SeekParams.__repr__`.
+trait Knob: Sized {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self>;
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>>;
+    fn repr(&self) -> String;
 }
 
-#[pymethods]
-impl SeekParams {
-    #[new]
-    #[pyo3(signature = (**knobs))]
-    fn new(knobs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
-        guard(|| {
-            let mut p = Params::default();
-            if let Some(k) = knobs {
-                for (name, v) in k.iter() {
-                    set_knob(&mut p, &name.extract::<String>()?, &v)?;
+impl Knob for usize {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        knob_count(v, name)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        self.to_string()
+    }
+}
+
+impl Knob for f64 {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        knob_f64(v, name)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        format!("{self:?}")
+    }
+}
+
+impl Knob for bool {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        knob_bool(v, name)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.into_pyobject(py)?.to_owned().into_any())
+    }
+    fn repr(&self) -> String {
+        (if *self { "True" } else { "False" }).to_string()
+    }
+}
+
+impl Knob for Vec<f64> {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        knob_list(v, name)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.clone().into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        format!("{self:?}")
+    }
+}
+
+impl Knob for (f64, f64) {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        knob_pair(v, name)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        format!("{self:?}")
+    }
+}
+
+impl Knob for ProjectionMode {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        Ok(ProjectionMode::parse(&knob_str(v, name)?)?)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.name().into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        format!("{:?}", self.name())
+    }
+}
+
+impl Knob for HeightMode {
+    fn from_py(v: &Bound<'_, PyAny>, name: &str) -> PyResult<Self> {
+        Ok(HeightMode::parse(&knob_str(v, name)?)?)
+    }
+    fn to_py<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(self.name().into_pyobject(py)?.into_any())
+    }
+    fn repr(&self) -> String {
+        format!("{:?}", self.name())
+    }
+}
+
+/// `SeekParams`' setter, getters and repr, from the knob table
+/// (`seek::params::for_each_knob`).
+macro_rules! seek_params_methods {
+    ($( $(#[doc = $doc:literal])* $name:ident : $ty:ty = $default:expr, $check:ident; )*) => {
+        /// Set knob `name` of `p` from a Python value.
+        fn set_knob(p: &mut Params, name: &str, v: &Bound<'_, PyAny>) -> PyResult<()> {
+            match name {
+                $( stringify!($name) => p.$name = <$ty as Knob>::from_py(v, name)?, )*
+                _ => {
+                    return Err(PyTypeError::new_err(format!(
+                        "SeekParams: unexpected keyword {name:?}; the knobs are {}",
+                        Params::FIELDS.join(", ")
+                    )));
                 }
             }
-            p.validate()?;
-            Ok(SeekParams(p))
-        })
-    }
+            Ok(())
+        }
 
-    /// The knob names, in `SeekerConfig`'s order.
-    #[classattr]
-    #[pyo3(name = "FIELDS")]
-    fn fields(py: Python<'_>) -> PyResult<Py<PyTuple>> {
-        Ok(PyTuple::new(py, PARAM_FIELDS)?.unbind())
-    }
+        #[pymethods]
+        impl SeekParams {
+            #[new]
+            #[pyo3(signature = (**knobs))]
+            fn new(knobs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+                guard(|| {
+                    let mut p = Params::default();
+                    if let Some(k) = knobs {
+                        for (name, v) in k.iter() {
+                            set_knob(&mut p, &name.extract::<String>()?, &v)?;
+                        }
+                    }
+                    p.validate()?;
+                    Ok(SeekParams(p))
+                })
+            }
 
-    #[getter]
-    fn depth_steps(&self) -> usize {
-        self.0.depth_steps
-    }
-    #[getter]
-    fn scales(&self) -> Vec<f64> {
-        self.0.scales.clone()
-    }
-    #[getter]
-    fn headings(&self) -> Vec<f64> {
-        self.0.headings.clone()
-    }
-    #[getter]
-    fn depth_quantiles(&self) -> (f64, f64) {
-        self.0.depth_quantiles
-    }
-    #[getter]
-    fn depth_range(&self) -> (f64, f64) {
-        self.0.depth_range
-    }
-    #[getter]
-    fn max_range(&self) -> f64 {
-        self.0.max_range
-    }
-    #[getter]
-    fn min_iou(&self) -> f64 {
-        self.0.min_iou
-    }
-    #[getter]
-    fn density_weight(&self) -> f64 {
-        self.0.density_weight
-    }
-    #[getter]
-    fn iou_weight(&self) -> f64 {
-        self.0.iou_weight
-    }
-    #[getter]
-    fn clamp_to_points(&self) -> bool {
-        self.0.clamp_to_points
-    }
-    #[getter]
-    fn inside_margin(&self) -> f64 {
-        self.0.inside_margin
-    }
-    #[getter]
-    fn front_temperature(&self) -> f64 {
-        self.0.front_temperature
-    }
-    #[getter]
-    fn projection(&self) -> &'static str {
-        self.0.projection.name()
-    }
-    #[getter]
-    fn near_plane(&self) -> f64 {
-        self.0.near_plane
-    }
-    #[getter]
-    fn height_mode(&self) -> &'static str {
-        self.0.height_mode.name()
-    }
-    #[getter]
-    fn ground_clearance(&self) -> f64 {
-        self.0.ground_clearance
-    }
-    #[getter]
-    fn ground_plane(&self) -> bool {
-        self.0.ground_plane
-    }
-    #[getter]
-    fn refine(&self) -> bool {
-        self.0.refine
-    }
-    #[getter]
-    fn free_space_weight(&self) -> f64 {
-        self.0.free_space_weight
-    }
-    #[getter]
-    fn free_space_core(&self) -> f64 {
-        self.0.free_space_core
-    }
-    #[getter]
-    fn free_space_quantile(&self) -> f64 {
-        self.0.free_space_quantile
-    }
-    #[getter]
-    fn recenter(&self) -> bool {
-        self.0.recenter
-    }
+            /// The knob names, in `SeekerConfig`'s order.
+            #[classattr]
+            #[pyo3(name = "FIELDS")]
+            fn fields(py: Python<'_>) -> PyResult<Py<PyTuple>> {
+                Ok(PyTuple::new(py, Params::FIELDS)?.unbind())
+            }
 
-    fn __repr__(&self) -> String {
-        let p = &self.0;
-        format!(
-            "SeekParams(depth_steps={}, scales={:?}, headings={:?}, depth_quantiles={:?}, \
-             depth_range={:?}, max_range={:?}, min_iou={:?}, density_weight={:?}, iou_weight={:?}, \
-             clamp_to_points={}, inside_margin={:?}, front_temperature={:?}, projection={:?}, \
-             near_plane={:?}, height_mode={:?}, ground_clearance={:?}, ground_plane={}, refine={}, \
-             free_space_weight={:?}, free_space_core={:?}, free_space_quantile={:?}, recenter={})",
-            p.depth_steps,
-            p.scales,
-            p.headings,
-            p.depth_quantiles,
-            p.depth_range,
-            p.max_range,
-            p.min_iou,
-            p.density_weight,
-            p.iou_weight,
-            if p.clamp_to_points { "True" } else { "False" },
-            p.inside_margin,
-            p.front_temperature,
-            p.projection.name(),
-            p.near_plane,
-            p.height_mode.name(),
-            p.ground_clearance,
-            if p.ground_plane { "True" } else { "False" },
-            if p.refine { "True" } else { "False" },
-            p.free_space_weight,
-            p.free_space_core,
-            p.free_space_quantile,
-            if p.recenter { "True" } else { "False" },
-        )
-    }
+            $(
+                $(#[doc = $doc])*
+                #[getter]
+                fn $name<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+                    self.0.$name.to_py(py)
+                }
+            )*
+
+            fn __repr__(&self) -> String {
+                let knobs: Vec<String> =
+                    vec![$( format!("{}={}", stringify!($name), self.0.$name.repr()), )*];
+                format!("SeekParams({})", knobs.join(", "))
+            }
+        }
+    };
 }
+crate::seek::params::for_each_knob!(seek_params_methods);
 
 /// The search's answer, one row per 2D box (`seek::Found`, column by column).
 #[pyclass(frozen, get_all, module = "fnp._core", name = "SeekOutput")]

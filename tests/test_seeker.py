@@ -435,6 +435,24 @@ def test_config_maps_one_to_one_onto_core_params():
     assert len(set(PYTHON_ONLY) & set(_core.SeekParams.FIELDS)) == 0
 
 
+def test_stub_lists_every_knob_in_table_order():
+    """_core.pyi's SeekParams (its keywords and its properties) is checked against the Rust
+    knob table (rust/seek/params.rs, `for_each_knob`); stubtest checks only the names it has."""
+    import ast
+    from pathlib import Path
+
+    stub = ast.parse((Path(fnp.__file__).parent / "_core.pyi").read_text())
+    cls = next(n for n in stub.body if isinstance(n, ast.ClassDef) and n.name == "SeekParams")
+    new = next(f for f in cls.body if isinstance(f, ast.FunctionDef) and f.name == "__new__")
+    assert tuple(a.arg for a in new.args.kwonlyargs) == _core.SeekParams.FIELDS
+    props = [
+        f.name
+        for f in cls.body
+        if isinstance(f, ast.FunctionDef) and any(getattr(d, "id", None) == "property" for d in f.decorator_list)
+    ]
+    assert tuple(props) == _core.SeekParams.FIELDS
+
+
 def _knobs(obj) -> dict:
     out = {}
     for n in _core.SeekParams.FIELDS:

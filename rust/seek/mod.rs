@@ -15,7 +15,7 @@
 //! ```
 //!
 //! with `n_i` the frustum points inside candidate i, and the first maximum
-//! wins. `docs/reference.md` describes the authors' code that the
+//! wins (the Greedy Box Oracle, [`oracle`]). `docs/reference.md` describes the authors' code that the
 //! `reference` parameters reproduce.
 //!
 //! In `ground` height mode the road returns (points less than
@@ -29,8 +29,13 @@
 //! * [`freespace`]: rays that cross a candidate and end behind it, the
 //!   evidence against it that re-ranks the best candidates
 //!   (`Params::free_space_weight`).
-//! * [`params`]: every knob ([`Params`]) and its range checks.
-//! * [`search`]: the search itself ([`seek()`]), frustum by frustum.
+//! * [`oracle`]: the Greedy Box Oracle: each candidate's score, the choice
+//!   and its tie-break, the free-space re-ranking of the best ones.
+//! * [`params`]: every knob ([`Params`]) and its range checks, from one table
+//!   ([`params::for_each_knob`]) that the pyo3 `SeekParams` is made from too.
+//! * [`search`]: the search itself ([`seek()`]), frustum by frustum, a
+//!   function per phase: object returns, depth window, frustum axis,
+//!   candidates and their gates, density, oracle, fitting of the chosen box.
 //! * [`ground`]: the grid of lowest returns that the ground height is read from.
 //! * [`recenter`](mod@recenter): a thin box (no free-space core) moved onto
 //!   its returns, across the ray to their mean and along it behind their median.
@@ -40,6 +45,7 @@
 
 pub mod freespace;
 pub mod ground;
+pub mod oracle;
 pub mod params;
 pub mod recenter;
 pub mod refine;

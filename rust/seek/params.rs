@@ -1,10 +1,10 @@
-//! Every knob of the seeker, defined once.
+//! Every knob of the seeker, defined once: the table of [`for_each_knob`].
 //!
 //! [`Params`] holds them with the names and meanings of `fnp.SeekerConfig`
 //! (which maps 1:1 onto it and takes its defaults from here, through the
-//! binding's `SeekParams`); [`Params::default`] is the `fixed` preset, and
-//! [`Params::validate`] holds every range check, so that the search itself
-//! trusts its parameters.
+//! binding's `SeekParams`, made from the same table); [`Params::default`] is
+//! the `fixed` preset, and [`Params::validate`] holds every range check, so
+//! that the search itself trusts its parameters.
 
 use crate::Error;
 use crate::project::Projection;
@@ -72,61 +72,108 @@ impl ProjectionMode {
     }
 }
 
-/// Every knob of the search. The field docs are `fnp.SeekerConfig`'s.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Params {
-    /// candidate positions from the near to the far frustum face
-    pub depth_steps: usize,
-    /// anchor scale factors (applied to l, w, h alike)
-    pub scales: Vec<f64>,
-    /// candidate headings, radians, absolute in the LiDAR frame
-    pub headings: Vec<f64>,
-    /// (lo, hi) quantiles of the frustum points' camera depth that bound the
-    /// depth window
-    pub depth_quantiles: (f64, f64),
-    /// (min, max) clamp of that window (m)
-    pub depth_range: (f64, f64),
-    /// candidates whose front point is this far from the LiDAR or farther are
-    /// dropped (m); inf = no range gate (the ground is read within
-    /// `GroundGrid::MAX_HALF_EXTENT` of the sensor whatever the gate)
-    pub max_range: f64,
-    /// candidates whose projection has IoU <= this with the 2D box are dropped
-    pub min_iou: f64,
-    /// weight of the normalised point count in the score
-    pub density_weight: f64,
-    /// weight of the projected IoU in the score
-    pub iou_weight: f64,
-    /// clamp the frustum corners, axis by axis in the LiDAR frame, to the
-    /// bounding box of the frustum points (the authors' `clamp_bottom`)
-    pub clamp_to_points: bool,
-    /// x/y margin of the point-in-box test (m)
-    pub inside_margin: f64,
-    /// softmin temperature of the front-corner placement (m)
-    pub front_temperature: f64,
-    pub projection: ProjectionMode,
-    /// near-plane depth of the `clip` projection (m)
-    pub near_plane: f64,
-    pub height_mode: HeightMode,
-    /// ground mode: frustum points less than this above the local ground are
-    /// ground returns and take no part in the depth window or the density (m)
-    pub ground_clearance: f64,
-    /// cap the local ground by the sweep's ground plane plus
-    /// `GroundGrid::PLANE_MARGIN` (`seek::ground`)
-    pub ground_plane: bool,
-    /// fit the chosen box to its object points afterwards (`seek::refine`)
-    pub refine: bool,
-    /// weight of the free-space penalty (`seek::freespace`) against the
-    /// density term when the best candidates are re-ranked; 0 = off
-    pub free_space_weight: f64,
-    /// the free-space core is the box shrunk per side by at least this (m)
-    pub free_space_core: f64,
-    /// with the free-space penalty on, shapes that have a core are searched
-    /// to this depth quantile instead of `depth_quantiles.1` (same step density)
-    pub free_space_quantile: f64,
-    /// re-centre the chosen box on its returns when it is a shape without a
-    /// free-space core (`seek::recenter`)
-    pub recenter: bool,
+/// The knob table: every knob of the search once, in `SeekerConfig`'s order,
+/// with its type, its `fixed` default, its own range check and its doc (the
+/// field docs are `fnp.SeekerConfig`'s).
+///
+/// `for_each_knob!(m)` calls the macro `m` with the whole table; [`Params`],
+/// its `Default` (the `fixed` preset), [`Params::FIELDS`] and the per-knob
+/// part of [`Params::validate`] are made from it here, and the pyo3 class
+/// `SeekParams` (setter, getters, repr) in `py.rs`. A row reads
+/// `doc; name: Type = default, check`, where `check` is a function
+/// `(name, &value) -> Result<(), Error>`.
+macro_rules! for_each_knob {
+    ($m:ident) => {
+        $m! {
+            /// candidate positions from the near to the far frustum face
+            depth_steps: usize = 20, check_depth_steps;
+            /// anchor scale factors (applied to l, w, h alike)
+            scales: Vec<f64> = linspace(0.957, 1.2, 4, true), check_scales;
+            /// candidate headings, radians, absolute in the LiDAR frame
+            headings: Vec<f64> = linspace(0.0, std::f64::consts::PI, 12, false), check_headings;
+            /// (lo, hi) quantiles of the frustum points' camera depth that
+            /// bound the depth window
+            depth_quantiles: (f64, f64) = (0.0, 0.5), check_quantiles;
+            /// (min, max) clamp of that window (m)
+            depth_range: (f64, f64) = (2.0, 70.0), check_depth_range;
+            /// candidates whose front point is this far from the LiDAR or
+            /// farther are dropped (m); inf = no range gate (the ground is read
+            /// within `GroundGrid::MAX_HALF_EXTENT` of the sensor whatever the gate)
+            max_range: f64 = 70.0, check_max_range;
+            /// candidates whose projection has IoU <= this with the 2D box are dropped
+            min_iou: f64 = 0.3, unit_interval;
+            /// weight of the normalised point count in the score
+            density_weight: f64 = 1.0, nonneg;
+            /// weight of the projected IoU in the score
+            iou_weight: f64 = 1.0, nonneg;
+            /// clamp the frustum corners, axis by axis in the LiDAR frame, to the
+            /// bounding box of the frustum points (the authors' `clamp_bottom`)
+            clamp_to_points: bool = true, any;
+            /// x/y margin of the point-in-box test (m)
+            inside_margin: f64 = 1e-5, nonneg;
+            /// softmin temperature of the front-corner placement (m)
+            front_temperature: f64 = 1.0, positive;
+            /// how a candidate's rectangle is computed (see [`ProjectionMode`])
+            projection: ProjectionMode = ProjectionMode::Clip, any;
+            /// near-plane depth of the `clip` projection (m)
+            near_plane: f64 = 0.1, check_near_plane;
+            /// where the candidates' height comes from (see [`HeightMode`])
+            height_mode: HeightMode = HeightMode::Ground, any;
+            /// ground mode: frustum points less than this above the local ground
+            /// are ground returns and take no part in the depth window or the
+            /// density (m)
+            ground_clearance: f64 = 0.2, nonneg;
+            /// cap the local ground by the sweep's ground plane plus
+            /// `GroundGrid::PLANE_MARGIN` (`seek::ground`)
+            ground_plane: bool = true, any;
+            /// fit the chosen box to its object points afterwards (`seek::refine`)
+            refine: bool = false, any;
+            /// weight of the free-space penalty (`seek::freespace`) against the
+            /// density term when the best candidates are re-ranked; 0 = off
+            free_space_weight: f64 = 2.0, nonneg;
+            /// the free-space core is the box shrunk per side by at least this (m)
+            free_space_core: f64 = 0.4, nonneg;
+            /// with the free-space penalty on, shapes that have a core are
+            /// searched to this depth quantile instead of `depth_quantiles.1`
+            /// (same step density)
+            free_space_quantile: f64 = 0.9, unit_interval;
+            /// re-centre the chosen box on its returns when it is a shape
+            /// without a free-space core (`seek::recenter`)
+            recenter: bool = true, any;
+        }
+    };
 }
+pub(crate) use for_each_knob;
+
+/// [`Params`], its `Default`, the name list and the per-knob checks, from the table.
+macro_rules! define_params {
+    ($( $(#[doc = $doc:literal])* $name:ident : $ty:ty = $default:expr, $check:ident; )*) => {
+        /// Every knob of the search (the table is [`for_each_knob`]).
+        #[derive(Clone, Debug, PartialEq)]
+        pub struct Params {
+            $( $(#[doc = $doc])* pub $name: $ty, )*
+        }
+
+        impl Default for Params {
+            /// The `fixed` preset (`SeekerConfig.fixed()`, the default seeker).
+            fn default() -> Self {
+                Params { $( $name: $default, )* }
+            }
+        }
+
+        impl Params {
+            /// The knob names, in `SeekerConfig`'s order.
+            pub const FIELDS: &'static [&'static str] = &[$( stringify!($name), )*];
+
+            /// Each knob's own range check, in table order.
+            fn validate_each(&self) -> Result<(), Error> {
+                $( $check(stringify!($name), &self.$name)?; )*
+                Ok(())
+            }
+        }
+    };
+}
+for_each_knob!(define_params);
 
 /// numpy's `linspace(start, stop, num, endpoint)`, value for value (the
 /// defaults must be the very floats that numpy gives the Python side).
@@ -138,36 +185,6 @@ fn linspace(start: f64, stop: f64, num: usize, endpoint: bool) -> Vec<f64> {
         v[num - 1] = stop;
     }
     v
-}
-
-impl Default for Params {
-    /// The `fixed` preset (`SeekerConfig.fixed()`, the default seeker).
-    fn default() -> Self {
-        Params {
-            depth_steps: 20,
-            scales: linspace(0.957, 1.2, 4, true),
-            headings: linspace(0.0, std::f64::consts::PI, 12, false),
-            depth_quantiles: (0.0, 0.5),
-            depth_range: (2.0, 70.0),
-            max_range: 70.0,
-            min_iou: 0.3,
-            density_weight: 1.0,
-            iou_weight: 1.0,
-            clamp_to_points: true,
-            inside_margin: 1e-5,
-            front_temperature: 1.0,
-            projection: ProjectionMode::Clip,
-            near_plane: 0.1,
-            height_mode: HeightMode::Ground,
-            ground_clearance: 0.2,
-            ground_plane: true,
-            refine: false,
-            free_space_weight: 2.0,
-            free_space_core: 0.4,
-            free_space_quantile: 0.9,
-            recenter: true,
-        }
-    }
 }
 
 fn invalid(arg: &'static str, msg: impl Into<String>) -> Error {
@@ -182,20 +199,118 @@ fn in_range(arg: &'static str, x: f64, lo: f64, hi: f64) -> Result<(), Error> {
     }
 }
 
-fn nonneg(arg: &'static str, x: f64) -> Result<(), Error> {
-    if x.is_finite() && x >= 0.0 {
+// The per-knob checks of the table: (name, &value) -> Result.
+
+fn any<T>(_: &'static str, _: &T) -> Result<(), Error> {
+    Ok(())
+}
+
+fn unit_interval(arg: &'static str, x: &f64) -> Result<(), Error> {
+    in_range(arg, *x, 0.0, 1.0)
+}
+
+fn nonneg(arg: &'static str, x: &f64) -> Result<(), Error> {
+    if x.is_finite() && *x >= 0.0 {
         Ok(())
     } else {
         Err(invalid(arg, format!("expected a finite value >= 0, got {x}")))
     }
 }
 
-fn positive(arg: &'static str, x: f64) -> Result<(), Error> {
-    if x.is_finite() && x > 0.0 {
+fn positive(arg: &'static str, x: &f64) -> Result<(), Error> {
+    if x.is_finite() && *x > 0.0 {
         Ok(())
     } else {
         Err(invalid(arg, format!("expected a finite value > 0, got {x}")))
     }
+}
+
+fn check_depth_steps(arg: &'static str, n: &usize) -> Result<(), Error> {
+    if *n == 0 {
+        return Err(invalid(arg, "expected >= 1, got 0"));
+    }
+    if *n > Params::MAX_DEPTH_STEPS {
+        return Err(invalid(
+            arg,
+            format!("expected at most {}, got {n}", Params::MAX_DEPTH_STEPS),
+        ));
+    }
+    Ok(())
+}
+
+/// A list as an error message shows it: whole when short.
+fn short(v: &[f64]) -> String {
+    match v.len() {
+        0..=8 => format!("{v:?}"),
+        n => format!("{n} values"),
+    }
+}
+
+fn check_scales(arg: &'static str, v: &[f64]) -> Result<(), Error> {
+    if v.is_empty() || v.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(invalid(
+            arg,
+            format!("expected a non-empty list of positive scales, got {}", short(v)),
+        ));
+    }
+    if let Some(s) = v.iter().find(|&&s| s > Params::MAX_SCALE) {
+        return Err(invalid(
+            arg,
+            format!("expected scales of at most {}, got {s}", Params::MAX_SCALE),
+        ));
+    }
+    Ok(())
+}
+
+fn check_headings(arg: &'static str, v: &[f64]) -> Result<(), Error> {
+    if v.is_empty() || v.iter().any(|h| !h.is_finite()) {
+        return Err(invalid(
+            arg,
+            format!("expected a non-empty list of finite angles, got {}", short(v)),
+        ));
+    }
+    Ok(())
+}
+
+fn check_quantiles(arg: &'static str, &(lo, hi): &(f64, f64)) -> Result<(), Error> {
+    in_range(arg, lo, 0.0, 1.0)?;
+    in_range(arg, hi, 0.0, 1.0)?;
+    if lo > hi {
+        return Err(invalid(arg, format!("expected lo <= hi, got ({lo}, {hi})")));
+    }
+    Ok(())
+}
+
+fn check_depth_range(arg: &'static str, &(lo, hi): &(f64, f64)) -> Result<(), Error> {
+    if !(lo.is_finite() && hi.is_finite() && 0.0 <= lo && lo < hi) {
+        return Err(invalid(
+            arg,
+            format!("expected 0 <= min < max (m), got ({lo}, {hi})"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_max_range(arg: &'static str, x: &f64) -> Result<(), Error> {
+    // +inf (or any huge value) is "no range gate"; the ground grid caps its
+    // own extent (`GroundGrid::MAX_HALF_EXTENT`)
+    if x.is_nan() || *x <= 0.0 {
+        return Err(invalid(
+            arg,
+            format!("expected a value > 0 (m; inf = no range gate), got {x}"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_near_plane(arg: &'static str, x: &f64) -> Result<(), Error> {
+    if !(x.is_finite() && *x > 0.0) {
+        return Err(invalid(
+            arg,
+            format!("expected a positive near-plane depth, got {x}"),
+        ));
+    }
+    Ok(())
 }
 
 impl Params {
@@ -221,51 +336,11 @@ impl Params {
         }
     }
 
-    /// Every range check of the knobs, naming the first one out of range.
+    /// Every range check of the knobs, naming the first one out of range:
+    /// each knob's own (in table order), then the candidate counts that
+    /// several knobs make together.
     pub fn validate(&self) -> Result<(), Error> {
-        if self.depth_steps == 0 {
-            return Err(invalid("depth_steps", "expected >= 1, got 0"));
-        }
-        if self.depth_steps > Self::MAX_DEPTH_STEPS {
-            return Err(invalid(
-                "depth_steps",
-                format!(
-                    "expected at most {}, got {}",
-                    Self::MAX_DEPTH_STEPS,
-                    self.depth_steps
-                ),
-            ));
-        }
-        let short = |v: &[f64]| -> String {
-            match v.len() {
-                0..=8 => format!("{v:?}"),
-                n => format!("{n} values"),
-            }
-        };
-        if self.scales.is_empty() || self.scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(invalid(
-                "scales",
-                format!(
-                    "expected a non-empty list of positive scales, got {}",
-                    short(&self.scales)
-                ),
-            ));
-        }
-        if let Some(s) = self.scales.iter().find(|&&s| s > Self::MAX_SCALE) {
-            return Err(invalid(
-                "scales",
-                format!("expected scales of at most {}, got {s}", Self::MAX_SCALE),
-            ));
-        }
-        if self.headings.is_empty() || self.headings.iter().any(|h| !h.is_finite()) {
-            return Err(invalid(
-                "headings",
-                format!(
-                    "expected a non-empty list of finite angles, got {}",
-                    short(&self.headings)
-                ),
-            ));
-        }
+        self.validate_each()?;
         let shapes = self.headings.len().saturating_mul(self.scales.len());
         if shapes > Self::MAX_SHAPES {
             return Err(invalid(
@@ -291,48 +366,6 @@ impl Params {
                 ),
             ));
         }
-        let (qlo, qhi) = self.depth_quantiles;
-        in_range("depth_quantiles", qlo, 0.0, 1.0)?;
-        in_range("depth_quantiles", qhi, 0.0, 1.0)?;
-        if qlo > qhi {
-            return Err(invalid(
-                "depth_quantiles",
-                format!("expected lo <= hi, got ({qlo}, {qhi})"),
-            ));
-        }
-        let (dmin, dmax) = self.depth_range;
-        if !(dmin.is_finite() && dmax.is_finite() && 0.0 <= dmin && dmin < dmax) {
-            return Err(invalid(
-                "depth_range",
-                format!("expected 0 <= min < max (m), got ({dmin}, {dmax})"),
-            ));
-        }
-        // +inf (or any huge value) is "no range gate"; the ground grid caps
-        // its own extent (`GroundGrid::MAX_HALF_EXTENT`)
-        if self.max_range.is_nan() || self.max_range <= 0.0 {
-            return Err(invalid(
-                "max_range",
-                format!(
-                    "expected a value > 0 (m; inf = no range gate), got {}",
-                    self.max_range
-                ),
-            ));
-        }
-        in_range("min_iou", self.min_iou, 0.0, 1.0)?;
-        nonneg("density_weight", self.density_weight)?;
-        nonneg("iou_weight", self.iou_weight)?;
-        nonneg("inside_margin", self.inside_margin)?;
-        positive("front_temperature", self.front_temperature)?;
-        if !(self.near_plane.is_finite() && self.near_plane > 0.0) {
-            return Err(invalid(
-                "near_plane",
-                format!("expected a positive near-plane depth, got {}", self.near_plane),
-            ));
-        }
-        nonneg("ground_clearance", self.ground_clearance)?;
-        nonneg("free_space_weight", self.free_space_weight)?;
-        nonneg("free_space_core", self.free_space_core)?;
-        in_range("free_space_quantile", self.free_space_quantile, 0.0, 1.0)?;
         Ok(())
     }
 }

@@ -14,8 +14,9 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
-use super::freespace::{core_half, crossings};
+use super::freespace::core_half;
 use super::ground::GroundGrid;
+use super::oracle::{self, Cand};
 use super::params::{HeightMode, Params};
 use super::recenter::recenter;
 use super::refine::refine;
@@ -127,24 +128,18 @@ struct CamData<'a> {
 }
 
 impl CamData<'_> {
+    /// xyz of on-image point `m` (an index into `img`).
+    fn xyz(&self, points: &ArrayView2<f32>, m: usize) -> [f32; 3] {
+        let r = self.img.idx[m] as usize;
+        [points[[r, 0]], points[[r, 1]], points[[r, 2]]]
+    }
+
     fn unproject(&self, u: f64, v: f64, d: f64) -> [f64; 3] {
         let p = &self.cam.p;
         let h = Vector3::new(u * d - p[(0, 3)], v * d - p[(1, 3)], d - p[(2, 3)]);
         let x = self.minv * h;
         [x[0], x[1], x[2]]
     }
-}
-
-/// A candidate that passed the range and IoU gates.
-/// (Its inside-test constants and depth window are kept beside it, in
-/// [`Scratch`], for the density count.)
-struct Cand {
-    centre: [f32; 3],
-    /// the shape
-    j: usize,
-    iou: f64,
-    /// a step of the deeper free-space window, beyond the grid's far face
-    extra: bool,
 }
 
 /// Seek one 3D box per 2D box.
@@ -221,9 +216,16 @@ pub fn seek(
         .into_par_iter()
         .map_init(Scratch::default, |scratch, k| {
             let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
-            let cd = &data[cam_of[k]];
-            let sh = &shapes[shape_of[k]];
-            seek_one(&points, cd, rect, sh, ground.as_ref(), prm, scratch)
+            let cam = &data[cam_of[k]];
+            seek_one(
+                &points,
+                cam,
+                rect,
+                &shapes[shape_of[k]],
+                ground.as_ref(),
+                prm,
+                scratch,
+            )
         })
         .collect())
 }
@@ -268,151 +270,239 @@ impl Shapes {
             half,
         }
     }
+
+    /// Candidate `c` as a box `[x, y, z, dx, dy, dz, heading]`.
+    fn placed(&self, c: &Cand) -> [f64; 7] {
+        let d = self.set.dims[c.shape];
+        let [x, y, z] = c.centre.map(|v| v as f64);
+        [x, y, z, d[0], d[1], d[2], self.set.heading[c.shape]]
+    }
 }
 
 /// Buffers one thread reuses from frustum to frustum.
 #[derive(Default)]
 struct Scratch {
     out: StepOut,
+    /// each shape's centre z at the current depth step
     cz: Vec<f32>,
     cands: Vec<Cand>,
-    /// inside-test constants and depth-key window of each candidate
-    bc: Vec<BoxConst>,
-    lim: Vec<(u32, u32)>,
+    /// inside-test constants of each candidate
+    consts: Vec<BoxConst>,
+    /// depth-key window of each candidate
+    windows: Vec<(u32, u32)>,
 }
 
+/// Seek the 3D box of one 2D box `rect` (px) of camera `cam`: the phases
+/// in order, each a function below.
 fn seek_one(
     points: &ArrayView2<f32>,
-    cd: &CamData,
+    cam: &CamData,
     rect: [f64; 4],
     shapes: &Shapes,
     ground: Option<&GroundGrid>,
     prm: &Params,
     scratch: &mut Scratch,
 ) -> Found {
-    let anchor = shapes.anchor;
-    let members = cd.img.inside(rect);
-    let n = members.len();
-    let hground = if prm.height_mode == HeightMode::Ground {
+    let frustum = cam.img.inside(rect);
+    let n = frustum.len();
+    if n == 0 {
+        return Found::none(Reason::NoPoints, 0);
+    }
+    let height_ground = if prm.height_mode == HeightMode::Ground {
         ground
     } else {
         None
     };
-    if n == 0 {
-        return Found::none(Reason::NoPoints, 0);
-    }
-    // In ground mode the ground returns inside the 2D box (the road at the
-    // object's feet and behind it) are set aside: the depth window and the
-    // density then describe the object, not the road.
-    let mut obj: Vec<usize> = (0..n).collect();
-    if let Some(g) = hground {
-        let mut cache = std::collections::HashMap::new();
-        let above: Vec<usize> = (0..n)
-            .filter(|&k| {
-                let r = cd.img.idx[members[k]] as usize;
-                let (x, y, z) = (
-                    points[[r, 0]] as f64,
-                    points[[r, 1]] as f64,
-                    points[[r, 2]] as f64,
-                );
-                match g.ground_cached(x, y, &mut cache) {
-                    Some(gz) => z > gz + prm.ground_clearance,
-                    None => true,
-                }
-            })
-            .collect();
-        if above.len() >= 3 {
-            obj = above;
-        }
-    }
-    // every frustum point, road included, is a ray for the free-space check
-    let rays_of = members.clone();
-    let members: Vec<usize> = obj.iter().map(|&k| members[k]).collect();
-    // The (object) frustum points sorted by camera depth, once: the depth
+    let object = object_returns(points, cam, &frustum, height_ground, prm);
+    // The object's frustum points sorted by camera depth, once: the depth
     // window reads its quantiles off them, and the density count tests each
     // candidate only against the points within its depth extent.
-    let fp = Frustum::new(points, &members, &cd.img);
-    let d_lo = fp.quantile(prm.depth_quantiles.0).max(prm.depth_range.0);
-    let d_hi = fp.quantile(prm.depth_quantiles.1).min(prm.depth_range.1);
-    // A shape with a free-space core is also searched deeper, to the
-    // `free_space_quantile` depth, by extra steps of the same size beyond the
-    // far face: a candidate behind the object's front is crossed by the rays
-    // that hit the front. The grid's own steps stay as they are, and the extra
-    // candidates can only win through the free-space re-ranking.
-    let deep = prm.free_space_weight > 0.0
-        && prm.free_space_quantile > prm.depth_quantiles.1
-        && shapes
-            .set
-            .dims
-            .iter()
-            .any(|d| core_half(*d, prm.free_space_core).is_some());
-    let d_deep = if deep {
-        fp.quantile(prm.free_space_quantile).min(prm.depth_range.1)
-    } else {
-        d_hi
-    };
+    let sorted = Frustum::new(points, &object, &cam.img);
+    let window = DepthWindow::new(&sorted, shapes, prm);
+    let axis = frustum_axis(cam, rect, &window, &sorted, prm);
+    if let Err(reason) = candidates(cam, rect, shapes, &axis, &window, height_ground, prm, scratch) {
+        return Found::none(reason, n);
+    }
+    let Scratch {
+        cands,
+        consts,
+        windows,
+        ..
+    } = scratch;
+    let counts = density_counts(&sorted, consts, windows);
+    let (scores, cmax) = oracle::scores(cands, &counts, prm);
+    let mut i = oracle::choose(cands, &scores);
+    if prm.free_space_weight > 0.0 {
+        let boxes: Vec<[f64; 7]> = cands.iter().map(|c| shapes.placed(c)).collect();
+        // every frustum point, road included, is a ray for the free-space check
+        let rays: Vec<[f32; 3]> = frustum.iter().map(|&m| cam.xyz(points, m)).collect();
+        i = oracle::free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
+    }
+    let chosen = &cands[i];
+    let (bbox, iou) = fit_chosen(points, cam, rect, &object, shapes, chosen, ground, prm);
+    Found {
+        bbox: bbox.map(|v| v as f32),
+        score: scores[i] as f32,
+        density: (counts[i] as f64 / (cmax + 1e-8)) as f32,
+        iou: iou as f32,
+        n_points: n as i64,
+        n_inside: counts[i] as i64,
+        n_candidates: cands.len() as i64,
+        reason: Reason::Ok,
+    }
+}
 
-    // frustum solid: corners (right,bottom) (right,top) (left,top) (left,bottom), near then far
+/// The object's returns among the frustum points `frustum` (indices into
+/// the camera's `OnImage`). In ground mode the ground returns inside the 2D
+/// box (the road at the object's feet and behind it) are set aside, so that
+/// the depth window and the density describe the object, not the road;
+/// unless fewer than 3 points would remain.
+fn object_returns(
+    points: &ArrayView2<f32>,
+    cam: &CamData,
+    frustum: &[usize],
+    ground: Option<&GroundGrid>,
+    prm: &Params,
+) -> Vec<usize> {
+    let Some(g) = ground else {
+        return frustum.to_vec();
+    };
+    let mut cache = std::collections::HashMap::new();
+    let above: Vec<usize> = frustum
+        .iter()
+        .copied()
+        .filter(|&m| {
+            let [x, y, z] = cam.xyz(points, m).map(|v| v as f64);
+            match g.ground_cached(x, y, &mut cache) {
+                Some(gz) => z > gz + prm.ground_clearance,
+                None => true,
+            }
+        })
+        .collect();
+    if above.len() >= 3 { above } else { frustum.to_vec() }
+}
+
+/// The camera-depth window of the candidates (m): `lo`..`hi` from the
+/// quantiles of the object points' depth, clamped to `depth_range`.
+struct DepthWindow {
+    lo: f64,
+    hi: f64,
+    /// A shape with a free-space core is also searched deeper, to the
+    /// `free_space_quantile` depth, by extra steps of the same size beyond
+    /// the far face: a candidate behind the object's front is crossed by the
+    /// rays that hit the front. The grid's own steps stay as they are, and
+    /// the extra candidates can only win through the free-space re-ranking.
+    /// `deep` = `hi` when there are none.
+    deep: f64,
+}
+
+impl DepthWindow {
+    fn new(sorted: &Frustum, shapes: &Shapes, prm: &Params) -> Self {
+        let lo = sorted.quantile(prm.depth_quantiles.0).max(prm.depth_range.0);
+        let hi = sorted.quantile(prm.depth_quantiles.1).min(prm.depth_range.1);
+        let searched_deeper = prm.free_space_weight > 0.0
+            && prm.free_space_quantile > prm.depth_quantiles.1
+            && shapes
+                .set
+                .dims
+                .iter()
+                .any(|d| core_half(*d, prm.free_space_core).is_some());
+        let deep = if searched_deeper {
+            sorted.quantile(prm.free_space_quantile).min(prm.depth_range.1)
+        } else {
+            hi
+        };
+        DepthWindow { lo, hi, deep }
+    }
+}
+
+/// The frustum solid between the window's depths, as the centres of its near
+/// and far faces (LiDAR frame): the line the depth steps are placed on.
+fn frustum_axis(
+    cam: &CamData,
+    rect: [f64; 4],
+    window: &DepthWindow,
+    sorted: &Frustum,
+    prm: &Params,
+) -> [[f64; 3]; 2] {
+    // corners (right,bottom) (right,top) (left,top) (left,bottom), near then far
     let [x1, y1, x2, y2] = rect;
     let uv = [[x2, y2], [x2, y1], [x1, y1], [x1, y2]];
-    let mut fr: [[f64; 3]; 8] = std::array::from_fn(|i| {
-        let d = if i < 4 { d_lo } else { d_hi };
-        cd.unproject(uv[i % 4][0], uv[i % 4][1], d)
+    let mut corners: [[f64; 3]; 8] = std::array::from_fn(|i| {
+        let d = if i < 4 { window.lo } else { window.hi };
+        cam.unproject(uv[i % 4][0], uv[i % 4][1], d)
     });
     if prm.clamp_to_points {
         // axis by axis in the LiDAR frame, as the authors (clamp_bottom = 1):
         // bounds = intersection of the points' and the corners' extents
-        for (a, col) in [&fp.pts.x, &fp.pts.y, &fp.pts.z].into_iter().enumerate() {
-            let (pmin, pmax) = min_max(&col[..fp.len]);
+        let pts = &sorted.pts;
+        for (a, col) in [&pts.x, &pts.y, &pts.z].into_iter().enumerate() {
+            let (pmin, pmax) = min_max(&col[..sorted.len]);
             let (pmin, pmax) = (pmin as f64, pmax as f64);
-            let cmin = fr.iter().map(|c| c[a]).fold(f64::INFINITY, f64::min);
-            let cmax = fr.iter().map(|c| c[a]).fold(f64::NEG_INFINITY, f64::max);
+            let cmin = corners.iter().map(|c| c[a]).fold(f64::INFINITY, f64::min);
+            let cmax = corners.iter().map(|c| c[a]).fold(f64::NEG_INFINITY, f64::max);
             let (lo, hi) = (pmin.max(cmin), pmax.min(cmax));
-            for c in fr.iter_mut() {
+            for c in corners.iter_mut() {
                 c[a] = c[a].max(lo).min(hi); // lo > hi gives hi, like torch.clamp
             }
         }
     }
     let mean =
         |cs: &[[f64; 3]]| -> [f64; 3] { std::array::from_fn(|a| cs.iter().map(|c| c[a]).sum::<f64>() / 4.0) };
-    let (near, far) = (mean(&fr[..4]), mean(&fr[4..]));
+    [mean(&corners[..4]), mean(&corners[4..])]
+}
 
-    // every (heading, scale) shape, placed at each depth step at once
-    let kd = prm.depth_steps;
+/// Every (heading, scale) shape placed at each depth step of `axis` at
+/// once, gated by range and projected IoU: the survivors go into
+/// `scratch.cands` (with their inside-test constants and depth windows).
+/// The error is why none survived.
+#[allow(clippy::too_many_arguments)] // the phases share the search's whole context
+fn candidates(
+    cam: &CamData,
+    rect: [f64; 4],
+    shapes: &Shapes,
+    axis: &[[f64; 3]; 2],
+    window: &DepthWindow,
+    ground: Option<&GroundGrid>,
+    prm: &Params,
+    scratch: &mut Scratch,
+) -> Result<(), Reason> {
+    let [near, far] = *axis;
+    let steps = prm.depth_steps;
     // at most FS_EXTRA_STEPS extra steps, the grid's step or longer, evenly up to the deep end
-    let (extra, t_max) = if deep && kd > 1 && d_hi > d_lo + 1e-6 && d_deep > d_hi {
-        let t_max = (d_deep - d_lo) / (d_hi - d_lo);
-        let n = ((t_max - 1.0) * (kd - 1) as f64).floor() as usize;
+    let (extra, t_max) = if steps > 1 && window.hi > window.lo + 1e-6 && window.deep > window.hi {
+        let t_max = (window.deep - window.lo) / (window.hi - window.lo);
+        let n = ((t_max - 1.0) * (steps - 1) as f64).floor() as usize;
         (n.min(FS_EXTRA_STEPS), t_max)
     } else {
         (0, 1.0)
     };
-    let (set, trigs, reach) = (&shapes.set, &shapes.trigs, shapes.reach);
-    let pf = proj_f32(&cd.cam.p);
+    let set = &shapes.set;
+    let pf = proj_f32(&cam.cam.p);
     let Scratch {
         out,
         cz,
         cands,
-        bc,
-        lim,
+        consts,
+        windows,
     } = scratch;
     cz.resize(set.padded, 0.0);
     cands.clear();
-    bc.clear();
-    lim.clear();
+    consts.clear();
+    windows.clear();
     let projection = prm.projection();
-    let pad = depth_pad(&cd.cam.p, prm.inside_margin as f32);
+    let pad = depth_pad(&cam.cam.p, prm.inside_margin as f32);
     let mut any_in_range = false;
-    for step in 0..kd + extra {
-        let t = if step >= kd {
-            1.0 + (t_max - 1.0) * (step + 1 - kd) as f64 / extra as f64
-        } else if kd > 1 {
-            step as f64 / (kd - 1) as f64
+    for step in 0..steps + extra {
+        let t = if step >= steps {
+            1.0 + (t_max - 1.0) * (step + 1 - steps) as f64 / extra as f64
+        } else if steps > 1 {
+            step as f64 / (steps - 1) as f64
         } else {
             0.0
         };
         let c: [f64; 3] = std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t);
-        let ground_z = hground.and_then(|g| g.ground_at(c[0], c[1], reach + 1.0));
+        let ground_z = ground.and_then(|g| g.ground_at(c[0], c[1], shapes.reach + 1.0));
         for (j, z) in cz.iter_mut().enumerate() {
             // bottom on the ground, or the sample's z (padding copies the last shape)
             let d = set.dims[j.min(set.n - 1)];
@@ -426,8 +516,8 @@ fn seek_one(
             inv_temperature: (1.0 / prm.front_temperature) as f32,
             max_range: prm.max_range as f32,
             p: &pf,
-            width: cd.cam.width as f32,
-            height: cd.cam.height as f32,
+            width: cam.cam.width as f32,
+            height: cam.cam.height as f32,
             rect: rect.map(|v| v as f32),
         };
         crate::simd::seek_step(set, inp, out);
@@ -436,18 +526,14 @@ fn seek_one(
             if !out.in_range[j] {
                 continue;
             }
-            any_in_range |= step < kd;
-            let centre = [
-                out.centre[0][j] as f64,
-                out.centre[1][j] as f64,
-                out.centre[2][j] as f64,
-            ];
+            any_in_range |= step < steps;
+            let centre = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
             let (iou, dmin, dmax) = match projection {
                 Projection::Clamp => (out.iou[j] as f64, out.dmin[j] as f64, out.dmax[j] as f64),
                 Projection::Clip { .. } => {
-                    let corners = set.corners(j, centre);
+                    let corners = set.corners(j, centre.map(|v| v as f64));
                     let (r, ds) =
-                        rect_and_depths(&corners, &cd.cam.p, cd.cam.width, cd.cam.height, projection);
+                        rect_and_depths(&corners, &cam.cam.p, cam.cam.width, cam.cam.height, projection);
                     let lo = ds.iter().copied().fold(f64::INFINITY, f64::min);
                     let hi = ds.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                     (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi)
@@ -456,24 +542,23 @@ fn seek_one(
             if iou <= prm.min_iou {
                 continue;
             }
-            let c = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
-            let ([hx, hy, hz], (sin, cos)) = (shapes.half[j], trigs[j]);
-            bc.push(BoxConst {
-                cx: c[0],
-                cy: c[1],
-                cz: c[2],
+            let ([hx, hy, hz], (sin, cos)) = (shapes.half[j], shapes.trigs[j]);
+            consts.push(BoxConst {
+                cx: centre[0],
+                cy: centre[1],
+                cz: centre[2],
                 cos,
                 sin,
                 hx,
                 hy,
                 hz,
             });
-            lim.push(key_window(dmin - pad, dmax + pad));
+            windows.push(key_window(dmin - pad, dmax + pad));
             cands.push(Cand {
-                centre: c,
-                j,
+                centre,
+                shape: j,
                 iou,
-                extra: step >= kd,
+                extra: step >= steps,
             });
         }
     }
@@ -482,108 +567,55 @@ fn seek_one(
         cands.clear();
     }
     if cands.is_empty() {
-        let r = if any_in_range {
+        return Err(if any_in_range {
             Reason::IouGate
         } else {
             Reason::OutOfRange
-        };
-        return Found::none(r, n);
+        });
     }
+    Ok(())
+}
 
-    let counts = density_counts(&fp, bc, lim);
-    // normalised over the grid's own steps, so that the extra free-space
-    // steps leave the grid's scores (and choice) as they are
-    let any_own = cands.iter().any(|c| !c.extra);
-    let cmax = cands
-        .iter()
-        .zip(&counts)
-        .filter(|(c, _)| !c.extra || !any_own)
-        .map(|(_, &n)| n)
-        .max()
-        .unwrap_or(0) as f64;
-    let scores: Vec<f64> = cands
-        .iter()
-        .zip(&counts)
-        .map(|(c, &cnt)| prm.density_weight * cnt as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou)
-        .collect();
-    // First maximum wins; scores within 1e-6 of the best count as ties, so that
-    // boxes that are the same shape (a square footprint turned by 90 degrees, or
-    // headings 0 and pi) do not flip on float rounding.
-    // the grid's choice is made among its own steps
-    let own = |k: usize| !cands[k].extra || cands.iter().all(|c| c.extra);
-    let top = (0..scores.len())
-        .filter(|&k| own(k))
-        .map(|k| scores[k])
-        .fold(f64::NEG_INFINITY, f64::max);
-    let mut i = (0..scores.len())
-        .position(|k| own(k) && scores[k] >= top - 1e-6)
-        .unwrap_or(0);
-    if prm.free_space_weight > 0.0 {
-        let boxes: Vec<[f64; 7]> = cands
-            .iter()
-            .map(|c| {
-                let d = set.dims[c.j];
-                [
-                    c.centre[0] as f64,
-                    c.centre[1] as f64,
-                    c.centre[2] as f64,
-                    d[0],
-                    d[1],
-                    d[2],
-                    set.heading[c.j],
-                ]
-            })
-            .collect();
-        let rays: Vec<[f32; 3]> = rays_of
-            .iter()
-            .map(|&q| {
-                let r = cd.img.idx[q] as usize;
-                [points[[r, 0]], points[[r, 1]], points[[r, 2]]]
-            })
-            .collect();
-        i = free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
-    }
-    let best = (i, scores[i]);
-    let (i, score) = best;
-    let (c, j) = (cands[i].centre, cands[i].j);
-    let d = set.dims[j];
-    let mut bbox = [
-        c[0] as f64,
-        c[1] as f64,
-        c[2] as f64,
-        d[0],
-        d[1],
-        d[2],
-        set.heading[j],
-    ];
-    let mut iou = cands[i].iou;
+/// The oracle's chosen candidate as a box, then moved onto its returns
+/// where that is asked for and still explains the 2D box: re-centring of
+/// thin shapes (`seek::recenter`), the L-shape refinement (`seek::refine`).
+/// Returns the box and the projected IoU that `Found::iou` reports (the
+/// grid candidate's unless the refinement moved it).
+#[allow(clippy::too_many_arguments)] // the phases share the search's whole context
+fn fit_chosen(
+    points: &ArrayView2<f32>,
+    cam: &CamData,
+    rect: [f64; 4],
+    object: &[usize],
+    shapes: &Shapes,
+    chosen: &Cand,
+    ground: Option<&GroundGrid>,
+    prm: &Params,
+) -> ([f64; 7], f64) {
+    let mut bbox = shapes.placed(chosen);
+    let mut iou = chosen.iou;
+    let dims = shapes.set.dims[chosen.shape];
     // the object's points in crop order (the clustering's labels follow it)
     let object_points = || -> Vec<[f64; 3]> {
-        members
+        object
             .iter()
-            .map(|&q| {
-                let r = cd.img.idx[q] as usize;
-                [
-                    points[[r, 0]] as f64,
-                    points[[r, 1]] as f64,
-                    points[[r, 2]] as f64,
-                ]
-            })
+            .map(|&m| cam.xyz(points, m).map(|v| v as f64))
             .collect()
     };
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
     let projected_iou = |b: &[f64; 7]| -> f64 {
+        let corners = crate::boxes::corners(b);
         let (r, _) = rect_and_depths(
-            &crate::boxes::corners(b),
-            &cd.cam.p,
-            cd.cam.width,
-            cd.cam.height,
-            projection,
+            &corners,
+            &cam.cam.p,
+            cam.cam.width,
+            cam.cam.height,
+            prm.projection(),
         );
         r.map_or(0.0, |r| rect_iou(&r, &rect))
     };
     if prm.recenter
-        && core_half(d, prm.free_space_core).is_none()
+        && core_half(dims, prm.free_space_core).is_none()
         && let Some(b) = recenter(&object_points(), &bbox)
         && projected_iou(&b) > prm.min_iou
     {
@@ -593,9 +625,9 @@ fn seek_one(
     if prm.refine
         && let Some(g) = ground
     {
-        let pts = object_points();
-        let base = [anchor[0], anchor[1], anchor[2]].map(|a| a * bbox[3] / anchor[0]);
-        if let Some(b) = refine(&pts, &bbox, base, g) {
+        let anchor = shapes.anchor;
+        let base = anchor.map(|a| a * bbox[3] / anchor[0]);
+        if let Some(b) = refine(&object_points(), &bbox, base, g) {
             let riou = projected_iou(&b);
             if riou > prm.min_iou {
                 bbox = b;
@@ -603,70 +635,11 @@ fn seek_one(
             }
         }
     }
-    Found {
-        bbox: bbox.map(|v| v as f32),
-        score: score as f32,
-        density: (counts[i] as f64 / (cmax + 1e-8)) as f32,
-        iou: iou as f32,
-        n_points: n as i64,
-        n_inside: counts[i] as i64,
-        n_candidates: cands.len() as i64,
-        reason: Reason::Ok,
-    }
+    (bbox, iou)
 }
 
-/// Candidates the free-space check looks at (by oracle score; the others
-/// cannot win), and the rays it casts at most (an even subset).
-const FS_TOP: usize = 64;
 /// Extra depth steps of the deeper free-space window, at most.
 const FS_EXTRA_STEPS: usize = 8;
-const FS_RAYS: usize = 128;
-
-/// The free-space re-ranking of the grid's best candidates: among the
-/// [`FS_TOP`] best by oracle score, the one with the best
-/// `score - free_space_weight * f / max n` (f: rays that cross its core and
-/// end behind it, [`crossings`]) replaces the grid's choice `best` only if it
-/// also scores higher than `best` does with that penalty and is crossed by
-/// fewer rays, by at least 1 % of `best`'s count: the check acts on evidence
-/// against the grid's box, never on the count alone.
-fn free_space_rerank(
-    boxes: &[[f64; 7]],
-    scores: &[f64],
-    counts: &[u32],
-    cmax: f64,
-    best: usize,
-    rays: &[[f32; 3]],
-    prm: &Params,
-) -> usize {
-    let step = rays.len().div_ceil(FS_RAYS).max(1);
-    let sub: Vec<[f32; 3]> = rays.iter().step_by(step).copied().collect();
-    let weight = rays.len() as f64 / sub.len().max(1) as f64;
-    let f = |k: usize| crossings(&sub, &boxes[k], prm.free_space_core) as f64 * weight;
-    let pen = |k: usize, fk: f64| scores[k] - prm.free_space_weight * fk / (cmax + 1e-8);
-    let mut order: Vec<usize> = (0..scores.len()).collect();
-    if order.len() > FS_TOP {
-        order.select_nth_unstable_by(FS_TOP - 1, |&a, &b| {
-            scores[b].total_cmp(&scores[a]).then(a.cmp(&b))
-        });
-        order.truncate(FS_TOP);
-    }
-    order.sort_unstable();
-    let f_best = f(best);
-    let s_best = pen(best, f_best);
-    let mut pick = (best, s_best, f_best);
-    for &k in &order {
-        let fk = f(k);
-        let sk = pen(k, fk);
-        if sk > pick.1 + 1e-9 {
-            pick = (k, sk, fk);
-        }
-    }
-    if pick.0 != best && pick.2 < f_best - 0.01 * (counts[best] as f64).max(1.0) {
-        pick.0
-    } else {
-        best
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -751,42 +724,6 @@ mod tests {
                 assert!((f.bbox[2] as f64 - gt[2]).abs() < 0.05, "{f:?}");
             }
         }
-    }
-
-    #[test]
-    fn free_space_rerank_acts_on_evidence_against_the_best() {
-        // candidate 0 (the grid's best) sits in front of a wall of returns at
-        // x = 30 that its rays cross; candidate 1 scores a little lower and is
-        // crossed by none
-        let boxes = [
-            [10.0, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0],
-            [30.5, 0.0, 0.0, 4.0, 2.0, 2.0, 0.0],
-        ];
-        let rays: Vec<[f32; 3]> = (0..50).map(|k| [30.0, -0.5 + 0.02 * k as f32, 0.0]).collect();
-        let counts = [50, 40];
-        let prm = Params {
-            free_space_weight: 2.0,
-            ..params()
-        };
-        assert_eq!(
-            free_space_rerank(&boxes, &[1.8, 1.6], &counts, 50.0, 0, &rays, &prm),
-            1
-        );
-        // too weak a penalty to outweigh the score difference
-        let weak = Params {
-            free_space_weight: 0.05,
-            ..params()
-        };
-        assert_eq!(
-            free_space_rerank(&boxes, &[1.8, 1.6], &counts, 50.0, 0, &rays, &weak),
-            0
-        );
-        // no evidence against the best: it stays
-        let far: Vec<[f32; 3]> = rays.iter().map(|p| [p[0], p[1] + 20.0, p[2]]).collect();
-        assert_eq!(
-            free_space_rerank(&boxes, &[1.8, 1.9], &counts, 50.0, 0, &far, &prm),
-            0
-        );
     }
 
     #[test]
