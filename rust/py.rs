@@ -861,6 +861,8 @@ struct SeekOutput {
     density: Py<PyArray1<f32>>,
     /// (K,) float32 IoU of its projection with the 2D box
     iou: Py<PyArray1<f32>>,
+    /// (K,) float32 how far the final box can be trusted, in [0, 1]
+    quality: Py<PyArray1<f32>>,
     /// (K,) int64 frustum points
     n_points: Py<PyArray1<i64>>,
     /// (K,) int64 frustum points inside the chosen box
@@ -911,14 +913,27 @@ fn with_checked<'py, R>(
     let pts = points3_shape(&points)?;
     let b2 = self::boxes2d(&boxes2d, "boxes2d")?;
     let k = b2.nrows();
-    let an = matrix(&anchors, "anchors", "K", Cols::Exactly(3))?;
-    if an.nrows() != k || an.iter().any(|&v| v <= 0.0) {
+    // (K, 3) mean sizes, or (K, 6): the sizes, then their spreads (one sd each)
+    let an = matrix(&anchors, "anchors", "K", Cols::AtLeast(3))?;
+    let bad_shape = an.nrows() != k || !(an.ncols() == 3 || an.ncols() == 6);
+    let sizes = an.slice(ndarray::s![.., ..3]);
+    if bad_shape || sizes.iter().any(|&v| v <= 0.0) {
         return Err(err(
             "anchors",
             format!(
-                "expected ({k}, 3) positive sizes, got shape {}",
+                "expected ({k}, 3) positive sizes, or ({k}, 6) sizes then spreads, got shape {}",
                 shape_str(an.shape())
             ),
+        ));
+    }
+    if let Some(v) = an
+        .slice(ndarray::s![.., 3..])
+        .iter()
+        .find(|v| !(v.is_finite() && **v >= 0.0))
+    {
+        return Err(err(
+            "anchors",
+            format!("expected finite spreads >= 0 in columns 3..6, got {v}"),
         ));
     }
     let max_anchor = Params::MAX_ANCHOR_SIZE;
@@ -1006,6 +1021,7 @@ fn output(py: Python<'_>, found: &[Found]) -> SeekOutput {
         score: col(&|f| f.score),
         density: col(&|f| f.density),
         iou: col(&|f| f.iou),
+        quality: col(&|f| f.quality),
         n_points: icol(&|f| f.n_points),
         n_inside: icol(&|f| f.n_inside),
         n_candidates: icol(&|f| f.n_candidates),
@@ -1020,7 +1036,8 @@ fn output(py: Python<'_>, found: &[Found]) -> SeekOutput {
 
 /// The greedy box seeker over a whole frame (see rust/seek/).
 ///
-/// (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
+/// (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h)
+/// or (K, 6) anchors and their spreads (sd of l, w, h: the fitting stage's prior),
 /// (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height), the knobs
 /// -> a `SeekOutput`.
 #[pyfunction]

@@ -425,7 +425,7 @@ def test_result_fields_are_consistent(cam, two_objects):
 # ---- the knobs: defined once, in the core ----------------------------------------------------
 
 #: SeekerConfig's own fields: the 2D filters and the class table (not the search's knobs)
-PYTHON_ONLY = ("nms_2d", "min_score", "cross_camera_nms", "anchors")
+PYTHON_ONLY = ("nms_2d", "min_score", "cross_camera_nms", "anchors", "spreads")
 
 
 def test_config_maps_one_to_one_onto_core_params():
@@ -448,7 +448,8 @@ def test_stub_lists_every_knob_in_table_order():
     props = [
         f.name
         for f in cls.body
-        if isinstance(f, ast.FunctionDef) and any(getattr(d, "id", None) == "property" for d in f.decorator_list)
+        if isinstance(f, ast.FunctionDef)
+        and any(getattr(d, "id", None) == "property" for d in f.decorator_list)
     ]
     assert tuple(props) == _core.SeekParams.FIELDS
 
@@ -523,14 +524,15 @@ def test_core_seek_returns_a_typed_output(cam, two_objects):
         points,
         rects,
         np.zeros(len(rects), np.int64),
-        np.array([CAR, PED], np.float32),
+        # (K, 6): the anchors, then the size spreads that fnp.seek passes from SeekerConfig
+        np.array([(*CAR, *GT2D_FIXED.spreads["Car"]), (*PED, *GT2D_FIXED.spreads["Pedestrian"])], np.float32),
         cam.lidar_to_image[None],
         np.array([[cam.width, cam.height]], np.float64),
         GT2D_FIXED.params(),
     )
     assert isinstance(out, _core.SeekOutput) and len(out) == len(rects)
     assert out.boxes.shape == (2, 7) and out.boxes.dtype == np.float32
-    for name in ("score", "density", "iou"):
+    for name in ("score", "density", "iou", "quality"):
         assert getattr(out, name).dtype == np.float32
     for name in ("n_points", "n_inside", "n_candidates"):
         assert getattr(out, name).dtype == np.int64

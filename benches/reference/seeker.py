@@ -56,8 +56,8 @@ def fnp_knobs(sp: SeekParams) -> dict:
     """``sp`` as fnp's seeker knobs (`fnp.SeekerConfig` / `fnp._core.SeekParams` names):
     the same grid, gates and weights, the authors' clamped projection and mid-frustum
     height, and none of fnp's own steps (refinement, free-space re-ranking, the sweep's
-    ground plane), which this seeker does not have. The one translation the parity tests
-    and benchmarks share."""
+    ground plane, re-centring, the fitting stage), which this seeker does not have. The one
+    translation the parity tests and benchmarks share."""
     return dict(
         depth_steps=sp.k_d,
         scales=tuple(np.linspace(sp.size_min, sp.size_max, sp.k_s)),
@@ -77,6 +77,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         refine=False,
         free_space_weight=0.0,
         recenter=False,
+        fit=False,
     )
 
 

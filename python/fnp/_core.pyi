@@ -130,6 +130,7 @@ class SeekParams:
         free_space_core: float = ...,
         free_space_quantile: float = ...,
         recenter: bool = ...,
+        fit: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -175,6 +176,8 @@ class SeekParams:
     def free_space_quantile(self) -> float: ...
     @property
     def recenter(self) -> bool: ...
+    @property
+    def fit(self) -> bool: ...
 
 @final
 class SeekOutput:
@@ -192,6 +195,10 @@ class SeekOutput:
     @property
     def iou(self) -> NDArray[np.float32]:
         """(K,) IoU of its projection with the 2D box."""
+    @property
+    def quality(self) -> NDArray[np.float32]:
+        """(K,) how far the final box can be trusted, in [0, 1]: its projected IoU times
+        n / (n + 1), n its object returns."""
     @property
     def n_points(self) -> NDArray[np.int64]:
         """(K,) frustum points."""
@@ -217,7 +224,8 @@ def seek(
 ) -> SeekOutput:
     """The greedy box seeker over a whole frame (see rust/seek/).
 
-    (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h),
+    (N, 3+C) points, (K, 4) boxes2d, (K,) camera index, (K, 3) anchors (l, w, h) or (K, 6)
+    anchors then their spreads (one sd of l, w, h: the fitting stage's prior),
     (C, 3, 4) lidar_to_image, (C, 2) image sizes (width, height), the knobs
     -> a `SeekOutput`.
     """

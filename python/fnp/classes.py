@@ -21,8 +21,10 @@ from collections.abc import Iterable
 __all__ = [
     "KITTI_ANCHORS",
     "KITTI_EVAL_CLASSES",
+    "KITTI_SPREADS",
     "KITTI_TYPES",
     "NUSCENES_ANCHORS",
+    "NUSCENES_SPREADS",
     "NUSC_ATTRIBUTES",
     "NUSC_CATEGORY_TO_CLASS",
     "NUSC_CLASSES",
@@ -134,6 +136,38 @@ KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Truck": (6.93, 2.51, 2.84),
     "Tram": (6.37, 2.85, 3.19),
     "Person_sitting": (0.8, 0.6, 1.73),
+}
+
+#: The spread of each class's size around its anchor: one standard deviation of (l, w, h) in
+#: metres, the prior of the seeker's fitting stage (`SeekerConfig.spreads`, rust/seek/fit.rs:
+#: plausible sides are the anchor within two spreads). Measured per instance on the nuScenes
+#: scene of the shared data (scene-0523, v1.0-trainval: car 44 instances, barrier 33, trailer 25,
+#: truck 18, pedestrian 13, traffic_cone 11); classes with fewer instances there take 10 % of
+#: their anchor (construction_vehicle and bus 25 % of the length: their lengths vary most).
+NUSCENES_SPREADS: dict[str, tuple[float, float, float]] = {
+    "car": (0.41, 0.17, 0.22),
+    "truck": (2.04, 0.45, 0.89),
+    "construction_vehicle": (1.59, 0.29, 0.32),
+    "bus": (2.63, 0.29, 0.35),
+    "trailer": (2.90, 0.27, 0.29),
+    "barrier": (0.16, 0.96, 0.06),
+    "motorcycle": (0.21, 0.08, 0.15),
+    "bicycle": (0.17, 0.06, 0.13),
+    "pedestrian": (0.25, 0.13, 0.17),
+    "traffic_cone": (0.08, 0.11, 0.11),
+}
+
+#: KITTI's: measured over the labelled objects of the shared KITTI frames (six sources: Car 319,
+#: Pedestrian 32, Cyclist 38); Van, Truck and Tram take 10 % of their anchor, Person_sitting the
+#: pedestrians'.
+KITTI_SPREADS: dict[str, tuple[float, float, float]] = {
+    "Car": (0.37, 0.11, 0.17),
+    "Pedestrian": (0.19, 0.19, 0.12),
+    "Cyclist": (0.13, 0.10, 0.05),
+    "Van": (0.69, 0.25, 0.28),
+    "Truck": (0.69, 0.25, 0.28),
+    "Tram": (0.64, 0.29, 0.32),
+    "Person_sitting": (0.19, 0.19, 0.12),
 }
 
 #: The paper's nuScenes splits: name -> (base classes, novel classes).

@@ -51,7 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.calib import Calib
-from fnp.classes import KITTI_ANCHORS, NUSCENES_ANCHORS
+from fnp.classes import KITTI_ANCHORS, KITTI_SPREADS, NUSCENES_ANCHORS, NUSCENES_SPREADS
 
 __all__ = [
     "KITTI_ANCHORS",
@@ -65,6 +65,7 @@ __all__ = [
     "check_inputs",
     "cross_camera_nms",
     "default_anchors",
+    "default_spreads",
     "prefilter_2d",
     "seek",
     "seek_frames",
@@ -85,6 +86,11 @@ _DEFAULTS = _core.SeekParams()
 def default_anchors() -> dict[str, tuple[float, float, float]]:
     """The anchor table of `SeekerConfig`: nuScenes' classes, then KITTI's."""
     return {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
+
+
+def default_spreads() -> dict[str, tuple[float, float, float]]:
+    """The size spreads of `SeekerConfig` (one sd of l, w, h per class): nuScenes', then KITTI's."""
+    return {**NUSCENES_SPREADS, **KITTI_SPREADS}
 
 
 def _is_number(v: object) -> bool:
@@ -150,8 +156,17 @@ class SeekerConfig:
             the ray to their mean, along it 0.07 m beyond their median range;
             kept only if its projection still passes ``min_iou``. See
             rust/seek/recenter.rs.
+        fit: fit the chosen box's centre, heading and footprint to its returns
+            within the class size prior (``anchors`` and ``spreads``): vehicles
+            by the L-shape of their returns and the extent of each side,
+            pedestrians and cones a square footprint of the prior's area
+            (their heading cannot be seen), cyclists and barriers the returns'
+            principal axis. See rust/seek/fit.rs and docs/seeker-fidelity.md.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
+        spreads: class name -> one standard deviation of (l, w, h), metres: the
+            size prior of ``fit`` (plausible sides are the anchor within two
+            spreads); a class without one keeps its anchor's size.
 
     The search's knobs (all but ``nms_2d``, ``min_score``,
     ``cross_camera_nms`` and ``anchors``, which are this module's 2D filters
@@ -184,7 +199,9 @@ class SeekerConfig:
     free_space_core: float = _DEFAULTS.free_space_core
     free_space_quantile: float = _DEFAULTS.free_space_quantile
     recenter: bool = _DEFAULTS.recenter
+    fit: bool = _DEFAULTS.fit
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
+    spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
     def __post_init__(self) -> None:
         # lists are accepted for convenience and stored as tuples (hashable, frozen)
@@ -207,6 +224,10 @@ class SeekerConfig:
                 raise ValueError(
                     f"anchors[{name!r}]: expected sizes of at most {_core.MAX_ANCHOR_SIZE:g} m, got {size}"
                 )
+
+        for name, sd in self.spreads.items():
+            if len(sd) != 3 or not all(_is_number(v) and math.isfinite(v) and v >= 0 for v in sd):
+                raise ValueError(f"spreads[{name!r}]: expected (l, w, h) >= 0 in metres, got {sd}")
 
     def params(self) -> _core.SeekParams:
         """The search's knobs as the core takes them (field for field, same names)."""
@@ -231,6 +252,7 @@ class SeekerConfig:
             refine=False,
             free_space_weight=0.0,
             recenter=False,
+            fit=False,
         )
 
     @classmethod
@@ -262,6 +284,12 @@ class SeekResult:
         cameras: (K,) int64 camera index of each box.
         reason: (K,) why a box is not valid (one of `REASONS`), "ok" otherwise.
         boxes2d: (K, 4) the input 2D boxes.
+        quality: (K,) float32 in [0, 1], how far the final box (after the fitting
+            stage) can be trusted: the IoU of its projection with the 2D box times
+            ``n / (n + 1)``, n the object returns inside it (0 returns: 0) (rust/seek/search.rs);
+            it ranks the boxes by their true 3D IoU better than ``score`` does
+            (docs/seeker-fidelity.md). 0 where not valid. Methods without one (the
+            baselines) fill it with ``iou``.
     """
 
     boxes: NDArray[np.float32]
@@ -276,6 +304,11 @@ class SeekResult:
     cameras: NDArray[np.int64]
     reason: list[str]
     boxes2d: NDArray[np.float32]
+    quality: NDArray[np.float32] | None = None
+
+    def __post_init__(self) -> None:
+        if self.quality is None:
+            self.quality = np.where(self.valid, self.iou, 0).astype(np.float32)
 
     def __len__(self) -> int:
         return len(self.valid)
@@ -536,7 +569,11 @@ class SeekJob:
 
     def _core_args(self) -> tuple[Any, ...]:
         run, cfg = self.run, self.cfg
-        anchors = np.array([cfg.anchors[self.names[i]] for i in run], np.float32)
+        # (K, 6): each box's class anchor, then its size spread (zeros: the anchor stays)
+        anchors = np.array(
+            [(*cfg.anchors[self.names[i]], *cfg.spreads.get(self.names[i], (0.0, 0.0, 0.0))) for i in run],
+            np.float32,
+        ).reshape(len(run), 6)
         return (
             self.points,
             self.b2[run],
@@ -556,6 +593,7 @@ class SeekJob:
             "score": np.zeros(k, np.float32),
             "density": np.zeros(k, np.float32),
             "iou": np.zeros(k, np.float32),
+            "quality": np.zeros(k, np.float32),
             "n_points": np.zeros(k, np.int64),
             "n_inside": np.zeros(k, np.int64),
         }
@@ -578,6 +616,7 @@ class SeekJob:
             cameras=self.cams,
             reason=[REASONS[r] for r in reason],
             boxes2d=self.b2,
+            quality=out["quality"],
         )
 
 

@@ -43,6 +43,7 @@
 //! * [`window`]: the frustum points sorted by camera depth, and the density
 //!   count of a candidate over the window of points within its depth extent.
 
+pub mod fit;
 pub mod freespace;
 pub mod ground;
 pub mod oracle;

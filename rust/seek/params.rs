@@ -140,6 +140,9 @@ macro_rules! for_each_knob {
             /// re-centre the chosen box on its returns when it is a shape
             /// without a free-space core (`seek::recenter`)
             recenter: bool = true, any;
+            /// fit the chosen box's centre, heading and footprint to its
+            /// returns within the class size prior (`seek::fit`)
+            fit: bool = true, any;
         }
     };
 }

@@ -14,6 +14,7 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
+use super::fit::{self, Kind, SizePrior};
 use super::freespace::core_half;
 use super::ground::GroundGrid;
 use super::oracle::{self, Cand};
@@ -95,6 +96,10 @@ pub struct Found {
     pub density: f32,
     /// IoU of its projection with the 2D box
     pub iou: f32,
+    /// how far the final box can be trusted, in [0, 1]: the IoU of its
+    /// projection with the 2D box times `n / (n + QUALITY_RETURNS)`, n the
+    /// object returns inside it (`Found::quality` ranks pseudo-labels)
+    pub quality: f32,
     /// frustum points
     pub n_points: i64,
     /// frustum points inside the chosen box
@@ -111,6 +116,7 @@ impl Found {
             score: 0.0,
             density: 0.0,
             iou: 0.0,
+            quality: 0.0,
             n_points: n_points as i64,
             n_inside: 0,
             n_candidates: 0,
@@ -145,7 +151,9 @@ impl CamData<'_> {
 /// Seek one 3D box per 2D box.
 ///
 /// `boxes2d` (K, 4) px, `cams[k]` the camera of box k, `anchors` (K, 3) the
-/// class anchor (l, w, h) of box k, `points` (N, 3+C).
+/// class anchor (l, w, h) of box k, or (K, 6) with the class's size spreads
+/// (one sd of l, w, h; the fitting stage's prior, 0 where absent) after it,
+/// `points` (N, 3+C).
 pub fn seek(
     points: ArrayView2<f32>,
     boxes2d: ArrayView2<f32>,
@@ -191,11 +199,12 @@ pub fn seek(
         };
         data.push(CamData { cam, minv, img });
     }
-    // the candidate shapes of each distinct anchor (boxes of one class share them)
-    let mut anchor_list: Vec<[f32; 3]> = Vec::new();
+    // the candidate shapes of each distinct anchor and spread (boxes of one class share them)
+    let mut anchor_list: Vec<[f32; 6]> = Vec::new();
     let shape_of: Vec<usize> = (0..boxes2d.nrows())
         .map(|k| {
-            let a: [f32; 3] = std::array::from_fn(|j| anchors[[k, j]]);
+            let a: [f32; 6] =
+                std::array::from_fn(|j| if j < anchors.ncols() { anchors[[k, j]] } else { 0.0 });
             match anchor_list
                 .iter()
                 .position(|b| b.map(f32::to_bits) == a.map(f32::to_bits))
@@ -210,7 +219,13 @@ pub fn seek(
         .collect();
     let shapes: Vec<Shapes> = anchor_list
         .iter()
-        .map(|a| Shapes::new(a.map(|v| v as f64), prm))
+        .map(|a| {
+            let prior = SizePrior {
+                mean: [a[0], a[1], a[2]].map(|v| v as f64),
+                spread: [a[3], a[4], a[5]].map(|v| v as f64),
+            };
+            Shapes::new(prior, prm)
+        })
         .collect();
     Ok((0..boxes2d.nrows())
         .into_par_iter()
@@ -233,6 +248,10 @@ pub fn seek(
 /// The candidate shapes of one anchor, with what every frustum reads of them.
 struct Shapes {
     anchor: [f64; 3],
+    /// the class's size distribution (its mean is `anchor`)
+    prior: SizePrior,
+    /// how the fitting stage treats the class
+    kind: Kind,
     set: ShapeSet,
     /// (sin, cos) of each shape's heading, as `boxes::trig` gives them
     trigs: Vec<(f32, f32)>,
@@ -244,7 +263,8 @@ struct Shapes {
 }
 
 impl Shapes {
-    fn new(anchor: [f64; 3], prm: &Params) -> Self {
+    fn new(prior: SizePrior, prm: &Params) -> Self {
+        let anchor = prior.mean;
         let set = ShapeSet::new(anchor, &prm.headings, &prm.scales);
         let reach = set
             .dims
@@ -264,6 +284,8 @@ impl Shapes {
             .collect();
         Shapes {
             anchor,
+            prior,
+            kind: Kind::of(anchor, prm.free_space_core),
             set,
             trigs,
             reach,
@@ -339,12 +361,13 @@ fn seek_one(
         i = oracle::free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
     }
     let chosen = &cands[i];
-    let (bbox, iou) = fit_chosen(points, cam, rect, &object, shapes, chosen, ground, prm);
+    let (bbox, iou, quality) = fit_chosen(points, cam, rect, &object, shapes, chosen, ground, prm);
     Found {
         bbox: bbox.map(|v| v as f32),
         score: scores[i] as f32,
         density: (counts[i] as f64 / (cmax + 1e-8)) as f32,
         iou: iou as f32,
+        quality: quality as f32,
         n_points: n as i64,
         n_inside: counts[i] as i64,
         n_candidates: cands.len() as i64,
@@ -579,8 +602,9 @@ fn candidates(
 /// The oracle's chosen candidate as a box, then moved onto its returns
 /// where that is asked for and still explains the 2D box: re-centring of
 /// thin shapes (`seek::recenter`), the L-shape refinement (`seek::refine`).
-/// Returns the box and the projected IoU that `Found::iou` reports (the
-/// grid candidate's unless the refinement moved it).
+/// Returns the box, the projected IoU that `Found::iou` reports (the grid
+/// candidate's, as its other oracle terms, unless the L-shape refinement
+/// moved it) and `Found::quality`.
 #[allow(clippy::too_many_arguments)] // the phases share the search's whole context
 fn fit_chosen(
     points: &ArrayView2<f32>,
@@ -591,7 +615,7 @@ fn fit_chosen(
     chosen: &Cand,
     ground: Option<&GroundGrid>,
     prm: &Params,
-) -> ([f64; 7], f64) {
+) -> ([f64; 7], f64, f64) {
     let mut bbox = shapes.placed(chosen);
     let mut iou = chosen.iou;
     let dims = shapes.set.dims[chosen.shape];
@@ -614,6 +638,44 @@ fn fit_chosen(
         );
         r.map_or(0.0, |r| rect_iou(&r, &rect))
     };
+    // a moved box must still stand in its frustum: its centre seen inside the 2D box
+    let in_frustum = |b: &[f64; 7]| -> bool {
+        let p = &cam.cam.p;
+        let w = p[(2, 0)] * b[0] + p[(2, 1)] * b[1] + p[(2, 2)] * b[2] + p[(2, 3)];
+        let u = (p[(0, 0)] * b[0] + p[(0, 1)] * b[1] + p[(0, 2)] * b[2] + p[(0, 3)]) / w;
+        let v = (p[(1, 0)] * b[0] + p[(1, 1)] * b[1] + p[(1, 2)] * b[2] + p[(1, 3)]) / w;
+        w > 0.0 && (rect[0]..=rect[2]).contains(&u) && (rect[1]..=rect[3]).contains(&v)
+    };
+    let explains = |b: &[f64; 7]| -> Option<f64> {
+        let riou = projected_iou(b);
+        (riou > prm.min_iou && in_frustum(b)).then_some(riou)
+    };
+    if prm.fit {
+        let prior = &shapes.prior;
+        let pts = object_points();
+        let cluster = fit::object_cluster(&pts, &bbox, prior.hi(2) + 0.3);
+        match shapes.kind {
+            Kind::Vehicle => {
+                // the grid's box and the fits, by projected IoU + share of the returns held
+                let mut best = (bbox, iou + fit::share_inside(&cluster, &bbox));
+                for h in fit::fit_vehicle(&cluster, &bbox, prior) {
+                    if let Some(riou) = explains(&h.bbox) {
+                        let s = riou + fit::share_inside(&cluster, &h.bbox);
+                        if s > best.1 {
+                            best = (h.bbox, s);
+                        }
+                    }
+                }
+                bbox = best.0;
+            }
+            kind => {
+                let b = fit::fit_thin(&cluster, &bbox, prior, kind);
+                if explains(&b).is_some() {
+                    bbox = b;
+                }
+            }
+        }
+    }
     if prm.recenter
         && core_half(dims, prm.free_space_core).is_none()
         && let Some(b) = recenter(&object_points(), &bbox)
@@ -635,8 +697,18 @@ fn fit_chosen(
             }
         }
     }
-    (bbox, iou)
+    let quality = {
+        let n = fit::count_inside(&object_points(), &bbox, fit::COUNT_MARGIN) as f64;
+        projected_iou(&bbox) * n / (n + QUALITY_RETURNS)
+    };
+    (bbox, iou, quality)
 }
+
+/// The returns at which `Found::quality` gives a box's projected IoU half its
+/// weight: a box that holds none of its object's returns is a guess. (1 ranks
+/// best by Spearman's rho with the 3D IoU over the shared KITTI classes and
+/// nuScenes groups of 0, 1 and 5: docs/seeker-fidelity.md.)
+pub const QUALITY_RETURNS: f64 = 1.0;
 
 /// Extra depth steps of the deeper free-space window, at most.
 const FS_EXTRA_STEPS: usize = 8;
@@ -680,6 +752,7 @@ mod tests {
             free_space_core: 0.4,
             free_space_quantile: 0.9,
             recenter: false,
+            fit: false,
         }
     }
 

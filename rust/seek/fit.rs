@@ -1,0 +1,509 @@
+//! The fitting stage (`Params::fit`): the oracle's chosen candidate fitted to
+//! the frustum's object returns, within the class size prior.
+//!
+//! The grid places a box of the class's mean size at one of a dozen
+//! headings, so a box can be no tighter than its grid: a car of 4.4 x 1.7 m
+//! scored against a 3.9 x 1.6 m anchor on a 15 degree heading grid rarely
+//! reaches 3D IoU 0.7. The returns say more, and differently by shape
+//! ([`Kind`], from the class's mean size):
+//!
+//! * **Vehicles** (shapes with a free-space core): LiDAR sees one or two of
+//!   the sides, an L in bird's-eye view. The heading is the L-shape fit's
+//!   (the closeness criterion of Zhang et al., "Efficient L-Shape Fitting for
+//!   Vehicle Detection Using Laser Scanners", IV 2017); each side's size is
+//!   the returns' extent along it when that extent is a plausible full side
+//!   (within the prior, [`SizePrior::size`]), the prior's mean otherwise
+//!   (an occluded or unseen side: its extent only bounds the size from
+//!   below); the box is put with its sensor-facing sides on the returns and
+//!   extends away from the sensor. Which rectangle axis is the length is left
+//!   to the caller, who scores both [`Hypothesis`]es (and the grid's box)
+//!   by the projected IoU with the 2D box and the share of the object's
+//!   returns they hold.
+//! * **Elongated thin objects** (cyclists, bicycles, motorcycles, barriers):
+//!   the heading is the returns' principal axis when they are clearly
+//!   longer one way, else the grid's; the size is the prior's, widened to the
+//!   returns' extent within it.
+//! * **Round thin objects** (pedestrians, cones): the heading cannot be seen
+//!   (a person is about as deep as wide, and arms and legs move), and a
+//!   confident wrong heading costs more than a hedge: the footprint is the
+//!   square of the grid box's area (side `sqrt(l w)` of the anchor at the
+//!   scale the density chose; the height stays the grid's), whose BEV IoU
+//!   with the true rectangle at any heading stays within a few points of its
+//!   mean (0.65 for a 0.9 x 0.56 m person and the 0.8 x 0.6 m anchor), where
+//!   the anchor-shaped rectangle drops to 0.52 when it is turned by 90
+//!   degrees.
+//!
+//! Every box keeps the grid box's bottom (the ground in `ground` height
+//! mode); vehicles and elongated objects take their height from the highest
+//! return when that is a plausible height, else from the prior's mean.
+
+use super::freespace::core_half;
+use super::refine::main_cluster;
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// A class's size distribution: the mean size (l, w, h) and its spread (one
+/// standard deviation per side), metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SizePrior {
+    pub mean: [f64; 3],
+    pub spread: [f64; 3],
+}
+
+/// The plausible sizes are the mean within this many spreads.
+pub const SPREADS: f64 = 2.0;
+
+impl SizePrior {
+    /// The smallest plausible size of side `a` (never below half the mean).
+    pub fn lo(&self, a: usize) -> f64 {
+        (self.mean[a] - SPREADS * self.spread[a]).max(0.5 * self.mean[a])
+    }
+
+    /// The largest plausible size of side `a`.
+    pub fn hi(&self, a: usize) -> f64 {
+        self.mean[a] + SPREADS * self.spread[a]
+    }
+
+    /// The size of side `a` given the returns' extent `e` along it: a
+    /// plausible full side (at least [`lo`](Self::lo)) is taken as seen, up
+    /// to [`hi`](Self::hi); a shorter one is a side partly hidden or seen
+    /// end-on, and the mean stands.
+    pub fn size(&self, a: usize, e: f64) -> f64 {
+        if e >= self.lo(a) {
+            e.min(self.hi(a))
+        } else {
+            self.mean[a]
+        }
+    }
+}
+
+/// How a class's boxes are fitted, from its mean size.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// a shape with a free-space core (`freespace::core_half`): cars, vans,
+    /// trucks, buses
+    Vehicle,
+    /// thin, and at least [`ELONGATED`] times longer than wide
+    Elongated,
+    /// thin and about as long as wide
+    Round,
+}
+
+/// Length-to-width ratio from which a thin class counts as elongated.
+pub const ELONGATED: f64 = 1.5;
+
+impl Kind {
+    pub fn of(mean: [f64; 3], core_margin: f64) -> Kind {
+        let (long, short) = (mean[0].max(mean[1]), mean[0].min(mean[1]));
+        if core_half(mean, core_margin).is_some() {
+            Kind::Vehicle
+        } else if long >= ELONGATED * short {
+            Kind::Elongated
+        } else {
+            Kind::Round
+        }
+    }
+}
+
+/// Returns less than this above the box bottom are left out (road, kerbs).
+pub const CLEARANCE: f64 = 0.25;
+/// The returns searched for the object reach this far beyond the grid box's
+/// footprint (m): the grid's centre errors are up to about half a metre.
+pub const REACH: f64 = 1.0;
+/// Returns within this of each other (m) are one object (`main_cluster`).
+pub const LINK: f64 = 0.5;
+/// A vehicle fit needs this many returns; fewer leave the grid's box.
+pub const MIN_VEHICLE_POINTS: usize = 10;
+
+/// One fitted box and the object returns it was fitted to.
+#[derive(Clone, Debug)]
+pub struct Hypothesis {
+    pub bbox: [f64; 7],
+}
+
+/// The object's returns for box `b`: the connected cluster ([`LINK`]) that
+/// `b` holds most of, among the returns within [`REACH`] of its footprint,
+/// between [`CLEARANCE`] above its bottom and `top` above it.
+pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 3]> {
+    let bottom = b[2] - 0.5 * b[5];
+    let (s, c) = b[6].sin_cos();
+    let near: Vec<[f64; 3]> = points
+        .iter()
+        .filter(|p| {
+            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
+            (dx * c + dy * s).abs() <= 0.5 * b[3] + REACH
+                && (-dx * s + dy * c).abs() <= 0.5 * b[4] + REACH
+                && p[2] > bottom + CLEARANCE
+                && p[2] < bottom + top
+        })
+        .copied()
+        .collect();
+    main_cluster(&near, b, LINK)
+        .into_iter()
+        .map(|k| near[k])
+        .collect()
+}
+
+/// The extents `(a1, b1, a2, b2)` of `pts` along the axes `(cos th, sin th)`
+/// and `(-sin th, cos th)`.
+pub fn extent(pts: &[[f64; 3]], th: f64) -> (f64, f64, f64, f64) {
+    let (s, c) = th.sin_cos();
+    let (mut a1, mut b1, mut a2, mut b2) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for p in pts {
+        let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);
+        (a1, b1, a2, b2) = (a1.min(c1), b1.max(c1), a2.min(c2), b2.max(c2));
+    }
+    (a1, b1, a2, b2)
+}
+
+/// The L-shape fit's heading in [0, 90) degrees (1 degree steps): the
+/// closeness criterion of Zhang et al. 2017, each point scoring 1 / its
+/// distance to the nearest edge of the points' bounding rectangle at that
+/// heading (distances floored at 1 cm).
+pub fn closeness_heading(pts: &[[f64; 3]]) -> f64 {
+    let mut best = (0.0, f64::NEG_INFINITY);
+    for step in 0..90 {
+        let th = (step as f64).to_radians();
+        let (s, c) = th.sin_cos();
+        let (a1, b1, a2, b2) = extent(pts, th);
+        let score: f64 = pts
+            .iter()
+            .map(|p| {
+                let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);
+                let d = (c1 - a1).min(b1 - c1).min((c2 - a2).min(b2 - c2));
+                1.0 / d.max(0.01)
+            })
+            .sum();
+        if score > best.1 {
+            best = (th, score);
+        }
+    }
+    best.0
+}
+
+/// The centre along one box axis of a side of `size` whose returns span
+/// `lo..hi` on that axis (the sensor at 0): a side seen whole is centred on
+/// its returns; otherwise its sensor-facing end is put on them and it
+/// extends away from the sensor.
+pub fn place(lo: f64, hi: f64, size: f64) -> f64 {
+    if hi - lo >= size {
+        0.5 * (lo + hi)
+    } else if lo > 0.0 {
+        lo + 0.5 * size
+    } else if hi < 0.0 {
+        hi - 0.5 * size
+    } else {
+        0.5 * (lo + hi)
+    }
+}
+
+/// The height of a box standing on `bottom` whose returns reach `top`.
+fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]]) -> f64 {
+    let top = pts.iter().map(|p| p[2]).fold(f64::NEG_INFINITY, f64::max);
+    prior.size(2, top - bottom)
+}
+
+/// The two fitted boxes of a vehicle (its length along either axis of the
+/// L-shape fit), from its returns `pts` (`object_cluster`) and the grid box
+/// `b`, whose bottom stays. Empty with fewer than [`MIN_VEHICLE_POINTS`].
+pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<Hypothesis> {
+    if pts.len() < MIN_VEHICLE_POINTS {
+        return Vec::new();
+    }
+    let bottom = b[2] - 0.5 * b[5];
+    let dz = height(prior, bottom, pts);
+    let th = closeness_heading(pts);
+    let (a1, b1, a2, b2) = extent(pts, th);
+    // (heading, extent along the heading, extent across it)
+    let axes = [(th, (a1, b1), (a2, b2)), (th + FRAC_PI_2, (a2, b2), (-b1, -a1))];
+    axes.iter()
+        .map(|&(heading, (lo_x, hi_x), (lo_y, hi_y))| {
+            let dx = prior.size(0, hi_x - lo_x);
+            let dy = prior.size(1, hi_y - lo_y);
+            let (u, v) = (place(lo_x, hi_x, dx), place(lo_y, hi_y, dy));
+            let (s, c) = heading.sin_cos();
+            Hypothesis {
+                bbox: [
+                    u * c - v * s,
+                    u * s + v * c,
+                    bottom + 0.5 * dz,
+                    dx,
+                    dy,
+                    dz,
+                    heading.rem_euclid(PI),
+                ],
+            }
+        })
+        .collect()
+}
+
+/// The fitted box of a thin object (centre and bottom of the grid box `b`
+/// stay; the re-centring moves it afterwards): see the module doc.
+pub fn fit_thin(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior, kind: Kind) -> [f64; 7] {
+    let bottom = b[2] - 0.5 * b[5];
+    let (heading, dx, dy, dz) = match kind {
+        Kind::Round => {
+            // only the footprint's shape changes: the square of the grid box's
+            // area, at the grid box's height (the anchor at the scale the
+            // density chose: the one size the returns of a thin, round object
+            // speak to)
+            let side = (b[3] * b[4]).sqrt();
+            (b[6], side, side, b[5])
+        }
+        _ => {
+            // a side of the returns as long as a plausible long side is the
+            // long side: the heading's (dx) for cyclists, across it (dy) for
+            // barriers, whose anchors are wider than long
+            let long = if prior.mean[0] >= prior.mean[1] { 0 } else { 1 };
+            let heading = principal_axis(pts)
+                .filter(|&(_, extent)| extent >= prior.lo(long))
+                .map_or(b[6], |(axis, _)| axis + long as f64 * FRAC_PI_2);
+            let (a1, b1, a2, b2) = extent(pts, heading);
+            let (ex, ey) = if pts.is_empty() {
+                (0.0, 0.0)
+            } else {
+                (b1 - a1, b2 - a2)
+            };
+            let grow = |a: usize, e: f64| prior.mean[a].max(e.min(prior.hi(a)));
+            let dz = if pts.is_empty() {
+                prior.mean[2]
+            } else {
+                height(prior, bottom, pts)
+            };
+            (heading, grow(0, ex), grow(1, ey), dz)
+        }
+    };
+    // the same height is the same z, to the bit
+    let z = if dz == b[5] { b[2] } else { bottom + 0.5 * dz };
+    [b[0], b[1], z, dx, dy, dz, heading.rem_euclid(PI)]
+}
+
+/// The direction (radians, in [0, pi)) of the largest spread of `pts` in
+/// bird's-eye view and their extent along it, or None with fewer than 3.
+pub fn principal_axis(pts: &[[f64; 3]]) -> Option<(f64, f64)> {
+    if pts.len() < 3 {
+        return None;
+    }
+    let n = pts.len() as f64;
+    let (mx, my) = (
+        pts.iter().map(|p| p[0]).sum::<f64>() / n,
+        pts.iter().map(|p| p[1]).sum::<f64>() / n,
+    );
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in pts {
+        let (dx, dy) = (p[0] - mx, p[1] - my);
+        (sxx, sxy, syy) = (sxx + dx * dx, sxy + dx * dy, syy + dy * dy);
+    }
+    let axis = (0.5 * (2.0 * sxy).atan2(sxx - syy)).rem_euclid(PI);
+    let (a1, b1, _, _) = extent(pts, axis);
+    Some((axis, b1 - a1))
+}
+
+/// The BEV margin of [`count_inside`] (m): returns on a box's faces count.
+pub const COUNT_MARGIN: f64 = 0.1;
+
+/// How many of `pts` lie in box `b`, its footprint grown by `margin` (m).
+pub fn count_inside(pts: &[[f64; 3]], b: &[f64; 7], margin: f64) -> usize {
+    let (s, c) = b[6].sin_cos();
+    pts.iter()
+        .filter(|p| {
+            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
+            (dx * c + dy * s).abs() <= 0.5 * b[3] + margin
+                && (-dx * s + dy * c).abs() <= 0.5 * b[4] + margin
+                && (p[2] - b[2]).abs() <= 0.5 * b[5]
+        })
+        .count()
+}
+
+/// The share of `pts` inside the BEV footprint of `b` grown by 0.1 m.
+pub fn share_inside(pts: &[[f64; 3]], b: &[f64; 7]) -> f64 {
+    if pts.is_empty() {
+        return 0.0;
+    }
+    let (s, c) = b[6].sin_cos();
+    let inside = pts
+        .iter()
+        .filter(|p| {
+            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
+            (dx * c + dy * s).abs() <= 0.5 * b[3] + 0.1 && (-dx * s + dy * c).abs() <= 0.5 * b[4] + 0.1
+        })
+        .count();
+    inside as f64 / pts.len() as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CAR: SizePrior = SizePrior {
+        mean: [3.9, 1.6, 1.56],
+        spread: [0.37, 0.11, 0.17],
+    };
+
+    /// Returns on the two sensor-facing sides of a box (an L), 5 cm apart,
+    /// at heights 0.3-1.4 m above z = -1.7.
+    fn l_shape(b: &[f64; 7]) -> Vec<[f64; 3]> {
+        let (s, c) = b[6].sin_cos();
+        let mut pts = Vec::new();
+        let (hx, hy) = (0.5 * b[3], 0.5 * b[4]);
+        // the corner nearest the sensor, in the box frame
+        let o = [-b[0] * c - b[1] * s, b[0] * s - b[1] * c];
+        let (sx, sy) = (o[0].signum() * hx, o[1].signum() * hy);
+        let mut push = |u: f64, v: f64| {
+            for k in 0..4 {
+                let z = -1.4 + 0.3 * k as f64;
+                pts.push([b[0] + u * c - v * s, b[1] + u * s + v * c, z]);
+            }
+        };
+        let nx = (b[3] / 0.05) as usize;
+        for i in 0..=nx {
+            push(-hx + i as f64 * 0.05, sy);
+        }
+        let ny = (b[4] / 0.05) as usize;
+        for i in 0..=ny {
+            push(sx, -hy + i as f64 * 0.05);
+        }
+        pts
+    }
+
+    fn iou_bev_aligned_err(a: &[f64; 7], b: &[f64; 7]) -> (f64, f64) {
+        let d = (a[6] - b[6]).rem_euclid(PI);
+        ((a[0] - b[0]).hypot(a[1] - b[1]), d.min(PI - d))
+    }
+
+    #[test]
+    fn an_l_shaped_car_gets_its_heading_size_and_centre() {
+        let gt = [12.0, 4.0, -0.9, 4.4, 1.75, 1.6, 0.5];
+        let pts = l_shape(&gt);
+        // the grid's box: mean size, 0.5 m off, 12 degrees off
+        let grid = [12.4, 4.3, -0.92, 3.9, 1.6, 1.56, 0.5 + 0.21];
+        let hyps = fit_vehicle(&pts, &grid, &CAR);
+        assert_eq!(hyps.len(), 2);
+        // the hypothesis with the length along the long visible side is the truth
+        let best = hyps
+            .iter()
+            .min_by(|a, b| {
+                let (ea, _) = iou_bev_aligned_err(&a.bbox, &gt);
+                let (eb, _) = iou_bev_aligned_err(&b.bbox, &gt);
+                ea.total_cmp(&eb)
+            })
+            .unwrap();
+        let (centre, heading) = iou_bev_aligned_err(&best.bbox, &gt);
+        assert!(centre < 0.05, "{best:?}");
+        assert!(heading < 1.5f64.to_radians(), "{best:?}");
+        assert!(
+            (best.bbox[3] - 4.4).abs() < 0.06 && (best.bbox[4] - 1.75).abs() < 0.06,
+            "{best:?}"
+        );
+    }
+
+    #[test]
+    fn a_car_seen_end_on_keeps_the_prior_length_and_extends_away() {
+        // only the rear face of a 4.2 x 1.7 m car at x = 15 is seen, straight ahead
+        let pts: Vec<[f64; 3]> = (0..35)
+            .flat_map(|i| (0..3).map(move |k| [12.9, -0.85 + 0.05 * i as f64, -1.3 + 0.3 * k as f64]))
+            .collect();
+        let grid = [14.8, 0.2, -0.92, 3.9, 1.6, 1.56, 0.0];
+        let hyps = fit_vehicle(&pts, &grid, &CAR);
+        let along_x = hyps
+            .iter()
+            .find(|h| h.bbox[6].sin().abs() < 0.1)
+            .expect("a hypothesis along x");
+        // length unseen: the prior's mean, placed behind the face
+        assert!((along_x.bbox[3] - 3.9).abs() < 1e-9);
+        assert!(
+            (along_x.bbox[0] - (12.9 + 1.95)).abs() < 1e-6,
+            "{:?}",
+            along_x.bbox
+        );
+        assert!((along_x.bbox[4] - 1.7).abs() < 1e-6);
+        assert!(along_x.bbox[1].abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_sparse_far_car_is_left_to_the_grid() {
+        let pts = vec![[40.0, 1.0, -1.0]; MIN_VEHICLE_POINTS - 1];
+        assert!(fit_vehicle(&pts, &[40.5, 1.0, -0.9, 3.9, 1.6, 1.56, 0.0], &CAR).is_empty());
+    }
+
+    #[test]
+    fn a_pedestrian_gets_the_square_hedge_and_a_cyclist_its_axis() {
+        let ped = SizePrior {
+            mean: [0.8, 0.6, 1.73],
+            spread: [0.19, 0.19, 0.12],
+        };
+        assert_eq!(Kind::of(ped.mean, 0.4), Kind::Round);
+        let pts: Vec<[f64; 3]> = (0..20)
+            .map(|k| [10.0, 0.01 * k as f64, -1.5 + 0.07 * k as f64])
+            .collect();
+        // the grid's box: the anchor at scale 1.2, heading 1.0
+        let grid = [10.2, 0.1, -0.9, 0.96, 0.72, 2.07, 1.0];
+        let b = fit_thin(&pts, &grid, &ped, Kind::Round);
+        // a square of the grid box's area; centre, bottom, height and heading stay
+        assert!(
+            (b[3] - (0.96f64 * 0.72).sqrt()).abs() < 1e-9 && b[3] == b[4],
+            "{b:?}"
+        );
+        assert_eq!([b[0], b[1], b[2], b[5]], [grid[0], grid[1], grid[2], grid[5]]);
+        // the hedge: its BEV IoU with a 0.9 x 0.56 m person stays close to its mean
+        // at any heading, where the anchor-shaped box drops when turned by 90 degrees
+        use crate::iou::{Footprint, bev_iou_pair};
+        let iou = |a: &[f64; 7], h: f64| {
+            bev_iou_pair(
+                &Footprint::new(a),
+                &Footprint::new(&[b[0], b[1], b[2], 0.9, 0.56, 1.7, h]),
+            )
+        };
+        let hedge: Vec<f64> = (0..10).map(|k| iou(&b, 0.157 * k as f64)).collect();
+        let rect: Vec<f64> = (0..10)
+            .map(|k| iou(&[b[0], b[1], b[2], 0.8, 0.6, 1.7, 0.0], 0.157 * k as f64))
+            .collect();
+        let spread =
+            |v: &[f64]| v.iter().cloned().fold(0.0, f64::max) - v.iter().cloned().fold(1.0, f64::min);
+        assert!(
+            spread(&hedge) < 0.05 && spread(&rect) > 0.25,
+            "{hedge:?} {rect:?}"
+        );
+        let cyc = SizePrior {
+            mean: [1.76, 0.6, 1.73],
+            spread: [0.13, 0.1, 0.05],
+        };
+        assert_eq!(Kind::of(cyc.mean, 0.4), Kind::Elongated);
+        // returns along a bicycle seen from the side, heading 0.3 rad
+        let (s, c) = 0.3f64.sin_cos();
+        let side: Vec<[f64; 3]> = (0..30)
+            .map(|k| {
+                let t = -0.8 + 0.055 * k as f64;
+                [8.0 + t * c, 2.0 + t * s, -1.2 + 0.02 * k as f64]
+            })
+            .collect();
+        let b = fit_thin(
+            &side,
+            &[8.0, 2.0, -0.9, 1.76, 0.6, 1.73, 1.2],
+            &cyc,
+            Kind::Elongated,
+        );
+        assert!((b[6] - 0.3).abs() < 1e-6, "{b:?}");
+        assert_eq!((b[3], b[4]), (1.76, 0.6));
+        // seen from behind (a short strip across): the grid's heading stays
+        let strip: Vec<[f64; 3]> = (0..10).map(|k| [8.0, 2.0 + 0.02 * k as f64, -1.2]).collect();
+        let b = fit_thin(
+            &strip,
+            &[8.0, 2.0, -0.9, 1.76, 0.6, 1.73, 1.2],
+            &cyc,
+            Kind::Elongated,
+        );
+        assert_eq!(b[6], 1.2);
+    }
+
+    #[test]
+    fn sizes_stay_within_the_prior() {
+        for e in [0.0, 1.0, 3.2, 3.9, 4.5, 9.0] {
+            let s = CAR.size(0, e);
+            assert!(s >= CAR.lo(0) && s <= CAR.hi(0), "{e} -> {s}");
+        }
+        assert_eq!(CAR.size(0, 1.0), 3.9);
+        assert_eq!(CAR.size(0, 4.2), 4.2);
+        assert_eq!(CAR.size(0, 9.0), CAR.hi(0));
+    }
+}
