@@ -15,8 +15,8 @@ import pytest
 
 import fnp
 from fnp import cli
-from fnp.commands.seek import read_scores
 from fnp.data import kitti
+from fnp.data.seekdir import read_scores
 from fnp.seeker import SeekerConfig, with_gt2d
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"

@@ -449,7 +449,7 @@ def test_seek_resume_over_a_damaged_sample_result(tmp_path, capsys, damage):
 
 
 def test_read_scores_names_a_bad_record(tmp_path):
-    from fnp.commands.seek import SCORES_FILE, read_scores
+    from fnp.data.seekdir import SCORES_FILE, read_scores
 
     (tmp_path / SCORES_FILE).write_text('{"frame": "000000", "labels": []}\n{"labels": []}\n{"frame": 1}\n')
     with pytest.raises(ValueError, match=rf"{SCORES_FILE}:2: not a {SCORES_FILE} record"):

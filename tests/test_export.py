@@ -14,10 +14,10 @@ import pytest
 
 from fnp import cli
 from fnp.data import infos, kitti, nuscenes
+from fnp.data.seekdir import PseudoLabels
 from fnp.export import mmdet3d as mm
 from fnp.export import openpcdet as op
 from fnp.export.kitti import label_lines
-from fnp.export.pseudo import PseudoLabels
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 AVOD = DATA / "kitti" / "avod"
@@ -373,10 +373,10 @@ def test_fnp_export_end_to_end(tmp_path: Path) -> None:
     assert len(back) == 6 and (tmp_path / "data" / "gt_database_fnp").is_dir()
     assert (tmp_path / "data" / "kitti_infos_train_fnp_dbinfos.pkl").is_file()
     # pseudo-labels are the seek's: same classes and boxes as OUT/<id>.txt
-    from fnp.export.pseudo import read_kitti_pseudo
+    from fnp.data.seekdir import read_kitti
 
     for b in back:
-        pl = read_kitti_pseudo(seek_out, b.frame_id, b.kitti_calib).select({"Pedestrian", "Cyclist"})
+        pl = read_kitti(seek_out, b.frame_id, b.kitti_calib).select({"Pedestrian", "Cyclist"})
         rows = [i for i, n in enumerate(b.labels.names_3d) if n in ("Pedestrian", "Cyclist")]
         np.testing.assert_allclose(b.labels.boxes_3d[rows][:, :6], pl.boxes[:, :6], atol=1e-4)
         np.testing.assert_allclose(np.asarray(b.raw["annos"]["score"])[rows], pl.scores)

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from fnp.commands.seek import cut_torn_line, read_scores
 from fnp.data.prefetch import WriteBehind, overlapped, prefetch
+from fnp.data.seekdir import cut_torn_line, read_scores
 
 
 @pytest.mark.parametrize("depth", [0, 1, 3])

@@ -14,8 +14,8 @@ import pytest
 
 import fnp
 from fnp import cli
-from fnp.commands.seek import read_scores
 from fnp.data import kitti, nuscenes
+from fnp.data.seekdir import read_scores
 from fnp.detections import ImageDetections, write_jsonl
 from fnp.seeker import SeekerConfig
 

@@ -106,16 +106,16 @@ def _missing(args: argparse.Namespace, n: int, what: str, example: list[str]) ->
 def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
     from fnp.data import infos as infos_mod
     from fnp.data.mmdet3d import KITTI_CLASSES
+    from fnp.data.seekdir import read_kitti
     from fnp.export import mmdet3d as mm
     from fnp.export import openpcdet as op
     from fnp.export.kitti import label_lines, write_kitti_labels
-    from fnp.export.pseudo import read_kitti_pseudo
     from fnp.io import atomic_write_bytes
     from fnp.progress import progress
 
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     recs = infos_mod.read_kitti_infos(args.infos, info=obj)
-    pseudo = {r.frame_id: read_kitti_pseudo(out, r.frame_id, r.kitti_calib) for r in recs}
+    pseudo = {r.frame_id: read_kitti(out, r.frame_id, r.kitti_calib) for r in recs}
     absent = [f for f, p in pseudo.items() if p is None]
     _missing(args, len(absent), "frame(s)", absent)
     stats.missing_frames = len(absent)
@@ -167,8 +167,8 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
 def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
     from fnp.data import infos as infos_mod
     from fnp.data.nuscenes import CLASSES, read_pcd_bin
+    from fnp.data.seekdir import read_nuscenes
     from fnp.export import mmdet3d as mm
-    from fnp.export.pseudo import read_nuscenes_pseudo
     from fnp.io import atomic_write_bytes
     from fnp.progress import progress
 
@@ -180,7 +180,7 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
         )
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
-    pseudo = {s.token: read_nuscenes_pseudo(out, s.token) for s in samples}
+    pseudo = {s.token: read_nuscenes(out, s.token) for s in samples}
     absent = [t for t, p in pseudo.items() if p is None]
     _missing(args, len(absent), "sample(s)", absent)
     stats.missing_frames = len(absent)

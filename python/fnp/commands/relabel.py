@@ -94,7 +94,7 @@ def _read_state(old: Path) -> dict[str, Any] | None:
 
 def run(args: argparse.Namespace) -> int:
     import fnp
-    from fnp.data import kitti
+    from fnp.data import kitti, seekdir
     from fnp.frames import KittiSource
     from fnp.io import atomic_write_text
     from fnp.memory import BankConfig, MemoryBank
@@ -160,15 +160,13 @@ def run(args: argparse.Namespace) -> int:
         base = np.isin(gl, np.array(base_ids, np.int64))
         # The seeker boxes do not change between rounds (the loop keeps round 0's): read
         # them from the fnp seek output, which a relabel state names.
-        op = seeker_dir / f"{fid}.txt"
-        if not op.is_file():
-            raise FileNotFoundError(f"pseudo-label file not found: {op} (one per frame)")
-        ol = kitti.read_labels(op, kc)
-        rows = [j for j in range(len(ol)) if ol.has_3d[j] and ol.names[j] in args.novel]
-        scores = ol.scores if ol.scores is not None else np.ones(len(ol))
-        rounds.append(RoundFrame(fid, lab.gt_boxes[base], gl[base], ol.boxes[rows].reshape(-1, 7),
-                                 np.array([cls_id[ol.names[j]] for j in rows], np.int64),
-                                 scores[rows].astype(np.float64)))
+        ol = seekdir.read_kitti(seeker_dir, fid, kc)
+        if ol is None:
+            missing = seeker_dir / f"{fid}.txt"
+            raise FileNotFoundError(f"pseudo-label file not found: {missing} (one per frame)")
+        ol = ol.select(args.novel)
+        rounds.append(RoundFrame(fid, lab.gt_boxes[base], gl[base], ol.boxes,
+                                 np.array([cls_id[n] for n in ol.names], np.int64), ol.scores))
         pp = pred_dir / f"{fid}.txt"
         if not pp.is_file():
             raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")

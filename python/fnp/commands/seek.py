@@ -24,22 +24,17 @@ Inputs (exactly one dataset):
   ``cam_instances`` of mmdetection3d v1.x infos); DontCare rows and classes
   without an anchor are skipped and counted.
 
-Outputs (``OUT``, every file written atomically):
+Outputs (``OUT``, every file written atomically; the format is `fnp.data.seekdir`'s):
 
 * KITTI: ``OUT/<id>.txt``, one 16-column KITTI result line per valid 3D box.
   With ``--dets`` the score column is the ranking score ``2D score x oracle
   score`` (as ``fnp demo`` ranks); with labels it is the 2D score.
-  ``OUT/scores.jsonl`` keeps, per frame (one JSON line, `read_scores`), the
-  rows' ``labels``, ``score`` (the column), ``score_2d``, ``oracle_score``.
+  ``OUT/scores.jsonl`` keeps, per frame (one JSON line), the rows' ``labels``,
+  ``score`` (the column), ``score_2d``, ``oracle_score``.
 * nuScenes: ``OUT/<token>.json`` per sample (every input 2D box with its 3D box,
-  validity and reason, see below) and ``OUT/results_nusc.json``, the devkit's
-  results format (global frame, `fnp.data.nuscenes_results`) with the valid
-  boxes of the 10 detection classes scored by the ranking score::
-
-      {"token", "box_layout", "boxes": [[7] * K], "labels": [K], "scores": [K 2D],
-       "oracle_scores": [K], "ranking_scores": [K], "valid": [K], "reason": [K],
-       "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
-       "sweeps": int}
+  validity and reason; 2D, oracle and ranking scores) and ``OUT/results_nusc.json``,
+  the devkit's results format (global frame, `fnp.data.nuscenes_results`) with the
+  valid boxes of the 10 detection classes scored by the ranking score.
 
 Scale: the info file is read once; frames are read and checked ahead (on the main
 thread for KITTI, on a thread for nuScenes: ``--prefetch``) and sought on the Rust
@@ -65,133 +60,37 @@ one-line summary to stdout.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import os
 import sys
 import time
-import warnings
 from collections import Counter
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from fnp.io import atomic_write_text, ensure_dir, read_text, sync_filesystem
-from fnp.progress import progress
+import numpy as np
 
-__all__ = ["DESCRIPTION", "add_arguments", "cut_torn_line", "load_anchors", "read_scores", "run"]
+from fnp.baselines import ClusterConfig, cluster_seek
+from fnp.data import kitti, nuscenes, seekdir
+from fnp.data.infos import malformed_entries, read_nuscenes_infos
+from fnp.data.prefetch import WriteBehind, overlapped
+from fnp.deps import require
+from fnp.detections import load as load_detections
+from fnp.io import atomic_write_text, ensure_dir, sync_filesystem
+from fnp.progress import progress
+from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
+
+__all__ = ["DESCRIPTION", "add_arguments", "load_anchors", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
-RUN_FILE = "seek_run.json"
-SCORES_FILE = "scores.jsonl"
 # per-sample nuScenes results are written atomically, each waiting for two fsyncs (file,
 # folder): one writer thread caps a run at ~60 frames/s on this machine's disk, below the
 # seek itself; writes of different samples run side by side on WRITERS threads
 WRITERS = 8
-
-
-def _write_kitti_frame(side_f: Any, out: str, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
-    """Write one frame: its side line (buffered: ``scores.jsonl`` is written in blocks,
-    not flushed per frame) and its result file. The result file is written atomically
-    but not fsynced (the run syncs the file system once at its end). A resumed run
-    counts a frame done only when its result file has as many lines as its side record
-    has rows (`_kitti_done`): a frame whose record a kill or a power cut lost, or whose
-    file it emptied, is sought again. The score column is the ranking score
-    ``2D x oracle`` when ``ranked``, else the 2D score."""
-    import numpy as np
-
-    from fnp.data.kitti import format_label_lines, write_label_file
-
-    v = np.nonzero(res.valid)[0]
-    s2d = res.scores2d[v].astype(np.float64)
-    oracle = res.score[v].astype(np.float64)
-    column = s2d * oracle if ranked else s2d
-    # one rounding and one conversion for the three score lists (this runs per frame)
-    col6, s2d6, oracle6 = np.stack([column, s2d, oracle]).round(6).tolist()
-    side = {
-        "frame": fid,
-        "score_column": "2D score x oracle score" if ranked else "2D score",
-        "labels": [res.labels[i] for i in v],
-        "score": col6,
-        "score_2d": s2d6,
-        "oracle_score": oracle6,
-    }
-    lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
-    side_f.write(json.dumps(side) + "\n")
-    write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
-
-
-def _kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
-    """The frames of ``ids`` that an earlier run finished: a result file whose number
-    of lines matches the frame's record in ``scores.jsonl`` (a file emptied or torn by a
-    power cut, or whose buffered record a kill lost, is not done)."""
-    recs = read_scores(out)
-    done = set()
-    for fid in ids:
-        p = out / f"{fid}.txt"
-        rec = recs.get(fid)
-        if rec is None or not p.is_file():
-            continue
-        n = sum(1 for ln in p.read_bytes().splitlines() if ln.strip())
-        if n == len(rec.get("labels", ())):
-            done.add(fid)
-    return done
-
-
-def cut_torn_line(path: Path) -> None:
-    """Drop a last line without its newline (a run killed while appending)."""
-    if not path.is_file():
-        return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        keep = data.rfind(b"\n") + 1
-        with path.open("r+b") as f:
-            f.truncate(keep)
-
-
-def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
-    """``OUT/scores.jsonl`` of a KITTI run: frame id -> its side record (``labels``,
-    ``score`` (the result file's column), ``score_2d``, ``oracle_score``, aligned with
-    the lines of ``OUT/<id>.txt``). A frame sought twice (a resumed run) keeps its
-    last record; a torn last line is ignored."""
-    p = Path(out) / SCORES_FILE
-    recs: dict[str, dict[str, Any]] = {}
-    if not p.is_file():
-        return recs
-    lines = p.read_text(encoding="utf-8").splitlines()
-    for lineno, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            if lineno == len(lines):
-                break  # torn last line
-            raise ValueError(f"{p}:{lineno}: not a JSON line") from None
-        if not isinstance(rec, dict) or "frame" not in rec:
-            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
-        recs[str(rec["frame"])] = rec
-    return recs
-
-
-_DOC_KEYS = ("token", "valid", "labels", "boxes", "ranking_scores", "lidar2ego", "ego2global")
-
-
-def _read_doc(p: Path) -> dict[str, Any]:
-    """A per-sample result written earlier (resume): a ValueError naming the file when it
-    is torn, corrupt or from another version, instead of a KeyError later."""
-    try:
-        doc = json.loads(read_text(p))
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON (truncated or corrupt? rerun with --overwrite): {e}") from None
-    missing = [k for k in _DOC_KEYS if k not in doc] if isinstance(doc, dict) else list(_DOC_KEYS)
-    if missing:
-        raise ValueError(f"{p}: not an fnp seek result of this version (missing {missing}); "
-                         "rerun with --overwrite")  # fmt: skip
-    return doc
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -338,8 +237,6 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
     --min-score/--cross-camera-nms. The maker takes `fnp.seek`'s arguments and returns a
     job with ``start()`` and ``result()`` (`fnp.seeker.SeekJob`), for
     `fnp.data.prefetch.overlapped`."""
-    from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
-
     cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
     if args.anchors:
         cfg = replace(cfg, anchors={**cfg.anchors, **load_anchors(args.anchors)})
@@ -358,9 +255,6 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
             raise ValueError(msg) from None
         cfg = replace(cfg, cross_camera_nms=iou)
     if args.method == "cluster":
-        from fnp.baselines import ClusterConfig, cluster_seek
-        from fnp.deps import require
-
         require("sklearn", "baselines", "fnp seek --method cluster")
         ccfg = replace(ClusterConfig(), classes=tuple(cfg.anchors), cross_camera_nms=cfg.cross_camera_nms)
         if args.gt2d:
@@ -372,39 +266,9 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
 
 
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
-    """What decides the result files: a resumed run must use the same."""
-    dets = None
-    if args.dets:
-        d = Path(args.dets)
-        st = d.stat()
-        dets = {"path": str(d.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
-    cfg_text = repr(cfg)
-    return {
-        "dataset": str(Path(args.kitti_dir or args.nuscenes).resolve()),
-        "dets": dets,
-        "coco_index": args.coco_index,
-        "classes": sorted(args.classes) if args.classes else None,
-        "method": args.method,
-        "config_sha1": hashlib.sha1(cfg_text.encode()).hexdigest(),
-        "sweeps": args.sweeps,
-    }
-
-
-def _check_resume(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
-    run_file = out / RUN_FILE
-    if run_file.is_file() and not overwrite:
-        try:
-            old = json.loads(run_file.read_text())
-        except json.JSONDecodeError:
-            old = {}
-        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-        if diff:
-            raise ValueError(
-                f"{out}: already holds results of fnp seek with other settings "
-                f"(differs in {', '.join(diff)}); "
-                "use --overwrite to redo every frame, or another --out"
-            )
-    atomic_write_text(run_file, json.dumps(settings, indent=1) + "\n")
+    """What decides the result files (`fnp.data.seekdir.run_settings`)."""
+    return seekdir.run_settings(args.kitti_dir or args.nuscenes, args.dets, args.coco_index, args.classes,
+                                args.method, cfg, args.sweeps)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -480,9 +344,7 @@ def _check_det_classes(
 
 
 def _load_dets(args: argparse.Namespace) -> Any:
-    from fnp.detections import load
-
-    return load(args.dets, coco_index=args.coco_index)
+    return load_detections(args.dets, coco_index=args.coco_index)
 
 
 def _check_det_frames(
@@ -509,8 +371,6 @@ def _check_det_frames(
 
 
 def _kitti_frames(args: argparse.Namespace, root: Path, split: Path) -> list[str]:
-    from fnp.data import kitti
-
     if args.frames and args.split:
         raise ValueError("give --frames or --split, not both")
     if args.frames:
@@ -536,11 +396,6 @@ def _kitti_frames(args: argparse.Namespace, root: Path, split: Path) -> list[str
 
 
 def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
-    import numpy as np
-
-    from fnp.data import kitti
-    from fnp.data.prefetch import overlapped
-
     make_job, cfg, known = _runner(args, rig=False)
     root = Path(args.kitti_dir)
     split = kitti.split_dir(root)
@@ -556,12 +411,12 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
         have = set(dets.frames())
         ids = [i for i in ids if i in have]
-    _check_resume(out, _settings(args, cfg), args.overwrite)
-    scores_file = out / SCORES_FILE
+    seekdir.check_resume(out, _settings(args, cfg), args.overwrite)
+    scores_file = out / seekdir.SCORES_FILE
     if args.overwrite:
         scores_file.unlink(missing_ok=True)
-    cut_torn_line(scores_file)
-    done = set() if args.overwrite else _kitti_done(out, ids)
+    seekdir.cut_torn_line(scores_file)
+    done = set() if args.overwrite else seekdir.kitti_done(out, ids)
     todo = [i for i in ids if i not in done]
     tally.resumed = len(ids) - len(todo)
 
@@ -599,7 +454,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
 
         def finish(fid: str, loaded: tuple[Any, Any], res: Any) -> None:
             tally.add(res.valid.tolist(), res.reason)
-            _write_kitti_frame(side_f, out_str, fid, res, loaded[0].kitti_calib, ranked)
+            seekdir.write_kitti_frame(side_f, out_str, fid, res, loaded[0].kitti_calib, ranked)
 
         jobs = overlapped(todo, prepare, lambda _, loaded: loaded[1].start(), finish, args.prefetch,
                           args.inflight)  # fmt: skip
@@ -613,79 +468,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
 # nuScenes
 
 
-def _nusc_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
-    import numpy as np
-
-    ranking = res.scores2d.astype(np.float64) * res.score.astype(np.float64)
-    return {
-        "token": fr.token,
-        "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-        "boxes": res.boxes.astype(float).round(5).tolist(),
-        "labels": list(res.labels),
-        "scores": res.scores2d.astype(float).tolist(),
-        "oracle_scores": res.score.astype(float).round(6).tolist(),
-        "ranking_scores": ranking.round(6).tolist(),
-        "valid": res.valid.tolist(),
-        "reason": list(res.reason),
-        "cameras": [fr.cameras[int(c)].name for c in res.cameras],
-        "boxes2d": res.boxes2d.astype(float).round(3).tolist(),
-        "lidar2ego": np.asarray(fr.lidar2ego, dtype=float).tolist(),
-        "ego2global": np.asarray(fr.ego2global, dtype=float).tolist(),
-        "sweeps": sweeps_used,
-    }
-
-
-def write_nusc_results(out: Path, docs: Iterable[dict[str, Any]], tally: Tally) -> Any:
-    """``OUT/results_nusc.json`` from per-sample documents (valid boxes of the 10 classes,
-    ranking score); other classes stay in the per-sample files and are counted."""
-    import numpy as np
-
-    from fnp.data.nuscenes import CLASSES
-    from fnp.data.nuscenes_results import SampleDetections, write_results
-
-    samples = []
-    other: Counter[str] = Counter()
-    for doc in docs:
-        keep = [i for i, v in enumerate(doc["valid"]) if v and doc["labels"][i] in CLASSES]
-        valid = [i for i, v in enumerate(doc["valid"]) if v]
-        other.update(doc["labels"][i] for i in valid if doc["labels"][i] not in CLASSES)
-        samples.append(
-            SampleDetections(
-                token=doc["token"],
-                boxes=np.array([doc["boxes"][i] for i in keep], np.float64).reshape(-1, 7),
-                scores=np.array([doc["ranking_scores"][i] for i in keep], np.float64),
-                names=[doc["labels"][i] for i in keep],
-                lidar2ego=np.array(doc["lidar2ego"], np.float64),
-                ego2global=np.array(doc["ego2global"], np.float64),
-            )
-        )
-    meta = {"use_camera": True, "use_lidar": True, "use_radar": False, "use_map": False,
-            "use_external": False}  # fmt: skip
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        report = write_results(out / "results_nusc.json", samples, meta=meta)
-    if not report.velocity_given:
-        tally.notes.append("results_nusc.json has no velocities (the seeker estimates none; written as 0)")
-    for w in caught:
-        if "velocit" not in str(w.message):
-            tally.notes.append(str(w.message))
-    if other:
-        tally.notes.append(
-            "results_nusc.json leaves out non-nuScenes classes ("
-            + ", ".join(f"{k} {v}" for k, v in other.most_common()) + "; kept in the per-sample files)"
-        )
-    if report.num_cut:
-        tally.notes.append(f"results_nusc.json: {report.num_cut} boxes over the 500-per-sample cap left out")
-    return report
-
-
 def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
-    import numpy as np
-
-    from fnp.data import nuscenes
-    from fnp.data.infos import malformed_entries, read_nuscenes_infos
-    from fnp.data.prefetch import WriteBehind, overlapped
-
     if args.frames or args.split:
         raise ValueError("--frames and --split apply to KITTI_DIR only")
     if args.sweeps < 0:
@@ -722,7 +505,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         raise ValueError(
             f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
         )
-    _check_resume(out, _settings(args, cfg), args.overwrite)
+    seekdir.check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [s for s in samples if args.overwrite or not (out / f"{s.token}.json").is_file()]
     tally.resumed = len(samples) - len(todo)
 
@@ -762,16 +545,16 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         def finish(s: Any, loaded: tuple[Any, Any, Any], res: Any) -> None:
             fr, stack, _ = loaded
             tally.add(res.valid.tolist(), res.reason)
-            doc = _nusc_doc(fr, res, 0 if stack is None else stack.used)
-            writer.submit(atomic_write_text, out / f"{s.token}.json", json.dumps(doc, indent=1) + "\n")
+            doc = seekdir.nuscenes_doc(fr, res, 0 if stack is None else stack.used)
+            writer.submit(atomic_write_text, out / f"{s.token}.json", seekdir.nuscenes_doc_text(doc))
 
         start = lambda _, loaded: loaded[2].start()  # noqa: E731
         jobs = overlapped(todo, prepare, start, finish, args.prefetch, args.inflight)
         for _ in progress(jobs, "fnp seek", total=len(todo)):
             pass
 
-    docs = (_read_doc(out / f"{s.token}.json") for s in samples)
-    write_nusc_results(out, docs, tally)
+    docs = (seekdir.read_nuscenes_doc(out / f"{s.token}.json") for s in samples)
+    tally.notes += seekdir.write_nuscenes_results(out, docs)[1]
     return tally
 
 

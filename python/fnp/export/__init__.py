@@ -1,7 +1,7 @@
 """Pseudo-labels for training frameworks: ``fnp seek`` results -> OpenPCDet / mmdetection3d
 infos and KITTI label files (``fnp export``).
 
-* `fnp.export.pseudo`: read a ``fnp seek`` output folder into per-frame pseudo-labels.
+* the ``fnp seek`` output folder is read with `fnp.data.seekdir` (per-frame `PseudoLabels`).
 * `fnp.export.openpcdet`: OpenPCDet KITTI infos with pseudo-labelled novel classes, and
   the GT database (``gt_database/`` + db-infos) for GT sampling.
 * `fnp.export.mmdet3d`: mmdetection3d v1.x infos (KITTI and nuScenes) with the

@@ -25,7 +25,7 @@ from fnp.data.kitti import (
     kitti_camera_to_boxes,
     write_label_file,
 )
-from fnp.export.pseudo import PseudoLabels
+from fnp.data.seekdir import PseudoLabels
 
 if TYPE_CHECKING:  # openpcdet imports this module
     from fnp.export.openpcdet import ExportStats

@@ -41,9 +41,9 @@ from fnp.data.kitti import KittiCalib
 from fnp.data.mmdet3d import KITTI_CLASSES
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import DEFAULT_ATTRIBUTE
+from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
 from fnp.export.openpcdet import ExportStats, num_points_fov
-from fnp.export.pseudo import PseudoLabels
 
 __all__ = [
     "MMDET3D_NUSCENES_ATTRIBUTES",

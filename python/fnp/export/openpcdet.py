@@ -47,8 +47,8 @@ from numpy.typing import NDArray
 
 from fnp import _core
 from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
+from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
-from fnp.export.pseudo import PseudoLabels
 
 __all__ = [
     "ExportStats",

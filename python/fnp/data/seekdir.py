@@ -1,0 +1,414 @@
+"""The ``fnp seek`` output folder: its one writer and its one reader.
+
+``fnp seek`` (`fnp.commands.seek`) drives the search and hands each finished frame to
+this module; ``fnp export``, ``fnp relabel`` and the training frame sources
+(`fnp.frames`) read the folder back through it. Every file is written atomically.
+
+KITTI runs (one camera, ``image_2``):
+
+* ``OUT/<id>.txt``: one 16-column KITTI result line per valid 3D box (class, 2D box, 3D
+  box in the rectified camera frame, score). The score column is the *ranking score*
+  ``2D score x oracle score`` with detections (as ``fnp demo`` ranks), the 2D score with
+  label boxes (`write_kitti_frame`). Not fsynced one by one: the run syncs the file system
+  once at its end.
+* ``OUT/scores.jsonl``: per frame one JSON line (`read_scores`), aligned with the lines of
+  ``OUT/<id>.txt``: ``{"frame", "score_column", "labels", "score" (the column),
+  "score_2d", "oracle_score"}``.
+
+nuScenes runs (a rig of six cameras):
+
+* ``OUT/<token>.json`` per sample (`nuscenes_doc`): every input 2D box with its 3D box,
+  validity and reason::
+
+      {"token", "box_layout", "boxes": [[7] * K], "labels": [K], "scores": [K 2D],
+       "oracle_scores": [K], "ranking_scores": [K], "valid": [K], "reason": [K],
+       "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
+       "sweeps": int}
+
+* ``OUT/results_nusc.json``: the devkit's results format (`write_nuscenes_results`), the
+  valid boxes of the 10 detection classes scored by the ranking score.
+
+Both: ``OUT/seek_run.json``, the settings that decide the result files (`run_settings`);
+a resumed run with other settings is refused (`check_resume`). Resume: a KITTI frame is
+done when its result file has as many lines as its record in ``scores.jsonl``
+(`kitti_done`), a nuScenes sample when its ``<token>.json`` exists.
+
+Scores, one vocabulary: a `PseudoLabels` read back has ``scores``, the ranking score of
+its rows (KITTI: the score column; nuScenes: ``ranking_scores``), and, for nuScenes,
+``scores_2d``, the 2D detector's scores (the per-sample file's ``scores`` key, kept under
+that name so that folders written earlier stay readable).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import warnings
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
+from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
+from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
+from fnp.io import atomic_write_text, read_text
+
+__all__ = [
+    "NUSC_RESULTS_FILE",
+    "RUN_FILE",
+    "SCORES_FILE",
+    "PseudoLabels",
+    "check_resume",
+    "cut_torn_line",
+    "kitti_done",
+    "nuscenes_doc",
+    "nuscenes_doc_text",
+    "read_kitti",
+    "read_nuscenes",
+    "read_nuscenes_doc",
+    "read_scores",
+    "run_settings",
+    "write_kitti_frame",
+    "write_nuscenes_results",
+]
+
+RUN_FILE = "seek_run.json"
+SCORES_FILE = "scores.jsonl"
+NUSC_RESULTS_FILE = "results_nusc.json"
+
+
+# ---------------------------------------------------------------------------------------------
+# what a frame holds when read back
+
+
+@dataclass(frozen=True, eq=False)
+class PseudoLabels:
+    """One frame's pseudo-labels: the valid boxes of an ``fnp seek`` result.
+
+    Attributes:
+        frame: KITTI frame id or nuScenes sample token.
+        names: K class names.
+        boxes: (K, 7) float64 LiDAR boxes ``[x, y, z, dx, dy, dz, heading]``, z at the
+            gravity centre (metres, radians).
+        boxes2d: (K, 4) float64 ``[x1, y1, x2, y2]`` px of the 2D box each was sought from.
+        scores: (K,) float64 the ranking score (module docstring: KITTI's score column,
+            nuScenes' ``ranking_scores``).
+        cameras: K camera names (``CAM_FRONT``...) the boxes were sought from, or None
+            (KITTI: always ``image_2``).
+        scores_2d: (K,) float64 the 2D detector's scores where the folder keeps them
+            apart (nuScenes), else None.
+    """
+
+    frame: str
+    names: list[str]
+    boxes: NDArray[np.float64]
+    boxes2d: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    cameras: list[str] | None = None
+    scores_2d: NDArray[np.float64] | None = None
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def select(self, classes: set[str] | Sequence[str]) -> PseudoLabels:
+        """Only the rows whose class is in ``classes``."""
+        k = [i for i, n in enumerate(self.names) if n in classes]
+        cams = None if self.cameras is None else [self.cameras[i] for i in k]
+        s2d = None if self.scores_2d is None else self.scores_2d[k]
+        return PseudoLabels(
+            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k], cams, s2d
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# settings and resume
+
+
+def run_settings(
+    dataset: str | Path,
+    dets: str | Path | None,
+    coco_index: str | None,
+    classes: Sequence[str] | None,
+    method: str,
+    config: Any,
+    sweeps: int,
+) -> dict[str, Any]:
+    """What decides the result files (``OUT/seek_run.json``): a resumed run must use the
+    same. ``dets``: the detection file (identified by path, size and mtime), None = label
+    boxes; ``config``: the seeker's (or baseline's) config, identified by its repr."""
+    det = None
+    if dets:
+        d = Path(dets)
+        st = d.stat()
+        det = {"path": str(d.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    return {
+        "dataset": str(Path(dataset).resolve()),
+        "dets": det,
+        "coco_index": coco_index,
+        "classes": sorted(classes) if classes else None,
+        "method": method,
+        "config_sha1": hashlib.sha1(repr(config).encode()).hexdigest(),
+        "sweeps": sweeps,
+    }
+
+
+def check_resume(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
+    """Refuse a folder holding results of other settings (unless ``overwrite``), then
+    write ``settings`` as its ``OUT/seek_run.json``."""
+    run_file = out / RUN_FILE
+    if run_file.is_file() and not overwrite:
+        try:
+            old = json.loads(run_file.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+        if diff:
+            raise ValueError(
+                f"{out}: already holds results of fnp seek with other settings "
+                f"(differs in {', '.join(diff)}); "
+                "use --overwrite to redo every frame, or another --out"
+            )
+    atomic_write_text(run_file, json.dumps(settings, indent=1) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------
+# KITTI
+
+
+def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib: Any, ranked: bool) -> None:
+    """Write one frame of a `fnp.SeekResult` ``res``: its side line to ``side_f`` (the open
+    ``scores.jsonl``, buffered: written in blocks, not flushed per frame) and its result
+    file ``out/<fid>.txt`` (``out`` an absolute path: a relative one would cost a getcwd
+    per file). The result file is written atomically but not fsynced (the run syncs the
+    file system once at its end). A resumed run counts a frame done only when its result
+    file has as many lines as its side record has rows (`kitti_done`): a frame whose
+    record a kill or a power cut lost, or whose file it emptied, is sought again. The
+    score column is the ranking score ``2D x oracle`` when ``ranked``, else the 2D score."""
+    v = np.nonzero(res.valid)[0]
+    s2d = res.scores2d[v].astype(np.float64)
+    oracle = res.score[v].astype(np.float64)
+    column = s2d * oracle if ranked else s2d
+    # one rounding and one conversion for the three score lists (this runs per frame)
+    col6, s2d6, oracle6 = np.stack([column, s2d, oracle]).round(6).tolist()
+    side = {
+        "frame": fid,
+        "score_column": "2D score x oracle score" if ranked else "2D score",
+        "labels": [res.labels[i] for i in v],
+        "score": col6,
+        "score_2d": s2d6,
+        "oracle_score": oracle6,
+    }
+    lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
+    side_f.write(json.dumps(side) + "\n")
+    write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
+
+
+def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
+    """The frames of ``ids`` that an earlier run finished: a result file whose number
+    of lines matches the frame's record in ``scores.jsonl`` (a file emptied or torn by a
+    power cut, or whose buffered record a kill lost, is not done)."""
+    recs = read_scores(out)
+    done = set()
+    for fid in ids:
+        p = out / f"{fid}.txt"
+        rec = recs.get(fid)
+        if rec is None or not p.is_file():
+            continue
+        n = sum(1 for ln in p.read_bytes().splitlines() if ln.strip())
+        if n == len(rec.get("labels", ())):
+            done.add(fid)
+    return done
+
+
+def cut_torn_line(path: Path) -> None:
+    """Drop a last line without its newline (a run killed while appending)."""
+    if not path.is_file():
+        return
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        keep = data.rfind(b"\n") + 1
+        with path.open("r+b") as f:
+            f.truncate(keep)
+
+
+def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
+    """``OUT/scores.jsonl`` of a KITTI run: frame id -> its side record (``labels``,
+    ``score`` (the result file's column), ``score_2d``, ``oracle_score``, aligned with
+    the lines of ``OUT/<id>.txt``). A frame sought twice (a resumed run) keeps its
+    last record; a torn last line is ignored."""
+    p = Path(out) / SCORES_FILE
+    recs: dict[str, dict[str, Any]] = {}
+    if not p.is_file():
+        return recs
+    lines = p.read_text(encoding="utf-8").splitlines()
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            if lineno == len(lines):
+                break  # torn last line
+            raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
+        recs[str(rec["frame"])] = rec
+    return recs
+
+
+def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoLabels | None:
+    """The pseudo-labels of a KITTI frame from ``OUT/<id>.txt`` (None if it has no file;
+    ``fnp seek`` writes one per frame, empty when nothing was found).
+
+    Boxes are recomputed from the file's camera columns (4 decimals) with ``calib``;
+    ``scores`` is the score column. Raises ValueError naming the file when it has no
+    score column (a 15-column label file).
+    """
+    p = Path(out_dir) / f"{frame_id}.txt"
+    if not p.is_file():
+        return None
+    lab = read_labels(p, calib)
+    if lab.scores is None:
+        raise ValueError(
+            f"{p}: a KITTI label file (15 columns, no 16th score column); "
+            "expected fnp seek results (16 columns)"
+        )
+    keep = lab.has_3d
+    return PseudoLabels(
+        frame=frame_id,
+        names=lab.names_3d,
+        boxes=lab.boxes[keep].reshape(-1, 7),
+        boxes2d=lab.boxes2d[keep].reshape(-1, 4),
+        scores=lab.scores[keep].astype(np.float64),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# nuScenes
+
+
+# the keys a per-sample document needs for the run's results_nusc.json (resume)
+_DOC_KEYS = ("token", "valid", "labels", "boxes", "ranking_scores", "lidar2ego", "ego2global")
+
+
+def nuscenes_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
+    """The per-sample document (module docstring) of a `fnp.data.nuscenes.NuScenesFrame`
+    ``fr`` and its `fnp.SeekResult` ``res``; ``sweeps_used``: the sweeps stacked."""
+    ranking = res.scores2d.astype(np.float64) * res.score.astype(np.float64)
+    return {
+        "token": fr.token,
+        "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
+        "boxes": res.boxes.astype(float).round(5).tolist(),
+        "labels": list(res.labels),
+        "scores": res.scores2d.astype(float).tolist(),
+        "oracle_scores": res.score.astype(float).round(6).tolist(),
+        "ranking_scores": ranking.round(6).tolist(),
+        "valid": res.valid.tolist(),
+        "reason": list(res.reason),
+        "cameras": [fr.cameras[int(c)].name for c in res.cameras],
+        "boxes2d": res.boxes2d.astype(float).round(3).tolist(),
+        "lidar2ego": np.asarray(fr.lidar2ego, dtype=float).tolist(),
+        "ego2global": np.asarray(fr.ego2global, dtype=float).tolist(),
+        "sweeps": sweeps_used,
+    }
+
+
+def nuscenes_doc_text(doc: dict[str, Any]) -> str:
+    """A per-sample document as its file holds it."""
+    return json.dumps(doc, indent=1) + "\n"
+
+
+def read_nuscenes_doc(p: Path) -> dict[str, Any]:
+    """A per-sample result written earlier (resume): a ValueError naming the file when it
+    is torn, corrupt or from another version, instead of a KeyError later."""
+    try:
+        doc = json.loads(read_text(p))
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON (truncated or corrupt? rerun with --overwrite): {e}") from None
+    missing = [k for k in _DOC_KEYS if k not in doc] if isinstance(doc, dict) else list(_DOC_KEYS)
+    if missing:
+        raise ValueError(
+            f"{p}: not an fnp seek result of this version (missing {missing}); rerun with --overwrite"
+        )
+    return doc
+
+
+def write_nuscenes_results(out: Path, docs: Iterable[dict[str, Any]]) -> tuple[WriteReport, list[str]]:
+    """``OUT/results_nusc.json`` from per-sample documents (valid boxes of the 10 classes,
+    ranking score); other classes stay in the per-sample files and are counted. Returns
+    the write report and the notes for the run's summary (no velocities, classes left
+    out, boxes over the per-sample cap)."""
+    samples = []
+    notes: list[str] = []
+    other: Counter[str] = Counter()
+    for doc in docs:
+        keep = [i for i, v in enumerate(doc["valid"]) if v and doc["labels"][i] in NUSC_CLASSES]
+        valid = [i for i, v in enumerate(doc["valid"]) if v]
+        other.update(doc["labels"][i] for i in valid if doc["labels"][i] not in NUSC_CLASSES)
+        samples.append(
+            SampleDetections(
+                token=doc["token"],
+                boxes=np.array([doc["boxes"][i] for i in keep], np.float64).reshape(-1, 7),
+                scores=np.array([doc["ranking_scores"][i] for i in keep], np.float64),
+                names=[doc["labels"][i] for i in keep],
+                lidar2ego=np.array(doc["lidar2ego"], np.float64),
+                ego2global=np.array(doc["ego2global"], np.float64),
+            )
+        )
+    meta = {"use_camera": True, "use_lidar": True, "use_radar": False, "use_map": False}
+    meta["use_external"] = False
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        report = write_results(out / NUSC_RESULTS_FILE, samples, meta=meta)
+    if not report.velocity_given:
+        notes.append(f"{NUSC_RESULTS_FILE} has no velocities (the seeker estimates none; written as 0)")
+    for w in caught:
+        if "velocit" not in str(w.message):
+            notes.append(str(w.message))
+    if other:
+        notes.append(
+            f"{NUSC_RESULTS_FILE} leaves out non-nuScenes classes ("
+            + ", ".join(f"{k} {v}" for k, v in other.most_common())
+            + "; kept in the per-sample files)"
+        )
+    if report.num_cut:
+        notes.append(f"{NUSC_RESULTS_FILE}: {report.num_cut} boxes over the 500-per-sample cap left out")
+    return report, notes
+
+
+def read_nuscenes(out_dir: str | Path, token: str) -> PseudoLabels | None:
+    """The valid boxes of ``OUT/<token>.json`` (None if absent): ``scores`` the ranking
+    scores, ``scores_2d`` the 2D scores. Raises ValueError naming the file when it is not
+    an ``fnp seek`` per-sample file or a valid row has a non-finite box or score."""
+    p = Path(out_dir) / f"{token}.json"
+    if not p.is_file():
+        return None
+    try:
+        doc = json.loads(p.read_text())
+        valid = [bool(v) for v in doc["valid"]]
+        labels = list(doc["labels"])
+        if len(labels) != len(valid):
+            raise ValueError(f"{len(valid)} valid flags for {len(labels)} labels")
+        v = [i for i, ok in enumerate(valid) if ok]
+        out = PseudoLabels(
+            frame=token,
+            names=[str(labels[i]) for i in v],
+            boxes=np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7),
+            boxes2d=np.array([doc["boxes2d"][i] for i in v], dtype=np.float64).reshape(-1, 4),
+            scores=np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64),
+            cameras=[str(doc["cameras"][i]) for i in v] if "cameras" in doc else None,
+            scores_2d=np.array([doc["scores"][i] for i in v], dtype=np.float64),
+        )
+    except (json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError) as e:
+        raise ValueError(f"{p}: not an fnp seek per-sample file ({type(e).__name__}: {e})") from None
+    assert out.scores_2d is not None
+    finite = [np.isfinite(a).all() for a in (out.boxes, out.scores, out.scores_2d)]
+    if not all(finite):
+        raise ValueError(f"{p}: non-finite box or score among the valid rows")
+    return out

@@ -1,0 +1,117 @@
+"""`fnp.data.seekdir`: the one writer and reader of ``fnp seek`` output folders, on the
+shared KITTI frames and nuScenes sample (label boxes as the seeker's input)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fnp import cli
+from fnp.data import kitti, seekdir
+from fnp.frames import KittiSource, NuScenesSource
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+AVOD = DATA / "kitti" / "avod"
+INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.json"
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
+
+
+@pytest.fixture(scope="module")
+def kitti_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("seek-kitti")
+    assert cli.main(["seek", str(AVOD), "--frames", "000001", "000002", "--gt2d", "--out", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def nusc_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("seek-nusc")
+    assert cli.main(["seek", "--nuscenes", str(INFO), "--out", str(out)]) == 0
+    return out
+
+
+def test_kitti_rows_match_the_side_record(kitti_out: Path) -> None:
+    """The result file's rows and ``scores.jsonl`` agree row for row; with label boxes the
+    ranking score (the column) is the 2D score."""
+    recs = seekdir.read_scores(kitti_out)
+    for fid in ("000001", "000002"):
+        kc = kitti.read_calib(AVOD / "training" / "calib" / f"{fid}.txt")
+        pl = seekdir.read_kitti(kitti_out, fid, kc)
+        assert pl is not None and len(pl) > 0
+        assert pl.names == recs[fid]["labels"]
+        np.testing.assert_allclose(pl.scores, recs[fid]["score"], atol=5e-5)
+        assert recs[fid]["score"] == recs[fid]["score_2d"]
+        assert pl.boxes.shape == (len(pl), 7) and pl.boxes.dtype == np.float64
+    assert seekdir.read_kitti(kitti_out, "000003", kc) is None
+
+
+def test_a_label_folder_is_not_a_seek_folder(tmp_path: Path) -> None:
+    """15-column label files have no score: every reader refuses them with the file's name
+    (``fnp relabel`` used to take them with score 1 as the seeker's boxes)."""
+    fid = "000001"
+    (tmp_path / f"{fid}.txt").write_text((AVOD / "training" / "label_2" / f"{fid}.txt").read_text())
+    kc = kitti.read_calib(AVOD / "training" / "calib" / f"{fid}.txt")
+    with pytest.raises(ValueError, match=rf"{fid}\.txt: .*16th score column"):
+        seekdir.read_kitti(tmp_path, fid, kc)
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    (pred / f"{fid}.txt").write_text("Car -1 -1 0 1 2 30 40 1.5 1.6 3.9 1 1.7 10 0 0.9\n")
+    args = ["relabel", "--data", f"kitti:{AVOD}", "--frames", fid, "--predictions", str(pred),
+            "--pseudo-labels", str(tmp_path), "--out", str(tmp_path / "new")]
+    assert cli.main(args) == 1
+    assert not (tmp_path / "new").exists()
+
+
+def test_nuscenes_scores_have_one_name_each(nusc_out: Path) -> None:
+    """``scores`` is the ranking score (2D x oracle), ``scores_2d`` the 2D score, whatever
+    the per-sample file calls them; the export and the training source read the same rows."""
+    token = json.loads(INFO.read_text())["data_list"][0]["token"]
+    doc = json.loads((nusc_out / f"{token}.json").read_text())
+    pl = seekdir.read_nuscenes(nusc_out, token)
+    assert pl is not None and pl.scores_2d is not None and len(pl) == sum(doc["valid"]) > 0
+    v = [i for i, ok in enumerate(doc["valid"]) if ok]
+    np.testing.assert_array_equal(pl.scores, np.array(doc["ranking_scores"])[v])
+    np.testing.assert_array_equal(pl.scores_2d, np.array(doc["scores"])[v])
+    oracle = np.array(doc["oracle_scores"])[v]
+    np.testing.assert_allclose(pl.scores, pl.scores_2d * oracle, atol=2e-6)
+    src = NuScenesSource(INFO, novel=tuple(sorted(set(pl.names))), pseudo="files", pseudo_dir=nusc_out)
+    lab = src.labels(0)
+    np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)
+    np.testing.assert_array_equal(lab.pseudo_scores, pl.scores_2d)
+    assert seekdir.read_nuscenes(nusc_out, "no-such-token") is None
+
+
+def test_nuscenes_reader_names_a_bad_file(nusc_out: Path, tmp_path: Path) -> None:
+    token = json.loads(INFO.read_text())["data_list"][0]["token"]
+    doc = json.loads((nusc_out / f"{token}.json").read_text())
+    i = doc["valid"].index(True)
+    doc["boxes"][i][0] = float("nan")
+    (tmp_path / f"{token}.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=rf"{token}\.json: non-finite"):
+        seekdir.read_nuscenes(tmp_path, token)
+    del doc["ranking_scores"]
+    (tmp_path / f"{token}.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=rf"{token}\.json: not an fnp seek per-sample file"):
+        seekdir.read_nuscenes(tmp_path, token)
+    doc["ranking_scores"] = doc["scores"]
+    doc["labels"] = doc["labels"][:-1]
+    (tmp_path / f"{token}.json").write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="valid flags for"):
+        seekdir.read_nuscenes(tmp_path, token)
+
+
+def test_kitti_source_reads_the_folder_as_export_does(kitti_out: Path) -> None:
+    src = KittiSource(AVOD, frames=["000001", "000002"], novel=("Car", "Pedestrian", "Cyclist"),
+                      pseudo="files", pseudo_dir=kitti_out)
+    for i, fid in enumerate(("000001", "000002")):
+        kc = kitti.read_calib(AVOD / "training" / "calib" / f"{fid}.txt")
+        pl = seekdir.read_kitti(kitti_out, fid, kc)
+        assert pl is not None
+        pl = pl.select(("Car", "Pedestrian", "Cyclist"))
+        lab = src.labels(i)
+        np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)
+        np.testing.assert_array_equal(lab.pseudo_scores, pl.scores)
+        assert list(lab.pseudo_names) == pl.names
