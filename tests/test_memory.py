@@ -1,4 +1,4 @@
-"""Tests for fnp.memory: the memory bank, its file format and the label merge."""
+"""Tests for fnp.memory: the memory bank and its file format."""
 
 from __future__ import annotations
 
@@ -17,15 +17,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fnp import _core
 from fnp import memory as mem
 from fnp.memory import (
-    EGO_BOX,
     BankConfig,
     BankObject,
     MemoryBank,
     Source,
-    merge_pseudo_labels,
     to_box_frame,
 )
 
@@ -325,75 +322,16 @@ def test_missing_file() -> None:
 
 
 # ---------------------------------------------------------------------------
-# Merge
+# (the label merge's tests are in test_selftrain.py)
 # ---------------------------------------------------------------------------
 
 
-def _b(x: float, y: float, dx: float = 2.0, dy: float = 1.0, yaw: float = 0.0) -> list[float]:
-    return [x, y, -1.0, dx, dy, 1.5, yaw]
 
 
-def test_merge_nms_class_agnostic_across_sources() -> None:
-    seeker = np.array([_b(10, 0), _b(20, 0), _b(20.1, 0)])  # last two: camera duplicates
-    det = np.array([_b(10.2, 0.1), _b(30, 5), _b(40, 0)])
-    m = merge_pseudo_labels(seeker, [0.6, 0.5, 0.55], [7, 7, 7], det, [0.3, 0.2, 0.9], [8, 8, 8])
-    got = sorted(zip(m.sources.tolist(), m.index.tolist(), strict=True))
-    # det 0 overlaps seeker 0 (higher score) although the class differs.
-    assert got == [
-        (Source.SEEKER, 0),
-        (Source.SEEKER, 2),
-        (Source.DETECTOR, 1),
-        (Source.DETECTOR, 2),
-    ]
-    assert (m.select(Source.DETECTOR).labels == 8).all()
 
 
-def test_merge_rejects_gt_and_ego_overlap_and_empty() -> None:
-    gt = np.array([_b(15, 3)])
-    seeker = np.array([_b(15.5, 3.2), _b(0.0, -1.0, 4.0, 2.0, np.pi / 2), _b(25, 0, 0.0, 1.0)])
-    det = np.array([_b(35, 0), _b(15, 8)])
-    m = merge_pseudo_labels(seeker, [0.9, 0.9, 0.9], [1, 1, 1], det, [0.2, 0.2], [1, 1], gt)
-    assert sorted(zip(m.sources.tolist(), m.index.tolist(), strict=True)) == [
-        (Source.DETECTOR, 0),
-        (Source.DETECTOR, 1),
-    ]
-    iou = _core.iou_bev(m.boxes, np.concatenate([gt, EGO_BOX[None]]))
-    assert (iou <= 0.1).all()
-    # Without an ego box the ego-overlapping seeker box survives.
-    m2 = merge_pseudo_labels(seeker, [0.9] * 3, [1] * 3, det, [0.2] * 2, [1] * 2, gt, ego_box=None)
-    assert (Source.SEEKER, 1) in set(zip(m2.sources.tolist(), m2.index.tolist(), strict=True))
 
 
-def test_merge_consistency_filter_off_by_default() -> None:
-    det = np.array([_b(10, 0), _b(20, 0), _b(30, 0)])
-    prev = np.array([_b(10.3, 0.1), _b(20, 0), _b(45, 0)])
-    empty = np.zeros((0, 7))
-    off = merge_pseudo_labels(empty, [], [], det, [0.5] * 3, [1, 1, 1])
-    assert len(off) == 3
-    on = merge_pseudo_labels(
-        empty, [], [], det, [0.5] * 3, [1, 1, 1], previous_boxes=prev, previous_labels=[1, 2, 1]
-    )
-    # det 0 matched (same class, IoU >= 0.3); det 1 matched a box of another class.
-    assert on.index.tolist() == [0]
-    # A dropped detector box no longer suppresses a lower-score seeker box.
-    seeker = np.array([_b(20.2, 0)])
-    on2 = merge_pseudo_labels(
-        seeker,
-        [0.1],
-        [1],
-        det,
-        [0.5] * 3,
-        [1, 1, 1],
-        previous_boxes=prev,
-        previous_labels=[1, 2, 1],
-    )
-    assert (Source.SEEKER, 0) in set(zip(on2.sources.tolist(), on2.index.tolist(), strict=True))
-
-
-def test_merge_empty_inputs() -> None:
-    e = np.zeros((0, 7))
-    m = merge_pseudo_labels(e, [], [], e, [], [], e)
-    assert len(m) == 0 and m.boxes.shape == (0, 7)
 
 
 def test_import_does_not_pull_torch() -> None:
@@ -723,63 +661,12 @@ def test_save_errors_name_the_file(tmp_path: Path, monkeypatch: pytest.MonkeyPat
 # ---------------------------------------------------------------------------
 
 
-def test_merge_drops_and_counts_zero_height_detector_boxes() -> None:
-    # dz <= 0 used to pass the dx / dy filter and stop training inside nms_bev
-    det = np.array([_b(10, 0), [20, 0, -1, 2, 1, 0.0, 0], [30, 0, -1, 2, 1, -1.0, 0]])
-    m = merge_pseudo_labels(np.zeros((0, 7)), [], [], det, [0.5, 0.6, 0.7], [1, 1, 1])
-    assert m.index.tolist() == [0]
-    assert m.dropped["empty_detector"] == 2 and m.dropped["empty_seeker"] == 0
-    assert set(m.dropped) == set(mem.MERGE_DROP_KEYS)
 
 
-_size = st.sampled_from([-1.0, 0.0, 1e-3, 0.5, 2.0])
 
 
-@settings(max_examples=80, deadline=None)
-@given(
-    seeker=st.lists(st.tuples(_size, _size, _size), max_size=5),
-    det=st.lists(st.tuples(_size, _size, _size), max_size=5),
-    gt=st.lists(st.tuples(_size, _size, _size), max_size=2),
-    prev=st.booleans(),
-)
-def test_merge_any_sizes(seeker, det, gt, prev) -> None:  # type: ignore[no-untyped-def]
-    """Over every mix of sizes (negative, zero, tiny, normal, any axis), the merge
-    never raises, keeps only boxes with all sizes > 0 and counts every empty box."""
-
-    def boxes(sizes, x0):  # type: ignore[no-untyped-def]
-        return np.array([[x0 + 7 * i, 0, -1, *s, 0.1 * i] for i, s in enumerate(sizes)]).reshape(-1, 7)
-
-    sb, db, gb = boxes(seeker, 10), boxes(det, 12), boxes(gt, 50)
-    kw = {"previous_boxes": db, "previous_labels": [1] * len(det)} if prev else {}
-    m = merge_pseudo_labels(sb, [0.5] * len(seeker), [1] * len(seeker),
-                            db, [0.4] * len(det), [1] * len(det), gb, **kw)  # fmt: skip
-    assert (m.boxes[:, 3:6] > 0).all()
-    assert m.dropped["empty_seeker"] == sum(min(s) <= 0 for s in seeker)
-    assert m.dropped["empty_detector"] == sum(min(s) <= 0 for s in det)
-    n_in = len(seeker) + len(det)
-    assert len(m) == n_in - sum(m.dropped.values())
 
 
-@pytest.mark.parametrize(
-    ("kw", "msg"),
-    [
-        ({"detector_boxes": [[10, 0, 0, 2, 1, np.nan, 0]]}, r"detector_boxes: row 0 is not finite"),
-        ({"seeker_boxes": [[np.inf, 0, 0, 2, 1, 1, 0]], "seeker_scores": [0.5],
-          "seeker_labels": [1]}, r"seeker_boxes: row 0 is not finite"),  # fmt: skip
-        ({"detector_scores": [np.nan]}, r"detector_scores: row 0 is not finite"),
-        ({"detector_labels": [1.7]}, "detector_labels: expected integer"),
-        ({"detector_boxes": np.ones((1, 8))}, r"detector_boxes: expected shape \(M, 7\)"),
-        ({"gt_boxes": [[10, 0, 0, 2, 1, 1, np.nan]]}, r"gt_boxes: row 0 is not finite"),
-    ],
-)
-def test_merge_rejects_bad_input_by_name(kw: dict[str, object], msg: str) -> None:
-    args: dict[str, object] = {
-        "seeker_boxes": np.zeros((0, 7)), "seeker_scores": [], "seeker_labels": [],
-        "detector_boxes": [_b(10, 0)], "detector_scores": [0.5], "detector_labels": [1],
-    }  # fmt: skip
-    args.update(kw)
-    with pytest.raises(ValueError, match=msg):
-        merge_pseudo_labels(**args)  # type: ignore[arg-type]
 
 
 def test_member_declaring_a_huge_array_is_rejected(tmp_path: Path) -> None:

@@ -403,12 +403,13 @@ def test_truncated_checkpoint_is_a_one_line_error_naming_the_file(
 
 @needs_torch
 def test_checkpoint_round_trips_weights_only(uninterrupted: dict[str, Any]) -> None:
-    from fnp.train import TrainState
+    from fnp.train import TrainState, bank_from_bytes
 
-    st = TrainState.from_dict(uninterrupted["state"])
-    again = TrainState.from_dict(st.to_dict())
+    st = TrainState.from_dict(uninterrupted["state"], bank_from_bytes(uninterrupted["bank"]))
+    again = TrainState.from_dict(st.to_dict(), st.selftrain.bank)
     assert again.epoch == st.epoch == 2 and again.epoch_seed == st.epoch_seed
-    assert again.ema == st.ema and again.history == st.history
+    assert again.selftrain.ema == st.selftrain.ema and again.history == st.history
+    assert again.selftrain.seeker_in_bank == st.selftrain.seeker_in_bank
     for a, b in zip(st.labels, again.labels, strict=True):
         np.testing.assert_array_equal(a.boxes, b.boxes)
         np.testing.assert_array_equal(a.sources, b.sources)

@@ -42,8 +42,9 @@ from fnp._core import (
 )
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes, project_points
-from fnp.memory import BankConfig, MemoryBank, Source, merge_pseudo_labels
+from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.seeker import SeekerConfig, SeekResult, seek, seek_frames
+from fnp.selftrain import merge_pseudo_labels
 from fnp.simulate import DropConfig, PasteConfig, PropagatorConfig, drop_points, paste_objects, propagate
 
 __all__ = [

@@ -7,12 +7,14 @@ the small conversions several modules need around them.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 
-__all__ = ["as_boxes", "iou_bev_matrix", "nonempty"]
+__all__ = ["as_boxes", "iou_bev_matrix", "nonempty", "require_finite"]
 
 
 def as_boxes(x: ArrayLike | None, name: str = "boxes", finite: bool = False) -> NDArray[np.float64]:
@@ -59,3 +61,18 @@ def nonempty(boxes: NDArray[np.float64]) -> NDArray[np.bool_]:
     """(M, 7) boxes -> (M,) bool: every size dx, dy, dz > 0 (a box with any size <= 0
     or NaN holds no points and has no IoU)."""
     return np.asarray((boxes[:, 3:6] > 0).all(axis=1))
+
+
+def require_finite(name: str, a: NDArray[Any], what: str = "") -> None:
+    """ValueError naming ``name`` and the first row of ``a`` with a NaN or inf.
+
+    A NaN score compares false with everything, so one NaN in a full queue is
+    never the "weakest" and never replaced: it must not get in at all.
+    """
+    bad = ~np.isfinite(a)
+    if bad.any():
+        if a.ndim == 0:
+            raise ValueError(f"{name}: expected a finite number{what}, got {a[()]}")
+        row = int(np.flatnonzero(bad.reshape(a.shape[0], -1).any(axis=1))[0])
+        got = a[row].tolist() if a.ndim > 1 else a[row].item()
+        raise ValueError(f"{name}: row {row} is not finite{what}: {got}")

@@ -1,4 +1,4 @@
-"""Memory bank Q of the Remote Propagator, and the training-time label merge.
+"""Memory bank Q of the Remote Propagator.
 
 The bank is a class-wise, fixed-capacity queue of objects (paper §4.3). Each
 object keeps its box, its points **in the box frame** (translated to the box
@@ -53,7 +53,7 @@ import dataclasses
 import json
 import os
 from collections.abc import Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
-from fnp.boxes import as_boxes, iou_bev_matrix, nonempty
+from fnp.boxes import nonempty, require_finite
 from fnp.config import dataclass_from_json
 from fnp.io import atomic_writer, load_npz
 
@@ -73,10 +73,7 @@ __all__ = [
     "BankConfig",
     "BankObject",
     "MemoryBank",
-    "MERGE_DROP_KEYS",
-    "MergedLabels",
     "Source",
-    "merge_pseudo_labels",
     "to_box_frame",
 ]
 
@@ -223,21 +220,6 @@ class BankConfig:
         return dataclass_from_json(cls, d)
 
 
-def _require_finite(name: str, a: NDArray[Any], what: str = "") -> None:
-    """ValueError naming ``name`` and the first row of ``a`` with a NaN or inf.
-
-    A NaN score compares false with everything, so one NaN in a full queue is
-    never the "weakest" and never replaced: it must not get in at all.
-    """
-    bad = ~np.isfinite(a)
-    if bad.any():
-        if a.ndim == 0:
-            raise ValueError(f"{name}: expected a finite number{what}, got {a[()]}")
-        row = int(np.flatnonzero(bad.reshape(a.shape[0], -1).any(axis=1))[0])
-        got = a[row].tolist() if a.ndim > 1 else a[row].item()
-        raise ValueError(f"{name}: row {row} is not finite{what}: {got}")
-
-
 def _require_float_points(name: str, pts: NDArray[Any]) -> None:
     if pts.dtype.kind != "f":
         raise ValueError(
@@ -375,13 +357,13 @@ class MemoryBank:
         box = np.asarray(obj.box)
         if box.shape != (7,) or box.dtype.kind not in "iuf":
             raise ValueError(f"box: expected a (7,) real array, got {box.shape} {box.dtype}")
-        _require_finite("box", box)
-        _require_finite("score", np.asarray(obj.score, dtype=np.float64))
+        require_finite("box", box)
+        require_finite("score", np.asarray(obj.score, dtype=np.float64))
         pts = obj.points
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise ValueError(f"points: expected (n, 3+C), got shape {pts.shape}")
         _require_float_points("points", pts)
-        _require_finite("points", pts, f" (object of frame {obj.frame_id!r})")
+        require_finite("points", pts, f" (object of frame {obj.frame_id!r})")
         if cfg.classes is not None and obj.label not in cfg.classes:
             return False
         if cfg.sources is not None and obj.source not in cfg.sources:
@@ -450,7 +432,7 @@ class MemoryBank:
         if b_in.size and b_in.dtype.kind not in "iuf":
             raise ValueError(f"boxes: expected real numbers, got dtype {b_in.dtype}")
         b = b_in.astype(np.float64, copy=False)
-        _require_finite("boxes", b)
+        require_finite("boxes", b)
         m = b.shape[0]
         lab_in = np.asarray(labels).reshape(-1)
         if lab_in.size and lab_in.dtype.kind not in "iu":
@@ -464,7 +446,7 @@ class MemoryBank:
         sc = sc_in.astype(np.float64)
         if lab.shape[0] != m or sc.shape[0] != m:
             raise ValueError(f"labels / scores: expected ({m},), got {lab.shape} / {sc.shape}")
-        _require_finite("scores", sc)
+        require_finite("scores", sc)
         src_in = np.asarray(source)
         if src_in.dtype.kind not in "iu":
             raise ValueError(f"source: expected a Source or integer Source values, got {src_in.dtype}")
@@ -652,9 +634,9 @@ class MemoryBank:
         # purpose): string points would pass the dtype-vs-header check above, and
         # a NaN score would stick in its queue forever (see `add`).
         _require_float_points("points", points)
-        _require_finite("boxes", boxes)
-        _require_finite("scores", scores)
-        _require_finite("points", points)
+        require_finite("boxes", boxes)
+        require_finite("scores", scores)
+        require_finite("points", points)
         if k and (dim is None or points.shape[1] != dim or dim < 3):
             raise ValueError(f"points: expected (P, {dim}), got {points.shape}")
         if points.shape[0] != int(header["n_points"]):
@@ -693,184 +675,3 @@ class MemoryBank:
             bank._point_dim = dim
             bank._point_dtype = points.dtype
         return bank
-
-
-# ---------------------------------------------------------------------------
-# Merging seeker and detector pseudo-labels (docs/reference.md §3.4, §8 item 15)
-# ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class MergedLabels:
-    """Output of `merge_pseudo_labels`; all arrays are parallel, length K.
-
-    Attributes:
-        boxes: (K, 7) float64.
-        scores: (K,) float64 (GLIP score for seeker boxes, detector score otherwise).
-        labels: (K,) int64.
-        sources: (K,) int8 `Source` (SEEKER or DETECTOR).
-        index: (K,) int64 row in the seeker array (source SEEKER) or the
-            detector array (source DETECTOR).
-        dropped: how many input boxes each step removed, so nothing is dropped
-            silently (`MERGE_DROP_KEYS`): ``empty_seeker`` / ``empty_detector``
-            (a size dx, dy or dz <= 0), ``inconsistent`` (detector boxes without
-            a same-class match in ``previous_boxes``), ``nms`` (suppressed),
-            ``overlap`` (IoU with a GT or the ego box above ``gt_iou``). Counts
-            of the whole merge, also after `select`.
-    """
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    labels: NDArray[np.int64]
-    sources: NDArray[np.int8]
-    index: NDArray[np.int64] = field(repr=False)
-    dropped: Mapping[str, int] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def select(self, source: Source) -> MergedLabels:
-        """The rows of one source."""
-        m = self.sources == int(source)
-        return MergedLabels(
-            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m],
-            self.dropped,
-        )
-
-
-#: keys of `MergedLabels.dropped`
-MERGE_DROP_KEYS = ("empty_seeker", "empty_detector", "inconsistent", "nms", "overlap")
-
-
-def _labels(x: ArrayLike, name: str) -> NDArray[np.int64]:
-    a = np.asarray(x).reshape(-1)
-    if a.size and a.dtype.kind not in "iu":
-        # a float label 1.7 would become class 1, a bool True class 1
-        raise ValueError(f"{name}: expected integer class ids, got dtype {a.dtype}")
-    return a.astype(np.int64)
-
-
-def _scores(x: ArrayLike, name: str) -> NDArray[np.float64]:
-    a = np.asarray(x).reshape(-1)
-    if a.size and a.dtype.kind not in "iuf":
-        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
-    a = a.astype(np.float64)
-    _require_finite(name, a)
-    return a
-
-
-def _finite_boxes(x: ArrayLike | None, name: str) -> NDArray[np.float64]:
-    return as_boxes(x, name, finite=True)
-
-
-def merge_pseudo_labels(
-    seeker_boxes: ArrayLike,
-    seeker_scores: ArrayLike,
-    seeker_labels: ArrayLike,
-    detector_boxes: ArrayLike,
-    detector_scores: ArrayLike,
-    detector_labels: ArrayLike,
-    gt_boxes: ArrayLike | None = None,
-    *,
-    nms_iou: float = 0.1,
-    gt_iou: float = 0.1,
-    ego_box: ArrayLike | None = EGO_BOX,
-    previous_boxes: ArrayLike | None = None,
-    previous_labels: ArrayLike | None = None,
-    consistency_iou: float = 0.3,
-) -> MergedLabels:
-    """Merge seeker and detector pseudo-labels the way the authors' loader does.
-
-    1. (optional, off by default) cross-round consistency: when
-       ``previous_boxes`` (last round's detector labels) is given, a detector
-       box is kept only if a previous box *of the same class* has BEV IoU
-       ``>= consistency_iou`` with it. The authors only log this statistic;
-       it runs before the NMS so a dropped box cannot suppress others.
-    2. Empty boxes (any of dx, dy, dz <= 0) are dropped and counted
-       (``dropped["empty_seeker"]`` / ``["empty_detector"]``). The authors drop
-       dx or dy <= 0 last; an empty box has zero volume, so it cannot rightly
-       suppress anything in the NMS, and the IoU kernels reject it: dropping
-       first gives the same result. (A dz <= 0 detector box used to reach the
-       NMS and stop training there.)
-    3. Class-agnostic rotated-BEV NMS at ``nms_iou`` over seeker + detector
-       boxes, by raw score (GLIP and detector scores mixed, as in the code).
-    4. Drop boxes whose BEV IoU with any GT box or the ego box is ``> gt_iou``
-       (GT / ego boxes with a size <= 0 cannot overlap and are ignored).
-
-    Args:
-        seeker_boxes / detector_boxes: (Ms, 7) / (Md, 7) boxes.
-        seeker_scores, seeker_labels / detector_scores, detector_labels: (Ms,) / (Md,).
-        gt_boxes: (Mg, 7) known-class GT (after GT sampling), or None.
-        ego_box: (7,) box also rejected against; None to skip.
-        previous_boxes, previous_labels: (Mp, 7), (Mp,) last round's detector labels.
-
-    Returns:
-        `MergedLabels`, seeker rows first then detector rows, each in input order,
-        with the per-step drop counts in ``dropped``.
-
-    Raises:
-        ValueError: naming the argument (and row) for NaN or inf boxes or
-            scores, non-integer labels, wrong shapes or lengths.
-    """
-    sb = _finite_boxes(seeker_boxes, "seeker_boxes")
-    db = _finite_boxes(detector_boxes, "detector_boxes")
-    ss = _scores(seeker_scores, "seeker_scores")
-    ds = _scores(detector_scores, "detector_scores")
-    sl = _labels(seeker_labels, "seeker_labels")
-    dl = _labels(detector_labels, "detector_labels")
-    if ss.shape[0] != sb.shape[0] or sl.shape[0] != sb.shape[0]:
-        raise ValueError(f"seeker boxes / scores / labels lengths differ: "
-                         f"{sb.shape[0]} / {ss.shape[0]} / {sl.shape[0]}")  # fmt: skip
-    if ds.shape[0] != db.shape[0] or dl.shape[0] != db.shape[0]:
-        raise ValueError(f"detector boxes / scores / labels lengths differ: "
-                         f"{db.shape[0]} / {ds.shape[0]} / {dl.shape[0]}")  # fmt: skip
-    dropped = dict.fromkeys(MERGE_DROP_KEYS, 0)
-    s_ok, d_ok = nonempty(sb), nonempty(db)
-    dropped["empty_seeker"] = int((~s_ok).sum())
-    dropped["empty_detector"] = int((~d_ok).sum())
-    det_keep = d_ok.copy()
-    if previous_boxes is not None:
-        pb = _finite_boxes(previous_boxes, "previous_boxes")
-        if previous_labels is None:
-            raise ValueError("previous_labels is required with previous_boxes")
-        pl = _labels(previous_labels, "previous_labels")
-        if pl.shape[0] != pb.shape[0]:
-            raise ValueError(f"previous boxes / labels lengths differ: {pb.shape[0]} / {pl.shape[0]}")
-        pb_ok = nonempty(pb)
-        pb, pl = pb[pb_ok], pl[pb_ok]
-        iou = np.zeros((db.shape[0], pb.shape[0]), dtype=np.float32)
-        iou[d_ok] = iou_bev_matrix(db[d_ok], pb)
-        same = dl[:, None] == pl[None, :]
-        consistent = ((iou >= consistency_iou) & same).any(axis=1)
-        dropped["inconsistent"] = int((d_ok & ~consistent).sum())
-        det_keep &= consistent
-
-    boxes = np.concatenate([sb, db], axis=0)
-    scores = np.concatenate([ss, ds])
-    labels = np.concatenate([sl, dl])
-    sources = np.concatenate(
-        [
-            np.full(sb.shape[0], Source.SEEKER, np.int8),
-            np.full(db.shape[0], Source.DETECTOR, np.int8),
-        ]
-    )
-    index = np.concatenate([np.arange(sb.shape[0]), np.arange(db.shape[0])]).astype(np.int64)
-    alive = np.concatenate([s_ok, det_keep])
-    cand = np.flatnonzero(alive)
-    keep = np.zeros(boxes.shape[0], dtype=np.bool_)
-    if cand.size:
-        kept = _core.nms_bev(boxes[cand], scores[cand], nms_iou)
-        keep[cand[kept]] = True
-    dropped["nms"] = int(cand.size - keep.sum())
-    rej = [_finite_boxes(gt_boxes, "gt_boxes")]
-    if ego_box is not None:
-        rej.append(_finite_boxes(ego_box, "ego_box"))
-    reject = np.concatenate(rej, axis=0)
-    reject = reject[nonempty(reject)]
-    ki = np.flatnonzero(keep)
-    if ki.size and reject.shape[0]:
-        bad = (iou_bev_matrix(boxes[ki], reject) > gt_iou).any(axis=1)
-        keep[ki[bad]] = False
-        dropped["overlap"] = int(bad.sum())
-    return MergedLabels(boxes[keep], scores[keep], labels[keep], sources[keep], index[keep],
-                        dropped)  # fmt: skip

@@ -20,27 +20,41 @@ frame's base-class GT and its seeker boxes:
 4. memory bank: the merged boxes are offered to the `MemoryBank` (its
    `BankConfig` decides which sources it keeps); the seeker boxes only once per
    bank lifetime, since they do not change between rounds.
+
+What a round carries to the next (the EMA thresholds, the bank, whether the seeker
+boxes are in it) is a `SelfTrainState`; `SelfTrainState.relabel` is the one way to run
+a round (a new bank lifetime, then `relabel_round`), for ``fnp train`` and
+``fnp relabel`` alike. `round_frame` builds a round's `RoundFrame` from class names.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from fnp.memory import MemoryBank, Source, merge_pseudo_labels
+from fnp import _core
+from fnp.boxes import as_boxes, iou_bev_matrix, nonempty, require_finite
+from fnp.memory import EGO_BOX, MemoryBank, Source
 
 __all__ = [
+    "MERGE_DROP_KEYS",
     "Labels",
+    "MergedLabels",
     "Predictions",
     "RelabelConfig",
     "RoundFrame",
+    "RoundResult",
+    "SelfTrainState",
     "base_calibrated_threshold",
+    "class_ids",
+    "merge_pseudo_labels",
     "relabel_round",
+    "round_frame",
     "seed_labels",
 ]
 
@@ -90,6 +104,26 @@ class RoundFrame:
     seek_scores: NDArray[np.float64]
 
 
+def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]:
+    """Class names -> (K,) int64 indices into ``classes`` (-1 for names not in it)."""
+    idx = {c: i for i, c in enumerate(classes)}
+    return np.array([idx.get(n, -1) for n in names], np.int64)
+
+
+def round_frame(frame_id: str, gt_boxes: NDArray[np.float64], gt_names: Sequence[str],
+                seek_boxes: NDArray[np.float64], seek_names: Sequence[str], seek_scores: NDArray[np.float64],
+                classes: Sequence[str], novel_ids: Sequence[int], base_ids: Sequence[int]) -> RoundFrame:
+    """A frame's `RoundFrame` in the detector's class indices: the GT rows (G, 7) of the
+    base classes ``base_ids`` and the seeker rows (S, 7) of the novel classes ``novel_ids``
+    (a seeker box of a base class, or of a class not in ``classes``, is dropped)."""
+    gl = class_ids(gt_names, classes)
+    base = np.isin(gl, np.array(base_ids, np.int64))
+    sl = class_ids(seek_names, classes)
+    novel = np.isin(sl, np.array(novel_ids, np.int64))
+    return RoundFrame(frame_id, gt_boxes[base], gl[base], seek_boxes[novel].reshape(-1, 7), sl[novel],
+                      seek_scores[novel])
+
+
 @dataclass(frozen=True)
 class RelabelConfig:
     """The round's parameters (`fnp.train.TrainConfig.relabel_config` builds one).
@@ -118,6 +152,192 @@ class RelabelConfig:
             raise ValueError(f"min_score must be finite, got {self.min_score}")
         if self.base_precision is not None and not 0.0 < self.base_precision <= 1.0:
             raise ValueError(f"base_precision must be in (0, 1] or None, got {self.base_precision}")
+
+
+# ---------------------------------------------------------------------------
+# Merging seeker and detector pseudo-labels (docs/reference.md §3.4, §8 item 15)
+# ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MergedLabels:
+    """Output of `merge_pseudo_labels`; all arrays are parallel, length K.
+
+    Attributes:
+        boxes: (K, 7) float64.
+        scores: (K,) float64 (GLIP score for seeker boxes, detector score otherwise).
+        labels: (K,) int64.
+        sources: (K,) int8 `Source` (SEEKER or DETECTOR).
+        index: (K,) int64 row in the seeker array (source SEEKER) or the
+            detector array (source DETECTOR).
+        dropped: how many input boxes each step removed, so nothing is dropped
+            silently (`MERGE_DROP_KEYS`): ``empty_seeker`` / ``empty_detector``
+            (a size dx, dy or dz <= 0), ``inconsistent`` (detector boxes without
+            a same-class match in ``previous_boxes``), ``nms`` (suppressed),
+            ``overlap`` (IoU with a GT or the ego box above ``gt_iou``). Counts
+            of the whole merge, also after `select`.
+    """
+
+    boxes: NDArray[np.float64]
+    scores: NDArray[np.float64]
+    labels: NDArray[np.int64]
+    sources: NDArray[np.int8]
+    index: NDArray[np.int64] = field(repr=False)
+    dropped: Mapping[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.boxes.shape[0])
+
+    def select(self, source: Source) -> MergedLabels:
+        """The rows of one source."""
+        m = self.sources == int(source)
+        return MergedLabels(
+            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m],
+            self.dropped,
+        )
+
+
+#: keys of `MergedLabels.dropped`
+MERGE_DROP_KEYS = ("empty_seeker", "empty_detector", "inconsistent", "nms", "overlap")
+
+
+def _labels(x: ArrayLike, name: str) -> NDArray[np.int64]:
+    a = np.asarray(x).reshape(-1)
+    if a.size and a.dtype.kind not in "iu":
+        # a float label 1.7 would become class 1, a bool True class 1
+        raise ValueError(f"{name}: expected integer class ids, got dtype {a.dtype}")
+    return a.astype(np.int64)
+
+
+def _scores(x: ArrayLike, name: str) -> NDArray[np.float64]:
+    a = np.asarray(x).reshape(-1)
+    if a.size and a.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
+    a = a.astype(np.float64)
+    require_finite(name, a)
+    return a
+
+
+def _finite_boxes(x: ArrayLike | None, name: str) -> NDArray[np.float64]:
+    return as_boxes(x, name, finite=True)
+
+
+def merge_pseudo_labels(
+    seeker_boxes: ArrayLike,
+    seeker_scores: ArrayLike,
+    seeker_labels: ArrayLike,
+    detector_boxes: ArrayLike,
+    detector_scores: ArrayLike,
+    detector_labels: ArrayLike,
+    gt_boxes: ArrayLike | None = None,
+    *,
+    nms_iou: float = 0.1,
+    gt_iou: float = 0.1,
+    ego_box: ArrayLike | None = EGO_BOX,
+    previous_boxes: ArrayLike | None = None,
+    previous_labels: ArrayLike | None = None,
+    consistency_iou: float = 0.3,
+) -> MergedLabels:
+    """Merge seeker and detector pseudo-labels the way the authors' loader does.
+
+    1. (optional, off by default) cross-round consistency: when
+       ``previous_boxes`` (last round's detector labels) is given, a detector
+       box is kept only if a previous box *of the same class* has BEV IoU
+       ``>= consistency_iou`` with it. The authors only log this statistic;
+       it runs before the NMS so a dropped box cannot suppress others.
+    2. Empty boxes (any of dx, dy, dz <= 0) are dropped and counted
+       (``dropped["empty_seeker"]`` / ``["empty_detector"]``). The authors drop
+       dx or dy <= 0 last; an empty box has zero volume, so it cannot rightly
+       suppress anything in the NMS, and the IoU kernels reject it: dropping
+       first gives the same result. (A dz <= 0 detector box used to reach the
+       NMS and stop training there.)
+    3. Class-agnostic rotated-BEV NMS at ``nms_iou`` over seeker + detector
+       boxes, by raw score (GLIP and detector scores mixed, as in the code).
+    4. Drop boxes whose BEV IoU with any GT box or the ego box is ``> gt_iou``
+       (GT / ego boxes with a size <= 0 cannot overlap and are ignored).
+
+    Args:
+        seeker_boxes / detector_boxes: (Ms, 7) / (Md, 7) boxes.
+        seeker_scores, seeker_labels / detector_scores, detector_labels: (Ms,) / (Md,).
+        gt_boxes: (Mg, 7) known-class GT (after GT sampling), or None.
+        ego_box: (7,) box also rejected against; None to skip.
+        previous_boxes, previous_labels: (Mp, 7), (Mp,) last round's detector labels.
+
+    Returns:
+        `MergedLabels`, seeker rows first then detector rows, each in input order,
+        with the per-step drop counts in ``dropped``.
+
+    Raises:
+        ValueError: naming the argument (and row) for NaN or inf boxes or
+            scores, non-integer labels, wrong shapes or lengths.
+    """
+    sb = _finite_boxes(seeker_boxes, "seeker_boxes")
+    db = _finite_boxes(detector_boxes, "detector_boxes")
+    ss = _scores(seeker_scores, "seeker_scores")
+    ds = _scores(detector_scores, "detector_scores")
+    sl = _labels(seeker_labels, "seeker_labels")
+    dl = _labels(detector_labels, "detector_labels")
+    if ss.shape[0] != sb.shape[0] or sl.shape[0] != sb.shape[0]:
+        raise ValueError(f"seeker boxes / scores / labels lengths differ: "
+                         f"{sb.shape[0]} / {ss.shape[0]} / {sl.shape[0]}")
+    if ds.shape[0] != db.shape[0] or dl.shape[0] != db.shape[0]:
+        raise ValueError(f"detector boxes / scores / labels lengths differ: "
+                         f"{db.shape[0]} / {ds.shape[0]} / {dl.shape[0]}")
+    dropped = dict.fromkeys(MERGE_DROP_KEYS, 0)
+    s_ok, d_ok = nonempty(sb), nonempty(db)
+    dropped["empty_seeker"] = int((~s_ok).sum())
+    dropped["empty_detector"] = int((~d_ok).sum())
+    det_keep = d_ok.copy()
+    if previous_boxes is not None:
+        pb = _finite_boxes(previous_boxes, "previous_boxes")
+        if previous_labels is None:
+            raise ValueError("previous_labels is required with previous_boxes")
+        pl = _labels(previous_labels, "previous_labels")
+        if pl.shape[0] != pb.shape[0]:
+            raise ValueError(f"previous boxes / labels lengths differ: {pb.shape[0]} / {pl.shape[0]}")
+        pb_ok = nonempty(pb)
+        pb, pl = pb[pb_ok], pl[pb_ok]
+        iou = np.zeros((db.shape[0], pb.shape[0]), dtype=np.float32)
+        iou[d_ok] = iou_bev_matrix(db[d_ok], pb)
+        same = dl[:, None] == pl[None, :]
+        consistent = ((iou >= consistency_iou) & same).any(axis=1)
+        dropped["inconsistent"] = int((d_ok & ~consistent).sum())
+        det_keep &= consistent
+
+    boxes = np.concatenate([sb, db], axis=0)
+    scores = np.concatenate([ss, ds])
+    labels = np.concatenate([sl, dl])
+    sources = np.concatenate(
+        [
+            np.full(sb.shape[0], Source.SEEKER, np.int8),
+            np.full(db.shape[0], Source.DETECTOR, np.int8),
+        ]
+    )
+    index = np.concatenate([np.arange(sb.shape[0]), np.arange(db.shape[0])]).astype(np.int64)
+    alive = np.concatenate([s_ok, det_keep])
+    cand = np.flatnonzero(alive)
+    keep = np.zeros(boxes.shape[0], dtype=np.bool_)
+    if cand.size:
+        kept = _core.nms_bev(boxes[cand], scores[cand], nms_iou)
+        keep[cand[kept]] = True
+    dropped["nms"] = int(cand.size - keep.sum())
+    rej = [_finite_boxes(gt_boxes, "gt_boxes")]
+    if ego_box is not None:
+        rej.append(_finite_boxes(ego_box, "ego_box"))
+    reject = np.concatenate(rej, axis=0)
+    reject = reject[nonempty(reject)]
+    ki = np.flatnonzero(keep)
+    if ki.size and reject.shape[0]:
+        bad = (iou_bev_matrix(boxes[ki], reject) > gt_iou).any(axis=1)
+        keep[ki[bad]] = False
+        dropped["overlap"] = int(bad.sum())
+    return MergedLabels(boxes[keep], scores[keep], labels[keep], sources[keep], index[keep],
+                        dropped)
+
+
+# ---------------------------------------------------------------------------
+# The round
+# ---------------------------------------------------------------------------
 
 
 def merge(frame: RoundFrame, det: Predictions | None) -> Labels:
@@ -229,3 +449,49 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
             "n_seeker_labels": int(sum((lab.sources == int(Source.SEEKER)).sum() for lab in labels)),
             "bank": {name(c): len(q) for c, q in bank.queues().items()}}
     return RoundResult(labels, info)
+
+
+@dataclass
+class SelfTrainState:
+    """What self-training carries from one round to the next.
+
+    Attributes:
+        bank: the `MemoryBank` the rounds feed (and the Remote Propagator reads).
+        ema: per novel class index, the EMA threshold (absent: not started, so
+            ``min_score``).
+        seeker_in_bank: the seeker boxes were offered to this bank lifetime already.
+    """
+
+    bank: MemoryBank
+    ema: dict[int, float] = field(default_factory=dict)
+    seeker_in_bank: bool = False
+
+    def start_round(self) -> None:
+        """A new bank lifetime (`MemoryBank.on_epoch_start`): a bank that resets each
+        epoch (``BankConfig.reference``) starts empty, and then the EMA restarts and the
+        seeker boxes are offered again."""
+        self.bank.on_epoch_start()
+        if self.bank.config.reset_each_epoch:
+            self.ema.clear()
+            self.seeker_in_bank = False
+
+    def relabel(self, preds: Sequence[Predictions], frames: Sequence[RoundFrame], cfg: RelabelConfig,
+                points: Callable[[int], NDArray[Any]],
+                class_names: Sequence[str] | None = None) -> RoundResult:
+        """One round (`start_round`, then `relabel_round` on this state): the EMA is
+        updated, the bank fed, and the seeker boxes count as offered afterwards."""
+        self.start_round()
+        res = relabel_round(preds, frames, self.ema, self.bank, self.seeker_in_bank, cfg, points,
+                            class_names)
+        self.seeker_in_bank = True
+        return res
+
+    def ema_by_name(self, classes: Sequence[str]) -> dict[str, float]:
+        """The EMA thresholds keyed by class name (``fnp relabel``'s state file)."""
+        return {classes[c]: v for c, v in self.ema.items()}
+
+    @staticmethod
+    def ema_from_names(ema: Mapping[str, float], classes: Sequence[str]) -> dict[int, float]:
+        """Inverse of `ema_by_name`."""
+        idx = {c: i for i, c in enumerate(classes)}
+        return {idx[k]: float(v) for k, v in ema.items()}

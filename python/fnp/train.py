@@ -8,7 +8,7 @@ training frame:
 * base classes: the dataset's GT boxes;
 * novel classes (``novel_labels = "seeker"``): round 0 = the source's
   pseudo-labels (``fnp seek`` result files, or the seeker run on the fly),
-  merged with `merge_pseudo_labels` (cross-camera duplicates and overlaps with
+  merged with `fnp.selftrain.merge_pseudo_labels` (cross-camera duplicates and overlaps with
   base GT removed); ``"none"`` = base-only detector.
 
 Self-training (docs/reference.md 3.4-3.9, `fnp.selftrain`): the first
@@ -82,6 +82,7 @@ import torch.distributed as dist
 from numpy.typing import NDArray
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
+from fnp import selftrain
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
 from fnp.checkpoint import load_checkpoint, save_checkpoint
 from fnp.config import dataclass_from_json
@@ -107,7 +108,7 @@ from fnp.frames import FrameLabels, FrameSource, KittiSource, NuScenesSource, Si
 from fnp.io import atomic_write_text
 from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.seeker import SeekerConfig
-from fnp.selftrain import Labels, RelabelConfig, RoundFrame, relabel_round, seed_labels
+from fnp.selftrain import Labels, RelabelConfig, RoundFrame, SelfTrainState, seed_labels
 from fnp.simulate import DropConfig, PropagatorConfig, propagate
 
 __all__ = [
@@ -356,20 +357,11 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
                           seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps)
 
 
-def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]:
-    """Class names -> indices into ``classes`` (-1 for names not in it)."""
-    idx = {c: i for i, c in enumerate(classes)}
-    return np.array([idx.get(n, -1) for n in names], np.int64)
-
-
 def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:
-    """A frame's base-class GT and seeker boxes in the detector's class indices."""
-    gl = class_ids(lab.gt_names, dcfg.classes)
-    base = np.isin(gl, np.array(dcfg.base_ids, np.int64))
-    sl = class_ids(lab.pseudo_names, dcfg.classes)
-    novel = np.isin(sl, np.array(dcfg.novel_ids, np.int64))  # a pseudo-label of a base class is dropped
-    return RoundFrame(lab.frame_id, lab.gt_boxes[base], gl[base], lab.pseudo_boxes[novel].reshape(-1, 7),
-                      sl[novel], lab.pseudo_scores[novel])
+    """A frame's base-class GT and seeker boxes in the detector's class indices
+    (`fnp.selftrain.round_frame`)."""
+    return selftrain.round_frame(lab.frame_id, lab.gt_boxes, lab.gt_names, lab.pseudo_boxes, lab.pseudo_names,
+                                 lab.pseudo_scores, dcfg.classes, dcfg.novel_ids, dcfg.base_ids)
 
 
 def round_frames(source: FrameSource, dcfg: DetectorConfig) -> list[RoundFrame]:
@@ -542,39 +534,43 @@ def _plain(x: Any) -> Any:
 
 @dataclass
 class TrainState:
-    """Mutable training state (everything a checkpoint restores besides torch objects)."""
+    """Mutable training state (everything a checkpoint restores besides torch objects):
+    the loop's position, the current labels per frame, the history, and the
+    self-training state (`fnp.selftrain.SelfTrainState`: EMA thresholds, memory bank,
+    seeker-in-bank)."""
 
+    selftrain: SelfTrainState
     epoch: int = 0
     step_in_epoch: int = 0
     global_step: int = 0
     epoch_seed: int = 0
-    ema: dict[int, float] = field(default_factory=dict)
     labels: list[Labels] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
     relabelled_epoch: int = -1
-    seeker_in_bank: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain data for the checkpoint (label arrays as tensors)."""
+        """Plain data for the checkpoint (label arrays as tensors); the bank is stored
+        apart (`checkpoint_dict`)."""
+        st = self.selftrain
         return {"epoch": self.epoch, "step_in_epoch": self.step_in_epoch,
                 "global_step": self.global_step, "epoch_seed": self.epoch_seed,
-                "ema": {int(k): float(v) for k, v in self.ema.items()},
+                "ema": {int(k): float(v) for k, v in st.ema.items()},
                 "labels": [{"boxes": torch.from_numpy(np.ascontiguousarray(lab.boxes, np.float64)),
                             "labels": torch.from_numpy(np.ascontiguousarray(lab.labels, np.int64)),
                             "scores": torch.from_numpy(np.ascontiguousarray(lab.scores, np.float64)),
                             "sources": torch.from_numpy(np.ascontiguousarray(lab.sources, np.int8))}
                            for lab in self.labels],
                 "history": _plain(self.history), "relabelled_epoch": self.relabelled_epoch,
-                "seeker_in_bank": self.seeker_in_bank}
+                "seeker_in_bank": st.seeker_in_bank}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> TrainState:
-        """Inverse of `to_dict`."""
+    def from_dict(cls, d: Mapping[str, Any], bank: MemoryBank) -> TrainState:
+        """Inverse of `to_dict`, with the checkpoint's ``bank``."""
         labels = [Labels(lab["boxes"].numpy().reshape(-1, 7), lab["labels"].numpy(),
                          lab["scores"].numpy(), lab["sources"].numpy()) for lab in d["labels"]]
-        return cls(int(d["epoch"]), int(d["step_in_epoch"]), int(d["global_step"]),
-                   int(d["epoch_seed"]), {int(k): float(v) for k, v in d["ema"].items()}, labels,
-                   list(d["history"]), int(d["relabelled_epoch"]), bool(d["seeker_in_bank"]))
+        st = SelfTrainState(bank, {int(k): float(v) for k, v in d["ema"].items()}, bool(d["seeker_in_bank"]))
+        return cls(st, int(d["epoch"]), int(d["step_in_epoch"]), int(d["global_step"]), int(d["epoch_seed"]),
+                   labels, list(d["history"]), int(d["relabelled_epoch"]))
 
 
 def bank_to_bytes(bank: MemoryBank) -> bytes:
@@ -619,13 +615,12 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
 
 def checkpoint_dict(cfg: TrainConfig, model: PillarCenterNet, opt: torch.optim.Optimizer,
                     sched: torch.optim.lr_scheduler.LRScheduler, scaler: torch.amp.GradScaler,
-                    bank: MemoryBank, state: TrainState, rng: np.random.Generator,
-                    device: torch.device) -> dict[str, Any]:
+                    state: TrainState, rng: np.random.Generator, device: torch.device) -> dict[str, Any]:
     """Everything a run needs to continue exactly, as plain data (`fnp.checkpoint`)."""
     return {
         "model": model.state_dict(), "optimizer": opt.state_dict(),
         "scheduler": sched.state_dict(), "scaler": scaler.state_dict(),
-        "bank": bank_to_bytes(bank), "config": cfg.to_json(), "state": state.to_dict(),
+        "bank": bank_to_bytes(state.selftrain.bank), "config": cfg.to_json(), "state": state.to_dict(),
         "rng": {"python": random.getstate(), "numpy": rng.bit_generator.state,
                 "torch": torch.get_rng_state(),
                 "cuda": torch.cuda.get_rng_state(device) if device.type == "cuda" else None},
@@ -634,9 +629,9 @@ def checkpoint_dict(cfg: TrainConfig, model: PillarCenterNet, opt: torch.optim.O
 
 def restore_checkpoint(ck: Mapping[str, Any], model: PillarCenterNet, opt: torch.optim.Optimizer,
                        sched: torch.optim.lr_scheduler.LRScheduler, scaler: torch.amp.GradScaler,
-                       rng: np.random.Generator, cuda: bool) -> tuple[MemoryBank, TrainState]:
+                       rng: np.random.Generator, cuda: bool) -> TrainState:
     """Inverse of `checkpoint_dict`: loads the torch objects and the RNGs in place and
-    returns the bank and the training state."""
+    returns the training state (its bank included)."""
     model.load_state_dict(ck["model"])
     opt.load_state_dict(ck["optimizer"])
     sched.load_state_dict(ck["scheduler"])
@@ -646,7 +641,7 @@ def restore_checkpoint(ck: Mapping[str, Any], model: PillarCenterNet, opt: torch
     torch.set_rng_state(ck["rng"]["torch"].cpu())
     if cuda and ck["rng"].get("cuda") is not None:
         torch.cuda.set_rng_state(ck["rng"]["cuda"].cpu())
-    return bank_from_bytes(bytes(ck["bank"])), TrainState.from_dict(ck["state"])
+    return TrainState.from_dict(ck["state"], bank_from_bytes(bytes(ck["bank"])))
 
 
 # ---------------------------------------------------------------------------
@@ -728,30 +723,62 @@ class TrainResult:
     out_dir: Path
 
 
-def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource | None = None,
-          val_source: FrameSource | None = None, resume: bool = False, force: bool = False,
-          init: str | os.PathLike[str] | None = None) -> TrainResult:
-    """Run (or resume) a training run on ``source`` (default: `make_source` of
-    ``cfg``); see the module docstring. ``init``: start from that checkpoint's
-    model weights (new schedule, optimiser and bank)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    proc = _setup_process(cfg)
-    device, rank, world = proc.device, proc.rank, proc.world
-    _setup_logging(out, rank)
-    rng = np.random.default_rng(cfg.seed)  # draws each epoch's data seed
-    ckpt_path = out / "ckpt.pt"
+@dataclass
+class _Run:
+    """One training run's working set, shared by the steps of `train`."""
+
+    cfg: TrainConfig
+    proc: _Proc
+    out: Path
+    ckpt_path: Path
+    source: FrameSource
+    val_source: FrameSource | None
+    rounds: list[RoundFrame]
+    ds: TrainDataset
+    sampler: DistributedSampler[int]
+    steps_per_epoch: int
+    model: PillarCenterNet
+    net: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: torch.optim.lr_scheduler.OneCycleLR
+    scaler: torch.amp.GradScaler
+    use_amp: bool
+    state: TrainState
+    rng: np.random.Generator
+    steps_here: int = 0  # optimiser steps taken in this process (``stop_after_steps``)
+
+    def save(self) -> None:
+        if self.proc.rank == 0:
+            ck = checkpoint_dict(self.cfg, self.model, self.opt, self.sched, self.scaler, self.state,
+                                 self.rng, self.proc.device)
+            save_checkpoint(ck, self.ckpt_path)
+
+    def sync_buffers(self) -> None:
+        """BN statistics from rank 0 before inference."""
+        if self.proc.ddp:
+            for b in self.model.buffers():
+                dist.broadcast(b, 0)
+
+
+def _checkpoint_to_resume(cfg: TrainConfig, ckpt_path: Path, resume: bool, force: bool,
+                          device: torch.device) -> dict[str, Any] | None:
+    """The checkpoint a resumed run continues (None: a fresh run); a resumed run must be the
+    run that was interrupted, so a changed config is refused unless ``force``."""
     ck = load_checkpoint(ckpt_path, device) if resume and ckpt_path.exists() else None
     if ck is not None:
-        # A resumed run must be the run that was interrupted: refuse a changed config.
         diff = config_differences(ck["config"], cfg.to_json())
         if diff and not force:
             raise ValueError(f"--resume: the config differs from the checkpoint's ({ckpt_path}): "
                              + "; ".join(diff) + ". Use the same options, or --force to continue anyway")
-    if rank == 0:
-        atomic_write_text(out / "config.json", json.dumps(cfg.to_json(), indent=1))
+    return ck
 
-    # -- data: labels of every frame in memory, points read by the workers ----
+
+def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator, ck: dict[str, Any] | None,
+             source: FrameSource | None, val_source: FrameSource | None, resume: bool,
+             init: str | os.PathLike[str] | None) -> _Run:
+    """Data (labels of every frame in memory, points read by the workers), model,
+    optimiser, schedule and state, restored from ``ck`` when resuming."""
+    device, rank, world = proc.device, proc.rank, proc.world
     t0 = time.time()
     source = source if source is not None else make_source(cfg, "train")
     assert source is not None
@@ -770,8 +797,6 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
     if steps_per_epoch < 1:
         raise ValueError(f"{len(source)} training frames over {world} process(es) give fewer frames per "
                          f"process than batch_size {cfg.batch_size}")
-
-    # -- model, optimiser, schedule, bank, state --------------------------------
     model = PillarCenterNet(dcfg).to(device)
     if init is not None and ck is None:
         model.load_state_dict(load_checkpoint(init, device)["model"])
@@ -784,9 +809,10 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
         div_factor=cfg.div_factor, max_momentum=cfg.moms[0], base_momentum=cfg.moms[1])
     use_amp = cfg.amp and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    bank = MemoryBank(cfg.bank_config())
-    state = TrainState(labels=seed_labels(rounds) if cfg.novel_labels != "none"
+    state = TrainState(SelfTrainState(MemoryBank(cfg.bank_config())),
+                       labels=seed_labels(rounds) if cfg.novel_labels != "none"
                        else [Labels.empty() for _ in rounds])
+    ckpt_path = out / "ckpt.pt"
     if ck is not None:
         # Restore everything the next step depends on, RNGs included (exact resume).
         if int(ck["scheduler"]["total_steps"]) != total_steps:
@@ -796,7 +822,7 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
                 f"(epochs {cfg.epochs} x {steps_per_epoch} steps + 1): a one-cycle run cannot be "
                 f"extended or shortened. Start a new run from its weights instead: fnp train ... "
                 f"--init {ckpt_path} --out NEW_RUN")
-        bank, state = restore_checkpoint(ck, model, opt, sched, scaler, rng, proc.cuda)
+        state = restore_checkpoint(ck, model, opt, sched, scaler, rng, proc.cuda)
         if len(state.labels) != len(rounds):
             raise ValueError(f"--resume: {ckpt_path} has labels for {len(state.labels)} frames, the data "
                              f"has {len(rounds)}")
@@ -807,122 +833,151 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
     if proc.ddp:
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[proc.local_rank] if proc.cuda else None)
+    return _Run(cfg, proc, out, ckpt_path, source, val_source, rounds, ds, sampler, steps_per_epoch, model,
+                net, opt, sched, scaler, use_amp, state, rng)
 
-    def save() -> None:
-        if rank != 0:
-            return
-        save_checkpoint(checkpoint_dict(cfg, model, opt, sched, scaler, bank, state, rng, device), ckpt_path)
 
-    def sync_buffers() -> None:  # BN statistics from rank 0 before inference
-        if proc.ddp:
-            for b in model.buffers():
-                dist.broadcast(b, 0)
+def _start_epoch(run: _Run, epoch: int) -> bool:
+    """Before the epoch's first step: the self-training round (when due) and the data
+    seed, once per epoch (a resume in the middle of an epoch must not redo them:
+    ``relabelled_epoch`` records it). Returns whether the epoch self-trains."""
+    cfg, state, proc = run.cfg, run.state, run.proc
+    self_training = cfg.self_train and cfg.novel_labels != "none" and epoch >= cfg.warmup_epochs
+    if state.step_in_epoch == 0 and state.relabelled_epoch < epoch:
+        if self_training and (epoch - cfg.warmup_epochs) % cfg.relabel_every == 0:
+            run.sync_buffers()
+            t = time.time()
+            local = predict_source(run.model, run.source, range(proc.rank, len(run.source), proc.world),
+                                   proc.device, cfg.batch_size)
+            preds = _gather_predictions(local, proc.world)
+            res = state.selftrain.relabel([preds[i] for i in range(len(run.source))], run.rounds,
+                                          cfg.relabel_config(), lambda i: run.source.frame(i).points,
+                                          cfg.detector.classes)
+            state.labels = res.labels
+            log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t, json.dumps(res.info))
+        state.relabelled_epoch = epoch
+        state.epoch_seed = int(run.rng.integers(2**63 - 1))
+    return self_training
 
+
+def _run_batches(run: _Run, epoch: int) -> tuple[int, float, int, bool]:
+    """The epoch's batches from the checkpoint's step on: (steps, loss sum, objects
+    pasted, stopped by ``stop_after_steps``)."""
+    cfg, state, device, opt, sched, model = run.cfg, run.state, run.proc.device, run.opt, run.sched, run.model
+    run.sampler.set_epoch(epoch)
+    order = list(run.sampler)[state.step_in_epoch * cfg.batch_size : run.steps_per_epoch * cfg.batch_size]
+    loader = DataLoader(run.ds, batch_size=cfg.batch_size, sampler=_ListSampler(order),
+                        num_workers=cfg.num_workers, collate_fn=collate_batch, drop_last=True,
+                        pin_memory=run.proc.cuda)
+    run.net.train()
+    bar = _progress(run.steps_per_epoch, cfg.progress and run.proc.rank == 0, f"epoch {epoch}")
+    if bar is not None:
+        bar.update(state.step_in_epoch)
+    seen, loss_sum, n_pasted, stopped = 0, 0.0, 0, False
+    for batch in loader:
+        pts = batch["points"].to(device, non_blocking=True)
+        tg = {k: v.to(device, non_blocking=True) for k, v in batch["targets"].items()}
+        with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=run.use_amp):
+            outp = run.net(pts, batch["batch_size"])
+        loss, parts = model.loss(outp, tg)
+        opt.zero_grad(set_to_none=True)
+        run.scaler.scale(loss).backward()
+        run.scaler.unscale_(opt)
+        gnorm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        run.scaler.step(opt)
+        run.scaler.update()
+        sched.step()
+        state.step_in_epoch += 1
+        state.global_step += 1
+        run.steps_here += 1
+        seen += 1
+        loss_sum += parts["loss"]
+        n_pasted += batch["n_pasted"]
+        if bar is not None:
+            bar.set_postfix(loss=f"{parts['loss']:.3f}", lr=f"{sched.get_last_lr()[0]:.2e}")
+            bar.update(1)
+        if cfg.log_every and state.global_step % cfg.log_every == 0:
+            log.info("epoch %d step %d/%d loss %.4f (hm %.4f l1 %.4f) gnorm %.2f lr %.2e",
+                     epoch, state.step_in_epoch, run.steps_per_epoch, parts["loss"], parts["hm"],
+                     parts["l1"], gnorm, sched.get_last_lr()[0])
+        if cfg.ckpt_every_steps and state.step_in_epoch % cfg.ckpt_every_steps == 0 \
+                and state.step_in_epoch < run.steps_per_epoch:
+            run.save()
+        if cfg.stop_after_steps is not None and run.steps_here >= cfg.stop_after_steps:
+            stopped = True
+            break
+    if bar is not None:
+        bar.close()
+    return seen, loss_sum, n_pasted, stopped
+
+
+def _end_epoch(run: _Run, epoch: int, rec: dict[str, Any]) -> dict[str, Any] | None:
+    """Evaluate (rank 0, its own BN statistics) when due, log, record the epoch in the
+    history; returns the metrics (None when not evaluated)."""
+    cfg, val = run.cfg, run.val_source
+    metrics = None
+    if run.proc.rank == 0 and val is not None and cfg.eval_every \
+            and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
+        t = time.time()
+        metrics = evaluate(run.model, val, cfg, run.proc.device)
+        rec.update(metrics)
+        rec["eval_s"] = round(time.time() - t, 2)
+        log.info("epoch %d: loss %.4f AP_B %.4f AP_N %.4f AR_N %.4f (%.1f s)", epoch,
+                 rec["train_loss"], metrics["AP_B"], metrics["AP_N"], metrics["AR_N"], rec["epoch_s"])
+        with open(run.out / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(rec) + "\n")
+    else:
+        log.info("epoch %d: loss %.4f (%.1f s)", epoch, rec["train_loss"], rec["epoch_s"])
+    run.state.history.append(rec)
+    return metrics
+
+
+def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource | None = None,
+          val_source: FrameSource | None = None, resume: bool = False, force: bool = False,
+          init: str | os.PathLike[str] | None = None) -> TrainResult:
+    """Run (or resume) a training run on ``source`` (default: `make_source` of
+    ``cfg``); see the module docstring. ``init``: start from that checkpoint's
+    model weights (new schedule, optimiser and bank)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    proc = _setup_process(cfg)
+    _setup_logging(out, proc.rank)
+    rng = np.random.default_rng(cfg.seed)  # draws each epoch's data seed
+    ck = _checkpoint_to_resume(cfg, out / "ckpt.pt", resume, force, proc.device)
+    if proc.rank == 0:
+        atomic_write_text(out / "config.json", json.dumps(cfg.to_json(), indent=1))
+    run = _prepare(cfg, out, proc, rng, ck, source, val_source, resume, init)
+    state = run.state
     stopped = False
     metrics: dict[str, Any] | None = None
-    steps_here = 0
     while state.epoch < cfg.epochs:
         epoch = state.epoch
         # -- start of epoch: bank lifetime, relabelling, data seed ---------------
-        # Relabelling happens once per epoch, before its first step; a resume in the
-        # middle of an epoch must not redo it (relabelled_epoch records it).
-        self_training = cfg.self_train and cfg.novel_labels != "none" and epoch >= cfg.warmup_epochs
-        if state.step_in_epoch == 0 and state.relabelled_epoch < epoch:
-            if self_training and (epoch - cfg.warmup_epochs) % cfg.relabel_every == 0:
-                bank.on_epoch_start()
-                if bank.config.reset_each_epoch:
-                    state.ema.clear()
-                    state.seeker_in_bank = False
-                sync_buffers()
-                t = time.time()
-                local = predict_source(model, source, range(rank, len(source), world), device,
-                                       cfg.batch_size)
-                preds = _gather_predictions(local, world)
-                res = relabel_round([preds[i] for i in range(len(source))], rounds, state.ema, bank,
-                                    state.seeker_in_bank, cfg.relabel_config(),
-                                    lambda i: source.frame(i).points, dcfg.classes)
-                state.labels = res.labels
-                state.seeker_in_bank = True
-                log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t, json.dumps(res.info))
-            state.relabelled_epoch = epoch
-            state.epoch_seed = int(rng.integers(2**63 - 1))
-        ds.epoch_seed = state.epoch_seed
-        ds.labels = state.labels
-        ds.bank = bank
-        ds.simulate = self_training and cfg.geometry_sim
-        # -- the epoch's batches, from the checkpoint's step on ------------------
-        sampler.set_epoch(epoch)
-        order = list(sampler)[state.step_in_epoch * cfg.batch_size : steps_per_epoch * cfg.batch_size]
-        loader = DataLoader(ds, batch_size=cfg.batch_size, sampler=_ListSampler(order),
-                            num_workers=cfg.num_workers, collate_fn=collate_batch, drop_last=True,
-                            pin_memory=proc.cuda)
-        net.train()
-        bar = _progress(steps_per_epoch, cfg.progress and rank == 0, f"epoch {epoch}")
-        if bar is not None:
-            bar.update(state.step_in_epoch)
-        t_ep, seen, loss_sum, n_pasted = time.time(), 0, 0.0, 0
-        for batch in loader:
-            pts = batch["points"].to(device, non_blocking=True)
-            tg = {k: v.to(device, non_blocking=True) for k, v in batch["targets"].items()}
-            with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=use_amp):
-                outp = net(pts, batch["batch_size"])
-            loss, parts = model.loss(outp, tg)
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(opt)
-            gnorm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
-            scaler.step(opt)
-            scaler.update()
-            sched.step()
-            state.step_in_epoch += 1
-            state.global_step += 1
-            steps_here += 1
-            seen += 1
-            loss_sum += parts["loss"]
-            n_pasted += batch["n_pasted"]
-            if bar is not None:
-                bar.set_postfix(loss=f"{parts['loss']:.3f}", lr=f"{sched.get_last_lr()[0]:.2e}")
-                bar.update(1)
-            if cfg.log_every and state.global_step % cfg.log_every == 0:
-                log.info("epoch %d step %d/%d loss %.4f (hm %.4f l1 %.4f) gnorm %.2f lr %.2e",
-                         epoch, state.step_in_epoch, steps_per_epoch, parts["loss"], parts["hm"],
-                         parts["l1"], gnorm, sched.get_last_lr()[0])
-            if cfg.ckpt_every_steps and state.step_in_epoch % cfg.ckpt_every_steps == 0 \
-                    and state.step_in_epoch < steps_per_epoch:
-                save()
-            if cfg.stop_after_steps is not None and steps_here >= cfg.stop_after_steps:
-                stopped = True
-                break
-        if bar is not None:
-            bar.close()
+        self_training = _start_epoch(run, epoch)
+        run.ds.epoch_seed = state.epoch_seed
+        run.ds.labels = state.labels
+        run.ds.bank = state.selftrain.bank
+        run.ds.simulate = self_training and cfg.geometry_sim
+        # -- the epoch's batches -------------------------------------------------
+        t_ep = time.time()
+        seen, loss_sum, n_pasted, stopped = _run_batches(run, epoch)
         if stopped:
-            log.info("stopped after %d steps (stop_after_steps)", steps_here)
+            log.info("stopped after %d steps (stop_after_steps)", run.steps_here)
             break
-        # -- end of epoch: evaluate (rank 0's own BN statistics), checkpoint -----
+        # -- end of epoch: evaluate, checkpoint ---------------------------------
         rec: dict[str, Any] = {"epoch": epoch, "train_loss": loss_sum / max(seen, 1),
                                "pasted": n_pasted, "epoch_s": round(time.time() - t_ep, 2)}
-        if rank == 0 and val_source is not None and cfg.eval_every \
-                and ((epoch + 1) % cfg.eval_every == 0 or epoch + 1 == cfg.epochs):
-            t = time.time()
-            metrics = evaluate(model, val_source, cfg, device)
-            rec.update(metrics)
-            rec["eval_s"] = round(time.time() - t, 2)
-            log.info("epoch %d: loss %.4f AP_B %.4f AP_N %.4f AR_N %.4f (%.1f s)", epoch,
-                     rec["train_loss"], metrics["AP_B"], metrics["AP_N"], metrics["AR_N"],
-                     rec["epoch_s"])
-            with open(out / "metrics.jsonl", "a") as f:
-                f.write(json.dumps(rec) + "\n")
-        else:
-            log.info("epoch %d: loss %.4f (%.1f s)", epoch, rec["train_loss"], rec["epoch_s"])
-        state.history.append(rec)
+        evaluated = _end_epoch(run, epoch, rec)
+        if evaluated is not None:
+            metrics = evaluated
         state.epoch += 1
         state.step_in_epoch = 0
-        save()
+        run.save()
         if proc.ddp:
             dist.barrier()
     if proc.ddp:
         dist.barrier()
-    return TrainResult(model, metrics, state.history, stopped, out)
+    return TrainResult(run.model, metrics, state.history, stopped, out)
 
 
 def _py_rng_state(s: Any) -> tuple[Any, ...]:

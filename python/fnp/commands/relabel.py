@@ -41,6 +41,13 @@ from typing import Any
 
 import numpy as np
 
+from fnp.data import kitti, seekdir
+from fnp.frames import KittiSource
+from fnp.geometry import project_boxes
+from fnp.io import atomic_write_text
+from fnp.memory import BankConfig, MemoryBank
+from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, round_frame
+
 __all__ = ["DESCRIPTION", "STATE_FILE", "add_arguments", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
@@ -93,13 +100,6 @@ def _read_state(old: Path) -> dict[str, Any] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import fnp
-    from fnp.data import kitti, seekdir
-    from fnp.frames import KittiSource
-    from fnp.io import atomic_write_text
-    from fnp.memory import BankConfig, MemoryBank
-    from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, relabel_round
-
     kind, _, root = args.data.partition(":")
     if kind != "kitti" or not root:
         raise ValueError(f"--data: fnp relabel reads kitti:DIR, got {args.data!r}")
@@ -133,19 +133,12 @@ def run(args: argparse.Namespace) -> int:
     seeker_dir = old if state is None else Path(state["seeker_labels"])
     if not seeker_dir.is_dir():
         raise FileNotFoundError(f"{old / STATE_FILE}: its seeker pseudo-label folder {seeker_dir} is gone")
-    ema: dict[int, float] = {}
-    seeker_in_bank = False
-    bank = MemoryBank(bank_cfg)
+    st = SelfTrainState(MemoryBank(bank_cfg))
     if state is not None:
-        ema = {cls_id[k]: float(v) for k, v in state["ema"].items()}
-        seeker_in_bank = bool(state["seeker_in_bank"])
+        st.ema = SelfTrainState.ema_from_names(state["ema"], classes)
+        st.seeker_in_bank = bool(state["seeker_in_bank"])
         if (old / BANK_FILE).is_file():
-            bank = MemoryBank.load(old / BANK_FILE)
-    # Between two rounds the loop starts a new bank lifetime (a reset in reference).
-    bank.on_epoch_start()
-    if bank.config.reset_each_epoch:
-        ema.clear()
-        seeker_in_bank = False
+            st.bank = MemoryBank.load(old / BANK_FILE)
 
     rounds: list[RoundFrame] = []
     preds: list[Predictions] = []
@@ -156,17 +149,14 @@ def run(args: argparse.Namespace) -> int:
         lab = source.labels(i)
         kc = kitti.read_calib(source.split_dir / "calib" / f"{fid}.txt")
         calibs.append(kc)
-        gl = np.array([cls_id.get(n, -1) for n in lab.gt_names], np.int64)
-        base = np.isin(gl, np.array(base_ids, np.int64))
         # The seeker boxes do not change between rounds (the loop keeps round 0's): read
         # them from the fnp seek output, which a relabel state names.
         ol = seekdir.read_kitti(seeker_dir, fid, kc)
         if ol is None:
             missing = seeker_dir / f"{fid}.txt"
             raise FileNotFoundError(f"pseudo-label file not found: {missing} (one per frame)")
-        ol = ol.select(args.novel)
-        rounds.append(RoundFrame(fid, lab.gt_boxes[base], gl[base], ol.boxes,
-                                 np.array([cls_id[n] for n in ol.names], np.int64), ol.scores))
+        rounds.append(round_frame(fid, lab.gt_boxes, lab.gt_names, ol.boxes, ol.names, ol.scores, classes,
+                                  novel_ids, base_ids))
         pp = pred_dir / f"{fid}.txt"
         if not pp.is_file():
             raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")
@@ -180,8 +170,8 @@ def run(args: argparse.Namespace) -> int:
         preds.append(Predictions(pl.boxes[ok].reshape(-1, 7), pl.scores[ok].astype(np.float64),
                                  np.array([cls_id[pl.names[j]] for j in ok], np.int64)))
 
-    res = relabel_round(preds, rounds, ema, bank, seeker_in_bank, cfg,
-                        lambda i: source.frame(i).points, classes)
+    # a new bank lifetime (a reset in reference), then the round
+    res = st.relabel(preds, rounds, cfg, lambda i: source.frame(i).points, classes)
     out.mkdir(parents=True, exist_ok=True)
     sources: dict[str, list[int]] = {}
     for i, new in enumerate(res.labels):
@@ -189,16 +179,16 @@ def run(args: argparse.Namespace) -> int:
         rects = np.zeros((len(new.boxes), 4))
         if len(new.boxes):
             # 2D boxes for the KITTI format: the projected 3D box (zeros if it misses the image)
-            r, vis = fnp.project_boxes(new.boxes, source.frame(i).meta["calib"])
+            r, vis = project_boxes(new.boxes, source.frame(i).meta["calib"])
             rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
         lines = kitti.format_label_lines([classes[int(c)] for c in new.labels], rects, new.boxes,
                                          new.scores, calibs[i], precision=6)
         atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
         sources[fid] = [int(s) for s in new.sources]
-    bank.save(out / BANK_FILE)
+    st.bank.save(out / BANK_FILE)
     doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(args.novel),
            "round": int(state["round"]) + 1 if state is not None else 1,
-           "ema": {classes[c]: v for c, v in ema.items()}, "seeker_in_bank": True,
+           "ema": st.ema_by_name(classes), "seeker_in_bank": st.seeker_in_bank,
            "seeker_labels": str(seeker_dir.resolve()),
            "sources": sources, "info": res.info, "unknown_prediction_classes": unknown}
     atomic_write_text(out / STATE_FILE, json.dumps(doc, indent=1) + "\n")
