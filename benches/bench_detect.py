@@ -162,10 +162,10 @@ def main() -> int:
     ratio = rate["pipeline"] / slower
     mode = f"{a.workers} {'process' if a.processes else 'thread'}(s)"
     print(f"bench_detect: {a.family}, input {a.image_size}, {n_images} real images in {len(batches)} "
-          f"batches, torch threads {a.threads}, preprocessing {mode}, {a.rounds} rounds")  # fmt: skip
+          f"batches, torch threads {a.threads}, preprocessing {mode}, {a.rounds} rounds")
     print(f"machine: {cpu_name()}, {os.cpu_count()} CPUs, load average {load0:.1f} -> {load1:.1f}, "
           f"parallel capacity {statistics.median(capacity):.2f} (min {min(capacity):.2f}, 2 = two free "
-          "cores)")  # fmt: skip
+          "cores)")
     print(
         "| stage | images/s | s per round (median) | CPU s per round | cores busy |\n"
         "|---|---:|---:|---:|---:|"
@@ -175,7 +175,7 @@ def main() -> int:
         print(f"| {k} | {rate[k]:.2f} | {w:.3f} | {c:.3f} | {c / w:.2f} |")
     serial = 1 / (1 / rate["decode"] + 1 / rate["model"])  # the rate with no overlap at all
     print(f"pipeline / min(decode, model) = {ratio:.2f} (goal >= 0.8); "
-          f"pipeline / no-overlap rate = {rate['pipeline'] / serial:.2f}")  # fmt: skip
+          f"pipeline / no-overlap rate = {rate['pipeline'] / serial:.2f}")
     return 0
 
 

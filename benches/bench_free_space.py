@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     names = list(settings)
     print("| workload | " + " | ".join(f"{k} (ms)" for k in names) + " | "
-          + " | ".join(f"ratio {k}" for k in names[1:]) + " |")  # fmt: skip
+          + " | ".join(f"ratio {k}" for k in names[1:]) + " |")
     print("|---|" + "---:|" * (2 * len(names) - 1))
     for name in ("nusc10", "nusc1", "kitti"):
         fr = bk.frame(name)

@@ -101,7 +101,7 @@ def build(folder: Path, n: int) -> tuple[Path, Path]:
         split, velo, fid = base[k % len(base)]
         new = f"{k:06d}"
         for sub, src_name, ext in (("calib", "calib", "txt"), ("image_2", "image_2", "png"),
-                                   ("velodyne", velo, "bin"), ("label_2", "label_2", "txt")):  # fmt: skip
+                                   ("velodyne", velo, "bin"), ("label_2", "label_2", "txt")):
             dst = root / sub / f"{new}.{ext}"
             if not dst.exists():
                 dst.symlink_to(split / src_name / f"{fid}.{ext}")
@@ -109,7 +109,7 @@ def build(folder: Path, n: int) -> tuple[Path, Path]:
         keep = [i for i, name in enumerate(lab.names) if name not in ("DontCare", "Misc")]
         w, h = kitti.image_size(root / "image_2" / f"{new}.png")
         items.append(ImageDetections(new, "image_2", lab.boxes2d[keep], np.full(len(keep), 0.9),
-                                     [lab.names[i] for i in keep], w, h))  # fmt: skip
+                                     [lab.names[i] for i in keep], w, h))
     dets = folder / "dets.jsonl"
     write_jsonl(dets, items)
     return folder, dets
@@ -132,7 +132,7 @@ def in_memory_fps(folder: Path, dets_path: Path, workers: int = 1) -> float:
             fr = kitti.load_frame(folder, fid)
             d = dets.get(fid, "image_2")
             jobs.append((fr.points, d.boxes.astype(np.float32), fr.calib, d.labels,
-                         d.scores.astype(np.float32)))  # fmt: skip
+                         d.scores.astype(np.float32)))
         _LOADED.clear()  # one folder's frames at a time
         _LOADED[folder] = jobs
     jobs = _LOADED[folder]
@@ -204,7 +204,7 @@ def checkout_fps(checkout: Path, folder: Path, dets_path: Path, out: Path) -> fl
     """``fnp seek`` frames/s of the fnp in ``checkout/python``, in a fresh process."""
     env = {**os.environ, "PYTHONPATH": str(checkout / "python")}
     r = subprocess.run([sys.executable, "-c", _TIMED_RUN, str(folder), str(dets_path), str(out)],
-                       env=env, capture_output=True, text=True)  # fmt: skip
+                       env=env, capture_output=True, text=True)
     if r.returncode != 0 or len(r.stdout.split()) != 2 or r.stdout.split()[1] != "0":
         raise SystemExit(f"fnp seek of {checkout} failed: {r.stderr.strip()[-500:]}")
     return len(kitti.list_frames(folder)) / float(r.stdout.split()[0])
@@ -221,9 +221,9 @@ def versus(other: Path, rounds: int, frames: int) -> int:
     ratios = [a / b for a, b in zip(got["this"], got["other"], strict=True)]
     print(f"machine: {machine()}; {frames} frames, {rounds} rounds")
     print(f"this checkout {statistics.median(got['this']):.1f} frames/s, {other}: "
-          f"{statistics.median(got['other']):.1f} frames/s")  # fmt: skip
+          f"{statistics.median(got['other']):.1f} frames/s")
     print(f"this / other: median {statistics.median(ratios):.2f} (rounds "
-          + ", ".join(f"{x:.2f}" for x in ratios) + ")")  # fmt: skip
+          + ", ".join(f"{x:.2f}" for x in ratios) + ")")
     return 0
 
 
@@ -280,7 +280,7 @@ def main() -> int:
         "ratio_disk_over_memory_median": statistics.median(ratios),
         "ratio_of_medians": statistics.median(disk) / statistics.median(mem),
         "ratio_disk_over_one_by_one_median": statistics.median(
-            [d / m for d, m in zip(disk, seq, strict=True)]),  # fmt: skip
+            [d / m for d, m in zip(disk, seq, strict=True)]),
         "ratio_best_disk_over_best_memory": max(disk) / max(mem),
         "in_memory_fps_best": max(mem),
         "from_disk_fps_best": max(disk),
@@ -294,20 +294,20 @@ def main() -> int:
         "self_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
     print(f"machine: {res['machine']}, fnp threads {res['fnp_threads']}; "
-          f"{a.frames} frames, {n_boxes} 2D boxes")  # fmt: skip
+          f"{a.frames} frames, {n_boxes} 2D boxes")
     print(f"in memory : one by one {res['in_memory_one_by_one_fps_median']:.2f}, 2 in flight "
           f"{res['in_memory_two_in_flight_fps_median']:.2f} frames/s (medians of {a.rounds}); "
-          f"reference: {res['reference']}")  # fmt: skip
+          f"reference: {res['reference']}")
     print(f"from disk : {res['from_disk_fps_median']:.2f} frames/s")
     print(f"ratio disk / reference: median of rounds {res['ratio_disk_over_memory_median']:.3f} (rounds: "
           + ", ".join(f"{r:.3f}" for r in ratios)
-          + f"), of medians {res['ratio_of_medians']:.3f}  goal >= 0.8")  # fmt: skip
+          + f"), of medians {res['ratio_of_medians']:.3f}  goal >= 0.8")
     print(f"ratio disk / one by one: median of rounds {res['ratio_disk_over_one_by_one_median']:.3f}")
     print(f"best runs: in memory {max(mem):.2f}, from disk {max(disk):.2f} frames/s, "
-          f"ratio {max(disk) / max(mem):.3f}")  # fmt: skip
+          f"ratio {max(disk) / max(mem):.3f}")
     print(f"load average (1, 5, 15 min): {os.getloadavg()}")
     print(f"peak RSS fnp seek: 16 frames {rss_small:.1f} MB, {a.big} frames {rss_big:.1f} MB "
-          f"(growth {rss_big - rss_small:+.1f} MB)")  # fmt: skip
+          f"(growth {rss_big - rss_small:+.1f} MB)")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1) + "\n")
     return 0

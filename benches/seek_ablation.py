@@ -4,7 +4,7 @@ GT2D protocol on the real frames of ../shared/data (see seek_quality.py).
 Starting from `reference`, each row switches on one repair of `fixed`
 (cumulatively), then `fixed` with `refine=True` is shown for completeness,
 and `fixed` followed by the Python prototype of the free-space re-check
-(`fnp.freespace.refit`, docs/seeker-fidelity.md). Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 /
+(`reference.freespace.refit`, docs/seeker-fidelity.md). Cells are recall at BEV IoU 0.5 / 3D IoU 0.5 /
 3D IoU 0.25.
 
     python benches/seek_ablation.py [--data ../shared/data]
@@ -64,7 +64,7 @@ def steps() -> list[tuple[str, SeekerConfig]]:
 
 def runs() -> list[tuple[str, Callable[..., fnp.SeekResult]]]:
     """Every row's seeker: the steps, then `fixed` + the free-space re-check."""
-    from fnp.freespace import refit
+    from reference.freespace import refit
 
     out: list[tuple[str, Callable[..., fnp.SeekResult]]] = [
         (name, lambda cfg=cfg, **kw: fnp.seek(config=cfg, **kw)) for name, cfg in steps()]

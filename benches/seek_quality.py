@@ -57,7 +57,7 @@ def methods() -> dict[str, Method]:
 def _freespace(**kw: Any) -> SeekResult:
     """`fixed`, then the free-space re-check of `fnp.freespace` (the Python prototype:
     a local grid and a deeper sweep around the box, ~10x the seek's time)."""
-    from fnp.freespace import refit
+    from reference.freespace import refit
 
     cfg = with_gt2d(SeekerConfig.fixed())
     return refit(fnp.seek(config=cfg, **kw), kw["points"], kw["calib"], cfg)

@@ -49,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     fixed = with_gt2d(SeekerConfig.fixed())
     cfgs = {"reference": with_gt2d(SeekerConfig.reference()), "fixed": fixed,
             "fixed, no ground plane": replace(fixed, ground_plane=False),
-            "fixed, no re-centring": replace(fixed, recenter=False)}  # fmt: skip
+            "fixed, no re-centring": replace(fixed, recenter=False)}
     got: dict[str, list[tuple[float, float, float]]] = {k: [] for k in cfgs}
     for fr, b2, cams, gt, labs in cases(args.frames, args.seed):
         for name, cfg in cfgs.items():
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, rows in got.items():
         a = np.array(rows).reshape(-1, 3)
         cells = [a[:, 0].mean(), (a[:, 1] >= 0.25).mean(), (a[:, 1] >= 0.5).mean(),
-                 (a[:, 2] >= 0.25).mean(), (a[:, 2] >= 0.5).mean()]  # fmt: skip
+                 (a[:, 2] >= 0.25).mean(), (a[:, 2] >= 0.5).mean()]
         print(f"| {name} | {len(a)} | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
     return 0
 

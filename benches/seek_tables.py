@@ -256,8 +256,8 @@ def recall_table(title: str, scored: dict[str, Scored]) -> str:
 
 
 def freespace_method(base: SeekerConfig, fcfg: Any = None) -> Method:
-    """``base`` followed by the free-space re-check (`fnp.freespace.refit`)."""
-    from fnp.freespace import refit
+    """``base`` followed by the free-space re-check (`reference.freespace.refit`)."""
+    from reference.freespace import refit
 
     g = with_gt2d(base)
 

@@ -13,7 +13,7 @@ import numpy as np
 
 # KITTI-like P2, identity R0_rect and the usual velodyne -> camera axis swap
 CALIB_TEXT = ("P2: 721.54 0 609.56 0 0 721.54 172.85 0 0 0 1 0\nR0_rect: 1 0 0 0 1 0 0 0 1\n"
-              "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")  # fmt: skip
+              "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n")
 
 
 def synthetic_kitti_folders(tmp: Path, n_frames: int) -> tuple[Path, Path, Path]:

@@ -41,7 +41,7 @@ def test_config_defaults_and_validation():
     assert "Car" in c.classes and "car" in c.classes
     assert dataclasses.replace(c, eps=0.3).eps == 0.3
     for kw, word in (({"eps": 0}, "eps"), ({"heading": "x"}, "heading"),
-                     ({"min_samples": 0}, "min_samples"), ({"nms_2d": 2.0}, "nms_2d")):  # fmt: skip
+                     ({"min_samples": 0}, "min_samples"), ({"nms_2d": 2.0}, "nms_2d")):
         with pytest.raises(ValueError, match=word):
             ClusterConfig(**kw)
 
@@ -100,7 +100,7 @@ def test_2d_filters(cam, scene):
     two = np.concatenate([rects, rects])
     cfg = dataclasses.replace(GT2D, cross_camera_nms=0.1)
     res = cluster_seek(points, two, [cam, cam], labels=["Car", "Pedestrian"] * 2,
-                       cameras=[0, 0, 1, 1], config=cfg)  # fmt: skip
+                       cameras=[0, 0, 1, 1], config=cfg)
     assert res.valid.sum() == 2
 
 
@@ -117,7 +117,7 @@ def test_arguments(cam, scene):
     for kw, word in (({"boxes2d": np.zeros((2, 3))}, "boxes2d"), ({"scores": [1.0]}, "scores"),
                      ({"labels": ["a"]}, "labels"), ({"labels": [0, 999]}, "labels"),
                      ({"points": np.zeros((5, 2))}, "points"), ({"calib": [cam, cam]}, "cameras"),
-                     ({"cameras": [0, 5]}, "cameras"), ({"calib": []}, "calib")):  # fmt: skip
+                     ({"cameras": [0, 5]}, "cameras"), ({"calib": []}, "calib")):
         args = {"points": points, "boxes2d": rects, "calib": cam}
         args.update(kw)
         with pytest.raises(ValueError, match=word):
@@ -156,7 +156,7 @@ def test_fit_box(heading):
     inside = rng.uniform(-0.5, 0.5, (4000, 3)) * box[3:6]
     c, s = math.cos(heading), math.sin(heading)
     pts = np.column_stack([box[0] + inside[:, 0] * c - inside[:, 1] * s,
-                           box[1] + inside[:, 0] * s + inside[:, 1] * c, box[2] + inside[:, 2]])  # fmt: skip
+                           box[1] + inside[:, 0] * s + inside[:, 1] * c, box[2] + inside[:, 2]])
     for method, tol in (("min_area", 0.05), ("pca", 0.1)):
         got = fit_box(pts, method)
         np.testing.assert_allclose(got[:6], box[:6], atol=tol * 2)
@@ -179,7 +179,7 @@ def test_real_kitti_frame():
     assert lab is not None
     keep = [i for i, n in enumerate(lab.names) if n in KITTI_ANCHORS and lab.has_3d[i]]
     res = cluster_seek(fr.points, lab.boxes2d[keep], fr.calib,
-                       labels=[lab.names[i] for i in keep], config=GT2D)  # fmt: skip
+                       labels=[lab.names[i] for i in keep], config=GT2D)
     assert len(res) == len(keep) == 6
     assert res.valid.sum() >= 5
     iou = np.diag(fnp.iou_bev(res.boxes, lab.boxes[keep].astype(np.float32)))

@@ -16,7 +16,7 @@ import pytest
 import fnp
 from fnp import cli
 from fnp.data import kitti
-from fnp.data.seekdir import read_scores
+from fnp.data.seekdir import kitti_result_lines, read_scores
 from fnp.seeker import SeekerConfig, with_gt2d
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -174,7 +174,7 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
     """The written boxes are fnp.seek's (reference preset, GT2D protocol), to 4 decimals."""
     out = tmp_path / "out"
     run_seek(capsys, str(AVOD), "--out", str(out), "--frames", "8", "000002",
-             "--preset", "reference", "--gt2d")  # fmt: skip
+             "--preset", "reference", "--gt2d")
     names = sorted(p.name for p in out.iterdir())
     assert names == ["000002.txt", "000008.txt", "scores.jsonl", "seek_run.json"]
     assert sorted(read_scores(out)) == ["000002", "000008"]
@@ -183,7 +183,7 @@ def test_seek_kitti_matches_the_api(capsys, tmp_path):
     assert lab is not None
     keep = [i for i, n in enumerate(lab.names) if n != "DontCare"]
     res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep],
-                   config=with_gt2d(SeekerConfig.reference()))  # fmt: skip
+                   config=with_gt2d(SeekerConfig.reference()))
     back = kitti.read_labels(out / "000008.txt", fr.kitti_calib)
     assert back.scores is not None
     assert back.names == [res.labels[i] for i in np.nonzero(res.valid)[0]]
@@ -198,7 +198,7 @@ def test_seek_kitti_filters_and_methods(capsys, tmp_path):
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "a"), "--frames", "76")
     assert int(m["boxes"]) == 9
     _, m, _ = run_seek(capsys, str(AVOD), "--out", str(tmp_path / "b"), "--frames", "76",
-                       "--method", "cluster", "--gt2d")  # fmt: skip
+                       "--method", "cluster", "--gt2d")
     assert int(m["boxes"]) == 9
     lines = (tmp_path / "b" / "000076.txt").read_text().splitlines()
     assert len(lines) == int(m["valid"]) and all(len(ln.split()) == 16 for ln in lines)
@@ -247,7 +247,7 @@ def test_seek_nuscenes(capsys, tmp_path):
     out = tmp_path / "nus"
     _, m, _ = run_seek(capsys, "--nuscenes", str(INFO), "--out", str(out), "--gt2d")
     assert sorted(f.name for f in out.iterdir()) == [
-        "ca9a282c9e77460f8360f564131a8af5.json", "results_nusc.json", "seek_run.json"]  # fmt: skip
+        "ca9a282c9e77460f8360f564131a8af5.json", "results_nusc.json", "seek_run.json"]
     files = [out / "ca9a282c9e77460f8360f564131a8af5.json"]
     doc = json.loads(files[0].read_text())
     k = len(doc["labels"])
@@ -256,7 +256,7 @@ def test_seek_nuscenes(capsys, tmp_path):
         assert len(doc[key]) == k, key
     assert all(len(b) == 7 for b in doc["boxes"]) and all(len(b) == 4 for b in doc["boxes2d"])
     assert set(doc["cameras"]) <= {"CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
-                                   "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}  # fmt: skip
+                                   "CAM_BACK_LEFT", "CAM_BACK_RIGHT"}
     assert sum(doc["valid"]) == int(m["valid"]) > k // 2
     assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
     assert "LIDAR_TOP" in doc["box_layout"]
@@ -277,13 +277,13 @@ def test_seek_nuscenes(capsys, tmp_path):
 
 @needs_data
 def test_seek_result_kitti_lines_round_trip():
-    """SeekResult.kitti_lines writes the valid boxes; parsing them back gives
+    """seekdir.kitti_result_lines writes the valid boxes; parsing them back gives
     the same LiDAR boxes (to the 4 decimals written), names and 2D boxes."""
     fr = kitti.load_frame(AVOD, "000001")
     lab = fr.labels
     keep = [i for i, n in enumerate(lab.names) if n in fnp.seeker.KITTI_ANCHORS]
     res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep])
-    lines = res.kitti_lines(fr.kitti_calib)
+    lines = kitti_result_lines(res, fr.kitti_calib)
     assert len(lines) == int(res.valid.sum()) > 0
     back = kitti.parse_label_lines(lines, fr.kitti_calib)
     assert back.names == [res.labels[i] for i in np.nonzero(res.valid)[0]]

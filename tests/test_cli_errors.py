@@ -126,7 +126,7 @@ def _sys_is_read_only() -> bool:
 
 @needs_data
 @pytest.mark.skipif(not Path("/sys").is_dir() or not _sys_is_read_only(),
-                    reason="needs a folder even root cannot write (/sys)")  # fmt: skip
+                    reason="needs a folder even root cannot write (/sys)")
 @pytest.mark.parametrize("out", ["/sys", "/sys/fnp-out"])
 def test_seek_out_not_writable_even_for_root(kitti, capsys, out):
     # /sys itself: the result file cannot be created; /sys/fnp-out: the folder cannot
@@ -216,7 +216,7 @@ def _info_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
         "json wrong types": ("i.json", json.dumps({"metainfo": {"dataset": "nuscenes"},
                                                   "data_list": [{"lidar_points": 3}]}).encode(),
                              "entry 0 has no"),
-    }  # fmt: skip
+    }
     out = {}
     for name, (fname, data, want) in cases.items():
         p = tmp / fname
@@ -229,7 +229,7 @@ def _info_cases(tmp: Path) -> dict[str, tuple[Path, str]]:
     "case",
     ["pkl truncated", "pkl empty", "pkl garbage", "pkl a list", "pkl data_list not a list",
      "json truncated", "json binary", "json missing keys", "json wrong types"],
-)  # fmt: skip
+)
 def test_seek_corrupt_info_file(tmp_path, capsys, case):
     path, want = _info_cases(tmp_path)[case]
     msg = error_line("seek", *run(capsys, "seek", "--nuscenes", str(path), "--out", str(tmp_path / "o"))[::2])
@@ -302,7 +302,7 @@ def test_eval_prediction_folder_is_a_file(kitti, tmp_path, capsys):
 def _fnp(*argv: str) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     return subprocess.run([sys.executable, "-m", "fnp", *argv], capture_output=True, text=True,
-                          env=env, timeout=120)  # fmt: skip
+                          env=env, timeout=120)
 
 
 def test_subprocess_corrupt_info_file(tmp_path):
@@ -385,7 +385,7 @@ def test_seek_any_damaged_info_entry(tmp_path_factory):
 
 
 _TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-300", "99999999999",
-           "Car", "DontCare", "3.5"]  # fmt: skip
+           "Car", "DontCare", "3.5"]
 
 
 @needs_data
@@ -410,7 +410,7 @@ def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
 
     @settings(max_examples=30, deadline=None, suppress_health_check=list(HealthCheck))
     @given(edits=st.lists(st.tuples(st.sampled_from(cells), st.sampled_from(_TOKENS)),
-                          min_size=1, max_size=3))  # fmt: skip
+                          min_size=1, max_size=3))
     def check(edits):
         doc = [list(row) for row in rows]
         for (r, c), tok in edits:
@@ -441,7 +441,7 @@ def test_seek_resume_over_a_damaged_sample_result(tmp_path, capsys, damage):
     (doc,) = [p for p in out.glob("*.json") if p.name not in ("seek_run.json", "results_nusc.json")]
     text = doc.read_text()
     doc.write_text({"torn": text[: len(text) // 2], "old version": '{"token": "t", "valid": []}',
-                    "not an object": "[1, 2]"}[damage])  # fmt: skip
+                    "not an object": "[1, 2]"}[damage])
     msg = error_line("seek", *run(capsys, *argv)[::2])  # the sample is resumed: its file is read back
     assert str(doc) in msg and "--overwrite" in msg, msg
     rc, _, err = run(capsys, *argv, "--overwrite")

@@ -47,9 +47,9 @@ def test_round_trip_converts_json_forms_back():
     got = dataclass_from_json(Outer, json.loads(json.dumps({
         "n": 3, "rate": 2, "flag": True, "mode": "reference", "limit": None, "colours": [2, 1],
         "inner": {"size": [0.4, 0.5], "names": ["a", "b"]}, "extra": {"x": 1}, "anything": [1],
-    })))  # fmt: skip
+    })))
     assert got == Outer(3, 2.0, True, "reference", None, frozenset({Colour.RED, Colour.BLUE}),
-                        Inner((0.4, 0.5), ("a", "b")), {"x": 1.0}, [1])  # fmt: skip
+                        Inner((0.4, 0.5), ("a", "b")), {"x": 1.0}, [1])
     assert isinstance(got.rate, float) and isinstance(got.inner.size, tuple)
     assert dataclass_from_json(Outer, {"n": 0}) == Outer(0)
 

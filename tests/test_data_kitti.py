@@ -210,7 +210,7 @@ def test_camera_lidar_round_trip(calib_path: Path) -> None:
     boxes = np.c_[
         rng.uniform(2, 70, n), rng.uniform(-30, 30, n), rng.uniform(-2, 1, n),
         rng.uniform(0.5, 12, (n, 3)), rng.uniform(-np.pi, np.pi, n),
-    ]  # fmt: skip
+    ]
     cam = kitti.boxes_to_kitti_camera(boxes, kc)
     assert cam.shape == (n, 7) and (np.abs(cam[:, 6]) <= np.pi).all()
     np.testing.assert_allclose(cam[:, :3], boxes[:, [5, 4, 3]])  # h, w, l

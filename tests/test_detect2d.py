@@ -51,7 +51,7 @@ WORDS = ["cyclist", "person riding a bike", *(p for ps in NUSCENES_PROMPTS.value
 
 def test_import_fnp_imports_neither_torch_nor_transformers() -> None:
     code = "import sys, fnp, fnp.detections, fnp.detect2d, fnp.commands.detect; " \
-           "print(sorted(m for m in ('torch', 'transformers') if m in sys.modules))"  # fmt: skip
+           "print(sorted(m for m in ('torch', 'transformers') if m in sys.modules))"
     env = {**os.environ, "PYTHONPATH": str(ROOT / "python")}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "[]"
@@ -62,7 +62,7 @@ def test_vocabulary_defaults_overrides_and_json(tmp_path: Path) -> None:
     assert v.prompts == {
         "Car": ("car",), "traffic_cone": ("traffic cone",), "Road_Sign": ("road sign",),
         "Person_sitting": ("person sitting",),
-    }  # fmt: skip
+    }
     texts, owner = Vocabulary.for_classes(
         ["Cyclist", "car"], {"Cyclist": ["cyclist", "person riding a bike"]}
     ).flat()
@@ -100,7 +100,7 @@ def test_select_thresholds_clip_nms_order() -> None:
         [120, 10, 130, 20],    # car 0.95: entirely right of the 100 px image -> dropped
         [60, 60, 70, 70],      # cone 0.25: below the cone threshold 0.3
         [60, 60, 70, 70],      # car 0.25: above the car threshold 0.2
-    ], dtype=np.float64)  # fmt: skip
+    ], dtype=np.float64)
     best = np.array([[0.9, 0.1], [0.8, 0.2], [0.1, 0.7], [0.6, 0.0], [0.95, 0.0], [0.0, 0.25], [0.25, 0.0]])
     cfg = DetectConfig(threshold=0.2, class_thresholds={"cone": 0.3}, nms_iou=0.5)
     st = DetectStats()
@@ -260,7 +260,7 @@ def test_grounding_dino_mask_and_batch_independence(
     det = Detector2D(models["grounding-dino"], VOCAB, DetectConfig(threshold=0.0, nms_iou=None))
     token = nusc_catalog.frames()[0]
     refs = [*kitti_refs(kitti_catalog, ["000000"]), nusc_catalog.refs[(token, "CAM_FRONT")],
-            *kitti_refs(kitti_catalog, ["000008"])]  # fmt: skip
+            *kitti_refs(kitti_catalog, ["000008"])]
     # the processor's batch: everything padded to the largest resized image
     batched = det.processor.image_processor(images=[load_rgb(r.path) for r in refs], return_tensors="np")
     for pm, r in zip(batched["pixel_mask"], refs, strict=True):
@@ -391,7 +391,7 @@ def test_cli_kitti_resume_never_twice(
 ) -> None:
     out = tmp_path / "dets.jsonl"
     base = ["detect", KITTI, "--model", models["owlv2"], "--classes", "Car", "Pedestrian", "--out", out,
-            "--frames", "000000", "000001", "000008", "--threshold", "0.05", "--threads", "1"]  # fmt: skip
+            "--frames", "000000", "000001", "000008", "--threshold", "0.05", "--threads", "1"]
     assert cli(*base) == 0
     full = out.read_bytes()
     s = fd.read_jsonl(out, fd.ImageCatalog.kitti(KITTI))
@@ -428,7 +428,7 @@ def test_cli_nuscenes_six_cameras_one_forward(
     monkeypatch.setattr(Detector2D, "forward", counting)
     out, coco = tmp_path / "n.jsonl", tmp_path / "n.coco.json"
     code = cli("detect", "--nuscenes", NUSC_INFO, "--model", models["grounding-dino"], "--out", out,
-               "--coco", coco, "--threshold", "0", "--class-threshold", "car=0.5")  # fmt: skip
+               "--coco", coco, "--threshold", "0", "--class-threshold", "car=0.5")
     assert code == 0, capsys.readouterr().err
     assert calls == [6]  # the six 1600x900 cameras of the sample in one forward
     cat = fd.ImageCatalog.nuscenes(NUSC_INFO)
@@ -488,7 +488,7 @@ def test_two_gloo_ranks_write_the_single_process_file(models: dict[str, Path], t
     byte the single-process file (5 frames, 2 per batch: ranks get 2 and 1 batches)."""
     args = [sys.executable, "-m", "fnp", "detect", str(KITTI), "--model", str(models["owlvit"]),
             "--frames", "000000", "000001", "000002", "000003", "000004", "--batch", "2",
-            "--threshold", "0.05", "--threads", "1", "--device", "cpu"]  # fmt: skip
+            "--threshold", "0.05", "--threads", "1", "--device", "cpu"]
     env = {**os.environ, "PYTHONPATH": str(ROOT / "python"), "OMP_NUM_THREADS": "1"}
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(k, None)
@@ -511,7 +511,7 @@ def test_two_gloo_ranks_write_the_single_process_file(models: dict[str, Path], t
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
-        )  # fmt: skip
+        )
         for r in range(2)
     ]
     outs = [p.communicate(timeout=300) for p in procs]

@@ -83,7 +83,7 @@ def test_jsonl_line_format(tmp_path: Path) -> None:
     assert rec == {
         "frame": "000008", "camera": "image_2", "width": 1242, "height": 375,
         "boxes": [[1.5, 2.0, 30.0, 40.25]], "scores": [0.9], "labels": ["Car"],
-    }  # fmt: skip
+    }
     assert p.read_text().count("\n") == 1
 
 
@@ -122,7 +122,7 @@ def test_jsonl_append_and_for_frame(tmp_path: Path) -> None:
         ("[1, 2]", "JSON object"),
         ('{"frame": "1", "camera"', "not valid JSON"),
     ],
-)  # fmt: skip
+)
 def test_jsonl_errors_name_file_line_field(tmp_path: Path, line: str, field: str) -> None:
     p = tmp_path / "bad.jsonl"
     good = '{"frame": "0", "camera": "image_2", "boxes": [], "scores": [], "labels": []}'
@@ -160,7 +160,7 @@ def test_clipping_and_dropping_are_counted(tmp_path: Path) -> None:
         "frame": "1", "camera": "image_2", "width": 100, "height": 50,
         "boxes": [[-5, 10, 20, 30], [90, 40, 120, 60], [10, 10, 20, 20], [150, 0, 160, 10], [5, 5, 5, 9]],
         "scores": [0.9, 0.8, 0.7, 0.6, 0.5], "labels": ["a", "b", "c", "d", "e"],
-    }  # fmt: skip
+    }
     p.write_text(json.dumps(rec) + "\n")
     s = fd.read_jsonl(p)
     d = s.get("1", "image_2")
@@ -331,13 +331,13 @@ def test_from_transformers_query_index_and_text_labels() -> None:
     d2 = fd.from_transformers(
         {"boxes": out["boxes"], "scores": out["scores"], "text_labels": ["traffic cone", "car"]},
         "t", "CAM_FRONT", text_to_class={"traffic cone": "traffic_cone", "car": "car"},
-    )  # fmt: skip
+    )
     assert d2.labels == ["traffic_cone", "car"]
     with pytest.raises(ValueError, match="maps to no class"):
         fd.from_transformers(
             {"boxes": out["boxes"], "scores": out["scores"], "text_labels": ["cone", "car"]},
             "t", "CAM_FRONT", text_to_class={"car": "car"},
-        )  # fmt: skip
+        )
     with pytest.raises(ValueError, match="out of range"):
         fd.from_transformers(out, "t", "CAM_FRONT", classes=["car"])
 
@@ -450,7 +450,7 @@ def test_seek_takes_a_rig_of_named_cameras() -> None:
 
 @settings(max_examples=30, deadline=None)
 @given(st.lists(st.tuples(st.integers(0, 4), st.sampled_from([None, (100, 50), (640, 480)]),
-                          st.integers(0, 10**6)), min_size=1, max_size=8))  # fmt: skip
+                          st.integers(0, 10**6)), min_size=1, max_size=8))
 def test_read_jsonl_batch_checks_equal_per_record_ones(tmp_path_factory, recs) -> None:
     """`read_jsonl` checks and clips all records in one pass; it must give what checking
     and clipping each record on its own gives (boxes, kept rows, counts)."""
@@ -462,7 +462,7 @@ def test_read_jsonl_batch_checks_equal_per_record_ones(tmp_path_factory, recs) -
         xy = rng.uniform(-60, 700, (k, 2))
         wh = rng.uniform(0, 80, (k, 2)) * (rng.uniform(size=(k, 1)) > 0.1)
         rec = {"frame": f"{i:06d}", "camera": "image_2", "boxes": np.hstack([xy, xy + wh]).tolist(),
-               "scores": rng.uniform(0, 1, k).tolist(), "labels": ["Car"] * k}  # fmt: skip
+               "scores": rng.uniform(0, 1, k).tolist(), "labels": ["Car"] * k}
         if size is not None:
             rec["width"], rec["height"] = size
         lines.append(json.dumps(rec))

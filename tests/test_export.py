@@ -287,7 +287,7 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
             want.append(ci)
     assert len(want) > 20
     p = PseudoLabels(d["token"], names, np.array(boxes), np.array([w["bbox"] for w in want]),
-                     np.full(len(want), 0.5), cams)  # fmt: skip
+                     np.full(len(want), 0.5), cams)
     st = op.ExportStats()
     _, cam = mm.nuscenes_instances(d, p, novel, cats, id_to_name, None, st)
     assert st.cam_instances_added == len(want)
@@ -308,7 +308,7 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
     # without cameras (a per-sample file of an older fnp): no rows, and the summary says so
     st = op.ExportStats()
     mm.nuscenes_instances(d, PseudoLabels(p.frame, p.names, p.boxes, p.boxes2d, p.scores), novel, cats,
-                          id_to_name, None, st)  # fmt: skip
+                          id_to_name, None, st)
     assert st.cam_instances_added == 0 and any("without their cameras" in n for n in st.notes)
 
 

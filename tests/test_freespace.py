@@ -1,10 +1,13 @@
-"""fnp.freespace: the free-space count against a brute-force ray march, and the
+"""benches/reference/freespace.py (the Python prototype of rust/seek/freespace.rs): the
+free-space count against a brute-force ray march, and the
 re-check on generated frames (a car box pulled short of its car is pushed back;
 boxes without a core are never touched)."""
 
 from __future__ import annotations
 
 import dataclasses
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,8 +16,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import fnp
-from fnp.freespace import FreeSpaceConfig, free_space_counts, refit
 from fnp.seeker import SeekerConfig, with_gt2d
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
+from reference.freespace import FreeSpaceConfig, free_space_counts, refit  # noqa: E402
 
 
 def core(b: np.ndarray, margin: float, fraction: float) -> np.ndarray:

@@ -24,7 +24,7 @@ HOST = fio._host()
 def _dead_pid() -> int:
     """The pid of a process that has exited and been reaped."""
     child = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                           capture_output=True, text=True, check=True)  # fmt: skip
+                           capture_output=True, text=True, check=True)
     return int(child.stdout)
 
 
@@ -176,7 +176,7 @@ def test_directory_target_is_a_clear_error(tmp_path):
 def test_missing_folder_and_path_through_a_file_name_the_target(tmp_path):
     (tmp_path / "f").write_text("a file")
     for target, cls in ((tmp_path / "no" / "x.txt", FileNotFoundError),
-                        (tmp_path / "f" / "x.txt", NotADirectoryError)):  # fmt: skip
+                        (tmp_path / "f" / "x.txt", NotADirectoryError)):
         with pytest.raises(cls) as e:
             atomic_write_text(target, "x")
         assert e.value.filename == str(target), e.value
@@ -289,7 +289,7 @@ def test_sigkill_during_writes_leaves_no_growing_temporaries(tmp_path):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
     for _ in range(5):
         child = subprocess.Popen([sys.executable, "-c", _WRITER, str(p)],
-                                 stdout=subprocess.PIPE, env=env)  # fmt: skip
+                                 stdout=subprocess.PIPE, env=env)
         assert child.stdout is not None and child.stdout.readline() == b"writing\n"
         child.send_signal(signal.SIGKILL)
         child.wait()

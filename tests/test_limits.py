@@ -288,7 +288,7 @@ def test_a_panic_prints_nothing_and_names_its_place():
     assert len(lines) == 2 and "boom" in lines[0] and "job" in lines[1], r.stdout
     assert all(re.search(r"\(at rust/py\.rs:\d+\)", ln) for ln in lines), r.stdout
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env={**env, "FNP_DEBUG_PANICS": "1"}, check=True)  # fmt: skip
+                       env={**env, "FNP_DEBUG_PANICS": "1"}, check=True)
     assert "panicked at" in r.stderr
 
 

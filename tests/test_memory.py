@@ -438,7 +438,7 @@ def test_nonfinite_channel_of_a_point_inside_a_box_is_rejected() -> None:
 def test_admit_rejects_wrong_kinds(kw: dict[str, object], msg: str) -> None:
     pts, boxes = _frame(2)
     args: dict[str, object] = {"points": pts, "boxes": boxes, "labels": [0, 0],
-                               "scores": [0.5, 0.6], "source": Source.SEEKER}  # fmt: skip
+                               "scores": [0.5, 0.6], "source": Source.SEEKER}
     args.update(kw)
     with pytest.raises(ValueError, match=msg):
         MemoryBank().admit(frame_id="f", **args)  # type: ignore[arg-type]
@@ -605,7 +605,7 @@ def test_kill_9_during_save_leaves_no_growing_temporaries(tmp_path: Path) -> Non
     rng = np.random.default_rng(0)
     for _ in range(6):
         child = subprocess.Popen([sys.executable, "-c", _SAVER, str(path)],
-                                 stdout=subprocess.PIPE, env=env)  # fmt: skip
+                                 stdout=subprocess.PIPE, env=env)
         assert child.stdout is not None and child.stdout.readline() == b"ready\n"
         time.sleep(float(rng.uniform(0.05, 0.3)))
         child.send_signal(signal.SIGKILL)

@@ -220,7 +220,7 @@ def test_nuscenes_frame_contents(nusc_frame: nuscenes.NuScenesFrame) -> None:
     assert f.boxes.shape == (69, 7) and (~f.valid).sum() == 1
     counts = np.bincount(f.labels[f.valid], minlength=10)
     expect = {"pedestrian": 30, "barrier": 22, "car": 8, "traffic_cone": 3, "truck": 2,
-              "bicycle": 1, "bus": 1, "construction_vehicle": 1}  # fmt: skip
+              "bicycle": 1, "bus": 1, "construction_vehicle": 1}
     assert {nuscenes.CLASSES[i]: int(n) for i, n in enumerate(counts) if n} == expect
     per_cam = np.bincount(f.cam_boxes.camera, minlength=6)
     np.testing.assert_array_equal(per_cam, [47, 18, 2, 10, 2, 5])
@@ -273,10 +273,10 @@ def _gt2d_columns(config: Any) -> np.ndarray:
 
     sq = _seek_quality()
     scored = [sq.score_case(fnp.seek(**c["kw"], config=with_gt2d(config)), c["gt"])
-              for c in sq.nuscenes_cases(DATA)]  # fmt: skip
+              for c in sq.nuscenes_cases(DATA)]
     m = {k: np.concatenate([x[k] for x in scored]) for k in scored[0]}
     return np.array([m["valid"].mean(), (m["bev"] >= 0.25).mean(), (m["bev"] >= 0.5).mean(),
-                     (m["iou3"] >= 0.25).mean(), (m["iou3"] >= 0.5).mean()])  # fmt: skip
+                     (m["iou3"] >= 0.25).mean(), (m["iou3"] >= 0.5).mean()])
 
 
 def test_nuscenes_default_seeker_beats_the_reference_on_every_column() -> None:

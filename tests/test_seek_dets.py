@@ -113,7 +113,7 @@ def test_kitti_coco_detections_equal_jsonl(capsys, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("pipeline", [("--inflight", "1", "--prefetch", "0"),
                                       ("--inflight", "3", "--prefetch", "1"),
-                                      ("--prefetch", "4")])  # fmt: skip
+                                      ("--prefetch", "4")])
 def test_kitti_pipeline_settings_give_the_same_files(capsys, tmp_path: Path, pipeline) -> None:
     """Searches in flight and read-ahead change when work happens, never the result:
     every result file and side record is byte-identical to the default run's."""
@@ -145,7 +145,7 @@ def test_kitti_ctrl_c_stops_after_a_frame_and_resumes(capsys, tmp_path: Path) ->
     by = {d.frame: d for d in items}
     write_jsonl(tmp_path / "d.jsonl", [ImageDetections(fid, "image_2", by[src[k % 4]].boxes,
                 by[src[k % 4]].scores, by[src[k % 4]].labels, by[src[k % 4]].width, by[src[k % 4]].height)
-                for k, fid in enumerate(frames)])  # fmt: skip
+                for k, fid in enumerate(frames)])
     out = tmp_path / "out"
     argv = ["seek", str(tmp_path / "kitti"), "--dets", str(tmp_path / "d.jsonl"), "--out", str(out)]
     timer = threading.Timer(0.15, _thread.interrupt_main)
@@ -375,7 +375,7 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
     # an interrupted run resumes: the sample is kept, results_nusc.json is rebuilt from the files
     (out / "results_nusc.json").unlink()
     m_again = seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(out), "--anchors",
-                   str(anchors), "--sweeps", "9")  # fmt: skip
+                   str(anchors), "--sweeps", "9")
     assert (int(m_again["frames"]), int(m_again["resumed"])) == (0, 1)
     again = json.loads((out / "results_nusc.json").read_text())["results"][doc["token"]]
     assert again == res
@@ -416,7 +416,7 @@ def test_nuscenes_pipeline_settings_give_the_same_results(capsys, tmp_path: Path
     dets = nusc_dets(tmp_path / "d.jsonl")
     seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "a"))
     seek(capsys, "--nuscenes", str(INFO), "--dets", str(dets), "--out", str(tmp_path / "b"),
-         "--inflight", "1", "--prefetch", "0")  # fmt: skip
+         "--inflight", "1", "--prefetch", "0")
     for name in sorted(p.name for p in (tmp_path / "a").glob("*.json")):
         if name != "seek_run.json":
             assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

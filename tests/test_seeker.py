@@ -345,7 +345,7 @@ def test_cross_camera_nms(cam, two_objects):
     res = fnp.seek(
         points, b, [cam, cam], labels=["Car", "Pedestrian", "Van", "Cyclist"], cameras=cams,
         config=cfg,
-    )  # fmt: skip
+    )
     assert res.valid.all()
     # boxes from the same camera are never suppressed by it
     res = fnp.seek(points, b, cam, labels=labels, config=cfg)
@@ -376,14 +376,14 @@ def test_seek_frames_equals_seek(cam, two_objects):
             "calib": cam,
             "labels": ["Pedestrian", "Car"],
             "scores": [0.9, 0.3],
-        },  # fmt: skip
+        },
         {
             "points": make_scene(truth[:1], seed=3),
             "boxes2d": rects[:1],
             "calib": [cam, cam],
             "labels": ["Car"],
             "cameras": [1],
-        },  # fmt: skip
+        },
         {"points": points, "boxes2d": np.zeros((0, 4)), "calib": cam, "labels": []},
     ]
     cfg = SeekerConfig.reference()

@@ -118,7 +118,7 @@ def test_merge_any_sizes(seeker, det, gt, prev) -> None:  # type: ignore[no-unty
     sb, db, gb = boxes(seeker, 10), boxes(det, 12), boxes(gt, 50)
     kw = {"previous_boxes": db, "previous_labels": [1] * len(det)} if prev else {}
     m = merge_pseudo_labels(sb, [0.5] * len(seeker), [1] * len(seeker),
-                            db, [0.4] * len(det), [1] * len(det), gb, **kw)  # fmt: skip
+                            db, [0.4] * len(det), [1] * len(det), gb, **kw)
     assert (m.boxes[:, 3:6] > 0).all()
     assert m.dropped["empty_seeker"] == sum(min(s) <= 0 for s in seeker)
     assert m.dropped["empty_detector"] == sum(min(s) <= 0 for s in det)
@@ -131,7 +131,7 @@ def test_merge_any_sizes(seeker, det, gt, prev) -> None:  # type: ignore[no-unty
     [
         ({"detector_boxes": [[10, 0, 0, 2, 1, np.nan, 0]]}, r"detector_boxes: row 0 is not finite"),
         ({"seeker_boxes": [[np.inf, 0, 0, 2, 1, 1, 0]], "seeker_scores": [0.5],
-          "seeker_labels": [1]}, r"seeker_boxes: row 0 is not finite"),  # fmt: skip
+          "seeker_labels": [1]}, r"seeker_boxes: row 0 is not finite"),
         ({"detector_scores": [np.nan]}, r"detector_scores: row 0 is not finite"),
         ({"detector_labels": [1.7]}, "detector_labels: expected integer"),
         ({"detector_boxes": np.ones((1, 8))}, r"detector_boxes: expected shape \(M, 7\)"),
@@ -142,7 +142,7 @@ def test_merge_rejects_bad_input_by_name(kw: dict[str, object], msg: str) -> Non
     args: dict[str, object] = {
         "seeker_boxes": np.zeros((0, 7)), "seeker_scores": [], "seeker_labels": [],
         "detector_boxes": [_b(10, 0)], "detector_scores": [0.5], "detector_labels": [1],
-    }  # fmt: skip
+    }
     args.update(kw)
     with pytest.raises(ValueError, match=msg):
         merge_pseudo_labels(**args)  # type: ignore[arg-type]

@@ -410,7 +410,7 @@ def test_presets() -> None:
 # ---------------------------------------------------------------------------
 
 _PASTE_FLOATS = ["sigma_xyz", "sigma_theta", "min_range", "collision_iou", "ground_margin",
-                 "ground_percentile"]  # fmt: skip
+                 "ground_percentile"]
 
 
 @pytest.mark.parametrize("name", _PASTE_FLOATS)

@@ -13,7 +13,9 @@ Import it with ``benches/`` on ``sys.path`` (``import reference as pr``); the be
 scripts have it there already, the tests put it there.
 
 Modules: `reference.workloads` (frames and kernel inputs), `reference.kernels` (numpy
-kernels), `reference.seeker` (`SeekParams`, `seek_frame_numpy`).
+kernels), `reference.seeker` (`SeekParams`, `seek_frame_numpy`), `reference.freespace`
+(the Python prototype of the seeker's free-space re-ranking, rust/seek/freespace.rs, used by
+the seek benches' "fixed + refit (Python)" method).
 """
 
 from .kernels import (

@@ -232,7 +232,7 @@ def fit_box(
     return np.array(
         [cx, cy, (z0 + z1) / 2, max(dx, min_extent), max(dy, min_extent),
          max(z1 - z0, min_extent), theta]
-    )  # fmt: skip
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -319,7 +319,7 @@ def cluster_seek(
             ground = ground_plane_ransac(
                 pts, cfg.ground_threshold, cfg.ransac_iterations, cfg.ransac_max_tilt_deg,
                 cfg.ransac_sample, np.random.default_rng(cfg.seed),
-            )  # fmt: skip
+            )
         else:
             ground = np.zeros(len(pts), np.bool_)
         in_range = np.linalg.norm(pts[:, :3].astype(np.float64), axis=1) < cfg.max_range

@@ -50,7 +50,7 @@ NUSC_CLASSES: tuple[str, ...] = (
 NUSC_MMDET3D_CLASSES: tuple[str, ...] = (
     "car", "truck", "trailer", "bus", "construction_vehicle",
     "bicycle", "motorcycle", "pedestrian", "traffic_cone", "barrier",
-)  # fmt: skip
+)
 
 #: nuScenes category name -> detection class (devkit ``category_to_detection_name``);
 #: categories not listed are not detection classes.
@@ -104,7 +104,7 @@ NUSC_CLASS_ATTRIBUTES: dict[str, tuple[str, ...]] = {
 #: KITTI ``label_2`` object types.
 KITTI_TYPES: tuple[str, ...] = (
     "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare",
-)  # fmt: skip
+)
 
 #: Classes OpenPCDet's KITTI evaluation has IoU thresholds for.
 KITTI_EVAL_CLASSES: tuple[str, ...] = ("Car", "Pedestrian", "Cyclist", "Van", "Person_sitting", "Truck")

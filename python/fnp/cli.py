@@ -38,7 +38,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "relabel": ("fnp.commands.relabel",
                 "one self-training round through files (EMA threshold, merge, memory bank) for an "
                 "external detector's predictions"),
-}  # fmt: skip
+}
 
 
 def _load(name: str) -> ModuleType:

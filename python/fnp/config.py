@@ -111,7 +111,7 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
         if args:
             if len(value) != len(args):
                 raise ValueError(f"{where}: expected {len(args)} values ({_hint_name(hint)}), "
-                                 f"got {len(value)}: {value!r}")  # fmt: skip
+                                 f"got {len(value)}: {value!r}")
             pairs = enumerate(zip(args, value, strict=True))
             return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in pairs)
         return tuple(value)
@@ -143,13 +143,13 @@ def _hints(cls: type) -> dict[str, Any]:
 def _from_json(cls: type[T], d: Any, where: str) -> T:
     if not isinstance(d, Mapping):
         raise ValueError(f"{where}: expected a JSON object with the keys of {cls.__name__}, "
-                         f"got {type(d).__name__}")  # fmt: skip
+                         f"got {type(d).__name__}")
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
     unknown = [k for k in d if k not in fields]
     if unknown:
         s = "s" if len(unknown) > 1 else ""
         raise ValueError(f"{where}: unknown key{s} {', '.join(repr(k) for k in unknown)} "
-                         f"(known: {', '.join(fields)})")  # fmt: skip
+                         f"(known: {', '.join(fields)})")
     missing = [
         name
         for name, f in fields.items()

@@ -18,7 +18,8 @@ From model outputs back to the original image (the part that is easy to get wron
 * OWLv2 pads the image to a square of side ``S = max(W, H)`` at the bottom / right
   (with a constant colour), then resizes: normalised boxes are fractions of that square, ``(x * S, y * S)``,
   and are clipped to ``W x H`` (transformers' own post-processing does not undo
-  the padding; FORMATS.md section 7).
+  the padding: ``Owlv2ImageProcessor.pad`` and ``post_process_object_detection`` in
+  huggingface/transformers ``src/transformers/models/owlv2/image_processing_owlv2.py``).
 * Grounding DINO resizes keeping the aspect ratio and pads a batch to its largest
   image; boxes are fractions of the *unpadded* image, ``(x * W, y * H)``. fnp runs
   each distinct input size as its own forward (images of one size, e.g. the six
@@ -776,11 +777,11 @@ def save_random_detector(
         text = dict(
             vocab_size=v, hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
             max_position_embeddings=16, bos_token_id=v - 2, eos_token_id=v - 1, pad_token_id=v - 1,
-        )  # fmt: skip
+        )
         vision = dict(
             hidden_size=32, intermediate_size=64, num_hidden_layers=2, num_attention_heads=2,
             image_size=image_size, patch_size=16,
-        )  # fmt: skip
+        )
         size = {"height": image_size, "width": image_size}
         if family == "owlvit":
             cfg = tf.OwlViTConfig(text_config=text, vision_config=vision, projection_dim=32)
@@ -797,16 +798,16 @@ def save_random_detector(
         backbone = tf.SwinConfig(
             embed_dim=8, depths=[1, 1, 1, 1], num_heads=[1, 1, 1, 1], window_size=4, image_size=image_size,
             out_indices=[2, 3, 4],
-        )  # fmt: skip
+        )
         text_cfg = tf.BertConfig(
             vocab_size=len(tok), hidden_size=32, num_hidden_layers=1, num_attention_heads=2,
             intermediate_size=64, max_position_embeddings=256,
-        )  # fmt: skip
+        )
         cfg = tf.GroundingDinoConfig(
             backbone_config=backbone, text_config=text_cfg, d_model=32, encoder_layers=1, decoder_layers=2,
             encoder_ffn_dim=32, decoder_ffn_dim=32, encoder_attention_heads=2, decoder_attention_heads=2,
             num_queries=30, max_text_len=256, encoder_n_points=2, decoder_n_points=2,
-        )  # fmt: skip
+        )
         model = tf.GroundingDinoForObjectDetection(cfg)
         ip = tf.GroundingDinoImageProcessor(
             size={"shortest_edge": image_size, "longest_edge": 2 * image_size}

@@ -68,7 +68,7 @@ Key = tuple[str, str]
 #: reading a detection file does not import the nuScenes loader).
 _NUSCENES_CAMERAS = (
     "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT",
-)  # fmt: skip
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -508,7 +508,7 @@ def _parse_record(rec: Any, where: str, check: bool = True) -> ImageDetections:
         str(rec["frame"]), str(rec["camera"]),
         np.array(boxes, dtype=np.float64).reshape(-1, 4), np.array(scores, dtype=np.float64),
         labels, size["width"], size["height"],
-    )  # fmt: skip
+    )
     if check:
         _check_item(d, where)
     return d
@@ -780,7 +780,7 @@ def read_coco(
         d = ImageDetections(
             key[0], key[1], np.array([b for b, _, _ in r], dtype=np.float64).reshape(-1, 4),
             np.array([s for _, s, _ in r], dtype=np.float64), [c for _, _, c in r], w, h,
-        )  # fmt: skip
+        )
         out._count(clip_boxes(d))
         out.add(d, f"{isrc}: image {key[0]}/{key[1]}")
     if catalog is not None:
@@ -817,7 +817,7 @@ def write_coco(
             "id": i,
             "file_name": ref.file_name if ref is not None else f"{d.camera}/{d.frame}.png",
             "width": d.width, "height": d.height, "frame": d.frame, "camera": d.camera,
-        })  # fmt: skip
+        })
         for b, s, lab in zip(d.boxes.tolist(), d.scores.tolist(), d.labels, strict=True):
             if lab not in cat_id:
                 raise ValueError(
@@ -826,7 +826,7 @@ def write_coco(
             res.append({
                 "image_id": i, "category_id": cat_id[lab],
                 "bbox": [b[0], b[1], b[2] - b[0], b[3] - b[1]], "score": s,
-            })  # fmt: skip
+            })
     index = {"images": images, "categories": [{"id": cat_id[n], "name": n} for n in names]}
     atomic_write_text(results_path, json.dumps(res, allow_nan=False))
     if index_path is not None:

@@ -51,8 +51,13 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.data import seekdir
+import fnp
+from fnp.data import kitti, nuscenes, seekdir
+from fnp.data.infos import read_nuscenes_infos
+from fnp.data.nuscenes import load_sample
 from fnp.io import atomic_writer, load_npz
+from fnp.seeker import SeekerConfig
+from fnp.sim import make_frame
 
 __all__ = [
     "Frame",
@@ -182,8 +187,6 @@ class KittiSource:
                  frames: Sequence[str] | None = None, novel: Sequence[str] = (),
                  pseudo: PseudoMode = "none", pseudo_dir: str | os.PathLike[str] | None = None,
                  seeker_config: Any = None, require_labels: bool = True, fov_only: bool = True) -> None:
-        from fnp.data import kitti
-
         self.root = Path(root)
         if not self.root.is_dir():
             raise FileNotFoundError(f"KITTI folder not found: {self.root}")
@@ -226,8 +229,6 @@ class KittiSource:
         return self.ids[_check_index(i, len(self.ids), str(self.root))]
 
     def _load(self, i: int) -> Any:
-        from fnp.data import kitti
-
         return kitti.load_frame(self.root, self.frame_id(i))
 
     def _pseudo_from_file(self, fid: str, kc: Any) -> tuple[NDArray[np.float64], tuple[str, ...],
@@ -244,9 +245,6 @@ class KittiSource:
 
     def _pseudo_from_seeker(self, fr: Any) -> tuple[NDArray[np.float64], tuple[str, ...],
                                                     NDArray[np.float64]]:
-        import fnp
-        from fnp.seeker import SeekerConfig
-
         cfg = self.seeker_config if self.seeker_config is not None else SeekerConfig.fixed()
         lab = fr.labels
         keep = [j for j, n in enumerate(lab.names) if n in self.novel and n in cfg.anchors]
@@ -260,8 +258,6 @@ class KittiSource:
                 r.scores2d[v].astype(np.float64))
 
     def _labels_of(self, i: int, fr: Any | None) -> FrameLabels:
-        from fnp.data import kitti
-
         fid = self.frame_id(i)
         calib_path = self.split_dir / "calib" / f"{fid}.txt"
         kc = fr.kitti_calib if fr is not None else kitti.read_calib(calib_path)
@@ -291,9 +287,6 @@ class KittiSource:
         return self._labels[i]
 
     def frame(self, i: int) -> Frame:
-        import fnp
-        from fnp.data import kitti
-
         i = _check_index(i, len(self.ids), str(self.root))
         fr = self._load(i)
         lab = self._labels.get(i)
@@ -332,8 +325,6 @@ class NuScenesSource:
                  pseudo: PseudoMode = "none", pseudo_dir: str | os.PathLike[str] | None = None,
                  seeker_config: Any = None, sweeps: int = 0,
                  data_root: str | os.PathLike[str] | None = None) -> None:
-        from fnp.data.infos import read_nuscenes_infos
-
         self.info_path = Path(info_path)
         self._samples = read_nuscenes_infos(self.info_path, data_root)
         if not self._samples:
@@ -359,8 +350,6 @@ class NuScenesSource:
         return s.token or f"{s.index:06d}"
 
     def _load(self, i: int, sweeps: int) -> Any:
-        from fnp.data.nuscenes import load_sample
-
         return load_sample(self._samples[i], sweeps=sweeps)[0]
 
     def _pseudo_from_file(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...], NDArray[np.float64]]:
@@ -376,10 +365,6 @@ class NuScenesSource:
 
     def _pseudo_from_seeker(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...],
                                                     NDArray[np.float64]]:
-        import fnp
-        from fnp.data import nuscenes
-        from fnp.seeker import SeekerConfig
-
         cfg = self.seeker_config if self.seeker_config is not None else SeekerConfig.fixed()
         fr = self._load(i, 0)
         cb = fr.cam_boxes
@@ -395,8 +380,6 @@ class NuScenesSource:
                 r.scores2d[v].astype(np.float64))
 
     def labels(self, i: int) -> FrameLabels:
-        from fnp.data import nuscenes
-
         i = _check_index(i, len(self._samples), str(self.info_path))
         if i in self._labels:
             return self._labels[i]
@@ -471,10 +454,6 @@ class SimSource:
         return Frame(self.labels(i), f.points, f.meta)
 
     def _make(self, seed: int) -> Frame:
-        import fnp
-        from fnp.seeker import SeekerConfig
-        from fnp.sim import make_frame
-
         fr = make_frame(seed, self.profile)  # type: ignore[arg-type]  # checked by make_frame
         det = fr.detections
         novel = set(self.novel)
@@ -504,7 +483,7 @@ class SimSource:
         path = self._cache_path(seed)
         if path is not None and path.exists():
             names = ("points", "gt_boxes", "gt_names", "num_points", "pseudo_boxes", "pseudo_names",
-                     "pseudo_scores")  # fmt: skip
+                     "pseudo_scores")
             z = load_npz(path, names, "not a valid frame cache file (delete it to rebuild)")
             lab = FrameLabels(str(seed), z["gt_boxes"], tuple(str(n) for n in z["gt_names"]),
                               z["num_points"].astype(np.int64), z["pseudo_boxes"],

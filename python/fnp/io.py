@@ -349,7 +349,7 @@ def _create_temporary(target: str, mode: int) -> tuple[str, int]:
         except OSError as e:
             # name the target and its folder, not the temporary the user never asked for
             raise OSError(e.errno, f"{e.strerror} (cannot create a temporary file in "
-                                   f"{os.path.dirname(target) or '.'})", target) from e  # fmt: skip
+                                   f"{os.path.dirname(target) or '.'})", target) from e
     raise FileExistsError(errno.EEXIST, "no free temporary name", target)
 
 

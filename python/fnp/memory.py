@@ -650,13 +650,13 @@ class MemoryBank:
             if stray.any():
                 row = int(np.flatnonzero(stray)[0])
                 raise ValueError(f"labels: row {row} is class {int(labels[row])}, which the "
-                                 f"config does not keep ({sorted(config.classes)})")  # fmt: skip
+                                 f"config does not keep ({sorted(config.classes)})")
         if config.sources is not None:
             stray = ~np.isin(sources, [int(v) for v in config.sources])
             if stray.any():
                 row = int(np.flatnonzero(stray)[0])
                 raise ValueError(f"sources: row {row} is {Source(int(sources[row])).name}, which "
-                                 f"the config does not admit")  # fmt: skip
+                                 f"the config does not admit")
         bank = cls(config)
         for i in range(k):
             obj = BankObject(

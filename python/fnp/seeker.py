@@ -280,23 +280,6 @@ class SeekResult:
     def __len__(self) -> int:
         return len(self.valid)
 
-    def kitti_lines(self, kitti_calib: Any, precision: int = 4) -> list[str]:
-        """KITTI result lines (16 columns: class, 2D box, 3D box in the rectified
-        camera frame, score) of the valid boxes; ``kitti_calib`` is a
-        `fnp.data.kitti.KittiCalib` or a calib file path. The score is the 2D
-        score, as the authors output it."""
-        from fnp.data.kitti import format_label_lines
-
-        keep = np.nonzero(self.valid)[0]
-        return format_label_lines(
-            [self.labels[i] for i in keep],
-            self.boxes2d[keep],
-            self.boxes[keep],
-            self.scores2d[keep],
-            kitti_calib,
-            precision,
-        )
-
     def to_dict(self) -> dict[str, NDArray[Any]]:
         """All fields as numpy arrays (labels and reasons as unicode arrays)."""
         out: dict[str, NDArray[Any]] = {}
@@ -497,9 +480,9 @@ class SeekJob:
         k = len(b2)
         names = _labels(labels, k, cfg)
         self.cfg, self.points, self.rig, self.b2, self.s2d, self.cams, self.names = (
-            cfg, points, rig, b2, s2d, cams, names)  # fmt: skip
+            cfg, points, rig, b2, s2d, cams, names)
         self.reason = prefilter_2d(b2, s2d, cams, [cfg.classes.index(n) for n in names], cfg.min_score,
-                                   cfg.nms_2d)  # fmt: skip
+                                   cfg.nms_2d)
         self.run = np.nonzero(self.reason == 0)[0]
         self._job: Any = None
         self._started = False
@@ -631,7 +614,7 @@ def seek_frames(
     kws = ({("boxes2d" if k == "dets" else k): v for k, v in f.items()} for f in frames)
     out: list[SeekResult] = []
     for _ in overlapped(kws, lambda kw: kw, lambda _, kw: SeekJob(config=cfg, **kw).start(),
-                        lambda _, kw, res: out.append(res), inflight=workers):  # fmt: skip
+                        lambda _, kw, res: out.append(res), inflight=workers):
         pass
     return out
 

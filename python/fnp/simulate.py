@@ -243,7 +243,7 @@ class PasteConfig:
         # A NaN here switches a rule off without a word (``iou > nan`` is never a
         # collision, ``range >= nan`` rejects every try), so every float must be finite.
         _require_finite_fields(self, ("sigma_xyz", "sigma_theta", "min_range", "collision_iou",
-                                      "ground_margin", "ground_percentile"))  # fmt: skip
+                                      "ground_margin", "ground_percentile"))
         for name in ("n_paste", "max_tries", "ground_min_points"):
             _require_int(name, getattr(self, name))
         if not 0 <= self.n_paste <= MAX_PASTE:

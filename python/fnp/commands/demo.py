@@ -14,19 +14,19 @@ DESCRIPTION = (fnp.demo.__doc__ or "").split("\n", 2)[2].strip()
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=30, metavar="N",
-                   help="synthetic frames to generate (default: 30)")  # fmt: skip
+                   help="synthetic frames to generate (default: 30)")
     p.add_argument("--split", choices=("setting1", "setting2", "setting3"), default="setting1",
                    help="base/novel split of fnp.eval.SPLITS; only the novel classes' 2D "
-                        "detections are lifted (default: setting1)")  # fmt: skip
+                        "detections are lifted (default: setting1)")
     p.add_argument("--profile", choices=("nuscenes", "kitti"), default="nuscenes",
                    help="nuscenes: 6 cameras + 32-beam LiDAR; kitti: front camera + 64-beam "
-                        "(default: nuscenes)")  # fmt: skip
+                        "(default: nuscenes)")
     p.add_argument("--out", type=Path, default=Path("fnp-demo"), metavar="DIR",
-                   help="folder for the pictures and results.md (default: ./fnp-demo)")  # fmt: skip
+                   help="folder for the pictures and results.md (default: ./fnp-demo)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
-                   help="seed of the first frame; frame i uses S + i (default: 0)")  # fmt: skip
+                   help="seed of the first frame; frame i uses S + i (default: 0)")
     p.add_argument("--pictures", type=int, default=3, metavar="K",
-                   help="frames to draw (a BEV and a camera PNG each; default: 3, 0 = none)")  # fmt: skip
+                   help="frames to draw (a BEV and a camera PNG each; default: 3, 0 = none)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -47,44 +47,44 @@ DEFAULT_KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
-                   help="KITTI object folder (calib/ and image_2/, or their parent training/)")  # fmt: skip
+                   help="KITTI object folder (calib/ and image_2/, or their parent training/)")
     p.add_argument("--nuscenes", metavar="INFO",
-                   help="a nuScenes info file (.pkl or .json) instead: six cameras per sample")  # fmt: skip
+                   help="a nuScenes info file (.pkl or .json) instead: six cameras per sample")
     p.add_argument("--data-root", metavar="DIR",
-                   help="nuScenes data root holding samples/ (default: the info file's folder)")  # fmt: skip
+                   help="nuScenes data root holding samples/ (default: the info file's folder)")
     p.add_argument("--model", required=True, metavar="ID_OR_DIR",
-                   help="hub id or local folder of an OWL-ViT, OWLv2 or Grounding DINO model")  # fmt: skip
+                   help="hub id or local folder of an OWL-ViT, OWLv2 or Grounding DINO model")
     p.add_argument("--classes", nargs="+", metavar="CLASS",
                    help="class names (any words); default: the --vocab classes, else Car Pedestrian "
-                        "Cyclist (KITTI) or the 10 nuScenes classes")  # fmt: skip
+                        "Cyclist (KITTI) or the 10 nuScenes classes")
     p.add_argument("--vocab", metavar="FILE.json",
-                   help='prompts per class: {"Car": "car", "Cyclist": ["cyclist", "biker"]}')  # fmt: skip
+                   help='prompts per class: {"Car": "car", "Cyclist": ["cyclist", "biker"]}')
     p.add_argument(
         "--out", required=True, metavar="DETS.jsonl", help="output JSON Lines (resumed if it exists)"
     )
     p.add_argument("--coco", metavar="FILE.json",
-                   help="also write COCO results there (and the index next to it) at the end")  # fmt: skip
+                   help="also write COCO results there (and the index next to it) at the end")
     p.add_argument("--device", default=None, metavar="cpu|cuda",
                    help="torch device (default: cuda when available, else cpu; under torchrun "
-                        "each rank takes cuda:LOCAL_RANK)")  # fmt: skip
+                        "each rank takes cuda:LOCAL_RANK)")
     p.add_argument("--dtype", choices=("auto", "float32", "float16", "bfloat16"), default="auto",
-                   help="auto: float16 autocast on CUDA, float32 on CPU")  # fmt: skip
+                   help="auto: float16 autocast on CUDA, float32 on CPU")
     p.add_argument("--batch", type=int, default=1, metavar="N",
-                   help="frames per forward pass (all cameras of each; default 1)")  # fmt: skip
+                   help="frames per forward pass (all cameras of each; default 1)")
     p.add_argument("--threshold", type=float, default=0.1, metavar="T", help="score threshold (default 0.1)")
     p.add_argument("--class-threshold", nargs="+", default=[], metavar="CLASS=T",
-                   help="per-class score thresholds, e.g. Pedestrian=0.2")  # fmt: skip
+                   help="per-class score thresholds, e.g. Pedestrian=0.2")
     p.add_argument("--nms", type=float, default=0.5, metavar="IOU",
-                   help="class-wise 2D NMS IoU (default 0.5; 1 turns it off)")  # fmt: skip
+                   help="class-wise 2D NMS IoU (default 0.5; 1 turns it off)")
     p.add_argument("--max-per-image", type=int, default=300, metavar="K", help="boxes kept per image")
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="decoding/preprocessing threads working ahead of the model (0: none)")  # fmt: skip
+                   help="decoding/preprocessing threads working ahead of the model (0: none)")
     p.add_argument("--processes", action="store_true",
-                   help="decode in DataLoader worker processes instead of threads")  # fmt: skip
+                   help="decode in DataLoader worker processes instead of threads")
     p.add_argument("--threads", type=int, default=None, metavar="N", help="torch CPU threads")
     p.add_argument("--frames", nargs="+", metavar="ID", help="only these frames (KITTI ids or sample tokens)")
     p.add_argument("--cameras", nargs="+", metavar="CAM",
-                   help="KITTI camera folders (default image_2) or nuScenes channels (all)")  # fmt: skip
+                   help="KITTI camera folders (default image_2) or nuScenes channels (all)")
 
 
 def _parse_class_thresholds(items: Sequence[str]) -> dict[str, float]:
@@ -193,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
         threshold=args.threshold, class_thresholds=cls_thr,
         nms_iou=None if args.nms >= 1 else args.nms, max_per_image=args.max_per_image,
         device=device, dtype=args.dtype, workers=args.workers, processes=args.processes,
-    )  # fmt: skip
+    )
 
     out = Path(args.out)
     # rank 0 repairs and reads the existing output, then tells the others what is left

@@ -84,34 +84,34 @@ def _dirs(gt_dir: Path, calib_dir: Path | None) -> tuple[Path, Path | None]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("pred_dir", type=Path, metavar="PRED_DIR", nargs="?",
-                   help="KITTI: result files <id>.txt with a 16th score column")  # fmt: skip
+                   help="KITTI: result files <id>.txt with a 16th score column")
     p.add_argument("gt_dir", type=Path, metavar="GT_DIR", nargs="?",
-                   help="KITTI: the GT label_2 folder (or the training/ folder holding it)")  # fmt: skip
+                   help="KITTI: the GT label_2 folder (or the training/ folder holding it)")
     p.add_argument("--calib-dir", type=Path, metavar="DIR",
-                   help="KITTI: calib folder (default: next to label_2)")  # fmt: skip
+                   help="KITTI: calib folder (default: next to label_2)")
     p.add_argument("--split-file", type=Path, metavar="FILE",
-                   help="KITTI: ImageSets file (one frame id per line) choosing the frames")  # fmt: skip
+                   help="KITTI: ImageSets file (one frame id per line) choosing the frames")
     p.add_argument("--classes", nargs="+", default=["Car", "Pedestrian", "Cyclist"],
-                   metavar="CLASS", help="KITTI classes (default: Car Pedestrian Cyclist)")  # fmt: skip
+                   metavar="CLASS", help="KITTI classes (default: Car Pedestrian Cyclist)")
     p.add_argument("--metric", choices=("kitti",), default="kitti",
-                   help="kitti: KITTI AP R11/R40, bbox/BEV/3D, AOS (default)")  # fmt: skip
+                   help="kitti: KITTI AP R11/R40, bbox/BEV/3D, AOS (default)")
     p.add_argument("--overlaps", choices=("strict", "loose"), default="strict",
-                   help="KITTI IoU thresholds: strict (Car 0.7) or loose (Car 0.5)")  # fmt: skip
+                   help="KITTI IoU thresholds: strict (Car 0.7) or loose (Car 0.5)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids (default: every GT file)")
     p.add_argument("--nuscenes", type=Path, metavar="INFO",
                    help="nuScenes GT: an info file (.pkl is unpickled: trusted files only) or a "
-                        "dataroot folder")  # fmt: skip
+                        "dataroot folder")
     p.add_argument("--results", type=Path, metavar="FILE", help="nuScenes results JSON to evaluate")
     p.add_argument("--split", default="setting1", metavar="SETTING",
                    help="base/novel split for AP_B / AP_N / AR_N (setting1, setting2, setting3; "
-                        "default setting1)")  # fmt: skip
+                        "default setting1)")
     p.add_argument("--version", default="v1.0-mini",
-                   help="dataroot version folder (default v1.0-mini)")  # fmt: skip
+                   help="dataroot version folder (default v1.0-mini)")
     p.add_argument("--eval-set", default=None,
-                   help="dataroot split (default: mini_val for a mini version, else val)")  # fmt: skip
+                   help="dataroot split (default: mini_val for a mini version, else val)")
     p.add_argument("--nds", default="auto",
                    choices=("auto", "official", "no_vel", "no_attr", "no_vel_attr"),
-                   help="NDS variant (default auto: the richest the inputs support)")  # fmt: skip
+                   help="NDS variant (default auto: the richest the inputs support)")
     p.add_argument("--json", type=Path, metavar="OUT", help="also write the metrics as JSON")
 
 

@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", required=True, choices=("openpcdet", "mmdet3d", "kitti"), help="what to write")
     p.add_argument("--infos", required=True, metavar="INFO",
                    help="the info file of the frames (.pkl infos are unpickled as the format requires: "
-                        "trusted files only)")  # fmt: skip
+                        "trusted files only)")
     p.add_argument(
         "--novel",
         required=True,
@@ -136,7 +136,7 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
             shape = r.image_shape or (375, 1242)
             if "annos" in r.raw:
                 e["annos"] = op.merge_annos(r.raw["annos"], pseudo[r.frame_id], novel, r.kitti_calib, shape,
-                                            points(r.frame_id), stats)  # fmt: skip
+                                            points(r.frame_id), stats)
             entries.append(e)
         atomic_write_bytes(target, pickle.dumps(entries))
         extra = ""
@@ -158,7 +158,7 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
     for r in progress(recs, "fnp export", unit="frame"):
         e = dict(r.raw)
         e["instances"] = mm.kitti_instances(r.raw, pseudo[r.frame_id], novel, cats, id_to_name, r.kitti_calib,
-                                            points(r.frame_id), stats)  # fmt: skip
+                                            points(r.frame_id), stats)
         data.append(e)
     atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
     return str(target)
@@ -203,7 +203,7 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
 
 
 def _export_openpcdet_nuscenes(args: argparse.Namespace, obj: Any, samples: list[Any], pseudo: dict[str, Any],
-                               stats: Any) -> str:  # fmt: skip
+                               stats: Any) -> str:
     from fnp.data.nuscenes import load_sample, read_pcd_bin
     from fnp.export import openpcdet as op
     from fnp.io import atomic_write_bytes

@@ -96,31 +96,31 @@ WRITERS = 8
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
                    help="KITTI object folder (holding calib/, label_2/, velodyne*/, image_2/, "
-                        "or their parent training/)")  # fmt: skip
+                        "or their parent training/)")
     p.add_argument("--nuscenes", metavar="INFO",
                    help="a nuScenes info file instead (mmdetection3d v1.x / 0.x or OpenPCDet, .pkl or "
                         ".json; .pkl infos are unpickled as the format requires: trusted files "
-                        "only)")  # fmt: skip
+                        "only)")
     p.add_argument("--data-root", metavar="DIR",
                    help="nuScenes root with samples/ and sweeps/ (default: the info file's folder)")
     p.add_argument("--out", required=True, metavar="OUT", help="output folder (created)")
     p.add_argument("--dets", metavar="DETS",
                    help="2D detections (fnp JSON Lines, or COCO results with --coco-index) instead of "
-                        "the label boxes")  # fmt: skip
+                        "the label boxes")
     p.add_argument("--coco-index", metavar="FILE", help="COCO index naming the images of COCO results")
     p.add_argument("--classes", nargs="+", metavar="CLASS", help="keep only these detection classes")
     p.add_argument("--anchors", metavar="FILE.json",
                    help='anchor sizes (l, w, h) m for more classes: {"name": [l, w, h], ...}')
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
-                   help="seeker preset (default: fixed); see fnp.SeekerConfig")  # fmt: skip
+                   help="seeker preset (default: fixed); see fnp.SeekerConfig")
     p.add_argument("--method", choices=("seeker", "cluster"), default="seeker",
                    help="seeker: the Greedy Box Seeker (default); cluster: the frustum "
-                        "DBSCAN baseline (fnp.baselines.cluster_seek)")  # fmt: skip
+                        "DBSCAN baseline (fnp.baselines.cluster_seek)")
     p.add_argument("--min-score", type=float, metavar="S",
                    help="2D score threshold (default: the preset's)")
     p.add_argument("--cross-camera-nms", default="0.1", metavar="IOU",
                    help="BEV IoU of the class-aware NMS between boxes found from different cameras "
-                        "of a rig (default 0.1; 'none' turns it off)")  # fmt: skip
+                        "of a rig (default 0.1; 'none' turns it off)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--split", metavar="NAME",
                    help="KITTI frames of ImageSets/NAME.txt (train, val, ...) or of a .txt file")
@@ -128,18 +128,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="nuScenes: stack N previous sweeps with a time-lag channel (authors: 9)")
     p.add_argument("--skip-missing", action="store_true",
                    help="skip (and count) frames, detections, classes or sweeps that are missing "
-                        "instead of stopping with an error")  # fmt: skip
+                        "instead of stopping with an error")
     p.add_argument("--overwrite", action="store_true",
                    help="seek every frame again (default: resume, keeping the frames already written)")
     p.add_argument("--prefetch", type=int, default=None, metavar="N",
                    help="frames read ahead on a thread while seeking (0 = read on the main thread "
                         "while the pool seeks; default: 0 for KITTI, whose small reads cost less "
-                        "than a second Python thread's GIL hand-offs, 4 for nuScenes)")  # fmt: skip
+                        "than a second Python thread's GIL hand-offs, 4 for nuScenes)")
     p.add_argument("--inflight", type=int, default=2, metavar="N",
                    help="frames sought at once on the Rust pool (default 2: the serial steps of one "
-                        "overlap the parallel ones of the next; 1 = one after another)")  # fmt: skip
+                        "overlap the parallel ones of the next; 1 = one after another)")
     p.add_argument("--gt2d", action="store_true",
-                   help="GT2D protocol: no 2D score threshold, no 2D NMS")  # fmt: skip
+                   help="GT2D protocol: no 2D score threshold, no 2D NMS")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -301,7 +301,7 @@ def _select_dets(
         if cam not in cam_index:
             missing("detections for a camera not in the frame", len(d),
                     f"{where}: detections for camera {cam!r}, which frame {d.frame} does not have "
-                    f"(cameras: {sorted(cam_index)})")  # fmt: skip
+                    f"(cameras: {sorted(cam_index)})")
             continue
         w, h = sizes[cam]
         if d.width is not None and d.height is not None and (d.width, d.height) != (w, h):
@@ -316,7 +316,7 @@ def _select_dets(
             if label not in known:
                 missing(f"no anchor for {label!r}", 1,
                         f"{where}: class {label!r} (frame {d.frame}) has no anchor; give its size (l, w, h) "
-                        "with --anchors FILE.json or leave it out with --classes")  # fmt: skip
+                        "with --anchors FILE.json or leave it out with --classes")
                 continue
             out.boxes.append(box)
             out.labels.append(label)
@@ -356,14 +356,14 @@ def _check_det_frames(
     n_unknown = sum(len(d) for f in unknown for d in dets.for_frame(f).values())  # boxes
     missing("detections for frames not in the dataset", n_unknown,
             f"{dets_path}: detections for {len(unknown)} frame(s) not in the dataset, "
-            f"e.g. {unknown[:5]}")  # fmt: skip
+            f"e.g. {unknown[:5]}")
     outside = det_frames & all_frames - set(frames)
     if outside:
         tally.notes.append(f"{len(outside)} detection frames outside the selected frames not used")
     without = [f for f in frames if f not in det_frames]
     missing("frames without detections", len(without),
             f"{dets_path}: no detections for {len(without)} selected frame(s), "
-            f"e.g. {without[:5]}")  # fmt: skip
+            f"e.g. {without[:5]}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -425,7 +425,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     def boxes(fid: str, fr: Any) -> Boxes2D:
         if dets is not None:
             return _select_dets(dets.for_frame(fid), {KITTI_CAMERA: 0}, {KITTI_CAMERA: fr.image_size},
-                                known, classes, tally, missing, args.dets)  # fmt: skip
+                                known, classes, tally, missing, args.dets)
         lab = fr.labels
         assert lab is not None  # label mode selects frames with a label file
         sel = Boxes2D()
@@ -445,7 +445,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
         fr = kitti.load_frame(split, fid, labels=with_labels, mmap=True)  # read once, by the core
         sel = boxes(fid, fr)
         job = make_job(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.calib, labels=sel.labels,
-                       scores=np.array(sel.scores, np.float32), config=cfg)  # fmt: skip
+                       scores=np.array(sel.scores, np.float32), config=cfg)
         return fr, job
 
     ranked = dets is not None
@@ -457,7 +457,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
             seekdir.write_kitti_frame(side_f, out_str, fid, res, loaded[0].kitti_calib, ranked)
 
         jobs = overlapped(todo, prepare, lambda _, loaded: loaded[1].start(), finish, args.prefetch,
-                          args.inflight)  # fmt: skip
+                          args.inflight)
         for _ in progress(jobs, "fnp seek", total=len(todo)):
             pass
     sync_filesystem(out)  # the result files were not fsynced one by one
@@ -514,7 +514,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             cam_index = {c.name: i for i, c in enumerate(fr.cameras)}
             sizes = {c.name: (c.width, c.height) for c in fr.cameras}
             return _select_dets(dets.for_frame(s.token), cam_index, sizes, known, classes, tally, missing,
-                                args.dets)  # fmt: skip
+                                args.dets)
         cb = fr.cam_boxes
         sel = Boxes2D()
         for i, c in enumerate(cb.labels.tolist()):
@@ -537,7 +537,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         sel = boxes(s, fr)
         job = make_job(fr.points, np.array(sel.boxes, np.float32).reshape(-1, 4), fr.cameras,
                        labels=sel.labels, scores=np.array(sel.scores, np.float32),
-                       cameras=np.array(sel.cameras, np.int64), config=cfg)  # fmt: skip
+                       cameras=np.array(sel.cameras, np.int64), config=cfg)
         return fr, stack, job
 
     with WriteBehind(depth=32, workers=WRITERS) as writer:

@@ -34,6 +34,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Any
 
+from fnp.data import mmdet3d, openpcdet
 from fnp.data.kitti import KittiInfo
 from fnp.data.nuscenes import NuScenesSample
 
@@ -157,8 +158,6 @@ def read_kitti_infos(path: StrPath, info: Any = None) -> list[KittiInfo]:
     ``info``: the already unpickled object (skips reading ``path`` again).
     Raises ValueError naming the file when it is a nuScenes info or malformed.
     """
-    from fnp.data import mmdet3d, openpcdet
-
     p = Path(path)
     obj = load_info_file(p) if info is None else info
     with malformed_entries(p):
@@ -192,8 +191,6 @@ def read_nuscenes_infos(
 
     Raises ValueError naming the file when it is a KITTI info or malformed.
     """
-    from fnp.data import mmdet3d, openpcdet
-
     p = Path(path)
     root = Path(data_root) if data_root is not None else p.parent
     obj = load_info_file(p) if info is None else info

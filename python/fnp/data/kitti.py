@@ -66,7 +66,7 @@ StrPath = str | PathLike[str]
 
 KITTI_CLASSES = (
     "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare",
-)  # fmt: skip
+)
 VELODYNE_DIRS = ("velodyne", "velodyne_in_image", "velodyne_reduced")
 
 
@@ -591,7 +591,7 @@ def read_image_sets(root: StrPath, split: str) -> list[str]:
     tried = [p] if p.suffix == ".txt" else []
     r = Path(root)
     tried += [r / "ImageSets" / f"{split}.txt", r.parent / "ImageSets" / f"{split}.txt",
-              split_dir(r) / "ImageSets" / f"{split}.txt"]  # fmt: skip
+              split_dir(r) / "ImageSets" / f"{split}.txt"]
     f = next((t for t in tried if t.is_file()), None)
     if f is None:
         raise FileNotFoundError(f"KITTI split {split!r} not found; tried " + ", ".join(map(str, tried)))

@@ -132,7 +132,7 @@ def kitti_infos_v0(entries: list[Any], path: Path) -> list[KittiInfo]:
                 lidar_path=str(field(pc, "velodyne_path", path, i)),
                 num_points_in_gt=None
                 if annos is None or "num_points_in_gt" not in annos
-                else np.asarray(annos["num_points_in_gt"], dtype=np.int64),  # fmt: skip
+                else np.asarray(annos["num_points_in_gt"], dtype=np.int64),
                 raw=e,
             )
         )
@@ -142,7 +142,7 @@ def kitti_infos_v0(entries: list[Any], path: Path) -> list[KittiInfo]:
 def _sweep_v1(
     s: Mapping[str, Any], key_l2e: NDArray[np.float64], key_e2g: NDArray[np.float64], t_key: float,
     root: Path, path: Path, index: int,
-) -> Sweep:  # fmt: skip
+) -> Sweep:
     lp = field(s, "lidar_points", path, index)
     l2e, e2g = lp.get("lidar2ego"), s.get("ego2global")
     if l2e is not None and e2g is not None:
@@ -208,7 +208,7 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
                 labels=np.array(labels, dtype=np.int64),
                 velocity=np.array(
                     [ins.get("velocity", [np.nan, np.nan]) for ins in inst], dtype=np.float64
-                ).reshape(m, 2),  # fmt: skip
+                ).reshape(m, 2),
                 num_lidar_pts=np.array([ins.get("num_lidar_pts", -1) for ins in inst], dtype=np.int64),
                 num_radar_pts=np.array([ins.get("num_radar_pts", -1) for ins in inst], dtype=np.int64),
                 sweeps=[_sweep_v1(s, l2e, e2g, t_key, root, path, i) for s in d.get("lidar_sweeps") or []],

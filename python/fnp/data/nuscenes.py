@@ -51,7 +51,7 @@ StrPath = str | PathLike[str]
 # fnp's camera order (mmdet3d v1.x info files and OpenPCDet use the same order)
 CAMERAS = (
     "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT",
-)  # fmt: skip
+)
 # the 10 detection classes with mmdet3d's ids (metainfo.categories); -1 = not a detection class
 CLASSES = NUSC_MMDET3D_CLASSES  # mmdetection3d's class ids (metainfo.categories)
 DEFAULT_IMAGE_SIZE = (1600, 900)
@@ -405,6 +405,8 @@ def load_info_frame(
     `load_sample` per sample. ``.pkl`` infos are unpickled as the format requires;
     load only files you trust.
     """
+    # infos imports this module: the one import left inside a function. This wrapper
+    # belongs in fnp.data.infos (benches/seek_quality.py calls it here; see issue 23).
     from fnp.data.infos import read_nuscenes_infos
 
     ip = Path(info_path)

@@ -183,7 +183,7 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
                     K,
                     inverse(s2l),
                     resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
-                )  # fmt: skip
+                )
             )
         sweeps = []
         for s in e.get("sweeps") or []:

@@ -67,6 +67,7 @@ __all__ = [
     "check_resume",
     "cut_torn_line",
     "kitti_done",
+    "kitti_result_lines",
     "nuscenes_doc",
     "nuscenes_doc_text",
     "read_kitti",
@@ -207,6 +208,22 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
     write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
+
+
+def kitti_result_lines(res: Any, kitti_calib: KittiCalib | str | Path, precision: int = 4) -> list[str]:
+    """KITTI result lines (16 columns: class, 2D box, 3D box in the rectified camera
+    frame, score) of the valid boxes of a `fnp.SeekResult` ``res``; ``kitti_calib`` is a
+    `fnp.data.kitti.KittiCalib` or a calib file path. The score is the 2D score, as the
+    authors output it (``fnp seek`` with label boxes writes the same column)."""
+    keep = np.nonzero(res.valid)[0]
+    return format_label_lines(
+        [res.labels[i] for i in keep],
+        res.boxes2d[keep],
+        res.boxes[keep],
+        res.scores2d[keep],
+        kitti_calib,
+        precision,
+    )
 
 
 def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:

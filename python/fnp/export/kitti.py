@@ -13,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,9 +25,7 @@ from fnp.data.kitti import (
     write_label_file,
 )
 from fnp.data.seekdir import PseudoLabels
-
-if TYPE_CHECKING:  # openpcdet imports this module
-    from fnp.export.openpcdet import ExportStats
+from fnp.export.stats import ExportStats
 
 __all__ = ["CameraFields", "camera_fields", "label_lines", "write_kitti_labels"]
 

@@ -43,7 +43,8 @@ from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import DEFAULT_ATTRIBUTE
 from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
-from fnp.export.openpcdet import ExportStats, num_points_fov
+from fnp.export.openpcdet import num_points_fov
+from fnp.export.stats import ExportStats
 
 __all__ = [
     "MMDET3D_NUSCENES_ATTRIBUTES",
@@ -76,7 +77,7 @@ def to_mmdet3d_camera(boxes: NDArray[np.float64], calib: KittiCalib) -> NDArray[
 
 
 def mmdet3d_difficulty(boxes2d: NDArray[np.float64], truncated: NDArray[np.float64],
-                       occluded: NDArray[np.float64]) -> NDArray[np.int64]:  # fmt: skip
+                       occluded: NDArray[np.float64]) -> NDArray[np.int64]:
     """mmdetection3d ``add_difficulty_to_annos``: a level needs 2D height (y2 - y1) > 40 / 25 / 25
     px, occlusion <= 0 / 1 / 2 and truncation <= 0.15 / 0.3 / 0.5; -1 if none fits."""
     h = boxes2d[:, 3] - boxes2d[:, 1]
@@ -137,7 +138,7 @@ def kitti_instances(
                 "occluded": 0,
                 "alpha": float(cf.alpha[i]),
                 "score": float(p.scores[i]),
-            })  # fmt: skip
+            })
     out = base + new
     for j, ins in enumerate(out):  # mmdet3d numbers the objects, DontCare -1
         ins["index"] = j
@@ -153,7 +154,7 @@ def kitti_instances(
 MMDET3D_NUSCENES_ATTRIBUTES = (
     "cycle.with_rider", "cycle.without_rider", "pedestrian.moving", "pedestrian.standing",
     "pedestrian.sitting_lying_down", "vehicle.moving", "vehicle.parked", "vehicle.stopped", "None",
-)  # fmt: skip
+)
 
 
 def lidar_to_cam_box(boxes: NDArray[np.float64], lidar2cam: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -176,7 +177,7 @@ def _cam_instances(
     out: dict[str, list[dict[str, Any]]] = {}
     if p.cameras is None:
         stats.notes.add("pseudo-labels without their cameras (an older fnp seek file): "
-                        "no cam_instances added")  # fmt: skip
+                        "no cam_instances added")
         return out
     images = entry.get("images") or {}
     for i, cam in enumerate(p.cameras):
@@ -204,7 +205,7 @@ def _cam_instances(
             "attr_label": MMDET3D_NUSCENES_ATTRIBUTES.index(attr)
             if attr in MMDET3D_NUSCENES_ATTRIBUTES else len(MMDET3D_NUSCENES_ATTRIBUTES) - 1,
             "score": float(p.scores[i]),
-        })  # fmt: skip
+        })
     return out
 
 
@@ -237,7 +238,7 @@ def nuscenes_instances(
         p = pseudo.select(novel)
         stats.pseudo_added.update(p.names)
         npts = (np.full(len(p), -1) if points is None
-                else _core.points_in_boxes(points, p.boxes.astype(np.float32)))  # fmt: skip
+                else _core.points_in_boxes(points, p.boxes.astype(np.float32)))
         for i, name in enumerate(p.names):
             cid = int(categories[name])
             base.append({
@@ -249,7 +250,7 @@ def nuscenes_instances(
                 "num_radar_pts": np.int64(0),
                 "velocity": [0.0, 0.0],
                 "score": float(p.scores[i]),
-            })  # fmt: skip
+            })
         for cam, rows in _cam_instances(entry, p, categories, stats).items():
             cam_inst.setdefault(cam, []).extend(rows)
             stats.cam_instances_added += len(rows)

@@ -36,9 +36,7 @@ from __future__ import annotations
 import os
 import pickle
 import shutil
-from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +47,8 @@ from fnp import _core
 from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
 from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
+from fnp.export.stats import ExportStats
+from fnp.io import atomic_write_bytes
 
 __all__ = [
     "ExportStats",
@@ -61,24 +61,7 @@ __all__ = [
 
 #: per-object annos fields of OpenPCDet's KITTI infos (N rows) besides gt_boxes_lidar (M rows)
 ROW_FIELDS = ("name", "truncated", "occluded", "alpha", "bbox", "dimensions", "location",
-              "rotation_y", "score", "difficulty", "index", "num_points_in_gt")  # fmt: skip
-
-
-@dataclass
-class ExportStats:
-    """Counts for the summary of ``fnp export``."""
-
-    frames: int = 0
-    base_kept: int = 0
-    novel_gt_removed: int = 0
-    pseudo_added: Counter[str] = field(default_factory=Counter)
-    pseudo_other: Counter[str] = field(default_factory=Counter)
-    missing_frames: int = 0
-    db_objects: int = 0
-    #: mmdet3d nuScenes: pseudo-labels added to their camera's ``cam_instances``
-    cam_instances_added: int = 0
-    #: things the summary should say once (e.g. why some rows got no cam_instances)
-    notes: set[str] = field(default_factory=set)
+              "rotation_y", "score", "difficulty", "index", "num_points_in_gt")
 
 
 def swap_in_dir(tmp: Path, target: Path) -> None:
@@ -94,7 +77,7 @@ def swap_in_dir(tmp: Path, target: Path) -> None:
 
 
 def num_points_fov(points: NDArray[np.float32], boxes: NDArray[np.float64], calib: KittiCalib,
-                   image_shape: tuple[int, int]) -> NDArray[np.int32]:  # fmt: skip
+                   image_shape: tuple[int, int]) -> NDArray[np.int32]:
     """(M,) int32 points of the image_2 field of view inside each box: OpenPCDet's
     ``num_points_in_gt`` (``get_fov_flag`` then points in the box)."""
     if len(boxes) == 0:
@@ -156,7 +139,7 @@ def merge_annos(
                 np.full(k, -1)
                 if points is None
                 else num_points_fov(points, cf.boxes_lidar, calib, image_shape)
-            ),  # fmt: skip
+            ),
         }
     out: dict[str, Any] = {}
     for key in ROW_FIELDS:
@@ -209,8 +192,6 @@ def write_gt_database(
     the end, so an interrupted export never leaves a half database under ``db_dir``.
     ``root``: the folder ``path`` is relative to (OpenPCDet's data root).
     """
-    from fnp.io import atomic_write_bytes
-
     tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -241,7 +222,7 @@ def write_gt_database(
                     "difficulty": int(a["difficulty"][i]),
                     "bbox": np.asarray(a["bbox"][i]).copy(),
                     "score": float(a["score"][i]),
-                })  # fmt: skip
+                })
                 stats.db_objects += 1
         swap_in_dir(tmp, db_dir)
     except BaseException:
@@ -301,7 +282,7 @@ def merge_nuscenes_entry(
                 np.full(k, -1)
                 if points is None
                 else _core.points_in_boxes(points, p.boxes.astype(np.float32))
-            ),  # fmt: skip
+            ),
             "num_radar_pts": np.zeros(k, np.int64),
         }
     for key, v in entry.items():
@@ -336,8 +317,6 @@ def write_nuscenes_gt_database(
     multi-sweep points (x, y, z, intensity, time lag; float32, xyz minus the box centre)
     inside each box and ``{class: [{name, path, image_idx (info index), gt_idx, box3d_lidar
     (9,), num_points_in_gt}]}``. ``points_of(i)``: entry i's stacked cloud (N, 5)."""
-    from fnp.io import atomic_write_bytes
-
     tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -363,7 +342,7 @@ def write_nuscenes_gt_database(
                     "gt_idx": i,
                     "box3d_lidar": boxes[i].copy(),
                     "num_points_in_gt": int(len(inside)),
-                })  # fmt: skip
+                })
                 stats.db_objects += 1
         swap_in_dir(tmp, db_dir)
     except BaseException:

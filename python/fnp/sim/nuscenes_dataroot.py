@@ -70,7 +70,7 @@ F64 = NDArray[np.float64]
 
 CAMERA_CHANNELS = (
     "CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_BACK_RIGHT",
-)  # fmt: skip
+)
 
 #: Detection class -> the nuScenes category its annotations get.
 CATEGORY_OF_CLASS: dict[str, str] = {
