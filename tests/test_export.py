@@ -14,10 +14,10 @@ import pytest
 
 from fnp import cli
 from fnp.data import infos, kitti, nuscenes
+from fnp.data.seekdir import PseudoLabels
 from fnp.export import mmdet3d as mm
 from fnp.export import openpcdet as op
 from fnp.export.kitti import label_lines
-from fnp.export.pseudo import PseudoLabels
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 AVOD = DATA / "kitti" / "avod"
@@ -287,7 +287,7 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
             want.append(ci)
     assert len(want) > 20
     p = PseudoLabels(d["token"], names, np.array(boxes), np.array([w["bbox"] for w in want]),
-                     np.full(len(want), 0.5), cams)  # fmt: skip
+                     np.full(len(want), 0.5), cams)
     st = op.ExportStats()
     _, cam = mm.nuscenes_instances(d, p, novel, cats, id_to_name, None, st)
     assert st.cam_instances_added == len(want)
@@ -308,7 +308,7 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
     # without cameras (a per-sample file of an older fnp): no rows, and the summary says so
     st = op.ExportStats()
     mm.nuscenes_instances(d, PseudoLabels(p.frame, p.names, p.boxes, p.boxes2d, p.scores), novel, cats,
-                          id_to_name, None, st)  # fmt: skip
+                          id_to_name, None, st)
     assert st.cam_instances_added == 0 and any("without their cameras" in n for n in st.notes)
 
 
@@ -373,10 +373,10 @@ def test_fnp_export_end_to_end(tmp_path: Path) -> None:
     assert len(back) == 6 and (tmp_path / "data" / "gt_database_fnp").is_dir()
     assert (tmp_path / "data" / "kitti_infos_train_fnp_dbinfos.pkl").is_file()
     # pseudo-labels are the seek's: same classes and boxes as OUT/<id>.txt
-    from fnp.export.pseudo import read_kitti_pseudo
+    from fnp.data.seekdir import read_kitti
 
     for b in back:
-        pl = read_kitti_pseudo(seek_out, b.frame_id, b.kitti_calib).select({"Pedestrian", "Cyclist"})
+        pl = read_kitti(seek_out, b.frame_id, b.kitti_calib).select({"Pedestrian", "Cyclist"})
         rows = [i for i, n in enumerate(b.labels.names_3d) if n in ("Pedestrian", "Cyclist")]
         np.testing.assert_allclose(b.labels.boxes_3d[rows][:, :6], pl.boxes[:, :6], atol=1e-4)
         np.testing.assert_allclose(np.asarray(b.raw["annos"]["score"])[rows], pl.scores)

@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", required=True, choices=("openpcdet", "mmdet3d", "kitti"), help="what to write")
     p.add_argument("--infos", required=True, metavar="INFO",
                    help="the info file of the frames (.pkl infos are unpickled as the format requires: "
-                        "trusted files only)")  # fmt: skip
+                        "trusted files only)")
     p.add_argument(
         "--novel",
         required=True,
@@ -106,16 +106,16 @@ def _missing(args: argparse.Namespace, n: int, what: str, example: list[str]) ->
 def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
     from fnp.data import infos as infos_mod
     from fnp.data.mmdet3d import KITTI_CLASSES
+    from fnp.data.seekdir import read_kitti
     from fnp.export import mmdet3d as mm
     from fnp.export import openpcdet as op
     from fnp.export.kitti import label_lines, write_kitti_labels
-    from fnp.export.pseudo import read_kitti_pseudo
     from fnp.io import atomic_write_bytes
     from fnp.progress import progress
 
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     recs = infos_mod.read_kitti_infos(args.infos, info=obj)
-    pseudo = {r.frame_id: read_kitti_pseudo(out, r.frame_id, r.kitti_calib) for r in recs}
+    pseudo = {r.frame_id: read_kitti(out, r.frame_id, r.kitti_calib) for r in recs}
     absent = [f for f, p in pseudo.items() if p is None]
     _missing(args, len(absent), "frame(s)", absent)
     stats.missing_frames = len(absent)
@@ -136,7 +136,7 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
             shape = r.image_shape or (375, 1242)
             if "annos" in r.raw:
                 e["annos"] = op.merge_annos(r.raw["annos"], pseudo[r.frame_id], novel, r.kitti_calib, shape,
-                                            points(r.frame_id), stats)  # fmt: skip
+                                            points(r.frame_id), stats)
             entries.append(e)
         atomic_write_bytes(target, pickle.dumps(entries))
         extra = ""
@@ -158,7 +158,7 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
     for r in progress(recs, "fnp export", unit="frame"):
         e = dict(r.raw)
         e["instances"] = mm.kitti_instances(r.raw, pseudo[r.frame_id], novel, cats, id_to_name, r.kitti_calib,
-                                            points(r.frame_id), stats)  # fmt: skip
+                                            points(r.frame_id), stats)
         data.append(e)
     atomic_write_bytes(target, pickle.dumps({**obj, "metainfo": meta, "data_list": data}))
     return str(target)
@@ -167,8 +167,8 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
 def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
     from fnp.data import infos as infos_mod
     from fnp.data.nuscenes import CLASSES, read_pcd_bin
+    from fnp.data.seekdir import read_nuscenes
     from fnp.export import mmdet3d as mm
-    from fnp.export.pseudo import read_nuscenes_pseudo
     from fnp.io import atomic_write_bytes
     from fnp.progress import progress
 
@@ -180,7 +180,7 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
         )
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
-    pseudo = {s.token: read_nuscenes_pseudo(out, s.token) for s in samples}
+    pseudo = {s.token: read_nuscenes(out, s.token) for s in samples}
     absent = [t for t, p in pseudo.items() if p is None]
     _missing(args, len(absent), "sample(s)", absent)
     stats.missing_frames = len(absent)
@@ -203,7 +203,7 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
 
 
 def _export_openpcdet_nuscenes(args: argparse.Namespace, obj: Any, samples: list[Any], pseudo: dict[str, Any],
-                               stats: Any) -> str:  # fmt: skip
+                               stats: Any) -> str:
     from fnp.data.nuscenes import load_sample, read_pcd_bin
     from fnp.export import openpcdet as op
     from fnp.io import atomic_write_bytes

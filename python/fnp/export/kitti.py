@@ -13,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,10 +24,8 @@ from fnp.data.kitti import (
     kitti_camera_to_boxes,
     write_label_file,
 )
-from fnp.export.pseudo import PseudoLabels
-
-if TYPE_CHECKING:  # openpcdet imports this module
-    from fnp.export.openpcdet import ExportStats
+from fnp.data.seekdir import PseudoLabels
+from fnp.export.stats import ExportStats
 
 __all__ = ["CameraFields", "camera_fields", "label_lines", "write_kitti_labels"]
 
