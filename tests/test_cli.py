@@ -252,7 +252,7 @@ def test_seek_nuscenes(capsys, tmp_path):
     doc = json.loads(files[0].read_text())
     k = len(doc["labels"])
     assert int(m["frames"]) == 1 and int(m["boxes"]) == k > 50
-    for key in ("boxes", "scores", "oracle_scores", "valid", "reason", "cameras", "boxes2d"):
+    for key in ("boxes", "scores", "oracle_scores", "qualities", "valid", "reason", "cameras", "boxes2d"):
         assert len(doc[key]) == k, key
     assert all(len(b) == 7 for b in doc["boxes"]) and all(len(b) == 4 for b in doc["boxes2d"])
     assert set(doc["cameras"]) <= {"CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_FRONT_LEFT", "CAM_BACK",
@@ -260,7 +260,7 @@ def test_seek_nuscenes(capsys, tmp_path):
     assert sum(doc["valid"]) == int(m["valid"]) > k // 2
     assert all((r == "ok") == v for r, v in zip(doc["reason"], doc["valid"], strict=True))
     assert "LIDAR_TOP" in doc["box_layout"]
-    # results_nusc.json: the valid boxes in the global frame, scored by 2D x oracle score
+    # results_nusc.json: the valid boxes in the global frame, scored by 2D x quality
     res = json.loads((out / "results_nusc.json").read_text())
     assert set(res["results"]) == {doc["token"]} and res["meta"]["use_lidar"]
     rows = res["results"][doc["token"]]

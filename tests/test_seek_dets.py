@@ -80,7 +80,7 @@ def test_kitti_dets_ranking_score_and_side_file(capsys, tmp_path: Path) -> None:
         side = read_scores(out)[f"{fid}"]
         back = kitti.read_labels(out / f"{fid}.txt", fr.kitti_calib)
         assert back.names == side["labels"] and len(back) > 0
-        np.testing.assert_allclose(back.scores, np.array(side["score_2d"]) * side["oracle_score"], atol=2e-4)
+        np.testing.assert_allclose(back.scores, np.array(side["score_2d"]) * side["quality"], atol=2e-4)
         np.testing.assert_allclose(back.scores, side["score"], atol=1e-4)
         # the same boxes as the API on the same inputs
         lab = kitti.read_labels(AVOD / "training" / "label_2" / f"{fid}.txt", None)
@@ -365,7 +365,7 @@ def test_nuscenes_dets(capsys, tmp_path: Path) -> None:
     assert doc["sweeps"] == 0  # the shared sample lists no sweeps
     assert int(m["frames"]) == 1 and len(doc["labels"]) == int(m["boxes"]) > 50
     np.testing.assert_allclose(
-        doc["ranking_scores"], np.array(doc["scores"]) * doc["oracle_scores"], atol=1e-5
+        doc["ranking_scores"], np.array(doc["scores"]) * doc["qualities"], atol=1e-5
     )
     res = json.loads((out / "results_nusc.json").read_text())["results"][doc["token"]]
     valid_nusc = [i for i, v in enumerate(doc["valid"]) if v and doc["labels"][i] in nuscenes.CLASSES]

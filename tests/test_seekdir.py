@@ -75,8 +75,8 @@ def test_nuscenes_scores_have_one_name_each(nusc_out: Path) -> None:
     v = [i for i, ok in enumerate(doc["valid"]) if ok]
     np.testing.assert_array_equal(pl.scores, np.array(doc["ranking_scores"])[v])
     np.testing.assert_array_equal(pl.scores_2d, np.array(doc["scores"])[v])
-    oracle = np.array(doc["oracle_scores"])[v]
-    np.testing.assert_allclose(pl.scores, pl.scores_2d * oracle, atol=2e-6)
+    quality = np.array(doc["qualities"])[v]
+    np.testing.assert_allclose(pl.scores, pl.scores_2d * quality, atol=2e-6)
     src = NuScenesSource(INFO, novel=tuple(sorted(set(pl.names))), pseudo="files", pseudo_dir=nusc_out)
     lab = src.labels(0)
     np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)

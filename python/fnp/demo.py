@@ -22,10 +22,10 @@
      sensor, 0-20 / 20-40 / 40+ m, at IoU > 0.25 (`fnp.eval.recall_by_range`);
    * nuScenes-style AP by centre distance (0.5 / 1 / 2 / 4 m,
      `fnp.eval.nuscenes_eval` on the novel classes, with its class ranges),
-     per class, and AP_N, their mean. A found box's score is
-     ``2D score x oracle score`` (the seeker's density + IoU score; the
-     baseline's cluster fraction): the 2D score says "is it that class", the
-     oracle score "did the 3D search land on points".
+     per class, and AP_N, their mean. A found box's score is its ranking
+     score ``2D score x quality`` (`fnp.SeekResult.ranking`; the baseline's
+     quality is its projected IoU): the 2D score says "is it that class", the
+     quality "is the 3D box right".
 
 4. Prints the table and writes pictures under ``--out``:
    ``bev_<seed>.png`` (bird's-eye view: points by height, GT green, found boxes
@@ -122,7 +122,7 @@ def _format(rows: dict[str, dict[str, float]], novel: tuple[str, ...], header: s
     lines.append("")
     lines.append("found: valid 3D boxes; R@t: class-agnostic recall of the novel GT, 3D IoU > t; "
                  "R a-b m: at IoU > 0.25 by range;")
-    lines.append("AP_N: mean AP over the novel classes; box score = 2D score x oracle score. "
+    lines.append("AP_N: mean AP over the novel classes; box score = 2D score x quality. "
                  "Recall and AP in %.")
     return "\n".join(lines)
 
@@ -176,7 +176,7 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
             acc.n_found[m] += len(v)
             found[m] = res.boxes[v]
             acc.dets[m].append(dict(names=[res.labels[i] for i in v], boxes=res.boxes[v],
-                                    scores=res.scores2d[v] * res.score[v]))
+                                    scores=res.ranking[v]))
         if out is not None and len(pics) < 2 * pictures:
             t0 = time.perf_counter()
             pics += _pictures(fr, found, novel, idx, out, split)

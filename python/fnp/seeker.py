@@ -310,6 +310,14 @@ class SeekResult:
         if self.quality is None:
             self.quality = np.where(self.valid, self.iou, 0).astype(np.float32)
 
+    @property
+    def ranking(self) -> NDArray[np.float64]:
+        """(K,) float64 the ranking score of the boxes, ``scores2d x quality`` in [0, 1]:
+        the 2D score says "is it that class", the quality "is the 3D box right". The
+        score column of ``fnp seek``'s result files and of its exports."""
+        q = np.zeros(len(self.valid)) if self.quality is None else self.quality
+        return self.scores2d.astype(np.float64) * np.asarray(q, np.float64)
+
     def __len__(self) -> int:
         return len(self.valid)
 

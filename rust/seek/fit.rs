@@ -111,6 +111,8 @@ pub const CLEARANCE: f64 = 0.25;
 pub const REACH: f64 = 1.0;
 /// Returns within this of each other (m) are one object (`main_cluster`).
 pub const LINK: f64 = 0.5;
+/// The L-shape criterion reads at most this many returns (an even subset).
+pub const HEADING_POINTS: usize = 256;
 /// A vehicle fit needs this many returns; fewer leave the grid's box.
 pub const MIN_VEHICLE_POINTS: usize = 10;
 
@@ -161,12 +163,16 @@ pub fn extent(pts: &[[f64; 3]], th: f64) -> (f64, f64, f64, f64) {
 /// distance to the nearest edge of the points' bounding rectangle at that
 /// heading (distances floored at 1 cm).
 pub fn closeness_heading(pts: &[[f64; 3]]) -> f64 {
+    // an even subset of at most HEADING_POINTS: a close car has thousands of
+    // returns, and its L is as clear in a few hundred
+    let step = pts.len().div_ceil(HEADING_POINTS).max(1);
+    let sub: Vec<[f64; 3]> = pts.iter().step_by(step).copied().collect();
     let mut best = (0.0, f64::NEG_INFINITY);
-    for step in 0..90 {
-        let th = (step as f64).to_radians();
+    for deg in 0..90 {
+        let th = (deg as f64).to_radians();
         let (s, c) = th.sin_cos();
-        let (a1, b1, a2, b2) = extent(pts, th);
-        let score: f64 = pts
+        let (a1, b1, a2, b2) = extent(&sub, th);
+        let score: f64 = sub
             .iter()
             .map(|p| {
                 let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);

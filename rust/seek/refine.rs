@@ -2,6 +2,7 @@
 //! points (heading from the L-shape criterion, sensor-facing sides on the
 //! points, bottom on the ground).
 
+use super::fit::{closeness_heading, extent, place};
 use super::ground::GroundGrid;
 
 /// Fit the chosen box `b` to the object's points (optional last step of the
@@ -11,10 +12,8 @@ use super::ground::GroundGrid;
 /// step and its position only to where the front-corner rule puts it. Here the
 /// non-ground points within reach of the box, in the connected cluster that
 /// the box holds most of ([`main_cluster`]), are fitted with the L-shape
-/// closeness criterion (Zhang et al., "Efficient L-Shape Fitting for Vehicle
-/// Detection Using Laser Scanners", 2017): for each heading in [0, 90) deg at
-/// 1 deg, every point scores 1 / distance to the nearest edge of the points'
-/// bounding rectangle, and the best heading wins. The footprint keeps the
+/// closeness criterion (`fit::closeness_heading`: Zhang et al., "Efficient
+/// L-Shape Fitting for Vehicle Detection Using Laser Scanners", 2017). The footprint keeps the
 /// size `dims` it was given (the anchor at the chosen scale; the visible
 /// extent only bounds the true size from below), and its sensor-facing sides
 /// are put on the points, since LiDAR sees the near surface. Its bottom is the
@@ -39,38 +38,11 @@ pub fn refine(points: &[[f64; 3]], b: &[f64; 7], dims: [f64; 3], ground: &Ground
     if sel.len() < 8 {
         return None;
     }
-    let extent = |th: f64| {
-        let (s, c) = th.sin_cos();
-        let (mut a1, mut b1, mut a2, mut b2) =
-            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for p in &sel {
-            let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);
-            (a1, b1, a2, b2) = (a1.min(c1), b1.max(c1), a2.min(c2), b2.max(c2));
-        }
-        (a1, b1, a2, b2)
-    };
-    let mut best = (0.0, f64::NEG_INFINITY);
-    for step in 0..90 {
-        let th = (step as f64).to_radians();
-        let (s, c) = th.sin_cos();
-        let (a1, b1, a2, b2) = extent(th);
-        let score: f64 = sel
-            .iter()
-            .map(|p| {
-                let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);
-                let d = (c1 - a1).min(b1 - c1).min((c2 - a2).min(b2 - c2));
-                1.0 / d.max(0.01)
-            })
-            .sum();
-        if score > best.1 {
-            best = (th, score);
-        }
-    }
     // Which of the two rectangle axes is the box's heading (its dx side)?
     // The longer visible extent goes with the longer anchor side; when the
     // points do not tell (both extents short), stay closest to the grid's heading.
-    let th = best.0;
-    let (a1, b1, a2, b2) = extent(th);
+    let th = closeness_heading(&sel);
+    let (a1, b1, a2, b2) = extent(&sel, th);
     let (e1, e2) = (b1 - a1, b2 - a2);
     let long_is_dx = dims[0] >= dims[1];
     let short = dims[0].min(dims[1]);
@@ -97,17 +69,6 @@ pub fn refine(points: &[[f64; 3]], b: &[f64; 7], dims: [f64; 3], ground: &Ground
     // true size, and limbs or handlebars widen it for thin objects
     let (dx, dy) = (dims[0], dims[1]);
     // put the sensor-facing side on the points: the sensor is at 0 on both axes
-    let place = |lo: f64, hi: f64, size: f64| {
-        if hi - lo >= size {
-            0.5 * (lo + hi)
-        } else if lo > 0.0 {
-            lo + 0.5 * size
-        } else if hi < 0.0 {
-            hi - 0.5 * size
-        } else {
-            0.5 * (lo + hi)
-        }
-    };
     let (u, v) = (place(lo_x, hi_x, dx), place(lo_y, hi_y, dy));
     let (s, c) = heading.sin_cos();
     let (x, y) = (u * c - v * s, u * s + v * c);
@@ -128,63 +89,192 @@ pub fn refine(points: &[[f64; 3]], b: &[f64; 7], dims: [f64; 3], ground: &Ground
     ])
 }
 
-/// Indices of the connected component (points linked when closer than
-/// `eps`, found on a hash grid of `eps` cells) with the most points inside
-/// the BEV footprint of `b` (grown by 0.3 m); ties go to the larger component.
+/// Indices (ascending) of the connected component (points linked when
+/// closer than `eps`) with the most points inside the BEV footprint of `b`
+/// (grown by 0.3 m); ties go to the larger component, then to the one whose
+/// first point comes last.
+///
+/// The points are bucketed in cubic cells of side `eps / sqrt(3)`, so that
+/// the points of one cell are all linked; a union-find joins cells, two
+/// cells (at most two cells apart on each axis) as soon as one pair of
+/// their points is within `eps`. Dense returns (thousands on a close car)
+/// cost a pass over the cells, not a comparison of every pair.
 pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
-    use std::collections::HashMap;
-    let key = |p: &[f64; 3]| {
-        [
-            (p[0] / eps).floor() as i64,
-            (p[1] / eps).floor() as i64,
-            (p[2] / eps).floor() as i64,
-        ]
-    };
-    let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
-    for (i, p) in pts.iter().enumerate() {
-        grid.entry(key(p)).or_default().push(i);
+    let n = pts.len();
+    if n == 0 {
+        return Vec::new();
     }
-    let mut label = vec![usize::MAX; pts.len()];
-    let mut comps: Vec<Vec<usize>> = Vec::new();
-    for start in 0..pts.len() {
-        if label[start] != usize::MAX {
-            continue;
+    // cells of 21 bits per axis around the first point
+    const OFF: i64 = 1 << 20;
+    let side = eps / 3f64.sqrt();
+    let origin = pts[0];
+    let cell = |p: &[f64; 3]| -> [i64; 3] {
+        std::array::from_fn(|a| (((p[a] - origin[a]) / side).floor() as i64).clamp(-OFF + 2, OFF - 3))
+    };
+    let pack = |c: [i64; 3]| ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64;
+    let mut order: Vec<(u64, u32)> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (pack(cell(p)), i as u32))
+        .collect();
+    order.sort_unstable();
+    // the cells: (key, start, end) into `order`
+    let mut cells: Vec<(u64, usize, usize)> = Vec::new();
+    for (k, &(key, _)) in order.iter().enumerate() {
+        match cells.last_mut() {
+            Some(last) if last.0 == key => last.2 = k + 1,
+            _ => cells.push((key, k, k + 1)),
         }
-        let id = comps.len();
-        let mut comp = vec![start];
-        label[start] = id;
-        let mut head = 0;
-        while head < comp.len() {
-            let i = comp[head];
-            head += 1;
-            let k = key(&pts[i]);
-            for dx in -1..=1 {
-                for dy in -1..=1 {
-                    for dz in -1..=1 {
-                        if let Some(cell) = grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                            for &j in cell {
-                                if label[j] == usize::MAX {
-                                    let d2: f64 = (0..3).map(|a| (pts[i][a] - pts[j][a]).powi(2)).sum();
-                                    if d2 <= eps * eps {
-                                        label[j] = id;
-                                        comp.push(j);
-                                    }
-                                }
-                            }
-                        }
+    }
+    let mut parent: Vec<u32> = (0..cells.len() as u32).collect();
+    fn find(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            parent[i as usize] = parent[parent[i as usize] as usize];
+            i = parent[i as usize];
+        }
+        i
+    }
+    let eps2 = eps * eps;
+    let near = |i: u32, j: u32| {
+        let (p, q) = (&pts[i as usize], &pts[j as usize]);
+        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= eps2
+    };
+    for (ca, &(key, s0, e0)) in cells.iter().enumerate() {
+        let c0 = cell(&pts[order[s0].1 as usize]);
+        for dx in -2..=2 {
+            for dy in -2..=2 {
+                for dz in -2..=2 {
+                    let other = pack([c0[0] + dx, c0[1] + dy, c0[2] + dz]);
+                    // each pair of cells once
+                    if other <= key {
+                        continue;
+                    }
+                    let Ok(cb) = cells.binary_search_by_key(&other, |c| c.0) else {
+                        continue;
+                    };
+                    let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
+                    if ra == rb {
+                        continue;
+                    }
+                    let (_, s1, e1) = cells[cb];
+                    let linked = order[s0..e0]
+                        .iter()
+                        .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
+                    if linked {
+                        parent[ra.max(rb) as usize] = ra.min(rb);
                     }
                 }
             }
         }
-        comps.push(comp);
     }
     let (s, c) = b[6].sin_cos();
     let inside = |p: &[f64; 3]| {
         let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
         (dx * c + dy * s).abs() <= 0.5 * b[3] + 0.3 && (-dx * s + dy * c).abs() <= 0.5 * b[4] + 0.3
     };
-    comps
-        .into_iter()
-        .max_by_key(|comp| (comp.iter().filter(|&&i| inside(&pts[i])).count(), comp.len()))
-        .unwrap_or_default()
+    // each point's component, named by its smallest point index
+    let comp_of_cell: Vec<u32> = (0..cells.len() as u32).map(|k| find(&mut parent, k)).collect();
+    let mut label = vec![0u32; n];
+    let mut first = vec![u32::MAX; cells.len()];
+    for (k, &(_, s0, e0)) in cells.iter().enumerate() {
+        let r = comp_of_cell[k] as usize;
+        for &(_, i) in &order[s0..e0] {
+            first[r] = first[r].min(i);
+        }
+    }
+    for (k, &(_, s0, e0)) in cells.iter().enumerate() {
+        let r = comp_of_cell[k] as usize;
+        for &(_, i) in &order[s0..e0] {
+            label[i as usize] = first[r];
+        }
+    }
+    // per component: (points inside the footprint, size)
+    let mut tally: Vec<(usize, usize)> = vec![(0, 0); n];
+    for (i, &r) in label.iter().enumerate() {
+        tally[r as usize].1 += 1;
+        tally[r as usize].0 += inside(&pts[i]) as usize;
+    }
+    // the last of the best (components in the order of their first point)
+    let best = (0..n)
+        .filter(|&i| label[i] as usize == i)
+        .max_by_key(|&i| tally[i])
+        .unwrap_or(0);
+    (0..n).filter(|&i| label[i] as usize == best).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn main_cluster_keeps_the_object_the_box_holds() {
+        // two blobs 2 m apart, each a chain of points 0.3 m apart; the box sits on the second
+        let mut pts: Vec<[f64; 3]> = (0..10).map(|k| [10.0 + 0.3 * k as f64, 0.0, 0.0]).collect();
+        pts.extend((0..6).map(|k| [15.0 + 0.3 * k as f64, 0.0, 0.0]));
+        let b = [15.7, 0.0, 0.0, 2.0, 1.0, 1.5, 0.0];
+        assert_eq!(main_cluster(&pts, &b, 0.5), (10..16).collect::<Vec<_>>());
+        // links reach across cells: a chain crossing many cell borders is one component
+        let chain: Vec<[f64; 3]> = (0..40)
+            .map(|k| [0.37 * k as f64, 0.11 * k as f64, -0.05 * k as f64])
+            .collect();
+        let b = [7.0, 2.0, -1.0, 20.0, 10.0, 5.0, 0.0];
+        assert_eq!(main_cluster(&chain, &b, 0.5).len(), 40);
+        assert!(main_cluster(&[], &b, 0.5).is_empty());
+    }
+
+    /// The components of every pair within eps, found the slow way.
+    fn brute_force(pts: &[[f64; 3]], eps: f64) -> Vec<usize> {
+        let n = pts.len();
+        let mut label: Vec<usize> = (0..n).collect();
+        loop {
+            let mut changed = false;
+            for i in 0..n {
+                for j in 0..n {
+                    let d2: f64 = (0..3).map(|a| (pts[i][a] - pts[j][a]).powi(2)).sum();
+                    if d2 <= eps * eps && label[j] > label[i] {
+                        label[j] = label[i];
+                        changed = true;
+                    }
+                }
+            }
+            if !changed {
+                return label;
+            }
+        }
+    }
+
+    #[test]
+    fn main_cluster_agrees_with_brute_force() {
+        // a small linear congruential generator: random clouds, clumped and sparse
+        let mut state = 12345u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for trial in 0..30 {
+            let spread = [0.5, 2.0, 6.0][trial % 3];
+            let pts: Vec<[f64; 3]> = (0..80).map(|_| [rnd() * spread, rnd() * spread, rnd()]).collect();
+            let b = [rnd() * spread, rnd() * spread, 0.5, 1.0, 1.0, 1.0, rnd()];
+            let label = brute_force(&pts, 0.5);
+            let (s, c) = b[6].sin_cos();
+            let inside = |p: &[f64; 3]| {
+                let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
+                (dx * c + dy * s).abs() <= 0.5 * b[3] + 0.3 && (-dx * s + dy * c).abs() <= 0.5 * b[4] + 0.3
+            };
+            let best = (0..pts.len())
+                .filter(|&i| label[i] == i)
+                .max_by_key(|&r| {
+                    let members = (0..pts.len()).filter(|&i| label[i] == r);
+                    (
+                        members.clone().filter(|&i| inside(&pts[i])).count(),
+                        members.count(),
+                    )
+                })
+                .unwrap();
+            let want: Vec<usize> = (0..pts.len()).filter(|&i| label[i] == best).collect();
+            assert_eq!(main_cluster(&pts, &b, 0.5), want, "trial {trial}");
+        }
+    }
 }

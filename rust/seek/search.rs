@@ -620,12 +620,10 @@ fn fit_chosen(
     let mut iou = chosen.iou;
     let dims = shapes.set.dims[chosen.shape];
     // the object's points in crop order (the clustering's labels follow it)
-    let object_points = || -> Vec<[f64; 3]> {
-        object
-            .iter()
-            .map(|&m| cam.xyz(points, m).map(|v| v as f64))
-            .collect()
-    };
+    let pts: Vec<[f64; 3]> = object
+        .iter()
+        .map(|&m| cam.xyz(points, m).map(|v| v as f64))
+        .collect();
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
     let projected_iou = |b: &[f64; 7]| -> f64 {
         let corners = crate::boxes::corners(b);
@@ -652,7 +650,6 @@ fn fit_chosen(
     };
     if prm.fit {
         let prior = &shapes.prior;
-        let pts = object_points();
         let cluster = fit::object_cluster(&pts, &bbox, prior.hi(2) + 0.3);
         match shapes.kind {
             Kind::Vehicle => {
@@ -678,8 +675,8 @@ fn fit_chosen(
     }
     if prm.recenter
         && core_half(dims, prm.free_space_core).is_none()
-        && let Some(b) = recenter(&object_points(), &bbox)
-        && projected_iou(&b) > prm.min_iou
+        && let Some(b) = recenter(&pts, &bbox)
+        && explains(&b).is_some()
     {
         // the oracle's terms (score, density, iou, n_inside) stay the grid candidate's
         bbox = b;
@@ -689,7 +686,7 @@ fn fit_chosen(
     {
         let anchor = shapes.anchor;
         let base = anchor.map(|a| a * bbox[3] / anchor[0]);
-        if let Some(b) = refine(&object_points(), &bbox, base, g) {
+        if let Some(b) = refine(&pts, &bbox, base, g) {
             let riou = projected_iou(&b);
             if riou > prm.min_iou {
                 bbox = b;
@@ -698,7 +695,7 @@ fn fit_chosen(
         }
     }
     let quality = {
-        let n = fit::count_inside(&object_points(), &bbox, fit::COUNT_MARGIN) as f64;
+        let n = fit::count_inside(&pts, &bbox, fit::COUNT_MARGIN) as f64;
         projected_iou(&bbox) * n / (n + QUALITY_RETURNS)
     };
     (bbox, iou, quality)

@@ -8,12 +8,12 @@ KITTI runs (one camera, ``image_2``):
 
 * ``OUT/<id>.txt``: one 16-column KITTI result line per valid 3D box (class, 2D box, 3D
   box in the rectified camera frame, score). The score column is the *ranking score*
-  ``2D score x oracle score`` with detections (as ``fnp demo`` ranks), the 2D score with
-  label boxes (`write_kitti_frame`). Not fsynced one by one: the run syncs the file system
+  ``2D score x quality`` (`fnp.SeekResult.ranking`, in [0, 1]; as ``fnp demo`` ranks) with
+  detections, the 2D score with label boxes (`write_kitti_frame`). Not fsynced one by one: the run syncs the file system
   once at its end.
 * ``OUT/scores.jsonl``: per frame one JSON line (`read_scores`), aligned with the lines of
   ``OUT/<id>.txt``: ``{"frame", "score_column", "labels", "score" (the column),
-  "score_2d", "oracle_score"}``.
+  "score_2d", "oracle_score", "quality"}``.
 
 nuScenes runs (a rig of six cameras):
 
@@ -21,9 +21,11 @@ nuScenes runs (a rig of six cameras):
   validity and reason::
 
       {"token", "box_layout", "boxes": [[7] * K], "labels": [K], "scores": [K 2D],
-       "oracle_scores": [K], "ranking_scores": [K], "valid": [K], "reason": [K],
-       "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4, "ego2global": 4x4,
-       "sweeps": int}
+       "oracle_scores": [K], "qualities": [K], "ranking_scores": [K], "valid": [K],
+       "reason": [K], "cameras": [K], "boxes2d": [[4] * K], "lidar2ego": 4x4,
+       "ego2global": 4x4, "sweeps": int}
+
+  (``ranking_scores`` = ``scores x qualities``, `fnp.SeekResult.ranking`.)
 
 * ``OUT/results_nusc.json``: the devkit's results format (`write_nuscenes_results`), the
   valid boxes of the 10 detection classes scored by the ranking score.
@@ -190,20 +192,23 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     file system once at its end). A resumed run counts a frame done only when its result
     file has as many lines as its side record has rows (`kitti_done`): a frame whose
     record a kill or a power cut lost, or whose file it emptied, is sought again. The
-    score column is the ranking score ``2D x oracle`` when ``ranked``, else the 2D score."""
+    score column is the ranking score ``2D x quality`` (`fnp.SeekResult.ranking`) when
+    ``ranked``, else the 2D score."""
     v = np.nonzero(res.valid)[0]
     s2d = res.scores2d[v].astype(np.float64)
     oracle = res.score[v].astype(np.float64)
-    column = s2d * oracle if ranked else s2d
-    # one rounding and one conversion for the three score lists (this runs per frame)
-    col6, s2d6, oracle6 = np.stack([column, s2d, oracle]).round(6).tolist()
+    quality = res.quality[v].astype(np.float64)
+    column = s2d * quality if ranked else s2d
+    # one rounding and one conversion for the score lists (this runs per frame)
+    col6, s2d6, oracle6, quality6 = np.stack([column, s2d, oracle, quality]).round(6).tolist()
     side = {
         "frame": fid,
-        "score_column": "2D score x oracle score" if ranked else "2D score",
+        "score_column": "2D score x quality" if ranked else "2D score",
         "labels": [res.labels[i] for i in v],
         "score": col6,
         "score_2d": s2d6,
         "oracle_score": oracle6,
+        "quality": quality6,
     }
     lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
@@ -317,7 +322,7 @@ _DOC_KEYS = ("token", "valid", "labels", "boxes", "ranking_scores", "lidar2ego",
 def nuscenes_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
     """The per-sample document (module docstring) of a `fnp.data.nuscenes.NuScenesFrame`
     ``fr`` and its `fnp.SeekResult` ``res``; ``sweeps_used``: the sweeps stacked."""
-    ranking = res.scores2d.astype(np.float64) * res.score.astype(np.float64)
+    ranking = res.ranking
     return {
         "token": fr.token,
         "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
@@ -325,6 +330,7 @@ def nuscenes_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
         "labels": list(res.labels),
         "scores": res.scores2d.astype(float).tolist(),
         "oracle_scores": res.score.astype(float).round(6).tolist(),
+        "qualities": res.quality.astype(float).round(6).tolist(),
         "ranking_scores": ranking.round(6).tolist(),
         "valid": res.valid.tolist(),
         "reason": list(res.reason),

@@ -1,0 +1,70 @@
+"""Cost of the fitting stage (issue 24): `fixed` without it and with it, same run.
+
+Every labelled frame of the shared real data (each KITTI folder, the nuScenes keyframe's
+info and the scene-0523 dataroot; GT2D protocol, as ``benches/seek_quality.py`` reads
+them: real returns are what the fit works on), seeked by `fnp.seek` with ``SeekerConfig.fixed()`` and with it less the
+fitting stage (``fit=False``, the default before issue 24), interleaved round by round on
+one thread. Printed: the median time per frame of each, and their ratio (the issue's
+budget: at most 1.5 x).
+
+    python benches/bench_fit.py [--data ../shared/data] [--repeat 7] [--threads 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+import fnp
+from fnp.seeker import SeekerConfig, with_gt2d
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import seek_quality as sq  # noqa: E402
+
+
+def workloads(data: Path) -> dict[str, list[dict]]:
+    """name -> the `fnp.seek` keyword arguments of each frame."""
+    out: dict[str, list[dict]] = {}
+    if data.is_dir():
+        for c in sq.kitti_cases(data, sq.kitti_sources(data)):
+            out.setdefault(c["source"], []).append(c["kw"])
+        for c in sq.nuscenes_cases(data) + sq.dataroot_cases(data):
+            out.setdefault(c["source"], []).append(c["kw"])
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=sq.DEFAULT_DATA, help="the shared data folder")
+    ap.add_argument("--repeat", type=int, default=7, help="interleaved rounds (default 7)")
+    ap.add_argument("--threads", type=int, default=1, help="fnp threads (default 1)")
+    args = ap.parse_args(argv)
+    fnp.set_num_threads(args.threads)
+    print(f"machine: {platform.processor() or platform.machine()}, fnp threads {args.threads}, "
+          f"SIMD {fnp.simd_isa()}")
+    fixed = with_gt2d(SeekerConfig.fixed())
+    configs = {"fixed, no fit": replace(fixed, fit=False), "fixed": fixed}
+    print("| workload | frames | fixed, no fit (ms/frame) | fixed (ms/frame) | ratio |")
+    print("|---|---:|---:|---:|---:|")
+    for name, frames in workloads(args.data).items():
+        times: dict[str, list[float]] = {k: [] for k in configs}
+        for _ in range(args.repeat):
+            for k, cfg in configs.items():
+                t0 = time.perf_counter()
+                for kw in frames:
+                    fnp.seek(config=cfg, **kw)
+                times[k].append((time.perf_counter() - t0) / len(frames))
+        med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+        print(f"| {name} | {len(frames)} | {med['fixed, no fit']:.2f} | {med['fixed']:.2f} | "
+              f"{med['fixed'] / med['fixed, no fit']:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
