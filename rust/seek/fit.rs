@@ -112,7 +112,7 @@ pub const REACH: f64 = 1.0;
 /// Returns within this of each other (m) are one object (`main_cluster`).
 pub const LINK: f64 = 0.5;
 /// The L-shape criterion reads at most this many returns (an even subset).
-pub const HEADING_POINTS: usize = 256;
+pub const HEADING_POINTS: usize = 512;
 /// A vehicle fit needs this many returns; fewer leave the grid's box.
 pub const MIN_VEHICLE_POINTS: usize = 10;
 
