@@ -2,10 +2,10 @@
 
 Every labelled frame of the shared real data (each KITTI folder, the nuScenes keyframe's
 info and the scene-0523 dataroot; GT2D protocol, as ``benches/seek_quality.py`` reads
-them: real returns are what the fit works on), seeked by `fnp.seek` with ``SeekerConfig.fixed()`` and with it less the
-fitting stage (``fit=False``, the default before issue 24), interleaved round by round on
-one thread. Printed: the median time per frame of each, and their ratio (the issue's
-budget: at most 1.5 x).
+them: real returns are what the fit works on), seeked by `fnp.seek` with
+``SeekerConfig.fixed()`` and with it less the fitting stage (``fit=False``, the default
+before issue 24), interleaved round by round on one thread. Printed: the median time per
+frame of each, and their ratio (the issue's budget: at most 1.5 x).
 
     python benches/bench_fit.py [--data ../shared/data] [--repeat 7] [--threads 1]
 """

@@ -12,9 +12,9 @@
 //!   (the closeness criterion of Zhang et al., "Efficient L-Shape Fitting for
 //!   Vehicle Detection Using Laser Scanners", IV 2017); each side's size is
 //!   the returns' extent along it when that extent is a plausible full side
-//!   (within the prior, [`SizePrior::size`]), the prior's mean otherwise
-//!   (an occluded or unseen side: its extent only bounds the size from
-//!   below); the box is put with its sensor-facing sides on the returns and
+//!   (within the prior, [`SizePrior::size`]), the grid box's otherwise (an
+//!   occluded or unseen side: its extent only bounds the size from below,
+//!   and the density chose the grid's scale); the box is put with its sensor-facing sides on the returns and
 //!   extends away from the sensor. Which rectangle axis is the length is left
 //!   to the caller, who scores both [`Hypothesis`]es (and the grid's box)
 //!   by the projected IoU with the 2D box and the share of the object's
@@ -34,8 +34,9 @@
 //!   degrees.
 //!
 //! Every box keeps the grid box's bottom (the ground in `ground` height
-//! mode); vehicles and elongated objects take their height from the highest
-//! return when that is a plausible height, else from the prior's mean.
+//! mode); vehicles and elongated objects are at least as tall as their
+//! highest return and as the grid box (vehicles) or the prior's mean
+//! (elongated objects), within the prior.
 
 use super::freespace::core_half;
 use super::refine::main_cluster;
@@ -66,12 +67,13 @@ impl SizePrior {
     /// The size of side `a` given the returns' extent `e` along it: a
     /// plausible full side (at least [`lo`](Self::lo)) is taken as seen, up
     /// to [`hi`](Self::hi); a shorter one is a side partly hidden or seen
-    /// end-on, and the mean stands.
-    pub fn size(&self, a: usize, e: f64) -> f64 {
+    /// end-on, and `fallback` stands (the grid box's side: the anchor at the
+    /// scale the density chose), within the prior.
+    pub fn size(&self, a: usize, e: f64, fallback: f64) -> f64 {
         if e >= self.lo(a) {
             e.min(self.hi(a))
         } else {
-            self.mean[a]
+            fallback.clamp(self.lo(a), self.hi(a))
         }
     }
 }
@@ -203,10 +205,14 @@ pub fn place(lo: f64, hi: f64, size: f64) -> f64 {
     }
 }
 
-/// The height of a box standing on `bottom` whose returns reach `top`.
-fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]]) -> f64 {
+/// The height of a box standing on `bottom` whose highest return is at
+/// `top`: at least `top - bottom` (the roof is rarely hit at its highest
+/// point, so the returns bound the height from below) and at least
+/// `fallback` (the grid box's height, the anchor at the density's scale),
+/// within the prior.
+fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]], fallback: f64) -> f64 {
     let top = pts.iter().map(|p| p[2]).fold(f64::NEG_INFINITY, f64::max);
-    prior.size(2, top - bottom)
+    (top - bottom).max(fallback).clamp(prior.lo(2), prior.hi(2))
 }
 
 /// The two fitted boxes of a vehicle (its length along either axis of the
@@ -217,15 +223,15 @@ pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<Hyp
         return Vec::new();
     }
     let bottom = b[2] - 0.5 * b[5];
-    let dz = height(prior, bottom, pts);
+    let dz = height(prior, bottom, pts, b[5]);
     let th = closeness_heading(pts);
     let (a1, b1, a2, b2) = extent(pts, th);
     // (heading, extent along the heading, extent across it)
     let axes = [(th, (a1, b1), (a2, b2)), (th + FRAC_PI_2, (a2, b2), (-b1, -a1))];
     axes.iter()
         .map(|&(heading, (lo_x, hi_x), (lo_y, hi_y))| {
-            let dx = prior.size(0, hi_x - lo_x);
-            let dy = prior.size(1, hi_y - lo_y);
+            let dx = prior.size(0, hi_x - lo_x, b[3]);
+            let dy = prior.size(1, hi_y - lo_y, b[4]);
             let (u, v) = (place(lo_x, hi_x, dx), place(lo_y, hi_y, dy));
             let (s, c) = heading.sin_cos();
             Hypothesis {
@@ -274,7 +280,7 @@ pub fn fit_thin(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior, kind: Kind) -
             let dz = if pts.is_empty() {
                 prior.mean[2]
             } else {
-                height(prior, bottom, pts)
+                height(prior, bottom, pts, prior.mean[2])
             };
             (heading, grow(0, ex), grow(1, ey), dz)
         }
@@ -505,11 +511,14 @@ mod tests {
     #[test]
     fn sizes_stay_within_the_prior() {
         for e in [0.0, 1.0, 3.2, 3.9, 4.5, 9.0] {
-            let s = CAR.size(0, e);
+            let s = CAR.size(0, e, 3.9);
             assert!(s >= CAR.lo(0) && s <= CAR.hi(0), "{e} -> {s}");
         }
-        assert_eq!(CAR.size(0, 1.0), 3.9);
-        assert_eq!(CAR.size(0, 4.2), 4.2);
-        assert_eq!(CAR.size(0, 9.0), CAR.hi(0));
+        // a short (partly seen) side takes the fallback, within the prior
+        assert_eq!(CAR.size(0, 1.0, 3.9), 3.9);
+        assert_eq!(CAR.size(0, 1.0, 4.3), 4.3);
+        assert_eq!(CAR.size(0, 1.0, 9.0), CAR.hi(0));
+        assert_eq!(CAR.size(0, 4.2, 3.9), 4.2);
+        assert_eq!(CAR.size(0, 9.0, 3.9), CAR.hi(0));
     }
 }

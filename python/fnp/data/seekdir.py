@@ -9,8 +9,8 @@ KITTI runs (one camera, ``image_2``):
 * ``OUT/<id>.txt``: one 16-column KITTI result line per valid 3D box (class, 2D box, 3D
   box in the rectified camera frame, score). The score column is the *ranking score*
   ``2D score x quality`` (`fnp.SeekResult.ranking`, in [0, 1]; as ``fnp demo`` ranks) with
-  detections, the 2D score with label boxes (`write_kitti_frame`). Not fsynced one by one: the run syncs the file system
-  once at its end.
+  detections, the 2D score with label boxes (`write_kitti_frame`). Not fsynced one by
+  one: the run syncs the file system once at its end.
 * ``OUT/scores.jsonl``: per frame one JSON line (`read_scores`), aligned with the lines of
   ``OUT/<id>.txt``: ``{"frame", "score_column", "labels", "score" (the column),
   "score_2d", "oracle_score", "quality"}``.

@@ -1,0 +1,191 @@
+"""The seeker's fitting stage (`SeekerConfig.fit`, rust/seek/fit.rs) and `SeekResult.quality`.
+
+Constructed scenes (hypothesis): a fitted box never leaves its frustum and still explains
+its 2D box; real frames (skip without ``shared/data``): the issue-24 goals on the KITTI
+drives and the quality ranking.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from conftest import make_calib
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import fnp
+from fnp.seeker import SeekerConfig, with_gt2d
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
+FIXED = with_gt2d(SeekerConfig.fixed())
+NO_FIT = dataclasses.replace(FIXED, fit=False)
+
+
+def _surface(box: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndarray:
+    """Returns on the sensor-facing faces of ``box`` (x, y, z, dx, dy, dz, yaw), a flat road
+    at its bottom, and some clutter: what a LiDAR sees of a car."""
+    x, y, z, dx, dy, dz, yaw = box
+    c, s = np.cos(yaw), np.sin(yaw)
+    to_box = np.array([[c, s], [-s, c]])
+    sensor = to_box @ -np.array([x, y])  # the sensor in the box frame
+    faces = []
+    for axis, half in ((0, dx / 2), (1, dy / 2)):
+        side = np.sign(sensor[axis]) * half
+        t = rng.uniform(-1, 1, n)
+        h = rng.uniform(-dz / 2 + 0.3, dz / 2, n)
+        uv = np.zeros((n, 2))
+        uv[:, axis] = side
+        uv[:, 1 - axis] = t * (dy / 2 if axis == 0 else dx / 2)
+        faces.append(np.column_stack([uv @ to_box + [x, y], z + h]))
+    g = rng.uniform(-12, 12, (1500, 2)) + [x, y]
+    road = np.column_stack([g, np.full(len(g), z - dz / 2)])
+    clutter = np.column_stack([rng.uniform(3, 50, 40), rng.uniform(-15, 15, 40), rng.uniform(-1.5, 1, 40)])
+    pts = np.vstack(faces + [road, clutter]).astype(np.float32)
+    return np.column_stack([pts, np.zeros(len(pts), np.float32)])
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    x=st.floats(8, 35),
+    y=st.floats(-6, 6),
+    yaw=st.floats(-np.pi, np.pi),
+    size=st.tuples(st.floats(3.3, 4.8), st.floats(1.45, 1.9), st.floats(1.4, 1.8)),
+    cls=st.sampled_from(["Car", "Pedestrian", "Cyclist"]),
+    jitter=st.floats(0, 8),
+    seed=st.integers(0, 2**16),
+)
+def test_a_fitted_box_stays_in_its_frustum(x, y, yaw, size, cls, jitter, seed):
+    """Whatever the returns, a box the fitting stage moved keeps its centre inside its 2D box
+    (seen from its camera) and its projection above the IoU gate."""
+    rng = np.random.default_rng(seed)
+    cal = make_calib()
+    dims = size if cls == "Car" else dict(Pedestrian=(0.8, 0.6, 1.73), Cyclist=(1.76, 0.6, 1.73))[cls]
+    box = np.array([x, y, -1.73 + dims[2] / 2, *dims, yaw], np.float64)
+    pts = _surface(box, rng)
+    rects, visible = fnp.project_boxes(box[None].astype(np.float32), cal)
+    if not visible[0]:
+        return
+    rect = rects[0].astype(np.float64) + rng.uniform(-jitter, jitter, 4)
+    rect = np.clip(rect, [0, 0, 0, 0], [cal.width - 1, cal.height - 1, cal.width, cal.height])
+    if rect[2] - rect[0] < 4 or rect[3] - rect[1] < 4:
+        return
+    res = fnp.seek(pts, rect[None].astype(np.float32), cal, labels=[cls], config=FIXED)
+    if not res.valid[0]:
+        return
+    b = res.boxes[0].astype(np.float64)
+    u, v, w = cal.lidar_to_image @ np.append(b[:3], 1.0)
+    assert w > 0
+    assert rect[0] - 1e-3 <= u / w <= rect[2] + 1e-3 and rect[1] - 1e-3 <= v / w <= rect[3] + 1e-3
+    proj = fnp.project_boxes(res.boxes[:1], cal)[0]
+    assert fnp.iou_2d(proj, rect[None].astype(np.float32))[0, 0] > FIXED.min_iou - 1e-3
+    assert 0.0 <= res.quality[0] <= 1.0
+
+
+def test_quality_is_in_unit_range_and_zero_where_not_found():
+    cal = make_calib()
+    rng = np.random.default_rng(3)
+    box = np.array([15.0, 1.0, -0.95, 4.2, 1.7, 1.55, 0.4])
+    pts = _surface(box, rng)
+    rect = fnp.project_boxes(box[None].astype(np.float32), cal)[0][0]
+    sky = [10.0, 0.0, 30.0, 5.0]  # above the horizon: no point
+    res = fnp.seek(pts, np.array([rect, sky], np.float32), cal, labels=["Car", "Car"], config=FIXED)
+    assert res.valid.tolist() == [True, False]
+    assert 0.0 < res.quality[0] <= 1.0 and res.quality[1] == 0.0
+    np.testing.assert_allclose(res.ranking, res.scores2d * res.quality)
+
+
+def test_the_fit_tightens_an_l_shaped_car():
+    """A car seen on two faces: the grid's mean-size box on a 15-degree heading grid against
+    the fitted one (heading, size and centre from the returns)."""
+    cal = make_calib()
+    rng = np.random.default_rng(0)
+    box = np.array([14.0, 2.5, -0.95, 4.5, 1.8, 1.55, 0.35])
+    pts = _surface(box, rng, n=800)
+    rect = fnp.project_boxes(box[None].astype(np.float32), cal)[0]
+    gt = box[None].astype(np.float32)
+    fit = fnp.seek(pts, rect, cal, labels=["Car"], config=FIXED)
+    grid = fnp.seek(pts, rect, cal, labels=["Car"], config=NO_FIT)
+    iou_fit, iou_grid = fnp.iou_3d(fit.boxes, gt)[0, 0], fnp.iou_3d(grid.boxes, gt)[0, 0]
+    assert iou_fit >= 0.7 and iou_fit > iou_grid, (iou_fit, iou_grid)
+
+
+def test_spreads_are_checked_where_they_come_in():
+    with pytest.raises(ValueError, match=r"spreads\['Car'\]: expected \(l, w, h\) >= 0"):
+        SeekerConfig(spreads={"Car": (-0.1, 0.1, 0.1)})
+    with pytest.raises(ValueError, match=r"spreads\['Car'\]"):
+        SeekerConfig(spreads={"Car": (0.1, float("nan"), 0.1)})
+    cal = make_calib()
+    pts = np.zeros((10, 4), np.float32)
+    args = (pts, np.array([[10, 10, 50, 50]], np.float32), np.zeros(1, np.int64))
+    rig = (cal.lidar_to_image[None], np.array([[cal.width, cal.height]], np.float64), FIXED.params())
+    with pytest.raises(ValueError, match=r"anchors: expected \(1, 3\) positive sizes, or \(1, 6\)"):
+        fnp._core.seek(*args, np.ones((1, 5), np.float32), *rig)
+    with pytest.raises(ValueError, match=r"anchors: expected finite spreads >= 0 in columns 3..6, got -1"):
+        fnp._core.seek(*args, np.array([[4, 2, 1.5, 0.1, -1, 0.1]], np.float32), *rig)
+
+
+# ---- real frames ---------------------------------------------------------------------------
+
+
+def _seek_quality() -> Any:
+    bench = Path(__file__).resolve().parents[1] / "benches"
+    if str(bench) not in sys.path:
+        sys.path.insert(0, str(bench))
+    import seek_quality
+
+    return seek_quality
+
+
+def _per_source(config: SeekerConfig) -> dict[str, dict[str, np.ndarray]]:
+    """KITTI source -> class -> 3D IoU of each label box's own 3D box (GT2D protocol)."""
+    sq = _seek_quality()
+    out: dict[str, dict[str, list[float]]] = {}
+    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
+        m = sq.score_case(fnp.seek(**c["kw"], config=config), c["gt"])
+        for i, name in enumerate(c["classes"]):
+            out.setdefault(c["source"], {}).setdefault(name, []).append(m["iou3"][i])
+    return {s: {k: np.array(v) for k, v in d.items()} for s, d in out.items()}
+
+
+def _mean_3d05(per: dict[str, np.ndarray]) -> float:
+    return float(np.mean([(per[c] >= 0.5).mean() for c in ("Car", "Pedestrian", "Cyclist") if c in per]))
+
+
+@needs_data
+def test_kitti_goals_pooled_and_every_drive_at_least_as_good():
+    """Issue 24 on the shared KITTI drives: pooled Car 3D@0.7 >= 0.45 and mean 3D@0.5 >= 0.70
+    (before the fit: 0.16 and 0.56); no drive's mean 3D@0.5 or Car 3D@0.7 below the seeker
+    without the fit."""
+    on, off = _per_source(FIXED), _per_source(NO_FIT)
+    pooled: dict[str, list[np.ndarray]] = {}
+    for src, per in on.items():
+        for k, v in per.items():
+            pooled.setdefault(k, []).append(v)
+        assert _mean_3d05(per) >= _mean_3d05(off[src]) - 1e-9, src
+        if "Car" in per:
+            assert (per["Car"] >= 0.7).mean() >= (off[src]["Car"] >= 0.7).mean() - 1e-9, src
+    p = {k: np.concatenate(v) for k, v in pooled.items()}
+    assert (p["Car"] >= 0.7).mean() >= 0.45
+    assert _mean_3d05(p) >= 0.70
+
+
+@needs_data
+def test_quality_ranks_kitti_boxes_by_their_iou_better_than_the_oracle_score():
+    sq = _seek_quality()
+    rows: dict[str, list[tuple[float, float, float]]] = {}
+    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
+        res = fnp.seek(**c["kw"], config=FIXED)
+        m = sq.score_case(res, c["gt"])
+        for i, name in enumerate(c["classes"]):
+            if res.valid[i] and name in ("Car", "Pedestrian", "Cyclist"):
+                rows.setdefault(name, []).append((m["iou3"][i], res.quality[i], res.score[i]))
+    for name, r in rows.items():
+        a = np.array(r)
+        rho_q, rho_s = sq.spearman(a[:, 1], a[:, 0]), sq.spearman(a[:, 2], a[:, 0])
+        assert rho_q > rho_s and rho_q > 0.3, (name, rho_q, rho_s)
