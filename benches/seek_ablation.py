@@ -56,7 +56,9 @@ def steps() -> list[tuple[str, SeekerConfig]]:
     c = replace(c, ground_plane=f.ground_plane)
     out.append(("+ ground capped by the sweep's plane", c))
     c = replace(c, recenter=f.recenter)
-    out.append(("+ thin boxes re-centred on their returns (= fixed)", c))
+    out.append(("+ thin boxes re-centred on their returns", c))
+    c = replace(c, fit=f.fit)
+    out.append(("+ the fitting stage (= fixed)", c))
     assert c == f, "the cumulative steps must end at the fixed preset"
     out.append(("fixed + refine", replace(f, refine=True)))
     return out

@@ -27,16 +27,15 @@
 //!   (a person is about as deep as wide, and arms and legs move), and a
 //!   confident wrong heading costs more than a hedge: the footprint is the
 //!   square of the grid box's area (side `sqrt(l w)` of the anchor at the
-//!   scale the density chose; the height stays the grid's), whose BEV IoU
+//!   scale the density chose), whose BEV IoU
 //!   with the true rectangle at any heading stays within a few points of its
 //!   mean (0.65 for a 0.9 x 0.56 m person and the 0.8 x 0.6 m anchor), where
 //!   the anchor-shaped rectangle drops to 0.52 when it is turned by 90
 //!   degrees.
 //!
 //! Every box keeps the grid box's bottom (the ground in `ground` height
-//! mode); vehicles and elongated objects are at least as tall as their
-//! highest return and as the grid box (vehicles) or the prior's mean
-//! (elongated objects), within the prior.
+//! mode) and is at least as tall as its highest return and as the grid box,
+//! within the prior (`height`).
 
 use super::freespace::core_half;
 use super::refine::main_cluster;
@@ -255,12 +254,11 @@ pub fn fit_thin(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior, kind: Kind) -
     let bottom = b[2] - 0.5 * b[5];
     let (heading, dx, dy, dz) = match kind {
         Kind::Round => {
-            // only the footprint's shape changes: the square of the grid box's
-            // area, at the grid box's height (the anchor at the scale the
-            // density chose: the one size the returns of a thin, round object
-            // speak to)
+            // the footprint's shape changes, not its area: the square of the
+            // grid box's (the anchor at the scale the density chose: the one
+            // size the returns of a thin, round object speak to)
             let side = (b[3] * b[4]).sqrt();
-            (b[6], side, side, b[5])
+            (b[6], side, side, height(prior, bottom, pts, b[5]))
         }
         _ => {
             // a side of the returns as long as a plausible long side is the
@@ -277,11 +275,7 @@ pub fn fit_thin(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior, kind: Kind) -
                 (b1 - a1, b2 - a2)
             };
             let grow = |a: usize, e: f64| prior.mean[a].max(e.min(prior.hi(a)));
-            let dz = if pts.is_empty() {
-                prior.mean[2]
-            } else {
-                height(prior, bottom, pts, prior.mean[2])
-            };
+            let dz = height(prior, bottom, pts, b[5]);
             (heading, grow(0, ex), grow(1, ey), dz)
         }
     };
@@ -448,15 +442,19 @@ mod tests {
         let pts: Vec<[f64; 3]> = (0..20)
             .map(|k| [10.0, 0.01 * k as f64, -1.5 + 0.07 * k as f64])
             .collect();
-        // the grid's box: the anchor at scale 1.2, heading 1.0
-        let grid = [10.2, 0.1, -0.9, 0.96, 0.72, 2.07, 1.0];
+        // the grid's box: the anchor at scale 1.1, heading 1.0; its height is
+        // above the returns' (0.33 m above the bottom to 1.66 m)
+        let grid = [10.2, 0.1, -0.9, 0.88, 0.66, 1.9, 1.0];
         let b = fit_thin(&pts, &grid, &ped, Kind::Round);
         // a square of the grid box's area; centre, bottom, height and heading stay
         assert!(
-            (b[3] - (0.96f64 * 0.72).sqrt()).abs() < 1e-9 && b[3] == b[4],
+            (b[3] - (0.88f64 * 0.66).sqrt()).abs() < 1e-9 && b[3] == b[4],
             "{b:?}"
         );
         assert_eq!([b[0], b[1], b[2], b[5]], [grid[0], grid[1], grid[2], grid[5]]);
+        // a taller grid box is cut to the prior's tallest (mean + 2 spreads)
+        let tall = fit_thin(&pts, &[10.2, 0.1, -0.9, 0.96, 0.72, 2.07, 1.0], &ped, Kind::Round);
+        assert!((tall[5] - ped.hi(2)).abs() < 1e-12, "{tall:?}");
         // the hedge: its BEV IoU with a 0.9 x 0.56 m person stays close to its mean
         // at any heading, where the anchor-shaped box drops when turned by 90 degrees
         use crate::iou::{Footprint, bev_iou_pair};
