@@ -22,7 +22,7 @@ Implementations:
   ``image_2/``), optionally restricted to an ``ImageSets/<split>.txt`` list.
   Base-class GT from ``label_2``; novel-class pseudo-labels from a folder of
   KITTI result files written by ``fnp seek`` (16 columns, the score last: the
-  ranking score ``2D x oracle`` with detections, the 2D score with label boxes;
+  ranking score ``2D x quality`` with detections, the 2D score with label boxes;
   read with `fnp.data.seekdir`), or from the seeker run on the fly on the ``label_2`` 2D boxes of the novel
   classes (what ``fnp seek`` does).
 * `NuScenesSource`: a nuScenes info file of mmdetection3d (v1.x, 0.x) or

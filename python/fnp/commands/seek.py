@@ -27,10 +27,10 @@ Inputs (exactly one dataset):
 Outputs (``OUT``, every file written atomically; the format is `fnp.data.seekdir`'s):
 
 * KITTI: ``OUT/<id>.txt``, one 16-column KITTI result line per valid 3D box.
-  With ``--dets`` the score column is the ranking score ``2D score x oracle
-  score`` (as ``fnp demo`` ranks); with labels it is the 2D score.
-  ``OUT/scores.jsonl`` keeps, per frame (one JSON line), the rows' ``labels``,
-  ``score`` (the column), ``score_2d``, ``oracle_score``.
+  With ``--dets`` the score column is the ranking score ``2D score x quality``
+  (`fnp.SeekResult.ranking`, in [0, 1]; as ``fnp demo`` ranks); with labels it is
+  the 2D score. ``OUT/scores.jsonl`` keeps, per frame (one JSON line), the rows'
+  ``labels``, ``score`` (the column), ``score_2d``, ``oracle_score``, ``quality``.
 * nuScenes: ``OUT/<token>.json`` per sample (every input 2D box with its 3D box,
   validity and reason; 2D, oracle and ranking scores) and ``OUT/results_nusc.json``,
   the devkit's results format (global frame, `fnp.data.nuscenes_results`) with the
