@@ -553,14 +553,7 @@ fn candidates(
             let centre = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
             let (iou, dmin, dmax) = match projection {
                 Projection::Clamp => (out.iou[j] as f64, out.dmin[j] as f64, out.dmax[j] as f64),
-                Projection::Clip { .. } => {
-                    let corners = set.corners(j, centre.map(|v| v as f64));
-                    let (r, ds) =
-                        rect_and_depths(&corners, &cam.cam.p, cam.cam.width, cam.cam.height, projection);
-                    let lo = ds.iter().copied().fold(f64::INFINITY, f64::min);
-                    let hi = ds.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-                    (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi)
-                }
+                Projection::Clip { .. } => clipped_iou_and_depths(cam, rect, set, j, centre, projection),
             };
             if iou <= prm.min_iou {
                 continue;
@@ -597,6 +590,24 @@ fn candidates(
         });
     }
     Ok(())
+}
+
+/// The `clip` projection's IoU with `rect` of shape `j` placed at `centre`, and
+/// the camera-depth range of its corners (the step kernel gives the `clamp`
+/// projection's own).
+fn clipped_iou_and_depths(
+    cam: &CamData,
+    rect: [f64; 4],
+    set: &ShapeSet,
+    j: usize,
+    centre: [f32; 3],
+    projection: Projection,
+) -> (f64, f64, f64) {
+    let corners = set.corners(j, centre.map(|v| v as f64));
+    let (r, ds) = rect_and_depths(&corners, &cam.cam.p, cam.cam.width, cam.cam.height, projection);
+    let lo = ds.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = ds.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi)
 }
 
 /// The oracle's chosen candidate as a box, then moved onto its returns
