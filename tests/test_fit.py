@@ -62,7 +62,8 @@ def _surface(box: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndar
 )
 def test_a_fitted_box_stays_in_its_frustum(x, y, yaw, size, cls, jitter, seed):
     """Whatever the returns, a box the fitting stage moved keeps its centre inside its 2D box
-    (seen from its camera) and its projection above the IoU gate."""
+    (seen from its camera; beyond a side on the image border only) and its projection above
+    the IoU gate."""
     rng = np.random.default_rng(seed)
     cal = make_calib()
     dims = size if cls == "Car" else dict(Pedestrian=(0.8, 0.6, 1.73), Cyclist=(1.76, 0.6, 1.73))[cls]
@@ -81,7 +82,10 @@ def test_a_fitted_box_stays_in_its_frustum(x, y, yaw, size, cls, jitter, seed):
     b = res.boxes[0].astype(np.float64)
     u, v, w = cal.lidar_to_image @ np.append(b[:3], 1.0)
     assert w > 0
-    assert rect[0] - 1e-3 <= u / w <= rect[2] + 1e-3 and rect[1] - 1e-3 <= v / w <= rect[3] + 1e-3
+    # a side of the 2D box on the image border is open: the object is cut by the image there
+    lo = [-np.inf if rect[0] <= 1 else rect[0], -np.inf if rect[1] <= 1 else rect[1]]
+    hi = [np.inf if rect[2] >= cal.width - 1 else rect[2], np.inf if rect[3] >= cal.height - 1 else rect[3]]
+    assert lo[0] - 1e-3 <= u / w <= hi[0] + 1e-3 and lo[1] - 1e-3 <= v / w <= hi[1] + 1e-3
     proj = fnp.project_boxes(res.boxes[:1], cal)[0]
     assert fnp.iou_2d(proj, rect[None].astype(np.float32))[0, 0] > FIXED.min_iou - 1e-3
     assert 0.0 <= res.quality[0] <= 1.0

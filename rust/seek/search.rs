@@ -647,13 +647,23 @@ fn fit_chosen(
         );
         r.map_or(0.0, |r| rect_iou(&r, &rect))
     };
-    // a moved box must still stand in its frustum: its centre seen inside the 2D box
+    // A moved box must still stand in its frustum: its centre seen inside the
+    // 2D box. A side of the 2D box on the image border is open (the object is
+    // cut by the image there, and its centre may lie beyond it).
+    let open = |edge: bool| if edge { f64::INFINITY } else { 0.0 };
+    let (w_img, h_img) = (cam.cam.width, cam.cam.height);
+    let bounds = [
+        rect[0] - open(rect[0] <= 1.0),
+        rect[1] - open(rect[1] <= 1.0),
+        rect[2] + open(rect[2] >= w_img - 1.0),
+        rect[3] + open(rect[3] >= h_img - 1.0),
+    ];
     let in_frustum = |b: &[f64; 7]| -> bool {
         let p = &cam.cam.p;
         let w = p[(2, 0)] * b[0] + p[(2, 1)] * b[1] + p[(2, 2)] * b[2] + p[(2, 3)];
         let u = (p[(0, 0)] * b[0] + p[(0, 1)] * b[1] + p[(0, 2)] * b[2] + p[(0, 3)]) / w;
         let v = (p[(1, 0)] * b[0] + p[(1, 1)] * b[1] + p[(1, 2)] * b[2] + p[(1, 3)]) / w;
-        w > 0.0 && (rect[0]..=rect[2]).contains(&u) && (rect[1]..=rect[3]).contains(&v)
+        w > 0.0 && (bounds[0]..=bounds[2]).contains(&u) && (bounds[1]..=bounds[3]).contains(&v)
     };
     let explains = |b: &[f64; 7]| -> Option<f64> {
         let riou = projected_iou(b);
