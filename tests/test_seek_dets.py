@@ -459,3 +459,20 @@ def test_nuscenes_openpcdet_info_with_missing_sweep(capsys, tmp_path: Path) -> N
         str(tmp_path / "q"),
     )
     assert "KITTI" in err or "kitti" in err
+
+
+def test_anchor_file_spreads(tmp_path: Path) -> None:
+    """``--anchors`` entries may carry the fitting stage's size prior (``spread``); a bad
+    spread is an error naming the file and the class."""
+    from fnp.commands.seek import load_anchor_file, load_anchors, load_spreads
+
+    f = tmp_path / "a.json"
+    f.write_text(json.dumps({"stroller": {"size": [1.0, 0.6, 1.1], "spread": [0.1, 0.05, 0.1]},
+                             "cone": [0.4, 0.4, 0.7]}))
+    assert load_anchors(f) == {"stroller": (1.0, 0.6, 1.1), "cone": (0.4, 0.4, 0.7)}
+    assert load_spreads(f) == {"stroller": (0.1, 0.05, 0.1)}
+    assert load_anchor_file(f) == (load_anchors(f), load_spreads(f))
+    for bad in ([0.1, -0.05, 0.1], [0.1, 0.1], "wide"):
+        f.write_text(json.dumps({"stroller": {"size": [1.0, 0.6, 1.1], "spread": bad}}))
+        with pytest.raises(ValueError, match=r"a\.json: class 'stroller': expected a spread"):
+            load_anchor_file(f)

@@ -18,8 +18,9 @@ Inputs (exactly one dataset):
   ``image_2`` / ``CAM_*``. The preset's 2D score threshold (``--min-score``
   overrides it) and per-camera 2D NMS apply; ``--classes`` keeps some classes;
   ``--anchors FILE.json`` gives the size of classes without a built-in anchor
-  (``{"traffic light": [0.4, 0.4, 1.0], "stroller": {"size": [1.0, 0.6, 1.1]}}``,
-  (l, w, h) metres; any name).
+  (``{"traffic light": [0.4, 0.4, 1.0], "stroller": {"size": [1.0, 0.6, 1.1],
+  "spread": [0.1, 0.06, 0.1]}}``, (l, w, h) metres; any name; the optional spread, one
+  standard deviation of each side, is the size prior of the fitting stage).
 * without ``--dets``: the label boxes (KITTI ``label_2``; nuScenes
   ``cam_instances`` of mmdetection3d v1.x infos); DontCare rows and classes
   without an anchor are skipped and counted.
@@ -83,7 +84,7 @@ from fnp.io import atomic_write_text, ensure_dir, sync_filesystem
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
-__all__ = ["DESCRIPTION", "add_arguments", "load_anchors", "run"]
+__all__ = ["DESCRIPTION", "add_arguments", "load_anchor_file", "load_anchors", "load_spreads", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 KITTI_CAMERA = "image_2"
@@ -110,7 +111,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--coco-index", metavar="FILE", help="COCO index naming the images of COCO results")
     p.add_argument("--classes", nargs="+", metavar="CLASS", help="keep only these detection classes")
     p.add_argument("--anchors", metavar="FILE.json",
-                   help='anchor sizes (l, w, h) m for more classes: {"name": [l, w, h], ...}')
+                   help='anchor sizes (l, w, h) m for more classes: {"name": [l, w, h], ...} or '
+                        '{"name": {"size": [l, w, h], "spread": [sl, sw, sh]}} (spread: the size prior)')
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="seeker preset (default: fixed); see fnp.SeekerConfig")
     p.add_argument("--method", choices=("seeker", "cluster"), default="seeker",
@@ -148,8 +150,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
     """``{class: (l, w, h)}`` from a JSON object ``{"name": [l, w, h]}`` or
-    ``{"name": {"size": [l, w, h]}}`` (metres, > 0). Raises ValueError naming the
-    file and the class for a bad entry."""
+    ``{"name": {"size": [l, w, h], "spread": [sl, sw, sh]}}`` (metres, > 0; the spread,
+    optional, is `load_spreads`'). Raises ValueError naming the file and the class for a
+    bad entry."""
+    return load_anchor_file(path)[0]
+
+
+def load_spreads(path: str | Path) -> dict[str, tuple[float, float, float]]:
+    """``{class: (sl, sw, sh)}``: the ``"spread"`` entries of an ``--anchors`` file (one
+    standard deviation of each side, metres, >= 0: the size prior of the seeker's fitting
+    stage, `fnp.SeekerConfig.spreads`); classes without one are absent."""
+    return load_anchor_file(path)[1]
+
+
+def load_anchor_file(
+    path: str | Path,
+) -> tuple[dict[str, tuple[float, float, float]], dict[str, tuple[float, float, float]]]:
+    """(anchors, spreads) of an ``--anchors`` JSON file (`load_anchors`, `load_spreads`)."""
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"--anchors: file not found: {p}")
@@ -159,15 +176,27 @@ def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
         raise ValueError(f"{p}: not valid JSON ({e})") from None
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f'{p}: expected a JSON object {{"class": [l, w, h], ...}}, got {type(doc).__name__}')
-    out: dict[str, tuple[float, float, float]] = {}
-    for name, v in doc.items():
-        size = v.get("size") if isinstance(v, dict) else v
-        vals = size if isinstance(size, list) else []
+
+    def triple(v: Any) -> list[float] | None:
+        vals = v if isinstance(v, list) else []
         ok = len(vals) == 3 and all(isinstance(s, int | float) and not isinstance(s, bool) for s in vals)
-        if not ok or not all(math.isfinite(s) and s > 0 for s in vals):
+        return vals if ok and all(math.isfinite(s) for s in vals) else None
+
+    anchors: dict[str, tuple[float, float, float]] = {}
+    spreads: dict[str, tuple[float, float, float]] = {}
+    for name, v in doc.items():
+        size = triple(v.get("size") if isinstance(v, dict) else v)
+        if size is None or not all(s > 0 for s in size):
             raise ValueError(f"{p}: class {name!r}: expected a size [l, w, h] > 0 in metres, got {v!r}")
-        out[str(name)] = (float(vals[0]), float(vals[1]), float(vals[2]))
-    return out
+        anchors[str(name)] = (float(size[0]), float(size[1]), float(size[2]))
+        if isinstance(v, dict) and "spread" in v:
+            sd = triple(v["spread"])
+            if sd is None or not all(s >= 0 for s in sd):
+                raise ValueError(
+                    f"{p}: class {name!r}: expected a spread [sl, sw, sh] >= 0 in metres, got {v['spread']!r}"
+                )
+            spreads[str(name)] = (float(sd[0]), float(sd[1]), float(sd[2]))
+    return anchors, spreads
 
 
 @dataclass
@@ -239,7 +268,8 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
     `fnp.data.prefetch.overlapped`."""
     cfg = SeekerConfig.reference() if args.preset == "reference" else SeekerConfig.fixed()
     if args.anchors:
-        cfg = replace(cfg, anchors={**cfg.anchors, **load_anchors(args.anchors)})
+        more, spreads = load_anchor_file(args.anchors)
+        cfg = replace(cfg, anchors={**cfg.anchors, **more}, spreads={**cfg.spreads, **spreads})
     if args.gt2d:
         cfg = with_gt2d(cfg)
     if args.min_score is not None:
