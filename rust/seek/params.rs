@@ -146,6 +146,8 @@ macro_rules! for_each_knob {
         }
     };
 }
+// py.rs (the `python` feature) makes `SeekParams` from the table too
+#[cfg_attr(not(feature = "python"), allow(unused_imports))]
 pub(crate) use for_each_knob;
 
 /// [`Params`], its `Default`, the name list and the per-knob checks, from the table.
