@@ -115,7 +115,7 @@ pub const LINK: f64 = 0.5;
 /// The L-shape criterion reads at most this many returns (an even subset).
 pub const HEADING_POINTS: usize = 512;
 /// A vehicle fit needs this many returns; fewer leave the grid's box.
-pub const MIN_VEHICLE_POINTS: usize = 10;
+pub const MIN_VEHICLE_POINTS: usize = 5;
 
 /// One fitted box and the object returns it was fitted to.
 #[derive(Clone, Debug)]
