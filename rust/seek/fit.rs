@@ -14,24 +14,23 @@
 //!   the returns' extent along it when that extent is a plausible full side
 //!   (within the prior, [`SizePrior::size`]), the grid box's otherwise (an
 //!   occluded or unseen side: its extent only bounds the size from below,
-//!   and the density chose the grid's scale); the box is put with its sensor-facing sides on the returns and
-//!   extends away from the sensor. Which rectangle axis is the length is left
-//!   to the caller, who scores both [`Hypothesis`]es (and the grid's box)
-//!   by the projected IoU with the 2D box and the share of the object's
-//!   returns they hold.
+//!   and the density chose the grid's scale); the box is put with its
+//!   sensor-facing sides on the returns and extends away from the sensor.
+//!   Which rectangle axis is the length is left to the caller, who scores
+//!   both fits of [`fit_vehicle`] (and the grid's box) by the projected IoU
+//!   with the 2D box and the share of the object's returns they hold.
 //! * **Elongated thin objects** (cyclists, bicycles, motorcycles, barriers):
-//!   the heading is the returns' principal axis when they are clearly
-//!   longer one way, else the grid's; the size is the prior's, widened to the
-//!   returns' extent within it.
+//!   the heading is the returns' principal axis when their extent along it
+//!   is a plausible long side, else the grid's; the size is the prior's,
+//!   widened to the returns' extent within it.
 //! * **Round thin objects** (pedestrians, cones): the heading cannot be seen
 //!   (a person is about as deep as wide, and arms and legs move), and a
 //!   confident wrong heading costs more than a hedge: the footprint is the
 //!   square of the grid box's area (side `sqrt(l w)` of the anchor at the
-//!   scale the density chose), whose BEV IoU
-//!   with the true rectangle at any heading stays within a few points of its
-//!   mean (0.65 for a 0.9 x 0.56 m person and the 0.8 x 0.6 m anchor), where
-//!   the anchor-shaped rectangle drops to 0.52 when it is turned by 90
-//!   degrees.
+//!   scale the density chose), whose BEV IoU with the true rectangle at any
+//!   heading stays within a few points of its mean (0.65 for a 0.9 x 0.56 m
+//!   person and the 0.8 x 0.6 m anchor), where the anchor-shaped rectangle
+//!   drops to 0.52 when it is turned by 90 degrees.
 //!
 //! Every box keeps the grid box's bottom (the ground in `ground` height
 //! mode) and is at least as tall as its highest return and as the grid box,
@@ -116,12 +115,6 @@ pub const LINK: f64 = 0.5;
 pub const HEADING_POINTS: usize = 512;
 /// A vehicle fit needs this many returns; fewer leave the grid's box.
 pub const MIN_VEHICLE_POINTS: usize = 5;
-
-/// One fitted box and the object returns it was fitted to.
-#[derive(Clone, Debug)]
-pub struct Hypothesis {
-    pub bbox: [f64; 7],
-}
 
 /// The object's returns for box `b`: the connected cluster ([`LINK`]) that
 /// `b` holds most of, among the returns within [`REACH`] of its footprint,
@@ -217,7 +210,7 @@ fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]], fallback: f64) -> f6
 /// The two fitted boxes of a vehicle (its length along either axis of the
 /// L-shape fit), from its returns `pts` (`object_cluster`) and the grid box
 /// `b`, whose bottom stays. Empty with fewer than [`MIN_VEHICLE_POINTS`].
-pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<Hypothesis> {
+pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<[f64; 7]> {
     if pts.len() < MIN_VEHICLE_POINTS {
         return Vec::new();
     }
@@ -233,17 +226,15 @@ pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<Hyp
             let dy = prior.size(1, hi_y - lo_y, b[4]);
             let (u, v) = (place(lo_x, hi_x, dx), place(lo_y, hi_y, dy));
             let (s, c) = heading.sin_cos();
-            Hypothesis {
-                bbox: [
-                    u * c - v * s,
-                    u * s + v * c,
-                    bottom + 0.5 * dz,
-                    dx,
-                    dy,
-                    dz,
-                    heading.rem_euclid(PI),
-                ],
-            }
+            [
+                u * c - v * s,
+                u * s + v * c,
+                bottom + 0.5 * dz,
+                dx,
+                dy,
+                dz,
+                heading.rem_euclid(PI),
+            ]
         })
         .collect()
 }
@@ -372,7 +363,7 @@ mod tests {
         pts
     }
 
-    fn iou_bev_aligned_err(a: &[f64; 7], b: &[f64; 7]) -> (f64, f64) {
+    fn centre_and_heading_err(a: &[f64; 7], b: &[f64; 7]) -> (f64, f64) {
         let d = (a[6] - b[6]).rem_euclid(PI);
         ((a[0] - b[0]).hypot(a[1] - b[1]), d.min(PI - d))
     }
@@ -389,16 +380,16 @@ mod tests {
         let best = hyps
             .iter()
             .min_by(|a, b| {
-                let (ea, _) = iou_bev_aligned_err(&a.bbox, &gt);
-                let (eb, _) = iou_bev_aligned_err(&b.bbox, &gt);
+                let (ea, _) = centre_and_heading_err(a, &gt);
+                let (eb, _) = centre_and_heading_err(b, &gt);
                 ea.total_cmp(&eb)
             })
             .unwrap();
-        let (centre, heading) = iou_bev_aligned_err(&best.bbox, &gt);
+        let (centre, heading) = centre_and_heading_err(best, &gt);
         assert!(centre < 0.05, "{best:?}");
         assert!(heading < 1.5f64.to_radians(), "{best:?}");
         assert!(
-            (best.bbox[3] - 4.4).abs() < 0.06 && (best.bbox[4] - 1.75).abs() < 0.06,
+            (best[3] - 4.4).abs() < 0.06 && (best[4] - 1.75).abs() < 0.06,
             "{best:?}"
         );
     }
@@ -413,17 +404,13 @@ mod tests {
         let hyps = fit_vehicle(&pts, &grid, &CAR);
         let along_x = hyps
             .iter()
-            .find(|h| h.bbox[6].sin().abs() < 0.1)
+            .find(|h| h[6].sin().abs() < 0.1)
             .expect("a hypothesis along x");
         // length unseen: the prior's mean, placed behind the face
-        assert!((along_x.bbox[3] - 3.9).abs() < 1e-9);
-        assert!(
-            (along_x.bbox[0] - (12.9 + 1.95)).abs() < 1e-6,
-            "{:?}",
-            along_x.bbox
-        );
-        assert!((along_x.bbox[4] - 1.7).abs() < 1e-6);
-        assert!(along_x.bbox[1].abs() < 1e-6);
+        assert!((along_x[3] - 3.9).abs() < 1e-9);
+        assert!((along_x[0] - (12.9 + 1.95)).abs() < 1e-6, "{:?}", along_x);
+        assert!((along_x[4] - 1.7).abs() < 1e-6);
+        assert!(along_x[1].abs() < 1e-6);
     }
 
     #[test]

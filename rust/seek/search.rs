@@ -677,10 +677,10 @@ fn fit_chosen(
                 // the grid's box and the fits, by projected IoU + share of the returns held
                 let mut best = (bbox, iou + fit::share_inside(&cluster, &bbox));
                 for h in fit::fit_vehicle(&cluster, &bbox, prior) {
-                    if let Some(riou) = explains(&h.bbox) {
-                        let s = riou + fit::share_inside(&cluster, &h.bbox);
+                    if let Some(riou) = explains(&h) {
+                        let s = riou + fit::share_inside(&cluster, &h);
                         if s > best.1 {
-                            best = (h.bbox, s);
+                            best = (h, s);
                         }
                     }
                 }
