@@ -21,11 +21,16 @@
 //! In `ground` height mode the road returns (points less than
 //! `ground_clearance` above the local ground, read off a 0.5 m grid of lowest
 //! returns) are left out of the depth window and of the density, and every
-//! candidate stands on the ground. `refine` optionally fits the chosen box to
-//! its object points afterwards ([`refine()`]).
+//! candidate stands on the ground. The fitting stage ([`fit`], `Params::fit`)
+//! then fits the chosen box's centre, heading and footprint to its object's
+//! returns within the class size prior; `refine` is an older, optional L-shape
+//! fit ([`refine()`]).
 //!
 //! The concepts, one module each:
 //!
+//! * [`fit`]: the fitting stage: vehicles by the L-shape of their returns and
+//!   the extent of each side within the size prior, round thin objects a
+//!   square hedge, elongated ones their returns' principal axis.
 //! * [`freespace`]: rays that cross a candidate and end behind it, the
 //!   evidence against it that re-ranks the best candidates
 //!   (`Params::free_space_weight`).

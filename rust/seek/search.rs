@@ -1,6 +1,7 @@
 //! The search: per 2D box, the frustum's depth window, the candidates of
-//! every depth step, the range and IoU gates, the density count and the
-//! oracle score (the module doc of `seek` describes the algorithm).
+//! every depth step, the range and IoU gates, the density count, the oracle
+//! (`seek::oracle`) and the fitting of its choice (`seek::fit`, `recenter`,
+//! `refine`); the module doc of `seek` describes the algorithm.
 //!
 //! Speed: one pass over the sweep projects it into every camera that has
 //! boxes, keeping only the points that its boxes can reach (`frustum.rs`:
