@@ -37,7 +37,7 @@
 //! * [`oracle`]: the Greedy Box Oracle: each candidate's score, the choice
 //!   and its tie-break, the free-space re-ranking of the best ones.
 //! * [`params`]: every knob ([`Params`]) and its range checks, from one table
-//!   ([`params::for_each_knob`]) that the pyo3 `SeekParams` is made from too.
+//!   (`params::for_each_knob`) that the pyo3 `SeekParams` is made from too.
 //! * [`search`]: the search itself ([`seek()`]), frustum by frustum, a
 //!   function per phase: object returns, depth window, frustum axis,
 //!   candidates and their gates, density, oracle, fitting of the chosen box.

@@ -1,4 +1,4 @@
-//! Every knob of the seeker, defined once: the table of [`for_each_knob`].
+//! Every knob of the seeker, defined once: the table of `for_each_knob`.
 //!
 //! [`Params`] holds them with the names and meanings of `fnp.SeekerConfig`
 //! (which maps 1:1 onto it and takes its defaults from here, through the
@@ -153,7 +153,7 @@ pub(crate) use for_each_knob;
 /// [`Params`], its `Default`, the name list and the per-knob checks, from the table.
 macro_rules! define_params {
     ($( $(#[doc = $doc:literal])* $name:ident : $ty:ty = $default:expr, $check:ident; )*) => {
-        /// Every knob of the search (the table is [`for_each_knob`]).
+        /// Every knob of the search (the table is `for_each_knob`).
         #[derive(Clone, Debug, PartialEq)]
         pub struct Params {
             $( $(#[doc = $doc])* pub $name: $ty, )*
