@@ -58,7 +58,9 @@ def steps() -> list[tuple[str, SeekerConfig]]:
     c = replace(c, recenter=f.recenter)
     out.append(("+ thin boxes re-centred on their returns", c))
     c = replace(c, fit=f.fit)
-    out.append(("+ the fitting stage (= fixed)", c))
+    out.append(("+ the fitting stage", c))
+    c = replace(c, density_pseudo_count=f.density_pseudo_count)
+    out.append(("+ the density weighed by its returns (= fixed)", c))
     assert c == f, "the cumulative steps must end at the fixed preset"
     out.append(("fixed + refine", replace(f, refine=True)))
     return out

@@ -418,7 +418,10 @@ def test_result_fields_are_consistent(cam, two_objects):
     assert (res.n_inside <= res.n_points).all() and (res.n_points > 0).all()
     assert ((res.iou > GT2D_FIXED.min_iou) & (res.iou <= 1)).all()
     assert ((res.density >= 0) & (res.density <= 1 + 1e-6)).all()
-    np.testing.assert_allclose(res.score, res.density + res.iou, atol=1e-5)
+    # the density term's weight is max n / (max n + density_pseudo_count), max n = n / density
+    cmax = res.n_inside / res.density
+    w = cmax / (cmax + GT2D_FIXED.density_pseudo_count)
+    np.testing.assert_allclose(res.score, w * res.density + res.iou, atol=1e-5)
     np.testing.assert_array_equal(res.cameras, [0, 0])
 
 

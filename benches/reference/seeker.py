@@ -78,6 +78,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         free_space_weight=0.0,
         recenter=False,
         fit=False,
+        density_pseudo_count=0.0,
     )
 
 

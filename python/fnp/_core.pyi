@@ -131,6 +131,7 @@ class SeekParams:
         free_space_quantile: float = ...,
         recenter: bool = ...,
         fit: bool = ...,
+        density_pseudo_count: float = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -178,6 +179,8 @@ class SeekParams:
     def recenter(self) -> bool: ...
     @property
     def fit(self) -> bool: ...
+    @property
+    def density_pseudo_count(self) -> float: ...
 
 @final
 class SeekOutput:

@@ -162,6 +162,11 @@ class SeekerConfig:
             pedestrians and cones a square footprint of the prior's area
             (their heading cannot be seen), cyclists and barriers the returns'
             principal axis. See rust/seek/fit.rs and docs/seeker-fidelity.md.
+        density_pseudo_count: the density term's weight is scaled by
+            ``max n / (max n + density_pseudo_count)``: where the best candidate
+            of a frustum holds a handful of returns (far objects under sparse
+            beams, often an occluder's), the count says little and the projected
+            IoU decides more. 0 = off (the authors'). See rust/seek/oracle.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -200,6 +205,7 @@ class SeekerConfig:
     free_space_quantile: float = _DEFAULTS.free_space_quantile
     recenter: bool = _DEFAULTS.recenter
     fit: bool = _DEFAULTS.fit
+    density_pseudo_count: float = _DEFAULTS.density_pseudo_count
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -253,6 +259,7 @@ class SeekerConfig:
             free_space_weight=0.0,
             recenter=False,
             fit=False,
+            density_pseudo_count=0.0,
         )
 
     @classmethod

@@ -3,8 +3,15 @@
 //! tie-break, and the free-space re-ranking of the best few.
 //!
 //! ```text
-//! score_i = density_weight * n_i / max_j n_j + iou_weight * IoU_i
+//! score_i = density_weight * w * n_i / max_j n_j + iou_weight * IoU_i
+//! w = max_j n_j / (max_j n_j + density_pseudo_count)   (1 when the count is 0)
 //! ```
+//!
+//! The weight `w` (`Params::density_pseudo_count`, 0 in the authors'
+//! preset) gives the density its say by the evidence behind it: where the
+//! best candidate holds a handful of returns (a far car under 32 beams, often
+//! an occluder's), which candidate holds the most of them says little, and the
+//! projected IoU, which the 2D box's size pins to a depth, decides more.
 //!
 //! `n_i` is the frustum's object points inside candidate i (the density),
 //! `IoU_i` that of its projection with the 2D box. The maximum in the
@@ -52,10 +59,13 @@ pub fn scores(cands: &[Cand], counts: &[u32], prm: &Params) -> (Vec<f64>, f64) {
         .map(|(_, &n)| n)
         .max()
         .unwrap_or(0) as f64;
+    // a frustum whose best candidate holds few returns gives the count little say
+    let n0 = prm.density_pseudo_count;
+    let dw = prm.density_weight * if n0 > 0.0 { cmax / (cmax + n0) } else { 1.0 };
     let scores = cands
         .iter()
         .zip(counts)
-        .map(|(c, &n)| prm.density_weight * n as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou)
+        .map(|(c, &n)| dw * n as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou)
         .collect();
     (scores, cmax)
 }
@@ -137,7 +147,10 @@ mod tests {
 
     #[test]
     fn scores_normalise_over_the_grids_own_steps() {
-        let prm = Params::default();
+        let prm = Params {
+            density_pseudo_count: 0.0,
+            ..Params::default()
+        };
         let cands = [cand(0.5, false), cand(0.6, false), cand(0.9, true)];
         let (s, cmax) = scores(&cands, &[10, 5, 40], &prm);
         assert_eq!(cmax, 10.0, "the extra step's 40 is not the normaliser");
@@ -151,6 +164,30 @@ mod tests {
         let (s, cmax) = scores(&extra, &[4, 8], &prm);
         assert_eq!(cmax, 8.0);
         assert_eq!(choose(&extra, &s), 1);
+    }
+
+    #[test]
+    fn few_returns_give_the_count_little_say() {
+        // two candidates: the first holds the frustum's 2 returns, the second
+        // none but projects onto the 2D box far better
+        let cands = [cand(0.4, false), cand(0.9, false)];
+        let off = Params {
+            density_pseudo_count: 0.0,
+            ..Params::default()
+        };
+        let on = Params {
+            density_pseudo_count: 10.0,
+            ..Params::default()
+        };
+        let (s, _) = scores(&cands, &[2, 0], &off);
+        assert_eq!(choose(&cands, &s), 0, "count alone: 1 + 0.4 beats 0.9");
+        let (s, _) = scores(&cands, &[2, 0], &on);
+        assert!((s[0] - (2.0 / 12.0 + 0.4)).abs() < 1e-6);
+        assert_eq!(choose(&cands, &s), 1, "2 returns weigh 2/12: the IoU decides");
+        // with many returns the count keeps nearly its full weight
+        let (s, _) = scores(&cands, &[200, 0], &on);
+        assert!((s[0] - (200.0 / 210.0 + 0.4)).abs() < 1e-6);
+        assert_eq!(choose(&cands, &s), 0);
     }
 
     #[test]

@@ -143,6 +143,10 @@ macro_rules! for_each_knob {
             /// fit the chosen box's centre, heading and footprint to its
             /// returns within the class size prior (`seek::fit`)
             fit: bool = true, any;
+            /// the density term's weight is scaled by `max n / (max n + this)`:
+            /// a frustum whose best candidate holds few returns gives the count
+            /// little say (`seek::oracle`); 0 = off
+            density_pseudo_count: f64 = 10.0, nonneg;
         }
     };
 }

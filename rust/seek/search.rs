@@ -772,6 +772,7 @@ mod tests {
             free_space_quantile: 0.9,
             recenter: false,
             fit: false,
+            density_pseudo_count: 0.0,
         }
     }
 
