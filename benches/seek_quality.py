@@ -3,8 +3,9 @@
 Every label 2D box is an input (the paper's GT2D protocol: no 2D detector, so no score
 threshold and no duplicate NMS), and the 3D box found for it is compared with *its own*
 object. Methods side by side: the authors' seeker (`reference`), the repaired one (`fixed`,
-with its free-space re-ranking, its re-centring of thin boxes and its fitting stage;
-`fixed, no free space`, `fixed, no re-centring` and `fixed, no fit` without each), `fixed`
+with its free-space re-ranking, its re-centring of thin boxes, its fitting stage and its
+density weighed by its returns; `fixed, no free space`, `fixed, no re-centring` and `fixed,
+no fit` without each; `fixed, issue 15` without the last two, as issue 15 left it), `fixed`
 followed by the Python prototype `benches/reference/freespace.refit`, and the
 frustum-clustering Baseline III (`cluster`).
 
@@ -70,7 +71,7 @@ NUSC_GROUPS = {
 }  # fmt: skip
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
-                   "fixed, no fit", "fixed + refit (Python)", "cluster")
+                   "fixed, no fit", "fixed, issue 15", "fixed + refit (Python)", "cluster")
 
 Method = Callable[..., SeekResult]
 
@@ -85,6 +86,8 @@ def methods() -> dict[str, Method]:
             config=with_gt2d(replace(SeekerConfig.fixed(), recenter=False)), **kw),
         "fixed, no fit": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), fit=False)), **kw),
+        "fixed, issue 15": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0)), **kw),
         "fixed + refit (Python)": _freespace,
     }
     try:
@@ -498,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write every figure (stable keys) to this file")
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
-                         "'fixed, no fit' 'fixed + refit (Python)' cluster (default: all)")
+                         "'fixed, no fit' 'fixed, issue 15' 'fixed + refit (Python)' cluster (default: all)")
     ap.add_argument("--score-field", default="score",
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")

@@ -25,6 +25,8 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
 FIXED = with_gt2d(SeekerConfig.fixed())
 NO_FIT = dataclasses.replace(FIXED, fit=False)
+#: `fixed` as it was before issue 24: no fitting stage, the density not weighed by its returns
+BEFORE = dataclasses.replace(FIXED, fit=False, density_pseudo_count=0.0)
 
 
 def _surface(box: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndarray:
@@ -164,9 +166,9 @@ def _mean_3d05(per: dict[str, np.ndarray]) -> float:
 @needs_data
 def test_kitti_goals_pooled_and_every_drive_at_least_as_good():
     """Issue 24 on the shared KITTI drives: pooled Car 3D@0.7 >= 0.45 and mean 3D@0.5 >= 0.70
-    (before the fit: 0.16 and 0.56); no drive's mean 3D@0.5 or Car 3D@0.7 below the seeker
-    without the fit."""
-    on, off = _per_source(FIXED), _per_source(NO_FIT)
+    (before: 0.16 and 0.56); no drive's mean 3D@0.5 or Car 3D@0.7 below `fixed` as issue 15
+    left it."""
+    on, off = _per_source(FIXED), _per_source(BEFORE)
     pooled: dict[str, list[np.ndarray]] = {}
     for src, per in on.items():
         for k, v in per.items():
