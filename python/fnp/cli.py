@@ -31,6 +31,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("fnp.commands.detect",
                "run an open-vocabulary 2D detector (OWLv2, OWL-ViT, Grounding DINO) over a dataset's images"),
     "seek": ("fnp.commands.seek", "lift 2D boxes (labels or detections) to 3D boxes for a dataset"),
+    "infos": ("fnp.commands.infos",
+              "write OpenPCDet / mmdet3d info files from KITTI folders or a nuScenes devkit dataroot"),
     "export": ("fnp.commands.export", "write pseudo-labels as OpenPCDet / mmdet3d infos or KITTI labels"),
     "eval": ("fnp.commands.eval", "evaluate results (KITTI AP / AOS, nuScenes mAP / NDS)"),
     "train": ("fnp.commands.train", "train the pillar detector with self-training (needs fnp[train])"),

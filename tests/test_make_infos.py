@@ -1,0 +1,313 @@
+"""fnp infos (fnp.data.make_infos): the info files OpenPCDet / mmdetection3d write, made from the
+KITTI folders and a nuScenes devkit dataroot, checked against those frameworks' own info files in
+../shared/data (skipped where the data is absent) and read back with fnp's readers."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import pickle
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from fnp import cli
+from fnp.data import infos, make_infos, nuscenes
+from fnp.data.devkit import Dataroot
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+AVOD = DATA / "kitti" / "avod"
+PCDET = DATA / "kitti" / "OpenPCDet" / "kitti_infos_train.pkl"
+MMDET_KITTI = DATA / "kitti" / "mmdetection3d" / "000008.pkl"
+SCENE = DATA / "nuscenes" / "scene-0523"
+NUSC_FIXTURE = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
+needs_kitti = pytest.mark.skipif(not PCDET.is_file(), reason=f"KITTI data not found at {DATA}")
+needs_scene = pytest.mark.skipif(not (SCENE / "v1.0-trainval").is_dir(), reason=f"no dataroot at {SCENE}")
+SIX = [f"{i:06d}" for i in range(6)]
+
+
+def run_cli(*argv: str) -> tuple[int, str, str]:
+    o, e = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(o), contextlib.redirect_stderr(e):
+        rc = cli.main(list(argv))
+    return rc, o.getvalue(), e.getvalue()
+
+
+def load(p: Path) -> Any:
+    with p.open("rb") as f:
+        return pickle.load(f)  # noqa: S301 - files these tests wrote or the shared fixtures
+
+
+def assert_same(ref: Any, got: Any, path: str = "", exact: tuple[str, ...] = ()) -> None:
+    """Same keys and types; arrays of the same dtype and shape; floats to 1e-4; the fields
+    named in ``exact`` (and every non-float) equal."""
+    if isinstance(ref, dict):
+        assert isinstance(got, dict) and list(ref) == list(got), f"{path}: keys {list(ref)} != {list(got)}"
+        for k in ref:
+            assert_same(ref[k], got[k], f"{path}.{k}", exact)
+    elif isinstance(ref, np.ndarray):
+        assert isinstance(got, np.ndarray), f"{path}: {type(got)}"
+        assert (ref.dtype, ref.shape) == (got.dtype, got.shape), \
+            f"{path}: {ref.dtype}{ref.shape} vs {got.dtype}{got.shape}"
+        if ref.dtype.kind == "f" and path.rsplit(".", 1)[-1] not in exact:
+            np.testing.assert_allclose(got, ref, atol=1e-4, err_msg=path)
+        else:
+            np.testing.assert_array_equal(got, ref, err_msg=path)
+    elif isinstance(ref, list) and ref and isinstance(ref[0], dict | list):
+        assert len(ref) == len(got), f"{path}: {len(ref)} != {len(got)} items"
+        for i, (a, b) in enumerate(zip(ref, got, strict=True)):
+            assert_same(a, b, f"{path}[{i}]", exact)
+    elif isinstance(ref, float | list):
+        np.testing.assert_allclose(np.asarray(got, float), np.asarray(ref, float), atol=1e-4, err_msg=path)
+    else:
+        assert type(ref) is type(got) and ref == got, f"{path}: {ref!r} != {got!r}"
+
+
+# ---- KITTI --------------------------------------------------------------------------------
+
+
+@needs_kitti
+def test_kitti_openpcdet_equals_openpcdets_own_infos(tmp_path: Path) -> None:
+    out = tmp_path / "kitti_infos_train.pkl"
+    rc, so, err = run_cli("infos", "--kitti", str(AVOD), "--frames", *SIX, "--format", "openpcdet",
+                          "--out", str(out))
+    assert rc == 0, err
+    assert "6 frames" in so
+    ref, got = load(PCDET), load(out)
+    assert isinstance(got, list) and len(got) == 6
+    # every key, dtype and shape; names / difficulty / num_points_in_gt / index exact, floats 1e-4
+    assert_same(ref, got, exact=("difficulty", "num_points_in_gt", "index"))
+    assert [e["annos"]["num_points_in_gt"].tolist() for e in got][1] == [71, 9, 18, -1, -1, -1, -1]
+    # the same written as JSON reads back to the same records
+    js = tmp_path / "kitti_infos_train.json"
+    assert run_cli("infos", "--kitti", str(AVOD), "--frames", *SIX, "--format", "openpcdet",
+                   "--out", str(js))[0] == 0
+    a, b = infos.read_kitti_infos(out), infos.read_kitti_infos(js)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(x.labels.boxes_3d, y.labels.boxes_3d)
+        assert x.labels.names == y.labels.names
+
+
+@needs_kitti
+def test_kitti_split_and_errors(tmp_path: Path) -> None:
+    root = tmp_path / "kitti"
+    (root / "ImageSets").mkdir(parents=True)
+    (root / "ImageSets" / "mine.txt").write_text("000001\n000004\n")
+    shutil.copytree(AVOD / "training", root / "training")
+    rc, _, err = run_cli("infos", "--kitti", str(root), "--split", "mine", "--format", "openpcdet",
+                         "--out", str(tmp_path / "s.pkl"))
+    assert rc == 0, err
+    assert [e["point_cloud"]["lidar_idx"] for e in load(tmp_path / "s.pkl")] == ["000001", "000004"]
+    # DontCare before an object: both frameworks would misalign gt_boxes_lidar -> an error naming the file
+    lab = root / "training" / "label_2" / "000001.txt"
+    lines = lab.read_text().splitlines()
+    lab.write_text("\n".join([lines[-1], *lines[:-1]]) + "\n")
+    rc, _, err = run_cli("infos", "--kitti", str(root), "--frames", "1", "--format", "openpcdet",
+                         "--out", str(tmp_path / "x.pkl"))
+    assert rc == 1 and "000001.txt" in err and "DontCare" in err
+    (root / "training" / "velodyne" / "000002.bin").unlink()
+    rc, _, err = run_cli("infos", "--kitti", str(root), "--frames", "2", "--format", "mmdet3d",
+                         "--out", str(tmp_path / "x.pkl"))
+    assert rc == 1 and "000002.bin" in err
+    rc, _, err = run_cli("infos", "--kitti", str(root), "--frames", "3", "--format", "mmdet3d",
+                         "--out", str(tmp_path / "x.txt"))
+    assert rc == 1 and ".pkl or .json" in err
+
+
+@needs_kitti
+def test_kitti_mmdet3d_matches_the_fixture_field_by_field(tmp_path: Path) -> None:
+    out = tmp_path / "kitti_infos.pkl"
+    rc, _, err = run_cli("infos", "--kitti", str(AVOD), "--frames", "8", "--format", "mmdet3d",
+                         "--out", str(out))
+    assert rc == 0, err
+    got = load(out)
+    ref = load(MMDET_KITTI)
+    assert got["metainfo"]["dataset"] == "kitti" and got["metainfo"]["info_version"] == "1.1"
+    assert got["metainfo"]["categories"]["Car"] == 2 and got["metainfo"]["categories"]["DontCare"] == -1
+    g, r = got["data_list"][0], ref["data_list"][0]
+    # the fixture predates two renames of the current converter: sample_id -> sample_idx, and
+    # cam_instances added (FORMATS 3.1); every other field is compared
+    assert g["sample_idx"] == r["sample_id"] == 8
+    g_rest = {k: v for k, v in g.items() if k not in ("sample_idx", "cam_instances")}
+    r_rest = {k: v for k, v in r.items() if k != "sample_id"}
+    assert_same(r_rest, g_rest)
+    assert [i["num_lidar_pts"] for i in g["instances"]] == [i["num_lidar_pts"] for i in r["instances"]]
+    assert [i["difficulty"] for i in g["instances"]] == [i["difficulty"] for i in r["instances"]]
+    # cam_instances.CAM2: one per object of a class, same 3D box and projected centre as the instance
+    cam = g["cam_instances"]["CAM2"]
+    objs = [i for i in g["instances"] if i["bbox_label"] >= 0]
+    assert len(cam) == len(objs) == 6
+    for c, i in zip(cam, objs, strict=True):
+        np.testing.assert_allclose(c["bbox_3d"], i["bbox_3d"], atol=1e-5)
+        np.testing.assert_allclose(c["center_2d"], i["center_2d"], atol=1e-3)
+        x1, y1, x2, y2 = c["bbox"]
+        assert 0 <= x1 < x2 <= 1242 and 0 <= y1 < y2 <= 375
+        # the hull box of the projected 3D box is near the labelled 2D box
+        assert np.abs(np.subtract(c["bbox"], i["bbox"])).max() < 40
+    # read back by fnp's reader: the same LiDAR boxes as the OpenPCDet infos of the frame
+    back = infos.read_kitti_infos(out)[0]
+    want = infos.read_kitti_infos(MMDET_KITTI)[0]
+    np.testing.assert_allclose(back.labels.boxes_3d[:, :6], want.labels.boxes_3d[:, :6], atol=1e-4)
+
+
+@needs_kitti
+def test_fnp_export_accepts_the_kitti_infos_fnp_writes(tmp_path: Path) -> None:
+    info = tmp_path / "data" / "kitti_infos_train.pkl"
+    assert run_cli("infos", "--kitti", str(AVOD), "--frames", *SIX, "--format", "openpcdet",
+                   "--out", str(info))[0] == 0
+    seek_out = tmp_path / "seek"
+    rc, _, err = run_cli("seek", str(AVOD), "--out", str(seek_out), "--frames", *SIX, "--gt2d")
+    assert rc == 0, err
+    target = tmp_path / "data" / "kitti_infos_train_fnp.pkl"
+    rc, so, err = run_cli("export", str(seek_out), "--format", "openpcdet", "--infos", str(info),
+                          "--novel", "Pedestrian", "Cyclist", "--out", str(target))
+    assert rc == 0, err
+    assert "novel GT removed 3" in so
+    assert len(infos.read_kitti_infos(target)) == 6
+    rc, _, err = run_cli("export", str(seek_out), "--format", "kitti", "--infos", str(info),
+                         "--novel", "Pedestrian", "--out", str(tmp_path / "label_2"))
+    assert rc == 0, err
+    assert sorted(f.stem for f in (tmp_path / "label_2").iterdir()) == SIX
+    mm = tmp_path / "mm_infos.pkl"
+    assert run_cli("infos", "--kitti", str(AVOD), "--frames", *SIX, "--format", "mmdet3d",
+                   "--out", str(mm))[0] == 0
+    rc, _, err = run_cli("export", str(seek_out), "--format", "mmdet3d", "--infos", str(mm),
+                         "--novel", "Pedestrian", "--out", str(tmp_path / "mm_fnp.pkl"))
+    assert rc == 0, err
+
+
+# ---- nuScenes -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def nusc_info(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("infos") / "I.pkl"
+    rc, _, err = run_cli("infos", "--nuscenes", str(SCENE), "--format", "mmdet3d", "--out", str(out))
+    assert rc == 0, err
+    return out
+
+
+@needs_scene
+def test_nuscenes_mmdet3d_reads_back_as_the_dataroot(nusc_info: Path) -> None:
+    root = Dataroot(SCENE)
+    tokens = root.sample_tokens()
+    samples = infos.read_nuscenes_infos(nusc_info, SCENE)
+    assert [s.token for s in samples] == tokens and len(tokens) == 40
+    for i in (0, 7, 39):
+        a = nuscenes.load_info_frame(nusc_info, i, data_root=SCENE)
+        b = root.load_frame(tokens[i])
+        assert a.token == b.token
+        np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-4)
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_array_equal(a.num_lidar_pts, b.num_lidar_pts)
+        assert [c.name for c in a.cameras] == [c.name for c in b.cameras] == list(nuscenes.CAMERAS)
+        for ca, cb in zip(a.cameras, b.cameras, strict=True):
+            np.testing.assert_allclose(ca.K, cb.K, atol=1e-4)
+            np.testing.assert_allclose(ca.lidar_to_cam, cb.lidar_to_cam, atol=1e-4)
+            assert (ca.width, ca.height) == (cb.width, cb.height)
+        assert a.image_paths == b.image_paths
+        np.testing.assert_allclose(a.cam_boxes.boxes2d, b.cam_boxes.boxes2d, atol=1e-4)
+        np.testing.assert_array_equal(a.cam_boxes.camera, b.cam_boxes.camera)
+        np.testing.assert_array_equal(a.cam_boxes.instance, b.cam_boxes.instance)
+        np.testing.assert_allclose(a.lidar2ego, b.lidar2ego, atol=1e-6)
+        np.testing.assert_allclose(a.ego2global, b.ego2global, atol=1e-6)
+        np.testing.assert_array_equal(a.points, b.points)
+
+
+def _structure(x: Any) -> Any:
+    """Keys (recursively) and leaf kinds of an info entry."""
+    if isinstance(x, dict):
+        return {k: _structure(v) for k, v in x.items()}
+    if isinstance(x, list) and x and isinstance(x[0], dict):
+        return [_structure(x[0])]
+    if isinstance(x, list | np.ndarray):
+        return ("array", np.asarray(x).shape if np.asarray(x).dtype != object else None)
+    if isinstance(x, bool | np.bool_):
+        return "bool"
+    if isinstance(x, int | np.integer):
+        return "int"
+    if isinstance(x, float | np.floating):
+        return "float"
+    return type(x).__name__
+
+
+@needs_scene
+@pytest.mark.skipif(not NUSC_FIXTURE.is_file(), reason=f"fixture not found: {NUSC_FIXTURE}")
+def test_nuscenes_mmdet3d_has_the_fixtures_structure(nusc_info: Path) -> None:
+    got, ref = load(nusc_info), load(NUSC_FIXTURE)
+    assert list(got) == list(ref) == ["metainfo", "data_list"]
+    assert list(got["metainfo"]) == list(ref["metainfo"])
+    assert {k: v for k, v in got["metainfo"]["categories"].items() if v >= 0} == ref["metainfo"]["categories"]
+    assert got["metainfo"]["version"] == "v1.0-trainval" and got["metainfo"]["info_version"] == "1.1"
+    g, r = got["data_list"][5], ref["data_list"][0]
+    # the fixture is a keyframe without sweeps, so it has no lidar_sweeps (emptied fields are deleted)
+    assert [k for k in g if k != "lidar_sweeps"] == list(r)
+    sg = _structure({k: v for k, v in g.items() if k != "lidar_sweeps"})
+    sr = _structure(r)
+    sg["instances"][0].pop("velocity")  # NaN-free lists either way; compared below
+    sr["instances"][0].pop("velocity")
+    assert sg == sr
+    assert set(g["cam_instances"]) == set(nuscenes.CAMERAS)
+    assert all(len(i["velocity"]) == 2 for i in g["instances"])
+    # a sweep record as update_nuscenes_infos writes it
+    sw = g["lidar_sweeps"][0]
+    assert list(sw) == ["timestamp", "ego2global", "lidar_points", "sample_data_token"]
+    assert list(sw["lidar_points"]) == ["lidar_path", "lidar2ego", "lidar2sensor"]
+    assert sw["lidar_points"]["lidar_path"].startswith("sweeps/LIDAR_TOP/")
+    assert 0 < g["timestamp"] - sw["timestamp"] < 0.1
+    # the first keyframe of the scene has no earlier LiDAR record
+    assert "lidar_sweeps" not in got["data_list"][0]
+
+
+@needs_scene
+def test_nuscenes_openpcdet_infos(tmp_path: Path) -> None:
+    out = tmp_path / "nuscenes_infos_10sweeps.pkl"
+    rc, _, err = run_cli("infos", "--nuscenes", str(SCENE), "--format", "openpcdet", "--out", str(out),
+                         "--scenes", "scene-0523")
+    assert rc == 0, err
+    entries = load(out)
+    assert len(entries) == 40
+    e = entries[3]
+    assert list(e)[:8] == ["lidar_path", "cam_front_path", "cam_intrinsic", "token", "sweeps",
+                           "ref_from_car", "car_from_global", "timestamp"]
+    assert len(e["sweeps"]) == 9 and e["gt_boxes"].shape[1] == 9
+    assert set(e["gt_names"]) <= {*nuscenes.CLASSES, "ignore"}
+    assert (e["num_lidar_pts"] + e["num_radar_pts"] > 0).all()
+    assert entries[0]["sweeps"][0]["transform_matrix"] is None  # no earlier LiDAR record: the keyframe
+    root = Dataroot(SCENE)
+    samples = infos.read_nuscenes_infos(out, SCENE)
+    for s in samples[:3]:
+        f = root.load_frame(s.token)
+        keep = f.num_lidar_pts + f.num_radar_pts > 0
+        np.testing.assert_allclose(s.boxes[:, :6], f.boxes[keep, :6], atol=1e-4)
+        d = (s.boxes[:, 6] - f.boxes[keep, 6] + np.pi) % (2 * np.pi) - np.pi
+        assert np.abs(d).max() < 0.05  # quaternion_yaw vs yaw_pitch_roll of slightly tilted boxes
+        assert [c.name for c in s.cameras] == list(nuscenes.CAMERAS)
+
+
+@needs_scene
+def test_nuscenes_errors(tmp_path: Path) -> None:
+    rc, _, err = run_cli("infos", "--nuscenes", str(SCENE), "--format", "mmdet3d", "--scenes", "scene-0001",
+                         "--out", str(tmp_path / "x.pkl"))
+    assert rc == 1 and "scene-0001" in err and "scene.json" in err
+    root = tmp_path / "root"
+    (root / "v1.0-trainval").mkdir(parents=True)
+    for t in (SCENE / "v1.0-trainval").iterdir():
+        if t.name != "ego_pose.json":
+            shutil.copy(t, root / "v1.0-trainval" / t.name)
+    rc, _, err = run_cli("infos", "--nuscenes", str(root), "--format", "mmdet3d",
+                         "--out", str(tmp_path / "x.pkl"))
+    assert rc == 1 and "ego_pose.json" in err
+    shutil.copy(SCENE / "v1.0-trainval" / "ego_pose.json", root / "v1.0-trainval")
+    rc, _, err = run_cli("infos", "--nuscenes", str(root), "--format", "openpcdet",
+                         "--out", str(tmp_path / "x.pkl"))
+    assert rc == 1 and "LIDAR_TOP" in err and "not found" in err  # no samples/ folder
+
+
+def test_kitti_frame_ids_rejects_non_ids() -> None:
+    with pytest.raises(ValueError, match="frame ids"):
+        make_infos.kitti_frame_ids(".", frames=["abc"])
+    assert make_infos.kitti_frame_ids(".", frames=["8", "000010"]) == ["000008", "000010"]
