@@ -311,3 +311,91 @@ def test_kitti_frame_ids_rejects_non_ids() -> None:
     with pytest.raises(ValueError, match="frame ids"):
         make_infos.kitti_frame_ids(".", frames=["abc"])
     assert make_infos.kitti_frame_ids(".", frames=["8", "000010"]) == ["000008", "000010"]
+
+
+# ---- dataroots in the commands ------------------------------------------------------------
+
+
+@needs_scene
+def test_seek_on_a_dataroot_equals_seek_on_the_infos_fnp_wrote(tmp_path: Path, nusc_info: Path) -> None:
+    import json
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    rc, _, err = run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--out", str(a))
+    assert rc == 0, err
+    rc, _, err = run_cli("seek", "--nuscenes", str(nusc_info), "--data-root", str(SCENE), "--gt2d",
+                         "--out", str(b))
+    assert rc == 0, err
+    ra = json.loads((a / "results_nusc.json").read_text())["results"]
+    rb = json.loads((b / "results_nusc.json").read_text())["results"]
+    root = Dataroot(SCENE)
+    assert set(ra) == set(rb) == set(root.sample_tokens())  # every keyframe
+    n = 0
+    for tok in ra:
+        assert len(ra[tok]) == len(rb[tok])
+        for x, y in zip(ra[tok], rb[tok], strict=True):
+            assert x["detection_name"] == y["detection_name"] and x["sample_token"] == tok
+            for k in ("translation", "size", "rotation"):
+                np.testing.assert_allclose(x[k], y[k], atol=1e-4, err_msg=f"{tok} {k}")
+            n += 1
+    assert n > 1000
+    # global frame: label-box seeks land on the annotations (global translations of the table)
+    ann = root.tables["sample_annotation"]
+    dist = []
+    for tok, boxes in ra.items():
+        gt = np.array([r["translation"] for r in ann.values() if r["sample_token"] == tok])
+        for x in boxes:
+            if x["detection_name"] == "car":
+                dist.append(np.linalg.norm(gt[:, :2] - np.array(x["translation"][:2]), axis=1).min())
+    # (in the LiDAR or ego frame they would be hundreds of metres off; GT-2D seeks of cars are
+    # a tenth within 0.3 m of their annotation, the median 1.8 m on this scene)
+    assert len(dist) > 100 and float(np.percentile(dist, 10)) < 0.3 and float(np.median(dist)) < 3.0
+
+
+@needs_scene
+def test_dataroot_scene_and_split_selection_in_seek(tmp_path: Path) -> None:
+    rc, _, err = run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--scenes", "scene-0001",
+                         "--out", str(tmp_path / "x"))
+    assert rc == 1 and "scene-0001" in err
+    rc, _, err = run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--split", "mini_val",
+                         "--out", str(tmp_path / "x"))
+    assert rc == 1 and "mini_val" in err
+    (tmp_path / "info.pkl").write_bytes(b"")
+    rc, _, err = run_cli("seek", "--nuscenes", str(tmp_path / "info.pkl"), "--gt2d", "--scenes", "scene-0523",
+                         "--out", str(tmp_path / "x"))
+    assert rc == 1 and "dataroot" in err
+
+
+@needs_scene
+def test_frame_sources_read_a_dataroot_as_its_infos(nusc_info: Path) -> None:
+    from fnp.frames import NuScenesSource, parse_data_spec
+
+    a = parse_data_spec(f"nuscenes:{SCENE}", scenes=["scene-0523"])
+    b = NuScenesSource(nusc_info, data_root=SCENE)
+    assert isinstance(a, NuScenesSource) and len(a) == len(b) == 40
+    for i in (0, 20):
+        fa, fb = a.frame(i), b.frame(i)
+        assert fa.labels.frame_id == fb.labels.frame_id
+        assert fa.labels.gt_names == fb.labels.gt_names
+        np.testing.assert_allclose(fa.labels.gt_boxes, fb.labels.gt_boxes, atol=1e-4)
+        np.testing.assert_array_equal(fa.points, fb.points)
+        np.testing.assert_allclose(fa.meta["ego2global"], fb.meta["ego2global"], atol=1e-6)
+    with pytest.raises(ValueError, match="mini_val"):
+        parse_data_spec(f"nuscenes:{SCENE}", split="mini_val")
+    with pytest.raises(ValueError, match="dataroot"):
+        parse_data_spec(f"nuscenes:{nusc_info}", scenes=["scene-0523"])
+    with pytest.raises(ValueError, match="kitti:DIR only"):
+        parse_data_spec(f"nuscenes:{SCENE}", frames=["1"])
+
+
+@needs_scene
+def test_detect_catalog_of_a_dataroot(nusc_info: Path) -> None:
+    from fnp.detections import ImageCatalog
+
+    a = ImageCatalog.nuscenes(SCENE)
+    b = ImageCatalog.nuscenes(nusc_info, SCENE)
+    assert len(a) == len(b) == 240
+    assert sorted((r.frame, r.camera, r.file_name, r.width) for r in a.refs.values()) == \
+        sorted((r.frame, r.camera, r.file_name, r.width) for r in b.refs.values())
+    one = ImageCatalog.nuscenes(SCENE, scenes=["scene-0523"], version="v1.0-trainval")
+    assert len(one) == 240

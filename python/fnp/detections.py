@@ -238,9 +238,12 @@ class ImageCatalog:
         return cls(refs)
 
     @classmethod
-    def nuscenes(cls, info_path: StrPath, data_root: StrPath | None = None) -> ImageCatalog:
+    def nuscenes(cls, info_path: StrPath, data_root: StrPath | None = None, version: str | None = None,
+                 scenes: Sequence[str] | None = None, split: str | None = None) -> ImageCatalog:
         """The cameras of every sample of a nuScenes info file (mmdetection3d v1.x or
-        0.x, OpenPCDet with cameras), read by `fnp.data.infos.read_nuscenes_infos`.
+        0.x, OpenPCDet with cameras), read by `fnp.data.infos.read_nuscenes_infos`, or of
+        the selected scenes of a devkit dataroot (a folder; ``version`` / ``scenes`` /
+        ``split`` as `fnp.data.devkit.read_samples`).
 
         ``.pkl`` files are unpickled, as the format requires, so only open info files
         you trust. ``data_root`` (holding ``samples/``) defaults to the info's folder.
@@ -248,10 +251,10 @@ class ImageCatalog:
         (1600x900 when an image is missing).
         """
         from fnp.data import nuscenes
-        from fnp.data.infos import read_nuscenes_infos
+        from fnp.data.devkit import read_samples
 
         refs = []
-        for sample in read_nuscenes_infos(info_path, data_root):
+        for sample in read_samples(info_path, data_root, version, scenes, split, max_sweeps=0):
             for cam in sample.cameras:
                 p = cam.image_path
                 if p.is_file():

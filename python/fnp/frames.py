@@ -53,7 +53,7 @@ from numpy.typing import NDArray
 
 import fnp
 from fnp.data import kitti, nuscenes, seekdir
-from fnp.data.infos import read_nuscenes_infos
+from fnp.data.devkit import read_samples
 from fnp.data.nuscenes import load_sample
 from fnp.io import atomic_writer, load_npz
 from fnp.seeker import SeekerConfig
@@ -310,7 +310,9 @@ class KittiSource:
 
 class NuScenesSource:
     """Samples of a nuScenes info file (module docstring), read with
-    `fnp.data.infos.read_nuscenes_infos` (mmdetection3d v1.x / 0.x, OpenPCDet).
+    `fnp.data.infos.read_nuscenes_infos` (mmdetection3d v1.x / 0.x, OpenPCDet), or the
+    keyframes of a devkit dataroot (a folder; ``version`` / ``scenes`` / ``split`` select
+    them, `fnp.data.devkit.read_samples`).
 
     Points: ``(x, y, z, intensity, time lag)``: the keyframe (lag 0; the ring
     index is dropped, as the nuScenes detectors do) plus, with ``sweeps`` > 0, that
@@ -324,9 +326,12 @@ class NuScenesSource:
     def __init__(self, info_path: str | os.PathLike[str], novel: Sequence[str] = (),
                  pseudo: PseudoMode = "none", pseudo_dir: str | os.PathLike[str] | None = None,
                  seeker_config: Any = None, sweeps: int = 0,
-                 data_root: str | os.PathLike[str] | None = None) -> None:
+                 data_root: str | os.PathLike[str] | None = None, version: str | None = None,
+                 scenes: Sequence[str] | None = None, split: str | None = None) -> None:
         self.info_path = Path(info_path)
-        self._samples = read_nuscenes_infos(self.info_path, data_root)
+        if sweeps < 0:
+            raise ValueError(f"sweeps must be >= 0, got {sweeps}")
+        self._samples = read_samples(self.info_path, data_root, version, scenes, split, max_sweeps=sweeps)
         if not self._samples:
             raise ValueError(f"{self.info_path}: the info file has no samples")
         if pseudo not in ("files", "seeker", "none"):
@@ -511,8 +516,11 @@ class SimSource:
 def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str] | None = None,
                     novel: Sequence[str] = (), pseudo_dir: str | None = None,
                     seeker_on_the_fly: bool = False, seeker_config: Any = None,
-                    require_labels: bool = True, sweeps: int = 0) -> FrameSource:
-    """``kitti:DIR`` or ``nuscenes:INFO`` -> a `FrameSource` (ValueError naming ``--data``)."""
+                    require_labels: bool = True, sweeps: int = 0,
+                    scenes: Sequence[str] | None = None, version: str | None = None) -> FrameSource:
+    """``kitti:DIR`` or ``nuscenes:INFO`` / ``nuscenes:DATAROOT`` -> a `FrameSource` (ValueError
+    naming ``--data``). ``split``: the KITTI ImageSets split, or a nuScenes dataroot's devkit
+    split; ``scenes`` / ``version``: a nuScenes dataroot's scenes and version folder."""
     kind, sep, path = spec.partition(":")
     if not sep or not path or kind not in ("kitti", "nuscenes"):
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {spec!r}")
@@ -520,10 +528,16 @@ def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str
     if kind == "kitti":
         if sweeps:
             raise ValueError("--sweeps applies to nuscenes:INFO only")
+        if scenes or version is not None:
+            raise ValueError("--scenes / --version apply to nuscenes:DATAROOT only")
         return KittiSource(path, split=split, frames=frames, novel=novel, pseudo=pseudo,
                            pseudo_dir=pseudo_dir, seeker_config=seeker_config,
                            require_labels=require_labels)
-    if split is not None or frames:
-        raise ValueError("--split / --frames apply to kitti:DIR only")
+    if frames:
+        raise ValueError("--frames applies to kitti:DIR only")
+    if (split is not None or scenes or version is not None) and not Path(path).is_dir():
+        raise ValueError(f"--split / --scenes / --version select scenes of a nuScenes devkit dataroot; "
+                         f"{path} is not a folder")
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=pseudo_dir,
-                          seeker_config=seeker_config, sweeps=sweeps)
+                          seeker_config=seeker_config, sweeps=sweeps, version=version, scenes=scenes,
+                          split=split)

@@ -48,8 +48,15 @@ DEFAULT_KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
                    help="KITTI object folder (calib/ and image_2/, or their parent training/)")
-    p.add_argument("--nuscenes", metavar="INFO",
-                   help="a nuScenes info file (.pkl or .json) instead: six cameras per sample")
+    p.add_argument("--nuscenes", metavar="INFO|DATAROOT",
+                   help="a nuScenes info file (.pkl or .json) or devkit dataroot instead: six cameras "
+                        "per sample")
+    p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuScenes dataroot: only these scenes")
+    p.add_argument("--split", metavar="S",
+                   help="nuScenes dataroot: the scenes of a devkit split (mini_train, mini_val, or a "
+                        "name in <version>/splits.json)")
+    p.add_argument("--version", dest="nusc_version", metavar="V",
+                   help="nuScenes dataroot: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--data-root", metavar="DIR",
                    help="nuScenes data root holding samples/ (default: the info file's folder)")
     p.add_argument("--model", required=True, metavar="ID_OR_DIR",
@@ -153,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
     if (args.kitti_dir is None) == (args.nuscenes is None):
         raise ValueError("give either KITTI_DIR or --nuscenes INFO")
     if args.nuscenes is not None:
-        catalog = ImageCatalog.nuscenes(args.nuscenes, args.data_root)
+        catalog = ImageCatalog.nuscenes(args.nuscenes, args.data_root, args.nusc_version, args.scenes,
+                                        args.split)
         if args.cameras:
             catalog = ImageCatalog(r for r in catalog.refs.values() if r.camera in set(args.cameras))
         default_classes: Sequence[str] | None = None

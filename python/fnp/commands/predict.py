@@ -59,11 +59,16 @@ def seeds(items: Sequence[str]) -> list[int]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="ckpt.pt written by fnp train")
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
-                     help="real frames (a .pkl info is unpickled: trusted files only)")
+    src.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO|nuscenes:DATAROOT",
+                     help="real frames (a .pkl info is unpickled: trusted files only; a nuScenes "
+                          "devkit dataroot is read from its tables)")
     src.add_argument("--frames", nargs="+", metavar="SEED",
                      help="sim frame seeds (ints or START:STOP ranges)")
-    p.add_argument("--split", help="KITTI ImageSets split (default: every frame with a calib file)")
+    p.add_argument("--split", help="KITTI ImageSets split (default: every frame with a calib file), or "
+                                   "a nuScenes dataroot's devkit split (mini_val, ...)")
+    p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuScenes dataroot: only these scenes")
+    p.add_argument("--version", dest="nusc_version", metavar="V",
+                   help="nuScenes dataroot: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--frame-ids", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--profile", default=None, help="sim profile (default: the checkpoint's)")
@@ -139,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
 
     from fnp.frames import parse_data_spec
 
-    source = parse_data_spec(args.data, split=args.split, frames=args.frame_ids, require_labels=False)
+    source = parse_data_spec(args.data, split=args.split, frames=args.frame_ids, require_labels=False,
+                             scenes=args.scenes, version=args.nusc_version)
     n = 0
     samples: list[Any] = []
     for j in range(0, len(source), args.batch_size):

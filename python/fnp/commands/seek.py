@@ -10,6 +10,8 @@ Inputs (exactly one dataset):
   (mmdetection3d v1.x or 0.x, OpenPCDet; ``--data-root`` holds ``samples/`` and
   ``sweeps/``, default the info's folder). ``--sweeps N`` stacks the N previous
   sweeps in the keyframe's LiDAR frame (the authors use 9 + the keyframe).
+  ``--nuscenes DATAROOT``: a devkit dataroot instead (tables read directly,
+  `fnp.data.devkit`): the keyframes of ``--scenes`` / ``--split`` (default: all).
 
 2D boxes:
 
@@ -75,7 +77,8 @@ import numpy as np
 
 from fnp.baselines import ClusterConfig, cluster_seek
 from fnp.data import kitti, nuscenes, seekdir
-from fnp.data.infos import malformed_entries, read_nuscenes_infos
+from fnp.data.devkit import read_samples
+from fnp.data.infos import malformed_entries
 from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
@@ -97,10 +100,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("kitti_dir", nargs="?", metavar="KITTI_DIR",
                    help="KITTI object folder (holding calib/, label_2/, velodyne*/, image_2/, "
                         "or their parent training/)")
-    p.add_argument("--nuscenes", metavar="INFO",
+    p.add_argument("--nuscenes", metavar="INFO|DATAROOT",
                    help="a nuScenes info file instead (mmdetection3d v1.x / 0.x or OpenPCDet, .pkl or "
                         ".json; .pkl infos are unpickled as the format requires: trusted files "
-                        "only)")
+                        "only), or a nuScenes devkit dataroot (samples/, sweeps/, v1.0-*/ tables)")
+    p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuScenes dataroot: only these scenes")
+    p.add_argument("--version", dest="nusc_version", metavar="V",
+                   help="nuScenes dataroot: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--data-root", metavar="DIR",
                    help="nuScenes root with samples/ and sweeps/ (default: the info file's folder)")
     p.add_argument("--out", required=True, metavar="OUT", help="output folder (created)")
@@ -123,7 +129,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "of a rig (default 0.1; 'none' turns it off)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--split", metavar="NAME",
-                   help="KITTI frames of ImageSets/NAME.txt (train, val, ...) or of a .txt file")
+                   help="KITTI frames of ImageSets/NAME.txt (train, val, ...) or of a .txt file; "
+                        "nuScenes dataroot: the scenes of a devkit split (mini_train, mini_val, or a "
+                        "name in <version>/splits.json)")
     p.add_argument("--sweeps", type=int, default=0, metavar="N",
                    help="nuScenes: stack N previous sweeps with a time-lag channel (authors: 9)")
     p.add_argument("--skip-missing", action="store_true",
@@ -469,13 +477,15 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
 
 
 def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
-    if args.frames or args.split:
-        raise ValueError("--frames and --split apply to KITTI_DIR only")
+    if args.frames:
+        raise ValueError("--frames applies to KITTI_DIR only")
     if args.sweeps < 0:
         raise ValueError(f"--sweeps: expected N >= 0, got {args.sweeps}")
     make_job, cfg, known = _runner(args, rig=True)
     info_path = Path(args.nuscenes)
-    samples = read_nuscenes_infos(info_path, args.data_root)  # read once
+    # an info file, or a devkit dataroot (its tables read once)
+    samples = read_samples(info_path, args.data_root, args.nusc_version, args.scenes, args.split,
+                           max_sweeps=args.sweeps)
     if not samples:
         raise ValueError(f"{info_path}: the info file has no samples")
     no_token = [s.index for s in samples if not isinstance(s.token, str) or not s.token]
@@ -564,6 +574,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.coco_index and not args.dets:
         print("fnp seek: error: --coco-index needs --dets", file=sys.stderr)
+        return 2
+    if args.kitti_dir is not None and (args.scenes or args.nusc_version):
+        print("fnp seek: error: --scenes / --version select scenes of a nuScenes dataroot", file=sys.stderr)
         return 2
     if args.prefetch is None:
         args.prefetch = 0 if args.kitti_dir is not None else 4

@@ -84,6 +84,7 @@ __all__ = [
     "iter_dataroot_frames",
     "points_in_annotations",
     "load_dataroot_frame",
+    "read_samples",
     "resolve_version",
     "split_scene_names",
     "yaw_pitch_roll_yaw",
@@ -752,3 +753,27 @@ def iter_dataroot_frames(root: StrPath, version: str | None = None,
                          sweeps: int = 0, skip_missing: bool = False) -> Iterator[NuScenesFrame]:
     """Every keyframe of the selected scenes of a devkit dataroot (tables read once)."""
     yield from Dataroot(root, version).frames(scenes, split, sweeps, skip_missing)
+
+
+def read_samples(path: StrPath, data_root: StrPath | None = None, version: str | None = None,
+                 scenes: Sequence[str] | str | None = None, split: str | None = None,
+                 max_sweeps: int = 10) -> list[NuScenesSample]:
+    """The keyframes a command's ``--nuscenes PATH`` names, as `fnp.data.nuscenes.NuScenesSample`:
+    ``PATH`` a devkit dataroot (a folder: its tables read once, the keyframes of ``scenes`` /
+    ``split`` or of every scene, scene by scene in time order, each with up to ``max_sweeps``
+    previous LiDAR records), or an info file (`fnp.data.infos.read_nuscenes_infos`, paths under
+    ``data_root``). ``version`` / ``scenes`` / ``split`` select from a dataroot only (ValueError
+    for an info file); ``data_root`` applies to an info file only."""
+    p = Path(path)
+    if p.is_dir():
+        if data_root is not None and Path(data_root).resolve() != p.resolve():
+            raise ValueError(f"--data-root: {p} is a devkit dataroot, which holds its own samples/ "
+                             "and sweeps/ (--data-root is for info files)")
+        dr = Dataroot(p, version)
+        return [dr.sample(t, max_sweeps) for t in dr.sample_tokens(scenes, split)]
+    if version is not None or scenes or split is not None:
+        raise ValueError(f"{p}: --version / --scenes / --split select scenes of a nuScenes devkit "
+                         "dataroot (a folder); this is an info file")
+    from fnp.data.infos import read_nuscenes_infos
+
+    return read_nuscenes_infos(p, data_root)

@@ -422,10 +422,6 @@ def _raw_name(root: Dataroot, ann: dict[str, Any]) -> str:
     return str(root._ref("instance", inst, "category_token", "category")["name"])
 
 
-def _f32_list(a: F64) -> list[list[float]]:
-    return np.asarray(a, dtype=np.float32).tolist()  # type: ignore[no-any-return]
-
-
 def nuscenes_mmdet3d_infos(root: StrPath | Dataroot, version: str | None = None,
                            scenes: Sequence[str] | None = None, split: str | None = None,
                            sweeps: int = 10) -> dict[str, Any]:
@@ -452,8 +448,9 @@ def nuscenes_mmdet3d_infos(root: StrPath | Dataroot, version: str | None = None,
                 "lidar_points": {
                     "lidar_path": str(sd["filename"]),
                     "lidar2ego": s2e.tolist(),
-                    # the converter's inverse of (sweep -> keyframe LiDAR), float32
-                    "lidar2sensor": _f32_list(_rigid_inv(g2l @ s_e2g @ s2e)),
+                    # the converter's inverse of (sweep -> keyframe LiDAR); it rounds to float32,
+                    # written here in full precision (as lidar2cam below)
+                    "lidar2sensor": _rigid_inv(g2l @ s_e2g @ s2e).tolist(),
                 },
                 "sample_data_token": str(sd["token"]),
             })
@@ -467,7 +464,10 @@ def nuscenes_mmdet3d_infos(root: StrPath | Dataroot, version: str | None = None,
                 "cam2ego": c2e.tolist(),
                 "sample_data_token": str(sd["token"]),
                 "timestamp": 1e-6 * dr._int("sample_data", sd, "timestamp"),
-                "lidar2cam": _f32_list(cam.lidar2cam),
+                # the converter rounds lidar2cam to float32; written here in full precision, so that
+                # reading these infos gives the dataroot's cameras exactly (the seeker's discrete
+                # choices can flip on a 1e-7 change of a camera)
+                "lidar2cam": cam.lidar2cam.tolist(),
             }
         instances = []
         R = (l2e[:3, :3].T @ e2g[:3, :3].T)
