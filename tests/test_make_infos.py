@@ -399,3 +399,48 @@ def test_detect_catalog_of_a_dataroot(nusc_info: Path) -> None:
         sorted((r.frame, r.camera, r.file_name, r.width) for r in b.refs.values())
     one = ImageCatalog.nuscenes(SCENE, scenes=["scene-0523"], version="v1.0-trainval")
     assert len(one) == 240
+
+
+@needs_scene
+def test_predict_and_train_sources_on_a_dataroot(tmp_path: Path, nusc_info: Path) -> None:
+    import json
+
+    torch = pytest.importorskip("torch")
+    from fnp.checkpoint import save_checkpoint
+    from fnp.commands.train import data_defaults
+    from fnp.detector import PillarCenterNet
+    from fnp.train import TrainConfig, make_source
+
+    det = {"point_cloud_range": [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0], "voxel_size": [1.6, 1.6],
+           "backbone_channels": [8, 8, 8], "neck_channels": 8, "head_channels": 8}
+    cfg = TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "detector": det})
+    torch.manual_seed(0)
+    model = PillarCenterNet(cfg.detector).eval()
+    save_checkpoint({"config": cfg.to_json(), "model": model.state_dict()}, tmp_path / "ckpt.pt")
+    rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--data", f"nuscenes:{SCENE}",
+                         "--scenes", "scene-0523", "--out", str(tmp_path / "a"))
+    assert rc == 0, err
+    # fnp predict has no --data-root: the info file next to a samples/ folder
+    (tmp_path / "root").mkdir()
+    (tmp_path / "root" / "samples").symlink_to(SCENE / "samples")
+    info = tmp_path / "root" / "I.pkl"
+    shutil.copy(nusc_info, info)
+    rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--data", f"nuscenes:{info}",
+                         "--out", str(tmp_path / "b"))
+    assert rc == 0, err
+    ra = json.loads((tmp_path / "a" / "results_nusc.json").read_text())["results"]
+    rb = json.loads((tmp_path / "b" / "results_nusc.json").read_text())["results"]
+    assert set(ra) == set(rb) == set(Dataroot(SCENE).sample_tokens())
+    for tok in ra:
+        assert len(ra[tok]) == len(rb[tok])
+        for x, y in zip(ra[tok], rb[tok], strict=True):
+            np.testing.assert_allclose(x["translation"], y["translation"], atol=1e-4)
+    # fnp train: a dataroot's devkit split, none for an info file
+    assert data_defaults(f"nuscenes:{SCENE}", split="mini_val")["data_split"] == "mini_val"
+    with pytest.raises(ValueError, match="an info file holds its split"):
+        data_defaults(f"nuscenes:{info}", split="mini_val")
+    src = make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "detector": det}))
+    assert src is not None and len(src) == 40
+    with pytest.raises(ValueError, match="mini_val"):
+        make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "data_split": "mini_val",
+                                           "detector": det}))

@@ -144,7 +144,8 @@ class TrainConfig:
 
     Attributes (groups):
         data: data (None = synthetic frames; ``"kitti:DIR"`` / ``"nuscenes:INFO"``),
-            data_split (KITTI ``ImageSets`` name, None = every labelled frame),
+            data_split (KITTI ``ImageSets`` name, None = every labelled frame; for a
+            nuScenes devkit dataroot its devkit split),
             data_frames (KITTI frame ids instead of a split),
             val_split (KITTI split evaluated in the loop; None = no evaluation on
             real data), pseudo_labels (folder of ``fnp seek`` output; None = run
@@ -353,8 +354,9 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
                            seeker_config=cfg.seeker_config())
     if which == "val":
         raise ValueError("val_split applies to kitti data only; evaluate nuScenes with fnp predict")
+    # data_split: the devkit split of a nuScenes dataroot (fnp.data.devkit.read_samples)
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=cfg.pseudo_labels,
-                          seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps)
+                          seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps, split=cfg.data_split)
 
 
 def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:

@@ -57,7 +57,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
                    help="training data (default: synthetic frames); a .pkl info is unpickled: "
                         "trusted files only")
-    p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame)")
+    p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame), "
+                                   "or the devkit split of a nuscenes:DATAROOT")
     p.add_argument("--frames", nargs="+", metavar="ID",
                    help="KITTI frame ids to train on (instead of --split)")
     p.add_argument("--pseudo-labels", metavar="DIR",
@@ -129,8 +130,11 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
             det["point_cloud_range"] = list(KITTI_RANGE)
         out.update(split="custom", flip_axes=["x"], detector=det)
     elif kind == "nuscenes":
-        if split is not None or frames or novel is not None or classes is not None:
-            raise ValueError("--split / --frames / --novel / --classes apply to kitti data; use --setting")
+        if split is not None and not Path(data.partition(":")[2]).is_dir():
+            raise ValueError("--split applies to kitti data and nuscenes:DATAROOT (a devkit split); "
+                             "an info file holds its split")
+        if frames or novel is not None or classes is not None:
+            raise ValueError("--frames / --novel / --classes apply to kitti data; use --setting")
         from fnp.eval import NUSC_CLASSES, SPLITS
 
         s = setting or "setting1"
