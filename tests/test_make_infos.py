@@ -444,3 +444,25 @@ def test_predict_and_train_sources_on_a_dataroot(tmp_path: Path, nusc_info: Path
     with pytest.raises(ValueError, match="mini_val"):
         make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "data_split": "mini_val",
                                            "detector": det}))
+
+
+@needs_scene
+def test_eval_on_scenes_of_a_dataroot(tmp_path: Path, nusc_info: Path) -> None:
+    import json
+
+    seek = tmp_path / "seek"
+    assert run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--out", str(seek))[0] == 0
+    res = str(seek / "results_nusc.json")
+    # --version defaults to the single v1.0-* folder; --scenes is the eval set
+    rc, so, err = run_cli("eval", "--nuscenes", str(SCENE), "--results", res, "--scenes", "scene-0523",
+                          "--json", str(tmp_path / "m.json"))
+    assert rc == 0, err
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert m["samples"] == 40 and 0.0 < m["mAP"] < 1.0
+    assert "dataroot" in so and "scene-0523" in so
+    rc, _, err = run_cli("eval", "--nuscenes", str(SCENE), "--results", res, "--scenes", "scene-9999")
+    assert rc == 1 and "scene-9999" in err and "scene.json" in err
+    rc, _, err = run_cli("eval", "--nuscenes", str(nusc_info), "--results", res, "--scenes", "scene-0523")
+    assert rc == 1 and "dataroot" in err
+    rc, _, err = run_cli("eval", "--nuscenes", str(SCENE), "--results", res, "--version", "v1.0-mini")
+    assert rc == 1 and "v1.0-mini" in err

@@ -105,10 +105,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--split", default="setting1", metavar="SETTING",
                    help="base/novel split for AP_B / AP_N / AR_N (setting1, setting2, setting3; "
                         "default setting1)")
-    p.add_argument("--version", default="v1.0-mini",
-                   help="dataroot version folder (default v1.0-mini)")
+    p.add_argument("--version", default=None,
+                   help="dataroot version folder (default: the single v1.0-* folder there)")
     p.add_argument("--eval-set", default=None,
                    help="dataroot split (default: mini_val for a mini version, else val)")
+    p.add_argument("--scenes", nargs="+", metavar="NAME",
+                   help="dataroot: evaluate these scenes instead of a split")
     p.add_argument("--nds", default="auto",
                    choices=("auto", "official", "no_vel", "no_attr", "no_vel_attr"),
                    help="NDS variant (default auto: the richest the inputs support)")
@@ -263,7 +265,14 @@ def _run_nuscenes(args: argparse.Namespace) -> int:
         raise ValueError(f"--split: expected one of {sorted(SPLITS)}, got {args.split!r}")
     if not args.nuscenes.exists():
         raise FileNotFoundError(f"--nuscenes: no such info file or dataroot: {args.nuscenes}")
-    gt = load_gt(args.nuscenes, args.version, args.eval_set)
+    if args.scenes and args.eval_set:
+        raise ValueError("give --eval-set or --scenes, not both")
+    version = args.version
+    if args.nuscenes.is_dir() and version is None:
+        from fnp.data.devkit import resolve_version
+
+        version = resolve_version(args.nuscenes)
+    gt = load_gt(args.nuscenes, version or "v1.0-mini", args.eval_set, args.scenes)
     res_file = read_results(args.results)
     tokens, g, d = results_frames(res_file, gt)
     res = nuscenes_eval(g, d, nds_variant=args.nds)

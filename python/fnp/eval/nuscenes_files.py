@@ -184,9 +184,11 @@ def _split_scenes(root: Path, version: str, eval_set: str) -> set[str]:
 
 
 def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
-                     eval_set: str = "mini_val") -> NuscenesGT:
+                     eval_set: str = "mini_val", scenes: Sequence[str] | None = None) -> NuscenesGT:
     """GT of ``eval_set`` from a nuScenes dataroot, as the devkit's ``load_gt`` +
-    ``add_center_dist`` compute it (no devkit needed for the mini splits or a splits.json)."""
+    ``add_center_dist`` compute it (no devkit needed for the mini splits or a splits.json).
+    ``scenes``: these scene names instead of a split (what the devkit evaluates for an
+    ``eval_set`` that ``splits.json`` lists as those scenes); each must be in ``scene.json``."""
     root = Path(dataroot)
     if not (root / version).is_dir():
         raise FileNotFoundError(f"nuScenes version folder not found: {root / version}")
@@ -194,7 +196,16 @@ def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
            ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor",
             "sample_annotation", "instance", "category", "attribute")}
     by = {n: {r["token"]: r for r in rows} for n, rows in tab.items()}
-    scenes = _split_scenes(root, version, eval_set)
+    if scenes:
+        present = {str(s["name"]) for s in tab["scene"]}
+        missing = sorted(set(scenes) - present)
+        if missing:
+            raise ValueError(f"{root / version / 'scene.json'}: scene(s) {missing} not found; "
+                             f"present: {sorted(present)}")
+        eval_set = "scenes " + " ".join(scenes)
+        wanted = set(scenes)
+    else:
+        wanted = _split_scenes(root, version, eval_set)
     sensor_of = {c["token"]: by["sensor"][c["sensor_token"]]["channel"]
                  for c in tab["calibrated_sensor"]}
     lidar_sd: dict[str, dict[str, Any]] = {}
@@ -228,7 +239,7 @@ def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
     l2es: dict[str, F64] = {}
     e2gs: dict[str, F64] = {}
     for s in tab["sample"]:
-        if by["scene"][s["scene_token"]]["name"] not in scenes:
+        if by["scene"][s["scene_token"]]["name"] not in wanted:
             continue
         tok = s["token"]
         if tok not in lidar_sd:
@@ -263,17 +274,21 @@ def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
         l2es[tok], e2gs[tok] = _pose4(cs), _pose4(pose)
     if not frames:
         raise ValueError(f"{root / version}: no sample of eval_set {eval_set!r} "
-                         f"(scenes {sorted(scenes)})")
+                         f"(scenes {sorted(wanted)})")
     return NuscenesGT(frames, ego, l2es, e2gs, source=f"dataroot {root} {version} {eval_set}")
 
 
-def load_gt(path: StrPath, version: str = "v1.0-mini", eval_set: str | None = None) -> NuscenesGT:
+def load_gt(path: StrPath, version: str = "v1.0-mini", eval_set: str | None = None,
+            scenes: Sequence[str] | None = None) -> NuscenesGT:
     """`load_gt_dataroot` for a folder (``eval_set`` default: mini_val for a mini version,
-    else val), `load_gt_info` for a file."""
+    else val; or the named ``scenes``), `load_gt_info` for a file."""
     p = Path(path)
     if p.is_dir():
         es = eval_set or ("mini_val" if version.endswith("mini") else "val")
-        return load_gt_dataroot(p, version, es)
+        return load_gt_dataroot(p, version, es, scenes)
+    if scenes:
+        raise ValueError(f"{p}: --scenes selects scenes of a nuScenes dataroot; an info file is "
+                         "evaluated whole")
     return load_gt_info(p)
 
 
