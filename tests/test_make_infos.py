@@ -466,3 +466,32 @@ def test_eval_on_scenes_of_a_dataroot(tmp_path: Path, nusc_info: Path) -> None:
     assert rc == 1 and "dataroot" in err
     rc, _, err = run_cli("eval", "--nuscenes", str(SCENE), "--results", res, "--version", "v1.0-mini")
     assert rc == 1 and "v1.0-mini" in err
+
+
+def test_multi_scene_infos_read_each_table_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A synthetic dataroot of three scenes (always runs): ``fnp infos`` of all of them opens each
+    table file once, and the infos of one scene are that scene's part of the whole."""
+    from fnp.data import devkit
+    from fnp.sim.nuscenes_dataroot import write_dataroot
+
+    ds = write_dataroot(tmp_path / "root", n_scenes=3, samples_per_scene=2, seed=3, write_info=False)
+    reads: list[str] = []
+    real = devkit._read_json
+
+    def counting(path: Path) -> Any:
+        reads.append(path.name)
+        return real(path)
+
+    monkeypatch.setattr(devkit, "_read_json", counting)
+    whole = make_infos.nuscenes_mmdet3d_infos(ds.root, sweeps=2)
+    assert len(whole["data_list"]) == 6
+    assert sorted(reads) == sorted(set(reads)) and "sample_annotation.json" in reads
+    names = Dataroot(ds.root).scene_names
+    part = make_infos.nuscenes_mmdet3d_infos(ds.root, scenes=[names[1]], sweeps=2)
+    tokens = [e["token"] for e in part["data_list"]]
+    assert tokens == [e["token"] for e in whole["data_list"][2:4]]
+    for a, b in zip(part["data_list"], whole["data_list"][2:4], strict=True):
+        assert_same({k: v for k, v in a.items() if k != "sample_idx"},
+                    {k: v for k, v in b.items() if k != "sample_idx"})
+    op = make_infos.nuscenes_openpcdet_infos(ds.root, sweeps=3)
+    assert len(op) == 6 and all(len(e["sweeps"]) == 2 for e in op)
