@@ -495,3 +495,26 @@ def test_multi_scene_infos_read_each_table_once(tmp_path: Path, monkeypatch: pyt
                     {k: v for k, v in b.items() if k != "sample_idx"})
     op = make_infos.nuscenes_openpcdet_infos(ds.root, sweeps=3)
     assert len(op) == 6 and all(len(e["sweeps"]) == 2 for e in op)
+
+
+@needs_scene
+def test_fnp_export_accepts_the_nuscenes_infos_fnp_writes(tmp_path: Path, nusc_info: Path) -> None:
+    seek = tmp_path / "seek"
+    assert run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--out", str(seek))[0] == 0
+    rc, so, err = run_cli("export", str(seek), "--format", "mmdet3d", "--infos", str(nusc_info),
+                          "--data-root", str(SCENE), "--novel", "pedestrian", "bicycle",
+                          "--out", str(tmp_path / "mm_fnp.pkl"))
+    assert rc == 0, err
+    assert "pseudo-labels added: pedestrian" in so
+    op = tmp_path / "op.pkl"
+    assert run_cli("infos", "--nuscenes", str(SCENE), "--format", "openpcdet", "--out", str(op))[0] == 0
+    # the GT database stacks 10 sweeps; this dataroot has no sweep files: an error naming one ...
+    rc, _, err = run_cli("export", str(seek), "--format", "openpcdet", "--infos", str(op), "--data-root",
+                         str(SCENE), "--novel", "pedestrian", "--out", str(tmp_path / "op_fnp.pkl"))
+    assert rc == 1 and "sweeps/LIDAR_TOP" in err
+    # ... or, with --skip-missing, the keyframe points alone
+    rc, so, err = run_cli("export", str(seek), "--format", "openpcdet", "--infos", str(op), "--data-root",
+                          str(SCENE), "--novel", "pedestrian", "--out", str(tmp_path / "op_fnp.pkl"),
+                          "--skip-missing")
+    assert rc == 0, err
+    assert len(infos.read_nuscenes_infos(tmp_path / "op_fnp.pkl", SCENE)) == 40
