@@ -501,9 +501,9 @@ def test_multi_scene_infos_read_each_table_once(tmp_path: Path, monkeypatch: pyt
 def test_fnp_export_accepts_the_nuscenes_infos_fnp_writes(tmp_path: Path, nusc_info: Path) -> None:
     seek = tmp_path / "seek"
     assert run_cli("seek", "--nuscenes", str(SCENE), "--gt2d", "--out", str(seek))[0] == 0
+    # no --data-root: the seek ran on the dataroot (seek_run.json), which holds the infos' files
     rc, so, err = run_cli("export", str(seek), "--format", "mmdet3d", "--infos", str(nusc_info),
-                          "--data-root", str(SCENE), "--novel", "pedestrian", "bicycle",
-                          "--out", str(tmp_path / "mm_fnp.pkl"))
+                          "--novel", "pedestrian", "bicycle", "--out", str(tmp_path / "mm_fnp.pkl"))
     assert rc == 0, err
     assert "pseudo-labels added: pedestrian" in so
     op = tmp_path / "op.pkl"

@@ -22,7 +22,8 @@ adds fnp's pseudo-labels of the novel classes (score = fnp's ranking score):
   of 15-column label files ``<id>.txt`` (a ``label_2`` for training).
 
 Point clouds (for ``num_points_in_gt`` and the GT database) come from the dataset the
-seek ran on (``OUT/seek_run.json``; ``--kitti-dir`` / ``--data-root`` override). A
+seek ran on (``OUT/seek_run.json``: a KITTI folder, or a nuScenes devkit dataroot, which is then
+the data root of ``INFO``'s paths; ``--kitti-dir`` / ``--data-root`` override). A
 frame of ``INFO`` without pseudo-labels in ``OUT`` is an error naming it, or, with
 ``--skip-missing``, exported with its base GT only and counted. ``.pkl`` infos are
 unpickled, as the formats require: trusted files only.
@@ -179,7 +180,11 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
             "v1.x infos and --format openpcdet from OpenPCDet infos"
         )
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
-    samples = infos_mod.read_nuscenes_infos(args.infos, args.data_root, info=obj)
+    data_root = args.data_root
+    if data_root is None:  # a seek on a devkit dataroot recorded the folder: the infos' data root
+        ds = _seek_dataset(out)
+        data_root = ds if ds is not None and Path(ds).is_dir() else None
+    samples = infos_mod.read_nuscenes_infos(args.infos, data_root, info=obj)
     pseudo = {s.token: read_nuscenes(out, s.token) for s in samples}
     absent = [t for t, p in pseudo.items() if p is None]
     _missing(args, len(absent), "sample(s)", absent)
