@@ -441,6 +441,18 @@ def test_predict_and_train_sources_on_a_dataroot(tmp_path: Path, nusc_info: Path
         data_defaults(f"nuscenes:{info}", split="mini_val")
     src = make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "detector": det}))
     assert src is not None and len(src) == 40
+    d = data_defaults(f"nuscenes:{SCENE}", scenes=["scene-0523"], version="v1.0-trainval")
+    assert (d["data_scenes"], d["data_version"]) == (["scene-0523"], "v1.0-trainval")
+    cfg2 = TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "data_scenes": ["scene-0523"],
+                                  "data_version": "v1.0-trainval", "detector": det})
+    assert TrainConfig.from_json(cfg2.to_json()).data_scenes == ("scene-0523",)
+    src = make_source(cfg2)
+    assert src is not None and len(src) == 40
+    with pytest.raises(ValueError, match="scene-0001"):
+        make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "data_scenes": ["scene-0001"],
+                                           "detector": det}))
+    with pytest.raises(ValueError, match="DATAROOT"):
+        data_defaults(f"nuscenes:{info}", scenes=["scene-0523"])
     with pytest.raises(ValueError, match="mini_val"):
         make_source(TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "data_split": "mini_val",
                                            "detector": det}))

@@ -146,7 +146,9 @@ class TrainConfig:
         data: data (None = synthetic frames; ``"kitti:DIR"`` / ``"nuscenes:INFO"``),
             data_split (KITTI ``ImageSets`` name, None = every labelled frame; for a
             nuScenes devkit dataroot its devkit split),
-            data_frames (KITTI frame ids instead of a split),
+            data_frames (KITTI frame ids instead of a split), data_scenes / data_version
+            (a nuScenes devkit dataroot's scene names and version folder; None = every
+            scene, the single ``v1.0-*`` folder),
             val_split (KITTI split evaluated in the loop; None = no evaluation on
             real data), pseudo_labels (folder of ``fnp seek`` output; None = run
             the seeker on the fly), sweeps (nuScenes sweeps per keyframe);
@@ -173,6 +175,8 @@ class TrainConfig:
     data: str | None = None
     data_split: str | None = None
     data_frames: tuple[str, ...] | None = None
+    data_scenes: tuple[str, ...] | None = None
+    data_version: str | None = None
     val_split: str | None = None
     pseudo_labels: str | None = None
     sweeps: int = 0
@@ -229,6 +233,8 @@ class TrainConfig:
             object.__setattr__(self, name, tuple(getattr(self, name)))
         if self.data_frames is not None:
             object.__setattr__(self, "data_frames", tuple(str(f) for f in self.data_frames))
+        if self.data_scenes is not None:
+            object.__setattr__(self, "data_scenes", tuple(str(f) for f in self.data_scenes))
         if isinstance(self.detector, Mapping):
             object.__setattr__(self, "detector", DetectorConfig.from_json(self.detector))
         if self.preset not in ("fixed", "reference"):
@@ -356,7 +362,8 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
         raise ValueError("val_split applies to kitti data only; evaluate nuScenes with fnp predict")
     # data_split: the devkit split of a nuScenes dataroot (fnp.data.devkit.read_samples)
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=cfg.pseudo_labels,
-                          seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps, split=cfg.data_split)
+                          seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps, split=cfg.data_split,
+                          scenes=cfg.data_scenes, version=cfg.data_version)
 
 
 def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:

@@ -61,6 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                    "or the devkit split of a nuscenes:DATAROOT")
     p.add_argument("--frames", nargs="+", metavar="ID",
                    help="KITTI frame ids to train on (instead of --split)")
+    p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuscenes:DATAROOT: only these scenes")
+    p.add_argument("--version", dest="nusc_version", metavar="V",
+                   help="nuscenes:DATAROOT: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--pseudo-labels", metavar="DIR",
                    help="novel-class pseudo-labels written by fnp seek (default: run the seeker now)")
     p.add_argument("--novel", nargs="+", metavar="CLASS",
@@ -102,18 +105,24 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
                   pseudo_labels: str | None = None,
                   novel: Sequence[str] | None = None, classes: Sequence[str] | None = None,
                   setting: str | None = None, sweeps: int | None = None,
-                  preset: dict[str, Any] | None = None) -> dict[str, Any]:
+                  preset: dict[str, Any] | None = None, scenes: Sequence[str] | None = None,
+                  version: str | None = None) -> dict[str, Any]:
     """The config keys the dataset decides (classes, range, augmentation axes)."""
     if data is None:
-        if any(v is not None for v in (split, frames, pseudo_labels, novel, classes, setting, sweeps)):
+        if any(v is not None for v in (split, frames, pseudo_labels, novel, classes, setting, sweeps,
+                                       scenes, version)):
             raise ValueError("--split / --frames / --pseudo-labels / --novel / --classes / --setting / "
-                             "--sweeps need --data")
+                             "--sweeps / --scenes / --version need --data")
         return {}
     kind = data.partition(":")[0]
     if split is not None and frames:
         raise ValueError("give at most one of --split and --frames")
+    if (scenes or version is not None) and not (kind == "nuscenes" and Path(data.partition(":")[2]).is_dir()):
+        raise ValueError("--scenes / --version apply to nuscenes:DATAROOT (a devkit dataroot folder)")
     out: dict[str, Any] = {"data": data, "data_split": split, "pseudo_labels": pseudo_labels,
                            "data_frames": list(frames) if frames else None}
+    if scenes or version is not None:
+        out.update(data_scenes=list(scenes) if scenes else None, data_version=version)
     det = dict((preset or {}).get("detector", {}))
     if kind == "kitti":
         if setting is not None or sweeps is not None:
@@ -181,7 +190,8 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = config_from_args(args.config, args.preset, args.set, data=args.data, split=args.split,
                            frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel,
-                           classes=args.classes, setting=args.setting, sweeps=args.sweeps)
+                           classes=args.classes, setting=args.setting, sweeps=args.sweeps,
+                           scenes=args.scenes, version=args.nusc_version)
     if args.force and not args.resume:
         raise ValueError("--force applies to --resume only")
     res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
