@@ -530,3 +530,31 @@ def test_fnp_export_accepts_the_nuscenes_infos_fnp_writes(tmp_path: Path, nusc_i
                           "--skip-missing")
     assert rc == 0, err
     assert len(infos.read_nuscenes_infos(tmp_path / "op_fnp.pkl", SCENE)) == 40
+
+
+@needs_kitti
+def test_kitti_counts_on_a_reduced_cloud_equal_openpcdets(tmp_path: Path) -> None:
+    """A download with only velodyne_reduced/ (the scan cut to image_2's field of view): the
+    counts are OpenPCDet's (full scan, field-of-view points) for both formats."""
+    from fnp.data import kitti
+
+    root = tmp_path / "training"
+    root.mkdir()
+    for sub in ("calib", "image_2", "label_2"):
+        (root / sub).symlink_to(AVOD / "training" / sub)
+    (root / "velodyne_reduced").mkdir()
+    for fid in SIX:
+        fr = kitti.load_frame(AVOD, fid, labels=False)
+        keep = kitti.fov_mask(fr.points, fr.kitti_calib, *fr.image_size)
+        fr.points[keep].tofile(root / "velodyne_reduced" / f"{fid}.bin")
+    got = make_infos.kitti_openpcdet_infos(tmp_path, SIX)
+    ref = load(PCDET)
+    for g, r in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(g["annos"]["num_points_in_gt"], r["annos"]["num_points_in_gt"])
+    mm_full = make_infos.kitti_mmdet3d_infos(AVOD, SIX)["data_list"]
+    mm_red = make_infos.kitti_mmdet3d_infos(tmp_path, SIX)["data_list"]
+    for a, b in zip(mm_full, mm_red, strict=True):
+        assert [i["num_lidar_pts"] for i in a["instances"]] == [i["num_lidar_pts"] for i in b["instances"]]
+    (root / "velodyne_reduced" / "000003.bin").unlink()
+    with pytest.raises(FileNotFoundError, match="velodyne_reduced/000003.bin"):
+        make_infos.kitti_openpcdet_infos(tmp_path, ["000003"])

@@ -11,7 +11,9 @@ every field included, so ``fnp export``, ``fnp seek`` and the frameworks need no
   ``velodyne/``, or its parent holding ``training/``); frames from ``--frames``, from
   ``ImageSets/<--split>.txt``, or every frame with a calib file. ``openpcdet``:
   ``kitti_infos_<split>.pkl``; ``mmdet3d``: the v1.x ``dict(metainfo, data_list)``.
-  ``num_points_in_gt`` is counted on the full ``velodyne/`` scan as each framework counts it.
+  ``num_points_in_gt`` is counted as each framework counts it, on the image field of view of
+  ``velodyne/`` (or of ``velodyne_reduced/``, which holds those points, when the full scan is
+  absent).
 * ``--nuscenes DATAROOT``: a nuScenes devkit dataroot (``samples/``, ``sweeps/``,
   ``v1.0-*/``; tables read directly, no devkit needed); keyframes of ``--scenes`` or of the
   devkit split ``--split`` (default: every scene). ``--sweeps``: the converters'

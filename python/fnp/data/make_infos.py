@@ -10,7 +10,8 @@ entries that framework's ``create_data`` step writes, field by field, so that th
 
 * `kitti_openpcdet_infos`: OpenPCDet ``kitti_infos_<split>.pkl`` (a list of dicts; ``calib`` P2 /
   R0_rect / Tr_velo_to_cam 4x4; ``annos`` with ``gt_boxes_lidar`` (M, 7) and ``num_points_in_gt``
-  counted on the image_2 field-of-view points of ``velodyne/`` inside each box; difficulty with
+  counted on the image_2 field-of-view points of ``velodyne/`` (or ``velodyne_reduced/``) inside
+  each box; difficulty with
   the 2D height ``y2 - y1 + 1``).
 * `kitti_mmdet3d_infos`: mmdetection3d v1.x ``dict(metainfo, data_list)`` (``sample_idx``,
   ``images.CAM0..CAM3`` + ``R0_rect``, ``lidar_points``, ``instances`` (camera box, bottom
@@ -189,11 +190,15 @@ def _count_in_boxes(points: NDArray[Any], boxes: F64, z_bottom: bool = False) ->
 
 
 def _velodyne(root: Path, fid: str) -> NDArray[np.float32]:
-    path = root / "velodyne" / f"{fid}.bin"
-    if not path.is_file():
-        raise FileNotFoundError(f"KITTI point cloud not found: {path} (the infos count the points of "
-                                "the full velodyne/ scan)")
-    return kitti.read_velodyne(path)
+    """The full scan ``velodyne/``, else the reduced one ``velodyne_reduced/`` (the scan cut to the
+    image_2 field of view, OpenPCDet's reduced cloud): both frameworks count the points inside
+    the image's field of view, which the reduced cloud holds, so the counts are the same."""
+    tried = [root / d / f"{fid}.bin" for d in ("velodyne", "velodyne_reduced")]
+    for path in tried:
+        if path.is_file():
+            return kitti.read_velodyne(path)
+    raise FileNotFoundError(f"KITTI point cloud for frame {fid} not found; tried "
+                            + ", ".join(map(str, tried)))
 
 
 def _difficulty(bbox: NDArray[Any], truncated: F64, occluded: F64, plus_one: bool) -> NDArray[np.int32]:
@@ -603,8 +608,8 @@ def nuscenes_openpcdet_infos(root: StrPath | Dataroot, version: str | None = Non
         mask = nl + nr > 0
         info["gt_boxes"] = np.array(rows, dtype=np.float64).reshape(-1, 9)[mask]
         info["gt_boxes_velocity"] = np.array(vels, dtype=np.float64).reshape(-1, 3)[mask]
-        info["gt_names"] = np.array(names, dtype="<U20")[mask]
-        info["gt_boxes_token"] = np.array(tokens, dtype="<U32")[mask]
+        info["gt_names"] = np.array(names)[mask]
+        info["gt_boxes_token"] = np.array(tokens)[mask]
         info["num_lidar_pts"] = nl[mask]
         info["num_radar_pts"] = nr[mask]
         out.append(info)
