@@ -558,3 +558,11 @@ def test_kitti_counts_on_a_reduced_cloud_equal_openpcdets(tmp_path: Path) -> Non
     (root / "velodyne_reduced" / "000003.bin").unlink()
     with pytest.raises(FileNotFoundError, match="velodyne_reduced/000003.bin"):
         make_infos.kitti_openpcdet_infos(tmp_path, ["000003"])
+
+
+@needs_kitti
+def test_detect_refuses_dataroot_options_for_kitti(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    rc, _, err = run_cli("detect", str(AVOD), "--model", str(tmp_path / "no-model"), "--scenes", "scene-0523",
+                         "--out", str(tmp_path / "d.jsonl"))
+    assert rc in (1, 2) and "nuScenes dataroot" in err

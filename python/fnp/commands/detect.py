@@ -159,6 +159,8 @@ def run(args: argparse.Namespace) -> int:
 
     if (args.kitti_dir is None) == (args.nuscenes is None):
         raise ValueError("give either KITTI_DIR or --nuscenes INFO")
+    if args.kitti_dir is not None and (args.scenes or args.split or args.nusc_version):
+        raise ValueError("--scenes / --split / --version select scenes of a nuScenes dataroot")
     if args.nuscenes is not None:
         catalog = ImageCatalog.nuscenes(args.nuscenes, args.data_root, args.nusc_version, args.scenes,
                                         args.split)
