@@ -63,6 +63,8 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "load_json_file",
+    "parse_json",
     "atomic_store_text",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -483,6 +485,44 @@ def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:
             f"{p}: not a {encoding} text file (byte {e.start} is {data[e.start]:#04x}); "
             f"corrupt or binary?"
         ) from None
+
+
+_INT_LIMIT = 2**64
+
+
+def _parse_int(s: str) -> int:
+    # Python refuses > 4300 digits itself; anything past 64 bits is no count, id or
+    # seed fnp reads, and overflows every float conversion after 1e308
+    if len(s.lstrip("-")) > 20 or abs(int(s)) >= _INT_LIMIT:
+        raise ValueError(f"integer {s[:24]}{'...' if len(s) > 24 else ''} out of range (|n| < 2**64)")
+    return int(s)
+
+
+def parse_json(text: str, where: str | os.PathLike[str]) -> Any:
+    """``json.loads(text)`` whose every failure is one `ValueError` naming ``where``:
+    invalid JSON (with the position), nesting too deep for the parser (a
+    RecursionError otherwise) and integers of 2**64 or more."""
+    import json
+
+    try:
+        return json.loads(text, parse_int=_parse_int)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{where}: not valid JSON (truncated or corrupt?): {e}") from None
+    except RecursionError:
+        raise ValueError(f"{where}: not valid JSON for fnp: nested too deeply") from None
+    except ValueError as e:
+        raise ValueError(f"{where}: not valid JSON for fnp: {e}") from None
+
+
+def load_json_file(path: str | os.PathLike[str], hint: str = "") -> Any:
+    """`parse_json` of the UTF-8 text of ``path`` (`read_text`: a file that does not
+    decode is a ValueError naming it; ``hint`` is added to that message)."""
+    p = Path(path)
+    try:
+        text = read_text(p)
+    except ValueError as e:
+        raise ValueError(f"{e}{f' ({hint})' if hint else ''}") from None
+    return parse_json(text, p)
 
 
 def ensure_dir(path: str | os.PathLike[str], what: str = "output folder") -> Path:

@@ -19,24 +19,24 @@ format                   structure                                        reader
 The file is read exactly once per call (a 28k-sample nuScenes train info is
 ~1 GB of pickle); parse it once and keep the records.
 
-**Security**: ``.pkl`` info files are unpickled because that is the format both
-frameworks define; unpickling runs whatever code the file names, so load only
-info files you made or trust. JSON infos run nothing.
+**Security**: ``.pkl`` info files are pickles, the format both frameworks
+define; fnp unpickles them with `fnp.data.safe_pickle.load`, which admits only
+builtin containers and numpy arrays, dtypes and scalars and refuses every other
+global, so an info file runs no code. JSON infos run nothing either.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
-import pickle
 from collections.abc import Iterator, Sequence
 from os import PathLike
 from pathlib import Path
 from typing import Any
 
-from fnp.data import mmdet3d, openpcdet
+from fnp.data import mmdet3d, openpcdet, safe_pickle
 from fnp.data.kitti import KittiInfo
 from fnp.data.nuscenes import NuScenesSample
+from fnp.io import load_json_file
 
 __all__ = [
     "FORMATS",
@@ -59,32 +59,31 @@ FORMATS = (
 
 
 def load_info_file(path: StrPath) -> Any:
-    """Unpickle (``.pkl``) or parse (``.json``) an info file, once.
+    """Parse (JSON) or unpickle (``.pkl``, restricted) an info file, once.
 
-    ``.pkl`` files are unpickled as the OpenPCDet / mmdetection3d formats require:
-    trusted files only. Raises FileNotFoundError naming a missing file and
-    ValueError naming a file that is neither valid JSON nor a readable pickle.
+    A file is JSON when its suffix is ``.json`` in any case or its content starts
+    with ``{`` or ``[``; it is unpickled only when its suffix is ``.pkl`` (any case)
+    and its content starts with a pickle header of protocol 2-5, and then through
+    `fnp.data.safe_pickle.load`, which admits only the builtin containers and numpy
+    arrays, dtypes and scalars an info file holds (nothing in the file runs).
+    Anything else is refused. Raises FileNotFoundError naming a missing file and
+    ValueError naming the file otherwise (and the global, for a refused one).
     """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"info file not found: {p}")
-    if p.suffix == ".json":
-        try:
-            return json.loads(p.read_text(encoding="utf-8"))
-        except UnicodeDecodeError:
-            raise ValueError(f"{p}: not a utf-8 text file (an info .json must be JSON)") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON (truncated or corrupt?): {e}") from None
+    suffix = p.suffix.lower()
     with p.open("rb") as f:
-        try:
-            return pickle.load(f)  # noqa: S301 - the info format is a pickle; trusted files only
-        except (AttributeError, ModuleNotFoundError, ImportError) as e:
-            # a pickle that references classes fnp does not have (e.g. an mmcv object)
-            raise ValueError(f"{p}: the pickle needs {e}; not an info file fnp can read") from None
-        except Exception as e:  # a corrupt pickle can raise almost anything
-            raise ValueError(
-                f"{p}: not a readable info file (truncated or corrupt?): {type(e).__name__}: {e}"
-            ) from None
+        head = f.read(64)
+    first = head.lstrip(b"\xef\xbb\xbf \t\r\n")[:1]
+    if suffix == ".json" or first in (b"{", b"["):
+        return load_json_file(p, "an info .json must be JSON")
+    if suffix == ".pkl":
+        return safe_pickle.load(p)
+    raise ValueError(
+        f"{p}: not an info file fnp reads (expected a .pkl pickle or JSON, by suffix "
+        f"{p.suffix or '(none)'!r} and content)"
+    )
 
 
 def _first(entries: Sequence[Any]) -> dict[str, Any]:

@@ -1,0 +1,159 @@
+"""Issue 27: nothing in an input file runs code, writes outside ``--out`` or reads
+outside the data root.
+
+* Info files: only ``.pkl`` (after a content check) is unpickled, through a
+  restricted unpickler that admits builtin containers and numpy arrays / dtypes /
+  scalars; every other global is refused naming the file and the global. JSON is
+  read by content or a ``.json`` suffix in any case; anything else is refused.
+* Every name taken from a file that becomes a path is checked.
+* Every data path from an info resolves under the dataset root.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fnp import cli
+from fnp.data import infos
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
+PCDET_KITTI = DATA / "kitti" / "OpenPCDet" / "kitti_infos_train.pkl"
+MMDET_KITTI = DATA / "kitti" / "mmdetection3d" / "000008.pkl"
+NUSC_DIR = DATA / "nuscenes" / "mmdetection3d"
+NUSC_INFO = NUSC_DIR / "n015-2018-07-24-11-22-45+0800.pkl"
+
+
+class _Evil:
+    """Unpickling this creates the file ``target``."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = str(target)
+
+    def __reduce__(self):  # noqa: ANN204
+        return (Path.touch, (Path(self.target),))
+
+
+class _EvilOs:
+    def __init__(self, target: Path) -> None:
+        self.target = str(target)
+
+    def __reduce__(self):  # noqa: ANN204
+        return (os.system, (f"touch {self.target}",))
+
+
+def _evil_pickle(target: Path, cls: type = _Evil, protocol: int = 4) -> bytes:
+    return pickle.dumps([{"point_cloud": {"lidar_idx": "000000"}, "x": cls(target)}], protocol=protocol)
+
+
+# ---- 1. code from info files -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("cls", [_Evil, _EvilOs])
+@pytest.mark.parametrize("protocol", [2, 3, 4, 5])
+def test_crafted_pkl_runs_nothing(tmp_path: Path, cls: type, protocol: int) -> None:
+    target = tmp_path / "PWNED"
+    p = tmp_path / "info.pkl"
+    p.write_bytes(_evil_pickle(target, cls, protocol))
+    with pytest.raises(ValueError, match=r"info\.pkl: refused to unpickle global '[\w.]+ [\w.]+'") as e:
+        infos.load_info_file(p)
+    assert "\n" not in str(e.value)
+    assert not target.exists()
+
+
+@pytest.mark.parametrize(
+    "name", ["info.JSON", "info.txt", "info", "info.json.gz", "info.pickle", "info.PKL.bak"]
+)
+def test_only_pkl_is_unpickled(tmp_path: Path, name: str) -> None:
+    target = tmp_path / "PWNED"
+    p = tmp_path / name
+    p.write_bytes(_evil_pickle(target))
+    refused = "(not an info file|not a utf-8 text file|not valid JSON)"
+    with pytest.raises(ValueError, match=rf"{p.name}: {refused}") as e:
+        infos.load_info_file(p)
+    assert "\n" not in str(e.value)
+    assert not target.exists()
+
+
+def test_pkl_content_check(tmp_path: Path) -> None:
+    p = tmp_path / "info.pkl"
+    p.write_bytes(b"cos\nsystem\n(S'true'\ntR.")  # protocol 0: no PROTO header
+    with pytest.raises(ValueError, match=r"info\.pkl: not a pickle of protocol 2-5"):
+        infos.load_info_file(p)
+    p.write_bytes(b"")
+    with pytest.raises(ValueError, match=r"info\.pkl: (empty|not a pickle)"):
+        infos.load_info_file(p)
+
+
+def test_json_by_suffix_in_any_case_or_by_content(tmp_path: Path) -> None:
+    data = [{"point_cloud": {"lidar_idx": "000000"}}]
+    for name in ("a.JSON", "b.Json", "c.txt", "d"):
+        p = tmp_path / name
+        p.write_text(json.dumps(data))
+        assert infos.load_info_file(p) == data
+    p = tmp_path / "e.json"
+    p.write_bytes(pickle.dumps(data))
+    with pytest.raises(ValueError, match=r"e\.json: not "):
+        infos.load_info_file(p)
+
+
+def test_restricted_unpickler_admits_what_infos_hold(tmp_path: Path) -> None:
+    obj = {
+        "a": [1, 2.5, "s", b"b", None, True, (1, 2), {3, 4}, frozenset({5}), bytearray(b"x"), complex(1, 2)],
+        "arr": np.arange(12, dtype=np.float32).reshape(3, 4),
+        "f64": np.float64(1.5),
+        "i64": np.int64(-3),
+        "b": np.bool_(True),
+        "s": np.array(["Car", "Pedestrian"]),
+        "obj": np.array([{"k": 1}, None], dtype=object),
+        "fortran": np.asfortranarray(np.eye(3)),
+        "dt": np.dtype("<f4"),
+    }
+    for protocol in (2, 3, 4, 5):
+        p = tmp_path / f"ok{protocol}.pkl"
+        p.write_bytes(pickle.dumps(obj, protocol=protocol))
+        got = infos.load_info_file(p)
+        assert got.keys() == obj.keys()
+        for k, v in obj.items():
+            if isinstance(v, np.ndarray):
+                assert got[k].dtype == v.dtype and got[k].shape == v.shape
+                assert list(got[k].ravel()) == list(v.ravel())
+            else:
+                assert got[k] == v and type(got[k]) is type(v)
+
+
+@needs_data
+@pytest.mark.parametrize("path", [PCDET_KITTI, MMDET_KITTI, NUSC_INFO])
+def test_real_infos_load_through_the_restricted_unpickler(path: Path) -> None:
+    got = infos.load_info_file(path)
+    with path.open("rb") as f:
+        want = pickle.load(f)  # noqa: S301 - the real shared fixtures
+    assert type(got) is type(want)
+    assert repr(got) == repr(want)
+    if path == NUSC_INFO:
+        assert len(infos.read_nuscenes_infos(path, NUSC_DIR)) == 1
+    else:
+        assert len(infos.read_kitti_infos(path)) >= 1
+
+
+def test_crafted_pkl_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = tmp_path / "PWNED"
+    p = tmp_path / "info.pkl"
+    p.write_bytes(pickle.dumps({"infos": [_Evil(target)], "metadata": {}}))
+    for argv in (
+        ["seek", "--nuscenes", str(p), "--out", str(tmp_path / "o1")],
+        ["eval", "--nuscenes", str(p), str(tmp_path)],
+        ["export", "--format", "openpcdet", "--novel", "Car", "--infos", str(p), str(tmp_path),
+         "--out", str(tmp_path / "x.pkl")],
+        ["train", "--data", f"nuscenes:{p}", "--out", str(tmp_path / "run")],
+    ):
+        rc = cli.main(argv)
+        err = capsys.readouterr().err
+        assert rc != 0 and "Traceback" not in err, (argv, err)
+        assert not target.exists(), argv
