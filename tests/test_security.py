@@ -157,3 +157,128 @@ def test_crafted_pkl_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixtu
         err = capsys.readouterr().err
         assert rc != 0 and "Traceback" not in err, (argv, err)
         assert not target.exists(), argv
+
+
+# ---- 2. writes outside --out: every name read from a file is checked ---------------------
+
+ESCAPES = ["../../ESCAPED", "/tmp/fnp-sec-ESCAPED-abs", "..", "", "a\x00b", "sub/ESCAPED"]
+
+
+def _error(capsys: pytest.CaptureFixture[str], argv: list[str]) -> str:
+    rc = cli.main(argv)
+    err = capsys.readouterr().err
+    assert "Traceback" not in err, err
+    assert rc == 1, (rc, err)
+    lines = [ln for ln in err.splitlines() if ": error: " in ln]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def _nothing_escaped(tmp: Path) -> None:
+    found = [p for p in tmp.rglob("*ESCAPED*")] + list(Path("/tmp").glob("fnp-sec-ESCAPED-abs*"))
+    assert not found, found
+
+
+@needs_data
+@pytest.mark.parametrize("token", ESCAPES)
+def test_seek_nuscenes_token_cannot_make_a_path(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                token: str) -> None:
+    doc = json.loads(NUSC_INFO.with_suffix(".json").read_text())
+    doc["data_list"][0]["token"] = token
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    out = tmp_path / "a" / "b" / "out"
+    msg = _error(capsys, ["seek", "--nuscenes", str(info), "--data-root", str(NUSC_DIR), "--gt2d",
+                          "--out", str(out)])
+    assert str(info) in msg and "token" in msg, msg
+    assert "cannot be a file name" in msg or (token == "" and "no sample token" in msg), msg
+    _nothing_escaped(tmp_path)
+
+
+@needs_data
+@pytest.mark.parametrize("token", ["seek_run", "results_nusc"])
+def test_seek_nuscenes_token_cannot_overwrite_the_run_files(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str],
+                                                            token: str) -> None:
+    doc = json.loads(NUSC_INFO.with_suffix(".json").read_text())
+    doc["data_list"][0]["token"] = token
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    msg = _error(capsys, ["seek", "--nuscenes", str(info), "--data-root", str(NUSC_DIR), "--gt2d",
+                          "--out", str(tmp_path / "out")])
+    assert token in msg and "reserved" in msg, msg
+
+
+def _pcdet_with(tmp: Path, lidar_idx: object) -> Path:
+    with PCDET_KITTI.open("rb") as f:
+        entries = pickle.load(f)  # noqa: S301 - the real shared fixture
+    entries[0]["point_cloud"]["lidar_idx"] = lidar_idx
+    p = tmp / "kitti_infos_train.pkl"
+    p.write_bytes(pickle.dumps(entries))
+    return p
+
+
+@needs_data
+@pytest.mark.parametrize("fmt", ["kitti", "openpcdet"])
+@pytest.mark.parametrize("lidar_idx", ESCAPES)
+def test_export_lidar_idx_cannot_make_a_path(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                             fmt: str, lidar_idx: str) -> None:
+    info = _pcdet_with(tmp_path, lidar_idx)
+    seek_out = tmp_path / "seek"
+    seek_out.mkdir()
+    out = tmp_path / "a" / "b" / ("labels" if fmt == "kitti" else "x.pkl")
+    msg = _error(capsys, ["export", "--format", fmt, "--infos", str(info), "--novel", "Pedestrian",
+                          "--kitti-dir", str(DATA / "kitti" / "avod"), str(seek_out), "--out", str(out)])
+    assert str(info) in msg and "lidar_idx" in msg and "cannot be a file name" in msg, msg
+    _nothing_escaped(tmp_path)
+
+
+@pytest.mark.parametrize("bad", ["idx", "name"])
+def test_gt_database_names_are_checked(tmp_path: Path, bad: str) -> None:
+    from fnp.export import openpcdet as op
+
+    idx, name = ("../../ESCAPED", "Car") if bad == "idx" else ("000000", "../../ESCAPED")
+    annos = {"gt_boxes_lidar": np.array([[0, 0, 0, 2, 2, 2, 0.0]]), "name": np.array([name]),
+             "difficulty": np.array([0]), "bbox": np.zeros((1, 4)), "score": np.array([1.0])}
+    entries = [{"point_cloud": {"lidar_idx": idx}, "image": {"image_idx": idx}, "annos": annos}]
+    db = tmp_path / "a" / "b" / "gt_database"
+    db.parent.mkdir(parents=True)
+    with pytest.raises(ValueError, match="cannot be a file name"):
+        op.write_gt_database(entries, lambda _: np.zeros((5, 4), np.float32), db, db.parent / "db.pkl",
+                             db.parent, op.ExportStats())
+    _nothing_escaped(tmp_path)
+    box = np.array([[0, 0, 0, 2, 2, 2, 0, 0, 0.0]])
+    nus = [{"gt_boxes": box, "gt_names": np.array(["../../ESCAPED"])}]
+    with pytest.raises(ValueError, match="cannot be a file name"):
+        op.write_nuscenes_gt_database(nus, lambda _: np.zeros((5, 5), np.float32), db, db.parent / "db.pkl",
+                                      db.parent, op.ExportStats())
+    _nothing_escaped(tmp_path)
+
+
+def test_write_sinks_check_names(tmp_path: Path) -> None:
+    from fnp.export.kitti import write_kitti_labels
+
+    out = tmp_path / "a" / "b"
+    out.mkdir(parents=True)
+    for name in ESCAPES:
+        with pytest.raises(ValueError, match="cannot be a file name"):
+            write_kitti_labels(out, name, [])
+    _nothing_escaped(tmp_path)
+
+
+@pytest.mark.parametrize("frame", ["../../ESCAPED", "/tmp/fnp-sec-ESCAPED-abs", "a\x00b"])
+def test_kitti_frame_ids_are_checked(tmp_path: Path, capsys: pytest.CaptureFixture[str], frame: str) -> None:
+    from fnp.frames import KittiSource
+
+    root = tmp_path / "kitti" / "training"
+    (root / "calib").mkdir(parents=True)
+    with pytest.raises(ValueError, match="cannot be a file name"):
+        KittiSource(root, frames=[frame], require_labels=False)
+    for d in ("pred", "old"):
+        (tmp_path / d).mkdir()
+    msg = _error(capsys, ["relabel", "--data", f"kitti:{root}", "--classes", "Car", "Pedestrian",
+                          "--novel", "Pedestrian", "--predictions", str(tmp_path / "pred"),
+                          "--pseudo-labels", str(tmp_path / "old"), "--out", str(tmp_path / "o"),
+                          "--frames", frame])
+    assert "cannot be a file name" in msg, msg
+    _nothing_escaped(tmp_path)

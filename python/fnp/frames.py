@@ -55,7 +55,7 @@ import fnp
 from fnp.data import kitti, nuscenes, seekdir
 from fnp.data.infos import read_nuscenes_infos
 from fnp.data.nuscenes import load_sample
-from fnp.io import atomic_writer, load_npz
+from fnp.io import atomic_writer, check_name, load_npz
 from fnp.seeker import SeekerConfig
 from fnp.sim import make_frame
 
@@ -192,7 +192,8 @@ class KittiSource:
             raise FileNotFoundError(f"KITTI folder not found: {self.root}")
         self.split_dir = kitti.split_dir(self.root)
         if frames is not None:
-            ids = [f"{int(f):06d}" if str(f).isdigit() else str(f) for f in frames]
+            ids = [f"{int(f):06d}" if str(f).isdigit() else check_name(str(f), "KITTI frame id")
+                   for f in frames]
         elif split is not None:
             ids = kitti.read_image_sets(self.root, split)
         else:

@@ -63,6 +63,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "check_name",
     "load_json_file",
     "parse_json",
     "atomic_store_text",
@@ -485,6 +486,27 @@ def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:
             f"{p}: not a {encoding} text file (byte {e.start} is {data[e.start]:#04x}); "
             f"corrupt or binary?"
         ) from None
+
+
+def check_name(name: object, what: str) -> str:
+    """``name`` (a frame id, sample token, class name... read from a file) if it can
+    become one file name inside an output or data folder: a non-empty `str` with no
+    ``/`` or ``\\``, not ``.`` or ``..``, no NUL and no other control character.
+    Otherwise a ValueError naming ``what`` and the name, before any path is built
+    (``../../x`` or ``/abs/x`` would write outside the folder)."""
+    if not isinstance(name, str):
+        raise ValueError(f"{what}: expected a name (a string), got a {type(name).__name__}")
+    bad = (
+        "is empty" if not name
+        else "is '.' or '..'" if name in (".", "..")
+        else "holds a path separator" if "/" in name or "\\" in name or (os.altsep and os.altsep in name)
+        else "holds a control character" if any(ord(c) < 32 or ord(c) == 127 for c in name)
+        else "is too long" if len(name.encode("utf-8", "surrogateescape")) > 200
+        else ""
+    )
+    if bad:
+        raise ValueError(f"{what} {name[:80]!r} {bad}: it cannot be a file name (refused)")
+    return name
 
 
 _INT_LIMIT = 2**64

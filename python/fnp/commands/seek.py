@@ -79,7 +79,7 @@ from fnp.data.infos import malformed_entries, read_nuscenes_infos
 from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
-from fnp.io import atomic_write_text, ensure_dir, sync_filesystem
+from fnp.io import atomic_write_text, check_name, ensure_dir, sync_filesystem
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
@@ -484,6 +484,13 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             f"{info_path}: sample {no_token[0]}: no sample token ({len(no_token)} sample(s)); "
             "results_nusc.json is keyed by it"
         )
+    # OUT/<token>.json: a token is one file name, and not one of fnp seek's own files
+    reserved = {Path(seekdir.RUN_FILE).stem, Path(seekdir.NUSC_RESULTS_FILE).stem}
+    for s in samples:
+        check_name(s.token, f"{info_path}: sample {s.index}: token")
+        if s.token in reserved:
+            raise ValueError(f"{info_path}: sample {s.index}: token {s.token!r} is reserved "
+                             f"(OUT/{s.token}.json is fnp seek's own file)")
     no_cams = [s.token for s in samples if not s.cameras]
     if no_cams:
         raise ValueError(

@@ -37,6 +37,7 @@ from fnp.data.nuscenes import (
 )
 from fnp.data.openpcdet import annos_to_labels, field, inverse, kitti_calib_4x4, matrix, rigid_from_rt
 from fnp.data.sweeps import Sweep
+from fnp.io import check_name
 
 __all__ = [
     "KITTI_CLASSES",
@@ -196,7 +197,7 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(d.get("token", "")),
+                token=_token(d, i),
                 lidar_path=resolve_data_path(
                     root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP"
                 ),
@@ -217,6 +218,13 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
             )
         )
     return out
+
+
+def _token(d: Mapping[str, Any], i: int) -> str:
+    """A v1.x entry's sample token ("" when it has none, which ``fnp seek`` refuses),
+    checked to be a file name."""
+    t = str(d.get("token", ""))
+    return check_name(t, f"entry {i}: token") if t else t
 
 
 def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -280,7 +288,7 @@ def nuscenes_infos_v0(
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(field(e, "token", path, i)),
+                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
                 lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
                 timestamp=t_key * 1e-6,
                 lidar2ego=l2e,

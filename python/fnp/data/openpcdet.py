@@ -41,6 +41,7 @@ from fnp.data.nuscenes import (
     resolve_data_path,
 )
 from fnp.data.sweeps import Sweep
+from fnp.io import check_name
 
 __all__ = ["annos_to_labels", "field", "inverse", "kitti_infos", "matrix", "nuscenes_infos", "rigid_from_rt"]
 
@@ -121,7 +122,7 @@ def kitti_infos(entries: list[Any], path: Path) -> list[KittiInfo]:
         pc = field(e, "point_cloud", path, i)
         image = field(e, "image", path, i)
         calib = kitti_calib_4x4(field(e, "calib", path, i), path, i)
-        fid = str(field(pc, "lidar_idx", path, i))
+        fid = check_name(str(field(pc, "lidar_idx", path, i)), f"entry {i}: point_cloud.lidar_idx")
         shape = image.get("image_shape")
         annos = e.get("annos")
         labels = None if annos is None else annos_to_labels(annos, calib, path, i)
@@ -204,7 +205,7 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(field(e, "token", path, i)),
+                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
                 lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
                 timestamp=float(e.get("timestamp", 0.0)),
                 lidar2ego=lidar2ego,

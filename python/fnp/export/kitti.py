@@ -26,6 +26,7 @@ from fnp.data.kitti import (
 )
 from fnp.data.seekdir import PseudoLabels
 from fnp.export.stats import ExportStats
+from fnp.io import check_name
 
 __all__ = ["CameraFields", "camera_fields", "label_lines", "write_kitti_labels"]
 
@@ -104,6 +105,6 @@ def label_lines(
 
 def write_kitti_labels(folder: Path, frame_id: str, lines: list[str]) -> Path:
     """``folder/<id>.txt`` (atomic)."""
-    p = folder / f"{frame_id}.txt"
+    p = folder / f"{check_name(frame_id, 'frame id')}.txt"
     write_label_file(p, lines)
     return p

@@ -48,7 +48,7 @@ from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
 from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
 from fnp.export.stats import ExportStats
-from fnp.io import atomic_write_bytes
+from fnp.io import atomic_write_bytes, check_name
 
 __all__ = [
     "ExportStats",
@@ -203,11 +203,11 @@ def write_gt_database(
             boxes = np.asarray(a["gt_boxes_lidar"], dtype=np.float64).reshape(-1, 7)
             if not len(boxes):
                 continue
-            lidar_idx = str(e["point_cloud"]["lidar_idx"])
+            lidar_idx = check_name(str(e["point_cloud"]["lidar_idx"]), "point_cloud.lidar_idx")
             pts = points_of(lidar_idx)
             offsets, idx = _core.points_in_boxes_indices(pts, boxes.astype(np.float32))
             for i in range(len(boxes)):
-                name = str(a["name"][i])
+                name = check_name(str(a["name"][i]), f"frame {lidar_idx}: annos.name[{i}]")
                 inside = pts[idx[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{lidar_idx}_{name}_{i}.bin"
@@ -330,7 +330,7 @@ def write_nuscenes_gt_database(
             pts = points_of(idx)
             offsets, ids = _core.points_in_boxes_indices(pts, boxes[:, :7].astype(np.float32))
             for i in range(len(boxes)):
-                name = str(e["gt_names"][i])
+                name = check_name(str(e["gt_names"][i]), f"entry {idx}: gt_names[{i}]")
                 inside = pts[ids[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{idx}_{name}_{i}.bin"
