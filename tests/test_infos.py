@@ -358,7 +358,9 @@ def test_resolve_data_path() -> None:
     assert f(r, "./data/nuscenes/sweeps/LIDAR_TOP/a.pcd.bin", "x") == r / "sweeps/LIDAR_TOP/a.pcd.bin"
     assert f(r, "samples/CAM_FRONT/b.jpg", "x") == r / "samples/CAM_FRONT/b.jpg"
     assert f(r, "c.pcd.bin", "samples/LIDAR_TOP") == r / "samples/LIDAR_TOP/c.pcd.bin"
-    assert f(r, "/abs/elsewhere/d.bin", "samples/LIDAR_TOP") == Path("/abs/elsewhere/d.bin")
+    # an absolute path elsewhere (no samples/ or sweeps/ in it) leaves the root: refused (issue 27)
+    with pytest.raises(ValueError, match="lies outside the data root"):
+        f(r, "/abs/elsewhere/d.bin", "samples/LIDAR_TOP")
 
 
 @settings(max_examples=20, deadline=None)

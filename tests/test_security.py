@@ -282,3 +282,65 @@ def test_kitti_frame_ids_are_checked(tmp_path: Path, capsys: pytest.CaptureFixtu
                           "--frames", frame])
     assert "cannot be a file name" in msg, msg
     _nothing_escaped(tmp_path)
+
+
+# ---- 3. reads outside the data root ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("path", [
+    "samples/../../../etc/hostname", "samples/LIDAR_TOP/../../../../etc/hostname", "/etc/hostname",
+    "/abs/elsewhere/d.bin", "../../etc/hostname", "sweeps/LIDAR_TOP/..", "a\x00b.bin",
+])
+def test_info_data_paths_stay_under_the_root(path: str) -> None:
+    from fnp.data.nuscenes import resolve_data_path
+
+    with pytest.raises(ValueError, match=r"lidar_path '.*' lies outside the data root /data/nus"):
+        resolve_data_path(Path("/data/nus"), path, "samples/LIDAR_TOP", "lidar_path")
+
+
+def test_info_data_paths_that_stay_are_kept() -> None:
+    from fnp.data.nuscenes import resolve_data_path
+
+    r = Path("/data/nus")
+    assert resolve_data_path(r, "/data/nus/extra/d.bin", "x") == r / "extra/d.bin"
+    want = r / "samples/LIDAR_TOP/a.bin"
+    assert resolve_data_path(r, "/elsewhere/nuscenes/samples/LIDAR_TOP/a.bin", "x") == want
+    assert resolve_data_path(r, "samples/LIDAR_TOP/a..b.bin", "x") == r / "samples/LIDAR_TOP/a..b.bin"
+
+
+@needs_data
+@pytest.mark.parametrize("where", ["lidar", "image"])
+def test_info_read_outside_the_root_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                               where: str) -> None:
+    doc = json.loads(NUSC_INFO.with_suffix(".json").read_text())
+    bad = "samples/../../../../../../../../etc/hostname"
+    if where == "lidar":
+        doc["data_list"][0]["lidar_points"]["lidar_path"] = bad
+    else:
+        doc["data_list"][0]["images"]["CAM_FRONT"]["img_path"] = bad
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    field = "lidar_path" if where == "lidar" else "img_path"
+    with pytest.raises(ValueError, match=rf"{info}: entry 0: .*{field} '{bad}' lies outside the data root"):
+        infos.read_nuscenes_infos(info, NUSC_DIR)
+    msg = _error(capsys, ["seek", "--nuscenes", str(info), "--data-root", str(NUSC_DIR), "--gt2d",
+                          "--out", str(tmp_path / "out")])
+    assert str(info) in msg and field in msg and bad in msg, msg
+
+
+def test_devkit_filenames_stay_under_the_dataroot(tmp_path: Path) -> None:
+    from fnp.data.devkit import Dataroot
+    from fnp.sim.nuscenes_dataroot import write_dataroot
+
+    root = tmp_path / "nus"
+    write_dataroot(root, n_scenes=1, samples_per_scene=1, seed=1)
+    vdir = next(p for p in root.iterdir() if p.name.startswith("v1.0"))
+    t = vdir / "sample_data.json"
+    rows = json.loads(t.read_text())
+    for r in rows:
+        if "LIDAR_TOP" in r["filename"]:
+            r["filename"] = "../../../../../../../etc/hostname"
+    t.write_text(json.dumps(rows))
+    ds = Dataroot(root, vdir.name)
+    with pytest.raises(ValueError, match=r"filename '\.\./.*/etc/hostname' lies outside the data root"):
+        [ds.sample(tok) for tok in ds.sample_tokens()]

@@ -63,6 +63,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "under_root",
     "check_name",
     "load_json_file",
     "parse_json",
@@ -507,6 +508,26 @@ def check_name(name: object, what: str) -> str:
     if bad:
         raise ValueError(f"{what} {name[:80]!r} {bad}: it cannot be a file name (refused)")
     return name
+
+
+def under_root(root: str | os.PathLike[str], path: str | os.PathLike[str], what: str) -> Path:
+    """``root / path`` when it lies under ``root`` by its name alone: no ``..``
+    component (a symlink in the path would make ``..`` leave anywhere), no NUL, and
+    an absolute ``path`` must start with ``root`` (both made absolute). Otherwise a
+    ValueError naming ``what`` and ``path``: a data path read from a file must not
+    make fnp read outside the dataset root."""
+    r = Path(root)
+    s = os.fspath(path)
+    p = Path(s)
+    bad = "\x00" in s or ".." in p.parts
+    if not bad and p.is_absolute():
+        rel = os.path.relpath(os.path.abspath(s), os.path.abspath(r))
+        bad = rel == ".." or rel.startswith(".." + os.sep)
+        if not bad:
+            return r / rel if rel != "." else r
+    if bad:
+        raise ValueError(f"{what} {s[:200]!r} lies outside the data root {r} (refused)")
+    return r / p
 
 
 _INT_LIMIT = 2**64

@@ -429,6 +429,16 @@ class Dataroot:
         return ValueError(f"{self._path(table)}: record {rec.get('token')!r}: field {fld!r}: {what}, "
                           f"got {rec.get(fld)!r}")
 
+    def _file(self, sd: Mapping[str, Any]) -> Path:
+        """A sample_data record's file under the dataroot (one whose ``filename``
+        leaves it is refused, naming the table, record and path)."""
+        from fnp.io import under_root
+
+        try:
+            return under_root(self.root, str(sd["filename"]), "filename")
+        except ValueError as e:
+            raise ValueError(f"{self._path('sample_data')}: record {sd.get('token')!r}: {e}") from None
+
     def _ref(self, table: str, rec: Mapping[str, Any], fld: str, target: str) -> dict[str, Any]:
         tok = rec.get(fld)
         hit = self.tables[target].get(tok) if isinstance(tok, str) else None
@@ -519,7 +529,7 @@ class Dataroot:
             sd = self._ref("sample_data", sd, "prev", "sample_data")
             s2e, e2g = self._sensor_pose(sd)
             lag = 1e-6 * (t_key - self._int("sample_data", sd, "timestamp"))
-            out.append(Sweep(self.root / str(sd["filename"]), g2l @ e2g @ s2e, lag))
+            out.append(Sweep(self._file(sd), g2l @ e2g @ s2e, lag))
         return out
 
     def _velocity(self, ann: Mapping[str, Any]) -> F64:
@@ -616,7 +626,7 @@ class Dataroot:
             cam2ego, cam_e2g = self._sensor_pose(sd)
             global2cam = _rigid_inv(cam_e2g @ cam2ego)
             lidar2cam = global2cam @ lidar2global
-            path = self.root / str(sd["filename"])
+            path = self._file(sd)
             cameras.append(NuScenesCamera(cam, K, lidar2cam, path))
             width, height = self._image_size(path, sd)
             entries = []
@@ -655,7 +665,7 @@ class Dataroot:
         return NuScenesSample(
             index=self._index[sample_token],
             token=sample_token,
-            lidar_path=self.root / str(lidar_sd["filename"]),
+            lidar_path=self._file(lidar_sd),
             timestamp=1e-6 * self._int("sample", s, "timestamp"),
             lidar2ego=lidar2ego,
             ego2global=ego2global,

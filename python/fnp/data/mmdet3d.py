@@ -154,7 +154,8 @@ def _sweep_v1(
     else:
         s2l = inverse(matrix(field(lp, "lidar2sensor", path, index), (4, 4), "lidar2sensor", path, index))
     return Sweep(
-        resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP"),
+        resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP",
+            f"entry {index}: sweeps: lidar_path"),
         s2l,
         t_key - float(field(s, "timestamp", path, index)),
     )
@@ -185,7 +186,8 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
                     name,
                     matrix(field(im, "cam2img", path, i), (3, 3), f"images.{name}.cam2img", path, i),
                     matrix(field(im, "lidar2cam", path, i), (4, 4), f"images.{name}.lidar2cam", path, i),
-                    resolve_data_path(root, str(field(im, "img_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(im, "img_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} img_path"),
                 )
             )
         inst = d.get("instances", [])
@@ -198,9 +200,8 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
             NuScenesSample(
                 index=i,
                 token=_token(d, i),
-                lidar_path=resolve_data_path(
-                    root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP"
-                ),
+                lidar_path=resolve_data_path(root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=t_key,
                 lidar2ego=l2e,
                 ego2global=e2g,
@@ -263,12 +264,14 @@ def nuscenes_infos_v0(
                     name,
                     matrix(field(c, "cam_intrinsic", path, i), (3, 3), f"cams.{name}.cam_intrinsic", path, i),
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} data_path"),
                 )
             )
         sweeps = [
             Sweep(
-                resolve_data_path(root, str(field(s, "data_path", path, i)), "sweeps/LIDAR_TOP"),
+                resolve_data_path(root, str(field(s, "data_path", path, i)), "sweeps/LIDAR_TOP",
+                    f"entry {i}: sweeps: data_path"),
                 rigid_from_rt(
                     field(s, "sensor2lidar_rotation", path, i), field(s, "sensor2lidar_translation", path, i)
                 ),
@@ -289,7 +292,8 @@ def nuscenes_infos_v0(
             NuScenesSample(
                 index=i,
                 token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
+                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=t_key * 1e-6,
                 lidar2ego=l2e,
                 ego2global=e2g,

@@ -308,7 +308,7 @@ class NuScenesSample:
     info_format: str
 
 
-def resolve_data_path(root: Path, path: str, default_dir: str) -> Path:
+def resolve_data_path(root: Path, path: str, default_dir: str, what: str = "data path") -> Path:
     """Where an info file's sensor path lies under the data root ``root``.
 
     Info files store paths in three ways: relative to the root
@@ -316,15 +316,26 @@ def resolve_data_path(root: Path, path: str, default_dir: str) -> Path:
     (``./data/nuscenes/sweeps/LIDAR_TOP/x.pcd.bin``, mmdetection3d), or as a bare
     file name (mmdetection3d v1.x keyframes). The part from the last ``samples``
     or ``sweeps`` folder on is kept and put under ``root``; a bare name goes to
-    ``root/<default_dir>``. Purely lexical (no file system access).
+    ``root/<default_dir>``. Purely lexical (no file system access). A path that
+    would leave ``root`` (a ``..`` component, an absolute path elsewhere without
+    ``samples``/``sweeps``, a NUL) is a ValueError naming ``what`` and the path
+    (`fnp.io.under_root`).
     """
+    from fnp.io import under_root
+
     parts = Path(path).parts
-    for i in range(len(parts) - 1, -1, -1):
-        if parts[i] in ("samples", "sweeps"):
-            return root.joinpath(*parts[i:])
-    if len(parts) > 1 and Path(path).is_absolute():
-        return Path(path)
-    return root / default_dir / Path(path).name
+    if "\x00" not in path:
+        for i in range(len(parts) - 1, -1, -1):
+            if parts[i] in ("samples", "sweeps"):
+                if ".." in parts[i:]:
+                    break
+                return under_root(root, Path(*parts[i:]), what)
+        else:
+            if len(parts) > 1 and Path(path).is_absolute():
+                return under_root(root, path, what)
+            if ".." not in parts:
+                return under_root(root, Path(default_dir) / Path(path).name, what)
+    raise ValueError(f"{what} {path[:200]!r} lies outside the data root {root} (refused)")
 
 
 def class_id(name: str) -> int:

@@ -183,7 +183,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
                     name,
                     K,
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} data_path"),
                 )
             )
         sweeps = []
@@ -191,7 +192,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
             tm = s.get("transform_matrix")
             sweeps.append(
                 Sweep(
-                    resolve_data_path(root, str(field(s, "lidar_path", path, i)), "sweeps/LIDAR_TOP"),
+                    resolve_data_path(root, str(field(s, "lidar_path", path, i)), "sweeps/LIDAR_TOP",
+                        f"entry {i}: sweeps: lidar_path"),
                     np.eye(4) if tm is None else np.asarray(tm, dtype=np.float64),
                     float(s.get("time_lag", 0.0)),
                 )
@@ -206,7 +208,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
             NuScenesSample(
                 index=i,
                 token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
+                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=float(e.get("timestamp", 0.0)),
                 lidar2ego=lidar2ego,
                 ego2global=ego2global,
