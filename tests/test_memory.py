@@ -176,9 +176,11 @@ def _filled_bank(dtype: type = np.float32, d: int = 5) -> MemoryBank:
     for i in range(15):
         label = [1, 2, 9][i % 3]
         n = int(rng.integers(5, 30))
+        box = rng.standard_normal(7)
+        box[3:6] = np.abs(box[3:6]) + 0.1  # the bank holds no box admit() refuses (issue 27 item 12)
         bank.add(
             BankObject(
-                box=rng.standard_normal(7),
+                box=box,
                 points=rng.standard_normal((n, d)).astype(dtype),
                 label=label,
                 score=float(rng.random()),
@@ -523,6 +525,9 @@ def _string_points(a, h):  # type: ignore[no-untyped-def]
         (_nan_at("scores", (0,), np.inf), r"scores: row 0 is not finite"),
         (_nan_at("boxes", (3, 6)), r"boxes: row 3 is not finite"),
         (_nan_at("boxes", (1, 0), -np.inf), r"boxes: row 1 is not finite"),
+        # issue 27 item 12: a box admit() never stores (a size <= 0) is refused by load() too
+        (_nan_at("boxes", (1, 3), 0.0), r"boxes: row 1 has a size <= 0"),
+        (_nan_at("boxes", (2, 5), -1.0), r"boxes: row 2 has a size <= 0"),
         (_nan_at("points", (7, 4)), r"points: row 7 is not finite"),
         (_string_points, "points: expected a float array"),
         (_set("labels", lambda a: a["labels"].astype(str)), r"labels: expected"),
@@ -707,3 +712,18 @@ def test_to_box_frame_shapes_are_named() -> None:
         to_box_frame(np.zeros((3, 3)), np.zeros(6))
     with pytest.raises(ValueError, match=r"points: expected \(n, 3\+C\)"):
         to_box_frame(np.zeros((3, 2)), np.zeros(7))
+
+
+@pytest.mark.parametrize("size", [(0.0, 1.0, 1.0), (1.0, -2.0, 1.0), (1.0, 1.0, 0.0)])
+def test_add_admit_and_load_share_one_box_check(tmp_path: Path, size: tuple[float, float, float]) -> None:
+    """Issue 27 item 12: a box with a size <= 0 is refused by add(), never admitted by
+    admit(), and refused by load() with the same message."""
+    bank = MemoryBank(BankConfig.fixed((1,), capacity=4))
+    o = _obj(1, 0.9)
+    box = o.box.copy()
+    box[3:6] = size
+    with pytest.raises(ValueError, match=r"box: row 0 has a size <= 0"):
+        bank.add(dataclass_replace(o, box=box))
+    pts = np.random.default_rng(0).normal(size=(50, 5)).astype(np.float32)
+    assert not bank.admit(pts, box[None], [1], [0.9], Source.SEEKER, "f").any()
+    assert len(bank) == 0

@@ -250,3 +250,18 @@ def test_rayon_num_threads_env():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "3"
+
+
+@pytest.mark.parametrize("n", [2**64, 2**63, -(2**64), 10**400, 4097, -1])
+def test_set_num_threads_out_of_range_is_a_value_error(restore_threads, n):
+    """Issue 27 item 13: a huge count was an OverflowError from the C conversion."""
+    before = fnp.num_threads()
+    with pytest.raises(ValueError, match=r"expected a thread count in \[0, 4096\]"):
+        fnp.set_num_threads(n)
+    assert fnp.num_threads() == before
+
+
+@pytest.mark.parametrize("n", [1.5, "2", True, None])
+def test_set_num_threads_non_integer_is_a_type_error(restore_threads, n):
+    with pytest.raises(TypeError):
+        fnp.set_num_threads(n)

@@ -37,15 +37,30 @@ from fnp._core import (
     num_threads,
     points_in_boxes,
     points_in_boxes_indices,
-    set_num_threads,
     simd_isa,
 )
+from fnp._core import set_num_threads as _set_num_threads
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes, project_points
 from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.seeker import SeekerConfig, SeekResult, seek, seek_frames
 from fnp.selftrain import merge_pseudo_labels
 from fnp.simulate import DropConfig, PasteConfig, PropagatorConfig, drop_points, paste_objects, propagate
+
+
+def set_num_threads(n: int) -> None:
+    """Use ``n`` threads from now on (0 restores the default). ``n`` must be an
+    integer (not a bool) in [0, 4096]: anything else is a ValueError (TypeError
+    for a non-integer), never an OverflowError from the conversion to C."""
+    import operator
+
+    if isinstance(n, bool):
+        raise TypeError(f"n: expected an integer thread count, got {n!r}")
+    k = operator.index(n)
+    if not 0 <= k <= 4096:
+        raise ValueError(f"n: expected a thread count in [0, 4096] (0 = default), got {k}")
+    _set_num_threads(k)
+
 
 __all__ = [
     "BankConfig",

@@ -110,6 +110,18 @@ _SCHEMA: dict[str, str] = {
 # ---------------------------------------------------------------------------
 
 
+def check_storable_boxes(name: str, boxes: NDArray[np.float64]) -> None:
+    """The one test of a box the bank may hold, shared by `MemoryBank.add` (and so
+    `MemoryBank.admit`) and `MemoryBank.load`: finite, every size dx, dy, dz > 0.
+    ValueError naming ``name`` and the first row that fails."""
+    require_finite(name, boxes)
+    bad = ~nonempty(boxes)
+    if bad.any():
+        row = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name}: row {row} has a size <= 0 ({boxes[row, 3:6].tolist()}); the bank holds "
+                         "only boxes with dx, dy, dz > 0")
+
+
 @dataclass(frozen=True, eq=False)
 class BankObject:
     """One object of the bank.
@@ -357,7 +369,7 @@ class MemoryBank:
         box = np.asarray(obj.box)
         if box.shape != (7,) or box.dtype.kind not in "iuf":
             raise ValueError(f"box: expected a (7,) real array, got {box.shape} {box.dtype}")
-        require_finite("box", box)
+        check_storable_boxes("box", box.astype(np.float64).reshape(1, 7))
         require_finite("score", np.asarray(obj.score, dtype=np.float64))
         pts = obj.points
         if pts.ndim != 2 or pts.shape[1] < 3:
@@ -634,7 +646,7 @@ class MemoryBank:
         # purpose): string points would pass the dtype-vs-header check above, and
         # a NaN score would stick in its queue forever (see `add`).
         _require_float_points("points", points)
-        require_finite("boxes", boxes)
+        check_storable_boxes("boxes", boxes)  # what add() (and so admit()) refuses
         require_finite("scores", scores)
         require_finite("points", points)
         if k and (dim is None or points.shape[1] != dim or dim < 3):
