@@ -26,7 +26,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
-__all__ = ["dataclass_from_json"]
+__all__ = ["check_range", "dataclass_from_json", "require_finite_fields"]
 
 T = TypeVar("T")
 
@@ -177,3 +177,41 @@ def dataclass_from_json(cls: type[T], d: Any) -> T:
     if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
         raise TypeError(f"dataclass_from_json: {cls!r} is not a dataclass")
     return _from_json(cls, d, cls.__name__)
+
+
+def require_finite_fields(obj: Any) -> None:
+    """ValueError naming the class and field of the first float of dataclass ``obj``
+    (a float field, or a float inside a tuple / list field) that is NaN or infinite.
+
+    Every config calls it first in ``__post_init__``: a NaN fails no ``<`` test, so
+    without it ``grad_clip=NaN`` passes every range check and trains NaN weights."""
+    import math
+
+    cls = type(obj).__name__
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        items = list(enumerate(v)) if isinstance(v, (tuple, list)) else [(None, v)]
+        for i, x in items:
+            if isinstance(x, float) and not math.isfinite(x):
+                where = f.name if i is None else f"{f.name}[{i}]"
+                raise ValueError(f"{cls}.{where}: expected a finite number, got {x}")
+
+
+def check_range(obj: Any, name: str, lo: float | None = None, hi: float | None = None, *,
+                lo_open: bool = False, hi_open: bool = False) -> None:
+    """ValueError naming ``ClassName.name`` unless ``lo <(=) value <(=) hi`` (each
+    bound optional; ``*_open`` makes it strict). Tuples are checked item by item."""
+    cls = type(obj).__name__
+    v = getattr(obj, name)
+    items = list(enumerate(v)) if isinstance(v, (tuple, list)) else [(None, v)]
+    for i, x in items:
+        if x is None:
+            continue
+        above = lo is None or (x > lo if lo_open else x >= lo)
+        ok = above and (hi is None or (x < hi if hi_open else x <= hi))
+        if not ok:
+            left = "(-inf" if lo is None else f"{'(' if lo_open else '['}{lo}"
+            right = "inf)" if hi is None else f"{hi}{')' if hi_open else ']'}"
+            span = f"{left}, {right}"
+            where = name if i is None else f"{name}[{i}]"
+            raise ValueError(f"{cls}.{where}: expected a value in {span}, got {x}")

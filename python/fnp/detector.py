@@ -57,7 +57,7 @@ from torch import Tensor, nn
 
 import fnp
 from fnp.classes import NUSC_CLASSES, SPLITS
-from fnp.config import dataclass_from_json
+from fnp.config import check_range, dataclass_from_json, require_finite_fields
 from fnp.selftrain import Predictions
 
 __all__ = [
@@ -75,6 +75,33 @@ __all__ = [
 
 #: Number of regression channels: dx/dy offset, z, log-size (3), sin, cos.
 BOX_CODE = 8
+
+#: Bounds on the sizes a DetectorConfig may ask for (a BEV grid of 4096 x 4096
+#: pillars, 4096 channels): past them a typo allocates until the machine dies.
+MAX_GRID_CELLS = 4096 * 4096
+MAX_CHANNELS = 4096
+
+#: (field, lo, lo open, hi, hi open): the range of each numeric DetectorConfig field.
+_DETECTOR_RANGES: tuple[tuple[str, float | None, bool, float | None, bool], ...] = (
+    ("voxel_size", 0.0, True, None, False),
+    ("point_features", 3, False, 64, False),
+    ("intensity_scale", 0.0, False, None, False),
+    ("pfn_channels", 1, False, MAX_CHANNELS, False),
+    ("backbone_channels", 1, False, MAX_CHANNELS, False),
+    ("backbone_layers", 0, False, 64, False),
+    ("backbone_strides", 1, False, 8, False),
+    ("neck_channels", 1, False, MAX_CHANNELS, False),
+    ("head_channels", 1, False, MAX_CHANNELS, False),
+    ("min_radius", 0, False, None, False),
+    ("gaussian_overlap", 0.0, True, 1.0, True),
+    ("max_objects", 1, False, 1_000_000, False),
+    ("score_threshold", 0.0, False, 1.0, False),
+    ("pre_max", 1, False, 1_000_000, False),
+    ("nms_iou", 0.0, True, 1.0, False),
+    ("max_detections", 1, False, 1_000_000, False),
+    ("reg_weight", 0.0, False, None, False),
+    ("code_weights", 0.0, False, None, False),
+)
 
 
 @dataclass(frozen=True)
@@ -141,6 +168,17 @@ class DetectorConfig:
             raise ValueError("backbone_channels / layers / strides must have the same length")
         if len(self.code_weights) != BOX_CODE:
             raise ValueError(f"code_weights needs {BOX_CODE} values")
+        require_finite_fields(self)
+        for name, lo, lo_open, hi, hi_open in _DETECTOR_RANGES:
+            check_range(self, name, lo, hi, lo_open=lo_open, hi_open=hi_open)
+        r = self.point_cloud_range
+        if not (r[0] < r[3] and r[1] < r[4] and r[2] < r[5]):
+            raise ValueError(f"DetectorConfig.point_cloud_range: expected [x0, y0, z0, x1, y1, z1] with "
+                             f"each min < max, got {list(r)}")
+        cells = ((r[3] - r[0]) / self.voxel_size[0]) * ((r[4] - r[1]) / self.voxel_size[1])
+        if cells > MAX_GRID_CELLS:
+            raise ValueError(f"DetectorConfig.voxel_size: {list(self.voxel_size)} over point_cloud_range "
+                             f"{list(r)} makes {cells:.3g} pillars (at most {MAX_GRID_CELLS})")
         nx, ny = self.grid_size
         total = math.prod(self.backbone_strides)
         if nx % total or ny % total:

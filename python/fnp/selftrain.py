@@ -150,6 +150,8 @@ class RelabelConfig:
             raise ValueError(f"ema_momentum must be in [0, 1), got {self.ema_momentum}")
         if not math.isfinite(self.min_score):
             raise ValueError(f"min_score must be finite, got {self.min_score}")
+        if not (math.isfinite(self.calib_match_dist) and self.calib_match_dist >= 0):
+            raise ValueError(f"calib_match_dist must be finite and >= 0, got {self.calib_match_dist}")
         if self.base_precision is not None and not 0.0 < self.base_precision <= 1.0:
             raise ValueError(f"base_precision must be in (0, 1] or None, got {self.base_precision}")
 
@@ -492,6 +494,17 @@ class SelfTrainState:
 
     @staticmethod
     def ema_from_names(ema: Mapping[str, float], classes: Sequence[str]) -> dict[int, float]:
-        """Inverse of `ema_by_name`."""
+        """Inverse of `ema_by_name`. ValueError naming the class for a class not in
+        ``classes`` or a value that is not a finite number (a NaN threshold would
+        keep or drop every pseudo-label)."""
+        if not isinstance(ema, Mapping):
+            raise ValueError(f"ema: expected an object of class -> value, got {type(ema).__name__}")
         idx = {c: i for i, c in enumerate(classes)}
-        return {idx[k]: float(v) for k, v in ema.items()}
+        out = {}
+        for k, v in ema.items():
+            if k not in idx:
+                raise ValueError(f"ema[{k!r}]: not one of the classes {list(classes)}")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"ema[{k!r}]: expected a finite number, got {v!r}")
+            out[idx[k]] = float(v)
+        return out

@@ -85,7 +85,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from fnp import selftrain
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
 from fnp.checkpoint import load_checkpoint, save_checkpoint
-from fnp.config import dataclass_from_json
+from fnp.config import check_range, dataclass_from_json, require_finite_fields
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
@@ -113,6 +113,7 @@ from fnp.simulate import DropConfig, PropagatorConfig, propagate
 
 __all__ = [
     "PRESETS",
+    "NonFiniteLoss",
     "RESUME_FREE_KEYS",
     "TrainConfig",
     "TrainDataset",
@@ -136,6 +137,31 @@ log = logging.getLogger("fnp.train")
 # ---------------------------------------------------------------------------
 # Configuration
 # ---------------------------------------------------------------------------
+
+
+#: (field, lo, lo open, hi, hi open): the range of each numeric TrainConfig field
+#: (None = unbounded; NaN / inf are refused before, by `require_finite_fields`).
+_TRAIN_RANGES: tuple[tuple[str, float | None, bool, float | None, bool], ...] = (
+    ("lr", 0.0, True, None, False),
+    ("weight_decay", 0.0, False, None, False),
+    ("div_factor", 0.0, True, None, False),
+    ("pct_start", 0.0, True, 1.0, True),
+    ("moms", 0.0, False, 1.0, False),
+    ("grad_clip", 0.0, True, None, False),
+    ("ema_momentum", 0.0, False, 1.0, True),
+    ("calib_match_dist", 0.0, False, None, False),
+    ("novel_cls_weight", 0.0, False, None, False),
+    ("bank_capacity", 1, False, None, False),
+    ("n_paste", 0, False, None, False),
+    ("rot_range", 0.0, False, None, False),
+    ("scale_range", 0.0, True, None, False),
+    ("translate_std", 0.0, False, None, False),
+    ("num_workers", 0, False, None, False),
+    ("eval_every", 0, False, None, False),
+    ("ckpt_every_steps", 0, False, None, False),
+    ("log_every", 0, False, None, False),
+    ("stop_after_steps", 0, False, None, False),
+)
 
 
 @dataclass(frozen=True)
@@ -230,8 +256,14 @@ class TrainConfig:
             object.__setattr__(self, "data_frames", tuple(str(f) for f in self.data_frames))
         if isinstance(self.detector, Mapping):
             object.__setattr__(self, "detector", DetectorConfig.from_json(self.detector))
+        require_finite_fields(self)
         if self.preset not in ("fixed", "reference"):
             raise ValueError(f"preset must be fixed / reference, got {self.preset!r}")
+        for name, lo, lo_open, hi, hi_open in _TRAIN_RANGES:
+            check_range(self, name, lo, hi, lo_open=lo_open, hi_open=hi_open)
+        if self.scale_range[0] > self.scale_range[1]:
+            raise ValueError(f"TrainConfig.scale_range: expected (lo, hi) with lo <= hi, "
+                             f"got {self.scale_range}")
         if self.novel_labels not in ("seeker", "none"):
             raise ValueError(f"novel_labels must be seeker / none, got {self.novel_labels!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.relabel_every < 1 or self.warmup_epochs < 0:
@@ -860,6 +892,19 @@ def _start_epoch(run: _Run, epoch: int) -> bool:
     return self_training
 
 
+class NonFiniteLoss(ValueError):
+    """The loss (or the gradient norm) of a step is NaN or infinite: the run stops
+    before that step changes the weights, and nothing more is saved, so the last
+    checkpoint on disk is the last good one."""
+
+
+def _non_finite(run: _Run, epoch: int, what: str, value: float) -> str:
+    where = run.ckpt_path if run.ckpt_path.is_file() else "none was saved yet"
+    return (f"training stopped: the {what} turned non-finite ({value}) at epoch {epoch}, step "
+            f"{run.state.step_in_epoch + 1}; the weights of that step were not applied and the last good "
+            f"checkpoint is kept ({where}); lower lr or check the data")
+
+
 def _run_batches(run: _Run, epoch: int) -> tuple[int, float, int, bool]:
     """The epoch's batches from the checkpoint's step on: (steps, loss sum, objects
     pasted, stopped by ``stop_after_steps``)."""
@@ -880,10 +925,14 @@ def _run_batches(run: _Run, epoch: int) -> tuple[int, float, int, bool]:
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=run.use_amp):
             outp = run.net(pts, batch["batch_size"])
         loss, parts = model.loss(outp, tg)
+        if not math.isfinite(parts["loss"]):
+            raise NonFiniteLoss(_non_finite(run, epoch, "loss", parts["loss"]))
         opt.zero_grad(set_to_none=True)
         run.scaler.scale(loss).backward()
         run.scaler.unscale_(opt)
         gnorm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        if not run.use_amp and not math.isfinite(gnorm):  # (AMP's scaler skips such a step itself)
+            raise NonFiniteLoss(_non_finite(run, epoch, "gradient norm", gnorm))
         run.scaler.step(opt)
         run.scaler.update()
         sched.step()
