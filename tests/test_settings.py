@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from fnp import cli
@@ -168,3 +169,107 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path
     assert ck["state"]["global_step"] == 1
     assert all(torch.isfinite(v).all() for v in ck["model"].values() if v.is_floating_point())
     assert not (tmp_path / "metrics.jsonl").exists() or "NaN" not in (tmp_path / "metrics.jsonl").read_text()
+
+
+# ---- item 5: tracebacks at the CLI become one line naming the file or key ------------------
+
+DEEP = "[" * 200_000 + "]" * 200_000
+
+
+@pytest.mark.parametrize("text", [DEEP, '{"a": ' * 100_000 + "1" + "}" * 100_000, "1" + "0" * 400,
+                                  '{"n": 1' + "0" * 30 + "}", "9" * 5000])
+def test_parse_json_any_input_is_a_result_or_one_error(text: str) -> None:
+    from fnp.io import parse_json
+
+    with pytest.raises(ValueError, match=r"^f\.json: ") as e:
+        parse_json(text, "f.json")
+    assert "\n" not in str(e.value)
+
+
+def test_cli_deep_or_huge_json_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    info = tmp_path / "info.json"
+    info.write_text(DEEP)
+    msg = _one_error(capsys, ["seek", "--nuscenes", str(info), "--out", str(tmp_path / "o")])
+    assert str(info) in msg and "nested too deeply" in msg, msg
+    dets = tmp_path / "dets.jsonl"
+    dets.write_text(DEEP + "\n")
+    kitti = tmp_path / "kitti"
+    (kitti / "calib").mkdir(parents=True)
+    msg = _one_error(capsys, ["seek", str(kitti), "--dets", str(dets), "--out", str(tmp_path / "o2")])
+    assert "Traceback" not in msg
+    anchors = tmp_path / "anchors.json"
+    anchors.write_text('{"Car": [1' + "0" * 400 + ", 2, 1.5]}")
+    msg = _one_error(capsys, ["seek", "--nuscenes", str(info), "--anchors", str(anchors), "--out",
+                              str(tmp_path / "o3")])
+    assert "Traceback" not in msg
+
+
+@needs_torch
+@pytest.mark.parametrize(("content", "want"), [
+    (DEEP, "nested too deeply"), ("[1, 2]", "expected a JSON object"),
+    ('{"epochs": 1' + "0" * 40 + "}", "out of range"),
+    ("\xff\xfe{}", "utf-8"),
+])
+def test_cli_train_bad_config_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                               content: str, want: str) -> None:
+    cfg = tmp_path / "cfg.json"
+    cfg.write_bytes(content.encode("latin1"))
+    msg = _one_error(capsys, ["train", "--config", str(cfg), "--out", str(tmp_path / "run")])
+    assert str(cfg) in msg and want in msg, msg
+
+
+@needs_torch
+@pytest.mark.parametrize(("setting", "want"), [
+    ("epochs=" + "9" * 40, "--set epochs"), ("epochs=" + DEEP[:4000] + DEEP[-4000:], "epochs"),
+    ("device=bogus", "device"),
+])
+def test_cli_train_bad_set_value_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                             setting: str, want: str) -> None:
+    msg = _one_error(capsys, ["train", "--preset", "smoke", "--out", str(tmp_path / "run"), "--set", setting])
+    assert want in msg, msg
+
+
+@needs_torch
+@pytest.mark.skipif(torch is not None and torch.cuda.is_available(), reason="needs a machine without a GPU")
+def test_cli_cuda_without_a_gpu_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    msg = _one_error(capsys, ["train", "--preset", "smoke", "--out", str(tmp_path / "run"),
+                              "--set", "device=\"cuda\""])
+    assert "no CUDA device" in msg, msg
+    from fnp.checkpoint import resolve_device
+
+    with pytest.raises(ValueError, match="--device cuda: torch sees no CUDA device"):
+        resolve_device("cuda")
+
+
+@needs_torch
+def test_checkpoint_device_errors_do_not_blame_the_file(tmp_path: Path) -> None:
+    from fnp.checkpoint import load_checkpoint, resolve_device
+
+    with pytest.raises(ValueError, match="--device 'bogus': not a device"):
+        load_checkpoint(tmp_path / "missing.pt", "bogus")
+    assert resolve_device("cpu").type == "cpu"
+
+
+def test_zero_quaternion_is_one_error() -> None:
+    from fnp.data.nuscenes import pose_matrix
+
+    for q in ([0, 0, 0, 0], [NAN, 0, 0, 0], [5, 0, 0, 0], [1, 0, 0]):
+        with pytest.raises(ValueError, match="expected a unit quaternion"):
+            pose_matrix([0, 0, 0], q)
+    np.testing.assert_allclose(pose_matrix([1, 2, 3], [1, 0, 0, 0]), np.r_[np.c_[np.eye(3), [1, 2, 3]],
+                                                                       [[0, 0, 0, 1]]])
+
+
+@pytest.mark.parametrize("bad", [[1], {"a": 1}, None, True])
+def test_coco_ids_must_be_scalars(tmp_path: Path, bad: Any) -> None:
+    from fnp.detections import read_coco
+
+    index = {"images": [{"id": 1, "file_name": "image_2/000000.png", "width": 10, "height": 10}],
+             "categories": [{"id": 1, "name": "Car"}]}
+    res = [{"image_id": 1, "category_id": 1, "bbox": [0, 0, 2, 2], "score": 0.5}]
+    for where in ("image_id", "category_id"):
+        r = [{**res[0], where: bad}]
+        with pytest.raises(ValueError, match=rf"entry 0: '{where}' must be an integer or a string"):
+            read_coco(r, index)
+    with pytest.raises(ValueError, match=r"images\[0\]: 'id' must be an integer or a string"):
+        read_coco(res, {**index, "images": [{**index["images"][0], "id": bad}]})

@@ -53,6 +53,25 @@ def save_checkpoint(ck: dict[str, Any], path: str | os.PathLike[str]) -> None:
     atomic_write_bytes(p, data)
 
 
+def resolve_device(spec: str | torch.device, what: str = "--device") -> torch.device:
+    """``spec`` ("cpu", "cuda", "cuda:N", a `torch.device`) as a device that exists
+    here. ValueError naming ``what`` for a name torch does not know ("bogus") and for
+    a CUDA device when torch sees none (or fewer)."""
+    try:
+        dev = torch.device(spec)
+    except (RuntimeError, TypeError, ValueError):
+        raise ValueError(f"{what} {spec!r}: not a device (cpu, cuda or cuda:N)") from None
+    if dev.type == "cuda":
+        n = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if n == 0:
+            raise ValueError(f"{what} {spec}: torch sees no CUDA device (use cpu)")
+        if dev.index is not None and dev.index >= n:
+            raise ValueError(f"{what} {spec}: torch sees {n} CUDA device(s)")
+    elif dev.type != "cpu":
+        raise ValueError(f"{what} {spec!r}: fnp runs on cpu or cuda")
+    return dev
+
+
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu"
                     ) -> dict[str, Any]:
     """Read a checkpoint written by ``fnp train`` (weights-only: no code runs).
@@ -61,6 +80,7 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     for a truncated or corrupt file, a pickle that holds anything but data (a
     crafted file), or a file that is not an fnp checkpoint."""
     p = Path(path)
+    map_location = resolve_device(map_location)  # a bad device is not a bad file
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint not found: {p}")
     # torch.save writes a zip archive; a cut one has no central directory. Checked here

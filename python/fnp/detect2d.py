@@ -37,7 +37,6 @@ threads (or DataLoader worker processes) while the model runs.
 
 from __future__ import annotations
 
-import json
 import math
 import queue
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -51,6 +50,7 @@ from numpy.typing import NDArray
 
 from fnp import nms_2d
 from fnp.detections import ImageDetections, ImageRef
+from fnp.io import JSONSyntaxError, load_json_file
 
 __all__ = [
     "FAMILIES",
@@ -174,9 +174,9 @@ class Vocabulary:
         if not p.is_file():
             raise FileNotFoundError(f"vocabulary file not found: {p}")
         try:
-            data = json.loads(p.read_text(encoding="utf-8"))
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            data = load_json_file(p)
+        except JSONSyntaxError as e:
+            raise ValueError(str(e)) from None
         if not isinstance(data, dict) or not data:
             raise ValueError(f"{p}: expected an object {{class: prompt or [prompts]}}")
         for c, v in data.items():

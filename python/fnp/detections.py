@@ -41,7 +41,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.io import atomic_write_text
+from fnp.io import JSONSyntaxError, atomic_write_text, load_json_file, parse_json
 
 __all__ = [
     "DetectionSet",
@@ -564,9 +564,9 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
                 continue
             where = f"{p}: line {n}"
             try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{where}: not valid JSON ({e.msg} at column {e.colno})") from None
+                rec = parse_json(line, where)
+            except JSONSyntaxError as e:
+                raise ValueError(f"{where}: not valid JSON ({e.__cause__ or e})") from None
             items.append((where, _parse_record(rec, where, check=False)))
     out._count(_check_and_clip_all(items))
     for where, d in items:
@@ -680,10 +680,17 @@ def _load_json(path: StrPath | Mapping[str, Any] | Sequence[Any], what: str) -> 
         if not p.is_file():
             raise FileNotFoundError(f"{what} not found: {p}")
         try:
-            return json.loads(p.read_text(encoding="utf-8")), str(p)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            return load_json_file(p), str(p)
+        except JSONSyntaxError as e:
+            raise ValueError(str(e)) from None
     return path, f"<{what}>"
+
+
+def _coco_id(v: Any, where: str, name: str) -> Any:
+    """A COCO id: an integer or a string (a list or object is no id)."""
+    if isinstance(v, bool) or not isinstance(v, (int, str)):
+        raise ValueError(f"{where}: '{name}' must be an integer or a string, got {v!r:.60}")
+    return v
 
 
 def read_coco(
@@ -721,7 +728,7 @@ def read_coco(
     for i, c in enumerate(idx["categories"]):
         if not isinstance(c, dict) or "id" not in c or not isinstance(c.get("name"), str):
             raise ValueError(f"{isrc}: categories[{i}] needs an 'id' and a 'name'")
-        cats[c["id"]] = c["name"]
+        cats[_coco_id(c["id"], f"{isrc}: categories[{i}]", "id")] = c["name"]
 
     out = DetectionSet(source=rsrc)
     by_id: dict[Any, tuple[Key, int | None, int | None]] = {}
@@ -729,6 +736,7 @@ def read_coco(
         where = f"{isrc}: images[{i}]"
         if not isinstance(im, dict) or "id" not in im or not isinstance(im.get("file_name"), str):
             raise ValueError(f"{where}: needs an 'id' and a 'file_name'")
+        _coco_id(im["id"], where, "id")
         if im["id"] in by_id:
             raise ValueError(f"{where}: image id {im['id']!r} appears twice")
         if catalog is not None:
@@ -754,6 +762,8 @@ def read_coco(
         for k in ("image_id", "category_id", "bbox", "score"):
             if k not in e:
                 raise ValueError(f"{where}: missing field '{k}'")
+        _coco_id(e["image_id"], where, "image_id")
+        _coco_id(e["category_id"], where, "category_id")
         if e["image_id"] not in by_id:
             raise ValueError(f"{where}: 'image_id' {e['image_id']!r} is not in the index {isrc}")
         if e["category_id"] not in cats:
@@ -976,9 +986,9 @@ def load(
     is_coco = head.startswith(b"[")
     if not is_coco and p.suffix == ".json" and head.startswith(b"{"):
         try:
-            obj = json.loads(p.read_text(encoding="utf-8"))
+            obj = load_json_file(p)
             is_coco = isinstance(obj, dict) and "annotations" in obj
-        except json.JSONDecodeError:
+        except JSONSyntaxError:
             is_coco = False
     if is_coco:
         if coco_index is None:

@@ -63,6 +63,7 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "JSONSyntaxError",
     "under_root",
     "check_name",
     "load_json_file",
@@ -541,6 +542,10 @@ def _parse_int(s: str) -> int:
     return int(s)
 
 
+class JSONSyntaxError(ValueError):
+    """`parse_json`'s error for text that is not JSON at all (a decode error)."""
+
+
 def parse_json(text: str, where: str | os.PathLike[str]) -> Any:
     """``json.loads(text)`` whose every failure is one `ValueError` naming ``where``:
     invalid JSON (with the position), nesting too deep for the parser (a
@@ -550,7 +555,7 @@ def parse_json(text: str, where: str | os.PathLike[str]) -> Any:
     try:
         return json.loads(text, parse_int=_parse_int)
     except json.JSONDecodeError as e:
-        raise ValueError(f"{where}: not valid JSON (truncated or corrupt?): {e}") from None
+        raise JSONSyntaxError(f"{where}: not valid JSON (truncated or corrupt?): {e}") from None
     except RecursionError:
         raise ValueError(f"{where}: not valid JSON for fnp: nested too deeply") from None
     except ValueError as e:

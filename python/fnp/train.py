@@ -68,6 +68,7 @@ import logging
 import math
 import os
 import random
+import re
 import sys
 import tempfile
 import time
@@ -84,7 +85,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from fnp import selftrain
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
-from fnp.checkpoint import load_checkpoint, save_checkpoint
+from fnp.checkpoint import load_checkpoint, resolve_device, save_checkpoint
 from fnp.config import check_range, dataclass_from_json, require_finite_fields
 from fnp.detector import (
     DetectorConfig,
@@ -259,6 +260,8 @@ class TrainConfig:
         require_finite_fields(self)
         if self.preset not in ("fixed", "reference"):
             raise ValueError(f"preset must be fixed / reference, got {self.preset!r}")
+        if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
+            raise ValueError(f"TrainConfig.device: expected auto, cpu, cuda or cuda:N, got {self.device!r}")
         for name, lo, lo_open, hi, hi_open in _TRAIN_RANGES:
             check_range(self, name, lo, hi, lo_open=lo_open, hi_open=hi_open)
         if self.scale_range[0] > self.scale_range[1]:
@@ -641,8 +644,19 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     ck = load_checkpoint(path, device)
     cfg = TrainConfig.from_json(ck["config"])
     model = PillarCenterNet(cfg.detector).to(device)
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck["model"], path)
     return model.eval()
+
+
+def load_weights(model: torch.nn.Module, state: Any, path: str | os.PathLike[str]) -> None:
+    """``model.load_state_dict(state)``; weights that do not fit the model (a
+    checkpoint of another detector config) are a ValueError naming the file."""
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, KeyError, AttributeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{path}: the checkpoint's weights do not fit its detector config: "
+                         f"{first}") from None
 
 
 def checkpoint_dict(cfg: TrainConfig, model: PillarCenterNet, opt: torch.optim.Optimizer,
@@ -700,7 +714,7 @@ def _setup_process(cfg: TrainConfig) -> _Proc:
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    device = torch.device(f"cuda:{local_rank}" if want_cuda else "cpu")
+    device = resolve_device(f"cuda:{local_rank}" if want_cuda else "cpu", "TrainConfig.device")
     if want_cuda:
         torch.cuda.set_device(device)
     if world > 1 and not dist.is_initialized():
@@ -831,7 +845,7 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
                          f"process than batch_size {cfg.batch_size}")
     model = PillarCenterNet(dcfg).to(device)
     if init is not None and ck is None:
-        model.load_state_dict(load_checkpoint(init, device)["model"])
+        load_weights(model, load_checkpoint(init, device)["model"], init)
         log.info("initialised from the weights of %s", init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
                             betas=(cfg.moms[0], 0.999))

@@ -103,9 +103,10 @@ def run(args: argparse.Namespace) -> int:
     ck = load_checkpoint(args.checkpoint, args.device)
     cfg = TrainConfig.from_json(ck["config"])
     from fnp.detector import PillarCenterNet
+    from fnp.train import load_weights
 
     model = PillarCenterNet(cfg.detector).to(args.device)
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck["model"], args.checkpoint)
     model.eval()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

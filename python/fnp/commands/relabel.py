@@ -44,7 +44,7 @@ import numpy as np
 from fnp.data import kitti, seekdir
 from fnp.frames import KittiSource
 from fnp.geometry import project_boxes
-from fnp.io import atomic_write_text
+from fnp.io import atomic_write_text, load_json_file
 from fnp.memory import BankConfig, MemoryBank
 from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, round_frame
 
@@ -91,7 +91,7 @@ def _read_state(old: Path) -> dict[str, Any] | None:
     if not p.is_file():
         return None
     try:
-        st = json.loads(p.read_text())
+        st = load_json_file(p)
         if st.get("format") != "fnp-relabel":
             raise ValueError("no format=fnp-relabel key")
     except (ValueError, AttributeError) as e:

@@ -60,7 +60,6 @@ one-line summary to stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -79,7 +78,7 @@ from fnp.data.infos import malformed_entries, read_nuscenes_infos
 from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
-from fnp.io import atomic_write_text, check_name, ensure_dir, sync_filesystem
+from fnp.io import JSONSyntaxError, atomic_write_text, check_name, ensure_dir, load_json_file, sync_filesystem
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
@@ -154,9 +153,9 @@ def load_anchors(path: str | Path) -> dict[str, tuple[float, float, float]]:
     if not p.is_file():
         raise FileNotFoundError(f"--anchors: file not found: {p}")
     try:
-        doc = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON ({e})") from None
+        doc = load_json_file(p)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f'{p}: expected a JSON object {{"class": [l, w, h], ...}}, got {type(doc).__name__}')
     out: dict[str, tuple[float, float, float]] = {}

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from fnp.deps import require
+from fnp.io import JSONSyntaxError, load_json_file, parse_json
 
 __all__ = ["DESCRIPTION", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
            "parse_set", "run"]
@@ -87,8 +88,8 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
         if not sep or not k:
             raise ValueError(f"--set expects KEY=JSON, got {it!r}")
         try:
-            val = json.loads(v)
-        except json.JSONDecodeError:
+            val = parse_json(v, f"--set {k}")
+        except JSONSyntaxError:
             val = v
         if k.startswith("detector."):
             out.setdefault("detector", {})[k.split(".", 1)[1]] = val
@@ -155,9 +156,11 @@ def config_from_args(config: str | None, preset: str | None, sets: Sequence[str]
     if config is not None:
         p = Path(config)
         try:
-            base = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--config {p}: not JSON ({e})") from None
+            base = load_json_file(p)
+        except JSONSyntaxError as e:
+            raise ValueError(f"--config {e}") from None
+        if not isinstance(base, dict):
+            raise ValueError(f"--config {p}: expected a JSON object of settings, got a {type(base).__name__}")
     else:
         base = PRESETS[preset or "fixed"].to_json()
     base.update(data_defaults(data.pop("data", None), preset=base, **data))

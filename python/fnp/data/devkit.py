@@ -46,7 +46,6 @@ the returned `fnp.data.sweeps.SweepStack`).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from os import PathLike
@@ -70,6 +69,7 @@ from fnp.data.nuscenes import (
     read_pcd_bin,
 )
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
+from fnp.io import JSONSyntaxError, parse_json
 
 __all__ = [
     "MMDET3D_ATTRIBUTES",
@@ -342,9 +342,9 @@ def _read_json(path: Path) -> Any:
     except FileNotFoundError:
         raise FileNotFoundError(f"nuScenes table not found: {path}") from None
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON (truncated or corrupt?): {e}") from None
+        return parse_json(text, path)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
 
 
 def _load_table(path: Path, fields: Sequence[str]) -> dict[str, dict[str, Any]]:

@@ -432,8 +432,17 @@ def load_info_frame(
 
 
 def pose_matrix(translation: Sequence[float], rotation: Sequence[float]) -> NDArray[np.float64]:
-    """(4, 4) float64 from a nuScenes translation (m) and (w, x, y, z) quaternion."""
-    w, x, y, z = (float(v) for v in rotation)
+    """(4, 4) float64 from a nuScenes translation (m) and (w, x, y, z) quaternion.
+
+    ValueError for a quaternion that is not 4 finite numbers of norm 1 (within
+    1e-2; a zero one has no rotation) or a translation that is not 3 finite numbers."""
+    q = np.asarray(rotation, dtype=np.float64).reshape(-1)
+    t = np.asarray(translation, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.isfinite(q).all() or abs(float(np.linalg.norm(q)) - 1.0) > 1e-2:
+        raise ValueError(f"rotation {q.tolist()}: expected a unit quaternion (w, x, y, z)")
+    if t.shape != (3,) or not np.isfinite(t).all():
+        raise ValueError(f"translation {t.tolist()}: expected 3 finite numbers (m)")
+    w, x, y, z = (float(v) for v in q)
     n = w * w + x * x + y * y + z * z
     s = 2.0 / n
     R = np.array(
@@ -445,7 +454,7 @@ def pose_matrix(translation: Sequence[float], rotation: Sequence[float]) -> NDAr
     )
     T = np.eye(4)
     T[:3, :3] = R
-    T[:3, 3] = np.asarray(translation, dtype=np.float64)
+    T[:3, 3] = t
     return T
 
 

@@ -55,7 +55,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp.classes import NUSC_ATTRIBUTES, NUSC_CLASS_ATTRIBUTES, NUSC_CLASSES
-from fnp.io import atomic_write_text
+from fnp.io import JSONSyntaxError, atomic_write_text, load_json_file
 
 __all__ = [
     "DEFAULT_ATTRIBUTE",
@@ -492,9 +492,9 @@ def read_results(path: StrPath, max_boxes: int | None = MAX_BOXES_PER_SAMPLE) ->
     if not p.is_file():
         raise FileNotFoundError(f"nuScenes results file not found: {p}")
     try:
-        data = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON ({e})") from None
+        data = load_json_file(p)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
     if not isinstance(data, dict) or "results" not in data or "meta" not in data:
         raise ValueError(f"{p}: expected a JSON object with 'meta' and 'results'")
     res = data["results"]

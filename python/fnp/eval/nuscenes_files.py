@@ -26,7 +26,6 @@ keyframe's ego pose, velocities global.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -44,6 +43,7 @@ from fnp.data.nuscenes_results import (
     read_results,
 )
 from fnp.eval.frames import DetBoxes, GTBoxes
+from fnp.io import JSONSyntaxError, load_json_file
 
 __all__ = [
     "MINI_SPLITS",
@@ -154,9 +154,9 @@ def _table(root: Path, version: str, name: str) -> list[dict[str, Any]]:
     if not p.is_file():
         raise FileNotFoundError(f"nuScenes table not found: {p}")
     try:
-        t = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON ({e})") from None
+        t = load_json_file(p)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
     if not isinstance(t, list):
         raise ValueError(f"{p}: expected a JSON list of records")
     return t
@@ -165,7 +165,9 @@ def _table(root: Path, version: str, name: str) -> list[dict[str, Any]]:
 def _split_scenes(root: Path, version: str, eval_set: str) -> set[str]:
     sp = root / version / "splits.json"
     if sp.is_file():
-        custom = json.loads(sp.read_text())
+        custom = load_json_file(sp)
+        if not isinstance(custom, dict):
+            raise ValueError(f"{sp}: expected a JSON object of split -> scene names")
         if eval_set in custom:
             return set(custom[eval_set])
     if eval_set in MINI_SPLITS:
