@@ -344,3 +344,29 @@ def test_devkit_filenames_stay_under_the_dataroot(tmp_path: Path) -> None:
     ds = Dataroot(root, vdir.name)
     with pytest.raises(ValueError, match=r"filename '\.\./.*/etc/hostname' lies outside the data root"):
         [ds.sample(tok) for tok in ds.sample_tokens()]
+
+
+# ---- item 8: folders a killed export left behind are removed by the next one --------------
+
+
+def test_gt_database_removes_the_folders_of_killed_exports(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from fnp.export import openpcdet as op
+
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    db = tmp_path / "gt_database"
+    stale = [tmp_path / f"gt_database.fnp-tmp-{dead.pid}", tmp_path / f"gt_database.fnp-old-{dead.pid}"]
+    live = tmp_path / f"gt_database.fnp-tmp-{os.getppid()}"  # a running process's: kept
+    for d in [*stale, live]:
+        (d / "sub").mkdir(parents=True)
+        (d / "sub" / "x.bin").write_bytes(b"\0" * 100)
+    annos = {"gt_boxes_lidar": np.array([[0, 0, 0, 2, 2, 2, 0.0]]), "name": np.array(["Car"]),
+             "difficulty": np.array([0]), "bbox": np.zeros((1, 4)), "score": np.array([1.0])}
+    entries = [{"point_cloud": {"lidar_idx": "000000"}, "image": {"image_idx": "000000"}, "annos": annos}]
+    op.write_gt_database(entries, lambda _: np.zeros((5, 4), np.float32), db, tmp_path / "db.pkl", tmp_path,
+                         op.ExportStats())
+    assert not any(d.exists() for d in stale)
+    assert live.exists() and (db / "000000_Car_0.bin").is_file()

@@ -33,6 +33,7 @@ which OpenPCDet takes as the data root.
 
 from __future__ import annotations
 
+import glob
 import os
 import pickle
 import shutil
@@ -62,6 +63,34 @@ __all__ = [
 #: per-object annos fields of OpenPCDet's KITTI infos (N rows) besides gt_boxes_lidar (M rows)
 ROW_FIELDS = ("name", "truncated", "occluded", "alpha", "bbox", "dimensions", "location",
               "rotation_y", "score", "difficulty", "index", "num_points_in_gt")
+
+
+def remove_stale_dirs(target: Path) -> list[Path]:
+    """Remove the ``<target>.fnp-tmp-<pid>`` / ``.fnp-old-<pid>`` folders of exports
+    whose process is gone (a kill -9 during the GT-database phase leaves them, and no
+    later run would otherwise remove them). Returns the folders removed."""
+    from fnp.io import _pid_alive
+
+    gone: list[Path] = []
+    if not target.parent.is_dir():
+        return gone
+    for kind in ("tmp", "old"):
+        for d in target.parent.glob(f"{glob.escape(target.name)}.fnp-{kind}-*"):
+            pid = d.name.rsplit("-", 1)[1]
+            if d.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(d, ignore_errors=True)
+                gone.append(d)
+    return gone
+
+
+def fresh_tmp_dir(target: Path) -> Path:
+    """An empty ``<target>.fnp-tmp-<pid>`` folder, after `remove_stale_dirs`."""
+    remove_stale_dirs(target)
+    tmp = target.with_name(f"{target.name}.fnp-tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    return tmp
 
 
 def swap_in_dir(tmp: Path, target: Path) -> None:
@@ -192,10 +221,7 @@ def write_gt_database(
     the end, so an interrupted export never leaves a half database under ``db_dir``.
     ``root``: the folder ``path`` is relative to (OpenPCDet's data root).
     """
-    tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    tmp = fresh_tmp_dir(db_dir)
     db: dict[str, list[dict[str, Any]]] = {}
     try:
         for e in entries:
@@ -317,10 +343,7 @@ def write_nuscenes_gt_database(
     multi-sweep points (x, y, z, intensity, time lag; float32, xyz minus the box centre)
     inside each box and ``{class: [{name, path, image_idx (info index), gt_idx, box3d_lidar
     (9,), num_points_in_gt}]}``. ``points_of(i)``: entry i's stacked cloud (N, 5)."""
-    tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    tmp = fresh_tmp_dir(db_dir)
     db: dict[str, list[dict[str, Any]]] = {}
     try:
         for idx, e in enumerate(entries):
