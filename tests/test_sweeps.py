@@ -178,3 +178,32 @@ def test_stack_limits_and_errors(tmp_path: Path) -> None:
     (tmp_path / "bad.bin").write_bytes(b"\x00" * 21)
     with pytest.raises(ValueError, match="bad.bin: 21 bytes"):
         stack_sweeps(key, None, [Sweep(tmp_path / "bad.bin", np.eye(4), 0.1)], 1)
+
+
+def _rz4(t: float) -> np.ndarray:
+    c, s = np.cos(t), np.sin(t)
+    T = np.eye(4)
+    T[:2, :2] = [[c, -s], [s, c]]
+    T[:3, 3] = [1.0, -2.0, 0.3]
+    return T
+
+
+@pytest.mark.parametrize("bad", ["scaled", "reflected", "sheared", "last row", "lag", "nan lag"])
+def test_sweep_transforms_are_checked_like_the_keyframe(tmp_path: Path, bad: str) -> None:
+    """Issue 27 item 9: a scaled or reflected sweep transform, or a lag of 1e9 s."""
+    T, lag = _rz4(0.3), 0.05
+    Sweep(tmp_path / "ok.bin", T, lag)  # a rigid one passes
+    if bad == "scaled":
+        T[:3, :3] *= 5.0
+    elif bad == "reflected":
+        T[:, 1] *= -1.0
+    elif bad == "sheared":
+        T[0, 1] += 0.2
+    elif bad == "last row":
+        T[3, 0] = 0.5
+    elif bad == "lag":
+        lag = 1e9
+    else:
+        lag = float("nan")
+    with pytest.raises(ValueError, match="not a rigid transform|time_lag must be finite and within"):
+        Sweep(tmp_path / "x.bin", T, lag)

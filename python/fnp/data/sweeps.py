@@ -43,6 +43,11 @@ __all__ = ["Sweep", "SweepStack", "stack_sweeps"]
 NUSCENES_FEATURES = 5  # x, y, z, intensity, ring in the .pcd.bin files
 
 
+#: How far (s) a sweep may be from its keyframe: nuScenes sweeps are 0.05 s apart and
+#: a 10-sweep stack spans 0.5 s; a lag of hours is a broken timestamp.
+MAX_TIME_LAG = 60.0
+
+
 @dataclass(frozen=True, eq=False)
 class Sweep:
     """One previous LiDAR sweep of a keyframe.
@@ -61,9 +66,18 @@ class Sweep:
         t = np.asarray(self.sensor2lidar, dtype=np.float64)
         if t.shape != (4, 4) or not np.isfinite(t).all():
             raise ValueError(f"sweep {self.path}: sensor2lidar must be a finite (4, 4), got {t.shape}")
+        # the same rule as a keyframe's transforms: rigid (a proper rotation, no scale
+        # or reflection, last row 0 0 0 1); a scaled ego2global or a reflected
+        # lidar2ego of a sweep would move its points anywhere
+        R = t[:3, :3]
+        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) <= 0
+                or not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9)):
+            raise ValueError(f"sweep {self.path}: sensor2lidar is not a rigid transform (its rotation "
+                             "part is scaled, reflected or not a rotation)")
         object.__setattr__(self, "sensor2lidar", t)
-        if not np.isfinite(self.time_lag):
-            raise ValueError(f"sweep {self.path}: time_lag must be finite, got {self.time_lag}")
+        if not np.isfinite(self.time_lag) or abs(self.time_lag) > MAX_TIME_LAG:
+            raise ValueError(f"sweep {self.path}: time_lag must be finite and within {MAX_TIME_LAG:g} s of "
+                             f"the keyframe, got {self.time_lag}")
 
 
 @dataclass(frozen=True)
