@@ -370,3 +370,31 @@ def test_gt_database_removes_the_folders_of_killed_exports(tmp_path: Path) -> No
                          op.ExportStats())
     assert not any(d.exists() for d in stale)
     assert live.exists() and (db / "000000_Car_0.bin").is_file()
+
+
+AVOD = DATA / "kitti" / "avod"
+
+
+@needs_data
+@pytest.mark.parametrize("case", ["no bank", "no key", "bad round"])
+def test_relabel_refuses_a_previous_round_without_its_bank(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str],
+                                                           case: str) -> None:
+    """Issue 27 item 8: the previous round's bank.npz missing started an empty bank, exit 0."""
+    old, seek, pred = tmp_path / "old", tmp_path / "seek", tmp_path / "pred"
+    for d in (old, seek, pred):
+        d.mkdir()
+    state = {"format": "fnp-relabel", "classes": ["Car", "Pedestrian"], "novel": ["Pedestrian"],
+             "round": 1, "ema": {}, "seeker_in_bank": False, "seeker_labels": str(seek)}
+    if case == "no key":
+        del state["ema"]
+    if case == "bad round":
+        state["round"] = "1"
+    (old / "relabel_state.json").write_text(json.dumps(state))
+    msg = _error(capsys, ["relabel", "--data", f"kitti:{AVOD}", "--classes", "Car", "Pedestrian",
+                          "--novel", "Pedestrian", "--predictions", str(pred), "--pseudo-labels", str(old),
+                          "--out", str(tmp_path / "o"), "--frames", "000000"])
+    want = {"no bank": "bank.npz: the memory bank of relabel round 1 is missing", "no key": "no 'ema' key",
+            "bad round": "'round' must be an integer"}[case]
+    assert want in msg, msg
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())

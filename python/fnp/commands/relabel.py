@@ -130,15 +130,26 @@ def run(args: argparse.Namespace) -> int:
     if state is not None and list(state.get("classes", [])) != list(classes):
         raise ValueError(f"{old / STATE_FILE}: classes {state.get('classes')} differ from --classes "
                          f"{list(classes)}")
-    seeker_dir = old if state is None else Path(state["seeker_labels"])
+    if state is not None:
+        for key in ("seeker_labels", "ema", "seeker_in_bank", "round"):
+            if key not in state:
+                raise ValueError(f"{old / STATE_FILE}: no {key!r} key (not a relabel state fnp wrote?)")
+        if not isinstance(state["round"], int) or isinstance(state["round"], bool) or state["round"] < 1:
+            raise ValueError(f"{old / STATE_FILE}: 'round' must be an integer >= 1, got {state['round']!r}")
+    seeker_dir = old if state is None else Path(str(state["seeker_labels"]))
     if not seeker_dir.is_dir():
         raise FileNotFoundError(f"{old / STATE_FILE}: its seeker pseudo-label folder {seeker_dir} is gone")
     st = SelfTrainState(MemoryBank(bank_cfg))
     if state is not None:
         st.ema = SelfTrainState.ema_from_names(state["ema"], classes)
         st.seeker_in_bank = bool(state["seeker_in_bank"])
-        if (old / BANK_FILE).is_file():
-            st.bank = MemoryBank.load(old / BANK_FILE)
+        # the previous round always writes its bank: a missing one is a lost file, and
+        # starting from an empty bank would silently change what this round pastes
+        if not (old / BANK_FILE).is_file():
+            raise FileNotFoundError(f"{old / BANK_FILE}: the memory bank of relabel round {state['round']} "
+                                    f"is missing (its {STATE_FILE} is there); restore it, or relabel "
+                                    "again from that round's input")
+        st.bank = MemoryBank.load(old / BANK_FILE)
 
     rounds: list[RoundFrame] = []
     preds: list[Predictions] = []
