@@ -141,3 +141,27 @@ def test_coco_reader(tmp_path_factory: Any, results: Any, index: Any) -> None:
         _one_line(e, ".json")
 
 
+
+
+@FUZZ
+@given(data=st.binary(max_size=200), good=st.booleans())
+def test_jsonl_reader_on_bytes(tmp_path_factory: Any, data: bytes, good: bool) -> None:
+    """Invalid UTF-8 too (issue 27 item 11: a bare UnicodeDecodeError named no file)."""
+    p = tmp_path_factory.mktemp("fz") / "dets.jsonl"
+    rec = b'{"frame": "000000", "camera": "image_2", "boxes": [], "scores": [], "labels": []}\n'
+    head = rec if good else b""
+    p.write_bytes(head + data)
+    try:
+        read_jsonl(p)
+    except Exception as e:  # noqa: BLE001
+        _one_line(e, p.name)
+
+
+def test_jsonl_invalid_utf8_names_the_file_and_line(tmp_path: Path) -> None:
+    import pytest
+
+    p = tmp_path / "dets.jsonl"
+    p.write_bytes(b"\n\xff\xfe{}\n")
+    want = r"dets\.jsonl: line 2: not UTF-8 text \(byte 1 of the line is 0xff\)"
+    with pytest.raises(ValueError, match=want):
+        read_jsonl(p)

@@ -558,15 +558,17 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
         raise FileNotFoundError(f"detection file not found: {p}")
     out = DetectionSet(source=str(p))
     items: list[tuple[str, ImageDetections]] = []
-    with p.open("r", encoding="utf-8") as f:
-        for n, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
+    with p.open("rb") as f:
+        for n, raw in enumerate(f, start=1):
             where = f"{p}: line {n}"
             try:
-                rec = parse_json(line, where)
-            except JSONSyntaxError as e:
-                raise ValueError(f"{where}: not valid JSON ({e.__cause__ or e})") from None
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as e:
+                raise ValueError(f"{where}: not UTF-8 text (byte {e.start + 1} of the line is "
+                                 f"{raw[e.start]:#04x}); corrupt or binary?") from None
+            if not line.strip():
+                continue
+            rec = parse_json(line, where)
             items.append((where, _parse_record(rec, where, check=False)))
     out._count(_check_and_clip_all(items))
     for where, d in items:
