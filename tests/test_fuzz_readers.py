@@ -165,3 +165,22 @@ def test_jsonl_invalid_utf8_names_the_file_and_line(tmp_path: Path) -> None:
     want = r"dets\.jsonl: line 2: not UTF-8 text \(byte 1 of the line is 0xff\)"
     with pytest.raises(ValueError, match=want):
         read_jsonl(p)
+
+
+def test_jsonl_line_length_is_bounded(tmp_path: Path) -> None:
+    """Issue 27 item 10: a sparse 1 GB file without newlines is refused after the
+    bound, without reading it whole (RSS stays far below the file's size)."""
+    import resource
+
+    import pytest
+
+    from fnp import detections
+
+    p = tmp_path / "sparse.jsonl"
+    with p.open("wb") as f:
+        f.truncate(1 << 30)  # 1 GB of holes: no newline anywhere
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(ValueError, match=r"sparse\.jsonl: line 1: longer than \d+ bytes"):
+        read_jsonl(p)
+    grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert grown_kb < 4 * detections.MAX_LINE_BYTES // 1024, grown_kb

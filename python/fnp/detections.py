@@ -542,6 +542,10 @@ def _is_num(x: Any) -> bool:
 _NUMBER_TYPES = frozenset((int, float))
 
 
+#: The longest line `read_jsonl` reads (one image's detections are kilobytes).
+MAX_LINE_BYTES = 16 * 1024 * 1024
+
+
 def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionSet:
     """Read an fnp JSON Lines detection file (blank lines are skipped).
 
@@ -559,8 +563,13 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
     out = DetectionSet(source=str(p))
     items: list[tuple[str, ImageDetections]] = []
     with p.open("rb") as f:
-        for n, raw in enumerate(f, start=1):
+        # a bounded readline: a 1 GB file without a newline (sparse, binary) is
+        # refused after MAX_LINE_BYTES instead of being read whole into memory
+        for n, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
             where = f"{p}: line {n}"
+            if len(raw) > MAX_LINE_BYTES:
+                raise ValueError(f"{where}: longer than {MAX_LINE_BYTES} bytes: not an fnp JSON Lines "
+                                 "detection file (one image per line)")
             try:
                 line = raw.decode("utf-8")
             except UnicodeDecodeError as e:
