@@ -242,8 +242,9 @@ class ImageCatalog:
         """The cameras of every sample of a nuScenes info file (mmdetection3d v1.x or
         0.x, OpenPCDet with cameras), read by `fnp.data.infos.read_nuscenes_infos`.
 
-        ``.pkl`` files are unpickled, as the format requires, so only open info files
-        you trust. ``data_root`` (holding ``samples/``) defaults to the info's folder.
+        ``.pkl`` files are read by the restricted unpickler of
+        `fnp.data.safe_pickle` (nothing in them runs). ``data_root`` (holding
+        ``samples/``) defaults to the info's folder.
         File names are ``samples/<CAM>/<name>.jpg``; sizes come from the JPEG headers
         (1600x900 when an image is missing).
         """

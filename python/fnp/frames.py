@@ -26,8 +26,8 @@ Implementations:
   read with `fnp.data.seekdir`), or from the seeker run on the fly on the ``label_2`` 2D boxes of the novel
   classes (what ``fnp seek`` does).
 * `NuScenesSource`: a nuScenes info file of mmdetection3d (v1.x, 0.x) or
-  OpenPCDet (``.pkl`` or its ``.json`` export; a ``.pkl`` info is unpickled
-  because the format requires it, so only read info files you trust).
+  OpenPCDet (``.pkl`` or its ``.json`` export; a ``.pkl`` info is read by
+  the restricted unpickler of `fnp.data.safe_pickle`: nothing in it runs).
   Keyframe points plus N sweeps with a time-lag channel; pseudo-labels from
   ``fnp seek --nuscenes`` JSON files (``<token>.json``, their 2D scores) or the seeker on the fly
   on the info's camera 2D boxes (mmdetection3d v1.x ``cam_instances``).

@@ -4,7 +4,7 @@
   every frame of a KITTI object folder (``image_2/``; frames are those with a calib file).
 * ``fnp detect --nuscenes INFO --model ID_OR_DIR --out DETS.jsonl``: the six cameras of
   every sample of a nuScenes info file (mmdetection3d v1.x, or OpenPCDet with cams);
-  ``.pkl`` infos are unpickled, as the format requires: only use info files you trust.
+  ``.pkl`` infos are read by a restricted unpickler (data only, nothing runs).
 
 ``--model`` is a Hugging Face hub id or a local folder (OWLv2
 ``google/owlv2-base-patch16-ensemble``, OWL-ViT ``google/owlvit-base-patch32``,

@@ -31,8 +31,8 @@ nuScenes: ``fnp eval --nuscenes INFO --results FILE [--split setting1]
 [--json OUT] [--version v1.0-mini] [--eval-set mini_val] [--nds auto]``
 
 * ``INFO``: the GT. An mmdetection3d v1.x or OpenPCDet info file of the
-  validation samples (``.pkl`` files are pickles: unpickling runs code, so open
-  only info files you trust), or a nuScenes dataroot folder (``--version``,
+  validation samples (``.pkl`` files are read by a restricted unpickler that
+  admits data only), or a nuScenes dataroot folder (``--version``,
   ``--eval-set``; read from its JSON tables without the devkit).
 * ``--results``: a devkit results JSON (``results_nusc.json``, as ``fnp seek
   --nuscenes`` and ``fnp predict`` write it). Its samples must be the GT's.
@@ -99,7 +99,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="KITTI IoU thresholds: strict (Car 0.7) or loose (Car 0.5)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids (default: every GT file)")
     p.add_argument("--nuscenes", type=Path, metavar="INFO",
-                   help="nuScenes GT: an info file (.pkl is unpickled: trusted files only) or a "
+                   help="nuScenes GT: an info file (.pkl: restricted unpickler, or .json) or a "
                         "dataroot folder")
     p.add_argument("--results", type=Path, metavar="FILE", help="nuScenes results JSON to evaluate")
     p.add_argument("--split", default="setting1", metavar="SETTING",

@@ -25,7 +25,7 @@ Point clouds (for ``num_points_in_gt`` and the GT database) come from the datase
 seek ran on (``OUT/seek_run.json``; ``--kitti-dir`` / ``--data-root`` override). A
 frame of ``INFO`` without pseudo-labels in ``OUT`` is an error naming it, or, with
 ``--skip-missing``, exported with its base GT only and counted. ``.pkl`` infos are
-unpickled, as the formats require: trusted files only.
+read by a restricted unpickler (data only, nothing runs).
 """
 
 from __future__ import annotations
@@ -47,8 +47,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("seek_out", metavar="OUT", help="an fnp seek output folder")
     p.add_argument("--format", required=True, choices=("openpcdet", "mmdet3d", "kitti"), help="what to write")
     p.add_argument("--infos", required=True, metavar="INFO",
-                   help="the info file of the frames (.pkl infos are unpickled as the format requires: "
-                        "trusted files only)")
+                   help="the info file of the frames (.pkl or .json; a .pkl is read by a restricted "
+                        "unpickler that runs nothing)")
     p.add_argument(
         "--novel",
         required=True,

@@ -13,8 +13,8 @@
   global frame with each sample's ``lidar2ego`` / ``ego2global``; velocity 0 and
   the class's default attribute, since the detector predicts neither; at most
   500 boxes per sample). ``fnp eval --nuscenes INFO --results
-  DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is unpickled: use only
-  trusted info files.
+  DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is read by a restricted
+  unpickler (data only, nothing runs).
 * synthetic (``--frames``): ``DIR/<seed>.txt`` with ``name x y z dx dy dz
   heading score`` per line (LiDAR frame, z centre) and ``DIR/<seed>.json``.
 
@@ -60,7 +60,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="ckpt.pt written by fnp train")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
-                     help="real frames (a .pkl info is unpickled: trusted files only)")
+                     help="real frames (a .pkl info is read by a restricted unpickler)")
     src.add_argument("--frames", nargs="+", metavar="SEED",
                      help="sim frame seeds (ints or START:STOP ranges)")
     p.add_argument("--split", help="KITTI ImageSets split (default: every frame with a calib file)")

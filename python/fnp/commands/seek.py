@@ -51,8 +51,8 @@ detections, classes without an anchor, missing sweep files) is an error naming
 the file and what is missing; with ``--skip-missing`` it is skipped and counted
 in the summary. Nothing is dropped silently.
 
-``.pkl`` info files are unpickled, as the OpenPCDet / mmdetection3d formats
-require: use trusted files only. ``--gt2d`` is the paper's GT2D protocol for
+``.pkl`` info files are read by fnp's restricted unpickler (builtin containers and
+numpy arrays only; nothing in the file runs, docs/robustness.md). ``--gt2d`` is the paper's GT2D protocol for
 label boxes (no 2D score threshold, no 2D NMS). Progress goes to stderr, the
 one-line summary to stdout.
 """
@@ -98,8 +98,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or their parent training/)")
     p.add_argument("--nuscenes", metavar="INFO",
                    help="a nuScenes info file instead (mmdetection3d v1.x / 0.x or OpenPCDet, .pkl or "
-                        ".json; .pkl infos are unpickled as the format requires: trusted files "
-                        "only)")
+                        ".json; a .pkl is read by a restricted unpickler that runs nothing)")
     p.add_argument("--data-root", metavar="DIR",
                    help="nuScenes root with samples/ and sweeps/ (default: the info file's folder)")
     p.add_argument("--out", required=True, metavar="OUT", help="output folder (created)")

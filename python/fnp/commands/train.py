@@ -14,8 +14,8 @@ default Pedestrian Cyclist, so base = Car) from ``--pseudo-labels``, the KITTI
 result files written by ``fnp seek``, or, without it, from the seeker run on
 the fly on the label 2D boxes. nuScenes: ``--setting`` picks the paper's split
 (setting1 default); pseudo-labels from ``fnp seek --nuscenes`` JSON files. A
-nuScenes ``.pkl`` info file is unpickled because the format requires it: use
-only info files you trust (or their ``.json`` export).
+nuScenes ``.pkl`` info file is read by a restricted unpickler that admits data
+only (docs/robustness.md).
 
 Configuration: ``--preset`` (default fixed) or ``--config``, then the
 dataset's defaults (classes, point-cloud range), then ``--set KEY=JSON``
@@ -56,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--config", help="TrainConfig as JSON (keys of fnp.train.TrainConfig)")
     g.add_argument("--preset", choices=PRESET_NAMES, help="a named configuration (default: fixed)")
     p.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
-                   help="training data (default: synthetic frames); a .pkl info is unpickled: "
-                        "trusted files only")
+                   help="training data (default: synthetic frames); a .pkl info is read by a "
+                        "restricted unpickler")
     p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame)")
     p.add_argument("--frames", nargs="+", metavar="ID",
                    help="KITTI frame ids to train on (instead of --split)")

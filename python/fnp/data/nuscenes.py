@@ -413,8 +413,8 @@ def load_info_frame(
     Paths are resolved under ``data_root`` (default: the info file's folder), see
     `resolve_data_path`. This reads (unpickles) the whole info file: for many
     samples read it once with `fnp.data.infos.read_nuscenes_infos` and call
-    `load_sample` per sample. ``.pkl`` infos are unpickled as the format requires;
-    load only files you trust.
+    `load_sample` per sample. ``.pkl`` infos are read by the restricted
+    unpickler of `fnp.data.safe_pickle` (nothing in them runs).
     """
     # infos imports this module: the one import left inside a function. This wrapper
     # belongs in fnp.data.infos (benches/seek_quality.py calls it here; see issue 23).

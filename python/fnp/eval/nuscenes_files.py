@@ -12,8 +12,8 @@ GT sources (`load_gt`):
   installed), annotations of the detection classes with their global box, the attribute,
   ``num_lidar_pts + num_radar_pts`` and the devkit's ``box_velocity``.
 
-Info files are pickles: unpickling runs whatever the file says, so only open info files you
-made or trust (the format leaves no choice; JSON infos are read without that risk).
+``.pkl`` info files are read by `fnp.data.safe_pickle` (builtin containers and numpy
+arrays only: nothing in the file runs); JSON infos are parsed.
 
 Info files carry no attributes, so their GT has none and the NDS falls back to a variant
 (`fnp.eval.nuscenes`); a dataroot has them. Info velocities are LIDAR_TOP (vx, vy): they are
