@@ -41,7 +41,7 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.io import atomic_write_text
+from fnp.io import JSONSyntaxError, atomic_write_text, load_json_file, parse_json
 
 __all__ = [
     "DetectionSet",
@@ -245,8 +245,9 @@ class ImageCatalog:
         the selected scenes of a devkit dataroot (a folder; ``version`` / ``scenes`` /
         ``split`` as `fnp.data.devkit.read_samples`).
 
-        ``.pkl`` files are unpickled, as the format requires, so only open info files
-        you trust. ``data_root`` (holding ``samples/``) defaults to the info's folder.
+        ``.pkl`` files are read by the restricted unpickler of
+        `fnp.data.safe_pickle` (nothing in them runs). ``data_root`` (holding
+        ``samples/``) defaults to the info's folder.
         File names are ``samples/<CAM>/<name>.jpg``; sizes come from the JPEG headers
         (1600x900 when an image is missing).
         """
@@ -545,6 +546,10 @@ def _is_num(x: Any) -> bool:
 _NUMBER_TYPES = frozenset((int, float))
 
 
+#: The longest line `read_jsonl` reads (one image's detections are kilobytes).
+MAX_LINE_BYTES = 16 * 1024 * 1024
+
+
 def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionSet:
     """Read an fnp JSON Lines detection file (blank lines are skipped).
 
@@ -561,15 +566,22 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
         raise FileNotFoundError(f"detection file not found: {p}")
     out = DetectionSet(source=str(p))
     items: list[tuple[str, ImageDetections]] = []
-    with p.open("r", encoding="utf-8") as f:
-        for n, line in enumerate(f, start=1):
+    with p.open("rb") as f:
+        # a bounded readline: a 1 GB file without a newline (sparse, binary) is
+        # refused after MAX_LINE_BYTES instead of being read whole into memory
+        for n, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
+            where = f"{p}: line {n}"
+            if len(raw) > MAX_LINE_BYTES:
+                raise ValueError(f"{where}: longer than {MAX_LINE_BYTES} bytes: not an fnp JSON Lines "
+                                 "detection file (one image per line)")
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as e:
+                raise ValueError(f"{where}: not UTF-8 text (byte {e.start + 1} of the line is "
+                                 f"{raw[e.start]:#04x}); corrupt or binary?") from None
             if not line.strip():
                 continue
-            where = f"{p}: line {n}"
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{where}: not valid JSON ({e.msg} at column {e.colno})") from None
+            rec = parse_json(line, where)
             items.append((where, _parse_record(rec, where, check=False)))
     out._count(_check_and_clip_all(items))
     for where, d in items:
@@ -683,10 +695,17 @@ def _load_json(path: StrPath | Mapping[str, Any] | Sequence[Any], what: str) -> 
         if not p.is_file():
             raise FileNotFoundError(f"{what} not found: {p}")
         try:
-            return json.loads(p.read_text(encoding="utf-8")), str(p)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{p}: not valid JSON ({e.msg} at line {e.lineno})") from None
+            return load_json_file(p), str(p)
+        except JSONSyntaxError as e:
+            raise ValueError(str(e)) from None
     return path, f"<{what}>"
+
+
+def _coco_id(v: Any, where: str, name: str) -> Any:
+    """A COCO id: an integer or a string (a list or object is no id)."""
+    if isinstance(v, bool) or not isinstance(v, (int, str)):
+        raise ValueError(f"{where}: '{name}' must be an integer or a string, got {v!r:.60}")
+    return v
 
 
 def read_coco(
@@ -724,7 +743,7 @@ def read_coco(
     for i, c in enumerate(idx["categories"]):
         if not isinstance(c, dict) or "id" not in c or not isinstance(c.get("name"), str):
             raise ValueError(f"{isrc}: categories[{i}] needs an 'id' and a 'name'")
-        cats[c["id"]] = c["name"]
+        cats[_coco_id(c["id"], f"{isrc}: categories[{i}]", "id")] = c["name"]
 
     out = DetectionSet(source=rsrc)
     by_id: dict[Any, tuple[Key, int | None, int | None]] = {}
@@ -732,6 +751,7 @@ def read_coco(
         where = f"{isrc}: images[{i}]"
         if not isinstance(im, dict) or "id" not in im or not isinstance(im.get("file_name"), str):
             raise ValueError(f"{where}: needs an 'id' and a 'file_name'")
+        _coco_id(im["id"], where, "id")
         if im["id"] in by_id:
             raise ValueError(f"{where}: image id {im['id']!r} appears twice")
         if catalog is not None:
@@ -757,6 +777,8 @@ def read_coco(
         for k in ("image_id", "category_id", "bbox", "score"):
             if k not in e:
                 raise ValueError(f"{where}: missing field '{k}'")
+        _coco_id(e["image_id"], where, "image_id")
+        _coco_id(e["category_id"], where, "category_id")
         if e["image_id"] not in by_id:
             raise ValueError(f"{where}: 'image_id' {e['image_id']!r} is not in the index {isrc}")
         if e["category_id"] not in cats:
@@ -979,9 +1001,9 @@ def load(
     is_coco = head.startswith(b"[")
     if not is_coco and p.suffix == ".json" and head.startswith(b"{"):
         try:
-            obj = json.loads(p.read_text(encoding="utf-8"))
+            obj = load_json_file(p)
             is_coco = isinstance(obj, dict) and "annotations" in obj
-        except json.JSONDecodeError:
+        except JSONSyntaxError:
             is_coco = False
     if is_coco:
         if coco_index is None:

@@ -26,8 +26,8 @@ Implementations:
   read with `fnp.data.seekdir`), or from the seeker run on the fly on the ``label_2`` 2D boxes of the novel
   classes (what ``fnp seek`` does).
 * `NuScenesSource`: a nuScenes info file of mmdetection3d (v1.x, 0.x) or
-  OpenPCDet (``.pkl`` or its ``.json`` export; a ``.pkl`` info is unpickled
-  because the format requires it, so only read info files you trust).
+  OpenPCDet (``.pkl`` or its ``.json`` export; a ``.pkl`` info is read by
+  the restricted unpickler of `fnp.data.safe_pickle`: nothing in it runs).
   Keyframe points plus N sweeps with a time-lag channel; pseudo-labels from
   ``fnp seek --nuscenes`` JSON files (``<token>.json``, their 2D scores) or the seeker on the fly
   on the info's camera 2D boxes (mmdetection3d v1.x ``cam_instances``).
@@ -55,7 +55,7 @@ import fnp
 from fnp.data import kitti, nuscenes, seekdir
 from fnp.data.devkit import read_samples
 from fnp.data.nuscenes import load_sample
-from fnp.io import atomic_writer, load_npz
+from fnp.io import atomic_writer, check_name, load_npz
 from fnp.seeker import SeekerConfig
 from fnp.sim import make_frame
 
@@ -192,7 +192,8 @@ class KittiSource:
             raise FileNotFoundError(f"KITTI folder not found: {self.root}")
         self.split_dir = kitti.split_dir(self.root)
         if frames is not None:
-            ids = [f"{int(f):06d}" if str(f).isdigit() else str(f) for f in frames]
+            ids = [f"{int(f):06d}" if str(f).isdigit() else check_name(str(f), "KITTI frame id")
+                   for f in frames]
         elif split is not None:
             ids = kitti.read_image_sets(self.root, split)
         else:

@@ -63,6 +63,11 @@ if TYPE_CHECKING:
     from numpy.typing import NDArray
 
 __all__ = [
+    "JSONSyntaxError",
+    "under_root",
+    "check_name",
+    "load_json_file",
+    "parse_json",
     "atomic_store_text",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -483,6 +488,89 @@ def read_text(path: str | os.PathLike[str], encoding: str = "utf-8") -> str:
             f"{p}: not a {encoding} text file (byte {e.start} is {data[e.start]:#04x}); "
             f"corrupt or binary?"
         ) from None
+
+
+def check_name(name: object, what: str) -> str:
+    """``name`` (a frame id, sample token, class name... read from a file) if it can
+    become one file name inside an output or data folder: a non-empty `str` with no
+    ``/`` or ``\\``, not ``.`` or ``..``, no NUL and no other control character.
+    Otherwise a ValueError naming ``what`` and the name, before any path is built
+    (``../../x`` or ``/abs/x`` would write outside the folder)."""
+    if not isinstance(name, str):
+        raise ValueError(f"{what}: expected a name (a string), got a {type(name).__name__}")
+    bad = (
+        "is empty" if not name
+        else "is '.' or '..'" if name in (".", "..")
+        else "holds a path separator" if "/" in name or "\\" in name or (os.altsep and os.altsep in name)
+        else "holds a control character" if any(ord(c) < 32 or ord(c) == 127 for c in name)
+        else "is too long" if len(name.encode("utf-8", "surrogateescape")) > 200
+        else ""
+    )
+    if bad:
+        raise ValueError(f"{what} {name[:80]!r} {bad}: it cannot be a file name (refused)")
+    return name
+
+
+def under_root(root: str | os.PathLike[str], path: str | os.PathLike[str], what: str) -> Path:
+    """``root / path`` when it lies under ``root`` by its name alone: no ``..``
+    component (a symlink in the path would make ``..`` leave anywhere), no NUL, and
+    an absolute ``path`` must start with ``root`` (both made absolute). Otherwise a
+    ValueError naming ``what`` and ``path``: a data path read from a file must not
+    make fnp read outside the dataset root."""
+    r = Path(root)
+    s = os.fspath(path)
+    p = Path(s)
+    bad = "\x00" in s or ".." in p.parts
+    if not bad and p.is_absolute():
+        rel = os.path.relpath(os.path.abspath(s), os.path.abspath(r))
+        bad = rel == ".." or rel.startswith(".." + os.sep)
+        if not bad:
+            return r / rel if rel != "." else r
+    if bad:
+        raise ValueError(f"{what} {s[:200]!r} lies outside the data root {r} (refused)")
+    return r / p
+
+
+_INT_LIMIT = 2**64
+
+
+def _parse_int(s: str) -> int:
+    # Python refuses > 4300 digits itself; anything past 64 bits is no count, id or
+    # seed fnp reads, and overflows every float conversion after 1e308
+    if len(s.lstrip("-")) > 20 or abs(int(s)) >= _INT_LIMIT:
+        raise ValueError(f"integer {s[:24]}{'...' if len(s) > 24 else ''} out of range (|n| < 2**64)")
+    return int(s)
+
+
+class JSONSyntaxError(ValueError):
+    """`parse_json`'s error for text that is not JSON at all (a decode error)."""
+
+
+def parse_json(text: str, where: str | os.PathLike[str]) -> Any:
+    """``json.loads(text)`` whose every failure is one `ValueError` naming ``where``:
+    invalid JSON (with the position), nesting too deep for the parser (a
+    RecursionError otherwise) and integers of 2**64 or more."""
+    import json
+
+    try:
+        return json.loads(text, parse_int=_parse_int)
+    except json.JSONDecodeError as e:
+        raise JSONSyntaxError(f"{where}: not valid JSON (truncated or corrupt?): {e}") from None
+    except RecursionError:
+        raise ValueError(f"{where}: not valid JSON for fnp: nested too deeply") from None
+    except ValueError as e:
+        raise ValueError(f"{where}: not valid JSON for fnp: {e}") from None
+
+
+def load_json_file(path: str | os.PathLike[str], hint: str = "") -> Any:
+    """`parse_json` of the UTF-8 text of ``path`` (`read_text`: a file that does not
+    decode is a ValueError naming it; ``hint`` is added to that message)."""
+    p = Path(path)
+    try:
+        text = read_text(p)
+    except ValueError as e:
+        raise ValueError(f"{e}{f' ({hint})' if hint else ''}") from None
+    return parse_json(text, p)
 
 
 def ensure_dir(path: str | os.PathLike[str], what: str = "output folder") -> Path:

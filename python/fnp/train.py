@@ -68,6 +68,7 @@ import logging
 import math
 import os
 import random
+import re
 import sys
 import tempfile
 import time
@@ -84,8 +85,8 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from fnp import selftrain
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
-from fnp.checkpoint import load_checkpoint, save_checkpoint
-from fnp.config import dataclass_from_json
+from fnp.checkpoint import load_checkpoint, resolve_device, save_checkpoint
+from fnp.config import check_range, dataclass_from_json, require_finite_fields
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
@@ -113,6 +114,7 @@ from fnp.simulate import DropConfig, PropagatorConfig, propagate
 
 __all__ = [
     "PRESETS",
+    "NonFiniteLoss",
     "RESUME_FREE_KEYS",
     "TrainConfig",
     "TrainDataset",
@@ -136,6 +138,31 @@ log = logging.getLogger("fnp.train")
 # ---------------------------------------------------------------------------
 # Configuration
 # ---------------------------------------------------------------------------
+
+
+#: (field, lo, lo open, hi, hi open): the range of each numeric TrainConfig field
+#: (None = unbounded; NaN / inf are refused before, by `require_finite_fields`).
+_TRAIN_RANGES: tuple[tuple[str, float | None, bool, float | None, bool], ...] = (
+    ("lr", 0.0, True, None, False),
+    ("weight_decay", 0.0, False, None, False),
+    ("div_factor", 0.0, True, None, False),
+    ("pct_start", 0.0, True, 1.0, True),
+    ("moms", 0.0, False, 1.0, False),
+    ("grad_clip", 0.0, True, None, False),
+    ("ema_momentum", 0.0, False, 1.0, True),
+    ("calib_match_dist", 0.0, False, None, False),
+    ("novel_cls_weight", 0.0, False, None, False),
+    ("bank_capacity", 1, False, None, False),
+    ("n_paste", 0, False, None, False),
+    ("rot_range", 0.0, False, None, False),
+    ("scale_range", 0.0, True, None, False),
+    ("translate_std", 0.0, False, None, False),
+    ("num_workers", 0, False, None, False),
+    ("eval_every", 0, False, None, False),
+    ("ckpt_every_steps", 0, False, None, False),
+    ("log_every", 0, False, None, False),
+    ("stop_after_steps", 0, False, None, False),
+)
 
 
 @dataclass(frozen=True)
@@ -237,8 +264,16 @@ class TrainConfig:
             object.__setattr__(self, "data_scenes", tuple(str(f) for f in self.data_scenes))
         if isinstance(self.detector, Mapping):
             object.__setattr__(self, "detector", DetectorConfig.from_json(self.detector))
+        require_finite_fields(self)
         if self.preset not in ("fixed", "reference"):
             raise ValueError(f"preset must be fixed / reference, got {self.preset!r}")
+        if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", self.device):
+            raise ValueError(f"TrainConfig.device: expected auto, cpu, cuda or cuda:N, got {self.device!r}")
+        for name, lo, lo_open, hi, hi_open in _TRAIN_RANGES:
+            check_range(self, name, lo, hi, lo_open=lo_open, hi_open=hi_open)
+        if self.scale_range[0] > self.scale_range[1]:
+            raise ValueError(f"TrainConfig.scale_range: expected (lo, hi) with lo <= hi, "
+                             f"got {self.scale_range}")
         if self.novel_labels not in ("seeker", "none"):
             raise ValueError(f"novel_labels must be seeker / none, got {self.novel_labels!r}")
         if self.epochs < 1 or self.batch_size < 1 or self.relabel_every < 1 or self.warmup_epochs < 0:
@@ -618,8 +653,19 @@ def load_model(path: str | os.PathLike[str], device: str | torch.device = "cpu")
     ck = load_checkpoint(path, device)
     cfg = TrainConfig.from_json(ck["config"])
     model = PillarCenterNet(cfg.detector).to(device)
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck["model"], path)
     return model.eval()
+
+
+def load_weights(model: torch.nn.Module, state: Any, path: str | os.PathLike[str]) -> None:
+    """``model.load_state_dict(state)``; weights that do not fit the model (a
+    checkpoint of another detector config) are a ValueError naming the file."""
+    try:
+        model.load_state_dict(state)
+    except (RuntimeError, TypeError, KeyError, AttributeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(f"{path}: the checkpoint's weights do not fit its detector config: "
+                         f"{first}") from None
 
 
 def checkpoint_dict(cfg: TrainConfig, model: PillarCenterNet, opt: torch.optim.Optimizer,
@@ -677,7 +723,7 @@ def _setup_process(cfg: TrainConfig) -> _Proc:
     rank = int(os.environ.get("RANK", "0"))
     local_rank = int(os.environ.get("LOCAL_RANK", "0"))
     want_cuda = cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available())
-    device = torch.device(f"cuda:{local_rank}" if want_cuda else "cpu")
+    device = resolve_device(f"cuda:{local_rank}" if want_cuda else "cpu", "TrainConfig.device")
     if want_cuda:
         torch.cuda.set_device(device)
     if world > 1 and not dist.is_initialized():
@@ -808,7 +854,7 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
                          f"process than batch_size {cfg.batch_size}")
     model = PillarCenterNet(dcfg).to(device)
     if init is not None and ck is None:
-        model.load_state_dict(load_checkpoint(init, device)["model"])
+        load_weights(model, load_checkpoint(init, device)["model"], init)
         log.info("initialised from the weights of %s", init)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay,
                             betas=(cfg.moms[0], 0.999))
@@ -869,6 +915,19 @@ def _start_epoch(run: _Run, epoch: int) -> bool:
     return self_training
 
 
+class NonFiniteLoss(ValueError):
+    """The loss (or the gradient norm) of a step is NaN or infinite: the run stops
+    before that step changes the weights, and nothing more is saved, so the last
+    checkpoint on disk is the last good one."""
+
+
+def _non_finite(run: _Run, epoch: int, what: str, value: float) -> str:
+    where = run.ckpt_path if run.ckpt_path.is_file() else "none was saved yet"
+    return (f"training stopped: the {what} turned non-finite ({value}) at epoch {epoch}, step "
+            f"{run.state.step_in_epoch + 1}; the weights of that step were not applied and the last good "
+            f"checkpoint is kept ({where}); lower lr or check the data")
+
+
 def _run_batches(run: _Run, epoch: int) -> tuple[int, float, int, bool]:
     """The epoch's batches from the checkpoint's step on: (steps, loss sum, objects
     pasted, stopped by ``stop_after_steps``)."""
@@ -889,10 +948,14 @@ def _run_batches(run: _Run, epoch: int) -> tuple[int, float, int, bool]:
         with torch.autocast(device_type=device.type, dtype=torch.float16, enabled=run.use_amp):
             outp = run.net(pts, batch["batch_size"])
         loss, parts = model.loss(outp, tg)
+        if not math.isfinite(parts["loss"]):
+            raise NonFiniteLoss(_non_finite(run, epoch, "loss", parts["loss"]))
         opt.zero_grad(set_to_none=True)
         run.scaler.scale(loss).backward()
         run.scaler.unscale_(opt)
         gnorm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+        if not run.use_amp and not math.isfinite(gnorm):  # (AMP's scaler skips such a step itself)
+            raise NonFiniteLoss(_non_finite(run, epoch, "gradient norm", gnorm))
         run.scaler.step(opt)
         run.scaler.update()
         sched.step()

@@ -13,8 +13,8 @@
   global frame with each sample's ``lidar2ego`` / ``ego2global``; velocity 0 and
   the class's default attribute, since the detector predicts neither; at most
   500 boxes per sample). ``fnp eval --nuscenes INFO --results
-  DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is unpickled: use only
-  trusted info files.
+  DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is read by a restricted
+  unpickler (data only, nothing runs).
 * synthetic (``--frames``): ``DIR/<seed>.txt`` with ``name x y z dx dy dz
   heading score`` per line (LiDAR frame, z centre) and ``DIR/<seed>.json``.
 
@@ -60,8 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoint", help="ckpt.pt written by fnp train")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO|nuscenes:DATAROOT",
-                     help="real frames (a .pkl info is unpickled: trusted files only; a nuScenes "
-                          "devkit dataroot is read from its tables)")
+                     help="real frames (a .pkl info is read by a restricted unpickler that runs "
+                          "nothing; a nuScenes devkit dataroot is read from its tables)")
     src.add_argument("--frames", nargs="+", metavar="SEED",
                      help="sim frame seeds (ints or START:STOP ranges)")
     p.add_argument("--split", help="KITTI ImageSets split (default: every frame with a calib file), or "
@@ -108,9 +108,10 @@ def run(args: argparse.Namespace) -> int:
     ck = load_checkpoint(args.checkpoint, args.device)
     cfg = TrainConfig.from_json(ck["config"])
     from fnp.detector import PillarCenterNet
+    from fnp.train import load_weights
 
     model = PillarCenterNet(cfg.detector).to(args.device)
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck["model"], args.checkpoint)
     model.eval()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -54,8 +54,8 @@ detections, classes without an anchor, missing sweep files) is an error naming
 the file and what is missing; with ``--skip-missing`` it is skipped and counted
 in the summary. Nothing is dropped silently.
 
-``.pkl`` info files are unpickled, as the OpenPCDet / mmdetection3d formats
-require: use trusted files only. ``--gt2d`` is the paper's GT2D protocol for
+``.pkl`` info files are read by fnp's restricted unpickler (builtin containers and
+numpy arrays only; nothing in the file runs, docs/robustness.md). ``--gt2d`` is the paper's GT2D protocol for
 label boxes (no 2D score threshold, no 2D NMS). Progress goes to stderr, the
 one-line summary to stdout.
 """
@@ -63,7 +63,6 @@ one-line summary to stdout.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -83,7 +82,7 @@ from fnp.data.infos import malformed_entries
 from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
-from fnp.io import atomic_write_text, ensure_dir, sync_filesystem
+from fnp.io import JSONSyntaxError, atomic_write_text, check_name, ensure_dir, load_json_file, sync_filesystem
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
@@ -103,8 +102,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "or their parent training/)")
     p.add_argument("--nuscenes", metavar="INFO|DATAROOT",
                    help="a nuScenes info file instead (mmdetection3d v1.x / 0.x or OpenPCDet, .pkl or "
-                        ".json; .pkl infos are unpickled as the format requires: trusted files "
-                        "only), or a nuScenes devkit dataroot (samples/, sweeps/, v1.0-*/ tables)")
+                        ".json; a .pkl is read by a restricted unpickler that runs nothing), or a "
+                        "nuScenes devkit dataroot (samples/, sweeps/, v1.0-*/ tables)")
     p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuScenes dataroot: only these scenes")
     p.add_argument("--version", dest="nusc_version", metavar="V",
                    help="nuScenes dataroot: the version folder (default: the single v1.0-* folder)")
@@ -179,9 +178,9 @@ def load_anchor_file(
     if not p.is_file():
         raise FileNotFoundError(f"--anchors: file not found: {p}")
     try:
-        doc = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON ({e})") from None
+        doc = load_json_file(p)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
     if not isinstance(doc, dict) or not doc:
         raise ValueError(f'{p}: expected a JSON object {{"class": [l, w, h], ...}}, got {type(doc).__name__}')
 
@@ -524,6 +523,13 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
             f"{info_path}: sample {no_token[0]}: no sample token ({len(no_token)} sample(s)); "
             "results_nusc.json is keyed by it"
         )
+    # OUT/<token>.json: a token is one file name, and not one of fnp seek's own files
+    reserved = {Path(seekdir.RUN_FILE).stem, Path(seekdir.NUSC_RESULTS_FILE).stem}
+    for s in samples:
+        check_name(s.token, f"{info_path}: sample {s.index}: token")
+        if s.token in reserved:
+            raise ValueError(f"{info_path}: sample {s.index}: token {s.token!r} is reserved "
+                             f"(OUT/{s.token}.json is fnp seek's own file)")
     no_cams = [s.token for s in samples if not s.cameras]
     if no_cams:
         raise ValueError(

@@ -14,8 +14,8 @@ default Pedestrian Cyclist, so base = Car) from ``--pseudo-labels``, the KITTI
 result files written by ``fnp seek``, or, without it, from the seeker run on
 the fly on the label 2D boxes. nuScenes: ``--setting`` picks the paper's split
 (setting1 default); pseudo-labels from ``fnp seek --nuscenes`` JSON files. A
-nuScenes ``.pkl`` info file is unpickled because the format requires it: use
-only info files you trust (or their ``.json`` export).
+nuScenes ``.pkl`` info file is read by a restricted unpickler that admits data
+only (docs/robustness.md).
 
 Configuration: ``--preset`` (default fixed) or ``--config``, then the
 dataset's defaults (classes, point-cloud range), then ``--set KEY=JSON``
@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from fnp.deps import require
+from fnp.io import JSONSyntaxError, load_json_file, parse_json
 
 __all__ = ["DESCRIPTION", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
            "parse_set", "run"]
@@ -55,8 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--config", help="TrainConfig as JSON (keys of fnp.train.TrainConfig)")
     g.add_argument("--preset", choices=PRESET_NAMES, help="a named configuration (default: fixed)")
     p.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
-                   help="training data (default: synthetic frames); a .pkl info is unpickled: "
-                        "trusted files only")
+                   help="training data (default: synthetic frames); a .pkl info is read by a "
+                        "restricted unpickler")
     p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame), "
                                    "or the devkit split of a nuscenes:DATAROOT")
     p.add_argument("--frames", nargs="+", metavar="ID",
@@ -91,8 +92,8 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
         if not sep or not k:
             raise ValueError(f"--set expects KEY=JSON, got {it!r}")
         try:
-            val = json.loads(v)
-        except json.JSONDecodeError:
+            val = parse_json(v, f"--set {k}")
+        except JSONSyntaxError:
             val = v
         if k.startswith("detector."):
             out.setdefault("detector", {})[k.split(".", 1)[1]] = val
@@ -168,9 +169,11 @@ def config_from_args(config: str | None, preset: str | None, sets: Sequence[str]
     if config is not None:
         p = Path(config)
         try:
-            base = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"--config {p}: not JSON ({e})") from None
+            base = load_json_file(p)
+        except JSONSyntaxError as e:
+            raise ValueError(f"--config {e}") from None
+        if not isinstance(base, dict):
+            raise ValueError(f"--config {p}: expected a JSON object of settings, got a {type(base).__name__}")
     else:
         base = PRESETS[preset or "fixed"].to_json()
     base.update(data_defaults(data.pop("data", None), preset=base, **data))

@@ -46,7 +46,6 @@ the returned `fnp.data.sweeps.SweepStack`).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from os import PathLike
@@ -70,6 +69,7 @@ from fnp.data.nuscenes import (
     read_pcd_bin,
 )
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
+from fnp.io import JSONSyntaxError, parse_json
 
 __all__ = [
     "MMDET3D_ATTRIBUTES",
@@ -343,9 +343,9 @@ def _read_json(path: Path) -> Any:
     except FileNotFoundError:
         raise FileNotFoundError(f"nuScenes table not found: {path}") from None
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON (truncated or corrupt?): {e}") from None
+        return parse_json(text, path)
+    except JSONSyntaxError as e:
+        raise ValueError(str(e)) from None
 
 
 def _load_table(path: Path, fields: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -429,6 +429,16 @@ class Dataroot:
     def _bad(self, table: str, rec: Mapping[str, Any], fld: str, what: str) -> ValueError:
         return ValueError(f"{self._path(table)}: record {rec.get('token')!r}: field {fld!r}: {what}, "
                           f"got {rec.get(fld)!r}")
+
+    def _file(self, sd: Mapping[str, Any]) -> Path:
+        """A sample_data record's file under the dataroot (one whose ``filename``
+        leaves it is refused, naming the table, record and path)."""
+        from fnp.io import under_root
+
+        try:
+            return under_root(self.root, str(sd["filename"]), "filename")
+        except ValueError as e:
+            raise ValueError(f"{self._path('sample_data')}: record {sd.get('token')!r}: {e}") from None
 
     def _ref(self, table: str, rec: Mapping[str, Any], fld: str, target: str) -> dict[str, Any]:
         tok = rec.get(fld)
@@ -520,7 +530,7 @@ class Dataroot:
             sd = self._ref("sample_data", sd, "prev", "sample_data")
             s2e, e2g = self._sensor_pose(sd)
             lag = 1e-6 * (t_key - self._int("sample_data", sd, "timestamp"))
-            out.append(Sweep(self.root / str(sd["filename"]), g2l @ e2g @ s2e, lag))
+            out.append(Sweep(self._file(sd), g2l @ e2g @ s2e, lag))
         return out
 
     def _velocity(self, ann: Mapping[str, Any]) -> F64:
@@ -617,7 +627,7 @@ class Dataroot:
             cam2ego, cam_e2g = self._sensor_pose(sd)
             global2cam = _rigid_inv(cam_e2g @ cam2ego)
             lidar2cam = global2cam @ lidar2global
-            path = self.root / str(sd["filename"])
+            path = self._file(sd)
             cameras.append(NuScenesCamera(cam, K, lidar2cam, path))
             width, height = self._image_size(path, sd)
             entries = []
@@ -656,7 +666,7 @@ class Dataroot:
         return NuScenesSample(
             index=self._index[sample_token],
             token=sample_token,
-            lidar_path=self.root / str(lidar_sd["filename"]),
+            lidar_path=self._file(lidar_sd),
             timestamp=1e-6 * self._int("sample", s, "timestamp"),
             lidar2ego=lidar2ego,
             ego2global=ego2global,

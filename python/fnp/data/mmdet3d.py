@@ -37,6 +37,7 @@ from fnp.data.nuscenes import (
 )
 from fnp.data.openpcdet import annos_to_labels, field, inverse, kitti_calib_4x4, matrix, rigid_from_rt
 from fnp.data.sweeps import Sweep
+from fnp.io import check_name
 
 __all__ = [
     "KITTI_CLASSES",
@@ -153,7 +154,8 @@ def _sweep_v1(
     else:
         s2l = inverse(matrix(field(lp, "lidar2sensor", path, index), (4, 4), "lidar2sensor", path, index))
     return Sweep(
-        resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP"),
+        resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP",
+            f"entry {index}: sweeps: lidar_path"),
         s2l,
         t_key - float(field(s, "timestamp", path, index)),
     )
@@ -184,7 +186,8 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
                     name,
                     matrix(field(im, "cam2img", path, i), (3, 3), f"images.{name}.cam2img", path, i),
                     matrix(field(im, "lidar2cam", path, i), (4, 4), f"images.{name}.lidar2cam", path, i),
-                    resolve_data_path(root, str(field(im, "img_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(im, "img_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} img_path"),
                 )
             )
         inst = d.get("instances", [])
@@ -196,10 +199,9 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(d.get("token", "")),
-                lidar_path=resolve_data_path(
-                    root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP"
-                ),
+                token=_token(d, i),
+                lidar_path=resolve_data_path(root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=t_key,
                 lidar2ego=l2e,
                 ego2global=e2g,
@@ -217,6 +219,13 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
             )
         )
     return out
+
+
+def _token(d: Mapping[str, Any], i: int) -> str:
+    """A v1.x entry's sample token ("" when it has none, which ``fnp seek`` refuses),
+    checked to be a file name."""
+    t = str(d.get("token", ""))
+    return check_name(t, f"entry {i}: token") if t else t
 
 
 def _wrap(a: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -255,12 +264,14 @@ def nuscenes_infos_v0(
                     name,
                     matrix(field(c, "cam_intrinsic", path, i), (3, 3), f"cams.{name}.cam_intrinsic", path, i),
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} data_path"),
                 )
             )
         sweeps = [
             Sweep(
-                resolve_data_path(root, str(field(s, "data_path", path, i)), "sweeps/LIDAR_TOP"),
+                resolve_data_path(root, str(field(s, "data_path", path, i)), "sweeps/LIDAR_TOP",
+                    f"entry {i}: sweeps: data_path"),
                 rigid_from_rt(
                     field(s, "sensor2lidar_rotation", path, i), field(s, "sensor2lidar_translation", path, i)
                 ),
@@ -280,8 +291,9 @@ def nuscenes_infos_v0(
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(field(e, "token", path, i)),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
+                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
+                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=t_key * 1e-6,
                 lidar2ego=l2e,
                 ego2global=e2g,

@@ -308,7 +308,7 @@ class NuScenesSample:
     info_format: str
 
 
-def resolve_data_path(root: Path, path: str, default_dir: str) -> Path:
+def resolve_data_path(root: Path, path: str, default_dir: str, what: str = "data path") -> Path:
     """Where an info file's sensor path lies under the data root ``root``.
 
     Info files store paths in three ways: relative to the root
@@ -316,15 +316,26 @@ def resolve_data_path(root: Path, path: str, default_dir: str) -> Path:
     (``./data/nuscenes/sweeps/LIDAR_TOP/x.pcd.bin``, mmdetection3d), or as a bare
     file name (mmdetection3d v1.x keyframes). The part from the last ``samples``
     or ``sweeps`` folder on is kept and put under ``root``; a bare name goes to
-    ``root/<default_dir>``. Purely lexical (no file system access).
+    ``root/<default_dir>``. Purely lexical (no file system access). A path that
+    would leave ``root`` (a ``..`` component, an absolute path elsewhere without
+    ``samples``/``sweeps``, a NUL) is a ValueError naming ``what`` and the path
+    (`fnp.io.under_root`).
     """
+    from fnp.io import under_root
+
     parts = Path(path).parts
-    for i in range(len(parts) - 1, -1, -1):
-        if parts[i] in ("samples", "sweeps"):
-            return root.joinpath(*parts[i:])
-    if len(parts) > 1 and Path(path).is_absolute():
-        return Path(path)
-    return root / default_dir / Path(path).name
+    if "\x00" not in path:
+        for i in range(len(parts) - 1, -1, -1):
+            if parts[i] in ("samples", "sweeps"):
+                if ".." in parts[i:]:
+                    break
+                return under_root(root, Path(*parts[i:]), what)
+        else:
+            if len(parts) > 1 and Path(path).is_absolute():
+                return under_root(root, path, what)
+            if ".." not in parts:
+                return under_root(root, Path(default_dir) / Path(path).name, what)
+    raise ValueError(f"{what} {path[:200]!r} lies outside the data root {root} (refused)")
 
 
 def class_id(name: str) -> int:
@@ -402,8 +413,8 @@ def load_info_frame(
     Paths are resolved under ``data_root`` (default: the info file's folder), see
     `resolve_data_path`. This reads (unpickles) the whole info file: for many
     samples read it once with `fnp.data.infos.read_nuscenes_infos` and call
-    `load_sample` per sample. ``.pkl`` infos are unpickled as the format requires;
-    load only files you trust.
+    `load_sample` per sample. ``.pkl`` infos are read by the restricted
+    unpickler of `fnp.data.safe_pickle` (nothing in them runs).
     """
     # infos imports this module: the one import left inside a function. This wrapper
     # belongs in fnp.data.infos (benches/seek_quality.py calls it here; see issue 23).
@@ -421,8 +432,17 @@ def load_info_frame(
 
 
 def pose_matrix(translation: Sequence[float], rotation: Sequence[float]) -> NDArray[np.float64]:
-    """(4, 4) float64 from a nuScenes translation (m) and (w, x, y, z) quaternion."""
-    w, x, y, z = (float(v) for v in rotation)
+    """(4, 4) float64 from a nuScenes translation (m) and (w, x, y, z) quaternion.
+
+    ValueError for a quaternion that is not 4 finite numbers of norm 1 (within
+    1e-2; a zero one has no rotation) or a translation that is not 3 finite numbers."""
+    q = np.asarray(rotation, dtype=np.float64).reshape(-1)
+    t = np.asarray(translation, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.isfinite(q).all() or abs(float(np.linalg.norm(q)) - 1.0) > 1e-2:
+        raise ValueError(f"rotation {q.tolist()}: expected a unit quaternion (w, x, y, z)")
+    if t.shape != (3,) or not np.isfinite(t).all():
+        raise ValueError(f"translation {t.tolist()}: expected 3 finite numbers (m)")
+    w, x, y, z = (float(v) for v in q)
     n = w * w + x * x + y * y + z * z
     s = 2.0 / n
     R = np.array(
@@ -434,7 +454,7 @@ def pose_matrix(translation: Sequence[float], rotation: Sequence[float]) -> NDAr
     )
     T = np.eye(4)
     T[:3, :3] = R
-    T[:3, 3] = np.asarray(translation, dtype=np.float64)
+    T[:3, 3] = t
     return T
 
 

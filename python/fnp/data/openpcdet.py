@@ -41,6 +41,7 @@ from fnp.data.nuscenes import (
     resolve_data_path,
 )
 from fnp.data.sweeps import Sweep
+from fnp.io import check_name
 
 __all__ = ["annos_to_labels", "field", "inverse", "kitti_infos", "matrix", "nuscenes_infos", "rigid_from_rt"]
 
@@ -121,7 +122,7 @@ def kitti_infos(entries: list[Any], path: Path) -> list[KittiInfo]:
         pc = field(e, "point_cloud", path, i)
         image = field(e, "image", path, i)
         calib = kitti_calib_4x4(field(e, "calib", path, i), path, i)
-        fid = str(field(pc, "lidar_idx", path, i))
+        fid = check_name(str(field(pc, "lidar_idx", path, i)), f"entry {i}: point_cloud.lidar_idx")
         shape = image.get("image_shape")
         annos = e.get("annos")
         labels = None if annos is None else annos_to_labels(annos, calib, path, i)
@@ -182,7 +183,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
                     name,
                     K,
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}"),
+                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                        f"entry {i}: {name} data_path"),
                 )
             )
         sweeps = []
@@ -190,7 +192,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
             tm = s.get("transform_matrix")
             sweeps.append(
                 Sweep(
-                    resolve_data_path(root, str(field(s, "lidar_path", path, i)), "sweeps/LIDAR_TOP"),
+                    resolve_data_path(root, str(field(s, "lidar_path", path, i)), "sweeps/LIDAR_TOP",
+                        f"entry {i}: sweeps: lidar_path"),
                     np.eye(4) if tm is None else np.asarray(tm, dtype=np.float64),
                     float(s.get("time_lag", 0.0)),
                 )
@@ -204,8 +207,9 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
         out.append(
             NuScenesSample(
                 index=i,
-                token=str(field(e, "token", path, i)),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP"),
+                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
+                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                    f"entry {i}: lidar_path"),
                 timestamp=float(e.get("timestamp", 0.0)),
                 lidar2ego=lidar2ego,
                 ego2global=ego2global,

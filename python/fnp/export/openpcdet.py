@@ -33,6 +33,7 @@ which OpenPCDet takes as the data root.
 
 from __future__ import annotations
 
+import glob
 import os
 import pickle
 import shutil
@@ -48,7 +49,7 @@ from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
 from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
 from fnp.export.stats import ExportStats
-from fnp.io import atomic_write_bytes
+from fnp.io import atomic_write_bytes, check_name
 
 __all__ = [
     "ExportStats",
@@ -62,6 +63,34 @@ __all__ = [
 #: per-object annos fields of OpenPCDet's KITTI infos (N rows) besides gt_boxes_lidar (M rows)
 ROW_FIELDS = ("name", "truncated", "occluded", "alpha", "bbox", "dimensions", "location",
               "rotation_y", "score", "difficulty", "index", "num_points_in_gt")
+
+
+def remove_stale_dirs(target: Path) -> list[Path]:
+    """Remove the ``<target>.fnp-tmp-<pid>`` / ``.fnp-old-<pid>`` folders of exports
+    whose process is gone (a kill -9 during the GT-database phase leaves them, and no
+    later run would otherwise remove them). Returns the folders removed."""
+    from fnp.io import _pid_alive
+
+    gone: list[Path] = []
+    if not target.parent.is_dir():
+        return gone
+    for kind in ("tmp", "old"):
+        for d in target.parent.glob(f"{glob.escape(target.name)}.fnp-{kind}-*"):
+            pid = d.name.rsplit("-", 1)[1]
+            if d.is_dir() and pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                shutil.rmtree(d, ignore_errors=True)
+                gone.append(d)
+    return gone
+
+
+def fresh_tmp_dir(target: Path) -> Path:
+    """An empty ``<target>.fnp-tmp-<pid>`` folder, after `remove_stale_dirs`."""
+    remove_stale_dirs(target)
+    tmp = target.with_name(f"{target.name}.fnp-tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    return tmp
 
 
 def swap_in_dir(tmp: Path, target: Path) -> None:
@@ -192,10 +221,7 @@ def write_gt_database(
     the end, so an interrupted export never leaves a half database under ``db_dir``.
     ``root``: the folder ``path`` is relative to (OpenPCDet's data root).
     """
-    tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    tmp = fresh_tmp_dir(db_dir)
     db: dict[str, list[dict[str, Any]]] = {}
     try:
         for e in entries:
@@ -203,11 +229,11 @@ def write_gt_database(
             boxes = np.asarray(a["gt_boxes_lidar"], dtype=np.float64).reshape(-1, 7)
             if not len(boxes):
                 continue
-            lidar_idx = str(e["point_cloud"]["lidar_idx"])
+            lidar_idx = check_name(str(e["point_cloud"]["lidar_idx"]), "point_cloud.lidar_idx")
             pts = points_of(lidar_idx)
             offsets, idx = _core.points_in_boxes_indices(pts, boxes.astype(np.float32))
             for i in range(len(boxes)):
-                name = str(a["name"][i])
+                name = check_name(str(a["name"][i]), f"frame {lidar_idx}: annos.name[{i}]")
                 inside = pts[idx[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{lidar_idx}_{name}_{i}.bin"
@@ -317,10 +343,7 @@ def write_nuscenes_gt_database(
     multi-sweep points (x, y, z, intensity, time lag; float32, xyz minus the box centre)
     inside each box and ``{class: [{name, path, image_idx (info index), gt_idx, box3d_lidar
     (9,), num_points_in_gt}]}``. ``points_of(i)``: entry i's stacked cloud (N, 5)."""
-    tmp = db_dir.with_name(f"{db_dir.name}.fnp-tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    tmp = fresh_tmp_dir(db_dir)
     db: dict[str, list[dict[str, Any]]] = {}
     try:
         for idx, e in enumerate(entries):
@@ -330,7 +353,7 @@ def write_nuscenes_gt_database(
             pts = points_of(idx)
             offsets, ids = _core.points_in_boxes_indices(pts, boxes[:, :7].astype(np.float32))
             for i in range(len(boxes)):
-                name = str(e["gt_names"][i])
+                name = check_name(str(e["gt_names"][i]), f"entry {idx}: gt_names[{i}]")
                 inside = pts[ids[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{idx}_{name}_{i}.bin"
