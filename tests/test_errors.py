@@ -607,3 +607,13 @@ def test_kitti_calib_errors_name_the_file(tmp_path):
         fnp.Calib.from_kitti(f, 1242, 375)
     f.write_text(good + "Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 0 0\n")
     assert fnp.Calib.from_kitti(f, 1242, 375).width == 1242
+
+
+def test_seek_scores_beyond_float32_name_the_range():
+    """Issue 27 item 11: a 2D score of 1e39 is finite as written but not as float32; the error
+    says so and shows the value given, not the inf of the conversion."""
+    cal = make_calib()
+    pts = np.zeros((5, 4), np.float32)
+    rect = np.array([[10, 10, 50, 50]], np.float32)
+    with pytest.raises(ValueError, match=r"^scores: expected values within float32's range .*got \[1e\+39\]"):
+        fnp.seek(pts, rect, cal, labels=["Car"], scores=[1e39])

@@ -376,6 +376,13 @@ def _vector(name: str, value: ArrayLike | None, k: int, default: float, dtype: t
     if np.issubdtype(dtype, np.integer) and a.dtype.kind == "f" and (a != np.round(a)).any():
         # an index of 1.7 must not quietly become 1
         raise ValueError(f"{name}: expected integer indices, got {a[a != np.round(a)][:3].tolist()}")
+    if dtype is np.float32:
+        big = np.abs(a) > np.finfo(np.float32).max
+        if big.any():
+            # finite as given, inf once converted: say which, not the conversion's inf
+            raise ValueError(
+                f"{name}: expected values within float32's range (|x| <= 3.4e38), got {a[big][:3].tolist()}"
+            )
     return a.astype(dtype)
 
 
