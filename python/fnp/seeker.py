@@ -159,7 +159,7 @@ class SeekerConfig:
         fit: fit the chosen box's centre, heading and footprint to its returns
             within the class size prior (``anchors`` and ``spreads``): vehicles
             by the L-shape of their returns and the extent of each side,
-            pedestrians and cones a square footprint of the prior's area
+            pedestrians and cones a square footprint of the grid box's area
             (their heading cannot be seen), cyclists and barriers the returns'
             principal axis. See rust/seek/fit.rs and docs/seeker-fidelity.md.
         density_pseudo_count: the density term's weight is scaled by
@@ -174,7 +174,7 @@ class SeekerConfig:
             spreads); a class without one keeps its anchor's size.
 
     The search's knobs (all but ``nms_2d``, ``min_score``,
-    ``cross_camera_nms`` and ``anchors``, which are this module's 2D filters
+    ``cross_camera_nms``, ``anchors`` and ``spreads``, which are this module's 2D filters
     and class table) default to the Rust core's `fnp._core.SeekParams()`, and
     the core checks their ranges when the config is made.
     """
@@ -293,10 +293,11 @@ class SeekResult:
         boxes2d: (K, 4) the input 2D boxes.
         quality: (K,) float32 in [0, 1], how far the final box (after the fitting
             stage) can be trusted: the IoU of its projection with the 2D box times
-            ``n / (n + 1)``, n the object returns inside it (0 returns: 0) (rust/seek/search.rs);
-            it ranks the boxes by their true 3D IoU better than ``score`` does
-            (docs/seeker-fidelity.md). 0 where not valid. Methods without one (the
-            baselines) fill it with ``iou``.
+            ``n / (n + 1)``, n the object returns inside it (0 returns: 0;
+            rust/seek/search.rs). On the shared real data it ranks the boxes by
+            their true 3D IoU better than ``score`` does for every class but KITTI
+            pedestrians (docs/seeker-fidelity.md). 0 where not valid. Methods
+            without one (the baselines) fill it with ``iou``.
     """
 
     boxes: NDArray[np.float32]
