@@ -340,3 +340,88 @@ def test_outputs_beyond_the_limit_are_a_value_error_not_an_abort():
     far = np.broadcast_to(np.array([[100, 100, 0, 1, 1, 1, 0]], np.float32), (3000, 7))
     offsets, idx = _core.points_in_boxes_indices(pts, far)
     assert offsets[-1] == 0 and len(idx) == 0
+
+
+# ---- allocations that fail (issue 27 items 4 and 13) -------------------------------------------
+
+# Each case builds inputs that fit in memory (broadcast views cost nothing) and whose result
+# needs more than the child's address-space limit, which is set after the imports.
+_NO_MEMORY = {
+    "iou_bev": (
+        "b = np.broadcast_to(np.array([[0, 0, 0, 4, 4, 4, 0]], np.float32), (40000, 7))\n"
+        "fnp.iou_bev(b, b)\n",
+        r"iou_bev: cannot allocate 6\.4 GB for a 40000 x 40000 result",
+    ),
+    "iou_2d": (
+        "r = np.broadcast_to(np.array([[0, 0, 10, 10]], np.float32), (40000, 4))\n"
+        "fnp.iou_2d(r, r)\n",
+        r"iou_2d: cannot allocate 6\.4 GB for a 40000 x 40000 result",
+    ),
+    "box_corners": (
+        "b = np.broadcast_to(np.array([[0, 0, 0, 4, 4, 4, 0]], np.float32), (30_000_000, 7))\n"
+        "fnp.box_corners(b)\n",
+        r"box_corners: cannot allocate 2\.9 GB for the corners of 30000000 boxes",
+    ),
+    "points_in_boxes_indices": (
+        "p = np.zeros((1_000_000, 3), np.float32)\n"
+        "b = np.broadcast_to(np.array([[0, 0, 0, 4, 4, 4, 0]], np.float32), (250, 7))\n"
+        "fnp.points_in_boxes_indices(p, b)\n",
+        r"points_in_boxes_indices: cannot allocate 2\.0 GB for 250000000 point indices in 250 boxes",
+    ),
+    "crop_frustum": (
+        "rng = np.random.default_rng(0)\n"
+        "n = 1_000_000\n"
+        "p = np.column_stack([np.full(n, 10.0), rng.uniform(-2, 2, n), rng.uniform(-1, 1, n)])\n"
+        "K = np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]])\n"
+        "T = np.eye(4)\n"
+        "T[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]\n"
+        "fnp.crop_frustum(p.astype(np.float32), [[0, 0, 1242, 375]] * 250, fnp.Calib(K, T, 1242, 375))\n",
+        r"crop_frustum: cannot allocate [\d.]+ [MG]B for ",
+    ),
+}
+
+
+def _under_address_space_limit(body: str, headroom_gb: float = 1.5) -> subprocess.CompletedProcess:
+    """Run `body` in a child whose address space may grow `headroom_gb` past what the imports
+    took; the child prints a MemoryError as one line and exits 0."""
+    code = (
+        "import os, resource, sys\n"
+        "import numpy as np\n"
+        "import fnp\n"
+        "fnp.set_num_threads(2)\n"
+        "fnp.iou_2d(np.array([[0, 0, 1, 1]], np.float32), np.array([[0, 0, 1, 1]], np.float32))\n"
+        "vsz = int(open('/proc/self/statm').read().split()[0]) * os.sysconf('SC_PAGE_SIZE')\n"
+        f"lim = vsz + int({headroom_gb} * 2**30)\n"
+        "resource.setrlimit(resource.RLIMIT_AS, (lim, resource.getrlimit(resource.RLIMIT_AS)[1]))\n"
+        "try:\n" + "".join(f"    {ln}\n" for ln in body.splitlines()) + "except MemoryError as e:\n"
+        "    print(f'MemoryError: {e}')\n"
+        "    sys.exit(0)\n"
+        "print('no MemoryError')\n"
+        "sys.exit(3)\n"
+    )
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
+@pytest.mark.parametrize("name", sorted(_NO_MEMORY))
+def test_a_failed_allocation_is_a_memory_error_naming_the_function(name):
+    body, message = _NO_MEMORY[name]
+    r = _under_address_space_limit(body)
+    assert r.returncode == 0, (r.returncode, r.stdout, r.stderr[-2000:])
+    lines = r.stdout.splitlines()
+    assert len(lines) == 1 and re.fullmatch(rf"MemoryError: {message}.*", lines[0]), r.stdout
+    assert "memory allocation of" not in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("n", [2**64, 2**63, -(2**63) - 1, -(2**64), 10**40, 4097, -1])
+@pytest.mark.parametrize("f", [_core.set_num_threads, fnp.set_num_threads])
+def test_set_num_threads_out_of_range_is_a_value_error(f, n):
+    with pytest.raises(ValueError, match=rf"^n: expected a thread count in \[0, 4096\] \(0 = default\), got {n}$"):
+        f(n)
+
+
+@pytest.mark.parametrize("n", [True, 2.0, "2", None])
+@pytest.mark.parametrize("f", [_core.set_num_threads, fnp.set_num_threads])
+def test_set_num_threads_takes_only_integers(f, n):
+    with pytest.raises(TypeError, match=r"^n: expected an integer thread count, got "):
+        f(n)
