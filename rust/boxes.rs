@@ -9,8 +9,8 @@
 //! runs in f32 with the same operation order, so counts match bit for bit.
 //! A point inside two boxes counts for both; no M x N mask is ever built.
 
-use crate::CORNER_SIGNS;
 use crate::kernels::inside::BoxConst;
+use crate::{CORNER_SIGNS, Error, try_with_capacity, try_zeros};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
@@ -52,9 +52,10 @@ pub fn corners(b: &[f64; 7]) -> [[f64; 3]; 8] {
 }
 
 /// `(M, 7) -> (M * 8 * 3)` corners, row-major `(M, 8, 3)`.
-pub fn box_corners(boxes: ArrayView2<f32>) -> Vec<f32> {
+pub fn box_corners(boxes: ArrayView2<f32>) -> Result<Vec<f32>, Error> {
     let m = boxes.nrows();
-    let mut out = vec![0f32; m * 24];
+    let n = m.saturating_mul(24);
+    let mut out = try_zeros(n, "box_corners", || format!("the corners of {m} boxes"))?;
     out.par_chunks_mut(24).enumerate().for_each(|(i, o)| {
         for (k, p) in corners(&row7(&boxes, i)).iter().enumerate() {
             o[3 * k] = p[0] as f32;
@@ -62,7 +63,7 @@ pub fn box_corners(boxes: ArrayView2<f32>) -> Vec<f32> {
             o[3 * k + 2] = p[2] as f32;
         }
     });
-    out
+    Ok(out)
 }
 
 fn consts(boxes: &ArrayView2<f32>, margin: f32) -> Vec<BoxConst> {
@@ -88,9 +89,19 @@ pub struct Soa {
 impl Soa {
     /// The xyz columns of a whole sweep, copied once per call (in parallel chunks).
     pub fn from_points(points: &ArrayView2<f32>) -> Self {
-        const CHUNK: usize = 16384;
         let n = points.nrows();
-        let (mut x, mut y, mut z) = (vec![0f32; n], vec![0f32; n], vec![0f32; n]);
+        Self::filled(points, vec![0f32; n], vec![0f32; n], vec![0f32; n])
+    }
+
+    /// [`Soa::from_points`], with a failed allocation an [`Error::NoMemory`] naming `func`.
+    pub fn try_from_points(points: &ArrayView2<f32>, func: &'static str) -> Result<Self, Error> {
+        let n = points.nrows();
+        let col = || try_zeros(n, func, || format!("a copy of {n} points"));
+        Ok(Self::filled(points, col()?, col()?, col()?))
+    }
+
+    fn filled(points: &ArrayView2<f32>, mut x: Vec<f32>, mut y: Vec<f32>, mut z: Vec<f32>) -> Self {
+        const CHUNK: usize = 16384;
         x.par_chunks_mut(CHUNK)
             .zip(y.par_chunks_mut(CHUNK))
             .zip(z.par_chunks_mut(CHUNK))
@@ -177,36 +188,57 @@ pub fn points_in_boxes(points: ArrayView2<f32>, boxes: ArrayView2<f32>, margin: 
 
 /// `(N, 3+C), (M, 7) -> offsets (M+1,), indices`: the points inside each box,
 /// CSR style (box m owns `indices[offsets[m]..offsets[m+1]]`, ascending).
+/// More indices than memory holds is [`Error::NoMemory`], naming their number.
 pub fn points_in_boxes_indices(
     points: ArrayView2<f32>,
     boxes: ArrayView2<f32>,
     margin: f32,
-) -> (Vec<i64>, Vec<i64>) {
-    let pts = Soa::from_points(&points);
+) -> Result<(Vec<i64>, Vec<i64>), Error> {
+    const FUNC: &str = "points_in_boxes_indices";
+    let pts = Soa::try_from_points(&points, FUNC)?;
     let bc = consts(&boxes, margin);
-    let per_box: Vec<Vec<i64>> = bc
+    let per_box: Result<Vec<Vec<i64>>, ()> = bc
         .par_iter()
         .map(|b| {
-            (0..pts.len())
-                .filter(|&i| b.contains(pts.x[i], pts.y[i], pts.z[i]))
-                .map(|i| i as i64)
-                .collect()
+            let mut v = Vec::new();
+            for i in 0..pts.len() {
+                if b.contains(pts.x[i], pts.y[i], pts.z[i]) {
+                    if v.len() == v.capacity() {
+                        v.try_reserve(1).map_err(drop)?;
+                    }
+                    v.push(i as i64);
+                }
+            }
+            Ok(v)
         })
         .collect();
-    csr(per_box)
+    match per_box {
+        Ok(lists) => csr(lists, FUNC),
+        Err(()) => {
+            // the lists are freed: count (one pass, no lists) to say how many
+            let total: i64 = points_in_boxes(points, boxes, margin).iter().sum();
+            Err(Error::NoMemory {
+                func: FUNC,
+                bytes: (total as usize).saturating_mul(8),
+                what: format!("{total} point indices in {} boxes", boxes.nrows()),
+            })
+        }
+    }
 }
 
-/// Flatten per-item index lists into (offsets, indices).
-pub fn csr(lists: Vec<Vec<i64>>) -> (Vec<i64>, Vec<i64>) {
-    let mut offsets = Vec::with_capacity(lists.len() + 1);
+/// Flatten per-item index lists into (offsets, indices); `func` is the
+/// function named if the flat array cannot be allocated.
+pub fn csr(lists: Vec<Vec<i64>>, func: &'static str) -> Result<(Vec<i64>, Vec<i64>), Error> {
+    let k = lists.len();
+    let mut offsets = try_with_capacity(k.saturating_add(1), func, || format!("the offsets of {k} lists"))?;
     offsets.push(0i64);
     let total: usize = lists.iter().map(Vec::len).sum();
-    let mut flat = Vec::with_capacity(total);
+    let mut flat = try_with_capacity(total, func, || format!("{total} point indices in {k} boxes"))?;
     for l in lists {
         flat.extend_from_slice(&l);
         offsets.push(flat.len() as i64);
     }
-    (offsets, flat)
+    Ok((offsets, flat))
 }
 
 #[cfg(test)]
@@ -237,7 +269,7 @@ mod tests {
         assert_eq!(points_in_boxes(pts.view(), boxes.view(), 0.0), vec![2]);
         // the x face counts with a margin
         assert_eq!(points_in_boxes(pts.view(), boxes.view(), 0.01), vec![3]);
-        let (o, i) = points_in_boxes_indices(pts.view(), boxes.view(), 0.0);
+        let (o, i) = points_in_boxes_indices(pts.view(), boxes.view(), 0.0).unwrap();
         assert_eq!((o, i), (vec![0, 2], vec![0, 2]));
     }
 
@@ -266,8 +298,24 @@ mod tests {
         let all = points_in_boxes(pts.view(), boxes.view(), 0.01);
         let few = points_in_boxes(pts.view(), boxes.slice(ndarray::s![..2, ..]), 0.01);
         assert_eq!(&all[..2], &few[..]);
-        let (o, _) = points_in_boxes_indices(pts.view(), boxes.view(), 0.01);
+        let (o, _) = points_in_boxes_indices(pts.view(), boxes.view(), 0.01).unwrap();
         let from_csr: Vec<i64> = o.windows(2).map(|w| w[1] - w[0]).collect();
         assert_eq!(all, from_csr);
+    }
+}
+
+#[cfg(test)]
+mod alloc_tests {
+    use super::*;
+
+    #[test]
+    fn csr_flattens_and_a_huge_box_count_is_no_memory() {
+        let (o, i) = csr(vec![vec![1, 2], vec![], vec![0]], "f").unwrap();
+        assert_eq!((o, i), (vec![0, 2, 2, 3], vec![1, 2, 0]));
+        let e = try_zeros::<f32>(usize::MAX / 8, "box_corners", || {
+            "the corners of many boxes".into()
+        })
+        .unwrap_err();
+        assert!(e.to_string().starts_with("box_corners: cannot allocate "), "{e}");
     }
 }

@@ -6,7 +6,7 @@
 //! All depths are kept: ground, occluders and background are in the frustum.
 
 use crate::kernels::project::Window;
-use crate::{Error, Proj};
+use crate::{Error, Proj, try_with_capacity, try_zeros};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
@@ -454,12 +454,57 @@ impl OnImage {
     /// Positions (into this struct's arrays) of the points inside `rect`,
     /// by column bucket, then row.
     pub fn inside(&self, rect: [f64; 4]) -> Vec<usize> {
+        let mut out = vec![0usize; self.scanned(rect)];
+        let c = self.inside_into(rect, &mut out);
+        out.truncate(c);
+        out
+    }
+
+    /// [`OnImage::inside`], with a failed allocation an [`Error::NoMemory`] naming `func`.
+    pub fn try_inside(&self, rect: [f64; 4], func: &'static str) -> Result<Vec<usize>, Error> {
+        let n = self.scanned(rect);
+        let mut out = try_zeros(n, func, || format!("the {n} candidate points of a 2D box"))?;
+        let c = self.inside_into(rect, &mut out);
+        out.truncate(c);
+        Ok(out)
+    }
+
+    /// The points under `rect`'s columns (an upper bound of those inside it).
+    fn scanned(&self, rect: [f64; 4]) -> usize {
+        let [x1, _, x2, _] = rect.map(|v| v as f32);
+        let nb = self.nb;
+        let (b0, b1) = bucket_span(x1, x2, nb);
+        self.bucket
+            .chunks_exact(nb + 1)
+            .map(|r| (r[b1] - r[b0]) as usize)
+            .sum()
+    }
+
+    /// How many points [`OnImage::inside`] gives, without allocating.
+    pub fn count_inside(&self, rect: [f64; 4]) -> usize {
+        let [x1, y1, x2, y2] = rect.map(|v| v as f32);
+        let nb = self.nb;
+        let (b0, b1) = bucket_span(x1, x2, nb);
+        let mut c = 0;
+        for r in self.bucket.chunks_exact(nb + 1) {
+            let (s, e) = (r[b0] as usize, r[b1] as usize);
+            let (u, v) = (&self.u[s..e], &self.v[s..e]);
+            c += u
+                .iter()
+                .zip(v)
+                .map(|(&uk, &vk)| ((uk >= x1) & (uk < x2) & (vk >= y1) & (vk < y2)) as usize)
+                .sum::<usize>();
+        }
+        c
+    }
+
+    /// Write [`OnImage::inside`]'s positions to `out` (at least [`OnImage::scanned`]
+    /// long), returning how many there are.
+    fn inside_into(&self, rect: [f64; 4], out: &mut [usize]) -> usize {
         let [x1, y1, x2, y2] = rect.map(|v| v as f32);
         let nb = self.nb;
         let runs: Vec<&[u32]> = self.bucket.chunks_exact(nb + 1).collect();
         let (b0, b1) = bucket_span(x1, x2, nb);
-        let scanned: usize = runs.iter().map(|r| (r[b1] - r[b0]) as usize).sum();
-        let mut out = vec![0usize; scanned];
         let mut c = 0;
         for b in b0..b1 {
             for r in &runs {
@@ -473,8 +518,7 @@ impl OnImage {
                 }
             }
         }
-        out.truncate(c);
-        out
+        c
     }
 }
 
@@ -514,7 +558,7 @@ fn crop_frustum_within(
     if rects.len().saturating_mul(img.idx.len()) > max {
         let mut total = 0usize;
         for &r in &rects {
-            total += img.inside(r).len();
+            total += img.count_inside(r);
             if total > max {
                 return Err(Error::Invalid {
                     arg: "boxes2d",
@@ -527,16 +571,29 @@ fn crop_frustum_within(
             }
         }
     }
-    let lists: Vec<Vec<i64>> = rects
+    const FUNC: &str = "crop_frustum";
+    let lists: Result<(Vec<i64>, Vec<i64>), Error> = rects
         .par_iter()
         .map(|&r| {
             // buckets order the points by column; the contract is ascending rows
-            let mut rows: Vec<i64> = img.inside(r).into_iter().map(|q| img.idx[q] as i64).collect();
+            let at = img.try_inside(r, FUNC)?;
+            let n = at.len();
+            let mut rows = try_with_capacity(n, FUNC, || format!("the {n} point indices of a 2D box"))?;
+            rows.extend(at.into_iter().map(|q| img.idx[q] as i64));
             rows.sort_unstable();
-            rows
+            Ok(rows)
         })
-        .collect();
-    Ok(crate::boxes::csr(lists))
+        .collect::<Result<Vec<Vec<i64>>, Error>>()
+        .and_then(|lists| crate::boxes::csr(lists, FUNC));
+    lists.map_err(|_| {
+        // what is held is freed: count (without allocating) to say how many
+        let total: usize = rects.par_iter().map(|&r| img.count_inside(r)).sum();
+        Error::NoMemory {
+            func: FUNC,
+            bytes: total.saturating_mul(8),
+            what: format!("{total} point indices in {} frustums", rects.len()),
+        }
+    })
 }
 
 #[cfg(test)]
@@ -718,5 +775,34 @@ mod tests {
         let (o, i) = crop_frustum(pts.view(), boxes.view(), &p, 100.0, 100.0, 1e-5).unwrap();
         assert_eq!(o, vec![0, 2, 2]);
         assert_eq!(i, vec![0, 3]);
+    }
+}
+
+#[cfg(test)]
+mod alloc_tests {
+    use super::*;
+
+    #[test]
+    fn counting_agrees_with_the_positions() {
+        let p = Proj::new(
+            500.0, -500.0, 0.0, 0.0, 250.0, 0.0, -500.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+        );
+        let mut rng = crate::test_rng(7);
+        let pts = ndarray::Array2::from_shape_fn((3000, 3), |(_, c)| {
+            [10.0, rng() * 8.0 - 4.0, rng() * 4.0 - 2.0][c]
+        });
+        let img = on_images(&pts.view(), &[(p, 1000.0, 500.0)], 1e-5, None)
+            .unwrap()
+            .pop()
+            .unwrap();
+        for r in [
+            [0.0, 0.0, 1000.0, 500.0],
+            [100.0, 50.0, 433.0, 321.0],
+            [990.0, 0.0, 2000.0, 9.0],
+        ] {
+            let at = img.try_inside(r, "crop_frustum").unwrap();
+            assert_eq!(at, img.inside(r));
+            assert_eq!(img.count_inside(r), at.len());
+        }
     }
 }

@@ -8,6 +8,7 @@
 //! of the volumes (boxes rotate about z only, so this is exact).
 
 use crate::boxes::row7;
+use crate::{Error, try_zeros};
 use ndarray::ArrayView2;
 use rayon::prelude::*;
 
@@ -127,11 +128,22 @@ pub fn footprints(boxes: &ArrayView2<f32>) -> Vec<Footprint> {
         .collect()
 }
 
-fn matrix<T: Sync>(a: &[T], b: &[T], f: impl Fn(&T, &T) -> f64 + Sync) -> Vec<f32> {
+/// The zeroed `(na * nb)` result of `func`, or [`Error::NoMemory`].
+fn pair_result(na: usize, nb: usize, func: &'static str) -> Result<Vec<f32>, Error> {
+    let n = na.saturating_mul(nb);
+    try_zeros(n, func, || format!("a {na} x {nb} result"))
+}
+
+fn matrix<T: Sync>(
+    a: &[T],
+    b: &[T],
+    func: &'static str,
+    f: impl Fn(&T, &T) -> f64 + Sync,
+) -> Result<Vec<f32>, Error> {
     let nb = b.len();
-    let mut out = vec![0f32; a.len() * nb];
+    let mut out = pair_result(a.len(), nb, func)?;
     if nb == 0 {
-        return out;
+        return Ok(out);
     }
     out.par_chunks_mut(nb)
         .with_min_len((4096 / nb).max(1))
@@ -141,7 +153,7 @@ fn matrix<T: Sync>(a: &[T], b: &[T], f: impl Fn(&T, &T) -> f64 + Sync) -> Vec<f3
                 *o = f(x, y) as f32;
             }
         });
-    out
+    Ok(out)
 }
 
 /// All pairs of footprints: the circle reject runs first over a compact
@@ -150,12 +162,13 @@ fn matrix<T: Sync>(a: &[T], b: &[T], f: impl Fn(&T, &T) -> f64 + Sync) -> Vec<f3
 fn footprint_matrix(
     a: &[Footprint],
     b: &[Footprint],
+    func: &'static str,
     f: impl Fn(&Footprint, &Footprint) -> f64 + Sync,
-) -> Vec<f32> {
+) -> Result<Vec<f32>, Error> {
     let nb = b.len();
-    let mut out = vec![0f32; a.len() * nb];
+    let mut out = pair_result(a.len(), nb, func)?;
     if nb == 0 {
-        return out;
+        return Ok(out);
     }
     let disc: Vec<[f64; 3]> = b.iter().map(|q| [q.cx, q.cy, q.radius]).collect();
     out.par_chunks_mut(nb)
@@ -169,17 +182,18 @@ fn footprint_matrix(
                 }
             }
         });
-    out
+    Ok(out)
 }
 
-/// `(Ma, 7), (Mb, 7) -> (Ma * Mb)` rotated BEV IoU.
-pub fn iou_bev(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    footprint_matrix(&footprints(&a), &footprints(&b), bev_iou_pair)
+/// `(Ma, 7), (Mb, 7) -> (Ma * Mb)` rotated BEV IoU; a result too large to
+/// allocate is [`Error::NoMemory`] (as for every pairwise matrix here).
+pub fn iou_bev(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Result<Vec<f32>, Error> {
+    footprint_matrix(&footprints(&a), &footprints(&b), "iou_bev", bev_iou_pair)
 }
 
 /// `(Ma, 7), (Mb, 7) -> (Ma * Mb)` 3D IoU.
-pub fn iou_3d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    footprint_matrix(&footprints(&a), &footprints(&b), iou3d_pair)
+pub fn iou_3d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Result<Vec<f32>, Error> {
+    footprint_matrix(&footprints(&a), &footprints(&b), "iou_3d", iou3d_pair)
 }
 
 /// IoU of two image rectangles `[x1, y1, x2, y2]` (pixel areas, no "+1").
@@ -199,8 +213,8 @@ fn rects(r: &ArrayView2<f32>) -> Vec<[f64; 4]> {
 }
 
 /// `(Ka, 4), (Kb, 4) -> (Ka * Kb)` axis-aligned 2D IoU.
-pub fn iou_2d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Vec<f32> {
-    matrix(&rects(&a), &rects(&b), rect_iou)
+pub fn iou_2d(a: ArrayView2<f32>, b: ArrayView2<f32>) -> Result<Vec<f32>, Error> {
+    matrix(&rects(&a), &rects(&b), "iou_2d", rect_iou)
 }
 
 /// `(K, 4), (K, 4) -> (K,)` IoU of `a[i]` with `b[i]`.
@@ -298,5 +312,22 @@ mod tests {
         assert_eq!(nms(&items, &[0.5, 0.9, 0.1], 0.5, rect_iou), vec![1, 2]);
         // ties keep the first index
         assert_eq!(nms(&items, &[0.5, 0.5, 0.5], 0.5, rect_iou), vec![0, 2]);
+    }
+}
+
+#[cfg(test)]
+mod alloc_tests {
+    use super::*;
+
+    #[test]
+    fn a_pair_matrix_too_large_is_no_memory() {
+        let e = pair_result(usize::MAX / 2, 3, "iou_bev").unwrap_err();
+        assert!(e.to_string().starts_with("iou_bev: cannot allocate "), "{e}");
+        assert!(
+            e.to_string()
+                .ends_with(&format!("for a {} x 3 result", usize::MAX / 2)),
+            "{e}"
+        );
+        assert_eq!(pair_result(2, 3, "iou_2d").unwrap(), vec![0.0; 6]);
     }
 }

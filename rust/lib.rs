@@ -61,7 +61,8 @@ pub const MAX_IMAGE_SIDE: f64 = 65536.0;
 
 /// Most elements of one array a kernel returns (2^31: 8 GiB of float32 IoU,
 /// 16 GiB of int64 indices). The bindings refuse a request for more with a
-/// `ValueError`: an allocation that fails aborts the process.
+/// `ValueError` saying to pass fewer boxes; below it, a result that cannot be
+/// allocated is an [`Error::NoMemory`] ([`try_zeros`], [`try_with_capacity`]).
 pub const MAX_OUTPUT: usize = 1 << 31;
 
 /// Corner sign template, OpenPCDet's order (the diagram above): corner k is
@@ -100,6 +101,13 @@ pub enum Error {
     BadCalibration(String),
     /// An argument is outside its documented range.
     Invalid { arg: &'static str, msg: String },
+    /// An allocation whose size the input drives failed (see [`try_zeros`]):
+    /// `func` could not get `bytes` bytes for `what`.
+    NoMemory {
+        func: &'static str,
+        bytes: usize,
+        what: String,
+    },
 }
 
 impl fmt::Display for Error {
@@ -107,11 +115,142 @@ impl fmt::Display for Error {
         match self {
             Error::BadCalibration(m) => write!(f, "calib: {m}"),
             Error::Invalid { arg, msg } => write!(f, "{arg}: {msg}"),
+            Error::NoMemory { func, bytes, what } => {
+                write!(f, "{func}: cannot allocate {} for {what}", human_bytes(*bytes))
+            }
         }
     }
 }
 
 impl std::error::Error for Error {}
 
+/// `1234567890` -> `"1.2 GB"` (decimal units, one decimal), for [`Error::NoMemory`].
+pub fn human_bytes(n: usize) -> String {
+    let x = n as f64;
+    match n {
+        0..1_000_000 => format!("{n} bytes"),
+        1_000_000..1_000_000_000 => format!("{:.1} MB", x / 1e6),
+        _ => format!("{:.1} GB", x / 1e9),
+    }
+}
+
+mod sealed {
+    pub trait Sealed {}
+}
+
+/// Plain numbers whose all-zero bytes are the value 0 (what [`try_zeros`] may allocate).
+pub trait Zero: Copy + sealed::Sealed {}
+macro_rules! zero {
+    ($($t:ty),*) => {$(impl sealed::Sealed for $t {} impl Zero for $t {})*};
+}
+zero!(f32, f64, i64, u32, u8, usize);
+
+/// `vec![T::zero; n]`, except that a failed allocation is an [`Error::NoMemory`]
+/// (`func` could not allocate `n` values for `what()`) instead of an abort.
+/// Zeroed memory comes from the allocator as `vec!` gets it (calloc: the
+/// kernel's zero pages, not a pass over the buffer).
+#[allow(unsafe_code)]
+pub fn try_zeros<T: Zero>(
+    n: usize,
+    func: &'static str,
+    what: impl FnOnce() -> String,
+) -> Result<Vec<T>, Error> {
+    let fail = || Error::NoMemory {
+        func,
+        bytes: n.saturating_mul(std::mem::size_of::<T>()),
+        what: what(),
+    };
+    if n == 0 {
+        return Ok(Vec::new());
+    }
+    let Ok(layout) = std::alloc::Layout::array::<T>(n) else {
+        return Err(fail());
+    };
+    // SAFETY: `layout` has a non-zero size (n > 0 and every `Zero` type has a size).
+    let ptr = unsafe { std::alloc::alloc_zeroed(layout) }.cast::<T>();
+    if ptr.is_null() {
+        return Err(fail());
+    }
+    // SAFETY: `ptr` comes from the global allocator with the layout of `[T; n]`
+    // (so alignment and capacity match), and all its bytes are zero, a valid `T`
+    // for every (sealed) `Zero` type, so all `n` elements are initialised.
+    Ok(unsafe { Vec::from_raw_parts(ptr, n, n) })
+}
+
+/// `Vec::with_capacity(n)`, except that a failed allocation is an [`Error::NoMemory`].
+pub fn try_with_capacity<T>(
+    n: usize,
+    func: &'static str,
+    what: impl FnOnce() -> String,
+) -> Result<Vec<T>, Error> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n).map_err(|_| Error::NoMemory {
+        func,
+        bytes: n.saturating_mul(std::mem::size_of::<T>()),
+        what: what(),
+    })?;
+    Ok(v)
+}
+
 /// 3x4 lidar -> image projection matrix in f64.
 pub type Proj = nalgebra::Matrix3x4<f64>;
+
+#[cfg(test)]
+mod alloc_tests {
+    use super::*;
+
+    #[test]
+    fn zeros_are_zeros_and_sized() {
+        let v: Vec<f32> = try_zeros(1000, "f", String::new).unwrap();
+        assert_eq!(v.len(), 1000);
+        assert_eq!(v.capacity(), 1000);
+        assert!(v.iter().all(|&x| x == 0.0));
+        let v: Vec<i64> = try_zeros(0, "f", String::new).unwrap();
+        assert!(v.is_empty());
+        let v: Vec<usize> = try_zeros(3, "f", String::new).unwrap();
+        assert_eq!(v, vec![0, 0, 0]);
+    }
+
+    #[test]
+    fn an_impossible_size_is_an_error_not_an_abort() {
+        // more than the address space: the layout itself overflows
+        let e = try_zeros::<f32>(usize::MAX / 2, "iou_bev", || "a huge result".into()).unwrap_err();
+        assert!(matches!(e, Error::NoMemory { func: "iou_bev", .. }), "{e:?}");
+        assert!(e.to_string().starts_with("iou_bev: cannot allocate "), "{e}");
+        assert!(e.to_string().ends_with(" GB for a huge result"), "{e}");
+        // a size the layout takes but no allocator gives (isize::MAX bytes)
+        let e = try_zeros::<u8>(isize::MAX as usize, "f", || "x".into()).unwrap_err();
+        assert!(matches!(e, Error::NoMemory { .. }));
+        let e = try_with_capacity::<i64>(usize::MAX / 4, "crop_frustum", || "indices".into()).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "crop_frustum: cannot allocate {} for indices",
+                human_bytes(usize::MAX)
+            )
+        );
+        let v = try_with_capacity::<i64>(10, "f", String::new).unwrap();
+        assert!(v.is_empty() && v.capacity() >= 10);
+    }
+
+    #[test]
+    fn sizes_read_as_people_write_them() {
+        assert_eq!(human_bytes(6_400_000_000), "6.4 GB");
+        assert_eq!(human_bytes(2_880_000_000), "2.9 GB");
+        assert_eq!(human_bytes(12_500_000), "12.5 MB");
+        assert_eq!(human_bytes(999), "999 bytes");
+    }
+
+    #[test]
+    fn the_message_names_function_size_and_what() {
+        let e = Error::NoMemory {
+            func: "iou_bev",
+            bytes: 6_400_000_000,
+            what: "a 40000 x 40000 result".into(),
+        };
+        assert_eq!(
+            e.to_string(),
+            "iou_bev: cannot allocate 6.4 GB for a 40000 x 40000 result"
+        );
+    }
+}

@@ -29,10 +29,12 @@ pub fn apply(p: &Proj, x: f64, y: f64, z: f64) -> [f64; 3] {
 }
 
 /// `(N, 3+C) -> (N * 3)` row-major `(u, v, depth)`; u = v = NaN where depth <= 0.
-pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Vec<f32> {
+/// A result too large to allocate is [`crate::Error::NoMemory`].
+pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Result<Vec<f32>, crate::Error> {
     const CHUNK: usize = 4096;
     let n = points.nrows();
-    let mut out = vec![0f32; n * 3];
+    let len = n.saturating_mul(3);
+    let mut out = crate::try_zeros(len, "project_points", || format!("the projections of {n} points"))?;
     out.par_chunks_mut(3 * CHUNK).enumerate().for_each(|(c, o)| {
         let (s, e) = (c * CHUNK, (c * CHUNK + o.len() / 3).min(n));
         let (mut x, mut y, mut z) = (vec![0f32; e - s], vec![0f32; e - s], vec![0f32; e - s]);
@@ -47,7 +49,7 @@ pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Vec<f32> {
             uvd.copy_from_slice(&[u as f32, v as f32, w as f32]);
         }
     });
-    out
+    Ok(out)
 }
 
 /// The image rectangle `[x1, y1, x2, y2]` of a box's corners, clipped to the
@@ -282,7 +284,7 @@ mod tests {
     #[test]
     fn project_points_depth_and_nan_behind() {
         let pts = ndarray::array![[10.0f32, 0.0, 0.0], [-1.0, 0.0, 0.0]];
-        let out = project_points(pts.view(), &cam());
+        let out = project_points(pts.view(), &cam()).unwrap();
         assert_eq!(&out[..3], &[50.0, 50.0, 10.0]);
         assert!(out[3].is_nan() && out[5] == -1.0);
     }

@@ -3,7 +3,9 @@
 //! Every function validates its arguments here, once (shape, finiteness,
 //! ranges), then releases the GIL and calls the pure-Rust core, which trusts
 //! its inputs. Errors are `ValueError`s that name the argument, the expected
-//! shape or range and what was got. Inputs may be any real array-like (the
+//! shape or range and what was got; a result (or a copy) whose size the input
+//! drives and that cannot be allocated is a `MemoryError` naming the function
+//! and the size ([`Error::NoMemory`]). Inputs may be any real array-like (the
 //! dtype is checked before numpy converts it: bool and complex are refused);
 //! float32 arrays are used without a copy (C order or strided alike). Every
 //! binding runs under [`guard`], so a panic is an `InternalError`.
@@ -16,7 +18,7 @@ use numpy::{
     AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
     PyUntypedArray, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString, PyTuple};
 
@@ -27,6 +29,8 @@ impl From<Error> for PyErr {
     fn from(e: Error) -> PyErr {
         match e {
             Error::BadCalibration(_) | Error::Invalid { .. } => PyValueError::new_err(e.to_string()),
+            // a result (or a copy) whose size the input drives could not be allocated
+            Error::NoMemory { .. } => PyMemoryError::new_err(e.to_string()),
         }
     }
 }
@@ -405,7 +409,7 @@ fn points_in_boxes_indices<'py>(
                 ));
             }
         }
-        let (o, i) = py.detach(|| par::install(|| boxes::points_in_boxes_indices(pts, bx, margin)));
+        let (o, i) = py.detach(|| par::install(|| boxes::points_in_boxes_indices(pts, bx, margin)))?;
         Ok((o.into_pyarray(py), i.into_pyarray(py)))
     })
 }
@@ -417,7 +421,7 @@ fn box_corners<'py>(py: Python<'py>, boxes: Bound<'py, PyAny>) -> PyResult<Bound
         let boxes = real::<f32>(&boxes, "boxes", REALS)?;
         let bx = boxes3d(&boxes, "boxes")?;
         let m = bx.nrows();
-        let out = py.detach(|| par::install(|| boxes::box_corners(bx)));
+        let out = py.detach(|| par::install(|| boxes::box_corners(bx)))?;
         Ok(Array3::from_shape_vec((m, 8, 3), out)
             .expect("8 x 3 corners per box")
             .into_pyarray(py))
@@ -437,7 +441,7 @@ fn project_points<'py>(
         let pts = points3(&points)?;
         let n = pts.nrows();
         let p = projection(&lidar_to_image)?;
-        let out = py.detach(|| par::install(|| project::project_points(pts, &p)));
+        let out = py.detach(|| par::install(|| project::project_points(pts, &p)))?;
         Ok(mat(py, out, n, 3))
     })
 }
@@ -526,7 +530,7 @@ fn iou_2d<'py>(
         let (a, b) = (boxes2d(&a, "a")?, boxes2d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
         pairs_fit(na, nb)?;
-        let out = py.detach(|| par::install(|| iou::iou_2d(a, b)));
+        let out = py.detach(|| par::install(|| iou::iou_2d(a, b)))?;
         Ok(mat(py, out, na, nb))
     })
 }
@@ -566,7 +570,7 @@ fn iou_bev<'py>(
         let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
         pairs_fit(na, nb)?;
-        let out = py.detach(|| par::install(|| iou::iou_bev(a, b)));
+        let out = py.detach(|| par::install(|| iou::iou_bev(a, b)))?;
         Ok(mat(py, out, na, nb))
     })
 }
@@ -584,7 +588,7 @@ fn iou_3d<'py>(
         let (a, b) = (boxes3d(&a, "a")?, boxes3d(&b, "b")?);
         let (na, nb) = (a.nrows(), b.nrows());
         pairs_fit(na, nb)?;
-        let out = py.detach(|| par::install(|| iou::iou_3d(a, b)));
+        let out = py.detach(|| par::install(|| iou::iou_3d(a, b)))?;
         Ok(mat(py, out, na, nb))
     })
 }

@@ -376,7 +376,7 @@ _NO_MEMORY = {
         "T = np.eye(4)\n"
         "T[:3, :3] = [[0, -1, 0], [0, 0, -1], [1, 0, 0]]\n"
         "fnp.crop_frustum(p.astype(np.float32), [[0, 0, 1242, 375]] * 250, fnp.Calib(K, T, 1242, 375))\n",
-        r"crop_frustum: cannot allocate [\d.]+ [MG]B for ",
+        r"crop_frustum: cannot allocate 2\.0 GB for 250000000 point indices in 250 frustums",
     ),
 }
 
@@ -416,7 +416,8 @@ def test_a_failed_allocation_is_a_memory_error_naming_the_function(name):
 @pytest.mark.parametrize("n", [2**64, 2**63, -(2**63) - 1, -(2**64), 10**40, 4097, -1])
 @pytest.mark.parametrize("f", [_core.set_num_threads, fnp.set_num_threads])
 def test_set_num_threads_out_of_range_is_a_value_error(f, n):
-    with pytest.raises(ValueError, match=rf"^n: expected a thread count in \[0, 4096\] \(0 = default\), got {n}$"):
+    want = rf"^n: expected a thread count in \[0, 4096\] \(0 = default\), got {n}$"
+    with pytest.raises(ValueError, match=want):
         f(n)
 
 

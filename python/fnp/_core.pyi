@@ -3,7 +3,8 @@
 All array arguments accept any real array-like (integer or float dtype; bool,
 complex and object arrays are refused); float32 is the zero-copy path. Bad
 shapes, non-finite values and out-of-range arguments raise ValueError naming the
-argument; a Rust panic (a bug) raises `InternalError`, a RuntimeError.
+argument; a result or copy too large to allocate raises MemoryError naming the
+function and the size; a Rust panic (a bug) raises `InternalError`, a RuntimeError.
 """
 
 from collections.abc import Sequence
