@@ -18,7 +18,7 @@ use numpy::{
     AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
     PyUntypedArray, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyMemoryError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString, PyTuple};
 
@@ -1236,17 +1236,40 @@ fn num_threads() -> PyResult<usize> {
     guard(|| Ok(par::num_threads()))
 }
 
-/// Use n threads from now on (0 restores the default).
+/// Use n threads from now on (0 restores the default). `n` is any Python
+/// integer but a bool: one outside [0, 4096] is a ValueError (never pyo3's
+/// OverflowError from the conversion to C), a non-integer a TypeError.
 #[pyfunction]
-fn set_num_threads(n: i64) -> PyResult<()> {
+fn set_num_threads(n: &Bound<'_, PyAny>) -> PyResult<()> {
     guard(|| {
-        if !(0..=4096).contains(&n) {
-            return Err(err(
+        let range = |got: String| {
+            err(
                 "n",
-                format!("expected a thread count in [0, 4096] (0 = default), got {n}"),
-            ));
+                format!("expected a thread count in [0, 4096] (0 = default), got {got}"),
+            )
+        };
+        if n.is_instance_of::<PyBool>() {
+            return Err(PyTypeError::new_err(format!(
+                "n: expected an integer thread count, got {}",
+                got(n)
+            )));
         }
-        par::set_num_threads(n as usize);
+        let k = match n.extract::<i128>() {
+            Ok(k) => k,
+            Err(e) if e.is_instance_of::<PyOverflowError>(n.py()) => {
+                return Err(range(n.str().map_or_else(|_| "?".to_string(), |s| s.to_string())));
+            }
+            Err(_) => {
+                return Err(PyTypeError::new_err(format!(
+                    "n: expected an integer thread count, got {}",
+                    got(n)
+                )));
+            }
+        };
+        if !(0..=4096).contains(&k) {
+            return Err(range(k.to_string()));
+        }
+        par::set_num_threads(k as usize);
         Ok(())
     })
 }

@@ -51,12 +51,16 @@ from fnp.simulate import DropConfig, PasteConfig, PropagatorConfig, drop_points,
 def set_num_threads(n: int) -> None:
     """Use ``n`` threads from now on (0 restores the default). ``n`` must be an
     integer (not a bool) in [0, 4096]: anything else is a ValueError (TypeError
-    for a non-integer), never an OverflowError from the conversion to C."""
+    for a non-integer), never an OverflowError from the conversion to C
+    (``fnp._core.set_num_threads`` checks the same, with the same messages)."""
     import operator
 
     if isinstance(n, bool):
-        raise TypeError(f"n: expected an integer thread count, got {n!r}")
-    k = operator.index(n)
+        raise TypeError(f"n: expected an integer thread count, got {n!r} (bool)")
+    try:
+        k = operator.index(n)
+    except TypeError:
+        raise TypeError(f"n: expected an integer thread count, got {n!r} ({type(n).__name__})") from None
     if not 0 <= k <= 4096:
         raise ValueError(f"n: expected a thread count in [0, 4096] (0 = default), got {k}")
     _set_num_threads(k)

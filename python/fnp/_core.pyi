@@ -260,7 +260,8 @@ def num_threads() -> int:
     """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""
 
 def set_num_threads(n: int) -> None:
-    """Use n threads from now on (0 restores the default)."""
+    """Use n threads from now on (0 restores the default). n outside [0, 4096] is a
+    ValueError (any Python int, never an OverflowError); a bool or non-integer a TypeError."""
 
 def simd_isa() -> str:
     """The instruction set the point-in-box kernel dispatched to ("avx512", "avx2", "baseline")."""
