@@ -197,25 +197,13 @@ pub fn points_in_boxes_indices(
     const FUNC: &str = "points_in_boxes_indices";
     let pts = Soa::try_from_points(&points, FUNC)?;
     let bc = consts(&boxes, margin);
-    let per_box: Result<Vec<Vec<i64>>, ()> = bc
-        .par_iter()
-        .map(|b| {
-            let mut v = Vec::new();
-            for i in 0..pts.len() {
-                if b.contains(pts.x[i], pts.y[i], pts.z[i]) {
-                    if v.len() == v.capacity() {
-                        v.try_reserve(1).map_err(drop)?;
-                    }
-                    v.push(i as i64);
-                }
-            }
-            Ok(v)
-        })
-        .collect();
-    match per_box {
+    let per_box: Vec<Result<Vec<i64>, ()>> = bc.par_iter().map(|b| hits(b, &pts)).collect();
+    // on an error, every list is dropped here (before the count below)
+    let lists = per_box.into_iter().collect::<Result<Vec<_>, ()>>();
+    match lists {
         Ok(lists) => csr(lists, FUNC),
         Err(()) => {
-            // the lists are freed: count (one pass, no lists) to say how many
+            // count (one pass, no lists) to say how many
             let total: i64 = points_in_boxes(points, boxes, margin).iter().sum();
             Err(Error::NoMemory {
                 func: FUNC,
@@ -224,6 +212,24 @@ pub fn points_in_boxes_indices(
             })
         }
     }
+}
+
+/// The indices of the points of `pts` inside `b`, ascending; the list grows
+/// fallibly (`Err` when it cannot). The slices are cut to one length so that
+/// the loop has no bounds checks.
+#[inline(never)]
+fn hits(b: &BoxConst, pts: &Soa) -> Result<Vec<i64>, ()> {
+    let mut v: Vec<i64> = Vec::new();
+    let (x, y, z) = (&pts.x[..], &pts.y[..pts.len()], &pts.z[..pts.len()]);
+    for i in 0..x.len() {
+        if b.contains(x[i], y[i], z[i]) {
+            if v.len() == v.capacity() {
+                v.try_reserve(v.len().max(1024)).map_err(drop)?;
+            }
+            v.push(i as i64);
+        }
+    }
+    Ok(v)
 }
 
 /// Flatten per-item index lists into (offsets, indices); `func` is the
