@@ -3,7 +3,8 @@
 All array arguments accept any real array-like (integer or float dtype; bool,
 complex and object arrays are refused); float32 is the zero-copy path. Bad
 shapes, non-finite values and out-of-range arguments raise ValueError naming the
-argument; a Rust panic (a bug) raises `InternalError`, a RuntimeError.
+argument; a result or copy too large to allocate raises MemoryError naming the
+function and the size; a Rust panic (a bug) raises `InternalError`, a RuntimeError.
 """
 
 from collections.abc import Sequence
@@ -259,7 +260,8 @@ def num_threads() -> int:
     """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""
 
 def set_num_threads(n: int) -> None:
-    """Use n threads from now on (0 restores the default)."""
+    """Use n threads from now on (0 restores the default). n outside [0, 4096] is a
+    ValueError (any Python int, never an OverflowError); a bool or non-integer a TypeError."""
 
 def simd_isa() -> str:
     """The instruction set the point-in-box kernel dispatched to ("avx512", "avx2", "baseline")."""
