@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 import fnp
-from fnp.data import kitti, nuscenes
+from fnp.data import infos, kitti, nuscenes
 from fnp.seeker import SeekerConfig, SeekResult, with_gt2d
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -186,7 +186,7 @@ def nuscenes_cases(data: Path, min_lidar_pts: int = 0) -> list[dict]:
     ``cam_instances`` linked to an instance (with ``min_lidar_pts`` points or more)."""
     cases = []
     for info in sorted((data / "nuscenes").rglob("*.pkl")):
-        fr = nuscenes.load_info_frame(info)
+        fr = infos.load_info_frame(info)
         c = _nusc_case(f"nuscenes/{fr.token[:8]}", "nuscenes/info", fr, min_lidar_pts)
         if c is not None:
             cases.append(c)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import fnp
-from fnp.data import devkit, nuscenes
+from fnp.data import devkit, infos, nuscenes
 from fnp.data.devkit import Dataroot
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
@@ -194,7 +194,7 @@ def _upright_pose(box: np.ndarray, lidar2global: np.ndarray) -> np.ndarray:
 
 @needs_info
 def test_2d_boxes_match_mmdet3d_converter() -> None:
-    f = nuscenes.load_info_frame(NUSC_INFO)
+    f = infos.load_info_frame(NUSC_INFO)
     l2g = f.ego2global @ f.lidar2ego
     cb = f.cam_boxes
     for c, cal in enumerate(f.cameras):
@@ -284,7 +284,7 @@ def test_synthetic_dataroot(synth) -> None:  # type: ignore[no-untyped-def]
         np.testing.assert_allclose(frame.ego2global, smp.ego2global, atol=1e-9)
         assert len(frame.cameras) == 6
     # the same keyframes through the info file the simulator writes
-    info = nuscenes.load_info_frame(synth.info_path, 0)
+    info = infos.load_info_frame(synth.info_path, 0)
     mine = dr.load_frame(info.token)
     np.testing.assert_allclose(mine.boxes[:, :6], info.boxes[:, :6], atol=1e-6)
     for a, b in zip(mine.cameras, info.cameras, strict=True):

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import fnp
+from fnp.data import infos
 from fnp.data import nuscenes as nu
 
 K = [[1266.4, 0.0, 816.3], [0.0, 1266.4, 491.5], [0.0, 0.0, 1.0]]
@@ -91,7 +92,7 @@ def test_load_info_frame(tmp_path: Path, fmt: str) -> None:
         p.write_text(json.dumps(info))
     else:
         p.write_bytes(pickle.dumps(info))
-    f = nu.load_info_frame(p)
+    f = infos.load_info_frame(p)
     assert f.token == "tok"
     assert f.points.shape == (2, 5) and f.points.dtype == np.float32
     assert [c.name for c in f.cameras] == list(nu.CAMERAS)
@@ -120,24 +121,24 @@ def test_match_rejects_wrong_label_or_far_centre(tmp_path: Path) -> None:
     ci[1]["bbox_3d"][0] += 0.5  # car centre 0.5 m off
     p = tmp_path / "info.json"
     p.write_text(json.dumps(info))
-    np.testing.assert_array_equal(nu.load_info_frame(p).cam_boxes.instance, [-1, -1])
+    np.testing.assert_array_equal(infos.load_info_frame(p).cam_boxes.instance, [-1, -1])
 
 
 def test_missing_files(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="nope.pkl"):
-        nu.load_info_frame(tmp_path / "nope.pkl")
+        infos.load_info_frame(tmp_path / "nope.pkl")
     info = _info(tmp_path)
     (tmp_path / "samples" / "LIDAR_TOP" / "x__LIDAR_TOP__1.pcd.bin").unlink()
     p = tmp_path / "info.json"
     p.write_text(json.dumps(info))
     with pytest.raises(FileNotFoundError, match=r"LIDAR_TOP.x__LIDAR_TOP__1\.pcd\.bin"):
-        nu.load_info_frame(p)
+        infos.load_info_frame(p)
     p.write_text(json.dumps({"frames": []}))
     with pytest.raises(ValueError, match="expected an OpenPCDet or mmdetection3d info"):
-        nu.load_info_frame(p)
+        infos.load_info_frame(p)
     p.write_text(json.dumps({"infos": [], "metadata": {"version": "v1.0-mini"}}))
     with pytest.raises(IndexError, match="out of range for 0 samples"):
-        nu.load_info_frame(p)
+        infos.load_info_frame(p)
 
 
 def test_jpeg_size(tmp_path: Path) -> None:

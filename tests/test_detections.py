@@ -420,9 +420,9 @@ def test_seek_takes_kitti_detections() -> None:
 
 @needs_data
 def test_seek_takes_a_rig_of_named_cameras() -> None:
-    from fnp.data import nuscenes
+    from fnp.data import infos, nuscenes
 
-    f = nuscenes.load_info_frame(NUSC_INFO)
+    f = infos.load_info_frame(NUSC_INFO)
     cb = f.cam_boxes
     ok = cb.labels >= 0
     names = [nuscenes.CLASSES[i] for i in cb.labels[ok]]

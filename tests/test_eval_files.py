@@ -67,7 +67,8 @@ def test_dataroot_tables_link_up(ds):
 
 def test_info_loads_with_fnp_reader(ds):
     """fnp's own info reader takes the written info: points, six cameras, JPEG sizes."""
-    from fnp.data.nuscenes import jpeg_size, load_info_frame
+    from fnp.data.infos import load_info_frame
+    from fnp.data.nuscenes import jpeg_size
 
     fr = load_info_frame(ds.info_path)
     s = ds.eval_samples()[0]

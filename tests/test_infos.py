@@ -188,7 +188,7 @@ def test_mmdet3d_v1_kitti_fixture_is_read_as_kitti() -> None:
     with pytest.raises(ValueError, match="mmdet3d-v1-kitti info file, expected a nuScenes one"):
         infos.read_nuscenes_infos(MMDET_KITTI)
     with pytest.raises(ValueError, match="openpcdet-kitti info file, expected a nuScenes one"):
-        nuscenes.load_info_frame(PCDET_KITTI)
+        infos.load_info_frame(PCDET_KITTI)
 
 
 # ---- nuScenes: v1.x (real) and the two formats built from it -------------------------------

@@ -197,7 +197,7 @@ def test_nuscenes_mmdet3d_reads_back_as_the_dataroot(nusc_info: Path) -> None:
     samples = infos.read_nuscenes_infos(nusc_info, SCENE)
     assert [s.token for s in samples] == tokens and len(tokens) == 40
     for i in (0, 7, 39):
-        a = nuscenes.load_info_frame(nusc_info, i, data_root=SCENE)
+        a = infos.load_info_frame(nusc_info, i, data_root=SCENE)
         b = root.load_frame(tokens[i])
         assert a.token == b.token
         np.testing.assert_allclose(a.boxes, b.boxes, atol=1e-4)

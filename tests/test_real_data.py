@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import fnp
-from fnp.data import kitti, nuscenes
+from fnp.data import infos, kitti, nuscenes
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 pytestmark = pytest.mark.skipif(
@@ -207,7 +207,7 @@ def test_kitti_frames_sizes() -> None:
 
 @pytest.fixture(scope="module", params=["pkl", "json"])
 def nusc_frame(request: pytest.FixtureRequest) -> nuscenes.NuScenesFrame:
-    return nuscenes.load_info_frame(NUSC_INFO.with_suffix("." + request.param))
+    return infos.load_info_frame(NUSC_INFO.with_suffix("." + request.param))
 
 
 def test_nuscenes_frame_contents(nusc_frame: nuscenes.NuScenesFrame) -> None:

@@ -2,9 +2,10 @@
 
 * `fnp.data.kitti`: ``read_velodyne``, ``read_calib``, ``read_labels``, ``load_frame``,
   ``list_frames``, the label <-> LiDAR box conversion and a KITTI result writer.
-* `fnp.data.nuscenes`: ``load_info_frame`` (mmdetection3d v1.x info file: points, 6
-  cameras, GT boxes, per-camera 2D boxes) and ``load_devkit_frame`` (needs
-  ``nuscenes-devkit``).
+* `fnp.data.infos`: ``load_info_frame`` (one keyframe of an mmdetection3d / OpenPCDet
+  nuScenes info file: points, 6 cameras, GT boxes, per-camera 2D boxes);
+  `fnp.data.nuscenes`: the samples, frames and ``load_devkit_frame`` (needs
+  ``nuscenes-devkit``); `fnp.data.devkit`: devkit dataroots read from their tables.
 
 Everything returns fnp conventions: LiDAR points (N, 3+C) float32, boxes (M, 7)
 ``[x, y, z, dx, dy, dz, heading]`` with z at the gravity centre, cameras as `fnp.Calib`.

@@ -3,7 +3,7 @@
 A devkit dataroot is ``<root>/samples/``, ``<root>/sweeps/`` and ``<root>/v1.0-*/`` with one
 JSON list per table. `Dataroot` reads each table once, indexes it by token and turns a
 keyframe (``sample``) into the `fnp.data.nuscenes.NuScenesFrame` that
-`fnp.data.nuscenes.load_info_frame` returns for an mmdetection3d info file, built the way
+`fnp.data.infos.load_info_frame` returns for an mmdetection3d info file, built the way
 mmdetection3d's converter builds that info (``tools/dataset_converters/nuscenes_converter.py``
 ``_fill_trainval_infos`` and ``mmdet3d/datasets/convert_utils.py`` ``get_nuscenes_2d_boxes``,
 mmdetection3d v1.x):

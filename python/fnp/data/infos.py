@@ -35,13 +35,14 @@ from typing import Any
 
 from fnp.data import mmdet3d, openpcdet, safe_pickle
 from fnp.data.kitti import KittiInfo
-from fnp.data.nuscenes import NuScenesSample
+from fnp.data.nuscenes import NuScenesFrame, NuScenesSample, load_sample
 from fnp.io import load_json_file
 
 __all__ = [
     "FORMATS",
     "info_format",
     "load_info_file",
+    "load_info_frame",
     "read_kitti_infos",
     "read_nuscenes_infos",
 ]
@@ -205,3 +206,22 @@ def read_nuscenes_infos(
         f"{p}: a {fmt} info file, expected a nuScenes one"
         + (" (for KITTI run fnp seek KITTI_DIR)" if fmt.endswith("kitti") else "")
     )
+
+
+def load_info_frame(
+    info_path: StrPath, index: int = 0, data_root: StrPath | None = None, sweeps: int = 0
+) -> NuScenesFrame:
+    """Load keyframe ``index`` of a nuScenes info file (any format of
+    `fnp.data.infos.read_nuscenes_infos`: mmdetection3d v1.x / 0.x, OpenPCDet).
+
+    Paths are resolved under ``data_root`` (default: the info file's folder), see
+    `resolve_data_path`. This reads (unpickles) the whole info file: for many
+    samples read it once with `fnp.data.infos.read_nuscenes_infos` and call
+    `load_sample` per sample. ``.pkl`` infos are read by the restricted
+    unpickler of `fnp.data.safe_pickle` (nothing in them runs).
+    """
+    ip = Path(info_path)
+    samples = read_nuscenes_infos(ip, data_root)
+    if not 0 <= index < len(samples):
+        raise IndexError(f"{ip}: index {index} out of range for {len(samples)} samples")
+    return load_sample(samples[index], sweeps=sweeps)[0]

@@ -41,7 +41,6 @@ __all__ = [
     "pose_matrix",
     "jpeg_size",
     "load_devkit_frame",
-    "load_info_frame",
     "match_cam_instances",
     "read_pcd_bin",
 ]
@@ -404,29 +403,6 @@ def load_sample(
     return frame, stack
 
 
-def load_info_frame(
-    info_path: StrPath, index: int = 0, data_root: StrPath | None = None, sweeps: int = 0
-) -> NuScenesFrame:
-    """Load keyframe ``index`` of a nuScenes info file (any format of
-    `fnp.data.infos.read_nuscenes_infos`: mmdetection3d v1.x / 0.x, OpenPCDet).
-
-    Paths are resolved under ``data_root`` (default: the info file's folder), see
-    `resolve_data_path`. This reads (unpickles) the whole info file: for many
-    samples read it once with `fnp.data.infos.read_nuscenes_infos` and call
-    `load_sample` per sample. ``.pkl`` infos are read by the restricted
-    unpickler of `fnp.data.safe_pickle` (nothing in them runs).
-    """
-    # infos imports this module: the one import left inside a function. This wrapper
-    # belongs in fnp.data.infos (benches/seek_quality.py calls it here; see issue 23).
-    from fnp.data.infos import read_nuscenes_infos
-
-    ip = Path(info_path)
-    samples = read_nuscenes_infos(ip, data_root)
-    if not 0 <= index < len(samples):
-        raise IndexError(f"{ip}: index {index} out of range for {len(samples)} samples")
-    return load_sample(samples[index], sweeps=sweeps)[0]
-
-
 # ---------------------------------------------------------------------------------------------
 # devkit
 
@@ -464,7 +440,7 @@ def load_devkit_frame(nusc: Any, sample_token: str, version: str = "v1.0-mini") 
     ``nusc`` is a ``nuscenes.NuScenes`` instance, or a dataroot path, opened as
     ``NuScenes(version, dataroot, verbose=False)``.
 
-    Same result as `load_info_frame`, built the way mmdet3d's converter does:
+    Same result as `fnp.data.infos.load_info_frame`, built the way mmdet3d's converter does:
     ``lidar2cam = inv(cam2ego) @ inv(ego2global(t_cam)) @ ego2global(t_lidar) @ lidar2ego``;
     boxes are annotation centres moved to LIDAR_TOP, ``wlh`` reordered to (l, w, h),
     yaw of the box's +x axis. Velocities are NaN and no 2D boxes are produced

@@ -14,7 +14,7 @@ moving objects, and writes what ``nuscenes.NuScenes`` loads and ``DetectionEval`
   their files: plain grey JPEGs of the cameras' size (the simulator renders no pictures;
   the files are there so that readers that open or size them work);
 * optionally an mmdetection3d v1.x info file ``<root>/nuscenes_infos_<eval_set>.pkl`` of the
-  same keyframes (what `fnp.data.nuscenes.load_info_frame` and ``fnp eval --nuscenes``
+  same keyframes (what `fnp.data.infos.load_info_frame` and ``fnp eval --nuscenes``
   read).
 
 Frames. The simulator's LiDAR frame is x forward, y left; nuScenes' LIDAR_TOP is x right,
