@@ -13,22 +13,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+# the small detector and the torch guard of the training tests
+from test_train import SMALL_DET, needs_torch, torch
+
 from fnp import cli
-
-try:
-    import torch
-except ImportError:  # pragma: no cover - depends on the environment
-    torch = None  # type: ignore[assignment]
-
-needs_torch = pytest.mark.skipif(torch is None, reason="torch is not importable")
-
-SMALL_DET: dict[str, Any] = {
-    "point_cloud_range": [-25.6, -25.6, -5.0, 25.6, 25.6, 3.0],
-    "voxel_size": [0.4, 0.4],
-    "backbone_channels": [16, 32, 64],
-    "neck_channels": 32,
-    "head_channels": 16,
-}
 
 NAN, INF = math.nan, math.inf
 

@@ -36,8 +36,8 @@
 //! mode) and is at least as tall as its highest return and as the grid box,
 //! within the prior (`height`).
 
+use super::cluster::main_cluster;
 use super::freespace::core_half;
-use super::refine::main_cluster;
 use std::f64::consts::{FRAC_PI_2, PI};
 
 /// A class's size distribution: the mean size (l, w, h) and its spread (one
@@ -121,16 +121,10 @@ pub const MIN_VEHICLE_POINTS: usize = 5;
 /// between [`CLEARANCE`] above its bottom and `top` above it.
 pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 3]> {
     let bottom = b[2] - 0.5 * b[5];
-    let (s, c) = b[6].sin_cos();
+    let reach = in_footprint(b, REACH);
     let near: Vec<[f64; 3]> = points
         .iter()
-        .filter(|p| {
-            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
-            (dx * c + dy * s).abs() <= 0.5 * b[3] + REACH
-                && (-dx * s + dy * c).abs() <= 0.5 * b[4] + REACH
-                && p[2] > bottom + CLEARANCE
-                && p[2] < bottom + top
-        })
+        .filter(|p| reach(p) && p[2] > bottom + CLEARANCE && p[2] < bottom + top)
         .copied()
         .collect();
     main_cluster(&near, b, LINK)
@@ -299,33 +293,32 @@ pub fn principal_axis(pts: &[[f64; 3]]) -> Option<(f64, f64)> {
 /// The BEV margin of [`count_inside`] (m): returns on a box's faces count.
 pub const COUNT_MARGIN: f64 = 0.1;
 
+/// The test "in the BEV footprint of box `b` grown by `margin` (m)".
+pub fn in_footprint(b: &[f64; 7], margin: f64) -> impl Fn(&[f64; 3]) -> bool {
+    let (s, c) = b[6].sin_cos();
+    let (hx, hy) = (0.5 * b[3] + margin, 0.5 * b[4] + margin);
+    let (x, y) = (b[0], b[1]);
+    move |p| {
+        let (dx, dy) = (p[0] - x, p[1] - y);
+        (dx * c + dy * s).abs() <= hx && (-dx * s + dy * c).abs() <= hy
+    }
+}
+
 /// How many of `pts` lie in box `b`, its footprint grown by `margin` (m).
 pub fn count_inside(pts: &[[f64; 3]], b: &[f64; 7], margin: f64) -> usize {
-    let (s, c) = b[6].sin_cos();
+    let inside = in_footprint(b, margin);
     pts.iter()
-        .filter(|p| {
-            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
-            (dx * c + dy * s).abs() <= 0.5 * b[3] + margin
-                && (-dx * s + dy * c).abs() <= 0.5 * b[4] + margin
-                && (p[2] - b[2]).abs() <= 0.5 * b[5]
-        })
+        .filter(|p| inside(p) && (p[2] - b[2]).abs() <= 0.5 * b[5])
         .count()
 }
 
-/// The share of `pts` inside the BEV footprint of `b` grown by 0.1 m.
+/// The share of `pts` inside the BEV footprint of `b` grown by [`COUNT_MARGIN`].
 pub fn share_inside(pts: &[[f64; 3]], b: &[f64; 7]) -> f64 {
     if pts.is_empty() {
         return 0.0;
     }
-    let (s, c) = b[6].sin_cos();
-    let inside = pts
-        .iter()
-        .filter(|p| {
-            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
-            (dx * c + dy * s).abs() <= 0.5 * b[3] + 0.1 && (-dx * s + dy * c).abs() <= 0.5 * b[4] + 0.1
-        })
-        .count();
-    inside as f64 / pts.len() as f64
+    let inside = in_footprint(b, COUNT_MARGIN);
+    pts.iter().filter(|p| inside(p)).count() as f64 / pts.len() as f64
 }
 
 #[cfg(test)]

@@ -28,6 +28,8 @@
 //!
 //! The concepts, one module each:
 //!
+//! * [`cluster`]: an object's connected cluster of returns (for the fit and
+//!   the refinement).
 //! * [`fit`]: the fitting stage: vehicles by the L-shape of their returns and
 //!   the extent of each side within the size prior, round thin objects a
 //!   square hedge, elongated ones their returns' principal axis.
@@ -48,6 +50,7 @@
 //! * [`window`]: the frustum points sorted by camera depth, and the density
 //!   count of a candidate over the window of points within its depth extent.
 
+pub mod cluster;
 pub mod fit;
 pub mod freespace;
 pub mod ground;

@@ -65,6 +65,7 @@ from fnp.data.nuscenes import (
     NuScenesCameraBoxes,
     NuScenesFrame,
     NuScenesSample,
+    frame_of,
     jpeg_size,
     read_pcd_bin,
 )
@@ -721,21 +722,7 @@ class Dataroot:
             )
         else:
             cam_boxes = NuScenesCameraBoxes.empty()
-        frame = NuScenesFrame(
-            token=smp.token,
-            points=points,
-            cameras=calibs,
-            image_paths=[c.image_path for c in smp.cameras],
-            boxes=smp.boxes,
-            labels=smp.labels,
-            num_lidar_pts=smp.num_lidar_pts,
-            num_radar_pts=smp.num_radar_pts,
-            velocity=smp.velocity,
-            cam_boxes=cam_boxes,
-            lidar2ego=smp.lidar2ego,
-            ego2global=smp.ego2global,
-        )
-        return frame, stack
+        return frame_of(smp, points, calibs, cam_boxes), stack
 
     def load_frame(self, sample_token: str, sweeps: int = 0, skip_missing: bool = False) -> NuScenesFrame:
         """Keyframe ``sample_token`` as a `fnp.data.nuscenes.NuScenesFrame` (see the module

@@ -386,7 +386,15 @@ def load_sample(
         )
     else:
         cam_boxes = NuScenesCameraBoxes.empty()
-    frame = NuScenesFrame(
+    return frame_of(sample, points, cameras, cam_boxes), stack
+
+
+def frame_of(
+    sample: NuScenesSample, points: NDArray[np.float32], cameras: list[Calib], cam_boxes: NuScenesCameraBoxes
+) -> NuScenesFrame:
+    """The `NuScenesFrame` of ``sample`` (boxes, labels, counts, velocity, poses) with its
+    loaded ``points``, camera calibrations and per-camera 2D boxes."""
+    return NuScenesFrame(
         token=sample.token,
         points=points,
         cameras=cameras,
@@ -400,7 +408,6 @@ def load_sample(
         lidar2ego=sample.lidar2ego,
         ego2global=sample.ego2global,
     )
-    return frame, stack
 
 
 # ---------------------------------------------------------------------------------------------
