@@ -421,8 +421,16 @@ def test_result_fields_are_consistent(cam, two_objects):
     # the density term's weight is max n / (max n + density_pseudo_count), max n = n / density
     cmax = res.n_inside / res.density
     w = cmax / (cmax + GT2D_FIXED.density_pseudo_count)
-    np.testing.assert_allclose(res.score, w * res.density + res.iou, atol=1e-5)
+    # and the height term adds height_weight * a likelihood in [0, 1]
+    rest = res.score - (w * res.density + res.iou)
+    assert ((rest >= -1e-5) & (rest <= GT2D_FIXED.height_weight + 1e-5)).all(), rest
     np.testing.assert_array_equal(res.cameras, [0, 0])
+    # without it the score is the other two terms exactly
+    res0 = fnp.seek(points, rects, cam, labels=["Car", "Pedestrian"],
+                    config=dataclasses.replace(GT2D_FIXED, height_weight=0.0))
+    cmax = res0.n_inside / res0.density
+    w = cmax / (cmax + GT2D_FIXED.density_pseudo_count)
+    np.testing.assert_allclose(res0.score, w * res0.density + res0.iou, atol=1e-5)
 
 
 # ---- the knobs: defined once, in the core ----------------------------------------------------

@@ -133,6 +133,8 @@ class SeekParams:
         recenter: bool = ...,
         fit: bool = ...,
         density_pseudo_count: float = ...,
+        height_weight: float = ...,
+        height_noise: float = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -182,6 +184,10 @@ class SeekParams:
     def fit(self) -> bool: ...
     @property
     def density_pseudo_count(self) -> float: ...
+    @property
+    def height_weight(self) -> float: ...
+    @property
+    def height_noise(self) -> float: ...
 
 @final
 class SeekOutput:

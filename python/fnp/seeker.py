@@ -167,6 +167,14 @@ class SeekerConfig:
             of a frustum holds a handful of returns (far objects under sparse
             beams, often an occluder's), the count says little and the projected
             IoU decides more. 0 = off (the authors'). See rust/seek/oracle.rs.
+        height_weight: weight of the oracle's height term, the pinhole's depth
+            cue: ``exp(-0.5 (ln r / sigma)^2)`` with ``r`` the height of the
+            candidate's projection over the 2D box's and ``sigma`` the class's
+            relative height spread (``spreads``) and ``height_noise`` in
+            quadrature. Needs ``projection="clip"``; a class without a height
+            spread has no term. 0 = off (the authors'). See rust/seek/oracle.rs.
+        height_noise: relative noise of a 2D box's height (its edges), in the
+            height term.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -206,6 +214,8 @@ class SeekerConfig:
     recenter: bool = _DEFAULTS.recenter
     fit: bool = _DEFAULTS.fit
     density_pseudo_count: float = _DEFAULTS.density_pseudo_count
+    height_weight: float = _DEFAULTS.height_weight
+    height_noise: float = _DEFAULTS.height_noise
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -260,6 +270,7 @@ class SeekerConfig:
             recenter=False,
             fit=False,
             density_pseudo_count=0.0,
+            height_weight=0.0,
         )
 
     @classmethod

@@ -35,6 +35,9 @@ pub struct Cand {
     pub iou: f64,
     /// a step of the deeper free-space window, beyond the grid's far face
     pub extra: bool,
+    /// height of its projection over the 2D box's height (both clipped to
+    /// the image); NaN where the projection does not give it (`clamp`)
+    pub height_ratio: f64,
 }
 
 /// Candidates the free-space check looks at (by oracle score; the others
@@ -50,7 +53,7 @@ pub const TIE: f64 = 1e-6;
 /// The oracle's scores of `cands` (their densities `counts`), and the
 /// density normaliser `max n` over the grid's own steps (over all when
 /// every candidate is an extra one).
-pub fn scores(cands: &[Cand], counts: &[u32], prm: &Params) -> (Vec<f64>, f64) {
+pub fn scores(cands: &[Cand], counts: &[u32], height_sigma: Option<f64>, prm: &Params) -> (Vec<f64>, f64) {
     let any_own = cands.iter().any(|c| !c.extra);
     let cmax = cands
         .iter()
@@ -62,12 +65,43 @@ pub fn scores(cands: &[Cand], counts: &[u32], prm: &Params) -> (Vec<f64>, f64) {
     // a frustum whose best candidate holds few returns gives the count little say
     let n0 = prm.density_pseudo_count;
     let dw = prm.density_weight * if n0 > 0.0 { cmax / (cmax + n0) } else { 1.0 };
+    let hw = prm.height_weight;
     let scores = cands
         .iter()
         .zip(counts)
-        .map(|(c, &n)| dw * n as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou)
+        .map(|(c, &n)| {
+            let h = height_sigma.map_or(0.0, |s| height_term(c.height_ratio, s));
+            dw * n as f64 / (cmax + 1e-8) + prm.iou_weight * c.iou + hw * h
+        })
         .collect();
     (scores, cmax)
+}
+
+/// The pinhole's depth cue, in [0, 1]: an object of height H at camera depth
+/// d is about f H / d pixels high, so a candidate too near or too far
+/// projects taller or shorter than its 2D box by the ratio of the depths.
+/// With the class's heights spread by a relative `sigma` (the size prior's
+/// height spread, with the 2D box's own noise added in quadrature), the
+/// log of the height ratio is about normal: the term is its likelihood,
+/// `exp(-0.5 (ln ratio / sigma)^2)`, 1 at a ratio of 1. The projected IoU
+/// reads the same cue only weakly (a box 10 % too far still has IoU 0.83);
+/// this term reads it on the scale the prior allows. 0 for a ratio that is
+/// not a positive number.
+pub fn height_term(ratio: f64, sigma: f64) -> f64 {
+    if !(ratio > 0.0 && ratio.is_finite()) || sigma <= 0.0 {
+        return 0.0;
+    }
+    let z = ratio.ln() / sigma;
+    (-0.5 * z * z).exp()
+}
+
+/// The height term's relative spread for a class whose prior height is
+/// `mean` with spread `spread` (m), 2D boxes of relative height noise
+/// `noise`; None (no term) where the prior has no height spread or the
+/// term is off.
+pub fn height_sigma(mean: f64, spread: f64, prm: &Params) -> Option<f64> {
+    (prm.height_weight > 0.0 && spread > 0.0 && mean > 0.0)
+        .then(|| ((spread / mean).powi(2) + prm.height_noise.powi(2)).sqrt())
 }
 
 /// The grid's choice: the first candidate of the grid's own steps whose score
@@ -142,6 +176,7 @@ mod tests {
             shape: 0,
             iou,
             extra,
+            height_ratio: f64::NAN,
         }
     }
 
@@ -152,7 +187,7 @@ mod tests {
             ..Params::default()
         };
         let cands = [cand(0.5, false), cand(0.6, false), cand(0.9, true)];
-        let (s, cmax) = scores(&cands, &[10, 5, 40], &prm);
+        let (s, cmax) = scores(&cands, &[10, 5, 40], None, &prm);
         assert_eq!(cmax, 10.0, "the extra step's 40 is not the normaliser");
         assert!((s[0] - (1.0 + 0.5)).abs() < 1e-6);
         assert!((s[1] - (0.5 + 0.6)).abs() < 1e-6);
@@ -161,7 +196,7 @@ mod tests {
         assert_eq!(choose(&cands, &s), 0);
         // every candidate extra: they normalise and choose among themselves
         let extra = [cand(0.5, true), cand(0.6, true)];
-        let (s, cmax) = scores(&extra, &[4, 8], &prm);
+        let (s, cmax) = scores(&extra, &[4, 8], None, &prm);
         assert_eq!(cmax, 8.0);
         assert_eq!(choose(&extra, &s), 1);
     }
@@ -179,15 +214,69 @@ mod tests {
             density_pseudo_count: 10.0,
             ..Params::default()
         };
-        let (s, _) = scores(&cands, &[2, 0], &off);
+        let (s, _) = scores(&cands, &[2, 0], None, &off);
         assert_eq!(choose(&cands, &s), 0, "count alone: 1 + 0.4 beats 0.9");
-        let (s, _) = scores(&cands, &[2, 0], &on);
+        let (s, _) = scores(&cands, &[2, 0], None, &on);
         assert!((s[0] - (2.0 / 12.0 + 0.4)).abs() < 1e-6);
         assert_eq!(choose(&cands, &s), 1, "2 returns weigh 2/12: the IoU decides");
         // with many returns the count keeps nearly its full weight
-        let (s, _) = scores(&cands, &[200, 0], &on);
+        let (s, _) = scores(&cands, &[200, 0], None, &on);
         assert!((s[0] - (200.0 / 210.0 + 0.4)).abs() < 1e-6);
         assert_eq!(choose(&cands, &s), 0);
+    }
+
+    #[test]
+    fn the_height_term_is_the_log_normal_likelihood_of_the_height_ratio() {
+        assert!((height_term(1.0, 0.1) - 1.0).abs() < 1e-12);
+        // one sigma either way, in log space: taller by e^0.1 or shorter by e^-0.1
+        let e = (-0.5f64).exp();
+        assert!((height_term(0.1f64.exp(), 0.1) - e).abs() < 1e-12);
+        assert!((height_term((-0.1f64).exp(), 0.1) - e).abs() < 1e-12);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(height_term(bad, 0.1), 0.0, "ratio {bad}");
+        }
+        assert_eq!(height_term(1.0, 0.0), 0.0);
+        // the spread: the prior's relative height spread and the box noise in quadrature
+        let prm = Params {
+            height_noise: 0.05,
+            ..Params::default()
+        };
+        let s = height_sigma(1.75, 0.175, &prm).unwrap();
+        assert!((s - (0.1f64.powi(2) + 0.05f64.powi(2)).sqrt()).abs() < 1e-12);
+        assert_eq!(height_sigma(1.75, 0.0, &prm), None, "no spread, no term");
+        let off = Params {
+            height_weight: 0.0,
+            ..Params::default()
+        };
+        assert_eq!(height_sigma(1.75, 0.175, &off), None);
+    }
+
+    #[test]
+    fn the_height_term_outweighs_a_denser_background() {
+        // a pedestrian's 4 returns at the depth its 2D box's height implies
+        // (ratio 1; IoU 0.8, the heading off), a wall's 30 returns behind it,
+        // where the same box projects 26 % shorter (IoU 0.55): the count
+        // alone picks the wall
+        let ped = Cand {
+            height_ratio: 1.0,
+            ..cand(0.8, false)
+        };
+        let wall = Cand {
+            height_ratio: 0.74,
+            ..cand(0.55, false)
+        };
+        let cands = [wall, ped];
+        let off = Params {
+            height_weight: 0.0,
+            ..Params::default()
+        };
+        let (s, _) = scores(&cands, &[30, 4], height_sigma(1.77, 0.17, &off), &off);
+        assert_eq!(choose(&cands, &s), 0, "density + IoU: the wall");
+        let on = Params::default();
+        let sigma = height_sigma(1.77, 0.17, &on);
+        assert!(sigma.is_some());
+        let (s, _) = scores(&cands, &[30, 4], sigma, &on);
+        assert_eq!(choose(&cands, &s), 1, "with the pinhole's cue: the pedestrian");
     }
 
     #[test]

@@ -147,6 +147,15 @@ macro_rules! for_each_knob {
             /// a frustum whose best candidate holds few returns gives the count
             /// little say (`seek::oracle`); 0 = off
             density_pseudo_count: f64 = 10.0, nonneg;
+            /// weight of the oracle's height term: how well the height of a
+            /// candidate's projection matches the 2D box's, on the class
+            /// prior's height spread (`seek::oracle::height_term`); 0 = off.
+            /// Needs the `clip` projection and a prior with a height spread
+            height_weight: f64 = 1.0, nonneg;
+            /// relative noise of a 2D box's height (its edges as a detector
+            /// or an annotator draws them), added in quadrature to the prior's
+            /// relative height spread in the height term
+            height_noise: f64 = 0.05, nonneg;
         }
     };
 }

@@ -261,6 +261,8 @@ struct Shapes {
     /// half sizes of the inside test, f32 as in `BoxConst::with_trig`:
     /// dx/2 + margin, dy/2 + margin, dz/2
     half: Vec<[f32; 3]>,
+    /// the oracle's height term's relative spread (None: no term)
+    height_sigma: Option<f64>,
 }
 
 impl Shapes {
@@ -283,9 +285,15 @@ impl Shapes {
             .iter()
             .map(|d| [d[0] as f32 / 2.0 + m, d[1] as f32 / 2.0 + m, d[2] as f32 / 2.0])
             .collect();
+        // the height term reads the clipped projection's rectangle
+        let height_sigma = match prm.projection() {
+            Projection::Clip { .. } => oracle::height_sigma(prior.mean[2], prior.spread[2], prm),
+            Projection::Clamp => None,
+        };
         Shapes {
             anchor,
             prior,
+            height_sigma,
             kind: Kind::of(anchor, prm.free_space_core),
             set,
             trigs,
@@ -353,7 +361,7 @@ fn seek_one(
         ..
     } = scratch;
     let counts = density_counts(&sorted, consts, windows);
-    let (scores, cmax) = oracle::scores(cands, &counts, prm);
+    let (scores, cmax) = oracle::scores(cands, &counts, shapes.height_sigma, prm);
     let mut i = oracle::choose(cands, &scores);
     if prm.free_space_weight > 0.0 {
         let boxes: Vec<[f64; 7]> = cands.iter().map(|c| shapes.placed(c)).collect();
@@ -552,8 +560,13 @@ fn candidates(
             }
             any_in_range |= step < steps;
             let centre = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
-            let (iou, dmin, dmax) = match projection {
-                Projection::Clamp => (out.iou[j] as f64, out.dmin[j] as f64, out.dmax[j] as f64),
+            let (iou, dmin, dmax, height_ratio) = match projection {
+                Projection::Clamp => (
+                    out.iou[j] as f64,
+                    out.dmin[j] as f64,
+                    out.dmax[j] as f64,
+                    f64::NAN,
+                ),
                 Projection::Clip { .. } => clipped_iou_and_depths(cam, rect, set, j, centre, projection),
             };
             if iou <= prm.min_iou {
@@ -576,6 +589,7 @@ fn candidates(
                 shape: j,
                 iou,
                 extra: step >= steps,
+                height_ratio,
             });
         }
     }
@@ -593,9 +607,10 @@ fn candidates(
     Ok(())
 }
 
-/// The `clip` projection's IoU with `rect` of shape `j` placed at `centre`, and
+/// The `clip` projection's IoU with `rect` of shape `j` placed at `centre`,
 /// the camera-depth range of its corners (the step kernel gives the `clamp`
-/// projection's own).
+/// projection's own) and its height over `rect`'s (NaN where it does not
+/// project or `rect` has no height).
 fn clipped_iou_and_depths(
     cam: &CamData,
     rect: [f64; 4],
@@ -603,12 +618,14 @@ fn clipped_iou_and_depths(
     j: usize,
     centre: [f32; 3],
     projection: Projection,
-) -> (f64, f64, f64) {
+) -> (f64, f64, f64, f64) {
     let corners = set.corners(j, centre.map(|v| v as f64));
     let (r, ds) = rect_and_depths(&corners, &cam.cam.p, cam.cam.width, cam.cam.height, projection);
     let lo = ds.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = ds.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi)
+    let h = rect[3] - rect[1];
+    let ratio = r.map_or(f64::NAN, |r| if h > 0.0 { (r[3] - r[1]) / h } else { f64::NAN });
+    (r.map_or(0.0, |r| rect_iou(&r, &rect)), lo, hi, ratio)
 }
 
 /// The oracle's chosen candidate as a box, then moved onto its returns
@@ -773,6 +790,8 @@ mod tests {
             recenter: false,
             fit: false,
             density_pseudo_count: 0.0,
+            height_weight: 0.0,
+            height_noise: 0.05,
         }
     }
 
