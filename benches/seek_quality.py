@@ -4,9 +4,9 @@ Every label 2D box is an input (the paper's GT2D protocol: no 2D detector, so no
 threshold and no duplicate NMS), and the 3D box found for it is compared with *its own*
 object. Methods side by side: the authors' seeker (`reference`), the repaired one (`fixed`,
 with its free-space re-ranking, its re-centring of thin boxes, its fitting stage, its
-density weighed by its returns and its height term; `fixed, no free space`, `fixed, no
-re-centring`, `fixed, no fit` and `fixed, no height term` without each; `fixed, issue 15`
-without the last three, as issue 15 left it), `fixed`
+density weighed by its returns, its height term and its exclusive returns; `fixed, no free
+space`, `fixed, no re-centring`, `fixed, no fit`, `fixed, no height term` and `fixed, no
+claim` without each; `fixed, issue 15` without the last four, as issue 15 left it), `fixed`
 followed by the Python prototype `benches/reference/freespace.refit`, and the
 frustum-clustering Baseline III (`cluster`).
 
@@ -72,7 +72,7 @@ NUSC_GROUPS = {
 }  # fmt: skip
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
-                   "fixed, no fit", "fixed, no height term", "fixed, issue 15",
+                   "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, issue 15",
                    "fixed + refit (Python)", "cluster")
 
 Method = Callable[..., SeekResult]
@@ -90,9 +90,11 @@ def methods() -> dict[str, Method]:
             config=with_gt2d(replace(SeekerConfig.fixed(), fit=False)), **kw),
         "fixed, no height term": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), height_weight=0.0)), **kw),
+        "fixed, no claim": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(SeekerConfig.fixed(), exclusive_returns=False)), **kw),
         "fixed, issue 15": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0,
-                                     height_weight=0.0)), **kw),
+                                     height_weight=0.0, exclusive_returns=False)), **kw),
         "fixed + refit (Python)": _freespace,
     }
     try:

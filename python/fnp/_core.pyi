@@ -135,6 +135,7 @@ class SeekParams:
         density_pseudo_count: float = ...,
         height_weight: float = ...,
         height_noise: float = ...,
+        exclusive_returns: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -188,6 +189,8 @@ class SeekParams:
     def height_weight(self) -> float: ...
     @property
     def height_noise(self) -> float: ...
+    @property
+    def exclusive_returns(self) -> bool: ...
 
 @final
 class SeekOutput:

@@ -175,6 +175,11 @@ class SeekerConfig:
             spread has no term. 0 = off (the authors'). See rust/seek/oracle.rs.
         height_noise: relative noise of a 2D box's height (its edges), in the
             height term.
+        exclusive_returns: a LiDAR return belongs to one object: a found box
+            most of whose returns lie inside a box of the same camera with a
+            higher ``quality`` (a car behind a car, a row of parked trailers)
+            is searched again without the returns inside those boxes, once.
+            See rust/seek/exclusive.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -216,6 +221,7 @@ class SeekerConfig:
     density_pseudo_count: float = _DEFAULTS.density_pseudo_count
     height_weight: float = _DEFAULTS.height_weight
     height_noise: float = _DEFAULTS.height_noise
+    exclusive_returns: bool = _DEFAULTS.exclusive_returns
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -271,6 +277,7 @@ class SeekerConfig:
             fit=False,
             density_pseudo_count=0.0,
             height_weight=0.0,
+            exclusive_returns=False,
         )
 
     @classmethod

@@ -30,6 +30,8 @@
 //!
 //! * [`cluster`]: an object's connected cluster of returns (for the fit and
 //!   the refinement).
+//! * [`exclusive`]: a return belongs to one object: a box that sits on the
+//!   returns of a better box of its camera is searched again without them.
 //! * [`fit`]: the fitting stage: vehicles by the L-shape of their returns and
 //!   the extent of each side within the size prior, round thin objects a
 //!   square hedge, elongated ones their returns' principal axis.
@@ -51,6 +53,7 @@
 //!   count of a candidate over the window of points within its depth extent.
 
 pub mod cluster;
+pub mod exclusive;
 pub mod fit;
 pub mod freespace;
 pub mod ground;

@@ -156,6 +156,10 @@ macro_rules! for_each_knob {
             /// or an annotator draws them), added in quadrature to the prior's
             /// relative height spread in the height term
             height_noise: f64 = 0.05, nonneg;
+            /// a return belongs to one object: a found box most of whose
+            /// returns lie in a better box of its camera is searched again
+            /// without them (`seek::exclusive`)
+            exclusive_returns: bool = true, any;
         }
     };
 }

@@ -15,7 +15,8 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
-use super::fit::{self, Kind, SizePrior};
+use super::exclusive::{Held, claims};
+use super::fit::{self, Kind, SizePrior, in_footprint};
 use super::freespace::core_half;
 use super::ground::GroundGrid;
 use super::oracle::{self, Cand};
@@ -228,22 +229,81 @@ pub fn seek(
             Shapes::new(prior, prm)
         })
         .collect();
-    Ok((0..boxes2d.nrows())
+    let rect_of = |k: usize| -> [f64; 4] { std::array::from_fn(|j| boxes2d[[k, j]] as f64) };
+    let search = |k: usize, scratch: &mut Scratch, excluded: &[[f64; 7]]| {
+        let cam = &data[cam_of[k]];
+        let shapes = &shapes[shape_of[k]];
+        seek_one(
+            &points,
+            cam,
+            rect_of(k),
+            shapes,
+            ground.as_ref(),
+            excluded,
+            prm,
+            scratch,
+        )
+    };
+    let mut found: Vec<Found> = (0..boxes2d.nrows())
         .into_par_iter()
-        .map_init(Scratch::default, |scratch, k| {
-            let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
-            let cam = &data[cam_of[k]];
-            seek_one(
-                &points,
-                cam,
-                rect,
-                &shapes[shape_of[k]],
-                ground.as_ref(),
-                prm,
-                scratch,
-            )
-        })
-        .collect())
+        .map_init(Scratch::default, |scratch, k| search(k, scratch, &[]))
+        .collect();
+    if prm.exclusive_returns {
+        // each found box's returns, then the boxes claimed by better ones (`seek::exclusive`)
+        let returns: Vec<Vec<usize>> = (0..found.len())
+            .into_par_iter()
+            .map(|k| {
+                let f = &found[k];
+                if f.reason != Reason::Ok {
+                    return Vec::new();
+                }
+                let cam = &data[cam_of[k]];
+                let b = f.bbox.map(|v| v as f64);
+                let mut r: Vec<usize> = cam
+                    .img
+                    .inside(rect_of(k))
+                    .into_iter()
+                    .filter(|&m| in_box(&b, cam.xyz(&points, m)))
+                    .collect();
+                r.sort_unstable();
+                r
+            })
+            .collect();
+        let held: Vec<Option<Held>> = found
+            .iter()
+            .zip(&returns)
+            .enumerate()
+            .map(|(k, (f, r))| {
+                (f.reason == Reason::Ok).then(|| Held {
+                    camera: cam_of[k],
+                    quality: f.quality as f64,
+                    returns: r,
+                })
+            })
+            .collect();
+        let claimed = claims(&held);
+        let again: Vec<(usize, Found)> = claimed
+            .par_iter()
+            .enumerate()
+            .filter(|(_, by)| !by.is_empty())
+            .map_init(Scratch::default, |scratch, (k, by)| {
+                let excluded: Vec<[f64; 7]> = by.iter().map(|&j| found[j].bbox.map(|v| v as f64)).collect();
+                (k, search(k, scratch, &excluded))
+            })
+            .collect();
+        for (k, f) in again {
+            found[k] = f;
+        }
+    }
+    Ok(found)
+}
+
+/// Whether LiDAR point `p` is one of box `b`'s returns: inside it, its
+/// footprint grown by [`fit::COUNT_MARGIN`] (returns lie on an object's
+/// faces, which a fitted box may leave a few centimetres outside).
+fn in_box(b: &[f64; 7], p: [f32; 3]) -> bool {
+    let p = p.map(|v| v as f64);
+    in_footprint(b, fit::COUNT_MARGIN)(&p) && (p[2] - b[2]).abs() <= 0.5 * b[5]
 }
 
 /// The candidate shapes of one anchor, with what every frustum reads of them.
@@ -325,16 +385,22 @@ struct Scratch {
 
 /// Seek the 3D box of one 2D box `rect` (px) of camera `cam`: the phases
 /// in order, each a function below.
+#[allow(clippy::too_many_arguments)] // the search's whole context, one per phase
 fn seek_one(
     points: &ArrayView2<f32>,
     cam: &CamData,
     rect: [f64; 4],
     shapes: &Shapes,
     ground: Option<&GroundGrid>,
+    excluded: &[[f64; 7]],
     prm: &Params,
     scratch: &mut Scratch,
 ) -> Found {
-    let frustum = cam.img.inside(rect);
+    let mut frustum = cam.img.inside(rect);
+    // the returns of the better boxes that claimed this one are theirs (`seek::exclusive`)
+    if !excluded.is_empty() {
+        frustum.retain(|&m| !excluded.iter().any(|b| in_box(b, cam.xyz(points, m))));
+    }
     let n = frustum.len();
     if n == 0 {
         return Found::none(Reason::NoPoints, 0);
@@ -351,7 +417,17 @@ fn seek_one(
     let sorted = Frustum::new(points, &object, &cam.img);
     let window = DepthWindow::new(&sorted, shapes, prm);
     let axis = frustum_axis(cam, rect, &window, &sorted, prm);
-    if let Err(reason) = candidates(cam, rect, shapes, &axis, &window, height_ground, prm, scratch) {
+    if let Err(reason) = candidates(
+        cam,
+        rect,
+        shapes,
+        &axis,
+        &window,
+        height_ground,
+        excluded,
+        prm,
+        scratch,
+    ) {
         return Found::none(reason, n);
     }
     let Scratch {
@@ -496,6 +572,7 @@ fn candidates(
     axis: &[[f64; 3]; 2],
     window: &DepthWindow,
     ground: Option<&GroundGrid>,
+    excluded: &[[f64; 7]],
     prm: &Params,
     scratch: &mut Scratch,
 ) -> Result<(), Reason> {
@@ -570,6 +647,11 @@ fn candidates(
                 Projection::Clip { .. } => clipped_iou_and_depths(cam, rect, set, j, centre, projection),
             };
             if iou <= prm.min_iou {
+                continue;
+            }
+            // objects do not overlap: no candidate stands in a box that claimed this one
+            let c64 = centre.map(|v| v as f64);
+            if excluded.iter().any(|b| in_footprint(b, 0.0)(&c64)) {
                 continue;
             }
             let ([hx, hy, hz], (sin, cos)) = (shapes.half[j], shapes.trigs[j]);
@@ -792,6 +874,7 @@ mod tests {
             density_pseudo_count: 0.0,
             height_weight: 0.0,
             height_noise: 0.05,
+            exclusive_returns: false,
         }
     }
 
