@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ import pytest
 import fnp
 from fnp.data import devkit, infos, nuscenes
 from fnp.data.devkit import Dataroot
+from fnp.data.nuscenes_splits import SCENE_SPLITS
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 SCENE = DATA / "nuscenes" / "scene-0523"
@@ -139,16 +141,40 @@ def test_missing_sweeps_are_named_or_counted(scene: Dataroot) -> None:
 
 
 @needs_scene
-def test_split_selection(scene: Dataroot) -> None:
-    with pytest.raises(ValueError, match="none of its scenes"):
-        scene.select_scenes(split="mini_val")
+def test_split_selection(scene: Dataroot, monkeypatch: pytest.MonkeyPatch) -> None:
+    # no devkit at run time: an import of it would fail here
+    monkeypatch.setitem(sys.modules, "nuscenes", None)
+    monkeypatch.setitem(sys.modules, "nuscenes.utils.splits", None)
+    assert scene.select_scenes(split="val") == ["scene-0523"]  # a val scene (devkit splits.py)
+    assert len(scene.sample_tokens(split="val")) == 40
+    for other in ("mini_val", "train", "test", "train_detect"):
+        with pytest.raises(ValueError, match="none of its scenes"):
+            scene.select_scenes(split=other)
+    with pytest.raises(ValueError, match=r"'nope'.*not one of the devkit's splits.*splits\.json"):
+        scene.select_scenes(split="nope")
     with pytest.raises(ValueError, match="scene-9999"):
         scene.select_scenes(["scene-9999"])
-    try:
-        import nuscenes  # noqa: F401
-    except ImportError:
-        with pytest.raises(ValueError, match="splits.json"):
-            scene.select_scenes(split="val")
+
+
+def test_embedded_splits_are_the_devkits_partition() -> None:
+    """The embedded lists (tests/devkit/test_nuscenes_splits.py compares them with the devkit
+    itself) have the devkit's structure: train / val / test a partition of 1000 scenes, train
+    the sorted union of its two halves, the mini splits inside trainval; spot checks from the
+    devkit's splits.py."""
+    S = SCENE_SPLITS
+    assert list(S) == ["train", "val", "test", "mini_train", "mini_val", "train_detect", "train_track"]
+    assert [len(S[k]) for k in ("train", "val", "test", "train_detect", "train_track")] == [700, 150, 150,
+                                                                                             350, 350]
+    assert len(set(S["train"]) | set(S["val"]) | set(S["test"])) == 1000
+    assert list(S["train"]) == sorted(set(S["train_detect"]) | set(S["train_track"]))
+    assert not set(S["train_detect"]) & set(S["train_track"])
+    assert S["mini_val"] == ("scene-0103", "scene-0916")
+    assert S["mini_train"][:2] == ("scene-0061", "scene-0553") and len(S["mini_train"]) == 8
+    assert set(S["mini_train"]) | set(S["mini_val"]) <= set(S["train"]) | set(S["val"])
+    assert S["val"][:2] == ("scene-0003", "scene-0012") and "scene-0523" in S["val"]
+    assert S["test"][:2] == ("scene-0077", "scene-0078") and "scene-0001" in S["train_detect"]
+    for k, v in S.items():
+        assert devkit.split_scene_names(k) == v
 
 
 @needs_scene
@@ -411,7 +437,33 @@ def test_versions(broken: Path) -> None:
 
 
 def test_splits_json(broken: Path) -> None:
-    (broken / "v1.0-mini" / "splits.json").write_text(json.dumps({"mine": ["scene-0916"]}))
+    # a predefined name in splits.json is ignored, as the devkit's get_scenes_of_split does
+    (broken / "v1.0-mini" / "splits.json").write_text(json.dumps({"mine": ["scene-0916"],
+                                                                  "mini_val": ["scene-0061"]}))
     dr = Dataroot(broken)
     assert dr.select_scenes(split="mine") == ["scene-0916"]
+    assert devkit.split_scene_names("mini_val", broken, "v1.0-mini") == ("scene-0103", "scene-0916")
     assert dr.select_scenes(["scene-0103", "scene-0916"], split="mini_val") == ["scene-0103", "scene-0916"]
+
+
+def test_cli_split_selects_the_devkit_scenes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``--split`` of the full dataset's splits, without the devkit: the keyframes of exactly
+    the split's scenes (memberships read off the devkit's splits.py by hand)."""
+    from fnp import cli
+    from fnp.sim.nuscenes_dataroot import write_dataroot
+
+    monkeypatch.setitem(sys.modules, "nuscenes", None)
+    names = ["scene-0001", "scene-0003", "scene-0077", "scene-0523"]  # train, val, test, val
+    ds = write_dataroot(tmp_path / "root", n_scenes=4, samples_per_scene=2, seed=5, version="v1.0-trainval",
+                        scene_names=names, eval_set="val", write_info=False, images=False)
+    assert ds.eval_scenes == ["scene-0003", "scene-0523"]
+    want = {"val": {"scene-0003", "scene-0523"}, "train": {"scene-0001"}, "test": {"scene-0077"},
+            "train_detect": {"scene-0001"}}
+    for split, scenes in want.items():
+        out = tmp_path / f"{split}.json"
+        assert cli.main(["infos", "--nuscenes", str(ds.root), "--split", split, "--format", "mmdet3d",
+                         "--out", str(out)]) == 0
+        tokens = [d["token"] for d in json.loads(out.read_text())["data_list"]]
+        assert tokens == [s.token for s in ds.samples if s.scene in scenes], split
+    assert cli.main(["infos", "--nuscenes", str(ds.root), "--split", "mini_val", "--format", "mmdet3d",
+                     "--out", str(tmp_path / "none.json")]) == 1

@@ -53,8 +53,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "per sample")
     p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuScenes dataroot: only these scenes")
     p.add_argument("--split", metavar="S",
-                   help="nuScenes dataroot: the scenes of a devkit split (mini_train, mini_val, or a "
-                        "name in <version>/splits.json)")
+                   help="nuScenes dataroot: the scenes of a devkit split (train, val, test, mini_train, "
+                        "mini_val, ...; else a name in <version>/splits.json)")
     p.add_argument("--version", dest="nusc_version", metavar="V",
                    help="nuScenes dataroot: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--data-root", metavar="DIR",

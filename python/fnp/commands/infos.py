@@ -41,8 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, type=Path, metavar="FILE", help="the info file (.pkl or .json)")
     p.add_argument("--split", metavar="S",
                    help="KITTI: ImageSets/S.txt (or a path to such a file); nuScenes: a devkit split "
-                        "(mini_train, mini_val, or a name in <version>/splits.json; train/val/... need "
-                        "nuscenes-devkit for their scene lists)")
+                        "(train, val, test, mini_train, mini_val, ...; else a name in "
+                        "<version>/splits.json)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI: these frame ids")
     p.add_argument("--image-size", nargs=2, type=int, metavar=("W", "H"),
                    help="KITTI: image size of frames without an image_2 file")

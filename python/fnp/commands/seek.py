@@ -131,8 +131,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--split", metavar="NAME",
                    help="KITTI frames of ImageSets/NAME.txt (train, val, ...) or of a .txt file; "
-                        "nuScenes dataroot: the scenes of a devkit split (mini_train, mini_val, or a "
-                        "name in <version>/splits.json)")
+                        "nuScenes dataroot: the scenes of a devkit split (train, val, test, mini_train, "
+                        "mini_val, ...; else a name in <version>/splits.json)")
     p.add_argument("--sweeps", type=int, default=0, metavar="N",
                    help="nuScenes: stack N previous sweeps with a time-lag channel (authors: 9)")
     p.add_argument("--skip-missing", action="store_true",

@@ -32,10 +32,10 @@ mmdetection3d v1.x):
   nuScenes camera). No ``num_lidar_pts`` filter is applied (the converter has none; the
   mmdetection3d dataset and the devkit's evaluation drop GT without points later).
 
-Scenes are chosen by name or by a split name: ``mini_train`` / ``mini_val`` (the devkit's
-lists), or any name in ``<root>/<version>/splits.json``. The full-dataset splits (train,
-val, test, train_detect, train_track: 1000 scene names) are not embedded; they are taken
-from nuscenes-devkit when it is installed, otherwise the error says how to give them.
+Scenes are chosen by name or by a split name: the devkit's predefined splits (``train``,
+``val``, ``test``, ``train_detect``, ``train_track``, ``mini_train``, ``mini_val``; its lists
+are embedded in `fnp.data.nuscenes_splits`, no devkit needed), else any name in
+``<root>/<version>/splits.json``, in the devkit's order of precedence (`split_scene_names`).
 
 Errors: a missing table is a FileNotFoundError naming the file; a table that is not a JSON
 list of records, a record without a field the reader needs, or a field of the wrong shape
@@ -69,6 +69,7 @@ from fnp.data.nuscenes import (
     jpeg_size,
     read_pcd_bin,
 )
+from fnp.data.nuscenes_splits import SCENE_SPLITS
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
 from fnp.io import JSONSyntaxError, parse_json
 
@@ -301,12 +302,14 @@ def resolve_version(root: StrPath, version: str | None = None) -> str:
 
 def split_scene_names(split: str, root: StrPath | None = None,
                       version: str | None = None) -> tuple[str, ...]:
-    """The scene names of a split: ``<root>/<version>/splits.json`` first (``{name: [scene,
-    ...]}``, the file the devkit reads for names it does not know), then the devkit's
-    ``mini_train`` / ``mini_val``, then nuscenes-devkit's ``create_splits_scenes`` when it is
-    installed. Raises ValueError saying what is missing otherwise."""
-    from fnp.eval.nuscenes_files import MINI_SPLITS
-
+    """The scene names of a split, resolved as nuscenes-devkit's ``get_scenes_of_split``
+    resolves them: a predefined split (``train``, ``val``, ``test``, ``mini_train``,
+    ``mini_val``, ``train_detect``, ``train_track``: the devkit's lists, embedded in
+    `fnp.data.nuscenes_splits`, so no devkit is needed) first, else the name in
+    ``<root>/<version>/splits.json`` (``{name: [scene, ...]}``; the devkit reads it only for
+    names it does not predefine). Raises ValueError naming what was looked in otherwise."""
+    if split in SCENE_SPLITS:
+        return SCENE_SPLITS[split]
     sp = None
     if root is not None and version is not None:
         sp = Path(root) / version / "splits.json"
@@ -319,23 +322,14 @@ def split_scene_names(split: str, root: StrPath | None = None,
                 if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
                     raise ValueError(f"{sp}: field {split!r}: expected a list of scene names")
                 return tuple(names)
-    if split in MINI_SPLITS:
-        return MINI_SPLITS[split]
-    try:
-        from nuscenes.utils.splits import create_splits_scenes
-    except ImportError:
-        where = f" and not in {sp}" if sp is not None else ""
-        raise ValueError(
-            f"split {split!r}: not a mini split{where}. fnp embeds only mini_train / mini_val; "
-            "the full splits' scene lists (train 700, val 150, test 150, train_detect, "
-            "train_track) come from nuscenes-devkit (pip install nuscenes-devkit), or list the "
-            f"scenes in <dataroot>/<version>/splits.json as {{{split!r}: [...]}}, or pass the "
-            "scene names"
-        ) from None
-    scenes = create_splits_scenes()
-    if split not in scenes:
-        raise ValueError(f"split {split!r}: unknown; expected one of {sorted(scenes)}")
-    return tuple(scenes[split])
+    where = ""
+    if sp is not None:
+        where = f", nor a name in {sp}" if sp.is_file() else f", and there is no {sp}"
+    raise ValueError(
+        f"split {split!r}: not one of the devkit's splits {sorted(SCENE_SPLITS)}{where} "
+        f"(list its scenes in <dataroot>/<version>/splits.json as {{{split!r}: [...]}}, or pass "
+        "the scene names)"
+    )
 
 
 def _read_json(path: Path) -> Any:

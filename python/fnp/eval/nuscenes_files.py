@@ -7,10 +7,11 @@ GT sources (`load_gt`):
   detection class (others are dropped), velocity and LiDAR / radar point counts, with the
   keyframe's ``lidar2ego`` and ``ego2global``;
 * a nuScenes dataroot folder (``<root>/<version>/*.json``), read without the devkit the way
-  ``load_gt`` reads it: the samples of the scenes of ``eval_set`` (the devkit's mini splits,
-  a ``splits.json`` in the version folder, or the devkit's own split lists when it is
-  installed), annotations of the detection classes with their global box, the attribute,
-  ``num_lidar_pts + num_radar_pts`` and the devkit's ``box_velocity``.
+  ``load_gt`` reads it: the samples of the scenes of ``eval_set`` (the devkit's predefined
+  splits, embedded in `fnp.data.nuscenes_splits`, else a name in the version folder's
+  ``splits.json``: `fnp.data.devkit.split_scene_names`), annotations of the detection
+  classes with their global box, the attribute, ``num_lidar_pts + num_radar_pts`` and the
+  devkit's ``box_velocity``.
 
 ``.pkl`` info files are read by `fnp.data.safe_pickle` (builtin containers and numpy
 arrays only: nothing in the file runs); JSON infos are parsed.
@@ -36,12 +37,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp.classes import NUSC_CATEGORY_TO_CLASS
+from fnp.data.devkit import split_scene_names
 from fnp.data.nuscenes_results import (
     NuscenesResults,
     lidar_to_global,
     quaternion_to_matrix,
     read_results,
 )
+from fnp.data.nuscenes_splits import SCENE_SPLITS
 from fnp.eval.frames import DetBoxes, GTBoxes
 from fnp.io import JSONSyntaxError, load_json_file
 
@@ -57,12 +60,8 @@ __all__ = [
 StrPath = str | PathLike[str]
 F64 = NDArray[np.float64]
 
-#: The devkit's hard-coded mini splits (``nuscenes.utils.splits``).
-MINI_SPLITS: dict[str, tuple[str, ...]] = {
-    "mini_train": ("scene-0061", "scene-0553", "scene-0655", "scene-0757", "scene-0796",
-                   "scene-1077", "scene-1094", "scene-1100"),
-    "mini_val": ("scene-0103", "scene-0916"),
-}
+#: The devkit's mini splits (`fnp.data.nuscenes_splits` holds all of its splits).
+MINI_SPLITS: dict[str, tuple[str, ...]] = {k: SCENE_SPLITS[k] for k in ("mini_train", "mini_val")}
 
 
 @dataclass
@@ -163,32 +162,14 @@ def _table(root: Path, version: str, name: str) -> list[dict[str, Any]]:
 
 
 def _split_scenes(root: Path, version: str, eval_set: str) -> set[str]:
-    sp = root / version / "splits.json"
-    if sp.is_file():
-        custom = load_json_file(sp)
-        if not isinstance(custom, dict):
-            raise ValueError(f"{sp}: expected a JSON object of split -> scene names")
-        if eval_set in custom:
-            return set(custom[eval_set])
-    if eval_set in MINI_SPLITS:
-        return set(MINI_SPLITS[eval_set])
-    try:
-        from nuscenes.utils.splits import create_splits_scenes
-    except ImportError:
-        raise ValueError(
-            f"eval_set {eval_set!r}: not in {sp} and not a mini split; the scene lists of the "
-            "full splits come from nuscenes-devkit (pip install nuscenes-devkit) or a splits.json"
-        ) from None
-    scenes = create_splits_scenes()
-    if eval_set not in scenes:
-        raise ValueError(f"eval_set {eval_set!r}: unknown; expected one of {sorted(scenes)}")
-    return set(scenes[eval_set])
+    # one resolution for every reader: the devkit's predefined splits, then splits.json
+    return set(split_scene_names(eval_set, root, version))
 
 
 def load_gt_dataroot(dataroot: StrPath, version: str = "v1.0-mini",
                      eval_set: str = "mini_val", scenes: Sequence[str] | None = None) -> NuscenesGT:
     """GT of ``eval_set`` from a nuScenes dataroot, as the devkit's ``load_gt`` +
-    ``add_center_dist`` compute it (no devkit needed for the mini splits or a splits.json).
+    ``add_center_dist`` compute it (no devkit needed).
     ``scenes``: these scene names instead of a split (what the devkit evaluates for an
     ``eval_set`` that ``splits.json`` lists as those scenes); each must be in ``scene.json``."""
     root = Path(dataroot)

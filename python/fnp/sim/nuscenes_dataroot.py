@@ -55,6 +55,7 @@ from numpy.typing import NDArray
 
 from fnp.classes import NUSC_ATTRIBUTES, NUSC_CATEGORY_TO_CLASS, NUSC_MMDET3D_CLASSES
 from fnp.data.nuscenes_results import lidar_to_global, matrix_to_quaternion
+from fnp.data.nuscenes_splits import SCENE_SPLITS
 from fnp.io import atomic_write_bytes, atomic_write_text
 
 __all__ = [
@@ -245,14 +246,14 @@ def write_dataroot(
     names_list = [str(n) for n in scene_names]
     if len(names_list) != len(frames) or len(set(names_list)) != len(names_list):
         raise ValueError(f"scene_names: expected {len(frames)} distinct names, got {names_list}")
-    if splits is not None and eval_set in splits:
+    # the devkit's precedence (`fnp.data.devkit.split_scene_names`): its predefined splits,
+    # then the names of splits.json
+    if eval_set in SCENE_SPLITS:
+        eval_scenes = [n for n in names_list if n in SCENE_SPLITS[eval_set]]
+    elif splits is not None and eval_set in splits:
         eval_scenes = [n for n in names_list if n in set(splits[eval_set])]
-    elif eval_set in ("mini_val", "mini_train"):
-        from fnp.eval.nuscenes_files import MINI_SPLITS
-
-        eval_scenes = [n for n in names_list if n in MINI_SPLITS[eval_set]]
     else:
-        raise ValueError(f"eval_set {eval_set!r}: not a mini split and not in splits")
+        raise ValueError(f"eval_set {eval_set!r}: not one of the devkit's splits and not in splits")
 
     out = Path(root)
     vdir = out / version
