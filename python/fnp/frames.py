@@ -116,7 +116,8 @@ class Frame:
         points: (N, D) float32, LiDAR frame; columns x, y, z, intensity, then
             the source's extra channels (nuScenes: time lag in s).
         meta: what a result writer needs: ``kitti_calib`` (`KittiCalib`) for
-            KITTI, ``token`` / ``lidar2ego`` / ``ego2global`` for nuScenes.
+            KITTI, ``token`` / ``lidar2ego`` / ``ego2global`` / ``cameras`` (the six
+            `fnp.Calib`) for nuScenes.
     """
 
     labels: FrameLabels
@@ -355,6 +356,12 @@ class NuScenesSource:
         s = self._samples[_check_index(i, len(self._samples), str(self.info_path))]
         return s.token or f"{s.index:06d}"
 
+    def poses(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Sample ``i``'s keyframe ``(lidar2ego, ego2global)``, (4, 4) each, without reading
+        its points (what moves a results file's global boxes into the LiDAR frame)."""
+        s = self._samples[_check_index(i, len(self._samples), str(self.info_path))]
+        return s.lidar2ego, s.ego2global
+
     def _load(self, i: int, sweeps: int) -> Any:
         return load_sample(self._samples[i], sweeps=sweeps)[0]
 
@@ -408,7 +415,8 @@ class NuScenesSource:
         if self.sweeps == 0:  # keyframe only: (x, y, z, intensity, ring) -> lag 0 instead of ring
             pts = np.concatenate([pts[:, :4], np.zeros((len(pts), 1), np.float32)], axis=1)
         return Frame(self.labels(i), np.ascontiguousarray(pts, dtype=np.float32),
-                     {"token": fr.token, "lidar2ego": fr.lidar2ego, "ego2global": fr.ego2global})
+                     {"token": fr.token, "lidar2ego": fr.lidar2ego, "ego2global": fr.ego2global,
+                      "cameras": fr.cameras})
 
 
 # ---------------------------------------------------------------------------

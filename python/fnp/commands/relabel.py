@@ -4,10 +4,18 @@
                 [--novel CLASS ...] [--classes CLASS ...] [--split NAME | --frames ID ...]
                 [--preset fixed|reference] [--base-precision P|none] [--min-score S]
                 [--ema-momentum M] [--bank-capacity N]
+    fnp relabel --data nuscenes:INFO|nuscenes:DATAROOT --predictions RESULTS.json
+                --pseudo-labels OLD --out NEW [--setting setting1|setting2|setting3 | --novel CLASS ...]
+                [--split S | --scenes NAME ...] [--version V] [--sweeps N] ...
 
 For detectors trained in OpenPCDet or mmdetection3d: after a training round,
-write the detector's predictions on the training frames as KITTI result files
-(``PRED/<id>.txt``, 16 columns with the score) and run this command. It does
+write the detector's predictions on the training frames and run this command:
+KITTI, as KITTI result files (``PRED/<id>.txt``, 16 columns with the score);
+nuScenes, as the devkit's results file (``results_nusc.json``, global frame, what
+mmdetection3d / OpenPCDet write for the devkit's evaluation, or a folder holding
+one), with every training sample in it. The frames are read as ``fnp train``
+reads them (`fnp.frames.parse_data_spec`: a KITTI folder, a nuScenes info file,
+or a devkit dataroot with ``--split`` / ``--scenes`` / ``--version``). It does
 what ``fnp train`` does between two rounds (`fnp.selftrain.relabel_round`):
 
 1. the base-calibrated threshold (``--base-precision``, default 0.8; ``none``
@@ -22,12 +30,17 @@ what ``fnp train`` does between two rounds (`fnp.selftrain.relabel_round`):
 ``fnp relabel`` (whose bank and EMA thresholds it continues; the seeker boxes
 are read again from the ``fnp seek`` folder its state names, since they do
 not change between rounds).
-``NEW`` gets one KITTI result file per frame with the merged labels (score =
-2D score for seeker boxes, detector score otherwise; train the next round on
-them), ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
+``NEW`` gets the merged labels (score = 2D score for seeker boxes, detector
+score otherwise; train the next round on them, e.g. through ``fnp export``) in
+the ``fnp seek`` folder's format (`fnp.data.seekdir`): KITTI, one result file
+per frame (2D box = the projected 3D box); nuScenes, ``NEW/<token>.json`` per
+sample (each box with the camera it projects into most and that rectangle) and
+``NEW/results_nusc.json``. Also ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
 ``NEW/relabel_state.json`` (EMA thresholds, which rows are seeker boxes, the
 round's statistics). Prediction rows of classes the detector config does not
-know are counted and reported, not used. No torch needed.
+know are counted and reported, not used. Classes: KITTI Car Pedestrian Cyclist
+with novel Pedestrian Cyclist; nuScenes the 10 detection classes with the novel
+classes of ``--setting`` (default setting1), as ``fnp train``. No torch needed.
 """
 
 from __future__ import annotations
@@ -35,14 +48,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
+from fnp.classes import NUSC_CLASSES, SPLITS
 from fnp.data import kitti, seekdir
-from fnp.frames import KittiSource
+from fnp.data.nuscenes_results import NuscenesResults, read_results, results_to_lidar
+from fnp.frames import FrameSource, KittiSource, NuScenesSource, parse_data_spec
 from fnp.geometry import project_boxes
 from fnp.io import atomic_write_text, load_json_file
 from fnp.memory import BankConfig, MemoryBank
@@ -65,18 +80,29 @@ def _precision(v: str) -> float | None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, metavar="kitti:DIR", help="the training frames (KITTI)")
+    p.add_argument("--data", required=True, metavar="kitti:DIR|nuscenes:INFO|nuscenes:DATAROOT",
+                   help="the training frames (a .pkl info is read by a restricted unpickler)")
     p.add_argument("--predictions", required=True, metavar="PRED",
-                   help="the detector's KITTI result files <id>.txt (16 columns)")
+                   help="KITTI: the detector's result files <id>.txt (16 columns); nuScenes: its "
+                        "devkit results file (results_nusc.json, or a folder holding one)")
     p.add_argument("--pseudo-labels", required=True, metavar="OLD",
                    help="fnp seek output, or a previous fnp relabel --out")
     p.add_argument("--out", required=True, metavar="NEW", help="output folder (created)")
-    p.add_argument("--classes", nargs="+", default=["Car", "Pedestrian", "Cyclist"], metavar="CLASS",
-                   help="the detector's classes (default: Car Pedestrian Cyclist)")
-    p.add_argument("--novel", nargs="+", default=["Pedestrian", "Cyclist"], metavar="CLASS",
-                   help="novel classes (default: Pedestrian Cyclist)")
-    p.add_argument("--split", help="KITTI ImageSets split (default: every labelled frame)")
+    p.add_argument("--classes", nargs="+", default=None, metavar="CLASS",
+                   help="the detector's classes (default: KITTI Car Pedestrian Cyclist; nuScenes the "
+                        "10 detection classes)")
+    p.add_argument("--novel", nargs="+", default=None, metavar="CLASS",
+                   help="novel classes (default: KITTI Pedestrian Cyclist; nuScenes those of --setting)")
+    p.add_argument("--setting", choices=tuple(SPLITS),
+                   help="nuScenes base/novel split giving --novel (default: setting1)")
+    p.add_argument("--split", help="KITTI ImageSets split (default: every labelled frame), or the devkit "
+                                   "split of a nuscenes:DATAROOT (train, val, mini_train, ...)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
+    p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuscenes:DATAROOT: only these scenes")
+    p.add_argument("--version", dest="nusc_version", metavar="V",
+                   help="nuscenes:DATAROOT: the version folder (default: the single v1.0-* folder)")
+    p.add_argument("--sweeps", type=int, default=0, metavar="N",
+                   help="nuScenes: previous sweeps stacked into the points the bank cuts (default 0)")
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="bank preset (reference: bank and EMA reset every round)")
     p.add_argument("--base-precision", type=_precision, default=0.8, metavar="P|none")
@@ -99,33 +125,105 @@ def _read_state(old: Path) -> dict[str, Any] | None:
     return dict(st)
 
 
+def _classes(args: argparse.Namespace, kind: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(classes, novel) of the command line, with the dataset's defaults (module docstring)."""
+    if kind == "kitti":
+        if args.setting is not None:
+            raise ValueError("--setting applies to nuscenes data; give --novel for kitti:DIR")
+        classes = tuple(args.classes or ("Car", "Pedestrian", "Cyclist"))
+        novel = args.novel if args.novel is not None else [c for c in ("Pedestrian", "Cyclist")
+                                                           if c in classes]
+        return classes, tuple(novel)
+    if args.setting is not None and args.novel is not None:
+        raise ValueError("give at most one of --setting and --novel")
+    classes = tuple(args.classes or NUSC_CLASSES)
+    novel = args.novel if args.novel is not None else SPLITS[args.setting or "setting1"][1]
+    return classes, tuple(novel)
+
+
+def _nuscenes_predictions(path: Path) -> NuscenesResults:
+    """The detector's devkit results file (``PRED`` itself or ``PRED/results_nusc.json``)."""
+    f = path / seekdir.NUSC_RESULTS_FILE if path.is_dir() else path
+    if not f.is_file():
+        raise FileNotFoundError(f"--predictions: nuScenes results file not found: {f} (the detector's "
+                                f"devkit results JSON, or a folder holding {seekdir.NUSC_RESULTS_FILE})")
+    # no 500-box cap: these are training-frame predictions, not a leaderboard submission
+    return read_results(f, max_boxes=None)
+
+
+def _frame_predictions(source: FrameSource, i: int, pred: Path, results: NuscenesResults | None,
+                       kitti_calib: Any) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str],
+                                               NDArray[np.bool_]]:
+    """Frame ``i``'s predictions: boxes (K, 7) LiDAR frame, scores (K,), K names and which
+    rows have a 3D box (KITTI result lines may have none)."""
+    fid = source.frame_id(i)
+    if results is None:  # KITTI result files
+        pp = pred / f"{fid}.txt"
+        if not pp.is_file():
+            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")
+        pl = kitti.read_labels(pp, kitti_calib)
+        if pl.scores is None:
+            raise ValueError(f"{pp}: prediction files need the 16th score column")
+        return (pl.boxes.reshape(-1, 7), pl.scores.astype(np.float64), list(pl.names),
+                np.asarray(pl.has_3d, bool))
+    smp = results.samples.get(fid)
+    if smp is None:
+        raise ValueError(f"{results.path}: no results for sample {fid} (the predictions must cover every "
+                         "training sample, as the devkit's results format does for its split)")
+    assert isinstance(source, NuScenesSource)
+    det = results_to_lidar(smp, *source.poses(i))
+    return det.boxes, det.scores, list(det.names), np.ones(len(det.names), bool)
+
+
+def _nuscenes_doc(token: str, boxes: NDArray[np.float64], names: list[str], scores: NDArray[np.float64],
+                  meta: Any, sweeps: int) -> dict[str, Any]:
+    """The per-sample file of the merged labels: each box with the camera whose image
+    holds the largest part of its projection (none: ``""``, zeros)."""
+    cams = [""] * len(names)
+    rects = np.zeros((len(names), 4))
+    best = np.zeros(len(names))
+    for cal in meta["cameras"] if len(names) else ():
+        r, vis = project_boxes(boxes, cal)
+        r = np.asarray(r, np.float64)
+        area = np.where(np.asarray(vis), (r[:, 2] - r[:, 0]) * (r[:, 3] - r[:, 1]), 0.0)
+        for j in np.flatnonzero(area > best):
+            cams[j], rects[j], best[j] = cal.name, r[j], area[j]
+    return seekdir.nuscenes_labels_doc(token, boxes, names, scores, cams, rects, meta["lidar2ego"],
+                                       meta["ego2global"], sweeps)
+
+
 def run(args: argparse.Namespace) -> int:
-    kind, _, root = args.data.partition(":")
-    if kind != "kitti" or not root:
-        raise ValueError(f"--data: fnp relabel reads kitti:DIR, got {args.data!r}")
-    classes: Sequence[str] = tuple(args.classes)
+    kind = args.data.partition(":")[0]
+    if kind not in ("kitti", "nuscenes"):
+        raise ValueError(f"--data: expected kitti:DIR, nuscenes:INFO or nuscenes:DATAROOT, got {args.data!r}")
+    classes, novel = _classes(args, kind)
     if len(set(classes)) != len(classes):
         raise ValueError(f"--classes must be unique, got {list(classes)}")
-    bad = [c for c in args.novel if c not in classes]
+    bad = [c for c in novel if c not in classes]
     if bad:
         raise ValueError(f"--novel {bad} not in --classes {list(classes)}")
     if not math.isfinite(args.min_score):
         raise ValueError(f"--min-score must be finite, got {args.min_score}")
+    if args.sweeps < 0:
+        raise ValueError(f"--sweeps must be >= 0, got {args.sweeps}")
     cls_id = {c: i for i, c in enumerate(classes)}
-    novel_ids = tuple(cls_id[c] for c in args.novel)
-    base_ids = tuple(i for i, c in enumerate(classes) if c not in args.novel)
+    novel_ids = tuple(cls_id[c] for c in novel)
+    base_ids = tuple(i for i, c in enumerate(classes) if c not in novel)
     cfg = RelabelConfig(novel_ids, base_ids, args.ema_momentum, args.min_score, args.base_precision,
                         args.calib_match_dist)
     bank_cfg = (BankConfig.reference if args.preset == "reference" else BankConfig.fixed)(
         novel_ids, args.bank_capacity)
     pred_dir, old, out = Path(args.predictions), Path(args.pseudo_labels), Path(args.out)
     for d, flag in ((pred_dir, "--predictions"), (old, "--pseudo-labels")):
-        if not d.is_dir():
+        if not d.is_dir() and not (flag == "--predictions" and kind == "nuscenes"):
             raise FileNotFoundError(f"{flag} folder not found: {d}")
     if out.resolve() == old.resolve():
         raise ValueError("--out must differ from --pseudo-labels (the old round is read while writing)")
 
-    source = KittiSource(root, split=args.split, frames=args.frames, novel=args.novel, pseudo="none")
+    # the frames as fnp train reads them (ground truth only: the seeker boxes come from OLD)
+    source = parse_data_spec(args.data, split=args.split, frames=args.frames, novel=novel,
+                             sweeps=args.sweeps, scenes=args.scenes, version=args.nusc_version)
+    results = _nuscenes_predictions(pred_dir) if source.kind == "nuscenes" else None
     state = _read_state(old)
     if state is not None and list(state.get("classes", [])) != list(classes):
         raise ValueError(f"{old / STATE_FILE}: classes {state.get('classes')} differ from --classes "
@@ -158,46 +256,57 @@ def run(args: argparse.Namespace) -> int:
     for i in range(len(source)):
         fid = source.frame_id(i)
         lab = source.labels(i)
-        kc = kitti.read_calib(source.split_dir / "calib" / f"{fid}.txt")
-        calibs.append(kc)
         # The seeker boxes do not change between rounds (the loop keeps round 0's): read
         # them from the fnp seek output, which a relabel state names.
-        ol = seekdir.read_kitti(seeker_dir, fid, kc)
-        if ol is None:
+        if isinstance(source, KittiSource):
+            kc = kitti.read_calib(source.split_dir / "calib" / f"{fid}.txt")
+            calibs.append(kc)
+            ol = seekdir.read_kitti(seeker_dir, fid, kc)
             missing = seeker_dir / f"{fid}.txt"
+        else:
+            kc = None
+            ol = seekdir.read_nuscenes(seeker_dir, fid)
+            missing = seeker_dir / f"{fid}.json"
+        if ol is None:
             raise FileNotFoundError(f"pseudo-label file not found: {missing} (one per frame)")
-        rounds.append(round_frame(fid, lab.gt_boxes, lab.gt_names, ol.boxes, ol.names, ol.scores, classes,
+        # nuScenes: the 2D scores, as `fnp.frames.NuScenesSource` gives the training loop
+        seek_scores = ol.scores if ol.scores_2d is None else ol.scores_2d
+        rounds.append(round_frame(fid, lab.gt_boxes, lab.gt_names, ol.boxes, ol.names, seek_scores, classes,
                                   novel_ids, base_ids))
-        pp = pred_dir / f"{fid}.txt"
-        if not pp.is_file():
-            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")
-        pl = kitti.read_labels(pp, kc)
-        if pl.scores is None:
-            raise ValueError(f"{pp}: prediction files need the 16th score column")
-        ok = [j for j in range(len(pl)) if pl.has_3d[j] and pl.names[j] in cls_id]
-        for j in range(len(pl)):
-            if pl.names[j] not in cls_id:
-                unknown[pl.names[j]] = unknown.get(pl.names[j], 0) + 1
-        preds.append(Predictions(pl.boxes[ok].reshape(-1, 7), pl.scores[ok].astype(np.float64),
-                                 np.array([cls_id[pl.names[j]] for j in ok], np.int64)))
+        pb, ps, pn, has_3d = _frame_predictions(source, i, pred_dir, results, kc)
+        ok = [j for j, n in enumerate(pn) if has_3d[j] and n in cls_id]
+        for n in pn:
+            if n not in cls_id:
+                unknown[n] = unknown.get(n, 0) + 1
+        preds.append(Predictions(pb[ok].reshape(-1, 7), ps[ok],
+                                 np.array([cls_id[pn[j]] for j in ok], np.int64)))
 
     # a new bank lifetime (a reset in reference), then the round
     res = st.relabel(preds, rounds, cfg, lambda i: source.frame(i).points, classes)
     out.mkdir(parents=True, exist_ok=True)
     sources: dict[str, list[int]] = {}
+    docs: list[dict[str, Any]] = []
     for i, new in enumerate(res.labels):
         fid = rounds[i].frame_id
-        rects = np.zeros((len(new.boxes), 4))
-        if len(new.boxes):
-            # 2D boxes for the KITTI format: the projected 3D box (zeros if it misses the image)
-            r, vis = project_boxes(new.boxes, source.frame(i).meta["calib"])
-            rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
-        lines = kitti.format_label_lines([classes[int(c)] for c in new.labels], rects, new.boxes,
-                                         new.scores, calibs[i], precision=6)
-        atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
+        names = [classes[int(c)] for c in new.labels]
+        if source.kind == "nuscenes":
+            doc = _nuscenes_doc(fid, new.boxes, names, new.scores, source.frame(i).meta, args.sweeps)
+            atomic_write_text(out / f"{fid}.json", seekdir.nuscenes_doc_text(doc))
+            docs.append(doc)
+        else:
+            rects = np.zeros((len(new.boxes), 4))
+            if len(new.boxes):
+                # 2D boxes for the KITTI format: the projected 3D box (zeros if it misses the image)
+                r, vis = project_boxes(new.boxes, source.frame(i).meta["calib"])
+                rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
+            lines = kitti.format_label_lines(names, rects, new.boxes, new.scores, calibs[i], precision=6)
+            atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
         sources[fid] = [int(s) for s in new.sources]
+    notes: list[str] = []
+    if docs:  # the devkit's results format too (fnp eval --nuscenes), as fnp seek writes it
+        notes = [n for n in seekdir.write_nuscenes_results(out, docs)[1] if "velocit" not in n]
     st.bank.save(out / BANK_FILE)
-    doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(args.novel),
+    doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(novel),
            "round": int(state["round"]) + 1 if state is not None else 1,
            "ema": st.ema_by_name(classes), "seeker_in_bank": st.seeker_in_bank,
            "seeker_labels": str(seeker_dir.resolve()),
@@ -208,4 +317,6 @@ def run(args: argparse.Namespace) -> int:
           f"{info['novel_kept']} kept (base threshold {info['base_threshold']}), labels: "
           f"{info['n_seeker_labels']} seeker + {info['n_detector_labels']} detector, bank {info['bank']}"
           + (f", ignored prediction classes {unknown}" if unknown else "") + f" -> {out}")
+    for n in notes:
+        print(f"fnp relabel: note: {n}")
     return 0
