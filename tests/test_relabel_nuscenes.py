@@ -300,3 +300,21 @@ def test_relabel_nuscenes_errors_are_one_line(synth: dict[str, Any], tmp_path: P
     assert main(["relabel", "--data", f"kitti:{tmp_path}", "--setting", "setting1", "--predictions",
                  str(tmp_path), "--pseudo-labels", str(synth["seek"]), "--out", str(out)]) == 1
     assert "--setting applies to nuscenes data" in capsys.readouterr().err
+
+
+@needs_scene
+def test_relabel_sweeps_absent_are_named_or_counted(
+    scene_rounds: dict[str, Any], scene_seek: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """scene-0523 has no sweep files: --sweeps 2 names the first absent one, or with --skip-missing
+    skips and counts them (39 keyframes with two earlier LiDAR records each; the first has none)."""
+    base = ["relabel", "--data", f"nuscenes:{SCENE}", "--predictions", str(scene_rounds["rounds"][0]["pred"]),
+            "--pseudo-labels", str(scene_seek), "--sweeps", "2"]
+    assert main([*base, "--out", str(tmp_path / "a")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "sweeps/LIDAR_TOP/" in err and ".pcd.bin" in err, err
+    assert main([*base, "--skip-missing", "--out", str(tmp_path / "b")]) == 0
+    assert "78 absent sweep files skipped (--skip-missing)" in capsys.readouterr().out
+    assert main(["relabel", "--data", f"kitti:{tmp_path}", "--skip-missing", "--predictions", str(tmp_path),
+                 "--pseudo-labels", str(scene_seek), "--out", str(tmp_path / "c")]) == 1
+    assert "--skip-missing applies to nuscenes data" in capsys.readouterr().err

@@ -319,7 +319,8 @@ class NuScenesSource:
     Points: ``(x, y, z, intensity, time lag)``: the keyframe (lag 0; the ring
     index is dropped, as the nuScenes detectors do) plus, with ``sweeps`` > 0, that
     many previous sweeps moved into the keyframe's LiDAR frame
-    (`fnp.data.sweeps.stack_sweeps`). GT and pseudo-labels come from the info and
+    (`fnp.data.sweeps.stack_sweeps`; an absent sweep file is an error naming it, or with
+    ``skip_missing`` skipped and kept in ``missing_sweeps``). GT and pseudo-labels come from the info and
     the pseudo-label files without reading any point cloud.
     """
 
@@ -329,7 +330,8 @@ class NuScenesSource:
                  pseudo: PseudoMode = "none", pseudo_dir: str | os.PathLike[str] | None = None,
                  seeker_config: Any = None, sweeps: int = 0,
                  data_root: str | os.PathLike[str] | None = None, version: str | None = None,
-                 scenes: Sequence[str] | None = None, split: str | None = None) -> None:
+                 scenes: Sequence[str] | None = None, split: str | None = None,
+                 skip_missing: bool = False) -> None:
         self.info_path = Path(info_path)
         if sweeps < 0:
             raise ValueError(f"sweeps must be >= 0, got {sweeps}")
@@ -347,6 +349,9 @@ class NuScenesSource:
         self.pseudo_dir = Path(pseudo_dir) if pseudo_dir is not None else None
         self.seeker_config = seeker_config
         self.sweeps = sweeps
+        self.skip_missing = skip_missing
+        #: sweep files absent and skipped (``skip_missing``), over every frame read so far
+        self.missing_sweeps: set[Path] = set()
         self._labels: dict[int, FrameLabels] = {}
 
     def __len__(self) -> int:
@@ -363,7 +368,10 @@ class NuScenesSource:
         return s.lidar2ego, s.ego2global
 
     def _load(self, i: int, sweeps: int) -> Any:
-        return load_sample(self._samples[i], sweeps=sweeps)[0]
+        fr, stack = load_sample(self._samples[i], sweeps=sweeps, skip_missing=self.skip_missing)
+        if stack is not None:
+            self.missing_sweeps.update(stack.missing)
+        return fr
 
     def _pseudo_from_file(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...], NDArray[np.float64]]:
         assert self.pseudo_dir is not None
@@ -526,10 +534,12 @@ def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str
                     novel: Sequence[str] = (), pseudo_dir: str | None = None,
                     seeker_on_the_fly: bool = False, seeker_config: Any = None,
                     require_labels: bool = True, sweeps: int = 0,
-                    scenes: Sequence[str] | None = None, version: str | None = None) -> FrameSource:
+                    scenes: Sequence[str] | None = None, version: str | None = None,
+                    skip_missing: bool = False) -> FrameSource:
     """``kitti:DIR`` or ``nuscenes:INFO`` / ``nuscenes:DATAROOT`` -> a `FrameSource` (ValueError
     naming ``--data``). ``split``: the KITTI ImageSets split, or a nuScenes dataroot's devkit
-    split; ``scenes`` / ``version``: a nuScenes dataroot's scenes and version folder."""
+    split; ``scenes`` / ``version``: a nuScenes dataroot's scenes and version folder;
+    ``skip_missing``: nuScenes sweep files that are absent are skipped (`NuScenesSource`)."""
     kind, sep, path = spec.partition(":")
     if not sep or not path or kind not in ("kitti", "nuscenes"):
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {spec!r}")
@@ -549,4 +559,4 @@ def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str
                          f"{path} is not a folder")
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=pseudo_dir,
                           seeker_config=seeker_config, sweeps=sweeps, version=version, scenes=scenes,
-                          split=split)
+                          split=split, skip_missing=skip_missing)

@@ -6,7 +6,7 @@
                 [--ema-momentum M] [--bank-capacity N]
     fnp relabel --data nuscenes:INFO|nuscenes:DATAROOT --predictions RESULTS.json
                 --pseudo-labels OLD --out NEW [--setting setting1|setting2|setting3 | --novel CLASS ...]
-                [--split S | --scenes NAME ...] [--version V] [--sweeps N] ...
+                [--split S | --scenes NAME ...] [--version V] [--sweeps N [--skip-missing]] ...
 
 For detectors trained in OpenPCDet or mmdetection3d: after a training round,
 write the detector's predictions on the training frames and run this command:
@@ -103,6 +103,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="nuscenes:DATAROOT: the version folder (default: the single v1.0-* folder)")
     p.add_argument("--sweeps", type=int, default=0, metavar="N",
                    help="nuScenes: previous sweeps stacked into the points the bank cuts (default 0)")
+    p.add_argument("--skip-missing", action="store_true",
+                   help="nuScenes: skip sweep files that are absent (counted), instead of an error")
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="bank preset (reference: bank and EMA reset every round)")
     p.add_argument("--base-precision", type=_precision, default=0.8, metavar="P|none")
@@ -221,8 +223,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--out must differ from --pseudo-labels (the old round is read while writing)")
 
     # the frames as fnp train reads them (ground truth only: the seeker boxes come from OLD)
+    if args.skip_missing and kind != "nuscenes":
+        raise ValueError("--skip-missing applies to nuscenes data (its sweep files)")
     source = parse_data_spec(args.data, split=args.split, frames=args.frames, novel=novel,
-                             sweeps=args.sweeps, scenes=args.scenes, version=args.nusc_version)
+                             sweeps=args.sweeps, scenes=args.scenes, version=args.nusc_version,
+                             skip_missing=args.skip_missing)
     results = _nuscenes_predictions(pred_dir) if source.kind == "nuscenes" else None
     state = _read_state(old)
     if state is not None and list(state.get("classes", [])) != list(classes):
@@ -303,8 +308,11 @@ def run(args: argparse.Namespace) -> int:
             atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
         sources[fid] = [int(s) for s in new.sources]
     notes: list[str] = []
+    if isinstance(source, NuScenesSource) and source.missing_sweeps:
+        notes.append(f"{len(source.missing_sweeps)} absent sweep files skipped (--skip-missing), e.g. "
+                     f"{min(source.missing_sweeps)}")
     if docs:  # the devkit's results format too (fnp eval --nuscenes), as fnp seek writes it
-        notes = [n for n in seekdir.write_nuscenes_results(out, docs)[1] if "velocit" not in n]
+        notes += [n for n in seekdir.write_nuscenes_results(out, docs)[1] if "velocit" not in n]
     st.bank.save(out / BANK_FILE)
     doc = {"format": "fnp-relabel", "classes": list(classes), "novel": list(novel),
            "round": int(state["round"]) + 1 if state is not None else 1,
