@@ -116,7 +116,8 @@ class Frame:
         points: (N, D) float32, LiDAR frame; columns x, y, z, intensity, then
             the source's extra channels (nuScenes: time lag in s).
         meta: what a result writer needs: ``kitti_calib`` (`KittiCalib`) for
-            KITTI, ``token`` / ``lidar2ego`` / ``ego2global`` for nuScenes.
+            KITTI, ``token`` / ``lidar2ego`` / ``ego2global`` / ``cameras`` (the six
+            `fnp.Calib`) for nuScenes.
     """
 
     labels: FrameLabels
@@ -318,7 +319,8 @@ class NuScenesSource:
     Points: ``(x, y, z, intensity, time lag)``: the keyframe (lag 0; the ring
     index is dropped, as the nuScenes detectors do) plus, with ``sweeps`` > 0, that
     many previous sweeps moved into the keyframe's LiDAR frame
-    (`fnp.data.sweeps.stack_sweeps`). GT and pseudo-labels come from the info and
+    (`fnp.data.sweeps.stack_sweeps`; an absent sweep file is an error naming it, or with
+    ``skip_missing`` skipped and kept in ``missing_sweeps``). GT and pseudo-labels come from the info and
     the pseudo-label files without reading any point cloud.
     """
 
@@ -328,7 +330,8 @@ class NuScenesSource:
                  pseudo: PseudoMode = "none", pseudo_dir: str | os.PathLike[str] | None = None,
                  seeker_config: Any = None, sweeps: int = 0,
                  data_root: str | os.PathLike[str] | None = None, version: str | None = None,
-                 scenes: Sequence[str] | None = None, split: str | None = None) -> None:
+                 scenes: Sequence[str] | None = None, split: str | None = None,
+                 skip_missing: bool = False) -> None:
         self.info_path = Path(info_path)
         if sweeps < 0:
             raise ValueError(f"sweeps must be >= 0, got {sweeps}")
@@ -346,6 +349,9 @@ class NuScenesSource:
         self.pseudo_dir = Path(pseudo_dir) if pseudo_dir is not None else None
         self.seeker_config = seeker_config
         self.sweeps = sweeps
+        self.skip_missing = skip_missing
+        #: sweep files absent and skipped (``skip_missing``), over every frame read so far
+        self.missing_sweeps: set[Path] = set()
         self._labels: dict[int, FrameLabels] = {}
 
     def __len__(self) -> int:
@@ -355,8 +361,17 @@ class NuScenesSource:
         s = self._samples[_check_index(i, len(self._samples), str(self.info_path))]
         return s.token or f"{s.index:06d}"
 
+    def poses(self, i: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Sample ``i``'s keyframe ``(lidar2ego, ego2global)``, (4, 4) each, without reading
+        its points (what moves a results file's global boxes into the LiDAR frame)."""
+        s = self._samples[_check_index(i, len(self._samples), str(self.info_path))]
+        return s.lidar2ego, s.ego2global
+
     def _load(self, i: int, sweeps: int) -> Any:
-        return load_sample(self._samples[i], sweeps=sweeps)[0]
+        fr, stack = load_sample(self._samples[i], sweeps=sweeps, skip_missing=self.skip_missing)
+        if stack is not None:
+            self.missing_sweeps.update(stack.missing)
+        return fr
 
     def _pseudo_from_file(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...], NDArray[np.float64]]:
         assert self.pseudo_dir is not None
@@ -408,7 +423,8 @@ class NuScenesSource:
         if self.sweeps == 0:  # keyframe only: (x, y, z, intensity, ring) -> lag 0 instead of ring
             pts = np.concatenate([pts[:, :4], np.zeros((len(pts), 1), np.float32)], axis=1)
         return Frame(self.labels(i), np.ascontiguousarray(pts, dtype=np.float32),
-                     {"token": fr.token, "lidar2ego": fr.lidar2ego, "ego2global": fr.ego2global})
+                     {"token": fr.token, "lidar2ego": fr.lidar2ego, "ego2global": fr.ego2global,
+                      "cameras": fr.cameras})
 
 
 # ---------------------------------------------------------------------------
@@ -518,10 +534,12 @@ def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str
                     novel: Sequence[str] = (), pseudo_dir: str | None = None,
                     seeker_on_the_fly: bool = False, seeker_config: Any = None,
                     require_labels: bool = True, sweeps: int = 0,
-                    scenes: Sequence[str] | None = None, version: str | None = None) -> FrameSource:
+                    scenes: Sequence[str] | None = None, version: str | None = None,
+                    skip_missing: bool = False) -> FrameSource:
     """``kitti:DIR`` or ``nuscenes:INFO`` / ``nuscenes:DATAROOT`` -> a `FrameSource` (ValueError
     naming ``--data``). ``split``: the KITTI ImageSets split, or a nuScenes dataroot's devkit
-    split; ``scenes`` / ``version``: a nuScenes dataroot's scenes and version folder."""
+    split; ``scenes`` / ``version``: a nuScenes dataroot's scenes and version folder;
+    ``skip_missing``: nuScenes sweep files that are absent are skipped (`NuScenesSource`)."""
     kind, sep, path = spec.partition(":")
     if not sep or not path or kind not in ("kitti", "nuscenes"):
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {spec!r}")
@@ -541,4 +559,4 @@ def parse_data_spec(spec: str, *, split: str | None = None, frames: Sequence[str
                          f"{path} is not a folder")
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=pseudo_dir,
                           seeker_config=seeker_config, sweeps=sweeps, version=version, scenes=scenes,
-                          split=split)
+                          split=split, skip_missing=skip_missing)
