@@ -19,8 +19,9 @@ nuScenes ``"car"``); the detector maps them to its class indices.
 Implementations:
 
 * `KittiSource`: a KITTI object folder (``calib/``, ``label_2/``, ``velodyne/``,
-  ``image_2/``), optionally restricted to an ``ImageSets/<split>.txt`` list.
-  Base-class GT from ``label_2``; novel-class pseudo-labels from a folder of
+  ``image_2/``), optionally restricted to an ``ImageSets/<split>.txt`` list (with
+  a pseudo-label folder and no split, its frames). Base-class GT from ``label_2``;
+  novel-class pseudo-labels from a folder of
   KITTI result files written by ``fnp seek`` (16 columns, the score last: the
   ranking score ``2D x quality`` with detections, the 2D score with label boxes;
   read with `fnp.data.seekdir`), or from the seeker run on the fly on the ``label_2`` 2D boxes of the novel
@@ -167,8 +168,10 @@ class KittiSource:
 
     Args:
         root: the folder holding ``calib/`` etc., or its parent with ``training/``.
-        split: an ``ImageSets`` name (``train``, ``val``, ...) or None (every
-            frame with a calib file and, when ``require_labels``, a label file).
+        split: an ``ImageSets`` name (``train``, ``val``, ...) or None: with
+            ``pseudo="files"`` the frames ``pseudo_dir`` holds (an ``fnp seek`` run
+            labels one split), else every frame with a calib file and, when
+            ``require_labels``, a label file.
         frames: explicit frame ids instead of ``split``.
         novel: novel class names; their GT is kept for evaluation but they get
             their training labels from the pseudo-labels.
@@ -191,11 +194,17 @@ class KittiSource:
         if not self.root.is_dir():
             raise FileNotFoundError(f"KITTI folder not found: {self.root}")
         self.split_dir = kitti.split_dir(self.root)
+        from_pseudo = False
         if frames is not None:
             ids = [f"{int(f):06d}" if str(f).isdigit() else check_name(str(f), "KITTI frame id")
                    for f in frames]
         elif split is not None:
             ids = kitti.read_image_sets(self.root, split)
+        elif pseudo == "files" and pseudo_dir is not None and Path(pseudo_dir).is_dir():
+            # the pseudo-labels decide: fnp seek labelled one split, and every other
+            # labelled frame would lack its file
+            ids = seekdir.kitti_frames(pseudo_dir)
+            from_pseudo = True
         else:
             ids = kitti.list_frames(self.root)
             if require_labels:
@@ -203,11 +212,20 @@ class KittiSource:
         if not ids:
             raise FileNotFoundError(f"no KITTI frames under {self.split_dir}"
                                     + (" with a label_2 file" if require_labels else ""))
+        if from_pseudo:
+            absent = [i for i in ids if not (self.split_dir / "calib" / f"{i}.txt").is_file()]
+            if absent:
+                raise FileNotFoundError(
+                    f"--pseudo-labels {pseudo_dir}: {len(absent)} of its {len(ids)} frames (e.g. "
+                    f"{absent[:5]}) are not frames of {self.split_dir} (no calib file): is it the seek "
+                    "of another dataset? Choose the frames with --split NAME or --frames ID ...")
         if require_labels:
             missing = [i for i in ids if not (self.split_dir / "label_2" / f"{i}.txt").is_file()]
             if missing:
+                hint = (f" (the frames of --pseudo-labels {pseudo_dir}; choose the training frames with "
+                        "--split NAME or --frames ID ...)" if from_pseudo else "")
                 raise FileNotFoundError(f"no label_2 file for frame(s) {missing[:5]} under "
-                                        f"{self.split_dir / 'label_2'}")
+                                        f"{self.split_dir / 'label_2'}{hint}")
         if pseudo not in ("files", "seeker", "none"):
             raise ValueError(f"pseudo must be files / seeker / none, got {pseudo!r}")
         if pseudo == "files":
@@ -240,7 +258,8 @@ class KittiSource:
             # fnp seek writes one file per frame (empty when nothing was found), so a
             # missing file means the folder is not this dataset's pseudo-labels.
             raise FileNotFoundError(f"pseudo-label file not found: {self.pseudo_dir / f'{fid}.txt'} "
-                                    "(fnp seek writes one per frame)")
+                                    "(fnp seek writes one per frame it seeks; without --split / --frames "
+                                    "the frames are those the folder holds)")
         pl = pl.select(self.novel)
         return pl.boxes, tuple(pl.names), pl.scores
 
@@ -339,6 +358,15 @@ class NuScenesSource:
             raise ValueError(f"pseudo must be files / seeker / none, got {pseudo!r}")
         if pseudo == "files" and (pseudo_dir is None or not Path(pseudo_dir).is_dir()):
             raise FileNotFoundError(f"--pseudo-labels folder not found: {pseudo_dir}")
+        if pseudo == "seeker" and novel and not any(
+                len(rows) for s in self._samples for rows in s.cam_instances.values()):
+            # the seeker on the fly lifts the info's label 2D boxes: without any, the novel
+            # classes would get no label at all and self-training would run on nothing
+            raise ValueError(
+                f"{self.info_path}: none of its {len(self._samples)} samples has label 2D boxes "
+                f"(cam_instances), so the seeker finds no pseudo-label for the novel classes {list(novel)}; "
+                "seek them from detections first and pass that folder: fnp seek --nuscenes INFO --dets "
+                "DETS.jsonl --out SEEK, then --pseudo-labels SEEK")
         if sweeps < 0:
             raise ValueError(f"sweeps must be >= 0, got {sweeps}")
         self.novel = tuple(novel)

@@ -48,6 +48,7 @@ import errno
 import hashlib
 import io
 import itertools
+import math
 import os
 import re
 import secrets
@@ -73,6 +74,7 @@ __all__ = [
     "atomic_write_text",
     "atomic_writer",
     "ensure_dir",
+    "json_safe",
     "load_npz",
     "read_text",
     "sync_filesystem",
@@ -623,3 +625,16 @@ def load_npz(path: str | os.PathLike[str], names: Iterable[str], what: str = "")
         raise ValueError(f"{head} (truncated or corrupt?): {e}") from e
     except MemoryError as e:
         raise ValueError(f"{head}: an array declares more data than fits in memory") from e
+
+
+def json_safe(x: Any) -> Any:
+    """``x`` with every non-finite float (NaN, inf) replaced by None, recursively through
+    dicts, lists and tuples: strict JSON has no NaN or Infinity, and a log line or a
+    ``.jsonl`` record that holds one is unreadable to other JSON parsers."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_safe(v) for v in x]
+    return x

@@ -51,7 +51,9 @@ __all__ = [
     "RoundResult",
     "SelfTrainState",
     "base_calibrated_threshold",
+    "base_calibration",
     "class_ids",
+    "inert_round",
     "merge_pseudo_labels",
     "relabel_round",
     "round_frame",
@@ -363,6 +365,14 @@ def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[Rou
     reach ``precision`` against the base GT of ``frames`` (class-aware, BEV
     centre distance ``<= match_dist`` m, greedy by descending score per frame
     and class); ``inf`` when no ``t`` does (or there is no base prediction)."""
+    return base_calibration(preds, frames, base_ids, precision, match_dist)[0]
+
+
+def base_calibration(preds: Sequence[Predictions], frames: Sequence[RoundFrame],
+                     base_ids: Sequence[int], precision: float,
+                     match_dist: float) -> tuple[float, int, float | None]:
+    """`base_calibrated_threshold` and what explains it: ``(threshold, number of base
+    predictions, the best precision any threshold reaches (None without predictions))``."""
     scores: list[NDArray[np.float64]] = []
     hits: list[NDArray[np.bool_]] = []
     for p, fr in zip(preds, frames, strict=True):
@@ -385,14 +395,15 @@ def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[Rou
             scores.append(p.scores[sel].astype(np.float64))
             hits.append(tp)
     if not scores:
-        return math.inf
+        return math.inf, 0, None
     s = np.concatenate(scores)
     order = np.argsort(-s, kind="stable")
     s, tp = s[order], np.concatenate(hits)[order]
     prec = np.cumsum(tp) / np.arange(1, len(s) + 1)
     last = np.append(s[1:] != s[:-1], True)  # a threshold takes all predictions tied at it
     ok = np.flatnonzero((prec >= precision) & last)
-    return float(s[ok[-1]]) if len(ok) else math.inf
+    best = float(prec[last].max())
+    return (float(s[ok[-1]]) if len(ok) else math.inf), len(s), best
 
 
 @dataclass
@@ -415,11 +426,13 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
     novel = np.array(cfg.novel_ids, np.int64)
     m = cfg.ema_momentum
     t_base = 0.0
+    n_base, best_prec = 0, None
     if cfg.base_precision is not None:
-        t_base = base_calibrated_threshold(preds, frames, cfg.base_ids, cfg.base_precision,
-                                           cfg.calib_match_dist)
+        t_base, n_base, best_prec = base_calibration(preds, frames, cfg.base_ids, cfg.base_precision,
+                                                     cfg.calib_match_dist)
     labels: list[Labels] = []
     n_pred = n_kept = 0
+    top = -math.inf  # the best novel score, to say how far the thresholds are from it
     for i, fr in enumerate(frames):
         p = preds[i]
         sel = np.flatnonzero(np.isin(p.labels, novel))
@@ -430,6 +443,8 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
             ema[c] = e
             keep[j] = p.scores[k] >= max(e, cfg.min_score, t_base)
         kept = sel[keep]
+        if len(sel):
+            top = max(top, float(p.scores[sel].max()))
         n_pred += len(sel)
         n_kept += len(kept)
         lab = merge(fr, Predictions(p.boxes[kept], p.scores[kept], p.labels[kept]))
@@ -443,14 +458,55 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
         return class_names[c] if class_names is not None else c
 
     info = {"novel_predictions": n_pred, "novel_kept": n_kept,
+            "novel_max_score": round(top, 5) if n_pred else None,
             "ema": {name(c): round(v, 5) for c, v in ema.items()},
+            "min_score": cfg.min_score,
+            "base_precision": cfg.base_precision,
+            # inf when no score reaches base_precision: JSON writers turn it into null
             "base_threshold": None if cfg.base_precision is None else round(t_base, 5),
+            "base_predictions": n_base,
+            "base_best_precision": None if best_prec is None else round(best_prec, 5),
             "effective_threshold": {name(c): round(max(v, cfg.min_score, t_base), 5)
                                     for c, v in ema.items()},
             "n_detector_labels": int(sum((lab.sources == int(Source.DETECTOR)).sum() for lab in labels)),
             "n_seeker_labels": int(sum((lab.sources == int(Source.SEEKER)).sum() for lab in labels)),
             "bank": {name(c): len(q) for c, q in bank.queues().items()}}
     return RoundResult(labels, info)
+
+
+def inert_round(info: Mapping[str, Any]) -> str | None:
+    """What a round's record (`RoundResult.info`) says when its detector added no
+    pseudo-label, with the numbers: which threshold let nothing through, or that there
+    was nothing to let through; None when some prediction was kept."""
+    n_pred, n_kept = int(info.get("novel_predictions", 0)), int(info.get("novel_kept", 0))
+    if n_kept:
+        return None
+    n_seek = info.get("n_seeker_labels")
+    tail = (f"; training goes on with the {n_seek} seeker label(s) alone" if n_seek is not None else "")
+    if n_pred == 0:
+        return "self-training adds nothing this round: the detector predicted no novel-class object" + tail
+    t_base = info.get("base_threshold")
+    top = info.get("novel_max_score")
+    why: list[str] = []
+    if t_base is not None and not math.isfinite(float(t_base)):
+        n_base, best = info.get("base_predictions", 0), info.get("base_best_precision")
+        if not n_base:
+            why.append(f"the base-calibrated threshold is infinite: no base-class prediction to reach "
+                       f"precision {info.get('base_precision')} with")
+        else:
+            why.append(f"the base-calibrated threshold is infinite: the {n_base} base-class predictions "
+                       f"reach precision {best} at best, short of base_precision "
+                       f"{info.get('base_precision')} (lower it, or set it to null for the authors' rule)")
+    else:
+        eff = info.get("effective_threshold") or {}
+        lo = min((float(v) for v in eff.values()), default=None)
+        if lo is not None:
+            why.append(f"the lowest effective threshold is {lo:g} (max of EMA, min_score "
+                       f"{info.get('min_score')}, base threshold {t_base})")
+    if top is not None:
+        why.append(f"the best novel score is {float(top):g}")
+    return (f"self-training adds nothing this round: none of the {n_pred} novel-class predictions "
+            f"passes its threshold ({'; '.join(why)})" + tail)
 
 
 @dataclass

@@ -57,7 +57,11 @@ labels and banks) and checkpoints / evaluates on rank 0. ``batch_size`` is per
 process.
 
 Outputs in ``out_dir``: ``ckpt.pt`` (latest), ``config.json``, ``train.log``,
-``metrics.jsonl`` (one JSON object per evaluation).
+``metrics.jsonl`` (one strict-JSON object per finished epoch: ``epoch``,
+``train_loss``, ``pasted``, ``epoch_s``, the evaluation's metrics when it ran, and
+``relabel``, the round's record, when the epoch self-trained; NaN and inf written as
+null). A folder that holds a run (any of these files) is refused unless ``resume``
+(continue it) or ``force`` (start over: its files are removed first).
 """
 
 from __future__ import annotations
@@ -106,7 +110,7 @@ from fnp.eval import (
     split_ap,
 )
 from fnp.frames import FrameLabels, FrameSource, KittiSource, NuScenesSource, SimSource
-from fnp.io import atomic_write_text
+from fnp.io import atomic_write_text, json_safe
 from fnp.memory import BankConfig, MemoryBank, Source
 from fnp.seeker import SeekerConfig
 from fnp.selftrain import Labels, RelabelConfig, RoundFrame, SelfTrainState, seed_labels
@@ -801,6 +805,7 @@ class _Run:
     state: TrainState
     rng: np.random.Generator
     steps_here: int = 0  # optimiser steps taken in this process (``stop_after_steps``)
+    relabel_info: dict[str, Any] | None = None  # this epoch's round record, for metrics.jsonl
 
     def save(self) -> None:
         if self.proc.rank == 0:
@@ -828,6 +833,39 @@ def _checkpoint_to_resume(cfg: TrainConfig, ckpt_path: Path, resume: bool, force
     return ck
 
 
+#: The files a training run writes in its folder (`train`).
+RUN_FILES = ("ckpt.pt", "config.json", "train.log", "metrics.jsonl")
+METRICS_FILE = "metrics.jsonl"
+
+
+def _check_run_folder(out: Path, resume: bool, force: bool) -> str | None:
+    """Why ``out`` may not take a new run (None: it may): it holds a run's files and
+    neither ``resume`` nor ``force`` says what to do with them."""
+    found = [f for f in RUN_FILES if (out / f).exists()]
+    if not found or resume or force:
+        return None
+    return (f"{out}: already holds a training run ({', '.join(found)}); pass --resume to continue it, "
+            "--force to start a new run there (its files are removed), or another --out")
+
+
+def _trim_metrics(out: Path, epoch: int) -> None:
+    """Keep the ``metrics.jsonl`` lines of the epochs before ``epoch`` (a resumed run
+    writes the later ones again; a line of an epoch whose checkpoint was lost would
+    otherwise appear twice). Lines that are not JSON objects (a torn last line) go."""
+    p = out / METRICS_FILE
+    if not p.is_file():
+        return
+    keep = []
+    for line in p.read_text(encoding="utf-8").splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("epoch"), int) and rec["epoch"] < epoch:
+            keep.append(line + "\n")
+    atomic_write_text(p, "".join(keep))
+
+
 def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator, ck: dict[str, Any] | None,
              source: FrameSource | None, val_source: FrameSource | None, resume: bool,
              init: str | os.PathLike[str] | None) -> _Run:
@@ -841,6 +879,13 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
         val_source = make_source(cfg, "val")
     dcfg = cfg.detector
     rounds = round_frames(source, dcfg)
+    n_seek = sum(len(r.seek_labels) for r in rounds)
+    if n_seek == 0 and dcfg.novel and cfg.novel_labels != "none":
+        log.warning("no seeker pseudo-label of the novel classes %s in the %d training frames (%s): they "
+                    "are learnt only from what self-training adds, which starts from a detector that "
+                    "never saw them", list(dcfg.novel), len(rounds),
+                    f"--pseudo-labels {cfg.pseudo_labels}" if cfg.pseudo_labels else "the seeker on the "
+                    "label 2D boxes")
     gt_db = build_gt_database(source, rounds, cfg.gt_min_points) if cfg.gt_sampling else None
     log.info("frames: %d train (%s), %d val in %.1f s (world %d, device %s)%s", len(source),
              source.kind, len(val_source) if val_source is not None else 0, time.time() - t0, world,
@@ -909,7 +954,12 @@ def _start_epoch(run: _Run, epoch: int) -> bool:
                                           cfg.relabel_config(), lambda i: run.source.frame(i).points,
                                           cfg.detector.classes)
             state.labels = res.labels
-            log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t, json.dumps(res.info))
+            run.relabel_info = res.info
+            log.info("epoch %d relabel (%.1f s): %s", epoch, time.time() - t,
+                     json.dumps(json_safe(res.info), allow_nan=False))
+            inert = selftrain.inert_round(res.info)
+            if inert is not None:
+                log.warning("epoch %d: %s", epoch, inert)
         state.relabelled_epoch = epoch
         state.epoch_seed = int(run.rng.integers(2**63 - 1))
     return self_training
@@ -996,10 +1046,13 @@ def _end_epoch(run: _Run, epoch: int, rec: dict[str, Any]) -> dict[str, Any] | N
         rec["eval_s"] = round(time.time() - t, 2)
         log.info("epoch %d: loss %.4f AP_B %.4f AP_N %.4f AR_N %.4f (%.1f s)", epoch,
                  rec["train_loss"], metrics["AP_B"], metrics["AP_N"], metrics["AR_N"], rec["epoch_s"])
-        with open(run.out / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(rec) + "\n")
     else:
         log.info("epoch %d: loss %.4f (%.1f s)", epoch, rec["train_loss"], rec["epoch_s"])
+    if run.proc.rank == 0:
+        line = dict(rec) if run.relabel_info is None else {**rec, "relabel": run.relabel_info}
+        with open(run.out / METRICS_FILE, "a", encoding="utf-8") as f:
+            f.write(json.dumps(json_safe(_plain(line)), allow_nan=False) + "\n")
+    run.relabel_info = None
     run.state.history.append(rec)
     return metrics
 
@@ -1009,10 +1062,25 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
           init: str | os.PathLike[str] | None = None) -> TrainResult:
     """Run (or resume) a training run on ``source`` (default: `make_source` of
     ``cfg``); see the module docstring. ``init``: start from that checkpoint's
-    model weights (new schedule, optimiser and bank)."""
+    model weights (new schedule, optimiser and bank). An ``out_dir`` that holds a run
+    is refused (ValueError) unless ``resume`` (continue it; with ``force`` also when the
+    config differs) or ``force`` alone (a new run there, the old run's files removed)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     proc = _setup_process(cfg)
+    # rank 0 alone writes the folder, so its check sees it as the user left it
+    refused = _check_run_folder(out, resume, force) if proc.rank == 0 else None
+    if proc.ddp:
+        box: list[Any] = [refused]
+        dist.broadcast_object_list(box, src=0)
+        refused = box[0]
+    if refused is not None:
+        raise ValueError(refused)
+    if proc.rank == 0 and force and not resume:
+        keep = Path(init).resolve() if init is not None else None  # --init OUT/ckpt.pt reads it first
+        for f in RUN_FILES:  # a new run: nothing of the old one stays to be mistaken for it
+            if (out / f).resolve() != keep:
+                (out / f).unlink(missing_ok=True)
     _setup_logging(out, proc.rank)
     rng = np.random.default_rng(cfg.seed)  # draws each epoch's data seed
     ck = _checkpoint_to_resume(cfg, out / "ckpt.pt", resume, force, proc.device)
@@ -1020,6 +1088,8 @@ def train(cfg: TrainConfig, out_dir: str | os.PathLike[str], source: FrameSource
         atomic_write_text(out / "config.json", json.dumps(cfg.to_json(), indent=1))
     run = _prepare(cfg, out, proc, rng, ck, source, val_source, resume, init)
     state = run.state
+    if proc.rank == 0:
+        _trim_metrics(out, state.epoch)
     stopped = False
     metrics: dict[str, Any] | None = None
     while state.epoch < cfg.epochs:

@@ -35,6 +35,7 @@ import argparse
 import copy
 import json
 import pickle
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,26 @@ def _seek_dataset(out: Path) -> str | None:
         return None
 
 
+def check_novel(novel: list[str], vocabulary: tuple[str, ...], pseudo: dict[str, Any], out: Path) -> None:
+    """Refuse ``--novel`` names that are no class of the dataset's vocabulary nor of the
+    pseudo-labels (``pedestrian`` for ``Pedestrian``: an export that would add nothing and
+    still remove nothing), naming the class it most likely means."""
+    found: dict[str, int] = {}
+    for p in pseudo.values():
+        for n in p.names if p is not None else ():
+            found[n] = found.get(n, 0) + 1
+    known = set(vocabulary) | set(found)
+    bad = [n for n in novel if n not in known]
+    if bad:
+        fold = {k.lower(): k for k in sorted(known)}
+        hints = [f"{n!r} -> {fold[n.lower()]!r}" for n in bad if n.lower() in fold]
+        raise ValueError(
+            f"--novel {bad}: not classes of the dataset or of the pseudo-labels in {out} "
+            f"({', '.join(f'{k} {v}' for k, v in sorted(found.items())) or 'none'}); class names are "
+            f"case-sensitive" + (f" (did you mean {', '.join(hints)}?)" if hints else "")
+        )
+
+
 def _kitti_points(args: argparse.Namespace, out: Path) -> Callable[[str], Any]:
     from fnp.data import kitti
 
@@ -105,6 +126,7 @@ def _missing(args: argparse.Namespace, n: int, what: str, example: list[str]) ->
 
 
 def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any) -> str:
+    from fnp.classes import KITTI_TYPES
     from fnp.data import infos as infos_mod
     from fnp.data.mmdet3d import KITTI_CLASSES
     from fnp.data.seekdir import read_kitti
@@ -117,6 +139,7 @@ def _export_kitti_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: Any
     out, novel, target = Path(args.seek_out), set(args.novel), Path(args.out)
     recs = infos_mod.read_kitti_infos(args.infos, info=obj)
     pseudo = {r.frame_id: read_kitti(out, r.frame_id, r.kitti_calib) for r in recs}
+    check_novel(list(args.novel), KITTI_TYPES, pseudo, out)
     absent = [f for f, p in pseudo.items() if p is None]
     _missing(args, len(absent), "frame(s)", absent)
     stats.missing_frames = len(absent)
@@ -186,6 +209,7 @@ def _export_nuscenes_infos(args: argparse.Namespace, obj: Any, fmt: str, stats: 
         data_root = ds if ds is not None and Path(ds).is_dir() else None
     samples = infos_mod.read_nuscenes_infos(args.infos, data_root, info=obj)
     pseudo = {s.token: read_nuscenes(out, s.token) for s in samples}
+    check_novel(list(args.novel), tuple(CLASSES), pseudo, out)
     absent = [t for t, p in pseudo.items() if p is None]
     _missing(args, len(absent), "sample(s)", absent)
     stats.missing_frames = len(absent)
@@ -262,4 +286,8 @@ def run(args: argparse.Namespace) -> int:
         f"fnp export: {stats.frames} frames, base GT kept {stats.base_kept}, novel GT removed "
         f"{stats.novel_gt_removed}, pseudo-labels added: {added}{notes}{miss} -> {where}"
     )
+    if not stats.pseudo_added:
+        print(f"fnp export: warning: no pseudo-label of the novel classes {list(args.novel)} was added "
+              f"(the pseudo-labels of {out} are of {sorted(stats.pseudo_other) or 'no class'}): the export "
+              "holds the base GT only", file=sys.stderr)
     return 0

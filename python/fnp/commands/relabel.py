@@ -22,6 +22,8 @@ what ``fnp train`` does between two rounds (`fnp.selftrain.relabel_round`):
 ``fnp relabel`` (whose bank and EMA thresholds it continues; the seeker boxes
 are read again from the ``fnp seek`` folder its state names, since they do
 not change between rounds).
+The round's frames are those ``OLD`` holds (one ``fnp seek`` split), unless
+``--split`` or ``--frames`` chooses them; ``PRED`` needs a file for each.
 ``NEW`` gets one KITTI result file per frame with the merged labels (score =
 2D score for seeker boxes, detector score otherwise; train the next round on
 them), ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
@@ -35,6 +37,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -44,9 +47,9 @@ import numpy as np
 from fnp.data import kitti, seekdir
 from fnp.frames import KittiSource
 from fnp.geometry import project_boxes
-from fnp.io import atomic_write_text, load_json_file
+from fnp.io import atomic_write_text, json_safe, load_json_file
 from fnp.memory import BankConfig, MemoryBank
-from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, round_frame
+from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, inert_round, round_frame
 
 __all__ = ["DESCRIPTION", "STATE_FILE", "add_arguments", "run"]
 
@@ -75,7 +78,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the detector's classes (default: Car Pedestrian Cyclist)")
     p.add_argument("--novel", nargs="+", default=["Pedestrian", "Cyclist"], metavar="CLASS",
                    help="novel classes (default: Pedestrian Cyclist)")
-    p.add_argument("--split", help="KITTI ImageSets split (default: every labelled frame)")
+    p.add_argument("--split", help="KITTI ImageSets split (default: the frames --pseudo-labels holds)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="bank preset (reference: bank and EMA reset every round)")
@@ -125,7 +128,12 @@ def run(args: argparse.Namespace) -> int:
     if out.resolve() == old.resolve():
         raise ValueError("--out must differ from --pseudo-labels (the old round is read while writing)")
 
-    source = KittiSource(root, split=args.split, frames=args.frames, novel=args.novel, pseudo="none")
+    frames = args.frames
+    if frames is None and args.split is None:
+        # the round's frames are those of its input (one fnp seek split), not every
+        # labelled frame of the dataset
+        frames = seekdir.kitti_frames(old)
+    source = KittiSource(root, split=args.split, frames=frames, novel=args.novel, pseudo="none")
     state = _read_state(old)
     if state is not None and list(state.get("classes", [])) != list(classes):
         raise ValueError(f"{old / STATE_FILE}: classes {state.get('classes')} differ from --classes "
@@ -170,7 +178,9 @@ def run(args: argparse.Namespace) -> int:
                                   novel_ids, base_ids))
         pp = pred_dir / f"{fid}.txt"
         if not pp.is_file():
-            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")
+            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame: predict the "
+                                    f"frames of --pseudo-labels {old}, or choose frames with --split / "
+                                    "--frames)")
         pl = kitti.read_labels(pp, kc)
         if pl.scores is None:
             raise ValueError(f"{pp}: prediction files need the 16th score column")
@@ -202,10 +212,13 @@ def run(args: argparse.Namespace) -> int:
            "ema": st.ema_by_name(classes), "seeker_in_bank": st.seeker_in_bank,
            "seeker_labels": str(seeker_dir.resolve()),
            "sources": sources, "info": res.info, "unknown_prediction_classes": unknown}
-    atomic_write_text(out / STATE_FILE, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out / STATE_FILE, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
     info = res.info
     print(f"fnp relabel: {len(source)} frames, {info['novel_predictions']} novel predictions, "
           f"{info['novel_kept']} kept (base threshold {info['base_threshold']}), labels: "
           f"{info['n_seeker_labels']} seeker + {info['n_detector_labels']} detector, bank {info['bank']}"
           + (f", ignored prediction classes {unknown}" if unknown else "") + f" -> {out}")
+    inert = inert_round(info)
+    if inert is not None:
+        print(f"fnp relabel: warning: {inert}", file=sys.stderr)
     return 0

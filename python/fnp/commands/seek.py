@@ -551,6 +551,12 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
         raise ValueError(
             f"{info_path}: a {samples[0].info_format} info has no label 2D boxes (cam_instances); pass --dets"
         )
+    elif not any(len(rows) for s in samples for rows in s.cam_instances.values()):
+        # an info whose cam_instances are all empty: a run would write empty results and exit 0
+        raise ValueError(
+            f"{info_path}: none of its {len(samples)} samples has label 2D boxes (cam_instances are empty), "
+            f"so there is nothing to lift; pass --dets DETS.jsonl (fnp detect --nuscenes {info_path} ...)"
+        )
     seekdir.check_resume(out, _settings(args, cfg), args.overwrite)
     todo = [s for s in samples if args.overwrite or not (out / f"{s.token}.json").is_file()]
     tally.resumed = len(samples) - len(todo)

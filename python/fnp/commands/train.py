@@ -2,12 +2,16 @@
 
     fnp train --data kitti:DIR [--split train] [--pseudo-labels SEEK_DIR] [--novel CLASS ...]
               [--preset smoke|quick|fixed|reference | --config FILE.json] [--set KEY=JSON ...]
-              --out RUN [--resume [--force]] [--init CKPT]
+              --out RUN [--resume | --force] [--resume --force] [--init CKPT]
     fnp train --data nuscenes:INFO [--setting setting1|setting2|setting3] [--sweeps N] ...
     fnp train --preset quick --out RUN          (no --data: the synthetic benchmark)
 
 Writes ``RUN/ckpt.pt`` (a data-only checkpoint, see docs/training.md),
-``RUN/config.json``, ``RUN/train.log`` and ``RUN/metrics.jsonl``.
+``RUN/config.json``, ``RUN/train.log`` and ``RUN/metrics.jsonl`` (one JSON line
+per finished epoch: loss, evaluation metrics when evaluated, the self-training
+round's record). A RUN folder that already holds a run is refused: ``--resume``
+continues it, ``--force`` starts a new run there (the old run's files are
+removed first).
 
 Data: KITTI base classes come from ``label_2``; the novel classes (``--novel``,
 default Pedestrian Cyclist, so base = Car) from ``--pseudo-labels``, the KITTI
@@ -21,7 +25,7 @@ Configuration: ``--preset`` (default fixed) or ``--config``, then the
 dataset's defaults (classes, point-cloud range), then ``--set KEY=JSON``
 overrides (``--set epochs=4 --set detector.voxel_size=[0.4,0.4]``).
 ``--resume`` continues RUN exactly; it refuses a config that differs from the
-checkpoint's (listing the keys) unless ``--force``. A finished run cannot be
+checkpoint's (listing the keys) unless ``--force`` is given too. A finished run cannot be
 extended (the one-cycle schedule spans its epochs): train a new run from its
 weights with ``--init RUN/ckpt.pt --out NEW_RUN``.
 
@@ -58,8 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", metavar="kitti:DIR|nuscenes:INFO",
                    help="training data (default: synthetic frames); a .pkl info is read by a "
                         "restricted unpickler")
-    p.add_argument("--split", help="KITTI ImageSets split to train on (default: every labelled frame), "
-                                   "or the devkit split of a nuscenes:DATAROOT")
+    p.add_argument("--split", help="KITTI ImageSets split to train on (default: the frames --pseudo-labels "
+                                   "holds, else every labelled frame), or the devkit split of a "
+                                   "nuscenes:DATAROOT")
     p.add_argument("--frames", nargs="+", metavar="ID",
                    help="KITTI frame ids to train on (instead of --split)")
     p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuscenes:DATAROOT: only these scenes")
@@ -79,7 +84,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/ckpt.pt")
     p.add_argument("--force", action="store_true",
-                   help="with --resume: continue although the config differs from the checkpoint's")
+                   help="alone: start a new run in an OUT that holds one (its files are removed); "
+                        "with --resume: continue although the config differs from the checkpoint's")
     p.add_argument("--init", metavar="CKPT", help="start from this checkpoint's weights (new schedule)")
 
 
@@ -195,8 +201,6 @@ def run(args: argparse.Namespace) -> int:
                            frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel,
                            classes=args.classes, setting=args.setting, sweeps=args.sweeps,
                            scenes=args.scenes, version=args.nusc_version)
-    if args.force and not args.resume:
-        raise ValueError("--force applies to --resume only")
     res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
     if int(os.environ.get("RANK", "0")) == 0:
         m = res.metrics or {}

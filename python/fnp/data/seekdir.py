@@ -69,6 +69,7 @@ __all__ = [
     "check_resume",
     "cut_torn_line",
     "kitti_done",
+    "kitti_frames",
     "kitti_result_lines",
     "nuscenes_doc",
     "nuscenes_doc_text",
@@ -282,6 +283,23 @@ def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
             raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
         recs[str(rec["frame"])] = rec
     return recs
+
+
+def kitti_frames(out_dir: str | os.PathLike[str]) -> list[str]:
+    """The KITTI frame ids whose result file ``OUT/<id>.txt`` the folder holds, sorted:
+    the frames an ``fnp seek`` run (or an ``fnp relabel`` round) labelled, which is the
+    one split it was given. FileNotFoundError naming the folder when it is missing or
+    holds no result file (a nuScenes seek writes ``<token>.json``)."""
+    d = Path(out_dir)
+    if not d.is_dir():
+        raise FileNotFoundError(f"pseudo-label folder not found: {d}")
+    ids = sorted(p.stem for p in d.glob("*.txt") if p.is_file() and not p.name.startswith("."))
+    if not ids:
+        extra = " (it holds nuScenes results, <token>.json)" if (d / NUSC_RESULTS_FILE).is_file() else ""
+        raise FileNotFoundError(
+            f"{d}: holds no KITTI result files <id>.txt{extra}; expected the output of fnp seek KITTI_DIR"
+        )
+    return ids
 
 
 def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoLabels | None:
