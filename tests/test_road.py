@@ -234,6 +234,102 @@ def test_resume_rewrites_no_metrics_line_twice(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
+# 3. fnp eval: recall, warnings, swapped arguments
+
+
+def _recall_oracle(label_dir: Path, pred_dir: Path) -> dict[str, float]:
+    """Recall of exact-copy predictions by hand: per difficulty, the share of the valid Car
+    GT (truncation / occlusion / 2D height as KITTI's clean_data) that still has its copy."""
+    from fnp.eval.kitti import DIFFICULTIES, MAX_OCCLUSION, MAX_TRUNCATION, MIN_HEIGHT
+
+    out = {}
+    for d, name in enumerate(DIFFICULTIES):
+        valid = hit = 0
+        for lab in sorted(label_dir.glob("*.txt")):
+            kept = {" ".join(ln.split()[:15]) for ln in (pred_dir / lab.name).read_text().splitlines()}
+            for ln in lab.read_text().splitlines():
+                f = ln.split()
+                if f[0] != "Car" or float(f[1]) > MAX_TRUNCATION[d] or int(f[2]) > MAX_OCCLUSION[d] \
+                        or float(f[7]) - float(f[5]) <= MIN_HEIGHT[d]:
+                    continue
+                valid += 1
+                hit += " ".join(f[:15]) in kept
+        out[name] = hit / valid
+    return out
+
+
+def test_eval_prints_recall_and_warns_where_ap_says_little(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from kitti_fixtures import synthetic_kitti_folders
+
+    label, _, pred = synthetic_kitti_folders(tmp_path, 4)
+    # drop every other prediction: recall falls to what is left, whatever the scores
+    for p in sorted(pred.glob("*.txt")):
+        lines = p.read_text().splitlines()
+        p.write_text("".join(ln + "\n" for ln in lines[::2]))
+    want = _recall_oracle(label, pred)
+    assert 0 < want["Moderate"] < 1
+    rc, out, err = run(capsys, "eval", str(pred), str(tmp_path), "--classes", "Car",
+                       "--json", str(tmp_path / "k.json"))
+    assert rc == 0, err
+    doc = strict_json((tmp_path / "k.json").read_text())
+    for diff, r in want.items():
+        assert doc["recall"]["Car"]["3d"][diff] == pytest.approx(r, abs=1e-12)
+        assert doc["classes"]["Car"]["recall"]["bev"][diff] == pytest.approx(r, abs=1e-12)
+    assert "Car recall @ 0.70, 0.70, 0.70" in out
+    n_mod = doc["classes"]["Car"]["num_valid_gt"]["Moderate"]
+    assert 0 < n_mod < 40
+    # both warnings: few objects, and every score tied at 1
+    assert any("fewer than 40" in w and f"{n_mod}" in w for w in doc["warnings"]), doc["warnings"]
+    assert any("have the score 1" in w for w in doc["warnings"]), doc["warnings"]
+    assert err.count("fnp eval: warning: Car:") == 2
+    # distinct scores: no tie warning
+    for i, p in enumerate(sorted(pred.glob("*.txt"))):
+        lines = p.read_text().splitlines()
+        p.write_text("".join(f"{ln.rsplit(' ', 1)[0]} {0.9 - 0.01 * (i * 10 + j):.4f}\n"
+                             for j, ln in enumerate(lines)))
+    rc, out, err = run(capsys, "eval", str(pred), str(tmp_path), "--classes", "Car")
+    assert rc == 0 and "have the score" not in err and "fewer than 40" in err
+
+
+def test_eval_result_api_recall_is_the_curve_at_its_lowest_threshold() -> None:
+    """`KittiResult.max_recall` on a hand-made set: 3 valid cars, 2 found (one of them
+    twice, the copy a false positive), plus a far-off false positive: recall 2/3."""
+    from fnp.eval import KittiDet, KittiGT, kitti_eval
+
+    boxes = np.array([[10.0, 0, 0, 4, 2, 1.5, 0], [20, 5, 0, 4, 2, 1.5, 0], [30, -5, 0, 4, 2, 1.5, 0]])
+    b2d = np.array([[100.0, 100, 200, 200], [300, 100, 400, 200], [500, 100, 600, 200]])
+    gt = KittiGT(["Car"] * 3, b2d, boxes, np.zeros(3), np.zeros(3, np.int64))
+    det_boxes = np.vstack([boxes[:2], boxes[:1], [[50.0, 0, 0, 4, 2, 1.5, 0]]])
+    det = KittiDet(["Car"] * 4, np.vstack([b2d[:2], b2d[:1], [[700.0, 100, 800, 200]]]), det_boxes,
+                   np.array([0.9, 0.8, 0.7, 0.6]))
+    res = kitti_eval([gt], [det], classes=["Car"])
+    np.testing.assert_allclose(res.max_recall, 2 / 3)
+    assert res.recall_at("Car", "bev", "Hard") == pytest.approx(2 / 3)
+    assert "Car recall @" in res.format()
+
+
+@needs_kitti
+def test_eval_refuses_swapped_arguments(kitti_root: Path, seek_train: Path, tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    """``fnp eval label_2 seek_out``: before the fix a full table of AP and exit 0."""
+    label_2 = kitti_root / "training" / "label_2"
+    msg = error_line("eval", *run(capsys, "eval", str(label_2), str(seek_train))[::2])
+    assert "swapped" in msg and f"fnp eval {seek_train} {label_2}" in msg and "seek_run.json" in msg
+    # a plain folder of result files (no fnp seek files) is caught by its score column
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for f in TRAIN:
+        (bare / f"{f}.txt").write_bytes((seek_train / f"{f}.txt").read_bytes())
+    msg = error_line("eval", *run(capsys, "eval", str(label_2), str(bare))[::2])
+    assert "16th score column" in msg and "swapped" in msg
+    # the right order runs
+    rc, out, err = run(capsys, "eval", str(seek_train), str(kitti_root / "training"), "--frames", *TRAIN)
+    assert rc == 0, err
+
+
+# ---------------------------------------------------------------------------------------------
 # 4. self-training that would silently do nothing
 
 
@@ -337,3 +433,93 @@ def test_export_novel_in_lower_case_refuses_with_the_name(tmp_path: Path,
     # a real class that the pseudo-labels lack: it runs and says it added nothing
     rc, out, err = run(capsys, *base, "--novel", "Tram")
     assert rc == 0 and "warning: no pseudo-label of the novel classes ['Tram']" in err
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. fnp detect's minimum size; detection files the seeker cannot take
+
+
+def test_select_drops_boxes_under_the_minimum_size_and_counts_them() -> None:
+    from fnp.detect2d import DetectConfig, DetectStats, select_boxes
+
+    boxes = np.array([[0.0, 187.5, 1e-12, 375.0],    # the random model's sliver: 1e-12 px wide
+                      [10.0, 10.0, 11.5, 60.0],      # 1.5 px wide
+                      [10.0, 70.0, 60.0, 71.9],      # 1.9 px high
+                      [100.0, 100.0, 102.0, 102.0],  # exactly 2 px: kept
+                      [200.0, 100.0, 260.0, 160.0]])
+    scores = np.array([[0.9], [0.8], [0.7], [0.6], [0.5]])
+    st = DetectStats(min_size=2.0)
+    b, s, _ = select_boxes(boxes, scores, ["car"], DetectConfig(threshold=0.1, nms_iou=None), 1242, 375, st)
+    np.testing.assert_array_equal(b, boxes[[3, 4]])
+    assert (st.small, st.outside, st.boxes) == (3, 0, 2)
+    assert "3 under 2 px wide or high and dropped" in st.summary()
+    # --min-size 0 keeps every box with some area
+    st0 = DetectStats()
+    b0, _, _ = select_boxes(boxes, scores, ["car"], DetectConfig(threshold=0.1, nms_iou=None, min_size=0.0),
+                            1242, 375, st0)
+    assert len(b0) == 5 and st0.small == 0
+    with pytest.raises(ValueError, match="min_size"):
+        DetectConfig(min_size=-1.0)
+
+
+def _dets_file(path: Path, boxes: list[list[float]], labels: list[str]) -> Path:
+    rec = {"frame": "000008", "camera": "image_2", "width": 1242, "height": 375, "boxes": boxes,
+           "scores": [0.9] * len(boxes), "labels": labels}
+    path.write_text(json.dumps(rec) + "\n")
+    return path
+
+
+@needs_kitti
+def test_seek_takes_a_detection_file_with_slivers(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Before: ``boxes: expected x2 > x1 and y2 > y1, got [6842, 7029.5, 6842, 7217] in row 1``
+    (the sliver moved by the 2D NMS's class offset lost its width in float32)."""
+    dets = _dets_file(tmp_path / "d.jsonl",
+                      [[300.0, 150.0, 420.0, 260.0], [0.0, 187.5, 1e-12, 375.0], [500.0, 160.0, 530.0, 230.0],
+                       [100.0, 10.0, 100.000001, 20.0]],
+                      ["Car", "Pedestrian", "Pedestrian", "Car"])
+    from fnp import detections as fd
+
+    s = fd.read_jsonl(dets)
+    # the 1e-6 px box has no width in float32 (the seeker's precision): dropped, counted
+    assert s.num_dropped == 1 and s.num_boxes == 3
+    rc, out, err = run(capsys, "seek", str(AVOD), "--dets", str(dets), "--frames", "8",
+                       "--out", str(tmp_path / "o"))
+    assert rc == 0, err
+    assert "3 2D boxes" in out
+
+
+def test_detection_reader_names_file_line_image_and_the_file_values(tmp_path: Path) -> None:
+    from fnp import detections as fd
+
+    p = _dets_file(tmp_path / "d.jsonl", [[10.0, 10.0, 20.0, 20.0], [0.0, 0.0, 1e39, 10.0]], ["Car", "Car"])
+    with pytest.raises(ValueError) as e:
+        fd.read_jsonl(p)
+    msg = str(e.value)
+    assert f"{p}: line 1" in msg and "image 000008/image_2" in msg and "'boxes'[1]" in msg and "1e+39" in msg
+    p = _dets_file(tmp_path / "e.jsonl", [[30.0, 10.0, 20.0, 20.0]], ["Car"])
+    with pytest.raises(ValueError,
+                       match=r"line 1 \(image 000008/image_2\): 'boxes'\[0\] = \[30.0, 10.0, 20.0"):
+        fd.read_jsonl(p)
+
+
+def test_prefilter_nms_on_slivers_matches_group_by_group_nms() -> None:
+    """The seeker's 2D NMS (one call on class-offset boxes) against an oracle that runs it
+    class by class on the caller's boxes, with and without slivers among them."""
+    from fnp import _core
+    from fnp.seeker import prefilter_2d
+
+    rng = np.random.default_rng(3)
+    for sliver in (False, True):
+        xy = rng.uniform(0, 1000, (40, 2))
+        wh = rng.uniform(5, 80, (40, 2))
+        b = np.hstack([xy, xy + wh]).astype(np.float32)
+        if sliver:
+            b[5, 2] = b[5, 0] + np.float32(1e-4)  # a width float32 keeps at x < 1000, loses at 2000
+        cls = rng.integers(0, 3, 40)
+        sc = rng.uniform(0.2, 1, 40).astype(np.float32)
+        reason = prefilter_2d(b, sc, np.zeros(40, np.int64), cls.tolist(), 0.0, 0.3)
+        kept = np.zeros(40, bool)
+        for c in range(3):
+            idx = np.flatnonzero(cls == c)
+            kept[idx[np.asarray(_core.nms_2d(b[idx], sc[idx], 0.3))]] = True
+        np.testing.assert_array_equal(reason == 0, kept)

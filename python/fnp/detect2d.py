@@ -202,6 +202,10 @@ class DetectConfig:
         class_thresholds: class -> its own minimum score (overrides ``threshold``).
         nms_iou: class-wise 2D NMS IoU threshold (None: no NMS).
         max_per_image: keep at most this many boxes per image, best first.
+        min_size: boxes narrower or lower than this many pixels (after clipping to the
+            image) are dropped and counted (`DetectStats.small`): a box under a pixel
+            or two is no object the seeker can lift (its frustum holds no return) and a
+            float32 consumer may see it as having no width at all.
         device: torch device (``"cpu"``, ``"cuda"``, ``"cuda:1"``).
         dtype: ``"auto"`` = float16 autocast on CUDA, float32 on CPU; or ``"float32"``,
             ``"float16"``, ``"bfloat16"`` (autocast).
@@ -215,6 +219,7 @@ class DetectConfig:
     class_thresholds: Mapping[str, float] = field(default_factory=dict)
     nms_iou: float | None = 0.5
     max_per_image: int = 300
+    min_size: float = 2.0
     device: str = "cpu"
     dtype: Literal["auto", "float32", "float16", "bfloat16"] = "auto"
     workers: int = 1
@@ -229,6 +234,9 @@ class DetectConfig:
             raise ValueError(f"detect: nms_iou must be in [0, 1] or None, got {self.nms_iou}")
         if self.max_per_image < 1:
             raise ValueError(f"detect: max_per_image must be >= 1, got {self.max_per_image}")
+        m = self.min_size
+        if not (isinstance(m, int | float) and math.isfinite(m) and m >= 0):
+            raise ValueError(f"detect: min_size must be a finite number of pixels >= 0, got {m!r}")
         if self.workers < 0 or self.prefetch < 1:
             raise ValueError(
                 f"detect: workers must be >= 0 and prefetch >= 1, got {self.workers}, {self.prefetch}"
@@ -250,6 +258,8 @@ class DetectStats:
         above_threshold: candidate boxes whose best class passed its threshold.
         clipped: of those, boxes reaching outside the image (clipped to it).
         outside: of those, boxes entirely outside (no area left; dropped).
+        small: of those, boxes inside the image but narrower or lower than
+            ``DetectConfig.min_size`` (dropped).
         nms_removed: boxes removed by class-wise NMS.
         boxes: boxes written.
     """
@@ -258,14 +268,17 @@ class DetectStats:
     above_threshold: int = 0
     clipped: int = 0
     outside: int = 0
+    small: int = 0
     nms_removed: int = 0
     boxes: int = 0
+    min_size: float = 0.0  # the minimum the `small` boxes missed (for the summary)
 
     def summary(self) -> str:
         """One line for the command's report."""
         return (
             f"{self.images} images, {self.boxes} boxes ({self.above_threshold} above threshold, "
             f"{self.clipped} clipped to the image, {self.outside} entirely outside and dropped, "
+            f"{self.small} under {self.min_size:g} px wide or high and dropped, "
             f"{self.nms_removed} removed by NMS)"
         )
 
@@ -301,7 +314,8 @@ def select_boxes(
     stats: DetectStats | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], list[str]]:
     """Best class per box, per-class thresholds, clip to the image (boxes left with
-    no area are dropped and counted), class-wise NMS, best ``max_per_image``.
+    no area are dropped and counted, and so are boxes narrower or lower than
+    ``config.min_size``), class-wise NMS, best ``max_per_image``.
 
     Args:
         boxes: (N, 4) xyxy pixels of the original image; scores: (N, C) class scores.
@@ -327,6 +341,12 @@ def select_boxes(
     b32 = b.astype(np.float32)
     inside = (b32[:, 2] > b32[:, 0]) & (b32[:, 3] > b32[:, 1])
     st.outside += int((~inside).sum())
+    # then the slivers: a box under min_size px is noise of the detector (a random
+    # model writes boxes 1e-12 px wide), not an object; counted apart from `outside`
+    big = ((b[:, 2] - b[:, 0]) >= cfg.min_size) & ((b[:, 3] - b[:, 1]) >= cfg.min_size)
+    st.small += int((inside & ~big).sum())
+    st.min_size = cfg.min_size
+    inside &= big
     b, s, lab, b32 = b[inside], s[inside], lab[inside], b32[inside]
     if cfg.nms_iou is not None and len(b):
         kept: list[NDArray[np.int64]] = []
@@ -536,7 +556,7 @@ class Detector2D:
         if dt == "auto":
             dt = "float16" if self.device.type == "cuda" else "float32"
         self.autocast_dtype = None if dt == "float32" else getattr(torch, dt)
-        self.stats = DetectStats()
+        self.stats = DetectStats(min_size=self.config.min_size)
         self.preprocessor = Preprocessor(self.processor.image_processor, self.family)
         self._texts, owner = vocab.flat()
         self._owner = np.asarray(owner, dtype=np.int64)

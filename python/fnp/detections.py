@@ -431,7 +431,10 @@ def _clip_all(items: Sequence[ImageDetections]) -> tuple[int, int]:
     lim = np.where(sized[:, None], np.stack([w, h, w, h], axis=1), np.inf)
     c = np.clip(b, np.where(sized[:, None], 0.0, -np.inf), lim)
     clipped = int(np.any(c != b, axis=1).sum())
-    keep = (c[:, 2] > c[:, 0]) & (c[:, 3] > c[:, 1])
+    # "no area" in float32, the precision the seeker and NMS take the boxes in: a box
+    # 1e-6 px wide at x = 100 has none there, and would stop the seek without a file name
+    c32 = c.astype(np.float32)
+    keep = (c32[:, 2] > c32[:, 0]) & (c32[:, 3] > c32[:, 1])
     ends = np.cumsum(counts)[:-1]
     for d, kb, kk in zip(items, np.split(c, ends), np.split(keep, ends), strict=True):
         if not len(kk):
@@ -444,9 +447,18 @@ def _clip_all(items: Sequence[ImageDetections]) -> tuple[int, int]:
     return clipped, int((~keep).sum())
 
 
+#: The largest pixel coordinate a detection file may hold: far beyond any image (boxes
+#: are clipped to theirs), and exact in float32, the precision the seeker works in (a
+#: 1e39 is finite in the file but infinite there).
+_MAX_PIXEL = 1e7
+
+
 def _check_item(d: ImageDetections, where: str) -> None:
     """ValueError naming ``where`` and the field for a non-finite or inverted box, a
-    non-finite score or a bad size."""
+    non-finite score or a bad size; the message names the image too (frame / camera)
+    and quotes the values as the file has them."""
+    if f"{d.frame}/{d.camera}" not in where:
+        where = f"{where} (image {d.frame}/{d.camera})"
     for name, v in (("width", d.width), ("height", d.height)):
         if v is not None and v <= 0:
             raise ValueError(f"{where}: '{name}' must be a positive number of pixels, got {v}")
@@ -456,6 +468,11 @@ def _check_item(d: ImageDetections, where: str) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"{where}: 'boxes'[{i}] = {d.boxes[i].tolist()} is not finite")
+    bad = (np.abs(d.boxes) > _MAX_PIXEL).any(axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{where}: 'boxes'[{i}] = {d.boxes[i].tolist()} is out of range "
+                         f"(expected pixel coordinates within +-{_MAX_PIXEL:g})")
     inv = (d.boxes[:, 2] < d.boxes[:, 0]) | (d.boxes[:, 3] < d.boxes[:, 1])
     if inv.any():
         i = int(np.argmax(inv))
@@ -530,7 +547,8 @@ def _check_and_clip_all(items: Sequence[tuple[str, ImageDetections]]) -> tuple[i
     if counts.sum():
         b = np.concatenate([d.boxes for _, d in items])
         sc = np.concatenate([d.scores for _, d in items])
-        bad = ~np.isfinite(b).all(axis=1) | (b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc)
+        bad = (~np.isfinite(b).all(axis=1) | (np.abs(b) > _MAX_PIXEL).any(axis=1) | (b[:, 2] < b[:, 0])
+               | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc))
         if bad.any():
             where, d = items[int(np.repeat(np.arange(len(items)), counts)[int(np.argmax(bad))])]
             _check_item(d, where)  # raises, naming the line and the field

@@ -412,10 +412,18 @@ def prefilter_2d(
     b = boxes2d.astype(np.float64)
     lo = float(b.min())
     span = float(b.max()) - lo + 1.0
-    moved = b - lo + (group * span)[:, None]
-    kept = _core.nms_2d(moved[alive], scores[alive], nms_iou)
+    moved = (b - lo + (group * span)[:, None])[alive].astype(np.float32)
     removed = np.ones(len(alive), bool)
-    removed[kept] = False
+    if ((moved[:, 2] > moved[:, 0]) & (moved[:, 3] > moved[:, 1])).all():
+        removed[_core.nms_2d(moved, scores[alive], nms_iou)] = False
+    else:
+        # a box thinner than float32's step at its moved place (a 1e-12 px sliver
+        # moved by thousands of pixels) would lose its width there: NMS group by
+        # group on the caller's own coordinates instead (the same result, more calls)
+        ga = group[alive]
+        for g in np.unique(ga):
+            idx = np.flatnonzero(ga == g)
+            removed[idx[np.asarray(_core.nms_2d(boxes2d[alive[idx]], scores[alive[idx]], nms_iou))]] = False
     reason[alive[removed]] = REASON_NMS
     return reason
 

@@ -14,7 +14,9 @@ or the prompts of ``--vocab FILE.json`` (``{"Car": ["car", "van"], ...}``).
 
 The output is fnp's JSON Lines, one image per line (`fnp.detections`):
 ``{"frame", "camera", "width", "height", "boxes": [[x1, y1, x2, y2], ...], "scores",
-"labels"}``, pixels of the original image, in dataset order. An existing ``--out`` is
+"labels"}``, pixels of the original image, in dataset order. Boxes are clipped to
+the image; those narrower or lower than ``--min-size`` pixels (default 2) are dropped,
+and the summary counts them. An existing ``--out`` is
 resumed: images already in it are skipped (a torn last line from a killed run is
 rewritten); each image's line is flushed as soon as it is done. ``--coco FILE`` also
 writes COCO results and ``FILE``'s index (``<FILE stem>.index.json``) at the end.
@@ -84,6 +86,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nms", type=float, default=0.5, metavar="IOU",
                    help="class-wise 2D NMS IoU (default 0.5; 1 turns it off)")
     p.add_argument("--max-per-image", type=int, default=300, metavar="K", help="boxes kept per image")
+    p.add_argument("--min-size", type=float, default=2.0, metavar="PX",
+                   help="drop boxes narrower or lower than this, in pixels of the image after clipping "
+                        "(default 2; counted in the summary)")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="decoding/preprocessing threads working ahead of the model (0: none)")
     p.add_argument("--processes", action="store_true",
@@ -202,7 +207,8 @@ def run(args: argparse.Namespace) -> int:
     config = DetectConfig(
         threshold=args.threshold, class_thresholds=cls_thr,
         nms_iou=None if args.nms >= 1 else args.nms, max_per_image=args.max_per_image,
-        device=device, dtype=args.dtype, workers=args.workers, processes=args.processes,
+        min_size=args.min_size, device=device, dtype=args.dtype, workers=args.workers,
+        processes=args.processes,
     )
 
     out = Path(args.out)
@@ -277,7 +283,8 @@ def run(args: argparse.Namespace) -> int:
     total = stats[0]
     for s in stats[1:]:
         for k in vars(total):
-            setattr(total, k, getattr(total, k) + getattr(s, k))
+            if k != "min_size":  # a setting, the same on every rank; the rest are counts
+                setattr(total, k, getattr(total, k) + getattr(s, k))
     dt = time.perf_counter() - t0
     print(
         f"fnp detect: {written} images detected ({n_done} already in {out}), {n_images - written} left; "

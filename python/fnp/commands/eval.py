@@ -24,8 +24,15 @@ KITTI: ``fnp eval PRED_DIR GT_DIR [--calib-dir DIR] [--split-file FILE]
 
 Prints `fnp.eval.kitti_eval`'s table: 2D bbox, BEV and 3D AP, R11 and R40, and
 AOS (when the results carry alphas), per difficulty, at the strict (Car 0.7,
-Pedestrian / Cyclist 0.5) or loose (0.5 / 0.25) overlaps; "n/a" for a class
-without valid GT.
+Pedestrian / Cyclist 0.5) or loose (0.5 / 0.25) overlaps, and the recall at those
+overlaps with every prediction counted (the figure a seeker is judged by); "n/a"
+for a class without valid GT. Warnings (stderr, and ``warnings`` in ``--json``)
+where AP says little: a class with fewer than 40 valid GT objects at a difficulty
+(AP_R40 moves in steps of 1/40 and cannot exceed (TP - 1) / 40), or whose
+predictions all have one score (no ranking: ``fnp seek`` with label boxes, or
+15-column files, give every box the same score). A ``GT_DIR`` holding result
+files (a 16th score column, or ``fnp seek``'s own files) is refused: the two
+folders were swapped.
 
 nuScenes: ``fnp eval --nuscenes INFO --results FILE [--split setting1]
 [--json OUT] [--version v1.0-mini] [--eval-set mini_val] [--nds auto]``
@@ -165,6 +172,38 @@ def _degenerate_lines(path: Path, d: Any) -> list[int]:
     return [lines[i] for i in np.flatnonzero(bad)]
 
 
+#: fewer valid GT objects than this make AP_R40 coarse (its 40 recall positions)
+MIN_GT_FOR_AP = 40
+#: files only an fnp output folder holds (fnp seek, fnp relabel)
+_OUTPUT_FILES = ("seek_run.json", "scores.jsonl", "relabel_state.json")
+
+
+def _swapped(args: argparse.Namespace, label_dir: Path, why: str) -> ValueError:
+    return ValueError(f"GT_DIR {args.gt_dir}: {why}, so it holds predictions, not labels: the arguments "
+                      f"are PRED_DIR GT_DIR, swapped here? (fnp eval {args.gt_dir} {args.pred_dir})")
+
+
+def ap_warnings(res: Any, det_scores: dict[str, list[float]]) -> list[str]:
+    """What makes a class's AP say little: fewer than `MIN_GT_FOR_AP` valid GT objects
+    at a difficulty, or predictions that all tie. ``det_scores``: class -> the scores of
+    its predictions over the whole set."""
+    out = []
+    for c, cls in enumerate(res.classes):
+        n = [int(v) for v in res.num_valid_gt[c]]
+        few = [d for d, v in zip(res.difficulties, n, strict=True) if 0 < v < MIN_GT_FOR_AP]
+        if few:
+            counts = " / ".join(str(v) for v in n)
+            out.append(f"{cls}: {counts} valid GT objects ({' / '.join(res.difficulties)}), fewer than "
+                       f"{MIN_GT_FOR_AP} at {', '.join(few)}: AP_R40 moves in steps of 1/40 there and "
+                       "cannot exceed (TP - 1) / 40; read the recall, or evaluate more frames")
+        s = det_scores.get(cls, [])
+        if len(s) > 1 and min(s) == max(s):
+            out.append(f"{cls}: all {len(s)} predictions have the score {s[0]:g}: nothing ranks them, so "
+                       "AP is the precision at one recall (label 2D boxes, or files without a score column, "
+                       "give every box the same score)")
+    return out
+
+
 def _run_kitti(args: argparse.Namespace) -> int:
     from fnp.data import kitti
     from fnp.eval import KITTI_OVERLAPS, KittiDet, KittiGT, kitti_eval
@@ -173,6 +212,9 @@ def _run_kitti(args: argparse.Namespace) -> int:
     label_dir, calib_dir = _dirs(args.gt_dir, args.calib_dir)
     if not args.pred_dir.is_dir():
         raise FileNotFoundError(f"prediction folder not found: {args.pred_dir}")
+    own = [f for f in _OUTPUT_FILES if (label_dir / f).is_file()]
+    if own:
+        raise _swapped(args, label_dir, f"it holds {', '.join(own)} (an fnp output folder)")
     if args.frames:
         ids = [f"{int(i):06d}" if i.isdigit() else i for i in args.frames]
     elif args.split_file is not None:
@@ -198,6 +240,7 @@ def _run_kitti(args: argparse.Namespace) -> int:
     n_degenerate = 0
     degenerate_gt: list[str] = []
     n_degenerate_gt = 0
+    det_scores: dict[str, list[float]] = {}
     for fid in progress(ids, "fnp eval: reading"):
         calib = fallback
         if calib_dir is not None:
@@ -207,6 +250,8 @@ def _run_kitti(args: argparse.Namespace) -> int:
             calib = kitti.read_calib(cpath)
         gpath = label_dir / f"{fid}.txt"
         g = kitti.read_labels(gpath, calib)
+        if g.scores is not None:
+            raise _swapped(args, label_dir, f"{gpath} has a 16th score column (a result file)")
         bad_gt = _degenerate_lines(gpath, g)
         n_degenerate_gt += len(bad_gt)
         degenerate_gt += [f"{gpath}:{ln}" for ln in bad_gt[: max(0, _LIST - len(degenerate_gt))]]
@@ -220,6 +265,8 @@ def _run_kitti(args: argparse.Namespace) -> int:
             degenerate += [f"{ppath}:{ln}" for ln in bad[: max(0, _LIST - len(degenerate))]]
             scores = d.scores if d.scores is not None else np.ones(len(d))
             dets.append(KittiDet(d.names, d.boxes2d, d.boxes, scores, alpha=d.alpha))
+            for name, sc in zip(d.names, scores.tolist(), strict=True):
+                det_scores.setdefault(name, []).append(float(sc))
         else:
             no_pred.append(fid)
             dets.append(KittiDet([], np.zeros((0, 4)), np.zeros((0, 7)), np.zeros(0),
@@ -244,13 +291,19 @@ def _run_kitti(args: argparse.Namespace) -> int:
               f"can never be matched (they count as misses where they are valid GT): "
               f"{', '.join(degenerate_gt)}{' ...' if n_degenerate_gt > len(degenerate_gt) else ''}",
               file=sys.stderr)
+    warns = ap_warnings(res, det_scores)
+    for w in warns:
+        print(f"fnp eval: warning: {w}", file=sys.stderr)
     if args.json is not None:
+        by_class = res.to_dict()
         _write_json(args.json, {
             "dataset": "kitti", "frames": len(ids), "prediction_files": n_files,
             "predictions": n_pred, "frames_without_predictions": no_pred,
             "degenerate_predictions": n_degenerate, "degenerate_gt": n_degenerate_gt,
             "overlaps": args.overlaps,
-            "classes": res.to_dict(),
+            "classes": by_class,
+            "recall": {c: e["recall"] for c, e in by_class.items()},
+            "warnings": warns,
         })
     return 0
 

@@ -484,7 +484,9 @@ class KittiResult:
     """KITTI AP for classes x metrics x difficulties, and AOS.
 
     precision, recall: (C, Mt, D, 41) interpolated curves at the 41 sampled thresholds.
-    ap_r40, ap_r11: (C, Mt, D) fractions. min_overlaps: (C, Mt). num_valid_gt: (C, D).
+    ap_r40, ap_r11: (C, Mt, D) fractions. `max_recall`: (C, Mt, D) the recall at the
+    class's KITTI overlap with every detection counted (the lowest threshold).
+    min_overlaps: (C, Mt). num_valid_gt: (C, D).
     aos: (C, D, 41) interpolated orientation similarity on the 2D (bbox) matches, and
     aos_r40 / aos_r11 (C, D), or None when the detections carry no alpha or "bbox" is not
     among the metrics. A class / difficulty without valid GT has AP 0 in the arrays and
@@ -503,6 +505,19 @@ class KittiResult:
     aos: F64 | None = None
     aos_r40: F64 | None = None
     aos_r11: F64 | None = None
+
+    @property
+    def max_recall(self) -> F64:
+        """(C, Mt, D) recall at the class's min overlap over all detections: the valid GT
+        matched by some detection (the curve at its lowest threshold; the curve is
+        non-increasing in the threshold, so that is its first position). 0 where no
+        detection matched and where the class has no valid GT."""
+        return np.asarray(self.recall[..., 0])
+
+    def recall_at(self, cls: str, metric: str = "3d", difficulty: str = "Moderate") -> float:
+        """One `max_recall` value (fraction)."""
+        c = self.classes.index(cls)
+        return float(self.max_recall[c, self.metrics.index(metric), self.difficulties.index(difficulty)])
 
     def ap(self, cls: str, metric: str = "3d", difficulty: str = "Moderate",
            r40: bool = True) -> float:
@@ -529,12 +544,19 @@ class KittiResult:
                     txt = "  ".join(f"{'n/a' if none[d] else pct(float(v)):>8}"
                                     for d, v in enumerate(vals))
                     lines.append(f"  {met:<5} {txt}")
+            ovs = ", ".join(f"{o:.2f}" for o in self.min_overlaps[c])
+            lines.append(f"{cls} recall @ {ovs}   ({hdr})")
+            for m, met in enumerate(self.metrics):
+                txt = "  ".join(f"{'n/a' if none[d] else pct(float(v)):>8}"
+                                for d, v in enumerate(self.max_recall[c, m]))
+                lines.append(f"  {met:<5} {txt}")
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``{class: {"num_valid_gt": {diff: n}, "AP_R40": {metric: {diff: AP}},
-        "AP_R11": {...}, "AOS_R40": {diff: AOS}, "AOS_R11": {...}}}`` as fractions, None where
-        the class has no valid GT at that difficulty; plus ``min_overlaps``."""
+        "AP_R11": {...}, "recall": {metric: {diff: R}}, "AOS_R40": {diff: AOS}, "AOS_R11":
+        {...}}}`` as fractions, None where the class has no valid GT at that difficulty; plus
+        ``min_overlaps``. ``recall`` is `max_recall`."""
         out: dict[str, Any] = {}
         for c, cls in enumerate(self.classes):
             none = self.num_valid_gt[c] == 0
@@ -550,6 +572,7 @@ class KittiResult:
                                  for i, m in enumerate(self.metrics)},
                 "AP_R40": {m: vals(self.ap_r40[c, i]) for i, m in enumerate(self.metrics)},
                 "AP_R11": {m: vals(self.ap_r11[c, i]) for i, m in enumerate(self.metrics)},
+                "recall": {m: vals(self.max_recall[c, i]) for i, m in enumerate(self.metrics)},
             }
             if self.aos_r40 is not None and self.aos_r11 is not None:
                 e["AOS_R40"] = vals(self.aos_r40[c])
