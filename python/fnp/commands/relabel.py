@@ -30,6 +30,9 @@ what ``fnp train`` does between two rounds (`fnp.selftrain.relabel_round`):
 ``fnp relabel`` (whose bank and EMA thresholds it continues; the seeker boxes
 are read again from the ``fnp seek`` folder its state names, since they do
 not change between rounds).
+The round's frames are those ``OLD`` holds (one ``fnp seek`` split), unless
+``--split`` or ``--frames`` chooses them; ``PRED`` needs a file (KITTI) or a results entry
+(nuScenes) for each.
 ``NEW`` gets the merged labels (score = 2D score for seeker boxes, detector
 score otherwise; train the next round on them, e.g. through ``fnp export``) in
 the ``fnp seek`` folder's format (`fnp.data.seekdir`): KITTI, one result file
@@ -48,6 +51,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -59,9 +63,9 @@ from fnp.data import kitti, seekdir
 from fnp.data.nuscenes_results import NuscenesResults, read_results, results_to_lidar
 from fnp.frames import FrameSource, KittiSource, NuScenesSource, parse_data_spec
 from fnp.geometry import project_boxes
-from fnp.io import atomic_write_text, load_json_file
+from fnp.io import atomic_write_text, json_safe, load_json_file
 from fnp.memory import BankConfig, MemoryBank
-from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, round_frame
+from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, inert_round, round_frame
 
 __all__ = ["DESCRIPTION", "STATE_FILE", "add_arguments", "run"]
 
@@ -95,8 +99,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="novel classes (default: KITTI Pedestrian Cyclist; nuScenes those of --setting)")
     p.add_argument("--setting", choices=tuple(SPLITS),
                    help="nuScenes base/novel split giving --novel (default: setting1)")
-    p.add_argument("--split", help="KITTI ImageSets split (default: every labelled frame), or the devkit "
-                                   "split of a nuscenes:DATAROOT (train, val, mini_train, ...)")
+    p.add_argument("--split", help="KITTI ImageSets split (default: the frames --pseudo-labels holds), or "
+                                   "the devkit split of a nuscenes:DATAROOT (train, val, mini_train, ...)")
     p.add_argument("--frames", nargs="+", metavar="ID", help="KITTI frame ids")
     p.add_argument("--scenes", nargs="+", metavar="NAME", help="nuscenes:DATAROOT: only these scenes")
     p.add_argument("--version", dest="nusc_version", metavar="V",
@@ -162,7 +166,8 @@ def _frame_predictions(source: FrameSource, i: int, pred: Path, results: Nuscene
     if results is None:  # KITTI result files
         pp = pred / f"{fid}.txt"
         if not pp.is_file():
-            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame)")
+            raise FileNotFoundError(f"prediction file not found: {pp} (one per training frame: predict the "
+                                    "frames of --pseudo-labels, or choose frames with --split / --frames)")
         pl = kitti.read_labels(pp, kitti_calib)
         if pl.scores is None:
             raise ValueError(f"{pp}: prediction files need the 16th score column")
@@ -225,7 +230,12 @@ def run(args: argparse.Namespace) -> int:
     # the frames as fnp train reads them (ground truth only: the seeker boxes come from OLD)
     if args.skip_missing and kind != "nuscenes":
         raise ValueError("--skip-missing applies to nuscenes data (its sweep files)")
-    source = parse_data_spec(args.data, split=args.split, frames=args.frames, novel=novel,
+    frames = args.frames
+    if kind == "kitti" and frames is None and args.split is None:
+        # the round's frames are those of its input (one fnp seek split), not every
+        # labelled frame of the dataset
+        frames = seekdir.kitti_frames(old)
+    source = parse_data_spec(args.data, split=args.split, frames=frames, novel=novel,
                              sweeps=args.sweeps, scenes=args.scenes, version=args.nusc_version,
                              skip_missing=args.skip_missing)
     results = _nuscenes_predictions(pred_dir) if source.kind == "nuscenes" else None
@@ -319,7 +329,7 @@ def run(args: argparse.Namespace) -> int:
            "ema": st.ema_by_name(classes), "seeker_in_bank": st.seeker_in_bank,
            "seeker_labels": str(seeker_dir.resolve()),
            "sources": sources, "info": res.info, "unknown_prediction_classes": unknown}
-    atomic_write_text(out / STATE_FILE, json.dumps(doc, indent=1) + "\n")
+    atomic_write_text(out / STATE_FILE, json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
     info = res.info
     print(f"fnp relabel: {len(source)} frames, {info['novel_predictions']} novel predictions, "
           f"{info['novel_kept']} kept (base threshold {info['base_threshold']}), labels: "
@@ -327,4 +337,7 @@ def run(args: argparse.Namespace) -> int:
           + (f", ignored prediction classes {unknown}" if unknown else "") + f" -> {out}")
     for n in notes:
         print(f"fnp relabel: note: {n}")
+    inert = inert_round(info)
+    if inert is not None:
+        print(f"fnp relabel: warning: {inert}", file=sys.stderr)
     return 0
