@@ -134,11 +134,13 @@ def rows_dir(name: str, d: Path, base: Path) -> list[tuple[str, str]]:
             with np.load(p) as z:
                 val = h({k: h(z[k]) for k in sorted(z.files)})
         elif p.name == "seek_run.json":
-            # the detections file's mtime and the temporary folder's path are not outputs
+            # the temporary folder's path is not an output (nor, in folders of fnp before
+            # content hashes, the detections file's mtime)
             doc = json.loads(p.read_text())
             if doc.get("dets"):
                 doc["dets"] = {k: v for k, v in doc["dets"].items() if k != "mtime_ns"}
-                doc["dets"]["path"] = Path(doc["dets"]["path"]).name
+                if "path" in doc["dets"]:
+                    doc["dets"]["path"] = Path(doc["dets"]["path"]).name
             val = h(doc)
         elif p.suffix == ".json" and p.name == "relabel_state.json":
             doc = json.loads(p.read_text())

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import shlex
 import sys
 from collections.abc import Sequence
 from types import ModuleType
@@ -86,6 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args = parser.parse_args(args_list)
     run = getattr(args, "_run", None)
+    # for the holder record of output locks (fnp.lock): who writes an output, started how
+    args._command_line = shlex.join(["fnp", *args_list])
     if run is None:
         parser.print_help(sys.stderr)
         return 2

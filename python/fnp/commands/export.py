@@ -32,6 +32,7 @@ read by a restricted unpickler (data only, nothing runs).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
 import pickle
@@ -233,6 +234,19 @@ def _export_openpcdet_nuscenes(args: argparse.Namespace, obj: Any, samples: list
 
 
 def run(args: argparse.Namespace) -> int:
+    from fnp.lock import command_line, output_lock
+
+    # one writer per output (fnp.lock): --out, and the GT database folder beside it, which
+    # exports to other --out files of the same folder would share
+    with contextlib.ExitStack() as held:
+        held.enter_context(output_lock(args.out, command_line(args)))
+        if args.format == "openpcdet" and not args.no_gt_database:
+            db = Path(args.out).parent / args.db_name
+            held.enter_context(output_lock(db, command_line(args), what="--db-name"))
+        return _export(args)
+
+
+def _export(args: argparse.Namespace) -> int:
     from fnp.data.infos import info_format, load_info_file
     from fnp.export.openpcdet import ExportStats
 

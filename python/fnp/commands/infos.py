@@ -54,6 +54,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fnp.lock import command_line, output_lock
+
+    with output_lock(args.out, command_line(args)):  # one writer per --out (fnp.lock)
+        return _infos(args)
+
+
+def _infos(args: argparse.Namespace) -> int:
     from fnp.data import make_infos
 
     if args.out.suffix not in (".pkl", ".json"):

@@ -97,6 +97,13 @@ def kitti_result_lines(boxes: NDArray[np.float64], scores: NDArray[np.float64], 
 
 
 def run(args: argparse.Namespace) -> int:
+    from fnp.lock import command_line, output_lock
+
+    with output_lock(args.out, command_line(args)):  # one writer per --out (fnp.lock)
+        return _predict(args)
+
+
+def _predict(args: argparse.Namespace) -> int:
     require("torch", "train", "fnp predict")
     from fnp.io import atomic_write_text
     from fnp.train import TrainConfig, load_checkpoint

@@ -45,6 +45,7 @@ from fnp.data import kitti, seekdir
 from fnp.frames import KittiSource
 from fnp.geometry import project_boxes
 from fnp.io import atomic_write_text, load_json_file
+from fnp.lock import command_line, output_lock
 from fnp.memory import BankConfig, MemoryBank
 from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, round_frame
 
@@ -100,6 +101,11 @@ def _read_state(old: Path) -> dict[str, Any] | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    with output_lock(args.out, command_line(args)):  # one writer per --out (fnp.lock)
+        return _relabel(args)
+
+
+def _relabel(args: argparse.Namespace) -> int:
     kind, _, root = args.data.partition(":")
     if kind != "kitti" or not root:
         raise ValueError(f"--data: fnp relabel reads kitti:DIR, got {args.data!r}")

@@ -46,8 +46,10 @@ ones; a progress bar shows frames/s.
 KITTI result files are not fsynced one by one: the file system is synced once
 at the end. An interrupted run resumes: frames whose result is complete are not
 sought again (a KITTI result file must have as many lines as its record in
-``scores.jsonl``; the settings are kept in ``OUT/seek_run.json``; different
-settings are refused, use ``--overwrite``).
+``scores.jsonl``; the settings are kept in ``OUT/seek_run.json``, input files by
+content (sha256); different settings are refused, naming each, use ``--overwrite``).
+A run holds ``OUT``'s lock (`fnp.lock`): a second run on the same ``OUT`` is refused,
+naming the first (pid, host, command line, start time).
 
 Bad input (detections for frames or cameras not in the dataset, frames without
 detections, classes without an anchor, missing sweep files) is an error naming
@@ -83,6 +85,7 @@ from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
 from fnp.io import JSONSyntaxError, atomic_write_text, check_name, ensure_dir, load_json_file, sync_filesystem
+from fnp.lock import command_line, output_lock
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
@@ -305,7 +308,7 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
     """What decides the result files (`fnp.data.seekdir.run_settings`)."""
     return seekdir.run_settings(args.kitti_dir or args.nuscenes, args.dets, args.coco_index, args.classes,
-                                args.method, cfg, args.sweeps)
+                                args.method, cfg, args.sweeps, preset=args.preset, data_root=args.data_root)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -621,7 +624,9 @@ def run(args: argparse.Namespace) -> int:
     if args.inflight < 1:
         raise ValueError(f"--inflight: expected N >= 1, got {args.inflight}")
     t0 = time.perf_counter()
-    out = ensure_dir(args.out, "--out")
-    tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
+    # one writer per --out: a second run waits for nothing and mixes nothing, it is refused
+    with output_lock(args.out, command_line(args)):
+        out = ensure_dir(args.out, "--out")
+        tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
     print(tally.summary(time.perf_counter() - t0))
     return 0

@@ -32,6 +32,7 @@ runs; torch comes with the ``train`` extra (``pip install 'fnp[train]'``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 from collections.abc import Sequence
@@ -40,6 +41,7 @@ from typing import Any
 
 from fnp.deps import require
 from fnp.io import JSONSyntaxError, load_json_file, parse_json
+from fnp.lock import command_line, output_lock
 
 __all__ = ["DESCRIPTION", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
            "parse_set", "run"]
@@ -197,7 +199,10 @@ def run(args: argparse.Namespace) -> int:
                            scenes=args.scenes, version=args.nusc_version)
     if args.force and not args.resume:
         raise ValueError("--force applies to --resume only")
-    res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
+    # one writer per run folder (fnp.lock); under torchrun rank 0 writes it and holds it
+    rank0 = os.environ.get("RANK", "0") == "0"
+    with output_lock(args.out, command_line(args)) if rank0 else contextlib.nullcontext():
+        res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
     if int(os.environ.get("RANK", "0")) == 0:
         m = res.metrics or {}
         last = res.history[-1]["train_loss"] if res.history else None

@@ -43,7 +43,6 @@ that name so that folders written earlier stay readable).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import warnings
@@ -59,7 +58,8 @@ from numpy.typing import NDArray
 from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
-from fnp.io import atomic_write_text, read_text
+from fnp.io import read_text
+from fnp.resume import check_settings, file_digest, jsonable
 
 __all__ = [
     "NUSC_RESULTS_FILE",
@@ -136,48 +136,42 @@ class PseudoLabels:
 def run_settings(
     dataset: str | Path,
     dets: str | Path | None,
-    coco_index: str | None,
+    coco_index: str | Path | None,
     classes: Sequence[str] | None,
     method: str,
     config: Any,
     sweeps: int,
+    *,
+    preset: str | None = None,
+    data_root: str | Path | None = None,
 ) -> dict[str, Any]:
     """What decides the result files (``OUT/seek_run.json``): a resumed run must use the
-    same. ``dets``: the detection file (identified by path, size and mtime), None = label
-    boxes; ``config``: the seeker's (or baseline's) config, identified by its repr."""
-    det = None
-    if dets:
-        d = Path(dets)
-        st = d.stat()
-        det = {"path": str(d.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    same (`fnp.resume`). ``dataset``: the KITTI folder, nuScenes info file or dataroot
+    (``dataset``: its resolved path; an info file also by content, ``dataset_content``);
+    ``dets`` / ``coco_index``: the detection file and COCO index, by content (sha256 and
+    size; None = label boxes); ``config``: the seeker's (or baseline's) config, every
+    field; ``data_root``: the nuScenes ``--data-root`` (resolved path)."""
+    ds = Path(dataset)
     return {
-        "dataset": str(Path(dataset).resolve()),
-        "dets": det,
-        "coco_index": coco_index,
+        "dataset": str(ds.resolve()),
+        "dataset_content": file_digest(ds, "dataset") if ds.is_file() else None,
+        "data_root": str(Path(data_root).resolve()) if data_root else None,
+        "dets": file_digest(dets, "--dets") if dets else None,
+        "coco_index": file_digest(coco_index, "--coco-index") if coco_index else None,
         "classes": sorted(classes) if classes else None,
         "method": method,
-        "config_sha1": hashlib.sha1(repr(config).encode()).hexdigest(),
+        "preset": preset,
+        "config": jsonable(config),
         "sweeps": sweeps,
     }
 
 
 def check_resume(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
-    """Refuse a folder holding results of other settings (unless ``overwrite``), then
-    write ``settings`` as its ``OUT/seek_run.json``."""
-    run_file = out / RUN_FILE
-    if run_file.is_file() and not overwrite:
-        try:
-            old = json.loads(run_file.read_text())
-        except json.JSONDecodeError:
-            old = {}
-        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-        if diff:
-            raise ValueError(
-                f"{out}: already holds results of fnp seek with other settings "
-                f"(differs in {', '.join(diff)}); "
-                "use --overwrite to redo every frame, or another --out"
-            )
-    atomic_write_text(run_file, json.dumps(settings, indent=1) + "\n")
+    """Refuse a folder holding results of other settings (unless ``overwrite``), naming
+    each setting with its recorded and its new value, then write ``settings`` as its
+    ``OUT/seek_run.json`` (`fnp.resume.check_settings`; called under the folder's lock)."""
+    check_settings(out / RUN_FILE, settings, output=str(out), overwrite=overwrite,
+                   hint="use --overwrite to redo every frame, or another --out")
 
 
 # ---------------------------------------------------------------------------------------------
