@@ -409,9 +409,11 @@ def test_cli_kitti_resume_never_twice(
     out.write_bytes(full[: full.index(b"\n") + 1])
     assert cli(*base) == 0
     assert out.read_bytes() == full
-    # a file from another run (other classes) is refused
+    # a file from another run (other classes) is refused, naming the setting (its record)
     assert cli(*base[:5], "Cyclist", *base[7:]) == 1
-    assert "not among the classes" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "made with other settings" in err and "prompts.Cyclist" in err
+    assert out.read_bytes() == full
 
 
 @needs_data

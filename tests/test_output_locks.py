@@ -497,3 +497,159 @@ def test_holder_parse_tolerates_junk() -> None:
     assert Holder.parse(b'{"pid": "x"}') is None
     h = Holder(1, "h", "c", "t")
     assert Holder.parse(h.to_json().encode()) == h
+
+
+# ---- fnp detect: settings record and a streamed resume (items 7 and 10) -----------------------
+
+
+@pytest.fixture(scope="module")
+def owlvit(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    pytest.importorskip("torch")
+    pytest.importorskip("transformers")
+    import torch
+
+    from fnp.detect2d import save_random_detector
+
+    torch.set_num_threads(1)
+    return save_random_detector("owlvit", tmp_path_factory.mktemp("m") / "owlvit", ["car", "person"], seed=1)
+
+
+def detect(capsys: pytest.CaptureFixture[str], *argv: object) -> tuple[int, str]:
+    rc = cli.main(["detect", str(AVOD), "--classes", "Car", "Pedestrian", "--threads", "1",
+                   "--device", "cpu", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return rc, (out if rc == 0 else error_line(err))
+
+
+@needs_data
+def test_detect_resume_under_other_settings_is_refused(
+    owlvit: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 27 item 7's reproducer: a --threshold 0.0 file resumed under --threshold 0.9."""
+    from fnp.commands.detect import settings_record
+
+    out = tmp_path / "dets.jsonl"
+    rc, msg = detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000", "--threshold", "0.0")
+    assert rc == 0, msg
+    first = out.read_bytes()
+    rec = json.loads(settings_record(out).read_text())
+    assert rec["threshold"] == 0.0 and rec["dtype"] == "float32" and rec["model"]["files"] >= 2
+    assert list(rec["prompts"]) == ["Car", "Pedestrian"] and rec["max_per_image"] == 300
+    # other settings: refused, naming the setting, its old and its new value; nothing appended
+    for extra, want in [
+        (["--threshold", "0.9"], "threshold: 0.0 -> 0.9"),
+        (["--threshold", "0.0", "--nms", "0.3"], "nms_iou: 0.5 -> 0.3"),
+        (["--threshold", "0.0", "--max-per-image", "5"], "max_per_image: 300 -> 5"),
+        (["--threshold", "0.0", "--dtype", "bfloat16"], 'dtype: "float32" -> "bfloat16"'),
+        (["--threshold", "0.0", "--class-threshold", "Car=0.5"],
+         "class_thresholds.Car: (not recorded) -> 0.5"),
+    ]:
+        rc, msg = detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000", "000001", *extra)
+        assert rc == 1 and want in msg and "a new --out" in msg, (extra, msg)
+        assert out.read_bytes() == first
+    vocab = tmp_path / "vocab.json"
+    vocab.write_text(json.dumps({"Car": ["automobile"], "Pedestrian": ["person"]}))
+    rc, msg = detect(capsys, "--model", owlvit, "--out", out, "--threshold", "0.0", "--vocab", vocab)
+    assert rc == 1 and "prompts.Car" in msg
+    # the model by content: an identical copy elsewhere resumes, a changed one is refused
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(owlvit, copy)
+    rc, msg = detect(capsys, "--model", copy, "--out", out, "--frames", "000000", "000001",
+                     "--threshold", "0.0")
+    assert rc == 0 and "1 images detected (1 already in" in msg, msg
+    both = out.read_bytes()
+    assert both.startswith(first)
+    cfg = json.loads((copy / "config.json").read_text())
+    (copy / "config.json").write_text(json.dumps(cfg, indent=3))
+    rc, msg = detect(capsys, "--model", copy, "--out", out, "--threshold", "0.0", "--frames", "000002")
+    assert rc == 1 and "model.sha256: " in msg
+    assert out.read_bytes() == both
+
+
+@needs_data
+def test_detect_refuses_a_file_without_a_settings_record(
+    owlvit: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fnp.commands.detect import settings_record
+
+    out = tmp_path / "dets.jsonl"
+    assert detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000")[0] == 0
+    full = out.read_bytes()
+    settings_record(out).unlink()  # e.g. a file of an fnp that did not record settings
+    rc, msg = detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000", "000001")
+    assert rc == 1 and "no record of the settings" in msg and str(settings_record(out)) in msg
+    assert out.read_bytes() == full
+    # an empty file (killed before its first line) holds nothing to mix: a fresh run
+    out.write_bytes(b"")
+    assert detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000")[0] == 0
+    assert out.read_bytes() == full and settings_record(out).is_file()
+    # a record left from a deleted file's run does not block a new run with other settings
+    out.unlink()
+    assert detect(capsys, "--model", owlvit, "--out", out, "--frames", "000000", "--threshold", "0.5")[0] == 0
+    assert json.loads(settings_record(out).read_text())["threshold"] == 0.5
+
+
+def _resume_rss(path: Path) -> tuple[int, str, int]:
+    """`resume_jsonl` of ``path`` in a fresh process: (exit code, stderr, peak RSS in MB:
+    ``VmHWM``, which starts afresh at exec, unlike ``ru_maxrss``, which a forked child
+    inherits from this test process)."""
+    code = (
+        "import sys\n"
+        "from fnp.detections import resume_jsonl\n"
+        "def peak():\n"
+        "    for ln in open('/proc/self/status'):\n"
+        "        if ln.startswith('VmHWM:'):\n"
+        "            return int(ln.split()[1]) // 1024\n"
+        "try:\n"
+        f"    resume_jsonl({str(path)!r})\n"
+        "except ValueError as e:\n"
+        "    print(e, file=sys.stderr)\n"
+        "    print(peak())\n"
+        "    sys.exit(1)\n"
+        "print(peak())\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env=ENV, capture_output=True, text=True, timeout=300)
+    return r.returncode, r.stderr.strip(), int(r.stdout.strip().splitlines()[-1])
+
+
+def test_detect_resume_streams_with_a_bounded_line(tmp_path: Path) -> None:
+    """Issue 27 item 10: ``fnp detect``'s resume read its whole --out (a 1 GB sparse file
+    cost > 1 GB of memory and was then truncated to nothing as one torn line)."""
+    from fnp.detections import MAX_LINE_BYTES
+
+    base = _resume_rss(tmp_path / "absent.jsonl")[2]  # the interpreter and imports
+    assert 0 < base < 500
+    p = tmp_path / "sparse.jsonl"
+    with p.open("wb") as f:
+        f.truncate(1 << 30)  # 1 GB of holes, no newline
+    rc, err, mb = _resume_rss(p)
+    assert rc == 1 and "sparse.jsonl: line 1: longer than" in err
+    assert mb - base < 4 * MAX_LINE_BYTES / 2**20, (mb, base)
+    assert p.stat().st_size == 1 << 30  # refused, not "repaired" into an empty file
+
+
+def test_resume_cuts_only_a_torn_last_line(tmp_path: Path) -> None:
+    from fnp.detections import resume_jsonl
+
+    good = [json.dumps({"frame": str(i), "camera": "image_2", "boxes": [[1, 2, 3, 4]], "scores": [0.5],
+                        "labels": ["Car"]}) + "\n" for i in range(3)]
+    p = tmp_path / "d.jsonl"
+    whole = "".join(good).encode()
+    # (tail after three good lines, what is kept of it): none; torn without a newline;
+    # a complete-looking but broken line (the disk filled up); invalid UTF-8; blank lines
+    for tail, kept in [(b"", b""), (good[0][:20].encode(), b""), (b'{"frame": "x", "boxes": [[1, \n', b""),
+                       (b"\xff\n", b""), (b"\n\n", b"\n\n")]:
+        p.write_bytes(whole + tail)
+        assert len(resume_jsonl(p)) == 3
+        assert p.read_bytes() == whole + kept, tail
+    # a bad line before the last is an error, and nothing is cut
+    bad = good[0] + "not json\n" + good[1] + good[2][:10]
+    p.write_text(bad)
+    with pytest.raises(ValueError, match=r"d\.jsonl: line 2"):
+        resume_jsonl(p)
+    assert p.read_text() == bad
+    # a folder is a clear error
+    with pytest.raises(IsADirectoryError, match=str(tmp_path)):
+        resume_jsonl(tmp_path)

@@ -29,6 +29,7 @@ zero width or height) is no detection of anything in it: it is dropped and count
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -560,29 +561,60 @@ def read_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> DetectionS
 
     Raises FileNotFoundError, or ValueError naming the file, the 1-based line and the
     field. An image listed twice is an error. Boxes are clipped to the image (counted).
+    The file is streamed, one line of at most `MAX_LINE_BYTES` at a time.
     """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"detection file not found: {p}")
-    out = DetectionSet(source=str(p))
+    items, _ = _read_jsonl_items(p, torn_tail=False)
+    return _detection_set(p, items, catalog)
+
+
+def _read_jsonl_items(p: Path, torn_tail: bool) -> tuple[list[tuple[str, ImageDetections]], int | None]:
+    """The records of JSON Lines file ``p``, streamed with a bounded line length, and, with
+    ``torn_tail``, the byte offset of a torn last line (no final newline, or not JSON: the
+    write a kill or a full disk interrupted) that is left out (None if there is none)."""
     items: list[tuple[str, ImageDetections]] = []
     with p.open("rb") as f:
-        # a bounded readline: a 1 GB file without a newline (sparse, binary) is
-        # refused after MAX_LINE_BYTES instead of being read whole into memory
-        for n, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
+        size = os.fstat(f.fileno()).st_size
+        n = 0
+        while True:
+            pos = f.tell()
+            # a bounded readline: a 1 GB file without a newline (sparse, binary) is
+            # refused after MAX_LINE_BYTES instead of being read whole into memory
+            raw = f.readline(MAX_LINE_BYTES + 1)
+            if not raw:
+                return items, None
+            n += 1
             where = f"{p}: line {n}"
             if len(raw) > MAX_LINE_BYTES:
                 raise ValueError(f"{where}: longer than {MAX_LINE_BYTES} bytes: not an fnp JSON Lines "
                                  "detection file (one image per line)")
+            last = f.tell() >= size
+            if torn_tail and last and not raw.endswith(b"\n"):
+                return items, pos
             try:
                 line = raw.decode("utf-8")
             except UnicodeDecodeError as e:
+                if torn_tail and last:
+                    return items, pos
                 raise ValueError(f"{where}: not UTF-8 text (byte {e.start + 1} of the line is "
                                  f"{raw[e.start]:#04x}); corrupt or binary?") from None
             if not line.strip():
                 continue
-            rec = parse_json(line, where)
+            try:
+                rec = parse_json(line, where)
+            except JSONSyntaxError:
+                if torn_tail and last:
+                    return items, pos  # complete-looking, but garbage: the disk filled up mid-write
+                raise
             items.append((where, _parse_record(rec, where, check=False)))
+
+
+def _detection_set(
+    p: Path, items: Sequence[tuple[str, ImageDetections]], catalog: ImageCatalog | None
+) -> DetectionSet:
+    out = DetectionSet(source=str(p))
     out._count(_check_and_clip_all(items))
     for where, d in items:
         out.add(d, where)
@@ -659,30 +691,22 @@ def resume_jsonl(path: StrPath, catalog: ImageCatalog | None = None) -> Detectio
     A missing file gives an empty set. A last line that is torn (no final newline,
     or not valid JSON: the write a kill interrupted) is cut off the file, so that
     image is detected again; a bad line anywhere else is an error (ValueError as
-    `read_jsonl`). Returns what the file holds after the repair.
+    `read_jsonl`), and then nothing is cut. The file is streamed as `read_jsonl` reads
+    it (a line of at most `MAX_LINE_BYTES`), never read whole. Returns what the file
+    holds after the repair.
     """
     p = Path(path)
     if not p.exists():
         return DetectionSet(source=str(p))
-    data = p.read_bytes()
-    end = len(data)
-    if data and not data.endswith(b"\n"):
-        end = data.rfind(b"\n") + 1  # 0 when the only line is torn
-    else:
-        # a complete-looking last line can still be garbage when the disk filled up mid-write
-        start = data.rfind(b"\n", 0, max(end - 1, 0)) + 1
-        last = data[start:end].strip()
-        if last:
-            try:
-                json.loads(last)
-            except (json.JSONDecodeError, UnicodeDecodeError):
-                end = start
-    if end != len(data):
+    if not p.is_file():
+        raise IsADirectoryError(errno.EISDIR, "expected a detection file (JSON Lines), got a folder", str(p))
+    items, cut = _read_jsonl_items(p, torn_tail=True)
+    if cut is not None:
         with p.open("r+b") as f:
-            f.truncate(end)
+            f.truncate(cut)
             f.flush()
             os.fsync(f.fileno())
-    return read_jsonl(p, catalog)
+    return _detection_set(p, items, catalog)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,7 +16,11 @@ The output is fnp's JSON Lines, one image per line (`fnp.detections`):
 ``{"frame", "camera", "width", "height", "boxes": [[x1, y1, x2, y2], ...], "scores",
 "labels"}``, pixels of the original image, in dataset order. An existing ``--out`` is
 resumed: images already in it are skipped (a torn last line from a killed run is
-rewritten); each image's line is flushed as soon as it is done. ``--coco FILE`` also
+rewritten); each image's line is flushed as soon as it is done. ``DETS.jsonl.run.json``
+records the settings the detections were made with (`run_settings`: model and info file
+by content); a resume with other settings is refused, naming each setting with its old
+and new value. A run holds the lock of ``--out`` (`fnp.lock`): a second run on the same
+file is refused, naming the first. ``--coco FILE`` also
 writes COCO results and ``FILE``'s index (``<FILE stem>.index.json``) at the end.
 
 Under ``torchrun --nproc_per_node N fnp detect ...`` the frames are split over the
@@ -28,6 +32,7 @@ The summary goes to stdout, progress to stderr.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -36,9 +41,12 @@ from pathlib import Path
 from typing import Any
 
 from fnp.detections import ImageCatalog, ImageRef, JsonlWriter, read_jsonl, resume_jsonl, write_coco
+from fnp.lock import command_line, output_lock
 from fnp.progress import progress
+from fnp.resume import check_settings, file_digest, folder_digest
 
-__all__ = ["DESCRIPTION", "add_arguments", "plan_batches", "run"]
+__all__ = ["DESCRIPTION", "add_arguments", "check_resume", "plan_batches", "run", "run_settings",
+           "settings_record"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 
@@ -155,6 +163,59 @@ def _dist() -> tuple[Any, int, int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # one writer per --out: rank 0 (the one that writes it) holds its lock (fnp.lock)
+    rank0 = os.environ.get("RANK", "0") == "0"
+    with output_lock(args.out, command_line(args)) if rank0 else contextlib.nullcontext():
+        return _detect(args)
+
+
+def run_settings(args: argparse.Namespace, vocab: Any, config: Any) -> dict[str, Any]:
+    """What decides the detections of an image (``DETS.jsonl.run.json``, `fnp.resume`):
+    the dataset (a KITTI or dataroot folder by path, an info file by content), the model
+    (a local folder by the content of its files, a hub id by name), the prompts, the
+    thresholds, NMS, the box cap and the autocast dtype actually used (``auto`` resolved).
+    Not recorded: what only selects images (``--frames``, ``--cameras``) or changes float
+    rounding at most (``--batch``, ``--threads``, ``--workers``, the device)."""
+    data = Path(args.kitti_dir or args.nuscenes)
+    model = Path(str(args.model)).expanduser()
+    dtype = config.dtype
+    if dtype == "auto":
+        dtype = "float16" if str(config.device).startswith("cuda") else "float32"
+    return {
+        "dataset": str(data.resolve()),
+        "dataset_content": file_digest(data, "--nuscenes") if data.is_file() else None,
+        "data_root": str(Path(args.data_root).resolve()) if args.data_root else None,
+        "model": folder_digest(model, "--model") if model.is_dir() else {"hub_id": str(args.model)},
+        "prompts": {c: list(p) for c, p in vocab.prompts.items()},
+        "threshold": config.threshold,
+        "class_thresholds": dict(sorted(config.class_thresholds.items())),
+        "nms_iou": config.nms_iou,
+        "max_per_image": config.max_per_image,
+        "min_size": getattr(args, "min_size", None),  # fnp detect --min-size, where the CLI has it
+        "dtype": dtype,
+    }
+
+
+def settings_record(out: Path) -> Path:
+    """``DETS.jsonl.run.json``: the settings record of the detection file ``out``."""
+    return out.with_name(out.name + ".run.json")
+
+
+def check_resume(out: Path, settings: dict[str, Any]) -> None:
+    """Refuse to append to ``out`` under other settings than its detections were made with,
+    naming each (`fnp.resume.check_settings`), or when it holds detections but no record;
+    then record ``settings``. Called under the lock of ``out``."""
+    record = settings_record(out)
+    fresh = not out.is_file() or out.stat().st_size == 0
+    if not fresh and not record.is_file():
+        raise ValueError(f"{out}: holds detections but no record of the settings they were made with "
+                         f"({record} is missing), so it cannot be resumed safely; pass a new --out "
+                         "(or remove the file to detect again)")
+    check_settings(record, settings, output=str(out), overwrite=fresh,
+                   hint="pass the same options to resume it, or a new --out")
+
+
+def _detect(args: argparse.Namespace) -> int:
     from fnp.detect2d import DetectConfig, Detector2D, Vocabulary
 
     if (args.kitti_dir is None) == (args.nuscenes is None):
@@ -212,6 +273,7 @@ def run(args: argparse.Namespace) -> int:
     err: str | None = None
     if rank == 0:
         try:
+            check_resume(out, run_settings(args, vocab, config))
             existing = resume_jsonl(out, catalog)
             extra = sorted({lab for d in existing for lab in d.labels} - set(vocab.classes))
             if extra:
