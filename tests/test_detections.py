@@ -479,3 +479,41 @@ def test_read_jsonl_batch_checks_equal_per_record_ones(tmp_path_factory, recs) -
         np.testing.assert_array_equal(g.scores, d.scores)
         assert g.labels == d.labels
     assert (got.num_clipped, got.num_dropped) == (clipped, dropped)
+
+
+# ---- numbers beyond float32 (issue 27 item 11) ------------------------------------------------
+
+
+@pytest.mark.parametrize("field, value, want", [
+    ("scores", [1e39], r"'scores'\[0\] = 1e\+39 is beyond float32"),
+    ("scores", [-1e39], r"'scores'\[0\] = -1e\+39 is beyond float32"),
+    ("boxes", [[0, 0, 1e39, 5]], r"'boxes'\[0\] = \[0\.0, 0\.0, 1e\+39, 5\.0\] is beyond float32"),
+])
+def test_jsonl_numbers_beyond_float32_name_the_file_line_and_field(
+    tmp_path: Path, field: str, value: list, want: str
+) -> None:
+    """A score of 1e39 is finite in the file but inf in the float32 fnp seeks in: it was
+    refused later as ``scores: expected finite values, got [inf]``, naming no file."""
+    rec = {"frame": "000001", "camera": "image_2", "boxes": [[0, 0, 10, 10]], "scores": [0.5],
+           "labels": ["Car"]}
+    good = json.dumps(rec) + "\n"
+    rec[field] = value
+    p = tmp_path / "d.jsonl"
+    p.write_text(good + json.dumps(rec) + "\n")
+    with pytest.raises(ValueError, match=r"d\.jsonl: line 2: " + want):
+        fd.read_jsonl(p)
+    # the largest float32 itself is fine
+    rec[field] = [3.4e38] if field == "scores" else [[0, 0, 3.4e38, 5]]
+    p.write_text(json.dumps(rec) + "\n")
+    assert len(fd.read_jsonl(p)) == 1
+
+
+def test_coco_numbers_beyond_float32_name_the_entry(tmp_path: Path) -> None:
+    index = {"images": [{"id": 1, "file_name": "image_2/000001.png"}],
+             "categories": [{"id": 1, "name": "Car"}]}
+    for entry, want in [({"score": 1e39, "bbox": [0, 0, 5, 5]}, r"'score' 1e\+39 is beyond float32"),
+                        ({"score": 0.5, "bbox": [0, 0, 1e39, 5]}, "'bbox' .* is beyond float32")]:
+        res = [{"image_id": 1, "category_id": 1, **entry}]
+        with pytest.raises(ValueError, match=r"r\.json: entry 0: " + want):
+            (tmp_path / "r.json").write_text(json.dumps(res))
+            fd.read_coco(tmp_path / "r.json", index)

@@ -476,3 +476,62 @@ def test_openpcdet_nuscenes_export(tmp_path: Path) -> None:
     assert set(row) == {"name", "path", "image_idx", "gt_idx", "box3d_lidar", "num_points_in_gt"}
     assert row["box3d_lidar"].shape == (9,) and row["image_idx"] == 0
     assert np.fromfile(tmp_path / row["path"], np.float32).size == 5 * row["num_points_in_gt"]
+
+
+# ---- a full disk in the GT database (issue 27 item 11) ----------------------------------------
+
+
+def _full_disk_writes(monkeypatch: pytest.MonkeyPatch, after: int = 2) -> None:
+    """``Path.write_bytes`` of GT database files raises ENOSPC after ``after`` files, the
+    way a real ``write`` does: an OSError without a file name."""
+    import errno
+
+    real = Path.write_bytes
+    n = [0]
+
+    def full(self: Path, data: bytes) -> int:
+        if self.suffix == ".bin" and ".fnp-tmp-" in self.parent.name:
+            n[0] += 1
+            if n[0] > after:
+                raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+
+
+def test_full_disk_in_the_gt_database_names_the_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    seek_out = tmp_path / "seek"
+    rc, _, err = run_cli("seek", str(AVOD), "--out", str(seek_out), "--frames", "0", "1", "2", "--gt2d")
+    assert rc == 0, err
+    data = tmp_path / "data"
+    old_db = data / "gt_database_fnp"
+    old_db.mkdir(parents=True)
+    (old_db / "old.bin").write_bytes(b"old")
+    _full_disk_writes(monkeypatch)
+    rc, _, err = run_cli("export", str(seek_out), "--format", "openpcdet", "--infos", str(PCDET), "--novel",
+                         "Pedestrian", "--out", str(data / "kitti_infos_train_fnp.pkl"), "--skip-missing")
+    monkeypatch.undo()
+    lines = err.strip().splitlines()
+    msg = lines[-1].split("\r")[-1]
+    assert rc == 1 and "Traceback" not in err and msg.startswith("fnp export: error: "), err
+    assert "No space left on device" in msg and str(old_db) in msg, msg
+    # the old database is whole, no temporary folder is left, no dbinfos half-written
+    assert sorted(p.name for p in old_db.iterdir()) == ["old.bin"]
+    assert sorted(p.name for p in data.iterdir()) == ["gt_database_fnp", "kitti_infos_train_fnp.pkl"]
+
+
+def test_full_disk_in_the_nuscenes_gt_database_names_the_path(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from test_infos import to_openpcdet
+
+    d = pickle.loads(NUSC.read_bytes())["data_list"][0]
+    e = to_openpcdet(d)
+    assert len(e["gt_names"]) > 2
+    _full_disk_writes(monkeypatch)
+    db_dir = tmp_path / "gt_database_fnp"
+    with pytest.raises(OSError) as err:
+        op.write_nuscenes_gt_database([e], lambda i: np.zeros((10, 5), np.float32), db_dir,
+                                      tmp_path / "dbinfos.pkl", tmp_path, op.ExportStats())
+    assert err.value.errno == 28 and str(db_dir) in str(err.value) and err.value.filename is not None
+    assert list(tmp_path.iterdir()) == []

@@ -476,3 +476,27 @@ def test_anchor_file_spreads(tmp_path: Path) -> None:
         f.write_text(json.dumps({"stroller": {"size": [1.0, 0.6, 1.1], "spread": bad}}))
         with pytest.raises(ValueError, match=r"a\.json: class 'stroller': expected a spread"):
             load_anchor_file(f)
+
+
+def test_boxes_wholly_outside_their_image_are_counted(capsys, tmp_path: Path) -> None:
+    """Issue 27 item 8: a detection wholly outside its (sized) image was dropped by the
+    reader and appeared nowhere in fnp seek's summary."""
+    fid = "000001"
+    w, h = kitti.image_size(AVOD / "training" / "image_2" / f"{fid}.png")
+    d = ImageDetections(fid, "image_2", np.array([[10.0, 10, 50, 50], [w + 10.0, 10, w + 60, 50],
+                                                  [w - 5.0, 10, w + 20, 50]]),
+                        np.array([0.9, 0.9, 0.9]), ["Car", "Car", "Car"], w, h)
+    dets = tmp_path / "d.jsonl"
+    write_jsonl(dets, [d])
+    m = seek(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o"), "--frames", "1")
+    assert int(m["boxes"]) == 2
+    # the second box is clipped (to nothing) and dropped, the third clipped and kept
+    assert f"{dets}: 2 boxes clipped to their image, 1 with no area inside it dropped" in (m["notes"] or "")
+
+
+def test_a_score_beyond_float32_names_the_file(capsys, tmp_path: Path) -> None:
+    dets = tmp_path / "d.jsonl"
+    dets.write_text(json.dumps({"frame": "000001", "camera": "image_2", "boxes": [[10, 10, 50, 50]],
+                                "scores": [1e39], "labels": ["Car"]}) + "\n")
+    err = seek_fails(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o"), "--frames", "1")
+    assert f"{dets}: line 1: 'scores'[0] = 1e+39 is beyond float32" in err

@@ -445,9 +445,15 @@ def _clip_all(items: Sequence[ImageDetections]) -> tuple[int, int]:
     return clipped, int((~keep).sum())
 
 
+#: the largest magnitude of a box coordinate or score: fnp seeks in float32, where a
+#: larger number (1e39, finite in a JSON file) would be inf
+F32_MAX = float(np.finfo(np.float32).max)
+_BEYOND = f"is beyond float32 (|x| <= {F32_MAX:.4g}), the precision fnp computes in"
+
+
 def _check_item(d: ImageDetections, where: str) -> None:
-    """ValueError naming ``where`` and the field for a non-finite or inverted box, a
-    non-finite score or a bad size."""
+    """ValueError naming ``where`` and the field for a non-finite, beyond-float32 or
+    inverted box, a non-finite or beyond-float32 score or a bad size."""
     for name, v in (("width", d.width), ("height", d.height)):
         if v is not None and v <= 0:
             raise ValueError(f"{where}: '{name}' must be a positive number of pixels, got {v}")
@@ -457,6 +463,10 @@ def _check_item(d: ImageDetections, where: str) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"{where}: 'boxes'[{i}] = {d.boxes[i].tolist()} is not finite")
+    big = (np.abs(d.boxes) > F32_MAX).any(axis=1)
+    if big.any():
+        i = int(np.argmax(big))
+        raise ValueError(f"{where}: 'boxes'[{i}] = {d.boxes[i].tolist()} {_BEYOND}")
     inv = (d.boxes[:, 2] < d.boxes[:, 0]) | (d.boxes[:, 3] < d.boxes[:, 1])
     if inv.any():
         i = int(np.argmax(inv))
@@ -469,6 +479,10 @@ def _check_item(d: ImageDetections, where: str) -> None:
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(f"{where}: 'scores'[{i}] = {d.scores[i]} is not finite")
+    big = np.abs(d.scores) > F32_MAX
+    if big.any():
+        i = int(np.argmax(big))
+        raise ValueError(f"{where}: 'scores'[{i}] = {d.scores[i]} {_BEYOND}")
     for i, lab in enumerate(d.labels):
         if not lab:
             raise ValueError(f"{where}: 'labels'[{i}] is empty")
@@ -532,6 +546,7 @@ def _check_and_clip_all(items: Sequence[tuple[str, ImageDetections]]) -> tuple[i
         b = np.concatenate([d.boxes for _, d in items])
         sc = np.concatenate([d.scores for _, d in items])
         bad = ~np.isfinite(b).all(axis=1) | (b[:, 2] < b[:, 0]) | (b[:, 3] < b[:, 1]) | ~np.isfinite(sc)
+        bad |= (np.abs(b) > F32_MAX).any(axis=1) | (np.abs(sc) > F32_MAX)
         if bad.any():
             where, d = items[int(np.repeat(np.arange(len(items)), counts)[int(np.argmax(bad))])]
             _check_item(d, where)  # raises, naming the line and the field
@@ -815,6 +830,8 @@ def read_coco(
         x, y, w, h = (float(v) for v in bb)
         if not all(math.isfinite(v) for v in (x, y, w, h)):
             raise ValueError(f"{where}: 'bbox' {bb} is not finite")
+        if not all(abs(v) <= F32_MAX for v in (x, y, x + w, y + h)):
+            raise ValueError(f"{where}: 'bbox' {bb} {_BEYOND}")
         if w < 0 or h < 0:
             raise ValueError(
                 f"{where}: 'bbox' {bb} has a negative {'w (x2 < x1)' if w < 0 else 'h (y2 < y1)'}"
@@ -822,6 +839,8 @@ def read_coco(
         s = e["score"]
         if not _is_num(s) or not math.isfinite(float(s)):
             raise ValueError(f"{where}: 'score' must be a finite number, got {s!r}")
+        if abs(float(s)) > F32_MAX:
+            raise ValueError(f"{where}: 'score' {s!r} {_BEYOND}")
         rows[e["image_id"]].append(([x, y, x + w, y + h], float(s), cats[e["category_id"]]))
 
     for iid, (key, w, h) in by_id.items():

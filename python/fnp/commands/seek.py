@@ -383,8 +383,15 @@ def _check_det_classes(
         )
 
 
-def _load_dets(args: argparse.Namespace) -> Any:
-    return load_detections(args.dets, coco_index=args.coco_index)
+def _load_dets(args: argparse.Namespace, tally: Tally) -> Any:
+    """The ``--dets`` file; the boxes its reader clipped to their image, or dropped for
+    having no area inside it, are counted in the summary (nothing is dropped silently)."""
+    dets = load_detections(args.dets, coco_index=args.coco_index)
+    if dets.num_dropped or dets.num_clipped:
+        # a box wholly outside is clipped (to no area), then dropped: counted in both
+        tally.notes.append(f"{args.dets}: {dets.num_clipped} boxes clipped to their image, "
+                           f"{dets.num_dropped} with no area inside it dropped")
+    return dets
 
 
 def _check_det_frames(
@@ -445,7 +452,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     classes = set(args.classes) if args.classes else None
     dets = None
     if args.dets:
-        dets = _load_dets(args)
+        dets = _load_dets(args, tally)
         all_frames = set(kitti.list_frames(root))
         _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
@@ -545,7 +552,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     dets = None
     tokens = [s.token for s in samples]
     if args.dets:
-        dets = _load_dets(args)
+        dets = _load_dets(args, tally)
         _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
         have = set(dets.frames())

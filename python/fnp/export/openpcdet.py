@@ -105,6 +105,19 @@ def swap_in_dir(tmp: Path, target: Path) -> None:
         tmp.rename(target)
 
 
+def _write_db_file(path: Path, data: bytes, db_dir: Path) -> None:
+    """One object's points into the temporary database folder. A failed ``write`` (a full
+    disk) raises an OSError without a file name: it gets the file and the database it was
+    for, so the CLI's one line says where the disk filled up."""
+    try:
+        path.write_bytes(data)
+    except OSError as e:
+        if e.filename is not None or e.errno is None:
+            raise
+        why = f"{e.strerror or os.strerror(e.errno)} (writing the GT database {db_dir}; the old one is kept)"
+        raise type(e)(e.errno, why, str(path)) from None
+
+
 def num_points_fov(points: NDArray[np.float32], boxes: NDArray[np.float64], calib: KittiCalib,
                    image_shape: tuple[int, int]) -> NDArray[np.int32]:
     """(M,) int32 points of the image_2 field of view inside each box: OpenPCDet's
@@ -237,7 +250,7 @@ def write_gt_database(
                 inside = pts[idx[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{lidar_idx}_{name}_{i}.bin"
-                (tmp / fname).write_bytes(inside.tobytes())
+                _write_db_file(tmp / fname, inside.tobytes(), db_dir)
                 db.setdefault(name, []).append({
                     "name": name,
                     "path": os.path.relpath(db_dir / fname, root),
@@ -357,7 +370,7 @@ def write_nuscenes_gt_database(
                 inside = pts[ids[offsets[i] : offsets[i + 1]]].astype(np.float32, copy=True)
                 inside[:, :3] -= boxes[i, :3].astype(np.float32)
                 fname = f"{idx}_{name}_{i}.bin"
-                (tmp / fname).write_bytes(inside.tobytes())
+                _write_db_file(tmp / fname, inside.tobytes(), db_dir)
                 db.setdefault(name, []).append({
                     "name": name,
                     "path": os.path.relpath(db_dir / fname, root),
