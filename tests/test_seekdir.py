@@ -115,3 +115,57 @@ def test_kitti_source_reads_the_folder_as_export_does(kitti_out: Path) -> None:
         np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)
         np.testing.assert_array_equal(lab.pseudo_scores, pl.scores)
         assert list(lab.pseudo_names) == pl.names
+
+
+def _peak_mb(code: str) -> tuple[int, str, int]:
+    """Run ``code`` in a fresh interpreter: (exit code, stderr, peak RSS in MB: VmHWM,
+    which starts afresh at exec, unlike ru_maxrss)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    wrapped = (
+        "import sys\n"
+        "def peak():\n"
+        "    st = open('/proc/self/status').read().split('VmHWM:')[1]\n"
+        "    return int(st.split()[0]) // 1024\n"
+        "try:\n" + "".join(f"    {ln}\n" for ln in code.splitlines()) +
+        "except ValueError as e:\n"
+        "    print(e, file=sys.stderr); print(peak()); sys.exit(1)\n"
+        "print(peak())\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(root / "python")}
+    r = subprocess.run([sys.executable, "-c", wrapped], env=env, capture_output=True, text=True, timeout=300)
+    return r.returncode, r.stderr.strip(), int(r.stdout.split()[-1])
+
+
+def test_scores_file_is_streamed_with_a_bounded_line(tmp_path: Path) -> None:
+    """Issue 27 item 10, fnp seek's own side file: ``read_scores`` and ``cut_torn_line``
+    read ``scores.jsonl`` whole (a 1 GB file without a newline cost 1 GB of memory)."""
+    from fnp.detections import MAX_LINE_BYTES
+
+    base = _peak_mb("import fnp.data.seekdir")[2]
+    p = tmp_path / "scores.jsonl"
+    with p.open("wb") as f:
+        f.truncate(1 << 30)  # holes, no newline
+    rc, err, mb = _peak_mb(f"from fnp.data.seekdir import read_scores\nread_scores({str(tmp_path)!r})")
+    assert rc == 1 and f"{p}:1: longer than" in err and mb - base < 4 * MAX_LINE_BYTES >> 20, (err, mb, base)
+    rc, err, mb = _peak_mb(f"from fnp.data.seekdir import cut_torn_line\nfrom pathlib import Path\n"
+                           f"cut_torn_line(Path({str(p)!r}))")
+    assert rc == 1 and f"{p}: its last line is longer than" in err and mb - base < 4 * MAX_LINE_BYTES >> 20
+    assert p.stat().st_size == 1 << 30  # not "repaired" into an empty file
+    # a long torn tail below the bound is cut as before, found from the end
+    rec = '{"frame": "000001", "labels": ["Car"]}\n'
+    p.write_text(rec * 3 + '{"frame": "x", "labels": ["' + "a" * 200_000)
+    seekdir.cut_torn_line(p)
+    assert p.read_text() == rec * 3
+    p.write_text('{"frame": "x"')  # the only line, torn
+    seekdir.cut_torn_line(p)
+    assert p.read_text() == ""
+    good = b'{"frame": "000001", "labels": []}\n'
+    p.write_bytes(good + b"\xff\xfe\n" + good)
+    with pytest.raises(ValueError, match=r"scores\.jsonl:2: not UTF-8"):
+        seekdir.read_scores(tmp_path)
+    p.write_bytes(good + b"\xff\xfe\n")  # garbage as the last line: torn (a full disk), ignored
+    assert list(seekdir.read_scores(tmp_path)) == ["000001"]

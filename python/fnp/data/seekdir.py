@@ -58,6 +58,7 @@ from numpy.typing import NDArray
 from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
+from fnp.detections import MAX_LINE_BYTES
 from fnp.io import read_text
 from fnp.resume import check_settings, file_digest, jsonable
 
@@ -243,38 +244,69 @@ def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
 
 
 def cut_torn_line(path: Path) -> None:
-    """Drop a last line without its newline (a run killed while appending)."""
+    """Drop a last line without its newline (a run killed while appending). The line is
+    found from the end of the file, at most `MAX_LINE_BYTES` back: a longer last line is
+    not a record this module wrote, and is a ValueError naming the file (nothing cut)."""
     if not path.is_file():
         return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        keep = data.rfind(b"\n") + 1
-        with path.open("r+b") as f:
-            f.truncate(keep)
+    with path.open("r+b") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size == 0:
+            return
+        f.seek(size - 1)
+        if f.read(1) == b"\n":
+            return
+        pos, keep = size, None
+        while keep is None and pos > 0 and size - pos <= MAX_LINE_BYTES:
+            n = min(1 << 16, pos)
+            pos -= n
+            f.seek(pos)
+            i = f.read(n).rfind(b"\n")
+            if i >= 0:
+                keep = pos + i + 1
+        if keep is None and pos == 0 and size <= MAX_LINE_BYTES:
+            keep = 0  # the only line is torn
+        if keep is None:
+            raise ValueError(f"{path}: its last line is longer than {MAX_LINE_BYTES} bytes: not a "
+                             f"{SCORES_FILE} of fnp seek (corrupt?); rerun with --overwrite")
+        f.truncate(keep)
 
 
 def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
     """``OUT/scores.jsonl`` of a KITTI run: frame id -> its side record (``labels``,
     ``score`` (the result file's column), ``score_2d``, ``oracle_score``, aligned with
     the lines of ``OUT/<id>.txt``). A frame sought twice (a resumed run) keeps its
-    last record; a torn last line is ignored."""
+    last record; a torn last line is ignored. Streamed, a line of at most
+    `MAX_LINE_BYTES` at a time; a longer or non-UTF-8 line is a ValueError naming the
+    file and line."""
     p = Path(out) / SCORES_FILE
     recs: dict[str, dict[str, Any]] = {}
     if not p.is_file():
         return recs
-    lines = p.read_text(encoding="utf-8").splitlines()
-    for lineno, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            if lineno == len(lines):
-                break  # torn last line
-            raise ValueError(f"{p}:{lineno}: not a JSON line") from None
-        if not isinstance(rec, dict) or "frame" not in rec:
-            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
-        recs[str(rec["frame"])] = rec
+    with p.open("rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        for lineno, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
+            if len(raw) > MAX_LINE_BYTES:
+                raise ValueError(f"{p}:{lineno}: longer than {MAX_LINE_BYTES} bytes: not a {SCORES_FILE} "
+                                 "of fnp seek (corrupt?); rerun with --overwrite")
+            last = f.tell() >= size
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                if last:
+                    break  # torn last line
+                raise ValueError(f"{p}:{lineno}: not UTF-8 text (corrupt?); rerun with --overwrite") from None
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except (json.JSONDecodeError, RecursionError):
+                if last:
+                    break  # torn last line
+                raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+            if not isinstance(rec, dict) or "frame" not in rec:
+                raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
+            recs[str(rec["frame"])] = rec
     return recs
 
 
