@@ -246,6 +246,8 @@ def test_settings_diff_names_each_setting_with_old_and_new_value(tmp_path: Path)
     rec.write_text("{torn")
     with pytest.raises(ValueError, match=str(rec)):
         check_settings(rec, s2, output="dets", hint="HINT")
+    long = settings_diff({"h": list(range(40))}, {"h": [0]})
+    assert long == ["h: [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16... -> [0]"]
     many = {f"k{i}": i for i in range(10)}
     assert len(settings_diff({}, many)) == 10 and settings_diff({"a": {}}, {"a": {}}) == []
     assert settings_diff({"a": {}}, {"a": {"b": 1}}) == ["a.b: (not recorded) -> 1",

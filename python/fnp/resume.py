@@ -100,15 +100,24 @@ _ABSENT = object()
 
 def settings_diff(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
     """``name: recorded -> now`` for each setting that differs (nested settings by their
-    dotted name, ``config.min_score``), in the order of ``new``."""
+    dotted name, ``config.min_score``; values as JSON, cut to 60 characters), in the
+    order of ``new``."""
     a, b = _flat(jsonable(old)), _flat(jsonable(new))
     out = []
     for k in [*b, *(k for k in a if k not in b)]:
         va, vb = a.get(k, _ABSENT), b.get(k, _ABSENT)
         if va != vb:
-            show = lambda v: "(not recorded)" if v is _ABSENT else json.dumps(v)  # noqa: E731
-            out.append(f"{k}: {show(va)} -> {show(vb)}")
+            out.append(f"{k}: {_show(va)} -> {_show(vb)}")
     return out
+
+
+def _show(v: Any, width: int = 60) -> str:
+    """A recorded value for a one-line message: its JSON, long ones (a list of 12
+    headings) cut to ``width`` characters."""
+    if v is _ABSENT:
+        return "(not recorded)"
+    text = json.dumps(v)
+    return text if len(text) <= width else text[: width - 3] + "..."
 
 
 def check_settings(record: Path, settings: Mapping[str, Any], *, output: str, hint: str,
