@@ -377,7 +377,8 @@ def test_seek_any_damaged_info_entry(tmp_path_factory):
 
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out")])
+            # --overwrite: each example is another info file (seek_run.json records its sha256)
+            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out"), "--overwrite"])
         if rc != 0:
             assert str(info) in error_line("seek", rc, err.getvalue())
 

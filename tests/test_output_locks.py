@@ -222,6 +222,31 @@ def test_lock_beside_a_file_is_a_clear_error(tmp_path: Path) -> None:
     assert str(tmp_path / "f") in str(e.value)
 
 
+def test_an_unwritable_parent_puts_the_lock_inside_an_existing_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Root ignores chmod, so the parent's refusal is simulated: creating the lock file
+    beside the output raises EACCES, as in a folder of someone else's."""
+    real = os.open
+
+    def denied(path: object, flags: int, *a: object) -> int:
+        if str(path).endswith(f".out{lk.LOCK_SUFFIX}"):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real(path, flags, *a)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(os, "open", denied)
+    out = tmp_path / "out"
+    with pytest.raises(PermissionError) as e:  # no folder yet: nowhere to lock, named
+        OutputLock(out, "x").acquire()
+    assert f"cannot create the lock file of --out {out}" in str(e.value)
+    out.mkdir()
+    with output_lock(out, "first") as held:
+        assert held.path == out / ".fnp.fnp-lock"
+        with pytest.raises(OutputLocked, match="first"):
+            OutputLock(out, "second").acquire()
+    assert list(out.iterdir()) == []
+
+
 # ---- fnp.resume ----------------------------------------------------------------------------
 
 

@@ -10,7 +10,9 @@ results.
 The lock of ``DIR/NAME`` (after resolving symlinks, so two spellings of one folder share
 it) is the file ``DIR/.NAME.fnp-lock`` *beside* the output: the output itself may not
 exist yet (``fnp train`` refuses an existing run folder), and a lock inside a result folder
-would be one more file in it. The file holds the holder as JSON; the lock proper is an
+would be one more file in it. Only where ``DIR`` cannot be written (no permission, a
+read-only mount) and the output is an existing folder that can, the lock is
+``DIR/NAME/.fnp.fnp-lock`` inside it. The file holds the holder as JSON; the lock proper is an
 exclusive ``flock`` on it, which the kernel drops when the holder dies, so a ``kill -9``
 leaves no lock that blocks anyone: the next run finds the file unlocked, takes it over and
 says whose it was (``note``). The holder removes the file when it is done.
@@ -42,7 +44,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fnp.io import _pid_alive, ensure_dir
+from fnp.io import _pid_alive
 
 try:
     import fcntl
@@ -158,14 +160,37 @@ class OutputLock:
             self.note(f"fnp: note: {self.what} {self.target}: took over the lock of a run that no longer "
                       f"runs ({old.describe()})")
 
+    def _cannot(self, e: OSError) -> OSError:
+        """``e`` (creating the lock file failed) naming the output it was for."""
+        why = f"{e.strerror or e}: cannot create the lock file of {self.what} {self.target}"
+        return type(e)(e.errno, why, e.filename or str(self.path)) if e.errno else OSError(why)
+
     def acquire(self) -> OutputLock:
         """Take the lock, or raise `OutputLocked` naming the holder."""
         if self._fd is not None:
             raise self._refuse(self.holder)
-        ensure_dir(self.path.parent, f"the folder of {self.what}")
-        fd = self._acquire_flock() if fcntl is not None else None
-        if fd is None:
-            fd = self._acquire_excl()
+        fd = None
+        for attempt in range(2):
+            try:
+                if not self.path.parent.exists():
+                    self.path.parent.mkdir(parents=True, exist_ok=True)
+                fd = self._acquire_flock() if fcntl is not None else None
+                if fd is None:
+                    fd = self._acquire_excl()
+                break
+            except OutputLocked:
+                raise
+            except OSError as e:
+                # a folder we may write but whose parent we may not: its lock goes inside
+                # (every run of this user decides the same way)
+                target = lock_path(self.target).parent / self.target.name
+                inside = target / f".fnp{LOCK_SUFFIX}"
+                denied = isinstance(e, PermissionError) or e.errno == errno.EROFS
+                if attempt == 0 and denied and target.is_dir() and os.access(target, os.W_OK):
+                    self.path = inside
+                    continue
+                raise self._cannot(e) from None
+        assert fd is not None
         self._fd, self._owner_pid = fd, os.getpid()
         with _HELD_MUTEX:
             _HELD[fd] = self.path
