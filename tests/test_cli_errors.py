@@ -385,6 +385,32 @@ def test_seek_any_damaged_info_entry(tmp_path_factory):
     check()
 
 
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("path, junk, want", [
+    # what the damaged-info property found once each run sought its own info file
+    (("data_list", 0, "ego2global", 0, 0), 0, "ego2global is not a rigid transform"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox", 2), float("nan"), "'bbox' is not finite"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox", 2), 1e300, "'bbox' is not finite in float32"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox_label_3d"), 50, "'bbox_label_3d' must be"),
+    (("data_list", 0, "images", "CAM_FRONT", "cam2img", 0, 0), 1e300, "lidar_to_image = K @ lidar_to_cam"),
+])
+def test_seek_damaged_info_examples_name_the_file(tmp_path, capsys, path, junk, want):
+    """Issue 27 item 11: these reached the search (or an IndexError) without the info
+    file's name: ``boxes2d: expected finite values``, ``ego2global: the rotation part is
+    not a proper rotation`` at the results, ``lidar_to_image: ... singular``."""
+    doc = json.loads(INFO.with_suffix(".json").read_text())
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = junk
+    (tmp_path / "samples").symlink_to(INFO.parent / "samples")
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    rc, _, err = run(capsys, "seek", "--nuscenes", str(info), "--out", str(tmp_path / "out"))
+    msg = error_line("seek", rc, err)
+    assert str(info) in msg and "sample 0" in msg and want in msg, msg
+
+
 _TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-300", "99999999999",
            "Car", "DontCare", "3.5"]
 

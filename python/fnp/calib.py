@@ -93,7 +93,20 @@ class Calib:
                 raise ValueError(f"{dim}: expected a positive integer pixel count, got {v!r}")
             if v > MAX_IMAGE_SIDE:
                 raise ValueError(f"{dim}: expected at most {MAX_IMAGE_SIDE:g} pixels, got {v!r}")
-        P = K @ T[:3]
+        with np.errstate(over="ignore", invalid="ignore"):
+            P = K @ T[:3]
+            # the kernels' own test of lidar_to_image (rust/py.rs check_projection), here so
+            # that a reader's error names the file: a K of 1e300 passes every check above
+            # but makes the projection overflow
+            m = P[:, :3]
+            scale = np.float64(max(float(np.linalg.norm(m)), np.finfo(np.float64).tiny))
+            det = float(np.linalg.det(m)) if np.isfinite(m).all() else float("nan")
+            ok = np.isfinite(P).all() and abs(det) > 1e-12 * float(scale**3)
+        if not ok:
+            raise ValueError(
+                "lidar_to_image = K @ lidar_to_cam: not a finite projection with an invertible left 3x3 "
+                f"block (determinant {det:.6g}, norm {float(scale):.6g})"
+            )
         P.setflags(write=False)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "lidar_to_cam", T)

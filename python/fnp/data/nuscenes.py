@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.calib import Calib
+from fnp.calib import RIGID_TOLERANCE, Calib
 from fnp.classes import NUSC_CATEGORY_TO_CLASS, NUSC_MMDET3D_CLASSES
 from fnp.data.pointcloud import read_points_bin
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
@@ -306,6 +306,21 @@ class NuScenesSample:
     cam_instances: Mapping[str, list[dict[str, Any]]]
     info_format: str
 
+    def __post_init__(self) -> None:
+        # the keyframe's poses carry every box into the global frame (results_nusc.json):
+        # checked here, where the reader names the file, not when the results are written
+        for name in ("lidar2ego", "ego2global"):
+            t = np.asarray(getattr(self, name), dtype=np.float64)
+            if t.shape != (4, 4) or not np.isfinite(t).all():
+                raise ValueError(f"sample {self.index}: {name} must be a finite (4, 4) transform, "
+                                 f"got shape {t.shape}")
+            R = t[:3, :3]
+            off = float(np.abs(R.T @ R - np.eye(3)).max())
+            if off > RIGID_TOLERANCE or np.linalg.det(R) <= 0 or not np.allclose(t[3], [0, 0, 0, 1]):
+                raise ValueError(f"sample {self.index}: {name} is not a rigid transform (rotation part "
+                                 f"orthonormal within {RIGID_TOLERANCE:g} with determinant +1, last row "
+                                 f"0 0 0 1; got max |R^T R - I| = {off:.3g})")
+
 
 def resolve_data_path(root: Path, path: str, default_dir: str, what: str = "data path") -> Path:
     """Where an info file's sensor path lies under the data root ``root``.
@@ -372,6 +387,7 @@ def load_sample(
         (c, ci) for c, cam in enumerate(names) for ci in sample.cam_instances.get(cam, [])
     ]
     if rows:
+        _check_cam_instances(sample.cam_instances, names)
         b3c = np.array([ci["bbox_3d"] for _, ci in rows], dtype=np.float64).reshape(-1, 7)
         lab_c = np.array([ci["bbox_label_3d"] for _, ci in rows], dtype=np.int64)
         cam_idx = np.array([c for c, _ in rows], dtype=np.int64)
@@ -387,6 +403,38 @@ def load_sample(
     else:
         cam_boxes = NuScenesCameraBoxes.empty()
     return frame_of(sample, points, cameras, cam_boxes), stack
+
+
+_F32_MAX = float(np.finfo(np.float32).max)
+
+
+def _check_cam_instances(cam_instances: Mapping[str, list[dict[str, Any]]], cameras: list[str]) -> None:
+    """Finite numbers (in float32) in the fields of ``cam_instances`` that the seek reads,
+    an ordered ``bbox`` and a class index in ``bbox_label_3d`` (a NaN ``bbox`` was refused
+    later by the search, naming no file; a label of 50 was an IndexError): ValueError
+    naming the camera, the entry and the field (`fnp.data.infos.malformed_entries` adds
+    the file)."""
+    sizes = {"bbox": 4, "bbox_3d": 7, "center_2d": None, "depth": None}
+    for cam in cameras:
+        for j, ci in enumerate(cam_instances.get(cam, [])):
+            for key, n in sizes.items():
+                v = np.asarray(ci[key], dtype=np.float64)
+                if n is not None and v.shape != (n,):
+                    raise ValueError(
+                        f"cam_instances[{cam!r}][{j}]: {key!r} must be {n} numbers, got {ci[key]!r}"
+                    )
+                # float32 is what the seek computes in: 1e300 is finite here, inf there
+                if not (np.isfinite(v).all() and (np.abs(v) <= _F32_MAX).all()):
+                    raise ValueError(f"cam_instances[{cam!r}][{j}]: {key!r} is not finite in float32: "
+                                     f"{ci[key]!r}")
+            lab = ci["bbox_label_3d"]
+            if not isinstance(lab, int | np.integer) or isinstance(lab, bool) or not -1 <= lab < len(CLASSES):
+                raise ValueError(f"cam_instances[{cam!r}][{j}]: 'bbox_label_3d' must be a class index in "
+                                 f"[-1, {len(CLASSES) - 1}], got {lab!r}")
+            x1, y1, x2, y2 = np.asarray(ci["bbox"], dtype=np.float64).tolist()
+            if x2 < x1 or y2 < y1:
+                raise ValueError(f"cam_instances[{cam!r}][{j}]: 'bbox' {ci['bbox']!r} has x2 < x1 or y2 < y1 "
+                                 "(expected [x1, y1, x2, y2])")
 
 
 def frame_of(
