@@ -416,6 +416,32 @@ _TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-30
 
 
 @needs_data
+@pytest.mark.parametrize("folder, row, col, tok, want", [
+    # what the damaged-KITTI property found once each example was sought (issue 27 item 11)
+    ("calib", 2, 1, "1e300", "lidar_to_image"),  # P2's fx: the projection overflows
+    ("label_2", 0, 6, "-1", "object 1 (Pedestrian): its 2D box"),  # x2 < x1
+    ("label_2", 0, 6, "1e300", "beyond float32"),
+    ("label_2", 0, 6, "99999999999", None),  # a box reaching 1e11 px: sought (NMS per group)
+])
+def test_seek_damaged_kitti_examples(tmp_path, capsys, folder, row, col, tok, want):
+    split = tmp_path / "training"
+    for f, ext in FOLDERS.items():
+        (split / f).mkdir(parents=True)
+        if f != folder:
+            (split / f / f"{FRAME}{ext}").symlink_to(KITTI / f / f"{FRAME}{ext}")
+    rows = [line.split(" ") for line in (KITTI / folder / f"{FRAME}.txt").read_text().splitlines()]
+    rows[row][col] = tok
+    bad = split / folder / f"{FRAME}.txt"
+    bad.write_text("\n".join(" ".join(r) for r in rows) + "\n")
+    rc, out, err = run(capsys, "seek", str(tmp_path), "--out", str(tmp_path / "out"))
+    if want is None:
+        assert rc == 0, err
+    else:
+        msg = error_line("seek", rc, err)
+        assert str(bad) in msg and want in msg, msg
+
+
+@needs_data
 @pytest.mark.parametrize("folder", ["calib", "label_2"])
 def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
     """Property: replace up to three whitespace-separated tokens of the real calib or
@@ -448,7 +474,8 @@ def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
 
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            rc = cli.main(["seek", str(d), "--out", str(d / "out")])
+            # --overwrite: each example is sought (a resume would keep the first result)
+            rc = cli.main(["seek", str(d), "--out", str(d / "out"), "--overwrite"])
         if rc != 0:
             assert str(bad) in error_line("seek", rc, err.getvalue())
 

@@ -405,17 +405,18 @@ def prefilter_2d(
     alive = np.nonzero(reason == 0)[0]
     if nms_iou is None or len(alive) == 0:
         return reason
-    # torchvision's batched_nms trick: move each (camera, class) group to its
-    # own region of the plane so that groups never overlap, then one NMS
+    # one NMS per (camera, class) group. (torchvision's batched_nms trick, moving each
+    # group to its own region of the plane, needs coordinates that stay exact in the
+    # kernel's float32 once offset: a box reaching 1e11 px collapsed to no area.)
     n_cls = max(class_ids) + 1 if len(class_ids) else 1
-    group = cameras.astype(np.float64) * n_cls + np.asarray(class_ids, np.float64)
-    b = boxes2d.astype(np.float64)
-    lo = float(b.min())
-    span = float(b.max()) - lo + 1.0
-    moved = b - lo + (group * span)[:, None]
-    kept = _core.nms_2d(moved[alive], scores[alive], nms_iou)
-    removed = np.ones(len(alive), bool)
-    removed[kept] = False
+    group = cameras.astype(np.int64)[alive] * n_cls + np.asarray(class_ids, np.int64)[alive]
+    removed = np.zeros(len(alive), bool)
+    for g in np.unique(group):
+        members = np.nonzero(group == g)[0]
+        kept = _core.nms_2d(boxes2d[alive[members]], scores[alive[members]], nms_iou)
+        gone = np.ones(len(members), bool)
+        gone[kept] = False
+        removed[members[gone]] = True
     reason[alive[removed]] = REASON_NMS
     return reason
 

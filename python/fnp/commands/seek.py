@@ -480,6 +480,11 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
             if name == "DontCare" or name not in known or (classes is not None and name not in classes):
                 tally.skipped[name] += 1
                 continue
+            # in float32, as the search sees it (1e11 and 1.1e11 may round to one value)
+            x1, y1, x2, y2 = lab.boxes2d[i].astype(np.float32).tolist()
+            if not (x2 > x1 and y2 > y1):  # the search would refuse it, naming no file
+                raise ValueError(f"{split / 'label_2' / f'{fid}.txt'}: object {i + 1} ({name}): its 2D box "
+                                 f"{[x1, y1, x2, y2]} has no area (expected x1 < x2, y1 < y2)")
             sel.boxes.append(lab.boxes2d[i].tolist())
             sel.labels.append(name)
             sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))

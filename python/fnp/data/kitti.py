@@ -342,8 +342,10 @@ def parse_label_lines(
             vals = [float(v) for v in parts[1:]]
         except ValueError as e:
             raise ValueError(f"{source}:{lineno}: {e}: {line.strip()!r}") from None
-        if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"{source}:{lineno}: non-finite number in {line.strip()!r}")
+        # beyond float32 (1e300) is inf in the seek's float32 boxes: refused here, by line
+        if not all(math.isfinite(v) and abs(v) <= _F32_MAX for v in vals):
+            raise ValueError(f"{source}:{lineno}: non-finite number (or one beyond float32) in "
+                             f"{line.strip()!r}")
         names.append(parts[0])
         rows.append(vals)
 
@@ -618,6 +620,8 @@ def list_frames(root: StrPath) -> list[str]:
     return sorted(p.stem for p in calib_dir.glob("*.txt"))
 
 
+_F32_MAX = float(np.finfo(np.float32).max)
+
 # KITTI has 4 distinct calibration files over 7481 frames: parsing each frame's file
 # again and decomposing P2 costs more Python time than reading its point cloud.
 # The cache is keyed on the file's bytes (so an edited file is re-parsed); both
@@ -634,7 +638,10 @@ def _calib_pair(path: str, width: int, height: int) -> tuple[KittiCalib, Calib]:
     hit = _CALIB_CACHE.get(key)
     if hit is None:
         kc = read_calib(path)
-        hit = (kc, kc.to_calib(width, height))  # = Calib.from_kitti(path, width, height)
+        try:
+            hit = (kc, kc.to_calib(width, height))  # = Calib.from_kitti(path, width, height)
+        except ValueError as e:  # a singular or overflowing camera: name its file
+            raise ValueError(f"{path}: {e}") from None
         if len(_CALIB_CACHE) >= _CALIB_CACHE_MAX:
             _CALIB_CACHE.clear()
         _CALIB_CACHE[key] = hit
