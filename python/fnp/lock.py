@@ -183,7 +183,7 @@ class OutputLock:
             except OSError as e:
                 # a folder we may write but whose parent we may not: its lock goes inside
                 # (every run of this user decides the same way)
-                target = lock_path(self.target).parent / self.target.name
+                target = Path(os.path.abspath(self.target)).resolve()
                 inside = target / f".fnp{LOCK_SUFFIX}"
                 denied = isinstance(e, PermissionError) or e.errno == errno.EROFS
                 if attempt == 0 and denied and target.is_dir() and os.access(target, os.W_OK):
