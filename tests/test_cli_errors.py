@@ -377,15 +377,68 @@ def test_seek_any_damaged_info_entry(tmp_path_factory):
 
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out")])
+            # --overwrite: each example is another info file (seek_run.json records its sha256)
+            rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(d / "out"), "--overwrite"])
         if rc != 0:
             assert str(info) in error_line("seek", rc, err.getvalue())
 
     check()
 
 
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("path, junk, want", [
+    # what the damaged-info property found once each run sought its own info file
+    (("data_list", 0, "ego2global", 0, 0), 0, "ego2global is not a rigid transform"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox", 2), float("nan"), "'bbox' is not finite"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox", 2), 1e300, "'bbox' is not finite in float32"),
+    (("data_list", 0, "cam_instances", "CAM_FRONT", 0, "bbox_label_3d"), 50, "'bbox_label_3d' must be"),
+    (("data_list", 0, "images", "CAM_FRONT", "cam2img", 0, 0), 1e300, "lidar_to_image = K @ lidar_to_cam"),
+])
+def test_seek_damaged_info_examples_name_the_file(tmp_path, capsys, path, junk, want):
+    """Issue 27 item 11: these reached the search (or an IndexError) without the info
+    file's name: ``boxes2d: expected finite values``, ``ego2global: the rotation part is
+    not a proper rotation`` at the results, ``lidar_to_image: ... singular``."""
+    doc = json.loads(INFO.with_suffix(".json").read_text())
+    node = doc
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = junk
+    (tmp_path / "samples").symlink_to(INFO.parent / "samples")
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    rc, _, err = run(capsys, "seek", "--nuscenes", str(info), "--out", str(tmp_path / "out"))
+    msg = error_line("seek", rc, err)
+    assert str(info) in msg and "sample 0" in msg and want in msg, msg
+
+
 _TOKENS = ["nan", "inf", "-inf", "1e300", "-1e300", "-1", "0", "abc", "", "1e-300", "99999999999",
            "Car", "DontCare", "3.5"]
+
+
+@needs_data
+@pytest.mark.parametrize("folder, row, col, tok, want", [
+    # what the damaged-KITTI property found once each example was sought (issue 27 item 11)
+    ("calib", 2, 1, "1e300", "lidar_to_image"),  # P2's fx: the projection overflows
+    ("label_2", 0, 6, "-1", "object 1 (Pedestrian): its 2D box"),  # x2 < x1
+    ("label_2", 0, 6, "1e300", "beyond float32"),
+    ("label_2", 0, 6, "99999999999", None),  # a box reaching 1e11 px: sought (NMS per group)
+])
+def test_seek_damaged_kitti_examples(tmp_path, capsys, folder, row, col, tok, want):
+    split = tmp_path / "training"
+    for f, ext in FOLDERS.items():
+        (split / f).mkdir(parents=True)
+        if f != folder:
+            (split / f / f"{FRAME}{ext}").symlink_to(KITTI / f / f"{FRAME}{ext}")
+    rows = [line.split(" ") for line in (KITTI / folder / f"{FRAME}.txt").read_text().splitlines()]
+    rows[row][col] = tok
+    bad = split / folder / f"{FRAME}.txt"
+    bad.write_text("\n".join(" ".join(r) for r in rows) + "\n")
+    rc, out, err = run(capsys, "seek", str(tmp_path), "--out", str(tmp_path / "out"))
+    if want is None:
+        assert rc == 0, err
+    else:
+        msg = error_line("seek", rc, err)
+        assert str(bad) in msg and want in msg, msg
 
 
 @needs_data
@@ -421,7 +474,8 @@ def test_seek_any_damaged_kitti_token(tmp_path_factory, folder):
 
         err = io.StringIO()
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
-            rc = cli.main(["seek", str(d), "--out", str(d / "out")])
+            # --overwrite: each example is sought (a resume would keep the first result)
+            rc = cli.main(["seek", str(d), "--out", str(d / "out"), "--overwrite"])
         if rc != 0:
             assert str(bad) in error_line("seek", rc, err.getvalue())
 

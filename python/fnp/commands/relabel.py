@@ -64,6 +64,7 @@ from fnp.data.nuscenes_results import NuscenesResults, read_results, results_to_
 from fnp.frames import FrameSource, KittiSource, NuScenesSource, parse_data_spec
 from fnp.geometry import project_boxes
 from fnp.io import atomic_write_text, json_safe, load_json_file
+from fnp.lock import command_line, output_lock
 from fnp.memory import BankConfig, MemoryBank
 from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, inert_round, round_frame
 
@@ -200,6 +201,11 @@ def _nuscenes_doc(token: str, boxes: NDArray[np.float64], names: list[str], scor
 
 
 def run(args: argparse.Namespace) -> int:
+    with output_lock(args.out, command_line(args)):  # one writer per --out (fnp.lock)
+        return _relabel(args)
+
+
+def _relabel(args: argparse.Namespace) -> int:
     kind = args.data.partition(":")[0]
     if kind not in ("kitti", "nuscenes"):
         raise ValueError(f"--data: expected kitti:DIR, nuscenes:INFO or nuscenes:DATAROOT, got {args.data!r}")

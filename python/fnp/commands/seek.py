@@ -46,8 +46,10 @@ ones; a progress bar shows frames/s.
 KITTI result files are not fsynced one by one: the file system is synced once
 at the end. An interrupted run resumes: frames whose result is complete are not
 sought again (a KITTI result file must have as many lines as its record in
-``scores.jsonl``; the settings are kept in ``OUT/seek_run.json``; different
-settings are refused, use ``--overwrite``).
+``scores.jsonl``; the settings are kept in ``OUT/seek_run.json``, input files by
+content (sha256); different settings are refused, naming each, use ``--overwrite``).
+A run holds ``OUT``'s lock (`fnp.lock`): a second run on the same ``OUT`` is refused,
+naming the first (pid, host, command line, start time).
 
 Bad input (detections for frames or cameras not in the dataset, frames without
 detections, classes without an anchor, missing sweep files) is an error naming
@@ -83,6 +85,7 @@ from fnp.data.prefetch import WriteBehind, overlapped
 from fnp.deps import require
 from fnp.detections import load as load_detections
 from fnp.io import JSONSyntaxError, atomic_write_text, check_name, ensure_dir, load_json_file, sync_filesystem
+from fnp.lock import command_line, output_lock
 from fnp.progress import progress
 from fnp.seeker import SeekerConfig, SeekJob, with_gt2d
 
@@ -305,7 +308,7 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
     """What decides the result files (`fnp.data.seekdir.run_settings`)."""
     return seekdir.run_settings(args.kitti_dir or args.nuscenes, args.dets, args.coco_index, args.classes,
-                                args.method, cfg, args.sweeps)
+                                args.method, cfg, args.sweeps, preset=args.preset, data_root=args.data_root)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -380,8 +383,15 @@ def _check_det_classes(
         )
 
 
-def _load_dets(args: argparse.Namespace) -> Any:
-    return load_detections(args.dets, coco_index=args.coco_index)
+def _load_dets(args: argparse.Namespace, tally: Tally) -> Any:
+    """The ``--dets`` file; the boxes its reader clipped to their image, or dropped for
+    having no area inside it, are counted in the summary (nothing is dropped silently)."""
+    dets = load_detections(args.dets, coco_index=args.coco_index)
+    if dets.num_dropped or dets.num_clipped:
+        # a box wholly outside is clipped (to no area), then dropped: counted in both
+        tally.notes.append(f"{args.dets}: {dets.num_clipped} boxes clipped to their image, "
+                           f"{dets.num_dropped} with no area inside it dropped")
+    return dets
 
 
 def _check_det_frames(
@@ -442,7 +452,7 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
     classes = set(args.classes) if args.classes else None
     dets = None
     if args.dets:
-        dets = _load_dets(args)
+        dets = _load_dets(args, tally)
         all_frames = set(kitti.list_frames(root))
         _check_det_frames(dets, ids, all_frames, args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
@@ -470,6 +480,11 @@ def _seek_kitti(args: argparse.Namespace, out: Path) -> Tally:
             if name == "DontCare" or name not in known or (classes is not None and name not in classes):
                 tally.skipped[name] += 1
                 continue
+            # in float32, as the search sees it (1e11 and 1.1e11 may round to one value)
+            x1, y1, x2, y2 = lab.boxes2d[i].astype(np.float32).tolist()
+            if not (x2 > x1 and y2 > y1):  # the search would refuse it, naming no file
+                raise ValueError(f"{split / 'label_2' / f'{fid}.txt'}: object {i + 1} ({name}): its 2D box "
+                                 f"{[x1, y1, x2, y2]} has no area (expected x1 < x2, y1 < y2)")
             sel.boxes.append(lab.boxes2d[i].tolist())
             sel.labels.append(name)
             sel.scores.append(1.0 if lab.scores is None else float(lab.scores[i]))
@@ -542,7 +557,7 @@ def _seek_nuscenes(args: argparse.Namespace, out: Path) -> Tally:
     dets = None
     tokens = [s.token for s in samples]
     if args.dets:
-        dets = _load_dets(args)
+        dets = _load_dets(args, tally)
         _check_det_frames(dets, tokens, set(tokens), args.dets, missing, tally)
         _check_det_classes(dets, known, classes, args.dets, args.skip_missing)
         have = set(dets.frames())
@@ -627,7 +642,9 @@ def run(args: argparse.Namespace) -> int:
     if args.inflight < 1:
         raise ValueError(f"--inflight: expected N >= 1, got {args.inflight}")
     t0 = time.perf_counter()
-    out = ensure_dir(args.out, "--out")
-    tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
+    # one writer per --out: a second run waits for nothing and mixes nothing, it is refused
+    with output_lock(args.out, command_line(args)):
+        out = ensure_dir(args.out, "--out")
+        tally = _seek_kitti(args, out) if args.kitti_dir is not None else _seek_nuscenes(args, out)
     print(tally.summary(time.perf_counter() - t0))
     return 0

@@ -43,7 +43,6 @@ that name so that folders written earlier stay readable).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import warnings
@@ -59,7 +58,9 @@ from numpy.typing import NDArray
 from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
-from fnp.io import atomic_write_text, read_text
+from fnp.detections import MAX_LINE_BYTES
+from fnp.io import read_text
+from fnp.resume import check_settings, file_digest, jsonable
 
 __all__ = [
     "NUSC_RESULTS_FILE",
@@ -138,48 +139,42 @@ class PseudoLabels:
 def run_settings(
     dataset: str | Path,
     dets: str | Path | None,
-    coco_index: str | None,
+    coco_index: str | Path | None,
     classes: Sequence[str] | None,
     method: str,
     config: Any,
     sweeps: int,
+    *,
+    preset: str | None = None,
+    data_root: str | Path | None = None,
 ) -> dict[str, Any]:
     """What decides the result files (``OUT/seek_run.json``): a resumed run must use the
-    same. ``dets``: the detection file (identified by path, size and mtime), None = label
-    boxes; ``config``: the seeker's (or baseline's) config, identified by its repr."""
-    det = None
-    if dets:
-        d = Path(dets)
-        st = d.stat()
-        det = {"path": str(d.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+    same (`fnp.resume`). ``dataset``: the KITTI folder, nuScenes info file or dataroot
+    (``dataset``: its resolved path; an info file also by content, ``dataset_content``);
+    ``dets`` / ``coco_index``: the detection file and COCO index, by content (sha256 and
+    size; None = label boxes); ``config``: the seeker's (or baseline's) config, every
+    field; ``data_root``: the nuScenes ``--data-root`` (resolved path)."""
+    ds = Path(dataset)
     return {
-        "dataset": str(Path(dataset).resolve()),
-        "dets": det,
-        "coco_index": coco_index,
+        "dataset": str(ds.resolve()),
+        "dataset_content": file_digest(ds, "dataset") if ds.is_file() else None,
+        "data_root": str(Path(data_root).resolve()) if data_root else None,
+        "dets": file_digest(dets, "--dets") if dets else None,
+        "coco_index": file_digest(coco_index, "--coco-index") if coco_index else None,
         "classes": sorted(classes) if classes else None,
         "method": method,
-        "config_sha1": hashlib.sha1(repr(config).encode()).hexdigest(),
+        "preset": preset,
+        "config": jsonable(config),
         "sweeps": sweeps,
     }
 
 
 def check_resume(out: Path, settings: dict[str, Any], overwrite: bool) -> None:
-    """Refuse a folder holding results of other settings (unless ``overwrite``), then
-    write ``settings`` as its ``OUT/seek_run.json``."""
-    run_file = out / RUN_FILE
-    if run_file.is_file() and not overwrite:
-        try:
-            old = json.loads(run_file.read_text())
-        except json.JSONDecodeError:
-            old = {}
-        diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-        if diff:
-            raise ValueError(
-                f"{out}: already holds results of fnp seek with other settings "
-                f"(differs in {', '.join(diff)}); "
-                "use --overwrite to redo every frame, or another --out"
-            )
-    atomic_write_text(run_file, json.dumps(settings, indent=1) + "\n")
+    """Refuse a folder holding results of other settings (unless ``overwrite``), naming
+    each setting with its recorded and its new value, then write ``settings`` as its
+    ``OUT/seek_run.json`` (`fnp.resume.check_settings`; called under the folder's lock)."""
+    check_settings(out / RUN_FILE, settings, output=str(out), overwrite=overwrite,
+                   hint="use --overwrite to redo every frame, or another --out")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -251,38 +246,69 @@ def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
 
 
 def cut_torn_line(path: Path) -> None:
-    """Drop a last line without its newline (a run killed while appending)."""
+    """Drop a last line without its newline (a run killed while appending). The line is
+    found from the end of the file, at most `MAX_LINE_BYTES` back: a longer last line is
+    not a record this module wrote, and is a ValueError naming the file (nothing cut)."""
     if not path.is_file():
         return
-    data = path.read_bytes()
-    if data and not data.endswith(b"\n"):
-        keep = data.rfind(b"\n") + 1
-        with path.open("r+b") as f:
-            f.truncate(keep)
+    with path.open("r+b") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size == 0:
+            return
+        f.seek(size - 1)
+        if f.read(1) == b"\n":
+            return
+        pos, keep = size, None
+        while keep is None and pos > 0 and size - pos <= MAX_LINE_BYTES:
+            n = min(1 << 16, pos)
+            pos -= n
+            f.seek(pos)
+            i = f.read(n).rfind(b"\n")
+            if i >= 0:
+                keep = pos + i + 1
+        if keep is None and pos == 0 and size <= MAX_LINE_BYTES:
+            keep = 0  # the only line is torn
+        if keep is None:
+            raise ValueError(f"{path}: its last line is longer than {MAX_LINE_BYTES} bytes: not a "
+                             f"{SCORES_FILE} of fnp seek (corrupt?); rerun with --overwrite")
+        f.truncate(keep)
 
 
 def read_scores(out: str | Path) -> dict[str, dict[str, Any]]:
     """``OUT/scores.jsonl`` of a KITTI run: frame id -> its side record (``labels``,
     ``score`` (the result file's column), ``score_2d``, ``oracle_score``, aligned with
     the lines of ``OUT/<id>.txt``). A frame sought twice (a resumed run) keeps its
-    last record; a torn last line is ignored."""
+    last record; a torn last line is ignored. Streamed, a line of at most
+    `MAX_LINE_BYTES` at a time; a longer or non-UTF-8 line is a ValueError naming the
+    file and line."""
     p = Path(out) / SCORES_FILE
     recs: dict[str, dict[str, Any]] = {}
     if not p.is_file():
         return recs
-    lines = p.read_text(encoding="utf-8").splitlines()
-    for lineno, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            if lineno == len(lines):
-                break  # torn last line
-            raise ValueError(f"{p}:{lineno}: not a JSON line") from None
-        if not isinstance(rec, dict) or "frame" not in rec:
-            raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
-        recs[str(rec["frame"])] = rec
+    with p.open("rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        for lineno, raw in enumerate(iter(lambda: f.readline(MAX_LINE_BYTES + 1), b""), start=1):
+            if len(raw) > MAX_LINE_BYTES:
+                raise ValueError(f"{p}:{lineno}: longer than {MAX_LINE_BYTES} bytes: not a {SCORES_FILE} "
+                                 "of fnp seek (corrupt?); rerun with --overwrite")
+            last = f.tell() >= size
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                if last:
+                    break  # torn last line
+                raise ValueError(f"{p}:{lineno}: not UTF-8 text (corrupt?); rerun with --overwrite") from None
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except (json.JSONDecodeError, RecursionError):
+                if last:
+                    break  # torn last line
+                raise ValueError(f"{p}:{lineno}: not a JSON line") from None
+            if not isinstance(rec, dict) or "frame" not in rec:
+                raise ValueError(f"{p}:{lineno}: not a {SCORES_FILE} record (no 'frame' key)")
+            recs[str(rec["frame"])] = rec
     return recs
 
 
