@@ -45,6 +45,7 @@
 //! `py.rs` (feature `python`) knows Python.
 
 pub mod boxes;
+pub mod fgr;
 pub mod frustum;
 pub mod iou;
 pub mod kernels;

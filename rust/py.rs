@@ -10,6 +10,7 @@
 //! float32 arrays are used without a copy (C order or strided alike). Every
 //! binding runs under [`guard`], so a panic is an `InternalError`.
 
+use crate::fgr::{Fail, FgrFound, FgrParams};
 use crate::project::Projection;
 use crate::seek::{Camera, Found, HeightMode, Params, ProjectionMode, Reason};
 use crate::{Error, Proj, boxes, frustum, iou, par, project};
@@ -1079,6 +1080,254 @@ fn seek<'py>(
 /// message of a panic.
 type JobResult = Result<Result<Vec<Found>, Error>, String>;
 
+/// FGR's answer, one row per 2D box (`fgr::FgrFound`, column by column).
+#[pyclass(frozen, get_all, module = "fnp._core", name = "FgrOutput")]
+struct FgrOutput {
+    /// (K, 7) float32 LiDAR boxes, zeros where `reason != 0`
+    boxes: Py<PyArray2<f32>>,
+    /// (K,) int64 frustum points
+    n_points: Py<PyArray1<i64>>,
+    /// (K,) int64 non-ground frustum points
+    n_free: Py<PyArray1<i64>>,
+    /// (K,) int64 points of the object's segment
+    n_inside: Py<PyArray1<i64>>,
+    /// (K,) uint8 reason code (index into `FGR_REASONS`; 0 = ok)
+    reason: Py<PyArray1<u8>>,
+}
+
+#[pymethods]
+impl FgrOutput {
+    fn __len__(&self, py: Python<'_>) -> PyResult<usize> {
+        Ok(self.reason.bind(py).len())
+    }
+}
+
+/// `FgrParams` with the knobs of `knobs` (a dict name -> value) set; every
+/// value checked (finite; positive steps; counts >= 0 and bounded).
+fn fgr_params(knobs: Option<&Bound<'_, PyDict>>) -> PyResult<FgrParams> {
+    let mut p = FgrParams::default();
+    let Some(knobs) = knobs else { return Ok(p) };
+    for (k, v) in knobs.iter() {
+        let name: String = k.extract().map_err(|_| err("knobs", "expected names as keys"))?;
+        let f = |v: &Bound<'_, PyAny>| -> PyResult<f64> {
+            let x = knob_f64(v, &name)?;
+            if x.is_finite() {
+                Ok(x)
+            } else {
+                Err(err(&name, format!("expected a finite number, got {x}")))
+            }
+        };
+        let pos = |v: &Bound<'_, PyAny>| -> PyResult<f64> {
+            let x = f(v)?;
+            if x > 0.0 {
+                Ok(x)
+            } else {
+                Err(err(&name, format!("expected a number > 0, got {x}")))
+            }
+        };
+        let count = |v: &Bound<'_, PyAny>, max: usize| -> PyResult<usize> {
+            let bad = || {
+                err(
+                    &name,
+                    format!("expected an integer in [0, {max}], got {}", got(v)),
+                )
+            };
+            if v.is_instance_of::<PyBool>() {
+                return Err(bad());
+            }
+            let n = v.extract::<i64>().map_err(|_| bad())?;
+            usize::try_from(n).ok().filter(|&n| n <= max).ok_or_else(bad)
+        };
+        let pair = |v: &Bound<'_, PyAny>| -> PyResult<(f64, f64)> {
+            let (a, b) = knob_pair(v, &name)?;
+            if a.is_finite() && b.is_finite() && a <= b {
+                Ok((a, b))
+            } else {
+                Err(err(
+                    &name,
+                    format!("expected finite (low, high) with low <= high, got ({a}, {b})"),
+                ))
+            }
+        };
+        match name.as_str() {
+            "ground_threshold" => p.ground_threshold = pos(&v)?,
+            "ground_rounds" => p.ground_rounds = count(&v, 1000)?,
+            "ground_iterations" => p.ground_iterations = count(&v, 1_000_000)?,
+            "ground_low_share" => {
+                p.ground_low_share = f(&v)?;
+                if !(p.ground_low_share > 0.0 && p.ground_low_share <= 1.0) {
+                    return Err(err(
+                        &name,
+                        format!("expected a share in (0, 1], got {}", p.ground_low_share),
+                    ));
+                }
+            }
+            "ground_min_cos" => p.ground_min_cos = f(&v)?,
+            "seed" => {
+                let bad = || {
+                    err(
+                        &name,
+                        format!("expected an integer in [0, 2**64), got {}", got(&v)),
+                    )
+                };
+                if v.is_instance_of::<PyBool>() {
+                    return Err(bad());
+                }
+                p.seed = v.extract::<u64>().map_err(|_| bad())?;
+            }
+            "min_frustum_points" => p.min_frustum_points = count(&v, usize::MAX >> 1)?,
+            "grow_step" => p.grow_step = pos(&v)?,
+            "grow_steps" => p.grow_steps = count(&v, 100)?,
+            "grow_ratio" => p.grow_ratio = f(&v)?,
+            "truncate_margin" => p.truncate_margin = f(&v)?,
+            "max_segment_points" => p.max_segment_points = count(&v, usize::MAX >> 1)?,
+            "rect_shrink" => p.rect_shrink = f(&v)?,
+            "angle_step_deg" => {
+                p.angle_step_deg = pos(&v)?;
+                if p.angle_step_deg > 90.0 {
+                    return Err(err(
+                        &name,
+                        format!("expected a step in (0, 90] degrees, got {}", p.angle_step_deg),
+                    ));
+                }
+            }
+            "cut_rate_max" => p.cut_rate_max = f(&v)?,
+            "cut_rate_max_2" => p.cut_rate_max_2 = f(&v)?,
+            "cut_rate_min" => p.cut_rate_min = f(&v)?,
+            "min_points" => p.min_points = count(&v, usize::MAX >> 1)?,
+            "delete_per_round" => p.delete_per_round = count(&v, 1_000_000)?,
+            "key_vertex_move" => p.key_vertex_move = f(&v)?,
+            "flip_thresh" => p.flip_thresh = f(&v)?,
+            "anchor_fit_deg" => p.anchor_fit_deg = f(&v)?,
+            "height_length_rate" => p.height_length_rate = pos(&v)?,
+            "height_width_rate" => p.height_width_rate = pos(&v)?,
+            "length_width_boundary" => p.length_width_boundary = f(&v)?,
+            "height_range" => (p.min_height, p.max_height) = pair(&v)?,
+            "length_range" => (p.min_length, p.max_length) = pair(&v)?,
+            "width_range" => (p.min_width, p.max_width) = pair(&v)?,
+            "truncated_bottom" => p.truncated_bottom = pair(&v)?,
+            "truncated_top" => p.truncated_top = pair(&v)?,
+            "reference_size" => {
+                let l = knob_list(&v, &name)?;
+                if l.len() != 3 || l.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+                    return Err(err(&name, format!("expected 3 sizes (l, w, h) > 0, got {l:?}")));
+                }
+                p.reference_size = [l[0], l[1], l[2]];
+            }
+            _ => return Err(err("knobs", format!("unknown FGR knob {name:?}"))),
+        }
+    }
+    Ok(p)
+}
+
+/// Check FGR knobs (a dict name -> value) as `fgr` would: a ValueError naming
+/// the first bad one.
+#[pyfunction]
+fn fgr_check(knobs: &Bound<'_, PyDict>) -> PyResult<()> {
+    guard(|| fgr_params(Some(knobs)).map(|_| ()))
+}
+
+/// The authors' defaults as a dict (the keys `fgr` takes).
+#[pyfunction]
+fn fgr_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let p = FgrParams::default();
+    let d = PyDict::new(py);
+    d.set_item("ground_threshold", p.ground_threshold)?;
+    d.set_item("ground_rounds", p.ground_rounds)?;
+    d.set_item("ground_iterations", p.ground_iterations)?;
+    d.set_item("ground_low_share", p.ground_low_share)?;
+    d.set_item("ground_min_cos", p.ground_min_cos)?;
+    d.set_item("seed", p.seed)?;
+    d.set_item("min_frustum_points", p.min_frustum_points)?;
+    d.set_item("grow_step", p.grow_step)?;
+    d.set_item("grow_steps", p.grow_steps)?;
+    d.set_item("grow_ratio", p.grow_ratio)?;
+    d.set_item("truncate_margin", p.truncate_margin)?;
+    d.set_item("max_segment_points", p.max_segment_points)?;
+    d.set_item("rect_shrink", p.rect_shrink)?;
+    d.set_item("angle_step_deg", p.angle_step_deg)?;
+    d.set_item("cut_rate_max", p.cut_rate_max)?;
+    d.set_item("cut_rate_max_2", p.cut_rate_max_2)?;
+    d.set_item("cut_rate_min", p.cut_rate_min)?;
+    d.set_item("min_points", p.min_points)?;
+    d.set_item("delete_per_round", p.delete_per_round)?;
+    d.set_item("key_vertex_move", p.key_vertex_move)?;
+    d.set_item("flip_thresh", p.flip_thresh)?;
+    d.set_item("anchor_fit_deg", p.anchor_fit_deg)?;
+    d.set_item("height_length_rate", p.height_length_rate)?;
+    d.set_item("height_width_rate", p.height_width_rate)?;
+    d.set_item("length_width_boundary", p.length_width_boundary)?;
+    d.set_item("height_range", (p.min_height, p.max_height))?;
+    d.set_item("length_range", (p.min_length, p.max_length))?;
+    d.set_item("width_range", (p.min_width, p.max_width))?;
+    d.set_item("truncated_bottom", p.truncated_bottom)?;
+    d.set_item("truncated_top", p.truncated_top)?;
+    d.set_item("reference_size", p.reference_size.to_vec())?;
+    Ok(d)
+}
+
+/// FGR (the paper's Baseline IV, rust/fgr.rs) over a whole frame: the
+/// arrays of `seek` (checked by the same code, with the same messages;
+/// anchors (K, 3) or (K, 6), only the sizes are used) and the knobs
+/// (`fgr_defaults()` names them) -> an `FgrOutput`.
+#[pyfunction]
+#[pyo3(signature = (points, boxes2d, cameras, anchors, lidar_to_image, image_sizes, knobs=None))]
+#[allow(clippy::too_many_arguments)] // the frame's arrays, then the knobs
+fn fgr<'py>(
+    py: Python<'py>,
+    points: Bound<'py, PyAny>,
+    boxes2d: Bound<'py, PyAny>,
+    cameras: Bound<'py, PyAny>,
+    anchors: Bound<'py, PyAny>,
+    lidar_to_image: Bound<'py, PyAny>,
+    image_sizes: Bound<'py, PyAny>,
+    knobs: Option<&Bound<'py, PyDict>>,
+) -> PyResult<FgrOutput> {
+    guard(|| {
+        let prm = fgr_params(knobs)?;
+        with_checked(
+            points,
+            boxes2d,
+            cameras,
+            anchors,
+            lidar_to_image,
+            image_sizes,
+            |a| {
+                // the seek core checks the coordinates in its crop; FGR reads every point
+                if let Some((row, x)) = frustum::first_non_finite(&a.pts) {
+                    return Err(err(
+                        "points",
+                        format!("expected finite values, got {x} in row {row}"),
+                    ));
+                }
+                let found: Vec<FgrFound> = py
+                    .detach(|| par::install(|| crate::fgr::fgr(a.pts, a.b2, &a.cam_of, a.an, &a.cams, &prm)));
+                let k = found.len();
+                let icol = |f: &dyn Fn(&FgrFound) -> i64| {
+                    found
+                        .iter()
+                        .map(f)
+                        .collect::<Vec<i64>>()
+                        .into_pyarray(py)
+                        .unbind()
+                };
+                Ok(FgrOutput {
+                    boxes: mat(py, found.iter().flat_map(|f| f.bbox).collect(), k, 7).unbind(),
+                    n_points: icol(&|f| f.n_points),
+                    n_free: icol(&|f| f.n_free),
+                    n_inside: icol(&|f| f.n_inside),
+                    reason: found
+                        .iter()
+                        .map(|f| f.reason as u8)
+                        .collect::<Vec<u8>>()
+                        .into_pyarray(py)
+                        .unbind(),
+                })
+            },
+        )
+    })
+}
+
 /// A `seek_start` running on the pool; `wait()` gives its `SeekOutput`.
 #[pyclass(frozen, module = "fnp._core", name = "SeekJob")]
 struct SeekJob {
@@ -1343,6 +1592,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(nms_2d, m)?)?;
     m.add_function(wrap_pyfunction!(seek, m)?)?;
     m.add_function(wrap_pyfunction!(seek_start, m)?)?;
+    m.add_function(wrap_pyfunction!(fgr, m)?)?;
+    m.add_function(wrap_pyfunction!(fgr_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(fgr_check, m)?)?;
+    m.add_class::<FgrOutput>()?;
+    m.add("FGR_REASONS", PyTuple::new(m.py(), Fail::ALL.map(Fail::label))?)?;
     m.add_class::<SeekJob>()?;
     m.add_class::<SeekParams>()?;
     m.add_class::<SeekOutput>()?;

@@ -185,23 +185,25 @@ def test_unknown_class_lists_known_classes(cam, two_objects):
         fnp.seek(points, rects, cam, labels=[0, 99])
 
 
-@pytest.mark.parametrize(
-    "kw, word",
-    [
-        ({"points": np.zeros((5, 2), np.float32)}, "points"),
-        ({"points": np.zeros(5, np.float32)}, "points"),
-        ({"points": np.full((5, 3), np.nan, np.float32)}, "points"),
-        ({"boxes2d": np.zeros((2, 3), np.float32)}, "boxes2d"),
-        ({"boxes2d": np.zeros(4, np.float32)}, "boxes2d"),
-        ({"labels": ["Car"]}, "labels"),
-        ({"scores": [0.9]}, "scores"),
-        ({"scores": [0.9, np.nan]}, "scores"),
-        ({"cameras": [0, 0, 0]}, "cameras"),
-        ({"cameras": [0, 1]}, "cameras"),
-        ({"calib": []}, "calib"),
-        ({"calib": "not a calib"}, "calib"),
-    ],
-)
+#: (keyword arguments that replace good ones, the argument the error must name): the table
+#: every lifter with `fnp.seek`'s inputs is checked against (tests/test_fgr.py too)
+WRONG_ARGUMENTS = [
+    ({"points": np.zeros((5, 2), np.float32)}, "points"),
+    ({"points": np.zeros(5, np.float32)}, "points"),
+    ({"points": np.full((5, 3), np.nan, np.float32)}, "points"),
+    ({"boxes2d": np.zeros((2, 3), np.float32)}, "boxes2d"),
+    ({"boxes2d": np.zeros(4, np.float32)}, "boxes2d"),
+    ({"labels": ["Car"]}, "labels"),
+    ({"scores": [0.9]}, "scores"),
+    ({"scores": [0.9, np.nan]}, "scores"),
+    ({"cameras": [0, 0, 0]}, "cameras"),
+    ({"cameras": [0, 1]}, "cameras"),
+    ({"calib": []}, "calib"),
+    ({"calib": "not a calib"}, "calib"),
+]
+
+
+@pytest.mark.parametrize("kw, word", WRONG_ARGUMENTS)
 def test_wrong_arguments_name_the_argument(cam, two_objects, kw, word):
     points, rects, _ = two_objects
     args = {"points": points, "boxes2d": rects, "calib": cam, "labels": ["Car", "Pedestrian"]}

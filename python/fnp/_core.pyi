@@ -256,6 +256,52 @@ def seek_start(
     the job; do not write to it until ``wait()`` returns), others are copied."""
 
 
+FGR_REASONS: tuple[str, ...]
+"""Why FGR gave no box, by reason code (`FgrOutput.reason`): "ok", "no points",
+"too few points", "no segment", "segment too large", "height prior", "size prior",
+"key vertex" (rust/fgr.rs `Fail`)."""
+
+@final
+class FgrOutput:
+    """FGR's answer, one row per 2D box (rust/fgr.rs `FgrFound`)."""
+
+    @property
+    def boxes(self) -> NDArray[np.float32]:
+        """(K, 7) LiDAR boxes, zeros where ``reason != 0``."""
+    @property
+    def n_points(self) -> NDArray[np.int64]:
+        """(K,) frustum points."""
+    @property
+    def n_free(self) -> NDArray[np.int64]:
+        """(K,) non-ground frustum points (the region growing's origin)."""
+    @property
+    def n_inside(self) -> NDArray[np.int64]:
+        """(K,) points of the object's segment."""
+    @property
+    def reason(self) -> NDArray[np.uint8]:
+        """(K,) reason code, an index into `FGR_REASONS` (0 = ok)."""
+    def __len__(self) -> int: ...
+
+def fgr(
+    points: ArrayLike,
+    boxes2d: ArrayLike,
+    cameras: ArrayLike,
+    anchors: ArrayLike,
+    lidar_to_image: ArrayLike,
+    image_sizes: ArrayLike,
+    knobs: dict[str, object] | None = None,
+) -> FgrOutput:
+    """FGR (the paper's Baseline IV) over a whole frame: `seek`'s arrays, checked by
+    the same code with the same messages ((K, 3) or (K, 6) anchors, sizes used), and
+    the knobs of `fgr_defaults` -> an `FgrOutput`."""
+
+def fgr_check(knobs: dict[str, object]) -> None:
+    """Check FGR knobs as `fgr` would: a ValueError naming the first bad one."""
+
+def fgr_defaults() -> dict[str, object]:
+    """FGR's knobs with the authors' defaults (weiyithu/FGR configs/config.yaml)."""
+
+
 def num_threads() -> int:
     """Threads the kernels use (RAYON_NUM_THREADS, else all cores)."""
 

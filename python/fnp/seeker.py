@@ -42,9 +42,9 @@ Two presets (``docs/reference.md`` sections 1, 2 and 8):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -337,7 +337,17 @@ class SeekResult:
         return out
 
 
-def _labels(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: SeekerConfig) -> list[str]:
+class ClassTable(Protocol):
+    """What `_labels` reads of a config: its class names and their anchors
+    (`SeekerConfig`, `fnp.baselines.FGRConfig`)."""
+
+    @property
+    def classes(self) -> list[str]: ...
+    @property
+    def anchors(self) -> Mapping[str, tuple[float, float, float]]: ...
+
+
+def _labels(labels: Sequence[str | int] | NDArray[Any] | None, k: int, cfg: ClassTable) -> list[str]:
     classes = cfg.classes
     if labels is None:
         if len(classes) == 1 or k == 0:

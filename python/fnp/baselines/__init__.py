@@ -3,8 +3,18 @@
 One module per baseline ("Baselines Design" in the paper):
 
 - `fnp.baselines.cluster`: Baseline III, Top-down Clustering (frustum DBSCAN), `cluster_seek`.
+- `fnp.baselines.fgr`: Baseline IV, bottom-up FGR (Wei et al., ICRA 2021), `fgr_seek`.
 """
 
 from fnp.baselines.cluster import ClusterConfig, cluster_seek, fit_box, ground_plane_ransac
+from fnp.baselines.fgr import FGR_REASONS, FGRConfig, fgr_seek
 
-__all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
+__all__ = [
+    "FGR_REASONS",
+    "ClusterConfig",
+    "FGRConfig",
+    "cluster_seek",
+    "fgr_seek",
+    "fit_box",
+    "ground_plane_ransac",
+]
