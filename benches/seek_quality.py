@@ -6,8 +6,9 @@ object. Methods side by side: the authors' seeker (`reference`), the repaired on
 with its free-space re-ranking, its re-centring of thin boxes, its fitting stage and its
 density weighed by its returns; `fixed, no free space`, `fixed, no re-centring` and `fixed,
 no fit` without each; `fixed, issue 15` without the last two, as issue 15 left it), `fixed`
-followed by the Python prototype `benches/reference/freespace.refit`, and the
-frustum-clustering Baseline III (`cluster`).
+followed by the Python prototype `benches/reference/freespace.refit`, the
+frustum-clustering Baseline III (`cluster`) and the bottom-up Baseline IV, FGR (`fgr`,
+`fnp.baselines.fgr_seek` with the authors' defaults and the GT2D protocol).
 
 Sources (each reported on its own; the KITTI folders also pooled):
 
@@ -71,7 +72,7 @@ NUSC_GROUPS = {
 }  # fmt: skip
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
-                   "fixed, no fit", "fixed, issue 15", "fixed + refit (Python)", "cluster")
+                   "fixed, no fit", "fixed, issue 15", "fixed + refit (Python)", "cluster", "fgr")
 
 Method = Callable[..., SeekResult]
 
@@ -96,6 +97,10 @@ def methods() -> dict[str, Method]:
         print("fnp.baselines not available: skipping the clustering baseline", file=sys.stderr)
     else:
         out["cluster"] = lambda **kw: cluster_seek(**kw)
+    from fnp.baselines import FGRConfig, fgr_seek
+
+    fgr_gt2d = FGRConfig(nms_2d=None, min_score=0.0)  # GT2D: no 2D filters
+    out["fgr"] = lambda **kw: fgr_seek(config=fgr_gt2d, **kw)
     return out
 
 
@@ -501,7 +506,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write every figure (stable keys) to this file")
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
-                         "'fixed, no fit' 'fixed, issue 15' 'fixed + refit (Python)' cluster (default: all)")
+                         "'fixed, no fit' 'fixed, issue 15' 'fixed + refit (Python)' cluster fgr "
+                         "(default: all)")
     ap.add_argument("--score-field", default="score",
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")

@@ -24,7 +24,7 @@
 //! The authors work in KITTI's camera frame (x right, y down, z forward);
 //! this module works in the LiDAR frame (z up) with the bird's-eye view
 //! centred on the camera, so that the frustum's sides are lines through the
-//! origin as in theirs. Deviations are listed in `docs/baselines.md`.
+//! origin as in theirs. Deviations are listed in `docs/fgr.md`.
 
 use crate::Proj;
 use crate::seek::Camera;
@@ -430,22 +430,34 @@ impl Grid {
 pub fn region_grow(
     xyz: &[[f64; 3]],
     grid: &Grid,
-    usable: &dyn Fn(usize) -> bool,
+    usable: &(dyn Fn(usize) -> bool + Sync),
     origin: &[usize],
     ratio: Option<f64>,
 ) -> Vec<usize> {
-    let is_origin: std::collections::HashSet<usize> = origin.iter().copied().collect();
-    let mut taken: std::collections::HashSet<usize> = std::collections::HashSet::new();
+    // per point: bit 0 an origin point, bit 1 reached by an earlier seed; and the
+    // region (seed number + 1) that reached it (arrays, not sets: this is the hot loop)
+    const ORIGIN: u8 = 1;
+    const TAKEN: u8 = 2;
+    let mut flag = vec![0u8; xyz.len()];
+    for &q in origin {
+        flag[q] |= ORIGIN;
+    }
+    let mut region = vec![0u32; xyz.len()];
     let mut best: Vec<usize> = Vec::new();
     let mut near = Vec::new();
-    for &seed in origin {
-        if taken.contains(&seed) {
+    let mut marked: Vec<usize> = Vec::new();
+    let mut queue = std::collections::VecDeque::new();
+    for (id, &seed) in origin.iter().enumerate() {
+        if flag[seed] & TAKEN != 0 {
             continue;
         }
-        let mut marked: Vec<usize> = vec![seed];
-        let mut in_region: std::collections::HashSet<usize> = [seed].into_iter().collect();
+        let id = id as u32 + 1;
+        marked.clear();
+        marked.push(seed);
+        region[seed] = id;
         let mut n_origin = 1usize;
-        let mut queue = std::collections::VecDeque::from([seed]);
+        queue.clear();
+        queue.push_back(seed);
         let mut complete = true;
         while let Some(t) = queue.pop_front() {
             near.clear();
@@ -453,9 +465,10 @@ pub fn region_grow(
             // the authors add the neighbours in index order
             near.sort_unstable();
             for &q in &near {
-                if usable(q) && in_region.insert(q) {
+                if region[q] != id && usable(q) {
+                    region[q] = id;
                     marked.push(q);
-                    n_origin += is_origin.contains(&q) as usize;
+                    n_origin += (flag[q] & ORIGIN) as usize;
                     queue.push_back(q);
                 }
             }
@@ -467,13 +480,15 @@ pub fn region_grow(
             }
         }
         // every point reached, complete or not, is no longer a seed
-        taken.extend(marked.iter().copied());
+        for &q in &marked {
+            flag[q] |= TAKEN;
+        }
         if complete && marked.len() > best.len() {
-            best = marked;
+            best = marked.clone();
         }
     }
     if ratio.is_some() {
-        best.retain(|q| is_origin.contains(q));
+        best.retain(|&q| flag[q] & ORIGIN != 0);
     }
     best.sort_unstable();
     best
@@ -1114,7 +1129,7 @@ fn grow_camera(
         let n_free = origin.len() as i64;
         let usable = |q: usize| !claimed[q];
         let segs: Vec<Vec<usize>> = grids
-            .iter()
+            .par_iter()
             .map(|g| region_grow(xyz, g, &usable, &origin, Some(prm.grow_ratio)))
             .collect();
         let Some(j) = best_segment(&segs) else {

@@ -340,3 +340,31 @@ def test_real_kitti_cars_good_pedestrians_poor():
                 ped_valid += bool(res.valid[j])
     assert len(car_iou) >= 8 and np.median(car_iou) > 0.8, car_iou
     assert n_ped >= 9 and ped_valid <= n_ped // 2, (ped_valid, n_ped)
+
+
+# ---- fnp seek --method fgr -------------------------------------------------------------------
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA} (shared/data is absent)")
+def test_cli_method_fgr(capsys, tmp_path):
+    from fnp import cli
+    from fnp.data import kitti
+    from fnp.seeker import KITTI_ANCHORS
+
+    avod = DATA / "kitti" / "avod"
+    assert cli.main(["seek", str(avod), "--out", str(tmp_path / "k"), "--frames", "8", "--method", "fgr",
+                     "--gt2d"]) == 0
+    out = capsys.readouterr().out
+    lines = (tmp_path / "k" / "000008.txt").read_text().splitlines()
+    fr = kitti.load_frame(avod, "000008")
+    lab = fr.labels
+    assert lab is not None
+    keep = [i for i, n in enumerate(lab.names) if n in KITTI_ANCHORS and lab.has_3d[i]]
+    res = fgr_seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep], config=GT2D)
+    assert len(lines) == res.valid.sum() > 0 and all(len(ln.split()) == 16 for ln in lines)
+    assert f"{res.valid.sum()} valid 3D boxes" in out
+    # a nuScenes rig (six cameras) through the same path
+    info = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
+    assert cli.main(["seek", "--nuscenes", str(info), "--out", str(tmp_path / "n"), "--method", "fgr"]) == 0
+    assert "valid 3D boxes" in capsys.readouterr().out
+    assert (tmp_path / "n" / "results_nusc.json").is_file()

@@ -33,7 +33,7 @@ share of the frustum points; FGR itself gives no score, the FnP authors' port
 writes 1.0), ``density = n_inside / non-ground frustum points``, ``iou`` the
 projected box's IoU with its 2D box, ``quality`` = ``iou``.
 
-docs/baselines.md cites the authors' code and defaults and lists where this
+docs/fgr.md cites the authors' code and defaults and lists where this
 port deviates from it.
 """
 
@@ -48,6 +48,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.calib import Calib
+from fnp.detections import ImageDetections, seek_inputs
 from fnp.geometry import project_boxes
 from fnp.seeker import (
     REASONS,
@@ -222,8 +223,6 @@ def fgr_seek(
             messages of `fnp.seek`).
     """
     cfg = config if config is not None else FGRConfig()
-    from fnp.detections import ImageDetections, seek_inputs
-
     if isinstance(boxes2d, ImageDetections | dict):
         if labels is not None or scores is not None or cameras is not None:
             raise ValueError("labels, scores, cameras: leave them out, the detections carry them")

@@ -75,7 +75,7 @@ from typing import Any
 
 import numpy as np
 
-from fnp.baselines import ClusterConfig, cluster_seek
+from fnp.baselines import ClusterConfig, FGRConfig, cluster_seek, fgr_seek
 from fnp.data import kitti, nuscenes, seekdir
 from fnp.data.devkit import read_samples
 from fnp.data.infos import malformed_entries
@@ -120,9 +120,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         '{"name": {"size": [l, w, h], "spread": [sl, sw, sh]}} (spread: the size prior)')
     p.add_argument("--preset", choices=("fixed", "reference"), default="fixed",
                    help="seeker preset (default: fixed); see fnp.SeekerConfig")
-    p.add_argument("--method", choices=("seeker", "cluster"), default="seeker",
+    p.add_argument("--method", choices=("seeker", "cluster", "fgr"), default="seeker",
                    help="seeker: the Greedy Box Seeker (default); cluster: the frustum "
-                        "DBSCAN baseline (fnp.baselines.cluster_seek)")
+                        "DBSCAN baseline (fnp.baselines.cluster_seek); fgr: FGR, the "
+                        "bottom-up baseline (fnp.baselines.fgr_seek)")
     p.add_argument("--min-score", type=float, metavar="S",
                    help="2D score threshold (default: the preset's)")
     p.add_argument("--cross-camera-nms", default="0.1", metavar="IOU",
@@ -299,6 +300,13 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
         elif args.min_score is not None:
             ccfg = replace(ccfg, min_score=cfg.min_score)
         return (lambda *a, **k: _Deferred(cluster_seek, *a, **k)), ccfg, set(cfg.anchors)
+    if args.method == "fgr":
+        fcfg = replace(FGRConfig(), anchors=dict(cfg.anchors), cross_camera_nms=cfg.cross_camera_nms)
+        if args.gt2d:
+            fcfg = replace(fcfg, nms_2d=None, min_score=0.0)
+        elif args.min_score is not None:
+            fcfg = replace(fcfg, min_score=cfg.min_score)
+        return (lambda *a, **k: _Deferred(fgr_seek, *a, **k)), fcfg, set(cfg.anchors)
     return SeekJob, cfg, set(cfg.anchors)
 
 
