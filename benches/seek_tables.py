@@ -10,7 +10,9 @@ and the Van / Person_sitting neighbour rule) at 3D IoU 0.5 and 0.25 for
 Pedestrian and Cyclist (Car at 0.7 and 0.5 for context). The detection's 2D box
 (used only by KITTI's minimum-height rule for detections) is the input box. The
 seeker presets are shown beside Baseline III (`fnp.baselines.cluster_seek`,
-with its 2D filters off as well).
+with its 2D filters off as well) and Baseline IV, FGR (`fnp.baselines.fgr_seek`,
+the authors' defaults, 2D filters off; ranked by its segment's share of the frustum
+points), the method the paper's Table 4 compares the seeker with.
 
 Table 6 ("Ablation study on the Greedy Box Oracle"): the oracle with the
 density criterion only (``iou_weight = 0``), the projected-IoU criterion only
@@ -139,10 +141,11 @@ def synthetic_cases(frames: int, seed: int) -> list[Case]:
 
 
 def presets() -> dict[str, Method]:
-    """Table 4's methods: the two seeker presets and Baseline III, all under GT2D."""
-    from fnp.baselines import ClusterConfig, cluster_seek
+    """Table 4's methods: the two seeker presets and Baselines III and IV, all under GT2D."""
+    from fnp.baselines import ClusterConfig, FGRConfig, cluster_seek, fgr_seek
 
     ccfg = replace(ClusterConfig(), nms_2d=None, min_score=0.0)
+    fcfg = FGRConfig(nms_2d=None, min_score=0.0)
     out: dict[str, Method] = {
         "reference": _seeker(SeekerConfig.reference()),
         "fixed, no free space": _seeker(replace(SeekerConfig.fixed(), free_space_weight=0.0)),
@@ -150,6 +153,7 @@ def presets() -> dict[str, Method]:
         "fixed": _seeker(SeekerConfig.fixed()),
         "fixed + refit (Python)": freespace_method(SeekerConfig.fixed()),
         "cluster (Baseline III)": lambda **kw: cluster_seek(config=ccfg, **kw),
+        "fgr (Baseline IV)": lambda **kw: fgr_seek(config=fcfg, **kw),
     }
     return out
 
