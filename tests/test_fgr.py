@@ -314,6 +314,37 @@ def test_valid_boxes_obey_the_priors(cam, x, y, yaw, seed):
     assert one.reason == res.reason
 
 
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(kind=st.sampled_from(["same", "line", "plane", "random"]), n=st.integers(0, 400),
+       seed=st.integers(0, 2**16), rect=st.tuples(st.floats(0, 1200), st.floats(0, 360),
+                                                  st.floats(1, 600), st.floats(1, 300)))
+def test_degenerate_clouds_never_crash(cam, kind, n, seed, rect):
+    """Identical, collinear, coplanar or random returns in any box: a row with a reason,
+    never an exception (a Rust panic would be an InternalError)."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform([5, -5, -2], [30, 5, 1], (1, 3))
+    if kind == "same":
+        xyz = np.repeat(base, n, axis=0)
+    elif kind == "line":
+        xyz = base + np.outer(rng.uniform(0, 3, n), [1.0, 0.5, 0.0])
+    elif kind == "plane":
+        xyz = base + np.column_stack([rng.uniform(0, 3, n), rng.uniform(0, 3, n), np.zeros(n)])
+    else:
+        xyz = rng.uniform([3, -10, -2], [40, 10, 2], (n, 3))
+    pts = np.column_stack([xyz, np.zeros(n)]).astype(np.float32)
+    x1, y1, w, h = rect
+    boxes = [[x1, y1, x1 + w, y1 + h]]
+    uv = fnp.project_points(pts, cam)[:, :2] if n else np.zeros((0, 2))
+    uv = uv[np.isfinite(uv).all(1)]
+    if len(uv):  # and the box around the returns
+        boxes.append([*(uv.min(0) - 2), *(uv.max(0) + 2)])
+    for label in ("Car", "Pedestrian"):
+        res = fgr_seek(pts, np.array(boxes, np.float32), cam, labels=[label] * len(boxes), config=GT2D)
+        assert set(res.reason) <= set(FGR_REASONS)
+        assert np.isfinite(res.boxes).all()
+        assert res.valid.tolist() == [r == "ok" for r in res.reason]
+
+
 # ---- real KITTI ------------------------------------------------------------------------------
 
 
