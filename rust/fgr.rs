@@ -22,9 +22,11 @@
 //!    side ([`anchor_fit`]), and the class's size prior.
 //!
 //! The authors work in KITTI's camera frame (x right, y down, z forward);
-//! this module works in the LiDAR frame (z up) with the bird's-eye view
-//! centred on the camera, so that the frustum's sides are lines through the
-//! origin as in theirs. Deviations are listed in `docs/fgr.md`.
+//! this module keeps the points in the LiDAR frame (z up) and fits the box in
+//! the camera's bird's-eye axes (right, forward; origin at the camera), their
+//! x and z for a level camera, so that the frustum's sides are lines through
+//! the origin and corner order and tie-breaks are theirs. Deviations are
+//! listed in `docs/fgr.md`.
 
 use crate::Proj;
 use crate::seek::Camera;
@@ -898,19 +900,35 @@ pub fn fit_box(
         return Err(Fail::TooFewPoints);
     }
     let c = fr.centre;
-    let bev: Vec<V2> = seg.iter().map(|p| [p[0] - c[0], p[1] - c[1]]).collect();
+    // the authors' frame: the camera's right and forward axes in the bird's-eye view, origin
+    // at the camera (their x and z), so that corner order, tie-breaks and "nearest" are theirs
+    let (fw, rt) = (fr.forward, [fr.forward[1], -fr.forward[0]]);
+    let to_cam = |q: V2| [dot(q, rt), dot(q, fw)];
+    let to_bev = |a: V2| [a[0] * rt[0] + a[1] * fw[0], a[0] * rt[1] + a[1] * fw[1]];
+    let fr_lidar = fr;
+    let fr = &Frustum2 {
+        left: to_cam(fr.left),
+        right: to_cam(fr.right),
+        forward: [0.0, 1.0],
+        ..*fr
+    };
+    let bev: Vec<V2> = seg.iter().map(|p| to_cam([p[0] - c[0], p[1] - c[1]])).collect();
     let (rect, _kp, ((mut k, _), (k_other, _))) = rectangle_after_deletion(&bev, maximum, prm)?;
     let kv0 = rect[k];
+    let kv0_bev = to_bev(kv0);
     // height: the 2D box's rows at the key vertex, or for a truncated box the
     // segment's top and the ground under the key vertex
     let (top, bottom) = if truncated {
         let top = seg.iter().map(|p| p[2]).fold(f64::NEG_INFINITY, f64::max);
         let bottom = plane
-            .and_then(|pl| pl.z_at(kv0[0] + c[0], kv0[1] + c[1]))
+            .and_then(|pl| pl.z_at(kv0_bev[0] + c[0], kv0_bev[1] + c[1]))
             .unwrap_or_else(|| seg.iter().map(|p| p[2]).fold(f64::INFINITY, f64::min));
         (top, bottom)
     } else {
-        match (fr.plane_z(fr.top, kv0), fr.plane_z(fr.bottom, kv0)) {
+        match (
+            fr_lidar.plane_z(fr.top, kv0_bev),
+            fr_lidar.plane_z(fr.bottom, kv0_bev),
+        ) {
             (Some(t), Some(b)) => (t, b),
             _ => return Err(Fail::HeightPrior),
         }
@@ -966,7 +984,9 @@ pub fn fit_box(
     if !(pri.width.0..=pri.width.1).contains(&width) || !(pri.length.0..=pri.length.1).contains(&length) {
         return Err(Fail::SizePrior);
     }
-    let mid = [(kv[0] + l3[0]) / 2.0 + c[0], (kv[1] + l3[1]) / 2.0 + c[1]];
+    let mid = to_bev([(kv[0] + l3[0]) / 2.0, (kv[1] + l3[1]) / 2.0]);
+    let mid = [mid[0] + c[0], mid[1] + c[1]];
+    let along = to_bev(along);
     let heading = along[1].atan2(along[0]).rem_euclid(std::f64::consts::PI);
     Ok([mid[0], mid[1], (top + bottom) / 2.0, length, width, h, heading])
 }
