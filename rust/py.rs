@@ -18,7 +18,9 @@ use numpy::{
     AllowTypeChange, IntoPyArray, PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayLikeDyn,
     PyUntypedArray, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyMemoryError, PyOverflowError, PyTypeError, PyValueError};
+use pyo3::exceptions::{
+    PyImportError, PyKeyboardInterrupt, PyMemoryError, PyOverflowError, PyTypeError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyString, PyTuple};
 
@@ -1319,6 +1321,36 @@ fn warm_up(py: Python<'_>) -> PyResult<()> {
     Ok(())
 }
 
+/// numpy's C API, fetched once at import ([`warm_up`]). rust-numpy fetches
+/// it on first use by importing numpy and running `numpy.lib.NumpyVersion`,
+/// Python code that a Ctrl-C (a `KeyboardInterrupt`) can interrupt, and then
+/// panics ("Failed to access NumPy array API capsule") with that error inside
+/// its message, which pyo3 raises as a `PanicException`. So numpy is imported
+/// here first, where such an error is the Python exception itself, and a panic
+/// that still gets through (a signal landing inside rust-numpy's own calls) is
+/// raised as the `KeyboardInterrupt` it carries, or an `ImportError` naming
+/// numpy.
+fn load_numpy_api(py: Python<'_>) -> PyResult<()> {
+    py.import("numpy")?;
+    py.import("numpy.lib")?;
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| warm_up(py))) {
+        Ok(r) => r,
+        Err(payload) => {
+            LAST_PANIC_AT.lock().unwrap_or_else(|e| e.into_inner()).take();
+            let msg = panic_message(payload.as_ref());
+            if msg.contains("KeyboardInterrupt") {
+                Err(PyKeyboardInterrupt::new_err(
+                    "interrupted while fnp._core loaded numpy's C API",
+                ))
+            } else {
+                Err(PyImportError::new_err(format!(
+                    "fnp._core: numpy's C API could not be loaded: {msg}"
+                )))
+            }
+        }
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // The one-time initialisations (the ISA; numpy's C API, its borrow
@@ -1327,7 +1359,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // it forever.
     crate::simd::isa();
     install_panic_hook();
-    warm_up(m.py())?;
+    load_numpy_api(m.py())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_function(wrap_pyfunction!(points_in_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(points_in_boxes_indices, m)?)?;

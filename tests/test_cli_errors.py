@@ -454,3 +454,47 @@ def test_read_scores_names_a_bad_record(tmp_path):
     (tmp_path / SCORES_FILE).write_text('{"frame": "000000", "labels": []}\n{"labels": []}\n{"frame": 1}\n')
     with pytest.raises(ValueError, match=rf"{SCORES_FILE}:2: not a {SCORES_FILE} record"):
         read_scores(tmp_path)
+
+
+# issue 26 point 8: errors that pointed the wrong way
+
+
+def test_seek_split_of_a_missing_folder_names_the_folder(tmp_path, capsys):
+    """``fnp seek /missing --split val`` said ``KITTI split 'val' not found; tried ...``
+    (the same path twice): the folder is what is missing."""
+    missing = tmp_path / "nope"
+    rc, _, err = run(capsys, "seek", str(missing), "--gt2d", "--split", "val", "--out", str(tmp_path / "o"))
+    assert error_line("seek", rc, err) == f"fnp seek: error: KITTI folder not found: {missing}"
+
+
+def test_missing_split_lists_each_place_once(tmp_path):
+    from fnp.data import kitti
+
+    (tmp_path / "calib").mkdir()
+    with pytest.raises(FileNotFoundError) as e:
+        kitti.read_image_sets(tmp_path, "val")
+    tried = str(e.value).split("; tried ", 1)[1].split(", ")
+    assert len(tried) == len(set(tried)) == 2, tried  # root/ImageSets, root/../ImageSets
+    assert str(tmp_path / "ImageSets" / "val.txt") in tried
+    with pytest.raises(FileNotFoundError, match="KITTI folder not a folder: "):
+        kitti.read_image_sets(_a_file(tmp_path), "val")
+
+
+def _a_file(tmp: Path) -> Path:
+    f = tmp / "a_file"
+    f.write_text("")
+    return f
+
+
+def test_checkpoint_that_is_a_folder_says_so(tmp_path):
+    """``checkpoint not found: DIR`` when DIR exists and is a folder (a run folder)."""
+    pytest.importorskip("torch", reason="fnp[train] (torch) is not installed")
+    from fnp.checkpoint import load_checkpoint
+
+    with pytest.raises(IsADirectoryError, match=r"is a folder, not a checkpoint file \(fnp train writes"):
+        load_checkpoint(tmp_path)
+    (tmp_path / "ckpt.pt").write_bytes(b"")
+    with pytest.raises(IsADirectoryError, match=re.escape(f"(pass {tmp_path / 'ckpt.pt'})")):
+        load_checkpoint(tmp_path)
+    with pytest.raises(FileNotFoundError, match="checkpoint not found: "):
+        load_checkpoint(tmp_path / "missing.pt")

@@ -57,6 +57,23 @@ def test_import_fnp_imports_neither_torch_nor_transformers() -> None:
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.parametrize("missing", ["torch", "transformers"])
+def test_detect_without_its_extra_is_one_line(
+    missing: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
+    """Issue 26 point 6: ``fnp detect`` without torch printed a traceback ending in
+    ModuleNotFoundError (its device choice imported torch bare). It is the one line naming
+    the extra, as ``fnp train`` / ``predict`` print, before any file is read."""
+    from fnp import cli
+
+    monkeypatch.setitem(sys.modules, missing, None)  # None: the import fails as if not installed
+    rc = cli.main(["detect", str(tmp_path), "--model", "any/model", "--out", str(tmp_path / "d.jsonl")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2, err
+    assert err == f"fnp detect: error: fnp detect needs {missing}: pip install 'fnp[detect]'"
+    assert not (tmp_path / "d.jsonl").exists()
+
+
 def test_vocabulary_defaults_overrides_and_json(tmp_path: Path) -> None:
     v = Vocabulary.for_classes(["Car", "traffic_cone", "Road_Sign", "Person_sitting"])
     assert v.prompts == {

@@ -81,6 +81,10 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     crafted file), or a file that is not an fnp checkpoint."""
     p = Path(path)
     map_location = resolve_device(map_location)  # a bad device is not a bad file
+    if p.is_dir():
+        inside = p / "ckpt.pt"
+        hint = f"pass {inside}" if inside.is_file() else "fnp train writes RUN/ckpt.pt"
+        raise IsADirectoryError(f"checkpoint {p}: is a folder, not a checkpoint file ({hint})")
     if not p.is_file():
         raise FileNotFoundError(f"checkpoint not found: {p}")
     # torch.save writes a zip archive; a cut one has no central directory. Checked here

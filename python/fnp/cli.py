@@ -74,11 +74,22 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``fnp`` / ``python -m fnp``; returns the exit code."""
+    """Entry point of ``fnp`` / ``python -m fnp``; returns the exit code.
+
+    Ctrl-C anywhere in here, the command module's imports included, is the one line
+    ``fnp CMD: interrupted`` and exit code 130 (128 + SIGINT, as a shell reports it)."""
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in args_list if not a.startswith("-")), None)
     if command not in COMMANDS:
         command = None
+    try:
+        return _main(command, args_list)
+    except KeyboardInterrupt:
+        print(f"fnp {command}: interrupted" if command else "fnp: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(command: str | None, args_list: list[str]) -> int:
     try:
         parser = build_parser(command)
     except MissingDependency as e:
@@ -99,6 +110,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         # where a file was expected; ValueError covers bad values and corrupt files.
         print(f"fnp {args.command}: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"fnp {args.command}: interrupted", file=sys.stderr)
-        return 130

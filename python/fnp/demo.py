@@ -27,7 +27,8 @@
      quality is its projected IoU): the 2D score says "is it that class", the
      quality "is the 3D box right".
 
-4. Prints the table and writes pictures under ``--out``:
+4. Prints the table and writes pictures under ``--out`` (default: a new temporary
+   folder, whose path it prints; it never writes into the current folder unasked):
    ``bev_<seed>.png`` (bird's-eye view: points by height, GT green, found boxes
    per method, range rings) and ``cam_<seed>.png`` (the camera of that frame
    with the most novel detections: projected points by depth, GT and found 3D
@@ -63,6 +64,7 @@ class _Acc:
     gts: list[dict[str, Any]] = field(default_factory=list)
     dets: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     n_found: dict[str, int] = field(default_factory=dict)
+    n_class: dict[str, dict[str, int]] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
 
 
@@ -93,8 +95,9 @@ def _methods(notes: list[str]) -> dict[str, Any]:
     try:
         import sklearn  # noqa: F401
     except ImportError:
-        notes.append("scikit-learn is not installed: the clustering baseline is skipped "
-                     "(pip install scikit-learn)")
+        from fnp.deps import MissingDependency
+
+        notes.append(f"{MissingDependency('sklearn', 'baselines', 'the clustering baseline')}: skipped")
     else:
         from fnp.baselines import cluster_seek
 
@@ -106,7 +109,8 @@ def _pct(x: float) -> str:
     return "   -" if not np.isfinite(x) else f"{100 * x:5.1f}"
 
 
-def _format(rows: dict[str, dict[str, float]], novel: tuple[str, ...], header: str) -> str:
+def _format(rows: dict[str, dict[str, float]], novel: tuple[str, ...], header: str,
+            num_gt: dict[str, int]) -> str:
     main = ["found", "R@0.25", "R@0.5", "R 0-20m", "R 20-40m", "R 40m+", "AP_N"]
     lines = [header, ""]
     lines.append(f"{'method':<10}" + "".join(f"{c:>10}" for c in main))
@@ -120,15 +124,25 @@ def _format(rows: dict[str, dict[str, float]], novel: tuple[str, ...], header: s
     for m, r in rows.items():
         lines.append(f"{m:<10}" + "".join(f"{_pct(r[c + ' AP']):>{w}}" for c in novel))
     lines.append("")
+    lines.append("boxes found / novel GT objects, per class (what each AP above rests on):")
+    lines.append(f"{'method':<10}" + "".join(f"{c:>{w}}" for c in novel))
+    for m, r in rows.items():
+        cells = [f"{int(r[c + ' found'])}/{num_gt[c]}" for c in novel]
+        lines.append(f"{m:<10}" + "".join(f"{x:>{w}}" for x in cells))
+    lines.append("")
     lines.append("found: valid 3D boxes; R@t: class-agnostic recall of the novel GT, 3D IoU > t; "
                  "R a-b m: at IoU > 0.25 by range;")
-    lines.append("AP_N: mean AP over the novel classes; box score = 2D score x quality. "
+    lines.append("AP_N: mean AP over the novel classes; box score = 2D score x quality (in [0, 1]). "
                  "Recall and AP in %.")
+    lines.append("AP matches by centre distance only (no size, no heading), and a class with a few "
+                 "boxes moves by tens of points")
+    lines.append("with one box placed a few metres off: AP_N can put reference above fixed on "
+                 "few frames; R@0.5 (3D IoU) judges the boxes.")
     return "\n".join(lines)
 
 
 def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes",
-             out: Path | None = Path("fnp-demo"), seed: int = 0, pictures: int = 3,
+             out: Path | None = None, seed: int = 0, pictures: int = 3,
              quiet: bool = False) -> DemoResult:
     """The whole demo (see the module docstring); ``out=None`` writes nothing."""
     from fnp.eval import SPLITS, class_agnostic_recall, nuscenes_eval, recall_by_range
@@ -147,6 +161,7 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
     for n in notes:
         print(f"fnp demo: {n}", file=sys.stderr)
     acc = _Acc(dets={m: [] for m in methods}, n_found={m: 0 for m in methods},
+               n_class={m: {} for m in methods},
                seconds={m: 0.0 for m in methods} | {"sim": 0.0, "pictures": 0.0})
     pics: list[Path] = []
     if out is not None:
@@ -174,6 +189,8 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
             acc.seconds[m] += time.perf_counter() - t0
             v = np.nonzero(res.valid)[0]
             acc.n_found[m] += len(v)
+            for i in v:
+                acc.n_class[m][res.labels[i]] = acc.n_class[m].get(res.labels[i], 0) + 1
             found[m] = res.boxes[v]
             acc.dets[m].append(dict(names=[res.labels[i] for i in v], boxes=res.boxes[v],
                                     scores=res.ranking[v]))
@@ -194,6 +211,7 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
                "R 20-40m": float(rr.recall[1]), "R 40m+": float(rr.recall[2]),
                "AP_N": float(ne.mean_ap)}
         row |= {f"{c} AP": float(a) for c, a in zip(ne.classes, ne.class_ap, strict=True)}
+        row |= {f"{c} found": float(acc.n_class[m].get(c, 0)) for c in novel}
         rows[m] = row
     elapsed = time.perf_counter() - t_start
     timing = ", ".join(f"{k} {v:.1f} s" for k, v in acc.seconds.items())
@@ -201,7 +219,10 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
               f"split {split}, novel classes: {', '.join(novel)}\n"
               f"{num_2d} novel-class 2D detections in, {num_gt} novel GT objects "
               f"(in view, >= 1 LiDAR point); {elapsed:.1f} s ({timing})")
-    table = _format(rows, novel, header)
+    # the objects the recall counts: in view, at least one LiDAR point
+    per_class = {c: sum(int(np.sum((np.asarray(g["names"]) == c) & (np.asarray(g["num_pts"]) >= 1)))
+                        for g in acc.gts) for c in novel}
+    table = _format(rows, novel, header, per_class)
     if out is not None:
         atomic_write_text(out / "results.md", "```\n" + table + "\n```\n" + "".join(
             f"\n![{p.stem}]({p.name})\n" for p in pics))

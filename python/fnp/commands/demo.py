@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
 import fnp.demo
@@ -21,8 +22,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", choices=("nuscenes", "kitti"), default="nuscenes",
                    help="nuscenes: 6 cameras + 32-beam LiDAR; kitti: front camera + 64-beam "
                         "(default: nuscenes)")
-    p.add_argument("--out", type=Path, default=Path("fnp-demo"), metavar="DIR",
-                   help="folder for the pictures and results.md (default: ./fnp-demo)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="folder for the pictures and results.md (default: a new temporary folder, "
+                        "printed at the end)")
     p.add_argument("--seed", type=int, default=0, metavar="S",
                    help="seed of the first frame; frame i uses S + i (default: 0)")
     p.add_argument("--pictures", type=int, default=3, metavar="K",
@@ -30,10 +32,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    res = fnp.demo.run_demo(args.frames, args.split, args.profile, args.out, args.seed, args.pictures)
+    # never the current folder unasked: a fresh temporary folder unless --out says where
+    out = args.out if args.out is not None else Path(tempfile.mkdtemp(prefix="fnp-demo-"))
+    res = fnp.demo.run_demo(args.frames, args.split, args.profile, out, args.seed, args.pictures)
     print(res.table)
-    if res.pictures:
-        print(f"\npictures and results.md in {args.out}/: "
-              + ", ".join(p.name for p in res.pictures))
+    names = ", ".join(["results.md", *(p.name for p in res.pictures)])
+    print(f"\nwritten to {out}/: {names}")
     return 0
 

@@ -155,8 +155,12 @@ def _dist() -> tuple[Any, int, int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fnp.deps import require
     from fnp.detect2d import DetectConfig, Detector2D, Vocabulary
 
+    # the extra first, before any file is read: without it nothing below can run
+    torch = require("torch", "detect", "fnp detect")
+    require("transformers", "detect", "fnp detect")
     if (args.kitti_dir is None) == (args.nuscenes is None):
         raise ValueError("give either KITTI_DIR or --nuscenes INFO")
     if args.kitti_dir is not None and (args.scenes or args.split or args.nusc_version):
@@ -191,13 +195,9 @@ def run(args: argparse.Namespace) -> int:
     dist, rank, world, local_rank = _dist()
     device = args.device
     if device is None or (device == "cuda" and world > 1):
-        import torch
-
         cuda = torch.cuda.is_available()
         device = (f"cuda:{local_rank}" if world > 1 else "cuda") if cuda and device != "cpu" else "cpu"
     if args.threads is not None:
-        import torch
-
         torch.set_num_threads(args.threads)
     config = DetectConfig(
         threshold=args.threshold, class_thresholds=cls_thr,

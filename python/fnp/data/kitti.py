@@ -588,10 +588,16 @@ def read_image_sets(root: StrPath, split: str) -> list[str]:
     of an id that is not a number.
     """
     p = Path(split)
-    tried = [p] if p.suffix == ".txt" else []
     r = Path(root)
-    tried += [r / "ImageSets" / f"{split}.txt", r.parent / "ImageSets" / f"{split}.txt",
-              split_dir(r) / "ImageSets" / f"{split}.txt"]
+    if not r.is_dir():
+        # the folder itself, not the split, is what is missing
+        what = "not a folder" if r.exists() else "not found"
+        raise FileNotFoundError(f"KITTI folder {what}: {r}")
+    tried = [p] if p.suffix == ".txt" else []
+    for t in (r / "ImageSets" / f"{split}.txt", r.parent / "ImageSets" / f"{split}.txt",
+              split_dir(r) / "ImageSets" / f"{split}.txt"):
+        if t not in tried:  # split_dir(r) is r itself when r has no training/
+            tried.append(t)
     f = next((t for t in tried if t.is_file()), None)
     if f is None:
         raise FileNotFoundError(f"KITTI split {split!r} not found; tried " + ", ".join(map(str, tried)))
