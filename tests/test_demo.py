@@ -40,6 +40,55 @@ def test_demo_runs_writes_pngs_and_prints_the_table(tmp_path, capsys):
     assert (out / "results.md").read_text().count("](bev_") == 2
 
 
+def test_demo_writes_nothing_into_the_current_folder(tmp_path, capsys, monkeypatch):
+    """Issue 26 point 7: without --out the pictures and results.md go to a new temporary
+    folder, and the demo prints where; the current folder stays as it was."""
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", None)  # re-read TMPDIR
+    assert cli.main(["demo", "--frames", "1", "--pictures", "1"]) == 0
+    out = capsys.readouterr().out
+    assert list(cwd.iterdir()) == []
+    m = re.search(r"^written to (.+)/: results.md, bev_0000.png, cam_0000.png$", out, re.M)
+    assert m, out
+    where = Path(m.group(1))
+    assert where.parent == tmp_path / "tmp" and where.name.startswith("fnp-demo-")
+    assert sorted(p.name for p in where.iterdir()) == ["bev_0000.png", "cam_0000.png", "results.md"]
+
+
+def test_demo_without_scikit_learn_names_the_extra(monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "sklearn", None)
+    from fnp.demo import run_demo
+
+    res = run_demo(frames=1, out=None, quiet=True)
+    err = capsys.readouterr().err
+    assert "the clustering baseline needs scikit-learn: pip install 'fnp[baselines]': skipped" in err
+    assert "pip install scikit-learn" not in err and set(res.rows) == {"fixed", "reference"}
+
+
+def test_demo_table_shows_what_each_ap_rests_on():
+    """Boxes found and GT per class beside the APs, and the reason AP_N can rank the
+    presets the other way round on few frames (AP by centre distance, few boxes)."""
+    from fnp.demo import run_demo
+
+    res = run_demo(frames=2, out=None, quiet=True)
+    assert "boxes found / novel GT objects, per class" in res.table
+    assert "AP_N can put reference above fixed" in res.table
+    for m, row in res.rows.items():
+        assert sum(row[f"{c} found"] for c in res.novel) <= row["found"], m
+    row = re.search(r"^fixed((?:\s+\d+/\d+)+)$", res.table, re.M)
+    assert row, res.table
+    gts = [int(cell.split("/")[1]) for cell in row.group(1).split()]
+    assert sum(gts) == res.num_gt
+
+
 def test_demo_kitti_profile_in_process(tmp_path):
     from fnp.demo import run_demo
 

@@ -82,6 +82,8 @@ def test_kitti_dets_ranking_score_and_side_file(capsys, tmp_path: Path) -> None:
         assert back.names == side["labels"] and len(back) > 0
         np.testing.assert_allclose(back.scores, np.array(side["score_2d"]) * side["quality"], atol=2e-4)
         np.testing.assert_allclose(back.scores, side["score"], atol=1e-4)
+        # the documented scale (issue 26 point 7: files once held 2D x oracle score, e.g. 1.43)
+        assert 0.0 <= back.scores.min() and back.scores.max() <= 1.0, back.scores
         # the same boxes as the API on the same inputs
         lab = kitti.read_labels(AVOD / "training" / "label_2" / f"{fid}.txt", None)
         keep = [i for i, n in enumerate(lab.names) if n not in ("DontCare", "Misc")]
