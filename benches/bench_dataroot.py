@@ -2,6 +2,8 @@
 
     python benches/bench_dataroot.py [--scenes N] [--samples K] [--repeat R]
 
+against the installed fnp (or a checkout's, with ``PYTHONPATH=python`` where its ``_core`` is built).
+
 A synthetic dataroot of N scenes x K keyframes (`fnp.sim.nuscenes_dataroot.write_dataroot`,
 in a temporary folder), then: the table reads (count and time) of ``Dataroot(root)``, of
 `fnp.data.devkit.read_samples` for one scene and for all N, and of `fnp.data.make_infos`'
@@ -14,17 +16,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "python"))
-
-from fnp.data import devkit, make_infos  # noqa: E402
-from fnp.sim.nuscenes_dataroot import write_dataroot  # noqa: E402
+from fnp.data import devkit, make_infos
+from fnp.sim.nuscenes_dataroot import write_dataroot
 
 SCENE = Path(__file__).resolve().parents[2] / "shared" / "data" / "nuscenes" / "scene-0523"
 

@@ -177,7 +177,8 @@ def peak_rss_mb(folder: Path, dets_path: Path, out: Path) -> float:
         "hwm = next(ln for ln in open('/proc/self/status') if ln.startswith('VmHWM'))\n"
         "print(hwm.split()[1], rc)\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "python")}
+    # the fnp this process imported (a checkout with its _core built, or site-packages)
+    env = {**os.environ, "PYTHONPATH": str(Path(fnp.__file__).resolve().parents[1])}
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     kb, rc = r.stdout.split()
     if rc != "0":

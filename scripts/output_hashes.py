@@ -120,7 +120,7 @@ def rows_seek(data: Path) -> list[tuple[str, str]]:
 
 
 def fnp_cli(*args: str, cwd: Path) -> None:
-    env = dict(os.environ, PYTHONPATH=str(REPO / "python"))
+    env = dict(os.environ, PYTHONPATH=str(Path(fnp.__file__).resolve().parents[1]))  # this fnp
     r = subprocess.run([sys.executable, "-m", "fnp", *args], cwd=cwd, env=env, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"fnp {' '.join(args)} failed ({r.returncode}):\n{r.stdout}\n{r.stderr}")

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+import fnp
+
 REPO = Path(__file__).resolve().parents[1]
 DOC = REPO / "docs" / "datasets.md"
 DATA = REPO.parent / "shared" / "data"
@@ -30,7 +32,7 @@ def doc_block(name: str) -> str:
 def run_block(block: str, cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     # `fnp` as the installed entry point would run it: this interpreter, this checkout
     script = f'fnp() {{ "{sys.executable}" -m fnp "$@"; }}\nset -euo pipefail\n{block}'
-    full = {**os.environ, **env, "PYTHONPATH": str(REPO / "python")}
+    full = {**os.environ, **env, "PYTHONPATH": str(Path(fnp.__file__).resolve().parents[1])}
     return subprocess.run(["bash", "-c", script], cwd=cwd, env=full, capture_output=True, text=True,
                           timeout=600)
 

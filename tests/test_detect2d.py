@@ -35,6 +35,9 @@ from fnp.detect2d import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
+# the fnp this process imported (site-packages, or a checkout with its _core built): children
+# import the same one, never the checkout's python/, which holds no _core under a pip install
+FNP_PATH = str(Path(fnp.__file__).resolve().parents[1])
 DATA = ROOT.parent / "shared" / "data"
 KITTI = DATA / "kitti" / "avod"
 NUSC_INFO = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.pkl"
@@ -52,7 +55,7 @@ WORDS = ["cyclist", "person riding a bike", *(p for ps in NUSCENES_PROMPTS.value
 def test_import_fnp_imports_neither_torch_nor_transformers() -> None:
     code = "import sys, fnp, fnp.detections, fnp.detect2d, fnp.commands.detect; " \
            "print(sorted(m for m in ('torch', 'transformers') if m in sys.modules))"
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "python")}
+    env = {**os.environ, "PYTHONPATH": FNP_PATH}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -506,7 +509,7 @@ def test_two_gloo_ranks_write_the_single_process_file(models: dict[str, Path], t
     args = [sys.executable, "-m", "fnp", "detect", str(KITTI), "--model", str(models["owlvit"]),
             "--frames", "000000", "000001", "000002", "000003", "000004", "--batch", "2",
             "--threshold", "0.05", "--threads", "1", "--device", "cpu"]
-    env = {**os.environ, "PYTHONPATH": str(ROOT / "python"), "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONPATH": FNP_PATH, "OMP_NUM_THREADS": "1"}
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(k, None)
     single = tmp_path / "single.jsonl"

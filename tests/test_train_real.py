@@ -27,6 +27,9 @@ except ImportError:  # pragma: no cover - depends on the environment
 import fnp
 
 ROOT = Path(__file__).resolve().parents[1]
+# the fnp this process imported (site-packages, or a checkout with its _core built): children
+# import the same one, never the checkout's python/, which holds no _core under a pip install
+FNP_PATH = str(Path(fnp.__file__).resolve().parents[1])
 DATA = Path(os.environ.get("FNP_SHARED_DATA", ROOT.parent / "shared" / "data"))
 AVOD = DATA / "kitti" / "avod"
 NUSC_JSON = DATA / "nuscenes" / "mmdetection3d" / "n015-2018-07-24-11-22-45+0800.json"
@@ -133,7 +136,7 @@ def test_two_gloo_ranks_train_the_same_model_on_real_frames(tmp_path: Path, seek
     cfg = tiny_config(pseudo_labels=str(seek_dir), batch_size=1)
     (tmp_path / "cfg.json").write_text(json.dumps(cfg.to_json()))
     (tmp_path / "run.py").write_text(textwrap.dedent(DDP_SCRIPT))
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT / "python")}
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": FNP_PATH}
     proc = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
          str(tmp_path / "run.py"), str(tmp_path / "cfg.json"), str(tmp_path / "out")],
