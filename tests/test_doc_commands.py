@@ -3,9 +3,9 @@
 Each ```bash / ```sh block is run by bash (``set -euo pipefail``) in a fresh folder
 laid out as the docs assume, on the real data of ``../shared/data``:
 
-* ``KITTI/`` (also ``data/kitti``): four real KITTI frames (``kitti/avod`` 000000-000003:
-  ``training/{calib,image_2,label_2,velodyne}``) and ``ImageSets/train.txt`` (000000-000002),
-  ``val.txt`` (000003); ``$KITTI`` points at it;
+* ``KITTI/`` (also ``data/kitti``): three real KITTI frames (``kitti/avod`` 000000-000002:
+  ``training/{calib,image_2,label_2,velodyne}``) and ``ImageSets/train.txt`` (000000, 000001),
+  ``val.txt`` (000002); ``$KITTI`` points at it;
 * ``data/nuscenes/nuscenes_infos_train.pkl`` and ``INFO.pkl``: the real nuScenes sample's
   mmdetection3d info (``nuscenes/mmdetection3d``) with its ``samples/``;
 * ``$NUSCENES``: the real scene-0523 devkit dataroot, ``$SCENES=scene-0523``;
@@ -46,8 +46,8 @@ AVOD = DATA / "kitti" / "avod" / "training"
 NUSC_INFO_DIR = DATA / "nuscenes" / "mmdetection3d"
 NUSC_INFO = NUSC_INFO_DIR / "n015-2018-07-24-11-22-45+0800.pkl"
 SCENE = DATA / "nuscenes" / "scene-0523"
-FRAMES = [f"{i:06d}" for i in range(4)]
-TRAIN, VAL = FRAMES[:3], FRAMES[3:]
+FRAMES = [f"{i:06d}" for i in range(3)]  # few: the training blocks run the full loop on them
+TRAIN, VAL = FRAMES[:2], FRAMES[2:]
 # the fnp this process imported (site-packages or a built checkout), for the blocks' `fnp`
 FNP_PATH = str(Path(fnp.__file__).resolve().parents[1])
 
