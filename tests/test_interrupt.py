@@ -90,10 +90,19 @@ def test_ctrl_c_in_the_first_tenth_of_a_second(tmp_path: Path, delay: float) -> 
 
 
 def test_ctrl_c_in_a_running_command_is_one_line(tmp_path: Path) -> None:
-    """Well inside the command (the demo of 200 frames takes tens of seconds)."""
-    rc, err = _interrupt(["demo", "--frames", "200", "--pictures", "0", "--out", str(tmp_path)], 3.0)
-    lines = [s for s in err.replace("\r", "\n").splitlines() if s.strip() and "fnp demo:" in s
-             and "%" not in s]
+    """Well inside the command: SIGINT once the demo's progress bar has started (200 frames
+    take tens of seconds), however slow the machine is to get there."""
+    p = subprocess.Popen([sys.executable, "-m", "fnp", "demo", "--frames", "200", "--pictures", "0",
+                          "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV)
+    assert p.stderr is not None
+    seen = b""
+    deadline = time.monotonic() + 120
+    while b"fnp demo:" not in seen and time.monotonic() < deadline and p.poll() is None:
+        seen += os.read(p.stderr.fileno(), 64)
+    p.send_signal(signal.SIGINT)
+    _, rest = p.communicate(timeout=120)
+    rc, err = p.returncode, (seen + rest).decode()
     assert rc == 130, err
-    assert lines[-1:] == ["fnp demo: interrupted"], err
-    assert "Traceback" not in err
+    # the progress bar (tqdm, left open) may precede it on the same line
+    assert err.rstrip().endswith("fnp demo: interrupted") and err.count("interrupted") == 1, err
+    assert "Traceback" not in err and "Panic" not in err
