@@ -168,6 +168,11 @@ def _dist() -> tuple[Any, int, int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fnp.deps import require
+
+    # the extra first, before any file is read or locked: without it nothing below can run
+    require("torch", "detect", "fnp detect")
+    require("transformers", "detect", "fnp detect")
     # one writer per --out: rank 0 (the one that writes it) holds its lock (fnp.lock)
     rank0 = os.environ.get("RANK", "0") == "0"
     with output_lock(args.out, command_line(args)) if rank0 else contextlib.nullcontext():
@@ -221,8 +226,10 @@ def check_resume(out: Path, settings: dict[str, Any]) -> None:
 
 
 def _detect(args: argparse.Namespace) -> int:
+    from fnp.deps import require
     from fnp.detect2d import DetectConfig, Detector2D, Vocabulary
 
+    torch = require("torch", "detect", "fnp detect")  # checked by run(); here for the module
     if (args.kitti_dir is None) == (args.nuscenes is None):
         raise ValueError("give either KITTI_DIR or --nuscenes INFO")
     if args.kitti_dir is not None and (args.scenes or args.split or args.nusc_version):
@@ -257,13 +264,9 @@ def _detect(args: argparse.Namespace) -> int:
     dist, rank, world, local_rank = _dist()
     device = args.device
     if device is None or (device == "cuda" and world > 1):
-        import torch
-
         cuda = torch.cuda.is_available()
         device = (f"cuda:{local_rank}" if world > 1 else "cuda") if cuda and device != "cpu" else "cpu"
     if args.threads is not None:
-        import torch
-
         torch.set_num_threads(args.threads)
     config = DetectConfig(
         threshold=args.threshold, class_thresholds=cls_thr,
