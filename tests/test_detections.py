@@ -500,12 +500,17 @@ def test_jsonl_numbers_beyond_float32_name_the_file_line_and_field(
     rec[field] = value
     p = tmp_path / "d.jsonl"
     p.write_text(good + json.dumps(rec) + "\n")
-    with pytest.raises(ValueError, match=r"d\.jsonl: line 2: " + want):
+    with pytest.raises(ValueError, match=r"d\.jsonl: line 2 \(image 000001/image_2\): " + want):
         fd.read_jsonl(p)
-    # the largest float32 itself is fine
+    # the largest float32 itself is a fine score; a box coordinate that large is refused as
+    # beyond any image (pixel coordinates within +-1e7)
     rec[field] = [3.4e38] if field == "scores" else [[0, 0, 3.4e38, 5]]
     p.write_text(json.dumps(rec) + "\n")
-    assert len(fd.read_jsonl(p)) == 1
+    if field == "scores":
+        assert len(fd.read_jsonl(p)) == 1
+    else:
+        with pytest.raises(ValueError, match=r"out of range \(expected pixel coordinates within"):
+            fd.read_jsonl(p)
 
 
 def test_coco_numbers_beyond_float32_name_the_entry(tmp_path: Path) -> None:

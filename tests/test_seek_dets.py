@@ -501,4 +501,4 @@ def test_a_score_beyond_float32_names_the_file(capsys, tmp_path: Path) -> None:
     dets.write_text(json.dumps({"frame": "000001", "camera": "image_2", "boxes": [[10, 10, 50, 50]],
                                 "scores": [1e39], "labels": ["Car"]}) + "\n")
     err = seek_fails(capsys, str(AVOD), "--dets", str(dets), "--out", str(tmp_path / "o"), "--frames", "1")
-    assert f"{dets}: line 1: 'scores'[0] = 1e+39 is beyond float32" in err
+    assert f"{dets}: line 1 (image 000001/image_2): 'scores'[0] = 1e+39 is beyond float32" in err
