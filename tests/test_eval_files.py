@@ -305,3 +305,30 @@ def test_info_label_ids_from_metainfo(ds, tmp_path):
     for t in a.tokens:
         want = [{"car": "truck", "truck": "car"}.get(n, n) for n in a.frames[t].names]
         assert b.frames[t].names.tolist() == want
+
+
+def test_split_names_the_devkit_split_of_a_dataroot_or_a_setting(ds, tmp_path, capsys):
+    """Issue 25's ``fnp eval --nuscenes DATAROOT --results FILE --split mini_val``: --split is
+    the devkit split (as --eval-set); a base/novel setting name there keeps its old meaning
+    (as --setting); contradictions and a devkit split of an info file are refused."""
+    results = tmp_path / "results_nusc.json"
+    write_results(results, _perfect(ds))
+    runs = {}
+    for name, extra in (("split", ["--split", "mini_val", "--setting", "setting2"]),
+                        ("eval_set", ["--eval-set", "mini_val", "--setting", "setting2"]),
+                        ("old", ["--split", "setting2", "--eval-set", "mini_val"])):
+        out = tmp_path / f"{name}.json"
+        assert cli.main(["eval", "--nuscenes", str(ds.root), "--results", str(results),
+                         "--json", str(out), *extra]) == 0
+        js = json.loads(out.read_text())
+        assert js["setting"] == js["split"] == "setting2" and js["eval_set"] == "mini_val", name
+        runs[name] = {k: js[k] for k in ("mAP", "NDS", "AP_B", "AP_N", "AR_N", "samples")}
+    assert runs["split"] == runs["eval_set"] == runs["old"]
+    capsys.readouterr()
+    for extra, msg in ((["--split", "mini_val", "--eval-set", "val"], "disagree"),
+                       (["--split", "setting1", "--setting", "setting2"], "disagree")):
+        assert cli.main(["eval", "--nuscenes", str(ds.root), "--results", str(results), *extra]) == 1
+        assert msg in capsys.readouterr().err
+    assert cli.main(["eval", "--nuscenes", str(ds.info_path), "--results", str(results),
+                     "--split", "mini_val"]) == 1
+    assert "an info file" in capsys.readouterr().err

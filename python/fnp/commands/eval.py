@@ -34,8 +34,10 @@ predictions all have one score (no ranking: ``fnp seek`` with label boxes, or
 files (a 16th score column, or ``fnp seek``'s own files) is refused: the two
 folders were swapped.
 
-nuScenes: ``fnp eval --nuscenes INFO --results FILE [--split setting1]
-[--json OUT] [--version v1.0-mini] [--eval-set mini_val] [--nds auto]``
+nuScenes: ``fnp eval --nuscenes INFO|DATAROOT --results FILE [--split mini_val]
+[--setting setting1] [--json OUT] [--version v1.0-mini] [--nds auto]`` (``--split`` of a
+dataroot: the devkit split, as ``--eval-set``; a setting name there is read as
+``--setting``, as before)
 
 * ``INFO``: the GT. An mmdetection3d v1.x or OpenPCDet info file of the
   validation samples (``.pkl`` files are read by a restricted unpickler that
@@ -109,9 +111,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="nuScenes GT: an info file (.pkl: restricted unpickler, or .json) or a "
                         "dataroot folder")
     p.add_argument("--results", type=Path, metavar="FILE", help="nuScenes results JSON to evaluate")
-    p.add_argument("--split", default="setting1", metavar="SETTING",
-                   help="base/novel split for AP_B / AP_N / AR_N (setting1, setting2, setting3; "
-                        "default setting1)")
+    p.add_argument("--split", default=None, metavar="SPLIT",
+                   help="nuScenes: the devkit split to evaluate (mini_val, val, ...: the same as "
+                        "--eval-set), or, for compatibility, a base/novel setting (setting1-3, as "
+                        "--setting)")
+    p.add_argument("--setting", default=None, choices=("setting1", "setting2", "setting3"),
+                   help="base/novel split for AP_B / AP_N / AR_N (default setting1)")
     p.add_argument("--version", default=None,
                    help="dataroot version folder (default: the single v1.0-* folder there)")
     p.add_argument("--eval-set", default=None,
@@ -314,24 +319,38 @@ def _run_nuscenes(args: argparse.Namespace) -> int:
     from fnp.eval import ar_novel, nusc_filter, nuscenes_eval, split_ap
     from fnp.eval.nuscenes_files import load_gt, results_frames
 
-    if args.split not in SPLITS:
-        raise ValueError(f"--split: expected one of {sorted(SPLITS)}, got {args.split!r}")
+    # --split names a devkit split (the issue's `fnp eval --nuscenes DATAROOT --split
+    # mini_val`) or, as before, a base/novel setting; the two vocabularies do not overlap
+    setting, eval_set = args.setting, args.eval_set
+    if args.split is not None and args.split in SPLITS:
+        if setting is not None and setting != args.split:
+            raise ValueError(f"--split {args.split} and --setting {setting} disagree; give one")
+        setting = args.split
+    elif args.split is not None:
+        if eval_set is not None and eval_set != args.split:
+            raise ValueError(f"--split {args.split} and --eval-set {eval_set} disagree; give one")
+        if not args.nuscenes.is_dir():
+            raise ValueError(f"--split {args.split}: a devkit split selects scenes of a dataroot, and "
+                             f"{args.nuscenes} is an info file (its samples are the split); or give a "
+                             f"base/novel setting {sorted(SPLITS)}")
+        eval_set = args.split
+    setting = setting or "setting1"
     if not args.nuscenes.exists():
         raise FileNotFoundError(f"--nuscenes: no such info file or dataroot: {args.nuscenes}")
-    if args.scenes and args.eval_set:
-        raise ValueError("give --eval-set or --scenes, not both")
+    if args.scenes and eval_set:
+        raise ValueError("give --eval-set (--split) or --scenes, not both")
     version = args.version
     if args.nuscenes.is_dir() and version is None:
         from fnp.data.devkit import resolve_version
 
         version = resolve_version(args.nuscenes)
-    gt = load_gt(args.nuscenes, version or "v1.0-mini", args.eval_set, args.scenes)
+    gt = load_gt(args.nuscenes, version or "v1.0-mini", eval_set, args.scenes)
     res_file = read_results(args.results)
     tokens, g, d = results_frames(res_file, gt)
     res = nuscenes_eval(g, d, nds_variant=args.nds)
-    sp = split_ap(res, args.split)
+    sp = split_ap(res, setting)
     gf, df = nusc_filter(g, d)
-    arn = ar_novel(gf, df, args.split)
+    arn = ar_novel(gf, df, setting)
     print(f"fnp eval: {len(tokens)} samples, {res_file.num_boxes} predicted boxes, "
           f"GT {gt.source}")
     print(res.format())
@@ -342,7 +361,9 @@ def _run_nuscenes(args: argparse.Namespace) -> int:
         out.update({
             "dataset": "nuscenes",
             "samples": len(tokens),
-            "split": args.split,
+            "split": setting,  # the base/novel setting (the key's meaning before --setting)
+            "setting": setting,
+            "eval_set": eval_set,
             "AP_B": None if not np.isfinite(sp.ap_b) else sp.ap_b,
             "AP_N": None if not np.isfinite(sp.ap_n) else sp.ap_n,
             "AR_N": None if not np.isfinite(arn.ar_n) else arn.ar_n,
