@@ -252,6 +252,11 @@ PLAN: dict[tuple[str, str], Plan] = {
         check_training_init, needs=("kitti", "torch", "smoke-run")),
     ("docs/training.md", "fnp seek KITTI/training --out rounds/r0"): Plan(
         check_training_relabel, needs=("kitti", "preds")),
+    ("docs/training.md", "fnp seek --nuscenes NUSCENES --split train --gt2d "): Plan(
+        check_benches,
+        skip="its middle step is an external detector's training and prediction on a nuScenes train "
+             "split (the shared scene is a val scene); the same seek -> relabel -> export chain runs "
+             "through files on the real scene-0523 in tests/test_relabel_nuscenes.py"),
 }
 
 # ------------------------------------------------------------------------------------------
