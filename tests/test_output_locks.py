@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+import fnp
 from fnp import cli
 from fnp import lock as lk
 from fnp.lock import Holder, OutputLock, OutputLocked, lock_path, output_lock
@@ -31,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 AVOD = DATA / "kitti" / "avod"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA}")
-ENV = {**os.environ, "PYTHONPATH": str(ROOT / "python"), "OMP_NUM_THREADS": "1"}
+# children run the fnp this process imported (installed or the checkout's, tests/test_installed_layout)
+ENV = {**os.environ, "PYTHONPATH": str(Path(fnp.__file__).resolve().parents[1]), "OMP_NUM_THREADS": "1"}
 
 
 def notes() -> tuple[list[str], object]:
