@@ -516,6 +516,82 @@ class MemoryBank:
             admitted[i] = self.add(obj)
         return admitted
 
+    @classmethod
+    def from_seek(
+        cls,
+        seek_dir: str | os.PathLike[str],
+        classes: Iterable[str],
+        data: str | None = None,
+        config: BankConfig | None = None,
+    ) -> MemoryBank:
+        """A bank built from ``fnp seek`` output, for a detector trained outside fnp.
+
+        Each frame's points are read and every pseudo-label of ``classes`` is offered
+        with `admit` (source `Source.SEEKER`, score = the ranking score), so the bank's
+        own rules decide what stays: points inside, range, capacity, confidence.
+
+        Args:
+            seek_dir: the ``fnp seek --out`` folder (read by `fnp.data.seekdir`).
+            classes: the class name of each bank label (label i = ``classes[i]``); other
+                classes' pseudo-labels are left out. The framework entries take the same
+                list as ``bank_classes``.
+            data: ``kitti:DIR`` or ``nuscenes:INFO`` (as ``--data``), the frames the
+                folder was sought on; default: the dataset its ``seek_run.json`` names.
+                Points: KITTI's whole ``velodyne`` scan (x, y, z, reflectance); nuScenes the
+                keyframe (x, y, z, intensity, 0 time lag), as the frameworks load them.
+            config: default ``BankConfig.fixed(range(len(classes)))``.
+
+        Raises:
+            FileNotFoundError: no folder, no ``seek_run.json`` (and no ``data``), or a
+                frame's file missing. ValueError: repeated class names, a bad ``data``.
+        """
+        from fnp.data import kitti, seekdir
+        from fnp.frames import KittiSource, parse_data_spec
+        from fnp.io import load_json_file
+
+        names = list(classes)
+        if isinstance(classes, str) or not names or len(set(names)) != len(names):
+            raise ValueError(f"classes: expected unique class names, got {classes!r}")
+        out = Path(seek_dir)
+        if not out.is_dir():
+            raise FileNotFoundError(f"seek_dir: fnp seek output folder not found: {out}")
+        kitti_run = (out / seekdir.SCORES_FILE).is_file()
+        if data is None:
+            run_file = out / seekdir.RUN_FILE
+            if not run_file.is_file():
+                raise FileNotFoundError(f"{run_file}: not found; pass data='kitti:DIR' or 'nuscenes:INFO'")
+            dataset = load_json_file(run_file).get("dataset")
+            if not isinstance(dataset, str):
+                raise ValueError(f"{run_file}: no 'dataset' path; pass data='kitti:DIR' or 'nuscenes:INFO'")
+            data = f"{'kitti' if kitti_run else 'nuscenes'}:{dataset}"
+        source: Any
+        if data.startswith("kitti:") and data[len("kitti:"):]:
+            # the frames fnp seek did, and the whole scan: an object at the image border keeps
+            # the points outside the camera's view (the frameworks' GT databases do too)
+            done = sorted(seekdir.read_scores(out)) if kitti_run else None
+            source = KittiSource(data[len("kitti:"):], frames=done, require_labels=False, fov_only=False)
+        else:
+            source = parse_data_spec(data)
+        cfg = config if config is not None else BankConfig.fixed(range(len(names)))
+        bank = cls(cfg)
+        label_of = {n: i for i, n in enumerate(names)}
+        for i in range(len(source)):
+            fid = source.frame_id(i)
+            if source.kind == "kitti":
+                calib = kitti.read_calib(Path(source.split_dir) / "calib" / f"{fid}.txt")  # type: ignore[attr-defined]
+                pl = seekdir.read_kitti(out, fid, calib)
+            else:
+                pl = seekdir.read_nuscenes(out, fid)
+            if pl is None:
+                raise FileNotFoundError(f"{out}: no pseudo-label file for frame {fid} (fnp seek writes "
+                                        "one per frame)")
+            keep = [j for j, n in enumerate(pl.names) if n in label_of]
+            if not keep:
+                continue
+            bank.admit(source.frame(i).points, pl.boxes[keep], [label_of[pl.names[j]] for j in keep],
+                       pl.scores[keep], Source.SEEKER, fid)
+        return bank
+
     # -- persistence --------------------------------------------------------
 
     def save(self, path: str | os.PathLike[str]) -> None:
