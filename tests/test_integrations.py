@@ -473,3 +473,49 @@ def test_import_fnp_and_integrations_import_no_framework() -> None:
     r = subprocess.run([sys.executable, "-c", "import sys, fnp; assert 'torch' not in sys.modules"],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+# ---------------------------------------------------------------------------------------------
+# the bank files: docs/frameworks.md's block, and fnp relabel's bank.npz
+
+
+def test_docs_bank_block_runs_as_written(tmp_path: Path) -> None:
+    import os
+    import re
+
+    repo = Path(__file__).resolve().parents[1]
+    text = (repo / "docs" / "frameworks.md").read_text()
+    m = re.search(r"<!-- tested: bank -->\s*```bash\n(.*?)```", text, re.S)
+    assert m, "docs/frameworks.md: no block marked <!-- tested: bank -->"
+    script = f'fnp() {{ "{sys.executable}" -m fnp "$@"; }}\npython() {{ "{sys.executable}" "$@"; }}\n' \
+             f"set -euo pipefail\n{m.group(1)}"
+    env = {**os.environ, "KITTI": str(KITTI_TRAINING), "PYTHONPATH": str(repo / "python")}
+    r = subprocess.run(["bash", "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-4000:]
+    bank = fnp.MemoryBank.load(tmp_path / "bank_round0.npz")
+    assert len(bank.queue(0)) > 0  # cars of frames 000000-000005
+    t = RemotePropagate(bank=str(tmp_path / "bank_round0.npz"), bank_classes=["Car", "Pedestrian", "Cyclist"],
+                        classes=KITTI_CLASSES, paste=MANY)
+    out = t.apply(mmdet3d_kitti_results("000009"), np.random.default_rng(0))
+    assert len(out["gt_bboxes_3d"]) > len(mmdet3d_kitti_results("000009")["gt_bboxes_3d"])
+
+
+def test_relabel_writes_the_bank_the_entries_read(banks: dict[str, Path], tmp_path: Path) -> None:
+    """fnp relabel --predictions: its NEW/bank.npz is what RemotePropagate / the OpenPCDet
+    entry load (the seek results stand in for a detector's 16-column predictions)."""
+    from fnp.cli import main
+
+    out = tmp_path / "round2"
+    assert main(["relabel", "--data", f"kitti:{KITTI_TRAINING}", "--predictions", str(banks["kitti_seek"]),
+                 "--pseudo-labels", str(banks["kitti_seek"]), "--out", str(out),
+                 "--frames", *KITTI_SEEK_FRAMES]) == 0
+    bank = fnp.MemoryBank.load(out / "bank.npz")
+    assert len(bank) > 0 and bank.point_dim == 4
+    aug = RemotePropagateAugmentor({"BANK": str(out / "bank.npz"), "BANK_CLASSES": KITTI_CLASSES,
+                                    "PASTE": {"N_PASTE": 20, "MAX_TRIES": 20}}, KITTI_CLASSES)
+    assert set(aug.propagator.draw_labels) <= {1, 2}  # relabel's bank: the novel classes
+    dd = pcdet_kitti_dicts()[3]
+    m = len(dd["gt_boxes"])
+    res = aug.apply(dd, np.random.default_rng(1))
+    assert set(res["gt_names"][m:]) <= {"Pedestrian", "Cyclist"}

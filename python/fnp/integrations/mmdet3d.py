@@ -53,7 +53,16 @@ from fnp.memory import MemoryBank
 
 __all__ = ["RemotePropagate", "registered"]
 
-if importlib.util.find_spec("mmcv") is not None:
+
+
+def _installed(name: str) -> bool:
+    """``name`` is an installed package, not absent nor only a folder of that name on sys.path
+    (a namespace package, e.g. the tests/mmdet3d folder when tests/ is on the path)."""
+    spec = importlib.util.find_spec(name)
+    return spec is not None and spec.origin is not None
+
+
+if _installed("mmcv"):
     from mmcv.transforms import BaseTransform as _Base
 else:  # plain object: __call__ below does what BaseTransform.__call__ does
     _Base = object
@@ -134,7 +143,7 @@ class RemotePropagate(_Base):  # type: ignore[misc, valid-type]
 def _register() -> bool:
     """Register `RemotePropagate` in mmdet3d's TRANSFORMS (True), or nothing when mmdet3d
     is not installed (False). An installed but broken mmdet3d raises its own error."""
-    if importlib.util.find_spec("mmdet3d") is None:
+    if not _installed("mmdet3d"):
         return False
     from mmdet3d.registry import TRANSFORMS
 

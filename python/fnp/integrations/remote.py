@@ -124,7 +124,7 @@ class RemotePropagator:
         if stray:
             raise ValueError(f"{where}: labels {stray} have no name in bank_classes "
                              f"{list(self.bank_classes)} (label i is bank_classes[i])")
-        labels = range(len(self.bank_classes))
+        labels: list[int] = list(range(len(self.bank_classes)))
         if self.bank.config.classes is not None:
             labels = sorted(c for c in self.bank.config.classes if c < len(self.bank_classes))
         #: the bank labels drawn from: those the framework trains
