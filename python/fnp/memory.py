@@ -545,6 +545,8 @@ class MemoryBank:
             FileNotFoundError: no folder, no ``seek_run.json`` (and no ``data``), or a
                 frame's file missing. ValueError: repeated class names, a bad ``data``.
         """
+        # the frame readers sit above the bank in the import order (frames -> fnp -> memory):
+        # imported on call, only by this one reader of files
         from fnp.data import kitti, seekdir
         from fnp.frames import KittiSource, parse_data_spec
         from fnp.io import load_json_file
