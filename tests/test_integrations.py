@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import fnp
 from fnp.integrations.mmdet3d import RemotePropagate
@@ -23,7 +25,8 @@ from fnp.integrations.remote import RemotePropagator, make_config
 from fnp.memory import to_box_frame
 
 from framework_standins import (  # isort: skip
-    DATA, KITTI_CLASSES, KITTI_TRAINING, NUSC_CLASSES, NUSC_INFO, LiDARInstance3DBoxes, gravity_boxes,
+    DATA, KITTI_CLASSES, KITTI_TRAINING, NUSC_CLASSES, NUSC_INFO, LiDARInstance3DBoxes, LiDARPoints,
+    gravity_boxes,
     mmdet3d_kitti_results, mmdet3d_nusc_results, pcdet_kitti_dicts, pcdet_nusc_dict,
 )
 
@@ -519,3 +522,65 @@ def test_relabel_writes_the_bank_the_entries_read(banks: dict[str, Path], tmp_pa
     m = len(dd["gt_boxes"])
     res = aug.apply(dd, np.random.default_rng(1))
     assert set(res["gt_names"][m:]) <= {"Pedestrian", "Cyclist"}
+
+
+# ---------------------------------------------------------------------------------------------
+# a property over synthetic frames: all three entries agree, for any seed, scene and config
+
+
+def _synthetic(seed: int, n_boxes: int, dim: int) -> tuple[np.ndarray, np.ndarray, fnp.MemoryBank]:
+    rng = np.random.default_rng(seed)
+    r = 3.0 + 40.0 * np.sqrt(rng.random(20000))
+    a = rng.uniform(-np.pi, np.pi, 20000)
+    xyz = np.stack([r * np.cos(a), r * np.sin(a), -1.7 + 0.03 * rng.standard_normal(20000)], 1)
+    pts = np.concatenate([xyz, rng.random((20000, dim - 3))], axis=1).astype(np.float32)
+    ang = rng.uniform(-np.pi, np.pi, n_boxes)
+    rb = rng.uniform(5, 35, n_boxes)
+    boxes = np.stack([rb * np.cos(ang), rb * np.sin(ang), np.full(n_boxes, -0.9), rng.uniform(3, 5, n_boxes),
+                      rng.uniform(1.5, 2, n_boxes), rng.uniform(1.4, 1.8, n_boxes),
+                      rng.uniform(-np.pi, np.pi, n_boxes)], 1)
+    bank = fnp.MemoryBank(fnp.BankConfig.fixed(range(3)))
+    for label in range(3):
+        for i in range(5):
+            box = np.array([8.0 + 3 * i, 6.0 * label - 6, -0.9, 1.0 + label, 0.8, 1.5, 0.4 * i])
+            local = (rng.random((80, 3)) - 0.5) * box[3:6] * 0.9
+            obj = np.concatenate([local, rng.random((80, dim - 3))], 1).astype(np.float32)
+            c, s = np.cos(box[6]), np.sin(box[6])
+            world = obj.copy()
+            world[:, 0] = c * obj[:, 0] - s * obj[:, 1] + box[0]
+            world[:, 1] = s * obj[:, 0] + c * obj[:, 1] + box[1]
+            world[:, 2] = obj[:, 2] + box[2]
+            bank.admit(world, box[None], [label], [rng.random()], fnp.Source.SEEKER, f"{label}-{i}")
+    return pts, boxes, bank
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**31), n_boxes=st.integers(0, 12), dim=st.sampled_from([4, 5]),
+       preset=st.sampled_from(["fixed", "reference"]), n_paste=st.integers(0, 12))
+def test_entries_agree_with_propagate(seed: int, n_boxes: int, dim: int, preset: str, n_paste: int) -> None:
+    pts, boxes, bank = _synthetic(seed, n_boxes, dim)
+    names = ["a", "b", "c"]
+    structure = LiDARInstance3DBoxes(boxes, origin=(0.5, 0.5, 0.5))  # float32, bottom centre
+    # the gravity-centre boxes every entry sees: the transform's own conversion of the structure
+    scene = structure.tensor.astype(np.float64)
+    scene[:, 2] += scene[:, 5] / 2
+    cfg = make_config(preset, {"n_paste": n_paste})
+    ref = fnp.propagate(pts, scene, bank, np.random.default_rng(seed), cfg)
+    k = len(ref.boxes)
+    t = RemotePropagate(bank=bank, bank_classes=names, classes=names, preset=preset,
+                        paste={"n_paste": n_paste})
+    r = t.apply({"points": LiDARPoints(pts, points_dim=dim), "gt_bboxes_3d": structure,
+                 "gt_labels_3d": np.zeros(n_boxes, np.int64)}, np.random.default_rng(seed))
+    pc = RemotePropagateAugmentor.__new__(RemotePropagateAugmentor)  # the bank is in memory here
+    pc.propagator = RemotePropagator(bank, names, names, cfg)
+    d = pc.apply({"points": pts, "gt_boxes": scene.copy(), "gt_names": np.array(["a"] * n_boxes)},
+                 np.random.default_rng(seed))
+    np.testing.assert_array_equal(r["points"].tensor, ref.points)
+    np.testing.assert_array_equal(d["points"], ref.points)
+    assert len(r["gt_bboxes_3d"]) == len(d["gt_boxes"]) == n_boxes + k
+    np.testing.assert_array_equal(d["gt_boxes"][n_boxes:], ref.boxes)
+    back = r["gt_bboxes_3d"].tensor[n_boxes:].astype(np.float64)
+    back[:, 2] += back[:, 5] / 2
+    np.testing.assert_allclose(back, ref.boxes, atol=1e-5)  # float32 storage of mmdet3d's tensor
+    assert list(r["gt_labels_3d"][n_boxes:]) == list(ref.labels)
+    assert list(d["gt_names"][n_boxes:]) == [names[c] for c in ref.labels]
