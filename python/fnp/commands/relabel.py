@@ -24,7 +24,9 @@ are read again from the ``fnp seek`` folder its state names, since they do
 not change between rounds).
 ``NEW`` gets one KITTI result file per frame with the merged labels (score =
 2D score for seeker boxes, detector score otherwise; train the next round on
-them), ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
+them), ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`: the file the
+mmdetection3d transform and the OpenPCDet augmentor entry of `fnp.integrations` read,
+docs/frameworks.md) and
 ``NEW/relabel_state.json`` (EMA thresholds, which rows are seeker boxes, the
 round's statistics). Prediction rows of classes the detector config does not
 know are counted and reported, not used. No torch needed.
