@@ -584,3 +584,33 @@ def test_entries_agree_with_propagate(seed: int, n_boxes: int, dim: int, preset:
     np.testing.assert_allclose(back, ref.boxes, atol=1e-5)  # float32 storage of mmdet3d's tensor
     assert list(r["gt_labels_3d"][n_boxes:]) == list(ref.labels)
     assert list(d["gt_names"][n_boxes:]) == [names[c] for c in ref.labels]
+
+
+def test_launcher_registers_then_runs_the_script(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``python -m fnp.integrations.openpcdet train.py ARGS``: on a pcdet package laid out like
+    OpenPCDet's (pcdet/datasets/augmentor/data_augmentor.py), the script sees the entry and
+    its own arguments."""
+    from fnp.integrations.openpcdet import main
+
+    pkg = tmp_path / "site" / "pcdet" / "datasets" / "augmentor"
+    pkg.mkdir(parents=True)
+    for d in (pkg, pkg.parent, pkg.parent.parent):
+        (d / "__init__.py").write_text("")
+    (pkg / "data_augmentor.py").write_text("class DataAugmentor:\n    pass\n")
+    tools = tmp_path / "tools"
+    tools.mkdir()
+    (tools / "helper.py").write_text("VALUE = 'from tools/'\n")
+    (tools / "train.py").write_text(
+        "import sys\nfrom pathlib import Path\nimport helper\n"
+        "from pcdet.datasets.augmentor.data_augmentor import DataAugmentor\n"
+        "if __name__ == '__main__':\n"
+        "    Path(sys.argv[2]).write_text(f\"{hasattr(DataAugmentor, 'fnp_remote_propagate')} {sys.argv[1]} "
+        "{helper.VALUE}\")\n")
+    monkeypatch.syspath_prepend(str(tmp_path / "site"))
+    monkeypatch.setattr(sys, "argv", sys.argv[:])
+    monkeypatch.setattr(sys, "path", sys.path[:])
+    out = tmp_path / "seen.txt"
+    assert main([str(tools / "train.py"), "--cfg_file", str(out)]) == 0
+    assert out.read_text() == "True --cfg_file from tools/"
+    for m in [m for m in sys.modules if m == "pcdet" or m.startswith("pcdet.") or m == "helper"]:
+        del sys.modules[m]
