@@ -74,12 +74,12 @@ def make_config(preset: str = "fixed", paste: Mapping[str, Any] | None = None,
 
 
 def _torch_worker_seed() -> int | None:
-    """torch's seed of this DataLoader worker, None outside a worker (or without torch:
-    only a process that already imported torch can be one of its workers)."""
-    torch = sys.modules.get("torch")
-    if torch is None:
+    """torch's seed of this DataLoader worker, None outside a worker (or without torch: only
+    a process that already imported torch.utils.data can be one of its workers)."""
+    data = sys.modules.get("torch.utils.data")
+    if data is None:
         return None
-    info = torch.utils.data.get_worker_info()
+    info = data.get_worker_info()
     return None if info is None else int(info.seed)
 
 
