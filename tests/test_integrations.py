@@ -614,3 +614,37 @@ def test_launcher_registers_then_runs_the_script(tmp_path: Path, monkeypatch: py
     assert out.read_text() == "True --cfg_file from tools/"
     for m in [m for m in sys.modules if m == "pcdet" or m.startswith("pcdet.") or m == "helper"]:
         del sys.modules[m]
+
+
+class _Frames:
+    """A map-style dataset whose items are the transform's pastes of one frame."""
+
+    def __init__(self, t: RemotePropagate) -> None:
+        self.t = t
+
+    def __len__(self) -> int:
+        return 4
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        out = self.t.transform(mmdet3d_kitti_results("000009"))
+        return np.asarray(out["gt_bboxes_3d"].tensor[:, :2], np.float64).round(4)
+
+
+def test_dataloader_workers_draw_their_own_pastes(banks: dict[str, Path]) -> None:
+    """In torch DataLoader workers each worker draws its own pastes from (seed, torch's worker
+    seed): two workers differ, and the same torch seed repeats the run."""
+    torch = pytest.importorskip("torch")
+    t = RemotePropagate(bank=str(banks["kitti"]), bank_classes=KITTI_CLASSES, classes=KITTI_CLASSES,
+                        paste=MANY, seed=1)
+
+    def run() -> list[np.ndarray]:
+        g = torch.Generator()
+        g.manual_seed(123)
+        dl = torch.utils.data.DataLoader(_Frames(t), batch_size=None, num_workers=2, generator=g,
+                                         multiprocessing_context="fork")
+        return [np.asarray(x) for x in dl]
+
+    a, b = run(), run()
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    # items 0, 2 come from worker 0 and 1, 3 from worker 1: their first pastes differ
+    assert not np.array_equal(a[0], a[1])
