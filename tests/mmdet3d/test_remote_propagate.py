@@ -4,8 +4,10 @@ Runs in .venv-mmdet3d (scripts/mmdet3d-venv, made by scripts/test): mmdet3d 1.4.
 2.1.0 with its CPU ops, torch 2.1.2, numpy < 2, and the fnp wheel. The transform is built
 from a config through ``custom_imports`` and mmdet3d's TRANSFORMS registry, inside
 mmdet3d's own KittiDataset / NuScenesDataset with its loading transforms, on the shared
-KITTI frame 000008 and the nuScenes sample. Points in the returned boxes are counted with
-mmdet3d's own ``LiDARInstance3DBoxes.points_in_boxes_all`` (mmcv's op).
+KITTI frame 000008 and the nuScenes sample. Points in the returned boxes are counted on the
+returned structure's tensor (bottom centre) by mmcv's CPU op ``points_in_boxes_cpu`` (the CPU
+twin of the CUDA-only op behind ``LiDARInstance3DBoxes.points_in_boxes_all``) and by
+``box_np_ops.points_in_rbbox``, which mmdet3d's ObjectSample uses.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ train_pipeline = [
 train_dataset = dict(type={dataset!r}, data_root={root!r}, ann_file={ann!r}, data_prefix={prefix!r},
                      pipeline=train_pipeline, metainfo=dict(classes=class_names),
                      modality=dict(use_lidar=True, use_camera=False), box_type_3d='LiDAR',
-                     test_mode=False)
+                     test_mode=False, filter_empty_gt=False)  # no Pack3DDetInputs here
 """
 
 
@@ -84,6 +86,13 @@ def _dataset(kind: str, bank: Path, seed: int, with_transform: bool = True):
     if not with_transform:
         ds_cfg["pipeline"] = ds_cfg["pipeline"][:-1]
     return DATASETS.build(ds_cfg)
+
+
+def _inside(xyz: torch.Tensor, boxes: torch.Tensor) -> np.ndarray:
+    """(N, T) bool: point n is in bottom-centre box t (mmcv.ops.points_in_boxes_cpu)."""
+    from mmcv.ops import points_in_boxes_cpu
+
+    return points_in_boxes_cpu(xyz[None].contiguous(), boxes[None].contiguous())[0].numpy().astype(bool)
 
 
 def _gravity(boxes) -> np.ndarray:
@@ -148,28 +157,32 @@ def test_pastes_in_mmdet3d(banks: dict[str, Path], kind: str, seed: int) -> None
     iou = np.asarray(fnp.iou_bev(pasted, pasted))
     assert (iou[~np.eye(k, dtype=bool)] == 0).all()
 
-    # counted with mmdet3d's own structure (bottom-centre boxes, mmcv's op): each pasted box
-    # holds all of its object's points and nothing else (1 mm either way for float32)
+    # counted in mmdet3d's own box tensor (bottom centre) by mmcv's op: each pasted box holds
+    # all of its object's points and nothing else (1 mm either way for float32)
     xyz = points.tensor[:, :3]
-    t7 = boxes.tensor[m:].clone()
+    t7 = boxes.tensor[m:, :7].clone()
     grown, shrunk = t7.clone(), t7.clone()
     grown[:, 3:6] += 2e-3
     grown[:, 2] -= 1e-3
     shrunk[:, 3:6] -= 2e-3
     shrunk[:, 2] += 1e-3
-    in_grown = boxes.new_box(grown).points_in_boxes_all(xyz).numpy().astype(bool)
-    in_shrunk = boxes.new_box(shrunk).points_in_boxes_all(xyz).numpy().astype(bool)
+    from mmdet3d.structures.ops import box_np_ops
+
     n_scene = ref.n_scene_kept
+    # mmcv's op, and mmdet3d's numpy test (the one ObjectSample removes points with)
+    for count in (_inside, lambda p, b: box_np_ops.points_in_rbbox(p.numpy(), b.numpy())):
+        in_grown, in_shrunk = count(xyz, grown), count(xyz, shrunk)
+        for j in range(k):
+            lo, hi = n_scene + int(ref.offsets[j]), n_scene + int(ref.offsets[j + 1])
+            block = np.zeros(len(xyz), bool)
+            block[lo:hi] = True
+            assert in_grown[block, j].all(), f"box {j}: its own points are not all inside"
+            assert not in_shrunk[~block, j].any(), f"box {j}: points of something else inside"
     for j in range(k):
-        lo, hi = n_scene + int(ref.offsets[j]), n_scene + int(ref.offsets[j + 1])
-        block = np.zeros(len(xyz), bool)
-        block[lo:hi] = True
-        assert in_grown[block, j].all(), f"box {j}: its own points are not all inside"
-        assert not in_shrunk[~block, j].any(), f"box {j}: points of something else inside"
         # the density simulator: at least N - floor(N / 2) of the object's N points
         n = ref.objects[j].points.shape[0]
-        assert n - n // 2 <= hi - lo <= n
+        assert n - n // 2 <= int(ref.offsets[j + 1] - ref.offsets[j]) <= n
     # the origin: the same numbers read as gravity centres (no conversion) miss points
     wrong = LiDARInstance3DBoxes(torch.as_tensor(ref.boxes, dtype=torch.float32), origin=(0.5, 0.5, 0))
-    counts = wrong.points_in_boxes_all(xyz).numpy().sum(axis=0)
+    counts = _inside(xyz, wrong.tensor[:, :7]).sum(axis=0)
     assert (counts < np.diff(ref.offsets)).any()
