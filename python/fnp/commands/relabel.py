@@ -38,7 +38,9 @@ score otherwise; train the next round on them, e.g. through ``fnp export``) in
 the ``fnp seek`` folder's format (`fnp.data.seekdir`): KITTI, one result file
 per frame (2D box = the projected 3D box); nuScenes, ``NEW/<token>.json`` per
 sample (each box with the camera it projects into most and that rectangle) and
-``NEW/results_nusc.json``. Also ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`) and
+``NEW/results_nusc.json``. Also ``NEW/bank.npz`` (the memory bank, `fnp.MemoryBank.load`: the
+file the mmdetection3d transform and the OpenPCDet augmentor entry of `fnp.integrations`
+read, docs/frameworks.md) and
 ``NEW/relabel_state.json`` (EMA thresholds, which rows are seeker boxes, the
 round's statistics). Prediction rows of classes the detector config does not
 know are counted and reported, not used. Classes: KITTI Car Pedestrian Cyclist
