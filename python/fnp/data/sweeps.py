@@ -146,7 +146,8 @@ def stack_sweeps(
             pts = read_points_bin(sw.path, NUSCENES_FEATURES, "nuScenes sweep point cloud")
         except FileNotFoundError as e:
             raise FileNotFoundError(
-                f"{e} (listed in the sample's sweeps; pass --skip-missing to skip missing sweeps)"
+                f"{e} (listed in the sample's sweeps; fnp seek, fnp relabel and fnp export skip and "
+                "count missing sweeps with --skip-missing)"
             ) from None
         if close_radius > 0:
             far = ~((np.abs(pts[:, 0]) < close_radius) & (np.abs(pts[:, 1]) < close_radius))
