@@ -5,6 +5,8 @@
               --out RUN [--resume [--force]] [--init CKPT]
     fnp train --data nuscenes:INFO [--setting setting1|setting2|setting3] [--sweeps N] ...
     fnp train --preset quick --out RUN          (no --data: the synthetic benchmark)
+    fnp train --method topdown|topdown-selftrain [--vlm clip|owl|detections --vlm-model DIR
+              --fusion --rounds N --round-epochs E] ...   (the paper's Baselines I and II)
 
 Writes ``RUN/ckpt.pt`` (a data-only checkpoint, see docs/training.md),
 ``RUN/config.json``, ``RUN/train.log`` and ``RUN/metrics.jsonl``.
@@ -25,6 +27,12 @@ checkpoint's (listing the keys) unless ``--force``. A finished run cannot be
 extended (the one-cycle schedule spans its epochs): train a new run from its
 weights with ``--init RUN/ckpt.pt --out NEW_RUN``.
 
+Method (``--method``): ``fnp`` (default) is Find n' Propagate; ``topdown`` is
+Baseline I (a base-only detector's class-agnostic proposals named by a
+vision-language model, ``--fusion`` for "-f") and ``topdown-selftrain``
+Baseline II (self-training rounds on those names); see
+`fnp.baselines.topdown`. They write ``RUN/topdown.json`` besides the run.
+
 The training module (`fnp.train`, torch) is imported only when the command
 runs; torch comes with the ``train`` extra (``pip install 'fnp[train]'``).
 """
@@ -41,11 +49,12 @@ from typing import Any
 from fnp.deps import require
 from fnp.io import JSONSyntaxError, load_json_file, parse_json
 
-__all__ = ["DESCRIPTION", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
+__all__ = ["DESCRIPTION", "METHODS", "PRESET_NAMES", "add_arguments", "config_from_args", "data_defaults",
            "parse_set", "run"]
 
 DESCRIPTION = (__doc__ or "").split("\n", 2)[2].strip()
 PRESET_NAMES = ("smoke", "quick", "fixed", "reference")
+METHODS = ("fnp", "topdown", "topdown-selftrain")
 KITTI_CLASSES = ("Car", "Pedestrian", "Cyclist")
 KITTI_RANGE = (0.0, -39.68, -3.0, 69.12, 39.68, 1.0)
 NUSC_RANGE = (-51.2, -51.2, -5.0, 51.2, 51.2, 3.0)
@@ -81,6 +90,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true",
                    help="with --resume: continue although the config differs from the checkpoint's")
     p.add_argument("--init", metavar="CKPT", help="start from this checkpoint's weights (new schedule)")
+    p.add_argument("--method", choices=METHODS, default="fnp",
+                   help="fnp (default: Find n' Propagate), topdown (Baseline I) or topdown-selftrain "
+                        "(Baseline II); see fnp.baselines.topdown")
+    from fnp.baselines.topdown import add_arguments as add_topdown_arguments
+
+    add_topdown_arguments(p)
 
 
 def parse_set(items: Sequence[str]) -> dict[str, Any]:
@@ -197,6 +212,10 @@ def run(args: argparse.Namespace) -> int:
                            scenes=args.scenes, version=args.nusc_version)
     if args.force and not args.resume:
         raise ValueError("--force applies to --resume only")
+    from fnp.baselines.topdown import run_from_args
+
+    if run_from_args(args, cfg):  # --method topdown / topdown-selftrain (checks the flags of each)
+        return 0
     res = train(cfg, args.out, resume=args.resume, force=args.force, init=args.init)
     if int(os.environ.get("RANK", "0")) == 0:
         m = res.metrics or {}
