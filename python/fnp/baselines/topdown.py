@@ -619,8 +619,10 @@ class Relabelled:
 @dataclass
 class TopdownResult:
     """`train_topdown`'s outcome: the final checkpoint, Baseline I's metrics (the base
-    detector + the VLM, on ``eval_frames``), the last detector's own metrics (Baseline
-    II; None for Baseline I) and one record per self-training round."""
+    detector + the VLM, on ``eval_frames``, with the configured fusion), the last
+    detector's own metrics (Baseline II; None for Baseline I) and one record per
+    self-training round. ``topdown.json`` also holds Baseline I with the other fusion
+    setting and the base detector's own metrics."""
 
     checkpoint: Path
     topdown_metrics: dict[str, Any]
@@ -671,8 +673,15 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
     res = train(base_cfg, base_dir, source=src, val_source=val)
     ckpt = base_dir / "ckpt.pt"
     model = load_model(ckpt, device)
-    first = predict_topdown(model, eval_src, range(len(eval_src)), scorer, tcfg, device, cfg.batch_size)
-    topdown = evaluate_predictions(first, eval_src, cfg)
+    # Baseline I with and without the fusion (one detector, the VLM's scores twice), and the
+    # base detector alone (the paper's "Base" rows)
+    baseline1 = {}
+    for fused in (tcfg.fusion, not tcfg.fusion):
+        tv = replace(tcfg, fusion=fused)
+        preds = predict_topdown(model, eval_src, range(len(eval_src)), scorer, tv, device, cfg.batch_size)
+        baseline1[tv.tag()] = evaluate_predictions(preds, eval_src, cfg)
+    topdown = baseline1[tcfg.tag()]
+    base_own = evaluate_predictions(_own_predictions(model, eval_src, device, cfg.batch_size), eval_src, cfg)
     result = TopdownResult(out / "ckpt.pt", topdown, None, eval_frames)
     state = SelfTrainState(MemoryBank(cfg.bank_config()))
     frames = round_frames(src, dcfg)
@@ -695,6 +704,7 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
     record = {"method": "topdown-selftrain" if rounds else "topdown", "vlm": tcfg.vlm, "model": tcfg.model,
               "fusion": tcfg.fusion, "fusion_lambda": tcfg.fusion_lambda, "rounds": rounds,
               "round_epochs": round_epochs, "eval_frames": eval_frames, "topdown_metrics": topdown,
+              "baseline1": baseline1, "base_detector_metrics": base_own,
               "detector_metrics": result.detector_metrics, "round_records": result.rounds,
               "config": {k: v for k, v in tcfg.__dict__.items() if k != "prompts"}}
     (out / "topdown.json").write_text(json.dumps(_plain(record), indent=1), encoding="utf-8")
