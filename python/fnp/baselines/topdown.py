@@ -410,6 +410,11 @@ class ClipCropScorer:
         self.cfg = cfg
         folder = _local_folder(model)
         try:
+            # CLIPModel.from_pretrained loads another model's folder (an OWL-ViT) too, leaving
+            # its weights random with only a warning: the folder's model type is checked first
+            mt = tf.AutoConfig.from_pretrained(str(folder), local_files_only=True).model_type
+            if mt != "clip":
+                raise ValueError(f"its model type is {mt!r}, --vlm clip runs a CLIPModel ('clip')")
             self.processor = tf.CLIPProcessor.from_pretrained(str(folder), local_files_only=True)
             net = tf.CLIPModel.from_pretrained(str(folder), local_files_only=True, use_safetensors=True)
         except (OSError, ValueError) as e:
