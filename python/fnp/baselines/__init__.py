@@ -3,6 +3,10 @@
 One module per baseline ("Baselines Design" in the paper):
 
 - `fnp.baselines.cluster`: Baseline III, Top-down Clustering (frustum DBSCAN), `cluster_seek`.
+- `fnp.baselines.topdown`: Baselines I and II, Top-down Projection and Top-down Self-train
+  (a base-only detector's proposals named by a vision-language model; ``fnp train
+  --method topdown|topdown-selftrain``). Imported on its own (``import
+  fnp.baselines.topdown``); it needs torch and transformers only when it runs.
 """
 
 from fnp.baselines.cluster import ClusterConfig, cluster_seek, fit_box, ground_plane_ransac
