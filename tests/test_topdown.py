@@ -213,6 +213,7 @@ def test_relabelled_source_carries_the_new_labels() -> None:
     assert fl.pseudo_scores[0] == 0.8
     assert fl.gt_names == src.labels(0).gt_names and r.kind == "sim" and len(r) == 1
     np.testing.assert_array_equal(r.frame(0).points, src.frame(0).points)
+    assert r.profile == "nuscenes"  # the wrapped source's attributes show through
     with pytest.raises(ValueError, match="Relabelled: 2 label sets for 1 frames"):
         Relabelled(src, [lab, lab], classes)
 
@@ -378,6 +379,8 @@ def test_cli_topdown_selftrain_on_synthetic_frames_then_fnp_predict(tmp_path: Pa
     assert 0.0 <= rec["base_detector_metrics"]["AP_B"] <= 1.0
     (r1,) = rec["round_records"]
     assert r1["round"] == 1 and "novel_kept" in r1["relabel"] and "bank" in r1["relabel"]
+    # the labels are the VLM's alone: the seeker boxes of the synthetic source stay out
+    assert r1["relabel"]["n_seeker_labels"] == 0
     for f in ("ckpt.pt", "base/ckpt.pt", "round1/ckpt.pt", "round1/config.json"):
         assert (run / f).is_file(), f
     assert (run / "ckpt.pt").read_bytes() == (run / "round1" / "ckpt.pt").read_bytes()

@@ -599,6 +599,13 @@ class Relabelled:
         self._labels = list(labels)
         self.classes = list(classes)
 
+    def __getattr__(self, name: str) -> Any:
+        # the wrapped source's own attributes (a KITTI folder's split_dir, a synthetic
+        # source's profile), which `frame_views` reads
+        if name == "source":
+            raise AttributeError(name)
+        return getattr(self.source, name)
+
     def __len__(self) -> int:
         return len(self.source)
 
@@ -663,8 +670,11 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base_cfg = replace(cfg, novel_labels="none", self_train=False)
-    src = source if source is not None else make_source(base_cfg, "train")
-    assert src is not None
+    given = source if source is not None else make_source(base_cfg, "train")
+    assert given is not None
+    # no seeker boxes anywhere: a synthetic source carries the seeker's boxes as its
+    # pseudo-labels whatever the config says, and a round would merge them in
+    src = Relabelled(given, [Labels.empty() for _ in range(len(given))], cfg.detector.classes)
     val = val_source if val_source is not None else make_source(base_cfg, "val")
     eval_src, eval_frames = (val, "val") if val is not None else (src, "train")
     dcfg = cfg.detector
