@@ -130,6 +130,17 @@ def test_label_proposals_without_fusion_takes_the_vlm_class_and_drops_the_unseen
     np.testing.assert_array_equal(out.boxes, p.boxes[[0, 3, 1]])
 
 
+@pytest.mark.parametrize("fusion", [False, True])
+def test_label_proposals_of_a_frame_without_proposals(fusion: bool) -> None:
+    # a frame where nothing passes min_objectness (the first KITTI run stopped on this)
+    p = Proposals(np.zeros((0, 7)), np.zeros(0), np.zeros((0, 3)))
+    out = label_proposals(p, np.zeros((0, 3)), np.zeros(0, bool), [0],
+                          TopdownConfig(vlm="detections", fusion=fusion))
+    assert len(out) == 0 and out.boxes.shape == (0, 7)
+    with pytest.raises(ValueError, match=r"expected VLM scores \(0, C\) and seen \(0,\), got \(1, 3\)"):
+        label_proposals(p, np.zeros((1, 3)), np.zeros(0, bool), [0], TopdownConfig(vlm="detections"))
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 9), st.floats(0, 1), st.integers(0, 2**31 - 1))
 def test_label_proposals_fusion_is_the_geometric_ensemble(k: int, lam: float, seed: int) -> None:

@@ -497,8 +497,11 @@ def label_proposals(prop: Proposals, vlm: NDArray[np.float64], seen: NDArray[np.
                     base_ids: Sequence[int], cfg: TopdownConfig) -> Predictions:
     """Proposals + VLM scores (K, C) -> `Predictions` in the detector's class
     indices, by descending score (module docstring, step 4)."""
-    v = np.asarray(vlm, np.float64).reshape(len(prop), -1)
+    v = np.asarray(vlm, np.float64)
     seen = np.asarray(seen, bool).reshape(-1)
+    if v.ndim != 2 or v.shape[0] != len(prop) or seen.shape != (len(prop),):
+        raise ValueError(f"label_proposals: expected VLM scores ({len(prop)}, C) and seen ({len(prop)},), "
+                         f"got {v.shape} and {seen.shape}")
     if not cfg.fusion:
         keep = np.flatnonzero(seen & (v.max(axis=1, initial=0.0) > 0))
         lab = v[keep].argmax(axis=1) if len(keep) else np.zeros(0, np.int64)
