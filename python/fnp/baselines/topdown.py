@@ -736,8 +736,9 @@ def _own_predictions(model: Any, source: FrameSource, device: Any, batch_size: i
 
 
 def _plain(x: Any) -> Any:
-    """JSON-ready: numpy scalars as Python numbers, a non-finite float (the open last
-    range edge) as None, tuples as lists."""
+    """JSON-ready: numpy scalars as Python numbers, a non-finite float as the string
+    ``"inf"`` / ``"-inf"`` / ``"nan"`` (the open last range edge; a base-calibrated
+    threshold no score reached), tuples as lists."""
     if isinstance(x, Mapping):
         return {str(k): _plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -745,7 +746,7 @@ def _plain(x: Any) -> Any:
     if isinstance(x, np.generic):
         x = x.item()
     if isinstance(x, float) and not math.isfinite(x):
-        return None
+        return str(x)
     if x is None or isinstance(x, (bool, int, float, str)):
         return x
     return str(x)
