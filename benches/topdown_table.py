@@ -1,7 +1,7 @@
 """Baselines I and II beside Find n' Propagate, in the form of the paper's Table 1.
 
     python benches/topdown_table.py --out DIR [--frames 32] [--epochs 3] [--rounds 2]
-        [--kitti ../shared/data/kitti/avod] [--vlm-model CLIP_DIR] [--markdown table.md]
+        [--kitti ../shared/data/kitti/avod [--only-kitti]] [--vlm-model CLIP_DIR] [--markdown table.md]
 
 Runs (each one ``fnp train`` process; a run already finished in ``DIR`` is not rerun):
 
@@ -16,8 +16,10 @@ Runs (each one ``fnp train`` process; a run already finished in ``DIR`` is not r
   epochs with ``--epochs`` of warm-up, so both see the same number of epochs.
 * with ``--kitti``: ``td-kitti`` (``topdown-selftrain``, ``--preset smoke``, ``--vlm
   clip`` with ``--vlm-model``; without it a tiny random-weight CLIP is written to
-  ``DIR/tiny-clip``) and ``fnp-kitti`` (the full method, ``--preset smoke``, the seeker
-  on the label_2 2D boxes of the novel classes). The KITTI folders hold no validation
+  ``DIR/tiny-clip``; ``--epochs`` epochs, then ``--rounds`` rounds of one epoch) and
+  ``fnp-kitti`` (the full method, ``--preset smoke``, ``epochs + rounds`` epochs, the
+  seeker on the label_2 2D boxes of the novel classes). ``--only-kitti`` skips the
+  synthetic runs. The KITTI folders hold no validation
   split: these rows are measured on the training frames.
 
 With a random-weight CLIP the KITTI top-down rows measure the pipeline, not CLIP. Metrics
@@ -91,6 +93,7 @@ def main() -> int:
                     help="base-detector epochs (= the full method's warm-up)")
     ap.add_argument("--rounds", type=int, default=2, help="self-training rounds of one epoch")
     ap.add_argument("--kitti", help="a KITTI folder for the real-data rows")
+    ap.add_argument("--only-kitti", action="store_true", help="skip the synthetic rows")
     ap.add_argument("--vlm-model", help="CLIP folder for the KITTI rows (default: a tiny random one)")
     ap.add_argument("--markdown", type=Path)
     a = ap.parse_args()
@@ -99,14 +102,17 @@ def main() -> int:
     sets = [f"train_seeds=[0,{a.frames}]", "val_seeds=[100000,100012]", "log_every=0", *SMALL]
     wall: dict[str, float] = {}
     td = ["--method", "topdown-selftrain", "--rounds", str(a.rounds), "--round-epochs", "1"]
-    if not (o / "td-sim" / "topdown.json").exists():
-        wall["td-sim"] = fnp_train(o / "td-sim", [*sim, *td], [*sets, f"epochs={a.epochs}", "eval_every=0"])
     total = a.epochs + a.rounds
-    if not (o / "fnp-sim" / "metrics.jsonl").exists():
-        full = [*sets, f"epochs={total}", f"warmup_epochs={a.epochs}", f"eval_every={total}"]
-        wall["fnp-sim"] = fnp_train(o / "fnp-sim", sim, full)
-    fm = json.loads((o / "fnp-sim" / "metrics.jsonl").read_text().splitlines()[-1])
-    lines = table(o / "td-sim", fm, "synthetic, Setting 1")
+    lines: list[str] = []
+    if not a.only_kitti:
+        if not (o / "td-sim" / "topdown.json").exists():
+            wall["td-sim"] = fnp_train(o / "td-sim", [*sim, *td],
+                                       [*sets, f"epochs={a.epochs}", "eval_every=0"])
+        if not (o / "fnp-sim" / "metrics.jsonl").exists():
+            full = [*sets, f"epochs={total}", f"warmup_epochs={a.epochs}", f"eval_every={total}"]
+            wall["fnp-sim"] = fnp_train(o / "fnp-sim", sim, full)
+        fm = json.loads((o / "fnp-sim" / "metrics.jsonl").read_text().splitlines()[-1])
+        lines = table(o / "td-sim", fm, "synthetic, Setting 1")
     if a.kitti:
         clip = a.vlm_model
         if clip is None:
@@ -116,13 +122,12 @@ def main() -> int:
             if not Path(clip).is_dir():
                 save_random_clip(clip, ["car", "pedestrian", "cyclist"])
         kd = ["--data", f"kitti:{a.kitti}", "--preset", "smoke"]
-        tdk = ["--method", "topdown-selftrain", "--vlm", "clip", "--vlm-model", clip, "--rounds", "1",
-               "--round-epochs", "1"]
         if not (o / "td-kitti" / "topdown.json").exists():
-            wall["td-kitti"] = fnp_train(o / "td-kitti", [*kd, *tdk], [f"epochs={a.epochs}"])
+            wall["td-kitti"] = fnp_train(o / "td-kitti", [*kd, *td, "--vlm", "clip", "--vlm-model", clip],
+                                         [f"epochs={a.epochs}"])
         if not (o / "fnp-kitti" / "ckpt.pt").exists():
-            wall["fnp-kitti"] = fnp_train(o / "fnp-kitti", kd, [f"epochs={a.epochs + 1}",
-                                                                f"warmup_epochs={a.epochs}"])
+            wall["fnp-kitti"] = fnp_train(o / "fnp-kitti", kd,
+                                          [f"epochs={total}", f"warmup_epochs={a.epochs}"])
         fk = own_metrics(o / "fnp-kitti", a.kitti)
         lines += ["", *table(o / "td-kitti", fk, "KITTI (training frames)")]
     if wall:
