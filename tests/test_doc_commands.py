@@ -252,6 +252,21 @@ PLAN: dict[tuple[str, str], Plan] = {
         check_training_init, needs=("kitti", "torch", "smoke-run")),
     ("docs/training.md", "fnp seek KITTI/training --out rounds/r0"): Plan(
         check_training_relabel, needs=("kitti", "preds")),
+    ("docs/frameworks.md", "fnp seek $KITTI --frames 000000 000001 000002 0000"): Plan(
+        check_benches,
+        skip="its KITTI is a training folder of frames 000000-000005; tests/test_integrations.py "
+             "runs this block as written (test marked <!-- tested: bank -->) on a KITTI layout of them"),
+    ("docs/frameworks.md", "cd OpenPCDet/tools"): Plan(
+        check_benches, skip="needs an OpenPCDet checkout and its training (not on PyPI); the launcher is "
+                            "tested against a stand-in of its DataAugmentor (tests/test_integrations.py)"),
+    ("docs/frameworks.md", "fnp seek $KITTI --split train --dets dets.jsonl --"): Plan(
+        check_benches, skip="its rounds are an external framework's own train / test commands; each fnp "
+                            "step of it (seek, export, MemoryBank.from_seek, relabel) runs in "
+                            "tests/test_integrations.py and tests/test_train_real.py"),
+    ("docs/training.md", "fnp train --method topdown --data kitti:KITTI --pr"): Plan(
+        check_benches, skip="CLIP_DIR / OWL_DIR are the user's local model folders (no download here); "
+                            "tests/test_topdown.py runs these commands with tiny random CLIP / OWL folders "
+                            "on real KITTI and synthetic frames"),
     ("docs/training.md", "fnp seek --nuscenes NUSCENES --split train --gt2d "): Plan(
         check_benches,
         skip="its middle step is an external detector's training and prediction on a nuScenes train "
