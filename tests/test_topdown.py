@@ -61,7 +61,9 @@ SMALL_DET: dict[str, Any] = {
 
 
 def _env() -> dict[str, str]:
-    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "python"), *sys.path])}
+    # children run the fnp this process imported (installed or the checkout's: test_installed_layout)
+    fnp_path = str(Path(fnp.__file__).resolve().parents[1])
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([fnp_path, *sys.path])}
 
 
 def _fnp(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
