@@ -249,39 +249,7 @@ pub fn seek(
         .map_init(Scratch::default, |scratch, k| search(k, scratch, &[]))
         .collect();
     if prm.exclusive_returns {
-        // each found box's returns, then the boxes claimed by better ones (`seek::exclusive`)
-        let returns: Vec<Vec<usize>> = (0..found.len())
-            .into_par_iter()
-            .map(|k| {
-                let f = &found[k];
-                if f.reason != Reason::Ok {
-                    return Vec::new();
-                }
-                let cam = &data[cam_of[k]];
-                let b = f.bbox.map(|v| v as f64);
-                let mut r: Vec<usize> = cam
-                    .img
-                    .inside(rect_of(k))
-                    .into_iter()
-                    .filter(|&m| in_box(&b, cam.xyz(&points, m)))
-                    .collect();
-                r.sort_unstable();
-                r
-            })
-            .collect();
-        let held: Vec<Option<Held>> = found
-            .iter()
-            .zip(&returns)
-            .enumerate()
-            .map(|(k, (f, r))| {
-                (f.reason == Reason::Ok).then(|| Held {
-                    camera: cam_of[k],
-                    quality: f.quality as f64,
-                    returns: r,
-                })
-            })
-            .collect();
-        let claimed = claims(&held);
+        let claimed = claimed_boxes(&points, &data, boxes2d, cam_of, &found);
         let again: Vec<(usize, Found)> = claimed
             .par_iter()
             .enumerate()
@@ -296,6 +264,50 @@ pub fn seek(
         }
     }
     Ok(found)
+}
+
+/// For each found box, the better boxes of its camera that claim its returns
+/// (`seek::exclusive`): its returns are its frustum's points in or on its box.
+fn claimed_boxes(
+    points: &ArrayView2<f32>,
+    data: &[CamData],
+    boxes2d: ArrayView2<f32>,
+    cam_of: &[usize],
+    found: &[Found],
+) -> Vec<Vec<usize>> {
+    let returns: Vec<Vec<usize>> = (0..found.len())
+        .into_par_iter()
+        .map(|k| {
+            let f = &found[k];
+            if f.reason != Reason::Ok {
+                return Vec::new();
+            }
+            let cam = &data[cam_of[k]];
+            let b = f.bbox.map(|v| v as f64);
+            let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
+            let mut r: Vec<usize> = cam
+                .img
+                .inside(rect)
+                .into_iter()
+                .filter(|&m| in_box(&b, cam.xyz(points, m)))
+                .collect();
+            r.sort_unstable();
+            r
+        })
+        .collect();
+    let held: Vec<Option<Held>> = found
+        .iter()
+        .zip(&returns)
+        .enumerate()
+        .map(|(k, (f, r))| {
+            (f.reason == Reason::Ok).then(|| Held {
+                camera: cam_of[k],
+                quality: f.quality as f64,
+                returns: r,
+            })
+        })
+        .collect();
+    claims(&held)
 }
 
 /// Whether LiDAR point `p` is one of box `b`'s returns: inside it, its
