@@ -1,9 +1,10 @@
-"""Cost of the fitting stage (issue 24): `fixed` without it and with it, same run.
+"""Cost of issue 24's steps: `fixed` as issue 15 left it and today's, same run.
 
 Every labelled frame of the shared real data (each KITTI folder, the nuScenes keyframe's
 info and the scene-0523 dataroot; GT2D protocol, as ``benches/seek_quality.py`` reads
 them: real returns are what the fit works on), seeked by `fnp.seek` with
-``SeekerConfig.fixed()`` and with it less the fitting stage (``fit=False``, the default
+``SeekerConfig.fixed()`` and with it less issue 24's steps (``fit=False``,
+``density_pseudo_count=0``, ``height_weight=0``, ``exclusive_returns=False``: the default
 before issue 24), interleaved round by round on one thread. Printed: the median time per
 frame of each, and their ratio (the issue's budget: at most 1.5 x).
 
@@ -49,8 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, fnp threads {args.threads}, "
           f"SIMD {fnp.simd_isa()}")
     fixed = with_gt2d(SeekerConfig.fixed())
-    configs = {"fixed, no fit": replace(fixed, fit=False), "fixed": fixed}
-    print("| workload | frames | fixed, no fit (ms/frame) | fixed (ms/frame) | ratio |")
+    before = replace(fixed, fit=False, density_pseudo_count=0.0, height_weight=0.0, exclusive_returns=False)
+    configs = {"fixed, issue 15": before, "fixed": fixed}
+    print("| workload | frames | fixed, issue 15 (ms/frame) | fixed (ms/frame) | ratio |")
     print("|---|---:|---:|---:|---:|")
     for name, frames in workloads(args.data).items():
         times: dict[str, list[float]] = {k: [] for k in configs}
@@ -61,8 +63,8 @@ def main(argv: list[str] | None = None) -> int:
                     fnp.seek(config=cfg, **kw)
                 times[k].append((time.perf_counter() - t0) / len(frames))
         med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
-        print(f"| {name} | {len(frames)} | {med['fixed, no fit']:.2f} | {med['fixed']:.2f} | "
-              f"{med['fixed'] / med['fixed, no fit']:.2f} |")
+        print(f"| {name} | {len(frames)} | {med['fixed, issue 15']:.2f} | {med['fixed']:.2f} | "
+              f"{med['fixed'] / med['fixed, issue 15']:.2f} |")
     return 0
 
 
