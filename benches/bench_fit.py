@@ -17,7 +17,6 @@ import argparse
 import platform
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -50,8 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, fnp threads {args.threads}, "
           f"SIMD {fnp.simd_isa()}")
     fixed = with_gt2d(SeekerConfig.fixed())
-    before = replace(fixed, fit=False, density_pseudo_count=0.0, height_weight=0.0, exclusive_returns=False)
-    configs = {"fixed, issue 15": before, "fixed": fixed}
+    configs = {"fixed, issue 15": with_gt2d(sq.issue_15()), "fixed": fixed}
     print("| workload | frames | fixed, issue 15 (ms/frame) | fixed (ms/frame) | ratio |")
     print("|---|---:|---:|---:|---:|")
     for name, frames in workloads(args.data).items():

@@ -79,6 +79,13 @@ DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-c
 Method = Callable[..., SeekResult]
 
 
+def issue_15() -> SeekerConfig:
+    """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
+    weighed by its returns, the height term, the exclusive returns)."""
+    return replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0, height_weight=0.0,
+                   exclusive_returns=False)
+
+
 def methods() -> dict[str, Method]:
     out: dict[str, Method] = {
         "reference": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.reference()), **kw),
@@ -93,9 +100,7 @@ def methods() -> dict[str, Method]:
             config=with_gt2d(replace(SeekerConfig.fixed(), height_weight=0.0)), **kw),
         "fixed, no claim": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), exclusive_returns=False)), **kw),
-        "fixed, issue 15": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0,
-                                     height_weight=0.0, exclusive_returns=False)), **kw),
+        "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
         "fixed + refit (Python)": _freespace,
     }
     try:

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 
-__all__ = ["crop_frustum", "project_boxes", "project_points"]
+__all__ = ["crop_frustum", "project_boxes", "project_points", "projected_iou"]
 
 
 def _check_calib(calib: object) -> Calib:
@@ -49,6 +49,13 @@ def project_boxes(
     """
     c = _check_calib(calib)
     return _core.project_boxes(boxes, c.lidar_to_image, c.width, c.height, mode, near)
+
+
+def projected_iou(boxes: ArrayLike, boxes2d: ArrayLike, calib: Calib) -> NDArray[np.float32]:
+    """(M, 7) boxes, (M, 4) their 2D boxes -> (M,) float32 IoU of each box's ``clip``
+    projection (`project_boxes`) with its own 2D box; 0 where the box does not project."""
+    rects, visible = project_boxes(boxes, calib, mode="clip")
+    return np.where(visible, _core.iou_2d_pairs(rects, boxes2d), 0.0).astype(np.float32)
 
 
 def crop_frustum(

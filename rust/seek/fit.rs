@@ -304,12 +304,18 @@ pub fn in_footprint(b: &[f64; 7], margin: f64) -> impl Fn(&[f64; 3]) -> bool {
     }
 }
 
+/// The test of a point in box `b`: in its footprint grown by `margin` (m)
+/// and within its height.
+pub fn in_box(b: &[f64; 7], margin: f64) -> impl Fn(&[f64; 3]) -> bool {
+    let footprint = in_footprint(b, margin);
+    let (cz, hz) = (b[2], 0.5 * b[5]);
+    move |p| footprint(p) && (p[2] - cz).abs() <= hz
+}
+
 /// How many of `pts` lie in box `b`, its footprint grown by `margin` (m).
 pub fn count_inside(pts: &[[f64; 3]], b: &[f64; 7], margin: f64) -> usize {
-    let inside = in_footprint(b, margin);
-    pts.iter()
-        .filter(|p| inside(p) && (p[2] - b[2]).abs() <= 0.5 * b[5])
-        .count()
+    let inside = in_box(b, margin);
+    pts.iter().filter(|p| inside(p)).count()
 }
 
 /// The share of `pts` inside the BEV footprint of `b` grown by [`COUNT_MARGIN`].

@@ -16,7 +16,7 @@
 //! large frustums.
 
 use super::exclusive::{Held, claims};
-use super::fit::{self, Kind, SizePrior, in_footprint};
+use super::fit::{self, Kind, SizePrior, in_box, in_footprint};
 use super::freespace::core_half;
 use super::ground::GroundGrid;
 use super::oracle::{self, Cand};
@@ -284,12 +284,13 @@ fn claimed_boxes(
             }
             let cam = &data[cam_of[k]];
             let b = f.bbox.map(|v| v as f64);
+            let inside = returns_of(&b);
             let rect: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
             let mut r: Vec<usize> = cam
                 .img
                 .inside(rect)
                 .into_iter()
-                .filter(|&m| in_box(&b, cam.xyz(points, m)))
+                .filter(|&m| inside(&cam.xyz(points, m).map(|v| v as f64)))
                 .collect();
             r.sort_unstable();
             r
@@ -310,12 +311,11 @@ fn claimed_boxes(
     claims(&held)
 }
 
-/// Whether LiDAR point `p` is one of box `b`'s returns: inside it, its
-/// footprint grown by [`fit::COUNT_MARGIN`] (returns lie on an object's
-/// faces, which a fitted box may leave a few centimetres outside).
-fn in_box(b: &[f64; 7], p: [f32; 3]) -> bool {
-    let p = p.map(|v| v as f64);
-    in_footprint(b, fit::COUNT_MARGIN)(&p) && (p[2] - b[2]).abs() <= 0.5 * b[5]
+/// The test of box `b`'s returns: the points inside it, its footprint grown
+/// by [`fit::COUNT_MARGIN`] (returns lie on an object's faces, which a fitted
+/// box may leave a few centimetres outside).
+fn returns_of(b: &[f64; 7]) -> impl Fn(&[f64; 3]) -> bool {
+    in_box(b, fit::COUNT_MARGIN)
 }
 
 /// The candidate shapes of one anchor, with what every frustum reads of them.
@@ -411,7 +411,11 @@ fn seek_one(
     let mut frustum = cam.img.inside(rect);
     // the returns of the better boxes that claimed this one are theirs (`seek::exclusive`)
     if !excluded.is_empty() {
-        frustum.retain(|&m| !excluded.iter().any(|b| in_box(b, cam.xyz(points, m))));
+        let claimers: Vec<_> = excluded.iter().map(returns_of).collect();
+        frustum.retain(|&m| {
+            let p = cam.xyz(points, m).map(|v| v as f64);
+            !claimers.iter().any(|theirs| theirs(&p))
+        });
     }
     let n = frustum.len();
     if n == 0 {
@@ -613,6 +617,8 @@ fn candidates(
     windows.clear();
     let projection = prm.projection();
     let pad = depth_pad(&cam.cam.p, prm.inside_margin as f32);
+    // the footprints of the boxes that claimed this one (`seek::exclusive`), built once
+    let claimers: Vec<_> = excluded.iter().map(|b| in_footprint(b, 0.0)).collect();
     let mut any_in_range = false;
     for step in 0..steps + extra {
         let t = if step >= steps {
@@ -663,7 +669,7 @@ fn candidates(
             }
             // objects do not overlap: no candidate stands in a box that claimed this one
             let c64 = centre.map(|v| v as f64);
-            if excluded.iter().any(|b| in_footprint(b, 0.0)(&c64)) {
+            if claimers.iter().any(|under| under(&c64)) {
                 continue;
             }
             let ([hx, hy, hz], (sin, cos)) = (shapes.half[j], shapes.trigs[j]);

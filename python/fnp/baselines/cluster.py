@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 from fnp.deps import require
-from fnp.geometry import crop_frustum, project_boxes
+from fnp.geometry import crop_frustum, projected_iou
 from fnp.seeker import REASONS, SeekResult, check_inputs, cross_camera_nms, default_anchors, prefilter_2d
 
 __all__ = ["ClusterConfig", "cluster_seek", "fit_box", "ground_plane_ransac"]
@@ -354,8 +354,7 @@ def cluster_seek(
                 density[i] = len(member) / len(idx)
             done = sel[reason[sel] == 0]
             if len(done):
-                rects, visible = project_boxes(boxes[done], rig[int(c)], mode="clip")
-                iou[done] = np.where(visible, _core.iou_2d_pairs(rects, b2[done]), 0.0)
+                iou[done] = projected_iou(boxes[done], b2[done], rig[int(c)])
                 if cfg.min_iou is not None:
                     reason[done[iou[done] <= cfg.min_iou]] = _R["IoU gate"]
     else:

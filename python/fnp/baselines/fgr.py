@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp import _core
 from fnp.calib import Calib
 from fnp.detections import ImageDetections, seek_inputs
-from fnp.geometry import project_boxes
+from fnp.geometry import projected_iou
 from fnp.seeker import (
     REASONS,
     SeekResult,
@@ -259,8 +259,7 @@ def fgr_seek(
         for c in np.unique(cams[run]):
             done = run[(cams[run] == c) & (reason[run] == 0)]
             if len(done):
-                rects, visible = project_boxes(boxes[done], rig[int(c)], mode="clip")
-                iou[done] = np.where(visible, _core.iou_2d_pairs(rects, b2[done]), 0.0)
+                iou[done] = projected_iou(boxes[done], b2[done], rig[int(c)])
     else:
         _core.points_in_boxes(points, np.zeros((0, 7), np.float32))  # the points are checked all the same
     ok = reason == 0
