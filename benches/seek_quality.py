@@ -59,7 +59,7 @@ import numpy as np
 
 import fnp
 from fnp.data import infos, kitti, nuscenes
-from fnp.seeker import SeekerConfig, SeekResult, with_gt2d
+from fnp.seeker import SeekerConfig, SeekResult, authors_anchors, with_gt2d
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 #: The KITTI folders of the first shared data (other benches and tests use this set).
@@ -81,9 +81,10 @@ Method = Callable[..., SeekResult]
 
 def issue_15() -> SeekerConfig:
     """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
-    weighed by its returns, the height term, the exclusive returns)."""
+    weighed by its returns, the height term, the exclusive returns, KITTI's own sizes for Van,
+    Truck, Tram and Person_sitting)."""
     return replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0, height_weight=0.0,
-                   exclusive_returns=False)
+                   exclusive_returns=False, anchors=authors_anchors())
 
 
 def methods() -> dict[str, Method]:

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import fnp
-from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, SeekerConfig
+from fnp.seeker import KITTI_ANCHORS_AUTHORS, NUSCENES_ANCHORS, SeekerConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
 import reference as pr  # noqa: E402  (benches/reference: workloads, numpy kernels, numpy seeker)
@@ -39,7 +39,7 @@ def calibs(fr) -> list[fnp.Calib]:
 
 def config_for(fr, sp) -> SeekerConfig:
     if fr.spec.cams == "kitti1":
-        table = {k.lower(): v for k, v in KITTI_ANCHORS.items()}
+        table = {k.lower(): v for k, v in KITTI_ANCHORS_AUTHORS.items()}
         classes = pr.KITTI_CLASSES
     else:
         table = dict(NUSCENES_ANCHORS)

@@ -90,3 +90,67 @@ def test_bench_runs_on_two_frames(tmp_path: Path) -> None:
     assert back["meta"]["methods"] == ["fixed"] and back["meta"]["score_field"] == "score"
     assert sq.main(["--data", str(DATA), "--methods", "nope"]) == 2
     assert sq.main(["--data", str(DATA), "--score-field", "nope"]) == 2
+
+
+def _limits() -> Any:
+    _bench()
+    import seek_limits
+
+    return seek_limits
+
+
+def _result(boxes: np.ndarray, valid: np.ndarray) -> fnp.SeekResult:
+    k = len(boxes)
+    return fnp.SeekResult(
+        boxes=boxes.astype(np.float32), valid=valid, score=np.zeros(k, np.float32),
+        density=np.zeros(k, np.float32), iou=np.zeros(k, np.float32), n_points=np.zeros(k, np.int64),
+        n_inside=np.zeros(k, np.int64), labels=["Car"] * k, scores2d=np.ones(k, np.float32),
+        cameras=np.zeros(k, np.int64), reason=["ok" if v else "empty" for v in valid],
+        boxes2d=np.zeros((k, 4), np.float32))
+
+
+def test_seek_limits_substitution_and_misses() -> None:
+    """benches/seek_limits.py: a field substituted from the GT repairs exactly that field, and a
+    miss is filed by its side along the ray and by what it sits on."""
+    sl = _limits()
+    gt = np.array([[10.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],   # the found box is 3 m short
+                   [20.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],   # found turned by 90 degrees
+                   [7.0, 0.0, 0.0, 4.0, 2.0, 1.5, 0.0],    # sits where box 0 was sought
+                   [0.0, 30.0, 0.0, 1.0, 1.0, 1.0, 0.0]])  # not found
+    found = gt.copy()
+    found[0, 0] = 7.0
+    found[1, 6] = np.pi / 2
+    valid = np.array([True, True, True, False])
+    bev, iou3 = sl.substitute(found, gt, valid, ())
+    assert bev[2] == pytest.approx(1.0) and bev[0] < 0.5 and bev[1] < 0.5 and bev[3] == 0
+    bev, _ = sl.substitute(found, gt, valid, (0, 1))
+    assert bev[0] == pytest.approx(1.0) and bev[1] < 0.5  # the centre repairs box 0 only
+    bev, _ = sl.substitute(found, gt, valid, (6,))
+    assert bev[1] == pytest.approx(1.0) and bev[0] < 0.5 and bev[3] == 0  # never finds a miss
+    m = sl.misses(_result(found, valid), gt, None, near=1.0)
+    assert set(m) == {0, 1}
+    assert (m[0].side, m[0].on_other) == ("near", True)  # 3 m short, on object 2
+    assert (m[1].side, m[1].on_other) == ("close", False)
+    # the same object seen by two cameras is one object: not "on another"
+    gt2 = np.array([gt[0], gt[0]])
+    m2 = sl.misses(_result(np.array([found[0], gt[0]]), np.array([True, True])), gt2, None, 1.0)
+    assert set(m2) == {0} and m2[0].on_other is False
+    cases = [{"gt": gt, "origins": None, "classes": ["Car"] * 4}]
+    row = sl.limits(cases, [_result(found, valid)], lambda c: c)["Car"]
+    assert row["n"] == 4 and row["misses"]["not found"] == 1
+    assert row["recall"]["found"]["bev_0.5"] == pytest.approx(0.25)
+    assert row["recall"]["centre+heading"]["bev_0.5"] == pytest.approx(0.75)
+    assert sum(row["misses"].values()) == 3
+
+
+@pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found at {DATA} (shared/data is absent)")
+def test_seek_limits_runs_on_one_frame(tmp_path: Path) -> None:
+    sl = _limits()
+    out = tmp_path / "l.json"
+    assert sl.main(["--data", str(DATA), "--limit", "1", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    car = rep["sources"]["kitti (pooled)"]["Car"]
+    assert set(car["recall"]) == set(sl.SUBSTITUTIONS)
+    # a substitution never loses a found box's overlap on the fields it repairs together
+    assert car["recall"]["all but vertical"]["bev_0.5"] >= car["recall"]["found"]["bev_0.5"]
+    assert sl.main(["--data", str(tmp_path / "absent")]) == 2

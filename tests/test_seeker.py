@@ -12,7 +12,14 @@ from conftest import make_calib
 
 import fnp
 from fnp import _core
-from fnp.seeker import KITTI_ANCHORS, NUSCENES_ANCHORS, REASONS, SeekerConfig, with_gt2d
+from fnp.seeker import (
+    KITTI_ANCHORS,
+    KITTI_ANCHORS_AUTHORS,
+    NUSCENES_ANCHORS,
+    REASONS,
+    SeekerConfig,
+    with_gt2d,
+)
 
 GROUND = -1.73  # LiDAR height above the road (KITTI)
 CAR = (3.9, 1.6, 1.56)
@@ -94,7 +101,8 @@ def test_reference_preset_exact_values():
     if hasattr(c, "refine"):
         assert c.refine is False  # the authors' seeker has no refinement step
     assert c.free_space_weight == 0.0  # nor a free-space re-ranking
-    assert c.anchors == {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
+    assert c.anchors == {**NUSCENES_ANCHORS, **KITTI_ANCHORS_AUTHORS}
+    assert c.anchors["Tram"] == NUSCENES_ANCHORS["construction_vehicle"]  # the port's stand-in
 
 
 def test_fixed_preset_values():
@@ -120,6 +128,10 @@ def test_anchor_tables():
     assert KITTI_ANCHORS["Car"] == CAR
     assert KITTI_ANCHORS["Pedestrian"] == PED
     assert KITTI_ANCHORS["Cyclist"] == (1.76, 0.6, 1.73)
+    # the authors' port and `fixed` agree on the three main classes, not on the others
+    assert all(KITTI_ANCHORS[k] == KITTI_ANCHORS_AUTHORS[k] for k in ("Car", "Pedestrian", "Cyclist"))
+    assert KITTI_ANCHORS["Tram"][0] > 15 and KITTI_ANCHORS_AUTHORS["Tram"][0] < 7
+    assert SeekerConfig.fixed().anchors["Van"] == KITTI_ANCHORS["Van"] == (5.07, 1.90, 2.21)
 
 
 def test_replace_and_coercion():

@@ -20,6 +20,7 @@ from collections.abc import Iterable
 
 __all__ = [
     "KITTI_ANCHORS",
+    "KITTI_ANCHORS_AUTHORS",
     "KITTI_EVAL_CLASSES",
     "KITTI_SPREADS",
     "KITTI_TYPES",
@@ -126,9 +127,11 @@ NUSCENES_ANCHORS: dict[str, tuple[float, float, float]] = {
     "traffic_cone": (0.41, 0.41, 1.07),
 }
 
-#: KITTI anchors (l, w, h): OpenPCDet's pointpillar.yaml for Car, Pedestrian,
-#: Cyclist; the authors' KITTI port (docs/reference.md 1.3, 1.7) for the other classes.
-KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
+#: The authors' KITTI anchors (l, w, h) (their KITTI port, docs/reference.md 1.3, 1.7): OpenPCDet's
+#: pointpillar.yaml for Car, Pedestrian, Cyclist, and nuScenes sizes for the rest (Van and Truck the
+#: nuScenes truck, Tram the construction vehicle, Person_sitting the pedestrian). The `reference`
+#: preset's table.
+KITTI_ANCHORS_AUTHORS: dict[str, tuple[float, float, float]] = {
     "Car": (3.9, 1.6, 1.56),
     "Pedestrian": (0.8, 0.6, 1.73),
     "Cyclist": (1.76, 0.6, 1.73),
@@ -136,6 +139,20 @@ KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
     "Truck": (6.93, 2.51, 2.84),
     "Tram": (6.37, 2.85, 3.19),
     "Person_sitting": (0.8, 0.6, 1.73),
+}
+
+#: KITTI anchors (l, w, h) of the `fixed` preset (the default): Car, Pedestrian, Cyclist as the
+#: authors' (OpenPCDet's pointpillar.yaml); Van, Truck, Tram and Person_sitting the mean sizes of
+#: those classes over the KITTI training labels as Frustum PointNets (Qi et al., CVPR 2018) publish
+#: them (``g_type_mean_size`` in its ``models/model_util.py``), rounded to cm. The authors' nuScenes
+#: stand-ins are 2.5x too short for a tram (16.2 m) and 1.3 m too long for a van, and no box of that
+#: size can be tight.
+KITTI_ANCHORS: dict[str, tuple[float, float, float]] = {
+    **KITTI_ANCHORS_AUTHORS,
+    "Van": (5.07, 1.90, 2.21),
+    "Truck": (10.14, 2.59, 3.25),
+    "Tram": (16.17, 2.53, 3.53),
+    "Person_sitting": (0.80, 0.60, 1.27),
 }
 
 #: The spread of each class's size around its anchor: one standard deviation of (l, w, h) in
@@ -158,15 +175,15 @@ NUSCENES_SPREADS: dict[str, tuple[float, float, float]] = {
 }
 
 #: KITTI's: measured over the labelled objects of the shared KITTI frames (six sources: Car 319,
-#: Pedestrian 32, Cyclist 38); Van, Truck and Tram take 10 % of their anchor, Person_sitting the
-#: pedestrians'.
+#: Pedestrian 32, Cyclist 38); Van, Truck and Tram take 10 % of their `KITTI_ANCHORS` size,
+#: Person_sitting the pedestrians'.
 KITTI_SPREADS: dict[str, tuple[float, float, float]] = {
     "Car": (0.37, 0.11, 0.17),
     "Pedestrian": (0.19, 0.19, 0.12),
     "Cyclist": (0.13, 0.10, 0.05),
-    "Van": (0.69, 0.25, 0.28),
-    "Truck": (0.69, 0.25, 0.28),
-    "Tram": (0.64, 0.29, 0.32),
+    "Van": (0.51, 0.19, 0.22),
+    "Truck": (1.01, 0.26, 0.33),
+    "Tram": (1.62, 0.25, 0.35),
     "Person_sitting": (0.19, 0.19, 0.12),
 }
 

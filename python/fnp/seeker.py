@@ -51,10 +51,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.calib import Calib
-from fnp.classes import KITTI_ANCHORS, KITTI_SPREADS, NUSCENES_ANCHORS, NUSCENES_SPREADS
+from fnp.classes import (
+    KITTI_ANCHORS,
+    KITTI_ANCHORS_AUTHORS,
+    KITTI_SPREADS,
+    NUSCENES_ANCHORS,
+    NUSCENES_SPREADS,
+)
 
 __all__ = [
     "KITTI_ANCHORS",
+    "KITTI_ANCHORS_AUTHORS",
     "NUSCENES_ANCHORS",
     "REASONS",
     "REASON_NMS",
@@ -64,6 +71,7 @@ __all__ = [
     "SeekerConfig",
     "check_inputs",
     "cross_camera_nms",
+    "authors_anchors",
     "default_anchors",
     "default_spreads",
     "prefilter_2d",
@@ -84,8 +92,13 @@ _DEFAULTS = _core.SeekParams()
 
 
 def default_anchors() -> dict[str, tuple[float, float, float]]:
-    """The anchor table of `SeekerConfig`: nuScenes' classes, then KITTI's."""
+    """The anchor table of `SeekerConfig` (the `fixed` preset): nuScenes' classes, then KITTI's."""
     return {**NUSCENES_ANCHORS, **KITTI_ANCHORS}
+
+
+def authors_anchors() -> dict[str, tuple[float, float, float]]:
+    """The authors' anchor table (the `reference` preset): nuScenes' classes, then their KITTI port's."""
+    return {**NUSCENES_ANCHORS, **KITTI_ANCHORS_AUTHORS}
 
 
 def default_spreads() -> dict[str, tuple[float, float, float]]:
@@ -278,6 +291,7 @@ class SeekerConfig:
             density_pseudo_count=0.0,
             height_weight=0.0,
             exclusive_returns=False,
+            anchors=authors_anchors(),
         )
 
     @classmethod
