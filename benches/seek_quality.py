@@ -105,11 +105,12 @@ def methods() -> dict[str, Method]:
         "fixed + refit (Python)": _freespace,
     }
     try:
-        from fnp.baselines import cluster_seek
+        from fnp.baselines import ClusterConfig, cluster_seek
     except ImportError:
         print("fnp.baselines not available: skipping the clustering baseline", file=sys.stderr)
     else:
-        out["cluster"] = lambda **kw: cluster_seek(**kw)
+        cluster_gt2d = ClusterConfig(nms_2d=None, min_score=0.0)  # GT2D: no 2D filters
+        out["cluster"] = lambda **kw: cluster_seek(config=cluster_gt2d, **kw)
     from fnp.baselines import FGRConfig, fgr_seek
 
     fgr_gt2d = FGRConfig(nms_2d=None, min_score=0.0)  # GT2D: no 2D filters

@@ -154,3 +154,19 @@ def test_seek_limits_runs_on_one_frame(tmp_path: Path) -> None:
     # a substitution never loses a found box's overlap on the fields it repairs together
     assert car["recall"]["all but vertical"]["bev_0.5"] >= car["recall"]["found"]["bev_0.5"]
     assert sl.main(["--data", str(tmp_path / "absent")]) == 2
+
+
+def test_every_method_takes_every_label_box() -> None:
+    """GT2D protocol: no method drops an input box by 2D NMS or score (the clustering
+    baseline once ran with its default 2D NMS 0.4 here, and lost overlapping label boxes)."""
+    sq = _bench()
+    calib = fnp.Calib(np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]]),
+                      np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]), 1242, 375)
+    # two overlapping boxes (IoU 0.8) with a low score each
+    boxes2d = np.array([[500.0, 150, 700, 250], [510.0, 150, 710, 250]])
+    pts = np.zeros((0, 4), np.float32)
+    for name, fn in sq.methods().items():
+        if "refit" in name:
+            continue
+        res = fn(points=pts, boxes2d=boxes2d, calib=calib, labels=["Car", "Car"])
+        assert "removed by NMS" not in list(res.reason) and "score" not in list(res.reason), name
