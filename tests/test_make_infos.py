@@ -566,3 +566,45 @@ def test_detect_refuses_dataroot_options_for_kitti(tmp_path: Path) -> None:
     rc, _, err = run_cli("detect", str(AVOD), "--model", str(tmp_path / "no-model"), "--scenes", "scene-0523",
                          "--out", str(tmp_path / "d.jsonl"))
     assert rc in (1, 2) and "nuScenes dataroot" in err
+
+
+@needs_scene
+def test_predict_reads_the_sweeps_the_detector_was_trained_on(tmp_path: Path) -> None:
+    """A checkpoint trained on keyframe + 2 sweeps is run on such clouds: scene-0523 has the sweep
+    records but not their files, so the default names the first absent file, --skip-missing counts
+    them (78: 39 keyframes with two earlier LiDAR records each), --sweeps 0 reads keyframes only.
+    (fnp predict once read keyframes only, whatever the detector had been trained on.)"""
+    import json
+
+    torch = pytest.importorskip("torch")
+    from fnp.checkpoint import save_checkpoint
+    from fnp.detector import PillarCenterNet
+    from fnp.train import TrainConfig
+
+    det = {"point_cloud_range": [-51.2, -51.2, -5.0, 51.2, 51.2, 3.0], "voxel_size": [1.6, 1.6],
+           "backbone_channels": [8, 8, 8], "neck_channels": 8, "head_channels": 8}
+    cfg = TrainConfig.from_json({"data": f"nuscenes:{SCENE}", "detector": det, "sweeps": 2})
+    torch.manual_seed(0)
+    save_checkpoint({"config": cfg.to_json(), "model": PillarCenterNet(cfg.detector).eval().state_dict()},
+                    tmp_path / "ckpt.pt")
+    base = ["predict", str(tmp_path / "ckpt.pt"), "--data", f"nuscenes:{SCENE}"]
+    rc, _, err = run_cli(*base, "--out", str(tmp_path / "a"))
+    assert rc == 1 and "sweeps/LIDAR_TOP/" in err and "Traceback" not in err, err
+    rc, out, err = run_cli(*base, "--skip-missing", "--out", str(tmp_path / "b"))
+    assert rc == 0, err
+    rep = json.loads(out)
+    assert rep["sweeps"] == 2 and rep["missing_sweeps"] == 78 and rep["frames"] == 40
+    assert "78 absent sweep files skipped (--skip-missing)" in err
+    rc, out, err = run_cli(*base, "--sweeps", "0", "--out", str(tmp_path / "c"))
+    assert rc == 0, err
+    assert json.loads(out)["sweeps"] == 0 and json.loads(out)["missing_sweeps"] == 0
+    # the two keyframe-only runs agree (the skipped sweeps added nothing)
+    rb = json.loads((tmp_path / "b" / "results_nusc.json").read_text())["results"]
+    rc_ = json.loads((tmp_path / "c" / "results_nusc.json").read_text())["results"]
+    assert rb == rc_
+    for bad, msg in ((["--sweeps", "-1"], "--sweeps: expected N >= 0"),):
+        rc, _, err = run_cli(*base, *bad, "--out", str(tmp_path / "d"))
+        assert rc == 1 and msg in err, err
+    rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--data", f"kitti:{tmp_path}", "--sweeps", "2",
+                         "--out", str(tmp_path / "e"))
+    assert rc == 1 and "--sweeps / --skip-missing apply to nuscenes data" in err, err

@@ -1,7 +1,7 @@
 """``fnp predict``: run a detector trained by ``fnp train`` and write result files.
 
     fnp predict RUN/ckpt.pt --data kitti:DIR [--split val | --frame-ids ID ...] --out DIR
-    fnp predict RUN/ckpt.pt --data nuscenes:INFO --out DIR
+    fnp predict RUN/ckpt.pt --data nuscenes:INFO|DATAROOT [--sweeps N [--skip-missing]] --out DIR
     fnp predict RUN/ckpt.pt --frames SEED ... --out DIR        (synthetic frames)
 
 * KITTI: one result file per frame, ``DIR/<id>.txt``, 16 columns (the label
@@ -14,7 +14,11 @@
   the class's default attribute, since the detector predicts neither; at most
   500 boxes per sample). ``fnp eval --nuscenes INFO --results
   DIR/results_nusc.json`` evaluates it. A ``.pkl`` info is read by a restricted
-  unpickler (data only, nothing runs).
+  unpickler (data only, nothing runs). The points are the keyframe plus as many
+  previous sweeps as the detector was trained on (the checkpoint's ``sweeps``;
+  ``--sweeps N`` overrides it): a detector trained on 10-sweep clouds sees a
+  tenth of the density in a keyframe alone. ``--skip-missing`` skips (and counts)
+  sweep files that are absent instead of stopping at the first.
 * synthetic (``--frames``): ``DIR/<seed>.txt`` with ``name x y z dx dy dz
   heading score`` per line (LiDAR frame, z centre) and ``DIR/<seed>.json``.
 
@@ -76,6 +80,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, default=2)
     p.add_argument("--score-threshold", type=float, default=None,
                    help="drop detections below this score (default: keep the detector's)")
+    p.add_argument("--sweeps", type=int, default=None, metavar="N",
+                   help="nuScenes: stack N previous sweeps (default: as many as the checkpoint "
+                        "was trained on, its config's sweeps)")
+    p.add_argument("--skip-missing", action="store_true",
+                   help="nuScenes: skip (and count) absent sweep files instead of stopping")
 
 
 def kitti_result_lines(boxes: NDArray[np.float64], scores: NDArray[np.float64], names: Sequence[str],
@@ -152,8 +161,16 @@ def _predict(args: argparse.Namespace) -> int:
 
     from fnp.frames import parse_data_spec
 
+    nusc = args.data.startswith("nuscenes:")
+    if args.sweeps is not None and args.sweeps < 0:
+        raise ValueError(f"--sweeps: expected N >= 0, got {args.sweeps}")
+    if not nusc and (args.sweeps or args.skip_missing):
+        raise ValueError("--sweeps / --skip-missing apply to nuscenes data (its sweep files)")
+    # the detector is run on the clouds it was trained on: the checkpoint's sweeps by default
+    sweeps = (cfg.sweeps if args.sweeps is None else args.sweeps) if nusc else 0
     source = parse_data_spec(args.data, split=args.split, frames=args.frame_ids, require_labels=False,
-                             scenes=args.scenes, version=args.nusc_version)
+                             scenes=args.scenes, version=args.nusc_version, sweeps=sweeps,
+                             skip_missing=args.skip_missing)
     n = 0
     samples: list[Any] = []
     for j in range(0, len(source), args.batch_size):
@@ -187,5 +204,12 @@ def _predict(args: argparse.Namespace) -> int:
         for w in rep.warnings:
             print(f"fnp predict: warning: {w}", file=sys.stderr)
         written = str(rep.path)
+        missing = sorted(getattr(source, "missing_sweeps", ()))
+        if missing:
+            print(f"fnp predict: warning: {len(missing)} absent sweep files skipped (--skip-missing), "
+                  f"e.g. {missing[0]}", file=sys.stderr)
+        print(json.dumps({"frames": len(source), "detections": n, "out": written, "sweeps": sweeps,
+                          "missing_sweeps": len(missing)}))
+        return 0
     print(json.dumps({"frames": len(source), "detections": n, "out": written}))
     return 0
