@@ -526,6 +526,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")
     args = ap.parse_args(argv)
+    if args.limit is not None and args.limit < 1:
+        print(f"--limit: expected N >= 1 frames per source, got {args.limit}", file=sys.stderr)
+        return 2
     if not args.data.is_dir():
         print(f"no data at {args.data}: nothing to measure", file=sys.stderr)
         return 2

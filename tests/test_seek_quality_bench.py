@@ -170,3 +170,11 @@ def test_every_method_takes_every_label_box() -> None:
             continue
         res = fn(points=pts, boxes2d=boxes2d, calib=calib, labels=["Car", "Car"])
         assert "removed by NMS" not in list(res.reason) and "score" not in list(res.reason), name
+
+
+def test_benches_refuse_a_limit_below_one(capsys: pytest.CaptureFixture[str]) -> None:
+    """``--limit -1`` once sliced the last frame of every source off silently."""
+    sq, sl = _bench(), _limits()
+    for main in (sq.main, sl.main):
+        assert main(["--limit", "-1"]) == 2
+        assert "--limit: expected N >= 1" in capsys.readouterr().err
