@@ -537,6 +537,45 @@ pub fn best_segment(segments: &[Vec<usize>]) -> Option<usize> {
 /// A BEV rectangle: corners 0..3 in order around it.
 pub type Rect = [V2; 4];
 
+/// Sides shorter than this (m) are flat: a face seen square-on puts its
+/// returns on a line, and the rectangle around a line has two sides of float
+/// noise.
+pub const FLAT: f64 = 1e-3;
+
+/// `r` (the camera's bird's-eye frame, camera at the origin) as the edges of
+/// key vertex `k` see it: where one of its two edges is flat (shorter than
+/// [`FLAT`]: the returns lie on one line), that edge is turned to point away
+/// from the camera, perpendicular to the other one, and made [`FLAT`] long
+/// (the corner across from `k` moves with it). The object lies behind the
+/// face the sensor sees; the authors' code extends an edge of float-noise
+/// length in whichever direction the noise points, which puts a car seen
+/// end-on in front of its own rear face or behind it by chance (fnp's
+/// deviation, docs/fgr.md). Otherwise `r` is returned as is.
+pub fn open_flat(r: &Rect, k: usize) -> Rect {
+    let kv = r[k];
+    let (prev, next) = ((k + 3) % 4, (k + 1) % 4);
+    let (lp, ln) = (norm(sub(r[prev], kv)), norm(sub(r[next], kv)));
+    // the flat edge's far corner, and the other edge
+    let (flat, long) = match (lp < FLAT, ln < FLAT) {
+        (true, false) => (prev, next),
+        (false, true) => (next, prev),
+        _ => return *r, // a proper rectangle, or a point: nothing to orient
+    };
+    let u = sub(r[long], kv);
+    let lu = norm(u);
+    let mut nrm = [-u[1] / lu, u[0] / lu];
+    // away from the camera: the normal points the way the line's midpoint lies from it
+    let mid = [kv[0] + 0.5 * u[0], kv[1] + 0.5 * u[1]];
+    if dot(nrm, mid) < 0.0 {
+        nrm = [-nrm[0], -nrm[1]];
+    }
+    let step = [nrm[0] * FLAT, nrm[1] * FLAT];
+    let mut out = *r;
+    out[flat] = add(kv, step);
+    out[(k + 2) % 4] = add(r[long], step);
+    out
+}
+
 /// The authors' rectangle search: for each angle in [0, 90] degrees in
 /// `step_deg` steps, the bounding rectangle of the points in that frame and
 /// the share of them inside it shrunk by `shrink` of each side; the first
@@ -946,19 +985,23 @@ pub fn fit_box(
     }
     // the edges
     let w = fr.weights(kv0);
-    let (l1, l2, l3) = if truncated || w[0] < prm.flip_thresh || w[1] < prm.flip_thresh {
-        let (l1, l2) = (rect[(k + 3) % 4], rect[(k + 1) % 4]);
-        (l1, l2, sub(add(l1, l2), kv0))
+    // the rectangle as the chosen key vertex's edges see it (a flat edge points away from the camera)
+    let (l1, l2, l3, rect) = if truncated || w[0] < prm.flip_thresh || w[1] < prm.flip_thresh {
+        let r = open_flat(&rect, k);
+        let (l1, l2) = (r[(k + 3) % 4], r[(k + 1) % 4]);
+        (l1, l2, sub(add(l1, l2), kv0), r)
     } else {
-        let mut e = extend_edges(&rect, k, fr);
+        let mut r = open_flat(&rect, k);
+        let mut e = extend_edges(&r, k, fr);
         let w3 = fr.weights(e.2);
         if w3[0] <= prm.flip_thresh || w3[1] <= prm.flip_thresh {
             // the key vertex was the wrong corner (close to a side): the other candidate
             k = k_other;
-            e = extend_edges(&rect, k, fr);
+            r = open_flat(&rect, k);
+            e = extend_edges(&r, k, fr);
         }
-        anchor_fit(
-            &rect,
+        let (l1, l2, l3) = anchor_fit(
+            &r,
             k,
             e.0,
             e.1,
@@ -966,7 +1009,8 @@ pub fn fit_box(
             h,
             pri.rates,
             prm.anchor_fit_deg,
-        )
+        );
+        (l1, l2, l3, r)
     };
     let kv = rect[k];
     // the key vertex must be one of the two corners nearest the camera
@@ -1183,6 +1227,42 @@ fn grow_camera(
 mod tests {
     use super::*;
     use ndarray::Array2;
+
+    #[test]
+    fn a_flat_edge_of_the_key_vertex_points_away_from_the_camera() {
+        // a rear face seen square-on 10 m ahead: its returns on a line, the rectangle
+        // around them 2 mm-of-noise deep, corners 0 ~ 1 and 2 ~ 3
+        let eps = 1e-6;
+        let line: Rect = [[-0.8, 10.0], [-0.8, 10.0 + eps], [0.8, 10.0 + eps], [0.8, 10.0]];
+        for k in 0..4 {
+            let r = open_flat(&line, k);
+            assert_eq!(r[k], line[k], "the key vertex stays");
+            // the edge that was flat now points away from the camera (+forward), FLAT long
+            let flat = if k % 2 == 0 { (k + 1) % 4 } else { (k + 3) % 4 };
+            let e = sub(r[flat], r[k]);
+            assert!(
+                (norm(e) - FLAT).abs() < 1e-9 && e[1] > 0.99 * FLAT,
+                "k {k}: {e:?}"
+            );
+            // still a parallelogram: the fourth corner closes it
+            let c = add(sub(r[(k + 1) % 4], r[k]), r[(k + 3) % 4]);
+            assert!(norm(sub(c, r[(k + 2) % 4])) < 1e-9, "k {k}");
+        }
+        // behind the camera's other side the normal flips with the line
+        let behind: Rect = [
+            [-0.8, -10.0],
+            [-0.8, -10.0 - eps],
+            [0.8, -10.0 - eps],
+            [0.8, -10.0],
+        ];
+        let r = open_flat(&behind, 0);
+        assert!(r[1][1] < -10.0 - 0.99 * FLAT);
+        // a proper rectangle and a point are left as they are
+        let car: Rect = [[-0.8, 10.0], [-0.8, 14.0], [0.8, 14.0], [0.8, 10.0]];
+        assert_eq!(open_flat(&car, 0), car);
+        let dot_: Rect = [[1.0, 10.0]; 4];
+        assert_eq!(open_flat(&dot_, 2), dot_);
+    }
 
     /// A level KITTI-like camera at the LiDAR origin + 0.08 m up, looking along +x.
     fn camera() -> Camera {

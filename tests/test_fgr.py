@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import make_calib
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from test_seeker import GROUND, WRONG_ARGUMENTS, box_on_ground
 
@@ -289,6 +289,9 @@ def test_detections_as_input(cam, cars):
                                                                  HealthCheck.function_scoped_fixture])
 @given(x=st.floats(10.0, 28.0), y=st.floats(-3.0, 3.0), yaw=st.floats(-math.pi, math.pi),
        seed=st.integers(0, 2**16))
+# a car seen end-on whose returns lie on one line (the rear face): FGR's rectangle had two sides
+# of float noise and the box went 4 m in front of the face (found by this property)
+@example(x=13.0, y=1.0, yaw=0.1047, seed=223)
 def test_valid_boxes_obey_the_priors(cam, x, y, yaw, seed):
     truth = np.array([box_on_ground(x, y, CAR, yaw)], np.float32)
     points = scene(truth, seed=seed, n_obj=500)
@@ -312,6 +315,26 @@ def test_valid_boxes_obey_the_priors(cam, x, y, yaw, seed):
         _core.set_num_threads(0)
     np.testing.assert_array_equal(one.boxes, res.boxes)
     assert one.reason == res.reason
+
+
+def test_a_face_seen_square_on_is_not_extended_toward_the_camera(cam):
+    """The returns of a car seen end-on lie on its rear face, one line: the rectangle around them
+    has two sides of float noise, and the authors' edge extension follows the noise's sign. At
+    yaw 0.1047 it pointed at the camera and the box stood 4 m in front of the car (BEV IoU 2e-6);
+    at yaw pi / 30, 2e-5 rad away, behind the face, on the car. A flat edge now points away from
+    the camera (`rust/fgr.rs::open_flat`): no box in front of the face."""
+    face = 13.0 - CAR[0] / 2  # the rear face's x
+    for yaw in (0.1047, math.pi / 30):
+        truth = np.array([box_on_ground(13.0, 1.0, CAR, yaw)], np.float32)
+        points = scene(truth, seed=223, n_obj=500)
+        rect, _ = fnp.project_boxes(truth, cam, mode="clip")
+        res = fgr_seek(points, rect, cam, labels=["Car"], config=GT2D)
+        if res.valid[0]:
+            assert res.boxes[0, 0] > face, (yaw, res.boxes[0])
+            assert fnp.iou_bev(res.boxes, truth)[0, 0] > 0.5, yaw
+        else:
+            assert res.reason[0] == "key vertex", (yaw, res.reason)  # the line's far end was the key vertex
+    assert fgr_seek(points, rect, cam, labels=["Car"], config=GT2D).valid[0]  # pi / 30: found
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
