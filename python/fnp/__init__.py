@@ -40,9 +40,10 @@ from fnp._core import (
     simd_isa,
 )
 from fnp._core import set_num_threads as _set_num_threads
+from fnp.boxset import BoxSet, Source
 from fnp.calib import Calib
 from fnp.geometry import crop_frustum, project_boxes, project_points
-from fnp.memory import BankConfig, MemoryBank, Source
+from fnp.memory import BankConfig, MemoryBank
 from fnp.seeker import SeekerConfig, SeekResult, seek, seek_frames
 from fnp.selftrain import merge_pseudo_labels
 from fnp.simulate import DropConfig, PasteConfig, PropagatorConfig, drop_points, paste_objects, propagate
@@ -68,6 +69,7 @@ def set_num_threads(n: int) -> None:
 
 __all__ = [
     "BankConfig",
+    "BoxSet",
     "Calib",
     "DropConfig",
     "MemoryBank",

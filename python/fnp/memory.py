@@ -54,7 +54,6 @@ import json
 import os
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
-from enum import IntEnum
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +62,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.boxes import nonempty, require_finite
+from fnp.boxset import Source
 from fnp.config import dataclass_from_json
 from fnp.io import atomic_writer, load_npz
 
@@ -73,7 +73,7 @@ __all__ = [
     "BankConfig",
     "BankObject",
     "MemoryBank",
-    "Source",
+    "Source",  # re-exported: the bank file's schema names it fnp.memory.Source
     "to_box_frame",
 ]
 
@@ -83,15 +83,6 @@ BANK_FORMAT_VERSION = 1
 #: The authors' fixed ego-vehicle box (LiDAR frame), ``[0, -1, -1, 5, 3, 8, pi/2]``.
 EGO_BOX: NDArray[np.float64] = np.array([0.0, -1.0, -1.0, 5.0, 3.0, 8.0, np.pi / 2])
 EGO_BOX.setflags(write=False)
-
-
-class Source(IntEnum):
-    """Where a bank object (or a pseudo-label) came from."""
-
-    BASE_GT = 0
-    SEEKER = 1
-    DETECTOR = 2
-    SIMULATED = 3
 
 
 _SCHEMA: dict[str, str] = {
