@@ -98,7 +98,7 @@ def main() -> int:
     ds.labels = seed_labels(rounds)
     bank = MemoryBank(cfg.bank_config())
     for i, lab in enumerate(ds.labels):
-        bank.admit(src.frame(i).points, lab.boxes, lab.labels, lab.scores, lab.sources, src.frame_id(i))
+        bank.admit(src.frame(i).points, lab.boxes, lab.labels, lab.scores, lab.source, src.frame_id(i))
     ds.bank, ds.simulate = bank, True
 
     # -- loading ---------------------------------------------------------------

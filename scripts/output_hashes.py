@@ -177,15 +177,15 @@ def rows_frames(data: Path, seek_lab: Path, seek_dets: Path, seek_nusc: Path) ->
         for i in range(len(src)):
             lab = src.labels(i)
             rows.append((f"frames/kitti-{name}/{lab.frame_id}",
-                         h([h(lab.gt_boxes), list(lab.gt_names), h(lab.num_points), h(lab.pseudo_boxes),
-                            list(lab.pseudo_names), h(lab.pseudo_scores)])))
+                         h([h(lab.gt.boxes), lab.gt.names, h(lab.num_points), h(lab.pseudo.boxes),
+                            lab.pseudo.names, h(lab.pseudo.scores)])))
     info = next(iter(sorted(data.glob("nuscenes/mmdetection3d/*.json"))))
     src2 = NuScenesSource(info, novel=tuple(NUSC_CLASSES), pseudo="files", pseudo_dir=seek_nusc)
     for i in range(len(src2)):
         lab = src2.labels(i)
         rows.append((f"frames/nuscenes/{lab.frame_id}",
-                     h([h(lab.gt_boxes), list(lab.gt_names), h(lab.pseudo_boxes), list(lab.pseudo_names),
-                        h(lab.pseudo_scores)])))
+                     h([h(lab.gt.boxes), lab.gt.names, h(lab.pseudo.boxes), lab.pseudo.names,
+                        h(lab.pseudo.scores)])))
     return rows
 
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from fnp import cli
+from fnp.boxset import BoxSet
 from fnp.data import infos, kitti, nuscenes
-from fnp.data.seekdir import PseudoLabels
 from fnp.export import mmdet3d as mm
 from fnp.export import openpcdet as op
 from fnp.export.kitti import label_lines
@@ -31,13 +31,18 @@ def wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def gt_as_pseudo(rec: kitti.KittiInfo, classes: set[str], score: float = 0.5) -> PseudoLabels:
+def make_pseudo(names: list[str], boxes: object, boxes2d: object, scores: object,
+           cameras: list[str] | None = None) -> BoxSet:
+    """Pseudo-labels as `fnp.data.seekdir` reads them back."""
+    return BoxSet.from_names(np.asarray(boxes, np.float64).reshape(-1, 7), names, np.asarray(scores),
+                             boxes2d=np.asarray(boxes2d, np.float64).reshape(-1, 4), cameras=cameras)
+
+
+def gt_as_pseudo(rec: kitti.KittiInfo, classes: set[str], score: float = 0.5) -> BoxSet:
     """The GT objects of ``classes`` as if fnp had found them exactly."""
     lab = rec.labels
     k = [i for i, n in enumerate(lab.names) if n in classes and lab.has_3d[i]]
-    return PseudoLabels(
-        rec.frame_id, [lab.names[i] for i in k], lab.boxes[k], lab.boxes2d[k], np.full(len(k), score)
-    )
+    return make_pseudo([lab.names[i] for i in k], lab.boxes[k], lab.boxes2d[k], np.full(len(k), score))
 
 
 def points(fid: str) -> np.ndarray:
@@ -98,7 +103,7 @@ def test_openpcdet_export_layout_and_read_back(tmp_path: Path) -> None:
         moved = p.boxes.copy()
         moved[:, :2] += rng.normal(0, 0.2, (len(p), 2))
         moved[:, 6] += rng.normal(0, 0.1, len(p))
-        p = PseudoLabels(p.frame, p.names, moved, p.boxes2d, rng.uniform(0.3, 0.9, len(p)))
+        p = make_pseudo(p.names, moved, p.boxes2d, rng.uniform(0.3, 0.9, len(p)))
         pseudo[r.frame_id] = p
         e = dict(r.raw)
         e["annos"] = op.merge_annos(
@@ -226,13 +231,8 @@ def test_mmdet3d_nuscenes_conversion_and_read_back(tmp_path: Path) -> None:
     (s,) = infos.read_nuscenes_infos(NUSC)
     novel = {"pedestrian", "bicycle"}
     k = [i for i, lab in enumerate(s.labels) if lab >= 0 and nuscenes.CLASSES[lab] in novel]
-    p = PseudoLabels(
-        s.token,
-        [nuscenes.CLASSES[s.labels[i]] for i in k],
-        s.boxes[k],
-        np.zeros((len(k), 4)),
-        np.full(len(k), 0.7),
-    )
+    p = make_pseudo([nuscenes.CLASSES[s.labels[i]] for i in k], s.boxes[k], np.zeros((len(k), 4)),
+                    np.full(len(k), 0.7))
     cats = mm.categories_with(raw["metainfo"], novel | {"stroller"}, mm.DEFAULT_CATEGORIES["nuscenes"])
     assert cats["stroller"] == 10 and cats["car"] == 0
     st = op.ExportStats()
@@ -286,8 +286,8 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
             cams.append(cam)
             want.append(ci)
     assert len(want) > 20
-    p = PseudoLabels(d["token"], names, np.array(boxes), np.array([w["bbox"] for w in want]),
-                     np.full(len(want), 0.5), cams)
+    p = make_pseudo(names, np.array(boxes), np.array([w["bbox"] for w in want]), np.full(len(want), 0.5),
+                    cams)
     st = op.ExportStats()
     _, cam = mm.nuscenes_instances(d, p, novel, cats, id_to_name, None, st)
     assert st.cam_instances_added == len(want)
@@ -307,8 +307,8 @@ def test_mmdet3d_nuscenes_cam_instances_of_pseudo_labels_match_the_converter() -
     assert len(got) == len(want)
     # without cameras (a per-sample file of an older fnp): no rows, and the summary says so
     st = op.ExportStats()
-    mm.nuscenes_instances(d, PseudoLabels(p.frame, p.names, p.boxes, p.boxes2d, p.scores), novel, cats,
-                          id_to_name, None, st)
+    mm.nuscenes_instances(d, make_pseudo(p.names, p.boxes, p.boxes2d, p.scores), novel, cats, id_to_name,
+                          None, st)
     assert st.cam_instances_added == 0 and any("without their cameras" in n for n in st.notes)
 
 
@@ -376,7 +376,7 @@ def test_fnp_export_end_to_end(tmp_path: Path) -> None:
     from fnp.data.seekdir import read_kitti
 
     for b in back:
-        pl = read_kitti(seek_out, b.frame_id, b.kitti_calib).select({"Pedestrian", "Cyclist"})
+        pl = read_kitti(seek_out, b.frame_id, b.kitti_calib).of_classes({"Pedestrian", "Cyclist"})
         rows = [i for i, n in enumerate(b.labels.names_3d) if n in ("Pedestrian", "Cyclist")]
         np.testing.assert_allclose(b.labels.boxes_3d[rows][:, :6], pl.boxes[:, :6], atol=1e-4)
         np.testing.assert_allclose(np.asarray(b.raw["annos"]["score"])[rows], pl.scores)
@@ -452,7 +452,7 @@ def test_openpcdet_nuscenes_export(tmp_path: Path) -> None:
     novel = {"pedestrian"}
     k = [i for i, lab in enumerate(s.labels) if lab == nuscenes.CLASSES.index("pedestrian")]
     moved = s.boxes[k] + [0.1, 0, 0, 0, 0, 0, 0]
-    p = PseudoLabels(s.token, ["pedestrian"] * len(k), moved, np.zeros((len(k), 4)), np.full(len(k), 0.6))
+    p = make_pseudo(["pedestrian"] * len(k), moved, np.zeros((len(k), 4)), np.full(len(k), 0.6))
     st = op.ExportStats()
     new = op.merge_nuscenes_entry(e, p, novel, nuscenes.read_pcd_bin(s.lidar_path), st)
     keep = [i for i, nm in enumerate(e["gt_names"]) if nm not in novel]

@@ -376,8 +376,8 @@ def test_frame_sources_read_a_dataroot_as_its_infos(nusc_info: Path) -> None:
     for i in (0, 20):
         fa, fb = a.frame(i), b.frame(i)
         assert fa.labels.frame_id == fb.labels.frame_id
-        assert fa.labels.gt_names == fb.labels.gt_names
-        np.testing.assert_allclose(fa.labels.gt_boxes, fb.labels.gt_boxes, atol=1e-4)
+        assert fa.labels.gt.names == fb.labels.gt.names
+        np.testing.assert_allclose(fa.labels.gt.boxes, fb.labels.gt.boxes, atol=1e-4)
         np.testing.assert_array_equal(fa.points, fb.points)
         np.testing.assert_allclose(fa.meta["ego2global"], fb.meta["ego2global"], atol=1e-6)
     with pytest.raises(ValueError, match="mini_val"):

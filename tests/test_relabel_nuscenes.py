@@ -22,13 +22,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from fnp.boxset import BoxSet, Source
 from fnp.classes import NUSC_CLASSES, SPLITS
 from fnp.cli import main
 from fnp.data import seekdir
 from fnp.data.nuscenes_results import SampleDetections, read_results, write_results
 from fnp.frames import NuScenesSource
 from fnp.memory import BankConfig, MemoryBank
-from fnp.selftrain import Predictions, RelabelConfig, round_frame
+from fnp.selftrain import RelabelConfig, round_frame
 
 SCENE = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nuscenes" / "scene-0523"
 needs_scene = pytest.mark.skipif(not (SCENE / "v1.0-trainval").is_dir(),
@@ -50,9 +51,9 @@ def _fake_predictions(src: NuScenesSource, rng: np.random.Generator) -> list[Sam
     out = []
     for i in range(len(src)):
         lab = src.labels(i)
-        b = lab.gt_boxes.copy()
+        b = lab.gt.boxes.copy()
         b[:, :2] += rng.normal(0, 0.2, (len(b), 2))
-        names = list(lab.gt_names)
+        names = lab.gt.names
         novel = np.array([n in NOVEL for n in names], bool)
         s = np.where(novel, rng.uniform(0.02, 0.6, len(b)), rng.uniform(0.6, 0.95, len(b)))
         bg = np.c_[rng.uniform(-40, 40, (2, 2)), np.full((2, 1), -1.0), np.tile([4.5, 1.9, 1.6], (2, 1)),
@@ -106,9 +107,8 @@ def scene_rounds(tmp_path_factory: pytest.TempPathFactory, scene_seek: Path) -> 
     rounds = []
     for i in range(len(src)):
         lab = src.labels(i)
-        rounds.append(round_frame(lab.frame_id, lab.gt_boxes, lab.gt_names, lab.pseudo_boxes,
-                                  lab.pseudo_names, lab.pseudo_scores, CLASSES, novel_ids, base_ids))
-    assert sum(len(r.seek_labels) for r in rounds) > 50
+        rounds.append(round_frame(lab.frame_id, lab.gt, lab.pseudo, CLASSES, novel_ids, base_ids))
+    assert sum(len(r.seek) for r in rounds) > 50
     cfg = RelabelConfig(novel_ids, base_ids, 0.9, 0.1, 0.8, 1.0)
     ema: dict[int, float] = {}
     bank = MemoryBank(BankConfig.fixed(novel_ids, 60))
@@ -119,7 +119,8 @@ def scene_rounds(tmp_path_factory: pytest.TempPathFactory, scene_seek: Path) -> 
         dets = _fake_predictions(src, rng)
         pred = tmp / f"pred{rnd}.json"
         write_results(pred, dets)
-        preds = [Predictions(d.boxes, d.scores, np.array([cls[n] for n in d.names], np.int64)) for d in dets]
+        preds = [BoxSet.from_names(d.boxes, d.names, d.scores, classes=CLASSES, source=Source.DETECTOR)
+                 for d in dets]
         bank.on_epoch_start()
         res = relabel_round(preds, rounds, ema, bank, seeker_in_bank, cfg, lambda i: src.frame(i).points,
                             CLASSES)
@@ -153,7 +154,7 @@ def test_relabel_on_a_dataroot_equals_the_in_loop_round(scene_rounds: dict[str, 
             assert got.names == [CLASSES[c] for c in lab.labels]
             _boxes_close(got.boxes, lab.boxes)
             np.testing.assert_allclose(got.scores, lab.scores, atol=1e-6)
-            assert st["sources"][tok] == lab.sources.tolist()
+            assert st["sources"][tok] == lab.source.tolist()
     assert scene_rounds["rounds"][-1]["res"].info["n_detector_labels"] > 0
 
 

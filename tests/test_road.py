@@ -341,15 +341,19 @@ def test_a_round_whose_thresholds_let_nothing_through_says_why() -> None:
     """The KITTI smoke run's ``base_threshold: Infinity``: every base prediction is off its
     GT, so no score reaches precision 0.8; the round's record says so with the numbers, and
     its JSON has no Infinity."""
+    from fnp.boxset import BoxSet, Source
     from fnp.io import json_safe
     from fnp.memory import BankConfig, MemoryBank
-    from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, inert_round, relabel_round
+    from fnp.selftrain import RelabelConfig, RoundFrame, inert_round, relabel_round
 
-    frames = [RoundFrame(f"{i:06d}", np.array([_box(10.0 + i, 0.0)]), np.array([0]), np.zeros((0, 7)),
-                         np.zeros(0, np.int64), np.zeros(0)) for i in range(3)]
+    classes = ("Car", "Pedestrian")
+    frames = [RoundFrame(f"{i:06d}", BoxSet.from_names([_box(10.0 + i, 0.0)], ["Car"], classes=classes,
+                                                       source=Source.BASE_GT),
+                         BoxSet.empty(classes)) for i in range(3)]
     # base (class 0) predictions 5 m beside their GT: false positives; novel ones at 0.3-0.5
-    preds = [Predictions(np.array([_box(10.0 + i, 5.0), _box(30.0, 3.0 * i, 0.8, 0.8)]),
-                         np.array([0.9, 0.3 + 0.1 * i]), np.array([0, 1])) for i in range(3)]
+    preds = [BoxSet.from_names([_box(10.0 + i, 5.0), _box(30.0, 3.0 * i, 0.8, 0.8)], ["Car", "Pedestrian"],
+                               [0.9, 0.3 + 0.1 * i], classes=classes, source=Source.DETECTOR)
+             for i in range(3)]
     cfg = RelabelConfig(novel_ids=(1,), base_ids=(0,), base_precision=0.8)
     res = relabel_round(preds, frames, {}, MemoryBank(BankConfig.fixed((1,), 8)), False, cfg,
                         lambda i: np.zeros((0, 4), np.float32), ("Car", "Pedestrian"))
@@ -370,7 +374,7 @@ def test_a_round_whose_thresholds_let_nothing_through_says_why() -> None:
                         lambda i: np.zeros((0, 4), np.float32))
     assert res.info["novel_kept"] == 3 and inert_round(res.info) is None
     # a detector that predicts no novel object at all
-    none = [Predictions(p.boxes[:1], p.scores[:1], p.labels[:1]) for p in preds]
+    none = [p.select([0]) for p in preds]
     res = relabel_round(none, frames, {}, MemoryBank(BankConfig.fixed((1,), 8)), False, cfg,
                         lambda i: np.zeros((0, 4), np.float32))
     assert "predicted no novel-class object" in (inert_round(res.info) or "")

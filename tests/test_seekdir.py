@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from fnp import cli
+from fnp.boxset import Source
 from fnp.data import kitti, seekdir
 from fnp.frames import KittiSource, NuScenesSource
 
@@ -66,22 +67,30 @@ def test_a_label_folder_is_not_a_seek_folder(tmp_path: Path) -> None:
 
 
 def test_nuscenes_scores_have_one_name_each(nusc_out: Path) -> None:
-    """``scores`` is the ranking score (2D x oracle), ``scores_2d`` the 2D score, whatever
+    """``scores`` is the ranking score (2D x oracle), ``scores="2d"`` the 2D score, whatever
     the per-sample file calls them; the export and the training source read the same rows."""
     token = json.loads(INFO.read_text())["data_list"][0]["token"]
     doc = json.loads((nusc_out / f"{token}.json").read_text())
     pl = seekdir.read_nuscenes(nusc_out, token)
-    assert pl is not None and pl.scores_2d is not None and len(pl) == sum(doc["valid"]) > 0
+    p2 = seekdir.read_nuscenes(nusc_out, token, scores="2d")
+    assert pl is not None and p2 is not None and len(pl) == len(p2) == sum(doc["valid"]) > 0
     v = [i for i, ok in enumerate(doc["valid"]) if ok]
     np.testing.assert_array_equal(pl.scores, np.array(doc["ranking_scores"])[v])
-    np.testing.assert_array_equal(pl.scores_2d, np.array(doc["scores"])[v])
+    np.testing.assert_array_equal(p2.scores, np.array(doc["scores"])[v])
+    np.testing.assert_array_equal(pl.boxes, p2.boxes)
+    assert pl.names == p2.names == [doc["labels"][i] for i in v]
+    assert pl.cameras == tuple(doc["cameras"][i] for i in v) and (pl.source == int(Source.SEEKER)).all()
+    assert pl.boxes2d is not None and pl.boxes2d.shape == (len(v), 4)
     quality = np.array(doc["qualities"])[v]
-    np.testing.assert_allclose(pl.scores, pl.scores_2d * quality, atol=2e-6)
+    np.testing.assert_allclose(pl.scores, p2.scores * quality, atol=2e-6)
     src = NuScenesSource(INFO, novel=tuple(sorted(set(pl.names))), pseudo="files", pseudo_dir=nusc_out)
     lab = src.labels(0)
-    np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)
-    np.testing.assert_array_equal(lab.pseudo_scores, pl.scores_2d)
+    np.testing.assert_array_equal(lab.pseudo.boxes, pl.boxes)
+    np.testing.assert_array_equal(lab.pseudo.scores, p2.scores)
+    assert lab.pseudo.classes == src.novel
     assert seekdir.read_nuscenes(nusc_out, "no-such-token") is None
+    with pytest.raises(ValueError, match="scores: expected 'ranking' or '2d', got 'oracle'"):
+        seekdir.read_nuscenes(nusc_out, token, scores="oracle")  # type: ignore[arg-type]
 
 
 def test_nuscenes_reader_names_a_bad_file(nusc_out: Path, tmp_path: Path) -> None:
@@ -110,11 +119,11 @@ def test_kitti_source_reads_the_folder_as_export_does(kitti_out: Path) -> None:
         kc = kitti.read_calib(AVOD / "training" / "calib" / f"{fid}.txt")
         pl = seekdir.read_kitti(kitti_out, fid, kc)
         assert pl is not None
-        pl = pl.select(("Car", "Pedestrian", "Cyclist"))
+        pl = pl.of_classes(("Car", "Pedestrian", "Cyclist"))
         lab = src.labels(i)
-        np.testing.assert_array_equal(lab.pseudo_boxes, pl.boxes)
-        np.testing.assert_array_equal(lab.pseudo_scores, pl.scores)
-        assert list(lab.pseudo_names) == pl.names
+        np.testing.assert_array_equal(lab.pseudo.boxes, pl.boxes)
+        np.testing.assert_array_equal(lab.pseudo.scores, pl.scores)
+        assert lab.pseudo.names == pl.names
 
 
 def _peak_mb(code: str) -> tuple[int, str, int]:

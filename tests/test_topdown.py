@@ -35,8 +35,8 @@ from fnp.baselines.topdown import (
     label_proposals,
     match_regions,
 )
+from fnp.boxset import BoxSet
 from fnp.detections import ImageDetections
-from fnp.selftrain import Labels
 
 try:
     import torch
@@ -126,7 +126,7 @@ def test_label_proposals_without_fusion_takes_the_vlm_class_and_drops_the_unseen
     p = _proposals(5, 3, rng)
     v = np.array([[0.1, 0.7, 0.2], [0.5, 0.2, 0.3], [0.0, 0.0, 0.0], [0.2, 0.2, 0.6], [0.9, 0.05, 0.05]])
     seen = np.array([True, True, True, True, False])
-    out = label_proposals(p, v, seen, [0], TopdownConfig(vlm="detections"))
+    out = label_proposals(p, v, seen, [0], TopdownConfig(vlm="detections"), ("a", "b", "c"))
     # rows 0, 1, 3 (row 2 has no VLM score, row 4 was not seen), by descending VLM score
     assert out.labels.tolist() == [1, 2, 0] and np.allclose(out.scores, [0.7, 0.6, 0.5])
     np.testing.assert_array_equal(out.boxes, p.boxes[[0, 3, 1]])
@@ -137,10 +137,11 @@ def test_label_proposals_of_a_frame_without_proposals(fusion: bool) -> None:
     # a frame where nothing passes min_objectness (the first KITTI run stopped on this)
     p = Proposals(np.zeros((0, 7)), np.zeros(0), np.zeros((0, 3)))
     out = label_proposals(p, np.zeros((0, 3)), np.zeros(0, bool), [0],
-                          TopdownConfig(vlm="detections", fusion=fusion))
+                          TopdownConfig(vlm="detections", fusion=fusion), ("a", "b", "c"))
     assert len(out) == 0 and out.boxes.shape == (0, 7)
     with pytest.raises(ValueError, match=r"expected VLM scores \(0, C\) and seen \(0,\), got \(1, 3\)"):
-        label_proposals(p, np.zeros((1, 3)), np.zeros(0, bool), [0], TopdownConfig(vlm="detections"))
+        label_proposals(p, np.zeros((1, 3)), np.zeros(0, bool), [0], TopdownConfig(vlm="detections"),
+                        ("a", "b", "c"))
 
 
 @settings(max_examples=40, deadline=None)
@@ -151,7 +152,8 @@ def test_label_proposals_fusion_is_the_geometric_ensemble(k: int, lam: float, se
     v = rng.dirichlet(np.ones(3), k)
     seen = rng.uniform(size=k) < 0.7
     base = [0]
-    out = label_proposals(p, v, seen, base, TopdownConfig(vlm="detections", fusion=True, fusion_lambda=lam))
+    out = label_proposals(p, v, seen, base, TopdownConfig(vlm="detections", fusion=True, fusion_lambda=lam),
+                          ("a", "b", "c"))
     assert len(out) == k  # with the fusion no proposal is dropped
     want = []
     for i in range(k):  # the rule written out per proposal and class
@@ -217,18 +219,18 @@ def test_relabelled_source_carries_the_new_labels() -> None:
     from fnp.frames import SimSource
 
     src = SimSource([5], "nuscenes", novel=("bus",), pseudo="none")
-    lab = Labels(np.array([[1.0, 2, 0, 4, 2, 1.5, 0.3]]), np.array([3]), np.array([0.8]),
+    classes = ("car", "truck", "trailer", "bus")
+    lab = BoxSet(np.array([[1.0, 2, 0, 4, 2, 1.5, 0.3]]), np.array([3]), classes, np.array([0.8]),
                  np.array([1], np.int8))
-    classes = ["car", "truck", "trailer", "bus"]
-    r = Relabelled(src, [lab], classes)
+    r = Relabelled(src, [lab])
     fl = r.labels(0)
-    assert fl.pseudo_names == ("bus",) and np.allclose(fl.pseudo_boxes, lab.boxes)
-    assert fl.pseudo_scores[0] == 0.8
-    assert fl.gt_names == src.labels(0).gt_names and r.kind == "sim" and len(r) == 1
+    assert fl.pseudo.names == ["bus"] and np.allclose(fl.pseudo.boxes, lab.boxes)
+    assert fl.pseudo.scores[0] == 0.8
+    assert fl.gt.names == src.labels(0).gt.names and r.kind == "sim" and len(r) == 1
     np.testing.assert_array_equal(r.frame(0).points, src.frame(0).points)
     assert r.profile == "nuscenes"  # the wrapped source's attributes show through
     with pytest.raises(ValueError, match="Relabelled: 2 label sets for 1 frames"):
-        Relabelled(src, [lab, lab], classes)
+        Relabelled(src, [lab, lab])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -310,7 +312,7 @@ def test_clip_scores_are_clip_on_the_square_crops(tiny: dict[str, Path]) -> None
     src = KittiSource(KITTI)
     fr = src.frame(0)
     views = frame_views(src, 0, fr)
-    gt = fr.labels.gt_boxes
+    gt = fr.labels.gt.boxes
     behind = np.array([[-20.0, 0, -1, 4, 2, 1.5, 0]])  # behind the camera: never cropped
     boxes = np.concatenate([gt, behind])
     cfg = TopdownConfig(vlm="clip", model=str(tiny["clip"]), min_crop_px=4)
@@ -348,7 +350,7 @@ def test_owl_region_scorer_matches_its_own_detections(tiny: dict[str, Path]) -> 
     views = frame_views(src, 0, fr)
     cfg = TopdownConfig(vlm="owl", model=str(tiny["owl"]), owl_threshold=0.0, match_iou=0.05)
     sc = make_scorer(cfg, KITTI_CLASSES)
-    boxes = fr.labels.gt_boxes
+    boxes = fr.labels.gt.boxes
     s, seen = sc(boxes, views)
     dets = sc.detector.detect([load_rgb(views.images[0])], [(views.frame_id, "image_2")])[0]  # type: ignore[attr-defined, index]
     rects, vis = fnp.project_boxes(boxes, views.cameras[0])

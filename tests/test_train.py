@@ -127,10 +127,10 @@ def test_loop_learns_and_recovers_training_boxes(tmp_path: Path) -> None:
     r = cfg.detector.point_cloud_range
     hit = total = 0
     for i, (rf, p) in enumerate(zip(round_frames(src, cfg.detector), preds, strict=True)):
-        npts = src.labels(i).num_points[np.isin(src.labels(i).gt_names, cfg.detector.base)]
-        inside = (np.abs(rf.base_boxes[:, 0]) < r[3] - 1) & (np.abs(rf.base_boxes[:, 1]) < r[4] - 1)
+        npts = src.labels(i).num_points[np.isin(src.labels(i).gt.names, cfg.detector.base)]
+        inside = (np.abs(rf.base.boxes[:, 0]) < r[3] - 1) & (np.abs(rf.base.boxes[:, 1]) < r[4] - 1)
         base = inside & (npts >= 5)
-        for b, lab in zip(rf.base_boxes[base], rf.base_labels[base], strict=True):
+        for b, lab in zip(rf.base.boxes[base], rf.base.labels[base], strict=True):
             same = p.labels == lab
             d = np.hypot(p.boxes[same, 0] - b[0], p.boxes[same, 1] - b[1])
             hit += bool(same.any() and d.min() < 2.0)
@@ -249,23 +249,28 @@ def test_ddp_two_gloo_ranks_train_the_same_model(tmp_path: Path) -> None:
     assert init is not None
 
 
+_CLASSES3 = ("a", "b", "c")
+
+
 def _frame(gt_xy: list[tuple[float, float]], gt_labels: list[int]) -> Any:
+    from fnp.boxset import BoxSet, Source
     from fnp.selftrain import RoundFrame
 
     n = len(gt_xy)
     boxes = np.zeros((n, 7))
     boxes[:, :2] = np.array(gt_xy, float).reshape(-1, 2)
     boxes[:, 3:6] = 1.0
-    return RoundFrame("0", boxes, np.array(gt_labels, np.int64), np.zeros((0, 7)), np.zeros(0, np.int64),
-                      np.zeros(0))
+    return RoundFrame("0", BoxSet(boxes, np.array(gt_labels, np.int64), _CLASSES3, np.ones(n),
+                                  np.full(n, Source.BASE_GT, np.int8)), BoxSet.empty(_CLASSES3))
 
 
 def _preds(xy: list[tuple[float, float]], scores: list[float], labels: list[int]) -> Any:
-    from fnp.selftrain import Predictions
+    from fnp.boxset import BoxSet, Source
 
     b = np.zeros((len(xy), 7))
     b[:, :2] = np.array(xy, float).reshape(-1, 2)
-    return Predictions(b, np.array(scores, float), np.array(labels, np.int64))
+    return BoxSet(b, np.array(labels, np.int64), _CLASSES3, np.array(scores, float),
+                  np.full(len(xy), Source.DETECTOR, np.int8))
 
 
 @needs_torch
@@ -312,12 +317,12 @@ def test_base_calibrated_threshold_matches_brute_force() -> None:
             for p, fd in zip(preds, frames, strict=True):
                 for c in (0, 1):
                     sel = [i for i in np.argsort(-p.scores, kind="stable") if p.labels[i] == c]
-                    free = [j for j in range(len(fd.base_labels)) if fd.base_labels[j] == c]
+                    free = [j for j in range(len(fd.base)) if fd.base.labels[j] == c]
                     for i in sel:
                         if p.scores[i] < t:
                             continue
                         n += 1
-                        d = [np.hypot(*(p.boxes[i, :2] - fd.base_boxes[j, :2])) for j in free]
+                        d = [np.hypot(*(p.boxes[i, :2] - fd.base.boxes[j, :2])) for j in free]
                         if d and min(d) <= 1.0:
                             free.pop(int(np.argmin(d)))
                             tp += 1
@@ -403,16 +408,17 @@ def test_truncated_checkpoint_is_a_one_line_error_naming_the_file(
 
 @needs_torch
 def test_checkpoint_round_trips_weights_only(uninterrupted: dict[str, Any]) -> None:
-    from fnp.train import TrainState, bank_from_bytes
+    from fnp.train import TrainConfig, TrainState, bank_from_bytes
 
-    st = TrainState.from_dict(uninterrupted["state"], bank_from_bytes(uninterrupted["bank"]))
-    again = TrainState.from_dict(st.to_dict(), st.selftrain.bank)
+    classes = TrainConfig.from_json(uninterrupted["config"]).detector.classes
+    st = TrainState.from_dict(uninterrupted["state"], bank_from_bytes(uninterrupted["bank"]), classes)
+    again = TrainState.from_dict(st.to_dict(), st.selftrain.bank, classes)
     assert again.epoch == st.epoch == 2 and again.epoch_seed == st.epoch_seed
     assert again.selftrain.ema == st.selftrain.ema and again.history == st.history
     assert again.selftrain.seeker_in_bank == st.selftrain.seeker_in_bank
     for a, b in zip(st.labels, again.labels, strict=True):
         np.testing.assert_array_equal(a.boxes, b.boxes)
-        np.testing.assert_array_equal(a.sources, b.sources)
+        np.testing.assert_array_equal(a.source, b.source)
 
 
 # ---------------------------------------------------------------------------
@@ -486,12 +492,12 @@ def test_sim_frame_cache_is_independent_of_the_class_order(tmp_path: Path) -> No
     d2 = DetectorConfig(classes=tuple(reversed(d1.classes)), novel=d1.novel)
     for i in range(3):
         la, lb = a.labels(i), b.labels(i)
-        assert la.gt_names == lb.gt_names and la.pseudo_names == lb.pseudo_names
+        assert la.gt.names == lb.gt.names and la.pseudo.names == lb.pseudo.names
         np.testing.assert_array_equal(a.frame(i).points, b.frame(i).points)
         r1, r2 = round_frame(lb, d1), round_frame(lb, d2)
-        assert [d1.classes[c] for c in r1.base_labels] == [d2.classes[c] for c in r2.base_labels]
-        assert [d1.classes[c] for c in r1.seek_labels] == [d2.classes[c] for c in r2.seek_labels]
-        assert len(r1.seek_labels) == len(la.pseudo_names)
+        assert r1.base.names == r2.base.names and r1.seek.names == r2.seek.names
+        assert [d1.classes[c] for c in r1.seek.labels] == [d2.classes[c] for c in r2.seek.labels]
+        assert len(r1.seek) == len(la.pseudo)
 
 
 def test_sim_frame_cache_truncated_is_one_clear_error(tmp_path: Path) -> None:

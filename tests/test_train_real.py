@@ -178,10 +178,10 @@ def test_overfit_two_frames_predict_recovers_their_cars(tmp_path: Path) -> None:
     hit = total = 0
     for i, fid in enumerate(frames):
         lab = src.frame(i).labels  # num_points counted on the FOV points the detector saw
-        cars = np.array([n == "Car" for n in lab.gt_names]) & (lab.num_points >= 20)
+        cars = np.array([n == "Car" for n in lab.gt.names]) & (lab.num_points >= 20)
         got = kitti.read_labels(pred / f"{fid}.txt", AVOD / "training" / "calib" / f"{fid}.txt")
         pb = got.boxes[np.array([n == "Car" for n in got.names], bool)]
-        g = lab.gt_boxes[cars]
+        g = lab.gt.boxes[cars]
         total += len(g)
         if len(pb):
             hit += int((np.asarray(fnp.iou_bev(g, pb)).max(axis=1) >= 0.5).sum())
@@ -193,16 +193,17 @@ def test_overfit_two_frames_predict_recovers_their_cars(tmp_path: Path) -> None:
 def _fake_predictions(src: Any, rng: np.random.Generator) -> list[Any]:
     """Detector-like predictions per frame: jittered GT of all classes (base scores high,
     novel ones spread around the thresholds) plus a few background boxes."""
-    from fnp.selftrain import Predictions
+    from fnp.boxset import BoxSet, Source
 
     cls = {"Car": 0, "Pedestrian": 1, "Cyclist": 2}
     out = []
     for i in range(len(src)):
         lab = src.labels(i)
-        keep = [j for j, n in enumerate(lab.gt_names) if n in cls]
-        b = lab.gt_boxes[keep].copy()
+        names = lab.gt.names
+        keep = [j for j, n in enumerate(names) if n in cls]
+        b = lab.gt.boxes[keep].copy()
         b[:, :2] += rng.normal(0, 0.2, (len(b), 2))
-        lb = np.array([cls[lab.gt_names[j]] for j in keep], np.int64)
+        lb = np.array([cls[names[j]] for j in keep], np.int64)
         s = np.where(lb == 0, rng.uniform(0.6, 0.9, len(b)), rng.uniform(0.02, 0.5, len(b)))
         bg = np.c_[rng.uniform(5, 40, (3, 1)), rng.uniform(-10, 10, (3, 1)), np.full((3, 1), -1.0),
                    np.tile([0.8, 0.7, 1.7], (3, 1)), rng.uniform(-3, 3, (3, 1))]
@@ -210,7 +211,7 @@ def _fake_predictions(src: Any, rng: np.random.Generator) -> list[Any]:
         lb = np.concatenate([lb, [1, 2, 0]])
         s = np.concatenate([s, [0.3, 0.2, 0.25]])
         o = np.argsort(-s, kind="stable")
-        out.append(Predictions(b[o], s[o], lb[o]))
+        out.append(BoxSet(b[o], lb[o], tuple(cls), s[o], np.full(len(o), Source.DETECTOR, np.int8)))
     return out
 
 
@@ -230,13 +231,14 @@ def _banks_close(a: Any, b: Any) -> None:
 
 
 def test_relabel_through_files_equals_the_in_loop_round(tmp_path: Path, seek_dir: Path) -> None:
+    from fnp.boxset import BoxSet, Source
     from fnp.cli import main
     from fnp.commands.predict import kitti_result_lines
     from fnp.data import kitti
     from fnp.detector import DetectorConfig
     from fnp.frames import KittiSource
     from fnp.memory import BankConfig, MemoryBank
-    from fnp.selftrain import Predictions, RelabelConfig, relabel_round
+    from fnp.selftrain import RelabelConfig, relabel_round
     from fnp.train import round_frames
 
     frames = ["000001", "000007", "000142", "000217"]
@@ -245,7 +247,7 @@ def test_relabel_through_files_equals_the_in_loop_round(tmp_path: Path, seek_dir
                       pseudo_dir=seek_dir)
     dcfg = DetectorConfig.from_json(TINY_DET)
     rounds = round_frames(src, dcfg)
-    assert sum(len(r.seek_labels) for r in rounds) > 0
+    assert sum(len(r.seek) for r in rounds) > 0
     cfg = RelabelConfig(dcfg.novel_ids, dcfg.base_ids, 0.9, 0.1, 0.8, 1.0)
     ema: dict[int, float] = {}
     bank = MemoryBank(BankConfig.fixed(dcfg.novel_ids, 60))
@@ -259,12 +261,13 @@ def test_relabel_through_files_equals_the_in_loop_round(tmp_path: Path, seek_dir
         parsed = []  # what the files hold (4 decimals), the loop's input
         for i, fid in enumerate(frames):
             fr = src.frame(i)
-            lines = kitti_result_lines(preds[i].boxes, preds[i].scores, preds[i].names(classes),
+            lines = kitti_result_lines(preds[i].boxes, preds[i].scores, preds[i].names,
                                        fr.meta["kitti_calib"], fr.meta["calib"])
             (pred_dir / f"{fid}.txt").write_text("".join(ln + "\n" for ln in lines))
             pl = kitti.read_labels(pred_dir / f"{fid}.txt", fr.meta["kitti_calib"])
             assert pl.scores is not None
-            parsed.append(Predictions(pl.boxes, pl.scores, np.array([classes.index(n) for n in pl.names])))
+            parsed.append(BoxSet.from_names(pl.boxes, pl.names, pl.scores, classes=classes,
+                                            source=Source.DETECTOR))
         bank.on_epoch_start()
         res = relabel_round(parsed, rounds, ema, bank, seeker_in_bank, cfg,
                             lambda i: src.frame(i).points, classes)
@@ -286,7 +289,7 @@ def test_relabel_through_files_equals_the_in_loop_round(tmp_path: Path, seek_dir
             _boxes_close(got.boxes, lab.boxes)
             assert got.scores is not None
             np.testing.assert_allclose(got.scores, lab.scores, atol=1e-6)
-            assert st["sources"][fid] == lab.sources.tolist()
+            assert st["sources"][fid] == lab.source.tolist()
         _banks_close(MemoryBank.load(new / "bank.npz"), bank)
         assert len(bank) > 0
         old = new
@@ -305,7 +308,7 @@ def test_kitti_source_splits_and_errors(tmp_path: Path, seek_dir: Path) -> None:
     assert [src.frame_id(i) for i in range(len(src))] == ["000003", "000007", "000009"]
     fr = src.frame(1)
     assert fr.points.dtype == np.float32 and fr.points.shape[1] == 4
-    assert (fr.labels.num_points >= 0).all() and len(fr.labels.gt_names) == 4
+    assert (fr.labels.num_points >= 0).all() and len(fr.labels.gt) == 4
     with pytest.raises(FileNotFoundError, match="val.txt"):
         KittiSource(root, split="val")
     (root / "ImageSets" / "bad.txt").write_text("000003\nabc\n")

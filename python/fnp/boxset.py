@@ -215,6 +215,11 @@ class BoxSet:
         """The rows of one `Source`."""
         return self.select(self.source == int(source))
 
+    def with_source(self, source: Source) -> BoxSet:
+        """The same rows, every one of `Source` ``source``."""
+        return BoxSet(self.boxes, self.labels, self.classes, self.scores, np.full(len(self), source, np.int8),
+                      self.boxes2d, self.cameras)
+
     def sorted_by_score(self) -> BoxSet:
         """The rows by descending score; ties keep their order (stable)."""
         return self.select(np.argsort(-self.scores, kind="stable"))
@@ -228,6 +233,13 @@ class BoxSet:
         keep = ids >= 0
         s = self.select(keep)
         return BoxSet(s.boxes, ids[keep], tuple(classes), s.scores, s.source, s.boxes2d, s.cameras)
+
+    def require_2d(self, what: str) -> NDArray[np.float64]:
+        """``boxes2d``, or a ValueError naming ``what`` when the set carries none (a
+        writer that needs each box's 2D box)."""
+        if self.boxes2d is None:
+            raise ValueError(f"{what}: expected boxes with their 2D boxes (boxes2d), got a BoxSet without")
+        return self.boxes2d
 
     def __repr__(self) -> str:
         return (f"BoxSet({len(self)} boxes, classes={list(self.classes)}, "

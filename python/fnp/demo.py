@@ -62,7 +62,7 @@ RANGE_EDGES = (0.0, 20.0, 40.0, math.inf)
 @dataclass
 class _Acc:
     gts: list[dict[str, Any]] = field(default_factory=list)
-    dets: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    dets: dict[str, list[Any]] = field(default_factory=dict)  # DetBoxes per frame
     n_found: dict[str, int] = field(default_factory=dict)
     n_class: dict[str, dict[str, int]] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)
@@ -145,7 +145,7 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
              out: Path | None = None, seed: int = 0, pictures: int = 3,
              quiet: bool = False) -> DemoResult:
     """The whole demo (see the module docstring); ``out=None`` writes nothing."""
-    from fnp.eval import SPLITS, class_agnostic_recall, nuscenes_eval, recall_by_range
+    from fnp.eval import SPLITS, DetBoxes, class_agnostic_recall, nuscenes_eval, recall_by_range
     from fnp.sim import fov_mask, make_frame
 
     if split not in SPLITS:
@@ -187,13 +187,12 @@ def run_demo(frames: int = 30, split: str = "setting1", profile: str = "nuscenes
             t0 = time.perf_counter()
             res = fn(**kw)
             acc.seconds[m] += time.perf_counter() - t0
-            v = np.nonzero(res.valid)[0]
-            acc.n_found[m] += len(v)
-            for i in v:
-                acc.n_class[m][res.labels[i]] = acc.n_class[m].get(res.labels[i], 0) + 1
-            found[m] = res.boxes[v]
-            acc.dets[m].append(dict(names=[res.labels[i] for i in v], boxes=res.boxes[v],
-                                    scores=res.ranking[v]))
+            bs = res.boxset(scores="ranking")
+            acc.n_found[m] += len(bs)
+            for n in bs.names:
+                acc.n_class[m][n] = acc.n_class[m].get(n, 0) + 1
+            found[m] = bs.boxes.astype(np.float32)  # the seeker's float32 values, exactly
+            acc.dets[m].append(DetBoxes.from_boxset(bs))
         if out is not None and len(pics) < 2 * pictures:
             t0 = time.perf_counter()
             pics += _pictures(fr, found, novel, idx, out, split)

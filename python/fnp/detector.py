@@ -56,15 +56,14 @@ from numpy.typing import NDArray
 from torch import Tensor, nn
 
 import fnp
+from fnp.boxset import BoxSet, Source
 from fnp.classes import NUSC_CLASSES, SPLITS
 from fnp.config import check_range, dataclass_from_json, require_finite_fields
-from fnp.selftrain import Predictions
 
 __all__ = [
     "DetectorConfig",
     "PillarCenterNet",
     "PillarFeatureNet",
-    "Predictions",
     "build_targets",
     "collate_points",
     "collate_targets",
@@ -358,8 +357,9 @@ class PillarCenterNet(nn.Module):
 
     @torch.no_grad()
     def predict(self, points: Sequence[NDArray[Any]], device: torch.device | str | None = None
-                ) -> list[Predictions]:
-        """Run on a list of (N, D) point arrays; returns one `Predictions` per frame."""
+                ) -> list[BoxSet]:
+        """Run on a list of (N, D) point arrays; returns one `fnp.boxset.BoxSet` of
+        predictions per frame (`decode`)."""
         dev = torch.device(device) if device is not None else next(self.parameters()).device
         was = self.training
         self.eval()
@@ -478,8 +478,10 @@ def collate_targets(targets: Sequence[Mapping[str, NDArray[Any]]]) -> dict[str, 
 
 
 @torch.no_grad()
-def decode(out: Mapping[str, Tensor], cfg: DetectorConfig) -> list[Predictions]:
-    """Heat-map peaks (3x3 max-pool) -> boxes -> class-aware BEV NMS (`fnp.nms_bev`)."""
+def decode(out: Mapping[str, Tensor], cfg: DetectorConfig) -> list[BoxSet]:
+    """Heat-map peaks (3x3 max-pool) -> boxes -> class-aware BEV NMS (`fnp.nms_bev`) -> per
+    frame a `fnp.boxset.BoxSet` of ``cfg.classes`` (source `Source.DETECTOR`), by
+    descending score."""
     hm = torch.sigmoid(out["hm"].float())
     reg = out["reg"].float()
     bsz, ncls, ht, wd = hm.shape
@@ -510,5 +512,5 @@ def decode(out: Mapping[str, Tensor], cfg: DetectorConfig) -> list[Predictions]:
             kept.append(sel[np.asarray(fnp.nms_bev(bb[sel], ss[sel], cfg.nms_iou), dtype=np.int64)])
         ki = np.concatenate(kept) if kept else np.zeros(0, np.int64)
         ki = ki[np.argsort(-ss[ki], kind="stable")][: cfg.max_detections]
-        preds.append(Predictions(bb[ki], ss[ki], cc[ki]))
+        preds.append(BoxSet(bb[ki], cc[ki], cfg.classes, ss[ki], np.full(len(ki), Source.DETECTOR, np.int8)))
     return preds

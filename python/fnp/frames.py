@@ -53,6 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import fnp
+from fnp.boxset import BoxSet, Source
 from fnp.data import kitti, nuscenes, seekdir
 from fnp.data.devkit import read_samples
 from fnp.data.nuscenes import load_sample
@@ -81,31 +82,28 @@ class FrameLabels:
     Attributes:
         frame_id: the dataset's id (KITTI ``"000008"``, nuScenes sample token,
             sim seed as a string).
-        gt_boxes: (M, 7) float64 GT boxes of every class (base and novel: the
-            training loop uses only the base rows; evaluation uses all).
-        gt_names: M class names.
+        gt: the M GT boxes of every class (base and novel: the training loop uses only the
+            base rows; evaluation uses all), a `BoxSet` of source `Source.BASE_GT`, score 1,
+            class tuple: its names in order of first appearance.
         num_points: (M,) int64 LiDAR points in each GT box, -1 when unknown.
-        pseudo_boxes: (S, 7) float64 novel-class pseudo-labels (seeker boxes).
-        pseudo_names: S class names (novel classes only).
-        pseudo_scores: (S,) float64 their 2D scores.
+        pseudo: the S novel-class pseudo-labels (seeker boxes), a `BoxSet` of the source's
+            novel classes, scores their 2D scores.
     """
 
     frame_id: str
-    gt_boxes: NDArray[np.float64]
-    gt_names: tuple[str, ...]
+    gt: BoxSet
     num_points: NDArray[np.int64]
-    pseudo_boxes: NDArray[np.float64]
-    pseudo_names: tuple[str, ...]
-    pseudo_scores: NDArray[np.float64]
+    pseudo: BoxSet
 
     def __post_init__(self) -> None:
-        m, s = len(self.gt_names), len(self.pseudo_names)
-        if self.gt_boxes.shape != (m, 7) or self.num_points.shape != (m,):
-            raise ValueError(f"frame {self.frame_id}: gt_boxes {self.gt_boxes.shape} / num_points "
-                             f"{self.num_points.shape} do not match {m} names")
-        if self.pseudo_boxes.shape != (s, 7) or self.pseudo_scores.shape != (s,):
-            raise ValueError(f"frame {self.frame_id}: pseudo_boxes {self.pseudo_boxes.shape} / "
-                             f"pseudo_scores {self.pseudo_scores.shape} do not match {s} names")
+        if self.num_points.shape != (len(self.gt),):
+            raise ValueError(f"frame {self.frame_id}: num_points {self.num_points.shape} does not match "
+                             f"{len(self.gt)} GT boxes")
+
+
+def _gt(boxes: NDArray[np.float64], names: Sequence[str]) -> BoxSet:
+    return BoxSet.from_names(np.asarray(boxes, np.float64).reshape(len(names), 7), names,
+                             source=Source.BASE_GT)
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,11 +144,10 @@ class FrameSource(Protocol):
 
 
 def _empty_labels(frame_id: str, gt_boxes: NDArray[np.float64], gt_names: Sequence[str],
-                  num_points: NDArray[np.int64] | None = None) -> FrameLabels:
+                  novel: Sequence[str], num_points: NDArray[np.int64] | None = None) -> FrameLabels:
     m = len(gt_names)
-    return FrameLabels(frame_id, np.asarray(gt_boxes, np.float64).reshape(m, 7), tuple(gt_names),
-                       np.full(m, -1, np.int64) if num_points is None else num_points,
-                       np.zeros((0, 7)), (), np.zeros(0))
+    return FrameLabels(frame_id, _gt(gt_boxes, gt_names),
+                       np.full(m, -1, np.int64) if num_points is None else num_points, BoxSet.empty(novel))
 
 
 def _check_index(i: int, n: int, what: str) -> int:
@@ -251,8 +248,7 @@ class KittiSource:
     def _load(self, i: int) -> Any:
         return kitti.load_frame(self.root, self.frame_id(i))
 
-    def _pseudo_from_file(self, fid: str, kc: Any) -> tuple[NDArray[np.float64], tuple[str, ...],
-                                                             NDArray[np.float64]]:
+    def _pseudo_from_file(self, fid: str, kc: Any) -> BoxSet:
         assert self.pseudo_dir is not None
         pl = seekdir.read_kitti(self.pseudo_dir, fid, kc)
         if pl is None:
@@ -261,22 +257,18 @@ class KittiSource:
             raise FileNotFoundError(f"pseudo-label file not found: {self.pseudo_dir / f'{fid}.txt'} "
                                     "(fnp seek writes one per frame it seeks; without --split / --frames "
                                     "the frames are those the folder holds)")
-        pl = pl.select(self.novel)
-        return pl.boxes, tuple(pl.names), pl.scores
+        return pl.with_classes(self.novel)
 
-    def _pseudo_from_seeker(self, fr: Any) -> tuple[NDArray[np.float64], tuple[str, ...],
-                                                    NDArray[np.float64]]:
+    def _pseudo_from_seeker(self, fr: Any) -> BoxSet:
         cfg = self.seeker_config if self.seeker_config is not None else SeekerConfig.fixed()
         lab = fr.labels
         keep = [j for j, n in enumerate(lab.names) if n in self.novel and n in cfg.anchors]
         if not keep:
-            return np.zeros((0, 7)), (), np.zeros(0)
+            return BoxSet.empty(self.novel)
         names = [lab.names[j] for j in keep]
         r = fnp.seek(fr.points, lab.boxes2d[keep].reshape(-1, 4), fr.calib, labels=names,
                      scores=None if lab.scores is None else lab.scores[keep], config=cfg)
-        v = np.flatnonzero(r.valid)
-        return (r.boxes[v].astype(np.float64).reshape(-1, 7), tuple(r.labels[j] for j in v),
-                r.scores2d[v].astype(np.float64))
+        return r.boxset(self.novel)
 
     def _labels_of(self, i: int, fr: Any | None) -> FrameLabels:
         fid = self.frame_id(i)
@@ -288,18 +280,18 @@ class KittiSource:
         else:
             lab = kitti.read_labels(label_path, kc) if label_path.is_file() else None
         if lab is None:
-            base = _empty_labels(fid, np.zeros((0, 7)), ())
+            base = _empty_labels(fid, np.zeros((0, 7)), (), self.novel)
         else:
-            base = _empty_labels(fid, lab.boxes_3d, lab.names_3d)
+            base = _empty_labels(fid, lab.boxes_3d, lab.names_3d, self.novel)
         if self.pseudo == "none":
             return base
         if self.pseudo == "files":
-            pb, pn, ps = self._pseudo_from_file(fid, kc)
+            pseudo = self._pseudo_from_file(fid, kc)
         else:
             if lab is None:
                 return base
-            pb, pn, ps = self._pseudo_from_seeker(fr if fr is not None else self._load(i))
-        return FrameLabels(fid, base.gt_boxes, base.gt_names, base.num_points, pb, pn, ps)
+            pseudo = self._pseudo_from_seeker(fr if fr is not None else self._load(i))
+        return FrameLabels(fid, base.gt, base.num_points, pseudo)
 
     def labels(self, i: int) -> FrameLabels:
         i = _check_index(i, len(self.ids), str(self.root))
@@ -316,10 +308,9 @@ class KittiSource:
         points = fr.points
         if self.fov_only:
             points = np.ascontiguousarray(points[kitti.fov_mask(points, fr.kitti_calib, *fr.image_size)])
-        if len(lab.gt_names) and (lab.num_points < 0).any():
-            n = np.asarray(fnp.points_in_boxes(points, lab.gt_boxes), np.int64)
-            lab = FrameLabels(lab.frame_id, lab.gt_boxes, lab.gt_names, n, lab.pseudo_boxes,
-                              lab.pseudo_names, lab.pseudo_scores)
+        if len(lab.gt) and (lab.num_points < 0).any():
+            n = np.asarray(fnp.points_in_boxes(points, lab.gt.boxes), np.int64)
+            lab = FrameLabels(lab.frame_id, lab.gt, n, lab.pseudo)
         return Frame(lab, points, {"kitti_calib": fr.kitti_calib, "calib": fr.calib,
                                    "image_size": fr.image_size})
 
@@ -401,32 +392,28 @@ class NuScenesSource:
             self.missing_sweeps.update(stack.missing)
         return fr
 
-    def _pseudo_from_file(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...], NDArray[np.float64]]:
+    def _pseudo_from_file(self, i: int) -> BoxSet:
         assert self.pseudo_dir is not None
         token = self.frame_id(i)
-        pl = seekdir.read_nuscenes(self.pseudo_dir, token)
+        # the seeker's labels with their 2D scores (what the training loop ranks by)
+        pl = seekdir.read_nuscenes(self.pseudo_dir, token, scores="2d")
         if pl is None:
             raise FileNotFoundError(f"pseudo-label file not found: {self.pseudo_dir / f'{token}.json'} "
                                     "(fnp seek --nuscenes writes one per sample)")
-        pl = pl.select(self.novel)
-        assert pl.scores_2d is not None  # the seeker's labels carry their 2D scores
-        return pl.boxes, tuple(pl.names), pl.scores_2d
+        return pl.with_classes(self.novel)
 
-    def _pseudo_from_seeker(self, i: int) -> tuple[NDArray[np.float64], tuple[str, ...],
-                                                    NDArray[np.float64]]:
+    def _pseudo_from_seeker(self, i: int) -> BoxSet:
         cfg = self.seeker_config if self.seeker_config is not None else SeekerConfig.fixed()
         fr = self._load(i, 0)
         cb = fr.cam_boxes
         sel = [j for j, c in enumerate(cb.labels.tolist())
                if c >= 0 and nuscenes.CLASSES[c] in self.novel and nuscenes.CLASSES[c] in cfg.anchors]
         if not sel:
-            return np.zeros((0, 7)), (), np.zeros(0)
+            return BoxSet.empty(self.novel)
         r = fnp.seek(fr.points, cb.boxes2d[sel].reshape(-1, 4), fr.cameras,
                      labels=[nuscenes.CLASSES[int(cb.labels[j])] for j in sel],
                      cameras=cb.camera[sel], config=cfg)
-        v = np.flatnonzero(r.valid)
-        return (r.boxes[v].astype(np.float64).reshape(-1, 7), tuple(r.labels[j] for j in v),
-                r.scores2d[v].astype(np.float64))
+        return r.boxset(self.novel)
 
     def labels(self, i: int) -> FrameLabels:
         i = _check_index(i, len(self._samples), str(self.info_path))
@@ -435,12 +422,13 @@ class NuScenesSource:
         s = self._samples[i]
         keep = np.flatnonzero(s.labels >= 0)  # -1: not a detection class
         names = [nuscenes.CLASSES[int(s.labels[j])] for j in keep]
-        base = _empty_labels(self.frame_id(i), s.boxes[keep], names, s.num_lidar_pts[keep].astype(np.int64))
+        base = _empty_labels(self.frame_id(i), s.boxes[keep], names, self.novel,
+                             s.num_lidar_pts[keep].astype(np.int64))
         if self.pseudo == "none":
             lab = base
         else:
-            pb, pn, ps = self._pseudo_from_file(i) if self.pseudo == "files" else self._pseudo_from_seeker(i)
-            lab = FrameLabels(base.frame_id, base.gt_boxes, base.gt_names, base.num_points, pb, pn, ps)
+            pseudo = self._pseudo_from_file(i) if self.pseudo == "files" else self._pseudo_from_seeker(i)
+            lab = FrameLabels(base.frame_id, base.gt, base.num_points, pseudo)
         self._labels[i] = lab
         return lab
 
@@ -495,8 +483,7 @@ class SimSource:
     def labels(self, i: int) -> FrameLabels:
         lab = self._frames[_check_index(i, len(self.seeds), "sim")].labels
         if self.pseudo == "none":
-            return FrameLabels(lab.frame_id, lab.gt_boxes, lab.gt_names, lab.num_points,
-                               np.zeros((0, 7)), (), np.zeros(0))
+            return FrameLabels(lab.frame_id, lab.gt, lab.num_points, BoxSet.empty(self.novel))
         return lab
 
     def frame(self, i: int) -> Frame:
@@ -508,19 +495,15 @@ class SimSource:
         det = fr.detections
         novel = set(self.novel)
         sel = np.array([n in novel for n in det.labels], bool)
-        pb, ps = np.zeros((0, 7)), np.zeros(0)
-        pn: tuple[str, ...] = ()
+        pseudo = BoxSet.empty(self.novel)
         if sel.any():
             names = [n for n, k in zip(det.labels, sel, strict=True) if k]
             cfg = SeekerConfig.reference() if self.seeker_preset == "reference" else SeekerConfig.fixed()
             r = fnp.seek(fr.points, det.boxes2d[sel], fr.cameras, labels=names, scores=det.scores[sel],
                          cameras=det.cameras[sel], config=cfg)
-            v = np.flatnonzero(r.valid)
-            pb = r.boxes[v].astype(np.float64)
-            pn = tuple(r.labels[j] for j in v)
-            ps = r.scores2d[v].astype(np.float64)
-        lab = FrameLabels(str(seed), fr.boxes.astype(np.float64).reshape(-1, 7), tuple(fr.names),
-                          np.asarray(fr.num_points, np.int64), pb.reshape(-1, 7), pn, ps)
+            pseudo = r.boxset(self.novel)
+        lab = FrameLabels(str(seed), _gt(fr.boxes.astype(np.float64), fr.names),
+                          np.asarray(fr.num_points, np.int64), pseudo)
         return Frame(lab, fr.points, {"seed": seed})
 
     def _cache_path(self, seed: int) -> Path | None:
@@ -535,9 +518,14 @@ class SimSource:
             names = ("points", "gt_boxes", "gt_names", "num_points", "pseudo_boxes", "pseudo_names",
                      "pseudo_scores")
             z = load_npz(path, names, "not a valid frame cache file (delete it to rebuild)")
-            lab = FrameLabels(str(seed), z["gt_boxes"], tuple(str(n) for n in z["gt_names"]),
-                              z["num_points"].astype(np.int64), z["pseudo_boxes"],
-                              tuple(str(n) for n in z["pseudo_names"]), z["pseudo_scores"])
+            try:
+                pseudo = BoxSet.from_names(z["pseudo_boxes"], [str(n) for n in z["pseudo_names"]],
+                                           z["pseudo_scores"], classes=self.novel)
+                lab = FrameLabels(str(seed), _gt(z["gt_boxes"], [str(n) for n in z["gt_names"]]),
+                                  z["num_points"].astype(np.int64), pseudo)
+            except ValueError as e:
+                raise ValueError(f"{path}: not a valid frame cache file (delete it to rebuild): "
+                                 f"{e}") from None
             return Frame(lab, z["points"], {"seed": seed})
         fr = self._make(seed)
         if path is not None:
@@ -545,11 +533,11 @@ class SimSource:
             lab = fr.labels
             # atomic: a killed run leaves the old file or none, and no stray temporaries
             with atomic_writer(path) as f:
-                np.savez(f, points=fr.points, gt_boxes=lab.gt_boxes,
-                         gt_names=np.array(lab.gt_names, dtype=np.str_), num_points=lab.num_points,
-                         pseudo_boxes=lab.pseudo_boxes,
-                         pseudo_names=np.array(lab.pseudo_names, dtype=np.str_),
-                         pseudo_scores=lab.pseudo_scores)
+                np.savez(f, points=fr.points, gt_boxes=lab.gt.boxes,
+                         gt_names=np.array(lab.gt.names, dtype=np.str_), num_points=lab.num_points,
+                         pseudo_boxes=lab.pseudo.boxes,
+                         pseudo_names=np.array(lab.pseudo.names, dtype=np.str_),
+                         pseudo_scores=lab.pseudo.scores)
         return fr
 
 

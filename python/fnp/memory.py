@@ -567,7 +567,6 @@ class MemoryBank:
             source = parse_data_spec(data)
         cfg = config if config is not None else BankConfig.fixed(range(len(names)))
         bank = cls(cfg)
-        label_of = {n: i for i, n in enumerate(names)}
         for i in range(len(source)):
             fid = source.frame_id(i)
             if source.kind == "kitti":
@@ -578,11 +577,10 @@ class MemoryBank:
             if pl is None:
                 raise FileNotFoundError(f"{out}: no pseudo-label file for frame {fid} (fnp seek writes "
                                         "one per frame)")
-            keep = [j for j, n in enumerate(pl.names) if n in label_of]
-            if not keep:
+            pl = pl.with_classes(names)  # bank label i = names[i]; other classes left out
+            if not len(pl):
                 continue
-            bank.admit(source.frame(i).points, pl.boxes[keep], [label_of[pl.names[j]] for j in keep],
-                       pl.scores[keep], Source.SEEKER, fid)
+            bank.admit(source.frame(i).points, pl.boxes, pl.labels, pl.scores, Source.SEEKER, fid)
         return bank
 
     # -- persistence --------------------------------------------------------

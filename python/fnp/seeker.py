@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
+from fnp.boxset import BoxSet, Source
 from fnp.calib import Calib
 from fnp.classes import KITTI_ANCHORS, KITTI_SPREADS, NUSCENES_ANCHORS, NUSCENES_SPREADS
 
@@ -346,6 +347,34 @@ class SeekResult:
 
     def __len__(self) -> int:
         return len(self.valid)
+
+    def boxset(self, classes: Sequence[str] | None = None, *, scores: Literal["2d", "ranking"] = "2d",
+               camera_names: Sequence[str] | None = None) -> BoxSet:
+        """The valid rows as a `fnp.boxset.BoxSet` (source `Source.SEEKER`), in input order:
+        boxes and 2D boxes as float64 (of the float32 ones here, values unchanged).
+
+        Args:
+            classes: the class tuple of the ids (every valid row's label must be in it);
+                default the valid labels in order of first appearance.
+            scores: ``"2d"`` the 2D detector's scores (``scores2d``), ``"ranking"`` the
+                ranking score (`ranking`).
+            camera_names: the name of each camera index (the rig's, in the order the
+                cameras were given to `seek`), to fill ``cameras``; None leaves it None.
+        """
+        if scores not in ("2d", "ranking"):
+            raise ValueError(f"scores: expected '2d' or 'ranking', got {scores!r}")
+        v = np.flatnonzero(self.valid)
+        sc = self.scores2d[v].astype(np.float64) if scores == "2d" else self.ranking[v]
+        cams = None
+        if camera_names is not None:
+            names = list(camera_names)
+            bad = [int(c) for c in self.cameras[v] if not 0 <= int(c) < len(names)]
+            if bad:
+                raise ValueError(f"camera_names: camera index {bad[0]} out of range for {len(names)} names")
+            cams = [names[int(c)] for c in self.cameras[v]]
+        return BoxSet.from_names(self.boxes[v].astype(np.float64).reshape(-1, 7), [self.labels[i] for i in v],
+                                 sc, classes=classes, source=Source.SEEKER,
+                                 boxes2d=self.boxes2d[v].astype(np.float64).reshape(-1, 4), cameras=cams)
 
     def to_dict(self) -> dict[str, NDArray[Any]]:
         """All fields as numpy arrays (labels and reasons as unicode arrays)."""

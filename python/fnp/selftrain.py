@@ -39,13 +39,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from fnp import _core
 from fnp.boxes import as_boxes, iou_bev_matrix, nonempty, require_finite
-from fnp.memory import EGO_BOX, MemoryBank, Source
+from fnp.boxset import BoxSet, Source
+from fnp.memory import EGO_BOX, MemoryBank
 
 __all__ = [
     "MERGE_DROP_KEYS",
-    "Labels",
-    "MergedLabels",
-    "Predictions",
     "RelabelConfig",
     "RoundFrame",
     "RoundResult",
@@ -61,49 +59,15 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
-class Predictions:
-    """One frame's detections: boxes (K, 7) float64 (LiDAR frame, m, rad, z centre),
-    scores (K,) float64, labels (K,) int64 class indices; by descending score."""
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    labels: NDArray[np.int64]
-
-    def __len__(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def names(self, classes: Sequence[str]) -> list[str]:
-        return [classes[i] for i in self.labels]
-
-
-@dataclass
-class Labels:
-    """Current novel pseudo-labels of one training frame (seeker + detector):
-    boxes (K, 7), labels (K,) class indices, scores (K,), sources (K,) `Source`."""
-
-    boxes: NDArray[np.float64]
-    labels: NDArray[np.int64]
-    scores: NDArray[np.float64]
-    sources: NDArray[np.int8]
-
-    @classmethod
-    def empty(cls) -> Labels:
-        return cls(np.zeros((0, 7)), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int8))
-
-
 @dataclass(frozen=True, eq=False)
 class RoundFrame:
-    """What a round needs of one frame besides its points: the id, the base-class
-    GT (boxes (G, 7), class indices (G,)) and the seeker boxes (S, 7) with their
-    class indices (S,) and 2D scores (S,)."""
+    """What a round needs of one frame besides its points, in the detector's class ids:
+    the id, the base-class GT ``base`` (G rows, source `Source.BASE_GT`) and the seeker
+    boxes ``seek`` (S rows of the novel classes, their 2D scores, source `Source.SEEKER`)."""
 
     frame_id: str
-    base_boxes: NDArray[np.float64]
-    base_labels: NDArray[np.int64]
-    seek_boxes: NDArray[np.float64]
-    seek_labels: NDArray[np.int64]
-    seek_scores: NDArray[np.float64]
+    base: BoxSet
+    seek: BoxSet
 
 
 def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]:
@@ -112,18 +76,17 @@ def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]
     return np.array([idx.get(n, -1) for n in names], np.int64)
 
 
-def round_frame(frame_id: str, gt_boxes: NDArray[np.float64], gt_names: Sequence[str],
-                seek_boxes: NDArray[np.float64], seek_names: Sequence[str], seek_scores: NDArray[np.float64],
-                classes: Sequence[str], novel_ids: Sequence[int], base_ids: Sequence[int]) -> RoundFrame:
-    """A frame's `RoundFrame` in the detector's class indices: the GT rows (G, 7) of the
-    base classes ``base_ids`` and the seeker rows (S, 7) of the novel classes ``novel_ids``
-    (a seeker box of a base class, or of a class not in ``classes``, is dropped)."""
-    gl = class_ids(gt_names, classes)
-    base = np.isin(gl, np.array(base_ids, np.int64))
-    sl = class_ids(seek_names, classes)
-    novel = np.isin(sl, np.array(novel_ids, np.int64))
-    return RoundFrame(frame_id, gt_boxes[base], gl[base], seek_boxes[novel].reshape(-1, 7), sl[novel],
-                      seek_scores[novel])
+def round_frame(frame_id: str, gt: BoxSet, seek: BoxSet, classes: Sequence[str], novel_ids: Sequence[int],
+                base_ids: Sequence[int]) -> RoundFrame:
+    """A frame's `RoundFrame` in the detector's class ids (``classes``): the GT rows of
+    ``gt`` of the base classes ``base_ids`` and the seeker rows of ``seek`` of the novel
+    classes ``novel_ids`` (a seeker box of a base class, or of a class not in ``classes``,
+    is dropped). ``gt`` and ``seek`` may index other class tuples (the dataset's)."""
+    g = gt.with_classes(classes)
+    g = g.select(np.isin(g.labels, np.array(base_ids, np.int64)))
+    s = seek.with_classes(classes)
+    s = s.select(np.isin(s.labels, np.array(novel_ids, np.int64)))
+    return RoundFrame(frame_id, g.with_source(Source.BASE_GT), s.with_source(Source.SEEKER))
 
 
 @dataclass(frozen=True)
@@ -163,63 +126,13 @@ class RelabelConfig:
 # ---------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class MergedLabels:
-    """Output of `merge_pseudo_labels`; all arrays are parallel, length K.
-
-    Attributes:
-        boxes: (K, 7) float64.
-        scores: (K,) float64 (GLIP score for seeker boxes, detector score otherwise).
-        labels: (K,) int64.
-        sources: (K,) int8 `Source` (SEEKER or DETECTOR).
-        index: (K,) int64 row in the seeker array (source SEEKER) or the
-            detector array (source DETECTOR).
-        dropped: how many input boxes each step removed, so nothing is dropped
-            silently (`MERGE_DROP_KEYS`): ``empty_seeker`` / ``empty_detector``
-            (a size dx, dy or dz <= 0), ``inconsistent`` (detector boxes without
-            a same-class match in ``previous_boxes``), ``nms`` (suppressed),
-            ``overlap`` (IoU with a GT or the ego box above ``gt_iou``). Counts
-            of the whole merge, also after `select`.
-    """
-
-    boxes: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    labels: NDArray[np.int64]
-    sources: NDArray[np.int8]
-    index: NDArray[np.int64] = field(repr=False)
-    dropped: Mapping[str, int] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.boxes.shape[0])
-
-    def select(self, source: Source) -> MergedLabels:
-        """The rows of one source."""
-        m = self.sources == int(source)
-        return MergedLabels(
-            self.boxes[m], self.scores[m], self.labels[m], self.sources[m], self.index[m],
-            self.dropped,
-        )
-
-
-#: keys of `MergedLabels.dropped`
+#: keys of the drop counts `merge_pseudo_labels` returns
 MERGE_DROP_KEYS = ("empty_seeker", "empty_detector", "inconsistent", "nms", "overlap")
 
 
-def _labels(x: ArrayLike, name: str) -> NDArray[np.int64]:
-    a = np.asarray(x).reshape(-1)
-    if a.size and a.dtype.kind not in "iu":
-        # a float label 1.7 would become class 1, a bool True class 1
-        raise ValueError(f"{name}: expected integer class ids, got dtype {a.dtype}")
-    return a.astype(np.int64)
-
-
-def _scores(x: ArrayLike, name: str) -> NDArray[np.float64]:
-    a = np.asarray(x).reshape(-1)
-    if a.size and a.dtype.kind not in "iuf":
-        raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
-    a = a.astype(np.float64)
-    require_finite(name, a)
-    return a
+def _finite(name: str, s: BoxSet) -> None:
+    require_finite(f"{name}.boxes", s.boxes)
+    require_finite(f"{name}.scores", s.scores)
 
 
 def _finite_boxes(x: ArrayLike | None, name: str) -> NDArray[np.float64]:
@@ -227,28 +140,22 @@ def _finite_boxes(x: ArrayLike | None, name: str) -> NDArray[np.float64]:
 
 
 def merge_pseudo_labels(
-    seeker_boxes: ArrayLike,
-    seeker_scores: ArrayLike,
-    seeker_labels: ArrayLike,
-    detector_boxes: ArrayLike,
-    detector_scores: ArrayLike,
-    detector_labels: ArrayLike,
+    seeker: BoxSet,
+    detector: BoxSet,
     gt_boxes: ArrayLike | None = None,
     *,
     nms_iou: float = 0.1,
     gt_iou: float = 0.1,
     ego_box: ArrayLike | None = EGO_BOX,
-    previous_boxes: ArrayLike | None = None,
-    previous_labels: ArrayLike | None = None,
+    previous: BoxSet | None = None,
     consistency_iou: float = 0.3,
-) -> MergedLabels:
+) -> tuple[BoxSet, dict[str, int]]:
     """Merge seeker and detector pseudo-labels the way the authors' loader does.
 
-    1. (optional, off by default) cross-round consistency: when
-       ``previous_boxes`` (last round's detector labels) is given, a detector
-       box is kept only if a previous box *of the same class* has BEV IoU
-       ``>= consistency_iou`` with it. The authors only log this statistic;
-       it runs before the NMS so a dropped box cannot suppress others.
+    1. (optional, off by default) cross-round consistency: when ``previous`` (last
+       round's detector labels) is given, a detector box is kept only if a previous box
+       *of the same class* has BEV IoU ``>= consistency_iou`` with it. The authors only
+       log this statistic; it runs before the NMS so a dropped box cannot suppress others.
     2. Empty boxes (any of dx, dy, dz <= 0) are dropped and counted
        (``dropped["empty_seeker"]`` / ``["empty_detector"]``). The authors drop
        dx or dy <= 0 last; an empty box has zero volume, so it cannot rightly
@@ -261,46 +168,44 @@ def merge_pseudo_labels(
        (GT / ego boxes with a size <= 0 cannot overlap and are ignored).
 
     Args:
-        seeker_boxes / detector_boxes: (Ms, 7) / (Md, 7) boxes.
-        seeker_scores, seeker_labels / detector_scores, detector_labels: (Ms,) / (Md,).
+        seeker / detector: the seeker's boxes (2D scores) and the kept detector boxes,
+            `BoxSet`s of one class tuple (``previous`` too).
         gt_boxes: (Mg, 7) known-class GT (after GT sampling), or None.
         ego_box: (7,) box also rejected against; None to skip.
-        previous_boxes, previous_labels: (Mp, 7), (Mp,) last round's detector labels.
 
     Returns:
-        `MergedLabels`, seeker rows first then detector rows, each in input order,
-        with the per-step drop counts in ``dropped``.
+        ``(merged, dropped)``: the kept rows, seeker rows first then detector rows, each
+        in input order, their ``source`` `Source.SEEKER` / `Source.DETECTOR` by the input
+        they came from (``boxes2d`` / ``cameras`` are not carried); and how many input
+        boxes each step removed, so nothing is dropped silently (`MERGE_DROP_KEYS`):
+        ``empty_seeker`` / ``empty_detector``, ``inconsistent``, ``nms``, ``overlap``.
 
     Raises:
-        ValueError: naming the argument (and row) for NaN or inf boxes or
-            scores, non-integer labels, wrong shapes or lengths.
+        ValueError: naming the input (and row) for NaN or inf boxes or scores, sets of
+            different class tuples, a bad ``gt_boxes`` / ``ego_box``.
     """
-    sb = _finite_boxes(seeker_boxes, "seeker_boxes")
-    db = _finite_boxes(detector_boxes, "detector_boxes")
-    ss = _scores(seeker_scores, "seeker_scores")
-    ds = _scores(detector_scores, "detector_scores")
-    sl = _labels(seeker_labels, "seeker_labels")
-    dl = _labels(detector_labels, "detector_labels")
-    if ss.shape[0] != sb.shape[0] or sl.shape[0] != sb.shape[0]:
-        raise ValueError(f"seeker boxes / scores / labels lengths differ: "
-                         f"{sb.shape[0]} / {ss.shape[0]} / {sl.shape[0]}")
-    if ds.shape[0] != db.shape[0] or dl.shape[0] != db.shape[0]:
-        raise ValueError(f"detector boxes / scores / labels lengths differ: "
-                         f"{db.shape[0]} / {ds.shape[0]} / {dl.shape[0]}")
+    for name, x in (("seeker", seeker), ("detector", detector), ("previous", previous)):
+        if x is not None and not isinstance(x, BoxSet):
+            raise ValueError(f"{name}: expected a fnp.BoxSet, got {type(x).__name__}")
+    _finite("seeker", seeker)
+    _finite("detector", detector)
+    if detector.classes != seeker.classes:
+        raise ValueError(f"detector: classes {list(detector.classes)} differ from the seeker's "
+                         f"{list(seeker.classes)} (ids of one tuple would name other classes in the other)")
+    sb, ss, sl = seeker.boxes, seeker.scores, seeker.labels
+    db, ds, dl = detector.boxes, detector.scores, detector.labels
     dropped = dict.fromkeys(MERGE_DROP_KEYS, 0)
     s_ok, d_ok = nonempty(sb), nonempty(db)
     dropped["empty_seeker"] = int((~s_ok).sum())
     dropped["empty_detector"] = int((~d_ok).sum())
     det_keep = d_ok.copy()
-    if previous_boxes is not None:
-        pb = _finite_boxes(previous_boxes, "previous_boxes")
-        if previous_labels is None:
-            raise ValueError("previous_labels is required with previous_boxes")
-        pl = _labels(previous_labels, "previous_labels")
-        if pl.shape[0] != pb.shape[0]:
-            raise ValueError(f"previous boxes / labels lengths differ: {pb.shape[0]} / {pl.shape[0]}")
-        pb_ok = nonempty(pb)
-        pb, pl = pb[pb_ok], pl[pb_ok]
+    if previous is not None:
+        require_finite("previous.boxes", previous.boxes)
+        if previous.classes != seeker.classes:
+            raise ValueError(f"previous: classes {list(previous.classes)} differ from the seeker's "
+                             f"{list(seeker.classes)}")
+        pb_ok = nonempty(previous.boxes)
+        pb, pl = previous.boxes[pb_ok], previous.labels[pb_ok]
         iou = np.zeros((db.shape[0], pb.shape[0]), dtype=np.float32)
         iou[d_ok] = iou_bev_matrix(db[d_ok], pb)
         same = dl[:, None] == pl[None, :]
@@ -317,7 +222,6 @@ def merge_pseudo_labels(
             np.full(db.shape[0], Source.DETECTOR, np.int8),
         ]
     )
-    index = np.concatenate([np.arange(sb.shape[0]), np.arange(db.shape[0])]).astype(np.int64)
     alive = np.concatenate([s_ok, det_keep])
     cand = np.flatnonzero(alive)
     keep = np.zeros(boxes.shape[0], dtype=np.bool_)
@@ -335,8 +239,7 @@ def merge_pseudo_labels(
         bad = (iou_bev_matrix(boxes[ki], reject) > gt_iou).any(axis=1)
         keep[ki[bad]] = False
         dropped["overlap"] = int(bad.sum())
-    return MergedLabels(boxes[keep], scores[keep], labels[keep], sources[keep], index[keep],
-                        dropped)
+    return BoxSet(boxes[keep], labels[keep], seeker.classes, scores[keep], sources[keep]), dropped
 
 
 # ---------------------------------------------------------------------------
@@ -344,22 +247,18 @@ def merge_pseudo_labels(
 # ---------------------------------------------------------------------------
 
 
-def merge(frame: RoundFrame, det: Predictions | None) -> Labels:
-    """Seeker boxes + kept detector boxes of one frame -> `Labels` (step 3)."""
-    db = det.boxes if det is not None else np.zeros((0, 7))
-    ds = det.scores if det is not None else np.zeros(0)
-    dl = det.labels if det is not None else np.zeros(0, np.int64)
-    m = merge_pseudo_labels(frame.seek_boxes, frame.seek_scores, frame.seek_labels, db, ds, dl,
-                            frame.base_boxes)
-    return Labels(m.boxes, m.labels, m.scores, m.sources)
+def merge(frame: RoundFrame, det: BoxSet | None) -> BoxSet:
+    """Seeker boxes + kept detector boxes of one frame -> its labels (step 3)."""
+    d = det if det is not None else BoxSet.empty(frame.seek.classes)
+    return merge_pseudo_labels(frame.seek, d, frame.base.boxes)[0]
 
 
-def seed_labels(frames: Sequence[RoundFrame]) -> list[Labels]:
+def seed_labels(frames: Sequence[RoundFrame]) -> list[BoxSet]:
     """Round-0 labels: the merged seeker boxes alone."""
     return [merge(fr, None) for fr in frames]
 
 
-def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[RoundFrame],
+def base_calibrated_threshold(preds: Sequence[BoxSet], frames: Sequence[RoundFrame],
                               base_ids: Sequence[int], precision: float, match_dist: float) -> float:
     """Lowest score ``t`` at which the base-class predictions scoring ``>= t``
     reach ``precision`` against the base GT of ``frames`` (class-aware, BEV
@@ -368,7 +267,7 @@ def base_calibrated_threshold(preds: Sequence[Predictions], frames: Sequence[Rou
     return base_calibration(preds, frames, base_ids, precision, match_dist)[0]
 
 
-def base_calibration(preds: Sequence[Predictions], frames: Sequence[RoundFrame],
+def base_calibration(preds: Sequence[BoxSet], frames: Sequence[RoundFrame],
                      base_ids: Sequence[int], precision: float,
                      match_dist: float) -> tuple[float, int, float | None]:
     """`base_calibrated_threshold` and what explains it: ``(threshold, number of base
@@ -381,7 +280,7 @@ def base_calibration(preds: Sequence[Predictions], frames: Sequence[RoundFrame],
             if len(sel) == 0:
                 continue
             sel = sel[np.argsort(-p.scores[sel], kind="stable")]
-            gt = fr.base_boxes[fr.base_labels == c, :2]
+            gt = fr.base.boxes[fr.base.labels == c, :2]
             tp = np.zeros(len(sel), bool)
             if len(gt):
                 d = np.linalg.norm(p.boxes[sel, None, :2] - gt[None], axis=2)  # (P, G)
@@ -410,11 +309,11 @@ def base_calibration(preds: Sequence[Predictions], frames: Sequence[RoundFrame],
 class RoundResult:
     """`relabel_round`'s output: the new labels per frame and a log record."""
 
-    labels: list[Labels]
+    labels: list[BoxSet]
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], ema: dict[int, float],
+def relabel_round(preds: Sequence[BoxSet], frames: Sequence[RoundFrame], ema: dict[int, float],
                   bank: MemoryBank, seeker_in_bank: bool, cfg: RelabelConfig,
                   points: Callable[[int], NDArray[Any]],
                   class_names: Sequence[str] | None = None) -> RoundResult:
@@ -430,7 +329,7 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
     if cfg.base_precision is not None:
         t_base, n_base, best_prec = base_calibration(preds, frames, cfg.base_ids, cfg.base_precision,
                                                      cfg.calib_match_dist)
-    labels: list[Labels] = []
+    labels: list[BoxSet] = []
     n_pred = n_kept = 0
     top = -math.inf  # the best novel score, to say how far the thresholds are from it
     for i, fr in enumerate(frames):
@@ -447,12 +346,12 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
             top = max(top, float(p.scores[sel].max()))
         n_pred += len(sel)
         n_kept += len(kept)
-        lab = merge(fr, Predictions(p.boxes[kept], p.scores[kept], p.labels[kept]))
+        lab = merge(fr, p.select(kept))
         labels.append(lab)
-        offer = (lab.sources == int(Source.DETECTOR)) | (not seeker_in_bank)
+        offer = (lab.source == int(Source.DETECTOR)) | (not seeker_in_bank)
         if offer.any():
             bank.admit(points(i), lab.boxes[offer], lab.labels[offer], lab.scores[offer],
-                       lab.sources[offer], frame_id=fr.frame_id)
+                       lab.source[offer], frame_id=fr.frame_id)
 
     def name(c: int) -> str | int:
         return class_names[c] if class_names is not None else c
@@ -468,8 +367,8 @@ def relabel_round(preds: Sequence[Predictions], frames: Sequence[RoundFrame], em
             "base_best_precision": None if best_prec is None else round(best_prec, 5),
             "effective_threshold": {name(c): round(max(v, cfg.min_score, t_base), 5)
                                     for c, v in ema.items()},
-            "n_detector_labels": int(sum((lab.sources == int(Source.DETECTOR)).sum() for lab in labels)),
-            "n_seeker_labels": int(sum((lab.sources == int(Source.SEEKER)).sum() for lab in labels)),
+            "n_detector_labels": int(sum((lab.source == int(Source.DETECTOR)).sum() for lab in labels)),
+            "n_seeker_labels": int(sum((lab.source == int(Source.SEEKER)).sum() for lab in labels)),
             "bank": {name(c): len(q) for c, q in bank.queues().items()}}
     return RoundResult(labels, info)
 
@@ -533,7 +432,7 @@ class SelfTrainState:
             self.ema.clear()
             self.seeker_in_bank = False
 
-    def relabel(self, preds: Sequence[Predictions], frames: Sequence[RoundFrame], cfg: RelabelConfig,
+    def relabel(self, preds: Sequence[BoxSet], frames: Sequence[RoundFrame], cfg: RelabelConfig,
                 points: Callable[[int], NDArray[Any]],
                 class_names: Sequence[str] | None = None) -> RoundResult:
         """One round (`start_round`, then `relabel_round` on this state): the EMA is

@@ -89,12 +89,12 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from fnp import selftrain
 from fnp.augment import GlobalAugment, GTDatabase, counts_for, global_augment
+from fnp.boxset import BoxSet, Source
 from fnp.checkpoint import load_checkpoint, resolve_device, save_checkpoint
 from fnp.config import check_range, dataclass_from_json, require_finite_fields
 from fnp.detector import (
     DetectorConfig,
     PillarCenterNet,
-    Predictions,
     build_targets,
     collate_points,
     collate_targets,
@@ -111,9 +111,9 @@ from fnp.eval import (
 )
 from fnp.frames import FrameLabels, FrameSource, KittiSource, NuScenesSource, SimSource
 from fnp.io import atomic_write_text, json_safe
-from fnp.memory import BankConfig, MemoryBank, Source
+from fnp.memory import BankConfig, MemoryBank
 from fnp.seeker import SeekerConfig
-from fnp.selftrain import Labels, RelabelConfig, RoundFrame, SelfTrainState, seed_labels
+from fnp.selftrain import RelabelConfig, RoundFrame, SelfTrainState, seed_labels
 from fnp.simulate import DropConfig, PropagatorConfig, propagate
 
 __all__ = [
@@ -408,8 +408,8 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
 def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:
     """A frame's base-class GT and seeker boxes in the detector's class indices
     (`fnp.selftrain.round_frame`)."""
-    return selftrain.round_frame(lab.frame_id, lab.gt_boxes, lab.gt_names, lab.pseudo_boxes, lab.pseudo_names,
-                                 lab.pseudo_scores, dcfg.classes, dcfg.novel_ids, dcfg.base_ids)
+    return selftrain.round_frame(lab.frame_id, lab.gt, lab.pseudo, dcfg.classes, dcfg.novel_ids,
+                                 dcfg.base_ids)
 
 
 def round_frames(source: FrameSource, dcfg: DetectorConfig) -> list[RoundFrame]:
@@ -421,7 +421,7 @@ def build_gt_database(source: FrameSource, rounds: Sequence[RoundFrame], min_poi
     """The base-class GT objects of the training frames (one pass over the points)."""
     def frame(i: int) -> tuple[str, NDArray[np.float32], NDArray[np.float64], NDArray[np.int64]]:
         r = rounds[i]
-        return r.frame_id, source.frame(i).points, r.base_boxes, r.base_labels
+        return r.frame_id, source.frame(i).points, r.base.boxes, r.base.labels
 
     return GTDatabase.build(len(source), frame, min_points)
 
@@ -446,7 +446,7 @@ class TrainDataset(Dataset[dict[str, Any]]):
         self.cfg = cfg
         self.gt_db = gt_db
         self.epoch_seed = 0
-        self.labels: list[Labels] = [Labels.empty() for _ in self.rounds]
+        self.labels: list[BoxSet] = [BoxSet.empty(cfg.detector.classes) for _ in self.rounds]
         self.bank: MemoryBank | None = None
         self.simulate = False
         self.prop_cfg = cfg.propagator_config()
@@ -461,7 +461,7 @@ class TrainDataset(Dataset[dict[str, Any]]):
         rf, lab = self.rounds[i], self.labels[i]
         points = self.source.frame(i).points
         rng = np.random.default_rng([self.epoch_seed, i])
-        base_b, base_l = rf.base_boxes, rf.base_labels
+        base_b, base_l = rf.base.boxes, rf.base.labels
         # GT sampling first (the authors' augmentor order): base objects from other
         # frames, colliding with nothing the frame already has, labels included.
         if self.gt_db is not None and cfg.augment:
@@ -473,7 +473,7 @@ class TrainDataset(Dataset[dict[str, Any]]):
         weights = [np.ones(len(base_l)), np.full(len(lab.labels), cfg.novel_cls_weight)]
         n_pasted = 0
         if self.simulate and self.bank is not None and len(self.bank):
-            det = lab.sources == int(Source.DETECTOR)
+            det = lab.source == int(Source.DETECTOR)
             scene = np.concatenate([base_b, lab.boxes[det]], axis=0)
             kw: dict[str, Any] = {}
             if cfg.preset == "reference":  # the code's cap: #GT / #known classes per novel class
@@ -519,9 +519,9 @@ class _ListSampler(Sampler[int]):
 
 
 def predict_source(model: PillarCenterNet, source: FrameSource, indices: Sequence[int],
-                   device: torch.device | str, batch_size: int) -> dict[int, Predictions]:
+                   device: torch.device | str, batch_size: int) -> dict[int, BoxSet]:
     """The model's predictions on frames ``indices`` of ``source`` (no augmentation)."""
-    out: dict[int, Predictions] = {}
+    out: dict[int, BoxSet] = {}
     idx = list(indices)
     for j in range(0, len(idx), batch_size):
         chunk = idx[j : j + batch_size]
@@ -530,12 +530,12 @@ def predict_source(model: PillarCenterNet, source: FrameSource, indices: Sequenc
     return out
 
 
-def _gather_predictions(local: dict[int, Predictions], world: int) -> dict[int, Predictions]:
+def _gather_predictions(local: dict[int, BoxSet], world: int) -> dict[int, BoxSet]:
     if world == 1:
         return local
     parts: list[Any] = [None] * world
     dist.all_gather_object(parts, local)
-    merged: dict[int, Predictions] = {}
+    merged: dict[int, BoxSet] = {}
     for p in parts:
         merged.update(p)
     return merged
@@ -550,9 +550,8 @@ def evaluate(model: PillarCenterNet, source: FrameSource, cfg: TrainConfig,
     for i in range(len(source)):
         lab = source.labels(i)
         known = bool(len(lab.num_points)) and bool((lab.num_points >= 0).all())
-        gts.append(GTBoxes(lab.gt_names, lab.gt_boxes, lab.num_points if known else None))
-    dets = [DetBoxes(preds[i].names(dcfg.classes), preds[i].boxes, preds[i].scores)
-            for i in range(len(source))]
+        gts.append(GTBoxes.from_boxset(lab.gt, lab.num_points if known else None))
+    dets = [DetBoxes.from_boxset(preds[i]) for i in range(len(source))]
     split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
     # the devkit's class ranges exist for nuScenes names only; other classes: no range filter
     if set(dcfg.classes) <= set(NUSC_CLASSES):
@@ -592,7 +591,7 @@ class TrainState:
     step_in_epoch: int = 0
     global_step: int = 0
     epoch_seed: int = 0
-    labels: list[Labels] = field(default_factory=list)
+    labels: list[BoxSet] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
     relabelled_epoch: int = -1
 
@@ -606,15 +605,16 @@ class TrainState:
                 "labels": [{"boxes": torch.from_numpy(np.ascontiguousarray(lab.boxes, np.float64)),
                             "labels": torch.from_numpy(np.ascontiguousarray(lab.labels, np.int64)),
                             "scores": torch.from_numpy(np.ascontiguousarray(lab.scores, np.float64)),
-                            "sources": torch.from_numpy(np.ascontiguousarray(lab.sources, np.int8))}
+                            "sources": torch.from_numpy(np.ascontiguousarray(lab.source, np.int8))}
                            for lab in self.labels],
                 "history": _plain(self.history), "relabelled_epoch": self.relabelled_epoch,
                 "seeker_in_bank": st.seeker_in_bank}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any], bank: MemoryBank) -> TrainState:
-        """Inverse of `to_dict`, with the checkpoint's ``bank``."""
-        labels = [Labels(lab["boxes"].numpy().reshape(-1, 7), lab["labels"].numpy(),
+    def from_dict(cls, d: Mapping[str, Any], bank: MemoryBank, classes: Sequence[str]) -> TrainState:
+        """Inverse of `to_dict`, with the checkpoint's ``bank``; ``classes``: the detector's
+        (the label ids index them)."""
+        labels = [BoxSet(lab["boxes"].numpy().reshape(-1, 7), lab["labels"].numpy(), tuple(classes),
                          lab["scores"].numpy(), lab["sources"].numpy()) for lab in d["labels"]]
         st = SelfTrainState(bank, {int(k): float(v) for k, v in d["ema"].items()}, bool(d["seeker_in_bank"]))
         return cls(st, int(d["epoch"]), int(d["step_in_epoch"]), int(d["global_step"]), int(d["epoch_seed"]),
@@ -700,7 +700,7 @@ def restore_checkpoint(ck: Mapping[str, Any], model: PillarCenterNet, opt: torch
     torch.set_rng_state(ck["rng"]["torch"].cpu())
     if cuda and ck["rng"].get("cuda") is not None:
         torch.cuda.set_rng_state(ck["rng"]["cuda"].cpu())
-    return TrainState.from_dict(ck["state"], bank_from_bytes(bytes(ck["bank"])))
+    return TrainState.from_dict(ck["state"], bank_from_bytes(bytes(ck["bank"])), model.cfg.classes)
 
 
 # ---------------------------------------------------------------------------
@@ -879,7 +879,7 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
         val_source = make_source(cfg, "val")
     dcfg = cfg.detector
     rounds = round_frames(source, dcfg)
-    n_seek = sum(len(r.seek_labels) for r in rounds)
+    n_seek = sum(len(r.seek) for r in rounds)
     if n_seek == 0 and dcfg.novel and cfg.novel_labels != "none":
         log.warning("no seeker pseudo-label of the novel classes %s in the %d training frames (%s): they "
                     "are learnt only from what self-training adds, which starts from a detector that "
@@ -911,7 +911,7 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     state = TrainState(SelfTrainState(MemoryBank(cfg.bank_config())),
                        labels=seed_labels(rounds) if cfg.novel_labels != "none"
-                       else [Labels.empty() for _ in rounds])
+                       else [BoxSet.empty(dcfg.classes) for _ in rounds])
     ckpt_path = out / "ckpt.pt"
     if ck is not None:
         # Restore everything the next step depends on, RNGs included (exact resume).

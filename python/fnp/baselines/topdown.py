@@ -76,11 +76,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 import fnp
+from fnp.boxset import BoxSet, Source
 from fnp.calib import Calib
 from fnp.config import check_range, require_finite_fields
 from fnp.detections import ImageDetections
 from fnp.frames import Frame, FrameLabels, FrameSource
-from fnp.selftrain import Labels, Predictions
 
 if TYPE_CHECKING:
     from fnp.train import TrainConfig
@@ -494,9 +494,9 @@ def make_scorer(cfg: TopdownConfig, classes: Sequence[str]) -> Scorer:
 
 
 def label_proposals(prop: Proposals, vlm: NDArray[np.float64], seen: NDArray[np.bool_],
-                    base_ids: Sequence[int], cfg: TopdownConfig) -> Predictions:
-    """Proposals + VLM scores (K, C) -> `Predictions` in the detector's class
-    indices, by descending score (module docstring, step 4)."""
+                    base_ids: Sequence[int], cfg: TopdownConfig, classes: Sequence[str]) -> BoxSet:
+    """Proposals + VLM scores (K, C) -> a `fnp.boxset.BoxSet` of the detector's C
+    ``classes`` (source `Source.DETECTOR`), by descending score (module docstring, step 4)."""
     v = np.asarray(vlm, np.float64)
     seen = np.asarray(seen, bool).reshape(-1)
     if v.ndim != 2 or v.shape[0] != len(prop) or seen.shape != (len(prop),):
@@ -519,19 +519,19 @@ def label_proposals(prop: Proposals, vlm: NDArray[np.float64], seen: NDArray[np.
         score = fused[np.arange(len(prop)), lab]
         boxes = prop.boxes
     order = np.argsort(-score, kind="stable")
-    return Predictions(boxes[order].reshape(-1, 7), score[order].astype(np.float64),
-                       np.asarray(lab, np.int64)[order])
+    return BoxSet(boxes[order].reshape(-1, 7), np.asarray(lab, np.int64)[order], tuple(classes),
+                  score[order].astype(np.float64), np.full(len(order), Source.DETECTOR, np.int8))
 
 
 def predict_topdown(model: Any, source: FrameSource, indices: Sequence[int], scorer: Scorer,
                     cfg: TopdownConfig, device: Any = "cpu", batch_size: int = 2,
-                    progress: Callable[[int], None] | None = None) -> dict[int, Predictions]:
+                    progress: Callable[[int], None] | None = None) -> dict[int, BoxSet]:
     """Baseline I's predictions on frames ``indices`` of ``source`` (module docstring)."""
     dcfg = model.cfg
     if list(scorer.classes) != list(dcfg.classes):
         raise ValueError(f"the scorer's classes {scorer.classes} differ from the detector's "
                          f"{list(dcfg.classes)}")
-    out: dict[int, Predictions] = {}
+    out: dict[int, BoxSet] = {}
     idx = list(indices)
     for j in range(0, len(idx), batch_size):
         chunk = idx[j : j + batch_size]
@@ -539,13 +539,13 @@ def predict_topdown(model: Any, source: FrameSource, indices: Sequence[int], sco
         props = class_agnostic_proposals(model, [f.points for f in frames], device, cfg)
         for i, fr, pr in zip(chunk, frames, props, strict=True):
             v, seen = scorer(pr.boxes, frame_views(source, i, fr))
-            out[i] = label_proposals(pr, v, seen, dcfg.base_ids, cfg)
+            out[i] = label_proposals(pr, v, seen, dcfg.base_ids, cfg, dcfg.classes)
         if progress is not None:
             progress(len(chunk))
     return out
 
 
-def evaluate_predictions(preds: Mapping[int, Predictions], source: FrameSource,
+def evaluate_predictions(preds: Mapping[int, BoxSet], source: FrameSource,
                          cfg: TrainConfig) -> dict[str, Any]:
     """The metrics of `fnp.train.evaluate` (AP_B / AP_N by centre distance, AR_N, novel
     recall by range) of given predictions on every frame of ``source``."""
@@ -565,9 +565,8 @@ def evaluate_predictions(preds: Mapping[int, Predictions], source: FrameSource,
     for i in range(len(source)):
         lab = source.labels(i)
         known = bool(len(lab.num_points)) and bool((lab.num_points >= 0).all())
-        gts.append(GTBoxes(lab.gt_names, lab.gt_boxes, lab.num_points if known else None))
-        p = preds[i]
-        dets.append(DetBoxes(p.names(dcfg.classes), p.boxes, p.scores))
+        gts.append(GTBoxes.from_boxset(lab.gt, lab.num_points if known else None))
+        dets.append(DetBoxes.from_boxset(preds[i]))
     split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
     if set(dcfg.classes) <= set(NUSC_CLASSES):
         res = nuscenes_eval(gts, dets, classes=dcfg.classes)
@@ -591,16 +590,15 @@ def evaluate_predictions(preds: Mapping[int, Predictions], source: FrameSource,
 
 class Relabelled:
     """A `FrameSource` whose novel pseudo-labels are replaced by ``labels`` (one
-    `fnp.selftrain.Labels` per frame, class indices into ``classes``); points and
-    GT are the wrapped source's."""
+    `fnp.boxset.BoxSet` per frame, of the detector's classes); points and GT are the
+    wrapped source's."""
 
-    def __init__(self, source: FrameSource, labels: Sequence[Labels], classes: Sequence[str]) -> None:
+    def __init__(self, source: FrameSource, labels: Sequence[BoxSet]) -> None:
         if len(labels) != len(source):
             raise ValueError(f"Relabelled: {len(labels)} label sets for {len(source)} frames")
         self.source = source
         self.kind = source.kind
         self._labels = list(labels)
-        self.classes = list(classes)
 
     def __getattr__(self, name: str) -> Any:
         # the wrapped source's own attributes (a KITTI folder's split_dir, a synthetic
@@ -617,17 +615,13 @@ class Relabelled:
 
     def labels(self, i: int) -> FrameLabels:
         lab, new = self.source.labels(i), self._labels[i]
-        return FrameLabels(lab.frame_id, lab.gt_boxes, lab.gt_names, lab.num_points,
-                           np.asarray(new.boxes, np.float64).reshape(-1, 7),
-                           tuple(self.classes[int(c)] for c in new.labels),
-                           np.asarray(new.scores, np.float64).reshape(-1))
+        return FrameLabels(lab.frame_id, lab.gt, lab.num_points, new)
 
     def frame(self, i: int) -> Frame:
         fr = self.source.frame(i)
         lab = self.labels(i)
         if len(fr.labels.num_points) == len(lab.num_points):
-            lab = FrameLabels(lab.frame_id, lab.gt_boxes, lab.gt_names, fr.labels.num_points,
-                              lab.pseudo_boxes, lab.pseudo_names, lab.pseudo_scores)
+            lab = FrameLabels(lab.frame_id, lab.gt, fr.labels.num_points, lab.pseudo)
         return Frame(lab, fr.points, fr.meta)
 
 
@@ -677,7 +671,7 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
     assert given is not None
     # no seeker boxes anywhere: a synthetic source carries the seeker's boxes as its
     # pseudo-labels whatever the config says, and a round would merge them in
-    src = Relabelled(given, [Labels.empty() for _ in range(len(given))], cfg.detector.classes)
+    src = Relabelled(given, [BoxSet.empty(cfg.detector.classes) for _ in range(len(given))])
     val = val_source if val_source is not None else make_source(base_cfg, "val")
     eval_src, eval_frames = (val, "val") if val is not None else (src, "train")
     dcfg = cfg.detector
@@ -710,7 +704,7 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
         round_cfg = replace(cfg, novel_labels="seeker", self_train=False, geometry_sim=False,
                             density_sim=False, epochs=round_epochs, warmup_epochs=0)
         rdir = out / f"round{r}"
-        res = train(round_cfg, rdir, source=Relabelled(src, rr.labels, dcfg.classes), val_source=val,
+        res = train(round_cfg, rdir, source=Relabelled(src, rr.labels), val_source=val,
                     init=ckpt)
         ckpt = rdir / "ckpt.pt"
         model = load_model(ckpt, device)
@@ -729,7 +723,7 @@ def train_topdown(cfg: TrainConfig, out_dir: StrPath, tcfg: TopdownConfig, round
     return result
 
 
-def _own_predictions(model: Any, source: FrameSource, device: Any, batch_size: int) -> dict[int, Predictions]:
+def _own_predictions(model: Any, source: FrameSource, device: Any, batch_size: int) -> dict[int, BoxSet]:
     from fnp.train import predict_source
 
     return predict_source(model, source, range(len(source)), device, batch_size)

@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.boxset import BoxSet, Source
 from fnp.classes import NUSC_CLASSES, SPLITS
 from fnp.data import kitti, seekdir
 from fnp.data.nuscenes_results import NuscenesResults, read_results, results_to_lidar
@@ -68,7 +69,7 @@ from fnp.geometry import project_boxes
 from fnp.io import atomic_write_text, json_safe, load_json_file
 from fnp.lock import command_line, output_lock
 from fnp.memory import BankConfig, MemoryBank
-from fnp.selftrain import Predictions, RelabelConfig, RoundFrame, SelfTrainState, inert_round, round_frame
+from fnp.selftrain import RelabelConfig, RoundFrame, SelfTrainState, inert_round, round_frame
 
 __all__ = ["DESCRIPTION", "STATE_FILE", "add_arguments", "run"]
 
@@ -273,7 +274,7 @@ def _relabel(args: argparse.Namespace) -> int:
         st.bank = MemoryBank.load(old / BANK_FILE)
 
     rounds: list[RoundFrame] = []
-    preds: list[Predictions] = []
+    preds: list[BoxSet] = []
     calibs: list[Any] = []
     unknown: dict[str, int] = {}
     for i in range(len(source)):
@@ -288,21 +289,19 @@ def _relabel(args: argparse.Namespace) -> int:
             missing = seeker_dir / f"{fid}.txt"
         else:
             kc = None
-            ol = seekdir.read_nuscenes(seeker_dir, fid)
+            # the 2D scores, as `fnp.frames.NuScenesSource` gives the training loop
+            ol = seekdir.read_nuscenes(seeker_dir, fid, scores="2d")
             missing = seeker_dir / f"{fid}.json"
         if ol is None:
             raise FileNotFoundError(f"pseudo-label file not found: {missing} (one per frame)")
-        # nuScenes: the 2D scores, as `fnp.frames.NuScenesSource` gives the training loop
-        seek_scores = ol.scores if ol.scores_2d is None else ol.scores_2d
-        rounds.append(round_frame(fid, lab.gt_boxes, lab.gt_names, ol.boxes, ol.names, seek_scores, classes,
-                                  novel_ids, base_ids))
+        rounds.append(round_frame(fid, lab.gt, ol, classes, novel_ids, base_ids))
         pb, ps, pn, has_3d = _frame_predictions(source, i, pred_dir, results, kc)
         ok = [j for j, n in enumerate(pn) if has_3d[j] and n in cls_id]
         for n in pn:
             if n not in cls_id:
                 unknown[n] = unknown.get(n, 0) + 1
-        preds.append(Predictions(pb[ok].reshape(-1, 7), ps[ok],
-                                 np.array([cls_id[pn[j]] for j in ok], np.int64)))
+        preds.append(BoxSet(pb[ok].reshape(-1, 7), np.array([cls_id[pn[j]] for j in ok], np.int64), classes,
+                            ps[ok], np.full(len(ok), Source.DETECTOR, np.int8)))
 
     # a new bank lifetime (a reset in reference), then the round
     res = st.relabel(preds, rounds, cfg, lambda i: source.frame(i).points, classes)
@@ -311,7 +310,7 @@ def _relabel(args: argparse.Namespace) -> int:
     docs: list[dict[str, Any]] = []
     for i, new in enumerate(res.labels):
         fid = rounds[i].frame_id
-        names = [classes[int(c)] for c in new.labels]
+        names = new.names
         if source.kind == "nuscenes":
             doc = _nuscenes_doc(fid, new.boxes, names, new.scores, source.frame(i).meta, args.sweeps)
             atomic_write_text(out / f"{fid}.json", seekdir.nuscenes_doc_text(doc))
@@ -324,7 +323,7 @@ def _relabel(args: argparse.Namespace) -> int:
                 rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
             lines = kitti.format_label_lines(names, rects, new.boxes, new.scores, calibs[i], precision=6)
             atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
-        sources[fid] = [int(s) for s in new.sources]
+        sources[fid] = [int(s) for s in new.source]
     notes: list[str] = []
     if isinstance(source, NuScenesSource) and source.missing_sweeps:
         notes.append(f"{len(source.missing_sweeps)} absent sweep files skipped (--skip-missing), e.g. "

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fnp._core import MAX_IMAGE_SIDE
+from fnp.boxset import BoxSet, Source
 from fnp.calib import Calib, read_kitti_calib
 from fnp.data.pointcloud import read_points_bin
 from fnp.io import atomic_store_text, read_text
@@ -284,6 +285,17 @@ class KittiLabels:
     def names_3d(self) -> list[str]:
         """M names of the rows with a 3D box, aligned with `boxes_3d`."""
         return [n for n, ok in zip(self.names, self.has_3d, strict=True) if ok]
+
+    def to_boxset(self, classes: Sequence[str] | None = None, source: Source = Source.BASE_GT) -> BoxSet:
+        """The M rows with a 3D box as a `fnp.boxset.BoxSet`: LiDAR boxes, their 2D boxes,
+        camera ``image_2``, the 16th column's scores (1 for a 15-column label file).
+        ``classes``: the class tuple (every 3D row's name must be in it); default the names
+        in order of first appearance."""
+        k = self.has_3d
+        sc = None if self.scores is None else self.scores[k]
+        return BoxSet.from_names(self.boxes[k].reshape(-1, 7), self.names_3d, sc, classes=classes,
+                                 source=source, boxes2d=self.boxes2d[k].reshape(-1, 4),
+                                 cameras=("image_2",) * int(k.sum()))
 
 
 # (min 2D height px, max truncation, max occlusion) for Easy, Moderate, Hard (OpenPCDet)

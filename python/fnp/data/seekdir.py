@@ -35,10 +35,12 @@ a resumed run with other settings is refused (`check_resume`). Resume: a KITTI f
 done when its result file has as many lines as its record in ``scores.jsonl``
 (`kitti_done`), a nuScenes sample when its ``<token>.json`` exists.
 
-Scores, one vocabulary: a `PseudoLabels` read back has ``scores``, the ranking score of
-its rows (KITTI: the score column; nuScenes: ``ranking_scores``), and, for nuScenes,
-``scores_2d``, the 2D detector's scores (the per-sample file's ``scores`` key, kept under
-that name so that folders written earlier stay readable).
+Read back, a frame is a `fnp.boxset.BoxSet` of its valid rows (source `Source.SEEKER`,
+class tuple: its names in order of first appearance). Scores, one vocabulary: its
+``scores`` are the ranking score (KITTI: the score column; nuScenes: ``ranking_scores``);
+`read_nuscenes` with ``scores="2d"`` gives the 2D detector's scores instead (the
+per-sample file's ``scores`` key, kept under that name so that folders written earlier
+stay readable).
 """
 
 from __future__ import annotations
@@ -48,13 +50,13 @@ import os
 import warnings
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.boxset import BoxSet, Source
 from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
@@ -66,7 +68,6 @@ __all__ = [
     "NUSC_RESULTS_FILE",
     "RUN_FILE",
     "SCORES_FILE",
-    "PseudoLabels",
     "check_resume",
     "cut_torn_line",
     "kitti_done",
@@ -87,49 +88,6 @@ __all__ = [
 RUN_FILE = "seek_run.json"
 SCORES_FILE = "scores.jsonl"
 NUSC_RESULTS_FILE = "results_nusc.json"
-
-
-# ---------------------------------------------------------------------------------------------
-# what a frame holds when read back
-
-
-@dataclass(frozen=True, eq=False)
-class PseudoLabels:
-    """One frame's pseudo-labels: the valid boxes of an ``fnp seek`` result.
-
-    Attributes:
-        frame: KITTI frame id or nuScenes sample token.
-        names: K class names.
-        boxes: (K, 7) float64 LiDAR boxes ``[x, y, z, dx, dy, dz, heading]``, z at the
-            gravity centre (metres, radians).
-        boxes2d: (K, 4) float64 ``[x1, y1, x2, y2]`` px of the 2D box each was sought from.
-        scores: (K,) float64 the ranking score (module docstring: KITTI's score column,
-            nuScenes' ``ranking_scores``).
-        cameras: K camera names (``CAM_FRONT``...) the boxes were sought from, or None
-            (KITTI: always ``image_2``).
-        scores_2d: (K,) float64 the 2D detector's scores where the folder keeps them
-            apart (nuScenes), else None.
-    """
-
-    frame: str
-    names: list[str]
-    boxes: NDArray[np.float64]
-    boxes2d: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    cameras: list[str] | None = None
-    scores_2d: NDArray[np.float64] | None = None
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def select(self, classes: set[str] | Sequence[str]) -> PseudoLabels:
-        """Only the rows whose class is in ``classes``."""
-        k = [i for i, n in enumerate(self.names) if n in classes]
-        cams = None if self.cameras is None else [self.cameras[i] for i in k]
-        s2d = None if self.scores_2d is None else self.scores_2d[k]
-        return PseudoLabels(
-            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k], cams, s2d
-        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -329,13 +287,13 @@ def kitti_frames(out_dir: str | os.PathLike[str]) -> list[str]:
     return ids
 
 
-def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoLabels | None:
+def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> BoxSet | None:
     """The pseudo-labels of a KITTI frame from ``OUT/<id>.txt`` (None if it has no file;
     ``fnp seek`` writes one per frame, empty when nothing was found).
 
     Boxes are recomputed from the file's camera columns (4 decimals) with ``calib``;
-    ``scores`` is the score column. Raises ValueError naming the file when it has no
-    score column (a 15-column label file).
+    ``scores`` is the score column, ``boxes2d`` the 2D columns, every camera ``image_2``.
+    Raises ValueError naming the file when it has no score column (a 15-column label file).
     """
     p = Path(out_dir) / f"{frame_id}.txt"
     if not p.is_file():
@@ -346,14 +304,7 @@ def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoL
             f"{p}: a KITTI label file (15 columns, no 16th score column); "
             "expected fnp seek results (16 columns)"
         )
-    keep = lab.has_3d
-    return PseudoLabels(
-        frame=frame_id,
-        names=lab.names_3d,
-        boxes=lab.boxes[keep].reshape(-1, 7),
-        boxes2d=lab.boxes2d[keep].reshape(-1, 4),
-        scores=lab.scores[keep].astype(np.float64),
-    )
+    return lab.to_boxset(source=Source.SEEKER)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -485,10 +436,15 @@ def write_nuscenes_results(out: Path, docs: Iterable[dict[str, Any]]) -> tuple[W
     return report, notes
 
 
-def read_nuscenes(out_dir: str | Path, token: str) -> PseudoLabels | None:
-    """The valid boxes of ``OUT/<token>.json`` (None if absent): ``scores`` the ranking
-    scores, ``scores_2d`` the 2D scores. Raises ValueError naming the file when it is not
-    an ``fnp seek`` per-sample file or a valid row has a non-finite box or score."""
+def read_nuscenes(out_dir: str | Path, token: str,
+                  scores: Literal["ranking", "2d"] = "ranking") -> BoxSet | None:
+    """The valid boxes of ``OUT/<token>.json`` (None if absent), with their 2D boxes and
+    camera names: ``scores`` the ranking scores (``ranking_scores``), or with
+    ``scores="2d"`` the 2D scores (the file's ``scores``). Raises ValueError naming the
+    file when it is not an ``fnp seek`` per-sample file or a valid row has a non-finite
+    box or score (either kind)."""
+    if scores not in ("ranking", "2d"):
+        raise ValueError(f"scores: expected 'ranking' or '2d', got {scores!r}")
     p = Path(out_dir) / f"{token}.json"
     if not p.is_file():
         return None
@@ -499,19 +455,20 @@ def read_nuscenes(out_dir: str | Path, token: str) -> PseudoLabels | None:
         if len(labels) != len(valid):
             raise ValueError(f"{len(valid)} valid flags for {len(labels)} labels")
         v = [i for i, ok in enumerate(valid) if ok]
-        out = PseudoLabels(
-            frame=token,
-            names=[str(labels[i]) for i in v],
-            boxes=np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7),
+        boxes = np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7)
+        ranking = np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64)
+        s2d = np.array([doc["scores"][i] for i in v], dtype=np.float64)
+        out = BoxSet.from_names(
+            boxes,
+            [str(labels[i]) for i in v],
+            ranking if scores == "ranking" else s2d,
+            source=Source.SEEKER,
             boxes2d=np.array([doc["boxes2d"][i] for i in v], dtype=np.float64).reshape(-1, 4),
-            scores=np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64),
             cameras=[str(doc["cameras"][i]) for i in v] if "cameras" in doc else None,
-            scores_2d=np.array([doc["scores"][i] for i in v], dtype=np.float64),
         )
     except (json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError) as e:
         raise ValueError(f"{p}: not an fnp seek per-sample file ({type(e).__name__}: {e})") from None
-    assert out.scores_2d is not None
-    finite = [np.isfinite(a).all() for a in (out.boxes, out.scores, out.scores_2d)]
+    finite = [np.isfinite(a).all() for a in (boxes, ranking, s2d)]
     if not all(finite):
         raise ValueError(f"{p}: non-finite box or score among the valid rows")
     return out

@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from fnp.boxset import BoxSet
+
 __all__ = [
     "F64",
     "DetBoxes",
@@ -164,6 +166,11 @@ class GTBoxes:
         self.velocity = _velocity(self.velocity, m)
         self.attributes = None if self.attributes is None else _attributes(self.attributes, m)
 
+    @classmethod
+    def from_boxset(cls, gt: BoxSet, num_pts: ArrayLike | None = None) -> GTBoxes:
+        """The GT of a `fnp.boxset.BoxSet` (names, boxes), with ``num_pts`` (or None)."""
+        return cls(gt.names, gt.boxes, num_pts)
+
 
 @dataclass
 class DetBoxes:
@@ -192,6 +199,12 @@ class DetBoxes:
         )
         self.velocity = _velocity(self.velocity, n)
         self.attributes = None if self.attributes is None else _attributes(self.attributes, n)
+
+    @classmethod
+    def from_boxset(cls, preds: BoxSet) -> DetBoxes:
+        """The predictions of a `fnp.boxset.BoxSet` (names, boxes, scores; no velocity or
+        attributes)."""
+        return cls(preds.names, preds.boxes, preds.scores)
 
 
 def coerce(x: Any, cls: type) -> Any:

@@ -1,7 +1,7 @@
 """Pseudo-labels for training frameworks: ``fnp seek`` results -> OpenPCDet / mmdetection3d
 infos and KITTI label files (``fnp export``).
 
-* the ``fnp seek`` output folder is read with `fnp.data.seekdir` (per-frame `PseudoLabels`).
+* the ``fnp seek`` output folder is read with `fnp.data.seekdir` (per frame a `fnp.boxset.BoxSet`).
 * `fnp.export.openpcdet`: OpenPCDet KITTI infos with pseudo-labelled novel classes, and
   the GT database (``gt_database/`` + db-infos) for GT sampling.
 * `fnp.export.mmdet3d`: mmdetection3d v1.x infos (KITTI and nuScenes) with the

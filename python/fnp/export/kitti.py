@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.boxset import BoxSet
 from fnp.data.kitti import (
     KittiCalib,
     KittiLabels,
@@ -24,7 +25,6 @@ from fnp.data.kitti import (
     kitti_camera_to_boxes,
     write_label_file,
 )
-from fnp.data.seekdir import PseudoLabels
 from fnp.export.stats import ExportStats
 from fnp.io import check_name
 
@@ -65,7 +65,7 @@ def _line(name: str, trunc: float, occ: int, alpha: float, b2: Sequence[float], 
 def label_lines(
     base: KittiLabels | None,
     novel: set[str],
-    pseudo: PseudoLabels | None,
+    pseudo: BoxSet | None,
     calib: KittiCalib,
     stats: ExportStats | None = None,
 ) -> list[str]:
@@ -93,13 +93,14 @@ def label_lines(
     if pseudo is not None and len(pseudo):
         if stats is not None:
             stats.pseudo_other.update(n for n in pseudo.names if n not in novel)
-        p = pseudo.select(novel)
+        p = pseudo.of_classes(novel)
         if stats is not None:
             stats.pseudo_added.update(p.names)
         if len(p):
             cf = camera_fields(p.boxes, calib)
+            b2 = p.require_2d("pseudo-labels")
             for i, name in enumerate(p.names):
-                out.append(_line(name, 0.0, 0, cf.alpha[i], p.boxes2d[i], cf.kitti7[i]))
+                out.append(_line(name, 0.0, 0, cf.alpha[i], b2[i], cf.kitti7[i]))
     return out + dont_care
 
 

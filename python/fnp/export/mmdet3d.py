@@ -37,11 +37,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp import _core
+from fnp.boxset import BoxSet
 from fnp.data.kitti import KittiCalib
 from fnp.data.mmdet3d import KITTI_CLASSES
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import DEFAULT_ATTRIBUTE
-from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
 from fnp.export.openpcdet import num_points_fov
 from fnp.export.stats import ExportStats
@@ -89,7 +89,7 @@ def mmdet3d_difficulty(boxes2d: NDArray[np.float64], truncated: NDArray[np.float
 
 def kitti_instances(
     entry: Mapping[str, Any],
-    pseudo: PseudoLabels | None,
+    pseudo: BoxSet | None,
     novel: set[str],
     categories: Mapping[str, int],
     id_to_name: Mapping[int, str],
@@ -112,21 +112,22 @@ def kitti_instances(
     new: list[dict[str, Any]] = []
     if pseudo is not None:
         stats.pseudo_other.update(n for n in pseudo.names if n not in novel)
-        p = pseudo.select(novel)
+        p = pseudo.of_classes(novel)
         stats.pseudo_added.update(p.names)
         cam = to_mmdet3d_camera(p.boxes, calib)
         cf = camera_fields(p.boxes, calib)
         # gravity centre = bottom centre moved up by h/2 (camera y points down)
         centre = cam[:, :3] - np.stack([np.zeros(len(p)), cam[:, 4] / 2, np.zeros(len(p))], axis=1)
         uvw = np.concatenate([centre, np.ones((len(p), 1))], axis=1) @ calib.P2.T
-        diff = mmdet3d_difficulty(p.boxes2d, np.zeros(len(p)), np.zeros(len(p)))
+        b2 = p.require_2d("pseudo-labels")
+        diff = mmdet3d_difficulty(b2, np.zeros(len(p)), np.zeros(len(p)))
         shape = entry.get("images", {}).get("CAM2", {})
         hw = (int(shape.get("height", 375)), int(shape.get("width", 1242)))
         npts = np.full(len(p), -1) if points is None else num_points_fov(points, cf.boxes_lidar, calib, hw)
         for i, name in enumerate(p.names):
             cid = int(categories[name])
             new.append({
-                "bbox": [float(v) for v in p.boxes2d[i]],
+                "bbox": [float(v) for v in b2[i]],
                 "bbox_label": cid,
                 "bbox_3d": [float(v) for v in cam[i]],
                 "bbox_label_3d": cid,
@@ -171,7 +172,7 @@ def lidar_to_cam_box(boxes: NDArray[np.float64], lidar2cam: NDArray[np.float64])
 
 
 def _cam_instances(
-    entry: Mapping[str, Any], p: PseudoLabels, categories: Mapping[str, int], stats: ExportStats
+    entry: Mapping[str, Any], p: BoxSet, categories: Mapping[str, int], stats: ExportStats
 ) -> dict[str, list[dict[str, Any]]]:
     """camera -> the ``cam_instances`` rows of the pseudo-labels ``p`` (see the module docstring)."""
     out: dict[str, list[dict[str, Any]]] = {}
@@ -180,6 +181,7 @@ def _cam_instances(
                         "no cam_instances added")
         return out
     images = entry.get("images") or {}
+    names, b2 = p.names, p.require_2d("pseudo-labels")
     for i, cam in enumerate(p.cameras):
         img = images.get(cam) or {}
         if "lidar2cam" not in img or "cam2img" not in img:
@@ -190,13 +192,13 @@ def _cam_instances(
             continue
         k = np.asarray(img["cam2img"], np.float64)[:3, :3]
         uvw = k @ box[:3]
-        name = p.names[i]
+        name = names[i]
         attr = DEFAULT_ATTRIBUTE.get(name, "") or "None"
         cid = int(categories[name])
         out.setdefault(cam, []).append({
             "bbox_label": cid,
             "bbox_label_3d": cid,
-            "bbox": [float(v) for v in p.boxes2d[i]],
+            "bbox": [float(v) for v in b2[i]],
             "bbox_3d_isvalid": True,
             "bbox_3d": [float(v) for v in box],
             "velocity": [0.0, 0.0],
@@ -211,7 +213,7 @@ def _cam_instances(
 
 def nuscenes_instances(
     entry: Mapping[str, Any],
-    pseudo: PseudoLabels | None,
+    pseudo: BoxSet | None,
     novel: set[str],
     categories: Mapping[str, int],
     id_to_name: Mapping[int, str],
@@ -235,7 +237,7 @@ def nuscenes_instances(
     }
     if pseudo is not None:
         stats.pseudo_other.update(n for n in pseudo.names if n not in novel)
-        p = pseudo.select(novel)
+        p = pseudo.of_classes(novel)
         stats.pseudo_added.update(p.names)
         npts = (np.full(len(p), -1) if points is None
                 else _core.points_in_boxes(points, p.boxes.astype(np.float32)))

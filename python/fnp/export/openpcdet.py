@@ -45,8 +45,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fnp import _core
+from fnp.boxset import BoxSet
 from fnp.data.kitti import KittiCalib, fov_mask, kitti_difficulty
-from fnp.data.seekdir import PseudoLabels
 from fnp.export.kitti import camera_fields
 from fnp.export.stats import ExportStats
 from fnp.io import atomic_write_bytes, check_name
@@ -138,7 +138,7 @@ def _col(annos: Mapping[str, Any], key: str, n: int) -> NDArray[Any]:
 
 def merge_annos(
     annos: Mapping[str, Any],
-    pseudo: PseudoLabels | None,
+    pseudo: BoxSet | None,
     novel: set[str],
     calib: KittiCalib,
     image_shape: tuple[int, int],
@@ -157,7 +157,7 @@ def merge_annos(
     dont = list(range(m, n))
     stats.base_kept += len(base)
     stats.novel_gt_removed += m - len(base)
-    p = pseudo.select(novel) if pseudo is not None else None
+    p = pseudo.of_classes(novel) if pseudo is not None else None
     if pseudo is not None:
         stats.pseudo_other.update(nm for nm in pseudo.names if nm not in novel)
     k = 0 if p is None else len(p)
@@ -165,7 +165,7 @@ def merge_annos(
         stats.pseudo_added.update(p.names)
         cf = camera_fields(p.boxes, calib)
         k7 = cf.kitti7
-        b2 = p.boxes2d
+        b2 = p.require_2d("pseudo-labels")
         fresh = {
             "name": np.array(p.names),
             "truncated": np.zeros(k),
@@ -286,7 +286,7 @@ NUSC_ROW_FIELDS = (
 
 def merge_nuscenes_entry(
     entry: Mapping[str, Any],
-    pseudo: PseudoLabels | None,
+    pseudo: BoxSet | None,
     novel: set[str],
     points: NDArray[np.float32] | None,
     stats: ExportStats,
@@ -305,7 +305,7 @@ def merge_nuscenes_entry(
     p = None
     if pseudo is not None:
         stats.pseudo_other.update(nm for nm in pseudo.names if nm not in novel)
-        p = pseudo.select(novel)
+        p = pseudo.of_classes(novel)
         stats.pseudo_added.update(p.names)
     k = 0 if p is None else len(p)
     gt = np.asarray(entry.get("gt_boxes", np.zeros((0, 9))), dtype=np.float64).reshape(n, -1)
