@@ -3,11 +3,14 @@ sorted_by_score, of_classes, with_classes) against plain-numpy oracles, names <-
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import fnp
 from fnp.boxset import BoxSet, Source
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
@@ -186,3 +189,89 @@ def test_source_lives_beside_boxset_and_fnp_exports_both() -> None:
 
     assert fnp.Source is Source is fnp.memory.Source  # the bank file's schema names fnp.memory.Source
     assert fnp.BoxSet is BoxSet and {"BoxSet", "Source"} <= set(fnp.__all__)
+
+
+def test_require_2d_and_with_source() -> None:
+    s = _set(3)
+    assert s.require_2d("x") is s.boxes2d
+    with pytest.raises(ValueError, match="pseudo-labels: expected boxes with their 2D boxes"):
+        _set(3, with_2d=False).require_2d("pseudo-labels")
+    t = s.with_source(Source.DETECTOR)
+    assert (t.source == int(Source.DETECTOR)).all() and t.boxes is s.boxes and t.cameras == s.cameras
+
+
+# ---- the records that convert: SeekResult, KittiLabels, the metrics' GT / predictions ------------
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+AVOD = DATA / "kitti" / "avod" / "training"
+needs_data = pytest.mark.skipif(not AVOD.is_dir(), reason=f"real KITTI frames not found at {AVOD}")
+
+
+@needs_data
+@pytest.mark.parametrize("fid", ["000001", "000008"])
+def test_seek_result_boxset_is_its_valid_rows(fid: str) -> None:
+    from fnp.data import kitti
+    from fnp.seeker import SeekerConfig, with_gt2d
+
+    fr = kitti.load_frame(AVOD, fid)
+    lab = fr.labels
+    assert lab is not None
+    keep = [i for i, n in enumerate(lab.names) if n in ("Car", "Pedestrian", "Cyclist")]
+    res = fnp.seek(fr.points, lab.boxes2d[keep], fr.calib, labels=[lab.names[i] for i in keep],
+                   scores=np.linspace(0.9, 0.5, len(keep)), config=with_gt2d(SeekerConfig.fixed()))
+    v = np.flatnonzero(res.valid)
+    assert len(v) > 0
+    bs = res.boxset()
+    assert len(bs) == len(v) and bs.names == [res.labels[i] for i in v]
+    assert bs.boxes.dtype == np.float64 and res.boxes.dtype == np.float32
+    # float64 of the float32 values: back to float32 loses nothing
+    np.testing.assert_array_equal(bs.boxes.astype(np.float32), res.boxes[v])
+    np.testing.assert_array_equal(bs.scores, res.scores2d[v].astype(np.float64))
+    assert bs.boxes2d is not None
+    np.testing.assert_array_equal(bs.boxes2d, res.boxes2d[v].astype(np.float64))
+    assert (bs.source == int(Source.SEEKER)).all() and bs.cameras is None
+    np.testing.assert_array_equal(res.boxset(scores="ranking").scores, res.ranking[v])
+    named = res.boxset(("Cyclist", "Pedestrian", "Car"), camera_names=["image_2"])
+    assert named.names == bs.names and named.classes == ("Cyclist", "Pedestrian", "Car")
+    assert named.cameras == ("image_2",) * len(v)
+    with pytest.raises(ValueError, match="camera_names: camera index 0 out of range for 0 names"):
+        res.boxset(camera_names=[])
+    with pytest.raises(ValueError, match="names: '.*' is not one of the classes \\['Tram'\\]"):
+        res.boxset(("Tram",))
+    with pytest.raises(ValueError, match="scores: expected '2d' or 'ranking'"):
+        res.boxset(scores="oracle")  # type: ignore[arg-type]
+    # the KITTI result lines of the set are those of the result (the writers' path)
+    from fnp.data.kitti import format_label_lines
+    from fnp.data.seekdir import kitti_result_lines
+
+    assert kitti_result_lines(res, fr.kitti_calib) == format_label_lines(
+        [res.labels[i] for i in v], res.boxes2d[v], res.boxes[v], res.scores2d[v], fr.kitti_calib)
+
+
+@needs_data
+def test_kitti_labels_to_boxset_keeps_the_rows_with_a_3d_box() -> None:
+    from fnp.data import kitti
+
+    calib = kitti.read_calib(AVOD / "calib" / "000008.txt")
+    lab = kitti.read_labels(AVOD / "label_2" / "000008.txt", calib)
+    assert not lab.has_3d.all()  # DontCare rows
+    bs = lab.to_boxset()
+    assert bs.names == lab.names_3d and (bs.scores == 1).all() and (bs.source == int(Source.BASE_GT)).all()
+    np.testing.assert_array_equal(bs.boxes, lab.boxes_3d)
+    assert bs.boxes2d is not None
+    np.testing.assert_array_equal(bs.boxes2d, lab.boxes2d[lab.has_3d])
+    assert bs.cameras == ("image_2",) * len(bs)
+    full = lab.to_boxset(("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc"),
+                         Source.SEEKER)
+    assert full.names == bs.names and (full.source == int(Source.SEEKER)).all()
+
+
+def test_metric_records_from_a_boxset() -> None:
+    from fnp.eval.frames import DetBoxes, GTBoxes
+
+    s = _set(4)
+    d = DetBoxes.from_boxset(s)
+    assert list(d.names) == s.names
+    assert np.array_equal(d.boxes, s.boxes) and np.array_equal(d.scores, s.scores)
+    g = GTBoxes.from_boxset(s, num_pts=[1, 2, 3, 4])
+    assert list(g.names) == s.names and g.num_pts.tolist() == [1, 2, 3, 4]

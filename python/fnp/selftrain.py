@@ -24,7 +24,8 @@ frame's base-class GT and its seeker boxes:
 What a round carries to the next (the EMA thresholds, the bank, whether the seeker
 boxes are in it) is a `SelfTrainState`; `SelfTrainState.relabel` is the one way to run
 a round (a new bank lifetime, then `relabel_round`), for ``fnp train`` and
-``fnp relabel`` alike. `round_frame` builds a round's `RoundFrame` from class names.
+``fnp relabel`` alike. `round_frame` builds a round's `RoundFrame` from a frame's GT and seeker
+`fnp.boxset.BoxSet`s of any class tuple (the dataset's names).
 """
 
 from __future__ import annotations

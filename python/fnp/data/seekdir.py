@@ -149,8 +149,9 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     record a kill or a power cut lost, or whose file it emptied, is sought again. The
     score column is the ranking score ``2D x quality`` (`fnp.SeekResult.ranking`) when
     ``ranked``, else the 2D score."""
+    bs = res.boxset()  # the valid rows, 2D scores (format_label_lines works in float64 anyway)
     v = np.nonzero(res.valid)[0]
-    s2d = res.scores2d[v].astype(np.float64)
+    s2d = bs.scores
     oracle = res.score[v].astype(np.float64)
     quality = res.quality[v].astype(np.float64)
     column = s2d * quality if ranked else s2d
@@ -159,13 +160,13 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     side = {
         "frame": fid,
         "score_column": "2D score x quality" if ranked else "2D score",
-        "labels": [res.labels[i] for i in v],
+        "labels": bs.names,
         "score": col6,
         "score_2d": s2d6,
         "oracle_score": oracle6,
         "quality": quality6,
     }
-    lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
+    lines = format_label_lines(side["labels"], bs.boxes2d, bs.boxes, column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
     write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
 
@@ -175,15 +176,8 @@ def kitti_result_lines(res: Any, kitti_calib: KittiCalib | str | Path, precision
     frame, score) of the valid boxes of a `fnp.SeekResult` ``res``; ``kitti_calib`` is a
     `fnp.data.kitti.KittiCalib` or a calib file path. The score is the 2D score, as the
     authors output it (``fnp seek`` with label boxes writes the same column)."""
-    keep = np.nonzero(res.valid)[0]
-    return format_label_lines(
-        [res.labels[i] for i in keep],
-        res.boxes2d[keep],
-        res.boxes[keep],
-        res.scores2d[keep],
-        kitti_calib,
-        precision,
-    )
+    bs = res.boxset()
+    return format_label_lines(bs.names, bs.boxes2d, bs.boxes, bs.scores, kitti_calib, precision)
 
 
 def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
