@@ -186,21 +186,22 @@ def _frame_predictions(source: FrameSource, i: int, pred: Path, results: Nuscene
     return det.boxes, det.scores, list(det.names), np.ones(len(det.names), bool)
 
 
-def _nuscenes_doc(token: str, boxes: NDArray[np.float64], names: list[str], scores: NDArray[np.float64],
-                  meta: Any, sweeps: int) -> dict[str, Any]:
+def _nuscenes_doc(token: str, labels: BoxSet, meta: Any, sweeps: int) -> dict[str, Any]:
     """The per-sample file of the merged labels: each box with the camera whose image
     holds the largest part of its projection (none: ``""``, zeros)."""
-    cams = [""] * len(names)
-    rects = np.zeros((len(names), 4))
-    best = np.zeros(len(names))
-    for cal in meta["cameras"] if len(names) else ():
-        r, vis = project_boxes(boxes, cal)
+    k = len(labels)
+    cams = [""] * k
+    rects = np.zeros((k, 4))
+    best = np.zeros(k)
+    for cal in meta["cameras"] if k else ():
+        r, vis = project_boxes(labels.boxes, cal)
         r = np.asarray(r, np.float64)
         area = np.where(np.asarray(vis), (r[:, 2] - r[:, 0]) * (r[:, 3] - r[:, 1]), 0.0)
         for j in np.flatnonzero(area > best):
             cams[j], rects[j], best[j] = cal.name, r[j], area[j]
-    return seekdir.nuscenes_labels_doc(token, boxes, names, scores, cams, rects, meta["lidar2ego"],
-                                       meta["ego2global"], sweeps)
+    with_2d = BoxSet(labels.boxes, labels.labels, labels.classes, labels.scores, labels.source, rects,
+                     tuple(cams))
+    return seekdir.nuscenes_labels_doc(token, with_2d, meta["lidar2ego"], meta["ego2global"], sweeps)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -310,9 +311,8 @@ def _relabel(args: argparse.Namespace) -> int:
     docs: list[dict[str, Any]] = []
     for i, new in enumerate(res.labels):
         fid = rounds[i].frame_id
-        names = new.names
         if source.kind == "nuscenes":
-            doc = _nuscenes_doc(fid, new.boxes, names, new.scores, source.frame(i).meta, args.sweeps)
+            doc = _nuscenes_doc(fid, new, source.frame(i).meta, args.sweeps)
             atomic_write_text(out / f"{fid}.json", seekdir.nuscenes_doc_text(doc))
             docs.append(doc)
         else:
@@ -321,7 +321,7 @@ def _relabel(args: argparse.Namespace) -> int:
                 # 2D boxes for the KITTI format: the projected 3D box (zeros if it misses the image)
                 r, vis = project_boxes(new.boxes, source.frame(i).meta["calib"])
                 rects = np.where(np.asarray(vis)[:, None], np.asarray(r, np.float64), 0.0)
-            lines = kitti.format_label_lines(names, rects, new.boxes, new.scores, calibs[i], precision=6)
+            lines = kitti.format_label_lines(new.names, rects, new.boxes, new.scores, calibs[i], precision=6)
             atomic_write_text(out / f"{fid}.txt", "".join(ln + "\n" for ln in lines))
         sources[fid] = [int(s) for s in new.source]
     notes: list[str] = []

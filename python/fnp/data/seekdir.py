@@ -332,34 +332,32 @@ def nuscenes_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
     }
 
 
-def nuscenes_labels_doc(token: str, boxes: NDArray[np.float64], names: Sequence[str],
-                        scores: NDArray[np.float64], cameras: Sequence[str], boxes2d: NDArray[np.float64],
-                        lidar2ego: NDArray[np.float64], ego2global: NDArray[np.float64],
-                        sweeps_used: int) -> dict[str, Any]:
+def nuscenes_labels_doc(token: str, labels: BoxSet, lidar2ego: NDArray[np.float64],
+                        ego2global: NDArray[np.float64], sweeps_used: int) -> dict[str, Any]:
     """A per-sample document (module docstring) of K labels that did not come from one
     search (``fnp relabel``'s merged seeker + detector labels), so that `read_nuscenes`,
     ``fnp export`` and `write_nuscenes_results` read it as they read ``fnp seek``'s: every
     row valid, ``scores`` = ``ranking_scores`` = the label's score, no oracle score or
-    quality (null). ``boxes`` (K, 7) LIDAR_TOP; ``cameras`` / ``boxes2d`` (K, 4) px: the
-    image each box projects into and its projected rectangle (``""`` and zeros for none)."""
-    k = len(names)
-    b = np.asarray(boxes, np.float64).reshape(k, 7)
-    sc = np.asarray(scores, np.float64).reshape(k)
-    r2 = np.asarray(boxes2d, np.float64).reshape(k, 4)
-    if len(cameras) != k:
-        raise ValueError(f"{token}: {len(cameras)} cameras for {k} labels")
+    quality (null). ``labels``: LIDAR_TOP boxes with their ``cameras`` and ``boxes2d`` px,
+    the image each box projects into and its projected rectangle (``""`` and zeros for
+    none); ValueError naming the sample when it carries neither."""
+    k = len(labels)
+    if labels.cameras is None:
+        raise ValueError(f"{token}: labels without their cameras (the per-sample file names one per box)")
+    r2 = labels.require_2d(token)
+    sc = labels.scores
     return {
         "token": token,
         "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-        "boxes": b.round(5).tolist(),
-        "labels": [str(n) for n in names],
+        "boxes": labels.boxes.round(5).tolist(),
+        "labels": labels.names,
         "scores": sc.round(6).tolist(),
         "oracle_scores": [None] * k,
         "qualities": [None] * k,
         "ranking_scores": sc.round(6).tolist(),
         "valid": [True] * k,
         "reason": [""] * k,
-        "cameras": [str(c) for c in cameras],
+        "cameras": list(labels.cameras),
         "boxes2d": r2.round(3).tolist(),
         "lidar2ego": np.asarray(lidar2ego, dtype=float).tolist(),
         "ego2global": np.asarray(ego2global, dtype=float).tolist(),
