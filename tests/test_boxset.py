@@ -275,3 +275,16 @@ def test_metric_records_from_a_boxset() -> None:
     assert np.array_equal(d.boxes, s.boxes) and np.array_equal(d.scores, s.scores)
     g = GTBoxes.from_boxset(s, num_pts=[1, 2, 3, 4])
     assert list(g.names) == s.names and g.num_pts.tolist() == [1, 2, 3, 4]
+
+
+def test_frame_labels_hold_two_boxsets_and_check_num_points() -> None:
+    from fnp.frames import FrameLabels, SimSource
+
+    src = SimSource([3], "nuscenes", novel=("bus", "truck"))
+    lab = src.labels(0)
+    assert isinstance(lab.gt, BoxSet) and isinstance(lab.pseudo, BoxSet)
+    assert lab.pseudo.classes == ("bus", "truck") and set(lab.pseudo.names) <= {"bus", "truck"}
+    assert (lab.gt.source == int(Source.BASE_GT)).all() and (lab.pseudo.source == int(Source.SEEKER)).all()
+    assert lab.num_points.shape == (len(lab.gt),)
+    with pytest.raises(ValueError, match=r"frame 3: num_points \(1,\) does not match"):
+        FrameLabels("3", lab.gt, np.zeros(1, np.int64), lab.pseudo)
