@@ -143,11 +143,12 @@ class FrameSource(Protocol):
     def frame(self, i: int) -> Frame: ...
 
 
-def _empty_labels(frame_id: str, gt_boxes: NDArray[np.float64], gt_names: Sequence[str],
-                  novel: Sequence[str], num_points: NDArray[np.int64] | None = None) -> FrameLabels:
-    m = len(gt_names)
-    return FrameLabels(frame_id, _gt(gt_boxes, gt_names),
-                       np.full(m, -1, np.int64) if num_points is None else num_points, BoxSet.empty(novel))
+def _empty_labels(frame_id: str, gt: BoxSet, novel: Sequence[str],
+                  num_points: NDArray[np.int64] | None = None) -> FrameLabels:
+    """GT ``gt`` and no pseudo-label (of the ``novel`` classes); point counts unknown
+    (-1) unless given."""
+    return FrameLabels(frame_id, gt, np.full(len(gt), -1, np.int64) if num_points is None else num_points,
+                       BoxSet.empty(novel))
 
 
 def _check_index(i: int, n: int, what: str) -> int:
@@ -280,9 +281,9 @@ class KittiSource:
         else:
             lab = kitti.read_labels(label_path, kc) if label_path.is_file() else None
         if lab is None:
-            base = _empty_labels(fid, np.zeros((0, 7)), (), self.novel)
+            base = _empty_labels(fid, BoxSet.empty(()), self.novel)
         else:
-            base = _empty_labels(fid, lab.boxes_3d, lab.names_3d, self.novel)
+            base = _empty_labels(fid, lab.to_boxset(), self.novel)  # the rows with a 3D box
         if self.pseudo == "none":
             return base
         if self.pseudo == "files":
@@ -422,7 +423,7 @@ class NuScenesSource:
         s = self._samples[i]
         keep = np.flatnonzero(s.labels >= 0)  # -1: not a detection class
         names = [nuscenes.CLASSES[int(s.labels[j])] for j in keep]
-        base = _empty_labels(self.frame_id(i), s.boxes[keep], names, self.novel,
+        base = _empty_labels(self.frame_id(i), _gt(s.boxes[keep], names), self.novel,
                              s.num_lidar_pts[keep].astype(np.int64))
         if self.pseudo == "none":
             lab = base

@@ -51,7 +51,6 @@ __all__ = [
     "SelfTrainState",
     "base_calibrated_threshold",
     "base_calibration",
-    "class_ids",
     "inert_round",
     "merge_pseudo_labels",
     "relabel_round",
@@ -69,12 +68,6 @@ class RoundFrame:
     frame_id: str
     base: BoxSet
     seek: BoxSet
-
-
-def class_ids(names: Sequence[str], classes: Sequence[str]) -> NDArray[np.int64]:
-    """Class names -> (K,) int64 indices into ``classes`` (-1 for names not in it)."""
-    idx = {c: i for i, c in enumerate(classes)}
-    return np.array([idx.get(n, -1) for n in names], np.int64)
 
 
 def round_frame(frame_id: str, gt: BoxSet, seek: BoxSet, classes: Sequence[str], novel_ids: Sequence[int],
