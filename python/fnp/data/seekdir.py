@@ -35,10 +35,12 @@ a resumed run with other settings is refused (`check_resume`). Resume: a KITTI f
 done when its result file has as many lines as its record in ``scores.jsonl``
 (`kitti_done`), a nuScenes sample when its ``<token>.json`` exists.
 
-Scores, one vocabulary: a `PseudoLabels` read back has ``scores``, the ranking score of
-its rows (KITTI: the score column; nuScenes: ``ranking_scores``), and, for nuScenes,
-``scores_2d``, the 2D detector's scores (the per-sample file's ``scores`` key, kept under
-that name so that folders written earlier stay readable).
+Read back, a frame is a `fnp.boxset.BoxSet` of its valid rows (source `Source.SEEKER`,
+class tuple: its names in order of first appearance). Scores, one vocabulary: its
+``scores`` are the ranking score (KITTI: the score column; nuScenes: ``ranking_scores``);
+`read_nuscenes` with ``scores="2d"`` gives the 2D detector's scores instead (the
+per-sample file's ``scores`` key, kept under that name so that folders written earlier
+stay readable).
 """
 
 from __future__ import annotations
@@ -48,13 +50,13 @@ import os
 import warnings
 from collections import Counter
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.boxset import BoxSet, Source
 from fnp.data.kitti import KittiCalib, format_label_lines, read_labels, write_label_file
 from fnp.data.nuscenes import CLASSES as NUSC_CLASSES
 from fnp.data.nuscenes_results import SampleDetections, WriteReport, write_results
@@ -66,7 +68,6 @@ __all__ = [
     "NUSC_RESULTS_FILE",
     "RUN_FILE",
     "SCORES_FILE",
-    "PseudoLabels",
     "check_resume",
     "cut_torn_line",
     "kitti_done",
@@ -87,49 +88,6 @@ __all__ = [
 RUN_FILE = "seek_run.json"
 SCORES_FILE = "scores.jsonl"
 NUSC_RESULTS_FILE = "results_nusc.json"
-
-
-# ---------------------------------------------------------------------------------------------
-# what a frame holds when read back
-
-
-@dataclass(frozen=True, eq=False)
-class PseudoLabels:
-    """One frame's pseudo-labels: the valid boxes of an ``fnp seek`` result.
-
-    Attributes:
-        frame: KITTI frame id or nuScenes sample token.
-        names: K class names.
-        boxes: (K, 7) float64 LiDAR boxes ``[x, y, z, dx, dy, dz, heading]``, z at the
-            gravity centre (metres, radians).
-        boxes2d: (K, 4) float64 ``[x1, y1, x2, y2]`` px of the 2D box each was sought from.
-        scores: (K,) float64 the ranking score (module docstring: KITTI's score column,
-            nuScenes' ``ranking_scores``).
-        cameras: K camera names (``CAM_FRONT``...) the boxes were sought from, or None
-            (KITTI: always ``image_2``).
-        scores_2d: (K,) float64 the 2D detector's scores where the folder keeps them
-            apart (nuScenes), else None.
-    """
-
-    frame: str
-    names: list[str]
-    boxes: NDArray[np.float64]
-    boxes2d: NDArray[np.float64]
-    scores: NDArray[np.float64]
-    cameras: list[str] | None = None
-    scores_2d: NDArray[np.float64] | None = None
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def select(self, classes: set[str] | Sequence[str]) -> PseudoLabels:
-        """Only the rows whose class is in ``classes``."""
-        k = [i for i, n in enumerate(self.names) if n in classes]
-        cams = None if self.cameras is None else [self.cameras[i] for i in k]
-        s2d = None if self.scores_2d is None else self.scores_2d[k]
-        return PseudoLabels(
-            self.frame, [self.names[i] for i in k], self.boxes[k], self.boxes2d[k], self.scores[k], cams, s2d
-        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -191,8 +149,9 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     record a kill or a power cut lost, or whose file it emptied, is sought again. The
     score column is the ranking score ``2D x quality`` (`fnp.SeekResult.ranking`) when
     ``ranked``, else the 2D score."""
+    bs = res.boxset()  # the valid rows, 2D scores (format_label_lines works in float64 anyway)
     v = np.nonzero(res.valid)[0]
-    s2d = res.scores2d[v].astype(np.float64)
+    s2d = bs.scores
     oracle = res.score[v].astype(np.float64)
     quality = res.quality[v].astype(np.float64)
     column = s2d * quality if ranked else s2d
@@ -201,13 +160,13 @@ def write_kitti_frame(side_f: IO[str], out: str, fid: str, res: Any, kitti_calib
     side = {
         "frame": fid,
         "score_column": "2D score x quality" if ranked else "2D score",
-        "labels": [res.labels[i] for i in v],
+        "labels": bs.names,
         "score": col6,
         "score_2d": s2d6,
         "oracle_score": oracle6,
         "quality": quality6,
     }
-    lines = format_label_lines(side["labels"], res.boxes2d[v], res.boxes[v], column, kitti_calib)
+    lines = format_label_lines(side["labels"], bs.boxes2d, bs.boxes, column, kitti_calib)
     side_f.write(json.dumps(side) + "\n")
     write_label_file(os.path.join(out, f"{fid}.txt"), lines, durable=False)
 
@@ -217,15 +176,8 @@ def kitti_result_lines(res: Any, kitti_calib: KittiCalib | str | Path, precision
     frame, score) of the valid boxes of a `fnp.SeekResult` ``res``; ``kitti_calib`` is a
     `fnp.data.kitti.KittiCalib` or a calib file path. The score is the 2D score, as the
     authors output it (``fnp seek`` with label boxes writes the same column)."""
-    keep = np.nonzero(res.valid)[0]
-    return format_label_lines(
-        [res.labels[i] for i in keep],
-        res.boxes2d[keep],
-        res.boxes[keep],
-        res.scores2d[keep],
-        kitti_calib,
-        precision,
-    )
+    bs = res.boxset()
+    return format_label_lines(bs.names, bs.boxes2d, bs.boxes, bs.scores, kitti_calib, precision)
 
 
 def kitti_done(out: Path, ids: Sequence[str]) -> set[str]:
@@ -329,13 +281,13 @@ def kitti_frames(out_dir: str | os.PathLike[str]) -> list[str]:
     return ids
 
 
-def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoLabels | None:
+def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> BoxSet | None:
     """The pseudo-labels of a KITTI frame from ``OUT/<id>.txt`` (None if it has no file;
     ``fnp seek`` writes one per frame, empty when nothing was found).
 
     Boxes are recomputed from the file's camera columns (4 decimals) with ``calib``;
-    ``scores`` is the score column. Raises ValueError naming the file when it has no
-    score column (a 15-column label file).
+    ``scores`` is the score column, ``boxes2d`` the 2D columns, every camera ``image_2``.
+    Raises ValueError naming the file when it has no score column (a 15-column label file).
     """
     p = Path(out_dir) / f"{frame_id}.txt"
     if not p.is_file():
@@ -346,14 +298,7 @@ def read_kitti(out_dir: str | Path, frame_id: str, calib: KittiCalib) -> PseudoL
             f"{p}: a KITTI label file (15 columns, no 16th score column); "
             "expected fnp seek results (16 columns)"
         )
-    keep = lab.has_3d
-    return PseudoLabels(
-        frame=frame_id,
-        names=lab.names_3d,
-        boxes=lab.boxes[keep].reshape(-1, 7),
-        boxes2d=lab.boxes2d[keep].reshape(-1, 4),
-        scores=lab.scores[keep].astype(np.float64),
-    )
+    return lab.to_boxset(source=Source.SEEKER)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -387,34 +332,32 @@ def nuscenes_doc(fr: Any, res: Any, sweeps_used: int) -> dict[str, Any]:
     }
 
 
-def nuscenes_labels_doc(token: str, boxes: NDArray[np.float64], names: Sequence[str],
-                        scores: NDArray[np.float64], cameras: Sequence[str], boxes2d: NDArray[np.float64],
-                        lidar2ego: NDArray[np.float64], ego2global: NDArray[np.float64],
-                        sweeps_used: int) -> dict[str, Any]:
+def nuscenes_labels_doc(token: str, labels: BoxSet, lidar2ego: NDArray[np.float64],
+                        ego2global: NDArray[np.float64], sweeps_used: int) -> dict[str, Any]:
     """A per-sample document (module docstring) of K labels that did not come from one
     search (``fnp relabel``'s merged seeker + detector labels), so that `read_nuscenes`,
     ``fnp export`` and `write_nuscenes_results` read it as they read ``fnp seek``'s: every
     row valid, ``scores`` = ``ranking_scores`` = the label's score, no oracle score or
-    quality (null). ``boxes`` (K, 7) LIDAR_TOP; ``cameras`` / ``boxes2d`` (K, 4) px: the
-    image each box projects into and its projected rectangle (``""`` and zeros for none)."""
-    k = len(names)
-    b = np.asarray(boxes, np.float64).reshape(k, 7)
-    sc = np.asarray(scores, np.float64).reshape(k)
-    r2 = np.asarray(boxes2d, np.float64).reshape(k, 4)
-    if len(cameras) != k:
-        raise ValueError(f"{token}: {len(cameras)} cameras for {k} labels")
+    quality (null). ``labels``: LIDAR_TOP boxes with their ``cameras`` and ``boxes2d`` px,
+    the image each box projects into and its projected rectangle (``""`` and zeros for
+    none); ValueError naming the sample when it carries neither."""
+    k = len(labels)
+    if labels.cameras is None:
+        raise ValueError(f"{token}: labels without their cameras (the per-sample file names one per box)")
+    r2 = labels.require_2d(token)
+    sc = labels.scores
     return {
         "token": token,
         "box_layout": "x y z dx dy dz heading (LIDAR_TOP, m, rad, z centre)",
-        "boxes": b.round(5).tolist(),
-        "labels": [str(n) for n in names],
+        "boxes": labels.boxes.round(5).tolist(),
+        "labels": labels.names,
         "scores": sc.round(6).tolist(),
         "oracle_scores": [None] * k,
         "qualities": [None] * k,
         "ranking_scores": sc.round(6).tolist(),
         "valid": [True] * k,
         "reason": [""] * k,
-        "cameras": [str(c) for c in cameras],
+        "cameras": list(labels.cameras),
         "boxes2d": r2.round(3).tolist(),
         "lidar2ego": np.asarray(lidar2ego, dtype=float).tolist(),
         "ego2global": np.asarray(ego2global, dtype=float).tolist(),
@@ -485,10 +428,15 @@ def write_nuscenes_results(out: Path, docs: Iterable[dict[str, Any]]) -> tuple[W
     return report, notes
 
 
-def read_nuscenes(out_dir: str | Path, token: str) -> PseudoLabels | None:
-    """The valid boxes of ``OUT/<token>.json`` (None if absent): ``scores`` the ranking
-    scores, ``scores_2d`` the 2D scores. Raises ValueError naming the file when it is not
-    an ``fnp seek`` per-sample file or a valid row has a non-finite box or score."""
+def read_nuscenes(out_dir: str | Path, token: str,
+                  scores: Literal["ranking", "2d"] = "ranking") -> BoxSet | None:
+    """The valid boxes of ``OUT/<token>.json`` (None if absent), with their 2D boxes and
+    camera names: ``scores`` the ranking scores (``ranking_scores``), or with
+    ``scores="2d"`` the 2D scores (the file's ``scores``). Raises ValueError naming the
+    file when it is not an ``fnp seek`` per-sample file or a valid row has a non-finite
+    box or score (either kind)."""
+    if scores not in ("ranking", "2d"):
+        raise ValueError(f"scores: expected 'ranking' or '2d', got {scores!r}")
     p = Path(out_dir) / f"{token}.json"
     if not p.is_file():
         return None
@@ -499,19 +447,20 @@ def read_nuscenes(out_dir: str | Path, token: str) -> PseudoLabels | None:
         if len(labels) != len(valid):
             raise ValueError(f"{len(valid)} valid flags for {len(labels)} labels")
         v = [i for i, ok in enumerate(valid) if ok]
-        out = PseudoLabels(
-            frame=token,
-            names=[str(labels[i]) for i in v],
-            boxes=np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7),
+        boxes = np.array([doc["boxes"][i] for i in v], dtype=np.float64).reshape(-1, 7)
+        ranking = np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64)
+        s2d = np.array([doc["scores"][i] for i in v], dtype=np.float64)
+        out = BoxSet.from_names(
+            boxes,
+            [str(labels[i]) for i in v],
+            ranking if scores == "ranking" else s2d,
+            source=Source.SEEKER,
             boxes2d=np.array([doc["boxes2d"][i] for i in v], dtype=np.float64).reshape(-1, 4),
-            scores=np.array([doc["ranking_scores"][i] for i in v], dtype=np.float64),
             cameras=[str(doc["cameras"][i]) for i in v] if "cameras" in doc else None,
-            scores_2d=np.array([doc["scores"][i] for i in v], dtype=np.float64),
         )
     except (json.JSONDecodeError, KeyError, IndexError, TypeError, ValueError) as e:
         raise ValueError(f"{p}: not an fnp seek per-sample file ({type(e).__name__}: {e})") from None
-    assert out.scores_2d is not None
-    finite = [np.isfinite(a).all() for a in (out.boxes, out.scores, out.scores_2d)]
+    finite = [np.isfinite(a).all() for a in (boxes, ranking, s2d)]
     if not all(finite):
         raise ValueError(f"{p}: non-finite box or score among the valid rows")
     return out
