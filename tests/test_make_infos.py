@@ -608,3 +608,33 @@ def test_predict_reads_the_sweeps_the_detector_was_trained_on(tmp_path: Path) ->
     rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--data", f"kitti:{tmp_path}", "--sweeps", "2",
                          "--out", str(tmp_path / "e"))
     assert rc == 1 and "--sweeps / --skip-missing apply to nuscenes data" in err, err
+
+
+@needs_scene
+def test_train_source_skips_and_counts_absent_sweeps(tmp_path: Path) -> None:
+    """fnp train --sweeps N --skip-missing: the source skips the absent sweep files and the run
+    says how many up front (scene-0523: 78, found by stat alone); without it the first frame
+    with an earlier sweep names the absent file. --skip-missing is refused for KITTI data."""
+    from fnp.commands.train import config_from_args, data_defaults
+    from fnp.train import make_source
+
+    cfg = config_from_args(None, None, [], data=f"nuscenes:{SCENE}", sweeps=2, skip_missing=True)
+    assert cfg.skip_missing and cfg.sweeps == 2
+    src = make_source(cfg)
+    absent = src.absent_sweeps()
+    assert len(absent) == 78 and all("sweeps/LIDAR_TOP/" in str(p) for p in absent)
+    fr = src.frame(1)  # a keyframe with two earlier LiDAR records, both absent: the keyframe alone
+    assert fr.points.shape[1] == 5 and (fr.points[:, 4] == 0).all()
+    assert set(src.missing_sweeps) <= set(absent)
+    strict = make_source(config_from_args(None, None, [], data=f"nuscenes:{SCENE}", sweeps=2))
+    assert not strict.skip_missing
+    with pytest.raises(FileNotFoundError, match="--skip-missing"):
+        strict.frame(1)
+    assert make_source(config_from_args(None, None, [], data=f"nuscenes:{SCENE}")).absent_sweeps() == []
+    with pytest.raises(ValueError, match="--skip-missing apply to nuscenes data"):
+        data_defaults(f"kitti:{tmp_path}", skip_missing=True)
+    with pytest.raises(ValueError, match="--skip-missing / --scenes / --version need --data"):
+        data_defaults(None, skip_missing=True)
+    rc, _, err = run_cli("train", "--data", f"kitti:{tmp_path}", "--skip-missing",
+                         "--out", str(tmp_path / "r"))
+    assert rc == 1 and "--skip-missing apply to nuscenes data" in err, err

@@ -57,6 +57,7 @@ from fnp.boxset import BoxSet, Source
 from fnp.data import kitti, nuscenes, seekdir
 from fnp.data.devkit import read_samples
 from fnp.data.nuscenes import load_sample
+from fnp.data.sweeps import absent_sweeps
 from fnp.io import atomic_writer, check_name, load_npz
 from fnp.seeker import SeekerConfig
 from fnp.sim import make_frame
@@ -386,6 +387,13 @@ class NuScenesSource:
         its points (what moves a results file's global boxes into the LiDAR frame)."""
         s = self._samples[_check_index(i, len(self._samples), str(self.info_path))]
         return s.lidar2ego, s.ego2global
+
+    def absent_sweeps(self) -> list[Path]:
+        """Every sweep file that reading the frames will skip with ``skip_missing`` (or fail
+        on without it), in frame order, found by ``stat`` alone (`fnp.data.sweeps.absent_sweeps`)."""
+        if self.sweeps == 0:
+            return []
+        return [p for s in self._samples for p in absent_sweeps(s.lidar_path, s.sweeps, self.sweeps)]
 
     def _load(self, i: int, sweeps: int) -> Any:
         fr, stack = load_sample(self._samples[i], sweeps=sweeps, skip_missing=self.skip_missing)

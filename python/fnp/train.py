@@ -182,7 +182,9 @@ class TrainConfig:
             scene, the single ``v1.0-*`` folder),
             val_split (KITTI split evaluated in the loop; None = no evaluation on
             real data), pseudo_labels (folder of ``fnp seek`` output; None = run
-            the seeker on the fly), sweeps (nuScenes sweeps per keyframe);
+            the seeker on the fly), sweeps (nuScenes sweeps per keyframe), skip_missing
+            (absent nuScenes sweep files are skipped, counted and said at the start,
+            instead of stopping the run at the first);
             synthetic: profile, train_seeds / val_seeds ``(start, stop)`` seed
             ranges, cache_dir (frame cache on disk); split (a key of
             `fnp.eval.SPLITS`, must match ``detector.novel``, or "custom").
@@ -211,6 +213,7 @@ class TrainConfig:
     val_split: str | None = None
     pseudo_labels: str | None = None
     sweeps: int = 0
+    skip_missing: bool = False
     profile: Literal["nuscenes", "kitti"] = "nuscenes"
     train_seeds: tuple[int, int] = (0, 64)
     val_seeds: tuple[int, int] = (100_000, 100_032)
@@ -402,7 +405,7 @@ def make_source(cfg: TrainConfig, which: Literal["train", "val"] = "train") -> F
     # data_split: the devkit split of a nuScenes dataroot (fnp.data.devkit.read_samples)
     return NuScenesSource(path, novel=novel, pseudo=pseudo, pseudo_dir=cfg.pseudo_labels,
                           seeker_config=cfg.seeker_config(), sweeps=cfg.sweeps, split=cfg.data_split,
-                          scenes=cfg.data_scenes, version=cfg.data_version)
+                          scenes=cfg.data_scenes, version=cfg.data_version, skip_missing=cfg.skip_missing)
 
 
 def round_frame(lab: FrameLabels, dcfg: DetectorConfig) -> RoundFrame:
@@ -877,6 +880,10 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
     assert source is not None
     if val_source is None and rank == 0 and cfg.eval_every > 0:
         val_source = make_source(cfg, "val")
+    if rank == 0 and getattr(source, "skip_missing", False):
+        absent = source.absent_sweeps()  # type: ignore[attr-defined]
+        if absent:
+            log.warning("%d absent sweep files are skipped (--skip-missing), e.g. %s", len(absent), absent[0])
     dcfg = cfg.detector
     rounds = round_frames(source, dcfg)
     n_seek = sum(len(r.seek) for r in rounds)

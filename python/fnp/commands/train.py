@@ -3,7 +3,7 @@
     fnp train --data kitti:DIR [--split train] [--pseudo-labels SEEK_DIR] [--novel CLASS ...]
               [--preset smoke|quick|fixed|reference | --config FILE.json] [--set KEY=JSON ...]
               --out RUN [--resume | --force] [--resume --force] [--init CKPT]
-    fnp train --data nuscenes:INFO [--setting setting1|setting2|setting3] [--sweeps N] ...
+    fnp train --data nuscenes:INFO [--setting setting1|setting2|setting3] [--sweeps N [--skip-missing]] ...
     fnp train --preset quick --out RUN          (no --data: the synthetic benchmark)
     fnp train --method topdown|topdown-selftrain [--vlm clip|owl|detections --vlm-model DIR
               --fusion --rounds N --round-epochs E] ...   (the paper's Baselines I and II)
@@ -90,6 +90,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--setting", choices=("setting1", "setting2", "setting3"),
                    help="nuScenes base/novel split (default: setting1)")
     p.add_argument("--sweeps", type=int, default=None, help="nuScenes sweeps per keyframe")
+    p.add_argument("--skip-missing", action="store_true", default=None,
+                   help="nuScenes: skip (and count) absent sweep files instead of stopping")
     p.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                    help="override one field, e.g. --set epochs=4 --set detector.voxel_size=[0.4,0.4]")
     p.add_argument("--out", default="runs/train", help="output directory (default runs/train)")
@@ -128,15 +130,15 @@ def parse_set(items: Sequence[str]) -> dict[str, Any]:
 def data_defaults(data: str | None, *, split: str | None = None, frames: Sequence[str] | None = None,
                   pseudo_labels: str | None = None,
                   novel: Sequence[str] | None = None, classes: Sequence[str] | None = None,
-                  setting: str | None = None, sweeps: int | None = None,
+                  setting: str | None = None, sweeps: int | None = None, skip_missing: bool | None = None,
                   preset: dict[str, Any] | None = None, scenes: Sequence[str] | None = None,
                   version: str | None = None) -> dict[str, Any]:
     """The config keys the dataset decides (classes, range, augmentation axes)."""
     if data is None:
         if any(v is not None for v in (split, frames, pseudo_labels, novel, classes, setting, sweeps,
-                                       scenes, version)):
+                                       scenes, version, skip_missing)):
             raise ValueError("--split / --frames / --pseudo-labels / --novel / --classes / --setting / "
-                             "--sweeps / --scenes / --version need --data")
+                             "--sweeps / --skip-missing / --scenes / --version need --data")
         return {}
     kind = data.partition(":")[0]
     if split is not None and frames:
@@ -149,8 +151,8 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
         out.update(data_scenes=list(scenes) if scenes else None, data_version=version)
     det = dict((preset or {}).get("detector", {}))
     if kind == "kitti":
-        if setting is not None or sweeps is not None:
-            raise ValueError("--setting / --sweeps apply to nuscenes data")
+        if setting is not None or sweeps is not None or skip_missing is not None:
+            raise ValueError("--setting / --sweeps / --skip-missing apply to nuscenes data")
         cls = tuple(classes) if classes else KITTI_CLASSES
         nov = tuple(novel) if novel is not None else tuple(c for c in ("Pedestrian", "Cyclist") if c in cls)
         bad = [c for c in nov if c not in cls]
@@ -176,6 +178,8 @@ def data_defaults(data: str | None, *, split: str | None = None, frames: Sequenc
             det["point_cloud_range"] = list(NUSC_RANGE)  # a front-only (KITTI) range: all around
         det["point_features"] = 5  # x, y, z, intensity, time lag (the sweeps' timing)
         out.update(split=s, detector=det, sweeps=sweeps or 0, flip_axes=["x", "y"])
+        if skip_missing:
+            out["skip_missing"] = True
     else:
         raise ValueError(f"--data: expected kitti:DIR or nuscenes:INFO_FILE, got {data!r}")
     return out
@@ -217,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args.config, args.preset, args.set, data=args.data, split=args.split,
                            frames=args.frames, pseudo_labels=args.pseudo_labels, novel=args.novel,
                            classes=args.classes, setting=args.setting, sweeps=args.sweeps,
+                           skip_missing=args.skip_missing,
                            scenes=args.scenes, version=args.nusc_version)
     from fnp.baselines.topdown import run_from_args
 

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from fnp.data.pointcloud import read_points_bin
 
-__all__ = ["Sweep", "SweepStack", "stack_sweeps"]
+__all__ = ["Sweep", "SweepStack", "absent_sweeps", "stack_sweeps"]
 
 NUSCENES_FEATURES = 5  # x, y, z, intensity, ring in the .pcd.bin files
 
@@ -99,6 +99,26 @@ class SweepStack:
     duplicates: int
 
 
+def absent_sweeps(key_path: Path | None, sweeps: Sequence[Sweep], n: int) -> list[Path]:
+    """The sweep files `stack_sweeps` with ``skip_missing`` would skip for this sample (its
+    ``n`` first previous sweeps that exist, the absent ones met on the way), found without
+    reading any: one ``stat`` per file. For a run to say up front what it will skip."""
+    seen: set[Path] = {Path(key_path)} if key_path is not None else set()
+    missing: list[Path] = []
+    used = 0
+    for sw in sweeps:
+        if used >= n:
+            break
+        if sw.path in seen:
+            continue
+        seen.add(sw.path)
+        if sw.path.is_file():
+            used += 1
+        else:
+            missing.append(sw.path)
+    return missing
+
+
 def stack_sweeps(
     key_points: NDArray[np.float32],
     key_path: Path | None,
@@ -146,8 +166,8 @@ def stack_sweeps(
             pts = read_points_bin(sw.path, NUSCENES_FEATURES, "nuScenes sweep point cloud")
         except FileNotFoundError as e:
             raise FileNotFoundError(
-                f"{e} (listed in the sample's sweeps; fnp seek, fnp relabel and fnp export skip and "
-                "count missing sweeps with --skip-missing)"
+                f"{e} (listed in the sample's sweeps; fnp seek, train, predict, relabel and export skip "
+                "and count missing sweeps with --skip-missing)"
             ) from None
         if close_radius > 0:
             far = ~((np.abs(pts[:, 0]) < close_radius) & (np.abs(pts[:, 1]) < close_radius))
