@@ -8,8 +8,10 @@ import ast
 import re
 from pathlib import Path
 
+import fnp
+
 ROOT = Path(__file__).resolve().parents[1]
-PKG = ROOT / "python" / "fnp"
+PKG = Path(fnp.__file__).resolve().parent  # the sources of the fnp under test (checkout or site-packages)
 MAX_LINES = 120
 
 

@@ -65,6 +65,63 @@ def test_numpy_api_failure_is_an_import_error_naming_numpy() -> None:
     assert "no version here" in r.stdout
 
 
+_NUMPY_INTERRUPTED = """
+import os, signal, sys
+class Finder:
+    # numpy's first import, as a Ctrl-C in its C extension's start makes it: the interrupt
+    # arrives, and CPython's PyCapsule_Import turns it into an ImportError naming datetime
+    def find_spec(self, name, path=None, target=None):
+        if name == "numpy":
+            if KIND == "interrupt":
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    for _ in range(10**6):  # the handler runs between bytecodes
+                        pass
+                except KeyboardInterrupt:
+                    pass
+            raise ImportError('PyCapsule_Import could not import module "datetime"')
+        return None
+KIND = sys.argv[1]  # "plain": a broken numpy, no Ctrl-C
+sys.meta_path.insert(0, Finder())
+try:
+    import fnp
+except KeyboardInterrupt:
+    print("KeyboardInterrupt")
+except ImportError as e:
+    print("ImportError", e)
+"""
+
+
+@pytest.mark.parametrize("kind", ["interrupt", "plain"])
+def test_ctrl_c_in_numpys_first_import_is_a_keyboard_interrupt(kind: str) -> None:
+    """A Ctrl-C while numpy's C extension starts came out as numpy's "Importing the numpy
+    C-extensions failed" ImportError with a traceback through fnp/__init__.py (seen under
+    load at a 0.06 s delay); `fnp._numpy_first` raises it as the KeyboardInterrupt it was.
+    An ImportError without a Ctrl-C behind it stays one."""
+    r = subprocess.run([sys.executable, "-c", _NUMPY_INTERRUPTED, kind], capture_output=True, text=True,
+                       env=ENV, timeout=120)
+    assert r.returncode == 0, r.stderr
+    if kind == "interrupt":
+        assert r.stdout.strip() == "KeyboardInterrupt", r.stdout
+    else:
+        assert r.stdout.startswith("ImportError PyCapsule_Import"), r.stdout
+
+
+def test_import_fnp_leaves_the_sigint_handler_as_it_found_it() -> None:
+    code = ("import signal\n"
+            "def mine(*a): pass\n"
+            "signal.signal(signal.SIGINT, mine)\n"
+            "import fnp\n"
+            "assert signal.getsignal(signal.SIGINT) is mine\n"
+            "print('ok')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert r.stdout.strip() == "ok", r.stderr
+    r = subprocess.run([sys.executable, "-c", "import signal, fnp\n"
+                        "assert signal.getsignal(signal.SIGINT) is signal.default_int_handler"],
+                       capture_output=True, text=True, env=ENV, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
 def _interrupt(args: list[str], delay: float) -> tuple[int, str]:
     p = subprocess.Popen([sys.executable, "-m", "fnp", *args], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, env=ENV)

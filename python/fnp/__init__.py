@@ -25,6 +25,7 @@ Conventions (the same everywhere in fnp):
 ``import fnp`` never imports torch.
 """
 
+import fnp._numpy_first  # noqa: F401  (first: numpy under a Ctrl-C guard, see that module)
 from fnp._core import (
     __version__,
     box_corners,
