@@ -608,6 +608,9 @@ def test_predict_reads_the_sweeps_the_detector_was_trained_on(tmp_path: Path) ->
     rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--data", f"kitti:{tmp_path}", "--sweeps", "2",
                          "--out", str(tmp_path / "e"))
     assert rc == 1 and "--sweeps / --skip-missing apply to nuscenes data" in err, err
+    rc, _, err = run_cli("predict", str(tmp_path / "ckpt.pt"), "--frames", "0", "--skip-missing",
+                         "--out", str(tmp_path / "f"))
+    assert rc == 1 and "--sweeps / --skip-missing apply to nuscenes data" in err, err
 
 
 @needs_scene

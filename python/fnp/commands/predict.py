@@ -140,6 +140,8 @@ def _predict(args: argparse.Namespace) -> int:
     if args.frames is not None:
         if args.split or args.frame_ids:
             raise ValueError("--split / --frame-ids apply to --data kitti:DIR")
+        if args.sweeps or args.skip_missing:
+            raise ValueError("--sweeps / --skip-missing apply to nuscenes data (its sweep files)")
         from fnp.sim import make_frame
 
         n = 0
