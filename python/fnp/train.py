@@ -130,6 +130,7 @@ __all__ = [
     "load_checkpoint",
     "load_model",
     "make_source",
+    "evaluate_predictions",
     "predict_source",
     "restore_checkpoint",
     "round_frames",
@@ -546,9 +547,17 @@ def _gather_predictions(local: dict[int, BoxSet], world: int) -> dict[int, BoxSe
 
 def evaluate(model: PillarCenterNet, source: FrameSource, cfg: TrainConfig,
              device: torch.device) -> dict[str, Any]:
-    """AP_B / AP_N (nuScenes centre-distance AP), AR_N and novel recall by range."""
+    """AP_B / AP_N (nuScenes centre-distance AP), AR_N and novel recall by range of the
+    model's predictions on every frame of ``source`` (`evaluate_predictions`)."""
+    return evaluate_predictions(predict_source(model, source, range(len(source)), device, cfg.batch_size),
+                                source, cfg)
+
+
+def evaluate_predictions(preds: Mapping[int, BoxSet], source: FrameSource,
+                         cfg: TrainConfig) -> dict[str, Any]:
+    """The metrics of `evaluate` of given predictions (frame index -> `BoxSet` in the
+    detector's classes, one per frame of ``source``): also the top-down baselines'."""
     dcfg = cfg.detector
-    preds = predict_source(model, source, range(len(source)), device, cfg.batch_size)
     gts = []
     for i in range(len(source)):
         lab = source.labels(i)

@@ -548,39 +548,11 @@ def predict_topdown(model: Any, source: FrameSource, indices: Sequence[int], sco
 def evaluate_predictions(preds: Mapping[int, BoxSet], source: FrameSource,
                          cfg: TrainConfig) -> dict[str, Any]:
     """The metrics of `fnp.train.evaluate` (AP_B / AP_N by centre distance, AR_N, novel
-    recall by range) of given predictions on every frame of ``source``."""
-    from fnp.eval import (
-        NUSC_CLASSES,
-        SPLITS,
-        DetBoxes,
-        GTBoxes,
-        ar_novel,
-        nuscenes_eval,
-        recall_by_range,
-        split_ap,
-    )
+    recall by range) of given predictions on every frame of ``source``: the same function
+    (`fnp.train.evaluate_predictions`), so both methods are scored alike."""
+    from fnp.train import evaluate_predictions as train_metrics
 
-    dcfg = cfg.detector
-    gts, dets = [], []
-    for i in range(len(source)):
-        lab = source.labels(i)
-        known = bool(len(lab.num_points)) and bool((lab.num_points >= 0).all())
-        gts.append(GTBoxes.from_boxset(lab.gt, lab.num_points if known else None))
-        dets.append(DetBoxes.from_boxset(preds[i]))
-    split: Any = cfg.split if cfg.split in SPLITS else (dcfg.base, dcfg.novel)
-    if set(dcfg.classes) <= set(NUSC_CLASSES):
-        res = nuscenes_eval(gts, dets, classes=dcfg.classes)
-    else:
-        res = nuscenes_eval(gts, dets, classes=dcfg.classes, class_range=None)
-    sp = split_ap(res, split)
-    ar = ar_novel(gts, dets, split)
-    rr = recall_by_range(gts, dets, dcfg.novel, iou_threshold=0.5)
-    return {"AP_B": float(sp.ap_b), "AP_N": float(sp.ap_n), "mAP": float(sp.mean_ap),
-            "AR_N": float(ar.ar_n),
-            "novel_recall_by_range": {"edges": [float(e) for e in rr.edges],
-                                      "recall": [float(x) for x in rr.recall],
-                                      "num_gt": [int(x) for x in rr.num_gt]},
-            "per_class_ap": {str(k): float(v) for k, v in sp.per_class.items()}}
+    return train_metrics(preds, source, cfg)
 
 
 # ---------------------------------------------------------------------------
