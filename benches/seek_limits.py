@@ -202,11 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")
     ap.add_argument("--json", type=Path, help="write every figure to this file")
     args = ap.parse_args(argv)
-    if args.limit is not None and args.limit < 1:
-        print(f"--limit: expected N >= 1 frames per source, got {args.limit}", file=sys.stderr)
-        return 2
-    if not args.data.is_dir():
-        print(f"no data at {args.data}: nothing to measure", file=sys.stderr)
+    if (err := sq.input_error(args.data, args.limit)) is not None:
+        print(err, file=sys.stderr)
         return 2
     report = run(args.data, args.preset, args.limit, log=lambda s: print(s, file=sys.stderr))
     print(tables(report))

@@ -513,6 +513,16 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def input_error(data: Path, limit: int | None) -> str | None:
+    """Why a bench run on ``data`` with ``--limit`` ``limit`` measures nothing, or None
+    (`seek_quality` and `seek_limits` share it)."""
+    if limit is not None and limit < 1:
+        return f"--limit: expected N >= 1 frames per source, got {limit}"
+    if not data.is_dir():
+        return f"no data at {data}: nothing to measure"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared data folder")
@@ -526,11 +536,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")
     args = ap.parse_args(argv)
-    if args.limit is not None and args.limit < 1:
-        print(f"--limit: expected N >= 1 frames per source, got {args.limit}", file=sys.stderr)
-        return 2
-    if not args.data.is_dir():
-        print(f"no data at {args.data}: nothing to measure", file=sys.stderr)
+    if (err := input_error(args.data, args.limit)) is not None:
+        print(err, file=sys.stderr)
         return 2
     meths = methods()
     if args.methods:

@@ -889,8 +889,8 @@ def _prepare(cfg: TrainConfig, out: Path, proc: _Proc, rng: np.random.Generator,
     assert source is not None
     if val_source is None and rank == 0 and cfg.eval_every > 0:
         val_source = make_source(cfg, "val")
-    if rank == 0 and getattr(source, "skip_missing", False):
-        absent = source.absent_sweeps()  # type: ignore[attr-defined]
+    if rank == 0 and isinstance(source, NuScenesSource) and source.skip_missing:
+        absent = source.absent_sweeps()
         if absent:
             log.warning("%d absent sweep files are skipped (--skip-missing), e.g. %s", len(absent), absent[0])
     dcfg = cfg.detector

@@ -298,19 +298,23 @@ def _runner(args: argparse.Namespace, rig: bool) -> tuple[Callable[..., Any], An
     if args.method == "cluster":
         require("sklearn", "baselines", "fnp seek --method cluster")
         ccfg = replace(ClusterConfig(), classes=tuple(cfg.anchors), cross_camera_nms=cfg.cross_camera_nms)
-        if args.gt2d:
-            ccfg = replace(ccfg, nms_2d=None, min_score=0.0)
-        elif args.min_score is not None:
-            ccfg = replace(ccfg, min_score=cfg.min_score)
+        ccfg = _baseline_filters(ccfg, args, cfg)
         return (lambda *a, **k: _Deferred(cluster_seek, *a, **k)), ccfg, set(cfg.anchors)
     if args.method == "fgr":
         fcfg = replace(FGRConfig(), anchors=dict(cfg.anchors), cross_camera_nms=cfg.cross_camera_nms)
-        if args.gt2d:
-            fcfg = replace(fcfg, nms_2d=None, min_score=0.0)
-        elif args.min_score is not None:
-            fcfg = replace(fcfg, min_score=cfg.min_score)
+        fcfg = _baseline_filters(fcfg, args, cfg)
         return (lambda *a, **k: _Deferred(fgr_seek, *a, **k)), fcfg, set(cfg.anchors)
     return SeekJob, cfg, set(cfg.anchors)
+
+
+def _baseline_filters(bcfg: Any, args: argparse.Namespace, cfg: SeekerConfig) -> Any:
+    """A baseline's config with the 2D filters the flags ask for: none under ``--gt2d``,
+    else the seeker's ``--min-score`` when given (a baseline keeps its own NMS)."""
+    if args.gt2d:
+        return replace(bcfg, nms_2d=None, min_score=0.0)
+    if args.min_score is not None:
+        return replace(bcfg, min_score=cfg.min_score)
+    return bcfg
 
 
 def _settings(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:

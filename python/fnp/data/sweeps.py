@@ -28,7 +28,6 @@ applies the transform and returns ``(N, 5) [x, y, z, intensity, time_lag]``.
 
 from __future__ import annotations
 
-from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,24 +98,34 @@ class SweepStack:
     duplicates: int
 
 
-def absent_sweeps(key_path: Path | None, sweeps: Sequence[Sweep], n: int) -> list[Path]:
-    """The sweep files `stack_sweeps` with ``skip_missing`` would skip for this sample (its
-    ``n`` first previous sweeps that exist, the absent ones met on the way), found without
-    reading any: one ``stat`` per file. For a run to say up front what it will skip."""
+def _walk(key_path: Path | None, sweeps: Sequence[Sweep], n: int,
+          skip_missing: bool) -> tuple[list[Sweep], list[Path], int]:
+    """The sweeps `stack_sweeps` reads (its ``n`` first previous ones, a file listed twice or
+    the keyframe's own once), the absent files it skips with ``skip_missing`` (one ``stat``
+    each; without it an absent file is read, and its error names it), and the duplicates."""
     seen: set[Path] = {Path(key_path)} if key_path is not None else set()
+    read: list[Sweep] = []
     missing: list[Path] = []
-    used = 0
+    dups = 0
     for sw in sweeps:
-        if used >= n:
+        if len(read) >= n:
             break
         if sw.path in seen:
+            dups += 1
             continue
         seen.add(sw.path)
-        if sw.path.is_file():
-            used += 1
-        else:
+        if skip_missing and not sw.path.is_file():
             missing.append(sw.path)
-    return missing
+            continue
+        read.append(sw)
+    return read, missing, dups
+
+
+def absent_sweeps(key_path: Path | None, sweeps: Sequence[Sweep], n: int) -> list[Path]:
+    """The sweep files `stack_sweeps` with ``skip_missing`` would skip for this sample,
+    found without reading any: one ``stat`` per file. For a run to say up front what it
+    will skip."""
+    return _walk(key_path, sweeps, n, skip_missing=True)[1]
 
 
 def stack_sweeps(
@@ -147,21 +156,8 @@ def stack_sweeps(
     if kp.ndim != 2 or kp.shape[1] < 4:
         raise ValueError(f"key_points: expected (N, >= 4), got {kp.shape}")
     parts = [np.concatenate([kp[:, :4], np.zeros((len(kp), 1), np.float32)], axis=1)]
-    seen: Counter[Path] = Counter()
-    if key_path is not None:
-        seen[Path(key_path)] += 1
-    missing: list[Path] = []
-    used = dups = 0
-    for sw in sweeps:
-        if used >= n:
-            break
-        if seen[sw.path]:
-            dups += 1
-            continue
-        seen[sw.path] += 1
-        if skip_missing and not sw.path.is_file():
-            missing.append(sw.path)
-            continue
+    read, missing, dups = _walk(key_path, sweeps, n, skip_missing)
+    for sw in read:
         try:
             pts = read_points_bin(sw.path, NUSCENES_FEATURES, "nuScenes sweep point cloud")
         except FileNotFoundError as e:
@@ -176,5 +172,4 @@ def stack_sweeps(
         xyz = pts[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]
         lag = np.full((len(pts), 1), sw.time_lag, np.float32)
         parts.append(np.concatenate([xyz.astype(np.float32), pts[:, 3:4], lag], axis=1))
-        used += 1
-    return SweepStack(np.concatenate(parts, axis=0), used, tuple(missing), dups)
+    return SweepStack(np.concatenate(parts, axis=0), len(read), tuple(missing), dups)
