@@ -146,33 +146,93 @@ pub fn extent(pts: &[[f64; 3]], th: f64) -> (f64, f64, f64, f64) {
     (a1, b1, a2, b2)
 }
 
+/// The L-shape criterion's floor on a return's distance to an edge (m): the
+/// closeness criterion scores each return by 1 / its distance to the nearer
+/// edge, and a distance below the sensor's range noise says nothing about
+/// which edge is nearer. Zhang et al. floor it at 0.01 m for a single-layer
+/// scanner; the Velodyne HDL-64E (KITTI) and HDL-32E (nuScenes) datasheets
+/// give a range accuracy of 2 cm, and 0.05 m is 2.5 of those. At 0.01 m the
+/// few returns that touch the rectangle's edges at every heading (its
+/// extremes) decide a sparse car's heading (docs/seeker-fidelity.md: KITTI
+/// cars more than 5 degrees off, of their own returns: 35 % at 0.01 m, 21 %
+/// at 0.05 m).
+pub const CLOSENESS_FLOOR: f64 = 0.05;
+
 /// The L-shape fit's heading in [0, 90) degrees (1 degree steps): the
-/// closeness criterion of Zhang et al. 2017, each point scoring 1 / its
-/// distance to the nearest edge of the points' bounding rectangle at that
-/// heading (distances floored at 1 cm).
+/// closeness criterion of Zhang et al., "Efficient L-Shape Fitting for
+/// Vehicle Detection Using Laser Scanners" (IV 2017, Algorithm 4). At each
+/// heading, per axis the edge of the returns' bounding rectangle that they
+/// lie nearer to (the smaller sum of squared distances) is that axis' visible
+/// side; each return scores 1 / its distance to the nearer of the two visible
+/// sides, floored at [`CLOSENESS_FLOOR`].
 pub fn closeness_heading(pts: &[[f64; 3]]) -> f64 {
     // an even subset of at most HEADING_POINTS: a close car has thousands of
     // returns, and its L is as clear in a few hundred
     let step = pts.len().div_ceil(HEADING_POINTS).max(1);
-    let sub: Vec<[f64; 3]> = pts.iter().step_by(step).copied().collect();
+    let sub: Vec<[f64; 2]> = pts.iter().step_by(step).map(|p| [p[0], p[1]]).collect();
+    let mut rotated = vec![[0.0; 2]; sub.len()];
     let mut best = (0.0, f64::NEG_INFINITY);
     for deg in 0..90 {
         let th = (deg as f64).to_radians();
         let (s, c) = th.sin_cos();
-        let (a1, b1, a2, b2) = extent(&sub, th);
-        let score: f64 = sub
+        let mut axes = [Axis::default(), Axis::default()];
+        for (r, p) in rotated.iter_mut().zip(&sub) {
+            *r = [p[0] * c + p[1] * s, -p[0] * s + p[1] * c];
+            axes[0].add(r[0]);
+            axes[1].add(r[1]);
+        }
+        let [d1, d2] = axes.map(|a| a.to_visible_side());
+        let score: f64 = rotated
             .iter()
-            .map(|p| {
-                let (c1, c2) = (p[0] * c + p[1] * s, -p[0] * s + p[1] * c);
-                let d = (c1 - a1).min(b1 - c1).min((c2 - a2).min(b2 - c2));
-                1.0 / d.max(0.01)
-            })
+            .map(|r| 1.0 / d1(r[0]).min(d2(r[1])).max(CLOSENESS_FLOOR))
             .sum();
         if score > best.1 {
             best = (th, score);
         }
     }
     best.0
+}
+
+/// The coordinates of returns along one axis: their extent, sum and sum of
+/// squares (one pass).
+#[derive(Clone, Copy)]
+struct Axis {
+    lo: f64,
+    hi: f64,
+    n: f64,
+    sum: f64,
+    sum_sq: f64,
+}
+
+impl Default for Axis {
+    fn default() -> Self {
+        Axis {
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+            n: 0.0,
+            sum: 0.0,
+            sum_sq: 0.0,
+        }
+    }
+}
+
+impl Axis {
+    fn add(&mut self, v: f64) {
+        (self.lo, self.hi) = (self.lo.min(v), self.hi.max(v));
+        self.n += 1.0;
+        self.sum += v;
+        self.sum_sq += v * v;
+    }
+
+    /// The distance to the visible side: the edge (`lo` or `hi`) the
+    /// coordinates lie nearer to in the least-squares sense,
+    /// sum (v - e)^2 = sum_sq - 2 e sum + n e^2.
+    fn to_visible_side(self) -> impl Fn(f64) -> f64 {
+        let sq = |e: f64| self.sum_sq - 2.0 * e * self.sum + self.n * e * e;
+        let (lo, hi) = (self.lo, self.hi);
+        let near_lo = sq(lo) <= sq(hi);
+        move |v| if near_lo { v - lo } else { hi - v }
+    }
 }
 
 /// The centre along one box axis of a side of `size` whose returns span
@@ -410,6 +470,63 @@ mod tests {
         assert!((along_x[0] - (12.9 + 1.95)).abs() < 1e-6, "{:?}", along_x);
         assert!((along_x[4] - 1.7).abs() < 1e-6);
         assert!(along_x[1].abs() < 1e-6);
+    }
+
+    /// A sparse car 25-35 m away as a 32-beam LiDAR sees it: two scan lines,
+    /// 6 returns on the long side and 3 on the rear, both faces bowed (10 cm
+    /// at the long side's ends, 20 cm at the rear's), 2 cm range noise.
+    fn curved_sparse_l(seed: u64) -> (Vec<[f64; 3]>, f64) {
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut unif = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let mut normal = move || (-2.0 * unif().ln()).sqrt() * (2.0 * PI * unif()).cos();
+        let (l, w, bulge, noise) = (4.4, 1.75, 0.1, 0.02); // noise: sd (m)
+        let yaw = PI * normal().abs().min(3.0) / 3.0;
+        let (cx, cy) = (30.0 + 1.5 * normal(), 3.0 * normal());
+        let (s, c) = f64::sin_cos(yaw);
+        let (sx, sy) = ((-cx * c - cy * s).signum(), (cx * s - cy * c).signum());
+        let mut pts = Vec::new();
+        for z in [-1.2, -0.8] {
+            let sd = noise;
+            let mut push = |u: f64, v: f64, noise: &mut dyn FnMut() -> f64| {
+                let (u, v) = (u + sd * noise(), v + sd * noise());
+                pts.push([cx + u * c - v * s, cy + u * s + v * c, z]);
+            };
+            for i in 0..6 {
+                let t = -0.5 * l + 0.2 + i as f64 * (l - 0.4) / 5.0;
+                push(t, sy * (0.5 * w - bulge * (2.0 * t / l).powi(2)), &mut normal);
+            }
+            for i in 0..3 {
+                let t = -0.5 * w + 0.15 + i as f64 * (w - 0.3) / 2.0;
+                push(
+                    sx * (0.5 * l - 2.0 * bulge * (2.0 * t / w).powi(2)),
+                    t,
+                    &mut normal,
+                );
+            }
+        }
+        (pts, yaw)
+    }
+
+    #[test]
+    fn a_sparse_curved_car_gets_its_heading_despite_range_noise() {
+        // with the paper's 1 cm floor the returns at the rectangle's extremes
+        // decide; a quarter of such cars came out more than 3 degrees off
+        let n = 100;
+        let within = (0..n)
+            .filter(|&seed| {
+                let (pts, yaw) = curved_sparse_l(seed);
+                let d = (closeness_heading(&pts) - yaw).rem_euclid(FRAC_PI_2);
+                d.min(FRAC_PI_2 - d) < 3f64.to_radians()
+            })
+            .count();
+        assert!(within >= 90, "{within} of {n} within 3 degrees");
     }
 
     #[test]

@@ -462,7 +462,8 @@ fn seek_one(
         i = oracle::free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
     }
     let chosen = &cands[i];
-    let (bbox, iou, quality) = fit_chosen(points, cam, rect, &object, shapes, chosen, ground, prm);
+    let claimers: Vec<_> = excluded.iter().map(returns_of).collect();
+    let (bbox, iou, quality) = fit_chosen(points, cam, rect, &object, &claimers, shapes, chosen, ground, prm);
     Found {
         bbox: bbox.map(|v| v as f32),
         score: scores[i] as f32,
@@ -740,6 +741,7 @@ fn fit_chosen(
     cam: &CamData,
     rect: [f64; 4],
     object: &[usize],
+    claimers: &[impl Fn(&[f64; 3]) -> bool],
     shapes: &Shapes,
     chosen: &Cand,
     ground: Option<&GroundGrid>,
@@ -749,10 +751,19 @@ fn fit_chosen(
     let mut iou = chosen.iou;
     let dims = shapes.set.dims[chosen.shape];
     // the object's points in crop order (the clustering's labels follow it)
-    let pts: Vec<[f64; 3]> = object
+    let mut pts: Vec<[f64; 3]> = object
         .iter()
         .map(|&m| cam.xyz(points, m).map(|v| v as f64))
         .collect();
+    // A 2D box on the image border is cut by the image, not the object: the
+    // LiDAR sees the rest of it beyond the border (`beyond_the_image`).
+    let cut = truncated(rect, cam.cam.width, cam.cam.height);
+    if prm.fit && cut.iter().any(|&c| c) {
+        pts.extend(
+            beyond_the_image(points, cam.cam, &bbox, fit::REACH + bbox[3].max(bbox[4]))
+                .filter(|p| !claimers.iter().any(|theirs| theirs(p))),
+        );
+    }
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
     let projected_iou = |b: &[f64; 7]| -> f64 {
         let corners = crate::boxes::corners(b);
@@ -769,12 +780,11 @@ fn fit_chosen(
     // 2D box. A side of the 2D box on the image border is open (the object is
     // cut by the image there, and its centre may lie beyond it).
     let open = |edge: bool| if edge { f64::INFINITY } else { 0.0 };
-    let (w_img, h_img) = (cam.cam.width, cam.cam.height);
     let bounds = [
-        rect[0] - open(rect[0] <= 1.0),
-        rect[1] - open(rect[1] <= 1.0),
-        rect[2] + open(rect[2] >= w_img - 1.0),
-        rect[3] + open(rect[3] >= h_img - 1.0),
+        rect[0] - open(cut[0]),
+        rect[1] - open(cut[1]),
+        rect[2] + open(cut[2]),
+        rect[3] + open(cut[3]),
     ];
     let in_frustum = |b: &[f64; 7]| -> bool {
         let p = &cam.cam.p;
@@ -848,6 +858,47 @@ pub const QUALITY_RETURNS: f64 = 1.0;
 
 /// Extra depth steps of the deeper free-space window, at most.
 const FS_EXTRA_STEPS: usize = 8;
+
+/// Which sides of `rect` (x1, y1, x2, y2) lie on the border of a `width` x
+/// `height` image (within a pixel): there the object is cut by the image.
+fn truncated(rect: [f64; 4], width: f64, height: f64) -> [bool; 4] {
+    [
+        rect[0] <= 1.0,
+        rect[1] <= 1.0,
+        rect[2] >= width - 1.0,
+        rect[3] >= height - 1.0,
+    ]
+}
+
+/// The returns within `reach` (m) of box `b`'s footprint (LiDAR frame) that
+/// `cam` does not see on its image: behind its border or its image plane.
+/// Of a 2D box cut by the image border, the frustum holds only the part on
+/// the image; the LiDAR sees the object whole, and the fitting stage reads
+/// these returns with the frustum's (the object's connected cluster decides
+/// which of them are the object's). In KITTI every car at the image's edge,
+/// in nuScenes every object between two cameras (mmdetection3d's 2D boxes are
+/// the projections clipped to the image).
+fn beyond_the_image<'a>(
+    points: &'a ArrayView2<f32>,
+    cam: &'a Camera,
+    b: &'a [f64; 7],
+    reach: f64,
+) -> impl Iterator<Item = [f64; 3]> + 'a {
+    let near = in_footprint(b, reach);
+    let p = cam.p;
+    let (w, h) = (cam.width, cam.height);
+    points.outer_iter().filter_map(move |row| {
+        let q = [row[0] as f64, row[1] as f64, row[2] as f64];
+        if !near(&q) {
+            return None;
+        }
+        let z = p[(2, 0)] * q[0] + p[(2, 1)] * q[1] + p[(2, 2)] * q[2] + p[(2, 3)];
+        let u = (p[(0, 0)] * q[0] + p[(0, 1)] * q[1] + p[(0, 2)] * q[2] + p[(0, 3)]) / z;
+        let v = (p[(1, 0)] * q[0] + p[(1, 1)] * q[1] + p[(1, 2)] * q[2] + p[(1, 3)]) / z;
+        let on_image = z > 0.0 && (0.0..w).contains(&u) && (0.0..h).contains(&v);
+        (!on_image).then_some(q)
+    })
+}
 
 #[cfg(test)]
 mod tests {
@@ -954,6 +1005,79 @@ mod tests {
         };
         let on = seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &on).unwrap();
         assert_eq!(off[0].bbox, on[0].bbox);
+    }
+
+    /// A 4.4 x 1.8 x 1.5 car whose sensor-facing side straddles the image's
+    /// right border (u = 1000 at y = -x): the frustum holds only its far
+    /// 3.1 m, shorter than any car of the prior.
+    fn car_cut_by_the_border() -> (Vec<[f32; 3]>, [f64; 7]) {
+        let gt = [14.0, -14.0, -1.0, 4.4, 1.8, 1.5, 0.0];
+        let mut pts = Vec::new();
+        for k in 0..12 {
+            let z = -1.5 + k as f32 * 0.1;
+            for i in 0..=44 {
+                pts.push([11.8 + i as f32 * 0.1, -13.1, z]); // the side facing the sensor
+            }
+            for i in 1..=18 {
+                pts.push([11.8, -13.1 - i as f32 * 0.1, z]); // the rear
+            }
+        }
+        for i in 0..60 {
+            for j in 0..60 {
+                pts.push([2.0 + i as f32 * 0.5, -25.0 + j as f32 * 0.5, -1.75]);
+            }
+        }
+        (pts, gt)
+    }
+
+    #[test]
+    fn a_box_cut_by_the_image_border_is_fitted_to_the_returns_beyond_it() {
+        let (pts, gt) = car_cut_by_the_border();
+        let cam = camera();
+        let corners = crate::boxes::corners(&gt);
+        let r = rect_of_corners(
+            &corners,
+            &cam.p,
+            cam.width,
+            cam.height,
+            Projection::Clip { near: 0.1 },
+        )
+        .unwrap();
+        assert!(r[2] >= cam.width - 1.0, "the 2D box is cut by the border: {r:?}");
+        let b2 = ndarray::Array2::from_shape_vec((1, 4), r.map(|v| v as f32).to_vec()).unwrap();
+        let anchors = ndarray::array![[4.4f32, 1.8, 1.5, 0.4, 0.15, 0.15]];
+        let prm = Params {
+            fit: true,
+            height_mode: HeightMode::Ground,
+            projection: ProjectionMode::Clip,
+            ..params()
+        };
+        let on_image = |p: &[f32; 3]| {
+            let q = cam.p * nalgebra::Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+            q[2] > 0.0 && (0.0..cam.width).contains(&(q[0] / q[2]))
+        };
+        let cropped: Vec<[f32; 3]> = pts.iter().copied().filter(on_image).collect();
+        assert!(cropped.len() < pts.len(), "some of the car is beyond the border");
+        let err = |pts: Vec<[f32; 3]>| {
+            let a = ndarray::Array2::from(pts);
+            let f = seek(a.view(), b2.view(), &[0], anchors.view(), &[cam], &prm).unwrap()[0];
+            assert_eq!(f.reason, Reason::Ok);
+            let d = (f.bbox[6] as f64 - gt[6]).rem_euclid(std::f64::consts::PI);
+            let centre = (f.bbox[0] as f64 - gt[0]).hypot(f.bbox[1] as f64 - gt[1]);
+            (centre, d.min(std::f64::consts::PI - d).to_degrees())
+        };
+        // the whole sweep: the returns beyond the border complete the L
+        let (centre, heading) = err(pts);
+        assert!(
+            centre < 0.2 && heading < 2.0,
+            "centre {centre} m, heading {heading} deg"
+        );
+        // a sweep cropped to the image (as some KITTI copies are) has only the far part
+        let (centre_cropped, _) = err(cropped);
+        assert!(
+            centre_cropped > centre + 0.3,
+            "cropped {centre_cropped} m against {centre} m"
+        );
     }
 
     #[test]
