@@ -18,6 +18,11 @@
 //! was not chosen on synthetic frames alone (docs/seeker-fidelity.md gives the
 //! recall at 0.04, 0.07 and 0.10 m).
 //!
+//! A thin box that holds (almost) none of the returns may stand at the wrong
+//! depth altogether: its projection fixes only the ratio of its size to its
+//! depth. [`to_the_band`] moves it to the nearest surface that ratio allows
+//! (on in `fixed` with the fitting stage, before the re-centring).
+//!
 //! Only shapes that the free-space re-ranking has nothing to say about (no
 //! core, `freespace::core_half`) are re-centred: a car's returns form an L on
 //! two faces, and their mean is no estimate of its centre.
@@ -88,6 +93,96 @@ pub fn recenter(points: &[[f64; 3]], b: &[f64; 7]) -> Option<[f64; 7]> {
         out[1] = b[1] + dy * cap / dist;
     }
     moved.then_some(out)
+}
+
+/// Returns this far apart in camera depth (m) are separate surfaces.
+pub const SURFACE_GAP: f64 = 0.5;
+
+/// A thin box `b` that holds fewer than [`MIN_POINTS`] of the frustum's
+/// object returns `points` (LiDAR xyz and camera depth), moved to the nearest
+/// of them that its projection allows. A box `k` times larger `k` times
+/// farther projects onto the same 2D box, so the projection fixes only the
+/// ratio of size and depth, and the grid's scales let the depth range over
+/// `depth * k_range` (`depth`: the box centre's camera depth; `k_range`: the
+/// factors that keep the scale within the grid's). The object is seen (its
+/// detector boxed it) and LiDAR sees its near surface: the nearest surface
+/// in that band, returns within [`SURFACE_GAP`] of each other, is it. The
+/// box is scaled by that surface's depth over `depth` (its bottom stays)
+/// and centred on it as [`recenter`] centres, whatever the move. None when
+/// the box holds enough returns, no return lies in the band, or the box
+/// sits on the sensor.
+pub fn to_the_band(
+    points: &[([f64; 3], f64)],
+    b: &[f64; 7],
+    depth: f64,
+    k_range: (f64, f64),
+) -> Option<[f64; 7]> {
+    let (bottom, top) = (b[2] - 0.5 * b[5], b[2] + 0.5 * b[5]);
+    let (s, c) = b[6].sin_cos();
+    let (hx, hy) = (0.5 * b[3] + MARGIN, 0.5 * b[4] + MARGIN);
+    let held = points
+        .iter()
+        .filter(|(p, _)| {
+            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
+            (dx * c + dy * s).abs() <= hx
+                && (-dx * s + dy * c).abs() <= hy
+                && p[2] >= bottom + CLEARANCE
+                && p[2] <= top
+        })
+        .count();
+    if held >= MIN_POINTS || depth <= 0.0 {
+        return None;
+    }
+    let (lo, hi) = (depth * k_range.0, depth * k_range.1);
+    let tallest = bottom + b[5] * k_range.1.max(1.0);
+    let mut band: Vec<([f64; 3], f64)> = points
+        .iter()
+        .filter(|(p, d)| (lo..=hi).contains(d) && p[2] >= bottom + CLEARANCE && p[2] <= tallest)
+        .copied()
+        .collect();
+    band.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let first = band.first()?.1;
+    let mut end = 1;
+    while end < band.len() && band[end].1 - band[end - 1].1 <= SURFACE_GAP {
+        end += 1;
+    }
+    let surface = &band[..end];
+    let mut depths: Vec<f64> = surface.iter().map(|(_, d)| *d).collect();
+    let at = median(&mut depths);
+    // a surface within the box's own depth span is the returns it holds (or
+    // grazes): the box is at its depth already, and 1-2 returns are no
+    // better a centre than the grid's (the reason for `MIN_POINTS`)
+    if (at - depth).abs() <= 0.5 * b[3].max(b[4]) + MARGIN {
+        return None;
+    }
+    let k = (at / depth).clamp(k_range.0, k_range.1);
+    debug_assert!(first >= lo);
+    let mut out = *b;
+    for a in 3..6 {
+        out[a] = b[a] * k;
+    }
+    out[2] = bottom + 0.5 * out[5];
+    // centred on the surface's returns: across the ray their mean, along it
+    // their median range plus DEPTH_OFFSET (the ray from the sensor to them)
+    let n = surface.len() as f64;
+    let (mx, my) = surface
+        .iter()
+        .fold((0.0, 0.0), |(x, y), (p, _)| (x + p[0] / n, y + p[1] / n));
+    let r = mx.hypot(my);
+    if r < 1e-6 {
+        return None;
+    }
+    let u = [mx / r, my / r];
+    let mut radial: Vec<f64> = surface.iter().map(|(p, _)| p[0] * u[0] + p[1] * u[1]).collect();
+    let along = median(&mut radial) + DEPTH_OFFSET;
+    let across = surface
+        .iter()
+        .map(|(p, _)| -p[0] * u[1] + p[1] * u[0])
+        .sum::<f64>()
+        / n;
+    out[0] = along * u[0] - across * u[1];
+    out[1] = along * u[1] + across * u[0];
+    Some(out)
 }
 
 /// numpy's median (the mean of the two middle values for an even count) of a
@@ -178,6 +273,48 @@ mod tests {
         assert_eq!(recenter(&[], &b), None);
         let on_sensor = [0.0, 0.0, -0.85, 0.8, 0.6, 1.7, 0.0];
         assert_eq!(recenter(&body(0.1, 0.0), &on_sensor), None);
+    }
+
+    /// Depth (camera along +x) of each point: its x.
+    fn with_depth(pts: &[[f64; 3]]) -> Vec<([f64; 3], f64)> {
+        pts.iter().map(|&p| (p, p[0])).collect()
+    }
+
+    #[test]
+    fn an_empty_box_moves_to_the_nearest_surface_its_projection_allows() {
+        // a far person's two returns at 30 m, a wall at 35 m, the box at 33 m
+        // holding neither: 1.2 x the anchor, so 0.8-1.0 x its depth is allowed
+        let mut pts = vec![[30.0, 0.1, -1.0], [30.05, 0.0, -0.5]];
+        for i in 0..40 {
+            pts.push([35.0, -1.0 + 0.05 * i as f64, -1.2 + 0.02 * i as f64]);
+        }
+        let b = [33.0, 0.05, -0.7, 0.84, 0.84, 2.1, 0.0];
+        let out = to_the_band(&with_depth(&pts), &b, 33.0, (0.8, 1.0)).expect("a surface in the band");
+        let k = 30.025 / 33.0;
+        assert!((out[0] - (30.025 + DEPTH_OFFSET)).abs() < 0.01, "{out:?}");
+        assert!((out[1] - 0.05).abs() < 0.01, "{out:?}");
+        for a in 3..6 {
+            assert!(
+                (out[a] - b[a] * k).abs() < 1e-9,
+                "size scaled by the depth ratio: {out:?}"
+            );
+        }
+        assert!(
+            (out[2] - 0.5 * out[5] - (b[2] - 0.5 * b[5])).abs() < 1e-9,
+            "the bottom stays"
+        );
+        // the wall alone lies beyond the band's far end (1.0 x 33 m): nothing to move to
+        let wall: Vec<[f64; 3]> = pts[2..].to_vec();
+        assert_eq!(to_the_band(&with_depth(&wall), &b, 33.0, (0.8, 1.0)), None);
+        // a box at the surface's depth stays: its one or two returns are no better a centre
+        let there = [30.3, 0.3, -0.7, 0.84, 0.84, 2.1, 0.0];
+        assert_eq!(to_the_band(&with_depth(&pts), &there, 30.3, (0.8, 1.0)), None);
+        // a box that holds three returns stays
+        let held: Vec<[f64; 3]> = (0..3).map(|i| [33.0, 0.1 * i as f64, -0.8]).collect();
+        assert_eq!(
+            to_the_band(&with_depth(&[held, pts].concat()), &b, 33.0, (0.8, 1.0)),
+            None
+        );
     }
 
     #[test]

@@ -21,7 +21,7 @@ use super::freespace::core_half;
 use super::ground::GroundGrid;
 use super::oracle::{self, Cand};
 use super::params::{HeightMode, Params};
-use super::recenter::recenter;
+use super::recenter::{recenter, to_the_band};
 use super::refine::refine;
 use super::window::{Frustum, density_counts, depth_pad, key_window};
 use crate::frustum::{OnImage, Region, on_images, proj_f32};
@@ -776,23 +776,7 @@ fn fit_chosen(
         );
         r.map_or(0.0, |r| rect_iou(&r, &rect))
     };
-    // A moved box must still stand in its frustum: its centre seen inside the
-    // 2D box. A side of the 2D box on the image border is open (the object is
-    // cut by the image there, and its centre may lie beyond it).
-    let open = |edge: bool| if edge { f64::INFINITY } else { 0.0 };
-    let bounds = [
-        rect[0] - open(cut[0]),
-        rect[1] - open(cut[1]),
-        rect[2] + open(cut[2]),
-        rect[3] + open(cut[3]),
-    ];
-    let in_frustum = |b: &[f64; 7]| -> bool {
-        let p = &cam.cam.p;
-        let w = p[(2, 0)] * b[0] + p[(2, 1)] * b[1] + p[(2, 2)] * b[2] + p[(2, 3)];
-        let u = (p[(0, 0)] * b[0] + p[(0, 1)] * b[1] + p[(0, 2)] * b[2] + p[(0, 3)]) / w;
-        let v = (p[(1, 0)] * b[0] + p[(1, 1)] * b[1] + p[(1, 2)] * b[2] + p[(1, 3)]) / w;
-        w > 0.0 && (bounds[0]..=bounds[2]).contains(&u) && (bounds[1]..=bounds[3]).contains(&v)
-    };
+    let in_frustum = in_frustum(cam.cam, rect, cut);
     let explains = |b: &[f64; 7]| -> Option<f64> {
         let riou = projected_iou(b);
         (riou > prm.min_iou && in_frustum(b)).then_some(riou)
@@ -821,6 +805,20 @@ fn fit_chosen(
                 }
             }
         }
+    }
+    // a thin box that holds no returns where its projection allows some
+    if prm.fit
+        && core_half(dims, prm.free_space_core).is_none()
+        && let Some(b) = band_move(
+            cam.cam,
+            &pts[..object.len()],
+            &bbox,
+            dims[0] / shapes.anchor[0],
+            prm,
+        )
+        && explains(&b).is_some()
+    {
+        bbox = b;
     }
     if prm.recenter
         && core_half(dims, prm.free_space_core).is_none()
@@ -858,6 +856,41 @@ pub const QUALITY_RETURNS: f64 = 1.0;
 
 /// Extra depth steps of the deeper free-space window, at most.
 const FS_EXTRA_STEPS: usize = 8;
+
+/// `recenter::to_the_band` of thin box `b` (scale `s` of its anchor) among
+/// the frustum's object returns `framed`: the band the grid's scales allow.
+fn band_move(cam: &Camera, framed: &[[f64; 3]], b: &[f64; 7], s: f64, prm: &Params) -> Option<[f64; 7]> {
+    let p = &cam.p;
+    let depth = |q: &[f64; 3]| p[(2, 0)] * q[0] + p[(2, 1)] * q[1] + p[(2, 2)] * q[2] + p[(2, 3)];
+    let with_depth: Vec<([f64; 3], f64)> = framed.iter().map(|q| (*q, depth(q))).collect();
+    let (s_lo, s_hi) = prm
+        .scales
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
+    to_the_band(&with_depth, b, depth(&[b[0], b[1], b[2]]), (s_lo / s, s_hi / s))
+}
+
+/// The test that a moved box still stands in the frustum of `rect`: its
+/// centre seen inside the 2D box. A side `cut` by the image border is open
+/// (the object is cut by the image there, and its centre may lie beyond it).
+fn in_frustum(cam: &Camera, rect: [f64; 4], cut: [bool; 4]) -> impl Fn(&[f64; 7]) -> bool {
+    let open = |edge: bool| if edge { f64::INFINITY } else { 0.0 };
+    let bounds = [
+        rect[0] - open(cut[0]),
+        rect[1] - open(cut[1]),
+        rect[2] + open(cut[2]),
+        rect[3] + open(cut[3]),
+    ];
+    let p = cam.p;
+    move |b| {
+        let w = p[(2, 0)] * b[0] + p[(2, 1)] * b[1] + p[(2, 2)] * b[2] + p[(2, 3)];
+        let u = (p[(0, 0)] * b[0] + p[(0, 1)] * b[1] + p[(0, 2)] * b[2] + p[(0, 3)]) / w;
+        let v = (p[(1, 0)] * b[0] + p[(1, 1)] * b[1] + p[(1, 2)] * b[2] + p[(1, 3)]) / w;
+        w > 0.0 && (bounds[0]..=bounds[2]).contains(&u) && (bounds[1]..=bounds[3]).contains(&v)
+    }
+}
 
 /// Which sides of `rect` (x1, y1, x2, y2) lie on the border of a `width` x
 /// `height` image (within a pixel): there the object is cut by the image.
