@@ -756,13 +756,15 @@ fn fit_chosen(
         .map(|&m| cam.xyz(points, m).map(|v| v as f64))
         .collect();
     // A 2D box on the image border is cut by the image, not the object: the
-    // LiDAR sees the rest of it beyond the border (`beyond_the_image`).
+    // LiDAR sees the rest of it beyond the border (`beyond_the_image`), and
+    // the object may reach a whole plausible side beyond the grid box.
     let cut = truncated(rect, cam.cam.width, cam.cam.height);
-    if prm.fit && cut.iter().any(|&c| c) {
-        pts.extend(
-            beyond_the_image(points, cam.cam, &bbox, fit::REACH + bbox[3].max(bbox[4]))
-                .filter(|p| !claimers.iter().any(|theirs| theirs(p))),
-        );
+    let is_cut = cut.iter().any(|&c| c);
+    let longest = shapes.prior.hi(0).max(shapes.prior.hi(1));
+    let reach = fit::REACH + if is_cut { longest } else { 0.0 };
+    if prm.fit && is_cut {
+        let theirs = |p: &[f64; 3]| claimers.iter().any(|claim| claim(p));
+        pts.extend(beyond_the_image(points, cam.cam, &bbox, reach).filter(|p| !theirs(p)));
     }
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
     let projected_iou = |b: &[f64; 7]| -> f64 {
@@ -783,7 +785,7 @@ fn fit_chosen(
     };
     if prm.fit {
         let prior = &shapes.prior;
-        let cluster = fit::object_cluster(&pts, &bbox, prior.hi(2) + 0.3);
+        let cluster = fit::object_cluster(&pts, &bbox, prior.hi(2) + 0.3, reach);
         match shapes.kind {
             Kind::Vehicle => {
                 // the grid's box and the fits, by projected IoU + share of the returns held
@@ -1110,6 +1112,57 @@ mod tests {
         assert!(
             centre_cropped > centre + 0.3,
             "cropped {centre_cropped} m against {centre} m"
+        );
+    }
+
+    #[test]
+    fn a_trailer_cut_by_the_image_border_is_fitted_whole() {
+        // 12 x 2.9 x 3.8 m, its sensor-facing side along y = -x + 4.5 m: 4 m of
+        // it on the image, 8 m beyond the right border, where the grid box is not
+        let gt = [16.0, -17.45, -0.2, 12.0, 2.9, 3.8, 0.0];
+        let mut pts = Vec::new();
+        for k in 0..25 {
+            let z = -1.8 + k as f32 * 0.15;
+            for i in 0..=120 {
+                pts.push([10.0 + i as f32 * 0.1, -16.0, z]); // the side facing the sensor
+            }
+            for i in 1..=29 {
+                pts.push([10.0, -16.0 - i as f32 * 0.1, z]); // the rear, beyond the border
+            }
+        }
+        for i in 0..80 {
+            for j in 0..80 {
+                pts.push([2.0 + i as f32 * 0.5, -35.0 + j as f32 * 0.5, -2.1]);
+            }
+        }
+        let pts = ndarray::Array2::from(pts);
+        let cam = camera();
+        let corners = crate::boxes::corners(&gt);
+        let r = rect_of_corners(
+            &corners,
+            &cam.p,
+            cam.width,
+            cam.height,
+            Projection::Clip { near: 0.1 },
+        )
+        .unwrap();
+        assert!(r[2] >= cam.width - 1.0, "the 2D box is cut by the border: {r:?}");
+        let b2 = ndarray::Array2::from_shape_vec((1, 4), r.map(|v| v as f32).to_vec()).unwrap();
+        let anchors = ndarray::array![[12.0f32, 2.9, 3.8, 1.5, 0.2, 0.3]];
+        let prm = Params {
+            fit: true,
+            height_mode: HeightMode::Ground,
+            projection: ProjectionMode::Clip,
+            ..params()
+        };
+        let f = seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &prm).unwrap()[0];
+        assert_eq!(f.reason, Reason::Ok);
+        let d = (f.bbox[6] as f64 - gt[6]).rem_euclid(std::f64::consts::PI);
+        let heading = d.min(std::f64::consts::PI - d).to_degrees();
+        let centre = (f.bbox[0] as f64 - gt[0]).hypot(f.bbox[1] as f64 - gt[1]);
+        assert!(
+            centre < 0.5 && heading < 2.0,
+            "centre {centre} m, heading {heading} deg: {f:?}"
         );
     }
 
