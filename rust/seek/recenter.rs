@@ -18,10 +18,11 @@
 //! was not chosen on synthetic frames alone (docs/seeker-fidelity.md gives the
 //! recall at 0.04, 0.07 and 0.10 m).
 //!
-//! A thin box that holds (almost) none of the returns may stand at the wrong
-//! depth altogether: its projection fixes only the ratio of its size to its
-//! depth. [`to_the_band`] moves it to the nearest surface that ratio allows
-//! (on in `fixed` with the fitting stage, before the re-centring).
+//! A box (of any class) that holds (almost) none of the returns may stand at
+//! the wrong depth altogether: its projection fixes only the ratio of its
+//! size to its depth. [`to_the_band`] moves it to the nearest surface that
+//! ratio allows (on in `fixed` with the fitting stage, before the
+//! re-centring).
 //!
 //! Only shapes that the free-space re-ranking has nothing to say about (no
 //! core, `freespace::core_half`) are re-centred: a car's returns form an L on
@@ -98,7 +99,7 @@ pub fn recenter(points: &[[f64; 3]], b: &[f64; 7]) -> Option<[f64; 7]> {
 /// Returns this far apart in camera depth (m) are separate surfaces.
 pub const SURFACE_GAP: f64 = 0.5;
 
-/// A thin box `b` that holds fewer than [`MIN_POINTS`] of the frustum's
+/// A box `b` that holds fewer than [`MIN_POINTS`] of the frustum's
 /// object returns `points` (LiDAR xyz and camera depth), moved to the nearest
 /// of them that its projection allows. A box `k` times larger `k` times
 /// farther projects onto the same 2D box, so the projection fixes only the
@@ -108,7 +109,9 @@ pub const SURFACE_GAP: f64 = 0.5;
 /// detector boxed it) and LiDAR sees its near surface: the nearest surface
 /// in that band, returns within [`SURFACE_GAP`] of each other, is it. The
 /// box is scaled by that surface's depth over `depth` (its bottom stays)
-/// and centred on it as [`recenter`] centres, whatever the move. None when
+/// and centred on it as [`recenter`] centres, whatever the move: for a
+/// vehicle too, whose few returns in the band come from across its visible
+/// depth (their median near its centre; docs/seeker-fidelity.md). None when
 /// the box holds enough returns, no return lies in the band, or the box
 /// sits on the sensor.
 pub fn to_the_band(

@@ -808,9 +808,8 @@ fn fit_chosen(
             }
         }
     }
-    // a thin box that holds no returns where its projection allows some
+    // a box that holds no returns where its projection allows some
     if prm.fit
-        && core_half(dims, prm.free_space_core).is_none()
         && let Some(b) = band_move(
             cam.cam,
             &pts[..object.len()],
@@ -859,7 +858,7 @@ pub const QUALITY_RETURNS: f64 = 1.0;
 /// Extra depth steps of the deeper free-space window, at most.
 const FS_EXTRA_STEPS: usize = 8;
 
-/// `recenter::to_the_band` of thin box `b` (scale `s` of its anchor) among
+/// `recenter::to_the_band` of box `b` (scale `s` of its anchor) among
 /// the frustum's object returns `framed`: the band the grid's scales allow.
 fn band_move(cam: &Camera, framed: &[[f64; 3]], b: &[f64; 7], s: f64, prm: &Params) -> Option<[f64; 7]> {
     let p = &cam.p;
