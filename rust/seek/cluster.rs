@@ -57,20 +57,20 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
         let c0 = cell(&pts[order[s0].1 as usize]);
         for dx in -2..=2 {
             for dy in -2..=2 {
-                for dz in -2..=2 {
-                    let other = pack([c0[0] + dx, c0[1] + dy, c0[2] + dz]);
-                    // each pair of cells once
-                    if other <= key {
-                        continue;
+                // z is the key's lowest field: the cells dz = -2..=2 of one
+                // (dx, dy) column are one run of the sorted keys
+                let lo = pack([c0[0] + dx, c0[1] + dy, c0[2] - 2]);
+                let hi = pack([c0[0] + dx, c0[1] + dy, c0[2] + 2]);
+                let start = cells.partition_point(|c| c.0 < lo.max(key + 1));
+                for (cb, &(other, s1, e1)) in cells.iter().enumerate().skip(start) {
+                    // each pair of cells once (other > key)
+                    if other > hi {
+                        break;
                     }
-                    let Ok(cb) = cells.binary_search_by_key(&other, |c| c.0) else {
-                        continue;
-                    };
                     let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
                     if ra == rb {
                         continue;
                     }
-                    let (_, s1, e1) = cells[cb];
                     let linked = order[s0..e0]
                         .iter()
                         .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));

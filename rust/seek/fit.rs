@@ -117,11 +117,11 @@ pub const HEADING_POINTS: usize = 512;
 pub const MIN_VEHICLE_POINTS: usize = 5;
 
 /// The object's returns for box `b`: the connected cluster ([`LINK`]) that
-/// `b` holds most of, among the returns within `reach` (m; [`REACH`]) of its
-/// footprint, between [`CLEARANCE`] above its bottom and `top` above it.
-pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64, reach: f64) -> Vec<[f64; 3]> {
+/// `b` holds most of, among the returns within [`REACH`] of its footprint,
+/// between [`CLEARANCE`] above its bottom and `top` above it.
+pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 3]> {
     let bottom = b[2] - 0.5 * b[5];
-    let reach = in_footprint(b, reach);
+    let reach = in_footprint(b, REACH);
     let near: Vec<[f64; 3]> = points
         .iter()
         .filter(|p| reach(p) && p[2] > bottom + CLEARANCE && p[2] < bottom + top)

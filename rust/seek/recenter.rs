@@ -100,7 +100,7 @@ pub fn recenter(points: &[[f64; 3]], b: &[f64; 7]) -> Option<[f64; 7]> {
 pub const SURFACE_GAP: f64 = 0.5;
 
 /// A box `b` that holds fewer than [`MIN_POINTS`] of the frustum's
-/// object returns `points` (LiDAR xyz and camera depth), moved to the nearest
+/// object returns `points` (LiDAR xyz; `depth_of` their camera depth), moved to the nearest
 /// of them that its projection allows. A box `k` times larger `k` times
 /// farther projects onto the same 2D box, so the projection fixes only the
 /// ratio of size and depth, and the grid's scales let the depth range over
@@ -115,7 +115,8 @@ pub const SURFACE_GAP: f64 = 0.5;
 /// the box holds enough returns, no return lies in the band, or the box
 /// sits on the sensor.
 pub fn to_the_band(
-    points: &[([f64; 3], f64)],
+    points: &[[f64; 3]],
+    depth_of: impl Fn(&[f64; 3]) -> f64,
     b: &[f64; 7],
     depth: f64,
     k_range: (f64, f64),
@@ -125,13 +126,14 @@ pub fn to_the_band(
     let (hx, hy) = (0.5 * b[3] + MARGIN, 0.5 * b[4] + MARGIN);
     let held = points
         .iter()
-        .filter(|(p, _)| {
+        .filter(|p| {
             let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
             (dx * c + dy * s).abs() <= hx
                 && (-dx * s + dy * c).abs() <= hy
                 && p[2] >= bottom + CLEARANCE
                 && p[2] <= top
         })
+        .take(MIN_POINTS)
         .count();
     if held >= MIN_POINTS || depth <= 0.0 {
         return None;
@@ -140,8 +142,9 @@ pub fn to_the_band(
     let tallest = bottom + b[5] * k_range.1.max(1.0);
     let mut band: Vec<([f64; 3], f64)> = points
         .iter()
-        .filter(|(p, d)| (lo..=hi).contains(d) && p[2] >= bottom + CLEARANCE && p[2] <= tallest)
-        .copied()
+        .filter(|p| p[2] >= bottom + CLEARANCE && p[2] <= tallest)
+        .map(|p| (*p, depth_of(p)))
+        .filter(|(_, d)| (lo..=hi).contains(d))
         .collect();
     band.sort_by(|a, b| a.1.total_cmp(&b.1));
     let first = band.first()?.1;
@@ -278,9 +281,9 @@ mod tests {
         assert_eq!(recenter(&body(0.1, 0.0), &on_sensor), None);
     }
 
-    /// Depth (camera along +x) of each point: its x.
-    fn with_depth(pts: &[[f64; 3]]) -> Vec<([f64; 3], f64)> {
-        pts.iter().map(|&p| (p, p[0])).collect()
+    /// Depth (camera along +x) of a point: its x.
+    fn x(p: &[f64; 3]) -> f64 {
+        p[0]
     }
 
     #[test]
@@ -292,7 +295,7 @@ mod tests {
             pts.push([35.0, -1.0 + 0.05 * i as f64, -1.2 + 0.02 * i as f64]);
         }
         let b = [33.0, 0.05, -0.7, 0.84, 0.84, 2.1, 0.0];
-        let out = to_the_band(&with_depth(&pts), &b, 33.0, (0.8, 1.0)).expect("a surface in the band");
+        let out = to_the_band(&pts, x, &b, 33.0, (0.8, 1.0)).expect("a surface in the band");
         let k = 30.025 / 33.0;
         assert!((out[0] - (30.025 + DEPTH_OFFSET)).abs() < 0.01, "{out:?}");
         assert!((out[1] - 0.05).abs() < 0.01, "{out:?}");
@@ -308,16 +311,13 @@ mod tests {
         );
         // the wall alone lies beyond the band's far end (1.0 x 33 m): nothing to move to
         let wall: Vec<[f64; 3]> = pts[2..].to_vec();
-        assert_eq!(to_the_band(&with_depth(&wall), &b, 33.0, (0.8, 1.0)), None);
+        assert_eq!(to_the_band(&wall, x, &b, 33.0, (0.8, 1.0)), None);
         // a box at the surface's depth stays: its one or two returns are no better a centre
         let there = [30.3, 0.3, -0.7, 0.84, 0.84, 2.1, 0.0];
-        assert_eq!(to_the_band(&with_depth(&pts), &there, 30.3, (0.8, 1.0)), None);
+        assert_eq!(to_the_band(&pts, x, &there, 30.3, (0.8, 1.0)), None);
         // a box that holds three returns stays
         let held: Vec<[f64; 3]> = (0..3).map(|i| [33.0, 0.1 * i as f64, -0.8]).collect();
-        assert_eq!(
-            to_the_band(&with_depth(&[held, pts].concat()), &b, 33.0, (0.8, 1.0)),
-            None
-        );
+        assert_eq!(to_the_band(&[held, pts].concat(), x, &b, 33.0, (0.8, 1.0)), None);
     }
 
     #[test]
