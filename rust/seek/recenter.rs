@@ -99,9 +99,9 @@ pub fn recenter(points: &[[f64; 3]], b: &[f64; 7]) -> Option<[f64; 7]> {
 /// Returns this far apart in camera depth (m) are separate surfaces.
 pub const SURFACE_GAP: f64 = 0.5;
 
-/// A box `b` that holds fewer than [`MIN_POINTS`] of the frustum's
-/// object returns `points` (LiDAR xyz; `depth_of` their camera depth), moved to the nearest
-/// of them that its projection allows. A box `k` times larger `k` times
+/// A box `b` that holds fewer than [`MIN_POINTS`] of the frustum's object
+/// returns `points` (LiDAR xyz; `depth_of` gives their camera depth), moved
+/// to the nearest of them that its projection allows. A box `k` times larger `k` times
 /// farther projects onto the same 2D box, so the projection fixes only the
 /// ratio of size and depth, and the grid's scales let the depth range over
 /// `depth * k_range` (`depth`: the box centre's camera depth; `k_range`: the
@@ -147,7 +147,7 @@ pub fn to_the_band(
         .filter(|(_, d)| (lo..=hi).contains(d))
         .collect();
     band.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let first = band.first()?.1;
+    band.first()?;
     let mut end = 1;
     while end < band.len() && band[end].1 - band[end - 1].1 <= SURFACE_GAP {
         end += 1;
@@ -162,7 +162,6 @@ pub fn to_the_band(
         return None;
     }
     let k = (at / depth).clamp(k_range.0, k_range.1);
-    debug_assert!(first >= lo);
     let mut out = *b;
     for a in 3..6 {
         out[a] = b[a] * k;

@@ -428,8 +428,8 @@ fn seek_one(
 ) -> Found {
     let mut frustum = cam.img.inside(rect);
     // the returns of the better boxes that claimed this one are theirs (`seek::exclusive`)
+    let claimers: Vec<_> = excluded.iter().map(returns_of).collect();
     if !excluded.is_empty() {
-        let claimers: Vec<_> = excluded.iter().map(returns_of).collect();
         frustum.retain(|&m| {
             let p = cam.xyz(points, m).map(|v| v as f64);
             !claimers.iter().any(|theirs| theirs(&p))
@@ -480,7 +480,6 @@ fn seek_one(
         i = oracle::free_space_rerank(&boxes, &scores, &counts, cmax, i, &rays, prm);
     }
     let chosen = &cands[i];
-    let claimers: Vec<_> = excluded.iter().map(returns_of).collect();
     let (bbox, iou, quality) = fit_chosen(points, cam, rect, &object, &claimers, shapes, chosen, ground, prm);
     Found {
         bbox: bbox.map(|v| v as f32),
@@ -921,8 +920,8 @@ fn truncated(rect: [f64; 4], width: f64, height: f64) -> [bool; 4] {
 
 /// The returns within `reach` (m) of box `b`'s footprint (LiDAR frame), more
 /// than `fit::CLEARANCE` and less than `top` above its bottom, that its
-/// camera sees beyond a `cut` side (`off_image`: `past_borders`) of its image (in front of the camera, past
-/// that border). Of a 2D box cut by the image border, the frustum holds only
+/// camera sees in front of it and past a `cut` border of its image
+/// (`off_image`, from `past_borders`). Of a 2D box cut by the image border, the frustum holds only
 /// the part on the image; the LiDAR sees the object whole, and the fitting
 /// stage reads these returns with the frustum's (the object's connected
 /// cluster decides which of them are the object's). In KITTI every car at the
@@ -1157,6 +1156,23 @@ mod tests {
         assert!(
             centre_cropped > centre + 0.3,
             "cropped {centre_cropped} m against {centre} m"
+        );
+    }
+
+    #[test]
+    fn past_borders_names_the_borders_a_return_lies_past() {
+        // the camera looks along +x, u = 500 - 500 y / x, v = 250 - 500 z / x
+        let pts = ndarray::array![
+            [10.0f32, 0.0, 0.0],  // on the image
+            [10.0, -20.0, 0.0],   // past the right border
+            [10.0, 20.0, 0.0],    // past the left one
+            [10.0, 0.0, 10.0],    // past the top
+            [10.0, -20.0, -10.0], // past the right and the bottom
+            [-5.0, 0.0, 0.0]      // behind the camera: no border
+        ];
+        assert_eq!(
+            past_borders(&pts.view(), &camera()),
+            vec![(1, 0b0100), (2, 0b0001), (3, 0b0010), (4, 0b1100)]
         );
     }
 
