@@ -6,7 +6,9 @@ them: real returns are what the fit works on), seeked by `fnp.seek` with
 ``SeekerConfig.fixed()`` and with it less issue 24's steps (``fit=False``,
 ``density_pseudo_count=0``, ``height_weight=0``, ``exclusive_returns=False``: the default
 before issue 24), interleaved round by round on one thread. Printed: the median time per
-frame of each, and their ratio (the issue's budget: at most 1.5 x).
+frame of each and their ratio (the issue's budget: at most 1.5 x), and the ratio of the
+fastest rounds (``min ratio``: on a shared VM, where a round's time swings by a third, the
+least disturbed round of each is the steadier comparison).
 
     python benches/bench_fit.py [--data ../shared/data] [--repeat 7] [--threads 1]
 """
@@ -50,8 +52,8 @@ def main(argv: list[str] | None = None) -> int:
           f"SIMD {fnp.simd_isa()}")
     fixed = with_gt2d(SeekerConfig.fixed())
     configs = {"fixed, issue 15": with_gt2d(sq.issue_15()), "fixed": fixed}
-    print("| workload | frames | fixed, issue 15 (ms/frame) | fixed (ms/frame) | ratio |")
-    print("|---|---:|---:|---:|---:|")
+    print("| workload | frames | fixed, issue 15 (ms/frame) | fixed (ms/frame) | ratio | min ratio |")
+    print("|---|---:|---:|---:|---:|---:|")
     for name, frames in workloads(args.data).items():
         times: dict[str, list[float]] = {k: [] for k in configs}
         for _ in range(args.repeat):
@@ -61,8 +63,9 @@ def main(argv: list[str] | None = None) -> int:
                     fnp.seek(config=cfg, **kw)
                 times[k].append((time.perf_counter() - t0) / len(frames))
         med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+        low = {k: min(v) for k, v in times.items()}
         print(f"| {name} | {len(frames)} | {med['fixed, issue 15']:.2f} | {med['fixed']:.2f} | "
-              f"{med['fixed'] / med['fixed, issue 15']:.2f} |")
+              f"{med['fixed'] / med['fixed, issue 15']:.2f} | {low['fixed'] / low['fixed, issue 15']:.2f} |")
     return 0
 
 
