@@ -203,15 +203,7 @@ pub fn seek(
         } else {
             OnImage::empty()
         };
-        let cut_here = (0..boxes2d.nrows()).any(|k| {
-            let r: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
-            cam_of[k] == c && truncated(r, cam.width, cam.height).contains(&true)
-        });
-        let off_image = if prm.fit && cut_here {
-            past_borders(&points, cam)
-        } else {
-            Vec::new()
-        };
+        let off_image = off_image_rows(&points, &boxes2d, cam_of, c, cam, prm);
         data.push(CamData {
             cam,
             minv,
@@ -952,6 +944,27 @@ fn beyond_the_image<'a>(
         ];
         (past & mask != 0 && q[2] > lo && q[2] < hi && near(&q)).then_some(q)
     })
+}
+
+/// `past_borders` of camera `c` when the fitting stage will read it: with a
+/// 2D box of that camera (`boxes2d`, `cam_of`) cut by its image border.
+fn off_image_rows(
+    points: &ArrayView2<f32>,
+    boxes2d: &ArrayView2<f32>,
+    cam_of: &[usize],
+    c: usize,
+    cam: &Camera,
+    prm: &Params,
+) -> Vec<(u32, u8)> {
+    let cut_here = (0..boxes2d.nrows()).any(|k| {
+        let r: [f64; 4] = std::array::from_fn(|j| boxes2d[[k, j]] as f64);
+        cam_of[k] == c && truncated(r, cam.width, cam.height).contains(&true)
+    });
+    if prm.fit && cut_here {
+        past_borders(points, cam)
+    } else {
+        Vec::new()
+    }
 }
 
 /// The rows of `points` in front of `cam` (camera depth > 0) whose
