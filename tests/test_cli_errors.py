@@ -346,6 +346,21 @@ def _paths(o, p=()):
 
 
 @pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("junk", [None, 7.5, [1, 2], {}, ""])
+def test_seek_info_with_a_damaged_lidar_path_names_the_info_file(tmp_path, capsys, junk):
+    """The property below found it: ``lidar_points.lidar_path`` set to null read as the file
+    ``samples/LIDAR_TOP/None``, and the error named that file, not the info's field."""
+    doc = json.loads(INFO.with_suffix(".json").read_text())
+    doc["data_list"][0]["lidar_points"]["lidar_path"] = junk
+    (tmp_path / "samples").symlink_to(INFO.parent / "samples")
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    rc, _, err = run(capsys, "seek", "--nuscenes", str(info), "--out", str(tmp_path / "out"))
+    line = error_line("seek", rc, err)
+    assert str(info) in line and "'lidar_path' must be a non-empty string" in line, line
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
 def test_seek_any_damaged_info_entry(tmp_path_factory):
     """Property: replace or delete any one node of the real info JSON (types, NaN, huge
     numbers, ragged lists, out-of-range labels): ``fnp seek --nuscenes`` either works or

@@ -35,7 +35,7 @@ from fnp.data.nuscenes import (
     pose_matrix,
     resolve_data_path,
 )
-from fnp.data.openpcdet import annos_to_labels, field, inverse, kitti_calib_4x4, matrix, rigid_from_rt
+from fnp.data.openpcdet import annos_to_labels, field, inverse, kitti_calib_4x4, matrix, rigid_from_rt, text
 from fnp.data.sweeps import Sweep
 from fnp.io import check_name
 
@@ -106,7 +106,7 @@ def kitti_infos_v1(info: Mapping[str, Any], path: Path) -> list[KittiInfo]:
                 kitti_calib=calib,
                 image_shape=None if h is None or w is None else (int(h), int(w)),
                 labels=labels,
-                lidar_path=str(lp.get("lidar_path")) if lp.get("lidar_path") else None,
+                lidar_path=text(lp, "lidar_path", path, i) if lp.get("lidar_path") is not None else None,
                 num_points_in_gt=col("num_lidar_pts", -1).astype(np.int64),
                 raw=d,
             )
@@ -130,7 +130,7 @@ def kitti_infos_v0(entries: list[Any], path: Path) -> list[KittiInfo]:
                 kitti_calib=calib,
                 image_shape=None if shape is None else (int(shape[0]), int(shape[1])),
                 labels=None if annos is None else annos_to_labels(annos, calib, path, i),
-                lidar_path=str(field(pc, "velodyne_path", path, i)),
+                lidar_path=text(pc, "velodyne_path", path, i),
                 num_points_in_gt=None
                 if annos is None or "num_points_in_gt" not in annos
                 else np.asarray(annos["num_points_in_gt"], dtype=np.int64),
@@ -154,7 +154,7 @@ def _sweep_v1(
     else:
         s2l = inverse(matrix(field(lp, "lidar2sensor", path, index), (4, 4), "lidar2sensor", path, index))
     return Sweep(
-        resolve_data_path(root, str(field(lp, "lidar_path", path, index)), "sweeps/LIDAR_TOP",
+        resolve_data_path(root, text(lp, "lidar_path", path, index), "sweeps/LIDAR_TOP",
             f"entry {index}: sweeps: lidar_path"),
         s2l,
         t_key - float(field(s, "timestamp", path, index)),
@@ -186,7 +186,7 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
                     name,
                     matrix(field(im, "cam2img", path, i), (3, 3), f"images.{name}.cam2img", path, i),
                     matrix(field(im, "lidar2cam", path, i), (4, 4), f"images.{name}.lidar2cam", path, i),
-                    resolve_data_path(root, str(field(im, "img_path", path, i)), f"samples/{name}",
+                    resolve_data_path(root, text(im, "img_path", path, i), f"samples/{name}",
                         f"entry {i}: {name} img_path"),
                 )
             )
@@ -200,7 +200,7 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
             NuScenesSample(
                 index=i,
                 token=_token(d, i),
-                lidar_path=resolve_data_path(root, str(field(lp, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                lidar_path=resolve_data_path(root, text(lp, "lidar_path", path, i), "samples/LIDAR_TOP",
                     f"entry {i}: lidar_path"),
                 timestamp=t_key,
                 lidar2ego=l2e,
@@ -264,13 +264,13 @@ def nuscenes_infos_v0(
                     name,
                     matrix(field(c, "cam_intrinsic", path, i), (3, 3), f"cams.{name}.cam_intrinsic", path, i),
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                    resolve_data_path(root, text(c, "data_path", path, i), f"samples/{name}",
                         f"entry {i}: {name} data_path"),
                 )
             )
         sweeps = [
             Sweep(
-                resolve_data_path(root, str(field(s, "data_path", path, i)), "sweeps/LIDAR_TOP",
+                resolve_data_path(root, text(s, "data_path", path, i), "sweeps/LIDAR_TOP",
                     f"entry {i}: sweeps: data_path"),
                 rigid_from_rt(
                     field(s, "sensor2lidar_rotation", path, i), field(s, "sensor2lidar_translation", path, i)
@@ -291,8 +291,8 @@ def nuscenes_infos_v0(
         out.append(
             NuScenesSample(
                 index=i,
-                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                token=check_name(text(e, "token", path, i), f"entry {i}: token"),
+                lidar_path=resolve_data_path(root, text(e, "lidar_path", path, i), "samples/LIDAR_TOP",
                     f"entry {i}: lidar_path"),
                 timestamp=t_key * 1e-6,
                 lidar2ego=l2e,

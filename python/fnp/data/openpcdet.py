@@ -55,6 +55,16 @@ def field(entry: Mapping[str, Any], key: str, path: Path, index: int) -> Any:
         raise ValueError(f"{path}: entry {index} has no {key!r} (has {have})") from None
 
 
+def text(entry: Mapping[str, Any], key: str, path: Path, index: int) -> str:
+    """``entry[key]`` as a non-empty string (a file path or a token), or a ValueError naming the
+    file, entry and key: ``str()`` of a damaged value (``None``, a number, a list) would name a
+    file or token that does not exist."""
+    value = field(entry, key, path, index)
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"{path}: entry {index}: {key!r} must be a non-empty string, got {value!r:.60}")
+    return value
+
+
 def matrix(value: Any, shape: tuple[int, int], what: str, path: Path, index: int) -> NDArray[np.float64]:
     """A float64 matrix of ``shape`` (or a ValueError naming file, entry and field)."""
     a = np.asarray(value, dtype=np.float64)
@@ -183,7 +193,7 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
                     name,
                     K,
                     inverse(s2l),
-                    resolve_data_path(root, str(field(c, "data_path", path, i)), f"samples/{name}",
+                    resolve_data_path(root, text(c, "data_path", path, i), f"samples/{name}",
                         f"entry {i}: {name} data_path"),
                 )
             )
@@ -192,7 +202,7 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
             tm = s.get("transform_matrix")
             sweeps.append(
                 Sweep(
-                    resolve_data_path(root, str(field(s, "lidar_path", path, i)), "sweeps/LIDAR_TOP",
+                    resolve_data_path(root, text(s, "lidar_path", path, i), "sweeps/LIDAR_TOP",
                         f"entry {i}: sweeps: lidar_path"),
                     np.eye(4) if tm is None else np.asarray(tm, dtype=np.float64),
                     float(s.get("time_lag", 0.0)),
@@ -207,8 +217,8 @@ def nuscenes_infos(entries: list[Any], path: Path, root: Path) -> list[NuScenesS
         out.append(
             NuScenesSample(
                 index=i,
-                token=check_name(str(field(e, "token", path, i)), f"entry {i}: token"),
-                lidar_path=resolve_data_path(root, str(field(e, "lidar_path", path, i)), "samples/LIDAR_TOP",
+                token=check_name(text(e, "token", path, i), f"entry {i}: token"),
+                lidar_path=resolve_data_path(root, text(e, "lidar_path", path, i), "samples/LIDAR_TOP",
                     f"entry {i}: lidar_path"),
                 timestamp=float(e.get("timestamp", 0.0)),
                 lidar2ego=lidar2ego,
