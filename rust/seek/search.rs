@@ -868,8 +868,7 @@ const FS_EXTRA_STEPS: usize = 8;
 /// `recenter::to_the_band` of box `b` (scale `s` of its anchor) among
 /// the frustum's object returns `framed`: the band the grid's scales allow.
 fn band_move(cam: &Camera, framed: &[[f64; 3]], b: &[f64; 7], s: f64, prm: &Params) -> Option<[f64; 7]> {
-    let p = &cam.p;
-    let depth = |q: &[f64; 3]| p[(2, 0)] * q[0] + p[(2, 1)] * q[1] + p[(2, 2)] * q[2] + p[(2, 3)];
+    let depth = |q: &[f64; 3]| crate::project::apply(&cam.p, q[0], q[1], q[2])[2];
     let (s_lo, s_hi) = prm
         .scales
         .iter()
@@ -892,9 +891,8 @@ fn in_frustum(cam: &Camera, rect: [f64; 4], cut: [bool; 4]) -> impl Fn(&[f64; 7]
     ];
     let p = cam.p;
     move |b| {
-        let w = p[(2, 0)] * b[0] + p[(2, 1)] * b[1] + p[(2, 2)] * b[2] + p[(2, 3)];
-        let u = (p[(0, 0)] * b[0] + p[(0, 1)] * b[1] + p[(0, 2)] * b[2] + p[(0, 3)]) / w;
-        let v = (p[(1, 0)] * b[0] + p[(1, 1)] * b[1] + p[(1, 2)] * b[2] + p[(1, 3)]) / w;
+        let [uw, vw, w] = crate::project::apply(&p, b[0], b[1], b[2]);
+        let (u, v) = (uw / w, vw / w);
         w > 0.0 && (bounds[0]..=bounds[2]).contains(&u) && (bounds[1]..=bounds[3]).contains(&v)
     }
 }
@@ -978,13 +976,11 @@ fn past_borders(points: &ArrayView2<f32>, cam: &Camera) -> Vec<(u32, u8)> {
         .outer_iter()
         .enumerate()
         .filter_map(|(r, row)| {
-            let q = [row[0] as f64, row[1] as f64, row[2] as f64];
-            let z = p[(2, 0)] * q[0] + p[(2, 1)] * q[1] + p[(2, 2)] * q[2] + p[(2, 3)];
+            let [uz, vz, z] = crate::project::apply(&p, row[0] as f64, row[1] as f64, row[2] as f64);
             if z <= 0.0 {
                 return None;
             }
-            let u = (p[(0, 0)] * q[0] + p[(0, 1)] * q[1] + p[(0, 2)] * q[2] + p[(0, 3)]) / z;
-            let v = (p[(1, 0)] * q[0] + p[(1, 1)] * q[1] + p[(1, 2)] * q[2] + p[(1, 3)]) / z;
+            let (u, v) = (uz / z, vz / z);
             let past =
                 (u < 0.0) as u8 | ((v < 0.0) as u8) << 1 | ((u >= w) as u8) << 2 | ((v >= h) as u8) << 3;
             (past != 0).then_some((r as u32, past))
