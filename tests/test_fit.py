@@ -198,11 +198,44 @@ def test_quality_ranks_kitti_cars_and_cyclists_by_their_iou_better_than_the_orac
         for i, name in enumerate(c["classes"]):
             if res.valid[i] and name in ("Car", "Pedestrian", "Cyclist"):
                 rows.setdefault(name, []).append((m["iou3"][i], res.quality[i], res.score[i]))
+    # KITTI's pedestrians are 32 boxes, 15 of them one Sensor-Fusion person in near-duplicate
+    # frames whose boxes all lie at 3D IoU 0.49-0.54 since the bottom edge sets their height
+    # (seek::elevation): a rank within that band is noise. They are ranked pooled with the
+    # nuScenes pedestrians, and there the oracle score ranks as well (docs/seeker-fidelity.md)
+    for c in sq.nuscenes_cases(DATA, min_lidar_pts=1) + sq.dataroot_cases(DATA, min_lidar_pts=1):
+        res = fnp.seek(**c["kw"], config=FIXED)
+        m = sq.score_case(res, c["gt"])
+        for i, name in enumerate(c["classes"]):
+            if res.valid[i] and sq.NUSC_GROUPS[name] == "pedestrian":
+                rows["Pedestrian"].append((m["iou3"][i], res.quality[i], res.score[i]))
     for name, r in rows.items():
         a = np.array(r)
         rho_q, rho_s = sq.spearman(a[:, 1], a[:, 0]), sq.spearman(a[:, 2], a[:, 0])
         assert rho_q > 0.3, (name, rho_q, rho_s)
-        # pedestrians (32 boxes, 15 of them one person in near-duplicate frames) are the
-        # exception: there the oracle score ranks better (docs/seeker-fidelity.md)
         if name != "Pedestrian":
             assert rho_q > rho_s, (name, rho_q, rho_s)
+
+
+@needs_data
+def test_the_bottom_edge_puts_boxes_at_their_objects_height_on_every_source():
+    """seek::elevation on the shared data: with the 2D box's bottom edge weighed against the
+    ground (``ground_sigma`` 0.2 m), the median error of the found boxes' bottom height falls
+    to 0.55 of the ground's alone or less, on every KITTI source and both nuScenes sets (it
+    fell 2-12 x: 0.04-0.14 m -> 0.01 m on KITTI, 0.165 -> 0.084 m on the scene)."""
+    sq = _seek_quality()
+    groups: dict[str, list[dict]] = {}
+    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
+        groups.setdefault(c["source"], []).append(c)
+    groups["nuscenes/info"] = sq.nuscenes_cases(DATA, min_lidar_pts=1)
+    groups["nuscenes/scene"] = sq.dataroot_cases(DATA, min_lidar_pts=1)
+    ground_alone = dataclasses.replace(FIXED, ground_sigma=0.0)
+    for src, cases in groups.items():
+        err = {}
+        for name, config in (("edge", FIXED), ("ground", ground_alone)):
+            e = []
+            for c in cases:
+                res = fnp.seek(**c["kw"], config=config)
+                b, g = res.boxes[res.valid], c["gt"][res.valid]
+                e.append(np.abs((b[:, 2] - b[:, 5] / 2) - (g[:, 2] - g[:, 5] / 2)))
+            err[name] = float(np.median(np.concatenate(e)))
+        assert err["edge"] <= 0.55 * err["ground"], (src, err)

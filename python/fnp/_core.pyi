@@ -135,6 +135,7 @@ class SeekParams:
         density_pseudo_count: float = ...,
         height_weight: float = ...,
         height_noise: float = ...,
+        ground_sigma: float = ...,
         exclusive_returns: bool = ...,
     ) -> SeekParams: ...
     @property
@@ -189,6 +190,8 @@ class SeekParams:
     def height_weight(self) -> float: ...
     @property
     def height_noise(self) -> float: ...
+    @property
+    def ground_sigma(self) -> float: ...
     @property
     def exclusive_returns(self) -> bool: ...
 

@@ -188,7 +188,14 @@ class SeekerConfig:
             quadrature. Needs ``projection="clip"``; a class without a height
             spread has no term. 0 = off (the authors'). See rust/seek/oracle.rs.
         height_noise: relative noise of a 2D box's height (its edges), in the
-            height term.
+            height term and in ``ground_sigma``'s weighting.
+        ground_sigma: one standard deviation (m) of the local ground height
+            under an object. With ``fit``, the fitted box's bottom is the
+            inverse-variance mean of its ground and of the height at which its
+            projection's bottom edge meets the 2D box's (the edge's sd is
+            ``height_noise / sqrt(2)`` of the 2D box's pixel height, in metres at
+            the box); a 2D box cut by the image's bottom border keeps the
+            ground. 0 = the ground alone (the authors'). See rust/seek/elevation.rs.
         exclusive_returns: a LiDAR return belongs to one object: a found box
             most of whose returns lie inside a box of the same camera with a
             higher ``quality`` (a car behind a car, a row of parked trailers)
@@ -235,6 +242,7 @@ class SeekerConfig:
     density_pseudo_count: float = _DEFAULTS.density_pseudo_count
     height_weight: float = _DEFAULTS.height_weight
     height_noise: float = _DEFAULTS.height_noise
+    ground_sigma: float = _DEFAULTS.ground_sigma
     exclusive_returns: bool = _DEFAULTS.exclusive_returns
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
@@ -291,6 +299,7 @@ class SeekerConfig:
             fit=False,
             density_pseudo_count=0.0,
             height_weight=0.0,
+            ground_sigma=0.0,
             exclusive_returns=False,
             anchors=authors_anchors(),
         )

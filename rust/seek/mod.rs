@@ -30,6 +30,8 @@
 //!
 //! * [`cluster`]: an object's connected cluster of returns (for the fit and
 //!   the refinement).
+//! * [`elevation`]: the fitted box's bottom from the 2D box's bottom edge
+//!   and the ground, weighted by their variances.
 //! * [`exclusive`]: a return belongs to one object: a box that sits on the
 //!   returns of a better box of its camera is searched again without them.
 //! * [`fit`]: the fitting stage: vehicles by the L-shape of their returns and
@@ -53,6 +55,7 @@
 //!   count of a candidate over the window of points within its depth extent.
 
 pub mod cluster;
+pub mod elevation;
 pub mod exclusive;
 pub mod fit;
 pub mod freespace;

@@ -156,6 +156,12 @@ macro_rules! for_each_knob {
             /// or an annotator draws them), added in quadrature to the prior's
             /// relative height spread in the height term
             height_noise: f64 = 0.05, nonneg;
+            /// one sd of the local ground height under an object (m): the
+            /// fitted box's bottom is the inverse-variance mean of its ground and
+            /// of the height at which its projection's bottom edge meets the 2D
+            /// box's (`seek::elevation`, the edge's sd from `height_noise`);
+            /// 0 = the ground alone. Needs `fit`
+            ground_sigma: f64 = 0.2, nonneg;
             /// a return belongs to one object: a found box most of whose
             /// returns lie in a better box of its camera is searched again
             /// without them (`seek::exclusive`)

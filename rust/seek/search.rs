@@ -15,6 +15,7 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
+use super::elevation::on_the_bottom_edge;
 use super::exclusive::{Held, claims};
 use super::fit::{self, Kind, SizePrior, in_box, in_footprint};
 use super::freespace::core_half;
@@ -849,6 +850,14 @@ fn fit_chosen(
             }
         }
     }
+    // the bottom where the projection meets the 2D box's bottom edge (`elevation`)
+    if prm.fit
+        && !cut[3]
+        && let Some(b) = on_the_bottom_edge(&bbox, rect, cam.cam, prm)
+        && explains(&b).is_some()
+    {
+        bbox = b;
+    }
     let quality = {
         let n = fit::count_inside(&pts, &bbox, fit::COUNT_MARGIN) as f64;
         projected_iou(&bbox) * n / (n + QUALITY_RETURNS)
@@ -1031,6 +1040,7 @@ mod tests {
             density_pseudo_count: 0.0,
             height_weight: 0.0,
             height_noise: 0.05,
+            ground_sigma: 0.0,
             exclusive_returns: false,
         }
     }
