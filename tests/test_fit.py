@@ -166,14 +166,13 @@ def _mean_3d05(per: dict[str, np.ndarray]) -> float:
 
 
 @needs_data
-def test_kitti_goals_pooled_and_no_drive_worse_by_more_than_two_objects_a_class():
+def test_kitti_goals_pooled_and_every_drive_better():
     """Issue 24 on the shared KITTI drives: pooled Car 3D@0.7 >= 0.45 and mean 3D@0.5 >= 0.70
-    (before: 0.16 and 0.56); against `fixed` as issue 15 left it, no drive's Car 3D@0.7 is
-    lower, and no drive loses more than two objects of a class at 3D@0.5. The issue asks for
-    every drive better; that is not reached: avod loses two of its 14 pedestrians (the fit
-    one, the height term one; both near IoU 0.5) and one of its 6 cyclists (to the exclusive
-    returns), docs/seeker-fidelity.md. The bound is what holds today, written down so that a
-    larger loss fails."""
+    (before: 0.16 and 0.56); against `fixed` as issue 15 left it, every drive's mean 3D@0.5
+    is higher (since the 2D box's edges set the boxes' bottom and height, seek::elevation:
+    avod 0.81 -> 0.84 was the last to pass, Kazuki-Hara 0.33 -> 0.67), no drive's Car 3D@0.7
+    is lower, and no drive loses more than two objects of a class at 3D@0.5 (avod's
+    pedestrians lose two to the square hedge, docs/seeker-fidelity.md)."""
     on, off = _per_source(FIXED), _per_source(BEFORE)
     pooled: dict[str, list[np.ndarray]] = {}
     for src, per in on.items():
@@ -183,6 +182,7 @@ def test_kitti_goals_pooled_and_no_drive_worse_by_more_than_two_objects_a_class(
                 assert (v >= 0.5).sum() >= (off[src][k] >= 0.5).sum() - 2, (src, k)
         if "Car" in per:
             assert (per["Car"] >= 0.7).mean() >= (off[src]["Car"] >= 0.7).mean() - 1e-9, src
+        assert _mean_3d05(per) > _mean_3d05(off[src]), (src, _mean_3d05(per), _mean_3d05(off[src]))
     p = {k: np.concatenate(v) for k, v in pooled.items()}
     assert (p["Car"] >= 0.7).mean() >= 0.45
     assert _mean_3d05(p) >= 0.70

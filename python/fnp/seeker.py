@@ -175,7 +175,10 @@ class SeekerConfig:
             by the L-shape of their returns and the extent of each side,
             pedestrians and cones a square footprint of the grid box's area
             (their heading cannot be seen), cyclists and barriers the returns'
-            principal axis. See rust/seek/fit.rs and docs/seeker-fidelity.md.
+            principal axis. Then the box's bottom and height are set from the
+            2D box's bottom and top edges (``ground_sigma``; the height weighed
+            against the class's height prior, within its plausible heights).
+            See rust/seek/fit.rs, rust/seek/elevation.rs and docs/seeker-fidelity.md.
         density_pseudo_count: the density term's weight is scaled by
             ``max n / (max n + density_pseudo_count)``: where the best candidate
             of a frustum holds a handful of returns (far objects under sparse

@@ -15,7 +15,7 @@
 //! (`seek::window`); frustums run in parallel, and so do the candidates of
 //! large frustums.
 
-use super::elevation::on_the_bottom_edge;
+use super::elevation::on_the_edges;
 use super::exclusive::{Held, claims};
 use super::fit::{self, Kind, SizePrior, in_box, in_footprint};
 use super::freespace::core_half;
@@ -850,10 +850,9 @@ fn fit_chosen(
             }
         }
     }
-    // the bottom where the projection meets the 2D box's bottom edge (`elevation`)
+    // the bottom and the height from the 2D box's edges (`elevation`)
     if prm.fit
-        && !cut[3]
-        && let Some(b) = on_the_bottom_edge(&bbox, rect, cam.cam, prm)
+        && let Some(b) = on_the_edges(&bbox, rect, cut, cam.cam, prm, &shapes.prior)
         && explains(&b).is_some()
     {
         bbox = b;
