@@ -4,9 +4,11 @@ Every label 2D box is an input (the paper's GT2D protocol: no 2D detector, so no
 threshold and no duplicate NMS), and the 3D box found for it is compared with *its own*
 object. Methods side by side: the authors' seeker (`reference`), the repaired one (`fixed`,
 with its free-space re-ranking, its re-centring of thin boxes, its fitting stage, its
-density weighed by its returns, its height term and its exclusive returns; `fixed, no free
-space`, `fixed, no re-centring`, `fixed, no fit`, `fixed, no height term` and `fixed, no
-claim` without each; `fixed, issue 15` without the last four, as issue 15 left it), `fixed`
+density weighed by its returns, its height term, its exclusive returns and its bottom and
+height from the 2D box's edges; `fixed, no free space`, `fixed, no re-centring`, `fixed, no
+fit`, `fixed, no height term`, `fixed, no claim` and `fixed, no edges` without each; `fixed,
+issue 15` without the fit, the density's weighing, the height term and the claim, as issue 15
+left it), `fixed`
 followed by the Python prototype `benches/reference/freespace.refit`, the
 frustum-clustering Baseline III (`cluster`) and the bottom-up Baseline IV, FGR (`fgr`,
 `fnp.baselines.fgr_seek` with the authors' defaults and the GT2D protocol).
@@ -73,7 +75,8 @@ NUSC_GROUPS = {
 }  # fmt: skip
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
-                   "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, issue 15",
+                   "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, no edges",
+                   "fixed, issue 15",
                    "fixed + refit (Python)", "cluster", "fgr")
 
 Method = Callable[..., SeekResult]
@@ -101,6 +104,8 @@ def methods() -> dict[str, Method]:
             config=with_gt2d(replace(SeekerConfig.fixed(), height_weight=0.0)), **kw),
         "fixed, no claim": lambda **kw: fnp.seek(
             config=with_gt2d(replace(SeekerConfig.fixed(), exclusive_returns=False)), **kw),
+        "fixed, no edges": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(SeekerConfig.fixed(), ground_sigma=0.0)), **kw),
         "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
         "fixed + refit (Python)": _freespace,
     }

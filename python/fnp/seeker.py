@@ -175,10 +175,8 @@ class SeekerConfig:
             by the L-shape of their returns and the extent of each side,
             pedestrians and cones a square footprint of the grid box's area
             (their heading cannot be seen), cyclists and barriers the returns'
-            principal axis. Then the box's bottom and height are set from the
-            2D box's bottom and top edges (``ground_sigma``; the height weighed
-            against the class's height prior, within its plausible heights).
-            See rust/seek/fit.rs, rust/seek/elevation.rs and docs/seeker-fidelity.md.
+            principal axis; then the box's bottom and height from the 2D box's
+            edges (``ground_sigma``). See rust/seek/fit.rs and docs/seeker-fidelity.md.
         density_pseudo_count: the density term's weight is scaled by
             ``max n / (max n + density_pseudo_count)``: where the best candidate
             of a frustum holds a handful of returns (far objects under sparse
@@ -197,8 +195,12 @@ class SeekerConfig:
             inverse-variance mean of its ground and of the height at which its
             projection's bottom edge meets the 2D box's (the edge's sd is
             ``height_noise / sqrt(2)`` of the 2D box's pixel height, in metres at
-            the box); a 2D box cut by the image's bottom border keeps the
-            ground. 0 = the ground alone (the authors'). See rust/seek/elevation.rs.
+            the box), then its height the one at which the top edges meet,
+            weighed the same way against the class's height prior (``anchors``,
+            ``spreads``) and kept within its mean +- 2 spreads. An edge on the
+            image border is not used. Detector boxes drawn looser than the object
+            want a larger ``height_noise``. 0 = off, the ground and the grid's
+            height stand (the authors'). See rust/seek/elevation.rs.
         exclusive_returns: a LiDAR return belongs to one object: a found box
             most of whose returns lie inside a box of the same camera with a
             higher ``quality`` (a car behind a car, a row of parked trailers)

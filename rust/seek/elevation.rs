@@ -153,7 +153,8 @@ pub fn on_the_top_edge(
 /// Box `b` with its bottom from the 2D box's bottom edge (`on_the_bottom_edge`)
 /// and then its height from the top edge (`on_the_top_edge`), each unless the
 /// image's border `cut` that edge (`[left, top, right, bottom]`). None when
-/// neither edge moved it.
+/// neither edge moved it, and with `Params::ground_sigma` 0 (the step off: the
+/// ground and the grid's height stand).
 pub fn on_the_edges(
     b: &[f64; 7],
     rect: [f64; 4],
@@ -162,6 +163,9 @@ pub fn on_the_edges(
     prm: &Params,
     prior: &SizePrior,
 ) -> Option<[f64; 7]> {
+    if prm.ground_sigma <= 0.0 {
+        return None;
+    }
     let bottom = (!cut[3]).then(|| on_the_bottom_edge(b, rect, cam, prm)).flatten();
     let base = bottom.unwrap_or(*b);
     let top = (!cut[1])
@@ -325,6 +329,11 @@ mod tests {
         // the top cut too: nothing to go by
         assert_eq!(
             on_the_edges(&b, r, [false, true, false, true], &camera(), &p, &prior),
+            None
+        );
+        // the step off
+        assert_eq!(
+            on_the_edges(&b, r, [false; 4], &camera(), &prm(0.0, 0.0), &prior),
             None
         );
     }

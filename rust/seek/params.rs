@@ -159,8 +159,9 @@ macro_rules! for_each_knob {
             /// one sd of the local ground height under an object (m): the
             /// fitted box's bottom is the inverse-variance mean of its ground and
             /// of the height at which its projection's bottom edge meets the 2D
-            /// box's (`seek::elevation`, the edge's sd from `height_noise`);
-            /// 0 = the ground alone. Needs `fit`
+            /// box's, then its height the top edge's weighed against the class
+            /// prior (`seek::elevation`, the edges' sd from `height_noise`);
+            /// 0 = off (the ground and the grid's height stand). Needs `fit`
             ground_sigma: f64 = 0.2, nonneg;
             /// a return belongs to one object: a found box most of whose
             /// returns lie in a better box of its camera is searched again
