@@ -361,9 +361,34 @@ def kitti_ap(cases: list[dict], results: list[SeekResult], score_field: str) -> 
 # run and report
 
 
+def jitter_edges(case: dict, noise: float, rng: np.random.Generator) -> dict:
+    """``case`` with each edge of its 2D boxes moved by a normal draw of sd ``noise`` x the
+    box's width (left, right) or height (top, bottom): the boxes as a 2D detector draws them.
+    An edge on the image border stays there (the image cut it); the boxes stay on the image,
+    and a box the draws left under 2 px wide or high keeps its label edges."""
+    kw = dict(case["kw"])
+    b = np.asarray(kw["boxes2d"], np.float64).copy()
+    calibs = kw["calib"] if isinstance(kw["calib"], list) else [kw["calib"]]
+    cams = np.asarray(kw.get("cameras", np.zeros(len(b), np.int64)))
+    w = np.array([calibs[k].width for k in cams], np.float64)
+    h = np.array([calibs[k].height for k in cams], np.float64)
+    side = np.stack([b[:, 2] - b[:, 0], b[:, 3] - b[:, 1]] * 2, 1)  # w, h, w, h per edge
+    lim = np.stack([w, h, w, h], 1)
+    border = (b <= 1.0) | (b >= lim - 1.0)
+    moved = np.where(border, b, b + noise * side * rng.standard_normal(b.shape))
+    moved = np.clip(moved, 0.0, lim)
+    small = (moved[:, 2] - moved[:, 0] < 2.0) | (moved[:, 3] - moved[:, 1] < 2.0)
+    moved[small] = b[small]
+    kw["boxes2d"] = moved.astype(np.asarray(kw["boxes2d"]).dtype)
+    return {**case, "kw": kw}
+
+
 def run(data: Path, meths: dict[str, Method], score_field: str = "score",
-        limit: int | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Every source x method: per-box figures, summaries, AP, timing -> the JSON report."""
+        limit: int | None = None, log: Callable[[str], None] = print,
+        edge_noise: float = 0.0, seed: int = 0) -> dict[str, Any]:
+    """Every source x method: per-box figures, summaries, AP, timing -> the JSON report.
+    ``edge_noise`` > 0 jitters the label 2D boxes first (`jitter_edges`, one draw per box
+    from ``numpy.random.default_rng(seed)``, the same for every method)."""
     sources: dict[str, list[dict]] = {}
     t0 = time.perf_counter()
     for d in kitti_sources(data):
@@ -377,9 +402,13 @@ def run(data: Path, meths: dict[str, Method], score_field: str = "score",
         sources.setdefault(c["source"], []).append(c)
     log(f"read {sum(map(len, sources.values()))} frames of {len(sources)} sources in "
         f"{time.perf_counter() - t0:.1f} s")
+    if edge_noise > 0:
+        rng = np.random.default_rng(seed)
+        sources = {s: [jitter_edges(c, edge_noise, rng) for c in cs] for s, cs in sources.items()}
     report: dict[str, Any] = {
         "meta": {"data": str(data), "methods": list(meths), "score_field": score_field,
                  "limit": limit, "protocol": "GT2D", "heading": "error modulo 180 degrees",
+                 "edge_noise": edge_noise, "seed": seed,
                  "frames": {s: len(c) for s, c in sources.items()}},
         "results": {}, "mean_3d_0.5": {}, "ap3d_moderate_r40": {}, "timing_ms_per_frame": {},
     }
@@ -535,14 +564,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write every figure (stable keys) to this file")
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
-                         "'fixed, no fit' 'fixed, issue 15' 'fixed + refit (Python)' cluster fgr "
-                         "(default: all)")
+                         "'fixed, no fit' 'fixed, no height term' 'fixed, no claim' 'fixed, no edges' "
+                         "'fixed, issue 15' 'fixed + refit (Python)' cluster fgr (default: all)")
     ap.add_argument("--score-field", default="score",
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")
+    ap.add_argument("--edge-noise", type=float, default=0.0,
+                    help="move each edge of the label 2D boxes by a normal draw of this sd times "
+                         "the box's width or height, as a 2D detector draws them (default 0)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of --edge-noise's draws (default 0)")
     args = ap.parse_args(argv)
     if (err := input_error(args.data, args.limit)) is not None:
         print(err, file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.edge_noise) and 0.0 <= args.edge_noise <= 1.0):
+        print(f"--edge-noise: expected a fraction in [0, 1], got {args.edge_noise}", file=sys.stderr)
         return 2
     meths = methods()
     if args.methods:
@@ -557,7 +593,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({sorted(SeekResult.__dataclass_fields__)})", file=sys.stderr)
         return 2
     report = run(args.data, meths, args.score_field, args.limit,
-                 log=lambda s: print(s, file=sys.stderr))
+                 log=lambda s: print(s, file=sys.stderr), edge_noise=args.edge_noise, seed=args.seed)
     out = tables(report)
     print(out)
     if args.markdown:

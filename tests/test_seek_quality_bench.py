@@ -178,3 +178,28 @@ def test_benches_refuse_a_limit_below_one(capsys: pytest.CaptureFixture[str]) ->
     for main in (sq.main, sl.main):
         assert main(["--limit", "-1"]) == 2
         assert "--limit: expected N >= 1" in capsys.readouterr().err
+
+
+def test_jitter_edges_moves_inner_edges_only_and_repeats_with_its_seed() -> None:
+    """--edge-noise: each edge moves by sd x the box's side, an edge on the image border
+    stays, the boxes stay on the image, the case itself is not changed, a seed repeats."""
+    sq = _bench()
+    calib = fnp.Calib(K=np.array([[700.0, 0, 600], [0, 700, 200], [0, 0, 1]]), lidar_to_cam=np.eye(4),
+                      width=1200, height=400)
+    boxes = np.array([[100.0, 50, 300, 250], [0, 100, 50, 399.5], [500, 100, 501, 101]], np.float32)
+    case = {"kw": {"points": np.zeros((1, 4), np.float32), "boxes2d": boxes.copy(), "calib": calib,
+                   "labels": ["Car"] * 3}, "gt": np.zeros((3, 7))}
+    a = sq.jitter_edges(case, 0.05, np.random.default_rng(1))
+    b = sq.jitter_edges(case, 0.05, np.random.default_rng(1))
+    np.testing.assert_array_equal(case["kw"]["boxes2d"], boxes)  # the case is untouched
+    np.testing.assert_array_equal(a["kw"]["boxes2d"], b["kw"]["boxes2d"])
+    j = a["kw"]["boxes2d"]
+    assert j.dtype == boxes.dtype and j.shape == boxes.shape
+    assert np.all(j[0] != boxes[0]) and np.all(np.abs(j[0] - boxes[0]) < 0.05 * 200 * 5)
+    # the second box's left and bottom edges are on the border: they stay
+    assert j[1, 0] == 0.0 and j[1, 3] == np.float32(399.5) and j[1, 1] != 100.0
+    # a 1 px box that the draws would leave under 2 px keeps its label edges
+    np.testing.assert_array_equal(j[2], boxes[2])
+    assert np.all(j[:, [0, 1]] >= 0) and np.all(j[:, 2] <= 1200) and np.all(j[:, 3] <= 400)
+    still = sq.jitter_edges(case, 0.0, np.random.default_rng(1))
+    np.testing.assert_array_equal(still["kw"]["boxes2d"], boxes)
