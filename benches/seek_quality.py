@@ -90,24 +90,27 @@ def issue_15() -> SeekerConfig:
                    exclusive_returns=False, anchors=authors_anchors())
 
 
-def methods() -> dict[str, Method]:
+def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
+    """The methods by name; ``overrides`` (knob -> value, ``--set``) change `fixed` and every
+    `fixed, ...` variant (not `reference` nor `fixed, issue 15`)."""
+    base = replace(SeekerConfig.fixed(), **(overrides or {}))
     out: dict[str, Method] = {
         "reference": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.reference()), **kw),
-        "fixed": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.fixed()), **kw),
+        "fixed": lambda **kw: fnp.seek(config=with_gt2d(base), **kw),
         "fixed, no free space": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), free_space_weight=0.0)), **kw),
+            config=with_gt2d(replace(base, free_space_weight=0.0)), **kw),
         "fixed, no re-centring": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), recenter=False)), **kw),
+            config=with_gt2d(replace(base, recenter=False)), **kw),
         "fixed, no fit": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), fit=False)), **kw),
+            config=with_gt2d(replace(base, fit=False)), **kw),
         "fixed, no height term": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), height_weight=0.0)), **kw),
+            config=with_gt2d(replace(base, height_weight=0.0)), **kw),
         "fixed, no claim": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), exclusive_returns=False)), **kw),
+            config=with_gt2d(replace(base, exclusive_returns=False)), **kw),
         "fixed, no edges": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(SeekerConfig.fixed(), ground_sigma=0.0)), **kw),
+            config=with_gt2d(replace(base, ground_sigma=0.0)), **kw),
         "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
-        "fixed + refit (Python)": _freespace,
+        "fixed + refit (Python)": lambda **kw: _freespace(base, **kw),
     }
     try:
         from fnp.baselines import ClusterConfig, cluster_seek
@@ -123,12 +126,12 @@ def methods() -> dict[str, Method]:
     return out
 
 
-def _freespace(**kw: Any) -> SeekResult:
+def _freespace(config: SeekerConfig, **kw: Any) -> SeekResult:
     """`fixed`, then the free-space re-check of `fnp.freespace` (the Python prototype:
     a local grid and a deeper sweep around the box, ~10x the seek's time)."""
     from reference.freespace import refit
 
-    cfg = with_gt2d(SeekerConfig.fixed())
+    cfg = with_gt2d(config)
     return refit(fnp.seek(config=cfg, **kw), kw["points"], kw["calib"], cfg)
 
 
@@ -573,6 +576,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="move each edge of the label 2D boxes by a normal draw of this sd times "
                          "the box's width or height, as a 2D detector draws them (default 0)")
     ap.add_argument("--seed", type=int, default=0, help="seed of --edge-noise's draws (default 0)")
+    ap.add_argument("--set", action="append", default=[], metavar="KNOB=VALUE",
+                    help="change a SeekerConfig knob of `fixed` and its variants, e.g. "
+                         "--set ground_sigma=0.1 (VALUE as JSON; repeatable)")
     args = ap.parse_args(argv)
     if (err := input_error(args.data, args.limit)) is not None:
         print(err, file=sys.stderr)
@@ -580,7 +586,19 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.edge_noise) and 0.0 <= args.edge_noise <= 1.0):
         print(f"--edge-noise: expected a fraction in [0, 1], got {args.edge_noise}", file=sys.stderr)
         return 2
-    meths = methods()
+    overrides: dict[str, Any] = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or key not in SeekerConfig.__dataclass_fields__:
+            print(f"--set {item!r}: expected KNOB=VALUE with a SeekerConfig field as KNOB", file=sys.stderr)
+            return 2
+        try:
+            overrides[key] = json.loads(value)
+            replace(SeekerConfig.fixed(), **overrides)
+        except (ValueError, TypeError) as e:
+            print(f"--set {item!r}: {e}", file=sys.stderr)
+            return 2
+    meths = methods(overrides)
     if args.methods:
         unknown = [m for m in args.methods if m not in meths]
         if unknown:
@@ -594,6 +612,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     report = run(args.data, meths, args.score_field, args.limit,
                  log=lambda s: print(s, file=sys.stderr), edge_noise=args.edge_noise, seed=args.seed)
+    report["meta"]["set"] = overrides
     out = tables(report)
     print(out)
     if args.markdown:
