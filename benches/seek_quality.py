@@ -4,9 +4,10 @@ Every label 2D box is an input (the paper's GT2D protocol: no 2D detector, so no
 threshold and no duplicate NMS), and the 3D box found for it is compared with *its own*
 object. Methods side by side: the authors' seeker (`reference`), the repaired one (`fixed`,
 with its free-space re-ranking, its re-centring of thin boxes, its fitting stage, its
-density weighed by its returns, its height term, its exclusive returns and its bottom and
-height from the 2D box's edges; `fixed, no free space`, `fixed, no re-centring`, `fixed, no
-fit`, `fixed, no height term`, `fixed, no claim` and `fixed, no edges` without each; `fixed,
+density weighed by its returns, its height term, its exclusive returns, its bottom and
+height from the 2D box's edges and one box for an object two cameras see; `fixed, no free
+space`, `fixed, no re-centring`, `fixed, no fit`, `fixed, no height term`, `fixed, no claim`,
+`fixed, no edges` and `fixed, one view` without each; `fixed,
 issue 15` without the fit, the density's weighing, the height term and the claim, as issue 15
 left it), `fixed`
 followed by the Python prototype `benches/reference/freespace.refit`, the
@@ -76,7 +77,7 @@ NUSC_GROUPS = {
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
                    "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, no edges",
-                   "fixed, issue 15",
+                   "fixed, one view", "fixed, issue 15",
                    "fixed + refit (Python)", "cluster", "fgr")
 
 Method = Callable[..., SeekResult]
@@ -84,10 +85,11 @@ Method = Callable[..., SeekResult]
 
 def issue_15() -> SeekerConfig:
     """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
-    weighed by its returns, the height term, the exclusive returns, KITTI's own sizes for Van,
-    Truck, Tram and Person_sitting)."""
+    weighed by its returns, the height term, the exclusive returns, the edges, the two views,
+    KITTI's own sizes for Van, Truck, Tram and Person_sitting)."""
     return replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0, height_weight=0.0,
-                   exclusive_returns=False, anchors=authors_anchors())
+                   exclusive_returns=False, ground_sigma=0.0, two_views=False,
+                   anchors=authors_anchors())
 
 
 def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
@@ -109,6 +111,8 @@ def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
             config=with_gt2d(replace(base, exclusive_returns=False)), **kw),
         "fixed, no edges": lambda **kw: fnp.seek(
             config=with_gt2d(replace(base, ground_sigma=0.0)), **kw),
+        "fixed, one view": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(base, two_views=False)), **kw),
         "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
         "fixed + refit (Python)": lambda **kw: _freespace(base, **kw),
     }
@@ -568,7 +572,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
                          "'fixed, no fit' 'fixed, no height term' 'fixed, no claim' 'fixed, no edges' "
-                         "'fixed, issue 15' 'fixed + refit (Python)' cluster fgr (default: all)")
+                         "'fixed, one view' 'fixed, issue 15' 'fixed + refit (Python)' cluster fgr "
+                         "(default: all)")
     ap.add_argument("--score-field", default="score",
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")
     ap.add_argument("--limit", type=int, help="at most this many frames per source (a quick run)")

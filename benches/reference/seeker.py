@@ -56,7 +56,8 @@ def fnp_knobs(sp: SeekParams) -> dict:
     """``sp`` as fnp's seeker knobs (`fnp.SeekerConfig` / `fnp._core.SeekParams` names):
     the same grid, gates and weights, the authors' clamped projection and mid-frustum
     height, and none of fnp's own steps (refinement, free-space re-ranking, the sweep's
-    ground plane, re-centring, the fitting stage, the height term, exclusive returns), which
+    ground plane, re-centring, the fitting stage, the height term, exclusive returns, the
+    box's bottom and height from the 2D box's edges, one box for two views), which
     this seeker does not have. The one
     translation the parity tests and benchmarks share."""
     return dict(
@@ -82,6 +83,8 @@ def fnp_knobs(sp: SeekParams) -> dict:
         density_pseudo_count=0.0,
         height_weight=0.0,
         exclusive_returns=False,
+        ground_sigma=0.0,
+        two_views=False,
     )
 
 

@@ -137,6 +137,7 @@ class SeekParams:
         height_noise: float = ...,
         ground_sigma: float = ...,
         exclusive_returns: bool = ...,
+        two_views: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -194,6 +195,8 @@ class SeekParams:
     def ground_sigma(self) -> float: ...
     @property
     def exclusive_returns(self) -> bool: ...
+    @property
+    def two_views(self) -> bool: ...
 
 @final
 class SeekOutput:

@@ -206,6 +206,12 @@ class SeekerConfig:
             higher ``quality`` (a car behind a car, a row of parked trailers)
             is searched again without the returns inside those boxes, once.
             See rust/seek/exclusive.rs.
+        two_views: an object in two cameras' views gets one box: 2D boxes of
+            one class in two cameras, one of them cut by its image's border,
+            that share the object's returns (returns that project inside both)
+            are paired, most shared first, and both take the one of their two
+            boxes whose projections explain both 2D boxes best, where it passes
+            the other's projected-IoU gate and frustum. See rust/seek/views.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -249,6 +255,7 @@ class SeekerConfig:
     height_noise: float = _DEFAULTS.height_noise
     ground_sigma: float = _DEFAULTS.ground_sigma
     exclusive_returns: bool = _DEFAULTS.exclusive_returns
+    two_views: bool = _DEFAULTS.two_views
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -306,6 +313,7 @@ class SeekerConfig:
             height_weight=0.0,
             ground_sigma=0.0,
             exclusive_returns=False,
+            two_views=False,
             anchors=authors_anchors(),
         )
 

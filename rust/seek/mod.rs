@@ -51,6 +51,9 @@
 //! * [`recenter`](mod@recenter): a thin box (no free-space core) moved onto
 //!   its returns, across the ray to their mean and along it behind their median.
 //! * [`refine`](mod@refine): the L-shape fit of the chosen box to its points.
+//! * [`views`]: an object in two cameras' views gets one box: the 2D boxes
+//!   that share its returns are paired, and both take the box that explains
+//!   both.
 //! * [`window`]: the frustum points sorted by camera depth, and the density
 //!   count of a candidate over the window of points within its depth extent.
 
@@ -65,6 +68,7 @@ pub mod params;
 pub mod recenter;
 pub mod refine;
 pub mod search;
+pub mod views;
 pub mod window;
 
 pub use ground::GroundGrid;

@@ -167,6 +167,11 @@ macro_rules! for_each_knob {
             /// returns lie in a better box of its camera is searched again
             /// without them (`seek::exclusive`)
             exclusive_returns: bool = true, any;
+            /// an object in two cameras' views gets one box: 2D boxes of one
+            /// class in two cameras (one cut by its image's border) that share
+            /// object returns both take the box that explains both best
+            /// (`seek::views`)
+            two_views: bool = true, any;
         }
     };
 }

@@ -24,6 +24,7 @@ use super::oracle::{self, Cand};
 use super::params::{HeightMode, Params};
 use super::recenter::{recenter, to_the_band};
 use super::refine::refine;
+use super::views;
 use super::window::{Frustum, density_counts, depth_pad, key_window};
 use crate::frustum::{OnImage, Region, on_images, proj_f32};
 use crate::iou::rect_iou;
@@ -213,33 +214,7 @@ pub fn seek(
         });
     }
     // the candidate shapes of each distinct anchor and spread (boxes of one class share them)
-    let mut anchor_list: Vec<[f32; 6]> = Vec::new();
-    let shape_of: Vec<usize> = (0..boxes2d.nrows())
-        .map(|k| {
-            let a: [f32; 6] =
-                std::array::from_fn(|j| if j < anchors.ncols() { anchors[[k, j]] } else { 0.0 });
-            match anchor_list
-                .iter()
-                .position(|b| b.map(f32::to_bits) == a.map(f32::to_bits))
-            {
-                Some(i) => i,
-                None => {
-                    anchor_list.push(a);
-                    anchor_list.len() - 1
-                }
-            }
-        })
-        .collect();
-    let shapes: Vec<Shapes> = anchor_list
-        .iter()
-        .map(|a| {
-            let prior = SizePrior {
-                mean: [a[0], a[1], a[2]].map(|v| v as f64),
-                spread: [a[3], a[4], a[5]].map(|v| v as f64),
-            };
-            Shapes::new(prior, prm)
-        })
-        .collect();
+    let (shape_of, shapes) = shapes_of(anchors, boxes2d.nrows(), prm);
     let rect_of = |k: usize| -> [f64; 4] { std::array::from_fn(|j| boxes2d[[k, j]] as f64) };
     let search = |k: usize, scratch: &mut Scratch, excluded: &[[f64; 7]]| {
         let cam = &data[cam_of[k]];
@@ -274,7 +249,146 @@ pub fn seek(
             found[k] = f;
         }
     }
+    if prm.two_views {
+        one_box_per_object(
+            &points,
+            &data,
+            boxes2d,
+            cam_of,
+            &shape_of,
+            ground.as_ref(),
+            &mut found,
+            prm,
+        );
+    }
     Ok(found)
+}
+
+/// An object in two cameras' views gets one box (`seek::views`): 2D boxes of
+/// one class in two cameras, one of them cut by its image's border, that
+/// share object returns (more than `ground_clearance` above the local ground:
+/// the road under both says nothing of the object) are paired, and both take
+/// the box whose projections explain both 2D boxes best, if it passes the
+/// other's gates (projected IoU above `min_iou`, the centre in its frustum).
+/// The oracle's terms of the box that takes the other's stay its own; its
+/// `iou`, `n_inside` and `quality` are the taken box's in its own view.
+#[allow(clippy::too_many_arguments)]
+fn one_box_per_object(
+    points: &ArrayView2<f32>,
+    data: &[CamData],
+    boxes2d: ArrayView2<f32>,
+    cam_of: &[usize],
+    class_of: &[usize],
+    ground: Option<&GroundGrid>,
+    found: &mut [Found],
+    prm: &Params,
+) {
+    let n = found.len();
+    let rect_of = |k: usize| -> [f64; 4] { std::array::from_fn(|j| boxes2d[[k, j]] as f64) };
+    let cam_at = |k: usize| data[cam_of[k]].cam;
+    let cut: Vec<[bool; 4]> = (0..n)
+        .map(|k| truncated(rect_of(k), cam_at(k).width, cam_at(k).height))
+        .collect();
+    // each found box's object returns (rows of the sweep, sorted)
+    let rows: Vec<Vec<usize>> = (0..n)
+        .into_par_iter()
+        .map(|k| {
+            if found[k].reason != Reason::Ok {
+                return Vec::new();
+            }
+            let cam = &data[cam_of[k]];
+            let mut cache = std::collections::HashMap::new();
+            let mut r: Vec<usize> = cam
+                .img
+                .inside(rect_of(k))
+                .into_iter()
+                .filter(|&m| {
+                    let [x, y, z] = cam.xyz(points, m).map(|v| v as f64);
+                    ground
+                        .and_then(|g| g.ground_cached(x, y, &mut cache))
+                        .is_none_or(|gz| z > gz + prm.ground_clearance)
+                })
+                .map(|m| cam.img.idx[m] as usize)
+                .collect();
+            r.sort_unstable();
+            r
+        })
+        .collect();
+    let may = |a: usize, b: usize| {
+        cam_of[a] != cam_of[b]
+            && class_of[a] == class_of[b]
+            && (cut[a].contains(&true) || cut[b].contains(&true))
+    };
+    let shared = |a: usize, b: usize| {
+        if may(a, b) {
+            views::common(&rows[a], &rows[b])
+        } else {
+            0
+        }
+    };
+    let piou = |b: &[f64; 7], k: usize| -> f64 {
+        let (r, _) = rect_and_depths(
+            &crate::boxes::corners(b),
+            &cam_at(k).p,
+            cam_at(k).width,
+            cam_at(k).height,
+            prm.projection(),
+        );
+        r.map_or(0.0, |r| rect_iou(&r, &rect_of(k)))
+    };
+    for (a, b) in views::pairs(n, shared, 1) {
+        let boxes = [a, b].map(|k| found[k].bbox.map(|v| v as f64));
+        let e = boxes.map(|x| [piou(&x, a), piou(&x, b)]);
+        let w = views::choose(e);
+        // the loser takes the winner's box, if it passes the loser's gates
+        let (loser, view) = if w == 0 { (b, 1) } else { (a, 0) };
+        let riou = e[w][view];
+        if riou > prm.min_iou && in_frustum(cam_at(loser), rect_of(loser), cut[loser])(&boxes[w]) {
+            let inside = returns_of(&boxes[w]);
+            let held = rows[loser]
+                .iter()
+                .filter(|&&r| inside(&std::array::from_fn(|j| points[[r, j]] as f64)))
+                .count();
+            let f = &mut found[loser];
+            f.bbox = boxes[w].map(|v| v as f32);
+            f.iou = riou as f32;
+            f.n_inside = held as i64;
+            f.quality = (riou * held as f64 / (held as f64 + QUALITY_RETURNS)) as f32;
+        }
+    }
+}
+
+/// The candidate shapes of each distinct anchor and spread among the `n` rows
+/// of `anchors` (boxes of one class share them), and each row's shape index.
+fn shapes_of(anchors: ArrayView2<f32>, n: usize, prm: &Params) -> (Vec<usize>, Vec<Shapes>) {
+    let mut anchor_list: Vec<[f32; 6]> = Vec::new();
+    let shape_of: Vec<usize> = (0..n)
+        .map(|k| {
+            let a: [f32; 6] =
+                std::array::from_fn(|j| if j < anchors.ncols() { anchors[[k, j]] } else { 0.0 });
+            match anchor_list
+                .iter()
+                .position(|b| b.map(f32::to_bits) == a.map(f32::to_bits))
+            {
+                Some(i) => i,
+                None => {
+                    anchor_list.push(a);
+                    anchor_list.len() - 1
+                }
+            }
+        })
+        .collect();
+    let shapes: Vec<Shapes> = anchor_list
+        .iter()
+        .map(|a| {
+            let prior = SizePrior {
+                mean: [a[0], a[1], a[2]].map(|v| v as f64),
+                spread: [a[3], a[4], a[5]].map(|v| v as f64),
+            };
+            Shapes::new(prior, prm)
+        })
+        .collect();
+    (shape_of, shapes)
 }
 
 /// For each found box, the better boxes of its camera that claim its returns
@@ -1041,6 +1155,7 @@ mod tests {
             height_noise: 0.05,
             ground_sigma: 0.0,
             exclusive_returns: false,
+            two_views: false,
         }
     }
 
@@ -1220,5 +1335,89 @@ mod tests {
         )
         .unwrap();
         assert_eq!(out[0].reason, Reason::OutOfRange);
+    }
+
+    /// A 10 m truck along y at (20, -22) seen by two cameras at the origin
+    /// looking along +x: A's image (`camera()`) cuts it at its right border and
+    /// holds 3 m of it, B's (principal point moved 800 px) holds all of it. Its
+    /// visible faces x = 18.75 and y = -17, a flat road.
+    fn two_view_scene() -> (ndarray::Array2<f32>, [f64; 7], [Camera; 2]) {
+        let gt = [20.0, -22.0, -0.25, 10.0, 2.5, 3.0, std::f64::consts::FRAC_PI_2];
+        let mut pts = Vec::new();
+        for j in 0..29 {
+            let z = -1.65 + j as f32 * 0.1;
+            for i in 0..100 {
+                pts.push([18.75, -26.95 + i as f32 * 0.099, z]);
+            }
+            for i in 0..25 {
+                pts.push([18.8 + i as f32 * 0.098, -17.0, z]);
+            }
+        }
+        for i in 0..60 {
+            for j in 0..70 {
+                pts.push([5.0 + i as f32 * 0.5, -35.0 + j as f32 * 0.5, -1.75]);
+            }
+        }
+        let a = camera();
+        let b = Camera {
+            p: Proj::new(-300., -500., 0., 0., 250., 0., -500., 0., 1., 0., 0., 0.),
+            ..camera()
+        };
+        (ndarray::Array2::from(pts), gt, [a, b])
+    }
+
+    #[test]
+    fn an_object_in_two_views_gets_one_box() {
+        let (pts, gt, cams) = two_view_scene();
+        let corners = crate::boxes::corners(&gt);
+        let rects: Vec<f32> = cams
+            .iter()
+            .flat_map(|c| {
+                rect_of_corners(&corners, &c.p, c.width, c.height, Projection::Clip { near: 0.1 })
+                    .unwrap()
+                    .map(|v| v as f32)
+            })
+            .collect();
+        let b2 = ndarray::Array2::from_shape_vec((2, 4), rects).unwrap();
+        assert!(
+            b2[[0, 2]] >= 999.0 && b2[[1, 2]] < 999.0 && b2[[1, 0]] > 1.0,
+            "A cuts it, B does not: {b2:?}"
+        );
+        let anchors = ndarray::array![
+            [10.0f32, 2.5, 3.0, 2.0, 0.3, 0.3],
+            [10.0, 2.5, 3.0, 2.0, 0.3, 0.3]
+        ];
+        let run = |two_views: bool| {
+            let prm = Params {
+                two_views,
+                ..Params::default()
+            };
+            seek(pts.view(), b2.view(), &[0, 1], anchors.view(), &cams, &prm).unwrap()
+        };
+        let iou = |f: &Found| {
+            use crate::iou::{Footprint, bev_iou_pair};
+            bev_iou_pair(&Footprint::new(&f.bbox.map(|v| v as f64)), &Footprint::new(&gt))
+        };
+        let (off, on) = (run(false), run(true));
+        assert!(off.iter().chain(&on).all(|f| f.reason == Reason::Ok));
+        assert_eq!(on[0].bbox, on[1].bbox, "one object, one box");
+        // the shared box is one of the two, the one nearer the truck: the view that
+        // had the other gains
+        let (ia, ib, shared) = (iou(&off[0]), iou(&off[1]), iou(&on[0]));
+        assert!(on[0].bbox == off[0].bbox || on[0].bbox == off[1].bbox);
+        assert!(
+            shared == ia.max(ib) && shared > ia.min(ib) + 0.1 && shared > 0.6,
+            "{ia} {ib} {shared}"
+        );
+        // A's row reports the taken box in its own view
+        assert!(on[0].iou > 0.3 && on[0].n_inside > 0);
+        // two boxes of different classes never pair
+        let other = ndarray::array![
+            [10.0f32, 2.5, 3.0, 2.0, 0.3, 0.3],
+            [10.1, 2.5, 3.0, 2.0, 0.3, 0.3]
+        ];
+        let prm = Params::default();
+        let apart = seek(pts.view(), b2.view(), &[0, 1], other.view(), &cams, &prm).unwrap();
+        assert_ne!(apart[0].bbox, apart[1].bbox);
     }
 }
