@@ -45,8 +45,8 @@ fn solve(row_of: impl Fn(f64) -> Option<f64>, lo: f64, hi: f64, row: f64) -> Opt
     if row_of(lo)? < row || row_of(hi)? > row {
         return None;
     }
-    // 30 halvings of at most 4 m: well under a millimetre
-    for _ in 0..30 {
+    // 20 halvings of at most 4 m: 4 micrometres
+    for _ in 0..20 {
         let mid = 0.5 * (lo + hi);
         if row_of(mid)? > row {
             lo = mid;

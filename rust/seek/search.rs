@@ -250,24 +250,15 @@ pub fn seek(
         }
     }
     if prm.two_views {
-        one_box_per_object(
-            &points,
-            &data,
-            boxes2d,
-            cam_of,
-            &shape_of,
-            ground.as_ref(),
-            &mut found,
-            prm,
-        );
+        one_box_per_object(&points, &data, boxes2d, cam_of, &shape_of, &mut found, prm);
     }
     Ok(found)
 }
 
 /// An object in two cameras' views gets one box (`seek::views`): 2D boxes of
 /// one class in two cameras, one of them cut by its image's border, that
-/// share object returns (more than `ground_clearance` above the local ground:
-/// the road under both says nothing of the object) are paired, and both take
+/// share object returns (more than `ground_clearance` above the found box's
+/// bottom: the road under both says nothing of the object) are paired, and both take
 /// the box whose projections explain both 2D boxes best, if it passes the
 /// other's gates (projected IoU above `min_iou`, the centre in its frustum).
 /// The oracle's terms of the box that takes the other's stay its own; its
@@ -279,7 +270,6 @@ fn one_box_per_object(
     boxes2d: ArrayView2<f32>,
     cam_of: &[usize],
     class_of: &[usize],
-    ground: Option<&GroundGrid>,
     found: &mut [Found],
     prm: &Params,
 ) {
@@ -289,36 +279,41 @@ fn one_box_per_object(
     let cut: Vec<[bool; 4]> = (0..n)
         .map(|k| truncated(rect_of(k), cam_at(k).width, cam_at(k).height))
         .collect();
-    // each found box's object returns (rows of the sweep, sorted)
+    let may = |a: usize, b: usize| {
+        found[a].reason == Reason::Ok
+            && found[b].reason == Reason::Ok
+            && cam_of[a] != cam_of[b]
+            && class_of[a] == class_of[b]
+            && (cut[a].contains(&true) || cut[b].contains(&true))
+    };
+    // the object returns (rows of the sweep, sorted) of each box that may pair: a
+    // frame of one camera, or with no partner for any box, reads none
+    let pairable: Vec<bool> = (0..n).map(|a| (0..n).any(|b| b != a && may(a, b))).collect();
+    if !pairable.contains(&true) {
+        return;
+    }
     let rows: Vec<Vec<usize>> = (0..n)
         .into_par_iter()
         .map(|k| {
-            if found[k].reason != Reason::Ok {
+            if !pairable[k] {
                 return Vec::new();
             }
             let cam = &data[cam_of[k]];
-            let mut cache = std::collections::HashMap::new();
+            // above the box's bottom (the ground under it): the road under both boxes
+            // says nothing of the object
+            let b = &found[k].bbox;
+            let floor = b[2] - 0.5 * b[5] + prm.ground_clearance as f32;
             let mut r: Vec<usize> = cam
                 .img
                 .inside(rect_of(k))
                 .into_iter()
-                .filter(|&m| {
-                    let [x, y, z] = cam.xyz(points, m).map(|v| v as f64);
-                    ground
-                        .and_then(|g| g.ground_cached(x, y, &mut cache))
-                        .is_none_or(|gz| z > gz + prm.ground_clearance)
-                })
+                .filter(|&m| cam.xyz(points, m)[2] > floor)
                 .map(|m| cam.img.idx[m] as usize)
                 .collect();
             r.sort_unstable();
             r
         })
         .collect();
-    let may = |a: usize, b: usize| {
-        cam_of[a] != cam_of[b]
-            && class_of[a] == class_of[b]
-            && (cut[a].contains(&true) || cut[b].contains(&true))
-    };
     let shared = |a: usize, b: usize| {
         if may(a, b) {
             views::common(&rows[a], &rows[b])
