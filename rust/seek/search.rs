@@ -263,7 +263,6 @@ pub fn seek(
 /// other's gates (projected IoU above `min_iou`, the centre in its frustum).
 /// The oracle's terms of the box that takes the other's stay its own; its
 /// `iou`, `n_inside` and `quality` are the taken box's in its own view.
-#[allow(clippy::too_many_arguments)]
 fn one_box_per_object(
     points: &ArrayView2<f32>,
     data: &[CamData],
@@ -321,16 +320,7 @@ fn one_box_per_object(
             0
         }
     };
-    let piou = |b: &[f64; 7], k: usize| -> f64 {
-        let (r, _) = rect_and_depths(
-            &crate::boxes::corners(b),
-            &cam_at(k).p,
-            cam_at(k).width,
-            cam_at(k).height,
-            prm.projection(),
-        );
-        r.map_or(0.0, |r| rect_iou(&r, &rect_of(k)))
-    };
+    let piou = |b: &[f64; 7], k: usize| projected_iou(cam_at(k), rect_of(k), b, prm);
     for (a, b) in views::pairs(n, shared, 1) {
         let boxes = [a, b].map(|k| found[k].bbox.map(|v| v as f64));
         let e = boxes.map(|x| [piou(&x, a), piou(&x, b)]);
@@ -884,17 +874,7 @@ fn fit_chosen(
         pts.extend(beyond.filter(|p| !theirs(p)));
     }
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
-    let projected_iou = |b: &[f64; 7]| -> f64 {
-        let corners = crate::boxes::corners(b);
-        let (r, _) = rect_and_depths(
-            &corners,
-            &cam.cam.p,
-            cam.cam.width,
-            cam.cam.height,
-            prm.projection(),
-        );
-        r.map_or(0.0, |r| rect_iou(&r, &rect))
-    };
+    let projected_iou = |b: &[f64; 7]| projected_iou(cam.cam, rect, b, prm);
     let in_frustum = in_frustum(cam.cam, rect, cut);
     let explains = |b: &[f64; 7]| -> Option<f64> {
         let riou = projected_iou(b);
@@ -1012,6 +992,19 @@ fn in_frustum(cam: &Camera, rect: [f64; 4], cut: [bool; 4]) -> impl Fn(&[f64; 7]
         let (u, v) = (uw / w, vw / w);
         w > 0.0 && (bounds[0]..=bounds[2]).contains(&u) && (bounds[1]..=bounds[3]).contains(&v)
     }
+}
+
+/// The IoU of box `b`'s projection in camera `cam` with the 2D box `rect`
+/// (0 where nothing of it is on the image).
+fn projected_iou(cam: &Camera, rect: [f64; 4], b: &[f64; 7], prm: &Params) -> f64 {
+    let (r, _) = rect_and_depths(
+        &crate::boxes::corners(b),
+        &cam.p,
+        cam.width,
+        cam.height,
+        prm.projection(),
+    );
+    r.map_or(0.0, |r| rect_iou(&r, &rect))
 }
 
 /// Which sides of `rect` (x1, y1, x2, y2) lie on the border of a `width` x
