@@ -541,3 +541,18 @@ def test_two_gloo_ranks_write_the_single_process_file(models: dict[str, Path], t
     assert "on 2 process(es)" in outs[0][0]
     assert multi.read_bytes() == single.read_bytes()
     assert len(single.read_text().splitlines()) == 5
+
+
+def test_a_rank_destroys_its_process_group_before_it_exits(tmp_path: Path) -> None:
+    """`fnp detect` ends the process group `_dist` made: a gloo rank that exits with its group
+    alive can abort ("terminate called without an active exception", seen in CI as rank 1's
+    exit code -6 in the two-rank test above; pytorch/pytorch#190489)."""
+    torch = pytest.importorskip("torch")
+    from fnp.commands import detect as cmd
+
+    dist = torch.distributed
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'pg'}", rank=0, world_size=1)
+    assert dist.is_initialized()
+    cmd._end_dist()
+    assert not dist.is_initialized()
+    cmd._end_dist()  # nothing to end: a no-op

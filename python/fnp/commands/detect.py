@@ -176,7 +176,19 @@ def run(args: argparse.Namespace) -> int:
     # one writer per --out: rank 0 (the one that writes it) holds its lock (fnp.lock)
     rank0 = os.environ.get("RANK", "0") == "0"
     with output_lock(args.out, command_line(args)) if rank0 else contextlib.nullcontext():
-        return _detect(args)
+        code = _detect(args)
+    # a rank that exits with its gloo group alive can abort ("terminate called without an
+    # active exception": pytorch/pytorch#190489); on success only, as torchtitan does (a
+    # rank that raised may leave the others in a collective, pytorch/torchtitan#1342)
+    _end_dist()
+    return code
+
+
+def _end_dist() -> None:
+    """Destroy the process group `_dist` made, if any (torchrun ranks), before exit."""
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.destroy_process_group()
 
 
 def run_settings(args: argparse.Namespace, vocab: Any, config: Any) -> dict[str, Any]:
