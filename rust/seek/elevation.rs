@@ -1,5 +1,5 @@
-//! The box's bottom from the 2D box's bottom edge: where the ground under an
-//! object is poorly seen, the image says how high the object stands.
+//! The box's bottom and height from the 2D box's edges: where the ground under
+//! an object is poorly seen, the image says how high the object stands.
 //!
 //! The grid puts every box on the local ground (`ground`), read off the lowest
 //! returns around it. Under sparse beams (a 32-beam sweep past 30 m: its ground
@@ -24,7 +24,8 @@
 //! height at which the projection's top edge meets the 2D box's, weighed
 //! against the class's height prior (its mean, one sd its spread) and kept
 //! within its plausible heights (`fit::SizePrior`). A 2D box cut by the
-//! image's bottom (top) border keeps the ground's bottom (the prior's height).
+//! image's bottom (top) border keeps its bottom (its height): that edge is
+//! the image's, not the object's.
 
 use super::fit::SizePrior;
 use super::params::Params;
