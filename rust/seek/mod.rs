@@ -23,15 +23,17 @@
 //! returns) are left out of the depth window and of the density, and every
 //! candidate stands on the ground. The fitting stage ([`fit`], `Params::fit`)
 //! then fits the chosen box's centre, heading and footprint to its object's
-//! returns within the class size prior; `refine` is an older, optional L-shape
-//! fit ([`refine()`]).
+//! returns within the class size prior, and its bottom and height to its 2D
+//! box's edges ([`elevation`]); an object two cameras see gets one box
+//! ([`views`]); `refine` is an older, optional L-shape fit ([`refine()`]).
 //!
 //! The concepts, one module each:
 //!
 //! * [`cluster`]: an object's connected cluster of returns (for the fit and
 //!   the refinement).
-//! * [`elevation`]: the fitted box's bottom from the 2D box's bottom edge
-//!   and the ground, weighted by their variances.
+//! * [`elevation`]: the fitted box's bottom and height from the 2D box's
+//!   edges, weighed against the ground and the class's height prior by their
+//!   variances.
 //! * [`exclusive`]: a return belongs to one object: a box that sits on the
 //!   returns of a better box of its camera is searched again without them.
 //! * [`fit`]: the fitting stage: vehicles by the L-shape of their returns and
