@@ -170,9 +170,9 @@ def test_kitti_goals_pooled_and_every_drive_better():
     """Issue 24 on the shared KITTI drives: pooled Car 3D@0.7 >= 0.45 and mean 3D@0.5 >= 0.70
     (before: 0.16 and 0.56); against `fixed` as issue 15 left it, every drive's mean 3D@0.5
     is higher (since the 2D box's edges set the boxes' bottom and height, seek::elevation:
-    avod 0.81 -> 0.84 was the last to pass, Kazuki-Hara 0.33 -> 0.67), no drive's Car 3D@0.7
+    avod 0.81 -> 0.83 was the last to pass, Kazuki-Hara 0.33 -> 0.67), no drive's Car 3D@0.7
     is lower, and no drive loses more than two objects of a class at 3D@0.5 (avod's
-    pedestrians lose two to the square hedge, docs/seeker-fidelity.md)."""
+    pedestrians 12 -> 11 of 14 against issue 15: the square hedge, docs/seeker-fidelity.md)."""
     on, off = _per_source(FIXED), _per_source(BEFORE)
     pooled: dict[str, list[np.ndarray]] = {}
     for src, per in on.items():
@@ -221,7 +221,8 @@ def test_the_bottom_edge_puts_boxes_at_their_objects_height_on_every_source():
     """seek::elevation on the shared data: with the 2D box's bottom edge weighed against the
     ground (``ground_sigma`` 0.2 m), the median error of the found boxes' bottom height falls
     to 0.55 of the ground's alone or less, on every KITTI source and both nuScenes sets (it
-    fell 2-12 x: 0.04-0.14 m -> 0.01 m on KITTI, 0.165 -> 0.084 m on the scene)."""
+    fell 2-12 x: 0.04-0.14 m -> 0.01 m on KITTI, 0.097 -> 0.044 m on the keyframe, 0.164 ->
+    0.084 m on the scene)."""
     sq = _seek_quality()
     groups: dict[str, list[dict]] = {}
     for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
