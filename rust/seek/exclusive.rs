@@ -99,6 +99,7 @@ mod tests {
         assert_eq!(shared(&[1, 3, 5, 7], &[2, 3, 4, 7, 9]), 2);
         assert_eq!(shared(&[], &[1]), 0);
         assert_eq!(shared(&[4], &[4]), 1);
+        assert_eq!(shared(&[2, 2], &[2]), 1);
     }
 
     #[test]

@@ -54,37 +54,17 @@ pub const MAX_MOVE: f64 = 0.5;
 pub fn recenter(points: &[[f64; 3]], b: &[f64; 7]) -> Option<[f64; 7]> {
     let mut out = *b;
     let mut moved = false;
-    let (bottom, top) = (b[2] - 0.5 * b[5] + CLEARANCE, b[2] + 0.5 * b[5]);
-    let (s, c) = b[6].sin_cos();
-    let (hx, hy) = (0.5 * b[3] + MARGIN, 0.5 * b[4] + MARGIN);
-    let mut radial: Vec<f64> = Vec::new();
     for _ in 0..ROUNDS {
         let r = out[0].hypot(out[1]);
         if r < 1e-6 {
             break;
         }
-        let u = [out[0] / r, out[1] / r];
-        radial.clear();
-        let mut lateral = 0.0;
-        for p in points {
-            let (dx, dy) = (p[0] - out[0], p[1] - out[1]);
-            let inside = (dx * c + dy * s).abs() <= hx
-                && (-dx * s + dy * c).abs() <= hy
-                && p[2] >= bottom
-                && p[2] <= top;
-            if inside {
-                radial.push(p[0] * u[0] + p[1] * u[1]);
-                lateral += -p[0] * u[1] + p[1] * u[0];
-            }
-        }
-        let n = radial.len();
-        if n < MIN_POINTS {
+        let holds = held_by(out);
+        let inside: Vec<&[f64; 3]> = points.iter().filter(|p| holds(p)).collect();
+        if inside.len() < MIN_POINTS {
             break;
         }
-        let along = median(&mut radial) + DEPTH_OFFSET;
-        let across = lateral / n as f64;
-        out[0] = along * u[0] - across * u[1];
-        out[1] = along * u[1] + across * u[0];
+        [out[0], out[1]] = centre_on(&inside, [out[0] / r, out[1] / r]);
         moved = true;
     }
     let (dx, dy) = (out[0] - b[0], out[1] - b[1]);
@@ -121,20 +101,9 @@ pub fn to_the_band(
     depth: f64,
     k_range: (f64, f64),
 ) -> Option<[f64; 7]> {
-    let (bottom, top) = (b[2] - 0.5 * b[5], b[2] + 0.5 * b[5]);
-    let (s, c) = b[6].sin_cos();
-    let (hx, hy) = (0.5 * b[3] + MARGIN, 0.5 * b[4] + MARGIN);
-    let held = points
-        .iter()
-        .filter(|p| {
-            let (dx, dy) = (p[0] - b[0], p[1] - b[1]);
-            (dx * c + dy * s).abs() <= hx
-                && (-dx * s + dy * c).abs() <= hy
-                && p[2] >= bottom + CLEARANCE
-                && p[2] <= top
-        })
-        .take(MIN_POINTS)
-        .count();
+    let bottom = b[2] - 0.5 * b[5];
+    let holds = held_by(*b);
+    let held = points.iter().filter(|p| holds(p)).take(MIN_POINTS).count();
     if held >= MIN_POINTS || depth <= 0.0 {
         return None;
     }
@@ -167,8 +136,8 @@ pub fn to_the_band(
         out[a] = b[a] * k;
     }
     out[2] = bottom + 0.5 * out[5];
-    // centred on the surface's returns: across the ray their mean, along it
-    // their median range plus DEPTH_OFFSET (the ray from the sensor to them)
+    // centred on the surface's returns as `recenter` centres, along the ray from
+    // the sensor to their mean
     let n = surface.len() as f64;
     let (mx, my) = surface
         .iter()
@@ -177,17 +146,32 @@ pub fn to_the_band(
     if r < 1e-6 {
         return None;
     }
-    let u = [mx / r, my / r];
-    let mut radial: Vec<f64> = surface.iter().map(|(p, _)| p[0] * u[0] + p[1] * u[1]).collect();
-    let along = median(&mut radial) + DEPTH_OFFSET;
-    let across = surface
-        .iter()
-        .map(|(p, _)| -p[0] * u[1] + p[1] * u[0])
-        .sum::<f64>()
-        / n;
-    out[0] = along * u[0] - across * u[1];
-    out[1] = along * u[1] + across * u[0];
+    let pts: Vec<&[f64; 3]> = surface.iter().map(|(p, _)| p).collect();
+    [out[0], out[1]] = centre_on(&pts, [mx / r, my / r]);
     Some(out)
+}
+
+/// The test of a return held by box `b`: in its footprint grown by [`MARGIN`],
+/// from [`CLEARANCE`] above its bottom to its top.
+fn held_by(b: [f64; 7]) -> impl Fn(&[f64; 3]) -> bool {
+    let (bottom, top) = (b[2] - 0.5 * b[5] + CLEARANCE, b[2] + 0.5 * b[5]);
+    let (s, c) = b[6].sin_cos();
+    let (hx, hy) = (0.5 * b[3] + MARGIN, 0.5 * b[4] + MARGIN);
+    let (x, y) = (b[0], b[1]);
+    move |p| {
+        let (dx, dy) = (p[0] - x, p[1] - y);
+        (dx * c + dy * s).abs() <= hx && (-dx * s + dy * c).abs() <= hy && p[2] >= bottom && p[2] <= top
+    }
+}
+
+/// The centre (x, y) on returns `pts` seen along the unit ray `u` from the
+/// sensor: across the ray their mean, along it their median range plus
+/// [`DEPTH_OFFSET`].
+fn centre_on(pts: &[&[f64; 3]], u: [f64; 2]) -> [f64; 2] {
+    let mut radial: Vec<f64> = pts.iter().map(|p| p[0] * u[0] + p[1] * u[1]).collect();
+    let along = median(&mut radial) + DEPTH_OFFSET;
+    let across = pts.iter().map(|p| -p[0] * u[1] + p[1] * u[0]).sum::<f64>() / pts.len() as f64;
+    [along * u[0] - across * u[1], along * u[1] + across * u[0]]
 }
 
 /// numpy's median (the mean of the two middle values for an even count) of a

@@ -16,7 +16,7 @@
 //! large frustums.
 
 use super::elevation::on_the_edges;
-use super::exclusive::{Held, claims};
+use super::exclusive::{Held, claims, shared};
 use super::fit::{self, Kind, SizePrior, in_box, in_footprint};
 use super::freespace::core_half;
 use super::ground::GroundGrid;
@@ -313,15 +313,11 @@ fn one_box_per_object(
             r
         })
         .collect();
-    let shared = |a: usize, b: usize| {
-        if may(a, b) {
-            views::common(&rows[a], &rows[b])
-        } else {
-            0
-        }
+    let in_both = |a: usize, b: usize| {
+        if may(a, b) { shared(&rows[a], &rows[b]) } else { 0 }
     };
     let piou = |b: &[f64; 7], k: usize| projected_iou(cam_at(k), rect_of(k), b, prm);
-    for (a, b) in views::pairs(n, shared, 1) {
+    for (a, b) in views::pairs(n, in_both, 1) {
         let boxes = [a, b].map(|k| found[k].bbox.map(|v| v as f64));
         let e = boxes.map(|x| [piou(&x, a), piou(&x, b)]);
         let w = views::choose(e);

@@ -1,7 +1,8 @@
 //! One object, two cameras: an object in the overlap of two cameras' fields
 //! of view has a 2D box in each, each cut by its image's border, and each
 //! frustum holds only its part of the object, so the two boxes found for it
-//! differ. The LiDAR returns tell which 2D boxes are one object: a return that
+//! differ. The LiDAR returns tell which 2D boxes are one object (counted by
+//! `exclusive::shared`): a return that
 //! projects inside a box of one camera and inside a box of the other lies in
 //! both frustums, on the one object both boxes see. Such pairs are matched
 //! greedily by the returns they share (same class, different cameras, at
@@ -37,23 +38,6 @@ pub fn pairs(n: usize, shared: impl Fn(usize, usize) -> usize, min_shared: usize
     out
 }
 
-/// The number of equal values in two sorted slices (row indices of returns).
-pub fn common(a: &[usize], b: &[usize]) -> usize {
-    let (mut i, mut j, mut n) = (0, 0, 0);
-    while i < a.len() && j < b.len() {
-        match a[i].cmp(&b[j]) {
-            std::cmp::Ordering::Less => i += 1,
-            std::cmp::Ordering::Greater => j += 1,
-            std::cmp::Ordering::Equal => {
-                n += 1;
-                i += 1;
-                j += 1;
-            }
-        }
-    }
-    n
-}
-
 /// Which of a pair's two boxes explains both 2D boxes: `explains[c][v]` is the
 /// projected IoU of candidate `c` (0: the first box's, 1: the second's) with
 /// the 2D box of view `v`. The first wins ties (it is already its own).
@@ -87,13 +71,6 @@ mod tests {
     #[test]
     fn ties_break_by_index() {
         assert_eq!(pairs(3, |_, _| 4, 1), vec![(0, 1)]);
-    }
-
-    #[test]
-    fn common_counts_equal_rows() {
-        assert_eq!(common(&[1, 3, 5, 7], &[0, 3, 4, 7, 9]), 2);
-        assert_eq!(common(&[], &[1]), 0);
-        assert_eq!(common(&[2, 2], &[2]), 1);
     }
 
     #[test]
