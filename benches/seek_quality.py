@@ -77,7 +77,7 @@ NUSC_GROUPS = {
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
                    "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, no edges",
-                   "fixed, one view", "fixed, issue 15",
+                   "fixed, one view", "fixed, quantile window", "fixed, issue 15",
                    "fixed + refit (Python)", "cluster", "fgr")
 
 Method = Callable[..., SeekResult]
@@ -86,10 +86,10 @@ Method = Callable[..., SeekResult]
 def issue_15() -> SeekerConfig:
     """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
     weighed by its returns, the height term, the exclusive returns, the edges, the two views,
-    KITTI's own sizes for Van, Truck, Tram and Person_sitting)."""
+    the pinhole window, KITTI's own sizes for Van, Truck, Tram and Person_sitting)."""
     return replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0, height_weight=0.0,
                    exclusive_returns=False, ground_sigma=0.0, two_views=False,
-                   anchors=authors_anchors())
+                   pinhole_window=False, anchors=authors_anchors())
 
 
 def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
@@ -113,6 +113,8 @@ def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
             config=with_gt2d(replace(base, ground_sigma=0.0)), **kw),
         "fixed, one view": lambda **kw: fnp.seek(
             config=with_gt2d(replace(base, two_views=False)), **kw),
+        "fixed, quantile window": lambda **kw: fnp.seek(
+            config=with_gt2d(replace(base, pinhole_window=False)), **kw),
         "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
         "fixed + refit (Python)": lambda **kw: _freespace(base, **kw),
     }

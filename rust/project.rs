@@ -28,6 +28,17 @@ pub fn apply(p: &Proj, x: f64, y: f64, z: f64) -> [f64; 3] {
     [r(0), r(1), r(2)]
 }
 
+/// The vertical focal length (px) of `p = K [R | t]`, up to `p`'s scale:
+/// the rows of its left block are `m2 = fy r2 + cy r3` and `m3 = r3`
+/// (`r2`, `r3` orthonormal), so `fy = |m2 x m3| / |m3|^2`. It is the pinhole
+/// of `seek`'s depth window: an object `h` m tall at camera depth `d` is
+/// `fy h / d` px tall on the image.
+pub fn focal_y(p: &Proj) -> f64 {
+    let row = |i: usize| nalgebra::Vector3::new(p[(i, 0)], p[(i, 1)], p[(i, 2)]);
+    let (m2, m3) = (row(1), row(2));
+    m2.cross(&m3).norm() / m3.norm_squared()
+}
+
 /// `(N, 3+C) -> (N * 3)` row-major `(u, v, depth)`; u = v = NaN where depth <= 0.
 /// A result too large to allocate is [`crate::Error::NoMemory`].
 pub fn project_points(points: ArrayView2<f32>, p: &Proj) -> Result<Vec<f32>, crate::Error> {
@@ -211,6 +222,21 @@ mod tests {
     fn cam() -> Proj {
         // camera axes: x_c = -y, y_c = -z, z_c = x
         Proj::new(50.0, -50.0, 0.0, 0.0, 50.0, 0.0, -50.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    }
+
+    #[test]
+    fn focal_y_of_a_rotated_scaled_camera() {
+        assert!((focal_y(&cam()) - 50.0).abs() < 1e-12);
+        // K (fx 700, fy 650, centre 320, 240) times a rotation about z and a
+        // translation, the whole scaled by 3: the scale and the rotation drop out
+        let k = nalgebra::Matrix3::new(700.0, 0.0, 320.0, 0.0, 650.0, 240.0, 0.0, 0.0, 1.0);
+        let (s, c) = 0.3f64.sin_cos();
+        let axes = nalgebra::Matrix3::new(-s, -c, 0.0, 0.0, 0.0, -1.0, c, -s, 0.0);
+        let mut rt = Proj::zeros();
+        rt.fixed_view_mut::<3, 3>(0, 0).copy_from(&axes);
+        rt[(2, 3)] = 1.5;
+        let p = (k * rt) * 3.0;
+        assert!((focal_y(&p) - 650.0).abs() < 1e-9, "{}", focal_y(&p));
     }
 
     #[test]

@@ -26,9 +26,9 @@ needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"real data not found 
 FIXED = with_gt2d(SeekerConfig.fixed())
 NO_FIT = dataclasses.replace(FIXED, fit=False)
 #: `fixed` as it was before issue 24: no fitting stage, the density not weighed by its returns,
-#: no height term, no exclusive returns, no second view
+#: no height term, no exclusive returns, no second view, the quantiles' depth window
 BEFORE = dataclasses.replace(FIXED, fit=False, density_pseudo_count=0.0, height_weight=0.0,
-                             exclusive_returns=False, two_views=False)
+                             exclusive_returns=False, two_views=False, pinhole_window=False)
 
 
 def _surface(box: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndarray:

@@ -85,6 +85,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         exclusive_returns=False,
         ground_sigma=0.0,
         two_views=False,
+        pinhole_window=False,
     )
 
 

@@ -138,6 +138,7 @@ class SeekParams:
         ground_sigma: float = ...,
         exclusive_returns: bool = ...,
         two_views: bool = ...,
+        pinhole_window: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -197,6 +198,8 @@ class SeekParams:
     def exclusive_returns(self) -> bool: ...
     @property
     def two_views(self) -> bool: ...
+    @property
+    def pinhole_window(self) -> bool: ...
 
 @final
 class SeekOutput:

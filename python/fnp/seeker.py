@@ -212,6 +212,15 @@ class SeekerConfig:
             are paired, most shared first, and both take the one of their two
             boxes whose projections explain both 2D boxes best, where it passes
             the other's projected-IoU gate and frustum. See rust/seek/views.rs.
+        pinhole_window: the candidates' depth window reaches the 2D box's pinhole
+            depth, ``f_y * h / (y2 - y1)`` for the class's mean height ``h``
+            (``anchors``), where that is beyond the window's far quantile: the
+            grid goes on past its far end, at its own step (at most
+            ``depth_steps`` steps more). A far object behind an occluder, or
+            with only a couple of returns, has most of its frustum's returns in
+            front of it, and the window the quantiles give stops short of it.
+            A 2D box cut by the image's top or bottom border gives no depth.
+            See ``DepthWindow`` in rust/seek/search.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -256,6 +265,7 @@ class SeekerConfig:
     ground_sigma: float = _DEFAULTS.ground_sigma
     exclusive_returns: bool = _DEFAULTS.exclusive_returns
     two_views: bool = _DEFAULTS.two_views
+    pinhole_window: bool = _DEFAULTS.pinhole_window
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -314,6 +324,7 @@ class SeekerConfig:
             ground_sigma=0.0,
             exclusive_returns=False,
             two_views=False,
+            pinhole_window=False,
             anchors=authors_anchors(),
         )
 

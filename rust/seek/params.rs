@@ -172,6 +172,14 @@ macro_rules! for_each_knob {
             /// object returns both take the box that explains both best
             /// (`seek::views`)
             two_views: bool = true, any;
+            /// the candidates' depth window reaches the pinhole depth of the
+            /// 2D box: where an object of the class's mean height projects
+            /// as tall as the box, when that is beyond the window's far end
+            /// (by at most `depth_steps` more steps of the grid's size;
+            /// `seek::search`, `DepthWindow`). A far object behind an occluder
+            /// has most frustum returns in front of it, and the window's
+            /// far quantile stops short of it
+            pinhole_window: bool = true, any;
         }
     };
 }

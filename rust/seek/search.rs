@@ -30,7 +30,7 @@ use crate::frustum::{OnImage, Region, on_images, proj_f32};
 use crate::iou::rect_iou;
 use crate::kernels::inside::BoxConst;
 use crate::kernels::step::{ShapeSet, StepIn, StepOut};
-use crate::project::{Projection, rect_and_depths};
+use crate::project::{Projection, focal_y, rect_and_depths};
 use crate::simd::min_max;
 use crate::{Error, Proj};
 use nalgebra::{Matrix3, Vector3};
@@ -537,7 +537,7 @@ fn seek_one(
     // window reads its quantiles off them, and the density count tests each
     // candidate only against the points within its depth extent.
     let sorted = Frustum::new(points, &object, &cam.img);
-    let window = DepthWindow::new(&sorted, shapes, prm);
+    let window = DepthWindow::new(&sorted, shapes, pinhole_depth(cam.cam, rect, shapes), prm);
     let axis = frustum_axis(cam, rect, &window, &sorted, prm);
     if let Err(reason) = candidates(
         cam,
@@ -624,10 +624,24 @@ struct DepthWindow {
     /// the extra candidates can only win through the free-space re-ranking.
     /// `deep` = `hi` when there are none.
     deep: f64,
+    /// With `Params::pinhole_window`, the 2D box's pinhole depth
+    /// ([`pinhole_depth`]) where it lies beyond `hi`: the grid goes on to it,
+    /// by at most [`PINHOLE_STEPS`] steps of the grid's size or longer, on the
+    /// ray through the 2D box's centre. The quantiles read the frustum's
+    /// returns, and where most of them are an occluder's (a far car behind a
+    /// parked one, a hedge) or the object has one or two, `hi` stops short of
+    /// the object; the 2D box's height says how far an object of the class's
+    /// height stands. The grid's own steps stay as they are.
+    beyond: Option<f64>,
 }
 
+/// The most steps the grid goes on by, past its far face, to the pinhole
+/// depth: a bound on the cost. (5 and 10 give the same figures on every
+/// source of the shared data; docs/seeker-fidelity.md.)
+const PINHOLE_STEPS: usize = 5;
+
 impl DepthWindow {
-    fn new(sorted: &Frustum, shapes: &Shapes, prm: &Params) -> Self {
+    fn new(sorted: &Frustum, shapes: &Shapes, pinhole: Option<f64>, prm: &Params) -> Self {
         let lo = sorted.quantile(prm.depth_quantiles.0).max(prm.depth_range.0);
         let hi = sorted.quantile(prm.depth_quantiles.1).min(prm.depth_range.1);
         let searched_deeper = prm.free_space_weight > 0.0
@@ -642,8 +656,70 @@ impl DepthWindow {
         } else {
             hi
         };
-        DepthWindow { lo, hi, deep }
+        let beyond = pinhole
+            .filter(|_| prm.pinhole_window)
+            .map(|d| d.min(prm.depth_range.1))
+            .filter(|&d| d > hi);
+        DepthWindow { lo, hi, deep, beyond }
     }
+
+    /// The centre (LiDAR frame) of each depth step on the frustum's `axis`
+    /// (`lo` to `hi`), and whether it is one of the free-space window's extra
+    /// steps: the grid's `depth_steps` steps, then its steps on to the pinhole
+    /// depth, then the extra ones (at most `FS_EXTRA_STEPS`, the grid's step or
+    /// longer, evenly up to the deep end).
+    fn steps(
+        &self,
+        cam: &CamData,
+        rect: [f64; 4],
+        axis: &[[f64; 3]; 2],
+        prm: &Params,
+    ) -> Vec<([f64; 3], bool)> {
+        let [near, far] = *axis;
+        let on_axis = |t: f64| -> [f64; 3] { std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t) };
+        let steps = prm.depth_steps;
+        let grid_t = |k: usize| {
+            if steps > 1 {
+                k as f64 / (steps - 1) as f64
+            } else {
+                0.0
+            }
+        };
+        let mut out: Vec<([f64; 3], bool)> = (0..steps).map(|k| (on_axis(grid_t(k)), false)).collect();
+        if let Some(d) = self.beyond {
+            // the grid's step (none in a window of one depth: then the most steps)
+            let step = (self.hi - self.lo) * grid_t(1);
+            let n = if step > 0.0 {
+                ((d - self.hi) / step).ceil() as usize
+            } else {
+                PINHOLE_STEPS
+            };
+            let n = n.clamp(1, PINHOLE_STEPS);
+            let (u, v) = (0.5 * (rect[0] + rect[2]), 0.5 * (rect[1] + rect[3]));
+            out.extend((1..=n).map(|k| {
+                (
+                    cam.unproject(u, v, self.hi + (d - self.hi) * k as f64 / n as f64),
+                    false,
+                )
+            }));
+        }
+        if steps > 1 && self.hi > self.lo + 1e-6 && self.deep > self.hi {
+            let t_max = (self.deep - self.lo) / (self.hi - self.lo);
+            let extra = (((t_max - 1.0) * (steps - 1) as f64).floor() as usize).min(FS_EXTRA_STEPS);
+            out.extend((1..=extra).map(|k| (on_axis(1.0 + (t_max - 1.0) * k as f64 / extra as f64), true)));
+        }
+        out
+    }
+}
+
+/// The camera depth (m) at which an object of the class's mean height (the
+/// anchor's) projects as tall as the 2D box `rect`: `fy h / (y2 - y1)`
+/// (`project::focal_y`). None for a box cut by the image's top or bottom
+/// border (its height is not the object's) or without height.
+fn pinhole_depth(cam: &Camera, rect: [f64; 4], shapes: &Shapes) -> Option<f64> {
+    let cut = truncated(rect, cam.width, cam.height);
+    let h = rect[3] - rect[1];
+    (!cut[1] && !cut[3] && h > 0.0).then(|| focal_y(&cam.p) * shapes.anchor[2] / h)
 }
 
 /// The frustum solid between the window's depths, as the centres of its near
@@ -698,16 +774,6 @@ fn candidates(
     prm: &Params,
     scratch: &mut Scratch,
 ) -> Result<(), Reason> {
-    let [near, far] = *axis;
-    let steps = prm.depth_steps;
-    // at most FS_EXTRA_STEPS extra steps, the grid's step or longer, evenly up to the deep end
-    let (extra, t_max) = if steps > 1 && window.hi > window.lo + 1e-6 && window.deep > window.hi {
-        let t_max = (window.deep - window.lo) / (window.hi - window.lo);
-        let n = ((t_max - 1.0) * (steps - 1) as f64).floor() as usize;
-        (n.min(FS_EXTRA_STEPS), t_max)
-    } else {
-        (0, 1.0)
-    };
     let set = &shapes.set;
     let pf = proj_f32(&cam.cam.p);
     let Scratch {
@@ -726,15 +792,7 @@ fn candidates(
     // the footprints of the boxes that claimed this one (`seek::exclusive`), built once
     let claimers: Vec<_> = excluded.iter().map(|b| in_footprint(b, 0.0)).collect();
     let mut any_in_range = false;
-    for step in 0..steps + extra {
-        let t = if step >= steps {
-            1.0 + (t_max - 1.0) * (step + 1 - steps) as f64 / extra as f64
-        } else if steps > 1 {
-            step as f64 / (steps - 1) as f64
-        } else {
-            0.0
-        };
-        let c: [f64; 3] = std::array::from_fn(|a| near[a] + (far[a] - near[a]) * t);
+    for (c, is_extra) in window.steps(cam, rect, axis, prm) {
         let ground_z = ground.and_then(|g| g.ground_at(c[0], c[1], shapes.reach + 1.0));
         for (j, z) in cz.iter_mut().enumerate() {
             // bottom on the ground, or the sample's z (padding copies the last shape)
@@ -759,7 +817,7 @@ fn candidates(
             if !out.in_range[j] {
                 continue;
             }
-            any_in_range |= step < steps;
+            any_in_range |= !is_extra;
             let centre = [out.centre[0][j], out.centre[1][j], out.centre[2][j]];
             let (iou, dmin, dmax, height_ratio) = match projection {
                 Projection::Clamp => (
@@ -794,7 +852,7 @@ fn candidates(
                 centre,
                 shape: j,
                 iou,
-                extra: step >= steps,
+                extra: is_extra,
                 height_ratio,
             });
         }
@@ -1140,6 +1198,7 @@ mod tests {
             ground_sigma: 0.0,
             exclusive_returns: false,
             two_views: false,
+            pinhole_window: false,
         }
     }
 
@@ -1290,6 +1349,81 @@ mod tests {
         assert_eq!(
             past_borders(&pts.view(), &camera()),
             vec![(1, 0b0100), (2, 0b0001), (3, 0b0010), (4, 0b1100)]
+        );
+    }
+
+    /// A 4 x 2 x 1.5 car at x = 35 on the ground (z = -1.75) that a wall at
+    /// x = 20 (to z = -0.6) hides up to its windows, with 2 returns of its
+    /// own above the wall's line of sight and some 250 of the wall in its
+    /// frustum, and its 2D box the car's projection.
+    fn car_behind_a_wall() -> (ndarray::Array2<f32>, [f64; 7], [f32; 4]) {
+        let gt = [35.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0];
+        let mut pts = vec![[33.0f32, -0.3, -0.5], [33.0, 0.4, -0.7]];
+        for i in 0..60 {
+            for j in 0..23 {
+                pts.push([20.0, -1.5 + i as f32 * 0.05, -1.75 + j as f32 * 0.05]);
+            }
+        }
+        let cam = camera();
+        let corners = crate::boxes::corners(&gt);
+        let r = rect_of_corners(&corners, &cam.p, cam.width, cam.height, Projection::Clamp).unwrap();
+        (ndarray::Array2::from(pts), gt, r.map(|v| v as f32))
+    }
+
+    #[test]
+    fn the_pinhole_window_reaches_a_car_behind_a_wall() {
+        let (pts, gt, rect) = car_behind_a_wall();
+        let cam = camera();
+        let b2 = ndarray::Array2::from_shape_vec((1, 4), rect.to_vec()).unwrap();
+        // the `fixed` oracle's terms: the height term (the pinhole's cue, on the
+        // prior's height spread) and the density weighed by its returns
+        let anchors = ndarray::array![[4.0f32, 2.0, 1.5, 0.4, 0.2, 0.2]];
+        let run = |pinhole_window: bool| {
+            let prm = Params {
+                pinhole_window,
+                projection: ProjectionMode::Clip,
+                height_weight: 1.0,
+                density_pseudo_count: 10.0,
+                ..params()
+            };
+            seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &prm).unwrap()[0]
+        };
+        // every return in the frustum's nearest quarter is the wall's: the
+        // window's boxes stand at the wall, projected far larger than the 2D box
+        let off = run(false);
+        assert!(off.reason != Reason::Ok || off.bbox[0] < 25.0, "{off:?}");
+        let on = run(true);
+        assert_eq!(on.reason, Reason::Ok, "{on:?}");
+        let err = (on.bbox[0] as f64 - gt[0]).hypot(on.bbox[1] as f64 - gt[1]);
+        assert!(err < 2.0, "{on:?}");
+        assert!(on.iou > 0.7, "{on:?}");
+    }
+
+    #[test]
+    fn the_pinhole_depth_of_a_box_and_of_a_cut_one() {
+        let cam = camera();
+        let prior = SizePrior {
+            mean: [4.0, 2.0, 1.5],
+            spread: [0.0; 3],
+        };
+        let shapes = Shapes::new(prior, &params());
+        // 25 px tall at f = 500: an object 1.5 m tall stands 30 m away
+        let d = pinhole_depth(&cam, [480.0, 240.0, 520.0, 265.0], &shapes).unwrap();
+        assert!((d - 30.0).abs() < 1e-9, "{d}");
+        assert_eq!(
+            pinhole_depth(&cam, [480.0, 0.0, 520.0, 265.0], &shapes),
+            None,
+            "cut at the top"
+        );
+        assert_eq!(
+            pinhole_depth(&cam, [480.0, 240.0, 520.0, 500.0], &shapes),
+            None,
+            "cut at the bottom"
+        );
+        assert_eq!(
+            pinhole_depth(&cam, [480.0, 240.0, 520.0, 240.0], &shapes),
+            None,
+            "no height"
         );
     }
 
