@@ -212,15 +212,17 @@ class SeekerConfig:
             are paired, most shared first, and both take the one of their two
             boxes whose projections explain both 2D boxes best, where it passes
             the other's projected-IoU gate and frustum. See rust/seek/views.rs.
-        pinhole_window: the candidates' depth window reaches the 2D box's pinhole
-            depth, ``f_y * h / (y2 - y1)`` for the class's mean height ``h``
-            (``anchors``), where that is beyond the window's far quantile: the
-            grid goes on past its far end, at its own step (at most
-            ``depth_steps`` steps more). A far object behind an occluder, or
-            with only a couple of returns, has most of its frustum's returns in
-            front of it, and the window the quantiles give stops short of it.
-            A 2D box cut by the image's top or bottom border gives no depth.
-            See ``DepthWindow`` in rust/seek/search.rs.
+        pinhole_window: the candidates' depth window reaches on to the nearest
+            depth the 2D box's height allows, ``f_y * h_lo / (y2 - y1)`` with
+            ``h_lo`` the class's shortest plausible height (its anchor's less two
+            ``spreads``), where that is beyond the window's far quantile: the grid
+            goes on past its far end at its own step (at most 5 steps more), on
+            the ray through the 2D box's centre. A far object behind an occluder,
+            or with only a couple of returns, has most of its frustum's returns in
+            front of it, and the window the quantiles give can end before any
+            depth the object can stand at. A 2D box cut by the image's top or
+            bottom border gives no depth. See ``DepthWindow`` in
+            rust/seek/search.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the

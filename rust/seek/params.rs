@@ -172,13 +172,14 @@ macro_rules! for_each_knob {
             /// object returns both take the box that explains both best
             /// (`seek::views`)
             two_views: bool = true, any;
-            /// the candidates' depth window reaches the pinhole depth of the
-            /// 2D box: where an object of the class's mean height projects
+            /// the candidates' depth window reaches on to the nearest depth
+            /// the 2D box's height allows: where the class's shortest
+            /// plausible object (its mean height less two spreads) projects
             /// as tall as the box, when that is beyond the window's far end
-            /// (by at most `depth_steps` more steps of the grid's size;
-            /// `seek::search`, `DepthWindow`). A far object behind an occluder
-            /// has most frustum returns in front of it, and the window's
-            /// far quantile stops short of it
+            /// (by at most 5 more steps; `seek::search`, `DepthWindow`). A far
+            /// object behind an occluder has most frustum returns in front of
+            /// it, and the far quantile can stop short of every depth the
+            /// object can stand at
             pinhole_window: bool = true, any;
         }
     };

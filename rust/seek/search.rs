@@ -624,14 +624,14 @@ struct DepthWindow {
     /// the extra candidates can only win through the free-space re-ranking.
     /// `deep` = `hi` when there are none.
     deep: f64,
-    /// With `Params::pinhole_window`, the 2D box's pinhole depth
-    /// ([`pinhole_depth`]) where it lies beyond `hi`: the grid goes on to it,
-    /// by at most [`PINHOLE_STEPS`] steps of the grid's size or longer, on the
-    /// ray through the 2D box's centre. The quantiles read the frustum's
-    /// returns, and where most of them are an occluder's (a far car behind a
-    /// parked one, a hedge) or the object has one or two, `hi` stops short of
-    /// the object; the 2D box's height says how far an object of the class's
-    /// height stands. The grid's own steps stay as they are.
+    /// With `Params::pinhole_window`, the nearest depth the 2D box's height
+    /// allows ([`pinhole_depth`]) where it lies beyond `hi`: the grid goes on
+    /// to it, by at most [`PINHOLE_STEPS`] steps of the grid's size or longer,
+    /// on the ray through the 2D box's centre. The quantiles read the
+    /// frustum's returns, and where most of them are an occluder's (a far car
+    /// behind a parked one, a hedge) or the object has one or two, `hi` stops
+    /// short of every depth the object can stand at. The grid's own steps stay
+    /// as they are.
     beyond: Option<f64>,
 }
 
@@ -712,14 +712,16 @@ impl DepthWindow {
     }
 }
 
-/// The camera depth (m) at which an object of the class's mean height (the
-/// anchor's) projects as tall as the 2D box `rect`: `fy h / (y2 - y1)`
-/// (`project::focal_y`). None for a box cut by the image's top or bottom
-/// border (its height is not the object's) or without height.
+/// The nearest camera depth (m) the 2D box `rect`'s height allows: where the
+/// class's shortest plausible object (`SizePrior::lo`, the mean height less
+/// two spreads) projects as tall as the box, `fy h / (y2 - y1)`
+/// (`project::focal_y`); nothing of the class stands nearer. None for a box
+/// cut by the image's top or bottom border (its height is not the object's)
+/// or without height.
 fn pinhole_depth(cam: &Camera, rect: [f64; 4], shapes: &Shapes) -> Option<f64> {
     let cut = truncated(rect, cam.width, cam.height);
     let h = rect[3] - rect[1];
-    (!cut[1] && !cut[3] && h > 0.0).then(|| focal_y(&cam.p) * shapes.anchor[2] / h)
+    (!cut[1] && !cut[3] && h > 0.0).then(|| focal_y(&cam.p) * shapes.prior.lo(2) / h)
 }
 
 /// The frustum solid between the window's depths, as the centres of its near
@@ -1352,13 +1354,14 @@ mod tests {
         );
     }
 
-    /// A 4 x 2 x 1.5 car at x = 35 on the ground (z = -1.75) that a wall at
-    /// x = 20 (to z = -0.6) hides up to its windows, with 2 returns of its
-    /// own above the wall's line of sight and some 250 of the wall in its
-    /// frustum, and its 2D box the car's projection.
+    /// A 4 x 2 x 1.3 car at x = 45 on the ground (z = -1.75), as short as
+    /// its class's prior allows (1.5 +- 0.1 m: 1.3 is its mean less two
+    /// spreads), that a wall at x = 20 (to z = -0.6) hides up to its
+    /// windows: 2 returns of its own above the wall's line of sight and some
+    /// 250 of the wall in its frustum. Its 2D box is the car's projection.
     fn car_behind_a_wall() -> (ndarray::Array2<f32>, [f64; 7], [f32; 4]) {
-        let gt = [35.0, 0.0, -1.0, 4.0, 2.0, 1.5, 0.0];
-        let mut pts = vec![[33.0f32, -0.3, -0.5], [33.0, 0.4, -0.7]];
+        let gt = [45.0, 0.0, -1.1, 4.0, 2.0, 1.3, 0.0];
+        let mut pts = vec![[43.0f32, -0.3, -0.8], [43.0, 0.4, -1.0]];
         for i in 0..60 {
             for j in 0..23 {
                 pts.push([20.0, -1.5 + i as f32 * 0.05, -1.75 + j as f32 * 0.05]);
@@ -1377,7 +1380,7 @@ mod tests {
         let b2 = ndarray::Array2::from_shape_vec((1, 4), rect.to_vec()).unwrap();
         // the `fixed` oracle's terms: the height term (the pinhole's cue, on the
         // prior's height spread) and the density weighed by its returns
-        let anchors = ndarray::array![[4.0f32, 2.0, 1.5, 0.4, 0.2, 0.2]];
+        let anchors = ndarray::array![[4.0f32, 2.0, 1.5, 0.4, 0.2, 0.1]];
         let run = |pinhole_window: bool| {
             let prm = Params {
                 pinhole_window,
@@ -1389,9 +1392,11 @@ mod tests {
             seek(pts.view(), b2.view(), &[0], anchors.view(), &[cam], &prm).unwrap()[0]
         };
         // every return in the frustum's nearest quarter is the wall's: the
-        // window's boxes stand at the wall, projected far larger than the 2D box
+        // window's boxes stand at the wall, projected far larger than the 2D
+        // box, and none passes the gate; the window reaches the depth where
+        // the shortest car of the prior projects as tall as the 2D box
         let off = run(false);
-        assert!(off.reason != Reason::Ok || off.bbox[0] < 25.0, "{off:?}");
+        assert_eq!(off.reason, Reason::IouGate, "{off:?}");
         let on = run(true);
         assert_eq!(on.reason, Reason::Ok, "{on:?}");
         let err = (on.bbox[0] as f64 - gt[0]).hypot(on.bbox[1] as f64 - gt[1]);
@@ -1410,6 +1415,16 @@ mod tests {
         // 25 px tall at f = 500: an object 1.5 m tall stands 30 m away
         let d = pinhole_depth(&cam, [480.0, 240.0, 520.0, 265.0], &shapes).unwrap();
         assert!((d - 30.0).abs() < 1e-9, "{d}");
+        // the shortest plausible object of the class: 1.5 - 2 x 0.1 m, at 26 m
+        let spread = Shapes::new(
+            SizePrior {
+                spread: [0.0, 0.0, 0.1],
+                ..prior
+            },
+            &params(),
+        );
+        let d = pinhole_depth(&cam, [480.0, 240.0, 520.0, 265.0], &spread).unwrap();
+        assert!((d - 26.0).abs() < 1e-9, "{d}");
         assert_eq!(
             pinhole_depth(&cam, [480.0, 0.0, 520.0, 265.0], &shapes),
             None,
