@@ -636,8 +636,8 @@ struct DepthWindow {
 }
 
 /// The most steps the grid goes on by, past its far face, to the pinhole
-/// depth: a bound on the cost. (5 and 10 give the same figures on every
-/// source of the shared data; docs/seeker-fidelity.md.)
+/// depth: a bound on the cost. (1, 3, 5, 10 and 20 give the same figures to
+/// 0.001 on every source of the shared data; docs/seeker-fidelity.md.)
 const PINHOLE_STEPS: usize = 5;
 
 impl DepthWindow {
