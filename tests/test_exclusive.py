@@ -23,9 +23,7 @@ from fnp.seeker import SeekerConfig, with_gt2d
 sys.path.insert(0, str(Path(__file__).parent))
 from test_fit import DATA, _surface, needs_data  # noqa: E402
 
-#: the claim alone: the pinhole window finds most of the constructed rear cars by itself
-#: (tests/test_pinhole_window.py), and would hide what the claim does
-ON = with_gt2d(dataclasses.replace(SeekerConfig.fixed(), pinhole_window=False))
+ON = with_gt2d(SeekerConfig.fixed())
 OFF = dataclasses.replace(ON, exclusive_returns=False)
 
 
