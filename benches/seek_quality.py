@@ -9,8 +9,9 @@ height from the 2D box's edges, one box for an object two cameras see and its de
 reaching the nearest depth its 2D box's height allows; `fixed, no free space`, `fixed, no
 re-centring`, `fixed, no fit`, `fixed, no height term`, `fixed, no claim`, `fixed, no edges`,
 `fixed, one view` and `fixed, quantile window` without each; `fixed, issue 15` without every
-step of issue 24, as issue 15 left it), `fixed` followed by the Python prototype `benches/reference/freespace.refit`, the
-frustum-clustering Baseline III (`cluster`) and the bottom-up Baseline IV, FGR (`fgr`,
+step of issue 24, as issue 15 left it), `fixed` followed by the Python prototype
+`benches/reference/freespace.refit`, the frustum-clustering Baseline III (`cluster`) and the
+bottom-up Baseline IV, FGR (`fgr`,
 `fnp.baselines.fgr_seek` with the authors' defaults and the GT2D protocol).
 
 Sources (each reported on its own; the KITTI folders also pooled):
