@@ -203,3 +203,30 @@ def test_from_projection_errors():
         fnp.Calib.from_projection(bad, np.eye(4), 10, 10)
     with pytest.raises(ValueError, match=r"lidar_to_rect: expected shape \(4, 4\), got \(3, 4\)"):
         fnp.Calib.from_projection(np.column_stack([_k(), np.zeros(3)]), np.eye(4)[:3], 10, 10)
+
+
+@pytest.mark.parametrize("entries", [((0, 0), 1e200), ((0, 1), -1e308), ((2, 2), 1e155)])
+def test_a_huge_rotation_is_an_error_not_a_numpy_warning(entries):
+    """A rotation block with huge finite entries overflows R^T R: the check says what it got,
+    and numpy's overflow warnings do not leak to the user's stderr beside it."""
+    import warnings
+
+    (i, j), v = entries
+    T = np.eye(4)
+    T[i, j] = v
+    K = np.array([[700.0, 0, 600], [0, 700, 180], [0, 0, 1]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match="lidar_to_cam"):
+            fnp.Calib(K, T, 1242, 375)
+
+
+def test_rotation_error_of_a_rotation_a_scale_and_an_overflow():
+    from fnp.calib import rotation_error
+
+    off, det = rotation_error(rot_z(0.3))
+    assert off < 1e-12 and abs(det - 1) < 1e-12
+    off, det = rotation_error(2 * np.eye(3))
+    assert abs(off - 3) < 1e-12 and abs(det - 8) < 1e-12
+    off, det = rotation_error(np.diag([1e200, 1.0, 1.0]))
+    assert off == np.inf

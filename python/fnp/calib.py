@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from fnp._core import MAX_IMAGE_SIDE
 from fnp.io import read_text
 
-__all__ = ["RIGID_TOLERANCE", "Calib", "read_kitti_calib"]
+__all__ = ["RIGID_TOLERANCE", "Calib", "read_kitti_calib", "rotation_error"]
 
 #: Largest deviation of ``R^T R`` from the identity (element-wise) for the
 #: rotation block of ``lidar_to_cam``. Calibration files give their numbers to
@@ -40,6 +40,18 @@ def _matrix(name: str, value: ArrayLike, shape: tuple[int, int]) -> NDArray[np.f
     a.setflags(write=False)
     return a
 
+
+
+def rotation_error(R: ArrayLike) -> tuple[float, float]:
+    """How far a (3, 3) block is from a rotation: ``(max |R^T R - I|, det R)``. Entries so
+    large that these overflow read ``inf`` (a NaN from ``inf - inf`` too), without numpy's
+    overflow warnings: every rigidity check compares these with `RIGID_TOLERANCE` and words its
+    own error."""
+    R = np.asarray(R, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        off = float(np.abs(R.T @ R - np.eye(3)).max())
+        det = float(np.linalg.det(R))
+    return (off if np.isfinite(off) else np.inf), (det if np.isfinite(det) else np.inf)
 
 @dataclass(frozen=True, eq=False)
 class Calib:
@@ -77,15 +89,14 @@ class Calib:
             )
         if not np.allclose(T[3], [0, 0, 0, 1]):
             raise ValueError(f"lidar_to_cam: expected last row [0, 0, 0, 1], got {T[3].tolist()}")
-        R = T[:3, :3]
-        if abs(np.linalg.det(R)) < 1e-9:
+        off, det = rotation_error(T[:3, :3])
+        if abs(det) < 1e-9:
             raise ValueError("lidar_to_cam: expected an invertible rotation block, got a singular one")
-        off = float(np.abs(R.T @ R - np.eye(3)).max())
-        if off > RIGID_TOLERANCE or np.linalg.det(R) < 0:
+        if off > RIGID_TOLERANCE or det < 0:
             raise ValueError(
                 "lidar_to_cam: expected a rigid transform (rotation block orthonormal within "
                 f"{RIGID_TOLERANCE:g}, determinant +1), got max |R^T R - I| = {off:.3g}, "
-                f"determinant {np.linalg.det(R):.6g}"
+                f"determinant {det:.6g}"
             )
         for dim in ("width", "height"):
             v = getattr(self, dim)

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.calib import RIGID_TOLERANCE, Calib
+from fnp.calib import RIGID_TOLERANCE, Calib, rotation_error
 from fnp.classes import NUSC_CATEGORY_TO_CLASS, NUSC_MMDET3D_CLASSES
 from fnp.data.pointcloud import read_points_bin
 from fnp.data.sweeps import Sweep, SweepStack, stack_sweeps
@@ -314,9 +314,8 @@ class NuScenesSample:
             if t.shape != (4, 4) or not np.isfinite(t).all():
                 raise ValueError(f"sample {self.index}: {name} must be a finite (4, 4) transform, "
                                  f"got shape {t.shape}")
-            R = t[:3, :3]
-            off = float(np.abs(R.T @ R - np.eye(3)).max())
-            if off > RIGID_TOLERANCE or np.linalg.det(R) <= 0 or not np.allclose(t[3], [0, 0, 0, 1]):
+            off, det = rotation_error(t[:3, :3])
+            if off > RIGID_TOLERANCE or det <= 0 or not np.allclose(t[3], [0, 0, 0, 1]):
                 raise ValueError(f"sample {self.index}: {name} is not a rigid transform (rotation part "
                                  f"orthonormal within {RIGID_TOLERANCE:g} with determinant +1, last row "
                                  f"0 0 0 1; got max |R^T R - I| = {off:.3g})")

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fnp.calib import RIGID_TOLERANCE
+from fnp.calib import RIGID_TOLERANCE, rotation_error
 from fnp.classes import NUSC_ATTRIBUTES, NUSC_CLASS_ATTRIBUTES, NUSC_CLASSES
 from fnp.io import JSONSyntaxError, atomic_write_text, load_json_file
 
@@ -271,9 +271,9 @@ def _transform(T: NDArray[Any], what: str) -> F64:
     a = np.asarray(T, dtype=np.float64)
     if a.shape != (4, 4) or not np.isfinite(a).all():
         raise ValueError(f"{what}: expected a finite (4, 4) transform, got shape {a.shape}")
-    R = a[:3, :3]
     # the readers' rule (fnp.calib.RIGID_TOLERANCE), so a pose they admit is written
-    if not np.allclose(R @ R.T, np.eye(3), atol=RIGID_TOLERANCE) or np.linalg.det(R) < 0:
+    off, det = rotation_error(a[:3, :3])
+    if off > RIGID_TOLERANCE or det < 0:
         raise ValueError(f"{what}: the rotation part is not a proper rotation")
     return a
 

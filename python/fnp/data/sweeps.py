@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from fnp.calib import RIGID_TOLERANCE, rotation_error
 from fnp.data.pointcloud import read_points_bin
 
 __all__ = ["Sweep", "SweepStack", "absent_sweeps", "stack_sweeps"]
@@ -68,9 +69,8 @@ class Sweep:
         # the same rule as a keyframe's transforms: rigid (a proper rotation, no scale
         # or reflection, last row 0 0 0 1); a scaled ego2global or a reflected
         # lidar2ego of a sweep would move its points anywhere
-        R = t[:3, :3]
-        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) <= 0
-                or not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9)):
+        off, det = rotation_error(t[:3, :3])
+        if off > RIGID_TOLERANCE or det <= 0 or not np.allclose(t[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
             raise ValueError(f"sweep {self.path}: sensor2lidar is not a rigid transform (its rotation "
                              "part is scaled, reflected or not a rotation)")
         object.__setattr__(self, "sensor2lidar", t)
