@@ -230,3 +230,6 @@ def test_rotation_error_of_a_rotation_a_scale_and_an_overflow():
     assert abs(off - 3) < 1e-12 and abs(det - 8) < 1e-12
     off, det = rotation_error(np.diag([1e200, 1.0, 1.0]))
     assert off == np.inf
+    # an overflowed determinant keeps its sign (a huge reflection is not a rotation)
+    off, det = rotation_error(np.diag([-1e200, 1e200, 1e200]))
+    assert off == np.inf and det == -np.inf

@@ -41,17 +41,17 @@ def _matrix(name: str, value: ArrayLike, shape: tuple[int, int]) -> NDArray[np.f
     return a
 
 
-
 def rotation_error(R: ArrayLike) -> tuple[float, float]:
     """How far a (3, 3) block is from a rotation: ``(max |R^T R - I|, det R)``. Entries so
-    large that these overflow read ``inf`` (a NaN from ``inf - inf`` too), without numpy's
-    overflow warnings: every rigidity check compares these with `RIGID_TOLERANCE` and words its
-    own error."""
+    large that these overflow read ``inf`` (the deviation's NaN from ``inf - inf`` too; an
+    overflowed determinant keeps its sign), without numpy's overflow warnings: every rigidity
+    check compares these with `RIGID_TOLERANCE` and words its own error."""
     R = np.asarray(R, dtype=np.float64)
     with np.errstate(over="ignore", invalid="ignore"):
         off = float(np.abs(R.T @ R - np.eye(3)).max())
         det = float(np.linalg.det(R))
-    return (off if np.isfinite(off) else np.inf), (det if np.isfinite(det) else np.inf)
+    return (np.inf if np.isnan(off) else off), (np.inf if np.isnan(det) else det)
+
 
 @dataclass(frozen=True, eq=False)
 class Calib:
