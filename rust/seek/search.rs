@@ -1134,15 +1134,22 @@ fn off_image_rows(
 /// The rows of `points` in front of `cam` (camera depth > 0) whose
 /// projection lies off its image, each with the borders it lies past: bit 0
 /// left (u < 0), 1 top (v < 0), 2 right (u >= width), 3 bottom (v >= height).
-/// One pass per camera, for all its cut boxes.
+/// One pass per camera, for all its cut boxes, in parallel over the sweep (the rows
+/// in order): a full sweep is some 120k returns, and a serial pass would be the
+/// seek's longest with a dozen threads.
 fn past_borders(points: &ArrayView2<f32>, cam: &Camera) -> Vec<(u32, u8)> {
     let p = cam.p;
     let (w, h) = (cam.width, cam.height);
-    points
-        .outer_iter()
-        .enumerate()
-        .filter_map(|(r, row)| {
-            let [uz, vz, z] = crate::project::apply(&p, row[0] as f64, row[1] as f64, row[2] as f64);
+    (0..points.nrows())
+        .into_par_iter()
+        .with_min_len(PAST_BORDERS_CHUNK)
+        .filter_map(|r| {
+            let (x, y, z) = (
+                points[[r, 0]] as f64,
+                points[[r, 1]] as f64,
+                points[[r, 2]] as f64,
+            );
+            let [uz, vz, z] = crate::project::apply(&p, x, y, z);
             if z <= 0.0 {
                 return None;
             }
@@ -1153,6 +1160,9 @@ fn past_borders(points: &ArrayView2<f32>, cam: &Camera) -> Vec<(u32, u8)> {
         })
         .collect()
 }
+
+/// Rows of the sweep one task of `past_borders` projects at least.
+const PAST_BORDERS_CHUNK: usize = 8192;
 
 #[cfg(test)]
 mod tests {
