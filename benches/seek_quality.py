@@ -82,6 +82,18 @@ DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-c
 
 Method = Callable[..., SeekResult]
 
+#: `fixed` less one of its steps: the method's name -> the knobs that turn the step off
+ABLATIONS: dict[str, dict[str, Any]] = {
+    "fixed, no free space": {"free_space_weight": 0.0},
+    "fixed, no re-centring": {"recenter": False},
+    "fixed, no fit": {"fit": False},
+    "fixed, no height term": {"height_weight": 0.0},
+    "fixed, no claim": {"exclusive_returns": False},
+    "fixed, no edges": {"ground_sigma": 0.0},
+    "fixed, one view": {"two_views": False},
+    "fixed, quantile window": {"pinhole_window": False},
+}
+
 
 def issue_15() -> SeekerConfig:
     """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
@@ -96,26 +108,16 @@ def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
     """The methods by name; ``overrides`` (knob -> value, ``--set``) change `fixed` and every
     `fixed, ...` variant (not `reference` nor `fixed, issue 15`)."""
     base = replace(SeekerConfig.fixed(), **(overrides or {}))
+
+    def seeker(config: SeekerConfig) -> Method:
+        gt2d = with_gt2d(config)
+        return lambda **kw: fnp.seek(config=gt2d, **kw)
+
     out: dict[str, Method] = {
-        "reference": lambda **kw: fnp.seek(config=with_gt2d(SeekerConfig.reference()), **kw),
-        "fixed": lambda **kw: fnp.seek(config=with_gt2d(base), **kw),
-        "fixed, no free space": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, free_space_weight=0.0)), **kw),
-        "fixed, no re-centring": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, recenter=False)), **kw),
-        "fixed, no fit": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, fit=False)), **kw),
-        "fixed, no height term": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, height_weight=0.0)), **kw),
-        "fixed, no claim": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, exclusive_returns=False)), **kw),
-        "fixed, no edges": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, ground_sigma=0.0)), **kw),
-        "fixed, one view": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, two_views=False)), **kw),
-        "fixed, quantile window": lambda **kw: fnp.seek(
-            config=with_gt2d(replace(base, pinhole_window=False)), **kw),
-        "fixed, issue 15": lambda **kw: fnp.seek(config=with_gt2d(issue_15()), **kw),
+        "reference": seeker(SeekerConfig.reference()),
+        "fixed": seeker(base),
+        **{name: seeker(replace(base, **off)) for name, off in ABLATIONS.items()},
+        "fixed, issue 15": seeker(issue_15()),
         "fixed + refit (Python)": lambda **kw: _freespace(base, **kw),
     }
     try:
@@ -574,7 +576,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
                          "'fixed, no fit' 'fixed, no height term' 'fixed, no claim' 'fixed, no edges' "
-                         "'fixed, one view' 'fixed, issue 15' 'fixed + refit (Python)' cluster fgr "
+                         "'fixed, one view' 'fixed, quantile window' 'fixed, issue 15' "
+                         "'fixed + refit (Python)' cluster fgr "
                          "(default: all)")
     ap.add_argument("--score-field", default="score",
                     help="the float array attribute of SeekResult that ranks the boxes (default score)")

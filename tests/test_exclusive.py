@@ -140,14 +140,20 @@ def test_on_the_shared_kitti_frames_only_claimed_boxes_move_and_they_improve():
     assert gain > 0, (moved, gain)
 
 
-@pytest.mark.parametrize("threads", [1, 2])
-def test_the_claim_is_deterministic_across_threads(threads):
-    pts, rects, _ = _occluded_pair(0.7, 9.0, 0)
+def assert_same_boxes_at(threads: int, config: SeekerConfig, layout: tuple[float, float, int]) -> None:
+    """The occluded pair ``layout`` (`_occluded_pair`'s arguments) seeks the same boxes at
+    ``threads`` threads as at fnp's default thread count."""
+    pts, rects, _ = _occluded_pair(*layout)
     cal = make_calib()
     try:
         fnp.set_num_threads(threads)
-        a = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=ON)
+        a = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=config)
     finally:
         fnp.set_num_threads(0)
-    b = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=ON)
+    b = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=config)
     np.testing.assert_array_equal(a.boxes, b.boxes)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_the_claim_is_deterministic_across_threads(threads):
+    assert_same_boxes_at(threads, ON, (0.7, 9.0, 0))

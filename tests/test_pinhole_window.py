@@ -15,13 +15,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import make_calib
 
 import fnp
 from fnp.seeker import SeekerConfig, with_gt2d
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_exclusive import _occluded_pair  # noqa: E402
+from test_exclusive import assert_same_boxes_at  # noqa: E402
 from test_fit import DATA, needs_data  # noqa: E402
 
 FIXED = with_gt2d(SeekerConfig.fixed())
@@ -35,15 +34,7 @@ def test_on_in_fixed_off_in_reference():
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_the_window_is_deterministic_across_threads(threads):
-    pts, rects, _ = _occluded_pair(1.0, 9.0, 0)  # a layout the window moves
-    cal = make_calib()
-    try:
-        fnp.set_num_threads(threads)
-        a = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=FIXED)
-    finally:
-        fnp.set_num_threads(0)
-    b = fnp.seek(pts, rects, cal, labels=["Car", "Car"], config=FIXED)
-    np.testing.assert_array_equal(a.boxes, b.boxes)
+    assert_same_boxes_at(threads, FIXED, (1.0, 9.0, 0))  # a layout the window moves
 
 
 @needs_data
