@@ -5,11 +5,11 @@ info and the scene-0523 dataroot; GT2D protocol, as ``benches/seek_quality.py`` 
 them: real returns are what the fit works on), seeked by `fnp.seek` with
 ``SeekerConfig.fixed()`` and with it less issue 24's steps (``seek_quality.issue_15()``:
 ``fit=False``, ``density_pseudo_count=0``, ``height_weight=0``, ``exclusive_returns=False``,
-``ground_sigma=0``, ``two_views=False``, ``pinhole_window=False``: the default before issue
-24), interleaved round by round on one thread. Printed: the median time per frame of each
-and their ratio (the issue's budget: at most 1.5 x), and the ratio of the fastest rounds
-(``min ratio``: on a shared VM, where a round's time swings by a third, the least disturbed
-round of each is the steadier comparison).
+``ground_sigma=0``, ``two_views=False``, ``pinhole_window=False``, ``grow_cluster=False``:
+the default before issue 24), interleaved round by round on one thread. Printed: the median
+time per frame of each and their ratio (the issue's budget: at most 1.5 x), and the ratio of
+the fastest rounds (``min ratio``: on a shared VM, where a round's time swings by a third, the
+least disturbed round of each is the steadier comparison).
 
     python benches/bench_fit.py [--data ../shared/data] [--repeat 7] [--threads 1]
 """

@@ -5,10 +5,11 @@ threshold and no duplicate NMS), and the 3D box found for it is compared with *i
 object. Methods side by side: the authors' seeker (`reference`), the repaired one (`fixed`,
 with its free-space re-ranking, its re-centring of thin boxes, its fitting stage, its
 density weighed by its returns, its height term, its exclusive returns, its bottom and
-height from the 2D box's edges, one box for an object two cameras see and its depth window
-reaching the nearest depth its 2D box's height allows; `fixed, no free space`, `fixed, no
-re-centring`, `fixed, no fit`, `fixed, no height term`, `fixed, no claim`, `fixed, no edges`,
-`fixed, one view` and `fixed, quantile window` without each; `fixed, issue 15` without every
+height from the 2D box's edges, one box for an object two cameras see, its depth window
+reaching the nearest depth its 2D box's height allows and its vehicles' fit to their whole
+cluster; `fixed, no free space`, `fixed, no re-centring`, `fixed, no fit`, `fixed, no height
+term`, `fixed, no claim`, `fixed, no edges`, `fixed, one view`, `fixed, quantile window` and
+`fixed, near cluster` without each; `fixed, issue 15` without every
 step of issue 24, as issue 15 left it), `fixed` followed by the Python prototype
 `benches/reference/freespace.refit`, the frustum-clustering Baseline III (`cluster`) and the
 bottom-up Baseline IV, FGR (`fgr`,
@@ -77,7 +78,8 @@ NUSC_GROUPS = {
 GROUP_ORDER = ("vehicle", "pedestrian", "cycle", "other")
 DEFAULT_METHODS = ("reference", "fixed", "fixed, no free space", "fixed, no re-centring",
                    "fixed, no fit", "fixed, no height term", "fixed, no claim", "fixed, no edges",
-                   "fixed, one view", "fixed, quantile window", "fixed, issue 15",
+                   "fixed, one view", "fixed, quantile window", "fixed, near cluster",
+                   "fixed, issue 15",
                    "fixed + refit (Python)", "cluster", "fgr")
 
 Method = Callable[..., SeekResult]
@@ -92,16 +94,18 @@ ABLATIONS: dict[str, dict[str, Any]] = {
     "fixed, no edges": {"ground_sigma": 0.0},
     "fixed, one view": {"two_views": False},
     "fixed, quantile window": {"pinhole_window": False},
+    "fixed, near cluster": {"grow_cluster": False},
 }
 
 
 def issue_15() -> SeekerConfig:
     """`fixed` as issue 15 left it: every step of issue 24 off (the fitting stage, the density
     weighed by its returns, the height term, the exclusive returns, the edges, the two views,
-    the pinhole window, KITTI's own sizes for Van, Truck, Tram and Person_sitting)."""
+    the pinhole window, the grown cluster, KITTI's own sizes for Van, Truck, Tram and
+    Person_sitting)."""
     return replace(SeekerConfig.fixed(), fit=False, density_pseudo_count=0.0, height_weight=0.0,
                    exclusive_returns=False, ground_sigma=0.0, two_views=False,
-                   pinhole_window=False, anchors=authors_anchors())
+                   pinhole_window=False, grow_cluster=False, anchors=authors_anchors())
 
 
 def methods(overrides: dict[str, Any] | None = None) -> dict[str, Method]:
@@ -576,7 +580,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", nargs="*",
                     help="subset of: reference fixed 'fixed, no free space' 'fixed, no re-centring' "
                          "'fixed, no fit' 'fixed, no height term' 'fixed, no claim' 'fixed, no edges' "
-                         "'fixed, one view' 'fixed, quantile window' 'fixed, issue 15' "
+                         "'fixed, one view' 'fixed, quantile window' 'fixed, near cluster' "
+                         "'fixed, issue 15' "
                          "'fixed + refit (Python)' cluster fgr "
                          "(default: all)")
     ap.add_argument("--score-field", default="score",

@@ -28,7 +28,8 @@ NO_FIT = dataclasses.replace(FIXED, fit=False)
 #: `fixed` as it was before issue 24: no fitting stage, the density not weighed by its returns,
 #: no height term, no exclusive returns, no second view, the quantiles' depth window
 BEFORE = dataclasses.replace(FIXED, fit=False, density_pseudo_count=0.0, height_weight=0.0,
-                             exclusive_returns=False, two_views=False, pinhole_window=False)
+                             exclusive_returns=False, two_views=False, pinhole_window=False,
+                             grow_cluster=False)
 
 
 def _surface(box: np.ndarray, rng: np.random.Generator, n: int = 400) -> np.ndarray:

@@ -86,6 +86,7 @@ def fnp_knobs(sp: SeekParams) -> dict:
         ground_sigma=0.0,
         two_views=False,
         pinhole_window=False,
+        grow_cluster=False,
     )
 
 

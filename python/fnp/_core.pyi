@@ -139,6 +139,7 @@ class SeekParams:
         exclusive_returns: bool = ...,
         two_views: bool = ...,
         pinhole_window: bool = ...,
+        grow_cluster: bool = ...,
     ) -> SeekParams: ...
     @property
     def depth_steps(self) -> int: ...
@@ -200,6 +201,8 @@ class SeekParams:
     def two_views(self) -> bool: ...
     @property
     def pinhole_window(self) -> bool: ...
+    @property
+    def grow_cluster(self) -> bool: ...
 
 @final
 class SeekOutput:

@@ -223,6 +223,19 @@ class SeekerConfig:
             depth the object can stand at. A 2D box cut by the image's top or
             bottom border gives no depth. See ``DepthWindow`` in
             rust/seek/search.rs.
+        grow_cluster: with ``fit``, a vehicle's returns are the connected
+            cluster (links of 0.5 m) near its grid box, and where that cluster
+            goes on beyond the footprint searched (the grid box grown by 1 m),
+            also its whole connected component within a plausible length of the
+            box, if the component is no larger than a plausible object of the
+            class (``anchors`` within two ``spreads``, along and across its
+            L-shape heading): a trailer or bus longer than its grid box, or one
+            the grid box lies across. Both clusters' fits compete (by projected
+            IoU + the share of the component's returns they hold); the
+            component's extent bounds the sides from below only (a far side's
+            returns thin out and break its links). A car beside a wall or a
+            hedge is one component with it, too large for a car, and keeps the
+            near cluster. See ``grown_cluster`` in rust/seek/fit.rs.
         anchors: class name -> (l, w, h) metres; the class order is the order
             of this mapping (label indices refer to it).
         spreads: class name -> one standard deviation of (l, w, h), metres: the
@@ -268,6 +281,7 @@ class SeekerConfig:
     exclusive_returns: bool = _DEFAULTS.exclusive_returns
     two_views: bool = _DEFAULTS.two_views
     pinhole_window: bool = _DEFAULTS.pinhole_window
+    grow_cluster: bool = _DEFAULTS.grow_cluster
     anchors: dict[str, tuple[float, float, float]] = field(default_factory=default_anchors)
     spreads: dict[str, tuple[float, float, float]] = field(default_factory=default_spreads)
 
@@ -327,6 +341,7 @@ class SeekerConfig:
             exclusive_returns=False,
             two_views=False,
             pinhole_window=False,
+            grow_cluster=False,
             anchors=authors_anchors(),
         )
 

@@ -133,6 +133,50 @@ pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 
         .collect()
 }
 
+/// The whole connected component of a vehicle's returns, when the cluster
+/// [`object_cluster`] found for box `b` (`local`) goes on beyond the searched
+/// footprint (it has returns within [`LINK`] of its edge): the component
+/// among the returns within a plausible length ([`SizePrior::hi`] + [`REACH`])
+/// of `b`'s centre that `b` holds most of, if it is larger than `local` and
+/// no larger than a plausible object of the class (along and across its
+/// L-shape heading, within [`LINK`]). A trailer the grid box lies across is
+/// one component 15 m long; a car beside a wall or a hedge is one component
+/// with the wall, too large to be a car: None.
+pub fn grown_cluster(
+    points: &[[f64; 3]],
+    local: &[[f64; 3]],
+    b: &[f64; 7],
+    top: f64,
+    prior: &SizePrior,
+) -> Option<Vec<[f64; 3]>> {
+    let inner = in_footprint(b, REACH - LINK);
+    if local.len() < MIN_VEHICLE_POINTS || local.iter().all(inner) {
+        return None;
+    }
+    let bottom = b[2] - 0.5 * b[5];
+    let r2 = (prior.hi(0).max(prior.hi(1)) + REACH).powi(2);
+    let wide: Vec<[f64; 3]> = points
+        .iter()
+        .filter(|p| {
+            (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2) <= r2
+                && p[2] > bottom + CLEARANCE
+                && p[2] < bottom + top
+        })
+        .copied()
+        .collect();
+    let grown: Vec<[f64; 3]> = main_cluster(&wide, b, LINK)
+        .into_iter()
+        .map(|k| wide[k])
+        .collect();
+    if grown.len() <= local.len() {
+        return None;
+    }
+    let (a1, b1, a2, b2) = extent(&grown, closeness_heading(&grown));
+    let (long, short) = ((b1 - a1).max(b2 - a2), (b1 - a1).min(b2 - a2));
+    let (hl, hs) = (prior.hi(0).max(prior.hi(1)), prior.hi(0).min(prior.hi(1)));
+    (long <= hl + LINK && short <= hs + LINK).then_some(grown)
+}
+
 /// The extents `(a1, b1, a2, b2)` of `pts` along the axes `(cos th, sin th)`
 /// and `(-sin th, cos th)`.
 pub fn extent(pts: &[[f64; 3]], th: f64) -> (f64, f64, f64, f64) {
@@ -265,9 +309,30 @@ fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]], fallback: f64) -> f6
 /// L-shape fit), from its returns `pts` (`object_cluster`) and the grid box
 /// `b`, whose bottom stays. Empty with fewer than [`MIN_VEHICLE_POINTS`].
 pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<[f64; 7]> {
+    fit_vehicle_sized(pts, b, prior, false)
+}
+
+/// [`fit_vehicle`] with each side at least the grid box's (`at_least_grid`):
+/// the fit to a [`grown_cluster`], whose extent reaches as far as its links
+/// do (a far trailer's side breaks where its returns thin out), so it bounds
+/// the size from below and is not a side seen whole.
+pub fn fit_vehicle_sized(
+    pts: &[[f64; 3]],
+    b: &[f64; 7],
+    prior: &SizePrior,
+    at_least_grid: bool,
+) -> Vec<[f64; 7]> {
     if pts.len() < MIN_VEHICLE_POINTS {
         return Vec::new();
     }
+    let size = |a: usize, e: f64, grid: f64| {
+        let s = prior.size(a, e, grid);
+        if at_least_grid {
+            s.max(grid.clamp(prior.lo(a), prior.hi(a)))
+        } else {
+            s
+        }
+    };
     let bottom = b[2] - 0.5 * b[5];
     let dz = height(prior, bottom, pts, b[5]);
     let th = closeness_heading(pts);
@@ -276,8 +341,8 @@ pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<[f6
     let axes = [(th, (a1, b1), (a2, b2)), (th + FRAC_PI_2, (a2, b2), (-b1, -a1))];
     axes.iter()
         .map(|&(heading, (lo_x, hi_x), (lo_y, hi_y))| {
-            let dx = prior.size(0, hi_x - lo_x, b[3]);
-            let dy = prior.size(1, hi_y - lo_y, b[4]);
+            let dx = size(0, hi_x - lo_x, b[3]);
+            let dy = size(1, hi_y - lo_y, b[4]);
             let (u, v) = (place(lo_x, hi_x, dx), place(lo_y, hi_y, dy));
             let (s, c) = heading.sin_cos();
             [
@@ -425,6 +490,95 @@ mod tests {
     fn centre_and_heading_err(a: &[f64; 7], b: &[f64; 7]) -> (f64, f64) {
         let d = (a[6] - b[6]).rem_euclid(PI);
         ((a[0] - b[0]).hypot(a[1] - b[1]), d.min(PI - d))
+    }
+
+    const TRAILER: SizePrior = SizePrior {
+        mean: [12.29, 2.9, 3.87],
+        spread: [2.9, 0.27, 0.29],
+    };
+
+    #[test]
+    fn a_trailer_the_grid_box_lies_across_is_found_whole() {
+        // a 15 x 2.9 m trailer broadside at 40 m: its near side is a line of
+        // returns 15 m long; the grid's box (mean size) lies across its middle
+        let gt = [40.0, 0.0, -0.1, 15.0, 2.9, 3.9, FRAC_PI_2];
+        let pts = l_shape(&gt);
+        let grid = [40.5, 0.5, -0.1, 11.76, 2.78, 3.7, 0.0];
+        let local = object_cluster(&pts, &grid, TRAILER.hi(2) + 0.3);
+        assert!(
+            local.len() < pts.len() / 2,
+            "the near cluster holds a slice of the side"
+        );
+        let grown = grown_cluster(&pts, &local, &grid, TRAILER.hi(2) + 0.3, &TRAILER)
+            .expect("the slice goes on beyond the footprint");
+        assert_eq!(grown.len(), pts.len(), "the whole side is one component");
+        // the near cluster's fits see 5 m of the side and keep the grid's
+        // length; the component's see the whole trailer
+        let err = |h: &[f64; 7]| centre_and_heading_err(h, &gt);
+        for h in fit_vehicle(&local, &grid, &TRAILER) {
+            assert!(h[3].max(h[4]) < 12.0, "{h:?}");
+        }
+        let whole = fit_vehicle_sized(&grown, &grid, &TRAILER, true);
+        let best = whole.iter().min_by(|a, b| err(a).0.total_cmp(&err(b).0)).unwrap();
+        let (centre, heading) = err(best);
+        assert!(centre < 0.1 && heading < 1f64.to_radians(), "{best:?}");
+        assert!(
+            (best[3] - 15.0).abs() < 0.1 && (best[4] - 2.9).abs() < 0.1,
+            "{best:?}"
+        );
+    }
+
+    #[test]
+    fn a_car_beside_a_wall_keeps_its_near_cluster() {
+        // the car's L touches a 20 m wall along its far side: one component,
+        // too long for a car
+        let gt = [15.0, 3.0, -0.9, 4.2, 1.7, 1.5, 0.0];
+        let mut pts = l_shape(&gt);
+        let wall: Vec<[f64; 3]> = (0..400)
+            .flat_map(|i| (0..4).map(move |k| [5.0 + 0.05 * i as f64, 3.9, -1.4 + 0.3 * k as f64]))
+            .collect();
+        pts.extend(&wall);
+        let grid = [15.3, 3.1, -0.9, 3.9, 1.6, 1.56, 0.0];
+        let top = CAR.hi(2) + 0.3;
+        let local = object_cluster(&pts, &grid, top);
+        assert!(
+            local.len() > l_shape(&gt).len() && local.len() < pts.len(),
+            "the car and some wall"
+        );
+        assert!(grown_cluster(&pts, &local, &grid, top, &CAR).is_none());
+    }
+
+    #[test]
+    fn a_cluster_inside_its_footprint_is_not_grown() {
+        let gt = [12.0, 4.0, -0.9, 4.4, 1.75, 1.6, 0.5];
+        let pts = l_shape(&gt);
+        let grid = [12.1, 4.1, -0.92, 3.9, 1.6, 1.56, 0.5];
+        let top = CAR.hi(2) + 0.3;
+        let local = object_cluster(&pts, &grid, top);
+        assert_eq!(local.len(), pts.len());
+        assert!(grown_cluster(&pts, &local, &grid, top, &CAR).is_none());
+    }
+
+    #[test]
+    fn a_grown_clusters_extent_bounds_the_sides_from_below() {
+        // 7 m of a far trailer's side: a plausible full side by the prior
+        // (at least lo = 6.49 m), but a component's end is where its links
+        // break, so the grid's 11.76 m stands
+        let pts: Vec<[f64; 3]> = (0..140)
+            .flat_map(|i| (0..3).map(move |k| [30.0 + 0.05 * i as f64, 20.0, -1.0 + 0.5 * k as f64]))
+            .collect();
+        let grid = [33.0, 21.5, -0.1, 11.76, 2.78, 3.7, 0.0];
+        let seen = fit_vehicle(&pts, &grid, &TRAILER);
+        let bounded = fit_vehicle_sized(&pts, &grid, &TRAILER, true);
+        let along = |hs: &[[f64; 7]]| hs.iter().find(|h| h[6].min(PI - h[6]) < 0.1).copied().unwrap();
+        assert!((along(&seen)[3] - 7.0).abs() < 0.1, "{:?}", along(&seen));
+        assert!((along(&bounded)[3] - 11.76).abs() < 1e-9, "{:?}", along(&bounded));
+        // its sensor-facing end on the returns, extending away
+        assert!(
+            (along(&bounded)[0] - (30.0 + 0.5 * 11.76)).abs() < 0.1,
+            "{:?}",
+            along(&bounded)
+        );
     }
 
     #[test]

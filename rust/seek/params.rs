@@ -181,6 +181,12 @@ macro_rules! for_each_knob {
             /// it, and the far quantile can stop short of every depth the
             /// object can stand at
             pinhole_window: bool = true, any;
+            /// a vehicle's fit also reads the whole connected component of its
+            /// returns where the cluster near the grid box goes on beyond its
+            /// footprint and the component is no larger than a plausible
+            /// object of the class (`seek::fit::grown_cluster`): a trailer the
+            /// grid box lies across, a bus longer than the grid box. Needs `fit`
+            grow_cluster: bool = true, any;
         }
     };
 }

@@ -926,7 +926,12 @@ fn fit_chosen(
     if prm.fit && cut.contains(&true) {
         let theirs = |p: &[f64; 3]| claimers.iter().any(|claim| claim(p));
         let top = shapes.prior.hi(2) + 0.3;
-        let beyond = beyond_the_image(points, &cam.off_image, &bbox, fit::REACH, top, cut);
+        // the grown cluster (`fit::grown_cluster`) reads a plausible length around the box
+        let reach = match shapes.kind {
+            Kind::Vehicle if prm.grow_cluster => shapes.prior.hi(0).max(shapes.prior.hi(1)) + fit::REACH,
+            _ => fit::REACH,
+        };
+        let beyond = beyond_the_image(points, &cam.off_image, &bbox, reach, top, cut);
         pts.extend(beyond.filter(|p| !theirs(p)));
     }
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
@@ -938,14 +943,25 @@ fn fit_chosen(
     };
     if prm.fit {
         let prior = &shapes.prior;
-        let cluster = fit::object_cluster(&pts, &bbox, prior.hi(2) + 0.3);
+        let top = prior.hi(2) + 0.3;
+        let cluster = fit::object_cluster(&pts, &bbox, top);
         match shapes.kind {
             Kind::Vehicle => {
-                // the grid's box and the fits, by projected IoU + share of the returns held
-                let mut best = (bbox, iou + fit::share_inside(&cluster, &bbox));
-                for h in fit::fit_vehicle(&cluster, &bbox, prior) {
+                // the grid's box and the fits to the cluster and to its whole
+                // component, by projected IoU + share of the object's returns held
+                let grown = prm
+                    .grow_cluster
+                    .then(|| fit::grown_cluster(&pts, &cluster, &bbox, top, prior))
+                    .flatten();
+                let object = grown.as_deref().unwrap_or(&cluster);
+                let mut best = (bbox, iou + fit::share_inside(object, &bbox));
+                let mut fits = fit::fit_vehicle(&cluster, &bbox, prior);
+                if let Some(g) = &grown {
+                    fits.extend(fit::fit_vehicle_sized(g, &bbox, prior, true));
+                }
+                for h in fits {
                     if let Some(riou) = explains(&h) {
-                        let s = riou + fit::share_inside(&cluster, &h);
+                        let s = riou + fit::share_inside(object, &h);
                         if s > best.1 {
                             best = (h, s);
                         }
@@ -1211,6 +1227,7 @@ mod tests {
             exclusive_returns: false,
             two_views: false,
             pinhole_window: false,
+            grow_cluster: false,
         }
     }
 
@@ -1531,8 +1548,11 @@ mod tests {
             [10.0, 2.5, 3.0, 2.0, 0.3, 0.3]
         ];
         let run = |two_views: bool| {
+            // the grown cluster finds the truck whole from A's 3 m of it on its own
+            // (`fit::grown_cluster`); without it, A's view needs B's box
             let prm = Params {
                 two_views,
+                grow_cluster: false,
                 ..Params::default()
             };
             seek(pts.view(), b2.view(), &[0, 1], anchors.view(), &cams, &prm).unwrap()
@@ -1559,7 +1579,10 @@ mod tests {
             [10.0f32, 2.5, 3.0, 2.0, 0.3, 0.3],
             [10.1, 2.5, 3.0, 2.0, 0.3, 0.3]
         ];
-        let prm = Params::default();
+        let prm = Params {
+            grow_cluster: false,
+            ..Params::default()
+        };
         let apart = seek(pts.view(), b2.view(), &[0, 1], other.view(), &cams, &prm).unwrap();
         assert_ne!(apart[0].bbox, apart[1].bbox);
     }
