@@ -26,6 +26,7 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
         std::array::from_fn(|a| (((p[a] - origin[a]) / side).floor() as i64).clamp(-OFF + 2, OFF - 3))
     };
     let pack = |c: [i64; 3]| ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64;
+    let z_of = |key: u64| (key & ((1 << 21) - 1)) as i64 - OFF;
     let mut order: Vec<(u64, u32)> = pts
         .iter()
         .enumerate()
@@ -56,27 +57,28 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
     for (ca, &(key, s0, e0)) in cells.iter().enumerate() {
         let c0 = cell(&pts[order[s0].1 as usize]);
         for dx in -2..=2 {
-            for dy in -2..=2 {
-                // z is the key's lowest field: the cells dz = -2..=2 of one
-                // (dx, dy) column are one run of the sorted keys
-                let lo = pack([c0[0] + dx, c0[1] + dy, c0[2] - 2]);
-                let hi = pack([c0[0] + dx, c0[1] + dy, c0[2] + 2]);
-                let start = cells.partition_point(|c| c.0 < lo.max(key + 1));
-                for (cb, &(other, s1, e1)) in cells.iter().enumerate().skip(start) {
-                    // each pair of cells once (other > key)
-                    if other > hi {
-                        break;
-                    }
-                    let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
-                    if ra == rb {
-                        continue;
-                    }
-                    let linked = order[s0..e0]
-                        .iter()
-                        .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
-                    if linked {
-                        parent[ra.max(rb) as usize] = ra.min(rb);
-                    }
+            // x is the key's highest field: the cells dy, dz = -2..=2 of one dx
+            // lie in one run of the sorted keys (with the cells of other dz between)
+            let lo = pack([c0[0] + dx, c0[1] - 2, c0[2] - 2]);
+            let hi = pack([c0[0] + dx, c0[1] + 2, c0[2] + 2]);
+            let start = cells.partition_point(|c| c.0 < lo.max(key + 1));
+            for (cb, &(other, s1, e1)) in cells.iter().enumerate().skip(start) {
+                // each pair of cells once (other > key)
+                if other > hi {
+                    break;
+                }
+                if (z_of(other) - c0[2]).abs() > 2 {
+                    continue;
+                }
+                let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
+                if ra == rb {
+                    continue;
+                }
+                let linked = order[s0..e0]
+                    .iter()
+                    .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
+                if linked {
+                    parent[ra.max(rb) as usize] = ra.min(rb);
                 }
             }
         }
@@ -116,6 +118,110 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
     (0..n).filter(|&i| label[i] as usize == best).collect()
 }
 
+/// The connected component (points linked when closer than `eps`) of `pts`
+/// that holds the points `seed` (indices into `pts`, one component), grown
+/// outward from them breadth first; indices ascending. None as soon as its
+/// extent in bird's-eye view along one of four directions (0, 45, 90 and 135
+/// degrees) exceeds `max_extent`: a component larger than any object it may
+/// be is left at the points it had reached (a wall, a row of parked cars), so
+/// that it costs no more than an object does.
+///
+/// The search goes cell by cell, in [`main_cluster`]'s cells (side
+/// `eps / sqrt(3)`: a cell's points are all linked), a cell joining as soon as
+/// one of its points is within `eps` of a point of a cell already in.
+pub fn bounded_component(pts: &[[f64; 3]], seed: &[usize], eps: f64, max_extent: f64) -> Option<Vec<usize>> {
+    const OFF: i64 = 1 << 20;
+    let Some(&first) = seed.first() else {
+        return Some(Vec::new());
+    };
+    let side = eps / 3f64.sqrt();
+    let origin = pts[first];
+    let cell = |p: &[f64; 3]| -> [i64; 3] {
+        std::array::from_fn(|a| (((p[a] - origin[a]) / side).floor() as i64).clamp(-OFF + 2, OFF - 3))
+    };
+    let pack = |c: [i64; 3]| ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64;
+    let z_of = |key: u64| (key & ((1 << 21) - 1)) as i64 - OFF;
+    let mut order: Vec<(u64, u32)> = pts
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (pack(cell(p)), i as u32))
+        .collect();
+    order.sort_unstable();
+    // the cells: (key, start, end) into `order`
+    let mut cells: Vec<(u64, usize, usize)> = Vec::new();
+    for (k, &(key, _)) in order.iter().enumerate() {
+        match cells.last_mut() {
+            Some(last) if last.0 == key => last.2 = k + 1,
+            _ => cells.push((key, k, k + 1)),
+        }
+    }
+    let cell_of = |key: u64| cells.binary_search_by_key(&key, |c| c.0).ok();
+    let d = std::f64::consts::FRAC_1_SQRT_2;
+    let dirs = [[1.0, 0.0], [d, d], [0.0, 1.0], [-d, d]];
+    let (mut lo, mut hi) = ([f64::INFINITY; 4], [f64::NEG_INFINITY; 4]);
+    let mut joined = vec![false; cells.len()];
+    let mut queue: Vec<usize> = Vec::new();
+    // a cell joins: its points widen the extents
+    let mut join = |c: usize, joined: &mut [bool], queue: &mut Vec<usize>| -> bool {
+        joined[c] = true;
+        queue.push(c);
+        order[cells[c].1..cells[c].2].iter().all(|&(_, i)| {
+            let p = &pts[i as usize];
+            (0..4).all(|k| {
+                let v = p[0] * dirs[k][0] + p[1] * dirs[k][1];
+                (lo[k], hi[k]) = (lo[k].min(v), hi[k].max(v));
+                hi[k] - lo[k] <= max_extent
+            })
+        })
+    };
+    for &i in seed {
+        let c = cell_of(pack(cell(&pts[i]))).expect("every point has its cell");
+        if !joined[c] && !join(c, &mut joined, &mut queue) {
+            return None;
+        }
+    }
+    let eps2 = eps * eps;
+    let near = |i: u32, j: u32| {
+        let (p, q) = (&pts[i as usize], &pts[j as usize]);
+        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= eps2
+    };
+    let mut head = 0;
+    while head < queue.len() {
+        let ca = queue[head];
+        head += 1;
+        let (_, s0, e0) = cells[ca];
+        let c0 = cell(&pts[order[s0].1 as usize]);
+        for dx in -2..=2 {
+            // x is the key's highest field: the cells dy, dz = -2..=2 of one dx
+            // lie in one run of the sorted keys (with the cells of other dz between)
+            let a = pack([c0[0] + dx, c0[1] - 2, c0[2] - 2]);
+            let b = pack([c0[0] + dx, c0[1] + 2, c0[2] + 2]);
+            let start = cells.partition_point(|c| c.0 < a);
+            for cb in start..cells.len() {
+                let (key, s1, e1) = cells[cb];
+                if key > b {
+                    break;
+                }
+                if joined[cb] || (z_of(key) - c0[2]).abs() > 2 {
+                    continue;
+                }
+                let linked = order[s0..e0]
+                    .iter()
+                    .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
+                if linked && !join(cb, &mut joined, &mut queue) {
+                    return None;
+                }
+            }
+        }
+    }
+    let mut out: Vec<usize> = queue
+        .iter()
+        .flat_map(|&c| order[cells[c].1..cells[c].2].iter().map(|&(_, i)| i as usize))
+        .collect();
+    out.sort_unstable();
+    Some(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,6 +240,57 @@ mod tests {
         let b = [7.0, 2.0, -1.0, 20.0, 10.0, 5.0, 0.0];
         assert_eq!(main_cluster(&chain, &b, 0.5).len(), 40);
         assert!(main_cluster(&[], &b, 0.5).is_empty());
+    }
+
+    #[test]
+    fn bounded_component_grows_from_its_seed_and_stops_at_its_bound() {
+        // a chain 0.3 m apart (12 m long), a blob 2 m beyond its end
+        let mut pts: Vec<[f64; 3]> = (0..41).map(|k| [10.0 + 0.3 * k as f64, 5.0, 0.0]).collect();
+        pts.extend((0..5).map(|k| [24.0 + 0.1 * k as f64, 5.0, 0.0]));
+        let chain: Vec<usize> = (0..41).collect();
+        assert_eq!(bounded_component(&pts, &[3, 4], 0.5, 15.0), Some(chain.clone()));
+        // a seed anywhere on the chain gives the chain
+        assert_eq!(bounded_component(&pts, &[40], 0.5, 15.0), Some(chain));
+        // longer than the bound: none
+        assert_eq!(bounded_component(&pts, &[3], 0.5, 10.0), None);
+        // the diagonal directions bound it too: a chain at 45 degrees, 12 m long
+        let diag: Vec<[f64; 3]> = (0..41)
+            .map(|k| [0.212 * k as f64, 0.212 * k as f64, 0.0])
+            .collect();
+        assert_eq!(bounded_component(&diag, &[0], 0.5, 10.0), None);
+        assert_eq!(
+            bounded_component(&diag, &[0], 0.5, 12.5).map(|c| c.len()),
+            Some(41)
+        );
+        // the blob alone
+        assert_eq!(
+            bounded_component(&pts, &[43], 0.5, 15.0),
+            Some((41..46).collect())
+        );
+        assert_eq!(bounded_component(&pts, &[], 0.5, 15.0), Some(Vec::new()));
+    }
+
+    #[test]
+    fn bounded_component_agrees_with_brute_force() {
+        let mut state = 987u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for trial in 0..30 {
+            let spread = [0.5, 2.0, 6.0][trial % 3];
+            let pts: Vec<[f64; 3]> = (0..80).map(|_| [rnd() * spread, rnd() * spread, rnd()]).collect();
+            let label = brute_force(&pts, 0.5);
+            let seed = (rnd() * 80.0) as usize;
+            let want: Vec<usize> = (0..pts.len()).filter(|&i| label[i] == label[seed]).collect();
+            assert_eq!(
+                bounded_component(&pts, &[seed], 0.5, 100.0),
+                Some(want),
+                "trial {trial}"
+            );
+        }
     }
 
     /// The components of every pair within eps, found the slow way.

@@ -36,7 +36,7 @@
 //! mode) and is at least as tall as its highest return and as the grid box,
 //! within the prior (`height`).
 
-use super::cluster::main_cluster;
+use super::cluster::{bounded_component, main_cluster};
 use super::freespace::core_half;
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -120,61 +120,98 @@ pub const MIN_VEHICLE_POINTS: usize = 5;
 /// `b` holds most of, among the returns within [`REACH`] of its footprint,
 /// between [`CLEARANCE`] above its bottom and `top` above it.
 pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 3]> {
+    object_cluster_indices(points, b, top)
+        .into_iter()
+        .map(|k| points[k])
+        .collect()
+}
+
+/// [`object_cluster`] as indices into `points`, ascending.
+pub fn object_cluster_indices(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<usize> {
     let bottom = b[2] - 0.5 * b[5];
     let reach = in_footprint(b, REACH);
-    let near: Vec<[f64; 3]> = points
-        .iter()
-        .filter(|p| reach(p) && p[2] > bottom + CLEARANCE && p[2] < bottom + top)
-        .copied()
+    let near: Vec<usize> = (0..points.len())
+        .filter(|&k| {
+            let p = &points[k];
+            reach(p) && p[2] > bottom + CLEARANCE && p[2] < bottom + top
+        })
         .collect();
-    main_cluster(&near, b, LINK)
+    let coords: Vec<[f64; 3]> = near.iter().map(|&k| points[k]).collect();
+    main_cluster(&coords, b, LINK)
         .into_iter()
         .map(|k| near[k])
         .collect()
 }
 
+/// Whether the cluster `local` (indices into `points`, [`object_cluster`]'s
+/// for box `b`) goes on beyond the footprint it was read in: a vehicle fit
+/// with at least [`MIN_VEHICLE_POINTS`] returns, some of them within [`LINK`]
+/// of the edge of `b`'s footprint grown by [`REACH`] ([`grown_cluster`]).
+pub fn goes_beyond(points: &[[f64; 3]], local: &[usize], b: &[f64; 7]) -> bool {
+    let inner = in_footprint(b, REACH - LINK);
+    local.len() >= MIN_VEHICLE_POINTS && !local.iter().all(|&k| inner(&points[k]))
+}
+
+/// A vehicle's whole connected component ([`grown_cluster`]) and its L-shape
+/// heading.
+pub struct Grown {
+    pub pts: Vec<[f64; 3]>,
+    pub heading: f64,
+}
+
 /// The whole connected component of a vehicle's returns, when the cluster
-/// [`object_cluster`] found for box `b` (`local`) goes on beyond the searched
-/// footprint (it has returns within [`LINK`] of its edge): the component
-/// among the returns within a plausible length ([`SizePrior::hi`] + [`REACH`])
-/// of `b`'s centre that `b` holds most of, if it is larger than `local` and
+/// [`object_cluster`] found for box `b` (`local`: indices into `points`)
+/// goes on beyond the searched footprint (it has returns within [`LINK`] of
+/// its edge): the component of `local` among the returns within a plausible
+/// length ([`SizePrior::hi`] + [`REACH`]) of `b`'s centre (between
+/// [`CLEARANCE`] and `top` above its bottom), if it is larger than `local` and
 /// no larger than a plausible object of the class (along and across its
 /// L-shape heading, within [`LINK`]). A trailer the grid box lies across is
 /// one component 15 m long; a car beside a wall or a hedge is one component
-/// with the wall, too large to be a car: None.
+/// with the wall, too large to be a car: None (and the search for it stops
+/// once it outgrows the largest plausible object's diagonal,
+/// [`bounded_component`]).
 pub fn grown_cluster(
     points: &[[f64; 3]],
-    local: &[[f64; 3]],
+    local: &[usize],
     b: &[f64; 7],
     top: f64,
     prior: &SizePrior,
-) -> Option<Vec<[f64; 3]>> {
-    let inner = in_footprint(b, REACH - LINK);
-    if local.len() < MIN_VEHICLE_POINTS || local.iter().all(inner) {
+) -> Option<Grown> {
+    if !goes_beyond(points, local, b) {
         return None;
     }
+    let (hl, hs) = (prior.hi(0).max(prior.hi(1)), prior.hi(0).min(prior.hi(1)));
     let bottom = b[2] - 0.5 * b[5];
-    let r2 = (prior.hi(0).max(prior.hi(1)) + REACH).powi(2);
-    let wide: Vec<[f64; 3]> = points
+    let r2 = (hl + REACH).powi(2);
+    // the returns the component may reach, and where each of `points` is among them
+    let mut at = vec![u32::MAX; points.len()];
+    let mut wide: Vec<[f64; 3]> = Vec::new();
+    for (k, p) in points.iter().enumerate() {
+        let near = (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2) <= r2;
+        if near && p[2] > bottom + CLEARANCE && p[2] < bottom + top {
+            at[k] = wide.len() as u32;
+            wide.push(*p);
+        }
+    }
+    // `local` lies within REACH of the grid box, whose half diagonal is below `hl`
+    let seed: Vec<usize> = local
         .iter()
-        .filter(|p| {
-            (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2) <= r2
-                && p[2] > bottom + CLEARANCE
-                && p[2] < bottom + top
-        })
-        .copied()
+        .filter(|&&k| at[k] != u32::MAX)
+        .map(|&k| at[k] as usize)
         .collect();
-    let grown: Vec<[f64; 3]> = main_cluster(&wide, b, LINK)
+    let diagonal = hl.hypot(hs) + 2.0 * LINK;
+    let grown: Vec<[f64; 3]> = bounded_component(&wide, &seed, LINK, diagonal)?
         .into_iter()
         .map(|k| wide[k])
         .collect();
     if grown.len() <= local.len() {
         return None;
     }
-    let (a1, b1, a2, b2) = extent(&grown, closeness_heading(&grown));
+    let heading = closeness_heading(&grown);
+    let (a1, b1, a2, b2) = extent(&grown, heading);
     let (long, short) = ((b1 - a1).max(b2 - a2), (b1 - a1).min(b2 - a2));
-    let (hl, hs) = (prior.hi(0).max(prior.hi(1)), prior.hi(0).min(prior.hi(1)));
-    (long <= hl + LINK && short <= hs + LINK).then_some(grown)
+    (long <= hl + LINK && short <= hs + LINK).then_some(Grown { pts: grown, heading })
 }
 
 /// The extents `(a1, b1, a2, b2)` of `pts` along the axes `(cos th, sin th)`
@@ -219,17 +256,45 @@ pub fn closeness_heading(pts: &[[f64; 3]]) -> f64 {
     for deg in 0..90 {
         let th = (deg as f64).to_radians();
         let (s, c) = th.sin_cos();
-        let mut axes = [Axis::default(), Axis::default()];
-        for (r, p) in rotated.iter_mut().zip(&sub) {
-            *r = [p[0] * c + p[1] * s, -p[0] * s + p[1] * c];
-            axes[0].add(r[0]);
-            axes[1].add(r[1]);
+        // the axes' statistics in four lanes (the rotated returns are
+        // independent; one chain of additions would wait on each), merged
+        let mut lanes = [[Axis::default(); 2]; 4];
+        let mut rows = rotated.chunks_exact_mut(4).zip(sub.chunks_exact(4));
+        for (rs, ps) in &mut rows {
+            for ((r, p), lane) in rs.iter_mut().zip(ps).zip(&mut lanes) {
+                *r = [p[0] * c + p[1] * s, -p[0] * s + p[1] * c];
+                lane[0].add(r[0]);
+                lane[1].add(r[1]);
+            }
         }
-        let [d1, d2] = axes.map(|a| a.to_visible_side());
-        let score: f64 = rotated
+        let done = rotated.len() / 4 * 4;
+        for (r, p) in rotated[done..].iter_mut().zip(&sub[done..]) {
+            *r = [p[0] * c + p[1] * s, -p[0] * s + p[1] * c];
+            lanes[0][0].add(r[0]);
+            lanes[0][1].add(r[1]);
+        }
+        let axes = [0, 1].map(|a| {
+            lanes[0][a]
+                .merge(lanes[1][a])
+                .merge(lanes[2][a].merge(lanes[3][a]))
+        });
+        // the distance to each axis' visible side is sign * v + offset
+        let [(s1, o1), (s2, o2)] = axes.map(|a| a.visible_side());
+        // four partial sums: the terms are independent, and one chain of
+        // additions would wait on each
+        let mut acc = [0.0f64; 4];
+        let mut chunks = rotated.chunks_exact(4);
+        for ch in &mut chunks {
+            for (a, r) in acc.iter_mut().zip(ch) {
+                *a += 1.0 / (s1 * r[0] + o1).min(s2 * r[1] + o2).max(CLOSENESS_FLOOR);
+            }
+        }
+        let tail: f64 = chunks
+            .remainder()
             .iter()
-            .map(|r| 1.0 / d1(r[0]).min(d2(r[1])).max(CLOSENESS_FLOOR))
+            .map(|r| 1.0 / (s1 * r[0] + o1).min(s2 * r[1] + o2).max(CLOSENESS_FLOOR))
             .sum();
+        let score = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
         if score > best.1 {
             best = (th, score);
         }
@@ -268,14 +333,28 @@ impl Axis {
         self.sum_sq += v * v;
     }
 
-    /// The distance to the visible side: the edge (`lo` or `hi`) the
-    /// coordinates lie nearer to in the least-squares sense,
-    /// sum (v - e)^2 = sum_sq - 2 e sum + n e^2.
-    fn to_visible_side(self) -> impl Fn(f64) -> f64 {
+    /// The statistics of two sets of coordinates together.
+    fn merge(self, o: Axis) -> Axis {
+        Axis {
+            lo: self.lo.min(o.lo),
+            hi: self.hi.max(o.hi),
+            n: self.n + o.n,
+            sum: self.sum + o.sum,
+            sum_sq: self.sum_sq + o.sum_sq,
+        }
+    }
+
+    /// The distance to the visible side as `(sign, offset)`: `sign * v +
+    /// offset` is `v - lo` or `hi - v` (to the bit: a product by one is
+    /// exact), for the edge (`lo` or `hi`) the coordinates lie nearer to in
+    /// the least-squares sense, sum (v - e)^2 = sum_sq - 2 e sum + n e^2.
+    fn visible_side(self) -> (f64, f64) {
         let sq = |e: f64| self.sum_sq - 2.0 * e * self.sum + self.n * e * e;
-        let (lo, hi) = (self.lo, self.hi);
-        let near_lo = sq(lo) <= sq(hi);
-        move |v| if near_lo { v - lo } else { hi - v }
+        if sq(self.lo) <= sq(self.hi) {
+            (1.0, -self.lo)
+        } else {
+            (-1.0, self.hi)
+        }
     }
 }
 
@@ -309,22 +388,33 @@ fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]], fallback: f64) -> f6
 /// L-shape fit), from its returns `pts` (`object_cluster`) and the grid box
 /// `b`, whose bottom stays. Empty with fewer than [`MIN_VEHICLE_POINTS`].
 pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<[f64; 7]> {
-    fit_vehicle_sized(pts, b, prior, false)
+    if pts.len() < MIN_VEHICLE_POINTS {
+        return Vec::new();
+    }
+    fit_vehicle_at(pts, closeness_heading(pts), b, prior, false)
 }
 
-/// [`fit_vehicle`] with each side at least the grid box's (`at_least_grid`):
-/// the fit to a [`grown_cluster`], whose extent reaches as far as its links
-/// do (a far trailer's side breaks where its returns thin out), so it bounds
-/// the size from below and is not a side seen whole.
-pub fn fit_vehicle_sized(
+/// The two fitted boxes of a vehicle's whole component ([`grown_cluster`]):
+/// [`fit_vehicle`]'s, each side at least the grid box's. The component's
+/// extent reaches as far as its links do (a far trailer's side breaks where
+/// its returns thin out), so it bounds the size from below and is not a side
+/// seen whole.
+pub fn fit_grown(g: &Grown, b: &[f64; 7], prior: &SizePrior) -> Vec<[f64; 7]> {
+    if g.pts.len() < MIN_VEHICLE_POINTS {
+        return Vec::new();
+    }
+    fit_vehicle_at(&g.pts, g.heading, b, prior, true)
+}
+
+/// [`fit_vehicle`] at the L-shape heading `th`; with `at_least_grid`, each
+/// side at least the grid box's (within the prior).
+fn fit_vehicle_at(
     pts: &[[f64; 3]],
+    th: f64,
     b: &[f64; 7],
     prior: &SizePrior,
     at_least_grid: bool,
 ) -> Vec<[f64; 7]> {
-    if pts.len() < MIN_VEHICLE_POINTS {
-        return Vec::new();
-    }
     let size = |a: usize, e: f64, grid: f64| {
         let s = prior.size(a, e, grid);
         if at_least_grid {
@@ -335,7 +425,6 @@ pub fn fit_vehicle_sized(
     };
     let bottom = b[2] - 0.5 * b[5];
     let dz = height(prior, bottom, pts, b[5]);
-    let th = closeness_heading(pts);
     let (a1, b1, a2, b2) = extent(pts, th);
     // (heading, extent along the heading, extent across it)
     let axes = [(th, (a1, b1), (a2, b2)), (th + FRAC_PI_2, (a2, b2), (-b1, -a1))];
@@ -504,21 +593,24 @@ mod tests {
         let gt = [40.0, 0.0, -0.1, 15.0, 2.9, 3.9, FRAC_PI_2];
         let pts = l_shape(&gt);
         let grid = [40.5, 0.5, -0.1, 11.76, 2.78, 3.7, 0.0];
-        let local = object_cluster(&pts, &grid, TRAILER.hi(2) + 0.3);
+        let top = TRAILER.hi(2) + 0.3;
+        let near = object_cluster_indices(&pts, &grid, top);
         assert!(
-            local.len() < pts.len() / 2,
+            near.len() < pts.len() / 2,
             "the near cluster holds a slice of the side"
         );
-        let grown = grown_cluster(&pts, &local, &grid, TRAILER.hi(2) + 0.3, &TRAILER)
-            .expect("the slice goes on beyond the footprint");
-        assert_eq!(grown.len(), pts.len(), "the whole side is one component");
+        let local: Vec<[f64; 3]> = near.iter().map(|&k| pts[k]).collect();
+        assert_eq!(local, object_cluster(&pts, &grid, top));
+        let grown =
+            grown_cluster(&pts, &near, &grid, top, &TRAILER).expect("the slice goes on beyond the footprint");
+        assert_eq!(grown.pts.len(), pts.len(), "the whole side is one component");
         // the near cluster's fits see 5 m of the side and keep the grid's
         // length; the component's see the whole trailer
         let err = |h: &[f64; 7]| centre_and_heading_err(h, &gt);
         for h in fit_vehicle(&local, &grid, &TRAILER) {
             assert!(h[3].max(h[4]) < 12.0, "{h:?}");
         }
-        let whole = fit_vehicle_sized(&grown, &grid, &TRAILER, true);
+        let whole = fit_grown(&grown, &grid, &TRAILER);
         let best = whole.iter().min_by(|a, b| err(a).0.total_cmp(&err(b).0)).unwrap();
         let (centre, heading) = err(best);
         assert!(centre < 0.1 && heading < 1f64.to_radians(), "{best:?}");
@@ -540,12 +632,18 @@ mod tests {
         pts.extend(&wall);
         let grid = [15.3, 3.1, -0.9, 3.9, 1.6, 1.56, 0.0];
         let top = CAR.hi(2) + 0.3;
-        let local = object_cluster(&pts, &grid, top);
+        let near = object_cluster_indices(&pts, &grid, top);
         assert!(
-            local.len() > l_shape(&gt).len() && local.len() < pts.len(),
+            near.len() > l_shape(&gt).len() && near.len() < pts.len(),
             "the car and some wall"
         );
-        assert!(grown_cluster(&pts, &local, &grid, top, &CAR).is_none());
+        assert!(grown_cluster(&pts, &near, &grid, top, &CAR).is_none());
+        // the wall is too long for a car, not for a 22 m prior
+        let long = SizePrior {
+            mean: [22.0, 2.9, 3.9],
+            spread: [1.0, 0.3, 0.3],
+        };
+        assert!(grown_cluster(&pts, &near, &grid, top, &long).is_some());
     }
 
     #[test]
@@ -554,9 +652,9 @@ mod tests {
         let pts = l_shape(&gt);
         let grid = [12.1, 4.1, -0.92, 3.9, 1.6, 1.56, 0.5];
         let top = CAR.hi(2) + 0.3;
-        let local = object_cluster(&pts, &grid, top);
-        assert_eq!(local.len(), pts.len());
-        assert!(grown_cluster(&pts, &local, &grid, top, &CAR).is_none());
+        let near = object_cluster_indices(&pts, &grid, top);
+        assert_eq!(near.len(), pts.len());
+        assert!(grown_cluster(&pts, &near, &grid, top, &CAR).is_none());
     }
 
     #[test]
@@ -569,7 +667,11 @@ mod tests {
             .collect();
         let grid = [33.0, 21.5, -0.1, 11.76, 2.78, 3.7, 0.0];
         let seen = fit_vehicle(&pts, &grid, &TRAILER);
-        let bounded = fit_vehicle_sized(&pts, &grid, &TRAILER, true);
+        let grown = Grown {
+            heading: closeness_heading(&pts),
+            pts,
+        };
+        let bounded = fit_grown(&grown, &grid, &TRAILER);
         let along = |hs: &[[f64; 7]]| hs.iter().find(|h| h[6].min(PI - h[6]) < 0.1).copied().unwrap();
         assert!((along(&seen)[3] - 7.0).abs() < 0.1, "{:?}", along(&seen));
         assert!((along(&bounded)[3] - 11.76).abs() < 1e-9, "{:?}", along(&bounded));

@@ -923,15 +923,10 @@ fn fit_chosen(
     // A 2D box on the image border is cut by the image, not the object: the
     // LiDAR sees the rest of it beyond the border (`beyond_the_image`)
     let cut = truncated(rect, cam.cam.width, cam.cam.height);
+    let theirs = |p: &[f64; 3]| claimers.iter().any(|claim| claim(p));
     if prm.fit && cut.contains(&true) {
-        let theirs = |p: &[f64; 3]| claimers.iter().any(|claim| claim(p));
         let top = shapes.prior.hi(2) + 0.3;
-        // the grown cluster (`fit::grown_cluster`) reads a plausible length around the box
-        let reach = match shapes.kind {
-            Kind::Vehicle if prm.grow_cluster => shapes.prior.hi(0).max(shapes.prior.hi(1)) + fit::REACH,
-            _ => fit::REACH,
-        };
-        let beyond = beyond_the_image(points, &cam.off_image, &bbox, reach, top, cut);
+        let beyond = beyond_the_image(points, &cam.off_image, &bbox, fit::REACH, top, cut);
         pts.extend(beyond.filter(|p| !theirs(p)));
     }
     // the projected IoU of a moved box: a move is kept only if it still explains the 2D box
@@ -944,20 +939,31 @@ fn fit_chosen(
     if prm.fit {
         let prior = &shapes.prior;
         let top = prior.hi(2) + 0.3;
-        let cluster = fit::object_cluster(&pts, &bbox, top);
+        let near = fit::object_cluster_indices(&pts, &bbox, top);
+        let cluster: Vec<[f64; 3]> = near.iter().map(|&k| pts[k]).collect();
         match shapes.kind {
             Kind::Vehicle => {
                 // the grid's box and the fits to the cluster and to its whole
                 // component, by projected IoU + share of the object's returns held
-                let grown = prm
-                    .grow_cluster
-                    .then(|| fit::grown_cluster(&pts, &cluster, &bbox, top, prior))
+                let grown = (prm.grow_cluster && fit::goes_beyond(&pts, &near, &bbox))
+                    .then(|| {
+                        // the component may reach a plausible length past the image's
+                        // border: those returns too, beyond the footprint read so far
+                        let mut all = pts.clone();
+                        if cut.contains(&true) {
+                            let far = prior.hi(0).max(prior.hi(1)) + fit::REACH;
+                            let read = in_footprint(&bbox, fit::REACH);
+                            let more = beyond_the_image(points, &cam.off_image, &bbox, far, top, cut);
+                            all.extend(more.filter(|p| !read(p) && !theirs(p)));
+                        }
+                        fit::grown_cluster(&all, &near, &bbox, top, prior)
+                    })
                     .flatten();
-                let object = grown.as_deref().unwrap_or(&cluster);
+                let object = grown.as_ref().map_or(&cluster[..], |g| &g.pts[..]);
                 let mut best = (bbox, iou + fit::share_inside(object, &bbox));
                 let mut fits = fit::fit_vehicle(&cluster, &bbox, prior);
                 if let Some(g) = &grown {
-                    fits.extend(fit::fit_vehicle_sized(g, &bbox, prior, true));
+                    fits.extend(fit::fit_grown(g, &bbox, prior));
                 }
                 for h in fits {
                     if let Some(riou) = explains(&h) {
