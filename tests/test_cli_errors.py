@@ -361,6 +361,22 @@ def test_seek_info_with_a_damaged_lidar_path_names_the_info_file(tmp_path, capsy
 
 
 @pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
+@pytest.mark.parametrize("junk", ["x", 7, [1, 2], {"CAM_FRONT": "x"}, {"CAM_FRONT": [3]}])
+def test_seek_a_damaged_cam_instances(tmp_path, capsys, junk):
+    """A keyframe's ``cam_instances`` that is not a mapping camera -> list of entries (the
+    damaged-info property found ``"x"``: an AttributeError traceback) is one error line naming
+    the info file, the entry and the field."""
+    doc = json.loads(INFO.with_suffix(".json").read_text())
+    doc["data_list"][0]["cam_instances"] = junk
+    (tmp_path / "samples").symlink_to(INFO.parent / "samples")
+    info = tmp_path / "info.json"
+    info.write_text(json.dumps(doc))
+    rc = cli.main(["seek", "--nuscenes", str(info), "--out", str(tmp_path / "out")])
+    line = error_line("seek", rc, capsys.readouterr().err)
+    assert str(info) in line and "entry 0" in line and "cam_instances" in line, line
+
+
+@pytest.mark.skipif(not INFO.with_suffix(".json").is_file(), reason=f"real data not found at {INFO}.json")
 def test_seek_any_damaged_info_entry(tmp_path_factory):
     """Property: replace or delete any one node of the real info JSON (types, NaN, huge
     numbers, ragged lists, out-of-range labels): ``fnp seek --nuscenes`` either works or

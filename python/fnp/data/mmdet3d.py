@@ -214,11 +214,29 @@ def nuscenes_infos_v1(info: Mapping[str, Any], path: Path, root: Path) -> list[N
                 num_lidar_pts=np.array([ins.get("num_lidar_pts", -1) for ins in inst], dtype=np.int64),
                 num_radar_pts=np.array([ins.get("num_radar_pts", -1) for ins in inst], dtype=np.int64),
                 sweeps=[_sweep_v1(s, l2e, e2g, t_key, root, path, i) for s in d.get("lidar_sweeps") or []],
-                cam_instances=d.get("cam_instances") or {},
+                cam_instances=_cam_instances(d, path, i),
                 info_format="mmdet3d-v1-nuscenes",
             )
         )
     return out
+
+
+def _cam_instances(d: Mapping[str, Any], path: Path, i: int) -> dict[str, list[dict[str, Any]]]:
+    """A v1.x entry's ``cam_instances`` (camera name -> list of 2D instances; ``{}`` when it has
+    none), checked for that shape: a damaged one is a ValueError naming the file, the entry and
+    the camera, not an error of whatever reads it later. The instances' fields are checked
+    where the seek reads them (`fnp.data.nuscenes`)."""
+    ci = d.get("cam_instances")
+    if ci is None or (isinstance(ci, (list, dict)) and not ci):
+        return {}
+    if not isinstance(ci, Mapping):
+        raise ValueError(f"{path}: entry {i}: cam_instances must be a mapping camera -> list of "
+                         f"instances, got {type(ci).__name__} {ci!r:.40}")
+    for cam, rows in ci.items():
+        if not isinstance(rows, list) or not all(isinstance(r, Mapping) for r in rows):
+            raise ValueError(f"{path}: entry {i}: cam_instances[{cam!r}] must be a list of instance "
+                             f"mappings, got {rows!r:.40}")
+    return dict(ci)
 
 
 def _token(d: Mapping[str, Any], i: int) -> str:
