@@ -151,6 +151,43 @@ def _seek_quality() -> Any:
     return seek_quality
 
 
+def shared_sources() -> dict[str, list[dict]]:
+    """The GT2D cases of every shared source, by source: each KITTI folder, the nuScenes
+    keyframe's info (``nuscenes/info``) and the scene's dataroot (``nuscenes/scene``)."""
+    sq = _seek_quality()
+    sets: dict[str, list[dict]] = {}
+    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
+        sets.setdefault(c["source"], []).append(c)
+    sets["nuscenes/info"] = sq.nuscenes_cases(DATA, min_lidar_pts=1)
+    sets["nuscenes/scene"] = sq.dataroot_cases(DATA, min_lidar_pts=1)
+    return sets
+
+
+def assert_no_cell_loses(on: SeekerConfig, off: SeekerConfig, column: int) -> tuple[int, int]:
+    """GT2D on every shared source with config ``on`` against ``off``: no class (KITTI) or
+    group (nuScenes) of a source loses more than 1 % of its objects at BEV IoU 0.5, 3D IoU
+    0.25 or 3D IoU 0.5 (columns 0, 1, 2). Returns the objects found at ``column`` over every
+    source and cell, with ``on`` and with ``off``."""
+    sq = _seek_quality()
+    total = [0, 0]
+    for name, cases in shared_sources().items():
+        assert cases, name
+        hits: dict[tuple[str, int], np.ndarray] = {}
+        for c in cases:
+            for key, cfg in enumerate((on, off)):
+                m = sq.score_case(fnp.seek(config=cfg, **c["kw"]), c["gt"])
+                for i, k in enumerate(c["classes"]):
+                    cell = k if name.startswith("kitti") else sq.NUSC_GROUPS[k]
+                    row = np.array([m["bev"][i] >= 0.5, m["iou3"][i] >= 0.25, m["iou3"][i] >= 0.5, 1])
+                    hits[(cell, key)] = hits.get((cell, key), np.zeros(4, int)) + row
+        for cell in {c for c, _ in hits}:
+            a, b = hits[(cell, 0)], hits[(cell, 1)]
+            assert (a[:3] >= b[:3] - 0.01 * a[3]).all(), (name, cell, a, b)
+            total[0] += int(a[column])
+            total[1] += int(b[column])
+    return total[0], total[1]
+
+
 def _per_source(config: SeekerConfig) -> dict[str, dict[str, np.ndarray]]:
     """KITTI source -> class -> 3D IoU of each label box's own 3D box (GT2D protocol)."""
     sq = _seek_quality()
@@ -224,12 +261,7 @@ def test_the_bottom_edge_puts_boxes_at_their_objects_height_on_every_source():
     to 0.55 of the ground's alone or less, on every KITTI source and both nuScenes sets (it
     fell 2-12 x: 0.04-0.14 m -> 0.01 m on KITTI, 0.097 -> 0.044 m on the keyframe, 0.164 ->
     0.084 m on the scene)."""
-    sq = _seek_quality()
-    groups: dict[str, list[dict]] = {}
-    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
-        groups.setdefault(c["source"], []).append(c)
-    groups["nuscenes/info"] = sq.nuscenes_cases(DATA, min_lidar_pts=1)
-    groups["nuscenes/scene"] = sq.dataroot_cases(DATA, min_lidar_pts=1)
+    groups = shared_sources()
     ground_alone = dataclasses.replace(FIXED, ground_sigma=0.0)
     for src, cases in groups.items():
         err = {}

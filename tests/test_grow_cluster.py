@@ -22,17 +22,10 @@ import fnp
 from fnp.seeker import SeekerConfig, with_gt2d
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_fit import DATA, needs_data  # noqa: E402
+from test_fit import DATA, _seek_quality, assert_no_cell_loses, needs_data  # noqa: E402
 
 FIXED = with_gt2d(SeekerConfig.fixed())
 NEAR = dataclasses.replace(FIXED, grow_cluster=False)
-
-
-def _bench():
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-    import seek_quality as sq
-
-    return sq
 
 
 def test_on_in_fixed_off_in_reference():
@@ -60,7 +53,7 @@ def test_without_the_fit_the_knob_changes_nothing():
 def test_the_grown_fit_is_deterministic_across_threads(threads):
     """A keyframe of the scene with a yard of trailers (frames whose boxes the step moves)
     seeks the same boxes at ``threads`` threads as at fnp's default."""
-    sq = _bench()
+    sq = _seek_quality()
     cases = [c for c in sq.dataroot_cases(DATA, min_lidar_pts=1)
              if "trailer" in c["classes"]][:2]
     assert cases
@@ -81,26 +74,5 @@ def test_on_every_source_no_class_loses_and_the_long_vehicles_gain():
     grown cluster (the scene's barriers and cones 1 of 727 at 3D@0.25; every other cell equal
     or higher), and over all of them more objects are found at BEV@0.5 (the scene's vehicles
     352 -> 363 of 1062, the keyframe's 4 -> 6 of 16, KITTI's trams 25 -> 28 of 51)."""
-    sq = _bench()
-    sets: dict[str, list[dict]] = {}
-    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
-        sets.setdefault(c["source"], []).append(c)
-    sets["nuscenes/info"] = sq.nuscenes_cases(DATA, min_lidar_pts=1)
-    sets["nuscenes/scene"] = sq.dataroot_cases(DATA, min_lidar_pts=1)
-    total = {"on": 0, "off": 0}
-    for name, cases in sets.items():
-        assert cases, name
-        hits: dict[tuple[str, str], np.ndarray] = {}
-        for c in cases:
-            for key, cfg in (("on", FIXED), ("off", NEAR)):
-                m = sq.score_case(fnp.seek(config=cfg, **c["kw"]), c["gt"])
-                for i, k in enumerate(c["classes"]):
-                    cell = k if name.startswith("kitti") else sq.NUSC_GROUPS[k]
-                    row = np.array([m["bev"][i] >= 0.5, m["iou3"][i] >= 0.25, m["iou3"][i] >= 0.5, 1])
-                    hits[(cell, key)] = hits.get((cell, key), np.zeros(4, int)) + row
-        for cell in {c for c, _ in hits}:
-            on, off = hits[(cell, "on")], hits[(cell, "off")]
-            assert (on[:3] >= off[:3] - 0.01 * on[3]).all(), (name, cell, on, off)
-            total["on"] += int(on[0])
-            total["off"] += int(off[0])
-    assert total["on"] > total["off"], total
+    found_on, found_off = assert_no_cell_loses(FIXED, NEAR, column=0)
+    assert found_on > found_off, (found_on, found_off)

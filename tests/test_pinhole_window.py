@@ -13,15 +13,13 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-import fnp
 from fnp.seeker import SeekerConfig, with_gt2d
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_exclusive import assert_same_boxes_at  # noqa: E402
-from test_fit import DATA, needs_data  # noqa: E402
+from test_fit import assert_no_cell_loses, needs_data  # noqa: E402
 
 FIXED = with_gt2d(SeekerConfig.fixed())
 QUANTILES = dataclasses.replace(FIXED, pinhole_window=False)
@@ -44,28 +42,5 @@ def test_on_every_source_no_class_loses_and_the_far_ones_gain():
     window (the scene's barriers and cones 424 -> 422 of 727 at 3D@0.25; every other cell
     equal or higher), and over all of them more objects are found at 3D@0.25 (the keyframe's
     pedestrians 18 -> 22 of 33 and the scene's vehicles 521 -> 535 of 1062)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benches"))
-    import seek_quality as sq
-
-    sets: dict[str, list[dict]] = {}
-    for c in sq.kitti_cases(DATA, sq.kitti_sources(DATA)):
-        sets.setdefault(c["source"], []).append(c)
-    sets["nuscenes/info"] = sq.nuscenes_cases(DATA, min_lidar_pts=1)
-    sets["nuscenes/scene"] = sq.dataroot_cases(DATA, min_lidar_pts=1)
-    total = {"on": 0, "off": 0}
-    for name, cases in sets.items():
-        assert cases, name
-        hits: dict[tuple[str, str], np.ndarray] = {}
-        for c in cases:
-            for key, cfg in (("on", FIXED), ("off", QUANTILES)):
-                m = sq.score_case(fnp.seek(config=cfg, **c["kw"]), c["gt"])
-                for i, k in enumerate(c["classes"]):
-                    cell = k if name.startswith("kitti") else sq.NUSC_GROUPS[k]
-                    row = np.array([m["bev"][i] >= 0.5, m["iou3"][i] >= 0.25, m["iou3"][i] >= 0.5, 1])
-                    hits[(cell, key)] = hits.get((cell, key), np.zeros(4, int)) + row
-        for cell in {c for c, _ in hits}:
-            on, off = hits[(cell, "on")], hits[(cell, "off")]
-            assert (on[:3] >= off[:3] - 0.01 * on[3]).all(), (name, cell, on, off)
-            total["on"] += int(on[1])
-            total["off"] += int(off[1])
-    assert total["on"] > total["off"], total
+    found_on, found_off = assert_no_cell_loses(FIXED, QUANTILES, column=1)
+    assert found_on > found_off, (found_on, found_off)

@@ -3,44 +3,130 @@
 //! stage (`seek::fit`) and the L-shape refinement (`seek::refine`) take their
 //! object's returns from it.
 
+/// Points bucketed in cubic cells of side `eps / sqrt(3)` (so that the points
+/// of one cell are all linked), sorted by cell: the index of [`main_cluster`]
+/// and [`bounded_component`]. Two points within `eps` lie at most two cells
+/// apart on each axis.
+struct Cells<'a> {
+    pts: &'a [[f64; 3]],
+    origin: [f64; 3],
+    side: f64,
+    eps2: f64,
+    /// (cell key, point index), by key
+    order: Vec<(u64, u32)>,
+    /// the cells: (key, start, end) into `order`
+    runs: Vec<(u64, usize, usize)>,
+}
+
+/// Cell coordinates use 21 bits per axis around the origin point.
+const OFF: i64 = 1 << 20;
+
+impl<'a> Cells<'a> {
+    fn new(pts: &'a [[f64; 3]], origin: [f64; 3], eps: f64) -> Self {
+        let mut grid = Cells {
+            pts,
+            origin,
+            side: eps / 3f64.sqrt(),
+            eps2: eps * eps,
+            order: Vec::new(),
+            runs: Vec::new(),
+        };
+        grid.order = pts
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (Self::pack(grid.cell(p)), i as u32))
+            .collect();
+        grid.order.sort_unstable();
+        for (k, &(key, _)) in grid.order.iter().enumerate() {
+            match grid.runs.last_mut() {
+                Some(last) if last.0 == key => last.2 = k + 1,
+                _ => grid.runs.push((key, k, k + 1)),
+            }
+        }
+        grid
+    }
+
+    #[inline]
+    fn cell(&self, p: &[f64; 3]) -> [i64; 3] {
+        std::array::from_fn(|a| {
+            (((p[a] - self.origin[a]) / self.side).floor() as i64).clamp(-OFF + 2, OFF - 3)
+        })
+    }
+
+    #[inline]
+    fn pack(c: [i64; 3]) -> u64 {
+        ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64
+    }
+
+    #[inline]
+    fn z_of(key: u64) -> i64 {
+        (key & ((1 << 21) - 1)) as i64 - OFF
+    }
+
+    /// The point indices of cell `c`.
+    #[inline]
+    fn points(&self, c: usize) -> impl Iterator<Item = u32> + '_ {
+        let (_, s, e) = self.runs[c];
+        self.order[s..e].iter().map(|&(_, i)| i)
+    }
+
+    /// The cell holding point `i`.
+    fn of_point(&self, i: usize) -> usize {
+        let key = Self::pack(self.cell(&self.pts[i]));
+        self.runs.partition_point(|r| r.0 < key)
+    }
+
+    /// Calls `f` with each cell at most two apart on each axis from cell `c`
+    /// whose key is at least `min_key`, in key order within each x column,
+    /// until `f` returns false (then false). x is the key's highest field: the
+    /// cells dy, dz = -2..=2 of one dx lie in one run of the sorted keys (with
+    /// the cells of other dz between).
+    #[inline]
+    fn each_near(&self, c: usize, min_key: u64, mut f: impl FnMut(usize) -> bool) -> bool {
+        let c0 = self.cell(&self.pts[self.order[self.runs[c].1].1 as usize]);
+        for dx in -2..=2 {
+            let lo = Self::pack([c0[0] + dx, c0[1] - 2, c0[2] - 2]);
+            let hi = Self::pack([c0[0] + dx, c0[1] + 2, c0[2] + 2]);
+            let start = self.runs.partition_point(|r| r.0 < lo.max(min_key));
+            for (k, r) in self.runs[start..].iter().enumerate() {
+                if r.0 > hi {
+                    break;
+                }
+                if (Self::z_of(r.0) - c0[2]).abs() <= 2 && !f(start + k) {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Whether one point of cell `a` is within `eps` of one of cell `b`.
+    #[inline(always)]
+    fn linked(&self, a: usize, b: usize) -> bool {
+        let near = |i: u32, j: u32| {
+            let (p, q) = (&self.pts[i as usize], &self.pts[j as usize]);
+            (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= self.eps2
+        };
+        self.points(a).any(|i| self.points(b).any(|j| near(i, j)))
+    }
+}
+
 /// Indices (ascending) of the connected component (points linked when
 /// closer than `eps`) with the most points inside the BEV footprint of `b`
 /// (grown by 0.3 m); ties go to the larger component, then to the one whose
 /// first point comes last.
 ///
-/// The points are bucketed in cubic cells of side `eps / sqrt(3)`, so that
-/// the points of one cell are all linked; a union-find joins cells, two
-/// cells (at most two cells apart on each axis) as soon as one pair of
-/// their points is within `eps`. Dense returns (thousands on a close car)
-/// cost a pass over the cells, not a comparison of every pair.
+/// The points are bucketed in cells ([`Cells`]); a union-find joins cells,
+/// two cells as soon as one pair of their points is within `eps`. Dense
+/// returns (thousands on a close car) cost a pass over the cells, not a
+/// comparison of every pair.
 pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
     let n = pts.len();
     if n == 0 {
         return Vec::new();
     }
-    // cells of 21 bits per axis around the first point
-    const OFF: i64 = 1 << 20;
-    let side = eps / 3f64.sqrt();
-    let origin = pts[0];
-    let cell = |p: &[f64; 3]| -> [i64; 3] {
-        std::array::from_fn(|a| (((p[a] - origin[a]) / side).floor() as i64).clamp(-OFF + 2, OFF - 3))
-    };
-    let pack = |c: [i64; 3]| ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64;
-    let z_of = |key: u64| (key & ((1 << 21) - 1)) as i64 - OFF;
-    let mut order: Vec<(u64, u32)> = pts
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (pack(cell(p)), i as u32))
-        .collect();
-    order.sort_unstable();
-    // the cells: (key, start, end) into `order`
-    let mut cells: Vec<(u64, usize, usize)> = Vec::new();
-    for (k, &(key, _)) in order.iter().enumerate() {
-        match cells.last_mut() {
-            Some(last) if last.0 == key => last.2 = k + 1,
-            _ => cells.push((key, k, k + 1)),
-        }
-    }
+    let grid = Cells::new(pts, pts[0], eps);
+    let cells = &grid.runs;
     let mut parent: Vec<u32> = (0..cells.len() as u32).collect();
     fn find(parent: &mut [u32], mut i: u32) -> u32 {
         while parent[i as usize] != i {
@@ -49,39 +135,15 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
         }
         i
     }
-    let eps2 = eps * eps;
-    let near = |i: u32, j: u32| {
-        let (p, q) = (&pts[i as usize], &pts[j as usize]);
-        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= eps2
-    };
-    for (ca, &(key, s0, e0)) in cells.iter().enumerate() {
-        let c0 = cell(&pts[order[s0].1 as usize]);
-        for dx in -2..=2 {
-            // x is the key's highest field: the cells dy, dz = -2..=2 of one dx
-            // lie in one run of the sorted keys (with the cells of other dz between)
-            let lo = pack([c0[0] + dx, c0[1] - 2, c0[2] - 2]);
-            let hi = pack([c0[0] + dx, c0[1] + 2, c0[2] + 2]);
-            let start = cells.partition_point(|c| c.0 < lo.max(key + 1));
-            for (cb, &(other, s1, e1)) in cells.iter().enumerate().skip(start) {
-                // each pair of cells once (other > key)
-                if other > hi {
-                    break;
-                }
-                if (z_of(other) - c0[2]).abs() > 2 {
-                    continue;
-                }
-                let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
-                if ra == rb {
-                    continue;
-                }
-                let linked = order[s0..e0]
-                    .iter()
-                    .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
-                if linked {
-                    parent[ra.max(rb) as usize] = ra.min(rb);
-                }
+    for (ca, &(key, _, _)) in cells.iter().enumerate() {
+        // each pair of cells once (the other's key above this one's)
+        grid.each_near(ca, key + 1, |cb| {
+            let (ra, rb) = (find(&mut parent, ca as u32), find(&mut parent, cb as u32));
+            if ra != rb && grid.linked(ca, cb) {
+                parent[ra.max(rb) as usize] = ra.min(rb);
             }
-        }
+            true
+        });
     }
     let (s, c) = b[6].sin_cos();
     let inside = |p: &[f64; 3]| {
@@ -92,16 +154,14 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
     let comp_of_cell: Vec<u32> = (0..cells.len() as u32).map(|k| find(&mut parent, k)).collect();
     let mut label = vec![0u32; n];
     let mut first = vec![u32::MAX; cells.len()];
-    for (k, &(_, s0, e0)) in cells.iter().enumerate() {
-        let r = comp_of_cell[k] as usize;
-        for &(_, i) in &order[s0..e0] {
-            first[r] = first[r].min(i);
+    for (k, &r) in comp_of_cell.iter().enumerate() {
+        for i in grid.points(k) {
+            first[r as usize] = first[r as usize].min(i);
         }
     }
-    for (k, &(_, s0, e0)) in cells.iter().enumerate() {
-        let r = comp_of_cell[k] as usize;
-        for &(_, i) in &order[s0..e0] {
-            label[i as usize] = first[r];
+    for (k, &r) in comp_of_cell.iter().enumerate() {
+        for i in grid.points(k) {
+            label[i as usize] = first[r as usize];
         }
     }
     // per component: (points inside the footprint, size)
@@ -126,46 +186,23 @@ pub fn main_cluster(pts: &[[f64; 3]], b: &[f64; 7], eps: f64) -> Vec<usize> {
 /// be is left at the points it had reached (a wall, a row of parked cars), so
 /// that it costs no more than an object does.
 ///
-/// The search goes cell by cell, in [`main_cluster`]'s cells (side
-/// `eps / sqrt(3)`: a cell's points are all linked), a cell joining as soon as
-/// one of its points is within `eps` of a point of a cell already in.
+/// The search goes cell by cell ([`Cells`]), a cell joining as soon as one
+/// of its points is within `eps` of a point of a cell already in.
 pub fn bounded_component(pts: &[[f64; 3]], seed: &[usize], eps: f64, max_extent: f64) -> Option<Vec<usize>> {
-    const OFF: i64 = 1 << 20;
     let Some(&first) = seed.first() else {
         return Some(Vec::new());
     };
-    let side = eps / 3f64.sqrt();
-    let origin = pts[first];
-    let cell = |p: &[f64; 3]| -> [i64; 3] {
-        std::array::from_fn(|a| (((p[a] - origin[a]) / side).floor() as i64).clamp(-OFF + 2, OFF - 3))
-    };
-    let pack = |c: [i64; 3]| ((c[0] + OFF) as u64) << 42 | ((c[1] + OFF) as u64) << 21 | (c[2] + OFF) as u64;
-    let z_of = |key: u64| (key & ((1 << 21) - 1)) as i64 - OFF;
-    let mut order: Vec<(u64, u32)> = pts
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (pack(cell(p)), i as u32))
-        .collect();
-    order.sort_unstable();
-    // the cells: (key, start, end) into `order`
-    let mut cells: Vec<(u64, usize, usize)> = Vec::new();
-    for (k, &(key, _)) in order.iter().enumerate() {
-        match cells.last_mut() {
-            Some(last) if last.0 == key => last.2 = k + 1,
-            _ => cells.push((key, k, k + 1)),
-        }
-    }
-    let cell_of = |key: u64| cells.binary_search_by_key(&key, |c| c.0).ok();
+    let grid = Cells::new(pts, pts[first], eps);
     let d = std::f64::consts::FRAC_1_SQRT_2;
     let dirs = [[1.0, 0.0], [d, d], [0.0, 1.0], [-d, d]];
     let (mut lo, mut hi) = ([f64::INFINITY; 4], [f64::NEG_INFINITY; 4]);
-    let mut joined = vec![false; cells.len()];
+    let mut joined = vec![false; grid.runs.len()];
     let mut queue: Vec<usize> = Vec::new();
-    // a cell joins: its points widen the extents
+    // a cell joins; false once its points widen the extents past the bound
     let mut join = |c: usize, joined: &mut [bool], queue: &mut Vec<usize>| -> bool {
         joined[c] = true;
         queue.push(c);
-        order[cells[c].1..cells[c].2].iter().all(|&(_, i)| {
+        grid.points(c).all(|i| {
             let p = &pts[i as usize];
             (0..4).all(|k| {
                 let v = p[0] * dirs[k][0] + p[1] * dirs[k][1];
@@ -175,48 +212,25 @@ pub fn bounded_component(pts: &[[f64; 3]], seed: &[usize], eps: f64, max_extent:
         })
     };
     for &i in seed {
-        let c = cell_of(pack(cell(&pts[i]))).expect("every point has its cell");
+        let c = grid.of_point(i);
         if !joined[c] && !join(c, &mut joined, &mut queue) {
             return None;
         }
     }
-    let eps2 = eps * eps;
-    let near = |i: u32, j: u32| {
-        let (p, q) = (&pts[i as usize], &pts[j as usize]);
-        (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= eps2
-    };
     let mut head = 0;
     while head < queue.len() {
         let ca = queue[head];
         head += 1;
-        let (_, s0, e0) = cells[ca];
-        let c0 = cell(&pts[order[s0].1 as usize]);
-        for dx in -2..=2 {
-            // x is the key's highest field: the cells dy, dz = -2..=2 of one dx
-            // lie in one run of the sorted keys (with the cells of other dz between)
-            let a = pack([c0[0] + dx, c0[1] - 2, c0[2] - 2]);
-            let b = pack([c0[0] + dx, c0[1] + 2, c0[2] + 2]);
-            let start = cells.partition_point(|c| c.0 < a);
-            for cb in start..cells.len() {
-                let (key, s1, e1) = cells[cb];
-                if key > b {
-                    break;
-                }
-                if joined[cb] || (z_of(key) - c0[2]).abs() > 2 {
-                    continue;
-                }
-                let linked = order[s0..e0]
-                    .iter()
-                    .any(|&(_, i)| order[s1..e1].iter().any(|&(_, j)| near(i, j)));
-                if linked && !join(cb, &mut joined, &mut queue) {
-                    return None;
-                }
-            }
+        let within = grid.each_near(ca, 0, |cb| {
+            joined[cb] || !grid.linked(ca, cb) || join(cb, &mut joined, &mut queue)
+        });
+        if !within {
+            return None;
         }
     }
     let mut out: Vec<usize> = queue
         .iter()
-        .flat_map(|&c| order[cells[c].1..cells[c].2].iter().map(|&(_, i)| i as usize))
+        .flat_map(|&c| grid.points(c).map(|i| i as usize))
         .collect();
     out.sort_unstable();
     Some(out)
@@ -272,13 +286,8 @@ mod tests {
 
     #[test]
     fn bounded_component_agrees_with_brute_force() {
-        let mut state = 987u64;
-        let mut rnd = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::test_rng(987);
+        let mut rnd = || rng() as f64;
         for trial in 0..30 {
             let spread = [0.5, 2.0, 6.0][trial % 3];
             let pts: Vec<[f64; 3]> = (0..80).map(|_| [rnd() * spread, rnd() * spread, rnd()]).collect();

@@ -116,18 +116,11 @@ pub const HEADING_POINTS: usize = 512;
 /// A vehicle fit needs this many returns; fewer leave the grid's box.
 pub const MIN_VEHICLE_POINTS: usize = 5;
 
-/// The object's returns for box `b`: the connected cluster ([`LINK`]) that
-/// `b` holds most of, among the returns within [`REACH`] of its footprint,
-/// between [`CLEARANCE`] above its bottom and `top` above it.
-pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<[f64; 3]> {
-    object_cluster_indices(points, b, top)
-        .into_iter()
-        .map(|k| points[k])
-        .collect()
-}
-
-/// [`object_cluster`] as indices into `points`, ascending.
-pub fn object_cluster_indices(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<usize> {
+/// The object's returns for box `b`, as indices into `points` (ascending):
+/// the connected cluster ([`LINK`]) that `b` holds most of, among the returns
+/// within [`REACH`] of its footprint, between [`CLEARANCE`] above its bottom
+/// and `top` above it.
+pub fn object_cluster(points: &[[f64; 3]], b: &[f64; 7], top: f64) -> Vec<usize> {
     let bottom = b[2] - 0.5 * b[5];
     let reach = in_footprint(b, REACH);
     let near: Vec<usize> = (0..points.len())
@@ -162,7 +155,8 @@ pub struct Grown {
 /// The whole connected component of a vehicle's returns, when the cluster
 /// [`object_cluster`] found for box `b` (`local`: indices into `points`)
 /// goes on beyond the searched footprint (it has returns within [`LINK`] of
-/// its edge): the component of `local` among the returns within a plausible
+/// its edge): the component of `local` among the returns (`points` and
+/// `more`, those the cluster was not read from) within a plausible
 /// length ([`SizePrior::hi`] + [`REACH`]) of `b`'s centre (between
 /// [`CLEARANCE`] and `top` above its bottom), if it is larger than `local` and
 /// no larger than a plausible object of the class (along and across its
@@ -173,6 +167,7 @@ pub struct Grown {
 /// [`bounded_component`]).
 pub fn grown_cluster(
     points: &[[f64; 3]],
+    more: &[[f64; 3]],
     local: &[usize],
     b: &[f64; 7],
     top: f64,
@@ -187,10 +182,12 @@ pub fn grown_cluster(
     // the returns the component may reach, and where each of `points` is among them
     let mut at = vec![u32::MAX; points.len()];
     let mut wide: Vec<[f64; 3]> = Vec::new();
-    for (k, p) in points.iter().enumerate() {
+    for (k, p) in points.iter().chain(more).enumerate() {
         let near = (p[0] - b[0]).powi(2) + (p[1] - b[1]).powi(2) <= r2;
         if near && p[2] > bottom + CLEARANCE && p[2] < bottom + top {
-            at[k] = wide.len() as u32;
+            if k < points.len() {
+                at[k] = wide.len() as u32;
+            }
             wide.push(*p);
         }
     }
@@ -385,7 +382,7 @@ fn height(prior: &SizePrior, bottom: f64, pts: &[[f64; 3]], fallback: f64) -> f6
 }
 
 /// The two fitted boxes of a vehicle (its length along either axis of the
-/// L-shape fit), from its returns `pts` (`object_cluster`) and the grid box
+/// L-shape fit), from its returns `pts` ([`object_cluster`]'s) and the grid box
 /// `b`, whose bottom stays. Empty with fewer than [`MIN_VEHICLE_POINTS`].
 pub fn fit_vehicle(pts: &[[f64; 3]], b: &[f64; 7], prior: &SizePrior) -> Vec<[f64; 7]> {
     if pts.len() < MIN_VEHICLE_POINTS {
@@ -594,15 +591,14 @@ mod tests {
         let pts = l_shape(&gt);
         let grid = [40.5, 0.5, -0.1, 11.76, 2.78, 3.7, 0.0];
         let top = TRAILER.hi(2) + 0.3;
-        let near = object_cluster_indices(&pts, &grid, top);
+        let near = object_cluster(&pts, &grid, top);
         assert!(
             near.len() < pts.len() / 2,
             "the near cluster holds a slice of the side"
         );
         let local: Vec<[f64; 3]> = near.iter().map(|&k| pts[k]).collect();
-        assert_eq!(local, object_cluster(&pts, &grid, top));
-        let grown =
-            grown_cluster(&pts, &near, &grid, top, &TRAILER).expect("the slice goes on beyond the footprint");
+        let grown = grown_cluster(&pts, &[], &near, &grid, top, &TRAILER)
+            .expect("the slice goes on beyond the footprint");
         assert_eq!(grown.pts.len(), pts.len(), "the whole side is one component");
         // the near cluster's fits see 5 m of the side and keep the grid's
         // length; the component's see the whole trailer
@@ -632,18 +628,18 @@ mod tests {
         pts.extend(&wall);
         let grid = [15.3, 3.1, -0.9, 3.9, 1.6, 1.56, 0.0];
         let top = CAR.hi(2) + 0.3;
-        let near = object_cluster_indices(&pts, &grid, top);
+        let near = object_cluster(&pts, &grid, top);
         assert!(
             near.len() > l_shape(&gt).len() && near.len() < pts.len(),
             "the car and some wall"
         );
-        assert!(grown_cluster(&pts, &near, &grid, top, &CAR).is_none());
+        assert!(grown_cluster(&pts, &[], &near, &grid, top, &CAR).is_none());
         // the wall is too long for a car, not for a 22 m prior
         let long = SizePrior {
             mean: [22.0, 2.9, 3.9],
             spread: [1.0, 0.3, 0.3],
         };
-        assert!(grown_cluster(&pts, &near, &grid, top, &long).is_some());
+        assert!(grown_cluster(&pts, &[], &near, &grid, top, &long).is_some());
     }
 
     #[test]
@@ -652,9 +648,9 @@ mod tests {
         let pts = l_shape(&gt);
         let grid = [12.1, 4.1, -0.92, 3.9, 1.6, 1.56, 0.5];
         let top = CAR.hi(2) + 0.3;
-        let near = object_cluster_indices(&pts, &grid, top);
+        let near = object_cluster(&pts, &grid, top);
         assert_eq!(near.len(), pts.len());
-        assert!(grown_cluster(&pts, &near, &grid, top, &CAR).is_none());
+        assert!(grown_cluster(&pts, &[], &near, &grid, top, &CAR).is_none());
     }
 
     #[test]

@@ -924,8 +924,9 @@ fn fit_chosen(
     // LiDAR sees the rest of it beyond the border (`beyond_the_image`)
     let cut = truncated(rect, cam.cam.width, cam.cam.height);
     let theirs = |p: &[f64; 3]| claimers.iter().any(|claim| claim(p));
+    // the fit reads returns up to the class's tallest plausible object and a little
+    let top = shapes.prior.hi(2) + 0.3;
     if prm.fit && cut.contains(&true) {
-        let top = shapes.prior.hi(2) + 0.3;
         let beyond = beyond_the_image(points, &cam.off_image, &bbox, fit::REACH, top, cut);
         pts.extend(beyond.filter(|p| !theirs(p)));
     }
@@ -938,8 +939,7 @@ fn fit_chosen(
     };
     if prm.fit {
         let prior = &shapes.prior;
-        let top = prior.hi(2) + 0.3;
-        let near = fit::object_cluster_indices(&pts, &bbox, top);
+        let near = fit::object_cluster(&pts, &bbox, top);
         let cluster: Vec<[f64; 3]> = near.iter().map(|&k| pts[k]).collect();
         match shapes.kind {
             Kind::Vehicle => {
@@ -949,14 +949,14 @@ fn fit_chosen(
                     .then(|| {
                         // the component may reach a plausible length past the image's
                         // border: those returns too, beyond the footprint read so far
-                        let mut all = pts.clone();
+                        let mut more = Vec::new();
                         if cut.contains(&true) {
                             let far = prior.hi(0).max(prior.hi(1)) + fit::REACH;
                             let read = in_footprint(&bbox, fit::REACH);
-                            let more = beyond_the_image(points, &cam.off_image, &bbox, far, top, cut);
-                            all.extend(more.filter(|p| !read(p) && !theirs(p)));
+                            let past = beyond_the_image(points, &cam.off_image, &bbox, far, top, cut);
+                            more.extend(past.filter(|p| !read(p) && !theirs(p)));
                         }
-                        fit::grown_cluster(&all, &near, &bbox, top, prior)
+                        fit::grown_cluster(&pts, &more, &near, &bbox, top, prior)
                     })
                     .flatten();
                 let object = grown.as_ref().map_or(&cluster[..], |g| &g.pts[..]);
